@@ -1,0 +1,56 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+cmake_minimum_required(VERSION 3.20)
+project(viscera VERSION 0.1.0 LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 20)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+
+option(VISCERA_TESTS "Build the C++ tests" ON)
+option(VISCERA_PYTHON "Build the Python module" ON)
+
+# Eigen first, as a target (CGAL's own module would define an old-style lookup)
+find_package(Eigen3 3.3 REQUIRED NO_MODULE)
+find_package(CGAL REQUIRED)
+
+add_compile_options(-Wall -Wextra)
+
+# core: model, state, rules, forces, integrators, the step loop (no CGAL, no I/O)
+add_library(viscera_core STATIC
+  src/core/tet_mesh.cpp
+  src/core/model.cpp
+  src/core/state.cpp
+  src/core/step.cpp
+  src/sim/simulate.cpp)
+target_include_directories(viscera_core PUBLIC include)
+target_link_libraries(viscera_core PUBLIC Eigen3::Eigen)
+
+# mesh: generated and (later) online Delaunay meshes; the only CGAL user
+add_library(viscera_mesh STATIC src/mesh/meshes.cpp)
+target_link_libraries(viscera_mesh PUBLIC viscera_core PRIVATE CGAL::CGAL)
+
+if(VISCERA_PYTHON)
+  find_package(Python 3.10 COMPONENTS Interpreter Development.Module REQUIRED)
+  execute_process(COMMAND "${Python_EXECUTABLE}" -m nanobind --cmake_dir
+                  OUTPUT_STRIP_TRAILING_WHITESPACE OUTPUT_VARIABLE nanobind_ROOT)
+  find_package(nanobind CONFIG REQUIRED)
+  nanobind_add_module(_viscera NB_STATIC src/python/bindings.cpp)
+  target_link_libraries(_viscera PRIVATE viscera_core viscera_mesh)
+  nanobind_add_stub(_viscera_stub MODULE _viscera OUTPUT _viscera.pyi
+                    PYTHON_PATH $<TARGET_FILE_DIR:_viscera> DEPENDS _viscera)
+  install(TARGETS _viscera LIBRARY DESTINATION viscera)
+  install(FILES ${CMAKE_CURRENT_BINARY_DIR}/_viscera.pyi DESTINATION viscera)
+endif()
+
+if(VISCERA_TESTS)
+  find_package(GTest REQUIRED)
+  enable_testing()
+  file(GLOB VISCERA_TEST_SOURCES CONFIGURE_DEPENDS tests/cpp/*_test.cpp)
+  add_executable(viscera_tests ${VISCERA_TEST_SOURCES})
+  target_link_libraries(viscera_tests PRIVATE viscera_core viscera_mesh GTest::gtest GTest::gtest_main)
+  include(GoogleTest)
+  gtest_discover_tests(viscera_tests DISCOVERY_TIMEOUT 60)
+endif()

@@ -1,0 +1,61 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#pragma once
+// Growable flat storage shared with the views handed out to bindings.
+//
+// The model and the state keep every per-vertex and per-spring array in a Buffer. A Buffer owns
+// its memory through a shared pointer so that a view (a numpy array, say) can keep the memory it
+// reads alive: when the mesh changes and a Buffer is resized while views of it exist, the Buffer
+// moves to fresh storage and the old memory stays valid (unchanged) until the last view drops it.
+// The hot path only ever sees raw pointers taken once per step.
+
+#include <algorithm>
+#include <cstddef>
+#include <memory>
+#include <vector>
+
+namespace viscera {
+
+template <class T>
+class Buffer {
+ public:
+  Buffer() : data_(std::make_shared<std::vector<T>>()) {}
+  explicit Buffer(std::size_t n, T value = T{}) : data_(std::make_shared<std::vector<T>>(n, value)) {}
+
+  // copies are deep: two models never share per-element storage.
+  Buffer(const Buffer& other) : data_(std::make_shared<std::vector<T>>(*other.data_)) {}
+  Buffer& operator=(const Buffer& other) {
+    if (this != &other) data_ = std::make_shared<std::vector<T>>(*other.data_);
+    return *this;
+  }
+  Buffer(Buffer&&) noexcept = default;
+  Buffer& operator=(Buffer&&) noexcept = default;
+
+  std::size_t size() const { return data_->size(); }
+  T* data() { return data_->data(); }
+  const T* data() const { return data_->data(); }
+  T& operator[](std::size_t i) { return (*data_)[i]; }
+  const T& operator[](std::size_t i) const { return (*data_)[i]; }
+  T* begin() { return data(); }
+  T* end() { return data() + size(); }
+  const T* begin() const { return data(); }
+  const T* end() const { return data() + size(); }
+
+  // Replaces the contents. Views taken before keep reading the old contents.
+  void assign(std::vector<T> values) {
+    if (data_.use_count() > 1)
+      data_ = std::make_shared<std::vector<T>>(std::move(values));
+    else
+      *data_ = std::move(values);
+  }
+
+  // Sets every entry to value, in place (views see the change).
+  void fill(T value) { std::fill(data_->begin(), data_->end(), value); }
+
+  // Handle that keeps the current storage alive (for views held by bindings).
+  std::shared_ptr<const void> keep_alive() const { return data_; }
+
+ private:
+  std::shared_ptr<std::vector<T>> data_;
+};
+
+}  // namespace viscera

@@ -1,0 +1,122 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#pragma once
+// The constant part of a simulation: topology and parameters of a volumetric mass-spring body.
+//
+// Masses sit at the vertices of a tetrahedral mesh and damped springs along its unique edges.
+// Parameters are computed from the rest geometry by the rules of the paper (eqs. 1-3), so that
+// the body behaves alike at any resolution. Every array is flat and indexed by vertex or spring.
+
+#include <cstdint>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "viscera/buffer.hpp"
+#include "viscera/tet_mesh.hpp"
+
+namespace viscera {
+
+// How spring stiffness k [N/m] follows from the rest geometry.
+enum class StiffnessRule {
+  constant,        // k = ModelOptions::constant_stiffness
+  inverse_length,  // k = a / l, a = ModelOptions::inverse_length_coefficient [N]
+  van_gelder,      // eq. 2: k = E * sum_j V_j / l^2 over the tets sharing the edge
+};
+
+// How spring damping c [N s/m] follows from stiffness and masses.
+enum class DampingRule {
+  none,           // c = 0
+  constant,       // c = ModelOptions::constant_damping
+  critical,       // c = 2 sqrt(k M), M = m_i + m_j: the paper's "d_i = 1"; this is NOT the critical
+                  // damping of an isolated spring between m_i and m_j (that is 2 sqrt(k m_i m_j / M))
+  paloc,          // eq. 3 made dimensionally sound: c = 2 sqrt(k M) * l_ref / l
+  paloc_literal,  // eq. 3 as printed, lengths in metres: c = 2 sqrt(k M) / l  [units kg/(s m)]
+  kelvin_voigt,   // c = beta * k, beta = ModelOptions::retardation_time [s]
+};
+
+StiffnessRule stiffness_rule_from_name(std::string_view name);  // throws std::invalid_argument
+DampingRule damping_rule_from_name(std::string_view name);      // throws std::invalid_argument
+const char* name(StiffnessRule rule);
+const char* name(DampingRule rule);
+
+struct Material {
+  double density = 1000.0;  // D [kg/m^3]
+  double young = 3.0e4;     // E [Pa]
+};
+
+// Default reference length l_ref [m] of the paloc rule. Chosen so that the default block (0.1 m
+// cube, D = 1000 kg/m^3, E = 3e4 Pa, base fixed, van_gelder stiffness) has a fundamental-mode
+// damping ratio of about 0.1; `viscera study consistency` measures the ratio it gives.
+inline constexpr double kDefaultReferenceLength = 5.0e-3;
+// Default retardation time beta [s] of the kelvin_voigt rule, chosen the same way.
+inline constexpr double kDefaultRetardationTime = 2.7e-3;
+
+struct ModelOptions {
+  Material material;
+  StiffnessRule stiffness = StiffnessRule::van_gelder;
+  DampingRule damping = DampingRule::paloc;
+  // scales of the rules that need one; 0 means "not given" (an error if the rule needs it).
+  // reference_scales() computes the documented defaults from a reference mesh.
+  double constant_stiffness = 0.0;          // [N/m]
+  double inverse_length_coefficient = 0.0;  // a [N]
+  double constant_damping = 0.0;            // [N s/m]
+  double reference_length = kDefaultReferenceLength;  // l_ref [m], paloc
+  double retardation_time = kDefaultRetardationTime;  // beta [s], kelvin_voigt
+  Eigen::Vector3d gravity{0.0, 0.0, -9.81};           // [m/s^2]
+  std::vector<int> fixed;                             // indices of vertices held at rest
+};
+
+// The scales of the constant and inverse_length rules, taken on a reference mesh:
+// constant_stiffness = mean eq. 2 stiffness, inverse_length_coefficient = a such that the mean of
+// a / l equals that mean stiffness, constant_damping = mean paloc (eq. 3, with l_ref) damping.
+// The documented reference is the n = 4 box filling the body's bounding cube (see meshes.hpp).
+struct Scales {
+  double constant_stiffness = 0.0;          // [N/m]
+  double inverse_length_coefficient = 0.0;  // [N]
+  double constant_damping = 0.0;            // [N s/m]
+};
+Scales reference_scales(const TetMesh& reference, const ModelOptions& options);
+
+// Topology and parameters. Change it only through make_model() or change_mesh() (state.hpp),
+// which recompute every parameter and bump topology_version.
+struct Model {
+  ModelOptions options;
+  std::uint64_t topology_version = 0;
+  std::uint64_t next_vertex_id = 0;
+
+  // per vertex (#V)
+  Buffer<double> rest_positions;       // #V x 3 [m]
+  Buffer<double> masses;               // #V [kg], eq. 1
+  Buffer<double> inverse_masses;       // #V [1/kg], 0 for fixed vertices
+  Buffer<std::uint8_t> fixed;          // #V, 1 = held at rest
+  Buffer<std::uint64_t> vertex_ids;    // #V, persistent: survive mesh changes
+  // per tet (#T)
+  Buffer<int> tets;                    // #T x 4
+  Buffer<double> tet_volumes;          // #T [m^3]
+  // per spring (#S)
+  Buffer<int> springs;                 // #S x 2 vertex indices, i < j
+  Buffer<double> rest_lengths;         // #S [m]
+  Buffer<double> stiffness;            // #S [N/m]
+  Buffer<double> damping;              // #S [N s/m]
+
+  // stable explicit steps [s] of this model (see stable_dt in step.hpp), computed on every change.
+  double dt_undamped = 0.0;
+  double dt_damped = 0.0;
+
+  int n_vertices() const { return static_cast<int>(masses.size()); }
+  int n_tets() const { return static_cast<int>(tet_volumes.size()); }
+  int n_springs() const { return static_cast<int>(rest_lengths.size()); }
+  TetMesh rest_mesh() const;
+};
+
+// Builds the model of a mesh. Throws std::invalid_argument on an invalid mesh (see validate) or
+// absurd options (D or E not finite and positive, a needed scale missing, a fixed index out of range).
+Model make_model(const TetMesh& mesh, const ModelOptions& options);
+
+// Throws std::logic_error if the model is inconsistent: sizes, ids, finite positive parameters,
+// and parameters equal to a fresh recomputation from the rest mesh.
+void validate(const Model& model);
+
+}  // namespace viscera

@@ -1,0 +1,122 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// The state of a model, and the one path through which the mesh under both changes.
+
+#include "viscera/state.hpp"
+
+#include <cmath>
+#include <sstream>
+#include <stdexcept>
+
+#include "parameters.hpp"
+
+namespace viscera {
+
+namespace {
+
+void size_workspace(Workspace& w, std::size_t nv, std::size_t ns) {
+  for (Buffer<double>* b : {&w.force, &w.rhs, &w.solution, &w.r, &w.z, &w.p, &w.ap, &w.diagonal, &w.velocity_iterate,
+                            &w.trial_velocities, &w.trial_positions})
+    b->assign(std::vector<double>(3 * nv, 0.0));
+  w.spring_directions.assign(std::vector<double>(3 * ns, 0.0));
+  w.spring_lengths.assign(std::vector<double>(ns, 0.0));
+}
+
+}  // namespace
+
+State::State(const Model& model) { reset(model, *this); }
+
+void reset(const Model& model, State& state) {
+  const auto nv = static_cast<std::size_t>(model.n_vertices());
+  state.positions.assign(std::vector<double>(model.rest_positions.begin(), model.rest_positions.end()));
+  state.velocities.assign(std::vector<double>(3 * nv, 0.0));
+  state.external_forces.assign(std::vector<double>(3 * nv, 0.0));
+  state.time = 0.0;
+  state.topology_version = model.topology_version;
+  size_workspace(state.work, nv, static_cast<std::size_t>(model.n_springs()));
+}
+
+void change_mesh(Model& model, State& state, const TetMesh& new_mesh, const VertexTransfer& transfer) {
+  if (state.topology_version != model.topology_version)
+    throw std::logic_error("change_mesh: the state was sized for another topology of this model");
+  validate(new_mesh);
+  const auto nv_old = static_cast<int>(model.n_vertices());
+  const auto nv = static_cast<int>(new_mesh.vertices.rows());
+  if (transfer.sources.rows() != nv || transfer.weights.rows() != nv) {
+    std::ostringstream s;
+    s << "change_mesh: transfer has " << transfer.sources.rows() << " source rows and " << transfer.weights.rows()
+      << " weight rows for a mesh of " << nv << " vertices";
+    throw std::invalid_argument(s.str());
+  }
+  // check the transfer before anything changes
+  for (int v = 0; v < nv; ++v) {
+    double sum = 0.0;
+    int used = 0;
+    for (int a = 0; a < 4; ++a) {
+      const int src = transfer.sources(v, a);
+      if (src < 0) continue;
+      if (src >= nv_old || !std::isfinite(transfer.weights(v, a))) {
+        std::ostringstream s;
+        s << "change_mesh: new vertex " << v << " has source " << src << " (old mesh has " << nv_old
+          << " vertices) or a non-finite weight";
+        throw std::invalid_argument(s.str());
+      }
+      sum += transfer.weights(v, a);
+      ++used;
+    }
+    if (used == 0 || std::abs(sum - 1.0) > 1e-9) {
+      std::ostringstream s;
+      s << "change_mesh: the weights of new vertex " << v << " sum to " << sum << " over " << used
+        << " sources (expected 1)";
+      throw std::invalid_argument(s.str());
+    }
+  }
+
+  // carry every per-vertex array over: interpolate, add, remove, compact
+  std::vector<std::uint8_t> fixed(static_cast<std::size_t>(nv));
+  std::vector<std::uint64_t> ids(static_cast<std::size_t>(nv));
+  std::vector<double> x(3 * static_cast<std::size_t>(nv)), v3(x.size()), f(x.size());
+  for (int v = 0; v < nv; ++v) {
+    bool all_fixed = true;
+    int copied_from = -1;
+    for (int a = 0; a < 4; ++a) {
+      const int src = transfer.sources(v, a);
+      const double w = transfer.weights(v, a);
+      if (src < 0 || w == 0.0) continue;
+      all_fixed = all_fixed && model.fixed[static_cast<std::size_t>(src)];
+      if (w == 1.0) copied_from = src;
+      for (int c = 0; c < 3; ++c) {
+        x[3 * v + c] += w * state.positions[3 * src + c];
+        v3[3 * v + c] += w * state.velocities[3 * src + c];
+        f[3 * v + c] += w * state.external_forces[3 * src + c];
+      }
+    }
+    fixed[static_cast<std::size_t>(v)] = all_fixed ? 1 : 0;
+    ids[static_cast<std::size_t>(v)] =
+        copied_from >= 0 ? model.vertex_ids[static_cast<std::size_t>(copied_from)] : model.next_vertex_id++;
+  }
+  // a vertex copied twice keeps its id once
+  {
+    std::vector<std::uint8_t> seen(static_cast<std::size_t>(nv_old), 0);
+    for (int v = 0; v < nv; ++v) {
+      const int src = transfer.sources(v, 0);
+      if (transfer.weights(v, 0) == 1.0 && src >= 0) {
+        if (seen[static_cast<std::size_t>(src)]) ids[static_cast<std::size_t>(v)] = model.next_vertex_id++;
+        seen[static_cast<std::size_t>(src)] = 1;
+      }
+    }
+  }
+
+  // new parameters, then the state arrays, sized for the new topology
+  detail::assign(model, new_mesh, fixed);
+  model.vertex_ids.assign(std::move(ids));
+  state.positions.assign(std::move(x));
+  state.velocities.assign(std::move(v3));
+  state.external_forces.assign(std::move(f));
+  for (int v = 0; v < nv; ++v)
+    if (fixed[static_cast<std::size_t>(v)])
+      for (int c = 0; c < 3; ++c) state.velocities[3 * v + c] = 0.0;
+  state.topology_version = model.topology_version;
+  size_workspace(state.work, static_cast<std::size_t>(nv), static_cast<std::size_t>(model.n_springs()));
+}
+
+}  // namespace viscera

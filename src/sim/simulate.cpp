@@ -1,0 +1,52 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Runs of many steps with recorded probes.
+
+#include "viscera/simulate.hpp"
+
+#include <cmath>
+#include <stdexcept>
+#include <string>
+
+namespace viscera {
+
+Trajectory simulate(const Model& model, State& state, const StepOptions& options, double duration,
+                    const std::vector<int>& probes, double sample_interval) {
+  if (!(std::isfinite(duration) && duration >= 0.0))
+    throw std::invalid_argument("duration must be finite and non-negative, got " + std::to_string(duration) + " s");
+  if (!(std::isfinite(sample_interval) && sample_interval > 0.0))
+    throw std::invalid_argument("sample_interval must be finite and positive, got " + std::to_string(sample_interval) +
+                                " s");
+  for (const int p : probes)
+    if (p < 0 || p >= model.n_vertices())
+      throw std::invalid_argument("probe vertex " + std::to_string(p) + " out of range [0, " +
+                                  std::to_string(model.n_vertices()) + ")");
+  // allocate the whole record up front
+  const double dt = options.dt ? *options.dt : stable_dt(model, options.integrator);
+  if (!(std::isfinite(dt) && dt > 0.0))
+    throw std::invalid_argument("time step dt must be finite and positive, got " + std::to_string(dt) + " s");
+  const auto samples = static_cast<std::size_t>(std::floor(duration / sample_interval)) + 2;
+  Trajectory out;
+  out.times.reserve(samples);
+  out.positions.reserve(samples * probes.size() * 3);
+  auto record = [&] {
+    out.times.push_back(state.time);
+    for (const int p : probes)
+      for (int a = 0; a < 3; ++a) out.positions.push_back(state.positions[3 * static_cast<std::size_t>(p) + a]);
+  };
+  // steps of a fixed size; a sample at the first step on or after each sample time
+  StepOptions fixed = options;
+  fixed.dt = dt;
+  const double start = state.time, end = start + duration;
+  double next_sample = start + sample_interval;
+  record();
+  while (state.time < end - 0.5 * dt) {
+    step(model, state, fixed);
+    if (state.time >= next_sample - 1e-12 * sample_interval) {
+      record();
+      while (next_sample <= state.time + 1e-12 * sample_interval) next_sample += sample_interval;
+    }
+  }
+  return out;
+}
+
+}  // namespace viscera
