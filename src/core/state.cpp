@@ -71,8 +71,9 @@ void change_mesh(Model& model, State& state, const TetMesh& new_mesh, const Vert
     }
   }
 
-  // carry every per-vertex array over: interpolate, add, remove, compact
-  std::vector<std::uint8_t> fixed(static_cast<std::size_t>(nv));
+  // carry every per-vertex array over: interpolate, add, remove, compact. A vertex copied from an
+  // old one keeps its id (the first copy only); every other vertex gets a new id.
+  std::vector<std::uint8_t> fixed(static_cast<std::size_t>(nv)), id_taken(static_cast<std::size_t>(nv_old), 0);
   std::vector<std::uint64_t> ids(static_cast<std::size_t>(nv));
   std::vector<double> x(3 * static_cast<std::size_t>(nv)), v3(x.size()), f(x.size());
   for (int v = 0; v < nv; ++v) {
@@ -91,19 +92,10 @@ void change_mesh(Model& model, State& state, const TetMesh& new_mesh, const Vert
       }
     }
     fixed[static_cast<std::size_t>(v)] = all_fixed ? 1 : 0;
+    const bool keeps_id = copied_from >= 0 && !id_taken[static_cast<std::size_t>(copied_from)];
+    if (keeps_id) id_taken[static_cast<std::size_t>(copied_from)] = 1;
     ids[static_cast<std::size_t>(v)] =
-        copied_from >= 0 ? model.vertex_ids[static_cast<std::size_t>(copied_from)] : model.next_vertex_id++;
-  }
-  // a vertex copied twice keeps its id once
-  {
-    std::vector<std::uint8_t> seen(static_cast<std::size_t>(nv_old), 0);
-    for (int v = 0; v < nv; ++v) {
-      const int src = transfer.sources(v, 0);
-      if (transfer.weights(v, 0) == 1.0 && src >= 0) {
-        if (seen[static_cast<std::size_t>(src)]) ids[static_cast<std::size_t>(v)] = model.next_vertex_id++;
-        seen[static_cast<std::size_t>(src)] = 1;
-      }
-    }
+        keeps_id ? model.vertex_ids[static_cast<std::size_t>(copied_from)] : model.next_vertex_id++;
   }
 
   // new parameters, then the state arrays, sized for the new topology

@@ -1,0 +1,222 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#include "viscera/step.hpp"
+
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <atomic>
+#include <cmath>
+#include <cstdlib>
+#include <new>
+#include <numbers>
+#include <stdexcept>
+
+#include "viscera/meshes.hpp"
+#include "viscera/simulate.hpp"
+
+// every allocation of this test binary is counted
+namespace {
+std::atomic<long> g_allocations{0};
+}
+void* operator new(std::size_t n) {
+  ++g_allocations;
+  if (void* p = std::malloc(n ? n : 1)) return p;
+  throw std::bad_alloc();
+}
+void operator delete(void* p) noexcept { std::free(p); }
+void operator delete(void* p, std::size_t) noexcept { std::free(p); }
+
+namespace viscera {
+namespace {
+
+ModelOptions block_options(DampingRule damping) {
+  ModelOptions o;  // D = 1000, E = 3e4, van_gelder, g = -9.81 z
+  o.damping = damping;
+  return o;
+}
+
+// the block with its base (z = 0) fixed
+Model block(const TetMesh& mesh, DampingRule damping) {
+  ModelOptions o = block_options(damping);
+  for (Eigen::Index v = 0; v < mesh.vertices.rows(); ++v)
+    if (mesh.vertices(v, 2) < 1e-12) o.fixed.push_back(static_cast<int>(v));
+  return make_model(mesh, o);
+}
+
+bool finite(const State& s) {
+  return std::all_of(s.positions.begin(), s.positions.end(), [](double x) { return std::isfinite(x); });
+}
+
+double max_distance(const State& a, const State& b) {
+  double d = 0.0;
+  for (std::size_t i = 0; i < a.positions.size(); ++i) d = std::max(d, std::abs(a.positions[i] - b.positions[i]));
+  return d;
+}
+
+TEST(Step, TwoMassesOneSpringOscillateAtTheirFrequency) {
+  // two masses on one spring of the unit tet's edge: omega^2 = k / mu, mu = m / 2
+  TetMesh mesh;
+  mesh.vertices.resize(4, 3);
+  mesh.vertices << 0, 0, 0, 0.01, 0, 0, 0, 0.01, 0, 0, 0, 0.01;
+  mesh.tets.resize(1, 4);
+  mesh.tets << 0, 1, 2, 3;
+  ModelOptions o;
+  o.damping = DampingRule::none;
+  o.gravity.setZero();
+  Model model = make_model(mesh, o);
+  // keep only the spring (0, 1): zero the others through a model copy
+  for (int s = 1; s < model.n_springs(); ++s) model.stiffness[s] = 0.0;
+  ASSERT_EQ(model.springs[0], 0);
+  ASSERT_EQ(model.springs[1], 1);
+  State state(model);
+  state.positions[3] += 1e-4;  // stretch
+  const double omega = std::sqrt(model.stiffness[0] / (model.masses[0] / 2.0));
+  const double period = 2.0 * std::numbers::pi / omega;
+  StepOptions so;
+  so.dt = period / 2000.0;
+  // count upward zero crossings of the stretch over 5 periods
+  double previous = 1e-4;
+  int crossings = 0;
+  double first = 0.0, last = 0.0;
+  for (int i = 0; i < 10000; ++i) {
+    step(model, state, so);
+    const double stretch = state.positions[3] - state.positions[0] - 0.01;
+    if (previous < 0.0 && stretch >= 0.0) {
+      last = state.time;
+      if (crossings++ == 0) first = state.time;
+    }
+    previous = stretch;
+  }
+  ASSERT_GE(crossings, 4);
+  EXPECT_NEAR((last - first) / (crossings - 1), period, 1e-3 * period);
+}
+
+TEST(Step, UndampedExplicitEnergyStaysBounded) {
+  for (const TetMesh& mesh : {box(4), combined(2)}) {
+    const Model model = block(mesh, DampingRule::none);
+    State state(model);
+    const StepOptions so;  // symplectic Euler, dt auto
+    const double e0 = energy(model, state).total();
+    double early = 0.0, late = 0.0, peak_kinetic = 0.0;
+    for (int i = 0; i < 10000; ++i) {
+      step(model, state, so);
+      const Energy e = energy(model, state);
+      (i < 2000 ? early : late) = std::max(i < 2000 ? early : late, std::abs(e.total() - e0));
+      peak_kinetic = std::max(peak_kinetic, e.kinetic);
+    }
+    ASSERT_TRUE(finite(state));
+    EXPECT_GT(peak_kinetic, 0.0);
+    // symplectic Euler's energy error oscillates with O(dt) and does not grow
+    EXPECT_LT(early, 0.1 * peak_kinetic) << "energy error " << early << " J, peak kinetic " << peak_kinetic << " J";
+    EXPECT_LT(late, 1.5 * early) << "energy error grows: " << early << " J in the first 2000 steps, " << late
+                                 << " J in the last 8000";
+  }
+}
+
+TEST(Step, AutomaticStepIsStableWithDampingAndNotFarFromTheLimit) {
+  for (const DampingRule d : {DampingRule::critical, DampingRule::paloc, DampingRule::kelvin_voigt}) {
+    const Model model = block(combined(2), d);
+    State state(model);
+    const StepOptions so;
+    const double e0 = energy(model, state).total();
+    for (int i = 0; i < 5000; ++i) step(model, state, so);
+    ASSERT_TRUE(finite(state)) << name(d);
+    EXPECT_LT(energy(model, state).total(), e0) << name(d);  // damping dissipates
+    // the bound is conservative, but within a small factor of the real limit
+    State fast(model);
+    StepOptions too_large;
+    too_large.dt = 4.0 * stable_dt(model, Integrator::symplectic_euler);
+    for (int i = 0; i < 5000 && finite(fast); ++i) step(model, fast, too_large);
+    EXPECT_FALSE(finite(fast) && max_distance(fast, state) < 0.05) << name(d) << ": 4x the automatic step is stable";
+  }
+}
+
+TEST(Step, ImplicitEulerIsStableAtFiftyTimesTheExplicitLimitAndFindsTheStatics) {
+  const Model model = block(box(4), DampingRule::paloc);
+  State statics(model);
+  const StaticInfo info = solve_static(model, statics);
+  ASSERT_TRUE(info.converged) << info.residual;
+
+  // implicit Euler, dt = 50 x the undamped explicit limit
+  State implicit(model);
+  StepOptions io;
+  io.integrator = Integrator::implicit_euler;
+  io.dt = 50.0 * model.dt_undamped;
+  for (int i = 0; i < 100; ++i) step(model, implicit, io);
+  ASSERT_TRUE(finite(implicit));
+  EXPECT_LT(max_distance(implicit, statics), 1e-7);
+
+  // the explicit damped run settles there too
+  State explicit_run(model);
+  simulate(model, explicit_run, StepOptions{}, 4.0, {}, 1.0);
+  EXPECT_LT(max_distance(explicit_run, statics), 1e-6);  // sag / 2000
+
+  // and so does the implicit-damping variant
+  State imex(model);
+  StepOptions xo;
+  xo.integrator = Integrator::implicit_damping;
+  simulate(model, imex, xo, 4.0, {}, 1.0);
+  EXPECT_LT(max_distance(imex, statics), 1e-6);
+}
+
+TEST(Step, StaticSolveBalancesTheForces) {
+  const Model model = block(combined(2), DampingRule::paloc);
+  State s(model);
+  const StaticInfo info = solve_static(model, s);
+  EXPECT_TRUE(info.converged);
+  // total spring force on the fixed base balances the weight
+  double weight = 0.0;
+  for (const double m : model.masses) weight += m * 9.81;
+  double base = 0.0;
+  for (int sp = 0; sp < model.n_springs(); ++sp) {
+    const int i = model.springs[2 * sp], j = model.springs[2 * sp + 1];
+    if (model.fixed[i] == model.fixed[j]) continue;
+    const int free = model.fixed[i] ? j : i, held = model.fixed[i] ? i : j;
+    Eigen::Vector3d d(s.positions[3 * free] - s.positions[3 * held], s.positions[3 * free + 1] - s.positions[3 * held + 1],
+                      s.positions[3 * free + 2] - s.positions[3 * held + 2]);
+    const double l = d.norm();
+    base += model.stiffness[sp] * (l - model.rest_lengths[sp]) * d[2] / l;  // pull on the free vertex, along z
+  }
+  double fixed_weight = 0.0;
+  for (int v = 0; v < model.n_vertices(); ++v)
+    if (model.fixed[v]) fixed_weight += model.masses[v] * 9.81;
+  EXPECT_NEAR(-base, weight - fixed_weight, 1e-6 * weight);
+}
+
+TEST(Step, StepAllocatesNothing) {
+  const Model model = block(box(4), DampingRule::paloc);
+  for (const Integrator integrator :
+       {Integrator::symplectic_euler, Integrator::implicit_damping, Integrator::implicit_euler}) {
+    State state(model);
+    StepOptions so;
+    so.integrator = integrator;
+    step(model, state, so);  // warm
+    const long before = g_allocations.load();
+    for (int i = 0; i < 1000; ++i) step(model, state, so);
+    EXPECT_EQ(g_allocations.load() - before, 0) << name(integrator);
+  }
+}
+
+TEST(Step, BadInputRaises) {
+  const Model model = block(box(2), DampingRule::paloc);
+  State state(model);
+  StepOptions so;
+  so.dt = 0.0;
+  EXPECT_THROW(step(model, state, so), std::invalid_argument);
+  so.dt = -1e-3;
+  EXPECT_THROW(step(model, state, so), std::invalid_argument);
+  so.dt = std::nan("");
+  EXPECT_THROW(step(model, state, so), std::invalid_argument);
+  EXPECT_THROW(integrator_from_name("rk4"), std::invalid_argument);
+  // a state of another topology
+  const Model other = block(box(4), DampingRule::paloc);
+  State foreign(other);
+  EXPECT_THROW(step(model, foreign, StepOptions{}), std::logic_error);
+  // statics without fixed vertices
+  const Model floating = make_model(box(2), ModelOptions{});
+  State f(floating);
+  EXPECT_THROW(solve_static(floating, f), std::invalid_argument);
+}
+
+}  // namespace
+}  // namespace viscera
