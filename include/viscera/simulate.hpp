@@ -14,7 +14,7 @@ struct Trajectory {
 };
 
 // Steps the state for `duration` seconds, recording the probe vertices' positions at the start and
-// then every `sample_interval` seconds (at the first step on or after each sample time).
+// then every `sample_interval` seconds (at the first step on or after each sample time), and at the end.
 Trajectory simulate(const Model& model, State& state, const StepOptions& options, double duration,
                     const std::vector<int>& probes, double sample_interval);
 

@@ -18,7 +18,7 @@ VERBS = {
         "consistency": ("viscera.study.consistency", "the block consistency study (paper Figs. 1-3)"),
     },
     "bench": {
-        "step": ("viscera.bench", "springs per second of one explicit step"),
+        "step": ("viscera.bench", "springs per second of one explicit step (--integrators: integrator comparison)"),
     },
     "mesh": ("viscera.mesh_cli", "make, convert and inspect tetrahedral meshes"),
 }

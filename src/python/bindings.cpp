@@ -56,6 +56,9 @@ std::optional<double> dt_from_object(const nb::handle& dt) {
 }  // namespace
 
 NB_MODULE(_viscera, m) {
+  // the package adds Python properties to Model and State (the views); the interpreter then tears
+  // down the module before some of its functions, which nanobind would report as leaks at exit
+  nb::set_leak_warnings(false);
   m.doc() = "viscera core: volumetric mass-spring tissue with parameters from rest geometry (SI units)";
 
   // meshes

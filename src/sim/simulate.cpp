@@ -46,6 +46,7 @@ Trajectory simulate(const Model& model, State& state, const StepOptions& options
       while (next_sample <= state.time + 1e-12 * sample_interval) next_sample += sample_interval;
     }
   }
+  if (out.times.back() < state.time) record();  // the end state too
   return out;
 }
 

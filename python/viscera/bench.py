@@ -1,0 +1,117 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Benchmarks that print JSON: ``viscera bench step`` and ``viscera bench integrators``.
+
+Figures are medians of several runs with their min and max, measured side by side in one process.
+Nothing here asserts on time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import viscera as vs
+
+
+def _summary(values: list[float]) -> dict:
+    return {"median": statistics.median(values), "min": min(values), "max": max(values), "runs": len(values)}
+
+
+def _block(mesh: vs.TetMesh, damping: str = "paloc") -> vs.Model:
+    return vs.make_model(mesh, damping=damping, fixed=lambda x: x[:, 2] < 1e-9)
+
+
+def bench_step(sizes: list[int], repeats: int, seconds: float) -> dict:
+    """Springs per second of one symplectic Euler step on bcc boxes of n^3 cubes."""
+    rows = []
+    for n in sizes:
+        model = _block(vs.box(n))
+        state = vs.State(model)
+        options = vs.StepOptions(integrator="symplectic_euler", dt="auto")
+        # size the batch so that one run takes about `seconds`
+        t0 = time.perf_counter()
+        vs.step(model, state, options, n=3)
+        per_step = (time.perf_counter() - t0) / 3
+        batch = max(1, int(seconds / max(per_step, 1e-9)))
+        rates = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            vs.step(model, state, options, n=batch)
+            elapsed = time.perf_counter() - t0
+            rates.append(model.n_springs * batch / elapsed)
+        if not np.isfinite(state.positions).all():
+            raise RuntimeError(f"box{n}: the benchmark run diverged")
+        rows.append({
+            "mesh": f"box{n}", "n_vertices": model.n_vertices, "n_springs": model.n_springs,
+            "steps_per_run": batch, "springs_per_second": _summary(rates),
+            "step_us": _summary([model.n_springs / r * 1e6 for r in rates]),
+        })
+        print(f"box{n}: {model.n_springs} springs, {statistics.median(rates):.3g} springs/s", file=sys.stderr)
+    return {"benchmark": "step", "integrator": "symplectic_euler", "results": rows}
+
+
+def bench_integrators(sizes: list[int], repeats: int, duration: float) -> dict:
+    """Wall time to simulate `duration` seconds of the default block with each integrator, and how far
+    its top-centre trajectory is from a symplectic Euler run at a quarter of the automatic step."""
+    rows = []
+    for n in sizes:
+        for damping in ("paloc", "critical", "paloc_literal"):
+            model = _block(vs.box(n), damping)
+            top = int(np.argmin(np.linalg.norm(model.rest_positions - [0.05, 0.05, 0.1], axis=1)))
+            reference_dt = vs.stable_dt(model, "symplectic_euler") / 4
+            _, ref = vs.simulate(model, vs.State(model), vs.StepOptions(dt=reference_dt), duration, [top], 1e-3)
+            for integrator in ("symplectic_euler", "implicit_damping", "implicit_euler"):
+                options = vs.StepOptions(integrator=integrator, dt="auto")
+                walls, traj = [], None
+                for _ in range(repeats):
+                    state = vs.State(model)
+                    t0 = time.perf_counter()
+                    _, traj = vs.simulate(model, state, options, duration, [top], 1e-3)
+                    walls.append(time.perf_counter() - t0)
+                k = min(len(ref), len(traj))
+                error = float(np.max(np.abs(traj[:k, 0, 2] - ref[:k, 0, 2])))
+                rows.append({
+                    "mesh": f"box{n}", "damping": damping, "integrator": integrator,
+                    "dt_s": vs.stable_dt(model, integrator), "wall_s": _summary(walls),
+                    "max_error_m": error, "sag_scale_m": float(0.1 - ref[-1, 0, 2]),
+                })
+                print(f"box{n} {damping:13s} {integrator:16s} dt {rows[-1]['dt_s']:.2e} s, "
+                      f"{statistics.median(walls):.3f} s, error {error:.2e} m", file=sys.stderr)
+    return {"benchmark": "integrators", "duration_s": duration, "results": rows}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", type=Path, help="write the figures to this file too")
+    parser.add_argument("--repeats", type=int, default=5, help="runs per figure (default 5)")
+    parser.add_argument("--sizes", type=str, default=None,
+                        help="comma-separated box resolutions n (default: 10,16,25,40 for step: 1.5e4 to 1e6 springs)")
+    parser.add_argument("--integrators", action="store_true",
+                        help="instead: compare symplectic Euler, implicit damping and implicit Euler on the block")
+    parser.add_argument("--seconds", type=float, default=0.3, help="length of one timed run [s] (default 0.3)")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.repeats < 1:
+        raise ValueError(f"--repeats must be at least 1, got {args.repeats}")
+    try:
+        sizes = [int(s) for s in args.sizes.split(",")] if args.sizes else None
+    except ValueError:
+        raise ValueError(f"--sizes must be comma-separated integers, got '{args.sizes}'") from None
+    if args.integrators:
+        result = bench_integrators(sizes or [4, 8], args.repeats, duration=0.2)
+    else:
+        result = bench_step(sizes or [10, 16, 25, 40], args.repeats, args.seconds)
+    result["machine"] = {"python": platform.python_version(), "processor": platform.processor() or platform.machine()}
+    text = json.dumps(result, indent=2)
+    print(text)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(text + "\n")
+    return 0

@@ -1,0 +1,157 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The Python API: views, errors, the README example, the GIL, the mesh-change path."""
+
+import threading
+
+import numpy as np
+import pytest
+
+import viscera as vs
+
+
+def block(n=2, **fields):
+    return vs.make_model(vs.box(n), fixed=lambda x: x[:, 2] < 1e-9, **fields)
+
+
+def test_readme_example_sags_under_gravity():
+    # the README's example
+    mesh = vs.box(4, side=0.1)
+    model = vs.make_model(mesh, material=vs.Material(density=1000.0, young=3e4), gravity=(0, 0, -9.81),
+                          fixed=lambda x: x[:, 2] < 1e-9)
+    state = vs.State(model)
+    top = int(np.argmin(np.linalg.norm(model.rest_positions - [0.05, 0.05, 0.1], axis=1)))
+    vs.step(model, state, vs.StepOptions(dt="auto"), n=2000)
+    assert 0.09 < state.positions[top, 2] < 0.1
+    assert state.time == pytest.approx(2000 * vs.stable_dt(model))
+
+
+def test_views_share_memory_and_writes_move_the_body():
+    model = block()
+    state = vs.State(model)
+    a, b = state.positions, state.positions
+    assert np.shares_memory(a, b)
+    assert a.shape == (model.n_vertices, 3) and a.dtype == np.float64
+    a[:, 0] += 0.01  # through the view
+    assert np.allclose(state.positions[:, 0] - model.rest_positions[:, 0], 0.01)
+    state.external_forces[5] = (0.0, 0.0, 1.0)
+    assert state.external_forces[5, 2] == 1.0
+    assert model.springs.shape == (model.n_springs, 2) and model.springs.dtype == np.int32
+    with pytest.raises(ValueError):
+        model.masses[0] = 1.0  # model arrays are read-only
+    assert model.masses.sum() == pytest.approx(1000.0 * 0.1**3, rel=1e-12)
+
+
+def test_views_go_stale_after_a_mesh_change_and_raise():
+    mesh = vs.box(2)
+    model = vs.make_model(mesh)
+    state = vs.State(model)
+    old_positions, old_masses = state.positions, model.masses
+    escaped = np.asarray(old_positions)  # a plain array over the same memory
+    n = model.n_vertices
+    sources = np.full((n, 4), -1, dtype=np.int32)
+    sources[:, 0] = np.arange(n)[::-1]
+    weights = np.zeros((n, 4))
+    weights[:, 0] = 1.0
+    reversed_mesh = vs.TetMesh(mesh.vertices[::-1].copy(), (n - 1 - mesh.tets).astype(np.int32))
+    vs.change_mesh(model, state, reversed_mesh, sources, weights)
+    with pytest.raises(vs.StaleViewError, match="read the attribute again"):
+        old_positions[0]
+    with pytest.raises(vs.StaleViewError):
+        old_masses.sum()
+    with pytest.raises(vs.StaleViewError):
+        old_positions += 1.0
+    assert np.isfinite(escaped).all()  # the old memory is still valid
+    assert np.array_equal(state.positions[0], escaped[n - 1])
+    assert np.array_equal(model.vertex_ids, np.arange(n)[::-1])
+    model.validate()
+
+
+@pytest.mark.parametrize("fields, message", [
+    ({"material": vs.Material(density=0.0)}, "density"),
+    ({"material": vs.Material(density=1000.0, young=-3.0)}, "Young"),
+    ({"material": vs.Material(density=float("nan"))}, "density"),
+    ({"stiffness": "hooke"}, "unknown stiffness rule 'hooke'"),
+    ({"damping": "paloc3"}, "unknown damping rule"),
+    ({"reference_length": 0.0}, "reference_length"),
+    ({"color": "red"}, "unknown model option 'color'"),
+])
+def test_bad_model_input_raises_value_error(fields, message):
+    with pytest.raises(ValueError, match=message):
+        vs.make_model(vs.box(2), **fields)
+
+
+def test_bad_meshes_raise_value_error():
+    mesh = vs.box(2)
+    vertices = mesh.vertices.copy()
+    vertices[3, 1] = np.nan
+    with pytest.raises(ValueError, match="vertex 3 has a non-finite coordinate"):
+        vs.make_model(vs.TetMesh(vertices, mesh.tets))
+    tets = mesh.tets.copy()
+    tets[7, [0, 1]] = tets[7, [1, 0]]
+    with pytest.raises(ValueError, match="tet 7 .* inverted"):
+        vs.make_model(vs.TetMesh(mesh.vertices, tets))
+    tets = mesh.tets.copy()
+    tets[2, 0] = 10**6
+    with pytest.raises(ValueError, match="out of range"):
+        vs.make_model(vs.TetMesh(mesh.vertices, tets))
+    with pytest.raises(ValueError, match="fixed vertex index"):
+        vs.make_model(mesh, fixed=[10**6])
+    with pytest.raises(ValueError, match="fixed mask"):
+        vs.make_model(mesh, fixed=np.ones(3, dtype=bool))
+
+
+@pytest.mark.parametrize("dt", [0.0, -1e-3, float("nan")])
+def test_bad_time_step_raises_value_error(dt):
+    model = block()
+    state = vs.State(model)
+    with pytest.raises(ValueError, match="dt must be finite and positive"):
+        vs.step(model, state, vs.StepOptions(dt=dt))
+
+
+def test_bad_step_options_raise_value_error():
+    with pytest.raises(ValueError, match="'auto'"):
+        vs.StepOptions(dt="fast")
+    with pytest.raises(ValueError, match="unknown integrator 'rk4'"):
+        vs.StepOptions(integrator="rk4")
+
+
+def test_constant_rules_take_their_scales_from_the_reference_box():
+    model = block(4, stiffness="constant", damping="constant")
+    reference = vs.make_model(vs.box(4))  # van_gelder + paloc on the n = 4 box of the same cube
+    assert np.allclose(model.stiffness, reference.stiffness.mean(), rtol=1e-12)
+    assert np.allclose(model.damping, reference.damping.mean(), rtol=1e-12)
+    inverse = block(4, stiffness="inverse_length")
+    assert inverse.stiffness.mean() == pytest.approx(reference.stiffness.mean(), rel=1e-12)
+
+
+def test_step_releases_the_gil():
+    model = block(8)
+    state = vs.State(model)
+    options = vs.StepOptions()
+    done = threading.Event()
+
+    def work():
+        vs.step(model, state, options, n=3000)
+        done.set()
+
+    thread = threading.Thread(target=work)
+    count = 0
+    thread.start()
+    while not done.is_set():
+        count += 1  # runs only while the stepping thread has let go of the GIL
+    thread.join()
+    assert count > 10000
+
+
+def test_simulate_records_probes_and_statics_agree_with_dynamics():
+    model = block(4)
+    top = int(np.argmin(np.linalg.norm(model.rest_positions - [0.05, 0.05, 0.1], axis=1)))
+    times, positions = vs.simulate(model, vs.State(model), vs.StepOptions(), 3.0, [top, 0], 1e-2)
+    assert positions.shape == (len(times), 2, 3)
+    assert times[0] == 0.0 and times[-1] == pytest.approx(3.0, abs=2e-3)
+    static = vs.State(model)
+    info = vs.solve_static(model, static)
+    assert info.converged
+    assert positions[-1, 0, 2] == pytest.approx(static.positions[top, 2], abs=1e-6)
+    e = vs.energy(model, static)
+    assert e.kinetic == 0.0 and e.elastic > 0.0
