@@ -32,6 +32,10 @@ target_link_libraries(viscera_core PUBLIC Eigen3::Eigen)
 add_library(viscera_mesh STATIC src/mesh/meshes.cpp)
 target_link_libraries(viscera_mesh PUBLIC viscera_core PRIVATE CGAL::CGAL)
 
+# a small program embedding the core
+add_executable(viscera_example_block examples/block.cpp)
+target_link_libraries(viscera_example_block PRIVATE viscera_core viscera_mesh)
+
 if(VISCERA_PYTHON)
   find_package(Python 3.10 COMPONENTS Interpreter Development.Module REQUIRED)
   execute_process(COMMAND "${Python_EXECUTABLE}" -m nanobind --cmake_dir
@@ -53,4 +57,5 @@ if(VISCERA_TESTS)
   target_link_libraries(viscera_tests PRIVATE viscera_core viscera_mesh GTest::gtest GTest::gtest_main)
   include(GoogleTest)
   gtest_discover_tests(viscera_tests DISCOVERY_TIMEOUT 60)
+  add_test(NAME example_block COMMAND viscera_example_block)
 endif()

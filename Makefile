@@ -10,7 +10,7 @@ PYTHON ?= python3
 APT_PACKAGES := g++ make cmake ninja-build libcgal-dev libeigen3-dev libgmp-dev libmpfr-dev libgtest-dev \
                 python3 python3-dev python3-venv
 PY_BUILD_DEPS := "scikit-build-core>=0.10" "nanobind>=2.0"
-SOURCES := $(shell find src include tests/cpp -type f) CMakeLists.txt pyproject.toml
+SOURCES := $(shell find src include tests/cpp examples -type f) CMakeLists.txt pyproject.toml
 OUT ?= out
 
 .PHONY: setup system demo test test-cpp test-python bench clean
