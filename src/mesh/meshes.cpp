@@ -5,6 +5,7 @@
 
 #include <array>
 #include <cmath>
+#include <map>
 #include <set>
 #include <sstream>
 #include <stdexcept>
@@ -36,41 +37,103 @@ void check_side(double side) {
   }
 }
 
-// corners and centres of the cubes of size `step` (lattice units) filling [x0, x1] x [0, y1] x [0, y1]
-void add_bcc(std::set<LatticePoint>& points, int x0, int x1, int y1, int step) {
+// corners and centres of the cubes of size `step` (lattice units) filling [x0, x1] x [0, full]^2, and
+// the centres of their faces on the boundary of the cube [0, full]^3: without those, the Delaunay
+// tetrahedralisation splits each boundary square along one diagonal (CGAL's symbolic perturbation
+// picks the same one everywhere), and the block leans sideways under its own weight.
+void add_bcc(std::set<LatticePoint>& points, int x0, int x1, int full, int step) {
+  const int half = step / 2;
   for (int x = x0; x <= x1; x += step)
-    for (int y = 0; y <= y1; y += step)
-      for (int z = 0; z <= y1; z += step) {
+    for (int y = 0; y <= full; y += step)
+      for (int z = 0; z <= full; z += step) {
         points.insert({x, y, z});
-        if (x < x1 && y < y1 && z < y1) points.insert({x + step / 2, y + step / 2, z + step / 2});
+        if (x == x1 || y == full || z == full) continue;
+        points.insert({x + half, y + half, z + half});
+        // boundary face centres of this cube
+        if (x == 0) points.insert({0, y + half, z + half});
+        if (x + step == full) points.insert({full, y + half, z + half});
+        if (y == 0) points.insert({x + half, 0, z + half});
+        if (y + step == full) points.insert({x + half, full, z + half});
+        if (z == 0) points.insert({x + half, y + half, 0});
+        if (z + step == full) points.insert({x + half, y + half, full});
       }
 }
 
 // the Delaunay tetrahedralisation of lattice points, positively oriented
-TetMesh delaunay(const std::set<LatticePoint>& points, double unit) {
+TetMesh delaunay(const std::vector<LatticePoint>& points, double unit) {
   TetMesh mesh;
   mesh.vertices.resize(static_cast<Eigen::Index>(points.size()), 3);
   std::vector<std::pair<Kernel::Point_3, int>> input;
   input.reserve(points.size());
-  int index = 0;
-  for (const auto& p : points) {
-    mesh.vertices.row(index) << p[0] * unit, p[1] * unit, p[2] * unit;
-    input.emplace_back(Kernel::Point_3(p[0] * unit, p[1] * unit, p[2] * unit), index);
-    ++index;
+  for (std::size_t i = 0; i < points.size(); ++i) {
+    const auto& p = points[i];
+    mesh.vertices.row(static_cast<Eigen::Index>(i)) << p[0] * unit, p[1] * unit, p[2] * unit;
+    input.emplace_back(Kernel::Point_3(p[0] * unit, p[1] * unit, p[2] * unit), static_cast<int>(i));
   }
   const Delaunay dt(input.begin(), input.end());
   mesh.tets.resize(static_cast<Eigen::Index>(dt.number_of_finite_cells()), 4);
   Eigen::Index t = 0;
   for (auto cell = dt.finite_cells_begin(); cell != dt.finite_cells_end(); ++cell, ++t)
     for (int a = 0; a < 4; ++a) mesh.tets(t, a) = cell->vertex(a)->info();
-  // CGAL's positive orientation is ours; make sure of it
-  for (Eigen::Index k = 0; k < mesh.tets.rows(); ++k) {
-    const auto r = mesh.tets.row(k);
-    if (signed_volume(mesh.vertices.row(r[0]), mesh.vertices.row(r[1]), mesh.vertices.row(r[2]),
-                      mesh.vertices.row(r[3])) < 0.0)
-      std::swap(mesh.tets(k, 2), mesh.tets(k, 3));
-  }
   return mesh;
+}
+
+// Delaunay-tetrahedralises the points with coordinate `axis` <= plane of the lattice points and
+// mirrors the result across that plane, for each (axis, plane) in turn. Lattice point sets have
+// cospherical points, which CGAL resolves by a symbolic perturbation that favours one direction; the
+// mirrors make the mesh symmetric, so a symmetric load cannot make it lean. The triangulation of a
+// mirror plane is its own image, so the two halves conform.
+TetMesh symmetric_delaunay(const std::set<LatticePoint>& points, const std::vector<std::pair<int, int>>& mirrors,
+                           double unit) {
+  std::vector<LatticePoint> part;
+  for (const auto& p : points) {
+    bool inside = true;
+    for (const auto& [axis, plane] : mirrors) inside = inside && p[axis] <= plane;
+    if (inside) part.push_back(p);
+  }
+  TetMesh mesh = delaunay(part, unit);
+  std::vector<std::array<int, 4>> tets;
+  for (Eigen::Index t = 0; t < mesh.tets.rows(); ++t)
+    tets.push_back({mesh.tets(t, 0), mesh.tets(t, 1), mesh.tets(t, 2), mesh.tets(t, 3)});
+  for (const auto& [axis, plane] : mirrors) {
+    // the mirror image of every point off the plane
+    std::map<LatticePoint, int> index;
+    for (std::size_t i = 0; i < part.size(); ++i) index[part[i]] = static_cast<int>(i);
+    const std::size_t n = part.size();
+    std::vector<int> image(n);
+    for (std::size_t i = 0; i < n; ++i) {
+      LatticePoint q = part[i];
+      q[axis] = 2 * plane - q[axis];
+      const auto found = index.find(q);
+      if (found != index.end()) {
+        image[i] = found->second;
+      } else {
+        image[i] = static_cast<int>(part.size());
+        index[q] = image[i];
+        part.push_back(q);
+      }
+    }
+    const std::size_t nt = tets.size();
+    for (std::size_t t = 0; t < nt; ++t) {
+      const auto& k = tets[t];
+      tets.push_back({image[k[0]], image[k[2]], image[k[1]], image[k[3]]});  // a mirror flips orientation
+    }
+  }
+  TetMesh out;
+  out.vertices.resize(static_cast<Eigen::Index>(part.size()), 3);
+  for (std::size_t i = 0; i < part.size(); ++i)
+    out.vertices.row(static_cast<Eigen::Index>(i)) << part[i][0] * unit, part[i][1] * unit, part[i][2] * unit;
+  out.tets.resize(static_cast<Eigen::Index>(tets.size()), 4);
+  for (std::size_t t = 0; t < tets.size(); ++t)
+    for (int a = 0; a < 4; ++a) out.tets(static_cast<Eigen::Index>(t), a) = tets[t][a];
+  // CGAL's positive orientation is ours; make sure of it
+  for (Eigen::Index k = 0; k < out.tets.rows(); ++k) {
+    const auto r = out.tets.row(k);
+    if (signed_volume(out.vertices.row(r[0]), out.vertices.row(r[1]), out.vertices.row(r[2]),
+                      out.vertices.row(r[3])) < 0.0)
+      std::swap(out.tets(k, 2), out.tets(k, 3));
+  }
+  return out;
 }
 
 // n^3 cubes, each in 5 tets, the split alternating with the parity of the cube
@@ -124,7 +187,9 @@ TetMesh box(int n, double side, BoxLayout layout) {
   // lattice unit: half a cube, so that cube centres are integer points
   std::set<LatticePoint> points;
   add_bcc(points, 0, 2 * n, 2 * n, 2);
-  return delaunay(points, side / (2 * n));
+  // mirrored in x and y across the mid planes; those are lattice planes of cube corners for even n only
+  if (n % 2 == 0) return symmetric_delaunay(points, {{0, n}, {1, n}}, side / (2 * n));
+  return symmetric_delaunay(points, {}, side / (2 * n));
 }
 
 TetMesh combined(int n, double side) {
@@ -136,7 +201,7 @@ TetMesh combined(int n, double side) {
   const int full = 4 * n, half = 2 * n;
   add_bcc(points, 0, half, full, 4);
   add_bcc(points, half, full, full, 2);
-  return delaunay(points, side / full);
+  return symmetric_delaunay(points, {{1, half}}, side / full);  // mirrored in y
 }
 
 }  // namespace viscera

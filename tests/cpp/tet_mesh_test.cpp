@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 
 #include <map>
+#include <set>
 #include <stdexcept>
 
 #include "viscera/meshes.hpp"
@@ -90,12 +91,12 @@ void expect_conforming_cube(const TetMesh& m, double side) {
 }
 
 TEST(Meshes, BoxesConformAndFillTheCube) {
-  for (const int n : {1, 2, 4, 8}) {
+  for (const int n : {1, 2, 3, 4, 8}) {
     expect_conforming_cube(box(n, 0.1, BoxLayout::bcc), 0.1);
     expect_conforming_cube(box(n, 0.1, BoxLayout::five), 0.1);
   }
   EXPECT_EQ(box(4, 0.1, BoxLayout::five).tets.rows(), 5 * 64);
-  EXPECT_EQ(box(4, 0.1, BoxLayout::bcc).vertices.rows(), 125 + 64);
+  EXPECT_EQ(box(4, 0.1, BoxLayout::bcc).vertices.rows(), 125 + 64 + 6 * 16);  // corners, centres, boundary face centres
 }
 
 TEST(Meshes, CombinedConformsAndFillsTheCube) {
@@ -103,6 +104,44 @@ TEST(Meshes, CombinedConformsAndFillsTheCube) {
   EXPECT_THROW(combined(3, 0.1), std::invalid_argument);
   EXPECT_THROW(box(0, 0.1), std::invalid_argument);
   EXPECT_THROW(box(2, -1.0), std::invalid_argument);
+}
+
+}  // namespace
+}  // namespace viscera
+
+namespace viscera {
+namespace {
+
+// the generated meshes are mirror-symmetric, so a symmetric load cannot make them lean
+bool mirror_symmetric(const TetMesh& m, int axis, double side) {
+  std::set<std::array<long, 3>> points;
+  auto key = [&](Eigen::RowVector3d p) {
+    return std::array<long, 3>{std::lround(p[0] / side * 1e6), std::lround(p[1] / side * 1e6), std::lround(p[2] / side * 1e6)};
+  };
+  for (Eigen::Index v = 0; v < m.vertices.rows(); ++v) points.insert(key(m.vertices.row(v)));
+  std::set<std::array<std::array<long, 3>, 4>> tets, mirrored;
+  for (Eigen::Index t = 0; t < m.tets.rows(); ++t) {
+    std::array<std::array<long, 3>, 4> a, b;
+    for (int c = 0; c < 4; ++c) {
+      Eigen::RowVector3d p = m.vertices.row(m.tets(t, c));
+      a[c] = key(p);
+      p[axis] = side - p[axis];
+      b[c] = key(p);
+    }
+    std::sort(a.begin(), a.end());
+    std::sort(b.begin(), b.end());
+    tets.insert(a);
+    mirrored.insert(b);
+  }
+  return tets == mirrored;
+}
+
+TEST(Meshes, AreMirrorSymmetric) {
+  EXPECT_TRUE(mirror_symmetric(box(4), 0, 0.1));
+  EXPECT_TRUE(mirror_symmetric(box(4), 1, 0.1));
+  EXPECT_TRUE(mirror_symmetric(box(8), 0, 0.1));
+  EXPECT_TRUE(mirror_symmetric(combined(4), 1, 0.1));
+  EXPECT_FALSE(mirror_symmetric(combined(4), 0, 0.1));  // its halves differ, of course
 }
 
 }  // namespace
