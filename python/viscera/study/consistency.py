@@ -1,0 +1,486 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The block consistency study of the paper's section 2.1 (its Figs. 1-3), with measured numbers.
+
+``viscera study consistency [--quick] --out DIR [--json FILE]``
+
+A cube of tissue (side 0.1 m, D = 1000 kg/m^3, E = 3e4 Pa), its base held, is released from rest
+under gravity and oscillates about its static sag for 1 s. The run is repeated on several meshes
+(box n, and combined n|2n: half at n, half at 2n) for every stiffness rule times every damping rule.
+Each run tracks the top-face centre and measures (see ``viscera.study.analysis``):
+
+- ``frequency_hz``: frequency of the dominant vertical mode (damped-sine fit of z - z_static);
+- ``amplitude_m``: the first overshoot below the static height after release;
+- ``sag_m``: the static sag (static equilibrium solve on a fresh state);
+- ``log_decrement`` and ``damping_ratio``: decay per period of that mode (from the fit), and
+  ``log_decrement_peaks`` from the successive peaks as a cross-check;
+- ``lateral_m``: the largest horizontal drift of the top centre.
+
+An undefined quantity is null, with a reason in ``<quantity>_reason``. For each (stiffness,
+damping) pair, ``spread`` gives (max - min) / mean over the meshes of frequency, amplitude and sag,
+and ``n_meshes`` the number of non-null values each was taken over. The ``fem`` section compares
+the static sag of eq. 2 with a linear tetrahedral FEM on the same mesh.
+
+Writes DIR/consistency.json, DIR/consistency.md and the figures DIR/fig1_block.png,
+DIR/fig2_stiffness.png, DIR/fig3_damping.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from viscera.study import analysis
+
+STIFFNESS_RULES = ("constant", "inverse_length", "van_gelder")
+# "none" is the undamped run, "paloc_literal" eq. 3 taken literally (lengths in metres)
+DAMPING_RULES = ("none", "constant", "critical", "paloc", "kelvin_voigt", "paloc_literal")
+# combined8|16 (35k springs, damping-limited explicit steps of 6-30 us) takes about 20 min alone: full study only
+QUICK_MESHES = ("box2", "box4", "box8", "combined2|4", "combined4|8")
+FULL_MESHES = ("box2", "box4", "box8", "box16", "combined2|4", "combined4|8", "combined8|16")
+FEM_POISSON = (0.25, 0.45)
+# each run takes the cheaper of the explicit step and implicit damping (whose automatic step is half the
+# undamped limit): where damping limits the explicit step, implicit damping takes fewer, dearer steps
+EXPLICIT = "symplectic_euler"
+IMPLICIT_DAMPING = "implicit_damping"
+IMPLICIT_CG_TOLERANCE = 1e-6  # relative residual of the implicit-damping solve of each step
+SAMPLE_INTERVAL = 5e-4  # [s] between recorded probe positions
+FIG1_EXAGGERATION = 10.0
+STATIC_TOLERANCE = 1e-6  # largest residual force of an accepted static solve, relative to the largest weight
+
+
+@dataclass(frozen=True)
+class Block:
+    """The default block: a cube [0, side]^3 [m], its base z = 0 held, released from rest."""
+
+    side: float = 0.1              # [m]
+    density: float = 1000.0        # D [kg/m^3]
+    young: float = 3.0e4           # E [Pa]
+    gravity: float = 9.81          # [m/s^2], along -z
+    duration: float = 1.0          # [s]
+
+    @property
+    def gravity_vector(self) -> tuple[float, float, float]:
+        return (0.0, 0.0, -self.gravity)
+
+    @property
+    def top_centre(self) -> np.ndarray:
+        return np.array([0.5 * self.side, 0.5 * self.side, self.side])
+
+
+class StudyError(RuntimeError):
+    """A run that did not produce a result (NaN or inf): a failure of the engine, not a user's."""
+
+
+# --- meshes and models -------------------------------------------------------------------------
+
+def parse_mesh_name(name: str) -> tuple[str, int]:
+    """("box", n) for "boxN", ("combined", n) for "combinedN|2N"; raises UserError otherwise."""
+    from viscera.cli import UserError
+
+    match = re.fullmatch(r"box(\d+)", name)
+    if match:
+        return "box", int(match.group(1))
+    match = re.fullmatch(r"combined(\d+)\|(\d+)", name)
+    if match and int(match.group(2)) == 2 * int(match.group(1)):
+        return "combined", int(match.group(1))
+    raise UserError(f"unknown mesh {name!r}: expected boxN or combinedN|2N (for instance box4, combined4|8)")
+
+
+def make_mesh(name: str, block: Block):
+    """The vs.TetMesh named ``name`` (see parse_mesh_name), filling the block's cube."""
+    import viscera as vs
+
+    kind, n = parse_mesh_name(name)
+    return vs.box(n, side=block.side) if kind == "box" else vs.combined(n, side=block.side)
+
+
+def top_centre_index(vertices: np.ndarray, block: Block, mesh_name: str = "mesh") -> int:
+    """Index of the vertex at the top-face centre (within 1e-9 m); raises ValueError if none."""
+    distance = np.linalg.norm(np.asarray(vertices) - block.top_centre, axis=1)
+    index = int(np.argmin(distance))
+    if distance[index] > 1e-9:
+        x, y, z = block.top_centre
+        raise ValueError(f"mesh {mesh_name} has no vertex at the top-face centre ({x:g}, {y:g}, {z:g}) m")
+    return index
+
+
+def base_mask(vertices: np.ndarray, block: Block) -> np.ndarray:
+    """(#V,) bool: the vertices of the base z = 0, held at rest."""
+    return np.abs(np.asarray(vertices)[:, 2]) < 1e-9 * block.side
+
+
+def make_model(mesh, stiffness: str, damping: str, block: Block):
+    """The vs.Model of the block on ``mesh`` with the named rules (library defaults for scales)."""
+    import viscera as vs
+
+    return vs.make_model(mesh, material=vs.Material(density=block.density, young=block.young),
+                         stiffness=stiffness, damping=damping, gravity=block.gravity_vector,
+                         fixed=base_mask(mesh.vertices, block))
+
+
+def static_positions(mesh, stiffness: str, block: Block) -> np.ndarray:
+    """(#V,3) [m]: the static equilibrium under gravity (damping plays no part in it).
+
+    Accepted when the largest free-vertex force is below STATIC_TOLERANCE times the largest vertex
+    weight, even if the solver did not reach its own (tighter) tolerance.
+    """
+    import viscera as vs
+
+    model = make_model(mesh, stiffness, "none", block)
+    state = vs.State(model)
+    info = vs.solve_static(model, state)
+    positions = np.array(state.positions, copy=True)
+    weight = float(np.max(np.asarray(model.masses))) * block.gravity
+    if not (info.residual <= STATIC_TOLERANCE * weight and np.all(np.isfinite(positions))):
+        raise StudyError(f"static solve with {stiffness} stiffness did not converge "
+                         f"(residual {info.residual:g} N after {info.iterations} iterations)")
+    return positions
+
+
+# --- one run -----------------------------------------------------------------------------------
+
+def measure(times: np.ndarray, top: np.ndarray, z_static: float, rest: np.ndarray) -> dict:
+    """The measured fields of one run from the top centre's track.
+
+    ``times`` (#K,) [s], ``top`` (#K,3) [m] positions, ``z_static`` [m] its static height,
+    ``rest`` (3,) [m] its rest position. Returns the run's JSON fields (numbers or None, reasons).
+    """
+    y = top[:, 2] - z_static
+    freq, fit = analysis.frequency(times, y)
+    amplitude = analysis.first_overshoot(times, y)
+    decrement = analysis.log_decrement(fit, freq.reason)
+    peaks = analysis.log_decrement_peaks(times, y, freq.value)
+    return {
+        "frequency_hz": freq.value, "frequency_reason": freq.reason,
+        "amplitude_m": amplitude.value, "amplitude_reason": amplitude.reason,
+        "sag_m": float(rest[2] - z_static),
+        "log_decrement": decrement.value, "log_decrement_reason": decrement.reason,
+        "damping_ratio": analysis.damping_ratio(decrement.value), "damping_ratio_reason": decrement.reason,
+        "log_decrement_peaks": peaks.value, "log_decrement_peaks_reason": peaks.reason,
+        "lateral_m": analysis.lateral_drift(top, rest),
+        "fit_r2": fit.r2 if fit is not None else None,
+        "second_mode_hz": fit.other_frequency if fit is not None else None,
+    }
+
+
+def choose_integrator(model) -> str:
+    """The cheaper integrator for this model: symplectic_euler costs one force pass a step at the damped
+    explicit step; implicit_damping costs (2 + its conjugate-gradient iterations, counted on a few trial
+    steps from rest) passes a step at its own automatic step."""
+    import viscera as vs
+
+    if model.dt_damped * 4 > model.dt_undamped:  # damping barely limits the explicit step
+        return EXPLICIT
+    options = vs.StepOptions(integrator=IMPLICIT_DAMPING, dt="auto", cg_tolerance=IMPLICIT_CG_TOLERANCE)
+    info = vs.step(model, vs.State(model), options, n=3)
+    implicit_cost = (2 + info.cg_iterations) / vs.stable_dt(model, IMPLICIT_DAMPING)
+    explicit_cost = 1.0 / vs.stable_dt(model, EXPLICIT)
+    return IMPLICIT_DAMPING if implicit_cost < explicit_cost else EXPLICIT
+
+
+def simulate_run(model, integrator: str, block: Block, probe: int, sample_interval: float):
+    """Releases the block from rest and records the probe vertex.
+
+    Returns (times (#K,) [s], positions (#K,3) [m], dt [s], n_steps). Raises StudyError on NaN/inf.
+    """
+    import viscera as vs
+
+    dt = float(vs.stable_dt(model, integrator))
+    options = vs.StepOptions(integrator=integrator, dt=dt, cg_tolerance=IMPLICIT_CG_TOLERANCE)
+    state = vs.State(model)
+    times, positions = vs.simulate(model, state, options, block.duration, probes=[probe],
+                                   sample_interval=max(sample_interval, dt))
+    times, positions = np.asarray(times), np.asarray(positions)[:, 0, :]
+    if not (np.all(np.isfinite(positions)) and np.all(np.isfinite(state.positions))):
+        raise StudyError(f"the run produced NaN or inf (integrator {integrator}, dt {dt:g} s)")
+    return times, positions, dt, int(math.ceil(block.duration / dt - 1e-9))
+
+
+# --- across meshes -----------------------------------------------------------------------------
+
+def spreads(runs: list[dict]) -> list[dict]:
+    """For each (stiffness, damping) pair of ``runs``, the spread (max - min) / mean across meshes of
+    frequency, amplitude and sag, with reasons where undefined and the counts used (n_meshes)."""
+    pairs = list(dict.fromkeys((r["stiffness"], r["damping"]) for r in runs))
+    result = []
+    for stiffness, damping in pairs:
+        group = [r for r in runs if r["stiffness"] == stiffness and r["damping"] == damping]
+        entry = {"stiffness": stiffness, "damping": damping, "meshes": [r["mesh"] for r in group],
+                 "n_meshes": {}}
+        for name, key in (("frequency", "frequency_hz"), ("amplitude", "amplitude_m"), ("sag", "sag_m")):
+            value, count = analysis.spread([r[key] for r in group])
+            entry[name] = value.value
+            entry[f"{name}_reason"] = value.reason
+            entry["n_meshes"][name] = count
+        result.append(entry)
+    return result
+
+
+def fem_comparison(meshes: dict, statics: dict, block: Block) -> dict:
+    """Static sag of eq. 2 (van_gelder) against a linear tetrahedral FEM on the same box meshes.
+
+    ``meshes``: name -> vs.TetMesh; ``statics``: (name, stiffness) -> (#V,3) static positions.
+    Returns {"poisson": [...], "comparisons": [{mesh, poisson, mss_sag_m, fem_sag_m, ratio}],
+    "reason": None or why there is no comparison}.
+    """
+    section = {"poisson": list(FEM_POISSON), "comparisons": [], "reason": None,
+               "note": "ratio = mss_sag_m / fem_sag_m at the top-face centre; linear elasticity, "
+                       "small strain, same mesh, same fixed base"}
+    try:
+        from viscera.study.fem import linear_fem_static
+    except ImportError as error:
+        section["reason"] = f"no FEM reference: viscera.study.fem is not available ({error})"
+        return section
+    for name, mesh in meshes.items():
+        if (name, "van_gelder") not in statics:
+            continue
+        vertices, tets = np.asarray(mesh.vertices), np.asarray(mesh.tets)
+        top = top_centre_index(vertices, block, name)
+        mss_sag = float(vertices[top, 2] - statics[(name, "van_gelder")][top, 2])
+        for poisson in FEM_POISSON:
+            displacement = np.asarray(linear_fem_static(vertices, tets, block.young, poisson, block.density,
+                                                        block.gravity_vector, base_mask(vertices, block)))
+            fem_sag = float(-displacement[top, 2])
+            if not (math.isfinite(fem_sag) and fem_sag > 0):
+                raise StudyError(f"the FEM reference gave a sag of {fem_sag} m on {name}")
+            section["comparisons"].append({"mesh": name, "poisson": poisson, "mss_sag_m": mss_sag,
+                                           "fem_sag_m": fem_sag, "ratio": mss_sag / fem_sag})
+    return section
+
+
+# --- outputs -----------------------------------------------------------------------------------
+
+def _fmt(value, digits: int = 4) -> str:
+    """A table cell: a number to ``digits`` significant digits, or a dash for None."""
+    return "-" if value is None else f"{value:.{digits}g}"
+
+
+def write_markdown(path: Path, result: dict) -> None:
+    """DIR/consistency.md: the runs, the spreads and the FEM comparison as markdown tables."""
+    lines = ["# Block consistency study", "",
+             f"Command: `{result['command']}`", "",
+             f"Block: cube of side {result['block']['side_m']} m, D = {result['block']['density']} kg/m^3, "
+             f"E = {result['block']['young']} Pa, g = {result['block']['gravity']} m/s^2, base fixed, "
+             f"released from rest, {result['block']['duration_s']} s; the top-face centre is tracked. "
+             f"Total wall time {result['wall_s']:.1f} s.", "",
+             "## Spread across meshes, (max - min) / mean", "",
+             "| stiffness | damping | frequency | amplitude | sag | n (f, a, s) |",
+             "|---|---|---|---|---|---|"]
+    for s in result["spread"]:
+        n = s["n_meshes"]
+        lines.append(f"| {s['stiffness']} | {s['damping']} | {_fmt(s['frequency'], 3)} | "
+                     f"{_fmt(s['amplitude'], 3)} | {_fmt(s['sag'], 3)} | "
+                     f"{n['frequency']}, {n['amplitude']}, {n['sag']} |")
+    lines += ["", "## Runs", "",
+              "| stiffness | damping | mesh | integrator | dt [s] | f [Hz] | overshoot [mm] | sag [mm] "
+              "| log decrement (fit, peaks) | damping ratio | lateral [mm] | wall [s] |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    mm = (lambda v: None if v is None else 1e3 * v)
+    for r in result["runs"]:
+        lines.append(f"| {r['stiffness']} | {r['damping']} | {r['mesh']} | {r['integrator']} | "
+                     f"{_fmt(r['dt_s'], 3)} | {_fmt(r['frequency_hz'])} | {_fmt(mm(r['amplitude_m']))} | "
+                     f"{_fmt(mm(r['sag_m']))} | {_fmt(r['log_decrement'], 3)}, {_fmt(r['log_decrement_peaks'], 3)} | "
+                     f"{_fmt(r['damping_ratio'], 3)} | "
+                     f"{_fmt(mm(r['lateral_m']), 3)} | {r['wall_s']:.2f} |")
+    reasons = sorted({r[k] for r in result["runs"] for k in r if k.endswith("_reason") and r[k]})
+    if reasons:
+        lines += ["", "A dash is an undefined value: " + "; ".join(reasons) + "."]
+    fem = result["fem"]
+    lines += ["", "## Static sag: eq. 2 (van_gelder) against a linear tetrahedral FEM on the same mesh", ""]
+    if fem["reason"]:
+        lines.append(fem["reason"])
+    else:
+        lines += ["| mesh | Poisson ratio | MSS sag [mm] | FEM sag [mm] | MSS / FEM |", "|---|---|---|---|---|"]
+        for c in fem["comparisons"]:
+            lines.append(f"| {c['mesh']} | {c['poisson']} | {_fmt(1e3 * c['mss_sag_m'])} | "
+                         f"{_fmt(1e3 * c['fem_sag_m'])} | {_fmt(c['ratio'], 3)} |")
+    lines += ["", f"Integrators (dt auto): {result['integrator_rule']}."]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def write_figures(out: Path, traces: dict, meshes: dict, statics: dict, mesh_names: list[str],
+                  block: Block) -> list[Path]:
+    """Figs. 1-3 as PNG files in ``out``; ``traces``: (stiffness, damping, mesh) -> (times, z)."""
+    from viscera import plots
+
+    def panel(stiffness, damping, title):
+        return plots.TracePanel(title, [plots.Trace(m, *traces[(stiffness, damping, m)])
+                                        for m in mesh_names if (stiffness, damping, m) in traces])
+
+    written = []
+    # fig. 2: the stiffness rules, damping fixed at paloc
+    panels = [panel(k, "paloc", f"k: {k}") for k in STIFFNESS_RULES]
+    if any(p.traces for p in panels):
+        written.append(plots.plot_trace_panels(
+            out / "fig2_stiffness.png", panels, ylabel="top centre z [mm]", yscale=1e3,
+            suptitle="Top-centre height, stiffness rules (damping: paloc, eq. 3 with l_ref)"))
+    # fig. 3: the damping rules, stiffness fixed at van_gelder (eq. 2)
+    panels = [panel("van_gelder", c, f"c: {c}") for c in ("constant", "critical", "paloc", "kelvin_voigt",
+                                                          "paloc_literal", "none")]
+    if any(p.traces for p in panels):
+        written.append(plots.plot_trace_panels(
+            out / "fig3_damping.png", panels, ylabel="top centre z [mm]", yscale=1e3,
+            suptitle="Top-centre height, damping rules (stiffness: van_gelder, eq. 2)"))
+    # fig. 1: the block at rest and in static equilibrium, single and combined resolutions
+    boxes = [m for m in mesh_names if m.startswith("box")]
+    combined = [m for m in mesh_names if m.startswith("combined")]
+    box = "box8" if "box8" in boxes else (boxes[-1] if boxes else None)
+    comb = "combined4|8" if "combined4|8" in combined else (combined[0] if combined else None)
+    wanted = [(box, "van_gelder", "eq. 2"), (comb, "inverse_length", "k = a / l"), (comb, "van_gelder", "eq. 2")]
+    views = []
+    first = box or comb
+    if first:
+        faces = np.asarray(meshes[first].boundary_faces())
+        views.append(plots.BlockView(f"{first} at rest", np.asarray(meshes[first].vertices), faces))
+    for name, stiffness, title in wanted:
+        if name is None:
+            continue
+        if (name, stiffness) not in statics:
+            statics[(name, stiffness)] = static_positions(meshes[name], stiffness, block)
+        rest = np.asarray(meshes[name].vertices)
+        displacement = statics[(name, stiffness)] - rest
+        views.append(plots.BlockView(f"{name}, {title}", rest + FIG1_EXAGGERATION * displacement,
+                                     np.asarray(meshes[name].boundary_faces()),
+                                     np.linalg.norm(displacement, axis=1)))
+    if views:
+        written.append(plots.plot_block_panels(
+            out / "fig1_block.png", views, colour_label="displacement [mm]", colour_scale=1e3,
+            suptitle=f"Block under gravity, static equilibrium, displacements exaggerated "
+                     f"{FIG1_EXAGGERATION:g}x"))
+    return written
+
+
+# --- the command -------------------------------------------------------------------------------
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``viscera study consistency``."""
+    parser.add_argument("--quick", action="store_true",
+                        help="meshes up to n = 8 (no box16, no combined8|16); what `make demo` runs")
+    parser.add_argument("--out", required=True, metavar="DIR", help="folder for the JSON, markdown and figures")
+    parser.add_argument("--json", metavar="FILE", help="also write the JSON here")
+    # for tests: a smaller study
+    parser.add_argument("--meshes", help=argparse.SUPPRESS)     # comma list, e.g. box2,combined2|4
+    parser.add_argument("--duration", type=float, help=argparse.SUPPRESS)  # [s]
+    parser.add_argument("--rules", help=argparse.SUPPRESS)      # comma list of stiffness:damping
+
+
+def _parse_rules(text: str | None) -> list[tuple[str, str]]:
+    """[(stiffness, damping)]: every combination, or those of "k:c,k:c"; raises UserError."""
+    from viscera.cli import UserError
+
+    if text is None:
+        return [(k, c) for k in STIFFNESS_RULES for c in DAMPING_RULES]
+    pairs = []
+    for item in text.split(","):
+        stiffness, _, damping = item.strip().partition(":")
+        if stiffness not in STIFFNESS_RULES:
+            raise UserError(f"unknown stiffness rule {stiffness!r} in --rules (one of {', '.join(STIFFNESS_RULES)})")
+        if damping not in DAMPING_RULES:
+            raise UserError(f"unknown damping rule {damping!r} in --rules (one of {', '.join(DAMPING_RULES)})")
+        pairs.append((stiffness, damping))
+    return pairs
+
+
+def _command_line(args: argparse.Namespace) -> str:
+    """The command that reproduces this study (for the JSON and markdown)."""
+    words = ["viscera study consistency"] + (["--quick"] if args.quick else []) + [f"--out {args.out}"]
+    for option in ("json", "meshes", "duration", "rules"):
+        if getattr(args, option) is not None:
+            words.append(f"--{option} {getattr(args, option)}")
+    return " ".join(words)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Runs the study and writes its outputs; returns 0."""
+    from tqdm import tqdm
+
+    from viscera.cli import UserError
+
+    # options
+    block = Block()
+    if args.duration is not None:
+        if not (math.isfinite(args.duration) and args.duration > 0):
+            raise UserError(f"--duration must be a positive number of seconds, got {args.duration}")
+        block = Block(duration=args.duration)
+    if args.meshes is not None:
+        mesh_names = [m.strip() for m in args.meshes.split(",") if m.strip()]
+    else:
+        mesh_names = list(QUICK_MESHES if args.quick else FULL_MESHES)
+    if not mesh_names:
+        raise UserError("--meshes names no mesh")
+    for name in mesh_names:
+        parse_mesh_name(name)
+    pairs = _parse_rules(args.rules)
+    if args.json and not Path(args.json).resolve().parent.is_dir():
+        raise UserError(f"--json {args.json}: its folder does not exist")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+
+    # meshes, their probes and static equilibria (one per stiffness rule)
+    meshes = {name: make_mesh(name, block) for name in mesh_names}
+    probes = {name: top_centre_index(mesh.vertices, block, name) for name, mesh in meshes.items()}
+    stiffnesses = list(dict.fromkeys(k for k, _ in pairs))
+    statics = {(name, k): static_positions(mesh, k, block) for name, mesh in meshes.items() for k in stiffnesses}
+
+    # the runs
+    runs, traces = [], {}
+    bar = tqdm(total=len(meshes) * len(pairs), desc="consistency", unit="run", file=sys.stderr)
+    for name, mesh in meshes.items():
+        probe = probes[name]
+        rest = np.asarray(mesh.vertices)[probe]
+        for stiffness, damping in pairs:
+            bar.set_postfix_str(f"{name} {stiffness}:{damping}")
+            model = make_model(mesh, stiffness, damping, block)
+            integrator = choose_integrator(model)
+            start = time.perf_counter()
+            try:
+                times, top, dt, n_steps = simulate_run(model, integrator, block, probe, SAMPLE_INTERVAL)
+            except StudyError as error:
+                raise StudyError(f"{name} {stiffness}:{damping}: {error}") from None
+            wall = time.perf_counter() - start
+            z_static = float(statics[(name, stiffness)][probe, 2])
+            record = {"stiffness": stiffness, "damping": damping, "mesh": name,
+                      "integrator": integrator, "dt_s": dt, "n_steps": n_steps,
+                      "n_vertices": model.n_vertices, "n_springs": model.n_springs}
+            record.update(measure(times, top, z_static, rest))
+            record["wall_s"] = wall
+            runs.append(record)
+            traces[(stiffness, damping, name)] = (times, top[:, 2])
+            bar.update()
+    bar.close()
+
+    # across meshes, the FEM reference, outputs
+    result = {
+        "command": _command_line(args),
+        "block": {"side_m": block.side, "density": block.density, "young": block.young,
+                  "gravity": block.gravity, "duration_s": block.duration, "probe": "top-face centre",
+                  "fixed": "base z = 0"},
+        "sample_interval_s": SAMPLE_INTERVAL,
+        "band": analysis.BAND,
+        "meshes": [{"mesh": n, "n_vertices": int(len(m.vertices)), "n_tets": int(len(m.tets))}
+                   for n, m in meshes.items()],
+        "integrator_rule": f"the cheaper of {EXPLICIT} and {IMPLICIT_DAMPING} (CG tolerance "
+                           f"{IMPLICIT_CG_TOLERANCE:g}), by force passes per simulated second (choose_integrator)",
+        "runs": runs,
+        "spread": spreads(runs),
+        "fem": fem_comparison(meshes, statics, block),
+    }
+    figures = write_figures(out, traces, meshes, statics, mesh_names, block)
+    result["wall_s"] = time.perf_counter() - started
+    text = json.dumps(result, indent=1, allow_nan=False)
+    (out / "consistency.json").write_text(text)
+    if args.json:
+        Path(args.json).write_text(text)
+    write_markdown(out / "consistency.md", result)
+    print(f"consistency study: {len(runs)} runs in {result['wall_s']:.1f} s; wrote {out / 'consistency.json'}, "
+          f"{out / 'consistency.md'}" + "".join(f", {f}" for f in figures))
+    return 0
