@@ -40,9 +40,12 @@ class Buffer {
   const T* begin() const { return data(); }
   const T* end() const { return data() + size(); }
 
-  // Replaces the contents. Views taken before keep reading the old contents.
+  // Replaces the contents: in place when the size is unchanged (views see the new values);
+  // otherwise views taken before keep the old memory, unchanged and valid.
   void assign(std::vector<T> values) {
-    if (data_.use_count() > 1)
+    if (values.size() == data_->size())
+      std::copy(values.begin(), values.end(), data_->begin());
+    else if (data_.use_count() > 1)
       data_ = std::make_shared<std::vector<T>>(std::move(values));
     else
       *data_ = std::move(values);

@@ -55,7 +55,8 @@ struct VertexTransfer {
 // The one path through which the topology changes: replaces the model's mesh by new_mesh,
 // recomputes every parameter, and carries positions, velocities and external forces over (added,
 // removed, interpolated and compacted vertices alike). A new vertex is fixed when every source it
-// is interpolated from is fixed. Bumps topology_version: views of the old arrays are stale.
+// is interpolated from is fixed; external forces stay on copied vertices and are zero on new ones
+// (they are forces, not densities). Bumps topology_version: views of the old arrays are stale.
 void change_mesh(Model& model, State& state, const TetMesh& new_mesh, const VertexTransfer& transfer);
 
 }  // namespace viscera

@@ -36,7 +36,7 @@ struct StepInfo {
 };
 
 // Advances the state by one step. Allocates nothing. Throws std::invalid_argument for dt <= 0 or
-// not finite, and std::logic_error if the state was sized for another topology.
+// not finite, bad solver limits, or a state sized for another model or topology.
 StepInfo step(const Model& model, State& state, const StepOptions& options);
 
 // The automatic step [s]. For symplectic_euler, a bound derived from block-Gershgorin estimates

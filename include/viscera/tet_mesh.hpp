@@ -22,8 +22,8 @@ struct TetMesh {
 };
 
 // Throws std::invalid_argument naming the first offending element: an empty mesh, a non-finite
-// coordinate, an index out of range, a repeated vertex in a tet, or a tet whose signed volume is
-// not positive (inverted or degenerate).
+// coordinate, an index out of range, a repeated vertex in a tet, a tet whose signed volume is
+// not positive (inverted or degenerate), or a vertex that no tet uses.
 void validate(const TetMesh& mesh);
 
 // Signed volume [m^3] of the tetrahedron (a, b, c, d); positive when positively oriented.

@@ -88,7 +88,11 @@ class View(np.ndarray):
 
     def __getitem__(self, key):
         self._check()
-        return super().__getitem__(key)
+        result = super().__getitem__(key)
+        # fancy and boolean indexing copy: such results are plain arrays, not views
+        if isinstance(result, View) and not np.may_share_memory(result, self):
+            return result.view(np.ndarray)
+        return result
 
     def __setitem__(self, key, value):
         self._check()
@@ -98,7 +102,11 @@ class View(np.ndarray):
         inputs = tuple(x._plain() if isinstance(x, View) else x for x in inputs)
         if out is not None:
             kwargs["out"] = tuple(x._plain() if isinstance(x, View) else x for x in out)
-        return getattr(ufunc, method)(*inputs, **kwargs)
+        result = getattr(ufunc, method)(*inputs, **kwargs)
+        # in-place arithmetic (a += b) hands back the view itself
+        if out is not None and len(out) == 1 and isinstance(out[0], View):
+            return out[0]
+        return result
 
     def __array_function__(self, func, types, args, kwargs):
         self._check()
@@ -184,6 +192,8 @@ def _fixed_indices(fixed, rest_positions: np.ndarray) -> list[int]:
         return np.flatnonzero(arr).tolist()
     if arr.size and not np.issubdtype(arr.dtype, np.integer):
         raise ValueError(f"fixed must be vertex indices, a bool mask or a callable, got dtype {arr.dtype}")
+    if arr.shape == (len(rest_positions),) and len(arr) > 2 and set(np.unique(arr).tolist()) <= {0, 1}:
+        raise ValueError("fixed looks like a 0/1 mask of integers: pass a bool mask (or vertex indices)")
     return arr.astype(np.int64).ravel().tolist()
 
 

@@ -277,6 +277,7 @@ void validate(const Model& model) {
   auto same = [](double a, double b) { return std::abs(a - b) <= 1e-12 * std::max(std::abs(a), std::abs(b)); };
   if (static_cast<std::size_t>(p.springs.rows()) != ns) fail("springs are not the unique tet edges");
   for (std::size_t v = 0; v < nv; ++v) {
+    if (!(std::isfinite(model.masses[v]) && model.masses[v] > 0.0)) fail("mass of vertex " + std::to_string(v) + " is not positive");
     if (!same(model.masses[v], p.masses[static_cast<Eigen::Index>(v)])) fail("mass of vertex " + std::to_string(v));
     const double inv = model.fixed[v] ? 0.0 : 1.0 / model.masses[v];
     if (model.inverse_masses[v] != inv) fail("inverse mass of vertex " + std::to_string(v));

@@ -37,7 +37,7 @@ void reset(const Model& model, State& state) {
 
 void change_mesh(Model& model, State& state, const TetMesh& new_mesh, const VertexTransfer& transfer) {
   if (state.topology_version != model.topology_version)
-    throw std::logic_error("change_mesh: the state was sized for another topology of this model");
+    throw std::invalid_argument("change_mesh: the state was sized for another model or topology");
   validate(new_mesh);
   const auto nv_old = static_cast<int>(model.n_vertices());
   const auto nv = static_cast<int>(new_mesh.vertices.rows());
@@ -71,31 +71,34 @@ void change_mesh(Model& model, State& state, const TetMesh& new_mesh, const Vert
     }
   }
 
-  // carry every per-vertex array over: interpolate, add, remove, compact. A vertex copied from an
-  // old one keeps its id (the first copy only); every other vertex gets a new id.
+  // carry every per-vertex array over: interpolate, add, remove, compact. A copied vertex (one source,
+  // weight 1) keeps its id (the first copy only) and its external force; every other vertex gets a new
+  // id and no external force (forces are not densities: interpolating them would create force).
   std::vector<std::uint8_t> fixed(static_cast<std::size_t>(nv)), id_taken(static_cast<std::size_t>(nv_old), 0);
   std::vector<std::uint64_t> ids(static_cast<std::size_t>(nv));
   std::vector<double> x(3 * static_cast<std::size_t>(nv)), v3(x.size()), f(x.size());
   for (int v = 0; v < nv; ++v) {
     bool all_fixed = true;
-    int copied_from = -1;
+    int last = -1, sources = 0;
     for (int a = 0; a < 4; ++a) {
       const int src = transfer.sources(v, a);
       const double w = transfer.weights(v, a);
       if (src < 0 || w == 0.0) continue;
       all_fixed = all_fixed && model.fixed[static_cast<std::size_t>(src)];
-      if (w == 1.0) copied_from = src;
+      last = src;
+      ++sources;
       for (int c = 0; c < 3; ++c) {
         x[3 * v + c] += w * state.positions[3 * src + c];
         v3[3 * v + c] += w * state.velocities[3 * src + c];
-        f[3 * v + c] += w * state.external_forces[3 * src + c];
       }
     }
     fixed[static_cast<std::size_t>(v)] = all_fixed ? 1 : 0;
-    const bool keeps_id = copied_from >= 0 && !id_taken[static_cast<std::size_t>(copied_from)];
-    if (keeps_id) id_taken[static_cast<std::size_t>(copied_from)] = 1;
-    ids[static_cast<std::size_t>(v)] =
-        keeps_id ? model.vertex_ids[static_cast<std::size_t>(copied_from)] : model.next_vertex_id++;
+    const bool copy = sources == 1;  // the weights sum to 1, so this one is 1
+    if (copy)
+      for (int c = 0; c < 3; ++c) f[3 * v + c] = state.external_forces[3 * last + c];
+    const bool keeps_id = copy && !id_taken[static_cast<std::size_t>(last)];
+    if (keeps_id) id_taken[static_cast<std::size_t>(last)] = 1;
+    ids[static_cast<std::size_t>(v)] = keeps_id ? model.vertex_ids[static_cast<std::size_t>(last)] : model.next_vertex_id++;
   }
 
   // new parameters, then the state arrays, sized for the new topology

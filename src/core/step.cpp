@@ -154,8 +154,8 @@ int conjugate_gradient(const SystemMatrix& A, const double* b, double* x, Worksp
 
 void check_state(const Model& model, const State& state) {
   if (state.topology_version != model.topology_version || state.positions.size() != model.rest_positions.size())
-    throw std::logic_error("the state was sized for another topology of this model: make a new State or "
-                           "carry it over with change_mesh");
+    throw std::invalid_argument("the state was sized for another model or topology: make a new State, or "
+                                "carry it over with change_mesh");
 }
 
 // explicit: v += dt f / m; x += dt v
@@ -212,7 +212,11 @@ void implicit_euler(const ModelView& m, State& state, double dt, const StepOptio
          *delta = w.solution.data();
   std::copy(state.velocities.data(), state.velocities.data() + n, v);
   double residual = euler_residual(m, state, dt, v, g);
-  const double scale = residual + 1e-300;
+  // converged relative to the first residual, or to the impulse of the weights over the step when the
+  // body is (nearly) at rest and the first residual is round-off
+  double weights = 0.0;
+  for (int i = 0; i < m.nv; ++i) weights += m.mass[i] * m.mass[i] * (m.g[0] * m.g[0] + m.g[1] * m.g[1] + m.g[2] * m.g[2]);
+  const double scale = std::max(residual, dt * std::sqrt(weights)) + 1e-300;
   const SystemMatrix A{m, w.spring_directions.data(), w.spring_lengths.data(), 1.0, dt, dt * dt};
   for (int it = 0; it < o.max_newton_iterations && residual > o.newton_tolerance * scale; ++it) {
     // solve A delta = -g at the current iterate (directions were stored by the residual)
@@ -280,10 +284,17 @@ double stable_dt(const Model& model, Integrator integrator) {
 
 StepInfo step(const Model& model, State& state, const StepOptions& options) {
   check_state(model, state);
+  // the messages are built only on these error paths
+  if (options.integrator != Integrator::symplectic_euler &&
+      (options.max_cg_iterations < 1 || !(options.cg_tolerance > 0.0 && std::isfinite(options.cg_tolerance))))
+    throw std::invalid_argument("max_cg_iterations must be >= 1 and cg_tolerance finite and positive");
+  if (options.integrator == Integrator::implicit_euler &&
+      (options.max_newton_iterations < 1 ||
+       !(options.newton_tolerance > 0.0 && std::isfinite(options.newton_tolerance))))
+    throw std::invalid_argument("max_newton_iterations must be >= 1 and newton_tolerance finite and positive");
   StepInfo info;
   info.dt = options.dt ? *options.dt : stable_dt(model, options.integrator);
   if (!(std::isfinite(info.dt) && info.dt > 0.0)) {
-    // the message is built only on this error path
     throw std::invalid_argument("time step dt must be finite and positive, got " + std::to_string(info.dt) + " s");
   }
   const ModelView m(model);

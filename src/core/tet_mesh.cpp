@@ -7,6 +7,7 @@
 #include <array>
 #include <cmath>
 #include <sstream>
+#include <string>
 #include <stdexcept>
 #include <vector>
 
@@ -33,6 +34,7 @@ void validate(const TetMesh& mesh) {
         throw std::invalid_argument(s.str());
       }
   // indices and volumes
+  std::vector<char> used(static_cast<std::size_t>(nv), 0);
   for (Eigen::Index t = 0; t < mesh.tets.rows(); ++t) {
     for (int a = 0; a < 4; ++a) {
       const int v = mesh.tets(t, a);
@@ -41,6 +43,7 @@ void validate(const TetMesh& mesh) {
         s << "tet " << t << " has vertex index " << v << " out of range [0, " << nv << ")";
         throw std::invalid_argument(s.str());
       }
+      used[static_cast<std::size_t>(v)] = 1;
       for (int b = 0; b < a; ++b)
         if (mesh.tets(t, b) == v) {
           std::ostringstream s;
@@ -58,6 +61,10 @@ void validate(const TetMesh& mesh) {
       throw std::invalid_argument(s.str());
     }
   }
+  // every vertex carries mass: one that no tet uses would have none
+  for (Eigen::Index v = 0; v < nv; ++v)
+    if (!used[static_cast<std::size_t>(v)])
+      throw std::invalid_argument("vertex " + std::to_string(v) + " is used by no tet (it would have no mass)");
 }
 
 Eigen::VectorXd tet_volumes(const TetMesh& mesh) {

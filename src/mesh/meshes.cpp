@@ -182,7 +182,7 @@ const char* name(BoxLayout layout) { return layout == BoxLayout::bcc ? "bcc" : "
 
 TetMesh box(int n, double side, BoxLayout layout) {
   check_side(side);
-  if (n < 1 || n > 512) throw std::invalid_argument("box resolution n must be in [1, 512], got " + std::to_string(n));
+  if (n < 1 || n > 128) throw std::invalid_argument("box resolution n must be in [1, 128], got " + std::to_string(n));
   if (layout == BoxLayout::five) return five_tet_box(n, side);
   // lattice unit: half a cube, so that cube centres are integer points
   std::set<LatticePoint> points;
@@ -194,8 +194,8 @@ TetMesh box(int n, double side, BoxLayout layout) {
 
 TetMesh combined(int n, double side) {
   check_side(side);
-  if (n < 2 || n % 2 != 0 || n > 256)
-    throw std::invalid_argument("combined resolution n must be even and in [2, 256], got " + std::to_string(n));
+  if (n < 2 || n % 2 != 0 || n > 64)
+    throw std::invalid_argument("combined resolution n must be even and in [2, 64], got " + std::to_string(n));
   // lattice unit: a quarter of a coarse cube; coarse cubes are 4 units, fine cubes 2
   std::set<LatticePoint> points;
   const int full = 4 * n, half = 2 * n;

@@ -50,7 +50,9 @@ std::optional<double> dt_from_object(const nb::handle& dt) {
     if (s == "auto") return std::nullopt;
     throw std::invalid_argument("dt must be a number of seconds or 'auto', got '" + s + "'");
   }
-  return nb::cast<double>(dt);
+  double value = 0.0;
+  if (!nb::try_cast(dt, value)) throw std::invalid_argument("dt must be a number of seconds or 'auto'");
+  return value;
 }
 
 }  // namespace

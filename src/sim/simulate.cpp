@@ -24,7 +24,11 @@ Trajectory simulate(const Model& model, State& state, const StepOptions& options
   const double dt = options.dt ? *options.dt : stable_dt(model, options.integrator);
   if (!(std::isfinite(dt) && dt > 0.0))
     throw std::invalid_argument("time step dt must be finite and positive, got " + std::to_string(dt) + " s");
-  const auto samples = static_cast<std::size_t>(std::floor(duration / sample_interval)) + 2;
+  const double steps = std::round(duration / dt), sample_count = std::floor(duration / sample_interval) + 2;
+  if (steps > 1e10 || sample_count * static_cast<double>(probes.size() + 1) > 1e9)
+    throw std::invalid_argument("simulate: " + std::to_string(steps) + " steps and " + std::to_string(sample_count) +
+                                " samples are too many (raise dt or sample_interval)");
+  const auto samples = static_cast<std::size_t>(sample_count);
   Trajectory out;
   out.times.reserve(samples);
   out.positions.reserve(samples * probes.size() * 3);
@@ -33,13 +37,13 @@ Trajectory simulate(const Model& model, State& state, const StepOptions& options
     for (const int p : probes)
       for (int a = 0; a < 3; ++a) out.positions.push_back(state.positions[3 * static_cast<std::size_t>(p) + a]);
   };
-  // steps of a fixed size; a sample at the first step on or after each sample time
+  // round(duration / dt) steps of a fixed size; a sample at the first step on or after each sample time
   StepOptions fixed = options;
   fixed.dt = dt;
-  const double start = state.time, end = start + duration;
+  const double start = state.time;
   double next_sample = start + sample_interval;
   record();
-  while (state.time < end - 0.5 * dt) {
+  for (long k = 0, n = static_cast<long>(steps); k < n; ++k) {
     step(model, state, fixed);
     if (state.time >= next_sample - 1e-12 * sample_interval) {
       record();

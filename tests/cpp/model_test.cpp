@@ -89,6 +89,13 @@ TEST(Model, VanGelderSumsTheTetsSharingAnEdge) {
   EXPECT_NEAR(model.stiffness[spring_of(model, 0, 1)], o.material.young * (1.0 / 6.0) / 1.0, 1e-9);
   EXPECT_NEAR(model.masses[1], o.material.density * (1.0 / 6.0 + 1.0 / 3.0) / 4.0, 1e-9);
   EXPECT_NEAR(model.masses[4], o.material.density * (1.0 / 3.0) / 4.0, 1e-9);
+  // damping with unequal end masses: M = m_0 + m_1 (not 2 m_0)
+  o.damping = DampingRule::critical;
+  const Model crit = make_model(m, o);
+  const int s01 = spring_of(crit, 0, 1);
+  EXPECT_NEAR(crit.damping[s01], 2.0 * std::sqrt(crit.stiffness[s01] * (crit.masses[0] + crit.masses[1])), 1e-12);
+  EXPECT_NE(crit.masses[0], crit.masses[1]);
+  EXPECT_NEAR(crit.masses[0] + crit.masses[1], o.material.density * (1.0 / 6.0 + (1.0 / 6.0 + 1.0 / 3.0)) / 4.0, 1e-9);
 }
 
 TEST(Model, TotalMassIsDensityTimesTheVolumeOfTheBoundary) {

@@ -8,23 +8,51 @@
 #include <cmath>
 #include <cstdlib>
 #include <new>
+#include <vector>
 #include <numbers>
 #include <stdexcept>
 
 #include "viscera/meshes.hpp"
 #include "viscera/simulate.hpp"
 
-// every allocation of this test binary is counted
+// every allocation of this test binary is counted: malloc and friends are interposed (glibc), which
+// catches operator new, aligned new and Eigen's own allocations alike
+extern "C" {
+void* __libc_malloc(std::size_t);
+void* __libc_calloc(std::size_t, std::size_t);
+void* __libc_realloc(void*, std::size_t);
+void* __libc_memalign(std::size_t, std::size_t);
+}
 namespace {
 std::atomic<long> g_allocations{0};
 }
-void* operator new(std::size_t n) {
+extern "C" {
+void* malloc(std::size_t n) {
   ++g_allocations;
-  if (void* p = std::malloc(n ? n : 1)) return p;
-  throw std::bad_alloc();
+  return __libc_malloc(n);
 }
-void operator delete(void* p) noexcept { std::free(p); }
-void operator delete(void* p, std::size_t) noexcept { std::free(p); }
+void* calloc(std::size_t n, std::size_t size) {
+  ++g_allocations;
+  return __libc_calloc(n, size);
+}
+void* realloc(void* p, std::size_t n) {
+  ++g_allocations;
+  return __libc_realloc(p, n);
+}
+void* memalign(std::size_t alignment, std::size_t n) {
+  ++g_allocations;
+  return __libc_memalign(alignment, n);
+}
+void* aligned_alloc(std::size_t alignment, std::size_t n) {
+  ++g_allocations;
+  return __libc_memalign(alignment, n);
+}
+int posix_memalign(void** p, std::size_t alignment, std::size_t n) {
+  ++g_allocations;
+  *p = __libc_memalign(alignment, n);
+  return *p ? 0 : 12;  // ENOMEM
+}
+}
 
 namespace viscera {
 namespace {
@@ -195,6 +223,11 @@ TEST(Step, StepAllocatesNothing) {
     for (int i = 0; i < 1000; ++i) step(model, state, so);
     EXPECT_EQ(g_allocations.load() - before, 0) << name(integrator);
   }
+  // the counter sees allocations (so that the test above can fail)
+  const long before = g_allocations.load();
+  { std::vector<double> v(10); }
+  { Eigen::MatrixXd m = Eigen::MatrixXd::Zero(8, 8); }
+  EXPECT_GE(g_allocations.load() - before, 2);
 }
 
 TEST(Step, BadInputRaises) {

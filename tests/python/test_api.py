@@ -41,29 +41,64 @@ def test_views_share_memory_and_writes_move_the_body():
     assert model.masses.sum() == pytest.approx(1000.0 * 0.1**3, rel=1e-12)
 
 
+def split_tet_at_centroid(mesh, t):
+    """The mesh with tet t split in four at its centroid (the new, last vertex)."""
+    n = len(mesh.vertices)
+    vertices = np.vstack([mesh.vertices, mesh.vertices[mesh.tets[t]].mean(axis=0)])
+    tets = [row for k, row in enumerate(mesh.tets) if k != t]
+    for a in range(4):
+        row = mesh.tets[t].copy()
+        row[a] = n  # replacing a corner keeps the orientation
+        tets.append(row)
+    return vs.TetMesh(vertices, np.array(tets, dtype=np.int32))
+
+
 def test_views_go_stale_after_a_mesh_change_and_raise():
     mesh = vs.box(2)
-    model = vs.make_model(mesh)
+    model = vs.make_model(mesh, fixed=lambda x: x[:, 2] < 1e-9)
     state = vs.State(model)
+    vs.step(model, state, vs.StepOptions(), n=100)
     old_positions, old_masses = state.positions, model.masses
     escaped = np.asarray(old_positions)  # a plain array over the same memory
+    before = escaped.copy()
     n = model.n_vertices
-    sources = np.full((n, 4), -1, dtype=np.int32)
-    sources[:, 0] = np.arange(n)[::-1]
-    weights = np.zeros((n, 4))
-    weights[:, 0] = 1.0
-    reversed_mesh = vs.TetMesh(mesh.vertices[::-1].copy(), (n - 1 - mesh.tets).astype(np.int32))
-    vs.change_mesh(model, state, reversed_mesh, sources, weights)
+    # insert the centroid of tet 0, interpolated from its corners
+    sources = np.full((n + 1, 4), -1, dtype=np.int32)
+    weights = np.zeros((n + 1, 4))
+    sources[:n, 0], weights[:n, 0] = np.arange(n), 1.0
+    sources[n], weights[n] = mesh.tets[0], 0.25
+    state.external_forces[mesh.tets[0]] = (0.0, 0.0, 1.0)
+    vs.change_mesh(model, state, split_tet_at_centroid(mesh, 0), sources, weights)
     with pytest.raises(vs.StaleViewError, match="read the attribute again"):
         old_positions[0]
     with pytest.raises(vs.StaleViewError):
         old_masses.sum()
     with pytest.raises(vs.StaleViewError):
         old_positions += 1.0
-    assert np.isfinite(escaped).all()  # the old memory is still valid
-    assert np.array_equal(state.positions[0], escaped[n - 1])
-    assert np.array_equal(model.vertex_ids, np.arange(n)[::-1])
+    assert np.array_equal(escaped, before)  # the old memory is still there, unchanged
+    assert np.allclose(state.positions[n], before[mesh.tets[0]].mean(axis=0))
+    assert np.array_equal(state.positions[:n], before)
+    assert state.external_forces.sum() == pytest.approx(4.0)  # no force created by interpolation
+    assert model.vertex_ids[n] == n and np.array_equal(model.vertex_ids[:n], np.arange(n))
     model.validate()
+    vs.step(model, state, vs.StepOptions(), n=10)
+
+
+def test_views_survive_a_reset_and_slices_stay_views():
+    model = vs.make_model(vs.box(2), fixed=lambda x: x[:, 2] < 1e-9)
+    state = vs.State(model)
+    positions = state.positions
+    vs.step(model, state, vs.StepOptions(), n=50)
+    vs.reset(model, state)
+    positions[:, 0] += 0.01  # still the state's memory after reset
+    assert np.allclose(state.positions[:, 0], model.rest_positions[:, 0] + 0.01)
+    column = positions[:, 2]
+    assert isinstance(column, vs.View) and np.shares_memory(column, state.positions)
+    picked = positions[[0, 1]]  # fancy indexing copies: a plain array
+    assert not isinstance(picked, vs.View)
+    same = positions
+    same += 0.0
+    assert same is positions  # in-place arithmetic keeps the view
 
 
 @pytest.mark.parametrize("fields, message", [
@@ -94,6 +129,8 @@ def test_bad_meshes_raise_value_error():
     tets[2, 0] = 10**6
     with pytest.raises(ValueError, match="out of range"):
         vs.make_model(vs.TetMesh(mesh.vertices, tets))
+    with pytest.raises(ValueError, match="vertex 59 is used by no tet"):
+        vs.make_model(vs.TetMesh(np.vstack([mesh.vertices, [[1.0, 1.0, 1.0]]]), mesh.tets))
     with pytest.raises(ValueError, match="fixed vertex index"):
         vs.make_model(mesh, fixed=[10**6])
     with pytest.raises(ValueError, match="fixed mask"):
@@ -111,6 +148,20 @@ def test_bad_time_step_raises_value_error(dt):
 def test_bad_step_options_raise_value_error():
     with pytest.raises(ValueError, match="'auto'"):
         vs.StepOptions(dt="fast")
+    with pytest.raises(ValueError, match="'auto'"):
+        vs.StepOptions(dt=[1])
+    model = block()
+    state = vs.State(model)
+    for bad in ({"max_cg_iterations": 0}, {"cg_tolerance": -1.0}, {"cg_tolerance": float("nan")},
+                {"max_newton_iterations": 0}, {"newton_tolerance": float("nan")}):
+        with pytest.raises(ValueError, match="must be"):
+            vs.step(model, state, vs.StepOptions(integrator="implicit_euler", **bad))
+    with pytest.raises(ValueError, match="another model"):
+        vs.step(vs.make_model(vs.box(3)), state, vs.StepOptions())
+    with pytest.raises(ValueError, match="too many"):
+        vs.simulate(model, state, vs.StepOptions(), 1.0, [0], 1e-12)
+    with pytest.raises(ValueError, match="0/1 mask"):
+        vs.make_model(vs.box(2), fixed=lambda x: (x[:, 2] < 1e-9).astype(int))
     with pytest.raises(ValueError, match="unknown integrator 'rk4'"):
         vs.StepOptions(integrator="rk4")
 
@@ -125,22 +176,21 @@ def test_constant_rules_take_their_scales_from_the_reference_box():
 
 
 def test_step_releases_the_gil():
+    # while one call of step() runs in a thread, this thread can read the state's time between its
+    # steps only if the GIL is released (a call that held it would show only the start and the end)
     model = block(8)
     state = vs.State(model)
     options = vs.StepOptions()
-    done = threading.Event()
-
-    def work():
-        vs.step(model, state, options, n=3000)
-        done.set()
-
-    thread = threading.Thread(target=work)
-    count = 0
+    n = 3000
+    thread = threading.Thread(target=vs.step, args=(model, state, options, n))
+    seen = set()
     thread.start()
-    while not done.is_set():
-        count += 1  # runs only while the stepping thread has let go of the GIL
+    while thread.is_alive():
+        seen.add(state.time)
     thread.join()
-    assert count > 10000
+    final = state.time
+    assert final == pytest.approx(n * vs.stable_dt(model))
+    assert len({t for t in seen if 0.0 < t < final}) > 10
 
 
 def test_simulate_records_probes_and_statics_agree_with_dynamics():
