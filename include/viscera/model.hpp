@@ -49,9 +49,9 @@ struct Material {
 // Default reference length l_ref [m] of the paloc rule. Chosen so that the default block (0.1 m
 // cube, D = 1000 kg/m^3, E = 3e4 Pa, base fixed, van_gelder stiffness) has a fundamental-mode
 // damping ratio of about 0.1; `viscera study consistency` measures the ratio it gives.
-inline constexpr double kDefaultReferenceLength = 4.5e-3;
+inline constexpr double kDefaultReferenceLength = 4.3e-3;
 // Default retardation time beta [s] of the kelvin_voigt rule, chosen the same way.
-inline constexpr double kDefaultRetardationTime = 2.5e-3;
+inline constexpr double kDefaultRetardationTime = 2.4e-3;
 
 struct ModelOptions {
   Material material;

@@ -66,17 +66,18 @@ def bench_integrators(sizes: list[int], repeats: int, duration: float) -> dict:
             model = _block(vs.box(n), damping)
             top = int(np.argmin(np.linalg.norm(model.rest_positions - [0.05, 0.05, 0.1], axis=1)))
             reference_dt = vs.stable_dt(model, "symplectic_euler") / 4
-            _, ref = vs.simulate(model, vs.State(model), vs.StepOptions(dt=reference_dt), duration, [top], 1e-3)
+            ref_t, ref = vs.simulate(model, vs.State(model), vs.StepOptions(dt=reference_dt), duration, [top], 1e-3)
             for integrator in ("symplectic_euler", "implicit_damping", "implicit_euler"):
                 options = vs.StepOptions(integrator=integrator, dt="auto")
-                walls, traj = [], None
+                walls, times, traj = [], None, None
                 for _ in range(repeats):
                     state = vs.State(model)
                     t0 = time.perf_counter()
-                    _, traj = vs.simulate(model, state, options, duration, [top], 1e-3)
+                    times, traj = vs.simulate(model, state, options, duration, [top], 1e-3)
                     walls.append(time.perf_counter() - t0)
-                k = min(len(ref), len(traj))
-                error = float(np.max(np.abs(traj[:k, 0, 2] - ref[:k, 0, 2])))
+                # against the reference at the same times (samples fall on each run's own steps)
+                inside = times <= ref_t[-1]
+                error = float(np.max(np.abs(traj[inside, 0, 2] - np.interp(times[inside], ref_t, ref[:, 0, 2]))))
                 rows.append({
                     "mesh": f"box{n}", "damping": damping, "integrator": integrator,
                     "dt_s": vs.stable_dt(model, integrator), "wall_s": _summary(walls),

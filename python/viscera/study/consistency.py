@@ -46,6 +46,7 @@ DAMPING_RULES = ("none", "constant", "critical", "paloc", "kelvin_voigt", "paloc
 QUICK_MESHES = ("box2", "box4", "box8", "combined2|4", "combined4|8")
 FULL_MESHES = ("box2", "box4", "box8", "box16", "combined2|4", "combined4|8", "combined8|16")
 FEM_POISSON = (0.25, 0.45)
+FINE_FEM_N = 16  # the box of the converged FEM reference
 # each run takes the cheaper of the explicit step and implicit damping (whose automatic step is half the
 # undamped limit): where damping limits the explicit step, implicit damping takes fewer, dearer steps
 EXPLICIT = "symplectic_euler"
@@ -253,6 +254,17 @@ def fem_comparison(meshes: dict, statics: dict, block: Block) -> dict:
                 raise StudyError(f"the FEM reference gave a sag of {fem_sag} m on {name}")
             section["comparisons"].append({"mesh": name, "poisson": poisson, "mss_sag_m": mss_sag,
                                            "fem_sag_m": fem_sag, "ratio": mss_sag / fem_sag})
+    # the FEM on one mesh is itself too stiff; a fine FEM (box16) is the reference for all meshes
+    fine = make_mesh(f"box{FINE_FEM_N}", block)
+    vertices, tets = np.asarray(fine.vertices), np.asarray(fine.tets)
+    top = top_centre_index(vertices, block, "fine")
+    section["fine_fem"] = {"mesh": f"box{FINE_FEM_N}", "sag_m": {}}
+    for poisson in FEM_POISSON:
+        displacement = np.asarray(linear_fem_static(vertices, tets, block.young, poisson, block.density,
+                                                    block.gravity_vector, base_mask(vertices, block)))
+        section["fine_fem"]["sag_m"][str(poisson)] = float(-displacement[top, 2])
+    for c in section["comparisons"]:
+        c["ratio_to_fine_fem"] = c["mss_sag_m"] / section["fine_fem"]["sag_m"][str(c["poisson"])]
     return section
 
 
@@ -298,10 +310,11 @@ def write_markdown(path: Path, result: dict) -> None:
     if fem["reason"]:
         lines.append(fem["reason"])
     else:
-        lines += ["| mesh | Poisson ratio | MSS sag [mm] | FEM sag [mm] | MSS / FEM |", "|---|---|---|---|---|"]
+        lines += [f"| mesh | Poisson ratio | MSS sag [mm] | FEM sag [mm] | MSS / FEM | MSS / FEM on "
+                  f"{fem['fine_fem']['mesh']} |", "|---|---|---|---|---|---|"]
         for c in fem["comparisons"]:
             lines.append(f"| {c['mesh']} | {c['poisson']} | {_fmt(1e3 * c['mss_sag_m'])} | "
-                         f"{_fmt(1e3 * c['fem_sag_m'])} | {_fmt(c['ratio'], 3)} |")
+                         f"{_fmt(1e3 * c['fem_sag_m'])} | {_fmt(c['ratio'], 3)} | {_fmt(c['ratio_to_fine_fem'], 3)} |")
     lines += ["", f"Integrators (dt auto): {result['integrator_rule']}."]
     path.write_text("\n".join(lines) + "\n")
 
