@@ -28,8 +28,15 @@ class UserError(Exception):
     """A mistake of the user's: reported as one line on stderr with exit code 2."""
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line on stderr (exit code 2)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="viscera", description="Real-time soft-tissue deformation engine.")
+    parser = _Parser(prog="viscera", description="Real-time soft-tissue deformation engine.")
     verbs = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
     for verb, spec in VERBS.items():
         if isinstance(spec, tuple):

@@ -23,7 +23,7 @@ def test_user_mistakes_exit_2_with_one_line(args):
     result = viscera(*args)
     assert result.returncode == 2, result.stderr
     lines = [line for line in result.stderr.splitlines() if line.strip()]
-    assert lines and (len(lines) == 1 or lines[0].startswith("usage:")), result.stderr
+    assert len(lines) == 1 and "error" in lines[0], result.stderr
     assert "Traceback" not in result.stderr
 
 
