@@ -59,23 +59,20 @@ void add_bcc(std::set<LatticePoint>& points, int x0, int x1, int full, int step)
       }
 }
 
-// the Delaunay tetrahedralisation of lattice points, positively oriented
-TetMesh delaunay(const std::vector<LatticePoint>& points, double unit) {
-  TetMesh mesh;
-  mesh.vertices.resize(static_cast<Eigen::Index>(points.size()), 3);
+// the tets of the Delaunay tetrahedralisation of lattice points (indices into `points`)
+std::vector<std::array<int, 4>> delaunay(const std::vector<LatticePoint>& points, double unit) {
   std::vector<std::pair<Kernel::Point_3, int>> input;
   input.reserve(points.size());
   for (std::size_t i = 0; i < points.size(); ++i) {
     const auto& p = points[i];
-    mesh.vertices.row(static_cast<Eigen::Index>(i)) << p[0] * unit, p[1] * unit, p[2] * unit;
     input.emplace_back(Kernel::Point_3(p[0] * unit, p[1] * unit, p[2] * unit), static_cast<int>(i));
   }
   const Delaunay dt(input.begin(), input.end());
-  mesh.tets.resize(static_cast<Eigen::Index>(dt.number_of_finite_cells()), 4);
-  Eigen::Index t = 0;
-  for (auto cell = dt.finite_cells_begin(); cell != dt.finite_cells_end(); ++cell, ++t)
-    for (int a = 0; a < 4; ++a) mesh.tets(t, a) = cell->vertex(a)->info();
-  return mesh;
+  std::vector<std::array<int, 4>> tets;
+  tets.reserve(dt.number_of_finite_cells());
+  for (auto cell = dt.finite_cells_begin(); cell != dt.finite_cells_end(); ++cell)
+    tets.push_back({cell->vertex(0)->info(), cell->vertex(1)->info(), cell->vertex(2)->info(), cell->vertex(3)->info()});
+  return tets;
 }
 
 // Delaunay-tetrahedralises the points with coordinate `axis` <= plane of the lattice points and
@@ -91,10 +88,7 @@ TetMesh symmetric_delaunay(const std::set<LatticePoint>& points, const std::vect
     for (const auto& [axis, plane] : mirrors) inside = inside && p[axis] <= plane;
     if (inside) part.push_back(p);
   }
-  TetMesh mesh = delaunay(part, unit);
-  std::vector<std::array<int, 4>> tets;
-  for (Eigen::Index t = 0; t < mesh.tets.rows(); ++t)
-    tets.push_back({mesh.tets(t, 0), mesh.tets(t, 1), mesh.tets(t, 2), mesh.tets(t, 3)});
+  std::vector<std::array<int, 4>> tets = delaunay(part, unit);
   for (const auto& [axis, plane] : mirrors) {
     // the mirror image of every point off the plane
     std::map<LatticePoint, int> index;
