@@ -42,7 +42,7 @@ from viscera.study import analysis
 STIFFNESS_RULES = ("constant", "inverse_length", "van_gelder")
 # "none" is the undamped run, "paloc_literal" eq. 3 taken literally (lengths in metres)
 DAMPING_RULES = ("none", "constant", "critical", "paloc", "kelvin_voigt", "paloc_literal")
-# combined8|16 (35k springs, damping-limited explicit steps of 6-30 us) takes about 20 min alone: full study only
+# combined8|16 (about 35k springs) costs tens of minutes: its damping-limited runs and the literal eq. 3 (full study only)
 QUICK_MESHES = ("box2", "box4", "box8", "combined2|4", "combined4|8")
 FULL_MESHES = ("box2", "box4", "box8", "box16", "combined2|4", "combined4|8", "combined8|16")
 FEM_POISSON = (0.25, 0.45)
