@@ -39,6 +39,10 @@ struct StepInfo {
 // not finite, bad solver limits, or a state sized for another model or topology.
 StepInfo step(const Model& model, State& state, const StepOptions& options);
 
+// The step [s] that step() takes with these options: options.dt, or stable_dt() when it is empty.
+// Throws std::invalid_argument for dt <= 0 or not finite.
+double step_size(const Model& model, const StepOptions& options);
+
 // The automatic step [s]. For symplectic_euler, a bound derived from block-Gershgorin estimates
 // of the largest mass-normalised stiffness (w^2) and damping (g) eigenvalues at rest:
 //   dt = 0.9 (sqrt(g^2 + 4 w^2) - g) / w^2   (the stability limit of a damped mode, 2/w undamped);

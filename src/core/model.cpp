@@ -8,6 +8,8 @@
 #include <stdexcept>
 #include <string>
 
+#include "edges.hpp"
+#include "names.hpp"
 #include "parameters.hpp"
 #include "viscera/step.hpp"
 
@@ -15,23 +17,12 @@ namespace viscera {
 
 namespace {
 
-template <class Rule, std::size_t N>
-Rule rule_from_name(std::string_view name, const std::array<std::pair<const char*, Rule>, N>& table,
-                    const char* what) {
-  for (const auto& [n, r] : table)
-    if (name == n) return r;
-  std::string expected;
-  for (const auto& [n, r] : table) expected += (expected.empty() ? "" : ", ") + std::string(n);
-  throw std::invalid_argument(std::string("unknown ") + what + " '" + std::string(name) + "' (expected one of " +
-                              expected + ")");
-}
-
-constexpr std::array<std::pair<const char*, StiffnessRule>, 3> kStiffness{{
+constexpr detail::NameTable<StiffnessRule, 3> kStiffness{{
     {"constant", StiffnessRule::constant},
     {"inverse_length", StiffnessRule::inverse_length},
     {"van_gelder", StiffnessRule::van_gelder},
 }};
-constexpr std::array<std::pair<const char*, DampingRule>, 6> kDamping{{
+constexpr detail::NameTable<DampingRule, 6> kDamping{{
     {"none", DampingRule::none},
     {"constant", DampingRule::constant},
     {"critical", DampingRule::critical},
@@ -50,18 +41,10 @@ void require_positive(double value, const char* what) {
 
 }  // namespace
 
-StiffnessRule stiffness_rule_from_name(std::string_view n) { return rule_from_name(n, kStiffness, "stiffness rule"); }
-DampingRule damping_rule_from_name(std::string_view n) { return rule_from_name(n, kDamping, "damping rule"); }
-const char* name(StiffnessRule rule) {
-  for (const auto& [n, r] : kStiffness)
-    if (r == rule) return n;
-  return "?";
-}
-const char* name(DampingRule rule) {
-  for (const auto& [n, r] : kDamping)
-    if (r == rule) return n;
-  return "?";
-}
+StiffnessRule stiffness_rule_from_name(std::string_view n) { return detail::from_name(n, kStiffness, "stiffness rule"); }
+DampingRule damping_rule_from_name(std::string_view n) { return detail::from_name(n, kDamping, "damping rule"); }
+const char* name(StiffnessRule rule) { return detail::name_of(rule, kStiffness); }
+const char* name(DampingRule rule) { return detail::name_of(rule, kDamping); }
 
 namespace detail {
 
@@ -92,28 +75,7 @@ Parameters compute_parameters(const TetMesh& mesh, const ModelOptions& o) {
     for (int a = 0; a < 4; ++a) p.masses[mesh.tets(t, a)] += o.material.density * p.tet_volumes[t] / 4.0;
 
   // springs: unique edges, each with the summed volume of the tets sharing it
-  struct EdgeVolume {
-    int i, j;
-    double volume;
-  };
-  std::vector<EdgeVolume> ev;
-  ev.reserve(static_cast<std::size_t>(nt) * 6);
-  for (Eigen::Index t = 0; t < nt; ++t)
-    for (int a = 0; a < 4; ++a)
-      for (int b = a + 1; b < 4; ++b) {
-        const int i = mesh.tets(t, a), j = mesh.tets(t, b);
-        ev.push_back({std::min(i, j), std::max(i, j), p.tet_volumes[t]});
-      }
-  std::sort(ev.begin(), ev.end(), [](const EdgeVolume& x, const EdgeVolume& y) {
-    return x.i != y.i ? x.i < y.i : x.j < y.j;
-  });
-  std::vector<EdgeVolume> edges;
-  for (const auto& e : ev) {
-    if (!edges.empty() && edges.back().i == e.i && edges.back().j == e.j)
-      edges.back().volume += e.volume;
-    else
-      edges.push_back(e);
-  }
+  const std::vector<EdgeVolume> edges = edges_with_volumes(mesh, p.tet_volumes);
   const auto ns = static_cast<Eigen::Index>(edges.size());
   p.springs.resize(ns, 2);
   p.rest_lengths.resize(ns);

@@ -11,11 +11,13 @@
 #include <stdexcept>
 #include <string>
 
+#include "names.hpp"
+
 namespace viscera {
 
 namespace {
 
-constexpr std::array<std::pair<const char*, Integrator>, 3> kIntegrators{{
+constexpr detail::NameTable<Integrator, 3> kIntegrators{{
     {"symplectic_euler", Integrator::symplectic_euler},
     {"implicit_euler", Integrator::implicit_euler},
     {"implicit_damping", Integrator::implicit_damping},
@@ -246,10 +248,9 @@ void implicit_euler(const ModelView& m, State& state, double dt, const StepOptio
   }
 }
 
-double potential_energy(const ModelView& m, const double* x, const double* fext) {
+// sum of k (l - l0)^2 / 2 [J]
+double elastic_energy(const ModelView& m, const double* x) {
   double e = 0.0;
-  for (int i = 0; i < m.nv; ++i)
-    for (int a = 0; a < 3; ++a) e -= (m.mass[i] * m.g[a] + fext[3 * i + a]) * x[3 * i + a];
   for (int s = 0; s < m.ns; ++s) {
     const int i = m.spring[2 * s], j = m.spring[2 * s + 1];
     const double dx = x[3 * i] - x[3 * j], dy = x[3 * i + 1] - x[3 * j + 1], dz = x[3 * i + 2] - x[3 * j + 2];
@@ -259,19 +260,18 @@ double potential_energy(const ModelView& m, const double* x, const double* fext)
   return e;
 }
 
+// elastic energy minus the work of gravity and the external forces [J]
+double potential_energy(const ModelView& m, const double* x, const double* fext) {
+  double e = elastic_energy(m, x);
+  for (int i = 0; i < m.nv; ++i)
+    for (int a = 0; a < 3; ++a) e -= (m.mass[i] * m.g[a] + fext[3 * i + a]) * x[3 * i + a];
+  return e;
+}
+
 }  // namespace
 
-Integrator integrator_from_name(std::string_view n) {
-  for (const auto& [name_, r] : kIntegrators)
-    if (n == name_) return r;
-  throw std::invalid_argument("unknown integrator '" + std::string(n) +
-                              "' (expected one of symplectic_euler, implicit_euler, implicit_damping)");
-}
-const char* name(Integrator integrator) {
-  for (const auto& [n, r] : kIntegrators)
-    if (r == integrator) return n;
-  return "?";
-}
+Integrator integrator_from_name(std::string_view n) { return detail::from_name(n, kIntegrators, "integrator"); }
+const char* name(Integrator integrator) { return detail::name_of(integrator, kIntegrators); }
 
 double stable_dt(const Model& model, Integrator integrator) {
   switch (integrator) {
@@ -282,9 +282,16 @@ double stable_dt(const Model& model, Integrator integrator) {
   return model.dt_damped;
 }
 
+double step_size(const Model& model, const StepOptions& options) {
+  const double dt = options.dt ? *options.dt : stable_dt(model, options.integrator);
+  if (!(std::isfinite(dt) && dt > 0.0))  // the message is built only on this error path
+    throw std::invalid_argument("time step dt must be finite and positive, got " + std::to_string(dt) + " s");
+  return dt;
+}
+
 StepInfo step(const Model& model, State& state, const StepOptions& options) {
   check_state(model, state);
-  // the messages are built only on these error paths
+  // the messages are built only on the error paths
   if (options.integrator != Integrator::symplectic_euler &&
       (options.max_cg_iterations < 1 || !(options.cg_tolerance > 0.0 && std::isfinite(options.cg_tolerance))))
     throw std::invalid_argument("max_cg_iterations must be >= 1 and cg_tolerance finite and positive");
@@ -293,10 +300,7 @@ StepInfo step(const Model& model, State& state, const StepOptions& options) {
        !(options.newton_tolerance > 0.0 && std::isfinite(options.newton_tolerance))))
     throw std::invalid_argument("max_newton_iterations must be >= 1 and newton_tolerance finite and positive");
   StepInfo info;
-  info.dt = options.dt ? *options.dt : stable_dt(model, options.integrator);
-  if (!(std::isfinite(info.dt) && info.dt > 0.0)) {
-    throw std::invalid_argument("time step dt must be finite and positive, got " + std::to_string(info.dt) + " s");
-  }
+  info.dt = step_size(model, options);
   const ModelView m(model);
   switch (options.integrator) {
     case Integrator::symplectic_euler: symplectic_euler(m, state, info.dt); break;
@@ -317,12 +321,7 @@ Energy energy(const Model& model, const State& state) {
       e.kinetic += 0.5 * m.mass[i] * v[3 * i + a] * v[3 * i + a];
       e.gravitational -= m.mass[i] * m.g[a] * x[3 * i + a];
     }
-  for (int s = 0; s < m.ns; ++s) {
-    const int i = m.spring[2 * s], j = m.spring[2 * s + 1];
-    const double dx = x[3 * i] - x[3 * j], dy = x[3 * i + 1] - x[3 * j + 1], dz = x[3 * i + 2] - x[3 * j + 2];
-    const double stretch = std::sqrt(dx * dx + dy * dy + dz * dz) - m.l0[s];
-    e.elastic += 0.5 * m.k[s] * stretch * stretch;
-  }
+  e.elastic = elastic_energy(m, x);
   return e;
 }
 

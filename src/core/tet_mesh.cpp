@@ -13,6 +13,8 @@
 
 #include <Eigen/Geometry>
 
+#include "edges.hpp"
+
 namespace viscera {
 
 double signed_volume(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c,
@@ -75,19 +77,36 @@ Eigen::VectorXd tet_volumes(const TetMesh& mesh) {
   return vol;
 }
 
-Edges unique_edges(const TetMesh& mesh) {
-  std::vector<std::array<int, 2>> edges;
-  edges.reserve(static_cast<std::size_t>(mesh.tets.rows()) * 6);
+namespace detail {
+
+std::vector<EdgeVolume> edges_with_volumes(const TetMesh& mesh, const Eigen::VectorXd& tet_volumes) {
+  // every tet's six edges with its volume, sorted, then merged
+  std::vector<EdgeVolume> all;
+  all.reserve(static_cast<std::size_t>(mesh.tets.rows()) * 6);
   for (Eigen::Index t = 0; t < mesh.tets.rows(); ++t)
     for (int a = 0; a < 4; ++a)
       for (int b = a + 1; b < 4; ++b) {
         const int i = mesh.tets(t, a), j = mesh.tets(t, b);
-        edges.push_back({std::min(i, j), std::max(i, j)});
+        all.push_back({std::min(i, j), std::max(i, j), tet_volumes[t]});
       }
-  std::sort(edges.begin(), edges.end());
-  edges.erase(std::unique(edges.begin(), edges.end()), edges.end());
+  std::sort(all.begin(), all.end(),
+            [](const EdgeVolume& x, const EdgeVolume& y) { return x.i != y.i ? x.i < y.i : x.j < y.j; });
+  std::vector<EdgeVolume> edges;
+  for (const auto& e : all) {
+    if (!edges.empty() && edges.back().i == e.i && edges.back().j == e.j)
+      edges.back().volume += e.volume;
+    else
+      edges.push_back(e);
+  }
+  return edges;
+}
+
+}  // namespace detail
+
+Edges unique_edges(const TetMesh& mesh) {
+  const auto edges = detail::edges_with_volumes(mesh, Eigen::VectorXd::Zero(mesh.tets.rows()));
   Edges out(static_cast<Eigen::Index>(edges.size()), 2);
-  for (std::size_t e = 0; e < edges.size(); ++e) out.row(static_cast<Eigen::Index>(e)) << edges[e][0], edges[e][1];
+  for (std::size_t e = 0; e < edges.size(); ++e) out.row(static_cast<Eigen::Index>(e)) << edges[e].i, edges[e].j;
   return out;
 }
 

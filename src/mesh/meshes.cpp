@@ -17,6 +17,8 @@
 #include <CGAL/Exact_predicates_inexact_constructions_kernel.h>
 #include <CGAL/Triangulation_vertex_base_with_info_3.h>
 
+#include "../core/names.hpp"
+
 namespace viscera {
 
 namespace {
@@ -166,13 +168,10 @@ TetMesh five_tet_box(int n, double side) {
 
 }  // namespace
 
-BoxLayout box_layout_from_name(std::string_view n) {
-  if (n == "bcc") return BoxLayout::bcc;
-  if (n == "five") return BoxLayout::five;
-  throw std::invalid_argument("unknown box layout '" + std::string(n) + "' (expected one of bcc, five)");
-}
+constexpr detail::NameTable<BoxLayout, 2> kLayouts{{{"bcc", BoxLayout::bcc}, {"five", BoxLayout::five}}};
 
-const char* name(BoxLayout layout) { return layout == BoxLayout::bcc ? "bcc" : "five"; }
+BoxLayout box_layout_from_name(std::string_view n) { return detail::from_name(n, kLayouts, "box layout"); }
+const char* name(BoxLayout layout) { return detail::name_of(layout, kLayouts); }
 
 TetMesh box(int n, double side, BoxLayout layout) {
   check_side(side);

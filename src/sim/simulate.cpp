@@ -21,9 +21,7 @@ Trajectory simulate(const Model& model, State& state, const StepOptions& options
       throw std::invalid_argument("probe vertex " + std::to_string(p) + " out of range [0, " +
                                   std::to_string(model.n_vertices()) + ")");
   // allocate the whole record up front
-  const double dt = options.dt ? *options.dt : stable_dt(model, options.integrator);
-  if (!(std::isfinite(dt) && dt > 0.0))
-    throw std::invalid_argument("time step dt must be finite and positive, got " + std::to_string(dt) + " s");
+  const double dt = step_size(model, options);
   const double steps = std::round(duration / dt), sample_count = std::floor(duration / sample_interval) + 2;
   if (steps > 1e10 || sample_count * static_cast<double>(probes.size() + 1) > 1e9)
     throw std::invalid_argument("simulate: " + std::to_string(steps) + " steps and " + std::to_string(sample_count) +

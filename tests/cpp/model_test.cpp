@@ -6,20 +6,13 @@
 #include <cmath>
 #include <stdexcept>
 
+#include "fixtures.hpp"
 #include "viscera/meshes.hpp"
 
 namespace viscera {
 namespace {
 
-// corner tet of edge a: three axis edges of length a, three face diagonals of length a sqrt(2)
-TetMesh corner_tet(double a) {
-  TetMesh m;
-  m.vertices.resize(4, 3);
-  m.vertices << 0, 0, 0, a, 0, 0, 0, a, 0, 0, 0, a;
-  m.tets.resize(1, 4);
-  m.tets << 0, 1, 2, 3;
-  return m;
-}
+using test::corner_tet;
 
 ModelOptions options(StiffnessRule k, DampingRule c) {
   ModelOptions o;

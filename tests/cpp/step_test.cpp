@@ -12,6 +12,7 @@
 #include <numbers>
 #include <stdexcept>
 
+#include "fixtures.hpp"
 #include "viscera/meshes.hpp"
 #include "viscera/simulate.hpp"
 
@@ -82,12 +83,8 @@ double max_distance(const State& a, const State& b) {
 }
 
 TEST(Step, TwoMassesOneSpringOscillateAtTheirFrequency) {
-  // two masses on one spring of the unit tet's edge: omega^2 = k / mu, mu = m / 2
-  TetMesh mesh;
-  mesh.vertices.resize(4, 3);
-  mesh.vertices << 0, 0, 0, 0.01, 0, 0, 0, 0.01, 0, 0, 0, 0.01;
-  mesh.tets.resize(1, 4);
-  mesh.tets << 0, 1, 2, 3;
+  // two masses on one spring of the corner tet's edge: omega^2 = k / mu, mu = m / 2
+  const TetMesh mesh = test::corner_tet(0.01);
   ModelOptions o;
   o.damping = DampingRule::none;
   o.gravity.setZero();

@@ -7,19 +7,13 @@
 #include <set>
 #include <stdexcept>
 
+#include "fixtures.hpp"
 #include "viscera/meshes.hpp"
 
 namespace viscera {
 namespace {
 
-TetMesh unit_tet() {
-  TetMesh m;
-  m.vertices.resize(4, 3);
-  m.vertices << 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 1;
-  m.tets.resize(1, 4);
-  m.tets << 0, 1, 2, 3;
-  return m;
-}
+TetMesh unit_tet() { return test::corner_tet(1.0); }
 
 std::string error_of(const TetMesh& m) {
   try {
