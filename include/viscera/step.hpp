@@ -46,9 +46,8 @@ double step_size(const Model& model, const StepOptions& options);
 // The automatic step [s]. For symplectic_euler, a bound derived from block-Gershgorin estimates
 // of the largest mass-normalised stiffness (w^2) and damping (g) eigenvalues at rest:
 //   dt = 0.9 (sqrt(g^2 + 4 w^2) - g) / w^2   (the stability limit of a damped mode, 2/w undamped);
-// for implicit_damping half the undamped limit, 0.45 * 2 / w (at the limit itself the scheme is
-// stable but the barely damped highest modes distort the trajectory: `viscera bench step
-// --integrators` measures it); for implicit_euler (unconditionally stable) the haptic period 1e-3 s.
+// for implicit_damping the undamped part 0.9 * 2 / w; for implicit_euler (unconditionally stable)
+// the haptic period 1e-3 s.
 double stable_dt(const Model& model, Integrator integrator);
 
 struct Energy {

@@ -216,7 +216,7 @@ def make_model(mesh: TetMesh, options: ModelOptions | None = None, *, fixed=None
     a mask. Scales that the constant and inverse_length rules need and that are not given default to
     :func:`default_scales`. Raises ValueError on bad input.
     """
-    opts = ModelOptions() if options is None else _copy_options(options)
+    opts = ModelOptions() if options is None else ModelOptions(options)
     for key, value in fields.items():
         if key.startswith("_") or not hasattr(opts, key):
             raise ValueError(f"unknown model option '{key}'")
@@ -239,14 +239,3 @@ def make_model(mesh: TetMesh, options: ModelOptions | None = None, *, fixed=None
         if opts.constant_damping == 0.0:
             opts.constant_damping = scales.constant_damping
     return _make_model(mesh, opts)
-
-
-_OPTION_FIELDS = ("material", "stiffness", "damping", "constant_stiffness", "inverse_length_coefficient",
-                  "constant_damping", "reference_length", "retardation_time", "gravity", "fixed")
-
-
-def _copy_options(options: ModelOptions) -> ModelOptions:
-    copy = ModelOptions()
-    for key in _OPTION_FIELDS:
-        setattr(copy, key, getattr(options, key))
-    return copy

@@ -18,21 +18,24 @@ from pathlib import Path
 import numpy as np
 
 import viscera as vs
+from viscera.study import consistency
 
 
 def _summary(values: list[float]) -> dict:
     return {"median": statistics.median(values), "min": min(values), "max": max(values), "runs": len(values)}
 
 
-def _block(mesh: vs.TetMesh, damping: str = "paloc") -> vs.Model:
-    return vs.make_model(mesh, damping=damping, fixed=lambda x: x[:, 2] < 1e-9)
+def _block(n: int, damping: str = "paloc") -> vs.Model:
+    """The study's default block (base fixed, van_gelder stiffness) on the n^3 bcc box."""
+    block = consistency.Block()
+    return consistency.make_model(vs.box(n, side=block.side), "van_gelder", damping, block)
 
 
 def bench_step(sizes: list[int], repeats: int, seconds: float) -> dict:
     """Springs per second of one symplectic Euler step on bcc boxes of n^3 cubes."""
     rows = []
     for n in sizes:
-        model = _block(vs.box(n))
+        model = _block(n)
         state = vs.State(model)
         options = vs.StepOptions(integrator="symplectic_euler", dt="auto")
         # size the batch so that one run takes about `seconds`
@@ -57,18 +60,19 @@ def bench_step(sizes: list[int], repeats: int, seconds: float) -> dict:
     return {"benchmark": "step", "integrator": "symplectic_euler", "results": rows}
 
 
-def bench_integrators(sizes: list[int], repeats: int, duration: float) -> dict:
-    """Wall time to simulate `duration` seconds of the default block with each integrator, and how far
-    its top-centre trajectory is from a symplectic Euler run at a quarter of the automatic step."""
+def bench_integrators(sizes: list[int], repeats: int, duration: float, dt_scale: float = 1.0) -> dict:
+    """Wall time to simulate `duration` seconds of the default block with each integrator at `dt_scale`
+    times its automatic step, and how far its top-centre trajectory is from a symplectic Euler run at a
+    quarter of the automatic step (null where the run diverged)."""
     rows = []
     for n in sizes:
         for damping in ("paloc", "critical", "paloc_literal"):
-            model = _block(vs.box(n), damping)
-            top = int(np.argmin(np.linalg.norm(model.rest_positions - [0.05, 0.05, 0.1], axis=1)))
+            model = _block(n, damping)
+            top = consistency.top_centre_index(model.rest_positions, consistency.Block(), f"box{n}")
             reference_dt = vs.stable_dt(model, "symplectic_euler") / 4
             ref_t, ref = vs.simulate(model, vs.State(model), vs.StepOptions(dt=reference_dt), duration, [top], 1e-3)
             for integrator in ("symplectic_euler", "implicit_damping", "implicit_euler"):
-                options = vs.StepOptions(integrator=integrator, dt="auto")
+                options = vs.StepOptions(integrator=integrator, dt=dt_scale * vs.stable_dt(model, integrator))
                 walls, times, traj = [], None, None
                 for _ in range(repeats):
                     state = vs.State(model)
@@ -78,14 +82,16 @@ def bench_integrators(sizes: list[int], repeats: int, duration: float) -> dict:
                 # against the reference at the same times (samples fall on each run's own steps)
                 inside = times <= ref_t[-1]
                 error = float(np.max(np.abs(traj[inside, 0, 2] - np.interp(times[inside], ref_t, ref[:, 0, 2]))))
+                diverged = not np.isfinite(error)
                 rows.append({
                     "mesh": f"box{n}", "damping": damping, "integrator": integrator,
-                    "dt_s": vs.stable_dt(model, integrator), "wall_s": _summary(walls),
-                    "max_error_m": error, "sag_scale_m": float(0.1 - ref[-1, 0, 2]),
+                    "dt_s": options.dt, "wall_s": _summary(walls),
+                    "max_error_m": None if diverged else error, "diverged": diverged,
+                    "sag_scale_m": float(0.1 - ref[-1, 0, 2]),
                 })
                 print(f"box{n} {damping:13s} {integrator:16s} dt {rows[-1]['dt_s']:.2e} s, "
                       f"{statistics.median(walls):.3f} s, error {error:.2e} m", file=sys.stderr)
-    return {"benchmark": "integrators", "duration_s": duration, "results": rows}
+    return {"benchmark": "integrators", "duration_s": duration, "dt_scale": dt_scale, "results": rows}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -96,6 +102,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--integrators", action="store_true",
                         help="instead: compare symplectic Euler, implicit damping and implicit Euler on the block")
     parser.add_argument("--seconds", type=float, default=0.3, help="length of one timed run [s] (default 0.3)")
+    parser.add_argument("--dt-scale", type=float, default=1.0,
+                        help="with --integrators: steps of this many times the automatic step (default 1)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -106,7 +114,9 @@ def run(args: argparse.Namespace) -> int:
     except ValueError:
         raise ValueError(f"--sizes must be comma-separated integers, got '{args.sizes}'") from None
     if args.integrators:
-        result = bench_integrators(sizes or [4, 8], args.repeats, duration=0.2)
+        if not (args.dt_scale > 0 and np.isfinite(args.dt_scale)):
+            raise ValueError(f"--dt-scale must be a positive number, got {args.dt_scale}")
+        result = bench_integrators(sizes or [4, 8], args.repeats, duration=0.2, dt_scale=args.dt_scale)
     else:
         result = bench_step(sizes or [10, 16, 25, 40], args.repeats, args.seconds)
     result["machine"] = {"python": platform.python_version(), "processor": platform.processor() or platform.machine()}

@@ -276,7 +276,7 @@ const char* name(Integrator integrator) { return detail::name_of(integrator, kIn
 double stable_dt(const Model& model, Integrator integrator) {
   switch (integrator) {
     case Integrator::symplectic_euler: return model.dt_damped;
-    case Integrator::implicit_damping: return 0.5 * model.dt_undamped;
+    case Integrator::implicit_damping: return model.dt_undamped;
     case Integrator::implicit_euler: return 1e-3;
   }
   return model.dt_damped;

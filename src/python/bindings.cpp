@@ -109,6 +109,7 @@ NB_MODULE(_viscera, m) {
 
   nb::class_<ModelOptions>(m, "ModelOptions", "Material, parameter rules (by name), their scales, gravity, fixed vertices.")
       .def(nb::init<>())
+      .def(nb::init<const ModelOptions&>(), "other"_a, "A copy.")
       .def_rw("material", &ModelOptions::material)
       .def_prop_rw(
           "stiffness", [](const ModelOptions& o) { return std::string(name(o.stiffness)); },

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import viscera as vs
+from helpers import insert_centroid
 
 
 def block(n=2, **fields):
@@ -41,18 +42,6 @@ def test_views_share_memory_and_writes_move_the_body():
     assert model.masses.sum() == pytest.approx(1000.0 * 0.1**3, rel=1e-12)
 
 
-def split_tet_at_centroid(mesh, t):
-    """The mesh with tet t split in four at its centroid (the new, last vertex)."""
-    n = len(mesh.vertices)
-    vertices = np.vstack([mesh.vertices, mesh.vertices[mesh.tets[t]].mean(axis=0)])
-    tets = [row for k, row in enumerate(mesh.tets) if k != t]
-    for a in range(4):
-        row = mesh.tets[t].copy()
-        row[a] = n  # replacing a corner keeps the orientation
-        tets.append(row)
-    return vs.TetMesh(vertices, np.array(tets, dtype=np.int32))
-
-
 def test_views_go_stale_after_a_mesh_change_and_raise():
     mesh = vs.box(2)
     model = vs.make_model(mesh, fixed=lambda x: x[:, 2] < 1e-9)
@@ -62,13 +51,8 @@ def test_views_go_stale_after_a_mesh_change_and_raise():
     escaped = np.asarray(old_positions)  # a plain array over the same memory
     before = escaped.copy()
     n = model.n_vertices
-    # insert the centroid of tet 0, interpolated from its corners
-    sources = np.full((n + 1, 4), -1, dtype=np.int32)
-    weights = np.zeros((n + 1, 4))
-    sources[:n, 0], weights[:n, 0] = np.arange(n), 1.0
-    sources[n], weights[n] = mesh.tets[0], 0.25
     state.external_forces[mesh.tets[0]] = (0.0, 0.0, 1.0)
-    vs.change_mesh(model, state, split_tet_at_centroid(mesh, 0), sources, weights)
+    insert_centroid(model, state, 0)  # interpolated from the corners of tet 0
     with pytest.raises(vs.StaleViewError, match="read the attribute again"):
         old_positions[0]
     with pytest.raises(vs.StaleViewError):

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 import viscera
+from helpers import insert_centroid
 from viscera.cli import main
 from viscera.io import TimeSeriesWriter, read_mesh, write_mesh, write_state
 
@@ -159,13 +160,16 @@ def test_write_state_and_changing_meshes(tmp_path, box):
     np.testing.assert_array_equal(frame.point_data["vertex_id"], model.vertex_ids)
     np.testing.assert_array_equal(frame.points, state.positions)
 
-    # a later frame on a smaller mesh (the first tet alone), with the ids of its vertices
-    used = np.unique(np.asarray(model.tets)[0])
-    sub_ids = np.asarray(model.vertex_ids)[used]
-    writer.write(state.time + 1e-3, (np.asarray(state.positions)[used], [[0, 1, 2, 3]]), point_data={"vertex_id": sub_ids})
+    # the mesh changes (a vertex inserted): the next frame has one point more, the old ids unchanged
+    old_ids = np.array(model.vertex_ids)
+    insert_centroid(model, state, 0)
+    state.time += 1e-3
+    write_state(writer, model, state)
     writer.close()
     second = meshio.read(tmp_path / writer.frames[1][1])
-    np.testing.assert_array_equal(second.point_data["vertex_id"], sub_ids)
+    assert len(second.points) == len(old_ids) + 1
+    np.testing.assert_array_equal(second.point_data["vertex_id"][: len(old_ids)], old_ids)
+    assert second.point_data["vertex_id"][-1] not in old_ids
     assert len(ElementTree.parse(tmp_path / "frames.pvd").getroot().findall("./Collection/DataSet")) == 2
 
 

@@ -171,11 +171,11 @@ def test_study_json_schema(small_study):
         ("van_gelder", "paloc"), ("constant", "none"), ("van_gelder", "paloc_literal")}
     for r in runs:
         for key in ("stiffness", "damping", "mesh", "frequency_hz", "amplitude_m", "sag_m", "log_decrement",
-                    "lateral_m", "integrator", "dt_s", "n_vertices", "n_springs", "wall_s"):
+                    "lateral_m", "static_lateral_m", "integrator", "dt_s", "n_vertices", "n_springs", "wall_s"):
             assert key in r, key
         for key, reason in QUANTITIES.items():
             assert _finite_or_reasoned(r, key, reason), (r["mesh"], r["damping"], key, r[key], r[reason])
-        for key in ("sag_m", "lateral_m", "dt_s", "wall_s"):
+        for key in ("sag_m", "lateral_m", "static_lateral_m", "dt_s", "wall_s"):
             assert math.isfinite(r[key]) and r[key] >= 0
         assert 0 < r["sag_m"] < 0.02  # metres: about a millimetre for this block
         assert r["dt_s"] > 0

@@ -13,7 +13,7 @@ Each run tracks the top-face centre and measures (see ``viscera.study.analysis``
 - ``sag_m``: the static sag (static equilibrium solve on a fresh state);
 - ``log_decrement`` and ``damping_ratio``: decay per period of that mode (from the fit), and
   ``log_decrement_peaks`` from the successive peaks as a cross-check;
-- ``lateral_m``: the largest horizontal drift of the top centre.
+- ``lateral_m``: the largest horizontal drift of the top centre; ``static_lateral_m`` its offset at rest.
 
 An undefined quantity is null, with a reason in ``<quantity>_reason``. For each (stiffness,
 damping) pair, ``spread`` gives (max - min) / mean over the meshes of frequency, amplitude and sag,
@@ -47,7 +47,7 @@ QUICK_MESHES = ("box2", "box4", "box8", "combined2|4", "combined4|8")
 FULL_MESHES = ("box2", "box4", "box8", "box16", "combined2|4", "combined4|8", "combined8|16")
 FEM_POISSON = (0.25, 0.45)
 FINE_FEM_N = 16  # the box of the converged FEM reference
-# each run takes the cheaper of the explicit step and implicit damping (whose automatic step is half the
+# each run takes the cheaper of the explicit step and implicit damping (whose automatic step is the
 # undamped limit): where damping limits the explicit step, implicit damping takes fewer, dearer steps
 EXPLICIT = "symplectic_euler"
 IMPLICIT_DAMPING = "implicit_damping"
@@ -465,6 +465,8 @@ def run(args: argparse.Namespace) -> int:
                       "integrator": integrator, "dt_s": dt, "n_steps": n_steps,
                       "n_vertices": model.n_vertices, "n_springs": model.n_springs}
             record.update(measure(times, top, z_static, rest))
+            # the sideways offset of the top centre at static equilibrium (a lean) [m]
+            record["static_lateral_m"] = float(np.hypot(*(statics[(name, stiffness)][probe, :2] - rest[:2])))
             record["wall_s"] = wall
             runs.append(record)
             traces[(stiffness, damping, name)] = (times, top[:, 2])
