@@ -20,6 +20,7 @@ add_compile_options(-Wall -Wextra)
 
 # core: model, state, rules, forces, integrators, the step loop (no CGAL, no I/O)
 add_library(viscera_core STATIC
+  src/core/adjacency.cpp
   src/core/tet_mesh.cpp
   src/core/model.cpp
   src/core/state.cpp

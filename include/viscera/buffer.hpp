@@ -51,6 +51,10 @@ class Buffer {
       *data_ = std::move(values);
   }
 
+  // Replaces the contents with new storage: views taken before keep the old memory, unchanged, and
+  // never alias the new one (a topology change).
+  void replace(std::vector<T> values) { data_ = std::make_shared<std::vector<T>>(std::move(values)); }
+
   // Sets every entry to value, in place (views see the change).
   void fill(T value) { std::fill(data_->begin(), data_->end(), value); }
 

@@ -14,6 +14,7 @@
 #include <Eigen/Core>
 
 #include "viscera/buffer.hpp"
+#include "viscera/concurrency.hpp"
 #include "viscera/tet_mesh.hpp"
 
 namespace viscera {
@@ -65,7 +66,7 @@ struct ModelOptions {
   double reference_length = kDefaultReferenceLength;  // l_ref [m], paloc
   double retardation_time = kDefaultRetardationTime;  // beta [s], kelvin_voigt
   Eigen::Vector3d gravity{0.0, 0.0, -9.81};           // [m/s^2]
-  std::vector<int> fixed;                             // indices of vertices held at rest
+  std::vector<int> fixed;                             // indices of vertices held at rest, each once
 };
 
 // The scales of the constant and inverse_length rules, taken on a reference mesh:
@@ -80,11 +81,14 @@ struct Scales {
 Scales reference_scales(const TetMesh& reference, const ModelOptions& options);
 
 // Topology and parameters. Change it only through make_model() or change_mesh() (state.hpp),
-// which recompute every parameter and bump topology_version.
+// which check the options, recompute every parameter and give it a new topology_id. The engine's
+// calls synchronise through `lock` (concurrency.hpp); reading the fields directly is safe only
+// while no other thread can change the mesh.
 struct Model {
   ModelOptions options;
-  std::uint64_t topology_version = 0;
+  TopologyId topology_id;  // unique in the process; new on every topology change
   std::uint64_t next_vertex_id = 0;
+  mutable ModelLock lock;
 
   // per vertex (#V)
   Buffer<double> rest_positions;       // #V x 3 [m]
@@ -108,12 +112,15 @@ struct Model {
   int n_vertices() const { return static_cast<int>(masses.size()); }
   int n_tets() const { return static_cast<int>(tet_volumes.size()); }
   int n_springs() const { return static_cast<int>(rest_lengths.size()); }
-  TetMesh rest_mesh() const;
 };
 
-// Builds the model of a mesh. Throws std::invalid_argument on an invalid mesh (see validate) or
-// absurd options (D or E not finite and positive, a needed scale missing, a fixed index out of range).
+// Builds the model of a mesh. Throws std::invalid_argument on an invalid mesh (see validate), absurd
+// options (D or E not finite and positive, a needed scale missing, a fixed index out of range or
+// repeated), or parameters that come out non-finite (a mesh at the edge of double's range).
 Model make_model(const TetMesh& mesh, const ModelOptions& options);
+
+// The current rest mesh (a copy), taken under the model's lock.
+TetMesh rest_mesh(const Model& model);
 
 // Throws std::logic_error if the model is inconsistent: sizes, ids, finite positive parameters,
 // and parameters equal to a fresh recomputation from the rest mesh.

@@ -15,6 +15,8 @@ struct Trajectory {
 
 // Steps the state for `duration` seconds, recording the probe vertices' positions at the start and
 // then every `sample_interval` seconds (at the first step on or after each sample time), and at the end.
+// Holds the model's lock shared and the state's exclusive for the whole run (a mesh change waits for
+// its end). Throws what step() throws; options.interrupted is polled between steps.
 Trajectory simulate(const Model& model, State& state, const StepOptions& options, double duration,
                     const std::vector<int>& probes, double sample_interval);
 

@@ -8,6 +8,7 @@
 #include <Eigen/Core>
 
 #include "viscera/buffer.hpp"
+#include "viscera/concurrency.hpp"
 #include "viscera/model.hpp"
 
 namespace viscera {
@@ -25,6 +26,9 @@ struct Workspace {
   Buffer<double> spring_lengths;     // #S
 };
 
+// The engine's calls synchronise through `lock` (concurrency.hpp); touch the fields directly only
+// from the thread that steps the state, or while no call runs on it (copy_state gives another
+// thread a consistent copy).
 struct State {
   State() = default;
   // The body at rest: positions = rest positions, zero velocities and forces, time 0.
@@ -34,14 +38,22 @@ struct State {
   Buffer<double> velocities;       // #V x 3 [m/s]
   Buffer<double> external_forces;  // #V x 3 [N], applied every step until changed
   double time = 0.0;               // [s]
-  std::uint64_t topology_version = 0;  // the model's topology this state was sized for
+  TopologyId topology_id;          // the topology of the model this state was sized for
   Workspace work;
+  mutable StateLock lock;
 
   int n_vertices() const { return static_cast<int>(positions.size() / 3); }
 };
 
-// Puts the state back at rest (positions = rest positions, zero velocities, forces, time).
+// Puts the state back at rest (positions = rest positions, zero velocities, forces, time), sized for
+// the model's current topology. Arrays keep their memory when the topology is the state's own.
 void reset(const Model& model, State& state);
+
+// Copies positions, velocities, external forces, time and topology of `source` into `target`
+// (resized if needed), consistently: while no step or mesh change runs on either. For a thread that
+// only reads (a renderer, a logger). Throws std::invalid_argument if `source` is not sized for the
+// model's current topology.
+void copy_state(const Model& model, const State& source, State& target);
 
 // How each vertex of a new mesh takes its state from the old one: new vertex v gets
 // sum_a weights(v, a) * old(sources(v, a)) for the sources that are >= 0. A copied vertex is
@@ -56,7 +68,11 @@ struct VertexTransfer {
 // recomputes every parameter, and carries positions, velocities and external forces over (added,
 // removed, interpolated and compacted vertices alike). A new vertex is fixed when every source it
 // is interpolated from is fixed; external forces stay on copied vertices and are zero on new ones
-// (they are forces, not densities). Bumps topology_version: views of the old arrays are stale.
+// (they are forces, not densities). Every array moves to new memory and the model and the state get
+// a new topology_id, so views of the old arrays are stale and never alias the new ones. Checks the
+// model's options, the mesh and the transfer before anything changes: on an error (std::invalid_argument)
+// model and state are as they were. Other states of the model are left sized for the old topology:
+// calls refuse them until reset() sizes them anew.
 void change_mesh(Model& model, State& state, const TetMesh& new_mesh, const VertexTransfer& transfer);
 
 }  // namespace viscera

@@ -4,7 +4,10 @@
 //   f_i = -(k (|d| - l0) + c ((v_i - v_j) . u)) u,  f_j = -f_i,
 // plus gravity m_i g and the state's external forces. Fixed vertices do not move.
 
+#include <functional>
 #include <optional>
+#include <stdexcept>
+#include <string>
 #include <string_view>
 
 #include "viscera/model.hpp"
@@ -20,6 +23,28 @@ enum class Integrator {
 Integrator integrator_from_name(std::string_view name);  // throws std::invalid_argument
 const char* name(Integrator integrator);
 
+// A step whose result is not finite or passes the divergence threshold. The state holds the values of
+// the failed step (state.time is its end): reset it, or restore a copy (copy_state). See
+// StepOptions::divergence_threshold and max_stretch.
+class DivergenceError : public std::runtime_error {
+ public:
+  DivergenceError(const std::string& what, int vertex, double time)
+      : std::runtime_error(what), vertex(vertex), time(time) {}
+  int vertex;   // the first vertex found bad (the lowest index among those bad before the step, if any)
+  double time;  // [s], the state's time when it was found
+};
+
+// A long call stopped because its `interrupted` callback returned true. The state is as after the
+// last whole step (or, for solve_static, the last accepted Newton iterate).
+class Interrupted : public std::runtime_error {
+ public:
+  using std::runtime_error::runtime_error;
+};
+
+// Polled about every 50 ms of a long call (simulate, solve_static, a step's linear solves); returns
+// true to stop it (the call throws Interrupted) or throws itself. Empty: never interrupted.
+using InterruptCallback = std::function<bool()>;
+
 struct StepOptions {
   Integrator integrator = Integrator::symplectic_euler;
   std::optional<double> dt;  // [s]; empty = stable_dt(model, integrator)
@@ -27,16 +52,28 @@ struct StepOptions {
   double newton_tolerance = 1e-8;  // on the residual, relative to the step's impulse scale
   int max_cg_iterations = 500;
   double cg_tolerance = 1e-10;  // relative residual of each linear solve
+  // the divergence check of every step (DivergenceError): a free vertex whose position [m] or velocity
+  // [m/s] has a component beyond divergence_threshold (or not finite) after the step (MuJoCo's
+  // mjMAXVAL is the same idea), or a spring longer than max_stretch times its rest length (no tissue
+  // stretches tenfold: an unstable step does, long before its values overflow)
+  double divergence_threshold = 1e6;
+  double max_stretch = 10.0;
+  InterruptCallback interrupted;
 };
 
 struct StepInfo {
   double dt = 0.0;              // the step taken [s]
   int newton_iterations = 0;
   int cg_iterations = 0;        // summed over Newton iterations
+  bool converged = true;        // the implicit solves reached their tolerances (always true explicitly)
 };
 
-// Advances the state by one step. Allocates nothing. Throws std::invalid_argument for dt <= 0 or
-// not finite, bad solver limits, or a state sized for another model or topology.
+// Advances the state by one step. Allocates nothing; takes the model's lock shared and the state's
+// exclusive. Throws std::invalid_argument for dt <= 0 or not finite, bad solver limits or threshold,
+// or a state sized for another model or topology (before anything changes); DivergenceError when the
+// result is not finite, passes options.divergence_threshold or stretches a spring beyond
+// options.max_stretch (checked every step, fused into the force and update loops); Interrupted when
+// options.interrupted asks for it (the state is then unchanged).
 StepInfo step(const Model& model, State& state, const StepOptions& options);
 
 // The step [s] that step() takes with these options: options.dt, or stable_dt() when it is empty.
@@ -63,6 +100,7 @@ struct StaticOptions {
   double tolerance = 1e-9;  // largest free-vertex force, relative to the largest vertex weight m |g|
   int max_cg_iterations = 2000;
   double cg_tolerance = 1e-10;
+  InterruptCallback interrupted;
 };
 struct StaticInfo {
   int iterations = 0;
@@ -71,8 +109,11 @@ struct StaticInfo {
 };
 
 // Moves the state to the static equilibrium under gravity and external forces (Newton with a line
-// search on the potential energy), velocities zero. Throws std::invalid_argument without fixed
-// vertices (the equilibrium is then not unique).
+// search on the potential energy), velocities zero. Never writes a non-finite position: an iterate
+// that is not finite ends the solve (converged = false) at the last good one. Throws
+// std::invalid_argument without fixed vertices (the equilibrium is then not unique) or for bad
+// limits, DivergenceError if the state's positions or external forces are not finite to begin with,
+// Interrupted when options.interrupted asks for it.
 StaticInfo solve_static(const Model& model, State& state, const StaticOptions& options = {});
 
 }  // namespace viscera

@@ -12,32 +12,46 @@ Typical use::
     state = vs.State(model)
     vs.step(model, state, vs.StepOptions(dt="auto"), n=1000)
 
-Arrays of a model and a state (``model.masses``, ``state.positions``, ...) are numpy views of the
-engine's memory, without copies: writing ``state.positions`` moves the body. After a topology change
-(``change_mesh``) the earlier views are stale: using one raises :class:`StaleViewError` (their memory
-stays valid, so nothing reads freed memory even through a plain ``np.asarray`` of them).
+Arrays of a model and a state (``model.masses``, ``state.positions``, ...) are views of the engine's
+memory, without copies: writing ``state.positions`` moves the body. They behave like numpy arrays
+(indexing, arithmetic, numpy functions, the buffer protocol) and convert with ``np.asarray``. After a
+topology change (``change_mesh``) the earlier views are stale: every use of one raises
+:class:`StaleViewError`, and their memory is never the live state's again.
+
+Calls on one model and its states are safe from any thread: the engine serialises them (see the
+README's "Threads" section). Bad input raises ``ValueError``; a step whose values blow up raises
+:class:`DivergenceError`; Ctrl-C stops a long call with ``KeyboardInterrupt``.
 """
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
+from numpy.lib.mixins import NDArrayOperatorsMixin
 
 from ._viscera import (
+    DivergenceError,
     Energy,
     Material,
     Model,
     ModelOptions,
     Scales,
+    StaleViewError,
     State,
     StaticInfo,
     StaticOptions,
     StepInfo,
     StepOptions,
     TetMesh,
+    _ArrayView,
     box,
     change_mesh,
+    check_mesh,
     combined,
+    copy_state,
     enclosed_volume,
+    mesh_warnings,
     energy,
     reference_scales,
     reset,
@@ -49,107 +63,118 @@ from ._viscera import (
 from ._viscera import make_model as _make_model
 
 __all__ = [
-    "Energy", "Material", "Model", "ModelOptions", "Scales", "StaleViewError", "State", "StaticInfo",
-    "StaticOptions", "StepInfo", "StepOptions", "TetMesh", "View", "box", "change_mesh", "combined",
-    "enclosed_volume", "energy", "make_model", "reference_scales", "reset", "simulate", "solve_static",
-    "stable_dt", "step",
+    "DivergenceError", "Energy", "Material", "MeshWarning", "Model", "ModelOptions", "Scales", "StaleViewError",
+    "State", "StaticInfo", "StaticOptions", "StepInfo", "StepOptions", "TetMesh", "View", "box", "change_mesh",
+    "check_mesh", "combined", "copy_state", "enclosed_volume", "energy", "make_model", "mesh_warnings", "reference_scales", "reset",
+    "simulate", "solve_static", "stable_dt", "step",
 ]
 
 __version__ = "0.1.0"
 
 
-class StaleViewError(RuntimeError):
-    """An array view used after the topology of its model changed."""
+class MeshWarning(UserWarning):
+    """A mesh that is valid but probably not what was meant (a crack, a piece that nothing holds)."""
 
 
-class View(np.ndarray):
-    """A numpy array over engine memory that raises :class:`StaleViewError` once its topology is gone.
+class View(_ArrayView, NDArrayOperatorsMixin):
+    """A model's or a state's array in the engine's memory, checked on every use.
 
-    Indexing, assignment, arithmetic (ufuncs), numpy functions, printing, iteration and copies check
-    the view first. Results of arithmetic are plain arrays; slices are views again.
+    Indexing, assignment, arithmetic (numpy ufuncs), numpy functions, ``np.asarray``, the buffer
+    protocol (``memoryview``), iteration and the methods of numpy arrays (``.sum()``, ``.copy()``,
+    ``.shape``, ...) work as on a numpy array, after a check that raises :class:`StaleViewError` once
+    the owner's topology changed. Basic slices are views again; other results are plain arrays.
+    ``np.asarray(view)`` is a plain numpy array over the same memory: it is not checked, but after a
+    mesh change it keeps the old memory, never the live state's.
     """
 
-    def __array_finalize__(self, obj):
-        self._owner = getattr(obj, "_owner", None)
-        self._version = getattr(obj, "_version", None)
-        self._what = getattr(obj, "_what", "array")
+    __slots__ = ()
 
-    def _check(self):
-        owner = self._owner
-        if owner is not None and owner.topology_version != self._version:
-            raise StaleViewError(
-                f"this view of {self._what} was taken before the mesh changed (topology version "
-                f"{self._version}, now {owner.topology_version}): read the attribute again"
-            )
+    def _array(self) -> np.ndarray:
+        return np.asarray(memoryview(self))  # the buffer export checks the view
 
-    def _plain(self):
-        self._check()
-        return self.view(np.ndarray)
-
-    def __getitem__(self, key):
-        self._check()
-        result = super().__getitem__(key)
-        # fancy and boolean indexing copy: such results are plain arrays, not views
-        if isinstance(result, View) and not np.may_share_memory(result, self):
-            return result.view(np.ndarray)
-        return result
-
-    def __setitem__(self, key, value):
-        self._check()
-        super().__setitem__(key, value)
+    def __array__(self, dtype=None, copy=None):
+        array = self._array()
+        if dtype is not None and np.dtype(dtype) != array.dtype:
+            return array.astype(dtype)
+        return array.copy() if copy else array
 
     def __array_ufunc__(self, ufunc, method, *inputs, out=None, **kwargs):
-        inputs = tuple(x._plain() if isinstance(x, View) else x for x in inputs)
+        inputs = tuple(x._array() if isinstance(x, View) else x for x in inputs)
         if out is not None:
-            kwargs["out"] = tuple(x._plain() if isinstance(x, View) else x for x in out)
+            kwargs["out"] = tuple(x._array() if isinstance(x, View) else x for x in out)
         result = getattr(ufunc, method)(*inputs, **kwargs)
         # in-place arithmetic (a += b) hands back the view itself
         if out is not None and len(out) == 1 and isinstance(out[0], View):
             return out[0]
         return result
 
-    def __array_function__(self, func, types, args, kwargs):
-        self._check()
-        return super().__array_function__(func, types, args, kwargs)
+    def __getitem__(self, key):
+        array = self._array()
+        result = array[key]
+        # basic slices share the memory: views again; fancy indexing copies: plain arrays
+        if isinstance(result, np.ndarray) and result.size and np.may_share_memory(result, array):
+            offset = result.__array_interface__["data"][0] - self._address
+            return View(self, offset, list(result.shape), list(result.strides))
+        return result
 
-    def __array__(self, dtype=None, copy=None):
-        plain = self._plain()
-        if dtype is not None and dtype != plain.dtype:
-            return plain.astype(dtype)
-        return plain.copy() if copy else plain
+    def __setitem__(self, key, value):
+        self._array()[key] = value
 
-    def __repr__(self):
-        return repr(self._plain())
+    def __getattr__(self, name):
+        # numpy's attributes and methods (shape, dtype, sum, fill, tobytes, ...), after the check;
+        # special names are not forwarded (numpy looks some up and must find them missing)
+        if name.startswith("__") and name.endswith("__"):
+            raise AttributeError(name)
+        return getattr(self._array(), name)
 
-    def __str__(self):
-        return str(self._plain())
-
-    def __iter__(self):
-        self._check()
-        return super().__iter__()
+    def __dir__(self):
+        return sorted(set(super().__dir__()) | set(dir(np.ndarray)))
 
     def __len__(self):
-        self._check()
-        return super().__len__()
+        return len(self._array())
 
-    def copy(self, order="C"):
-        return self._plain().copy(order=order)
+    def __iter__(self):
+        return iter(self._array())
 
-    def tolist(self):
-        return self._plain().tolist()
+    def __contains__(self, value):
+        return value in self._array()
 
-    def astype(self, *args, **kwargs):
-        return self._plain().astype(*args, **kwargs)
+    def __bool__(self):
+        return bool(self._array())
+
+    def __copy__(self):
+        return self._array().copy()
+
+    def __deepcopy__(self, memo):
+        return self._array().copy()
+
+    def __reduce__(self):
+        return (np.array, (self._array().copy(),))
+
+    def __repr__(self):
+        if self.stale:
+            return f"<stale view of {self._what}>"
+        return repr(self._array())
+
+    def __str__(self):
+        return str(self._array())
 
 
-def _view(owner, what: str) -> View:
-    array = owner._view(what).view(View)
-    array._owner, array._version, array._what = owner, owner.topology_version, what
-    return array
+def _view_property(what: str, doc: str, writable: bool) -> property:
+    def get(self):
+        return View(self, what)
 
+    def set(self, value):
+        # assignment copies into the engine's memory (a += b assigns the view to itself: nothing to do)
+        if isinstance(value, View) and value._address == View(self, what)._address and not value.stale:
+            return
+        shape = (self.n_vertices, 3)
+        array = np.ascontiguousarray(value, dtype=np.float64)
+        if array.shape != shape:
+            raise ValueError(f"{what} has shape {shape}, got an array of shape {array.shape}")
+        self._assign(what, array)
 
-def _view_property(what: str, doc: str) -> property:
-    return property(lambda self: _view(self, what), doc=doc)
+    return property(get, set if writable else None, doc=doc)
 
 
 # model arrays (read-only views)
@@ -166,35 +191,41 @@ for _name, _doc in {
     "stiffness": "(#S,) spring stiffness k [N/m]",
     "damping": "(#S,) spring damping c [N s/m]",
 }.items():
-    setattr(Model, _name, _view_property(_name, _doc))
+    setattr(Model, _name, _view_property(_name, _doc, writable=False))
 
-# state arrays (writable views)
+# state arrays (writable views; assigning an array copies it in)
 for _name, _doc in {
     "positions": "(#V, 3) positions [m] (writable)",
     "velocities": "(#V, 3) velocities [m/s] (writable)",
     "external_forces": "(#V, 3) external point forces [N], applied every step until changed (writable)",
 }.items():
-    setattr(State, _name, _view_property(_name, _doc))
+    setattr(State, _name, _view_property(_name, _doc, writable=True))
 
 _SCALED_RULES = {"constant", "inverse_length"}
 
 
-def _fixed_indices(fixed, rest_positions: np.ndarray) -> list[int]:
-    """Indices from None, an index list, a (#V,) bool mask, or a callable on (#V, 3) rest positions."""
+def _fixed_indices(fixed, rest_positions: np.ndarray) -> np.ndarray:
+    """Indices from None, an index list, a (#V,) bool mask, or a callable on (#V, 3) rest positions.
+
+    Integers are always vertex indices, each once: a 0/1 integer array is refused, whatever its
+    length, rather than guessed at (it repeats 0 or 1)."""
+    n = len(rest_positions)
     if fixed is None:
-        return []
+        return np.zeros(0, dtype=np.int64)
     if callable(fixed):
         fixed = fixed(np.array(rest_positions))
     arr = np.asarray(fixed)
     if arr.dtype == bool:
-        if arr.shape != (len(rest_positions),):
-            raise ValueError(f"fixed mask has shape {arr.shape}, expected ({len(rest_positions)},)")
-        return np.flatnonzero(arr).tolist()
+        if arr.shape != (n,):
+            raise ValueError(f"fixed mask has shape {arr.shape}, expected ({n},)")
+        return np.flatnonzero(arr)
     if arr.size and not np.issubdtype(arr.dtype, np.integer):
-        raise ValueError(f"fixed must be vertex indices, a bool mask or a callable, got dtype {arr.dtype}")
-    if arr.shape == (len(rest_positions),) and len(arr) > 2 and set(np.unique(arr).tolist()) <= {0, 1}:
-        raise ValueError("fixed looks like a 0/1 mask of integers: pass a bool mask (or vertex indices)")
-    return arr.astype(np.int64).ravel().tolist()
+        raise ValueError(f"fixed must be integers (vertex indices), a bool mask or a callable, got {arr.dtype} values")
+    arr = arr.ravel()
+    if arr.size > 2 and len(np.unique(arr)) < arr.size and set(np.unique(arr).tolist()) <= {0, 1}:
+        raise ValueError(f"fixed looks like a 0/1 mask of integers (length {arr.size}; the mesh has {n} vertices): "
+                         "pass a bool mask of length #V, or vertex indices")
+    return arr
 
 
 def default_scales(mesh: TetMesh, options: ModelOptions) -> Scales:
@@ -214,7 +245,9 @@ def make_model(mesh: TetMesh, options: ModelOptions | None = None, *, fixed=None
     (``stiffness="van_gelder"``, ``damping="paloc"``), their scales, ``gravity`` [m/s^2] and ``fixed``:
     vertex indices, a (#V,) bool mask, or a callable taking the (#V, 3) rest positions [m] and returning
     a mask. Scales that the constant and inverse_length rules need and that are not given default to
-    :func:`default_scales`. Raises ValueError on bad input.
+    :func:`default_scales`. Raises ValueError on bad input (see :func:`check_mesh`); issues a
+    :class:`MeshWarning` for a mesh that is valid but suspicious (coincident vertices, pieces that no
+    fixed vertex holds).
     """
     opts = ModelOptions() if options is None else ModelOptions(options)
     for key, value in fields.items():
@@ -238,4 +271,7 @@ def make_model(mesh: TetMesh, options: ModelOptions | None = None, *, fixed=None
             opts.inverse_length_coefficient = scales.inverse_length_coefficient
         if opts.constant_damping == 0.0:
             opts.constant_damping = scales.constant_damping
-    return _make_model(mesh, opts)
+    model = _make_model(mesh, opts)  # raises on the errors of check_mesh
+    for message in mesh_warnings(mesh, opts.fixed):
+        warnings.warn(message, MeshWarning, stacklevel=2)
+    return model

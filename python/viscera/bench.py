@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 import viscera as vs
+from viscera.cli import integer, number, output_file
 from viscera.study import consistency
 
 
@@ -49,8 +50,6 @@ def bench_step(sizes: list[int], repeats: int, seconds: float) -> dict:
             vs.step(model, state, options, n=batch)
             elapsed = time.perf_counter() - t0
             rates.append(model.n_springs * batch / elapsed)
-        if not np.isfinite(state.positions).all():
-            raise RuntimeError(f"box{n}: the benchmark run diverged")
         rows.append({
             "mesh": f"box{n}", "n_vertices": model.n_vertices, "n_springs": model.n_springs,
             "steps_per_run": batch, "springs_per_second": _summary(rates),
@@ -63,7 +62,9 @@ def bench_step(sizes: list[int], repeats: int, seconds: float) -> dict:
 def bench_integrators(sizes: list[int], repeats: int, duration: float, dt_scale: float = 1.0) -> dict:
     """Wall time to simulate `duration` seconds of the default block with each integrator at `dt_scale`
     times its automatic step, and how far its top-centre trajectory is from a symplectic Euler run at a
-    quarter of the automatic step (null where the run diverged)."""
+    quarter of the automatic step. A run diverged when the engine's own check raised DivergenceError
+    (a value not finite or beyond StepOptions.divergence_threshold): then its error and wall time are
+    null."""
     rows = []
     for n in sizes:
         for damping in ("paloc", "critical", "paloc_literal"):
@@ -73,49 +74,59 @@ def bench_integrators(sizes: list[int], repeats: int, duration: float, dt_scale:
             ref_t, ref = vs.simulate(model, vs.State(model), vs.StepOptions(dt=reference_dt), duration, [top], 1e-3)
             for integrator in ("symplectic_euler", "implicit_damping", "implicit_euler"):
                 options = vs.StepOptions(integrator=integrator, dt=dt_scale * vs.stable_dt(model, integrator))
-                walls, times, traj = [], None, None
+                walls, times, traj, diverged = [], None, None, None
                 for _ in range(repeats):
                     state = vs.State(model)
                     t0 = time.perf_counter()
-                    times, traj = vs.simulate(model, state, options, duration, [top], 1e-3)
+                    try:
+                        times, traj = vs.simulate(model, state, options, duration, [top], 1e-3)
+                    except vs.DivergenceError as error:
+                        diverged = error
+                        break
                     walls.append(time.perf_counter() - t0)
-                # against the reference at the same times (samples fall on each run's own steps)
-                inside = times <= ref_t[-1]
-                error = float(np.max(np.abs(traj[inside, 0, 2] - np.interp(times[inside], ref_t, ref[:, 0, 2]))))
-                diverged = not np.isfinite(error)
+                error = None
+                if diverged is None:
+                    # against the reference at the same times (samples fall on each run's own steps)
+                    inside = times <= ref_t[-1]
+                    error = float(np.max(np.abs(traj[inside, 0, 2] - np.interp(times[inside], ref_t, ref[:, 0, 2]))))
                 rows.append({
                     "mesh": f"box{n}", "damping": damping, "integrator": integrator,
-                    "dt_s": options.dt, "wall_s": _summary(walls),
-                    "max_error_m": None if diverged else error, "diverged": diverged,
+                    "dt_s": options.dt, "wall_s": None if diverged else _summary(walls),
+                    "max_error_m": error, "diverged": diverged is not None,
+                    "diverged_at_s": None if diverged is None else diverged.time,
                     "sag_scale_m": float(0.1 - ref[-1, 0, 2]),
                 })
-                print(f"box{n} {damping:13s} {integrator:16s} dt {rows[-1]['dt_s']:.2e} s, "
-                      f"{statistics.median(walls):.3f} s, error {error:.2e} m", file=sys.stderr)
+                outcome = f"diverged at t = {diverged.time:.3g} s" if diverged else \
+                    f"{statistics.median(walls):.3f} s, error {error:.2e} m"
+                print(f"box{n} {damping:13s} {integrator:16s} dt {rows[-1]['dt_s']:.2e} s, {outcome}", file=sys.stderr)
     return {"benchmark": "integrators", "duration_s": duration, "dt_scale": dt_scale, "results": rows}
 
 
+def sizes(text: str) -> list[int]:
+    """An argparse type: comma-separated box resolutions n, each in [1, 128]."""
+    parse = integer(1, 128)
+    try:
+        return [parse(item) for item in text.split(",")]
+    except argparse.ArgumentTypeError as error:
+        raise argparse.ArgumentTypeError(f"{text!r}: each size {error}") from None
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--json", type=Path, help="write the figures to this file too")
-    parser.add_argument("--repeats", type=int, default=5, help="runs per figure (default 5)")
-    parser.add_argument("--sizes", type=str, default=None,
+    parser.add_argument("--json", type=output_file, help="write the figures to this file too")
+    parser.add_argument("--repeats", type=integer(1, 1000), default=5, help="runs per figure (default 5)")
+    parser.add_argument("--sizes", type=sizes, default=None,
                         help="comma-separated box resolutions n (default: 10,16,25,40 for step: 1.5e4 to 1e6 springs)")
     parser.add_argument("--integrators", action="store_true",
                         help="instead: compare symplectic Euler, implicit damping and implicit Euler on the block")
-    parser.add_argument("--seconds", type=float, default=0.3, help="length of one timed run [s] (default 0.3)")
-    parser.add_argument("--dt-scale", type=float, default=1.0,
+    parser.add_argument("--seconds", type=number(0.0, 600.0, " s"), default=0.3,
+                        help="length of one timed run [s], at most 600 (default 0.3)")
+    parser.add_argument("--dt-scale", type=number(0.0, 1000.0), default=1.0,
                         help="with --integrators: steps of this many times the automatic step (default 1)")
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.repeats < 1:
-        raise ValueError(f"--repeats must be at least 1, got {args.repeats}")
-    try:
-        sizes = [int(s) for s in args.sizes.split(",")] if args.sizes else None
-    except ValueError:
-        raise ValueError(f"--sizes must be comma-separated integers, got '{args.sizes}'") from None
+    sizes = args.sizes
     if args.integrators:
-        if not (args.dt_scale > 0 and np.isfinite(args.dt_scale)):
-            raise ValueError(f"--dt-scale must be a positive number, got {args.dt_scale}")
         result = bench_integrators(sizes or [4, 8], args.repeats, duration=0.2, dt_scale=args.dt_scale)
     else:
         result = bench_step(sizes or [10, 16, 25, 40], args.repeats, args.seconds)
@@ -123,6 +134,5 @@ def run(args: argparse.Namespace) -> int:
     text = json.dumps(result, indent=2)
     print(text)
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(text + "\n")
     return 0

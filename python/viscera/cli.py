@@ -10,7 +10,10 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import math
+import os
 import sys
+from pathlib import Path
 
 # verb -> (module, help); a verb with sub-verbs names a module per sub-verb
 VERBS = {
@@ -28,11 +31,66 @@ class UserError(Exception):
     """A mistake of the user's: reported as one line on stderr with exit code 2."""
 
 
+# --- argument types: every mistake is caught while parsing, before any work starts -----------------
+
+def integer(low: int, high: int):
+    """An argparse type: an integer in [low, high]."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"must be between {low} and {high}, got {value}")
+        return value
+    parse.__name__ = "integer"
+    return parse
+
+
+def number(low: float, high: float, unit: str = ""):
+    """An argparse type: a finite number in (low, high] (low exclusive)."""
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not (math.isfinite(value) and low < value <= high):
+            raise argparse.ArgumentTypeError(f"must be a finite number above {low:g} and at most {high:g}{unit}, got {text}")
+        return value
+    parse.__name__ = "number"
+    return parse
+
+
+def output_file(text: str) -> Path:
+    """An argparse type: a file to write, in an existing, writable folder, and not a folder itself."""
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a folder, expected a file name")
+    folder = path.parent
+    if not folder.is_dir():
+        raise argparse.ArgumentTypeError(f"cannot write {text}: no such folder {folder}")
+    if not os.access(folder, os.W_OK):
+        raise argparse.ArgumentTypeError(f"cannot write {text}: the folder {folder} is not writable")
+    return path
+
+
+def output_folder(text: str) -> Path:
+    """An argparse type: a folder to write into (made if missing), not a file."""
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a file, expected a folder")
+    existing = next((p for p in (path, *path.parents) if p.exists()), Path("."))
+    if not os.access(existing, os.W_OK):
+        raise argparse.ArgumentTypeError(f"cannot write into {text}: {existing} is not writable")
+    return path
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse, but a usage error is one line on stderr (exit code 2)."""
 
     def error(self, message: str):
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+        command = self.prog.removeprefix("viscera").strip()
+        self.exit(2, f"viscera: error: {message} (see viscera {command + ' ' if command else ''}--help)\n")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -55,7 +113,10 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    try:
+        args = _parser().parse_args(argv)
+    except SystemExit as end:  # a usage error (2, its line printed) or --help (0)
+        return int(end.code or 0)
     try:
         return int(importlib.import_module(args._module).run(args) or 0)
     except (UserError, ValueError, FileNotFoundError, FileExistsError, IsADirectoryError, NotADirectoryError,

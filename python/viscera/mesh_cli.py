@@ -13,75 +13,88 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 
-from viscera.cli import UserError
+from viscera.cli import UserError, integer, number, output_file
 
 LAYOUTS = ("bcc", "five")
+MAX_BOX = 128       # the largest box the engine makes (about 2.6e7 tets)
+MAX_COMBINED = 64
+
+
+def mesh_file(text: str) -> Path:
+    """An argparse type: a mesh file to write, its extension one the writers know."""
+    from viscera.io import WRITE_FORMATS
+
+    path = output_file(text)
+    if path.suffix.lower() not in WRITE_FORMATS:
+        raise argparse.ArgumentTypeError(f"cannot write {text}: unknown extension {path.suffix or '(none)'!r}; "
+                                         f"use one of {', '.join(WRITE_FORMATS)}")
+    return path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the mesh sub-verbs to parser."""
     actions = parser.add_subparsers(dest="action", required=True, metavar="ACTION")
+    side = number(0.0, 1e100, " m")
 
     box = actions.add_parser("box", help="the cube [0, side]^3 made of n^3 cubes")
-    box.add_argument("--n", type=int, default=4, help="cubes per edge (default 4)")
-    box.add_argument("--side", type=float, default=0.1, help="edge length [m] (default 0.1)")
+    box.add_argument("--n", type=integer(1, MAX_BOX), default=4, help=f"cubes per edge, 1 to {MAX_BOX} (default 4)")
+    box.add_argument("--side", type=side, default=0.1, help="edge length [m] (default 0.1)")
     box.add_argument("--layout", choices=LAYOUTS, default="bcc", help="tet layout (default bcc)")
-    box.add_argument("--out", required=True, help="output file (.vtu, .msh, .mesh)")
+    box.add_argument("--out", type=mesh_file, required=True, help="output file (.vtu, .msh, .mesh)")
 
     combined = actions.add_parser("combined", help="the cube with one half at resolution n, the other at 2n")
-    combined.add_argument("--n", type=int, default=4, help="cubes per edge of the coarse half (even, default 4)")
-    combined.add_argument("--side", type=float, default=0.1, help="edge length [m] (default 0.1)")
-    combined.add_argument("--out", required=True, help="output file (.vtu, .msh, .mesh)")
+    combined.add_argument("--n", type=integer(2, MAX_COMBINED), default=4,
+                          help=f"cubes per edge of the coarse half, even, 2 to {MAX_COMBINED} (default 4)")
+    combined.add_argument("--side", type=side, default=0.1, help="edge length [m] (default 0.1)")
+    combined.add_argument("--out", type=mesh_file, required=True, help="output file (.vtu, .msh, .mesh)")
 
     info = actions.add_parser("info", help="print the size and quality of a mesh file")
     info.add_argument("file", help="mesh file")
-    info.add_argument("--json", metavar="FILE", help="also write the numbers as JSON to FILE")
+    info.add_argument("--json", type=output_file, metavar="FILE", help="also write the numbers as JSON to FILE")
 
     convert = actions.add_parser("convert", help="convert a mesh file to another format")
     convert.add_argument("input", metavar="IN", help="mesh file to read")
-    convert.add_argument("output", metavar="OUT", help="mesh file to write (.vtu, .msh, .mesh)")
+    convert.add_argument("output", type=mesh_file, metavar="OUT", help="mesh file to write (.vtu, .msh, .mesh)")
 
 
 def mesh_info(mesh) -> dict:
-    """Numbers describing a TetMesh: counts, volume [m^3], edge lengths [m], smallest tet [m^3]."""
+    """Numbers describing a valid TetMesh: counts, volume [m^3], edge lengths [m], smallest tet [m^3].
+
+    The edges, faces and volumes come from the engine (a few integers a tet); the edge lengths are
+    measured a million at a time, so that memory stays a small multiple of the mesh's own."""
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
-    tets = np.asarray(mesh.tets, dtype=np.int64)
-
-    # springs = unique tet edges
-    pairs = tets[:, [0, 0, 0, 1, 1, 2]], tets[:, [1, 2, 3, 2, 3, 3]]
-    edges = np.unique(np.sort(np.column_stack([pairs[0].ravel(), pairs[1].ravel()]), axis=1), axis=0)
-    lengths = np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1)
-
-    # tet volumes
-    a, b, c, d = (vertices[tets[:, k]] for k in range(4))
-    volumes = np.einsum("ij,ij->i", b - a, np.cross(c - a, d - a)) / 6.0
-
+    edges = np.asarray(mesh.edges())
+    min_edge, max_edge = np.inf, 0.0
+    for start in range(0, len(edges), 1_000_000):
+        chunk = edges[start:start + 1_000_000]
+        lengths = np.linalg.norm(vertices[chunk[:, 0]] - vertices[chunk[:, 1]], axis=1)
+        min_edge, max_edge = min(min_edge, float(lengths.min())), max(max_edge, float(lengths.max()))
+    volumes = np.asarray(mesh.tet_volumes())
     return {
         "vertices": int(len(vertices)),
-        "tets": int(len(tets)),
+        "tets": int(len(volumes)),
         "springs": int(len(edges)),
         "boundary_faces": int(len(mesh.boundary_faces())),
-        "volume_m3": float(mesh.volume()),
-        "min_edge_m": float(lengths.min()),
-        "max_edge_m": float(lengths.max()),
+        "volume_m3": float(volumes.sum()),
+        "min_edge_m": min_edge,
+        "max_edge_m": max_edge,
         "min_tet_volume_m3": float(volumes.min()),
     }
 
 
-def _check_output(path: str) -> Path:
-    """The output path, refused early if its extension or folder is wrong."""
-    from viscera.io import WRITE_FORMATS
+def _warn(mesh) -> list[str]:
+    """Prints the mesh's warnings (viscera.mesh_warnings) on stderr, one line each; returns them."""
+    import viscera
 
-    out = Path(path)
-    if out.suffix.lower() not in WRITE_FORMATS:
-        raise UserError(f"cannot write {out}: unknown extension {out.suffix or '(none)'!r}; use one of {', '.join(WRITE_FORMATS)}")
-    if not out.parent.is_dir():
-        raise UserError(f"cannot write {out}: no such directory {out.parent}")
-    return out
+    found = viscera.mesh_warnings(mesh)
+    for message in found:
+        print(f"viscera: warning: {message}", file=sys.stderr)
+    return found
 
 
 def run(args: argparse.Namespace) -> int:
@@ -90,35 +103,34 @@ def run(args: argparse.Namespace) -> int:
     from viscera.io import read_mesh, write_mesh
 
     if args.action in ("box", "combined"):
-        out = _check_output(args.out)
-        if args.n < 1:
-            raise UserError(f"--n must be >= 1, got {args.n}")
-        if not (np.isfinite(args.side) and args.side > 0):
-            raise UserError(f"--side must be a length > 0 [m], got {args.side}")
         if args.action == "box":
             mesh = viscera.box(args.n, side=args.side, layout=args.layout)
         else:
-            if args.n < 2 or args.n % 2:
-                raise UserError(f"--n must be even and >= 2 for a combined mesh, got {args.n}")
+            if args.n % 2:
+                raise UserError(f"--n must be even for a combined mesh, got {args.n}")
             mesh = viscera.combined(args.n, side=args.side)
-        write_mesh(out, mesh)
-        print(f"wrote {out}: {len(mesh.vertices)} vertices, {len(mesh.tets)} tets")
+        write_mesh(args.out, mesh)
+        print(f"wrote {args.out}: {len(mesh.vertices)} vertices, {len(mesh.tets)} tets")
         return 0
 
     if args.action == "info":
-        info = mesh_info(read_mesh(args.file))
+        mesh = read_mesh(args.file)  # validated: the check make_model makes
+        info = mesh_info(mesh)
+        info["warnings"] = _warn(mesh)
         if args.json:
-            Path(args.json).write_text(json.dumps({"file": str(args.file), **info}, indent=2) + "\n")
+            args.json.write_text(json.dumps({"file": str(args.file), **info}, indent=2) + "\n")
         width = max(len(key) for key in info)
         for key, value in info.items():
+            if key == "warnings":
+                value = len(value)
             print(f"{key:<{width}}  {value:.6g}" if isinstance(value, float) else f"{key:<{width}}  {value}")
         return 0
 
     if args.action == "convert":
-        out = _check_output(args.output)
         mesh = read_mesh(args.input)
-        write_mesh(out, mesh)
-        print(f"wrote {out}: {len(mesh.vertices)} vertices, {len(mesh.tets)} tets")
+        _warn(mesh)
+        write_mesh(args.output, mesh)
+        print(f"wrote {args.output}: {len(mesh.vertices)} vertices, {len(mesh.tets)} tets")
         return 0
 
     raise UserError(f"unknown mesh action {args.action!r}")

@@ -3,12 +3,14 @@
 
 #include <algorithm>
 #include <array>
+#include <atomic>
 #include <cmath>
+#include <shared_mutex>
 #include <sstream>
 #include <stdexcept>
 #include <string>
 
-#include "edges.hpp"
+#include "adjacency.hpp"
 #include "names.hpp"
 #include "parameters.hpp"
 #include "viscera/step.hpp"
@@ -75,7 +77,7 @@ Parameters compute_parameters(const TetMesh& mesh, const ModelOptions& o) {
     for (int a = 0; a < 4; ++a) p.masses[mesh.tets(t, a)] += o.material.density * p.tet_volumes[t] / 4.0;
 
   // springs: unique edges, each with the summed volume of the tets sharing it
-  const std::vector<EdgeVolume> edges = edges_with_volumes(mesh, p.tet_volumes);
+  const std::vector<EdgeVolume> edges = edges_with_volumes(mesh, vertex_tets(mesh), p.tet_volumes);
   const auto ns = static_cast<Eigen::Index>(edges.size());
   p.springs.resize(ns, 2);
   p.rest_lengths.resize(ns);
@@ -136,8 +138,25 @@ void spectral_bounds(const Model& model, double& w2, double& g) {
     }
 }
 
+void check_parameters(const Parameters& p) {
+  auto fail = [](const char* what, Eigen::Index i, double value, const char* unit) {
+    std::ostringstream s;
+    s << what << " " << i << " comes out as " << value << " " << unit
+      << ": the mesh or the material is beyond the range of double";
+    throw std::invalid_argument(s.str());
+  };
+  for (Eigen::Index v = 0; v < p.masses.size(); ++v)
+    if (!(std::isfinite(p.masses[v]) && p.masses[v] > 0.0)) fail("the mass of vertex", v, p.masses[v], "kg");
+  for (Eigen::Index s = 0; s < p.stiffness.size(); ++s) {
+    if (!(std::isfinite(p.rest_lengths[s]) && p.rest_lengths[s] > 0.0)) fail("the rest length of spring", s, p.rest_lengths[s], "m");
+    if (!(std::isfinite(p.stiffness[s]) && p.stiffness[s] > 0.0)) fail("the stiffness of spring", s, p.stiffness[s], "N/m");
+    if (!(std::isfinite(p.damping[s]) && p.damping[s] >= 0.0)) fail("the damping of spring", s, p.damping[s], "N s/m");
+  }
+}
+
 void assign(Model& model, const TetMesh& mesh, const std::vector<std::uint8_t>& fixed) {
   const Parameters p = compute_parameters(mesh, model.options);
+  check_parameters(p);  // before anything changes
   const auto nv = static_cast<std::size_t>(mesh.vertices.rows());
   auto to_vector = [](const auto& eigen) {
     using T = std::decay_t<decltype(eigen(0))>;
@@ -145,19 +164,20 @@ void assign(Model& model, const TetMesh& mesh, const std::vector<std::uint8_t>& 
     std::copy(eigen.data(), eigen.data() + eigen.size(), v.begin());
     return v;
   };
-  model.rest_positions.assign(to_vector(mesh.vertices));
-  model.tets.assign(to_vector(mesh.tets));
-  model.tet_volumes.assign(to_vector(p.tet_volumes));
-  model.masses.assign(to_vector(p.masses));
-  model.fixed.assign(fixed);
+  // every array in new memory: views of the old ones go stale and never alias these
+  model.rest_positions.replace(to_vector(mesh.vertices));
+  model.tets.replace(to_vector(mesh.tets));
+  model.tet_volumes.replace(to_vector(p.tet_volumes));
+  model.masses.replace(to_vector(p.masses));
+  model.fixed.replace(fixed);
   std::vector<double> inverse(nv);
   for (std::size_t v = 0; v < nv; ++v) inverse[v] = fixed[v] ? 0.0 : 1.0 / p.masses[static_cast<Eigen::Index>(v)];
-  model.inverse_masses.assign(std::move(inverse));
-  model.springs.assign(to_vector(p.springs));
-  model.rest_lengths.assign(to_vector(p.rest_lengths));
-  model.stiffness.assign(to_vector(p.stiffness));
-  model.damping.assign(to_vector(p.damping));
-  ++model.topology_version;
+  model.inverse_masses.replace(std::move(inverse));
+  model.springs.replace(to_vector(p.springs));
+  model.rest_lengths.replace(to_vector(p.rest_lengths));
+  model.stiffness.replace(to_vector(p.stiffness));
+  model.damping.replace(to_vector(p.damping));
+  model.topology_id = TopologyId::next();
 
   // stable explicit steps at rest
   double w2 = 0.0, g = 0.0;
@@ -182,6 +202,11 @@ Scales reference_scales(const TetMesh& reference, const ModelOptions& options) {
   return s;
 }
 
+TopologyId TopologyId::next() {
+  static std::atomic<std::uint64_t> counter{0};
+  return TopologyId(counter.fetch_add(1, std::memory_order_relaxed) + 1);
+}
+
 Model make_model(const TetMesh& mesh, const ModelOptions& options) {
   validate(mesh);
   detail::check_options(options);
@@ -193,6 +218,11 @@ Model make_model(const TetMesh& mesh, const ModelOptions& options) {
       s << "fixed vertex index " << v << " out of range [0, " << nv << ")";
       throw std::invalid_argument(s.str());
     }
+    if (fixed[static_cast<std::size_t>(v)]) {
+      std::ostringstream s;
+      s << "fixed vertex index " << v << " repeats (fixed holds vertex indices, each once)";
+      throw std::invalid_argument(s.str());
+    }
     fixed[static_cast<std::size_t>(v)] = 1;
   }
   Model model;
@@ -201,19 +231,29 @@ Model make_model(const TetMesh& mesh, const ModelOptions& options) {
   detail::assign(model, mesh, fixed);
   std::vector<std::uint64_t> ids(static_cast<std::size_t>(nv));
   for (std::size_t v = 0; v < ids.size(); ++v) ids[v] = v;
-  model.vertex_ids.assign(std::move(ids));
+  model.vertex_ids.replace(std::move(ids));
   model.next_vertex_id = static_cast<std::uint64_t>(nv);
   return model;
 }
 
-TetMesh Model::rest_mesh() const {
+namespace detail {
+
+TetMesh rest_mesh_unlocked(const Model& model) {
   TetMesh mesh;
-  mesh.vertices = Eigen::Map<const Vertices>(rest_positions.data(), n_vertices(), 3);
-  mesh.tets = Eigen::Map<const Tets>(tets.data(), n_tets(), 4);
+  mesh.vertices = Eigen::Map<const Vertices>(model.rest_positions.data(), model.n_vertices(), 3);
+  mesh.tets = Eigen::Map<const Tets>(model.tets.data(), model.n_tets(), 4);
   return mesh;
 }
 
+}  // namespace detail
+
+TetMesh rest_mesh(const Model& model) {
+  std::shared_lock guard(model.lock);
+  return detail::rest_mesh_unlocked(model);
+}
+
 void validate(const Model& model) {
+  std::shared_lock guard(model.lock);
   auto fail = [](const std::string& what) { throw std::logic_error("model invalid: " + what); };
   const auto nv = static_cast<std::size_t>(model.n_vertices());
   const auto ns = static_cast<std::size_t>(model.n_springs());
@@ -229,7 +269,7 @@ void validate(const Model& model) {
   if (std::adjacent_find(ids.begin(), ids.end()) != ids.end()) fail("vertex ids repeat");
   if (!ids.empty() && ids.back() >= model.next_vertex_id) fail("a vertex id is not below next_vertex_id");
   // the rest mesh is valid and the parameters equal a fresh recomputation
-  const TetMesh mesh = model.rest_mesh();
+  const TetMesh mesh = detail::rest_mesh_unlocked(model);
   try {
     validate(mesh);
   } catch (const std::invalid_argument& e) {

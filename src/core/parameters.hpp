@@ -23,8 +23,13 @@ void check_options(const ModelOptions& options);
 // The parameters of a valid mesh under the options' rules.
 Parameters compute_parameters(const TetMesh& mesh, const ModelOptions& options);
 
-// Fills model's per-vertex/per-tet/per-spring arrays and stable steps from mesh, options, fixed mask.
+// Fills model's per-vertex/per-tet/per-spring arrays (in new memory), stable steps and a new topology
+// id from mesh, options, fixed mask. Throws std::invalid_argument, before changing anything, if a
+// parameter comes out non-finite or not positive.
 void assign(Model& model, const TetMesh& mesh, const std::vector<std::uint8_t>& fixed);
+
+// The rest mesh of a model, without taking its lock (for callers that hold it).
+TetMesh rest_mesh_unlocked(const Model& model);
 
 // Block-Gershgorin bounds on the largest eigenvalues of M^-1/2 K M^-1/2 [1/s^2] and
 // M^-1/2 C M^-1/2 [1/s] over the free vertices, at rest.

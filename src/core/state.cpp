@@ -4,6 +4,8 @@
 #include "viscera/state.hpp"
 
 #include <cmath>
+#include <mutex>
+#include <shared_mutex>
 #include <sstream>
 #include <stdexcept>
 
@@ -16,29 +18,69 @@ namespace {
 void size_workspace(Workspace& w, std::size_t nv, std::size_t ns) {
   for (Buffer<double>* b : {&w.force, &w.rhs, &w.solution, &w.r, &w.z, &w.p, &w.ap, &w.diagonal, &w.velocity_iterate,
                             &w.trial_velocities, &w.trial_positions})
-    b->assign(std::vector<double>(3 * nv, 0.0));
-  w.spring_directions.assign(std::vector<double>(3 * ns, 0.0));
-  w.spring_lengths.assign(std::vector<double>(ns, 0.0));
+    b->replace(std::vector<double>(3 * nv, 0.0));
+  w.spring_directions.replace(std::vector<double>(3 * ns, 0.0));
+  w.spring_lengths.replace(std::vector<double>(ns, 0.0));
+}
+
+// the state at rest; its arrays keep their memory (and views) when it is sized for this topology
+void reset_unlocked(const Model& model, State& state) {
+  const auto nv = static_cast<std::size_t>(model.n_vertices());
+  std::vector<double> rest(model.rest_positions.begin(), model.rest_positions.end());
+  if (state.topology_id == model.topology_id) {
+    state.positions.assign(std::move(rest));
+    state.velocities.fill(0.0);
+    state.external_forces.fill(0.0);
+  } else {
+    state.positions.replace(std::move(rest));
+    state.velocities.replace(std::vector<double>(3 * nv, 0.0));
+    state.external_forces.replace(std::vector<double>(3 * nv, 0.0));
+    size_workspace(state.work, nv, static_cast<std::size_t>(model.n_springs()));
+    state.topology_id = model.topology_id;
+  }
+  state.time = 0.0;
 }
 
 }  // namespace
 
-State::State(const Model& model) { reset(model, *this); }
+State::State(const Model& model) {
+  std::shared_lock guard(model.lock);
+  reset_unlocked(model, *this);
+}
 
 void reset(const Model& model, State& state) {
-  const auto nv = static_cast<std::size_t>(model.n_vertices());
-  state.positions.assign(std::vector<double>(model.rest_positions.begin(), model.rest_positions.end()));
-  state.velocities.assign(std::vector<double>(3 * nv, 0.0));
-  state.external_forces.assign(std::vector<double>(3 * nv, 0.0));
-  state.time = 0.0;
-  state.topology_version = model.topology_version;
-  size_workspace(state.work, nv, static_cast<std::size_t>(model.n_springs()));
+  std::shared_lock model_guard(model.lock);
+  std::lock_guard state_guard(state.lock);
+  reset_unlocked(model, state);
+}
+
+void copy_state(const Model& model, const State& source, State& target) {
+  if (&source == &target) return;
+  std::shared_lock model_guard(model.lock);
+  std::scoped_lock guard(source.lock, target.lock);  // in an order that cannot deadlock
+  if (source.topology_id != model.topology_id)
+    throw std::invalid_argument("copy_state: the source state was sized for another model or topology");
+  if (target.topology_id != source.topology_id) {
+    target.positions.replace(std::vector<double>(source.positions.size()));
+    target.velocities.replace(std::vector<double>(source.velocities.size()));
+    target.external_forces.replace(std::vector<double>(source.external_forces.size()));
+    size_workspace(target.work, static_cast<std::size_t>(model.n_vertices()), static_cast<std::size_t>(model.n_springs()));
+    target.topology_id = source.topology_id;
+  }
+  std::copy(source.positions.begin(), source.positions.end(), target.positions.begin());
+  std::copy(source.velocities.begin(), source.velocities.end(), target.velocities.begin());
+  std::copy(source.external_forces.begin(), source.external_forces.end(), target.external_forces.begin());
+  target.time = source.time;
 }
 
 void change_mesh(Model& model, State& state, const TetMesh& new_mesh, const VertexTransfer& transfer) {
-  if (state.topology_version != model.topology_version)
-    throw std::invalid_argument("change_mesh: the state was sized for another model or topology");
+  // checks that need no lock first: the mesh may be large
   validate(new_mesh);
+  std::lock_guard model_guard(model.lock);
+  std::lock_guard state_guard(state.lock);
+  if (state.topology_id != model.topology_id)
+    throw std::invalid_argument("change_mesh: the state was sized for another model or topology");
+  detail::check_options(model.options);  // the fields are public: check them again
   const auto nv_old = static_cast<int>(model.n_vertices());
   const auto nv = static_cast<int>(new_mesh.vertices.rows());
   if (transfer.sources.rows() != nv || transfer.weights.rows() != nv) {
@@ -77,6 +119,7 @@ void change_mesh(Model& model, State& state, const TetMesh& new_mesh, const Vert
   std::vector<std::uint8_t> fixed(static_cast<std::size_t>(nv)), id_taken(static_cast<std::size_t>(nv_old), 0);
   std::vector<std::uint64_t> ids(static_cast<std::size_t>(nv));
   std::vector<double> x(3 * static_cast<std::size_t>(nv)), v3(x.size()), f(x.size());
+  std::uint64_t next_id = model.next_vertex_id;
   for (int v = 0; v < nv; ++v) {
     bool all_fixed = true;
     int last = -1, sources = 0;
@@ -98,19 +141,20 @@ void change_mesh(Model& model, State& state, const TetMesh& new_mesh, const Vert
       for (int c = 0; c < 3; ++c) f[3 * v + c] = state.external_forces[3 * last + c];
     const bool keeps_id = copy && !id_taken[static_cast<std::size_t>(last)];
     if (keeps_id) id_taken[static_cast<std::size_t>(last)] = 1;
-    ids[static_cast<std::size_t>(v)] = keeps_id ? model.vertex_ids[static_cast<std::size_t>(last)] : model.next_vertex_id++;
+    ids[static_cast<std::size_t>(v)] = keeps_id ? model.vertex_ids[static_cast<std::size_t>(last)] : next_id++;
   }
-
-  // new parameters, then the state arrays, sized for the new topology
-  detail::assign(model, new_mesh, fixed);
-  model.vertex_ids.assign(std::move(ids));
-  state.positions.assign(std::move(x));
-  state.velocities.assign(std::move(v3));
-  state.external_forces.assign(std::move(f));
   for (int v = 0; v < nv; ++v)
     if (fixed[static_cast<std::size_t>(v)])
-      for (int c = 0; c < 3; ++c) state.velocities[3 * v + c] = 0.0;
-  state.topology_version = model.topology_version;
+      for (int c = 0; c < 3; ++c) v3[3 * v + c] = 0.0;
+
+  // new parameters (the last check: it throws before changing anything), then the state arrays
+  detail::assign(model, new_mesh, fixed);
+  model.vertex_ids.replace(std::move(ids));
+  model.next_vertex_id = next_id;
+  state.positions.replace(std::move(x));
+  state.velocities.replace(std::move(v3));
+  state.external_forces.replace(std::move(f));
+  state.topology_id = model.topology_id;
   size_workspace(state.work, static_cast<std::size_t>(nv), static_cast<std::size_t>(model.n_springs()));
 }
 

@@ -6,12 +6,16 @@
 
 #include <algorithm>
 #include <array>
+#include <chrono>
 #include <cmath>
+#include <mutex>
+#include <shared_mutex>
 #include <sstream>
 #include <stdexcept>
 #include <string>
 
 #include "names.hpp"
+#include "stepping.hpp"
 
 namespace viscera {
 
@@ -38,10 +42,55 @@ struct ModelView {
 
 enum ForceTerms { kElastic = 1, kDamping = 2, kAll = 3 };
 
+// calls an interrupt callback about every 50 ms (a clock read per call otherwise)
+class Poll {
+ public:
+  explicit Poll(const InterruptCallback& callback) : callback_(callback) {}
+  void operator()() {
+    if (!callback_) return;
+    const auto now = std::chrono::steady_clock::now();
+    if (next_ == std::chrono::steady_clock::time_point{}) next_ = now + std::chrono::milliseconds(50);
+    if (now < next_) return;
+    next_ = now + std::chrono::milliseconds(50);
+    if (callback_()) throw Interrupted("interrupted");
+  }
+
+ private:
+  const InterruptCallback& callback_;
+  std::chrono::steady_clock::time_point next_{};
+};
+
+// the divergence check fused into the update loops: the first free vertex whose values were bad
+// before the step, the first whose values are bad after it, and the first spring stretched beyond
+// max_stretch at the step's start (-1: none)
+struct Faults {
+  int before = -1, after = -1, spring = -1;
+  bool any() const { return before >= 0 || after >= 0 || spring >= 0; }
+};
+inline bool beyond(double value, double threshold) { return !(std::abs(value) <= threshold); }
+
+// the commit of one free vertex: new velocity and position, with the check of old and new values
+inline void commit(double* x, double* v, int i, const double vn[3], double dt, double threshold, Faults& faults) {
+  bool before = false, after = false;
+  for (int a = 0; a < 3; ++a) {
+    const double xo = x[3 * i + a], xn = xo + dt * vn[a];
+    before |= beyond(xo, threshold) | beyond(v[3 * i + a], threshold);
+    after |= beyond(xn, threshold) | beyond(vn[a], threshold);
+    v[3 * i + a] = vn[a];
+    x[3 * i + a] = xn;
+  }
+  if (before | after) [[unlikely]] {
+    if (before && faults.before < 0) faults.before = i;
+    if (after && faults.after < 0) faults.after = i;
+  }
+}
+
 // f = gravity + external + spring forces (elastic and/or damping) at (x, v); stores each spring's
-// unit direction and length at x when dirs/lengths are given.
-void forces(const ModelView& m, const double* x, const double* v, const double* fext, double* f, int terms,
-            double* dirs = nullptr, double* lengths = nullptr) {
+// unit direction and length at x when dirs/lengths are given. Returns the first spring longer than
+// max_stretch times its rest length (-1: none).
+int forces(const ModelView& m, const double* x, const double* v, const double* fext, double* f, int terms,
+           double* dirs = nullptr, double* lengths = nullptr, double max_stretch = HUGE_VAL) {
+  int overstretched = -1;
   for (int i = 0; i < m.nv; ++i)
     for (int a = 0; a < 3; ++a) f[3 * i + a] = m.mass[i] * m.g[a] + fext[3 * i + a];
   for (int s = 0; s < m.ns; ++s) {
@@ -68,7 +117,10 @@ void forces(const ModelView& m, const double* x, const double* v, const double* 
       dirs[3 * s + 2] = uz;
       lengths[s] = l;
     }
+    if (l > max_stretch * m.l0[s]) [[unlikely]]
+      if (overstretched < 0) overstretched = s;
   }
+  return overstretched;
 }
 
 // y = A p for A = a_m M + a_c C + a_k K, with C = sum c u u^T and K = sum k (u u^T + alpha (I - u u^T)),
@@ -123,9 +175,14 @@ double dot(const double* a, const double* b, int n) {
   return s;
 }
 
-// Jacobi-preconditioned conjugate gradient on A x = b; x holds the initial guess. Returns iterations.
-int conjugate_gradient(const SystemMatrix& A, const double* b, double* x, Workspace& w, int max_iterations,
-                       double tolerance) {
+struct Solve {
+  int iterations = 0;
+  bool converged = false;
+};
+
+// Jacobi-preconditioned conjugate gradient on A x = b; x holds the initial guess.
+Solve conjugate_gradient(const SystemMatrix& A, const double* b, double* x, Workspace& w, int max_iterations,
+                         double tolerance, Poll& poll) {
   const int n = 3 * A.m.nv;
   double *r = w.r.data(), *z = w.z.data(), *p = w.p.data(), *ap = w.ap.data(), *d = w.diagonal.data();
   A.diagonal(d);
@@ -134,9 +191,10 @@ int conjugate_gradient(const SystemMatrix& A, const double* b, double* x, Worksp
   const double stop = tolerance * tolerance * std::max(dot(b, b, n), 1e-300);
   for (int i = 0; i < n; ++i) z[i] = r[i] / d[i];
   for (int i = 0; i < n; ++i) p[i] = z[i];
-  double rz = dot(r, z, n);
+  double rz = dot(r, z, n), rr = dot(r, r, n);
   int it = 0;
-  for (; it < max_iterations && dot(r, r, n) > stop; ++it) {
+  for (; it < max_iterations && rr > stop; ++it) {
+    poll();
     A.apply(p, ap);
     const double pap = dot(p, ap, n);
     if (!(pap > 0.0)) break;
@@ -149,44 +207,62 @@ int conjugate_gradient(const SystemMatrix& A, const double* b, double* x, Worksp
     const double rz_new = dot(r, z, n);
     const double beta = rz_new / rz;
     rz = rz_new;
+    rr = dot(r, r, n);
     for (int i = 0; i < n; ++i) p[i] = z[i] + beta * p[i];
   }
-  return it;
+  return {it, rr <= stop};
 }
 
+// a state is stepped only with the model (and topology) it was sized for: the sizes of every array
+// are checked too, as a C++ caller can resize them
 void check_state(const Model& model, const State& state) {
-  if (state.topology_version != model.topology_version || state.positions.size() != model.rest_positions.size())
+  const auto nv3 = 3 * static_cast<std::size_t>(model.n_vertices()), ns = static_cast<std::size_t>(model.n_springs());
+  const Workspace& w = state.work;
+  bool sized = state.topology_id == model.topology_id && state.positions.size() == nv3 &&
+               state.velocities.size() == nv3 && state.external_forces.size() == nv3 &&
+               w.spring_directions.size() == 3 * ns && w.spring_lengths.size() == ns;
+  for (const Buffer<double>* b : {&w.force, &w.rhs, &w.solution, &w.r, &w.z, &w.p, &w.ap, &w.diagonal,
+                                  &w.velocity_iterate, &w.trial_velocities, &w.trial_positions})
+    sized = sized && b->size() == nv3;
+  if (!sized)
     throw std::invalid_argument("the state was sized for another model or topology: make a new State, or "
-                                "carry it over with change_mesh");
+                                "carry it over with change_mesh, or reset it");
 }
 
 // explicit: v += dt f / m; x += dt v
-void symplectic_euler(const ModelView& m, State& state, double dt) {
+Faults symplectic_euler(const ModelView& m, State& state, double dt, const StepOptions& o) {
   double *x = state.positions.data(), *v = state.velocities.data(), *f = state.work.force.data();
-  forces(m, x, v, state.external_forces.data(), f, kAll);
+  Faults faults;
+  faults.spring = forces(m, x, v, state.external_forces.data(), f, kAll, nullptr, nullptr, o.max_stretch);
+  const double threshold = o.divergence_threshold;
   for (int i = 0; i < m.nv; ++i) {
     if (m.fixed[i]) continue;
-    for (int a = 0; a < 3; ++a) {
-      v[3 * i + a] += dt * f[3 * i + a] * m.inv_mass[i];
-      x[3 * i + a] += dt * v[3 * i + a];
-    }
+    const double vn[3] = {v[3 * i] + dt * f[3 * i] * m.inv_mass[i], v[3 * i + 1] + dt * f[3 * i + 1] * m.inv_mass[i],
+                          v[3 * i + 2] + dt * f[3 * i + 2] * m.inv_mass[i]};
+    commit(x, v, i, vn, dt, threshold, faults);
   }
+  return faults;
 }
 
-// elastic forces explicit, damping implicit: (M + dt C) v' = M v + dt f_elastic(x)
-int implicit_damping(const ModelView& m, State& state, double dt, const StepOptions& o) {
+// elastic forces explicit, damping implicit: (M + dt C) v' = M v + dt f_elastic(x), solved into the
+// workspace and committed only once solved (an interrupted solve leaves the state as it was)
+Faults implicit_damping(const ModelView& m, State& state, double dt, const StepOptions& o, Poll& poll, StepInfo& info) {
   Workspace& w = state.work;
-  double *x = state.positions.data(), *v = state.velocities.data(), *f = w.force.data(), *b = w.rhs.data();
-  forces(m, x, v, state.external_forces.data(), f, kElastic, w.spring_directions.data(), w.spring_lengths.data());
+  double *x = state.positions.data(), *v = state.velocities.data(), *f = w.force.data(), *b = w.rhs.data(),
+         *vs = w.solution.data();
+  Faults faults;
+  faults.spring = forces(m, x, v, state.external_forces.data(), f, kElastic, w.spring_directions.data(),
+                         w.spring_lengths.data(), o.max_stretch);
   for (int i = 0; i < m.nv; ++i)
     for (int a = 0; a < 3; ++a) b[3 * i + a] = m.fixed[i] ? 0.0 : m.mass[i] * v[3 * i + a] + dt * f[3 * i + a];
+  std::copy(v, v + 3 * m.nv, vs);
   const SystemMatrix A{m, w.spring_directions.data(), w.spring_lengths.data(), 1.0, dt, 0.0};
-  const int it = conjugate_gradient(A, b, v, w, o.max_cg_iterations, o.cg_tolerance);
-  for (int i = 0; i < m.nv; ++i) {
-    if (m.fixed[i]) continue;
-    for (int a = 0; a < 3; ++a) x[3 * i + a] += dt * v[3 * i + a];
-  }
-  return it;
+  const Solve solve = conjugate_gradient(A, b, vs, w, o.max_cg_iterations, o.cg_tolerance, poll);
+  info.cg_iterations = solve.iterations;
+  info.converged = solve.converged;
+  for (int i = 0; i < m.nv; ++i)
+    if (!m.fixed[i]) commit(x, v, i, vs + 3 * i, dt, o.divergence_threshold, faults);
+  return faults;
 }
 
 // backward Euler residual g(v) = M (v - v0) - dt f(x0 + dt v, v) into g; returns |g|
@@ -206,8 +282,9 @@ double euler_residual(const ModelView& m, State& state, double dt, const double*
   return std::sqrt(norm);
 }
 
-// backward Euler: Newton on v' with A = M + dt C + dt^2 K, backtracking on |g|
-void implicit_euler(const ModelView& m, State& state, double dt, const StepOptions& o, StepInfo& info) {
+// backward Euler: Newton on v' with A = M + dt C + dt^2 K, backtracking on |g|; the state changes
+// only in the final commit
+Faults implicit_euler(const ModelView& m, State& state, double dt, const StepOptions& o, Poll& poll, StepInfo& info) {
   Workspace& w = state.work;
   const int n = 3 * m.nv;
   double *v = w.velocity_iterate.data(), *trial = w.trial_velocities.data(), *g = w.rhs.data(),
@@ -226,7 +303,7 @@ void implicit_euler(const ModelView& m, State& state, double dt, const StepOptio
       g[i] = -g[i];
       delta[i] = 0.0;
     }
-    info.cg_iterations += conjugate_gradient(A, g, delta, w, o.max_cg_iterations, o.cg_tolerance);
+    info.cg_iterations += conjugate_gradient(A, g, delta, w, o.max_cg_iterations, o.cg_tolerance, poll).iterations;
     ++info.newton_iterations;
     // backtrack until the residual decreases
     double s = 1.0, trial_residual = 0.0;
@@ -238,14 +315,42 @@ void implicit_euler(const ModelView& m, State& state, double dt, const StepOptio
     std::copy(trial, trial + n, v);
     residual = trial_residual;
   }
+  info.converged = residual <= o.newton_tolerance * scale;
+  // the lengths of the last residual: those of the new positions
+  Faults faults;
+  const double* lengths = w.spring_lengths.data();
+  for (int s = 0; s < m.ns && faults.spring < 0; ++s)
+    if (lengths[s] > o.max_stretch * m.l0[s]) faults.spring = s;
   double *x = state.positions.data(), *v0 = state.velocities.data();
-  for (int i = 0; i < m.nv; ++i) {
-    if (m.fixed[i]) continue;
-    for (int a = 0; a < 3; ++a) {
-      v0[3 * i + a] = v[3 * i + a];
-      x[3 * i + a] += dt * v[3 * i + a];
-    }
-  }
+  for (int i = 0; i < m.nv; ++i)
+    if (!m.fixed[i]) commit(x, v0, i, v + 3 * i, dt, o.divergence_threshold, faults);
+  return faults;
+}
+
+// the error of a step whose check failed (the cold path: builds the message)
+[[noreturn, gnu::cold]] void diverged(const Model& model, const State& state, const Faults& faults, double dt,
+                                      const StepOptions& o) {
+  const bool before = faults.before >= 0;
+  const int v = before ? faults.before : faults.after >= 0 ? faults.after : model.springs[2 * faults.spring];
+  const double* x = state.positions.data() + 3 * v;
+  const double* u = state.velocities.data() + 3 * v;
+  std::ostringstream s;
+  s << "the step to t = " << state.time << " s diverged at vertex " << v << ": position (" << x[0] << ", " << x[1]
+    << ", " << x[2] << ") m, velocity (" << u[0] << ", " << u[1] << ", " << u[2] << ") m/s";
+  if (before || faults.after >= 0)
+    s << ", not finite or beyond " << o.divergence_threshold << "; ";
+  else
+    s << ", its spring to vertex " << model.springs[2 * faults.spring + 1] << " longer than " << o.max_stretch
+      << " times its rest length; ";
+  const double stable = detail::stable_dt_unlocked(model, o.integrator);
+  if (before)
+    s << "it was so before the step (a value set from outside?)";
+  else if (dt > stable && o.integrator != Integrator::implicit_euler)
+    s << "dt = " << dt << " s is " << dt / stable << " times the stable step " << stable << " s";
+  else
+    s << "dt = " << dt << " s (the stable step is " << stable << " s)";
+  s << "; the state holds the failed step's values";
+  throw DivergenceError(s.str(), v, state.time);
 }
 
 // sum of k (l - l0)^2 / 2 [J]
@@ -273,7 +378,7 @@ double potential_energy(const ModelView& m, const double* x, const double* fext)
 Integrator integrator_from_name(std::string_view n) { return detail::from_name(n, kIntegrators, "integrator"); }
 const char* name(Integrator integrator) { return detail::name_of(integrator, kIntegrators); }
 
-double stable_dt(const Model& model, Integrator integrator) {
+double detail::stable_dt_unlocked(const Model& model, Integrator integrator) {
   switch (integrator) {
     case Integrator::symplectic_euler: return model.dt_damped;
     case Integrator::implicit_damping: return model.dt_undamped;
@@ -282,16 +387,35 @@ double stable_dt(const Model& model, Integrator integrator) {
   return model.dt_damped;
 }
 
-double step_size(const Model& model, const StepOptions& options) {
-  const double dt = options.dt ? *options.dt : stable_dt(model, options.integrator);
+double detail::step_size_unlocked(const Model& model, const StepOptions& options) {
+  const double dt = options.dt ? *options.dt : stable_dt_unlocked(model, options.integrator);
   if (!(std::isfinite(dt) && dt > 0.0))  // the message is built only on this error path
     throw std::invalid_argument("time step dt must be finite and positive, got " + std::to_string(dt) + " s");
   return dt;
 }
 
+double stable_dt(const Model& model, Integrator integrator) {
+  std::shared_lock guard(model.lock);
+  return detail::stable_dt_unlocked(model, integrator);
+}
+
+double step_size(const Model& model, const StepOptions& options) {
+  std::shared_lock guard(model.lock);
+  return detail::step_size_unlocked(model, options);
+}
+
 StepInfo step(const Model& model, State& state, const StepOptions& options) {
+  std::shared_lock model_guard(model.lock);
+  std::lock_guard state_guard(state.lock);
+  return detail::step_unlocked(model, state, options);
+}
+
+StepInfo detail::step_unlocked(const Model& model, State& state, const StepOptions& options) {
   check_state(model, state);
   // the messages are built only on the error paths
+  if (!(options.divergence_threshold > 0.0) || !(options.max_stretch > 1.0))
+    throw std::invalid_argument("divergence_threshold must be positive and max_stretch above 1, got " +
+                                std::to_string(options.divergence_threshold) + " and " + std::to_string(options.max_stretch));
   if (options.integrator != Integrator::symplectic_euler &&
       (options.max_cg_iterations < 1 || !(options.cg_tolerance > 0.0 && std::isfinite(options.cg_tolerance))))
     throw std::invalid_argument("max_cg_iterations must be >= 1 and cg_tolerance finite and positive");
@@ -300,18 +424,24 @@ StepInfo step(const Model& model, State& state, const StepOptions& options) {
        !(options.newton_tolerance > 0.0 && std::isfinite(options.newton_tolerance))))
     throw std::invalid_argument("max_newton_iterations must be >= 1 and newton_tolerance finite and positive");
   StepInfo info;
-  info.dt = step_size(model, options);
+  info.dt = detail::step_size_unlocked(model, options);
   const ModelView m(model);
+  Poll poll(options.interrupted);
+  Faults faults;
   switch (options.integrator) {
-    case Integrator::symplectic_euler: symplectic_euler(m, state, info.dt); break;
-    case Integrator::implicit_damping: info.cg_iterations = implicit_damping(m, state, info.dt, options); break;
-    case Integrator::implicit_euler: implicit_euler(m, state, info.dt, options, info); break;
+    case Integrator::symplectic_euler: faults = symplectic_euler(m, state, info.dt, options); break;
+    case Integrator::implicit_damping: faults = implicit_damping(m, state, info.dt, options, poll, info); break;
+    case Integrator::implicit_euler: faults = implicit_euler(m, state, info.dt, options, poll, info); break;
   }
   state.time += info.dt;
+  if (faults.any()) [[unlikely]]
+    diverged(model, state, faults, info.dt, options);
   return info;
 }
 
 Energy energy(const Model& model, const State& state) {
+  std::shared_lock model_guard(model.lock);
+  std::lock_guard state_guard(state.lock);
   check_state(model, state);
   const ModelView m(model);
   Energy e;
@@ -326,15 +456,31 @@ Energy energy(const Model& model, const State& state) {
 }
 
 StaticInfo solve_static(const Model& model, State& state, const StaticOptions& o) {
+  std::shared_lock model_guard(model.lock);
+  std::lock_guard state_guard(state.lock);
   check_state(model, state);
   const ModelView m(model);
   if (std::none_of(model.fixed.begin(), model.fixed.end(), [](std::uint8_t f) { return f != 0; }))
     throw std::invalid_argument("solve_static needs fixed vertices: without them the equilibrium is not unique");
+  if (o.max_iterations < 0 || o.max_cg_iterations < 1 || !(o.tolerance >= 0.0) || !(o.cg_tolerance > 0.0))
+    throw std::invalid_argument("solve_static: max_iterations must be >= 0, max_cg_iterations >= 1, tolerance >= 0 "
+                                "and cg_tolerance > 0");
   Workspace& w = state.work;
   const int n = 3 * m.nv;
   double *x = state.positions.data(), *f = w.force.data(), *delta = w.solution.data(), *trial = w.trial_positions.data();
   const double* fext = state.external_forces.data();
+
+  // a state that is not finite has no equilibrium to go to: say where, change nothing
+  for (int i = 0; i < m.nv; ++i)
+    for (int a = 0; a < 3; ++a)
+      if (!std::isfinite(x[3 * i + a]) || !std::isfinite(fext[3 * i + a])) {
+        std::ostringstream s;
+        s << "solve_static: vertex " << i << " has a non-finite " << (std::isfinite(x[3 * i + a]) ? "external force" : "position")
+          << " (position (" << x[3 * i] << ", " << x[3 * i + 1] << ", " << x[3 * i + 2] << ") m) before the solve";
+        throw DivergenceError(s.str(), i, state.time);
+      }
   std::fill(state.velocities.begin(), state.velocities.end(), 0.0);
+  Poll poll(o.interrupted);
 
   // force scale: the largest vertex weight (or applied force)
   double scale = 0.0;
@@ -347,33 +493,35 @@ StaticInfo solve_static(const Model& model, State& state, const StaticOptions& o
   std::fill(w.velocity_iterate.begin(), w.velocity_iterate.end(), 0.0);
   const SystemMatrix K{m, w.spring_directions.data(), w.spring_lengths.data(), 0.0, 0.0, 1.0};
   StaticInfo info;
-  auto free_residual = [&] {
+  auto free_residual = [&] {  // the largest free force; NaN if any is
     double r = 0.0;
     for (int i = 0; i < m.nv; ++i)
       if (!m.fixed[i])
-        for (int a = 0; a < 3; ++a) r = std::max(r, std::abs(f[3 * i + a]));
+        for (int a = 0; a < 3; ++a)
+          if (!(std::abs(f[3 * i + a]) <= r)) r = std::abs(f[3 * i + a]);
     return r;
   };
   forces(m, x, zero_v, fext, f, kElastic, w.spring_directions.data(), w.spring_lengths.data());
   info.residual = free_residual();
   double pe = potential_energy(m, x, fext);
   for (; info.iterations < o.max_iterations && info.residual > o.tolerance * scale; ++info.iterations) {
+    poll();
     // Newton direction: K delta = f on the free vertices
     for (int i = 0; i < m.nv; ++i)
       for (int a = 0; a < 3; ++a) f[3 * i + a] = m.fixed[i] ? 0.0 : f[3 * i + a];
     std::fill(delta, delta + n, 0.0);
-    conjugate_gradient(K, f, delta, w, o.max_cg_iterations, o.cg_tolerance);
-    // backtracking on the potential energy
-    // (near the solution energy differences drown in round-off: accept within a few ulps of |pe|)
+    conjugate_gradient(K, f, delta, w, o.max_cg_iterations, o.cg_tolerance, poll);
+    // backtracking on the potential energy (a non-finite trial has a non-finite energy and is never
+    // taken); near the solution energy differences drown in round-off: accept within a few ulps of |pe|
     double s = 1.0;
-    for (int ls = 0; ls < 30; ++ls, s *= 0.5) {
+    bool accepted = false;
+    for (int ls = 0; ls < 30 && !accepted; ++ls, s *= 0.5) {
       for (int i = 0; i < n; ++i) trial[i] = x[i] + s * delta[i];
       const double pe_trial = potential_energy(m, trial, fext);
-      if (pe_trial <= pe + 1e-14 * std::abs(pe)) {
-        pe = pe_trial;
-        break;
-      }
+      accepted = pe_trial <= pe + 1e-14 * std::abs(pe);
+      if (accepted) pe = pe_trial;
     }
+    if (!accepted) break;  // no descent left: the last iterate stands, and says whether it converged
     std::copy(trial, trial + n, x);
     forces(m, x, zero_v, fext, f, kElastic, w.spring_directions.data(), w.spring_lengths.data());
     info.residual = free_residual();

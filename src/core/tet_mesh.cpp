@@ -1,21 +1,96 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
-// Geometry of a rest mesh: validation, volumes, edges, boundary.
+// Geometry of a rest mesh: validation, warnings, volumes, edges, boundary.
 
 #include "viscera/tet_mesh.hpp"
 
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <numeric>
 #include <sstream>
-#include <string>
 #include <stdexcept>
+#include <string>
 #include <vector>
 
 #include <Eigen/Geometry>
 
-#include "edges.hpp"
+#include "adjacency.hpp"
 
 namespace viscera {
+
+namespace {
+
+Eigen::Vector3d corner(const TetMesh& mesh, Eigen::Index t, int a) { return mesh.vertices.row(mesh.tets(t, a)); }
+
+// every vertex and every tet centre must lie outside the tets it does not belong to: the points go
+// into a uniform grid (about two a cell), and each tet looks at the points in the cells its bounding
+// box covers
+void check_overlaps(const TetMesh& mesh, const Eigen::VectorXd& volumes) {
+  const Eigen::Index nt = mesh.tets.rows(), nv = mesh.vertices.rows();
+  const Eigen::Index np = nv + nt;  // points: the vertices, then the tet centres
+  auto point = [&](Eigen::Index p) -> Eigen::Vector3d {
+    if (p < nv) return mesh.vertices.row(p);
+    const Eigen::Index t = p - nv;
+    return (corner(mesh, t, 0) + corner(mesh, t, 1) + corner(mesh, t, 2) + corner(mesh, t, 3)) / 4.0;
+  };
+  const Eigen::RowVector3d lo = mesh.vertices.colwise().minCoeff(), hi = mesh.vertices.colwise().maxCoeff();
+  const Eigen::RowVector3d extent = hi - lo;
+  const double cell = std::cbrt(extent.prod() * 2.0 / static_cast<double>(np));
+  std::array<long, 3> dims{};
+  for (int a = 0; a < 3; ++a) dims[a] = std::clamp(static_cast<long>(extent[a] / cell) + 1, 1L, 1L << 20);
+  while (static_cast<double>(dims[0]) * dims[1] * dims[2] > static_cast<double>(np) + 64.0)
+    for (long& d : dims) d = std::max(1L, d / 2);
+  auto index = [&](double x, int a) {
+    return std::clamp(static_cast<long>((x - lo[a]) / extent[a] * static_cast<double>(dims[a])), 0L, dims[a] - 1);
+  };
+  auto cell_of = [&](const Eigen::Vector3d& x) {
+    return static_cast<std::size_t>((index(x[0], 0) * dims[1] + index(x[1], 1)) * dims[2] + index(x[2], 2));
+  };
+
+  // the points of each cell, compressed rows
+  const auto ncells = static_cast<std::size_t>(dims[0] * dims[1] * dims[2]);
+  std::vector<int> offsets(ncells + 1, 0), points(static_cast<std::size_t>(np));
+  for (Eigen::Index p = 0; p < np; ++p) ++offsets[cell_of(point(p)) + 1];
+  for (std::size_t c = 0; c < ncells; ++c) offsets[c + 1] += offsets[c];
+  {
+    std::vector<int> next(offsets.begin(), offsets.end() - 1);
+    for (Eigen::Index p = 0; p < np; ++p) points[static_cast<std::size_t>(next[cell_of(point(p))]++)] = static_cast<int>(p);
+  }
+
+  // each tet against the points near it: strictly inside (every barycentric coordinate above round-off)
+  for (Eigen::Index u = 0; u < nt; ++u) {
+    const Eigen::Vector3d a = corner(mesh, u, 0), b = corner(mesh, u, 1), c = corner(mesh, u, 2), d = corner(mesh, u, 3);
+    const Eigen::Vector3d box_lo = a.cwiseMin(b).cwiseMin(c).cwiseMin(d), box_hi = a.cwiseMax(b).cwiseMax(c).cwiseMax(d);
+    const double tolerance = 1e-9 * volumes[u];
+    std::array<long, 3> first{}, last{};
+    for (int k = 0; k < 3; ++k) {
+      first[k] = index(box_lo[k], k);
+      last[k] = index(box_hi[k], k);
+    }
+    for (long x = first[0]; x <= last[0]; ++x)
+      for (long y = first[1]; y <= last[1]; ++y)
+        for (long z = first[2]; z <= last[2]; ++z) {
+          const auto cell_index = static_cast<std::size_t>((x * dims[1] + y) * dims[2] + z);
+          for (int k = offsets[cell_index]; k < offsets[cell_index + 1]; ++k) {
+            const int p = points[static_cast<std::size_t>(k)];
+            if (p == nv + u || (p < nv && (mesh.tets.row(u).array() == p).any())) continue;
+            const Eigen::Vector3d q = point(p);
+            if ((q.array() <= box_lo.array()).any() || (q.array() >= box_hi.array()).any()) continue;
+            if (signed_volume(q, b, c, d) > tolerance && signed_volume(a, q, c, d) > tolerance &&
+                signed_volume(a, b, q, d) > tolerance && signed_volume(a, b, c, q) > tolerance) {
+              std::ostringstream s;
+              if (p < nv)
+                s << "vertex " << p << " lies inside tet " << u << ", which it is not a corner of: the tets overlap";
+              else
+                s << "the centre of tet " << (p - nv) << " lies inside tet " << u << ": the tets overlap";
+              throw std::invalid_argument(s.str());
+            }
+          }
+        }
+  }
+}
+
+}  // namespace
 
 double signed_volume(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c,
                      const Eigen::Vector3d& d) {
@@ -35,16 +110,13 @@ void validate(const TetMesh& mesh) {
           << mesh.vertices(v, 1) << ", " << mesh.vertices(v, 2) << ")";
         throw std::invalid_argument(s.str());
       }
-  // indices and volumes
+  // indices and volumes, one tet at a time
+  detail::check_tet_indices(mesh);
   std::vector<char> used(static_cast<std::size_t>(nv), 0);
+  const Eigen::VectorXd volumes = tet_volumes(mesh);
   for (Eigen::Index t = 0; t < mesh.tets.rows(); ++t) {
     for (int a = 0; a < 4; ++a) {
       const int v = mesh.tets(t, a);
-      if (v < 0 || v >= nv) {
-        std::ostringstream s;
-        s << "tet " << t << " has vertex index " << v << " out of range [0, " << nv << ")";
-        throw std::invalid_argument(s.str());
-      }
       used[static_cast<std::size_t>(v)] = 1;
       for (int b = 0; b < a; ++b)
         if (mesh.tets(t, b) == v) {
@@ -53,13 +125,13 @@ void validate(const TetMesh& mesh) {
           throw std::invalid_argument(s.str());
         }
     }
-    const double vol = signed_volume(mesh.vertices.row(mesh.tets(t, 0)), mesh.vertices.row(mesh.tets(t, 1)),
-                                     mesh.vertices.row(mesh.tets(t, 2)), mesh.vertices.row(mesh.tets(t, 3)));
-    if (!(vol > 0.0)) {
+    const double vol = volumes[t];
+    if (!(std::isfinite(vol) && vol > 0.0)) {
       std::ostringstream s;
       s << "tet " << t << " (vertices " << mesh.tets(t, 0) << ", " << mesh.tets(t, 1) << ", " << mesh.tets(t, 2)
-        << ", " << mesh.tets(t, 3) << ") has " << (vol < 0.0 ? "negative" : "zero") << " volume " << vol
-        << " m^3: " << (vol < 0.0 ? "inverted" : "degenerate");
+        << ", " << mesh.tets(t, 3) << ") has " << (vol < 0.0 ? "negative" : vol > 0.0 ? "non-finite" : "zero")
+        << " volume " << vol << " m^3: "
+        << (vol < 0.0 ? "inverted" : vol > 0.0 ? "its coordinates are beyond the range of double" : "degenerate");
       throw std::invalid_argument(s.str());
     }
   }
@@ -67,87 +139,121 @@ void validate(const TetMesh& mesh) {
   for (Eigen::Index v = 0; v < nv; ++v)
     if (!used[static_cast<std::size_t>(v)])
       throw std::invalid_argument("vertex " + std::to_string(v) + " is used by no tet (it would have no mass)");
+  // tets together: shared faces, then overlaps in space
+  detail::face_neighbours(mesh, detail::vertex_tets(mesh));
+  check_overlaps(mesh, volumes);
+}
+
+std::vector<std::string> mesh_warnings(const TetMesh& mesh, const std::vector<int>& fixed) {
+  detail::check_tet_indices(mesh);
+  const auto nv = static_cast<int>(mesh.vertices.rows());
+  std::vector<std::string> warnings;
+
+  // coincident vertices: neighbours in lexicographic order closer than round-off of the body's size
+  std::vector<int> order(static_cast<std::size_t>(nv));
+  std::iota(order.begin(), order.end(), 0);
+  auto row = [&](int v) { return std::array<double, 3>{mesh.vertices(v, 0), mesh.vertices(v, 1), mesh.vertices(v, 2)}; };
+  std::sort(order.begin(), order.end(), [&](int p, int q) { return row(p) < row(q); });
+  const double size = nv > 0 ? (mesh.vertices.colwise().maxCoeff() - mesh.vertices.colwise().minCoeff()).norm() : 0.0;
+  int pairs = 0, first_p = -1, first_q = -1;
+  for (std::size_t k = 1; k < order.size(); ++k) {
+    const int p = order[k - 1], q = order[k];
+    if ((mesh.vertices.row(p) - mesh.vertices.row(q)).norm() <= 1e-12 * size) {
+      if (pairs++ == 0) first_p = std::min(p, q), first_q = std::max(p, q);
+    }
+  }
+  if (pairs > 0) {
+    std::ostringstream s;
+    s << "vertices " << first_p << " and " << first_q << " coincide at (" << mesh.vertices(first_p, 0) << ", "
+      << mesh.vertices(first_p, 1) << ", " << mesh.vertices(first_p, 2) << ") m but share no tet: the body is "
+      << "cracked there (" << pairs << " such pair" << (pairs > 1 ? "s" : "") << "; a cut, or a mesh exported with split vertices)";
+    warnings.push_back(s.str());
+  }
+
+  // pieces (connected through shared vertices) that no fixed vertex holds, when some vertex is fixed
+  if (!fixed.empty()) {
+    std::vector<int> parent(static_cast<std::size_t>(nv));
+    std::iota(parent.begin(), parent.end(), 0);
+    auto root = [&](int v) {
+      while (parent[static_cast<std::size_t>(v)] != v) v = parent[static_cast<std::size_t>(v)] = parent[static_cast<std::size_t>(parent[static_cast<std::size_t>(v)])];
+      return v;
+    };
+    for (Eigen::Index t = 0; t < mesh.tets.rows(); ++t)
+      for (int a = 1; a < 4; ++a) parent[static_cast<std::size_t>(root(mesh.tets(t, a)))] = root(mesh.tets(t, 0));
+    std::vector<char> held(static_cast<std::size_t>(nv), 0);
+    for (const int v : fixed) {
+      if (v < 0 || v >= nv) throw std::invalid_argument("fixed vertex index " + std::to_string(v) + " out of range");
+      held[static_cast<std::size_t>(root(v))] = 1;
+    }
+    std::vector<int> size_of(static_cast<std::size_t>(nv), 0);
+    for (int v = 0; v < nv; ++v) ++size_of[static_cast<std::size_t>(root(v))];
+    int pieces = 0, free_pieces = 0, free_vertices = 0, example = -1;
+    for (int v = 0; v < nv; ++v)
+      if (root(v) == v) {
+        ++pieces;
+        if (!held[static_cast<std::size_t>(v)]) {
+          ++free_pieces;
+          free_vertices += size_of[static_cast<std::size_t>(v)];
+          if (example < 0) example = v;
+        }
+      }
+    if (free_pieces > 0) {
+      std::ostringstream s;
+      s << free_pieces << " of the body's " << pieces << " pieces (" << free_vertices << " vertices, one of them vertex "
+        << example << ") ha" << (free_pieces > 1 ? "ve" : "s") << " no fixed vertex: "
+        << (free_pieces > 1 ? "they move" : "it moves") << " freely, and under gravity fall" << (free_pieces > 1 ? "" : "s")
+        << " for ever";
+      warnings.push_back(s.str());
+    }
+  }
+  return warnings;
+}
+
+std::vector<std::string> check_mesh(const TetMesh& mesh, const std::vector<int>& fixed) {
+  validate(mesh);
+  return mesh_warnings(mesh, fixed);
 }
 
 Eigen::VectorXd tet_volumes(const TetMesh& mesh) {
+  detail::check_tet_indices(mesh);
   Eigen::VectorXd vol(mesh.tets.rows());
   for (Eigen::Index t = 0; t < mesh.tets.rows(); ++t)
-    vol[t] = signed_volume(mesh.vertices.row(mesh.tets(t, 0)), mesh.vertices.row(mesh.tets(t, 1)),
-                           mesh.vertices.row(mesh.tets(t, 2)), mesh.vertices.row(mesh.tets(t, 3)));
+    vol[t] = signed_volume(corner(mesh, t, 0), corner(mesh, t, 1), corner(mesh, t, 2), corner(mesh, t, 3));
   return vol;
 }
 
-namespace detail {
-
-std::vector<EdgeVolume> edges_with_volumes(const TetMesh& mesh, const Eigen::VectorXd& tet_volumes) {
-  // every tet's six edges with its volume, sorted, then merged
-  std::vector<EdgeVolume> all;
-  all.reserve(static_cast<std::size_t>(mesh.tets.rows()) * 6);
-  for (Eigen::Index t = 0; t < mesh.tets.rows(); ++t)
-    for (int a = 0; a < 4; ++a)
-      for (int b = a + 1; b < 4; ++b) {
-        const int i = mesh.tets(t, a), j = mesh.tets(t, b);
-        all.push_back({std::min(i, j), std::max(i, j), tet_volumes[t]});
-      }
-  std::sort(all.begin(), all.end(),
-            [](const EdgeVolume& x, const EdgeVolume& y) { return x.i != y.i ? x.i < y.i : x.j < y.j; });
-  std::vector<EdgeVolume> edges;
-  for (const auto& e : all) {
-    if (!edges.empty() && edges.back().i == e.i && edges.back().j == e.j)
-      edges.back().volume += e.volume;
-    else
-      edges.push_back(e);
-  }
-  return edges;
-}
-
-}  // namespace detail
-
 Edges unique_edges(const TetMesh& mesh) {
-  const auto edges = detail::edges_with_volumes(mesh, Eigen::VectorXd::Zero(mesh.tets.rows()));
+  detail::check_tet_indices(mesh);
+  const auto edges =
+      detail::edges_with_volumes(mesh, detail::vertex_tets(mesh), Eigen::VectorXd::Zero(mesh.tets.rows()));
   Edges out(static_cast<Eigen::Index>(edges.size()), 2);
   for (std::size_t e = 0; e < edges.size(); ++e) out.row(static_cast<Eigen::Index>(e)) << edges[e].i, edges[e].j;
   return out;
 }
 
 Faces boundary_faces(const TetMesh& mesh) {
-  // each tet face, oriented outward from its tet, keyed by its sorted vertices
-  struct Face {
-    std::array<int, 3> key;
-    std::array<int, 3> oriented;
-  };
-  static constexpr int kFace[4][3] = {{1, 2, 3}, {0, 3, 2}, {0, 1, 3}, {0, 2, 1}};
-  std::vector<Face> faces;
-  faces.reserve(static_cast<std::size_t>(mesh.tets.rows()) * 4);
+  detail::check_tet_indices(mesh);
+  const std::vector<int> across = detail::face_neighbours(mesh, detail::vertex_tets(mesh));
+  const auto count = static_cast<Eigen::Index>(std::count(across.begin(), across.end(), -1));
+  Faces out(count, 3);
+  Eigen::Index row = 0;
   for (Eigen::Index t = 0; t < mesh.tets.rows(); ++t)
-    for (const auto& f : kFace) {
-      Face face{{mesh.tets(t, f[0]), mesh.tets(t, f[1]), mesh.tets(t, f[2])}, {}};
-      face.oriented = face.key;
-      std::sort(face.key.begin(), face.key.end());
-      faces.push_back(face);
-    }
-  std::sort(faces.begin(), faces.end(), [](const Face& a, const Face& b) { return a.key < b.key; });
-  // keep the faces that occur once
-  std::vector<std::array<int, 3>> boundary;
-  for (std::size_t i = 0; i < faces.size();) {
-    std::size_t j = i + 1;
-    while (j < faces.size() && faces[j].key == faces[i].key) ++j;
-    if (j - i == 1) boundary.push_back(faces[i].oriented);
-    if (j - i > 2) {
-      std::ostringstream s;
-      s << "triangle (" << faces[i].key[0] << ", " << faces[i].key[1] << ", " << faces[i].key[2] << ") is shared by "
-        << (j - i) << " tets: the mesh is not manifold";
-      throw std::invalid_argument(s.str());
-    }
-    i = j;
-  }
-  Faces out(static_cast<Eigen::Index>(boundary.size()), 3);
-  for (std::size_t f = 0; f < boundary.size(); ++f)
-    out.row(static_cast<Eigen::Index>(f)) << boundary[f][0], boundary[f][1], boundary[f][2];
+    for (int f = 0; f < 4; ++f)
+      if (across[4 * static_cast<std::size_t>(t) + static_cast<std::size_t>(f)] < 0) {
+        const auto& c = detail::kFaceCorners[f];
+        out.row(row++) << mesh.tets(t, c[0]), mesh.tets(t, c[1]), mesh.tets(t, c[2]);
+      }
   return out;
 }
 
 double enclosed_volume(const Vertices& vertices, const Faces& faces) {
+  for (Eigen::Index f = 0; f < faces.rows(); ++f)
+    for (int a = 0; a < 3; ++a)
+      if (faces(f, a) < 0 || faces(f, a) >= vertices.rows()) {
+        std::ostringstream s;
+        s << "face " << f << " has vertex index " << faces(f, a) << " out of range [0, " << vertices.rows() << ")";
+        throw std::invalid_argument(s.str());
+      }
   // divergence theorem: V = sum over faces of a . (b x c) / 6
   double vol = 0.0;
   for (Eigen::Index f = 0; f < faces.rows(); ++f) {

@@ -31,10 +31,18 @@ using Delaunay = CGAL::Delaunay_triangulation_3<Kernel, Tds>;
 // points on an integer lattice (units of `unit` metres), each once
 using LatticePoint = std::array<int, 3>;
 
-void check_side(double side) {
+// the side must make a mesh that validates: its volume finite, the smallest tet's (a 48th of a
+// cube of side / 2n at most) a normal double
+void check_side(double side, int n) {
+  std::ostringstream s;
   if (!(std::isfinite(side) && side > 0.0)) {
-    std::ostringstream s;
     s << "box side must be finite and positive, got " << side << " m";
+    throw std::invalid_argument(s.str());
+  }
+  const double unit = side / (2.0 * n);
+  if (!std::isfinite(side * side * side) || !std::isnormal(unit * unit * unit / 48.0)) {
+    s << "box side " << side << " m is beyond what double can mesh (its tet volumes would "
+      << (std::isfinite(side * side * side) ? "underflow" : "overflow") << ")";
     throw std::invalid_argument(s.str());
   }
 }
@@ -174,8 +182,8 @@ BoxLayout box_layout_from_name(std::string_view n) { return detail::from_name(n,
 const char* name(BoxLayout layout) { return detail::name_of(layout, kLayouts); }
 
 TetMesh box(int n, double side, BoxLayout layout) {
-  check_side(side);
   if (n < 1 || n > 128) throw std::invalid_argument("box resolution n must be in [1, 128], got " + std::to_string(n));
+  check_side(side, n);
   if (layout == BoxLayout::five) return five_tet_box(n, side);
   // lattice unit: half a cube, so that cube centres are integer points
   std::set<LatticePoint> points;
@@ -186,9 +194,9 @@ TetMesh box(int n, double side, BoxLayout layout) {
 }
 
 TetMesh combined(int n, double side) {
-  check_side(side);
   if (n < 2 || n % 2 != 0 || n > 64)
     throw std::invalid_argument("combined resolution n must be even and in [2, 64], got " + std::to_string(n));
+  check_side(side, 2 * n);
   // lattice unit: a quarter of a coarse cube; coarse cubes are 4 units, fine cubes 2
   std::set<LatticePoint> points;
   const int full = 4 * n, half = 2 * n;

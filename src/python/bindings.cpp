@@ -1,10 +1,22 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // Thin, mechanical Python bindings of the viscera core (module viscera._viscera).
 //
-// Arrays of the model and the state come out as zero-copy numpy arrays that keep their memory
-// alive; python/viscera/__init__.py wraps them so that a view used after a topology change raises.
+// Three rules keep them safe:
+// - arrays cross the boundary checked: index arrays must be integers within int32 and of the right
+//   shape (never truncated or wrapped), coordinates real numbers (to_indices, to_reals);
+// - a thread never waits for an engine lock while holding the GIL, and never takes the GIL while
+//   waiting for one: every call that locks a model or a state releases the GIL first (and takes it
+//   back only between steps, or from the interrupt callback, which holds no lock it waits for);
+// - arrays of a model and a state come out as _ArrayView objects: they keep the memory they show
+//   alive, export it through the buffer protocol, and raise StaleViewError on every access once the
+//   owner's topology changed (python/viscera/__init__.py wraps them as numpy-like View objects).
 
+#include <chrono>
+#include <cstring>
+#include <limits>
 #include <memory>
+#include <mutex>
+#include <shared_mutex>
 #include <string>
 
 #include <nanobind/eigen/dense.h>
@@ -22,25 +34,238 @@ using namespace viscera;
 
 namespace {
 
-// a numpy array over a Buffer, owning a handle that keeps the buffer's memory alive
-template <class T>
-nb::object view(const Buffer<T>& buffer, std::size_t columns, bool writable) {
-  auto* keep = new std::shared_ptr<const void>(buffer.keep_alive());
-  nb::capsule owner(keep, [](void* p) noexcept { delete static_cast<std::shared_ptr<const void>*>(p); });
-  const std::size_t rows = columns ? buffer.size() / columns : buffer.size();
-  const std::size_t shape[2] = {rows, columns};
-  const std::size_t ndim = columns ? 2 : 1;
-  auto* data = const_cast<T*>(buffer.data());
-  if (writable) return nb::cast(nb::ndarray<nb::numpy, T>(data, ndim, shape, owner));
-  return nb::cast(nb::ndarray<nb::numpy, const T>(data, ndim, shape, owner));
+using IndexRows4 = Eigen::Matrix<int, Eigen::Dynamic, 4, Eigen::RowMajor>;
+using RealRows4 = Eigen::Matrix<double, Eigen::Dynamic, 4, Eigen::RowMajor>;
+
+// (not cached in a static: its destructor would run after the interpreter is gone)
+nb::module_ numpy() { return nb::module_::import_("numpy"); }
+
+std::string text_of(nb::handle h) { return nb::repr(h).c_str(); }
+std::string dtype_of(const nb::object& array) { return nb::cast<std::string>(array.attr("dtype").attr("name")); }
+
+// numpy.asarray(obj) with its shape checked: `columns` > 0 for a #N by columns array, 0 for a vector;
+// an empty input of any shape is an empty array
+nb::object as_array(nb::handle obj, int columns, const std::string& what, const std::string& kind) {
+  nb::object array;
+  try {
+    array = numpy().attr("asarray")(obj);
+  } catch (const nb::python_error& e) {
+    throw std::invalid_argument(what + " must be " + kind + ": " + e.what());
+  }
+  if (nb::cast<long long>(array.attr("size")) == 0) return array;
+  const auto ndim = nb::cast<int>(array.attr("ndim"));
+  const nb::tuple shape = array.attr("shape");
+  if (columns == 0 && ndim != 1)
+    throw std::invalid_argument(what + " must be a vector of " + kind + ", got shape " + text_of(shape));
+  if (columns > 0 && (ndim != 2 || nb::cast<long long>(shape[1]) != columns))
+    throw std::invalid_argument(what + " must be a #N by " + std::to_string(columns) + " array of " + kind +
+                                ", got shape " + text_of(shape) + ": it needs " + std::to_string(columns) + " columns");
+  return array;
 }
 
-// a numpy array taking over a vector
+// a checked index array: integers (never floats, booleans or strings) within int32, never wrapped
+template <int Columns>
+auto to_indices(nb::handle obj, const std::string& what) {
+  using Out = Eigen::Matrix<int, Eigen::Dynamic, Columns == 0 ? 1 : Columns, Columns == 0 ? Eigen::ColMajor : Eigen::RowMajor>;
+  const nb::object array = as_array(obj, Columns, what, "integers (vertex indices)");
+  const auto size = nb::cast<long long>(array.attr("size"));
+  const int columns = Columns == 0 ? 1 : Columns;
+  if (size == 0) return Out(0, columns);
+  const std::string dkind = nb::cast<std::string>(array.attr("dtype").attr("kind"));
+  if (dkind != "i" && dkind != "u")
+    throw std::invalid_argument(what + " must be integers (vertex indices), got " +
+                                dtype_of(array) + " values");
+  // the range as Python integers (exact for int64 and uint64)
+  const nb::int_ lo = nb::int_(array.attr("min")()), hi = nb::int_(array.attr("max")());
+  for (const nb::int_& v : {lo, hi}) {
+    long long x = 0;
+    if (!nb::try_cast(v, x) || x < std::numeric_limits<int>::min() || x > std::numeric_limits<int>::max())
+      throw std::invalid_argument(what + " holds " + text_of(v) + ": out of range of int32 vertex indices");
+  }
+  const auto flat = nb::cast<nb::ndarray<const int, nb::c_contig, nb::device::cpu>>(
+      numpy().attr("ascontiguousarray")(array, "dtype"_a = "int32").attr("reshape")(-1));
+  Out out(static_cast<Eigen::Index>(size / columns), columns);
+  std::memcpy(out.data(), flat.data(), static_cast<std::size_t>(size) * sizeof(int));
+  return out;
+}
+
+// a checked array of real numbers (integers convert; booleans, complex numbers, strings do not)
+template <int Columns>
+Eigen::Matrix<double, Eigen::Dynamic, Columns, Eigen::RowMajor> to_reals(nb::handle obj, const std::string& what) {
+  using Out = Eigen::Matrix<double, Eigen::Dynamic, Columns, Eigen::RowMajor>;
+  const nb::object array = as_array(obj, Columns, what, "real numbers");
+  const auto size = nb::cast<long long>(array.attr("size"));
+  if (size == 0) return Out(0, Columns);
+  const std::string dkind = nb::cast<std::string>(array.attr("dtype").attr("kind"));
+  if (dkind != "f" && dkind != "i" && dkind != "u")
+    throw std::invalid_argument(what + " must be real numbers, got " +
+                                dtype_of(array) + " values");
+  const auto flat = nb::cast<nb::ndarray<const double, nb::c_contig, nb::device::cpu>>(
+      numpy().attr("ascontiguousarray")(array, "dtype"_a = "float64").attr("reshape")(-1));
+  Out out(static_cast<Eigen::Index>(size / Columns), Columns);
+  std::memcpy(out.data(), flat.data(), static_cast<std::size_t>(size) * sizeof(double));
+  return out;
+}
+
+std::vector<int> to_index_list(nb::handle obj, const std::string& what) {
+  const auto v = to_indices<0>(obj, what);
+  return std::vector<int>(v.data(), v.data() + v.size());
+}
+
+TetMesh to_mesh(nb::handle vertices, nb::handle tets) {
+  return TetMesh{to_reals<3>(vertices, "vertices"), to_indices<4>(tets, "tets")};
+}
+
+// -- interrupts: Ctrl-C reaches a long call through the callback (which takes the GIL for a moment)
+
+InterruptCallback python_interrupt() {
+  return [] {
+    nb::gil_scoped_acquire gil;
+    if (PyErr_CheckSignals() != 0) throw nb::python_error();
+    return false;
+  };
+}
+
+// -- array views
+
+struct StaleView : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+PyObject* stale_view_type = nullptr;
+PyObject* divergence_type = nullptr;
+
+// a view of one array of a model or a state (see the file's comment)
+struct ArrayView {
+  nb::object owner;                   // the Model or State: keeps it (and its topology id) alive
+  const TopologyId* id = nullptr;     // the owner's topology id
+  std::uint64_t taken_at = 0;         // its value when the view was taken
+  std::shared_ptr<const void> keep;   // the storage
+  const char* base = nullptr;         // its first byte
+  std::size_t bytes = 0;              // its size
+  char* data = nullptr;               // the view's first element (inside the storage)
+  std::vector<Py_ssize_t> shape, strides;  // strides in bytes
+  Py_ssize_t itemsize = 0;
+  const char* format = "";
+  bool writable = false;
+  std::string what;
+
+  bool stale() const { return id->get() != taken_at; }
+  std::string stale_message() const {
+    return "this view of " + what + " was taken before the mesh changed (topology " + std::to_string(taken_at) +
+           ", now " + std::to_string(id->get()) + "): read the attribute again";
+  }
+  void check() const {
+    if (stale()) throw StaleView(stale_message());
+  }
+};
+
 template <class T>
-nb::object adopt(std::vector<T>&& values, std::initializer_list<std::size_t> shape) {
-  auto* heap = new std::vector<T>(std::move(values));
-  nb::capsule owner(heap, [](void* p) noexcept { delete static_cast<std::vector<T>*>(p); });
-  return nb::cast(nb::ndarray<nb::numpy, T>(heap->data(), shape, owner));
+const char* format_of() {
+  if constexpr (std::is_same_v<T, double>) return "d";
+  if constexpr (std::is_same_v<T, int>) return "i";
+  if constexpr (std::is_same_v<T, std::uint8_t>) return "B";
+  if constexpr (std::is_same_v<T, std::uint64_t>) return "Q";
+}
+
+// fills a view from a buffer (the caller holds the owner's lock; no Python object is touched)
+template <class T>
+void take(ArrayView& v, const Buffer<T>& buffer, std::size_t columns) {
+  v.keep = buffer.keep_alive();
+  v.data = reinterpret_cast<char*>(const_cast<T*>(buffer.data()));
+  v.base = v.data;
+  v.bytes = buffer.size() * sizeof(T);
+  v.itemsize = sizeof(T);
+  v.format = format_of<T>();
+  const auto rows = static_cast<Py_ssize_t>(columns ? buffer.size() / columns : buffer.size());
+  if (columns) {
+    v.shape = {rows, static_cast<Py_ssize_t>(columns)};
+    v.strides = {static_cast<Py_ssize_t>(columns * sizeof(T)), static_cast<Py_ssize_t>(sizeof(T))};
+  } else {
+    v.shape = {rows};
+    v.strides = {static_cast<Py_ssize_t>(sizeof(T))};
+  }
+}
+
+void take_model_array(ArrayView& v, const Model& m, const std::string& what) {
+  if (what == "rest_positions") return take(v, m.rest_positions, 3);
+  if (what == "masses") return take(v, m.masses, 0);
+  if (what == "inverse_masses") return take(v, m.inverse_masses, 0);
+  if (what == "fixed") return take(v, m.fixed, 0);
+  if (what == "vertex_ids") return take(v, m.vertex_ids, 0);
+  if (what == "tets") return take(v, m.tets, 4);
+  if (what == "tet_volumes") return take(v, m.tet_volumes, 0);
+  if (what == "springs") return take(v, m.springs, 2);
+  if (what == "rest_lengths") return take(v, m.rest_lengths, 0);
+  if (what == "stiffness") return take(v, m.stiffness, 0);
+  if (what == "damping") return take(v, m.damping, 0);
+  throw std::invalid_argument("no model array '" + what + "'");
+}
+
+void take_state_array(ArrayView& v, const State& s, const std::string& what) {
+  if (what == "positions") return take(v, s.positions, 3);
+  if (what == "velocities") return take(v, s.velocities, 3);
+  if (what == "external_forces") return take(v, s.external_forces, 3);
+  throw std::invalid_argument("no state array '" + what + "'");
+}
+
+// the buffer protocol: checked on every export
+int view_getbuffer(PyObject* exporter, Py_buffer* buffer, int flags) {
+  buffer->obj = nullptr;
+  if (!nb::inst_ready(exporter)) {
+    PyErr_SetString(PyExc_BufferError, "the view is not initialised");
+    return -1;
+  }
+  const ArrayView& v = *nb::inst_ptr<ArrayView>(exporter);
+  if (v.stale()) {
+    PyErr_SetString(stale_view_type, v.stale_message().c_str());
+    return -1;
+  }
+  if ((flags & PyBUF_WRITABLE) == PyBUF_WRITABLE && !v.writable) {
+    PyErr_SetString(PyExc_BufferError, ("the " + v.what + " of a model are read-only").c_str());
+    return -1;
+  }
+  Py_ssize_t count = 1;
+  for (const Py_ssize_t n : v.shape) count *= n;
+  bool contiguous = true;
+  for (std::size_t a = v.shape.size(), expected = static_cast<std::size_t>(v.itemsize); a-- > 0;) {
+    contiguous = contiguous && (v.shape[a] <= 1 || v.strides[a] == static_cast<Py_ssize_t>(expected));
+    expected *= static_cast<std::size_t>(v.shape[a]);
+  }
+  if ((flags & PyBUF_STRIDES) != PyBUF_STRIDES && !contiguous) {
+    PyErr_SetString(PyExc_BufferError, "this view is not contiguous: ask for a strided buffer");
+    return -1;
+  }
+  buffer->buf = v.data;
+  buffer->obj = exporter;
+  Py_INCREF(exporter);
+  buffer->len = count * v.itemsize;
+  buffer->readonly = v.writable ? 0 : 1;
+  buffer->itemsize = v.itemsize;
+  buffer->format = (flags & PyBUF_FORMAT) ? const_cast<char*>(v.format) : nullptr;
+  buffer->ndim = static_cast<int>(v.shape.size());
+  buffer->shape = (flags & PyBUF_ND) == PyBUF_ND ? const_cast<Py_ssize_t*>(v.shape.data()) : nullptr;
+  buffer->strides = (flags & PyBUF_STRIDES) == PyBUF_STRIDES ? const_cast<Py_ssize_t*>(v.strides.data()) : nullptr;
+  buffer->suboffsets = nullptr;
+  buffer->internal = nullptr;
+  return 0;
+}
+
+PyType_Slot view_slots[] = {{Py_bf_getbuffer, reinterpret_cast<void*>(view_getbuffer)}, {0, nullptr}};
+
+// -- locked access from Python (the GIL released while waiting)
+
+template <class F>
+auto with_model(const Model& model, F f) {
+  nb::gil_scoped_release release;
+  std::shared_lock guard(model.lock);
+  return f();
+}
+
+template <class F>
+auto with_state(const State& state, F f) {
+  nb::gil_scoped_release release;
+  std::lock_guard guard(state.lock);
+  return f();
 }
 
 std::optional<double> dt_from_object(const nb::handle& dt) {
@@ -51,8 +276,17 @@ std::optional<double> dt_from_object(const nb::handle& dt) {
     throw std::invalid_argument("dt must be a number of seconds or 'auto', got '" + s + "'");
   }
   double value = 0.0;
-  if (!nb::try_cast(dt, value)) throw std::invalid_argument("dt must be a number of seconds or 'auto'");
+  if (nb::isinstance<nb::bool_>(dt) || !nb::try_cast(dt, value))
+    throw std::invalid_argument("dt must be a number of seconds or 'auto'");
   return value;
+}
+
+// a numpy array taking over a vector
+template <class T>
+nb::object adopt(std::vector<T>&& values, std::initializer_list<std::size_t> shape) {
+  auto* heap = new std::vector<T>(std::move(values));
+  nb::capsule owner(heap, [](void* p) noexcept { delete static_cast<std::vector<T>*>(p); });
+  return nb::cast(nb::ndarray<nb::numpy, T>(heap->data(), shape, owner));
 }
 
 }  // namespace
@@ -63,20 +297,48 @@ NB_MODULE(_viscera, m) {
   nb::set_leak_warnings(false);
   m.doc() = "viscera core: volumetric mass-spring tissue with parameters from rest geometry (SI units)";
 
+  // errors
+  nb::exception<StaleView> stale(m, "StaleViewError", PyExc_RuntimeError);  // the module keeps it alive
+  stale_view_type = stale.ptr();
+  divergence_type = PyErr_NewExceptionWithDoc(
+      "viscera._viscera.DivergenceError",
+      "A step or a static solve met values that are not finite or pass the divergence threshold. "
+      "Attributes: vertex (the first bad vertex), time [s]. The state holds the failed step's values.",
+      PyExc_RuntimeError, nullptr);
+  m.attr("DivergenceError") = nb::handle(divergence_type);
+  nb::register_exception_translator([](const std::exception_ptr& p, void*) {
+    try {
+      std::rethrow_exception(p);
+    } catch (const DivergenceError& e) {
+      nb::object error = nb::handle(divergence_type)(e.what());
+      error.attr("vertex") = e.vertex;
+      error.attr("time") = e.time;
+      PyErr_SetObject(divergence_type, error.ptr());
+    } catch (const Interrupted& e) {
+      PyErr_SetString(PyExc_KeyboardInterrupt, e.what());
+    }
+  });
+
   // meshes
   nb::class_<TetMesh>(m, "TetMesh", "A tetrahedral mesh at rest: vertices (#V, 3) [m], tets (#T, 4) vertex indices.")
       .def(nb::init<>())
       .def(
-          "__init__",
-          [](TetMesh* self, const Vertices& vertices, const Tets& tets) { new (self) TetMesh{vertices, tets}; },
-          "vertices"_a, "tets"_a, "Copies (#V, 3) coordinates [m] and (#T, 4) vertex indices (positively oriented).")
-      .def_rw("vertices", &TetMesh::vertices, "(#V, 3) vertex coordinates [m] (a copy)")
-      .def_rw("tets", &TetMesh::tets, "(#T, 4) vertex indices, positively oriented (a copy)")
+          "__init__", [](TetMesh* self, nb::handle vertices, nb::handle tets) { new (self) TetMesh(to_mesh(vertices, tets)); },
+          "vertices"_a, "tets"_a,
+          "Copies (#V, 3) coordinates [m] and (#T, 4) integer vertex indices (positively oriented); ValueError "
+          "on arrays of another shape or kind, or indices beyond int32.")
+      .def_prop_rw(
+          "vertices", [](const TetMesh& t) { return Vertices(t.vertices); },
+          [](TetMesh& t, nb::handle v) { t.vertices = to_reals<3>(v, "vertices"); },
+          "(#V, 3) vertex coordinates [m] (a copy)")
+      .def_prop_rw(
+          "tets", [](const TetMesh& t) { return Tets(t.tets); },
+          [](TetMesh& t, nb::handle v) { t.tets = to_indices<4>(v, "tets"); },
+          "(#T, 4) vertex indices, positively oriented (a copy)")
       .def_prop_ro("n_vertices", [](const TetMesh& t) { return t.vertices.rows(); })
       .def_prop_ro("n_tets", [](const TetMesh& t) { return t.tets.rows(); })
       .def("validate", [](const TetMesh& t) { validate(t); },
-           "Raises ValueError naming the first bad element: non-finite coordinate, index out of range, "
-           "repeated vertex, or a tet of zero or negative volume.")
+           "Raises ValueError naming the first problem: see viscera.check_mesh.")
       .def("tet_volumes", [](const TetMesh& t) { return Eigen::VectorXd(tet_volumes(t)); },
            "(#T,) signed tet volumes [m^3].")
       .def("volume", [](const TetMesh& t) { return tet_volumes(t).sum(); }, "Total volume [m^3] (sum over tets).")
@@ -86,8 +348,30 @@ NB_MODULE(_viscera, m) {
       .def("__repr__", [](const TetMesh& t) {
         return "TetMesh(" + std::to_string(t.vertices.rows()) + " vertices, " + std::to_string(t.tets.rows()) + " tets)";
       });
-  m.def("enclosed_volume", &enclosed_volume, "vertices"_a, "faces"_a,
-        "Volume [m^3] enclosed by closed outward triangles (divergence theorem).");
+  m.def(
+      "enclosed_volume",
+      [](nb::handle vertices, nb::handle faces) {
+        return enclosed_volume(to_reals<3>(vertices, "vertices"), to_indices<3>(faces, "faces"));
+      },
+      "vertices"_a, "faces"_a, "Volume [m^3] enclosed by closed outward triangles (divergence theorem).");
+  m.def(
+      "check_mesh",
+      [](const TetMesh& mesh, nb::handle fixed) {
+        const std::vector<int> indices = fixed.is_none() ? std::vector<int>{} : to_index_list(fixed, "fixed");
+        return check_mesh(mesh, indices);
+      },
+      "mesh"_a, "fixed"_a = nb::none(),
+      "The mesh check that make_model and `viscera mesh` share: raises ValueError naming the first error (empty, "
+      "non-finite, index out of range, inverted or degenerate tet, unused vertex, a tet given twice, a face of three "
+      "tets, a fold, overlapping tets) and returns the warnings (coincident vertices; with fixed vertex indices, "
+      "pieces that no fixed vertex holds), one sentence each.");
+  m.def(
+      "mesh_warnings",
+      [](const TetMesh& mesh, nb::handle fixed) {
+        return mesh_warnings(mesh, fixed.is_none() ? std::vector<int>{} : to_index_list(fixed, "fixed"));
+      },
+      "mesh"_a, "fixed"_a = nb::none(),
+      "The warnings of check_mesh alone (for a mesh known to validate), one sentence each.");
   m.def(
       "box", [](int n, double side, const std::string& layout) { return box(n, side, box_layout_from_name(layout)); },
       "n"_a, "side"_a = 0.1, "layout"_a = "bcc",
@@ -125,7 +409,10 @@ NB_MODULE(_viscera, m) {
       .def_rw("reference_length", &ModelOptions::reference_length, "l_ref of the paloc rule [m]")
       .def_rw("retardation_time", &ModelOptions::retardation_time, "beta of the kelvin_voigt rule [s]")
       .def_rw("gravity", &ModelOptions::gravity, "gravity [m/s^2], a 3-vector")
-      .def_rw("fixed", &ModelOptions::fixed, "indices of the vertices held at rest");
+      .def_prop_rw(
+          "fixed", [](const ModelOptions& o) { return o.fixed; },
+          [](ModelOptions& o, nb::handle v) { o.fixed = to_index_list(v, "fixed"); },
+          "indices of the vertices held at rest, each once (integers)");
 
   nb::class_<Scales>(m, "Scales", "Scales of the constant and inverse_length rules from a reference mesh.")
       .def_ro("constant_stiffness", &Scales::constant_stiffness, "[N/m]")
@@ -135,68 +422,155 @@ NB_MODULE(_viscera, m) {
         "Mean eq. 2 stiffness, the a whose mean a/l equals it, and the mean paloc damping on a reference mesh.");
 
   nb::class_<Model>(m, "Model", "Topology and parameters of a mass-spring body (constant during a step).")
-      .def("__init__", [](Model* self, const TetMesh& mesh, const ModelOptions& o) { new (self) Model(make_model(mesh, o)); },
-           "mesh"_a, "options"_a)
-      .def_ro("options", &Model::options)
-      .def_ro("topology_version", &Model::topology_version)
-      .def_ro("dt_undamped", &Model::dt_undamped, "stable explicit step without damping [s]")
-      .def_ro("dt_damped", &Model::dt_damped, "stable symplectic Euler step with damping [s]")
-      .def_prop_ro("n_vertices", &Model::n_vertices)
-      .def_prop_ro("n_tets", &Model::n_tets)
-      .def_prop_ro("n_springs", &Model::n_springs)
-      .def("rest_mesh", &Model::rest_mesh, "The current rest mesh (a copy).")
-      .def("validate", [](const Model& x) { validate(x); },
-           "Raises if sizes, ids or parameters are inconsistent with a fresh recomputation.")
-      .def("_view", [](const Model& x, const std::string& what) -> nb::object {
-        if (what == "rest_positions") return view(x.rest_positions, 3, false);
-        if (what == "masses") return view(x.masses, 0, false);
-        if (what == "inverse_masses") return view(x.inverse_masses, 0, false);
-        if (what == "fixed") return view(x.fixed, 0, false);
-        if (what == "vertex_ids") return view(x.vertex_ids, 0, false);
-        if (what == "tets") return view(x.tets, 4, false);
-        if (what == "tet_volumes") return view(x.tet_volumes, 0, false);
-        if (what == "springs") return view(x.springs, 2, false);
-        if (what == "rest_lengths") return view(x.rest_lengths, 0, false);
-        if (what == "stiffness") return view(x.stiffness, 0, false);
-        if (what == "damping") return view(x.damping, 0, false);
-        throw std::invalid_argument("no model array '" + what + "'");
-      });
-  m.def("make_model", &make_model, "mesh"_a, "options"_a, "Builds the model of a mesh (ValueError on bad input).");
+      .def(
+          "__init__",
+          [](Model* self, const TetMesh& mesh, const ModelOptions& o) {
+            const TetMesh copy = mesh;  // the Python object may change while the GIL is released
+            const ModelOptions options = o;
+            nb::gil_scoped_release release;
+            new (self) Model(make_model(copy, options));
+          },
+          "mesh"_a, "options"_a)
+      .def_prop_ro("options", [](const Model& x) { return with_model(x, [&] { return x.options; }); },
+                   "the model's options (a copy: a model changes only through change_mesh)")
+      .def_prop_ro("topology_id", [](const Model& x) { return x.topology_id.get(); },
+                   "unique in the process, new on every topology change")
+      .def_prop_ro("dt_undamped", [](const Model& x) { return with_model(x, [&] { return x.dt_undamped; }); },
+                   "stable explicit step without damping [s]")
+      .def_prop_ro("dt_damped", [](const Model& x) { return with_model(x, [&] { return x.dt_damped; }); },
+                   "stable symplectic Euler step with damping [s]")
+      .def_prop_ro("n_vertices", [](const Model& x) { return with_model(x, [&] { return x.n_vertices(); }); })
+      .def_prop_ro("n_tets", [](const Model& x) { return with_model(x, [&] { return x.n_tets(); }); })
+      .def_prop_ro("n_springs", [](const Model& x) { return with_model(x, [&] { return x.n_springs(); }); })
+      .def("rest_mesh", &rest_mesh, nb::call_guard<nb::gil_scoped_release>(), "The current rest mesh (a copy).")
+      .def("validate", [](const Model& x) { validate(x); }, nb::call_guard<nb::gil_scoped_release>(),
+           "Raises if sizes, ids or parameters are inconsistent with a fresh recomputation.");
+  m.def(
+      "make_model",
+      [](const TetMesh& mesh, const ModelOptions& o) {
+        const TetMesh copy = mesh;
+        const ModelOptions options = o;
+        nb::gil_scoped_release release;
+        return make_model(copy, options);
+      },
+      "mesh"_a, "options"_a, "Builds the model of a mesh (ValueError on bad input).");
 
   // state
   nb::class_<State>(m, "State", "Positions, velocities, external forces [N] and time [s] of a model's body.")
-      .def(nb::init<const Model&>(), "model"_a, "The body at rest.")
-      .def_rw("time", &State::time, "[s]")
-      .def_ro("topology_version", &State::topology_version)
-      .def_prop_ro("n_vertices", &State::n_vertices)
-      .def("_view", [](const State& s, const std::string& what) -> nb::object {
-        if (what == "positions") return view(s.positions, 3, true);
-        if (what == "velocities") return view(s.velocities, 3, true);
-        if (what == "external_forces") return view(s.external_forces, 3, true);
-        throw std::invalid_argument("no state array '" + what + "'");
-      });
-  m.def("reset", &reset, "model"_a, "state"_a, "Puts the state back at rest.");
+      .def(nb::init<const Model&>(), "model"_a, nb::call_guard<nb::gil_scoped_release>(), "The body at rest.")
+      .def_prop_rw(
+          "time", [](const State& s) { return with_state(s, [&] { return s.time; }); },
+          [](State& s, double t) { with_state(s, [&] { s.time = t; }); }, "[s]")
+      .def_prop_ro("topology_id", [](const State& s) { return s.topology_id.get(); },
+                   "the topology of the model this state was sized for")
+      .def_prop_ro("n_vertices", [](const State& s) { return with_state(s, [&] { return s.n_vertices(); }); })
+      .def(
+          "_assign",
+          [](State& s, const std::string& what, nb::ndarray<const double, nb::c_contig, nb::device::cpu> values) {
+            const double* source = values.data();
+            const std::size_t n = values.size();
+            with_state(s, [&] {
+              Buffer<double>* target = what == "positions"         ? &s.positions
+                                       : what == "velocities"      ? &s.velocities
+                                       : what == "external_forces" ? &s.external_forces
+                                                                   : nullptr;
+              if (!target) throw std::invalid_argument("no state array '" + what + "'");
+              if (target->size() != n)
+                throw std::invalid_argument(what + " has shape (" + std::to_string(target->size() / 3) +
+                                            ", 3): cannot assign " + std::to_string(n) + " values");
+              std::memmove(target->data(), source, n * sizeof(double));
+            });
+          },
+          "what"_a, "values"_a, "Copies values into a state array (under the state's lock).");
+  m.def("reset", &reset, "model"_a, "state"_a, nb::call_guard<nb::gil_scoped_release>(), "Puts the state back at rest.");
+  m.def("copy_state", &copy_state, "model"_a, "source"_a, "target"_a, nb::call_guard<nb::gil_scoped_release>(),
+        "Copies positions, velocities, external forces, time and topology of source into target, consistently "
+        "(while no call runs on either).");
   m.def(
       "change_mesh",
-      [](Model& model, State& state, const TetMesh& mesh, const Eigen::Matrix<int, -1, 4, Eigen::RowMajor>& sources,
-         const Eigen::Matrix<double, -1, 4, Eigen::RowMajor>& weights) {
-        change_mesh(model, state, mesh, VertexTransfer{sources, weights});
+      [](Model& model, State& state, const TetMesh& mesh, nb::handle sources, nb::handle weights) {
+        const TetMesh copy = mesh;
+        const VertexTransfer transfer{to_indices<4>(sources, "sources"), to_reals<4>(weights, "weights")};
+        nb::gil_scoped_release release;
+        change_mesh(model, state, copy, transfer);
       },
       "model"_a, "state"_a, "mesh"_a, "sources"_a, "weights"_a,
       "Replaces the mesh; new vertex v takes sum_a weights[v, a] * old[sources[v, a]] (sources < 0 unused). "
       "Every earlier array view of the model and state becomes stale.");
+
+  // array views
+  nb::class_<ArrayView>(m, "_ArrayView", nb::type_slots(view_slots),
+                        "Engine memory of one model or state array; raises StaleViewError once its topology is gone.")
+      .def(
+          "__init__",
+          [](ArrayView* self, nb::object owner, const std::string& what) {
+            new (self) ArrayView();
+            if (nb::isinstance<Model>(owner)) {
+              const Model& model = nb::cast<const Model&>(owner);
+              with_model(model, [&] {
+                take_model_array(*self, model, what);
+                self->taken_at = model.topology_id.get();
+              });
+              self->id = &model.topology_id;
+            } else if (nb::isinstance<State>(owner)) {
+              const State& state = nb::cast<const State&>(owner);
+              with_state(state, [&] {
+                take_state_array(*self, state, what);
+                self->taken_at = state.topology_id.get();
+              });
+              self->id = &state.topology_id;
+              self->writable = true;
+            } else {
+              throw std::invalid_argument("a view needs a Model or a State");
+            }
+            self->owner = std::move(owner);
+            self->what = what;
+          },
+          "owner"_a, "what"_a)
+      .def(
+          "__init__",
+          [](ArrayView* self, const ArrayView& parent, Py_ssize_t offset, const std::vector<Py_ssize_t>& shape,
+             const std::vector<Py_ssize_t>& strides) {
+            parent.check();
+            // every element of the slice must lie inside the storage (offset: bytes from the parent's first element)
+            if (shape.size() != strides.size()) throw std::invalid_argument("a slice needs one stride a dimension");
+            const Py_ssize_t start = (parent.data - parent.base) + offset;
+            Py_ssize_t first = start, last = start;
+            bool empty = false;
+            for (std::size_t a = 0; a < shape.size(); ++a) {
+              if (shape[a] < 0) throw std::invalid_argument("a slice of negative extent");
+              empty = empty || shape[a] == 0;
+              const Py_ssize_t reach = (shape[a] - 1) * strides[a];
+              (reach < 0 ? first : last) += reach;
+            }
+            if (!empty && (first < 0 || last + parent.itemsize > static_cast<Py_ssize_t>(parent.bytes) ||
+                           start % parent.itemsize != 0))
+              throw std::invalid_argument("a slice outside its array");
+            new (self) ArrayView(parent);
+            self->data = empty ? parent.data : parent.data + offset;
+            self->shape = shape;
+            self->strides = strides;
+          },
+          "parent"_a, "offset"_a, "shape"_a, "strides"_a)
+      .def_prop_ro("stale", &ArrayView::stale, "True once the owner's topology changed")
+      .def("_check", &ArrayView::check, "Raises StaleViewError if the view is stale.")
+      .def_prop_ro("_what", [](const ArrayView& v) { return v.what; })
+      .def_prop_ro("_address", [](const ArrayView& v) { return reinterpret_cast<std::uintptr_t>(v.data); });
 
   // stepping
   nb::class_<StepOptions>(m, "StepOptions", "Integrator (by name), time step dt [s] or 'auto', solver limits.")
       .def(
           "__init__",
           [](StepOptions* self, const std::string& integrator, nb::handle dt, int max_newton_iterations,
-             double newton_tolerance, int max_cg_iterations, double cg_tolerance) {
+             double newton_tolerance, int max_cg_iterations, double cg_tolerance, double divergence_threshold,
+             double max_stretch) {
             new (self) StepOptions{integrator_from_name(integrator), dt_from_object(dt), max_newton_iterations,
-                                   newton_tolerance, max_cg_iterations, cg_tolerance};
+                                   newton_tolerance, max_cg_iterations, cg_tolerance, divergence_threshold,
+                                   max_stretch, {}};
           },
           "integrator"_a = "symplectic_euler", "dt"_a = "auto", "max_newton_iterations"_a = 8,
-          "newton_tolerance"_a = 1e-8, "max_cg_iterations"_a = 500, "cg_tolerance"_a = 1e-10)
+          "newton_tolerance"_a = 1e-8, "max_cg_iterations"_a = 500, "cg_tolerance"_a = 1e-10,
+          "divergence_threshold"_a = 1e6, "max_stretch"_a = 10.0)
       .def_prop_rw(
           "integrator", [](const StepOptions& o) { return std::string(name(o.integrator)); },
           [](StepOptions& o, const std::string& s) { o.integrator = integrator_from_name(s); },
@@ -207,23 +581,45 @@ NB_MODULE(_viscera, m) {
       .def_rw("max_newton_iterations", &StepOptions::max_newton_iterations)
       .def_rw("newton_tolerance", &StepOptions::newton_tolerance)
       .def_rw("max_cg_iterations", &StepOptions::max_cg_iterations)
-      .def_rw("cg_tolerance", &StepOptions::cg_tolerance);
+      .def_rw("cg_tolerance", &StepOptions::cg_tolerance)
+      .def_rw("divergence_threshold", &StepOptions::divergence_threshold,
+              "a free vertex's position [m] or velocity [m/s] component beyond this (or not finite) raises "
+              "DivergenceError")
+      .def_rw("max_stretch", &StepOptions::max_stretch,
+              "a spring longer than this many times its rest length raises DivergenceError");
   nb::class_<StepInfo>(m, "StepInfo")
       .def_ro("dt", &StepInfo::dt, "[s]")
       .def_ro("newton_iterations", &StepInfo::newton_iterations)
-      .def_ro("cg_iterations", &StepInfo::cg_iterations);
+      .def_ro("cg_iterations", &StepInfo::cg_iterations)
+      .def_ro("converged", &StepInfo::converged, "the implicit solves reached their tolerances");
   m.def(
       "step",
-      [](const Model& model, State& state, const StepOptions& options, int n) {
+      [](const Model& model, State& state, const StepOptions& options, long long n) {
         if (n < 1) throw std::invalid_argument("n must be at least 1, got " + std::to_string(n));
+        StepOptions o = options;
+        o.interrupted = python_interrupt();
+        nb::gil_scoped_release release;
         StepInfo info;
-        for (int i = 0; i < n; ++i) info = step(model, state, options);
+        auto next_poll = std::chrono::steady_clock::now() + std::chrono::milliseconds(50);
+        for (long long i = 0; i < n; ++i) {
+          info = step(model, state, o);
+          if (std::chrono::steady_clock::now() >= next_poll) {  // Ctrl-C, between two whole steps
+            o.interrupted();
+            next_poll = std::chrono::steady_clock::now() + std::chrono::milliseconds(50);
+          }
+        }
         return info;
       },
-      "model"_a, "state"_a, "options"_a, "n"_a = 1, nb::call_guard<nb::gil_scoped_release>(),
-      "Advances the state by n steps (the GIL is released); returns the last step's StepInfo.");
+      "model"_a, "state"_a, "options"_a, "n"_a = 1,
+      "Advances the state by n steps (the GIL released, each step under the locks); returns the last step's "
+      "StepInfo. Raises DivergenceError on a step whose result is not finite or passes the threshold, "
+      "KeyboardInterrupt on Ctrl-C (within about 50 ms, after a whole step).");
   m.def(
-      "stable_dt", [](const Model& model, const std::string& integrator) { return stable_dt(model, integrator_from_name(integrator)); },
+      "stable_dt", [](const Model& model, const std::string& integrator) {
+        const Integrator i = integrator_from_name(integrator);
+        nb::gil_scoped_release release;
+        return stable_dt(model, i);
+      },
       "model"_a, "integrator"_a = "symplectic_euler", "The automatic time step [s] of an integrator.");
 
   nb::class_<Energy>(m, "Energy", "Energies [J].")
@@ -231,7 +627,8 @@ NB_MODULE(_viscera, m) {
       .def_ro("elastic", &Energy::elastic)
       .def_ro("gravitational", &Energy::gravitational)
       .def_prop_ro("total", &Energy::total);
-  m.def("energy", &energy, "model"_a, "state"_a, "Kinetic, elastic and gravitational energy [J].");
+  m.def("energy", &energy, "model"_a, "state"_a, nb::call_guard<nb::gil_scoped_release>(),
+        "Kinetic, elastic and gravitational energy [J].");
 
   nb::class_<StaticOptions>(m, "StaticOptions")
       .def(nb::init<>())
@@ -243,21 +640,33 @@ NB_MODULE(_viscera, m) {
       .def_ro("iterations", &StaticInfo::iterations)
       .def_ro("residual", &StaticInfo::residual, "largest free-vertex force [N]")
       .def_ro("converged", &StaticInfo::converged);
-  m.def("solve_static", &solve_static, "model"_a, "state"_a, "options"_a = StaticOptions{},
-        nb::call_guard<nb::gil_scoped_release>(), "Moves the state to its static equilibrium (velocities zero).");
+  m.def(
+      "solve_static",
+      [](const Model& model, State& state, const StaticOptions& options) {
+        StaticOptions o = options;
+        o.interrupted = python_interrupt();
+        nb::gil_scoped_release release;
+        return solve_static(model, state, o);
+      },
+      "model"_a, "state"_a, "options"_a = StaticOptions{},
+      "Moves the state to its static equilibrium (velocities zero); DivergenceError on a non-finite state, "
+      "KeyboardInterrupt on Ctrl-C.");
 
   m.def(
       "simulate",
-      [](const Model& model, State& state, const StepOptions& options, double duration, const std::vector<int>& probes,
+      [](const Model& model, State& state, const StepOptions& options, double duration, nb::handle probes_obj,
          double sample_interval) {
+        const std::vector<int> probes = to_index_list(probes_obj, "probes");
+        StepOptions o = options;
+        o.interrupted = python_interrupt();
         Trajectory t;
         {
           nb::gil_scoped_release release;
-          t = simulate(model, state, options, duration, probes, sample_interval);
+          t = simulate(model, state, o, duration, probes, sample_interval);
         }
         const std::size_t k = t.times.size();
         return nb::make_tuple(adopt(std::move(t.times), {k}), adopt(std::move(t.positions), {k, probes.size(), 3}));
       },
       "model"_a, "state"_a, "options"_a, "duration"_a, "probes"_a, "sample_interval"_a,
-      "Steps for duration [s]; returns times (#K,) [s] and probe positions (#K, #P, 3) [m].");
+      "Steps for duration [s]; returns times (#K,) [s] and probe positions (#K, #P, 3) [m]. Raises what step raises.");
 }

@@ -3,14 +3,21 @@
 
 #include "viscera/simulate.hpp"
 
+#include <chrono>
 #include <cmath>
+#include <mutex>
+#include <shared_mutex>
 #include <stdexcept>
 #include <string>
+
+#include "../core/stepping.hpp"
 
 namespace viscera {
 
 Trajectory simulate(const Model& model, State& state, const StepOptions& options, double duration,
                     const std::vector<int>& probes, double sample_interval) {
+  std::shared_lock model_guard(model.lock);
+  std::lock_guard state_guard(state.lock);
   if (!(std::isfinite(duration) && duration >= 0.0))
     throw std::invalid_argument("duration must be finite and non-negative, got " + std::to_string(duration) + " s");
   if (!(std::isfinite(sample_interval) && sample_interval > 0.0))
@@ -21,7 +28,7 @@ Trajectory simulate(const Model& model, State& state, const StepOptions& options
       throw std::invalid_argument("probe vertex " + std::to_string(p) + " out of range [0, " +
                                   std::to_string(model.n_vertices()) + ")");
   // allocate the whole record up front
-  const double dt = step_size(model, options);
+  const double dt = detail::step_size_unlocked(model, options);
   const double steps = std::round(duration / dt), sample_count = std::floor(duration / sample_interval) + 2;
   if (steps > 1e10 || sample_count * static_cast<double>(probes.size() + 1) > 1e9)
     throw std::invalid_argument("simulate: " + std::to_string(steps) + " steps and " + std::to_string(sample_count) +
@@ -35,17 +42,23 @@ Trajectory simulate(const Model& model, State& state, const StepOptions& options
     for (const int p : probes)
       for (int a = 0; a < 3; ++a) out.positions.push_back(state.positions[3 * static_cast<std::size_t>(p) + a]);
   };
-  // round(duration / dt) steps of a fixed size; a sample at the first step on or after each sample time
+  // round(duration / dt) steps of a fixed size; a sample at the first step on or after each sample time;
+  // the interrupt callback about every 50 ms, between steps
   StepOptions fixed = options;
   fixed.dt = dt;
   const double start = state.time;
   double next_sample = start + sample_interval;
+  auto next_poll = std::chrono::steady_clock::now() + std::chrono::milliseconds(50);
   record();
   for (long k = 0, n = static_cast<long>(steps); k < n; ++k) {
-    step(model, state, fixed);
+    detail::step_unlocked(model, state, fixed);
     if (state.time >= next_sample - 1e-12 * sample_interval) {
       record();
       while (next_sample <= state.time + 1e-12 * sample_interval) next_sample += sample_interval;
+    }
+    if (options.interrupted && std::chrono::steady_clock::now() >= next_poll) {
+      next_poll = std::chrono::steady_clock::now() + std::chrono::milliseconds(50);
+      if (options.interrupted()) throw Interrupted("simulate interrupted");
     }
   }
   if (out.times.back() < state.time) record();  // the end state too

@@ -51,7 +51,7 @@ TEST(ChangeMesh, InsertInterpolatesAndRemoveCompacts) {
   for (int i = 0; i < 200; ++i) step(model, state, StepOptions{});  // deform it
   const State before = state;
   const int nv = model.n_vertices();
-  const std::uint64_t version = model.topology_version;
+  const std::uint64_t version = model.topology_id;
 
   // insert the centroid of tet 3: its state is the mean of the corners' deformed state
   const TetMesh refined = split_at_centroid(mesh, 3);
@@ -61,8 +61,8 @@ TEST(ChangeMesh, InsertInterpolatesAndRemoveCompacts) {
     insert.weights(nv, a) = 0.25;
   }
   change_mesh(model, state, refined, insert);
-  EXPECT_GT(model.topology_version, version);
-  EXPECT_EQ(state.topology_version, model.topology_version);
+  EXPECT_GT(model.topology_id, version);
+  EXPECT_EQ(state.topology_id, model.topology_id);
   ASSERT_EQ(model.n_vertices(), nv + 1);
   EXPECT_NO_THROW(validate(model));
   for (int c = 0; c < 3; ++c) {
@@ -108,7 +108,7 @@ TEST(ChangeMesh, RejectsABadTransferAndKeepsTheModel) {
   const TetMesh mesh = box(2);
   Model model = make_model(mesh, ModelOptions{});
   State state(model);
-  const std::uint64_t version = model.topology_version;
+  const std::uint64_t version = model.topology_id;
   VertexTransfer bad = copy_all(model.n_vertices());
   bad.weights(0, 0) = 0.5;  // weights must sum to 1
   EXPECT_THROW(change_mesh(model, state, mesh, bad), std::invalid_argument);
@@ -116,7 +116,7 @@ TEST(ChangeMesh, RejectsABadTransferAndKeepsTheModel) {
   bad.sources(1, 0) = 10000;
   EXPECT_THROW(change_mesh(model, state, mesh, bad), std::invalid_argument);
   EXPECT_THROW(change_mesh(model, state, mesh, copy_all(3)), std::invalid_argument);
-  EXPECT_EQ(model.topology_version, version);
+  EXPECT_EQ(model.topology_id, version);
   EXPECT_NO_THROW(validate(model));
 }
 

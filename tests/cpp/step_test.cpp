@@ -151,8 +151,13 @@ TEST(Step, AutomaticStepIsStableWithDampingAndNotFarFromTheLimit) {
     State fast(model);
     StepOptions too_large;
     too_large.dt = 4.0 * stable_dt(model, Integrator::symplectic_euler);
-    for (int i = 0; i < 5000 && finite(fast); ++i) step(model, fast, too_large);
-    EXPECT_FALSE(finite(fast) && max_distance(fast, state) < 0.05) << name(d) << ": 4x the automatic step is stable";
+    bool diverged = false;
+    try {
+      for (int i = 0; i < 5000; ++i) step(model, fast, too_large);
+    } catch (const DivergenceError&) {
+      diverged = true;
+    }
+    EXPECT_TRUE(diverged || max_distance(fast, state) >= 0.05) << name(d) << ": 4x the automatic step is stable";
   }
 }
 

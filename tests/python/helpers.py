@@ -27,3 +27,34 @@ def insert_centroid(model, state, t):
     sources[:n, 0], weights[:n, 0] = np.arange(n), 1.0
     sources[n], weights[n] = mesh.tets[t], 0.25
     vs.change_mesh(model, state, split_tet_at_centroid(mesh, t), sources, weights)
+
+
+def run_python(code, timeout=120):
+    """Runs code in a fresh interpreter (so that a crash cannot take the test suite down with it)."""
+    import os
+    import subprocess
+    import sys
+    import textwrap
+
+    env = dict(os.environ)
+    here = os.path.dirname(os.path.abspath(__file__))
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (here, env.get("PYTHONPATH")) if p)
+    return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True,
+                          timeout=timeout, env=env)
+
+
+def split_edge_at_midpoint(mesh, i, j):
+    """The mesh with edge (i, j) split at its midpoint (the new, last vertex): every tet on the edge
+    becomes two."""
+    n = len(mesh.vertices)
+    vertices = np.vstack([mesh.vertices, (mesh.vertices[i] + mesh.vertices[j]) / 2])
+    tets = []
+    for row in mesh.tets:
+        if i in row and j in row:
+            for old in (i, j):
+                new = row.copy()
+                new[list(row).index(old)] = n  # replacing a corner keeps the orientation
+                tets.append(new)
+        else:
+            tets.append(row)
+    return vs.TetMesh(vertices, np.array(tets, dtype=np.int32))

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import viscera as vs
-from helpers import insert_centroid
+from helpers import insert_centroid, run_python
 
 
 def block(n=2, **fields):
@@ -189,3 +189,161 @@ def test_simulate_records_probes_and_statics_agree_with_dynamics():
     assert positions[-1, 0, 2] == pytest.approx(static.positions[top, 2], abs=1e-6)
     e = vs.energy(model, static)
     assert e.kinetic == 0.0 and e.elastic > 0.0
+
+
+# --- hardening: state-model binding, indices, options, masks, stale views (items 2, 3, 8, 9, 10)
+
+def test_a_state_is_bound_to_its_own_model_even_at_equal_sizes():
+    # item 2: every model started at the same topology counter, so a state of one model passed the
+    # check of another of the same vertex count, and a step wrote past the end of its spring arrays
+    from helpers import split_edge_at_midpoint, split_tet_at_centroid
+
+    mesh = vs.box(2)
+    tets_on = [sum(1 for row in mesh.tets if i in row and j in row) for i, j in mesh.edges()]
+    i, j = mesh.edges()[int(np.argmax(tets_on))]  # an interior edge: splitting it adds the most springs
+    fewer = vs.make_model(split_tet_at_centroid(mesh, 0))   # +1 vertex, +4 springs
+    more = vs.make_model(split_edge_at_midpoint(mesh, i, j))  # +1 vertex, more springs
+    assert fewer.n_vertices == more.n_vertices and fewer.n_springs < more.n_springs
+    assert fewer.topology_id != more.topology_id
+    state = vs.State(fewer)
+    for integrator in ("symplectic_euler", "implicit_euler", "implicit_damping"):
+        with pytest.raises(ValueError, match="another model or topology"):
+            vs.step(more, state, vs.StepOptions(integrator=integrator))
+    for call in (vs.energy, vs.solve_static, lambda m, s: vs.simulate(m, s, vs.StepOptions(), 0.01, [0], 1e-3)):
+        with pytest.raises(ValueError, match="another model or topology"):
+            call(more, state)
+    twin = vs.make_model(mesh)  # the same mesh, another model
+    with pytest.raises(ValueError, match="another model or topology"):
+        vs.step(twin, vs.State(vs.make_model(mesh)), vs.StepOptions())
+
+
+def test_mesh_functions_check_indices_instead_of_crashing():
+    # item 3: these segfaulted or returned garbage
+    result = run_python("""
+        import numpy as np
+        import viscera as vs
+        bad = vs.TetMesh(np.eye(4, 3), [[0, 1, 2, 10**8]])
+        for name in ("volume", "tet_volumes", "boundary_faces", "edges"):
+            try:
+                getattr(bad, name)()
+            except ValueError as error:
+                assert "out of range" in str(error), error
+            else:
+                raise SystemExit(f"{name} accepted an index out of range")
+        for faces in ([[0, 1, 10**8]], [[0, 1, -1]]):
+            try:
+                vs.enclosed_volume(np.zeros((3, 3)), faces)
+            except ValueError as error:
+                assert "out of range" in str(error), error
+            else:
+                raise SystemExit("enclosed_volume accepted an index out of range")
+        print("ok")
+    """)
+    assert result.returncode == 0 and "ok" in result.stdout, result.stderr[-3000:] + result.stdout
+
+
+@pytest.mark.parametrize("tets, message", [
+    ([[0, 1, 2, 3.7]], "integers"),
+    (np.array([[0, 1, 2, 3]], dtype=np.float64), "integers"),
+    ([[0, 1, 2, 2**32 + 3]], "int32"),
+    (np.array([[0, 1, 2, 2**63 - 1]], dtype=np.uint64), "int32"),
+    ([[0, 1, 2]], "4 columns"),
+    ([["a", "b", "c", "d"]], "integers"),
+    ([[True, False, True, False]], "integers"),
+])
+def test_index_arrays_are_never_truncated_or_wrapped(tets, message):
+    # item 9: tets given as floats (3.7) or beyond int32 were truncated or wrapped silently
+    with pytest.raises(ValueError, match=message):
+        vs.TetMesh(np.eye(4, 3), tets)
+    mesh = vs.TetMesh(np.vstack([np.zeros(3), np.eye(3)]), [[0, 1, 2, 3]])
+    with pytest.raises(ValueError, match=message):
+        mesh.tets = tets
+    assert mesh.tets.tolist() == [[0, 1, 2, 3]]  # a refused value changes nothing
+
+
+def test_fixed_masks_are_never_ambiguous():
+    # item 9: an integer 0/1 mask one entry short was read as vertex indices
+    mesh = vs.box(2)
+    n = len(mesh.vertices)
+    mask = (mesh.vertices[:, 2] < 1e-9).astype(int)
+    for short in (mask[:-1], mask[:-1].tolist(), mask):
+        with pytest.raises(ValueError, match="0/1 mask"):
+            vs.make_model(mesh, fixed=short)
+    with pytest.raises(ValueError, match="repeat"):
+        vs.make_model(mesh, fixed=[3, 5, 3])
+    with pytest.raises(ValueError, match=f"shape \\({n - 1},\\)"):
+        vs.make_model(mesh, fixed=mask[:-1].astype(bool))
+    with pytest.raises(ValueError, match="integers"):
+        vs.make_model(mesh, fixed=[0.5, 2.0])
+    with pytest.raises(ValueError, match="out of range"):
+        vs.make_model(mesh, fixed=[2**40])
+    options = vs.ModelOptions()
+    with pytest.raises(ValueError, match="repeat"):
+        options.fixed = [1, 1]
+        vs.make_model(mesh, options)
+    assert vs.make_model(mesh, fixed=[0, 1]).fixed.sum() == 2
+
+
+def test_a_models_options_cannot_be_changed_behind_its_back():
+    # item 8: model.options.material.young = -5 stuck, and the next change_mesh built negative
+    # stiffness and NaN damping
+    model = block()
+    state = vs.State(model)
+    model.options.material.young = -5.0
+    assert model.options.material.young == 3e4  # options come out as a copy
+    options = model.options
+    options.material = vs.Material(density=1000.0, young=-5.0)
+    assert model.options.material.young == 3e4
+    insert_centroid(model, state, 0)
+    model.validate()
+    assert (model.stiffness > 0).all() and np.isfinite(model.damping).all()
+    with pytest.raises(ValueError, match="Young"):
+        vs.make_model(vs.box(2), options)
+
+
+def test_stale_views_raise_on_every_path():
+    # item 10: np.array(old), old.fill(0), memoryview(old) and old.tobytes() did not raise, and
+    # .fill wrote into the live state when the vertex count was unchanged
+    model = block()
+    state = vs.State(model)
+    vs.step(model, state, vs.StepOptions(), n=20)
+    old, old_masses = state.positions, model.masses
+    escaped = np.asarray(old)  # a plain numpy array: not checked, but never the live memory again
+    mesh = model.rest_mesh()
+    n = len(mesh.vertices)
+    identity = np.full((n, 4), -1, dtype=np.int32)
+    identity[:, 0] = np.arange(n)
+    weights = np.zeros((n, 4))
+    weights[:, 0] = 1.0
+    before = np.array(state.positions)
+    vs.change_mesh(model, state, mesh, identity, weights)  # a new topology of the same size
+    for use in (np.array, np.asarray, memoryview, bytes, lambda v: v.fill(0), lambda v: v.tobytes(),
+                lambda v: v.shape, lambda v: v.sum(), lambda v: v[0], lambda v: v.copy(), list, len,
+                lambda v: v + 1, lambda v: np.add(v, 1, out=v), lambda v: v.__setitem__(0, 1.0), np.shares_memory):
+        with pytest.raises(vs.StaleViewError):
+            use(old) if use is not np.shares_memory else use(old, escaped)
+    with pytest.raises(vs.StaleViewError):
+        np.array(old_masses)
+    assert repr(old) == "<stale view of positions>" and old.stale
+    escaped.fill(0.0)
+    assert np.array_equal(state.positions, before)  # the live state never shared the old memory
+    fresh = state.positions
+    assert memoryview(fresh).shape == (n, 3) and np.array(fresh).shape == (n, 3)
+
+
+def test_views_are_buffers_and_array_likes():
+    model = block()
+    state = vs.State(model)
+    view = state.positions
+    assert memoryview(view).format == "d" and not memoryview(view).readonly
+    assert memoryview(model.masses).readonly
+    assert np.frombuffer(view, dtype=np.float64).size == 3 * model.n_vertices
+    view[2] = (1.0, 2.0, 3.0)
+    assert state.positions[2].tolist() == [1.0, 2.0, 3.0]
+    state.positions = model.rest_positions  # assignment copies into the engine's memory
+    assert np.array_equal(state.positions, model.rest_positions) and np.shares_memory(view, state.positions)
+    with pytest.raises(ValueError, match="shape"):
+        state.positions = np.zeros((2, 3))
+    assert view.shape == (model.n_vertices, 3) and view.dtype == np.float64 and len(view) == model.n_vertices
+    assert (view - model.rest_positions).max() == 0.0
+    assert isinstance(np.asarray(view), np.ndarray)

@@ -44,3 +44,81 @@ def test_bench_step_prints_json(tmp_path):
     assert row["n_springs"] > 0 and row["springs_per_second"]["runs"] == 2
     assert row["springs_per_second"]["min"] <= row["springs_per_second"]["median"] <= row["springs_per_second"]["max"]
     assert json.loads(out.read_text()) == figures
+
+
+# --- hardening (item 11): every mistake is caught before any work, with one line and exit code 2
+
+@pytest.mark.parametrize("args", [
+    ["mesh", "box", "--n", "2147483648", "--out", "{tmp}/b.vtu"],
+    ["mesh", "box", "--n", "100000", "--out", "{tmp}/b.vtu"],
+    ["mesh", "box", "--n", "-3", "--out", "{tmp}/b.vtu"],
+    ["mesh", "box", "--side", "1e300", "--out", "{tmp}/b.vtu"],
+    ["mesh", "box", "--side", "1e-300", "--out", "{tmp}/b.vtu"],
+    ["mesh", "box", "--side", "nan", "--out", "{tmp}/b.vtu"],
+    ["mesh", "combined", "--n", "3", "--out", "{tmp}/b.vtu"],
+    ["mesh", "box", "--out", "{tmp}"],
+    ["mesh", "box", "--out", "{tmp}/no/such/dir/b.vtu"],
+    ["mesh", "info", "{tmp}/missing.vtu"],
+    ["mesh", "info", "{tmp}"],
+    ["bench", "step", "--sizes", "2", "--seconds", "inf"],
+    ["bench", "step", "--sizes", "2", "--seconds", "nan"],
+    ["bench", "step", "--sizes", "2", "--seconds", "1e9"],
+    ["bench", "step", "--sizes", "2", "--seconds", "-1"],
+    ["bench", "step", "--sizes", "100000"],
+    ["bench", "step", "--sizes", "2", "--repeats", "99999999999"],
+    ["bench", "step", "--integrators", "--dt-scale", "inf"],
+    ["bench", "step", "--sizes", "2", "--json", "{tmp}"],
+    ["study", "consistency", "--quick", "--out", "{tmp}/s", "--json", "{tmp}"],
+    ["study", "consistency", "--quick", "--out", "{tmp}/s", "--json", "{tmp}/no/such/dir/c.json"],
+])
+def test_mistakes_are_caught_up_front(args, tmp_path):
+    # before, these ended in a traceback, ran for hours, or failed only after the whole study
+    result = viscera(*[a.replace("{tmp}", str(tmp_path)) for a in args])
+    assert result.returncode == 2, result.stderr[-2000:]
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "error" in lines[0], result.stderr[-2000:]
+    assert not (tmp_path / "s").exists()  # the study did not start
+
+
+def test_a_box_that_mesh_box_writes_is_one_that_mesh_info_reads(tmp_path):
+    for side in ("1e-6", "1e3"):
+        out = tmp_path / f"box{side}.vtu"
+        assert viscera("mesh", "box", "--n", "2", "--side", side, "--out", str(out)).returncode == 0
+        assert viscera("mesh", "info", str(out)).returncode == 0
+
+
+def test_convert_onto_itself_keeps_the_file(tmp_path):
+    path = tmp_path / "b.vtu"
+    assert viscera("mesh", "box", "--n", "2", "--out", str(path)).returncode == 0
+    before = path.read_bytes()
+    result = viscera("mesh", "convert", str(path), str(path))
+    assert result.returncode in (0, 2), result.stderr
+    assert path.exists() and viscera("mesh", "info", str(path)).returncode == 0
+    if result.returncode == 2:
+        assert path.read_bytes() == before
+
+
+def test_mesh_info_memory_grows_slowly_with_the_mesh(tmp_path):
+    # item 13: `viscera mesh info` on a 128^3 box needed 11 GB (about 440 bytes a tet); measured
+    # here on box24 (about 1.7e5 tets) as the peak resident size of the child process per tet
+    import resource
+
+    path = tmp_path / "b.vtu"
+    assert viscera("mesh", "box", "--n", "24", "--out", str(path)).returncode == 0
+    code = (
+        "import resource, sys\n"
+        "from viscera.cli import main\n"
+        f"rc = main(['mesh', 'info', {str(path)!r}])\n"
+        "print('peak_kb', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n"
+        "import viscera\n"
+        f"print('tets', len(viscera.io.read_mesh({str(path)!r}).tets))\n"
+    )
+    baseline = subprocess.run([sys.executable, "-c", "import resource, viscera.cli, viscera.io, viscera\n"
+                               "print('peak_kb', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)"],
+                              capture_output=True, text=True, timeout=120)
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    figures = dict(line.split() for line in result.stdout.splitlines() if line.startswith(("peak_kb", "tets")))
+    base = float(baseline.stdout.split()[1])
+    per_tet = (float(figures["peak_kb"]) - base) * 1024 / float(figures["tets"])
+    assert per_tet < 150, f"{per_tet:.0f} bytes a tet above the import baseline"

@@ -375,13 +375,16 @@ def write_figures(out: Path, traces: dict, meshes: dict, statics: dict, mesh_nam
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``viscera study consistency``."""
+    from viscera.cli import number, output_file, output_folder
+
     parser.add_argument("--quick", action="store_true",
                         help="meshes up to n = 8 (no box16, no combined8|16); what `make demo` runs")
-    parser.add_argument("--out", required=True, metavar="DIR", help="folder for the JSON, markdown and figures")
-    parser.add_argument("--json", metavar="FILE", help="also write the JSON here")
+    parser.add_argument("--out", type=output_folder, required=True, metavar="DIR",
+                        help="folder for the JSON, markdown and figures (made if missing)")
+    parser.add_argument("--json", type=output_file, metavar="FILE", help="also write the JSON here")
     # for tests: a smaller study
     parser.add_argument("--meshes", help=argparse.SUPPRESS)     # comma list, e.g. box2,combined2|4
-    parser.add_argument("--duration", type=float, help=argparse.SUPPRESS)  # [s]
+    parser.add_argument("--duration", type=number(0.0, 1000.0, " s"), help=argparse.SUPPRESS)  # [s]
     parser.add_argument("--rules", help=argparse.SUPPRESS)      # comma list of stiffness:damping
 
 
@@ -420,8 +423,6 @@ def run(args: argparse.Namespace) -> int:
     # options
     block = Block()
     if args.duration is not None:
-        if not (math.isfinite(args.duration) and args.duration > 0):
-            raise UserError(f"--duration must be a positive number of seconds, got {args.duration}")
         block = Block(duration=args.duration)
     if args.meshes is not None:
         mesh_names = [m.strip() for m in args.meshes.split(",") if m.strip()]
@@ -432,9 +433,7 @@ def run(args: argparse.Namespace) -> int:
     for name in mesh_names:
         parse_mesh_name(name)
     pairs = _parse_rules(args.rules)
-    if args.json and not Path(args.json).resolve().parent.is_dir():
-        raise UserError(f"--json {args.json}: its folder does not exist")
-    out = Path(args.out)
+    out = args.out
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
 

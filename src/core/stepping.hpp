@@ -1,0 +1,15 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#pragma once
+// Internal: the step without its locks, for callers that hold them over many steps (simulate).
+
+#include "viscera/step.hpp"
+
+namespace viscera::detail {
+
+// step(), stable_dt() and step_size() for a caller holding the model's lock shared (and, for
+// step_unlocked, the state's lock).
+StepInfo step_unlocked(const Model& model, State& state, const StepOptions& options);
+double stable_dt_unlocked(const Model& model, Integrator integrator);
+double step_size_unlocked(const Model& model, const StepOptions& options);
+
+}  // namespace viscera::detail

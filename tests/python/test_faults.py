@@ -1,0 +1,144 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Numerical faults are reported, not carried on (item 4), and long calls stop on Ctrl-C (item 5)."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+import viscera as vs
+from helpers import run_python
+
+
+def block(n=2, **fields):
+    return vs.make_model(vs.box(n), fixed=lambda x: x[:, 2] < 1e-9, **fields)
+
+
+def free_vertex(model):
+    return int(np.flatnonzero(model.fixed == 0)[3])
+
+
+@pytest.mark.parametrize("integrator", ["symplectic_euler", "implicit_euler", "implicit_damping"])
+@pytest.mark.parametrize("what, value", [("positions", np.nan), ("velocities", np.inf), ("velocities", -np.inf)])
+def test_a_non_finite_value_raises_divergence_error_naming_the_vertex(integrator, what, value):
+    model = block()
+    state = vs.State(model)
+    vs.step(model, state, vs.StepOptions(integrator=integrator), n=3)
+    v = free_vertex(model)
+    getattr(state, what)[v, 1] = value
+    t = state.time
+    with pytest.raises(vs.DivergenceError) as caught:
+        vs.step(model, state, vs.StepOptions(integrator=integrator), n=50)
+    error = caught.value
+    assert isinstance(error, RuntimeError)
+    assert error.vertex == v  # found on the first step, where only the vertex itself is bad
+    assert error.time == pytest.approx(t + vs.stable_dt(model, integrator))
+    assert f"vertex {v}" in str(error) and "\n" not in str(error)
+
+
+@pytest.mark.parametrize("integrator", ["symplectic_euler", "implicit_damping"])
+def test_a_time_step_far_above_the_stable_one_is_caught_before_the_values_overflow(integrator):
+    model = block(4)
+    state = vs.State(model)
+    dt = 20 * vs.stable_dt(model, integrator)
+    with pytest.raises(vs.DivergenceError, match="stable step") as caught:
+        vs.step(model, state, vs.StepOptions(integrator=integrator, dt=dt), n=100_000)
+    # caught when a value passes the divergence threshold (1e6 m or m/s), long before 1e308
+    assert np.nanmax(np.abs(np.asarray(state.positions))) < 1e12
+    assert caught.value.time <= 100_000 * dt
+
+
+def test_simulate_raises_divergence_error_too():
+    model = block()
+    state = vs.State(model)
+    state.velocities[free_vertex(model)] = np.nan
+    with pytest.raises(vs.DivergenceError):
+        vs.simulate(model, state, vs.StepOptions(), 0.01, [0], 1e-3)
+
+
+def test_solve_static_on_a_non_finite_state_raises_and_does_not_claim_convergence():
+    # item 4: an all-NaN state used to report converged=True with residual 0
+    model = block()
+    state = vs.State(model)
+    state.positions[:] = np.nan
+    with pytest.raises(vs.DivergenceError, match="non-finite"):
+        vs.solve_static(model, state)
+    state = vs.State(model)
+    state.positions[free_vertex(model), 0] = np.inf
+    with pytest.raises(vs.DivergenceError, match=f"vertex {free_vertex(model)}"):
+        vs.solve_static(model, state)
+
+
+def test_step_info_reports_convergence_of_the_implicit_solvers():
+    model = block(4)
+    state = vs.State(model)
+    assert vs.step(model, state, vs.StepOptions(integrator="implicit_euler")).converged
+    starved = vs.StepOptions(integrator="implicit_euler", max_newton_iterations=1, max_cg_iterations=1)
+    state.velocities[:] = 0.5 * (model.fixed == 0)[:, None]
+    assert not vs.step(model, state, starved).converged
+    assert vs.step(model, state, vs.StepOptions()).converged  # explicit: nothing to converge
+
+
+def test_bench_flags_divergence_with_the_same_check(tmp_path):
+    # item 4: --dt-scale 4 reported "diverged": false with errors of 1e32 m
+    out = tmp_path / "bench.json"
+    result = subprocess.run([sys.executable, "-m", "viscera", "bench", "step", "--integrators", "--sizes", "2",
+                             "--repeats", "1", "--dt-scale", "4", "--json", str(out)],
+                            capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-2000:]
+    rows = json.loads(out.read_text())["results"]
+    for row in rows:
+        if row["diverged"]:
+            assert row["max_error_m"] is None
+        else:
+            assert row["max_error_m"] < 1.0, row  # not diverged means a bounded error
+    explicit = [r for r in rows if r["integrator"] == "symplectic_euler"]
+    assert all(r["diverged"] for r in explicit)
+
+
+@pytest.mark.parametrize("call", [
+    "vs.step(model, state, vs.StepOptions(), n=10**9)",
+    "vs.simulate(model, state, vs.StepOptions(), 1e6, [0], 1.0)",
+    "vs.solve_static(model, state, options)",
+])
+def test_ctrl_c_stops_a_long_call_and_leaves_a_consistent_state(call):
+    # item 5: Ctrl-C was ignored until the call ended
+    code = f"""
+        import sys, time
+        import numpy as np
+        import viscera as vs
+        model = vs.make_model(vs.box(6), fixed=lambda x: x[:, 2] < 1e-9)
+        state = vs.State(model)
+        options = vs.StaticOptions()
+        options.max_cg_iterations, options.cg_tolerance = 10**8, 1e-300  # one endless linear solve
+        print("started", flush=True)
+        try:
+            {call}
+        except KeyboardInterrupt:
+            stopped = time.monotonic()
+            vs.step(model, state, vs.StepOptions(), n=5)  # the state is usable
+            assert np.isfinite(state.positions).all()
+            print("interrupted", stopped, flush=True)
+            sys.exit(0)
+        print("not interrupted", flush=True)
+    """
+    child = subprocess.Popen([sys.executable, "-c", __import__("textwrap").dedent(code)], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+    assert child.stdout.readline().strip() == "started"
+    time.sleep(0.5)  # inside the call
+    sent = time.monotonic()
+    child.send_signal(signal.SIGINT)
+    try:
+        out, err = child.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        child.kill()
+        pytest.fail("the call did not stop on SIGINT")
+    assert child.returncode == 0, err[-2000:]
+    words = out.split()
+    assert words[0] == "interrupted", out
+    latency = float(words[1]) - sent
+    assert latency < 1.0  # measured about 0.05 s: the engine looks for signals every 50 ms

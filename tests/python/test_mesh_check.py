@@ -1,0 +1,115 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""One mesh check shared by make_model, `viscera mesh convert` and `viscera mesh info` (item 12):
+the same meshes are refused by all three with the same message, or accepted by all three with the
+same warning."""
+
+import subprocess
+import sys
+import warnings
+
+import meshio
+import numpy as np
+import pytest
+
+import viscera as vs
+
+CORNER = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+
+
+def non_manifold():
+    # three tets on the face (0, 1, 2): two above it, one below
+    vertices = np.vstack([CORNER[:3], [[0.2, 0.2, 1.0], [0.2, 0.2, -1.0], [0.3, 0.3, 0.5]]])
+    return vertices, np.array([[0, 1, 2, 3], [0, 2, 1, 4], [0, 1, 2, 5]])
+
+
+def duplicate_tet():
+    vertices = np.vstack([CORNER, [[1.0, 1.0, 1.0]]])
+    return vertices, np.array([[0, 1, 2, 3], [1, 2, 3, 4][::-1], [0, 1, 2, 3]])
+
+
+def overlapping_pieces():
+    # two tets apart in the index space, one inside the other's space
+    return np.vstack([CORNER, CORNER * 0.5 + 0.1]), np.array([[0, 1, 2, 3], [4, 5, 6, 7]])
+
+
+def folded():
+    # two tets on the same side of their shared face
+    vertices = np.vstack([CORNER, [[0.1, 0.1, 0.5]]])
+    return vertices, np.array([[0, 1, 2, 3], [0, 2, 1, 4][::-1]])
+
+
+def cracked():
+    # two tets that touch along a face through two copies of its vertices
+    vertices = np.vstack([CORNER, CORNER[1:], [[1.0, 1.0, 1.0]]])
+    return vertices, np.array([[0, 1, 2, 3], [4, 6, 5, 7]])
+
+
+def two_pieces():
+    return np.vstack([CORNER, CORNER + 5.0]), np.array([[0, 1, 2, 3], [4, 5, 6, 7]])
+
+
+ERRORS = [
+    (non_manifold, "shared by 3 tets"),
+    (duplicate_tet, "same vertices"),
+    (overlapping_pieces, "overlap"),
+    (folded, "same side"),
+]
+WARNINGS = [
+    (cracked, "coincide", {}),
+    (two_pieces, "no fixed vertex", {"fixed": [0]}),
+]
+
+
+def orient(vertices, tets):
+    """Swaps two corners of the negatively oriented tets (the fixtures name corners, not orientation)."""
+    a, b, c, d = (vertices[tets[:, k]] for k in range(4))
+    negative = np.einsum("ij,ij->i", b - a, np.cross(c - a, d - a)) < 0
+    tets = tets.copy()
+    tets[negative, 2:] = tets[negative][:, [3, 2]]
+    return vertices, tets.astype(np.int32)
+
+
+def write(path, vertices, tets):
+    meshio.write(path, meshio.Mesh(vertices, [("tetra", tets)]))
+    return str(path)
+
+
+def viscera(*args):
+    return subprocess.run([sys.executable, "-m", "viscera", *args], capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize("make, message", ERRORS, ids=[m.__name__ for m, _ in ERRORS])
+def test_every_entry_point_refuses_the_same_meshes(make, message, tmp_path):
+    vertices, tets = orient(*make())
+    with pytest.raises(ValueError, match=message):
+        vs.make_model(vs.TetMesh(vertices, tets))
+    with pytest.raises(ValueError, match=message):
+        vs.check_mesh(vs.TetMesh(vertices, tets))
+    path = write(tmp_path / "in.vtu", vertices, tets)
+    for args in (["mesh", "info", path], ["mesh", "convert", path, str(tmp_path / "out.vtu")]):
+        result = viscera(*args)
+        assert result.returncode == 2 and message in result.stderr, (args, result.stderr)
+        assert len(result.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "out.vtu").exists()
+
+
+@pytest.mark.parametrize("make, message, fields", WARNINGS, ids=[m.__name__ for m, _, _ in WARNINGS])
+def test_every_entry_point_warns_about_the_same_meshes(make, message, fields, tmp_path):
+    vertices, tets = orient(*make())
+    with pytest.warns(vs.MeshWarning, match=message):
+        model = vs.make_model(vs.TetMesh(vertices, tets), **fields)
+    assert model.n_vertices == len(vertices)
+    if not fields:  # the CLI knows nothing of fixed vertices: only mesh-level warnings there
+        assert any(message in w for w in vs.check_mesh(vs.TetMesh(vertices, tets)))
+        path = write(tmp_path / "in.vtu", vertices, tets)
+        for args in (["mesh", "info", path], ["mesh", "convert", path, str(tmp_path / "out.vtu")]):
+            result = viscera(*args)
+            assert result.returncode == 0 and "warning" in result.stderr and message in result.stderr, result.stderr
+
+
+def test_a_clean_mesh_gets_no_warning():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        vs.make_model(vs.box(2), fixed=lambda x: x[:, 2] < 1e-9)
+        vs.make_model(vs.combined(2))
+    assert vs.check_mesh(vs.box(3)) == []
