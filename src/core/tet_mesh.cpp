@@ -36,13 +36,13 @@ void check_overlaps(const TetMesh& mesh, const Eigen::VectorXd& volumes) {
   const Eigen::RowVector3d lo = mesh.vertices.colwise().minCoeff(), hi = mesh.vertices.colwise().maxCoeff();
   const Eigen::RowVector3d extent = hi - lo;
   const double cell = std::cbrt(extent.prod() * 2.0 / static_cast<double>(np));
+  // a double in [0, n) as an index, whatever it is (NaN and infinities of far-apart coordinates included)
+  auto clamp_index = [](double x, long n) { return x >= 0.0 ? (x < static_cast<double>(n) ? static_cast<long>(x) : n - 1) : 0L; };
   std::array<long, 3> dims{};
-  for (int a = 0; a < 3; ++a) dims[a] = std::clamp(static_cast<long>(extent[a] / cell) + 1, 1L, 1L << 20);
+  for (int a = 0; a < 3; ++a) dims[a] = clamp_index(extent[a] / cell, 1L << 20) + 1;
   while (static_cast<double>(dims[0]) * dims[1] * dims[2] > static_cast<double>(np) + 64.0)
     for (long& d : dims) d = std::max(1L, d / 2);
-  auto index = [&](double x, int a) {
-    return std::clamp(static_cast<long>((x - lo[a]) / extent[a] * static_cast<double>(dims[a])), 0L, dims[a] - 1);
-  };
+  auto index = [&](double x, int a) { return clamp_index((x - lo[a]) / extent[a] * static_cast<double>(dims[a]), dims[a]); };
   auto cell_of = [&](const Eigen::Vector3d& x) {
     return static_cast<std::size_t>((index(x[0], 0) * dims[1] + index(x[1], 1)) * dims[2] + index(x[2], 2));
   };

@@ -8,6 +8,7 @@
 
 #include "fixtures.hpp"
 #include "viscera/meshes.hpp"
+#include "viscera/state.hpp"
 
 namespace viscera {
 namespace {
@@ -148,6 +149,28 @@ TEST(Model, BadInputNamesTheProblem) {
   EXPECT_THROW(stiffness_rule_from_name("hooke"), std::invalid_argument);
   EXPECT_THROW(damping_rule_from_name("paloc3"), std::invalid_argument);
   EXPECT_EQ(damping_rule_from_name("kelvin_voigt"), DampingRule::kelvin_voigt);
+  o = {};
+  o.fixed = {1, 2, 1};
+  EXPECT_NE(message(o, mesh).find("repeats"), std::string::npos);
+  o = {};
+  o.material.density = 1e300;  // masses and stiffness fit in a double, k M in the critical damping does not
+  o.material.young = 1e300;
+  o.damping = DampingRule::critical;
+  EXPECT_NE(message(o, mesh).find("beyond the range of double"), std::string::npos);
+}
+
+TEST(Model, ChangeMeshChecksOptionsChangedBehindItsBack) {
+  const TetMesh mesh = corner_tet(0.01);
+  Model model = make_model(mesh, {});
+  State state(model);
+  const std::uint64_t id = model.topology_id;
+  model.options.material.young = -5.0;  // the fields are public
+  EXPECT_THROW(change_mesh(model, state, mesh, test::copy_all(4)), std::invalid_argument);
+  EXPECT_EQ(model.topology_id, id);
+  model.options.material.young = 3e4;
+  EXPECT_NO_THROW(change_mesh(model, state, mesh, test::copy_all(4)));
+  EXPECT_NE(model.topology_id, id);
+  EXPECT_EQ(state.topology_id, model.topology_id);
 }
 
 }  // namespace

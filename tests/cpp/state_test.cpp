@@ -5,41 +5,15 @@
 
 #include <stdexcept>
 
+#include "fixtures.hpp"
 #include "viscera/meshes.hpp"
 #include "viscera/step.hpp"
 
 namespace viscera {
 namespace {
 
-// tet t split in four at its centroid: the new vertex is the last one
-TetMesh split_at_centroid(const TetMesh& mesh, int t) {
-  TetMesh out;
-  const Eigen::Index nv = mesh.vertices.rows();
-  out.vertices.resize(nv + 1, 3);
-  out.vertices.topRows(nv) = mesh.vertices;
-  out.vertices.row(nv).setZero();
-  for (int a = 0; a < 4; ++a) out.vertices.row(nv) += mesh.vertices.row(mesh.tets(t, a)) / 4.0;
-  out.tets.resize(mesh.tets.rows() + 3, 4);
-  Eigen::Index row = 0;
-  for (Eigen::Index k = 0; k < mesh.tets.rows(); ++k)
-    if (k != t) out.tets.row(row++) = mesh.tets.row(k);
-  for (int a = 0; a < 4; ++a) {
-    out.tets.row(row) = mesh.tets.row(t);
-    out.tets(row++, a) = static_cast<int>(nv);  // replacing a corner keeps the orientation
-  }
-  return out;
-}
-
-VertexTransfer copy_all(int n, int extra_rows = 0) {
-  VertexTransfer x;
-  x.sources.setConstant(n + extra_rows, 4, -1);
-  x.weights.setZero(n + extra_rows, 4);
-  for (int v = 0; v < n; ++v) {
-    x.sources(v, 0) = v;
-    x.weights(v, 0) = 1.0;
-  }
-  return x;
-}
+using test::copy_all;
+using test::split_at_centroid;
 
 TEST(ChangeMesh, InsertInterpolatesAndRemoveCompacts) {
   const TetMesh mesh = box(2);

@@ -3,6 +3,7 @@
 
 #include <gtest/gtest.h>
 
+#include <array>
 #include <map>
 #include <set>
 #include <stdexcept>
@@ -55,6 +56,75 @@ TEST(TetMesh, ValidationNamesTheProblem) {
   m = unit_tet();
   m.tets(0, 3) = 0;
   EXPECT_NE(error_of(m).find("repeats"), std::string::npos);
+}
+
+TEST(TetMesh, FunctionsCheckTheIndicesTheyRead) {
+  TetMesh m = unit_tet();
+  m.tets(0, 3) = 100000000;
+  EXPECT_THROW(tet_volumes(m), std::invalid_argument);
+  EXPECT_THROW(unique_edges(m), std::invalid_argument);
+  EXPECT_THROW(boundary_faces(m), std::invalid_argument);
+  EXPECT_THROW(mesh_warnings(m), std::invalid_argument);
+  Faces faces(1, 3);
+  faces << 0, 1, -1;
+  EXPECT_THROW(enclosed_volume(unit_tet().vertices, faces), std::invalid_argument);
+}
+
+// two corner tets: the second given by its vertices (appended) and its tet
+TetMesh with_tet(TetMesh m, const Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor>& extra, std::array<int, 4> tet) {
+  const Eigen::Index nv = m.vertices.rows();
+  m.vertices.conservativeResize(nv + extra.rows(), 3);
+  m.vertices.bottomRows(extra.rows()) = extra;
+  m.tets.conservativeResize(m.tets.rows() + 1, 4);
+  for (int a = 0; a < 4; ++a) m.tets(m.tets.rows() - 1, a) = tet[a];
+  const auto r = m.tets.row(m.tets.rows() - 1);
+  if (signed_volume(m.vertices.row(r[0]), m.vertices.row(r[1]), m.vertices.row(r[2]), m.vertices.row(r[3])) < 0)
+    std::swap(m.tets(m.tets.rows() - 1, 2), m.tets(m.tets.rows() - 1, 3));
+  return m;
+}
+
+TEST(TetMesh, TheSharedCheckRefusesWhatNoBodyIs) {
+  const TetMesh one = unit_tet();
+  Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor> none(0, 3), apex(1, 3), apex2(1, 3);
+  apex << 0.3, 0.3, -1.0;
+  apex2 << 0.2, 0.2, 0.5;
+  // a tet given twice
+  EXPECT_NE(error_of(with_tet(one, none, {0, 1, 2, 3})).find("same vertices"), std::string::npos);
+  // three tets on the face (0, 1, 2)
+  const TetMesh two = with_tet(one, apex, {0, 2, 1, 4});
+  EXPECT_EQ(error_of(two), "");
+  Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor> far(1, 3);
+  far << 0.25, 0.25, 2.0;
+  EXPECT_NE(error_of(with_tet(two, far, {0, 1, 2, 5})).find("shared by 3 tets"), std::string::npos);
+  // two tets on the same side of their shared face
+  EXPECT_NE(error_of(with_tet(one, apex2, {0, 1, 2, 4})).find("same side"), std::string::npos);
+  // a piece inside another
+  Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor> small = one.vertices * 0.2;
+  small.rowwise() += Eigen::RowVector3d(0.1, 0.1, 0.1);
+  EXPECT_NE(error_of(with_tet(one, small, {4, 5, 6, 7})).find("overlap"), std::string::npos);
+  // beyond the range of double
+  TetMesh huge = one;
+  huge.vertices *= 1e200;
+  EXPECT_NE(error_of(huge).find("beyond the range of double"), std::string::npos);
+}
+
+TEST(TetMesh, WarningsNameCracksAndUnheldPieces) {
+  const TetMesh one = unit_tet();
+  EXPECT_TRUE(mesh_warnings(one).empty());
+  // a second tet touching the first along a face, through copies of its vertices
+  Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor> copies(4, 3);
+  copies << 1, 0, 0, 0, 1, 0, 0, 0, 1, 1, 1, 1;
+  const TetMesh cracked = with_tet(one, copies, {4, 5, 6, 7});
+  EXPECT_EQ(error_of(cracked), "");
+  const auto w = mesh_warnings(cracked);
+  ASSERT_EQ(w.size(), 1u);
+  EXPECT_NE(w[0].find("coincide"), std::string::npos) << w[0];
+  EXPECT_NE(w[0].find("3 such pairs"), std::string::npos) << w[0];
+  // with a vertex of the first fixed, the second piece is held by nothing
+  const auto held = mesh_warnings(cracked, {0});
+  ASSERT_EQ(held.size(), 2u);
+  EXPECT_NE(held[1].find("no fixed vertex"), std::string::npos) << held[1];
+  EXPECT_EQ(mesh_warnings(cracked, {0, 4}).size(), 1u);
 }
 
 // conforming: every interior triangle shared by exactly two tets, boundary = the cube's surface

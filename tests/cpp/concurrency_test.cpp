@@ -1,0 +1,146 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// The thread-safety contract (concurrency.hpp): the engine's calls on one model and its states from
+// several threads, under ThreadSanitizer in `make test-tsan`.
+#include "viscera/concurrency.hpp"
+
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <atomic>
+#include <cmath>
+#include <mutex>
+#include <stdexcept>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "fixtures.hpp"
+#include "viscera/meshes.hpp"
+#include "viscera/step.hpp"
+
+namespace viscera {
+namespace {
+
+StepOptions fixed_step(double dt) {
+  StepOptions o;
+  o.dt = dt;
+  return o;
+}
+
+TEST(Concurrency, TopologyIdsAreUniqueAcrossModels) {
+  const TetMesh mesh = box(2);
+  const Model a = make_model(mesh, {}), b = make_model(mesh, {});
+  EXPECT_NE(a.topology_id.get(), b.topology_id.get());
+  State state(a);
+  EXPECT_THROW(step(b, state, StepOptions{}), std::invalid_argument);  // same sizes, another model
+  EXPECT_THROW(energy(b, state), std::invalid_argument);
+  // a state whose arrays were resized by hand is refused too
+  State resized(a);
+  resized.work.spring_lengths.replace(std::vector<double>(3));
+  EXPECT_THROW(step(a, resized, StepOptions{}), std::invalid_argument);
+}
+
+TEST(Concurrency, ConcurrentStepsOnOneStateLoseNone) {
+  const TetMesh mesh = box(4);
+  const Model model = make_model(mesh, test::base_fixed(mesh));
+  State reference(model), shared(model);
+  for (int i = 0; i < 2000; ++i) step(model, reference, fixed_step(1e-4));
+  std::vector<std::thread> threads;
+  for (int t = 0; t < 2; ++t)
+    threads.emplace_back([&] {
+      for (int i = 0; i < 1000; ++i) step(model, shared, fixed_step(1e-4));
+    });
+  for (auto& t : threads) t.join();
+  EXPECT_EQ(shared.time, reference.time);
+  EXPECT_TRUE(std::equal(shared.positions.begin(), shared.positions.end(), reference.positions.begin()));
+}
+
+TEST(Concurrency, ThreadChangesTheMeshWhileOthersStep) {
+  // a mesh change waits for the steps in progress, and threads that step without pause cannot starve it
+  const TetMesh mesh = box(2);
+  Model model = make_model(mesh, test::base_fixed(mesh));
+  State state(model);
+  State other(model);
+  std::atomic<bool> done{false};
+  std::atomic<int> refused{0};
+  std::thread stepper([&] {
+    while (!done) step(model, state, fixed_step(1e-4));
+  });
+  std::thread other_stepper([&] {  // its state is left behind by the first change: refused, then reset
+    while (!done) {
+      try {
+        step(model, other, fixed_step(1e-4));
+      } catch (const std::invalid_argument&) {
+        ++refused;
+        reset(model, other);
+      }
+    }
+  });
+  for (int k = 0; k < 20; ++k) test::insert_centroid(model, state, k);
+  done = true;
+  stepper.join();
+  other_stepper.join();
+  EXPECT_NO_THROW(validate(model));
+  EXPECT_EQ(state.n_vertices(), model.n_vertices());
+  EXPECT_GT(refused.load(), 0);
+}
+
+TEST(Concurrency, StressTwoSteppersAMeshChangerAndAReader) {
+  // the stress test: 10^4 operations (2 x 4000 steps, 500 mesh changes, 1500 reads), each
+  // thread with its own share, invariants checked as they go and at the end
+  const TetMesh mesh = box(2);
+  Model model = make_model(mesh, test::base_fixed(mesh));
+  State state(model);
+  std::atomic<bool> failed{false};
+  std::string failure;
+  std::mutex failure_mutex;
+  auto fail = [&](const std::string& what) {
+    std::lock_guard guard(failure_mutex);
+    if (!failed.exchange(true)) failure = what;
+  };
+  const int base_vertices = model.n_vertices();
+  auto stepper = [&] {
+    for (int k = 0; k < 4000 && !failed; ++k) {
+      try {
+        step(model, state, fixed_step(1e-4));
+      } catch (const std::exception& e) {
+        fail(std::string("step: ") + e.what());
+      }
+    }
+  };
+  auto changer = [&] {
+    for (int k = 0; k < 500 && !failed; ++k) {
+      try {
+        if (k % 2 == 0)
+          test::insert_centroid(model, state, k % 40);
+        else  // back to the base mesh: every vertex but the inserted (last) one copied
+          change_mesh(model, state, mesh, test::copy_all(base_vertices));
+      } catch (const std::exception& e) {
+        fail(std::string("change_mesh: ") + e.what());
+      }
+    }
+  };
+  auto reader = [&] {
+    State copy;
+    for (int k = 0; k < 1500 && !failed; ++k) {
+      copy_state(model, state, copy);
+      const bool sized = copy.n_vertices() == base_vertices || copy.n_vertices() == base_vertices + 1;
+      if (!sized || !std::all_of(copy.positions.begin(), copy.positions.end(), [](double x) { return std::isfinite(x); }))
+        fail("copy_state gave an inconsistent state");
+    }
+  };
+  std::vector<std::thread> threads;
+  threads.emplace_back(stepper);
+  threads.emplace_back(stepper);
+  threads.emplace_back(changer);
+  threads.emplace_back(reader);
+  for (auto& t : threads) t.join();
+  ASSERT_FALSE(failed.load()) << failure;
+  EXPECT_NO_THROW(validate(model));
+  EXPECT_EQ(state.n_vertices(), base_vertices);  // 500 changes: back to the base mesh
+  EXPECT_NEAR(state.time, 8000 * 1e-4, 1e-9);   // no step lost
+  EXPECT_NO_THROW(step(model, state, fixed_step(1e-4)));
+}
+
+}  // namespace
+}  // namespace viscera

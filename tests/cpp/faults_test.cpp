@@ -1,0 +1,122 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Numerical faults and interrupts (step.hpp): a diverging step is reported where it starts, a long
+// call stops when asked.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <limits>
+#include <stdexcept>
+
+#include "fixtures.hpp"
+#include "viscera/meshes.hpp"
+#include "viscera/simulate.hpp"
+#include "viscera/step.hpp"
+
+namespace viscera {
+namespace {
+
+Model block(int n = 2) {
+  const TetMesh mesh = box(n);
+  return make_model(mesh, test::base_fixed(mesh));
+}
+
+int first_free(const Model& model) {
+  for (int v = 0; v < model.n_vertices(); ++v)
+    if (!model.fixed[v]) return v;
+  return -1;
+}
+
+TEST(Faults, ANonFiniteValueIsCaughtAtTheFirstStepWithItsVertex) {
+  const Model model = block();
+  for (const Integrator integrator : {Integrator::symplectic_euler, Integrator::implicit_damping, Integrator::implicit_euler}) {
+    State state(model);
+    const int v = first_free(model) + 3;
+    state.velocities[3 * v + 1] = std::numeric_limits<double>::infinity();
+    StepOptions o;
+    o.integrator = integrator;
+    try {
+      step(model, state, o);
+      ADD_FAILURE() << name(integrator) << ": no DivergenceError";
+    } catch (const DivergenceError& e) {
+      EXPECT_EQ(e.vertex, v) << name(integrator);
+      EXPECT_DOUBLE_EQ(e.time, stable_dt(model, integrator)) << name(integrator);
+      EXPECT_NE(std::string(e.what()).find("before the step"), std::string::npos) << e.what();
+    }
+  }
+}
+
+TEST(Faults, AnUnstableStepIsCaughtLongBeforeItsValuesOverflow) {
+  const Model model = block(4);
+  State state(model);
+  StepOptions o;
+  o.dt = 20.0 * stable_dt(model, Integrator::symplectic_euler);
+  double largest = 0.0;
+  EXPECT_THROW(
+      {
+        for (int i = 0; i < 100000; ++i) step(model, state, o);
+      },
+      DivergenceError);
+  for (const double x : state.positions) largest = std::max(largest, std::abs(x));
+  EXPECT_LT(largest, 1e7);  // the stretch or the value threshold caught it, not an overflow
+}
+
+TEST(Faults, ThresholdsAreOptions) {
+  const Model model = block();
+  State state(model);
+  StepOptions o;
+  o.divergence_threshold = 0.05;  // the cube's top is at 0.1 m
+  EXPECT_THROW(step(model, state, o), DivergenceError);
+  o.divergence_threshold = 0.0;
+  EXPECT_THROW(step(model, state, o), std::invalid_argument);
+  o = StepOptions{};
+  o.max_stretch = 1.0;
+  EXPECT_THROW(step(model, state, o), std::invalid_argument);
+}
+
+TEST(Faults, SolveStaticRefusesANonFiniteStateAndNeverWritesOne) {
+  const Model model = block();
+  State state(model);
+  const int v = first_free(model);
+  state.positions[3 * v] = std::nan("");
+  EXPECT_THROW(solve_static(model, state), DivergenceError);
+  EXPECT_TRUE(std::isnan(state.positions[3 * v]));  // left as it was
+  State good(model);
+  const StaticInfo info = solve_static(model, good);
+  EXPECT_TRUE(info.converged);
+}
+
+TEST(Faults, StepInfoSaysWhetherTheImplicitSolvesConverged) {
+  const Model model = block(4);
+  State state(model);
+  StepOptions o;
+  o.integrator = Integrator::implicit_euler;
+  EXPECT_TRUE(step(model, state, o).converged);
+  for (std::size_t i = 0; i < state.velocities.size(); ++i) state.velocities[i] = model.fixed[i / 3] ? 0.0 : 0.5;
+  o.max_newton_iterations = 1;
+  o.max_cg_iterations = 1;
+  EXPECT_FALSE(step(model, state, o).converged);
+}
+
+TEST(Faults, InterruptedCallsStopAndLeaveAWholeStep) {
+  const Model model = block(4);
+  // simulate: stops between two steps
+  State state(model);
+  StepOptions o;
+  int polls = 0;
+  o.interrupted = [&] { return ++polls >= 2; };
+  EXPECT_THROW(simulate(model, state, o, 1e4, {0}, 1.0), Interrupted);
+  const double dt = stable_dt(model, Integrator::symplectic_euler);
+  EXPECT_NEAR(std::remainder(state.time, dt), 0.0, 1e-9 * state.time);  // a whole number of steps
+  EXPECT_GT(state.time, 0.0);
+  // solve_static: stops in its linear solve, positions those of the last accepted iterate (all finite)
+  State statics(model);
+  StaticOptions so;
+  so.max_cg_iterations = 100000000;
+  so.cg_tolerance = 1e-300;
+  so.interrupted = [] { return true; };
+  EXPECT_THROW(solve_static(model, statics, so), Interrupted);
+  for (const double x : statics.positions) EXPECT_TRUE(std::isfinite(x));
+}
+
+}  // namespace
+}  // namespace viscera
