@@ -11,6 +11,22 @@ endif()
 
 option(VISCERA_TESTS "Build the C++ tests" ON)
 option(VISCERA_PYTHON "Build the Python module" ON)
+# sanitizers for every target of this project (core, mesh, tests, example, the Python module and
+# nanobind's static library): "" (none), "address,undefined" or "thread" (see `make test-asan`, `make test-tsan`).
+# The runtime is linked dynamically (g++'s default), so the Python module runs in an uninstrumented
+# python only with the runtime preloaded (LD_PRELOAD).
+set(VISCERA_SANITIZE "" CACHE STRING "Sanitizers: empty, address,undefined, or thread")
+set_property(CACHE VISCERA_SANITIZE PROPERTY STRINGS "" "address,undefined" "thread")
+if(VISCERA_SANITIZE)
+  if(NOT VISCERA_SANITIZE MATCHES "^(address|undefined|address,undefined|undefined,address|thread)$")
+    message(FATAL_ERROR "VISCERA_SANITIZE=${VISCERA_SANITIZE}: use address,undefined or thread")
+  endif()
+  add_compile_options(-fsanitize=${VISCERA_SANITIZE} -fno-omit-frame-pointer -g)
+  if(VISCERA_SANITIZE MATCHES "undefined")
+    add_compile_options(-fno-sanitize-recover=undefined)  # a UBSan finding ends the program
+  endif()
+  add_link_options(-fsanitize=${VISCERA_SANITIZE})
+endif()
 
 # Eigen first, as a target (CGAL's own module would define an old-style lookup)
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
@@ -43,16 +59,22 @@ if(VISCERA_PYTHON)
   find_package(nanobind CONFIG REQUIRED)
   nanobind_add_module(_viscera NB_STATIC src/python/bindings.cpp)
   target_link_libraries(_viscera PRIVATE viscera_core viscera_mesh)
-  nanobind_add_stub(_viscera_stub MODULE _viscera OUTPUT _viscera.pyi
-                    PYTHON_PATH $<TARGET_FILE_DIR:_viscera> DEPENDS _viscera)
   install(TARGETS _viscera LIBRARY DESTINATION viscera)
-  install(FILES ${CMAKE_CURRENT_BINARY_DIR}/_viscera.pyi DESTINATION viscera)
+  if(NOT VISCERA_SANITIZE)  # stubgen imports the module, which a sanitized build cannot without LD_PRELOAD
+    nanobind_add_stub(_viscera_stub MODULE _viscera OUTPUT _viscera.pyi
+                      PYTHON_PATH $<TARGET_FILE_DIR:_viscera> DEPENDS _viscera)
+    install(FILES ${CMAKE_CURRENT_BINARY_DIR}/_viscera.pyi DESTINATION viscera)
+  endif()
 endif()
 
 if(VISCERA_TESTS)
   find_package(GTest REQUIRED)
   enable_testing()
   file(GLOB VISCERA_TEST_SOURCES CONFIGURE_DEPENDS tests/cpp/*_test.cpp)
+  if(VISCERA_SANITIZE)  # the sanitizer runtime owns malloc: see the file
+    include(tests/sanitizers/interposers.cmake)
+    viscera_wrap_interposers(VISCERA_TEST_SOURCES)
+  endif()
   add_executable(viscera_tests ${VISCERA_TEST_SOURCES})
   target_link_libraries(viscera_tests PRIVATE viscera_core viscera_mesh GTest::gtest GTest::gtest_main)
   include(GoogleTest)
