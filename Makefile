@@ -56,49 +56,52 @@ test-python: setup
 	$(PY) -m pytest -q
 
 # --- sanitizers: every target (core, mesh, tests, the Python module) built with VISCERA_SANITIZE in
-# a build folder of its own, at -O1 with debug info and asserts (faster overall than -O0: the tests
-# run about 1.5x faster for the same build time). The Python tests run the sanitized module in an
-# uninstrumented python: the runtime (linked dynamically) is preloaded, with libstdc++, which ASan
-# must find at start-up to intercept C++ throws; tests/sanitizers/stage-python gives them a venv
-# of its own, since the editable install of .venv would always import the plain module.
+# a build folder of its own, at -O1 with debug info and asserts (faster overall than -O0: same build
+# time, tests about 1.4x faster). The Python tests run the sanitized module in the uninstrumented
+# python with the runtime (linked dynamically) preloaded; tests/sanitizers/stage-python gives them a
+# venv of their own (BUILD/venv), since the editable install of .venv always imports the plain module,
+# and which_viscera.py prints and checks which module they import. pytest captures only at the
+# Python level (--capture=sys) so that a sanitizer report, written to fd 2 by a process that then
+# exits, is printed rather than lost with pytest's capture file; -v and PYTHONUNBUFFERED name the test
+# that was running (a sanitizer ends the process: pytest prints no summary then).
 SAN_CMAKE := cmake -S . -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo "-DCMAKE_CXX_FLAGS_RELWITHDEBINFO=-O1 -g" \
              -DPython_EXECUTABLE=$(CURDIR)/$(PY)
-SAN_SUPP := $(CURDIR)/tests/sanitizers
-LIBSTDCXX = $(shell g++ -print-file-name=libstdc++.so)
+SAN_PYTEST := -m pytest -p no:cacheprovider --capture=sys
 # tests that count allocations count nothing when the sanitizer owns malloc (tests/sanitizers/interposers.cmake)
 SAN_CTEST_EXCLUDE := AllocatesNothing
 UBSAN_ENV := UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1
-# C++ tests: leaks are findings. Python: CPython and numpy keep memory to the end by design, so no leak check;
-# PYTHONMALLOC=malloc sends Python's objects through ASan's malloc too (overflows into them are found)
+# C++ tests: leaks are findings. Python: CPython and numpy keep memory to the end by design, so no
+# leak check there; PYTHONMALLOC=malloc sends Python's objects through ASan's malloc too (overflows
+# into them are found). libstdc++ is preloaded too: ASan looks up the real __cxa_throw at start-up and
+# otherwise aborts at the first C++ exception ("CHECK failed: ... real___cxa_throw").
 ASAN_CPP_ENV := ASAN_OPTIONS=halt_on_error=1:detect_leaks=1:detect_stack_use_after_return=1 $(UBSAN_ENV)
-ASAN_PY_ENV := LD_PRELOAD="$(shell g++ -print-file-name=libasan.so) $(LIBSTDCXX)" PYTHONMALLOC=malloc \
-               ASAN_OPTIONS=halt_on_error=1:detect_leaks=0 $(UBSAN_ENV)
-# threading tests, by name: C++ (gtest, ctest -R) and Python (pytest -k)
+ASAN_PY_ENV := LD_PRELOAD="$(shell g++ -print-file-name=libasan.so) $(shell g++ -print-file-name=libstdc++.so)" \
+               ASAN_OPTIONS=halt_on_error=1:detect_leaks=0 $(UBSAN_ENV) PYTHONMALLOC=malloc PYTHONUNBUFFERED=1
+# threading tests, by name: C++ (gtest names, ctest -R) and Python (pytest -k, names and markers)
 TSAN_CTEST_REGEX := Thread|Concurrent|Stress
 TSAN_PYTEST_K := thread or concurrent or stress
-TSAN_OPTIONS_ := halt_on_error=1:second_deadlock_stack=1:suppressions=$(SAN_SUPP)/tsan.supp
-TSAN_PY_ENV := LD_PRELOAD="$(shell g++ -print-file-name=libtsan.so) $(LIBSTDCXX)" PYTHONMALLOC=malloc \
-               TSAN_OPTIONS=$(TSAN_OPTIONS_)
+TSAN_ENV := TSAN_OPTIONS=halt_on_error=1:second_deadlock_stack=1
+TSAN_PY_ENV := LD_PRELOAD="$(shell g++ -print-file-name=libtsan.so)" $(TSAN_ENV) PYTHONMALLOC=malloc PYTHONUNBUFFERED=1
 
 test-asan: system $(VENV)/.deps
 	@mkdir -p build-asan && echo '*' > build-asan/.gitignore
 	$(SAN_CMAKE) -B build-asan -DVISCERA_SANITIZE=address,undefined
 	cmake --build build-asan -j2
 	$(ASAN_CPP_ENV) ctest --test-dir build-asan --output-on-failure -j2 -E '$(SAN_CTEST_EXCLUDE)'
-	@py=$$(tests/sanitizers/stage-python build-asan $(PY)) && \
-	$(ASAN_PY_ENV) $$py tests/sanitizers/which_viscera.py build-asan && \
-	$(ASAN_PY_ENV) $$py -m pytest -q -p no:cacheprovider
+	tests/sanitizers/stage-python build-asan $(PY)
+	$(ASAN_PY_ENV) build-asan/venv/bin/python tests/sanitizers/which_viscera.py build-asan
+	$(ASAN_PY_ENV) build-asan/venv/bin/python $(SAN_PYTEST) -v
 
+# no threading test yet is not a failure (ctest says "No tests were found", pytest exits 5)
 test-tsan: system $(VENV)/.deps
 	@mkdir -p build-tsan && echo '*' > build-tsan/.gitignore
 	$(SAN_CMAKE) -B build-tsan -DVISCERA_SANITIZE=thread
 	cmake --build build-tsan -j2 --target viscera_tests _viscera
-	TSAN_OPTIONS=$(TSAN_OPTIONS_) ctest --test-dir build-tsan --output-on-failure -j2 \
-	  -R '$(TSAN_CTEST_REGEX)' -E '$(SAN_CTEST_EXCLUDE)' --no-tests=ignore
-	@py=$$(tests/sanitizers/stage-python build-tsan $(PY)) && \
-	$(TSAN_PY_ENV) $$py tests/sanitizers/which_viscera.py build-tsan && \
-	{ $(TSAN_PY_ENV) $$py -m pytest -q -p no:cacheprovider -k '$(TSAN_PYTEST_K)' || \
-	  { rc=$$?; [ $$rc = 5 ] && echo "test-tsan: no Python test named for threads yet"; [ $$rc = 5 ]; }; }
+	$(TSAN_ENV) ctest --test-dir build-tsan --output-on-failure -j2 -R '$(TSAN_CTEST_REGEX)' -E '$(SAN_CTEST_EXCLUDE)'
+	tests/sanitizers/stage-python build-tsan $(PY)
+	$(TSAN_PY_ENV) build-tsan/venv/bin/python tests/sanitizers/which_viscera.py build-tsan
+	$(TSAN_PY_ENV) build-tsan/venv/bin/python $(SAN_PYTEST) -v -k '$(TSAN_PYTEST_K)'; \
+	  rc=$$?; [ $$rc = 5 ] && echo "test-tsan: no Python test named for threads yet" && rc=0; exit $$rc
 
 bench: setup
 	$(VENV)/bin/viscera bench step --json $(OUT)/bench_step.json
