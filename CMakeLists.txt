@@ -28,6 +28,17 @@ if(VISCERA_SANITIZE)
   add_link_options(-fsanitize=${VISCERA_SANITIZE})
 endif()
 
+# libFuzzer targets (fuzz/): clang only, in a build folder of their own (see `make fuzz`); every
+# target is instrumented for coverage, AddressSanitizer and UndefinedBehaviorSanitizer
+option(VISCERA_FUZZ "Build the libFuzzer targets (clang)" OFF)
+if(VISCERA_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
+    message(FATAL_ERROR "VISCERA_FUZZ needs clang (CMAKE_CXX_COMPILER=clang++), not ${CMAKE_CXX_COMPILER_ID}")
+  endif()
+  add_compile_options(-fsanitize=fuzzer-no-link,address,undefined -fno-sanitize-recover=undefined -g)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+
 # Eigen first, as a target (CGAL's own module would define an old-style lookup)
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(CGAL REQUIRED)
@@ -68,14 +79,16 @@ if(VISCERA_PYTHON)
   endif()
 endif()
 
+if(VISCERA_FUZZ)
+  add_executable(viscera_model_fuzzer fuzz/model_fuzzer.cpp)
+  target_link_libraries(viscera_model_fuzzer PRIVATE viscera_core)
+  target_link_options(viscera_model_fuzzer PRIVATE -fsanitize=fuzzer)
+endif()
+
 if(VISCERA_TESTS)
   find_package(GTest REQUIRED)
   enable_testing()
   file(GLOB VISCERA_TEST_SOURCES CONFIGURE_DEPENDS tests/cpp/*_test.cpp)
-  if(VISCERA_SANITIZE)  # the sanitizer runtime owns malloc: see the file
-    include(tests/sanitizers/interposers.cmake)
-    viscera_wrap_interposers(VISCERA_TEST_SOURCES)
-  endif()
   add_executable(viscera_tests ${VISCERA_TEST_SOURCES})
   target_link_libraries(viscera_tests PRIVATE viscera_core viscera_mesh GTest::gtest GTest::gtest_main)
   include(GoogleTest)

@@ -3,6 +3,7 @@
 # make demo:  the quick consistency study.     make test: every test, C++ and Python.
 # make test-asan: every test under AddressSanitizer + UndefinedBehaviorSanitizer (build-asan/).
 # make test-tsan: the threading tests under ThreadSanitizer (build-tsan/).
+# make fuzz:      the fuzz targets for FUZZ_SECONDS each (default 600; make test runs them for 30).
 
 SHELL := /bin/bash
 VENV := .venv
@@ -10,12 +11,12 @@ PY := $(VENV)/bin/python
 PIP := $(VENV)/bin/pip
 PYTHON ?= python3
 APT_PACKAGES := g++ make cmake ninja-build libcgal-dev libeigen3-dev libgmp-dev libmpfr-dev libgtest-dev \
-                python3 python3-dev python3-venv
+                python3 python3-dev python3-venv clang libclang-rt-dev
 PY_BUILD_DEPS := "scikit-build-core>=0.10" "nanobind>=2.0"
 SOURCES := $(shell find src include tests/cpp examples -type f) CMakeLists.txt pyproject.toml
 OUT ?= out
 
-.PHONY: setup system demo test test-cpp test-python test-asan test-tsan bench clean
+.PHONY: setup system demo test test-cpp test-python test-fuzz test-asan test-tsan fuzz bench clean
 
 setup: system $(VENV)/.installed
 
@@ -47,7 +48,7 @@ demo: setup
 	$(VENV)/bin/viscera study consistency --quick --out $(OUT)/consistency
 	@echo "figures and tables: $(OUT)/consistency/ (consistency.md, fig1_block.png, fig2_stiffness.png, fig3_damping.png)"
 
-test: test-cpp test-python
+test: test-cpp test-python test-fuzz
 
 test-cpp: setup
 	ctest --test-dir build --output-on-failure -j2
@@ -67,8 +68,6 @@ test-python: setup
 SAN_CMAKE := cmake -S . -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo "-DCMAKE_CXX_FLAGS_RELWITHDEBINFO=-O1 -g" \
              -DPython_EXECUTABLE=$(CURDIR)/$(PY)
 SAN_PYTEST := -m pytest -p no:cacheprovider --capture=sys
-# tests that count allocations count nothing when the sanitizer owns malloc (tests/sanitizers/interposers.cmake)
-SAN_CTEST_EXCLUDE := AllocatesNothing
 UBSAN_ENV := UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1
 # C++ tests: leaks are findings. Python: CPython and numpy keep memory to the end by design, so no
 # leak check there; PYTHONMALLOC=malloc sends Python's objects through ASan's malloc too (overflows
@@ -87,24 +86,42 @@ test-asan: system $(VENV)/.deps
 	@mkdir -p build-asan && echo '*' > build-asan/.gitignore
 	$(SAN_CMAKE) -B build-asan -DVISCERA_SANITIZE=address,undefined
 	cmake --build build-asan -j2
-	$(ASAN_CPP_ENV) ctest --test-dir build-asan --output-on-failure -j2 -E '$(SAN_CTEST_EXCLUDE)'
+	$(ASAN_CPP_ENV) ctest --test-dir build-asan --output-on-failure -j2
 	tests/sanitizers/stage-python build-asan $(PY)
 	$(ASAN_PY_ENV) build-asan/venv/bin/python tests/sanitizers/which_viscera.py build-asan
 	$(ASAN_PY_ENV) build-asan/venv/bin/python $(SAN_PYTEST) -v
 
-# no threading test yet is not a failure (ctest says "No tests were found", pytest exits 5)
 test-tsan: system $(VENV)/.deps
 	@mkdir -p build-tsan && echo '*' > build-tsan/.gitignore
 	$(SAN_CMAKE) -B build-tsan -DVISCERA_SANITIZE=thread
 	cmake --build build-tsan -j2 --target viscera_tests _viscera
-	$(TSAN_ENV) ctest --test-dir build-tsan --output-on-failure -j2 -R '$(TSAN_CTEST_REGEX)' -E '$(SAN_CTEST_EXCLUDE)'
+	$(TSAN_ENV) ctest --test-dir build-tsan --output-on-failure -j2 --no-tests=error -R '$(TSAN_CTEST_REGEX)'
 	tests/sanitizers/stage-python build-tsan $(PY)
 	$(TSAN_PY_ENV) build-tsan/venv/bin/python tests/sanitizers/which_viscera.py build-tsan
-	$(TSAN_PY_ENV) build-tsan/venv/bin/python $(SAN_PYTEST) -v -k '$(TSAN_PYTEST_K)'; \
-	  rc=$$?; [ $$rc = 5 ] && echo "test-tsan: no Python test named for threads yet" && rc=0; exit $$rc
+	$(TSAN_PY_ENV) build-tsan/venv/bin/python $(SAN_PYTEST) -v -k '$(TSAN_PYTEST_K)'
+
+# --- fuzzing: libFuzzer (clang) on the C++ entry points that take meshes, options and transfers
+# (fuzz/model_fuzzer.cpp, build-fuzz/), atheris on the mesh readers (fuzz/fuzz_read_mesh.py). Each
+# starts from its seed corpus in fuzz/corpus/ and writes what it finds into a scratch folder
+# (build-fuzz/corpus-*), never into the repository; a crash leaves its input in build-fuzz/.
+FUZZ_SECONDS ?= 600
+fuzz: setup
+	@mkdir -p build-fuzz/corpus-model build-fuzz/corpus-read_mesh && echo '*' > build-fuzz/.gitignore
+	CXX=clang++ cmake -S . -B build-fuzz -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo "-DCMAKE_CXX_FLAGS_RELWITHDEBINFO=-O1 -g" \
+	  -DVISCERA_FUZZ=ON -DVISCERA_TESTS=OFF -DVISCERA_PYTHON=OFF > /dev/null
+	cmake --build build-fuzz --target viscera_model_fuzzer -j2
+	cd build-fuzz && ./viscera_model_fuzzer corpus-model ../fuzz/corpus/model -max_total_time=$(FUZZ_SECONDS) \
+	  -timeout=10 -rss_limit_mb=4096 -print_final_stats=1 2>&1 | grep -E 'stat::number_of_executed_units|stat::new_units|Done|ERROR|finding|runtime error|SUMMARY' ; \
+	  exit $${PIPESTATUS[0]}
+	cd build-fuzz && ../$(PY) ../fuzz/fuzz_read_mesh.py corpus-read_mesh ../fuzz/corpus/read_mesh \
+	  -max_total_time=$(FUZZ_SECONDS) -timeout=10 -print_final_stats=1 2>&1 | grep -E 'stat::number_of_executed_units|stat::new_units|Done|ERROR|finding|Traceback|Error' ; \
+	  exit $${PIPESTATUS[0]}
+
+test-fuzz:
+	$(MAKE) fuzz FUZZ_SECONDS=30
 
 bench: setup
 	$(VENV)/bin/viscera bench step --json $(OUT)/bench_step.json
 
 clean:
-	rm -rf build build-asan build-tsan $(OUT) $(VENV)/.installed
+	rm -rf build build-asan build-tsan build-fuzz $(OUT) $(VENV)/.installed

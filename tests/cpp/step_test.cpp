@@ -17,7 +17,15 @@
 #include "viscera/simulate.hpp"
 
 // every allocation of this test binary is counted: malloc and friends are interposed (glibc), which
-// catches operator new, aligned new and Eigen's own allocations alike
+// catches operator new, aligned new and Eigen's own allocations alike. Under AddressSanitizer or
+// ThreadSanitizer the sanitizer owns malloc: nothing is interposed, and the test that counts skips.
+#if defined(__SANITIZE_ADDRESS__) || defined(__SANITIZE_THREAD__)
+#define VISCERA_COUNTS_ALLOCATIONS 0
+namespace {
+std::atomic<long> g_allocations{0};
+}
+#else
+#define VISCERA_COUNTS_ALLOCATIONS 1
 extern "C" {
 void* __libc_malloc(std::size_t);
 void* __libc_calloc(std::size_t, std::size_t);
@@ -54,6 +62,7 @@ int posix_memalign(void** p, std::size_t alignment, std::size_t n) {
   return *p ? 0 : 12;  // ENOMEM
 }
 }
+#endif
 
 namespace viscera {
 namespace {
@@ -214,6 +223,7 @@ TEST(Step, StaticSolveBalancesTheForces) {
 }
 
 TEST(Step, StepAllocatesNothing) {
+  if (!VISCERA_COUNTS_ALLOCATIONS) GTEST_SKIP() << "the sanitizer owns malloc: allocations are not counted";
   const Model model = block(box(4), DampingRule::paloc);
   for (const Integrator integrator :
        {Integrator::symplectic_euler, Integrator::implicit_damping, Integrator::implicit_euler}) {
