@@ -1,16 +1,19 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Reading and writing tetrahedral meshes, and time series of deforming bodies for ParaView.
 
-Files go through meshio, the format taken from the file's extension:
+The format is taken from the file's extension:
 
 - ``.vtu``  VTK XML unstructured grid (binary, zlib-compressed), ParaView's own format;
-- ``.msh``  Gmsh, written as MSH 2.2 ASCII (meshio reads MSH 2.2 and 4.1);
-- ``.mesh`` Medit (INRIA), ASCII; it stores no named point or cell data beyond ``medit:ref``.
+- ``.msh``  Gmsh: MSH 2.2 and 4.1, ASCII or binary, read through meshio; the legacy MSH 1
+  (``$NOD`` ... ``$ENDELM``) by a small strict reader of its own; written as MSH 2.2 ASCII;
+- ``.mesh`` Medit (INRIA), ASCII; it stores no named point or cell data beyond ``medit:ref``;
+- any other volume format meshio reads (``.vtk``, ``.inp``, ...), for reading.
 
 Reading keeps only the linear tetrahedra (``tetra``; the corner nodes of ``tetra10``) and the
 points they use. Tets are returned positively oriented, ``(b - a) . ((c - a) x (d - a)) > 0``,
 which is the convention of VTK and Gmsh; a file whose tets are all oppositely oriented is
-reoriented, a file with mixed orientations is refused.
+reoriented, a file with mixed orientations is refused. A file that cannot be read raises one
+exception with a one-line message that names the file and says what is wrong with it.
 
 A time series is one ``.vtu`` per frame plus a ``.pvd`` collection that ParaView opens as one
 animated data set. Every frame carries a persistent ``vertex_id`` point array (the model's
@@ -19,11 +22,21 @@ animated data set. Every frame carries a persistent ``vertex_id`` point array (t
 
 from __future__ import annotations
 
+import binascii
 import contextlib
 import io
+import lzma
+import math
+import mmap
+import re
 import os
+import struct
 import warnings
+import xml.parsers.expat
+import zlib
+from array import array
 from pathlib import Path
+from xml.etree.ElementTree import ParseError
 from xml.sax.saxutils import quoteattr
 
 import meshio
@@ -34,11 +47,50 @@ import viscera
 # extension -> meshio format name used for writing
 WRITE_FORMATS = {".vtu": "vtu", ".msh": "gmsh22", ".mesh": "medit"}
 
+# extensions of surface formats, which cannot hold a tetrahedron
+SURFACE_EXTENSIONS = (".obj", ".off", ".ply", ".stl")
+
+# tets per chunk when computing orientations (bounds the temporaries to a few MB)
+CHUNK = 1 << 16
+
+# Gmsh element type -> (meshio name, nodes per element), as numbered by MSH 1 and 2
+GMSH_TYPES = {
+    1: ("line", 2), 2: ("triangle", 3), 3: ("quad", 4), 4: ("tetra", 4), 5: ("hexahedron", 8),
+    6: ("wedge", 6), 7: ("pyramid", 5), 8: ("line3", 3), 9: ("triangle6", 6), 10: ("quad9", 9),
+    11: ("tetra10", 10), 12: ("hexahedron27", 27), 13: ("wedge18", 18), 14: ("pyramid14", 14),
+    15: ("vertex", 1), 16: ("quad8", 8), 17: ("hexahedron20", 20), 18: ("wedge15", 15), 19: ("pyramid13", 13),
+}
+
+# meshio's format names as people write them
+FORMAT_NAMES = {"gmsh": "Gmsh", "vtu": "VTU", "vtk": "VTK", "medit": "Medit", "ansys": "ANSYS", "abaqus": "Abaqus"}
+
+# meshio's ValueErrors, by a phrase of their message -> what they say about the file
+VALUE_ERRORS = (
+    ("Need mesh format", "a Gmsh format version that cannot be read"),
+    ("invalid literal", "a number was expected but something else was found"),
+    ("could not convert", "a number was expected but something else was found"),
+    ("could not be read to its end", "the file is truncated, or a list of numbers holds something that is not a number"),
+)
+
+
+def _one_line(text: str, limit: int = 200) -> str:
+    """text on one printable line of at most limit characters (whitespace runs become one space)."""
+    text = " ".join(str(text).split())
+    text = "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _shown(path: Path) -> str:
+    """The path as a message shows it: as given, escaped if it holds unprintable characters."""
+    text = str(path)
+    return text if text.isprintable() else repr(text)[1:-1]
+
 
 def _signed_volumes(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
     """#T signed volumes [m^3] of tets (#T by 4 indices) into points (#V by 3) [m]."""
-    a, b, c, d = (points[tets[:, k]] for k in range(4))
-    return np.einsum("ij,ij->i", b - a, np.cross(c - a, d - a)) / 6.0
+    a = points[tets[:, 0]]
+    ab, ac, ad = (points[tets[:, k]] - a for k in (1, 2, 3))
+    return np.einsum("ij,ij->i", ab, np.cross(ac, ad)) / 6.0
 
 
 def _vertices_and_tets(mesh) -> tuple[np.ndarray, np.ndarray]:
@@ -60,37 +112,341 @@ def _vertices_and_tets(mesh) -> tuple[np.ndarray, np.ndarray]:
     return vertices, tets.astype(np.int32)
 
 
-def _meshio_read(path: Path) -> meshio.Mesh:
-    """meshio.read, trying each format the extension allows, quietly; ValueError if none reads it.
+# reading
 
-    meshio prints its errors and calls sys.exit(1) when a file cannot be read: both are caught.
-    """
-    # candidate formats from the extension, the longest first (".vtu", ".msh", ".tar.gz", ...)
-    formats, extension = [], ""
+
+def _check_file(path: Path) -> None:
+    """Raise the error a user should see if path is not a readable, non-empty regular file."""
+    if not path.exists():
+        raise FileNotFoundError(f"{_shown(path)}: no such file")
+    if path.is_dir():
+        raise IsADirectoryError(f"{_shown(path)}: a directory, not a mesh file")
+    if not path.is_file():
+        raise ValueError(f"{_shown(path)}: not a regular file")
+    try:
+        with open(path, "rb") as f:
+            empty = not f.read(1)
+    except PermissionError:
+        raise PermissionError(f"{_shown(path)}: permission denied (the file cannot be read)") from None
+    if empty:
+        raise ValueError(f"{_shown(path)}: the file is empty")
+
+
+def _first_line(path: Path) -> bytes:
+    """The first non-blank line of a file, stripped (at most 1 KB of it); b'' if there is none."""
+    with open(path, "rb") as f:
+        for line in iter(lambda: f.readline(1024), b""):
+            if line.strip():
+                return line.strip()
+    return b""
+
+
+def _format_of(path: Path) -> str:
+    """The reader for path: 'msh1' (our own) or a meshio format name, from extension and content."""
+    shown = _shown(path)
+    extension = path.suffix.lower()
+    if extension in SURFACE_EXTENSIONS:
+        raise ValueError(
+            f"{shown}: {extension} is a surface format: the file holds a surface, not a volume mesh; "
+            f"read_mesh wants a tetrahedral mesh (.vtu, .msh, .mesh)"
+        )
+
+    # gmsh: the legacy format 1 begins with $NOD, formats 2 and 4 with $MeshFormat; ANSYS with "("
+    if extension == ".msh":
+        first = _first_line(path)
+        if first == b"$NOD":
+            return "msh1"
+        if first in (b"$MeshFormat", b"$Comments"):
+            return "gmsh"
+        if first.startswith(b"("):
+            return "ansys"
+        begins = f"begins with {_one_line(first[:40].decode('utf-8', 'backslashreplace'))!r}" if first else "is blank"
+        raise ValueError(f"{shown}: not a Gmsh file: it {begins}, not $MeshFormat (or $NOD, the legacy format 1)")
+
+    # the others from the extension: the last suffix, else the last two (".vtu", ".vol.gz", ...)
+    extension = ""
     for suffix in reversed(path.suffixes):
         extension = (suffix + extension).lower()
-        formats += meshio.extension_to_filetypes.get(extension, [])
-    if not formats:
-        raise ValueError(f"cannot read mesh file {path}: unknown extension {path.suffix or '(none)'!r}")
+        if extension in meshio.extension_to_filetypes:
+            return meshio.extension_to_filetypes[extension][0]
+    raise ValueError(
+        f"{shown}: unknown extension {path.suffix or '(none)'!r}; read_mesh reads .vtu, .msh (Gmsh 1, 2.2, 4.1), "
+        f".mesh and the other volume formats of meshio"
+    )
 
-    # try each, keeping the first reason of failure
-    reasons = []
-    for file_format in formats:
-        said = io.StringIO()
+
+class _Lines:
+    """The non-blank lines of a text file as lists of tokens, counting lines for error messages."""
+
+    def __init__(self, path: Path, f):
+        self.shown, self.f = _shown(path), f
+        self.number, self.offset = 0, 0  # line number, byte offset of the next line
+
+    def fail(self, what: str):
+        """Raise ValueError naming the file, the current line and what is wrong."""
+        raise ValueError(f"{self.shown}: line {self.number}: {what}")
+
+    def next(self, inside: str) -> list[str]:
+        """The tokens of the next non-blank line; failing at the end of the file, inside the section named."""
+        for line in self.f:
+            self.number += 1
+            try:
+                tokens = line.decode("ascii").split()
+            except UnicodeDecodeError as error:
+                self.fail(f"binary data where text was expected at byte {self.offset + error.start}")
+            self.offset += len(line)
+            if tokens:
+                return tokens
+        self.fail(f"the file ends inside {inside}: it is truncated")
+
+    def integers(self, tokens: list[str], what: str) -> list[int]:
+        """tokens as integers, failing with what they should be."""
         try:
-            with warnings.catch_warnings(), contextlib.redirect_stdout(said), contextlib.redirect_stderr(said):
-                warnings.simplefilter("ignore")
-                return meshio.read(path, file_format=file_format)
-        except SystemExit:
-            lines = [line for line in said.getvalue().splitlines() if line.strip() and "Couldn't read" not in line]
-            reasons.append(lines[0].strip() if lines else f"not a valid {file_format} file")
-        except Exception as error:  # meshio's readers raise a variety of errors on malformed files
-            reasons.append(f"{type(error).__name__}: {error}".strip(" :"))
-    raise ValueError(f"cannot read mesh file {path}: {'; '.join(reasons)}")
+            return list(map(int, tokens))
+        except ValueError:
+            self.fail(f"{what} must be integers, got {_one_line(' '.join(tokens), 60)!r}")
+
+    def count(self, inside: str, what: str) -> int:
+        """The one non-negative integer of the next line, the number of what."""
+        tokens = self.next(inside)
+        if len(tokens) != 1 or not tokens[0].isdigit():
+            self.fail(f"expected the number of {what}, got {_one_line(' '.join(tokens), 60)!r}")
+        return int(tokens[0])
+
+    def keyword(self, keyword: str, inside: str, after: str = "") -> None:
+        """The next line must be keyword alone."""
+        tokens = self.next(inside)
+        if tokens != [keyword]:
+            self.fail(f"expected {keyword}{after}, got {_one_line(' '.join(tokens), 60)!r}")
+
+
+def _read_msh1(path: Path) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Points (#V by 3 [m]), tets (#T by 4 int32, into points) and element types of a Gmsh MSH 1 file.
+
+    The format: ``$NOD``, the number of nodes, one ``label x y z`` line per node, ``$ENDNOD``;
+    ``$ELM``, the number of elements, one ``number type reg-phys reg-elem n label_1 ... label_n``
+    line per element, ``$ENDELM``, nothing after. Labels are arbitrary integers. Tets are types 4
+    (4 nodes) and 11 (10 nodes, of which the first 4 are the corners). Every deviation is a
+    ValueError naming the file and the line.
+    """
+    with open(path, "rb") as f:
+        lines = _Lines(path, f)
+        lines.keyword("$NOD", "the header")
+
+        # nodes: label -> index, and the line that defined it
+        n_nodes = lines.count("the $NOD section", "nodes")
+        index, defined, coordinates = {}, {}, array("d")
+        for k in range(n_nodes):
+            tokens = lines.next("the $NOD section")
+            if tokens == ["$ENDNOD"]:
+                lines.fail(f"$ENDNOD after {k} nodes, but the section says it has {n_nodes}")
+            if len(tokens) != 4:
+                lines.fail(f"a node is 'label x y z', got {len(tokens)} fields")
+            label = lines.integers(tokens[:1], "a node label")[0]
+            if label in index:
+                lines.fail(f"node {label} is defined twice (first at line {defined[label]})")
+            try:
+                xyz = list(map(float, tokens[1:]))
+            except ValueError:
+                lines.fail(f"coordinates must be numbers, got {_one_line(' '.join(tokens[1:]), 60)!r}")
+            if not all(map(math.isfinite, xyz)):
+                lines.fail(f"node {label} has a non-finite coordinate {tuple(xyz)}")
+            index[label], defined[label] = k, lines.number
+            coordinates.extend(xyz)
+        lines.keyword("$ENDNOD", "the $NOD section", f" after {n_nodes} nodes (the count disagrees with the data)")
+
+        # elements: keep the corners of the tets
+        lines.keyword("$ELM", "the file, before $ELM")
+        n_elements = lines.count("the $ELM section", "elements")
+        corners, types = array("i"), set()
+        for k in range(n_elements):
+            tokens = lines.next("the $ELM section")
+            if tokens == ["$ENDELM"]:
+                lines.fail(f"$ENDELM after {k} elements, but the section says it has {n_elements}")
+            if len(tokens) < 5:
+                lines.fail(f"an element is 'number type reg-phys reg-elem n node...', got {len(tokens)} fields")
+            values = lines.integers(tokens, "element fields")
+            element, kind, n = values[0], values[1], values[4]
+            if kind not in GMSH_TYPES:
+                lines.fail(f"element {element} has unknown type {kind}")
+            name, nodes = GMSH_TYPES[kind]
+            if n != nodes:
+                lines.fail(f"element {element} of type {kind} ({name}) has {nodes} nodes, the line says {n}")
+            if len(values) != 5 + n:
+                lines.fail(f"element {element} says it has {n} nodes but lists {len(values) - 5}")
+            try:
+                nodes = [index[label] for label in values[5:]]
+            except KeyError as error:
+                lines.fail(f"element {element} refers to node {error.args[0]}, which $NOD does not define")
+            types.add(name)
+            if name in ("tetra", "tetra10"):
+                corners.extend(nodes[:4])
+        lines.keyword("$ENDELM", "the $ELM section", f" after {n_elements} elements (the count disagrees with the data)")
+
+        # nothing may follow
+        for line in f:
+            lines.number += 1
+            if line.strip():
+                lines.fail("unexpected content after $ENDELM")
+    points = np.frombuffer(coordinates, dtype=np.float64).reshape(-1, 3)
+    return points, np.frombuffer(corners, dtype=np.int32).reshape(-1, 4), sorted(types)
+
+
+def _byte_offset(path: Path, error: UnicodeDecodeError) -> str:
+    """' at byte N' where the undecodable bytes of error lie in the file, '' if unknown."""
+    with open(path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as data:
+        found = data.find(bytes(error.object))
+    return f" at byte {found + error.start}" if found >= 0 else ""
+
+
+def _xml_problem(path: Path) -> str | None:
+    """Where and how the file is not well-formed XML, None if it is well-formed."""
+    parser = xml.parsers.expat.ParserCreate()
+    try:
+        with open(path, "rb") as f:
+            parser.ParseFile(f)
+    except xml.parsers.expat.ExpatError as error:
+        return f"not well-formed XML at line {error.lineno}, column {error.offset + 1} ({xml.parsers.expat.ErrorString(error.code)})"
+    return None
+
+
+def _reason(path: Path, file_format: str, error: Exception) -> str:
+    """What a meshio reader's exception says about the file, as a sentence, its words in brackets."""
+    detail = _one_line(f"{type(error).__name__}: {error}".strip(" :"))
+    if isinstance(error, UnicodeDecodeError):
+        return f"binary data where text was expected{_byte_offset(path, error)}"
+    if isinstance(error, ParseError):
+        return _xml_problem(path) or f"not well-formed XML ({detail})"
+    if isinstance(error, (zlib.error, lzma.LZMAError, binascii.Error)):
+        return f"its compressed or base64-encoded data is corrupt ({detail})"
+    if isinstance(error, (MemoryError, OverflowError)):
+        return f"a count in the file asks for more memory than there is: the file is probably corrupt ({detail})"
+    if isinstance(error, ValueError):
+        for phrase, meaning in VALUE_ERRORS:
+            if phrase in str(error):
+                return f"{meaning} ({detail})"
+    if isinstance(error, (ValueError, IndexError, EOFError, struct.error)):
+        return f"the file is truncated or its counts disagree with its data ({detail})"
+    if isinstance(error, KeyError):
+        return f"it names a type, keyword or section the reader does not know ({detail})"
+    return f"the {FORMAT_NAMES.get(file_format, file_format)} reader cannot make sense of it ({detail})"
+
+
+def _meshio_read(path: Path, file_format: str) -> meshio.Mesh:
+    """meshio.read in one format, quietly; ValueError with one line saying what is wrong.
+
+    meshio prints a ReadError to stdout, its warnings to stderr, then calls sys.exit(1): all is
+    caught, and every other exception of its readers is translated by _reason.
+    """
+    said, warned = io.StringIO(), io.StringIO()
+    try:
+        with warnings.catch_warnings(), contextlib.redirect_stdout(said), contextlib.redirect_stderr(warned):
+            warnings.simplefilter("ignore")
+            return meshio.read(path, file_format=file_format)
+    except SystemExit:
+        # meshio printed its ReadError (stdout) and warnings (stderr, "Warning: ...", wrapped at 80 columns)
+        notes = [said.getvalue()] + re.split(r"^(?:Warning|Error):", warned.getvalue(), flags=re.MULTILINE)
+        notes = [_one_line(note).rstrip(".") for note in notes if note.strip() and "Couldn't read" not in note]
+        name = FORMAT_NAMES.get(file_format, file_format)
+        if notes:
+            reason = f"not a valid {name} file: {notes[0]}"
+        elif file_format == "vtu":  # its reader gives no reason, and turns an XML error into none
+            reason = _xml_problem(path) or (
+                "well-formed XML, but not a valid VTU unstructured grid "
+                "(a missing or unexpected element, or counts that disagree)"
+            )
+        else:
+            reason = f"not a valid {name} file"
+    except OSError:
+        raise
+    except Exception as error:  # meshio's readers raise a variety of errors on malformed files
+        reason = _reason(path, file_format, error)
+    raise ValueError(f"{_shown(path)}: {reason}")
+
+
+def _tets_of(path: Path, data: meshio.Mesh) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Points (#V by 3 float64), tets (#T by 4 int32, the corners of tetra and tetra10) and cell types."""
+    points = np.asarray(data.points, dtype=np.float64)
+    blocks = []
+    for block in data.cells:
+        nodes = {"tetra": 4, "tetra10": 10}.get(block.type)
+        if nodes and (block.data.ndim != 2 or block.data.shape[1] != nodes):
+            raise ValueError(
+                f"{_shown(path)}: its {block.type} cells have shape {block.data.shape}, not (n, {nodes}): "
+                f"the file is truncated or its counts disagree with its data"
+            )
+        if nodes:
+            blocks.append(block.data[:, :4])
+    tets = np.empty((sum(len(block) for block in blocks), 4), dtype=np.int32)
+    start = 0
+    for block in blocks:
+        # indices in range before they are narrowed to int32
+        if len(block) and (block.min() < 0 or block.max() >= len(points)):
+            t = int(np.flatnonzero(((block < 0) | (block >= len(points))).any(axis=1))[0])
+            raise ValueError(
+                f"{_shown(path)}: tet {start + t} refers to point {block[t].tolist()}, but the file has "
+                f"{len(points)} points (indices 0..{len(points) - 1})"
+            )
+        tets[start : start + len(block)] = block
+        start += len(block)
+    return points, tets, sorted({block.type for block in data.cells})
+
+
+def _checked_mesh(path: Path, points: np.ndarray, tets: np.ndarray) -> viscera.TetMesh:
+    """The TetMesh of points and tets (int32, changed in place) as read_mesh describes it."""
+    shown = _shown(path)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"{shown}: its points are not 3-D (shape {points.shape}); read_mesh wants 3-D coordinates")
+    finite = np.isfinite(points).all(axis=1)
+    if not finite.all():
+        v = int(np.flatnonzero(~finite)[0])
+        raise ValueError(f"{shown}: point {v} has a non-finite coordinate {tuple(points[v].tolist())}")
+
+    # orientation and degeneracy, a chunk of tets at a time; which points are used
+    counts, first = {-1: 0, 1: 0}, {}
+    used = np.zeros(len(points), dtype=bool)
+    for start in range(0, len(tets), CHUNK):
+        chunk = tets[start : start + CHUNK]
+        used[chunk] = True
+        volumes = _signed_volumes(points, chunk)
+        repeats = (chunk[:, [0, 0, 0, 1, 1, 2]] == chunk[:, [1, 2, 3, 2, 3, 3]]).any(axis=1)
+        bad = repeats | (volumes == 0) | ~np.isfinite(volumes)
+        if bad.any():
+            t = int(np.flatnonzero(bad)[0])
+            what = "repeats a point" if repeats[t] else f"has volume {volumes[t]:.3g} m^3: it is degenerate"
+            raise ValueError(f"{shown}: tet {start + t} (points {chunk[t].tolist()}) {what}")
+        for sign in (-1, 1):
+            where = np.flatnonzero(np.sign(volumes) == sign)
+            counts[sign] += len(where)
+            if len(where) and sign not in first:
+                first[sign] = start + int(where[0])
+    if counts[-1] and counts[1]:
+        minority = -1 if counts[-1] <= counts[1] else 1
+        t = first[minority]
+        raise ValueError(
+            f"{shown}: mixed tet orientations: tet {t} (points {tets[t].tolist()}) is inverted "
+            f"with respect to {counts[-minority]} of {len(tets)} tets"
+        )
+    if counts[-1]:
+        tets[:, [2, 3]] = tets[:, [3, 2]]
+
+    # drop points used by no tet, renumbering the tets in place
+    if not used.all():
+        remap = np.cumsum(used, dtype=np.int32) - 1
+        for start in range(0, len(tets), CHUNK):
+            tets[start : start + CHUNK] = remap[tets[start : start + CHUNK]]
+        points = points[used]
+
+    mesh = viscera.TetMesh(np.ascontiguousarray(points), tets)
+    try:
+        mesh.validate()
+    except ValueError as error:
+        raise ValueError(f"{shown}: {_one_line(error)}") from error
+    return mesh
 
 
 def read_mesh(path: str | os.PathLike) -> viscera.TetMesh:
-    """Read a tetrahedral mesh from any file meshio reads (.vtu, .msh, .mesh, ...).
+    """Read a tetrahedral mesh: .vtu, .msh (Gmsh 1, 2.2, 4.1), .mesh or another format meshio reads.
 
     Returns a validated ``viscera.TetMesh``: vertices #V by 3 float64 [m, as stored in the file],
     tets #T by 4 int32, positively oriented.
@@ -104,56 +460,29 @@ def read_mesh(path: str | os.PathLike) -> viscera.TetMesh:
       names the first tet (in file order, with the file's point indices) whose orientation
       disagrees with the majority.
 
-    Raises FileNotFoundError for a missing file and ValueError, naming the file, for a file meshio
-    cannot read, one without tetrahedra (listing the cell types it has) or an invalid mesh.
+    Every failure is one exception with a one-line message naming the file and what is wrong:
+    FileNotFoundError (no such file), IsADirectoryError, PermissionError (not readable), and
+    ValueError for everything else: an empty file, an unknown extension or a surface format
+    (.obj, .off, .ply, .stl), a malformed file (binary data where text was expected, a truncated
+    file, counts that disagree with the data, corrupt compressed data, ...; the reader's own
+    words in brackets), a file without tetrahedra (listing the cell types it has), a non-finite
+    coordinate, an index out of range, a degenerate tet or mixed orientations. The memory it
+    needs beyond meshio's own is about that of the arrays it returns.
     """
     path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"no such mesh file: {path}")
-    if path.is_dir():
-        raise IsADirectoryError(f"expected a mesh file, got a directory: {path}")
-
-    data = _meshio_read(path)
-
-    # gather the tetrahedra of every cell block
-    blocks = [block.data[:, :4] for block in data.cells if block.type in ("tetra", "tetra10") and len(block.data)]
-    if not blocks:
-        types = sorted({block.type for block in data.cells})
+    _check_file(path)
+    file_format = _format_of(path)
+    if file_format == "msh1":
+        points, tets, types = _read_msh1(path)
+    else:
+        points, tets, types = _tets_of(path, _meshio_read(path, file_format))
+    if not len(tets):
         has = ", ".join(types) if types else "no cells"
-        raise ValueError(f"no tetrahedra in {path}: it has {has}")
-    tets = np.concatenate(blocks).astype(np.int64)
-    points = np.asarray(data.points, dtype=np.float64)
-    if points.ndim != 2 or points.shape[1] != 3:
-        raise ValueError(f"{path}: points must be 3-D, got shape {points.shape}")
-    if tets.min() < 0 or tets.max() >= len(points):
-        raise ValueError(f"{path}: a tet refers to a point index outside 0..{len(points) - 1}")
+        raise ValueError(f"{_shown(path)}: no tetrahedra (it has {has}); read_mesh wants a tetrahedral mesh")
+    return _checked_mesh(path, points, tets)
 
-    # orientation: all negative -> reorient, mixed -> refuse
-    volumes = _signed_volumes(points, tets)
-    negative, positive = volumes < 0, volumes > 0
-    if negative.any() and positive.any():
-        inverted = negative if negative.sum() <= positive.sum() else positive
-        first = int(np.flatnonzero(inverted)[0])
-        raise ValueError(
-            f"{path}: mixed tet orientations: tet {first} (points {tets[first].tolist()}) is inverted "
-            f"with respect to {max(negative.sum(), positive.sum())} of {len(tets)} tets"
-        )
-    if negative.any():
-        tets = tets[:, [0, 1, 3, 2]]
 
-    # drop points used by no tet
-    used = np.unique(tets)
-    if len(used) < len(points):
-        remap = np.full(len(points), -1, dtype=np.int64)
-        remap[used] = np.arange(len(used))
-        points, tets = points[used], remap[tets]
-
-    mesh = viscera.TetMesh(np.ascontiguousarray(points), np.ascontiguousarray(tets, dtype=np.int32))
-    try:
-        mesh.validate()
-    except ValueError as error:
-        raise ValueError(f"{path}: {error}") from error
-    return mesh
+# writing
 
 
 def _format_for(path: Path) -> str:

@@ -2,6 +2,7 @@
 """Tests of mesh files and time series (viscera.io) and of the ``viscera mesh`` verb."""
 
 import json
+import os
 import subprocess
 import sys
 import xml.etree.ElementTree as ElementTree
@@ -113,14 +114,336 @@ def test_unreadable_and_missing_files_raise(tmp_path):
         read_mesh(tmp_path / "missing.vtu")
 
 
-def test_liver_surface_has_no_tets():
+def test_liver_surface_is_refused_as_a_surface():
     liver = DATA / "meshes" / "liver.obj"
     if not liver.exists():
         reason = f"the shared data is missing: {liver.resolve()} not found"
         print(reason)
         pytest.skip(reason)
-    with pytest.raises(ValueError, match="no tetrahedra.*triangle"):
+    with pytest.raises(ValueError, match="holds a surface, not a volume mesh.*tetrahedral") as error:
         read_mesh(liver)
+    assert "liver.obj" in str(error.value)
+
+
+# reading every format: a 2-tet mesh [m] with a shared face, positively oriented
+
+TWO_POINTS = 0.01 * np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, -1]], dtype=np.float64)
+TWO_TETS = np.array([[0, 1, 2, 3], [0, 2, 1, 4]], dtype=np.int32)
+
+# Gmsh's legacy format 1: node labels are arbitrary; a triangle is ignored
+MSH1 = """$NOD
+5
+7 0 0 0
+3 0.01 0 0
+100 0 0.01 0
+42 0 0 0.01
+5 0 0 -0.01
+$ENDNOD
+$ELM
+3
+1 4 1 1 4 7 3 100 42
+2 4 1 1 4 7 100 3 5
+3 2 2 2 3 7 3 100
+$ENDELM
+"""
+
+# an ASCII VTU file with one point array
+VTU_ASCII = """<?xml version="1.0"?>
+<VTKFile type="UnstructuredGrid" version="0.1" byte_order="LittleEndian">
+  <UnstructuredGrid>
+    <Piece NumberOfPoints="5" NumberOfCells="2">
+      <Points>
+        <DataArray type="Float64" NumberOfComponents="3" format="ascii">
+          0 0 0  0.01 0 0  0 0.01 0  0 0 0.01  0 0 -0.01
+        </DataArray>
+      </Points>
+      <Cells>
+        <DataArray type="Int64" Name="connectivity" format="ascii">0 1 2 3 0 2 1 4</DataArray>
+        <DataArray type="Int64" Name="offsets" format="ascii">4 8</DataArray>
+        <DataArray type="UInt8" Name="types" format="ascii">10 10</DataArray>
+      </Cells>
+      <PointData>
+        <DataArray type="Float64" Name="temperature" format="ascii">1 2 3 4 5</DataArray>
+      </PointData>
+    </Piece>
+  </UnstructuredGrid>
+</VTKFile>
+"""
+
+# sample name -> (extension, how to write it)
+SAMPLES = {
+    "msh1": (".msh", lambda path: path.write_text(MSH1)),
+    "msh22-ascii": (".msh", lambda path: write_gmsh(path, "gmsh22", binary=False)),
+    "msh22-binary": (".msh", lambda path: write_gmsh(path, "gmsh22", binary=True)),
+    "msh41-ascii": (".msh", lambda path: write_gmsh(path, "gmsh", binary=False)),
+    "msh41-binary": (".msh", lambda path: write_gmsh(path, "gmsh", binary=True)),
+    "vtu": (".vtu", lambda path: write_raw(path, TWO_POINTS, [("tetra", TWO_TETS)])),
+    "vtu-ascii": (".vtu", lambda path: path.write_text(VTU_ASCII)),
+    "medit": (".mesh", lambda path: write_raw(path, TWO_POINTS, [("tetra", TWO_TETS)])),
+    "vtk": (".vtk", lambda path: write_raw(path, TWO_POINTS, [("tetra", TWO_TETS)])),
+}
+
+
+def write_gmsh(path, file_format, binary):
+    """The 2-tet mesh written by meshio as Gmsh (gmsh22: MSH 2.2, gmsh: MSH 4.1), its tags included."""
+    tags = {"gmsh:physical": [np.ones(2, dtype=np.int32)], "gmsh:geometrical": [np.ones(2, dtype=np.int32)]}
+    meshio.write(path, meshio.Mesh(TWO_POINTS, [("tetra", TWO_TETS)], cell_data=tags), file_format=file_format, binary=binary)
+
+
+def sample(tmp_path, name):
+    """The 2-tet mesh written as sample name; its path."""
+    extension, write = SAMPLES[name]
+    path = tmp_path / f"{name}{extension}"
+    write(path)
+    return path
+
+
+def assert_two_tets(mesh):
+    np.testing.assert_array_equal(mesh.vertices, TWO_POINTS)
+    np.testing.assert_array_equal(mesh.tets, TWO_TETS)
+    assert (np.asarray(mesh.tet_volumes()) > 0).all()
+
+
+@pytest.mark.parametrize("name", list(SAMPLES))
+def test_every_format_reads_two_tets(tmp_path, name):
+    assert_two_tets(read_mesh(sample(tmp_path, name)))
+
+
+@pytest.mark.parametrize(
+    "name, header",
+    [("msh22-ascii", b"2.2 0 8"), ("msh22-binary", b"2.2 1 8"), ("msh41-ascii", b"4.1 0 8"), ("msh41-binary", b"4.1 1 8")],
+)
+def test_gmsh_samples_are_the_versions_they_claim(tmp_path, name, header):
+    assert sample(tmp_path, name).read_bytes().splitlines()[1] == header
+
+
+@pytest.mark.parametrize("newline", ["\n", "\r\n"])
+def test_msh1_tet10_corners_and_line_endings(tmp_path, newline):
+    # a 10-node tet (its 6 midside nodes are dropped) and a 4-node tet, labels in any order
+    midside = {201: (0, 1), 202: (1, 2), 203: (0, 2), 204: (0, 3), 205: (2, 3), 206: (1, 3)}
+    labels = [7, 3, 100, 42, 5]
+    nodes = [f"{label} {x!r} {y!r} {z!r}" for label, (x, y, z) in zip(labels, TWO_POINTS.tolist())]
+    nodes += [f"{label} {' '.join(map(repr, TWO_POINTS[[a, b]].mean(axis=0).tolist()))}" for label, (a, b) in midside.items()]
+    text = "\n".join(
+        ["$NOD", str(len(nodes)), *nodes, "$ENDNOD", "$ELM", "3",
+         "1 11 1 1 10 7 3 100 42 " + " ".join(map(str, midside)), "2 4 1 1 4 7 100 3 5", "3 15 1 1 1 7", "$ENDELM", ""]
+    )
+    path = tmp_path / "tet10.msh"
+    path.write_bytes(text.replace("\n", newline).encode())
+    assert_two_tets(read_mesh(path))
+
+
+@pytest.mark.parametrize(
+    "old, new, line, problem",
+    [
+        ("$NOD\n5\n", "$NOD\nfive\n", 2, "expected the number of nodes, got 'five'"),
+        ("$NOD\n5\n", "$NOD\n6\n", 8, "$ENDNOD after 5 nodes, but the section says it has 6"),
+        ("$NOD\n5\n", "$NOD\n4\n", 7, "expected $ENDNOD after 4 nodes (the count disagrees with the data), got '5 0 0 -0.01'"),
+        ("100 0 0.01 0", "100 0 x 0", 5, "coordinates must be numbers, got '0 x 0'"),
+        ("100 0 0.01 0", "100 0 0.01", 5, "a node is 'label x y z', got 3 fields"),
+        ("5 0 0 -0.01", "5 0 0 nan", 7, "node 5 has a non-finite coordinate (0.0, 0.0, nan)"),
+        ("5 0 0 -0.01", "5 inf 0 -0.01", 7, "node 5 has a non-finite coordinate (inf, 0.0, -0.01)"),
+        ("42 0 0 0.01", "7 0 0 0.01", 6, "node 7 is defined twice (first at line 3)"),
+        ("$ELM\n", "$ELX\n", 9, "expected $ELM, got '$ELX'"),
+        ("$ELM\n3\n", "$ELM\n4\n", 14, "$ENDELM after 3 elements, but the section says it has 4"),
+        ("$ELM\n3\n", "$ELM\n2\n", 13, "expected $ENDELM after 2 elements"),
+        ("2 4 1 1 4 7 100 3 5", "2 4 1 1 4 7 100 3 99", 12, "element 2 refers to node 99, which $NOD does not define"),
+        ("1 4 1 1 4 7 3 100 42", "1 4 1 1 5 7 3 100 42", 11, "element 1 of type 4 (tetra) has 4 nodes, the line says 5"),
+        ("1 4 1 1 4 7 3 100 42", "1 4 1 1 4 7 3 100", 11, "element 1 says it has 4 nodes but lists 3"),
+        ("1 4 1 1 4 7 3 100 42", "1 4 1 1", 11, "an element is 'number type reg-phys reg-elem n node...', got 4 fields"),
+        ("1 4 1 1 4 7 3 100 42", "1 4 1 1 4 7 3 100 4.2", 11, "element fields must be integers"),
+        ("3 2 2 2 3 7 3 100", "3 99 2 2 3 7 3 100", 13, "element 3 has unknown type 99"),
+        ("3 2 2 2 3 7 3 100\n$ENDELM\n", "", 12, "the file ends inside the $ELM section: it is truncated"),
+        ("$ENDELM\n", "$ENDELM\n\nextra\n", 16, "unexpected content after $ENDELM"),
+    ],
+)
+def test_msh1_errors_name_the_file_and_the_line(tmp_path, old, new, line, problem):
+    path = tmp_path / "bad.msh"
+    assert old in MSH1
+    path.write_text(MSH1.replace(old, new))
+    with pytest.raises(ValueError) as error:
+        read_mesh(path)
+    assert_one_line(error, ValueError, path)
+    assert f": line {line}: " in str(error.value) and problem in str(error.value)
+
+
+def test_msh1_binary_data_names_its_byte(tmp_path):
+    path = tmp_path / "binary.msh"
+    at = MSH1.index("42 0 0 0.01") + 3
+    path.write_bytes(MSH1[:at].encode() + b"\xff" + MSH1[at + 1 :].encode())
+    with pytest.raises(ValueError) as error:
+        read_mesh(path)
+    assert_one_line(error, ValueError, path)
+    assert f"line 6: binary data where text was expected at byte {at}" in str(error.value)
+
+
+# every reader failure: one line naming the file and the problem
+
+
+def assert_one_line(error, kind, path):
+    """The exception is exactly of kind, its message one line that names the file."""
+    message = str(error.value)
+    assert type(error.value) is kind, f"{type(error.value).__name__}: {message}"
+    assert len(message.splitlines()) == 1 and str(path) in message, message
+
+
+def read_error(path, kind=ValueError):
+    """The message of the error read_mesh raises on path, checked to be one line of kind naming path."""
+    with pytest.raises(kind) as error:
+        read_mesh(path)
+    assert_one_line(error, kind, path)
+    return str(error.value)
+
+
+def test_binary_data_where_text_was_expected(tmp_path):
+    path = sample(tmp_path, "medit")
+    data = bytearray(path.read_bytes())
+    at = data.index(b"Vertices") + 12
+    data[at] = 0xFF
+    path.write_bytes(bytes(data))
+    assert f"binary data where text was expected at byte {at}" in read_error(path)
+
+
+@pytest.mark.parametrize("name, marker", [("msh22-ascii", b"$Elements"), ("msh22-ascii", b"$Nodes"), ("msh41-binary", b"$Elements"), ("medit", b"Tetrahedra")])
+def test_truncated_file(tmp_path, name, marker):
+    path = sample(tmp_path, name)
+    data = path.read_bytes()
+    path.write_bytes(data[: data.index(marker) + len(marker) + 6])
+    assert "truncated" in read_error(path)
+
+
+def test_not_a_gmsh_file(tmp_path):
+    path = tmp_path / "words.msh"
+    path.write_text("\n\nhello world\n$MeshFormat\n")
+    assert "not a Gmsh file: it begins with 'hello world', not $MeshFormat" in read_error(path)
+    path.write_text("$MeshFormat\n3.0 0 8\n$EndMeshFormat\n")
+    assert "a Gmsh format version that cannot be read" in read_error(path)
+    path.write_text("$MeshFormat\n2.2 0 8\n$EndMeshFormat\nNodes\n")
+    assert "not a valid Gmsh file: Unexpected line 'Nodes\\n'" in read_error(path)
+
+
+def test_not_well_formed_xml(tmp_path):
+    path = tmp_path / "broken.vtu"
+    path.write_text(VTU_ASCII.replace("</Points>", "</Pointz>"))
+    assert "not well-formed XML at line 9, column 9 (mismatched tag)" in read_error(path)
+
+
+def test_corrupt_compressed_data(tmp_path):
+    path = sample(tmp_path, "vtu")
+    text = path.read_text()
+    data = text.split('Name="connectivity" format="binary">\n')[1].split("\n")[0]
+    compressed = data.split("==")[1]
+    corrupt = compressed[:-5] + ("A" if compressed[-5] != "A" else "B") + compressed[-4:]
+    path.write_text(text.replace(data, data.replace(compressed, corrupt)))
+    assert "its compressed or base64-encoded data is corrupt (error: Error -3 while decompressing" in read_error(path)
+
+
+def test_counts_that_disagree_with_the_data(tmp_path):
+    path = tmp_path / "more_point_data.vtu"
+    path.write_text(VTU_ASCII.replace(">1 2 3 4 5<", ">1 2 3 4 5 6<"))
+    assert "counts disagree with its data" in read_error(path)
+    path.write_text(VTU_ASCII.replace('NumberOfCells="2"', 'NumberOfCells="3"'))
+    assert "not a valid VTU unstructured grid (a missing or unexpected element, or counts that disagree)" in read_error(path)
+
+
+def test_empty_file_directory_and_missing_file(tmp_path):
+    for extension in (".vtu", ".msh", ".mesh", ".obj"):
+        empty = tmp_path / f"empty{extension}"
+        empty.write_bytes(b"")
+        assert "the file is empty" in read_error(empty)
+    folder = tmp_path / "folder.vtu"
+    folder.mkdir()
+    assert "a directory, not a mesh file" in read_error(folder, IsADirectoryError)
+    assert "no such file" in read_error(tmp_path / "missing.msh", FileNotFoundError)
+
+
+def test_file_without_read_permission(tmp_path):
+    path = sample(tmp_path, "vtu")
+    path.chmod(0)
+    if os.access(path, os.R_OK):
+        reason = "running as a user who reads any file (root): no file can be unreadable"
+        print(reason)
+        pytest.skip(reason)
+    assert "permission denied" in read_error(path, PermissionError)
+
+
+def test_unknown_and_surface_extensions(tmp_path):
+    unknown = tmp_path / "mesh.abc"
+    unknown.write_text("1 2 3\n")
+    assert "unknown extension '.abc'" in read_error(unknown)
+    for extension in (".obj", ".stl", ".off", ".ply", ".OBJ"):
+        # an .obj with more texture coordinates than points, say: never parsed
+        surface = tmp_path / f"surface{extension}"
+        surface.write_text("v 0 0 0\nvt 0 0\nvt 1 1\nf 1/1 1/2 1/1\n")
+        message = read_error(surface)
+        assert f"{extension.lower()} is a surface format: the file holds a surface, not a volume mesh" in message
+        assert "read_mesh wants a tetrahedral mesh" in message
+
+
+@pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
+def test_non_finite_coordinates(tmp_path, value):
+    points = TWO_POINTS.copy()
+    points[3, 2] = value
+    path = tmp_path / "nan.vtu"
+    write_raw(path, points, [("tetra", TWO_TETS)])
+    assert f"point 3 has a non-finite coordinate (0.0, 0.0, {value})" in read_error(path)
+
+
+def test_index_out_of_range(tmp_path):
+    path = tmp_path / "range.vtu"
+    write_raw(path, TWO_POINTS, [("tetra", np.array([[0, 1, 2, 3], [0, 2, 1, 7]]))])
+    assert "tet 1 refers to point [0, 2, 1, 7], but the file has 5 points (indices 0..4)" in read_error(path)
+    path = tmp_path / "range.mesh"
+    path.write_text("MeshVersionFormatted 2\nDimension 3\nVertices\n4\n0 0 0 0\n1 0 0 0\n0 1 0 0\n0 0 1 0\n"
+                    "Tetrahedra\n1\n1 2 3 5 0\nEnd\n")
+    assert "tet 0 refers to point [0, 1, 2, 4], but the file has 4 points" in read_error(path)
+
+
+def test_degenerate_tets(tmp_path):
+    path = tmp_path / "repeat.vtu"
+    write_raw(path, TWO_POINTS, [("tetra", np.array([[0, 1, 2, 3], [0, 2, 2, 4]]))])
+    assert "tet 1 (points [0, 2, 2, 4]) repeats a point" in read_error(path)
+    flat = np.vstack([TWO_POINTS, [[0.01, 0.01, 0.0]]])
+    write_raw(path, flat, [("tetra", np.array([[0, 1, 2, 3], [0, 1, 2, 5]]))])
+    assert "tet 1 (points [0, 1, 2, 5]) has volume 0 m^3: it is degenerate" in read_error(path)
+
+
+def test_points_that_are_not_3d(tmp_path):
+    path = tmp_path / "flat.mesh"
+    path.write_text("MeshVersionFormatted 2\nDimension 2\nVertices\n4\n0 0 0\n1 0 0\n0 1 0\n1 1 0\n"
+                    "Tetrahedra\n1\n1 2 3 4 0\nEnd\n")
+    assert "its points are not 3-D (shape (4, 2))" in read_error(path)
+
+
+def test_no_cells_at_all(tmp_path):
+    path = tmp_path / "points.msh"
+    path.write_text("$MeshFormat\n2.2 0 8\n$EndMeshFormat\n$Nodes\n1\n1 0 0 0\n$EndNodes\n")
+    assert "no tetrahedra (it has no cells); read_mesh wants a tetrahedral mesh" in read_error(path)
+
+
+def corrupted(data, kind, k):
+    """Variant k of data: truncated at the k-th of 20 offsets, or with k % 3 + 1 bytes changed at random."""
+    if kind == "truncated":
+        return data[: len(data) * k // 20]
+    rng = np.random.default_rng(k)
+    data = bytearray(data)
+    for _ in range(k % 3 + 1):
+        data[rng.integers(len(data))] = rng.integers(256)
+    return bytes(data)
+
+
+@pytest.mark.parametrize("k", range(20))
+@pytest.mark.parametrize("kind", ["truncated", "changed"])
+@pytest.mark.parametrize("name", list(SAMPLES))
+def test_corrupted_files_are_read_or_refused_in_one_line(tmp_path, capfd, name, kind, k):
+    path = sample(tmp_path, name)
+    path.write_bytes(corrupted(path.read_bytes(), kind, k))
+    try:
+        read_mesh(path).validate()
+    except (ValueError, FileNotFoundError, IsADirectoryError, PermissionError) as error:
+        assert type(error) in (ValueError, FileNotFoundError, IsADirectoryError, PermissionError), repr(error)
+        assert len(str(error).splitlines()) == 1 and str(path) in str(error), repr(error)
+    assert capfd.readouterr() == ("", "")
 
 
 # time series
