@@ -15,6 +15,9 @@ which is the convention of VTK and Gmsh; a file whose tets are all oppositely or
 reoriented, a file with mixed orientations is refused. A file that cannot be read raises one
 exception with a one-line message that names the file and says what is wrong with it.
 
+Writing goes to a temporary file beside the destination, renamed over it only once complete, so
+that a failed write never destroys an existing file (not even when converting a file onto itself).
+
 A time series is one ``.vtu`` per frame plus a ``.pvd`` collection that ParaView opens as one
 animated data set. Every frame carries a persistent ``vertex_id`` point array (the model's
 ``vertex_ids``), so that a point can be followed across frames when the mesh changes.
@@ -30,6 +33,8 @@ import math
 import mmap
 import re
 import os
+import secrets
+import shutil
 import struct
 import warnings
 import xml.parsers.expat
@@ -503,8 +508,13 @@ def write_mesh(
     """Write a tetrahedral mesh, the format from the extension (.vtu, .msh as Gmsh 2.2 ASCII, .mesh).
 
     mesh: a ``viscera.TetMesh`` (or anything with ``.vertices`` #V by 3 [m] and ``.tets`` #T by 4),
-    or a (vertices, tets) pair. point_data: name -> array with #V rows; cell_data: name -> array
-    with #T rows. Medit (.mesh) files keep neither, except ``medit:ref``.
+    or a (vertices, tets) pair. point_data: name -> array of real numbers with #V rows; cell_data:
+    name -> array of real numbers with #T rows. Medit (.mesh) files keep neither, except
+    ``medit:ref``.
+
+    The file is written to a temporary file in the destination folder and renamed over path only
+    once complete: if writing fails (ValueError for data the format cannot hold, OSError), an
+    existing file at path is left as it was. A symbolic link at path is written through.
     """
     path = Path(path)
     file_format = _format_for(path)
@@ -513,24 +523,48 @@ def write_mesh(
     # check the data against the mesh
     point_data = {name: np.asarray(value) for name, value in (point_data or {}).items()}
     cell_data = {name: np.asarray(value) for name, value in (cell_data or {}).items()}
-    for name, value in point_data.items():
-        if value.ndim == 0 or len(value) != len(vertices):
-            raise ValueError(f"point data {name!r} has {value.shape[:1]} rows, expected {len(vertices)} (#V)")
-    for name, value in cell_data.items():
-        if value.ndim == 0 or len(value) != len(tets):
-            raise ValueError(f"cell data {name!r} has {value.shape[:1]} rows, expected {len(tets)} (#T)")
+    for kind, data, rows, n in (("point", point_data, len(vertices), "#V"), ("cell", cell_data, len(tets), "#T")):
+        for name, value in data.items():
+            if value.ndim == 0 or len(value) != rows:
+                raise ValueError(f"{kind} data {name!r} has {value.shape[:1]} rows, expected {rows} ({n})")
+            if not (np.issubdtype(value.dtype, np.number) or value.dtype == bool) or np.iscomplexobj(value):
+                raise ValueError(f"{kind} data {name!r} must be real numbers, got {value.dtype}")
     cells = {name: [value] for name, value in cell_data.items()}
     if file_format == "gmsh22":
         # gmsh wants physical and geometrical tags on every element
         for tag in ("gmsh:physical", "gmsh:geometrical"):
             cells.setdefault(tag, [np.ones(len(tets), dtype=np.int32)])
 
-    # write
-    out = meshio.Mesh(vertices, [("tetra", tets)], point_data=point_data, cell_data=cells)
-    kwargs = {"binary": False} if file_format == "gmsh22" else {}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        meshio.write(path, out, file_format=file_format, **kwargs)
+    # the destination: through a symbolic link, into an existing folder
+    target = Path(os.path.realpath(path))
+    if not target.parent.is_dir():
+        raise FileNotFoundError(f"cannot write {path}: no such directory {path.parent}")
+    if target.is_dir():
+        raise IsADirectoryError(f"cannot write {path}: it is a directory")
+    if target.exists() and not target.is_file():
+        raise ValueError(f"cannot write {path}: not a regular file")
+
+    # write beside it (created with the permissions of a new file, or those of the old one), then rename
+    temporary = target.with_name(f".{target.stem}.{secrets.token_hex(8)}.tmp{target.suffix}")
+    try:
+        os.close(os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+    except OSError as error:
+        raise type(error)(f"cannot write {path}: {error.strerror}") from error
+    try:
+        if target.exists():
+            shutil.copymode(target, temporary)
+        out = meshio.Mesh(vertices, [("tetra", tets)], point_data=point_data, cell_data=cells)
+        kwargs = {"binary": False} if file_format == "gmsh22" else {}
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            meshio.write(temporary, out, file_format=file_format, **kwargs)
+        os.replace(temporary, target)
+    except meshio.WriteError as error:
+        temporary.unlink(missing_ok=True)
+        raise ValueError(f"cannot write {path}: {_one_line(error)}") from error
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
 
 
 class TimeSeriesWriter:

@@ -3,6 +3,7 @@
 
 import json
 import os
+import stat
 import subprocess
 import sys
 import xml.etree.ElementTree as ElementTree
@@ -444,6 +445,54 @@ def test_corrupted_files_are_read_or_refused_in_one_line(tmp_path, capfd, name, 
         assert type(error) in (ValueError, FileNotFoundError, IsADirectoryError, PermissionError), repr(error)
         assert len(str(error).splitlines()) == 1 and str(path) in str(error), repr(error)
     assert capfd.readouterr() == ("", "")
+
+
+# writing never destroys what was there
+
+
+def test_failed_write_keeps_the_old_file(tmp_path, box):
+    path = tmp_path / "box.msh"
+    write_mesh(path, box)
+    before = path.read_bytes()
+
+    # gmsh fails half-way through data it cannot hold: the old file stays, no temporary is left
+    with pytest.raises(ValueError, match=r"cannot write .*box\.msh: Gmsh only permits 1, 3, or 9 components"):
+        write_mesh(path, box, point_data={"stress": np.zeros((len(box.vertices), 2, 2))})
+    with pytest.raises(ValueError, match="must be real numbers, got complex128"):
+        write_mesh(path, box, point_data={"phase": np.zeros(len(box.vertices), dtype=complex)})
+    assert path.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["box.msh"]
+
+
+@pytest.mark.parametrize("extension", [".vtu", ".msh", ".mesh"])
+def test_convert_a_file_onto_itself(tmp_path, box, extension):
+    path = tmp_path / f"box{extension}"
+    write_mesh(path, box)
+    assert main(["mesh", "convert", str(path), str(path)]) == 0
+    back = read_mesh(path)
+    np.testing.assert_array_equal(back.vertices, box.vertices)
+    np.testing.assert_array_equal(back.tets, box.tets)
+    assert [p.name for p in tmp_path.iterdir()] == [path.name]
+
+
+def test_write_keeps_permissions_and_links(tmp_path, box):
+    # a new file gets the permissions of any new file, an old one keeps its own
+    umask = os.umask(0o022)
+    os.umask(umask)
+    path = tmp_path / "box.vtu"
+    write_mesh(path, box)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o666 & ~umask
+    path.chmod(0o640)
+    write_mesh(path, box)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o640
+
+    # a symbolic link is written through
+    link = tmp_path / "link.vtu"
+    link.symlink_to(path.name)
+    path.unlink()
+    write_mesh(link, box)
+    assert link.is_symlink() and path.is_file()
+    np.testing.assert_array_equal(read_mesh(link).tets, box.tets)
 
 
 # time series
