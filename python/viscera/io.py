@@ -5,7 +5,8 @@ The format is taken from the file's extension:
 
 - ``.vtu``  VTK XML unstructured grid (binary, zlib-compressed), ParaView's own format;
 - ``.msh``  Gmsh: MSH 2.2 and 4.1, ASCII or binary, read through meshio; the legacy MSH 1
-  (``$NOD`` ... ``$ENDELM``) by a small strict reader of its own; written as MSH 2.2 ASCII;
+  (``$NOD`` ... ``$ENDELM``) by a small strict reader of its own; written as MSH 2.2 ASCII.
+  A ``.msh`` beginning with ``(`` is read as ANSYS Fluent, through meshio;
 - ``.mesh`` Medit (INRIA), ASCII; it stores no named point or cell data beyond ``medit:ref``;
 - any other volume format meshio reads (``.vtk``, ``.inp``, ...), for reading.
 
@@ -297,6 +298,72 @@ def _read_msh1(path: Path) -> tuple[np.ndarray, np.ndarray, list[str]]:
     return points, np.frombuffer(corners, dtype=np.int32).reshape(-1, 4), sorted(types)
 
 
+def _check_node_tags(path: Path) -> None:
+    """Refuse a Gmsh 2 or 4 file whose node tags would make meshio fill gigabytes.
+
+    meshio maps node tags to indices through an array as long as the largest tag, so one corrupt
+    tag in a small file would cost 8 bytes per unit of it: the tags are read first, as meshio
+    reads them, and may reach 64 times the number of nodes (at least 2^24). A file whose tags
+    cannot be read passes, for meshio to say what is wrong with it.
+    """
+    n = largest = 0
+    try:
+        with open(path, "rb") as f:
+            version = None
+            for line in f:
+                if line.strip() == b"$MeshFormat":
+                    version, mode, size = f.readline().split()[:3]
+                    binary, size = mode == b"1", int(size)
+                elif line.strip() == b"$Nodes" and version:
+                    n, largest = _node_tags(f, version, binary, size)
+                    break
+    except Exception:  # a malformed file
+        pass
+    if largest > max(64 * n, 1 << 24):
+        raise ValueError(
+            f"{_shown(path)}: node tags reach {largest} for {n} nodes: reading it would take "
+            f"{largest * 8 / 2**30:.3g} GiB for meshio's map of tags; the file is probably corrupt"
+        )
+
+
+def _node_tags(f, version: bytes, binary: bool, size: int) -> tuple[int, int]:
+    """(number, largest) of the node tags of the $Nodes section whose first line f is at."""
+    def read(dtype, n: int) -> np.ndarray:
+        """n binary numbers of dtype (fewer at the end of the file)."""
+        dtype = np.dtype(dtype)
+        data = f.read(n * dtype.itemsize)
+        return np.frombuffer(data, dtype, len(data) // dtype.itemsize)
+
+    def first_numbers(n: int) -> list[float]:
+        """The first number of each of the next n lines."""
+        return [float(f.readline().split(None, 1)[0]) for _ in range(n)]
+
+    # MSH 2: a count, then "tag x y z" lines (binary: meshio insists on the tags 1..n)
+    if version.startswith(b"2"):
+        n = int(f.readline())
+        return n, (n if binary else int(np.max(first_numbers(n), initial=0)))
+
+    # MSH 4: blocks of nodes; 4.0 has a "tag x y z" per node, 4.1 all the block's tags, then its coordinates
+    legacy = version.startswith(b"4.0")
+    unsigned = np.dtype("L") if legacy else np.dtype(f"u{size}")
+    blocks = int(read(unsigned, 2 if legacy else 4)[0]) if binary else int(f.readline().split()[0])
+    n, largest = 0, 0
+    for _ in range(blocks):
+        if binary:
+            read(np.int32, 3)
+            count = int(read(unsigned, 1)[0])
+            tags = read([("tag", np.int32), ("x", np.float64, 3)], count)["tag"] if legacy else read(unsigned, count)
+            if not legacy:
+                f.seek(24 * count, os.SEEK_CUR)
+        else:
+            count = int(f.readline().split()[3])
+            tags = first_numbers(count)
+            if not legacy:
+                first_numbers(count)
+        n, largest = n + count, max(largest, int(np.max(tags, initial=0)))
+    return n, largest
+
+
 def _byte_offset(path: Path, error: UnicodeDecodeError) -> str:
     """' at byte N' where the undecodable bytes of error lie in the file, '' if unknown."""
     with open(path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as data:
@@ -320,6 +387,9 @@ def _reason(path: Path, file_format: str, error: Exception) -> str:
     detail = _one_line(f"{type(error).__name__}: {error}".strip(" :"))
     if isinstance(error, UnicodeDecodeError):
         return f"binary data where text was expected{_byte_offset(path, error)}"
+    if isinstance(error, meshio.ReadError):  # raised, not printed, when meshio reads a stream
+        words = _one_line(error).rstrip(".")
+        return f"not a valid {FORMAT_NAMES.get(file_format, file_format)} file" + (f": {words}" if words else "")
     if isinstance(error, ParseError):
         return _xml_problem(path) or f"not well-formed XML ({detail})"
     if isinstance(error, (zlib.error, lzma.LZMAError, binascii.Error)):
@@ -337,6 +407,26 @@ def _reason(path: Path, file_format: str, error: Exception) -> str:
     return f"the {FORMAT_NAMES.get(file_format, file_format)} reader cannot make sense of it ({detail})"
 
 
+class _EndGuard(io.BufferedReader):
+    """A binary file that raises EOFError when read again at its end, where meshio's ANSYS reader
+    would loop forever (looking for a closing bracket, a line of data)."""
+
+    ended = False
+
+    def read(self, size: int = -1) -> bytes:
+        return self._checked(super().read(size), size)
+
+    def readline(self, size: int = -1) -> bytes:
+        return self._checked(super().readline(size), size)
+
+    def _checked(self, data: bytes, size: int) -> bytes:
+        if size and not data:
+            if self.ended:
+                raise EOFError("read again at the end of the file")
+            self.ended = True
+        return data
+
+
 def _meshio_read(path: Path, file_format: str) -> meshio.Mesh:
     """meshio.read in one format, quietly; ValueError with one line saying what is wrong.
 
@@ -347,6 +437,9 @@ def _meshio_read(path: Path, file_format: str) -> meshio.Mesh:
     try:
         with warnings.catch_warnings(), contextlib.redirect_stdout(said), contextlib.redirect_stderr(warned):
             warnings.simplefilter("ignore")
+            if file_format == "ansys":
+                with _EndGuard(io.FileIO(path)) as f:
+                    return meshio.read(f, file_format=file_format)
             return meshio.read(path, file_format=file_format)
     except SystemExit:
         # meshio printed its ReadError (stdout) and warnings (stderr, "Warning: ...", wrapped at 80 columns)
@@ -362,9 +455,11 @@ def _meshio_read(path: Path, file_format: str) -> meshio.Mesh:
             )
         else:
             reason = f"not a valid {name} file"
-    except OSError:
-        raise
     except Exception as error:  # meshio's readers raise a variety of errors on malformed files
+        if isinstance(error, OSError) and error.filename:
+            # a file it refers to (an Abaqus *INCLUDE, the .node beside a TetGen .ele)
+            message = f"cannot read {_one_line(error.filename)}, which it refers to ({error.strerror or error})"
+            raise type(error)(f"{_shown(path)}: {message}") from error
         reason = _reason(path, file_format, error)
     raise ValueError(f"{_shown(path)}: {reason}")
 
@@ -413,12 +508,18 @@ def _checked_mesh(path: Path, points: np.ndarray, tets: np.ndarray) -> viscera.T
     for start in range(0, len(tets), CHUNK):
         chunk = tets[start : start + CHUNK]
         used[chunk] = True
-        volumes = _signed_volumes(points, chunk)
+        with np.errstate(over="ignore", invalid="ignore"):
+            volumes = _signed_volumes(points, chunk)
         repeats = (chunk[:, [0, 0, 0, 1, 1, 2]] == chunk[:, [1, 2, 3, 2, 3, 3]]).any(axis=1)
         bad = repeats | (volumes == 0) | ~np.isfinite(volumes)
         if bad.any():
             t = int(np.flatnonzero(bad)[0])
-            what = "repeats a point" if repeats[t] else f"has volume {volumes[t]:.3g} m^3: it is degenerate"
+            if repeats[t]:
+                what = "repeats a point"
+            elif volumes[t] == 0:
+                what = "has volume 0 m^3: it is degenerate"
+            else:
+                what = "has a volume too large to compute (its coordinates overflow)"
             raise ValueError(f"{shown}: tet {start + t} (points {chunk[t].tolist()}) {what}")
         for sign in (-1, 1):
             where = np.flatnonzero(np.sign(volumes) == sign)
@@ -477,6 +578,8 @@ def read_mesh(path: str | os.PathLike) -> viscera.TetMesh:
     path = Path(path)
     _check_file(path)
     file_format = _format_of(path)
+    if file_format == "gmsh":
+        _check_node_tags(path)
     if file_format == "msh1":
         points, tets, types = _read_msh1(path)
     else:

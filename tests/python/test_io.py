@@ -182,6 +182,7 @@ SAMPLES = {
     "vtu-ascii": (".vtu", lambda path: path.write_text(VTU_ASCII)),
     "medit": (".mesh", lambda path: write_raw(path, TWO_POINTS, [("tetra", TWO_TETS)])),
     "vtk": (".vtk", lambda path: write_raw(path, TWO_POINTS, [("tetra", TWO_TETS)])),
+    "ansys": (".msh", lambda path: meshio.write(path, meshio.Mesh(TWO_POINTS, [("tetra", TWO_TETS)]), file_format="ansys", binary=False)),
 }
 
 
@@ -323,6 +324,40 @@ def test_not_a_gmsh_file(tmp_path):
     assert "not a valid Gmsh file: Unexpected line 'Nodes\\n'" in read_error(path)
 
 
+def test_gmsh_node_tags_that_would_need_gigabytes(tmp_path):
+    # meshio maps tags through an array as long as the largest: one corrupt tag would take GBs
+    path = tmp_path / "tags.msh"
+    text = ("$MeshFormat\n2.2 0 8\n$EndMeshFormat\n$Nodes\n5\n1 0 0 0\n2 0.01 0 0\n3 0 0.01 0\n4 0 0 0.01\n"
+            "TAG 0 0 -0.01\n$EndNodes\n$Elements\n2\n1 4 2 1 1 1 2 3 4\n2 4 2 1 1 1 3 2 TAG\n$EndElements\n")
+    path.write_text(text.replace("TAG", "1000"))
+    assert_two_tets(read_mesh(path))
+    path.write_text(text.replace("TAG", "1000000000"))
+    assert "node tags reach 1000000000 for 5 nodes: reading it would take 7.45 GiB" in read_error(path)
+
+    # the same in a binary MSH 4.1 file: the last of the first block's tags
+    path = sample(tmp_path, "msh41-binary")
+    data = bytearray(path.read_bytes())
+    at = data.index(b"$Nodes\n") + 7 + 4 * 8 + 3 * 4 + 8 + 4 * 8
+    assert int.from_bytes(data[at : at + 8], "little") == 5
+    data[at : at + 8] = (3 << 40).to_bytes(8, "little")
+    path.write_bytes(bytes(data))
+    assert f"node tags reach {3 << 40} for 5 nodes" in read_error(path)
+
+
+def test_a_file_it_refers_to_is_missing(tmp_path):
+    path = tmp_path / "include.inp"
+    path.write_text("*HEADING\n*INCLUDE, INPUT=elsewhere.inp\n")
+    message = read_error(path, FileNotFoundError)
+    assert f"cannot read {tmp_path / 'elsewhere.inp'}, which it refers to (No such file or directory)" in message
+
+
+def test_unclosed_ansys_bracket_does_not_hang(tmp_path):
+    # meshio's ANSYS reader looks for the closing bracket forever
+    path = tmp_path / "fluent.msh"
+    path.write_text("(7")
+    assert "the file is truncated or its counts disagree with its data (EOFError: read again at the end" in read_error(path)
+
+
 def test_not_well_formed_xml(tmp_path):
     path = tmp_path / "broken.vtu"
     path.write_text(VTU_ASCII.replace("</Points>", "</Pointz>"))
@@ -407,6 +442,13 @@ def test_degenerate_tets(tmp_path):
     flat = np.vstack([TWO_POINTS, [[0.01, 0.01, 0.0]]])
     write_raw(path, flat, [("tetra", np.array([[0, 1, 2, 3], [0, 1, 2, 5]]))])
     assert "tet 1 (points [0, 1, 2, 5]) has volume 0 m^3: it is degenerate" in read_error(path)
+
+
+def test_coordinates_too_large_for_a_volume(tmp_path, capfd):
+    path = tmp_path / "huge.vtu"
+    write_raw(path, TWO_POINTS * 1e300, [("tetra", TWO_TETS)])
+    assert "tet 0 (points [0, 1, 2, 3]) has a volume too large to compute (its coordinates overflow)" in read_error(path)
+    assert capfd.readouterr() == ("", "")
 
 
 def test_points_that_are_not_3d(tmp_path):
