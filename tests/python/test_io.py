@@ -115,15 +115,18 @@ def test_unreadable_and_missing_files_raise(tmp_path):
         read_mesh(tmp_path / "missing.vtu")
 
 
-def test_liver_surface_is_refused_as_a_surface():
-    liver = DATA / "meshes" / "liver.obj"
-    if not liver.exists():
-        reason = f"the shared data is missing: {liver.resolve()} not found"
+def test_shared_surface_meshes_are_refused_as_surfaces():
+    meshes = DATA / "meshes"
+    if not meshes.is_dir():
+        reason = f"the shared data is missing: {meshes.resolve()} not found"
         print(reason)
         pytest.skip(reason)
-    with pytest.raises(ValueError, match="holds a surface, not a volume mesh.*tetrahedral") as error:
-        read_mesh(liver)
-    assert "liver.obj" in str(error.value)
+    surfaces = sorted(meshes.glob("*.obj"))
+    assert surfaces, f"no .obj surface in {meshes.resolve()}"
+    for surface in surfaces:
+        with pytest.raises(ValueError, match="holds a surface, not a volume mesh.*tetrahedral") as error:
+            read_mesh(surface)
+        assert_one_line(error, ValueError, surface)
 
 
 # reading every format: a 2-tet mesh [m] with a shared face, positively oriented
