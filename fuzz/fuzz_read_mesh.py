@@ -7,7 +7,8 @@ An input is one byte that picks the file's extension (the digit "0" is .msh, "1"
 "3" .vtk, "4" .meshb, "5" .inp; any other byte counts modulo 6), then the file's content.
 read_mesh must return a mesh that validates, or raise one of its documented exceptions (exactly
 ValueError, FileNotFoundError, IsADirectoryError or PermissionError, not a subclass such as
-UnicodeDecodeError) with a one-line message that names the file. Anything else is a finding:
+UnicodeDecodeError) with a one-line message that names the file, and print no numeric warning
+(a RuntimeWarning is raised as an error). Anything else is a finding:
 libFuzzer stops and writes the input to crash-<sha1> (a hang: timeout-<sha1>, -timeout seconds;
 a memory blow-up: oom-<sha1>, -rss_limit_mb, 2048 MB by default). The seed corpus holds a tiny
 valid file of each format and a few broken ones, named after what they are. libFuzzer's flags
@@ -22,6 +23,7 @@ it, so that the seeds stay as they are. Give a folder of your own first to keep 
 import os
 import sys
 import tempfile
+import warnings
 
 import atheris
 import numpy  # noqa: F401  (imported first, so that only meshio and viscera are instrumented)
@@ -66,6 +68,8 @@ def main() -> None:
         os.mkdir(work)
         argv.insert(folders[0], work)
         print(f"fuzz_read_mesh: new inputs go to {work}", file=sys.stderr)
+    # numpy's warnings (overflow, invalid values) would be printed to the user: findings too
+    warnings.simplefilter("error", RuntimeWarning)
     atheris.Setup(argv, test_one_input)
     atheris.Fuzz()
 
