@@ -1,16 +1,23 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Reading and writing tetrahedral meshes, and time series of deforming bodies for ParaView.
 
-Files go through meshio, the format taken from the file's extension:
+The format is taken from the file's extension:
 
 - ``.vtu``  VTK XML unstructured grid (binary, zlib-compressed), ParaView's own format;
-- ``.msh``  Gmsh, written as MSH 2.2 ASCII (meshio reads MSH 2.2 and 4.1);
-- ``.mesh`` Medit (INRIA), ASCII; it stores no named point or cell data beyond ``medit:ref``.
+- ``.msh``  Gmsh: MSH 2.2 and 4.1, ASCII or binary, read through meshio; the legacy MSH 1
+  (``$NOD`` ... ``$ENDELM``) by a small strict reader of its own; written as MSH 2.2 ASCII.
+  A ``.msh`` beginning with ``(`` is read as ANSYS Fluent, through meshio;
+- ``.mesh`` Medit (INRIA), ASCII; it stores no named point or cell data beyond ``medit:ref``;
+- any other volume format meshio reads (``.vtk``, ``.inp``, ...), for reading.
 
 Reading keeps only the linear tetrahedra (``tetra``; the corner nodes of ``tetra10``) and the
 points they use. Tets are returned positively oriented, ``(b - a) . ((c - a) x (d - a)) > 0``,
 which is the convention of VTK and Gmsh; a file whose tets are all oppositely oriented is
-reoriented, a file with mixed orientations is refused.
+reoriented, a file with mixed orientations is refused. A file that cannot be read raises one
+exception with a one-line message that names the file and says what is wrong with it.
+
+Writing goes to a temporary file beside the destination, renamed over it only once complete, so
+that a failed write never destroys an existing file (not even when converting a file onto itself).
 
 A time series is one ``.vtu`` per frame plus a ``.pvd`` collection that ParaView opens as one
 animated data set. Every frame carries a persistent ``vertex_id`` point array (the model's
@@ -19,11 +26,23 @@ animated data set. Every frame carries a persistent ``vertex_id`` point array (t
 
 from __future__ import annotations
 
+import binascii
 import contextlib
 import io
+import lzma
+import math
+import mmap
+import re
 import os
+import secrets
+import shutil
+import struct
 import warnings
+import xml.parsers.expat
+import zlib
+from array import array
 from pathlib import Path
+from xml.etree.ElementTree import ParseError
 from xml.sax.saxutils import quoteattr
 
 import meshio
@@ -34,11 +53,50 @@ import viscera
 # extension -> meshio format name used for writing
 WRITE_FORMATS = {".vtu": "vtu", ".msh": "gmsh22", ".mesh": "medit"}
 
+# extensions of surface formats, which cannot hold a tetrahedron
+SURFACE_EXTENSIONS = (".obj", ".off", ".ply", ".stl")
+
+# tets per chunk when computing orientations (bounds the temporaries to a few MB)
+CHUNK = 1 << 16
+
+# Gmsh element type -> (meshio name, nodes per element), as numbered by MSH 1 and 2
+GMSH_TYPES = {
+    1: ("line", 2), 2: ("triangle", 3), 3: ("quad", 4), 4: ("tetra", 4), 5: ("hexahedron", 8),
+    6: ("wedge", 6), 7: ("pyramid", 5), 8: ("line3", 3), 9: ("triangle6", 6), 10: ("quad9", 9),
+    11: ("tetra10", 10), 12: ("hexahedron27", 27), 13: ("wedge18", 18), 14: ("pyramid14", 14),
+    15: ("vertex", 1), 16: ("quad8", 8), 17: ("hexahedron20", 20), 18: ("wedge15", 15), 19: ("pyramid13", 13),
+}
+
+# meshio's format names as people write them
+FORMAT_NAMES = {"gmsh": "Gmsh", "vtu": "VTU", "vtk": "VTK", "medit": "Medit", "ansys": "ANSYS", "abaqus": "Abaqus"}
+
+# meshio's ValueErrors, by a phrase of their message -> what they say about the file
+VALUE_ERRORS = (
+    ("Need mesh format", "a Gmsh format version that cannot be read"),
+    ("invalid literal", "a number was expected but something else was found"),
+    ("could not convert", "a number was expected but something else was found"),
+    ("could not be read to its end", "the file is truncated, or a list of numbers holds something that is not a number"),
+)
+
+
+def _one_line(text: str, limit: int = 200) -> str:
+    """text on one printable line of at most limit characters (whitespace runs become one space)."""
+    text = " ".join(str(text).split())
+    text = "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _shown(path: Path) -> str:
+    """The path as a message shows it: as given, escaped if it holds unprintable characters."""
+    text = str(path)
+    return text if text.isprintable() else repr(text)[1:-1]
+
 
 def _signed_volumes(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
     """#T signed volumes [m^3] of tets (#T by 4 indices) into points (#V by 3) [m]."""
-    a, b, c, d = (points[tets[:, k]] for k in range(4))
-    return np.einsum("ij,ij->i", b - a, np.cross(c - a, d - a)) / 6.0
+    a = points[tets[:, 0]]
+    ab, ac, ad = (points[tets[:, k]] - a for k in (1, 2, 3))
+    return np.einsum("ij,ij->i", ab, np.cross(ac, ad)) / 6.0
 
 
 def _vertices_and_tets(mesh) -> tuple[np.ndarray, np.ndarray]:
@@ -60,37 +118,441 @@ def _vertices_and_tets(mesh) -> tuple[np.ndarray, np.ndarray]:
     return vertices, tets.astype(np.int32)
 
 
-def _meshio_read(path: Path) -> meshio.Mesh:
-    """meshio.read, trying each format the extension allows, quietly; ValueError if none reads it.
+# reading
 
-    meshio prints its errors and calls sys.exit(1) when a file cannot be read: both are caught.
-    """
-    # candidate formats from the extension, the longest first (".vtu", ".msh", ".tar.gz", ...)
-    formats, extension = [], ""
+
+def _check_file(path: Path) -> None:
+    """Raise the error a user should see if path is not a readable, non-empty regular file."""
+    if not path.exists():
+        raise FileNotFoundError(f"{_shown(path)}: no such file")
+    if path.is_dir():
+        raise IsADirectoryError(f"{_shown(path)}: a directory, not a mesh file")
+    if not path.is_file():
+        raise ValueError(f"{_shown(path)}: not a regular file")
+    try:
+        with open(path, "rb") as f:
+            empty = not f.read(1)
+    except PermissionError:
+        raise PermissionError(f"{_shown(path)}: permission denied (the file cannot be read)") from None
+    if empty:
+        raise ValueError(f"{_shown(path)}: the file is empty")
+
+
+def _first_line(path: Path) -> bytes:
+    """The first non-blank line of a file, stripped (at most 1 KB of it); b'' if there is none."""
+    with open(path, "rb") as f:
+        for line in iter(lambda: f.readline(1024), b""):
+            if line.strip():
+                return line.strip()
+    return b""
+
+
+def _format_of(path: Path) -> str:
+    """The reader for path: 'msh1' (our own) or a meshio format name, from extension and content."""
+    shown = _shown(path)
+    extension = path.suffix.lower()
+    if extension in SURFACE_EXTENSIONS:
+        raise ValueError(
+            f"{shown}: {extension} is a surface format: the file holds a surface, not a volume mesh; "
+            f"read_mesh wants a tetrahedral mesh (.vtu, .msh, .mesh)"
+        )
+
+    # gmsh: the legacy format 1 begins with $NOD, formats 2 and 4 with $MeshFormat; ANSYS with "("
+    if extension == ".msh":
+        first = _first_line(path)
+        if first == b"$NOD":
+            return "msh1"
+        if first in (b"$MeshFormat", b"$Comments"):
+            return "gmsh"
+        if first.startswith(b"("):
+            return "ansys"
+        begins = f"begins with {_one_line(first[:40].decode('utf-8', 'backslashreplace'))!r}" if first else "is blank"
+        raise ValueError(f"{shown}: not a Gmsh file: it {begins}, not $MeshFormat (or $NOD, the legacy format 1)")
+
+    # the others from the extension: the last suffix, else the last two (".vtu", ".vol.gz", ...)
+    extension = ""
     for suffix in reversed(path.suffixes):
         extension = (suffix + extension).lower()
-        formats += meshio.extension_to_filetypes.get(extension, [])
-    if not formats:
-        raise ValueError(f"cannot read mesh file {path}: unknown extension {path.suffix or '(none)'!r}")
+        if extension in meshio.extension_to_filetypes:
+            return meshio.extension_to_filetypes[extension][0]
+    raise ValueError(
+        f"{shown}: unknown extension {path.suffix or '(none)'!r}; read_mesh reads .vtu, .msh (Gmsh 1, 2.2, 4.1), "
+        f".mesh and the other volume formats of meshio"
+    )
 
-    # try each, keeping the first reason of failure
-    reasons = []
-    for file_format in formats:
-        said = io.StringIO()
+
+class _Lines:
+    """The non-blank lines of a text file as lists of tokens, counting lines for error messages."""
+
+    def __init__(self, path: Path, f):
+        self.shown, self.f = _shown(path), f
+        self.number, self.offset = 0, 0  # line number, byte offset of the next line
+
+    def fail(self, what: str):
+        """Raise ValueError naming the file, the current line and what is wrong."""
+        raise ValueError(f"{self.shown}: line {self.number}: {what}")
+
+    def next(self, inside: str) -> list[str]:
+        """The tokens of the next non-blank line; failing at the end of the file, inside the section named."""
+        for line in self.f:
+            self.number += 1
+            try:
+                tokens = line.decode("ascii").split()
+            except UnicodeDecodeError as error:
+                self.fail(f"binary data where text was expected at byte {self.offset + error.start}")
+            self.offset += len(line)
+            if tokens:
+                return tokens
+        self.fail(f"the file ends inside {inside}: it is truncated")
+
+    def integers(self, tokens: list[str], what: str) -> list[int]:
+        """tokens as integers, failing with what they should be."""
         try:
-            with warnings.catch_warnings(), contextlib.redirect_stdout(said), contextlib.redirect_stderr(said):
-                warnings.simplefilter("ignore")
-                return meshio.read(path, file_format=file_format)
-        except SystemExit:
-            lines = [line for line in said.getvalue().splitlines() if line.strip() and "Couldn't read" not in line]
-            reasons.append(lines[0].strip() if lines else f"not a valid {file_format} file")
-        except Exception as error:  # meshio's readers raise a variety of errors on malformed files
-            reasons.append(f"{type(error).__name__}: {error}".strip(" :"))
-    raise ValueError(f"cannot read mesh file {path}: {'; '.join(reasons)}")
+            return list(map(int, tokens))
+        except ValueError:
+            self.fail(f"{what} must be integers, got {_one_line(' '.join(tokens), 60)!r}")
+
+    def count(self, inside: str, what: str) -> int:
+        """The one non-negative integer of the next line, the number of what."""
+        tokens = self.next(inside)
+        if len(tokens) != 1 or not tokens[0].isdigit():
+            self.fail(f"expected the number of {what}, got {_one_line(' '.join(tokens), 60)!r}")
+        return int(tokens[0])
+
+    def keyword(self, keyword: str, inside: str, after: str = "") -> None:
+        """The next line must be keyword alone."""
+        tokens = self.next(inside)
+        if tokens != [keyword]:
+            self.fail(f"expected {keyword}{after}, got {_one_line(' '.join(tokens), 60)!r}")
+
+
+def _read_msh1(path: Path) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Points (#V by 3 [m]), tets (#T by 4 int32, into points) and element types of a Gmsh MSH 1 file.
+
+    The format: ``$NOD``, the number of nodes, one ``label x y z`` line per node, ``$ENDNOD``;
+    ``$ELM``, the number of elements, one ``number type reg-phys reg-elem n label_1 ... label_n``
+    line per element, ``$ENDELM``, nothing after. Labels are arbitrary integers. Tets are types 4
+    (4 nodes) and 11 (10 nodes, of which the first 4 are the corners). Every deviation is a
+    ValueError naming the file and the line.
+    """
+    with open(path, "rb") as f:
+        lines = _Lines(path, f)
+        lines.keyword("$NOD", "the header")
+
+        # nodes: label -> index, and the line that defined it
+        n_nodes = lines.count("the $NOD section", "nodes")
+        index, defined, coordinates = {}, {}, array("d")
+        for k in range(n_nodes):
+            tokens = lines.next("the $NOD section")
+            if tokens == ["$ENDNOD"]:
+                lines.fail(f"$ENDNOD after {k} nodes, but the section says it has {n_nodes}")
+            if len(tokens) != 4:
+                lines.fail(f"a node is 'label x y z', got {len(tokens)} fields")
+            label = lines.integers(tokens[:1], "a node label")[0]
+            if label in index:
+                lines.fail(f"node {label} is defined twice (first at line {defined[label]})")
+            try:
+                xyz = list(map(float, tokens[1:]))
+            except ValueError:
+                lines.fail(f"coordinates must be numbers, got {_one_line(' '.join(tokens[1:]), 60)!r}")
+            if not all(map(math.isfinite, xyz)):
+                lines.fail(f"node {label} has a non-finite coordinate {tuple(xyz)}")
+            index[label], defined[label] = k, lines.number
+            coordinates.extend(xyz)
+        lines.keyword("$ENDNOD", "the $NOD section", f" after {n_nodes} nodes (the count disagrees with the data)")
+
+        # elements: keep the corners of the tets
+        lines.keyword("$ELM", "the file, before $ELM")
+        n_elements = lines.count("the $ELM section", "elements")
+        corners, types = array("i"), set()
+        for k in range(n_elements):
+            tokens = lines.next("the $ELM section")
+            if tokens == ["$ENDELM"]:
+                lines.fail(f"$ENDELM after {k} elements, but the section says it has {n_elements}")
+            if len(tokens) < 5:
+                lines.fail(f"an element is 'number type reg-phys reg-elem n node...', got {len(tokens)} fields")
+            values = lines.integers(tokens, "element fields")
+            element, kind, n = values[0], values[1], values[4]
+            if kind not in GMSH_TYPES:
+                lines.fail(f"element {element} has unknown type {kind}")
+            name, nodes = GMSH_TYPES[kind]
+            if n != nodes:
+                lines.fail(f"element {element} of type {kind} ({name}) has {nodes} nodes, the line says {n}")
+            if len(values) != 5 + n:
+                lines.fail(f"element {element} says it has {n} nodes but lists {len(values) - 5}")
+            try:
+                nodes = [index[label] for label in values[5:]]
+            except KeyError as error:
+                lines.fail(f"element {element} refers to node {error.args[0]}, which $NOD does not define")
+            types.add(name)
+            if name in ("tetra", "tetra10"):
+                corners.extend(nodes[:4])
+        lines.keyword("$ENDELM", "the $ELM section", f" after {n_elements} elements (the count disagrees with the data)")
+
+        # nothing may follow
+        for line in f:
+            lines.number += 1
+            if line.strip():
+                lines.fail("unexpected content after $ENDELM")
+    points = np.frombuffer(coordinates, dtype=np.float64).reshape(-1, 3)
+    return points, np.frombuffer(corners, dtype=np.int32).reshape(-1, 4), sorted(types)
+
+
+def _check_node_tags(path: Path) -> None:
+    """Refuse a Gmsh 2 or 4 file whose node tags would make meshio fill gigabytes.
+
+    meshio maps node tags to indices through an array as long as the largest tag, so one corrupt
+    tag in a small file would cost 8 bytes per unit of it: the tags are read first, as meshio
+    reads them, and may reach 64 times the number of nodes (at least 2^24). A file whose tags
+    cannot be read passes, for meshio to say what is wrong with it.
+    """
+    n = largest = 0
+    try:
+        with open(path, "rb") as f:
+            version = None
+            for line in f:
+                if line.strip() == b"$MeshFormat":
+                    version, mode, size = f.readline().split()[:3]
+                    binary, size = mode == b"1", int(size)
+                elif line.strip() == b"$Nodes" and version:
+                    n, largest = _node_tags(f, version, binary, size)
+                    break
+    except Exception:  # a malformed file
+        pass
+    if largest > max(64 * n, 1 << 24):
+        raise ValueError(
+            f"{_shown(path)}: node tags reach {largest} for {n} nodes: reading it would take "
+            f"{largest * 8 / 2**30:.3g} GiB for meshio's map of tags; the file is probably corrupt"
+        )
+
+
+def _node_tags(f, version: bytes, binary: bool, size: int) -> tuple[int, int]:
+    """(number, largest) of the node tags of the $Nodes section whose first line f is at."""
+    def read(dtype, n: int) -> np.ndarray:
+        """n binary numbers of dtype (fewer at the end of the file)."""
+        dtype = np.dtype(dtype)
+        data = f.read(n * dtype.itemsize)
+        return np.frombuffer(data, dtype, len(data) // dtype.itemsize)
+
+    def first_numbers(n: int) -> list[float]:
+        """The first number of each of the next n lines."""
+        return [float(f.readline().split(None, 1)[0]) for _ in range(n)]
+
+    # MSH 2: a count, then "tag x y z" lines (binary: meshio insists on the tags 1..n)
+    if version.startswith(b"2"):
+        n = int(f.readline())
+        return n, (n if binary else int(np.max(first_numbers(n), initial=0)))
+
+    # MSH 4: blocks of nodes; 4.0 has a "tag x y z" per node, 4.1 all the block's tags, then its coordinates
+    legacy = version.startswith(b"4.0")
+    unsigned = np.dtype("L") if legacy else np.dtype(f"u{size}")
+    blocks = int(read(unsigned, 2 if legacy else 4)[0]) if binary else int(f.readline().split()[0])
+    n, largest = 0, 0
+    for _ in range(blocks):
+        if binary:
+            read(np.int32, 3)
+            count = int(read(unsigned, 1)[0])
+            tags = read([("tag", np.int32), ("x", np.float64, 3)], count)["tag"] if legacy else read(unsigned, count)
+            if not legacy:
+                f.seek(24 * count, os.SEEK_CUR)
+        else:
+            count = int(f.readline().split()[3])
+            tags = first_numbers(count)
+            if not legacy:
+                first_numbers(count)
+        n, largest = n + count, max(largest, int(np.max(tags, initial=0)))
+    return n, largest
+
+
+def _byte_offset(path: Path, error: UnicodeDecodeError) -> str:
+    """' at byte N' where the undecodable bytes of error lie in the file, '' if unknown."""
+    with open(path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as data:
+        found = data.find(bytes(error.object))
+    return f" at byte {found + error.start}" if found >= 0 else ""
+
+
+def _xml_problem(path: Path) -> str | None:
+    """Where and how the file is not well-formed XML, None if it is well-formed."""
+    parser = xml.parsers.expat.ParserCreate()
+    try:
+        with open(path, "rb") as f:
+            parser.ParseFile(f)
+    except xml.parsers.expat.ExpatError as error:
+        return f"not well-formed XML at line {error.lineno}, column {error.offset + 1} ({xml.parsers.expat.ErrorString(error.code)})"
+    return None
+
+
+def _reason(path: Path, file_format: str, error: Exception) -> str:
+    """What a meshio reader's exception says about the file, as a sentence, its words in brackets."""
+    detail = _one_line(f"{type(error).__name__}: {error}".strip(" :"))
+    if isinstance(error, UnicodeDecodeError):
+        return f"binary data where text was expected{_byte_offset(path, error)}"
+    if isinstance(error, meshio.ReadError):  # raised, not printed, when meshio reads a stream
+        words = _one_line(error).rstrip(".")
+        return f"not a valid {FORMAT_NAMES.get(file_format, file_format)} file" + (f": {words}" if words else "")
+    if isinstance(error, ParseError):
+        return _xml_problem(path) or f"not well-formed XML ({detail})"
+    if isinstance(error, (zlib.error, lzma.LZMAError, binascii.Error)):
+        return f"its compressed or base64-encoded data is corrupt ({detail})"
+    if isinstance(error, (MemoryError, OverflowError)):
+        return f"a count in the file asks for more memory than there is: the file is probably corrupt ({detail})"
+    if isinstance(error, ValueError):
+        for phrase, meaning in VALUE_ERRORS:
+            if phrase in str(error):
+                return f"{meaning} ({detail})"
+    if isinstance(error, (ValueError, IndexError, EOFError, struct.error)):
+        return f"the file is truncated or its counts disagree with its data ({detail})"
+    if isinstance(error, KeyError):
+        return f"it names a type, keyword or section the reader does not know ({detail})"
+    return f"the {FORMAT_NAMES.get(file_format, file_format)} reader cannot make sense of it ({detail})"
+
+
+class _EndGuard(io.BufferedReader):
+    """A binary file that raises EOFError when read again at its end, where meshio's ANSYS reader
+    would loop forever (looking for a closing bracket, a line of data)."""
+
+    ended = False
+
+    def read(self, size: int = -1) -> bytes:
+        return self._checked(super().read(size), size)
+
+    def readline(self, size: int = -1) -> bytes:
+        return self._checked(super().readline(size), size)
+
+    def _checked(self, data: bytes, size: int) -> bytes:
+        if size and not data:
+            if self.ended:
+                raise EOFError("read again at the end of the file")
+            self.ended = True
+        return data
+
+
+def _meshio_read(path: Path, file_format: str) -> meshio.Mesh:
+    """meshio.read in one format, quietly; ValueError with one line saying what is wrong.
+
+    meshio prints a ReadError to stdout, its warnings to stderr, then calls sys.exit(1): all is
+    caught, and every other exception of its readers is translated by _reason.
+    """
+    said, warned = io.StringIO(), io.StringIO()
+    try:
+        with warnings.catch_warnings(), contextlib.redirect_stdout(said), contextlib.redirect_stderr(warned):
+            warnings.simplefilter("ignore")
+            if file_format == "ansys":
+                with _EndGuard(io.FileIO(path)) as f:
+                    return meshio.read(f, file_format=file_format)
+            return meshio.read(path, file_format=file_format)
+    except SystemExit:
+        # meshio printed its ReadError (stdout) and warnings (stderr, "Warning: ...", wrapped at 80 columns)
+        notes = [said.getvalue()] + re.split(r"^(?:Warning|Error):", warned.getvalue(), flags=re.MULTILINE)
+        notes = [_one_line(note).rstrip(".") for note in notes if note.strip() and "Couldn't read" not in note]
+        name = FORMAT_NAMES.get(file_format, file_format)
+        if notes:
+            reason = f"not a valid {name} file: {notes[0]}"
+        elif file_format == "vtu":  # its reader gives no reason, and turns an XML error into none
+            reason = _xml_problem(path) or (
+                "well-formed XML, but not a valid VTU unstructured grid "
+                "(a missing or unexpected element, or counts that disagree)"
+            )
+        else:
+            reason = f"not a valid {name} file"
+    except Exception as error:  # meshio's readers raise a variety of errors on malformed files
+        if isinstance(error, OSError) and error.filename:
+            # a file it refers to (an Abaqus *INCLUDE, the .node beside a TetGen .ele)
+            message = f"cannot read {_one_line(error.filename)}, which it refers to ({error.strerror or error})"
+            raise type(error)(f"{_shown(path)}: {message}") from error
+        reason = _reason(path, file_format, error)
+    raise ValueError(f"{_shown(path)}: {reason}")
+
+
+def _tets_of(path: Path, data: meshio.Mesh) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Points (#V by 3 float64), tets (#T by 4 int32, the corners of tetra and tetra10) and cell types."""
+    points = np.asarray(data.points, dtype=np.float64)
+    blocks = []
+    for block in data.cells:
+        nodes = {"tetra": 4, "tetra10": 10}.get(block.type)
+        if nodes and (block.data.ndim != 2 or block.data.shape[1] != nodes):
+            raise ValueError(
+                f"{_shown(path)}: its {block.type} cells have shape {block.data.shape}, not (n, {nodes}): "
+                f"the file is truncated or its counts disagree with its data"
+            )
+        if nodes:
+            blocks.append(block.data[:, :4])
+    tets = np.empty((sum(len(block) for block in blocks), 4), dtype=np.int32)
+    start = 0
+    for block in blocks:
+        # indices in range before they are narrowed to int32
+        if len(block) and (block.min() < 0 or block.max() >= len(points)):
+            t = int(np.flatnonzero(((block < 0) | (block >= len(points))).any(axis=1))[0])
+            raise ValueError(
+                f"{_shown(path)}: tet {start + t} refers to point {block[t].tolist()}, but the file has "
+                f"{len(points)} points (indices 0..{len(points) - 1})"
+            )
+        tets[start : start + len(block)] = block
+        start += len(block)
+    return points, tets, sorted({block.type for block in data.cells})
+
+
+def _checked_mesh(path: Path, points: np.ndarray, tets: np.ndarray) -> viscera.TetMesh:
+    """The TetMesh of points and tets (int32, changed in place) as read_mesh describes it."""
+    shown = _shown(path)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"{shown}: its points are not 3-D (shape {points.shape}); read_mesh wants 3-D coordinates")
+    finite = np.isfinite(points).all(axis=1)
+    if not finite.all():
+        v = int(np.flatnonzero(~finite)[0])
+        raise ValueError(f"{shown}: point {v} has a non-finite coordinate {tuple(points[v].tolist())}")
+
+    # orientation and degeneracy, a chunk of tets at a time; which points are used
+    counts, first = {-1: 0, 1: 0}, {}
+    used = np.zeros(len(points), dtype=bool)
+    for start in range(0, len(tets), CHUNK):
+        chunk = tets[start : start + CHUNK]
+        used[chunk] = True
+        with np.errstate(over="ignore", invalid="ignore"):
+            volumes = _signed_volumes(points, chunk)
+        repeats = (chunk[:, [0, 0, 0, 1, 1, 2]] == chunk[:, [1, 2, 3, 2, 3, 3]]).any(axis=1)
+        bad = repeats | (volumes == 0) | ~np.isfinite(volumes)
+        if bad.any():
+            t = int(np.flatnonzero(bad)[0])
+            if repeats[t]:
+                what = "repeats a point"
+            elif volumes[t] == 0:
+                what = "has volume 0 m^3: it is degenerate"
+            else:
+                what = "has a volume too large to compute (its coordinates overflow)"
+            raise ValueError(f"{shown}: tet {start + t} (points {chunk[t].tolist()}) {what}")
+        for sign in (-1, 1):
+            where = np.flatnonzero(np.sign(volumes) == sign)
+            counts[sign] += len(where)
+            if len(where) and sign not in first:
+                first[sign] = start + int(where[0])
+    if counts[-1] and counts[1]:
+        minority = -1 if counts[-1] <= counts[1] else 1
+        t = first[minority]
+        raise ValueError(
+            f"{shown}: mixed tet orientations: tet {t} (points {tets[t].tolist()}) is inverted "
+            f"with respect to {counts[-minority]} of {len(tets)} tets"
+        )
+    if counts[-1]:
+        tets[:, [2, 3]] = tets[:, [3, 2]]
+
+    # drop points used by no tet, renumbering the tets in place
+    if not used.all():
+        remap = np.cumsum(used, dtype=np.int32) - 1
+        for start in range(0, len(tets), CHUNK):
+            tets[start : start + CHUNK] = remap[tets[start : start + CHUNK]]
+        points = points[used]
+
+    mesh = viscera.TetMesh(np.ascontiguousarray(points), tets)
+    try:
+        mesh.validate()
+    except ValueError as error:
+        raise ValueError(f"{shown}: {_one_line(error)}") from error
+    return mesh
 
 
 def read_mesh(path: str | os.PathLike) -> viscera.TetMesh:
-    """Read a tetrahedral mesh from any file meshio reads (.vtu, .msh, .mesh, ...).
+    """Read a tetrahedral mesh: .vtu, .msh (Gmsh 1, 2.2, 4.1), .mesh or another format meshio reads.
 
     Returns a validated ``viscera.TetMesh``: vertices #V by 3 float64 [m, as stored in the file],
     tets #T by 4 int32, positively oriented.
@@ -104,56 +566,31 @@ def read_mesh(path: str | os.PathLike) -> viscera.TetMesh:
       names the first tet (in file order, with the file's point indices) whose orientation
       disagrees with the majority.
 
-    Raises FileNotFoundError for a missing file and ValueError, naming the file, for a file meshio
-    cannot read, one without tetrahedra (listing the cell types it has) or an invalid mesh.
+    Every failure is one exception with a one-line message naming the file and what is wrong:
+    FileNotFoundError (no such file), IsADirectoryError, PermissionError (not readable), and
+    ValueError for everything else: an empty file, an unknown extension or a surface format
+    (.obj, .off, .ply, .stl), a malformed file (binary data where text was expected, a truncated
+    file, counts that disagree with the data, corrupt compressed data, ...; the reader's own
+    words in brackets), a file without tetrahedra (listing the cell types it has), a non-finite
+    coordinate, an index out of range, a degenerate tet or mixed orientations. The memory it
+    needs beyond meshio's own is about that of the arrays it returns.
     """
     path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"no such mesh file: {path}")
-    if path.is_dir():
-        raise IsADirectoryError(f"expected a mesh file, got a directory: {path}")
-
-    data = _meshio_read(path)
-
-    # gather the tetrahedra of every cell block
-    blocks = [block.data[:, :4] for block in data.cells if block.type in ("tetra", "tetra10") and len(block.data)]
-    if not blocks:
-        types = sorted({block.type for block in data.cells})
+    _check_file(path)
+    file_format = _format_of(path)
+    if file_format == "gmsh":
+        _check_node_tags(path)
+    if file_format == "msh1":
+        points, tets, types = _read_msh1(path)
+    else:
+        points, tets, types = _tets_of(path, _meshio_read(path, file_format))
+    if not len(tets):
         has = ", ".join(types) if types else "no cells"
-        raise ValueError(f"no tetrahedra in {path}: it has {has}")
-    tets = np.concatenate(blocks).astype(np.int64)
-    points = np.asarray(data.points, dtype=np.float64)
-    if points.ndim != 2 or points.shape[1] != 3:
-        raise ValueError(f"{path}: points must be 3-D, got shape {points.shape}")
-    if tets.min() < 0 or tets.max() >= len(points):
-        raise ValueError(f"{path}: a tet refers to a point index outside 0..{len(points) - 1}")
+        raise ValueError(f"{_shown(path)}: no tetrahedra (it has {has}); read_mesh wants a tetrahedral mesh")
+    return _checked_mesh(path, points, tets)
 
-    # orientation: all negative -> reorient, mixed -> refuse
-    volumes = _signed_volumes(points, tets)
-    negative, positive = volumes < 0, volumes > 0
-    if negative.any() and positive.any():
-        inverted = negative if negative.sum() <= positive.sum() else positive
-        first = int(np.flatnonzero(inverted)[0])
-        raise ValueError(
-            f"{path}: mixed tet orientations: tet {first} (points {tets[first].tolist()}) is inverted "
-            f"with respect to {max(negative.sum(), positive.sum())} of {len(tets)} tets"
-        )
-    if negative.any():
-        tets = tets[:, [0, 1, 3, 2]]
 
-    # drop points used by no tet
-    used = np.unique(tets)
-    if len(used) < len(points):
-        remap = np.full(len(points), -1, dtype=np.int64)
-        remap[used] = np.arange(len(used))
-        points, tets = points[used], remap[tets]
-
-    mesh = viscera.TetMesh(np.ascontiguousarray(points), np.ascontiguousarray(tets, dtype=np.int32))
-    try:
-        mesh.validate()
-    except ValueError as error:
-        raise ValueError(f"{path}: {error}") from error
-    return mesh
+# writing
 
 
 def _format_for(path: Path) -> str:
@@ -174,8 +611,13 @@ def write_mesh(
     """Write a tetrahedral mesh, the format from the extension (.vtu, .msh as Gmsh 2.2 ASCII, .mesh).
 
     mesh: a ``viscera.TetMesh`` (or anything with ``.vertices`` #V by 3 [m] and ``.tets`` #T by 4),
-    or a (vertices, tets) pair. point_data: name -> array with #V rows; cell_data: name -> array
-    with #T rows. Medit (.mesh) files keep neither, except ``medit:ref``.
+    or a (vertices, tets) pair. point_data: name -> array of real numbers with #V rows; cell_data:
+    name -> array of real numbers with #T rows. Medit (.mesh) files keep neither, except
+    ``medit:ref``.
+
+    The file is written to a temporary file in the destination folder and renamed over path only
+    once complete: if writing fails (ValueError for data the format cannot hold, OSError), an
+    existing file at path is left as it was. A symbolic link at path is written through.
     """
     path = Path(path)
     file_format = _format_for(path)
@@ -184,24 +626,48 @@ def write_mesh(
     # check the data against the mesh
     point_data = {name: np.asarray(value) for name, value in (point_data or {}).items()}
     cell_data = {name: np.asarray(value) for name, value in (cell_data or {}).items()}
-    for name, value in point_data.items():
-        if value.ndim == 0 or len(value) != len(vertices):
-            raise ValueError(f"point data {name!r} has {value.shape[:1]} rows, expected {len(vertices)} (#V)")
-    for name, value in cell_data.items():
-        if value.ndim == 0 or len(value) != len(tets):
-            raise ValueError(f"cell data {name!r} has {value.shape[:1]} rows, expected {len(tets)} (#T)")
+    for kind, data, rows, n in (("point", point_data, len(vertices), "#V"), ("cell", cell_data, len(tets), "#T")):
+        for name, value in data.items():
+            if value.ndim == 0 or len(value) != rows:
+                raise ValueError(f"{kind} data {name!r} has {value.shape[:1]} rows, expected {rows} ({n})")
+            if not (np.issubdtype(value.dtype, np.number) or value.dtype == bool) or np.iscomplexobj(value):
+                raise ValueError(f"{kind} data {name!r} must be real numbers, got {value.dtype}")
     cells = {name: [value] for name, value in cell_data.items()}
     if file_format == "gmsh22":
         # gmsh wants physical and geometrical tags on every element
         for tag in ("gmsh:physical", "gmsh:geometrical"):
             cells.setdefault(tag, [np.ones(len(tets), dtype=np.int32)])
 
-    # write
-    out = meshio.Mesh(vertices, [("tetra", tets)], point_data=point_data, cell_data=cells)
-    kwargs = {"binary": False} if file_format == "gmsh22" else {}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        meshio.write(path, out, file_format=file_format, **kwargs)
+    # the destination: through a symbolic link, into an existing folder
+    target = Path(os.path.realpath(path))
+    if not target.parent.is_dir():
+        raise FileNotFoundError(f"cannot write {path}: no such directory {path.parent}")
+    if target.is_dir():
+        raise IsADirectoryError(f"cannot write {path}: it is a directory")
+    if target.exists() and not target.is_file():
+        raise ValueError(f"cannot write {path}: not a regular file")
+
+    # write beside it (created with the permissions of a new file, or those of the old one), then rename
+    temporary = target.with_name(f".{target.stem}.{secrets.token_hex(8)}.tmp{target.suffix}")
+    try:
+        os.close(os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+    except OSError as error:
+        raise type(error)(f"cannot write {path}: {error.strerror}") from error
+    try:
+        if target.exists():
+            shutil.copymode(target, temporary)
+        out = meshio.Mesh(vertices, [("tetra", tets)], point_data=point_data, cell_data=cells)
+        kwargs = {"binary": False} if file_format == "gmsh22" else {}
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            meshio.write(temporary, out, file_format=file_format, **kwargs)
+        os.replace(temporary, target)
+    except meshio.WriteError as error:
+        temporary.unlink(missing_ok=True)
+        raise ValueError(f"cannot write {path}: {_one_line(error)}") from error
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
 
 
 class TimeSeriesWriter:
