@@ -24,6 +24,7 @@ struct Workspace {
   Buffer<double> trial_positions;    // #V x 3 [m]
   Buffer<double> spring_directions;  // #S x 3, unit vectors at the linearisation point
   Buffer<double> spring_lengths;     // #S
+  int steps_since_stretch_check = 0; // symplectic Euler checks spring stretch every few steps
 };
 
 // The engine's calls synchronise through `lock` (concurrency.hpp); touch the fields directly only

@@ -23,14 +23,14 @@ enum class Integrator {
 Integrator integrator_from_name(std::string_view name);  // throws std::invalid_argument
 const char* name(Integrator integrator);
 
-// A step whose result is not finite or passes the divergence threshold. The state holds the values of
+// A step whose result is not finite or stretches a spring beyond max_stretch. The state holds the values of
 // the failed step (state.time is its end): reset it, or restore a copy (copy_state). See
-// StepOptions::divergence_threshold and max_stretch.
+// StepOptions::max_stretch.
 class DivergenceError : public std::runtime_error {
  public:
   DivergenceError(const std::string& what, int vertex, double time)
       : std::runtime_error(what), vertex(vertex), time(time) {}
-  int vertex;   // the first vertex found bad (the lowest index among those bad before the step, if any)
+  int vertex;   // the first free vertex with a value that is not finite, else an end of the most stretched spring
   double time;  // [s], the state's time when it was found
 };
 
@@ -52,11 +52,10 @@ struct StepOptions {
   double newton_tolerance = 1e-8;  // on the residual, relative to the step's impulse scale
   int max_cg_iterations = 500;
   double cg_tolerance = 1e-10;  // relative residual of each linear solve
-  // the divergence check of every step (DivergenceError): a free vertex whose position [m] or velocity
-  // [m/s] has a component beyond divergence_threshold (or not finite) after the step (MuJoCo's
-  // mjMAXVAL is the same idea), or a spring longer than max_stretch times its rest length (no tissue
-  // stretches tenfold: an unstable step does, long before its values overflow)
-  double divergence_threshold = 1e6;
+  // the divergence check (DivergenceError): a free vertex whose position or velocity is not finite
+  // after the step (every step), or a spring longer than max_stretch times its rest length (no tissue
+  // stretches tenfold: an unstable step does, long before its values overflow; every step of the
+  // implicit integrators, one in 16 of symplectic Euler)
   double max_stretch = 10.0;
   InterruptCallback interrupted;
 };
@@ -69,10 +68,10 @@ struct StepInfo {
 };
 
 // Advances the state by one step. Allocates nothing; takes the model's lock shared and the state's
-// exclusive. Throws std::invalid_argument for dt <= 0 or not finite, bad solver limits or threshold,
+// exclusive. Throws std::invalid_argument for dt <= 0 or not finite, bad solver limits or max_stretch,
 // or a state sized for another model or topology (before anything changes); DivergenceError when the
-// result is not finite, passes options.divergence_threshold or stretches a spring beyond
-// options.max_stretch (checked every step, fused into the force and update loops); Interrupted when
+// result is not finite or a spring is stretched beyond options.max_stretch (fused into the force and
+// update loops, see StepOptions::max_stretch); Interrupted when
 // options.interrupted asks for it (the state is then unchanged).
 StepInfo step(const Model& model, State& state, const StepOptions& options);
 

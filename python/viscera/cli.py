@@ -121,9 +121,23 @@ def main(argv: list[str] | None = None) -> int:
         return int(importlib.import_module(args._module).run(args) or 0)
     except (UserError, ValueError, FileNotFoundError, FileExistsError, IsADirectoryError, NotADirectoryError,
             PermissionError) as error:
-        message = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-        print(f"viscera: error: {message}", file=sys.stderr)
+        print(f"viscera: error: {_first_line(error)}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("viscera: interrupted", file=sys.stderr)
+        return 130
+    except RuntimeError as error:  # the engine's numerical faults (DivergenceError): not the user's mistake
+        import viscera
+
+        if not isinstance(error, viscera.DivergenceError):
+            raise
+        print(f"viscera: diverged: {_first_line(error)}", file=sys.stderr)
+        return 1
+
+
+def _first_line(error: BaseException) -> str:
+    text = str(error).strip()
+    return text.splitlines()[0] if text else type(error).__name__
 
 
 if __name__ == "__main__":

@@ -60,37 +60,36 @@ class Poll {
   std::chrono::steady_clock::time_point next_{};
 };
 
-// the divergence check fused into the update loops: the first free vertex whose values were bad
-// before the step, the first whose values are bad after it, and the first spring stretched beyond
-// max_stretch at the step's start (-1: none)
+// the divergence check fused into the update loops: whether a free vertex's new position is not
+// finite (its sum: NaN and infinities propagate through it, and a velocity that is not finite makes
+// the position so too, so one add a coordinate is the whole check), and whether a spring was longer
+// than max_stretch times its rest length in the step's force evaluation
 struct Faults {
-  int before = -1, after = -1, spring = -1;
-  bool any() const { return before >= 0 || after >= 0 || spring >= 0; }
+  bool not_finite = false, stretched = false;
+  bool any() const { return not_finite || stretched; }
 };
-inline bool beyond(double value, double threshold) { return !(std::abs(value) <= threshold); }
 
-// the commit of one free vertex: new velocity and position, with the check of old and new values
-inline void commit(double* x, double* v, int i, const double vn[3], double dt, double threshold, Faults& faults) {
-  bool before = false, after = false;
+// the commit of one free vertex: new velocity and position, the position added to `sum`
+inline void commit(double* x, double* v, int i, const double vn[3], double dt, double& sum) {
   for (int a = 0; a < 3; ++a) {
-    const double xo = x[3 * i + a], xn = xo + dt * vn[a];
-    before |= beyond(xo, threshold) | beyond(v[3 * i + a], threshold);
-    after |= beyond(xn, threshold) | beyond(vn[a], threshold);
+    const double xn = x[3 * i + a] + dt * vn[a];
+    sum += xn;
     v[3 * i + a] = vn[a];
     x[3 * i + a] = xn;
   }
-  if (before | after) [[unlikely]] {
-    if (before && faults.before < 0) faults.before = i;
-    if (after && faults.after < 0) faults.after = i;
-  }
 }
 
+// symplectic Euler checks the stretch of its springs on one step in this many (the check costs a few
+// percent of the force loop; an unstable run takes many more steps than this to overflow)
+constexpr int kStretchCheckInterval = 16;
+
 // f = gravity + external + spring forces (elastic and/or damping) at (x, v); stores each spring's
-// unit direction and length at x when dirs/lengths are given. Returns the first spring longer than
-// max_stretch times its rest length (-1: none).
-int forces(const ModelView& m, const double* x, const double* v, const double* fext, double* f, int terms,
-           double* dirs = nullptr, double* lengths = nullptr, double max_stretch = HUGE_VAL) {
-  int overstretched = -1;
+// unit direction and length at x when dirs/lengths are given. Returns whether a spring is longer than
+// max_stretch times its rest length (checked when kCheckStretch).
+template <bool kCheckStretch = false>
+bool forces(const ModelView& m, const double* x, const double* v, const double* fext, double* f, int terms,
+            double* dirs = nullptr, double* lengths = nullptr, double max_stretch = HUGE_VAL) {
+  bool overstretched = false;
   for (int i = 0; i < m.nv; ++i)
     for (int a = 0; a < 3; ++a) f[3 * i + a] = m.mass[i] * m.g[a] + fext[3 * i + a];
   for (int s = 0; s < m.ns; ++s) {
@@ -117,8 +116,7 @@ int forces(const ModelView& m, const double* x, const double* v, const double* f
       dirs[3 * s + 2] = uz;
       lengths[s] = l;
     }
-    if (l > max_stretch * m.l0[s]) [[unlikely]]
-      if (overstretched < 0) overstretched = s;
+    if constexpr (kCheckStretch) overstretched |= l > max_stretch * m.l0[s];
   }
   return overstretched;
 }
@@ -233,14 +231,21 @@ void check_state(const Model& model, const State& state) {
 Faults symplectic_euler(const ModelView& m, State& state, double dt, const StepOptions& o) {
   double *x = state.positions.data(), *v = state.velocities.data(), *f = state.work.force.data();
   Faults faults;
-  faults.spring = forces(m, x, v, state.external_forces.data(), f, kAll, nullptr, nullptr, o.max_stretch);
-  const double threshold = o.divergence_threshold;
+  int& since = state.work.steps_since_stretch_check;  // 0 on a state's first step: checked
+  if (since == 0) {
+    faults.stretched = forces<true>(m, x, v, state.external_forces.data(), f, kAll, nullptr, nullptr, o.max_stretch);
+  } else {
+    forces(m, x, v, state.external_forces.data(), f, kAll);
+  }
+  since = (since + 1) % kStretchCheckInterval;
+  double sum = 0.0;
   for (int i = 0; i < m.nv; ++i) {
     if (m.fixed[i]) continue;
     const double vn[3] = {v[3 * i] + dt * f[3 * i] * m.inv_mass[i], v[3 * i + 1] + dt * f[3 * i + 1] * m.inv_mass[i],
                           v[3 * i + 2] + dt * f[3 * i + 2] * m.inv_mass[i]};
-    commit(x, v, i, vn, dt, threshold, faults);
+    commit(x, v, i, vn, dt, sum);
   }
+  faults.not_finite = !std::isfinite(sum);
   return faults;
 }
 
@@ -251,8 +256,8 @@ Faults implicit_damping(const ModelView& m, State& state, double dt, const StepO
   double *x = state.positions.data(), *v = state.velocities.data(), *f = w.force.data(), *b = w.rhs.data(),
          *vs = w.solution.data();
   Faults faults;
-  faults.spring = forces(m, x, v, state.external_forces.data(), f, kElastic, w.spring_directions.data(),
-                         w.spring_lengths.data(), o.max_stretch);
+  faults.stretched = forces<true>(m, x, v, state.external_forces.data(), f, kElastic, w.spring_directions.data(),
+                                  w.spring_lengths.data(), o.max_stretch);
   for (int i = 0; i < m.nv; ++i)
     for (int a = 0; a < 3; ++a) b[3 * i + a] = m.fixed[i] ? 0.0 : m.mass[i] * v[3 * i + a] + dt * f[3 * i + a];
   std::copy(v, v + 3 * m.nv, vs);
@@ -260,8 +265,10 @@ Faults implicit_damping(const ModelView& m, State& state, double dt, const StepO
   const Solve solve = conjugate_gradient(A, b, vs, w, o.max_cg_iterations, o.cg_tolerance, poll);
   info.cg_iterations = solve.iterations;
   info.converged = solve.converged;
+  double sum = 0.0;
   for (int i = 0; i < m.nv; ++i)
-    if (!m.fixed[i]) commit(x, v, i, vs + 3 * i, dt, o.divergence_threshold, faults);
+    if (!m.fixed[i]) commit(x, v, i, vs + 3 * i, dt, sum);
+  faults.not_finite = !std::isfinite(sum);
   return faults;
 }
 
@@ -319,33 +326,47 @@ Faults implicit_euler(const ModelView& m, State& state, double dt, const StepOpt
   // the lengths of the last residual: those of the new positions
   Faults faults;
   const double* lengths = w.spring_lengths.data();
-  for (int s = 0; s < m.ns && faults.spring < 0; ++s)
-    if (lengths[s] > o.max_stretch * m.l0[s]) faults.spring = s;
+  for (int s = 0; s < m.ns; ++s) faults.stretched |= lengths[s] > o.max_stretch * m.l0[s];
   double *x = state.positions.data(), *v0 = state.velocities.data();
+  double sum = 0.0;
   for (int i = 0; i < m.nv; ++i)
-    if (!m.fixed[i]) commit(x, v0, i, v + 3 * i, dt, o.divergence_threshold, faults);
+    if (!m.fixed[i]) commit(x, v0, i, v + 3 * i, dt, sum);
+  faults.not_finite = !std::isfinite(sum);
   return faults;
 }
 
 // the error of a step whose check failed (the cold path: builds the message)
 [[noreturn, gnu::cold]] void diverged(const Model& model, const State& state, const Faults& faults, double dt,
                                       const StepOptions& o) {
-  const bool before = faults.before >= 0;
-  const int v = before ? faults.before : faults.after >= 0 ? faults.after : model.springs[2 * faults.spring];
-  const double* x = state.positions.data() + 3 * v;
-  const double* u = state.velocities.data() + 3 * v;
+  const int nv = model.n_vertices();
+  const double* x = state.positions.data();
+  const double* u = state.velocities.data();
+  // the first free vertex with a value that is not finite, else the first end of the most stretched spring
+  int v = -1;
+  for (int i = 0; i < nv && v < 0 && faults.not_finite; ++i)
+    if (!model.fixed[i])
+      for (int a = 0; a < 3; ++a)
+        if (!std::isfinite(x[3 * i + a]) || !std::isfinite(u[3 * i + a])) v = i;
+  int other = -1;
+  double stretch = 0.0;
+  if (v < 0)
+    for (int s = 0; s < model.n_springs(); ++s) {
+      const int i = model.springs[2 * s], j = model.springs[2 * s + 1];
+      const double l = std::sqrt((x[3 * i] - x[3 * j]) * (x[3 * i] - x[3 * j]) + (x[3 * i + 1] - x[3 * j + 1]) * (x[3 * i + 1] - x[3 * j + 1]) +
+                                 (x[3 * i + 2] - x[3 * j + 2]) * (x[3 * i + 2] - x[3 * j + 2]));
+      if (l / model.rest_lengths[s] > stretch) stretch = l / model.rest_lengths[s], v = i, other = j;
+    }
   std::ostringstream s;
-  s << "the step to t = " << state.time << " s diverged at vertex " << v << ": position (" << x[0] << ", " << x[1]
-    << ", " << x[2] << ") m, velocity (" << u[0] << ", " << u[1] << ", " << u[2] << ") m/s";
-  if (before || faults.after >= 0)
-    s << ", not finite or beyond " << o.divergence_threshold << "; ";
+  s << "the step to t = " << state.time << " s diverged at vertex " << v << ": position (" << x[3 * v] << ", "
+    << x[3 * v + 1] << ", " << x[3 * v + 2] << ") m, velocity (" << u[3 * v] << ", " << u[3 * v + 1] << ", "
+    << u[3 * v + 2] << ") m/s";
+  if (other >= 0)
+    s << ", its spring to vertex " << other << " " << stretch << " times its rest length (max_stretch " << o.max_stretch << ")";
   else
-    s << ", its spring to vertex " << model.springs[2 * faults.spring + 1] << " longer than " << o.max_stretch
-      << " times its rest length; ";
+    s << " (not finite)";
+  s << "; ";
   const double stable = detail::stable_dt_unlocked(model, o.integrator);
-  if (before)
-    s << "it was so before the step (a value set from outside?)";
-  else if (dt > stable && o.integrator != Integrator::implicit_euler)
+  if (dt > stable && o.integrator != Integrator::implicit_euler)
     s << "dt = " << dt << " s is " << dt / stable << " times the stable step " << stable << " s";
   else
     s << "dt = " << dt << " s (the stable step is " << stable << " s)";
@@ -413,9 +434,8 @@ StepInfo step(const Model& model, State& state, const StepOptions& options) {
 StepInfo detail::step_unlocked(const Model& model, State& state, const StepOptions& options) {
   check_state(model, state);
   // the messages are built only on the error paths
-  if (!(options.divergence_threshold > 0.0) || !(options.max_stretch > 1.0))
-    throw std::invalid_argument("divergence_threshold must be positive and max_stretch above 1, got " +
-                                std::to_string(options.divergence_threshold) + " and " + std::to_string(options.max_stretch));
+  if (!(options.max_stretch > 1.0))
+    throw std::invalid_argument("max_stretch must be above 1, got " + std::to_string(options.max_stretch));
   if (options.integrator != Integrator::symplectic_euler &&
       (options.max_cg_iterations < 1 || !(options.cg_tolerance > 0.0 && std::isfinite(options.cg_tolerance))))
     throw std::invalid_argument("max_cg_iterations must be >= 1 and cg_tolerance finite and positive");

@@ -302,7 +302,7 @@ NB_MODULE(_viscera, m) {
   stale_view_type = stale.ptr();
   divergence_type = PyErr_NewExceptionWithDoc(
       "viscera._viscera.DivergenceError",
-      "A step or a static solve met values that are not finite or pass the divergence threshold. "
+      "A step or a static solve met values that are not finite, or stretched a spring beyond StepOptions.max_stretch. "
       "Attributes: vertex (the first bad vertex), time [s]. The state holds the failed step's values.",
       PyExc_RuntimeError, nullptr);
   m.attr("DivergenceError") = nb::handle(divergence_type);
@@ -562,15 +562,12 @@ NB_MODULE(_viscera, m) {
       .def(
           "__init__",
           [](StepOptions* self, const std::string& integrator, nb::handle dt, int max_newton_iterations,
-             double newton_tolerance, int max_cg_iterations, double cg_tolerance, double divergence_threshold,
-             double max_stretch) {
+             double newton_tolerance, int max_cg_iterations, double cg_tolerance, double max_stretch) {
             new (self) StepOptions{integrator_from_name(integrator), dt_from_object(dt), max_newton_iterations,
-                                   newton_tolerance, max_cg_iterations, cg_tolerance, divergence_threshold,
-                                   max_stretch, {}};
+                                   newton_tolerance, max_cg_iterations, cg_tolerance, max_stretch, {}};
           },
           "integrator"_a = "symplectic_euler", "dt"_a = "auto", "max_newton_iterations"_a = 8,
-          "newton_tolerance"_a = 1e-8, "max_cg_iterations"_a = 500, "cg_tolerance"_a = 1e-10,
-          "divergence_threshold"_a = 1e6, "max_stretch"_a = 10.0)
+          "newton_tolerance"_a = 1e-8, "max_cg_iterations"_a = 500, "cg_tolerance"_a = 1e-10, "max_stretch"_a = 10.0)
       .def_prop_rw(
           "integrator", [](const StepOptions& o) { return std::string(name(o.integrator)); },
           [](StepOptions& o, const std::string& s) { o.integrator = integrator_from_name(s); },
@@ -582,9 +579,6 @@ NB_MODULE(_viscera, m) {
       .def_rw("newton_tolerance", &StepOptions::newton_tolerance)
       .def_rw("max_cg_iterations", &StepOptions::max_cg_iterations)
       .def_rw("cg_tolerance", &StepOptions::cg_tolerance)
-      .def_rw("divergence_threshold", &StepOptions::divergence_threshold,
-              "a free vertex's position [m] or velocity [m/s] component beyond this (or not finite) raises "
-              "DivergenceError")
       .def_rw("max_stretch", &StepOptions::max_stretch,
               "a spring longer than this many times its rest length raises DivergenceError");
   nb::class_<StepInfo>(m, "StepInfo")
@@ -612,7 +606,7 @@ NB_MODULE(_viscera, m) {
       },
       "model"_a, "state"_a, "options"_a, "n"_a = 1,
       "Advances the state by n steps (the GIL released, each step under the locks); returns the last step's "
-      "StepInfo. Raises DivergenceError on a step whose result is not finite or passes the threshold, "
+      "StepInfo. Raises DivergenceError on a step whose result is not finite or stretches a spring beyond max_stretch, "
       "KeyboardInterrupt on Ctrl-C (within about 50 ms, after a whole step).");
   m.def(
       "stable_dt", [](const Model& model, const std::string& integrator) {

@@ -122,3 +122,16 @@ def test_mesh_info_memory_grows_slowly_with_the_mesh(tmp_path):
     base = float(baseline.stdout.split()[1])
     per_tet = (float(figures["peak_kb"]) - base) * 1024 / float(figures["tets"])
     assert per_tet < 150, f"{per_tet:.0f} bytes a tet above the import baseline"
+
+
+def test_ctrl_c_ends_a_command_with_one_line_and_130():
+    import signal
+    import time
+
+    child = subprocess.Popen([sys.executable, "-m", "viscera", "bench", "step", "--sizes", "6", "--repeats", "50",
+                              "--seconds", "60"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(3.0)
+    child.send_signal(signal.SIGINT)
+    out, err = child.communicate(timeout=60)
+    assert child.returncode == 130, err
+    assert err.strip().splitlines()[-1] == "viscera: interrupted" and "Traceback" not in err
