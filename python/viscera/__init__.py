@@ -84,7 +84,9 @@ class View(_ArrayView, NDArrayOperatorsMixin):
     ``.shape``, ...) work as on a numpy array, after a check that raises :class:`StaleViewError` once
     the owner's topology changed. Basic slices are views again; other results are plain arrays.
     ``np.asarray(view)`` is a plain numpy array over the same memory: it is not checked, but after a
-    mesh change it keeps the old memory, never the live state's.
+    mesh change it keeps the old memory, never the live state's. ``view.copy()`` (and ``copy.copy``,
+    ``tolist``, pickling) takes its copy under the owner's lock: a consistent picture even while
+    another thread steps the state, which ``np.array(view)`` is not.
     """
 
     __slots__ = ()
@@ -142,14 +144,20 @@ class View(_ArrayView, NDArrayOperatorsMixin):
     def __bool__(self):
         return bool(self._array())
 
+    def copy(self, order="C"):
+        return self._copy() if order in ("C", "K", "A") else self._copy().copy(order=order)
+
+    def tolist(self):
+        return self._copy().tolist()
+
     def __copy__(self):
-        return self._array().copy()
+        return self._copy()
 
     def __deepcopy__(self, memo):
-        return self._array().copy()
+        return self._copy()
 
     def __reduce__(self):
-        return (np.array, (self._array().copy(),))
+        return (np.array, (self._copy(),))
 
     def __repr__(self):
         if self.stale:

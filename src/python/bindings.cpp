@@ -137,6 +137,8 @@ PyObject* divergence_type = nullptr;
 // a view of one array of a model or a state (see the file's comment)
 struct ArrayView {
   nb::object owner;                   // the Model or State: keeps it (and its topology id) alive
+  const Model* model = nullptr;       // the owner, one of the two (for its lock)
+  const State* state = nullptr;
   const TopologyId* id = nullptr;     // the owner's topology id
   std::uint64_t taken_at = 0;         // its value when the view was taken
   std::shared_ptr<const void> keep;   // the storage
@@ -156,6 +158,34 @@ struct ArrayView {
   }
   void check() const {
     if (stale()) throw StaleView(stale_message());
+  }
+
+  // the viewed elements copied (C order) into out, under the owner's lock: a consistent copy even
+  // while another thread steps the state (false if the view went stale meanwhile)
+  bool copy_to(char* out) const {
+    auto copy = [&] {
+      if (stale()) return false;
+      std::vector<Py_ssize_t> index(shape.size(), 0);
+      Py_ssize_t count = 1;
+      for (const Py_ssize_t n : shape) count *= n;
+      for (Py_ssize_t k = 0; k < count; ++k) {
+        Py_ssize_t offset = 0;
+        for (std::size_t a = 0; a < shape.size(); ++a) offset += index[a] * strides[a];
+        std::memcpy(out + k * itemsize, data + offset, static_cast<std::size_t>(itemsize));
+        for (std::size_t a = shape.size(); a-- > 0;) {  // the next index, last dimension fastest
+          if (++index[a] < shape[a]) break;
+          index[a] = 0;
+        }
+      }
+      return true;
+    };
+    nb::gil_scoped_release release;
+    if (model) {
+      std::shared_lock guard(model->lock);
+      return copy();
+    }
+    std::lock_guard guard(state->lock);
+    return copy();
   }
 };
 
@@ -512,6 +542,7 @@ NB_MODULE(_viscera, m) {
                 self->taken_at = model.topology_id.get();
               });
               self->id = &model.topology_id;
+              self->model = &model;
             } else if (nb::isinstance<State>(owner)) {
               const State& state = nb::cast<const State&>(owner);
               with_state(state, [&] {
@@ -519,6 +550,7 @@ NB_MODULE(_viscera, m) {
                 self->taken_at = state.topology_id.get();
               });
               self->id = &state.topology_id;
+              self->state = &state;
               self->writable = true;
             } else {
               throw std::invalid_argument("a view needs a Model or a State");
@@ -554,6 +586,17 @@ NB_MODULE(_viscera, m) {
           "parent"_a, "offset"_a, "shape"_a, "strides"_a)
       .def_prop_ro("stale", &ArrayView::stale, "True once the owner's topology changed")
       .def("_check", &ArrayView::check, "Raises StaleViewError if the view is stale.")
+      .def(
+          "_copy",
+          [](const ArrayView& v) {
+            v.check();
+            const nb::object out = numpy().attr("empty")(nb::tuple(nb::cast(v.shape)),
+                                                        "dtype"_a = std::string(v.format));
+            const auto target = nb::cast<nb::ndarray<nb::c_contig, nb::device::cpu>>(out);
+            if (!v.copy_to(static_cast<char*>(target.data()))) v.check();
+            return out;
+          },
+          "A copy of the viewed elements, taken under the owner's lock (consistent while other threads step).")
       .def_prop_ro("_what", [](const ArrayView& v) { return v.what; })
       .def_prop_ro("_address", [](const ArrayView& v) { return reinterpret_cast<std::uintptr_t>(v.data); });
 

@@ -129,13 +129,16 @@ def stress(total):
     def reader():
         while not done.is_set():
             try:
+                # view.copy() is the consistent read (under the state's lock); np.array(view) while
+                # another thread steps would race with the step (ThreadSanitizer says so)
                 positions, tets = state.positions, model.tets
-                x = np.array(positions)
+                x = positions.copy()
                 if not np.isfinite(x).all():
                     errors.append("non-finite positions")
                 if x.shape[1] != 3:
                     errors.append(f"positions shape {x.shape}")
-                np.asarray(tets).max()
+                if tets.copy().max() >= len(x) + 1:
+                    errors.append("a tet index beyond the vertices")
             except vs.StaleViewError:
                 pass  # the mesh changed between taking the view and reading it: that is the contract
             count("read")
