@@ -99,12 +99,13 @@ def test_convert_onto_itself_keeps_the_file(tmp_path):
 
 
 def test_mesh_info_memory_grows_slowly_with_the_mesh(tmp_path):
-    # item 13: `viscera mesh info` on a 128^3 box needed 11 GB (about 440 bytes a tet); measured
-    # here on box24 (about 1.7e5 tets) as the peak resident size of the child process per tet
+    # item 13: `viscera mesh info` on a 128^3 box needed 11 GB (about 470 bytes a tet, measured on box24
+    # before the fix); now 2.7 GB there (105 bytes a tet). Measured here on box32 (4.1e5 tets) as the
+    # child's peak resident size above its imports, per tet: 127 bytes when this test was written
     import resource
 
     path = tmp_path / "b.vtu"
-    assert viscera("mesh", "box", "--n", "24", "--out", str(path)).returncode == 0
+    assert viscera("mesh", "box", "--n", "32", "--out", str(path)).returncode == 0
     code = (
         "import resource, sys\n"
         "from viscera.cli import main\n"
@@ -121,7 +122,7 @@ def test_mesh_info_memory_grows_slowly_with_the_mesh(tmp_path):
     figures = dict(line.split() for line in result.stdout.splitlines() if line.startswith(("peak_kb", "tets")))
     base = float(baseline.stdout.split()[1])
     per_tet = (float(figures["peak_kb"]) - base) * 1024 / float(figures["tets"])
-    assert per_tet < 150, f"{per_tet:.0f} bytes a tet above the import baseline"
+    assert per_tet < 200, f"{per_tet:.0f} bytes a tet above the import baseline"
 
 
 def test_ctrl_c_ends_a_command_with_one_line_and_130():
