@@ -20,6 +20,9 @@ class Buffer {
  public:
   Buffer() : data_(std::make_shared<std::vector<T>>()) {}
   explicit Buffer(std::size_t n, T value = T{}) : data_(std::make_shared<std::vector<T>>(n, value)) {}
+  // New storage holding values: a topology change builds its arrays so, and moves them in, so that
+  // views of the old ones keep the old memory, unchanged, and never alias the new.
+  explicit Buffer(std::vector<T> values) : data_(std::make_shared<std::vector<T>>(std::move(values))) {}
 
   // copies are deep: two models never share per-element storage.
   Buffer(const Buffer& other) : data_(std::make_shared<std::vector<T>>(*other.data_)) {}
@@ -50,10 +53,6 @@ class Buffer {
     else
       *data_ = std::move(values);
   }
-
-  // Replaces the contents with new storage: views taken before keep the old memory, unchanged, and
-  // never alias the new one (a topology change).
-  void replace(std::vector<T> values) { data_ = std::make_shared<std::vector<T>>(std::move(values)); }
 
   // Sets every entry to value, in place (views see the change).
   void fill(T value) { std::fill(data_->begin(), data_->end(), value); }

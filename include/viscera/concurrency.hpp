@@ -9,7 +9,8 @@
 //   change_mesh:                                                            both exclusive
 // A model's lock prefers writers: a waiting change_mesh stops new readers from entering, so that
 // threads that step without pause cannot starve it. Locks are always taken model first, then state;
-// neither is recursive, and no call of the engine calls back into user code while holding one.
+// neither is recursive. The one call back into user code under a lock is an `interrupted` callback
+// (step.hpp): it must not call the engine.
 // Copies of a model or a state get fresh, unlocked locks.
 
 #include <atomic>

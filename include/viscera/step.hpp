@@ -41,8 +41,9 @@ class Interrupted : public std::runtime_error {
   using std::runtime_error::runtime_error;
 };
 
-// Polled about every 50 ms of a long call (simulate, solve_static, a step's linear solves); returns
-// true to stop it (the call throws Interrupted) or throws itself. Empty: never interrupted.
+// Polled about every 50 ms of a long call (simulate, solve_static, a step's linear solves), under the
+// call's locks: it must not call the engine. Returns true to stop the call (it throws Interrupted).
+// Empty: never interrupted.
 using InterruptCallback = std::function<bool()>;
 
 struct StepOptions {

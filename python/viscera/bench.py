@@ -63,7 +63,7 @@ def bench_integrators(sizes: list[int], repeats: int, duration: float, dt_scale:
     """Wall time to simulate `duration` seconds of the default block with each integrator at `dt_scale`
     times its automatic step, and how far its top-centre trajectory is from a symplectic Euler run at a
     quarter of the automatic step. A run diverged when the engine's own check raised DivergenceError
-    (a value not finite or beyond StepOptions.divergence_threshold): then its error and wall time are
+    (a value not finite, or a spring stretched beyond StepOptions.max_stretch): then its error and wall time are
     null."""
     rows = []
     for n in sizes:

@@ -154,29 +154,28 @@ void check_parameters(const Parameters& p) {
   }
 }
 
-void assign(Model& model, const TetMesh& mesh, const std::vector<std::uint8_t>& fixed) {
-  const Parameters p = compute_parameters(mesh, model.options);
-  check_parameters(p);  // before anything changes
+Model build(const ModelOptions& options, const TetMesh& mesh, const std::vector<std::uint8_t>& fixed) {
+  const Parameters p = compute_parameters(mesh, options);
+  check_parameters(p);
   const auto nv = static_cast<std::size_t>(mesh.vertices.rows());
-  auto to_vector = [](const auto& eigen) {
+  auto buffer = [](const auto& eigen) {
     using T = std::decay_t<decltype(eigen(0))>;
-    std::vector<T> v(static_cast<std::size_t>(eigen.size()));
-    std::copy(eigen.data(), eigen.data() + eigen.size(), v.begin());
-    return v;
+    return Buffer<T>(std::vector<T>(eigen.data(), eigen.data() + eigen.size()));
   };
-  // every array in new memory: views of the old ones go stale and never alias these
-  model.rest_positions.replace(to_vector(mesh.vertices));
-  model.tets.replace(to_vector(mesh.tets));
-  model.tet_volumes.replace(to_vector(p.tet_volumes));
-  model.masses.replace(to_vector(p.masses));
-  model.fixed.replace(fixed);
+  Model model;
+  model.options = options;
+  model.rest_positions = buffer(mesh.vertices);
+  model.tets = buffer(mesh.tets);
+  model.tet_volumes = buffer(p.tet_volumes);
+  model.masses = buffer(p.masses);
+  model.fixed = Buffer<std::uint8_t>(fixed);
   std::vector<double> inverse(nv);
   for (std::size_t v = 0; v < nv; ++v) inverse[v] = fixed[v] ? 0.0 : 1.0 / p.masses[static_cast<Eigen::Index>(v)];
-  model.inverse_masses.replace(std::move(inverse));
-  model.springs.replace(to_vector(p.springs));
-  model.rest_lengths.replace(to_vector(p.rest_lengths));
-  model.stiffness.replace(to_vector(p.stiffness));
-  model.damping.replace(to_vector(p.damping));
+  model.inverse_masses = Buffer<double>(std::move(inverse));
+  model.springs = buffer(p.springs);
+  model.rest_lengths = buffer(p.rest_lengths);
+  model.stiffness = buffer(p.stiffness);
+  model.damping = buffer(p.damping);
   model.topology_id = TopologyId::next();
 
   // stable explicit steps at rest
@@ -184,6 +183,7 @@ void assign(Model& model, const TetMesh& mesh, const std::vector<std::uint8_t>& 
   spectral_bounds(model, w2, g);
   model.dt_undamped = w2 > 0.0 ? 0.9 * 2.0 / std::sqrt(w2) : 1e-3;
   model.dt_damped = w2 > 0.0 ? 0.9 * (std::sqrt(g * g + 4.0 * w2) - g) / w2 : 1e-3;
+  return model;
 }
 
 }  // namespace detail
@@ -225,13 +225,12 @@ Model make_model(const TetMesh& mesh, const ModelOptions& options) {
     }
     fixed[static_cast<std::size_t>(v)] = 1;
   }
-  Model model;
-  model.options = options;
-  model.options.fixed.clear();  // the mask in model.fixed is the truth from here on
-  detail::assign(model, mesh, fixed);
+  ModelOptions stored = options;
+  stored.fixed.clear();  // the mask in model.fixed is the truth from here on
+  Model model = detail::build(stored, mesh, fixed);
   std::vector<std::uint64_t> ids(static_cast<std::size_t>(nv));
   for (std::size_t v = 0; v < ids.size(); ++v) ids[v] = v;
-  model.vertex_ids.replace(std::move(ids));
+  model.vertex_ids = Buffer<std::uint64_t>(std::move(ids));
   model.next_vertex_id = static_cast<std::uint64_t>(nv);
   return model;
 }

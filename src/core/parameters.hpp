@@ -23,10 +23,10 @@ void check_options(const ModelOptions& options);
 // The parameters of a valid mesh under the options' rules.
 Parameters compute_parameters(const TetMesh& mesh, const ModelOptions& options);
 
-// Fills model's per-vertex/per-tet/per-spring arrays (in new memory), stable steps and a new topology
-// id from mesh, options, fixed mask. Throws std::invalid_argument, before changing anything, if a
-// parameter comes out non-finite or not positive.
-void assign(Model& model, const TetMesh& mesh, const std::vector<std::uint8_t>& fixed);
+// A model of mesh under options with its per-vertex/per-tet/per-spring arrays, stable steps and a new
+// topology id (vertex ids left to the caller). Throws std::invalid_argument if a parameter comes out
+// non-finite or not positive. Callers move it into place (the moves cannot throw).
+Model build(const ModelOptions& options, const TetMesh& mesh, const std::vector<std::uint8_t>& fixed);
 
 // The rest mesh of a model, without taking its lock (for callers that hold it).
 TetMesh rest_mesh_unlocked(const Model& model);

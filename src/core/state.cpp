@@ -15,12 +15,15 @@ namespace viscera {
 
 namespace {
 
-void size_workspace(Workspace& w, std::size_t nv, std::size_t ns) {
+// a workspace for nv vertices and ns springs (moved into a state: that cannot throw)
+Workspace sized_workspace(std::size_t nv, std::size_t ns) {
+  Workspace w;
   for (Buffer<double>* b : {&w.force, &w.rhs, &w.solution, &w.r, &w.z, &w.p, &w.ap, &w.diagonal, &w.velocity_iterate,
                             &w.trial_velocities, &w.trial_positions})
-    b->replace(std::vector<double>(3 * nv, 0.0));
-  w.spring_directions.replace(std::vector<double>(3 * ns, 0.0));
-  w.spring_lengths.replace(std::vector<double>(ns, 0.0));
+    *b = Buffer<double>(3 * nv, 0.0);
+  w.spring_directions = Buffer<double>(3 * ns, 0.0);
+  w.spring_lengths = Buffer<double>(ns, 0.0);
+  return w;
 }
 
 // the state at rest; its arrays keep their memory (and views) when it is sized for this topology
@@ -31,11 +34,13 @@ void reset_unlocked(const Model& model, State& state) {
     state.positions.assign(std::move(rest));
     state.velocities.fill(0.0);
     state.external_forces.fill(0.0);
-  } else {
-    state.positions.replace(std::move(rest));
-    state.velocities.replace(std::vector<double>(3 * nv, 0.0));
-    state.external_forces.replace(std::vector<double>(3 * nv, 0.0));
-    size_workspace(state.work, nv, static_cast<std::size_t>(model.n_springs()));
+  } else {  // everything allocated first, then moved in
+    Buffer<double> x(std::move(rest)), v(3 * nv, 0.0), f(3 * nv, 0.0);
+    Workspace w = sized_workspace(nv, static_cast<std::size_t>(model.n_springs()));
+    state.positions = std::move(x);
+    state.velocities = std::move(v);
+    state.external_forces = std::move(f);
+    state.work = std::move(w);
     state.topology_id = model.topology_id;
   }
   state.time = 0.0;
@@ -60,11 +65,13 @@ void copy_state(const Model& model, const State& source, State& target) {
   std::scoped_lock guard(source.lock, target.lock);  // in an order that cannot deadlock
   if (source.topology_id != model.topology_id)
     throw std::invalid_argument("copy_state: the source state was sized for another model or topology");
-  if (target.topology_id != source.topology_id) {
-    target.positions.replace(std::vector<double>(source.positions.size()));
-    target.velocities.replace(std::vector<double>(source.velocities.size()));
-    target.external_forces.replace(std::vector<double>(source.external_forces.size()));
-    size_workspace(target.work, static_cast<std::size_t>(model.n_vertices()), static_cast<std::size_t>(model.n_springs()));
+  if (target.topology_id != source.topology_id) {  // allocated first, then moved in
+    Buffer<double> x(source.positions.size()), v(source.velocities.size()), f(source.external_forces.size());
+    Workspace w = sized_workspace(static_cast<std::size_t>(model.n_vertices()), static_cast<std::size_t>(model.n_springs()));
+    target.positions = std::move(x);
+    target.velocities = std::move(v);
+    target.external_forces = std::move(f);
+    target.work = std::move(w);
     target.topology_id = source.topology_id;
   }
   std::copy(source.positions.begin(), source.positions.end(), target.positions.begin());
@@ -147,15 +154,19 @@ void change_mesh(Model& model, State& state, const TetMesh& new_mesh, const Vert
     if (fixed[static_cast<std::size_t>(v)])
       for (int c = 0; c < 3; ++c) v3[3 * v + c] = 0.0;
 
-  // new parameters (the last check: it throws before changing anything), then the state arrays
-  detail::assign(model, new_mesh, fixed);
-  model.vertex_ids.replace(std::move(ids));
-  model.next_vertex_id = next_id;
-  state.positions.replace(std::move(x));
-  state.velocities.replace(std::move(v3));
-  state.external_forces.replace(std::move(f));
+  // the new model and state arrays, all allocated (and the parameters checked) before anything
+  // changes; then moved into place, which cannot throw: model and state change whole or not at all
+  Model next = detail::build(model.options, new_mesh, fixed);
+  next.vertex_ids = Buffer<std::uint64_t>(std::move(ids));
+  next.next_vertex_id = next_id;
+  Buffer<double> positions(std::move(x)), velocities(std::move(v3)), forces(std::move(f));
+  Workspace work = sized_workspace(static_cast<std::size_t>(nv), static_cast<std::size_t>(next.n_springs()));
+  model = std::move(next);  // the lock being held is not assigned (ModelLock's assignment does nothing)
+  state.positions = std::move(positions);
+  state.velocities = std::move(velocities);
+  state.external_forces = std::move(forces);
+  state.work = std::move(work);
   state.topology_id = model.topology_id;
-  size_workspace(state.work, static_cast<std::size_t>(nv), static_cast<std::size_t>(model.n_springs()));
 }
 
 }  // namespace viscera

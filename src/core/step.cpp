@@ -176,6 +176,7 @@ double dot(const double* a, const double* b, int n) {
 struct Solve {
   int iterations = 0;
   bool converged = false;
+  bool finite = true;  // the system's right-hand side and residual were finite
 };
 
 // Jacobi-preconditioned conjugate gradient on A x = b; x holds the initial guess.
@@ -190,6 +191,7 @@ Solve conjugate_gradient(const SystemMatrix& A, const double* b, double* x, Work
   for (int i = 0; i < n; ++i) z[i] = r[i] / d[i];
   for (int i = 0; i < n; ++i) p[i] = z[i];
   double rz = dot(r, z, n), rr = dot(r, r, n);
+  const bool finite = std::isfinite(rr);  // a NaN or infinite force: no iteration would run
   int it = 0;
   for (; it < max_iterations && rr > stop; ++it) {
     poll();
@@ -208,12 +210,14 @@ Solve conjugate_gradient(const SystemMatrix& A, const double* b, double* x, Work
     rr = dot(r, r, n);
     for (int i = 0; i < n; ++i) p[i] = z[i] + beta * p[i];
   }
-  return {it, rr <= stop};
+  return {it, rr <= stop, finite && std::isfinite(rr)};
 }
+
+}  // namespace
 
 // a state is stepped only with the model (and topology) it was sized for: the sizes of every array
 // are checked too, as a C++ caller can resize them
-void check_state(const Model& model, const State& state) {
+void detail::check_state(const Model& model, const State& state) {
   const auto nv3 = 3 * static_cast<std::size_t>(model.n_vertices()), ns = static_cast<std::size_t>(model.n_springs());
   const Workspace& w = state.work;
   bool sized = state.topology_id == model.topology_id && state.positions.size() == nv3 &&
@@ -226,6 +230,8 @@ void check_state(const Model& model, const State& state) {
     throw std::invalid_argument("the state was sized for another model or topology: make a new State, or "
                                 "carry it over with change_mesh, or reset it");
 }
+
+namespace {
 
 // explicit: v += dt f / m; x += dt v
 Faults symplectic_euler(const ModelView& m, State& state, double dt, const StepOptions& o) {
@@ -265,10 +271,11 @@ Faults implicit_damping(const ModelView& m, State& state, double dt, const StepO
   const Solve solve = conjugate_gradient(A, b, vs, w, o.max_cg_iterations, o.cg_tolerance, poll);
   info.cg_iterations = solve.iterations;
   info.converged = solve.converged;
+  faults.not_finite = !solve.finite;
   double sum = 0.0;
   for (int i = 0; i < m.nv; ++i)
     if (!m.fixed[i]) commit(x, v, i, vs + 3 * i, dt, sum);
-  faults.not_finite = !std::isfinite(sum);
+  faults.not_finite = faults.not_finite || !std::isfinite(sum);
   return faults;
 }
 
@@ -298,6 +305,7 @@ Faults implicit_euler(const ModelView& m, State& state, double dt, const StepOpt
          *delta = w.solution.data();
   std::copy(state.velocities.data(), state.velocities.data() + n, v);
   double residual = euler_residual(m, state, dt, v, g);
+  const bool finite = std::isfinite(residual);  // a NaN or infinite force: Newton would not iterate
   // converged relative to the first residual, or to the impulse of the weights over the step when the
   // body is (nearly) at rest and the first residual is round-off
   double weights = 0.0;
@@ -331,7 +339,7 @@ Faults implicit_euler(const ModelView& m, State& state, double dt, const StepOpt
   double sum = 0.0;
   for (int i = 0; i < m.nv; ++i)
     if (!m.fixed[i]) commit(x, v0, i, v + 3 * i, dt, sum);
-  faults.not_finite = !std::isfinite(sum);
+  faults.not_finite = !finite || !std::isfinite(sum);
   return faults;
 }
 
@@ -356,6 +364,10 @@ Faults implicit_euler(const ModelView& m, State& state, double dt, const StepOpt
                                  (x[3 * i + 2] - x[3 * j + 2]) * (x[3 * i + 2] - x[3 * j + 2]));
       if (l / model.rest_lengths[s] > stretch) stretch = l / model.rest_lengths[s], v = i, other = j;
     }
+  if (v < 0) {  // a sum that overflowed without a spring to show for it: say so plainly
+    throw DivergenceError("the step to t = " + std::to_string(state.time) + " s diverged: positions beyond the range of double",
+                          -1, state.time);
+  }
   std::ostringstream s;
   s << "the step to t = " << state.time << " s diverged at vertex " << v << ": position (" << x[3 * v] << ", "
     << x[3 * v + 1] << ", " << x[3 * v + 2] << ") m, velocity (" << u[3 * v] << ", " << u[3 * v + 1] << ", "
@@ -432,7 +444,7 @@ StepInfo step(const Model& model, State& state, const StepOptions& options) {
 }
 
 StepInfo detail::step_unlocked(const Model& model, State& state, const StepOptions& options) {
-  check_state(model, state);
+  detail::check_state(model, state);
   // the messages are built only on the error paths
   if (!(options.max_stretch > 1.0))
     throw std::invalid_argument("max_stretch must be above 1, got " + std::to_string(options.max_stretch));
@@ -462,7 +474,7 @@ StepInfo detail::step_unlocked(const Model& model, State& state, const StepOptio
 Energy energy(const Model& model, const State& state) {
   std::shared_lock model_guard(model.lock);
   std::lock_guard state_guard(state.lock);
-  check_state(model, state);
+  detail::check_state(model, state);
   const ModelView m(model);
   Energy e;
   const double *x = state.positions.data(), *v = state.velocities.data();
@@ -478,7 +490,7 @@ Energy energy(const Model& model, const State& state) {
 StaticInfo solve_static(const Model& model, State& state, const StaticOptions& o) {
   std::shared_lock model_guard(model.lock);
   std::lock_guard state_guard(state.lock);
-  check_state(model, state);
+  detail::check_state(model, state);
   const ModelView m(model);
   if (std::none_of(model.fixed.begin(), model.fixed.end(), [](std::uint8_t f) { return f != 0; }))
     throw std::invalid_argument("solve_static needs fixed vertices: without them the equilibrium is not unique");

@@ -11,5 +11,8 @@ namespace viscera::detail {
 StepInfo step_unlocked(const Model& model, State& state, const StepOptions& options);
 double stable_dt_unlocked(const Model& model, Integrator integrator);
 double step_size_unlocked(const Model& model, const StepOptions& options);
+// Throws std::invalid_argument unless the state is sized for the model's topology (its id and the
+// sizes of every array).
+void check_state(const Model& model, const State& state);
 
 }  // namespace viscera::detail

@@ -23,8 +23,9 @@ namespace {
 Eigen::Vector3d corner(const TetMesh& mesh, Eigen::Index t, int a) { return mesh.vertices.row(mesh.tets(t, a)); }
 
 // every vertex and every tet centre must lie outside the tets it does not belong to: the points go
-// into a uniform grid (about two a cell), and each tet looks at the points in the cells its bounding
-// box covers
+// into a grid of about two a cell, and each tet looks at the points of the cells its bounding box
+// covers. The grid lines sit at quantiles of the points' coordinates, axis by axis, so that cells
+// stay evenly filled however the points are spread (graded meshes, a vertex far away)
 void check_overlaps(const TetMesh& mesh, const Eigen::VectorXd& volumes) {
   const Eigen::Index nt = mesh.tets.rows(), nv = mesh.vertices.rows();
   const Eigen::Index np = nv + nt;  // points: the vertices, then the tet centres
@@ -33,29 +34,43 @@ void check_overlaps(const TetMesh& mesh, const Eigen::VectorXd& volumes) {
     const Eigen::Index t = p - nv;
     return (corner(mesh, t, 0) + corner(mesh, t, 1) + corner(mesh, t, 2) + corner(mesh, t, 3)) / 4.0;
   };
-  const Eigen::RowVector3d lo = mesh.vertices.colwise().minCoeff(), hi = mesh.vertices.colwise().maxCoeff();
-  const Eigen::RowVector3d extent = hi - lo;
-  const double cell = std::cbrt(extent.prod() * 2.0 / static_cast<double>(np));
-  // a double in [0, n) as an index, whatever it is (NaN and infinities of far-apart coordinates included)
-  auto clamp_index = [](double x, long n) { return x >= 0.0 ? (x < static_cast<double>(n) ? static_cast<long>(x) : n - 1) : 0L; };
-  std::array<long, 3> dims{};
-  for (int a = 0; a < 3; ++a) dims[a] = clamp_index(extent[a] / cell, 1L << 20) + 1;
-  while (static_cast<double>(dims[0]) * dims[1] * dims[2] > static_cast<double>(np) + 64.0)
-    for (long& d : dims) d = std::max(1L, d / 2);
-  auto index = [&](double x, int a) { return clamp_index((x - lo[a]) / extent[a] * static_cast<double>(dims[a]), dims[a]); };
-  auto cell_of = [&](const Eigen::Vector3d& x) {
-    return static_cast<std::size_t>((index(x[0], 0) * dims[1] + index(x[1], 1)) * dims[2] + index(x[2], 2));
+
+  // grid lines: dims[a] - 1 inner boundaries per axis, at quantiles of the coordinates
+  const long per_axis = std::max(1L, std::lround(std::cbrt(static_cast<double>(np) / 2.0)));
+  std::array<std::vector<double>, 3> lines;
+  {
+    std::vector<double> coordinate(static_cast<std::size_t>(np));
+    for (int a = 0; a < 3; ++a) {
+      for (Eigen::Index p = 0; p < np; ++p) coordinate[static_cast<std::size_t>(p)] = point(p)[a];
+      std::sort(coordinate.begin(), coordinate.end());
+      for (long k = 1; k < per_axis; ++k) {
+        const double x = coordinate[static_cast<std::size_t>(k * np / per_axis)];
+        if (lines[a].empty() || x > lines[a].back()) lines[a].push_back(x);
+      }
+    }
+  }
+  const std::array<long, 3> dims{static_cast<long>(lines[0].size()) + 1, static_cast<long>(lines[1].size()) + 1,
+                                 static_cast<long>(lines[2].size()) + 1};
+  auto index = [&](double x, int a) {  // the slab of x along axis a (NaN-free: coordinates are finite)
+    return static_cast<long>(std::upper_bound(lines[a].begin(), lines[a].end(), x) - lines[a].begin());
   };
+  auto cell = [&](long x, long y, long z) { return static_cast<std::size_t>((x * dims[1] + y) * dims[2] + z); };
 
   // the points of each cell, compressed rows
   const auto ncells = static_cast<std::size_t>(dims[0] * dims[1] * dims[2]);
-  std::vector<int> offsets(ncells + 1, 0), points(static_cast<std::size_t>(np));
-  for (Eigen::Index p = 0; p < np; ++p) ++offsets[cell_of(point(p)) + 1];
+  std::vector<int> offsets(ncells + 1, 0), points(static_cast<std::size_t>(np)), cell_of(static_cast<std::size_t>(np));
+  for (Eigen::Index p = 0; p < np; ++p) {
+    const Eigen::Vector3d q = point(p);
+    cell_of[static_cast<std::size_t>(p)] = static_cast<int>(cell(index(q[0], 0), index(q[1], 1), index(q[2], 2)));
+    ++offsets[static_cast<std::size_t>(cell_of[static_cast<std::size_t>(p)]) + 1];
+  }
   for (std::size_t c = 0; c < ncells; ++c) offsets[c + 1] += offsets[c];
   {
     std::vector<int> next(offsets.begin(), offsets.end() - 1);
-    for (Eigen::Index p = 0; p < np; ++p) points[static_cast<std::size_t>(next[cell_of(point(p))]++)] = static_cast<int>(p);
+    for (Eigen::Index p = 0; p < np; ++p)
+      points[static_cast<std::size_t>(next[static_cast<std::size_t>(cell_of[static_cast<std::size_t>(p)])]++)] = static_cast<int>(p);
   }
+  std::vector<int>().swap(cell_of);
 
   // each tet against the points near it: strictly inside (every barycentric coordinate above round-off)
   for (Eigen::Index u = 0; u < nt; ++u) {
@@ -70,8 +85,8 @@ void check_overlaps(const TetMesh& mesh, const Eigen::VectorXd& volumes) {
     for (long x = first[0]; x <= last[0]; ++x)
       for (long y = first[1]; y <= last[1]; ++y)
         for (long z = first[2]; z <= last[2]; ++z) {
-          const auto cell_index = static_cast<std::size_t>((x * dims[1] + y) * dims[2] + z);
-          for (int k = offsets[cell_index]; k < offsets[cell_index + 1]; ++k) {
+          const std::size_t here = cell(x, y, z);
+          for (int k = offsets[here]; k < offsets[here + 1]; ++k) {
             const int p = points[static_cast<std::size_t>(k)];
             if (p == nv + u || (p < nv && (mesh.tets.row(u).array() == p).any())) continue;
             const Eigen::Vector3d q = point(p);

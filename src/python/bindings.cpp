@@ -12,6 +12,7 @@
 //   owner's topology changed (python/viscera/__init__.py wraps them as numpy-like View objects).
 
 #include <chrono>
+#include <csignal>
 #include <cstring>
 #include <limits>
 #include <memory>
@@ -50,6 +51,7 @@ nb::object as_array(nb::handle obj, int columns, const std::string& what, const 
   try {
     array = numpy().attr("asarray")(obj);
   } catch (const nb::python_error& e) {
+    if (!e.matches(PyExc_ValueError) && !e.matches(PyExc_TypeError)) throw;  // KeyboardInterrupt, MemoryError, ...
     throw std::invalid_argument(what + " must be " + kind + ": " + e.what());
   }
   if (nb::cast<long long>(array.attr("size")) == 0) return array;
@@ -116,14 +118,42 @@ TetMesh to_mesh(nb::handle vertices, nb::handle tets) {
   return TetMesh{to_reals<3>(vertices, "vertices"), to_indices<4>(tets, "tets")};
 }
 
-// -- interrupts: Ctrl-C reaches a long call through the callback (which takes the GIL for a moment)
+// -- interrupts: Ctrl-C reaches a long call through its callback, which runs under the engine's
+// locks: it only looks whether SIGINT arrived (PyOS_InterruptOccurred runs no Python code: a signal
+// handler or the garbage collector could call back into the engine, whose locks are not recursive),
+// trips it again and stops the call; the handler runs once the call has unwound, without any lock.
 
 InterruptCallback python_interrupt() {
   return [] {
     nb::gil_scoped_acquire gil;
-    if (PyErr_CheckSignals() != 0) throw nb::python_error();
-    return false;
+    if (!PyOS_InterruptOccurred()) return false;
+    PyErr_SetInterruptEx(SIGINT);
+    return true;
   };
+}
+
+// after a call stopped by Interrupted (the GIL held, no engine lock): the signal handlers run; the
+// default one raises KeyboardInterrupt, and so does this if a handler of the user's raised nothing
+[[noreturn]] void raise_interrupt() {
+  if (PyErr_CheckSignals() == 0) PyErr_SetString(PyExc_KeyboardInterrupt, "interrupted");
+  throw nb::python_error();
+}
+
+// runs f without the GIL (it takes engine locks), with Ctrl-C handled as above
+template <class F>
+auto interruptible(F f) {
+  bool interrupted = false;
+  decltype(f()) result{};
+  {
+    nb::gil_scoped_release release;
+    try {
+      result = f();
+    } catch (const Interrupted&) {
+      interrupted = true;
+    }
+  }
+  if (interrupted) raise_interrupt();
+  return result;
 }
 
 // -- array views
@@ -261,8 +291,17 @@ int view_getbuffer(PyObject* exporter, Py_buffer* buffer, int flags) {
     contiguous = contiguous && (v.shape[a] <= 1 || v.strides[a] == static_cast<Py_ssize_t>(expected));
     expected *= static_cast<std::size_t>(v.shape[a]);
   }
-  if ((flags & PyBUF_STRIDES) != PyBUF_STRIDES && !contiguous) {
-    PyErr_SetString(PyExc_BufferError, "this view is not contiguous: ask for a strided buffer");
+  // a consumer that asks for contiguous memory (C, Fortran or either: those requests carry the
+  // strides bit too) or for no strides at all gets it only if the view is C-contiguous (a vector is
+  // Fortran-contiguous as well)
+  const bool wants_contiguous = (flags & PyBUF_C_CONTIGUOUS) == PyBUF_C_CONTIGUOUS ||
+                                (flags & PyBUF_F_CONTIGUOUS) == PyBUF_F_CONTIGUOUS ||
+                                (flags & PyBUF_ANY_CONTIGUOUS) == PyBUF_ANY_CONTIGUOUS ||
+                                (flags & PyBUF_STRIDES) != PyBUF_STRIDES;
+  const bool fortran_only = (flags & PyBUF_F_CONTIGUOUS) == PyBUF_F_CONTIGUOUS &&
+                            (flags & PyBUF_ANY_CONTIGUOUS) != PyBUF_ANY_CONTIGUOUS && v.shape.size() > 1;
+  if (wants_contiguous && (!contiguous || fortran_only)) {
+    PyErr_SetString(PyExc_BufferError, "this view is not contiguous in the order asked for: ask for a strided buffer");
     return -1;
   }
   buffer->buf = v.data;
@@ -566,17 +605,23 @@ NB_MODULE(_viscera, m) {
             parent.check();
             // every element of the slice must lie inside the storage (offset: bytes from the parent's first element)
             if (shape.size() != strides.size()) throw std::invalid_argument("a slice needs one stride a dimension");
-            const Py_ssize_t start = (parent.data - parent.base) + offset;
-            Py_ssize_t first = start, last = start;
+            // in 128-bit arithmetic, which no offset, extent or stride a caller gives can overflow
+            const auto bytes = static_cast<__int128>(parent.bytes);
+            const __int128 start = static_cast<__int128>(parent.data - parent.base) + offset;
+            __int128 first = start, last = start;
             bool empty = false;
             for (std::size_t a = 0; a < shape.size(); ++a) {
               if (shape[a] < 0) throw std::invalid_argument("a slice of negative extent");
               empty = empty || shape[a] == 0;
-              const Py_ssize_t reach = (shape[a] - 1) * strides[a];
+              if (shape[a] > 1 && (strides[a] > bytes || -strides[a] > bytes))
+                throw std::invalid_argument("a slice outside its array");
+              const __int128 reach = static_cast<__int128>(shape[a] - (shape[a] > 0)) * strides[a];
               (reach < 0 ? first : last) += reach;
             }
-            if (!empty && (first < 0 || last + parent.itemsize > static_cast<Py_ssize_t>(parent.bytes) ||
-                           start % parent.itemsize != 0))
+            __int128 count = 1;  // a slice has no more elements than its array
+            for (const Py_ssize_t n : shape) count = std::min<__int128>(count * n, bytes + 1);
+            if (!empty && (first < 0 || last + parent.itemsize > bytes || start % parent.itemsize != 0 ||
+                           count * parent.itemsize > bytes))
               throw std::invalid_argument("a slice outside its array");
             new (self) ArrayView(parent);
             self->data = empty ? parent.data : parent.data + offset;
@@ -635,17 +680,19 @@ NB_MODULE(_viscera, m) {
         if (n < 1) throw std::invalid_argument("n must be at least 1, got " + std::to_string(n));
         StepOptions o = options;
         o.interrupted = python_interrupt();
-        nb::gil_scoped_release release;
-        StepInfo info;
-        auto next_poll = std::chrono::steady_clock::now() + std::chrono::milliseconds(50);
-        for (long long i = 0; i < n; ++i) {
-          info = step(model, state, o);
-          if (std::chrono::steady_clock::now() >= next_poll) {  // Ctrl-C, between two whole steps
-            o.interrupted();
-            next_poll = std::chrono::steady_clock::now() + std::chrono::milliseconds(50);
+        return interruptible([&] {
+          StepInfo info;
+          auto next_poll = std::chrono::steady_clock::now() + std::chrono::milliseconds(50);
+          for (long long i = 0; i < n; ++i) {
+            info = step(model, state, o);
+            if (std::chrono::steady_clock::now() >= next_poll) {  // Ctrl-C, between two whole steps (no lock held)
+              nb::gil_scoped_acquire gil;
+              if (PyErr_CheckSignals() != 0) throw nb::python_error();
+              next_poll = std::chrono::steady_clock::now() + std::chrono::milliseconds(50);
+            }
           }
-        }
-        return info;
+          return info;
+        });
       },
       "model"_a, "state"_a, "options"_a, "n"_a = 1,
       "Advances the state by n steps (the GIL released, each step under the locks); returns the last step's "
@@ -682,8 +729,7 @@ NB_MODULE(_viscera, m) {
       [](const Model& model, State& state, const StaticOptions& options) {
         StaticOptions o = options;
         o.interrupted = python_interrupt();
-        nb::gil_scoped_release release;
-        return solve_static(model, state, o);
+        return interruptible([&] { return solve_static(model, state, o); });
       },
       "model"_a, "state"_a, "options"_a = StaticOptions{},
       "Moves the state to its static equilibrium (velocities zero); DivergenceError on a non-finite state, "
@@ -696,11 +742,7 @@ NB_MODULE(_viscera, m) {
         const std::vector<int> probes = to_index_list(probes_obj, "probes");
         StepOptions o = options;
         o.interrupted = python_interrupt();
-        Trajectory t;
-        {
-          nb::gil_scoped_release release;
-          t = simulate(model, state, o, duration, probes, sample_interval);
-        }
+        Trajectory t = interruptible([&] { return simulate(model, state, o, duration, probes, sample_interval); });
         const std::size_t k = t.times.size();
         return nb::make_tuple(adopt(std::move(t.times), {k}), adopt(std::move(t.positions), {k, probes.size(), 3}));
       },

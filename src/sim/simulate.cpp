@@ -18,6 +18,7 @@ Trajectory simulate(const Model& model, State& state, const StepOptions& options
                     const std::vector<int>& probes, double sample_interval) {
   std::shared_lock model_guard(model.lock);
   std::lock_guard state_guard(state.lock);
+  detail::check_state(model, state);  // before the first record reads the state
   if (!(std::isfinite(duration) && duration >= 0.0))
     throw std::invalid_argument("duration must be finite and non-negative, got " + std::to_string(duration) + " s");
   if (!(std::isfinite(sample_interval) && sample_interval > 0.0))

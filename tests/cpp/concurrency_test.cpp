@@ -36,7 +36,7 @@ TEST(Concurrency, TopologyIdsAreUniqueAcrossModels) {
   EXPECT_THROW(energy(b, state), std::invalid_argument);
   // a state whose arrays were resized by hand is refused too
   State resized(a);
-  resized.work.spring_lengths.replace(std::vector<double>(3));
+  resized.work.spring_lengths = Buffer<double>(3);
   EXPECT_THROW(step(a, resized, StepOptions{}), std::invalid_argument);
 }
 

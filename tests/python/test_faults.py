@@ -144,3 +144,23 @@ def test_ctrl_c_stops_a_long_call_and_leaves_a_consistent_state(call):
     assert words[0] == "interrupted", out
     latency = float(words[1]) - sent
     assert latency < 1.0  # measured about 0.05 s: the engine looks for signals every 50 ms
+
+
+def test_a_signal_handler_that_calls_the_engine_cannot_deadlock_a_long_call():
+    # the interrupt poll runs under the engine's locks: it must run no Python code (a handler reading
+    # state.time there would wait for the state's lock for ever)
+    result = run_python("""
+        import signal
+        import viscera as vs
+        model = vs.make_model(vs.box(4), fixed=lambda x: x[:, 2] < 1e-9)
+        state = vs.State(model)
+        seen = []
+        signal.signal(signal.SIGALRM, lambda *_: seen.append((state.time, model.n_vertices)))
+        signal.setitimer(signal.ITIMER_REAL, 0.01, 0.01)
+        vs.simulate(model, state, vs.StepOptions(), 1.0, [0], 1e-2)
+        vs.solve_static(model, state)
+        vs.step(model, state, vs.StepOptions(), n=5000)
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        print("ok", len(seen))
+    """, timeout=120)
+    assert result.returncode == 0 and "ok" in result.stdout, result.stderr[-2000:]
