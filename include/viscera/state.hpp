@@ -3,6 +3,7 @@
 // The mutable part of a simulation: positions, velocities, applied forces and time.
 // Several states may share one model (a reference run, a haptic predictor).
 
+#include <array>
 #include <cstdint>
 
 #include <Eigen/Core>
@@ -25,6 +26,14 @@ struct Workspace {
   Buffer<double> spring_directions;  // #S x 3, unit vectors at the linearisation point
   Buffer<double> spring_lengths;     // #S
   int steps_since_stretch_check = 0; // symplectic Euler checks spring stretch every few steps
+
+  // the #V x 3 buffers above (for sizing them and checking their sizes)
+  std::array<Buffer<double>*, 11> vertex_buffers() {
+    return {&force, &rhs, &solution, &r, &z, &p, &ap, &diagonal, &velocity_iterate, &trial_velocities, &trial_positions};
+  }
+  std::array<const Buffer<double>*, 11> vertex_buffers() const {
+    return {&force, &rhs, &solution, &r, &z, &p, &ap, &diagonal, &velocity_iterate, &trial_velocities, &trial_positions};
+  }
 };
 
 // The engine's calls synchronise through `lock` (concurrency.hpp); touch the fields directly only

@@ -65,8 +65,8 @@ from ._viscera import make_model as _make_model
 __all__ = [
     "DivergenceError", "Energy", "Material", "MeshWarning", "Model", "ModelOptions", "Scales", "StaleViewError",
     "State", "StaticInfo", "StaticOptions", "StepInfo", "StepOptions", "TetMesh", "View", "box", "change_mesh",
-    "check_mesh", "combined", "copy_state", "enclosed_volume", "energy", "make_model", "mesh_warnings", "reference_scales", "reset",
-    "simulate", "solve_static", "stable_dt", "step",
+    "check_mesh", "combined", "copy_state", "enclosed_volume", "energy", "make_model", "mesh_warnings",
+    "reference_scales", "reset", "simulate", "solve_static", "stable_dt", "step",
 ]
 
 __version__ = "0.1.0"

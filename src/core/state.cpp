@@ -18,12 +18,19 @@ namespace {
 // a workspace for nv vertices and ns springs (moved into a state: that cannot throw)
 Workspace sized_workspace(std::size_t nv, std::size_t ns) {
   Workspace w;
-  for (Buffer<double>* b : {&w.force, &w.rhs, &w.solution, &w.r, &w.z, &w.p, &w.ap, &w.diagonal, &w.velocity_iterate,
-                            &w.trial_velocities, &w.trial_positions})
-    *b = Buffer<double>(3 * nv, 0.0);
+  for (Buffer<double>* b : w.vertex_buffers()) *b = Buffer<double>(3 * nv, 0.0);
   w.spring_directions = Buffer<double>(3 * ns, 0.0);
   w.spring_lengths = Buffer<double>(ns, 0.0);
   return w;
+}
+
+// gives the state new arrays, all allocated beforehand (as the arguments): the moves cannot throw
+void move_in(State& state, Buffer<double> x, Buffer<double> v, Buffer<double> f, Workspace w, const TopologyId& id) noexcept {
+  state.positions = std::move(x);
+  state.velocities = std::move(v);
+  state.external_forces = std::move(f);
+  state.work = std::move(w);
+  state.topology_id = id;
 }
 
 // the state at rest; its arrays keep their memory (and views) when it is sized for this topology
@@ -34,14 +41,9 @@ void reset_unlocked(const Model& model, State& state) {
     state.positions.assign(std::move(rest));
     state.velocities.fill(0.0);
     state.external_forces.fill(0.0);
-  } else {  // everything allocated first, then moved in
-    Buffer<double> x(std::move(rest)), v(3 * nv, 0.0), f(3 * nv, 0.0);
-    Workspace w = sized_workspace(nv, static_cast<std::size_t>(model.n_springs()));
-    state.positions = std::move(x);
-    state.velocities = std::move(v);
-    state.external_forces = std::move(f);
-    state.work = std::move(w);
-    state.topology_id = model.topology_id;
+  } else {
+    move_in(state, Buffer<double>(std::move(rest)), Buffer<double>(3 * nv, 0.0), Buffer<double>(3 * nv, 0.0),
+            sized_workspace(nv, static_cast<std::size_t>(model.n_springs())), model.topology_id);
   }
   state.time = 0.0;
 }
@@ -65,15 +67,11 @@ void copy_state(const Model& model, const State& source, State& target) {
   std::scoped_lock guard(source.lock, target.lock);  // in an order that cannot deadlock
   if (source.topology_id != model.topology_id)
     throw std::invalid_argument("copy_state: the source state was sized for another model or topology");
-  if (target.topology_id != source.topology_id) {  // allocated first, then moved in
-    Buffer<double> x(source.positions.size()), v(source.velocities.size()), f(source.external_forces.size());
-    Workspace w = sized_workspace(static_cast<std::size_t>(model.n_vertices()), static_cast<std::size_t>(model.n_springs()));
-    target.positions = std::move(x);
-    target.velocities = std::move(v);
-    target.external_forces = std::move(f);
-    target.work = std::move(w);
-    target.topology_id = source.topology_id;
-  }
+  if (target.topology_id != source.topology_id)
+    move_in(target, Buffer<double>(source.positions.size()), Buffer<double>(source.velocities.size()),
+            Buffer<double>(source.external_forces.size()),
+            sized_workspace(static_cast<std::size_t>(model.n_vertices()), static_cast<std::size_t>(model.n_springs())),
+            source.topology_id);
   std::copy(source.positions.begin(), source.positions.end(), target.positions.begin());
   std::copy(source.velocities.begin(), source.velocities.end(), target.velocities.begin());
   std::copy(source.external_forces.begin(), source.external_forces.end(), target.external_forces.begin());
@@ -162,11 +160,7 @@ void change_mesh(Model& model, State& state, const TetMesh& new_mesh, const Vert
   Buffer<double> positions(std::move(x)), velocities(std::move(v3)), forces(std::move(f));
   Workspace work = sized_workspace(static_cast<std::size_t>(nv), static_cast<std::size_t>(next.n_springs()));
   model = std::move(next);  // the lock being held is not assigned (ModelLock's assignment does nothing)
-  state.positions = std::move(positions);
-  state.velocities = std::move(velocities);
-  state.external_forces = std::move(forces);
-  state.work = std::move(work);
-  state.topology_id = model.topology_id;
+  move_in(state, std::move(positions), std::move(velocities), std::move(forces), std::move(work), model.topology_id);
 }
 
 }  // namespace viscera

@@ -223,9 +223,7 @@ void detail::check_state(const Model& model, const State& state) {
   bool sized = state.topology_id == model.topology_id && state.positions.size() == nv3 &&
                state.velocities.size() == nv3 && state.external_forces.size() == nv3 &&
                w.spring_directions.size() == 3 * ns && w.spring_lengths.size() == ns;
-  for (const Buffer<double>* b : {&w.force, &w.rhs, &w.solution, &w.r, &w.z, &w.p, &w.ap, &w.diagonal,
-                                  &w.velocity_iterate, &w.trial_velocities, &w.trial_positions})
-    sized = sized && b->size() == nv3;
+  for (const Buffer<double>* b : w.vertex_buffers()) sized = sized && b->size() == nv3;
   if (!sized)
     throw std::invalid_argument("the state was sized for another model or topology: make a new State, or "
                                 "carry it over with change_mesh, or reset it");

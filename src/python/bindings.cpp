@@ -118,6 +118,22 @@ TetMesh to_mesh(nb::handle vertices, nb::handle tets) {
   return TetMesh{to_reals<3>(vertices, "vertices"), to_indices<4>(tets, "tets")};
 }
 
+// -- locked access from Python (the GIL released while waiting)
+
+template <class F>
+auto with_model(const Model& model, F f) {
+  nb::gil_scoped_release release;
+  std::shared_lock guard(model.lock);
+  return f();
+}
+
+template <class F>
+auto with_state(const State& state, F f) {
+  nb::gil_scoped_release release;
+  std::lock_guard guard(state.lock);
+  return f();
+}
+
 // -- interrupts: Ctrl-C reaches a long call through its callback, which runs under the engine's
 // locks: it only looks whether SIGINT arrived (PyOS_InterruptOccurred runs no Python code: a signal
 // handler or the garbage collector could call back into the engine, whose locks are not recursive),
@@ -209,13 +225,7 @@ struct ArrayView {
       }
       return true;
     };
-    nb::gil_scoped_release release;
-    if (model) {
-      std::shared_lock guard(model->lock);
-      return copy();
-    }
-    std::lock_guard guard(state->lock);
-    return copy();
+    return model ? with_model(*model, copy) : with_state(*state, copy);
   }
 };
 
@@ -321,22 +331,6 @@ int view_getbuffer(PyObject* exporter, Py_buffer* buffer, int flags) {
 
 PyType_Slot view_slots[] = {{Py_bf_getbuffer, reinterpret_cast<void*>(view_getbuffer)}, {0, nullptr}};
 
-// -- locked access from Python (the GIL released while waiting)
-
-template <class F>
-auto with_model(const Model& model, F f) {
-  nb::gil_scoped_release release;
-  std::shared_lock guard(model.lock);
-  return f();
-}
-
-template <class F>
-auto with_state(const State& state, F f) {
-  nb::gil_scoped_release release;
-  std::lock_guard guard(state.lock);
-  return f();
-}
-
 std::optional<double> dt_from_object(const nb::handle& dt) {
   if (dt.is_none()) return std::nullopt;
   if (nb::isinstance<nb::str>(dt)) {
@@ -383,8 +377,6 @@ NB_MODULE(_viscera, m) {
       error.attr("vertex") = e.vertex;
       error.attr("time") = e.time;
       PyErr_SetObject(divergence_type, error.ptr());
-    } catch (const Interrupted& e) {
-      PyErr_SetString(PyExc_KeyboardInterrupt, e.what());
     }
   });
 
@@ -630,7 +622,6 @@ NB_MODULE(_viscera, m) {
           },
           "parent"_a, "offset"_a, "shape"_a, "strides"_a)
       .def_prop_ro("stale", &ArrayView::stale, "True once the owner's topology changed")
-      .def("_check", &ArrayView::check, "Raises StaleViewError if the view is stale.")
       .def(
           "_copy",
           [](const ArrayView& v) {
