@@ -160,21 +160,26 @@ def test_constant_rules_take_their_scales_from_the_reference_box():
 
 
 def test_step_releases_the_gil():
-    # while one call of step() runs in a thread, this thread can read the state's time between its
-    # steps only if the GIL is released (a call that held it would show only the start and the end)
+    # while one call of step() runs in a thread, this thread runs Python, and reads the state's time
+    # between two of its steps, only if the GIL is released (a call that held it would let this loop
+    # run only once it had ended). Reading the time takes the state's lock, for which the stepping
+    # thread competes: how many middle values show depends on the scheduler, so one is enough.
     model = block(8)
     state = vs.State(model)
     options = vs.StepOptions()
     n = 3000
     thread = threading.Thread(target=vs.step, args=(model, state, options, n))
-    seen = set()
+    seen, spins = set(), 0
     thread.start()
     while thread.is_alive():
-        seen.add(state.time)
+        spins += 1
+        if spins % 16 == 0:
+            seen.add(state.time)
     thread.join()
     final = state.time
     assert final == pytest.approx(n * vs.stable_dt(model))
-    assert len({t for t in seen if 0.0 < t < final}) > 10
+    assert spins > 100
+    assert {t for t in seen if 0.0 < t < final}
 
 
 def test_simulate_records_probes_and_statics_agree_with_dynamics():
