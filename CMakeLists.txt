@@ -51,6 +51,7 @@ add_library(viscera_core STATIC
   src/core/tet_mesh.cpp
   src/core/model.cpp
   src/core/state.cpp
+  src/core/change.cpp
   src/core/step.cpp
   src/sim/simulate.cpp)
 target_include_directories(viscera_core PUBLIC include)

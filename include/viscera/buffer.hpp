@@ -54,6 +54,14 @@ class Buffer {
       *data_ = std::move(values);
   }
 
+  // The storage, for a change in place (a local mesh change grows, shrinks and edits arrays so).
+  // Views taken before keep the old memory, unchanged: if any exists the values move to new storage
+  // first (a copy), so that a view never sees memory that is being resized or rewritten.
+  std::vector<T>& edit() {
+    if (data_.use_count() > 1) data_ = std::make_shared<std::vector<T>>(*data_);
+    return *data_;
+  }
+
   // Sets every entry to value, in place (views see the change).
   void fill(T value) { std::fill(data_->begin(), data_->end(), value); }
 

@@ -8,6 +8,7 @@
 
 #include <cstdint>
 #include <string>
+#include <unordered_map>
 #include <string_view>
 #include <vector>
 
@@ -80,14 +81,32 @@ struct Scales {
 };
 Scales reference_scales(const TetMesh& reference, const ModelOptions& options);
 
-// Topology and parameters. Change it only through make_model() or change_mesh() (state.hpp),
-// which check the options, recompute every parameter and give it a new topology_id. The engine's
-// calls synchronise through `lock` (concurrency.hpp); reading the fields directly is safe only
-// while no other thread can change the mesh.
+// What a local change of the mesh needs to find the elements around a vertex: built on the first
+// apply_change (change.hpp), kept up to date by every later one, dropped by change_mesh. Slots are
+// array indices into the model's per-tet and per-spring arrays.
+struct Incidence {
+  bool built = false;
+  std::vector<std::vector<int>> vertex_tets;     // #V lists of tet slots
+  std::vector<std::vector<int>> vertex_springs;  // #V lists of spring slots
+  std::unordered_map<std::uint64_t, int> vertex_slot;  // persistent vertex id -> slot
+  std::unordered_map<std::uint64_t, int> tet_slot;     // persistent tet id -> slot
+  // rows of the block-Gershgorin bounds behind dt_undamped and dt_damped (see spectral_bounds)
+  std::vector<double> row_stiffness, row_damping;  // #V [1/s^2], [1/s], 0 for fixed vertices
+  double max_row_stiffness = 0.0, max_row_damping = 0.0;
+};
+
+// Topology and parameters. Change it only through make_model(), change_mesh() (state.hpp) or
+// apply_change() (change.hpp), which check what they are given, update the parameters and give it a
+// new topology_id. The engine's calls synchronise through `lock` (concurrency.hpp); reading the
+// fields directly is safe only while no other thread can change the mesh.
+//
+// Vertices, tets and springs have persistent ids (never reused in a model's life, carried through
+// every change) beside their slots (array indices, which a change may move): per-element data of a
+// user follows an element through its id.
 struct Model {
   ModelOptions options;
   TopologyId topology_id;  // unique in the process; new on every topology change
-  std::uint64_t next_vertex_id = 0;
+  std::uint64_t next_vertex_id = 0, next_tet_id = 0, next_spring_id = 0;  // the next ids to hand out
   mutable ModelLock lock;
 
   // per vertex (#V)
@@ -97,10 +116,12 @@ struct Model {
   Buffer<std::uint8_t> fixed;          // #V, 1 = held at rest
   Buffer<std::uint64_t> vertex_ids;    // #V, persistent: survive mesh changes
   // per tet (#T)
-  Buffer<int> tets;                    // #T x 4
+  Buffer<int> tets;                    // #T x 4 vertex slots, positively oriented
   Buffer<double> tet_volumes;          // #T [m^3]
-  // per spring (#S)
-  Buffer<int> springs;                 // #S x 2 vertex indices, i < j
+  Buffer<std::uint64_t> tet_ids;       // #T, persistent
+  // per spring (#S): the unique edges of the tets, in no particular order
+  Buffer<int> springs;                 // #S x 2 vertex slots, i < j
+  Buffer<std::uint64_t> spring_ids;    // #S, persistent
   Buffer<double> rest_lengths;         // #S [m]
   Buffer<double> stiffness;            // #S [N/m]
   Buffer<double> damping;              // #S [N s/m]
@@ -108,6 +129,8 @@ struct Model {
   // stable explicit steps [s] of this model (see stable_dt in step.hpp), computed on every change.
   double dt_undamped = 0.0;
   double dt_damped = 0.0;
+
+  Incidence incidence;
 
   int n_vertices() const { return static_cast<int>(masses.size()); }
   int n_tets() const { return static_cast<int>(tet_volumes.size()); }

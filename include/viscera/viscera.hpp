@@ -2,6 +2,7 @@
 #pragma once
 // The whole public API of the viscera core.
 #include "viscera/buffer.hpp"
+#include "viscera/change.hpp"
 #include "viscera/meshes.hpp"
 #include "viscera/model.hpp"
 #include "viscera/simulate.hpp"

@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <array>
+#include <map>
 #include <atomic>
 #include <cmath>
 #include <shared_mutex>
@@ -66,15 +67,38 @@ void check_options(const ModelOptions& o) {
   if (o.damping == DampingRule::kelvin_voigt) require_positive(o.retardation_time, "retardation_time beta [s]");
 }
 
+double spring_stiffness(const ModelOptions& o, double l, double incident_volume) {
+  switch (o.stiffness) {
+    case StiffnessRule::constant: return o.constant_stiffness;
+    case StiffnessRule::inverse_length: return o.inverse_length_coefficient / l;
+    case StiffnessRule::van_gelder: return o.material.young * incident_volume / (l * l);  // eq. 2
+  }
+  return 0.0;
+}
+
+double spring_damping(const ModelOptions& o, double k, double m, double l) {
+  switch (o.damping) {
+    case DampingRule::none: return 0.0;
+    case DampingRule::constant: return o.constant_damping;
+    case DampingRule::critical: return 2.0 * std::sqrt(k * m);
+    case DampingRule::paloc: return 2.0 * std::sqrt(k * m) * o.reference_length / l;
+    case DampingRule::paloc_literal: return 2.0 * std::sqrt(k * m) / l;
+    case DampingRule::kelvin_voigt: return o.retardation_time * k;
+  }
+  return 0.0;
+}
+
 Parameters compute_parameters(const TetMesh& mesh, const ModelOptions& o) {
   Parameters p;
   p.tet_volumes = tet_volumes(mesh);
   const Eigen::Index nv = mesh.vertices.rows(), nt = mesh.tets.rows();
 
-  // mass, eq. 1: m_i = D sum_j V_j / 4 over the tets incident to i
-  p.masses = Eigen::VectorXd::Zero(nv);
+  // mass, eq. 1, from the summed volume of the tets around each vertex
+  Eigen::VectorXd around = Eigen::VectorXd::Zero(nv);
   for (Eigen::Index t = 0; t < nt; ++t)
-    for (int a = 0; a < 4; ++a) p.masses[mesh.tets(t, a)] += o.material.density * p.tet_volumes[t] / 4.0;
+    for (int a = 0; a < 4; ++a) around[mesh.tets(t, a)] += p.tet_volumes[t];
+  p.masses.resize(nv);
+  for (Eigen::Index v = 0; v < nv; ++v) p.masses[v] = vertex_mass(o, around[v]);
 
   // springs: unique edges, each with the summed volume of the tets sharing it
   const std::vector<EdgeVolume> edges = edges_with_volumes(mesh, vertex_tets(mesh), p.tet_volumes);
@@ -88,30 +112,29 @@ Parameters compute_parameters(const TetMesh& mesh, const ModelOptions& o) {
     p.springs.row(s) << e.i, e.j;
     const double l = (mesh.vertices.row(e.i) - mesh.vertices.row(e.j)).norm();
     p.rest_lengths[s] = l;
-
-    // stiffness: constant, k = a / l, or eq. 2: k = E sum_j V_j / l^2
-    double k = 0.0;
-    switch (o.stiffness) {
-      case StiffnessRule::constant: k = o.constant_stiffness; break;
-      case StiffnessRule::inverse_length: k = o.inverse_length_coefficient / l; break;
-      case StiffnessRule::van_gelder: k = o.material.young * e.volume / (l * l); break;
-    }
-    p.stiffness[s] = k;
-
-    // damping from k and the end masses M = m_i + m_j
-    const double m = p.masses[e.i] + p.masses[e.j];
-    double c = 0.0;
-    switch (o.damping) {
-      case DampingRule::none: c = 0.0; break;
-      case DampingRule::constant: c = o.constant_damping; break;
-      case DampingRule::critical: c = 2.0 * std::sqrt(k * m); break;
-      case DampingRule::paloc: c = 2.0 * std::sqrt(k * m) * o.reference_length / l; break;
-      case DampingRule::paloc_literal: c = 2.0 * std::sqrt(k * m) / l; break;
-      case DampingRule::kelvin_voigt: c = o.retardation_time * k; break;
-    }
-    p.damping[s] = c;
+    p.stiffness[s] = spring_stiffness(o, l, e.volume);
+    p.damping[s] = spring_damping(o, p.stiffness[s], p.masses[e.i] + p.masses[e.j], l);
   }
   return p;
+}
+
+void gershgorin_row(const Model& model, int v, const std::vector<int>& springs_of_v, double& kb, double& cb) {
+  // row v of M^-1/2 A M^-1/2: diagonal block norm <= sum a/m_v, off-diagonal blocks a/sqrt(m_v m_j)
+  kb = 0.0;
+  cb = 0.0;
+  const double* m = model.masses.data();
+  const std::uint8_t* fixed = model.fixed.data();
+  for (const int s : springs_of_v) {
+    const int i = model.springs[2 * s], j = model.springs[2 * s + 1];
+    const double off = fixed[i] || fixed[j] ? 0.0 : 1.0 / std::sqrt(m[i] * m[j]);
+    kb += model.stiffness[s] * (1.0 / m[v] + off);
+    cb += model.damping[s] * (1.0 / m[v] + off);
+  }
+}
+
+void stable_steps(double w2, double g, double& dt_undamped, double& dt_damped) {
+  dt_undamped = w2 > 0.0 ? 0.9 * 2.0 / std::sqrt(w2) : 1e-3;
+  dt_damped = w2 > 0.0 ? 0.9 * (std::sqrt(g * g + 4.0 * w2) - g) / w2 : 1e-3;
 }
 
 void spectral_bounds(const Model& model, double& w2, double& g) {
@@ -181,8 +204,7 @@ Model build(const ModelOptions& options, const TetMesh& mesh, const std::vector<
   // stable explicit steps at rest
   double w2 = 0.0, g = 0.0;
   spectral_bounds(model, w2, g);
-  model.dt_undamped = w2 > 0.0 ? 0.9 * 2.0 / std::sqrt(w2) : 1e-3;
-  model.dt_damped = w2 > 0.0 ? 0.9 * (std::sqrt(g * g + 4.0 * w2) - g) / w2 : 1e-3;
+  stable_steps(w2, g, model.dt_undamped, model.dt_damped);
   return model;
 }
 
@@ -228,14 +250,58 @@ Model make_model(const TetMesh& mesh, const ModelOptions& options) {
   ModelOptions stored = options;
   stored.fixed.clear();  // the mask in model.fixed is the truth from here on
   Model model = detail::build(stored, mesh, fixed);
-  std::vector<std::uint64_t> ids(static_cast<std::size_t>(nv));
-  for (std::size_t v = 0; v < ids.size(); ++v) ids[v] = v;
-  model.vertex_ids = Buffer<std::uint64_t>(std::move(ids));
+  auto counting = [](std::size_t n) {
+    std::vector<std::uint64_t> ids(n);
+    for (std::size_t i = 0; i < n; ++i) ids[i] = i;
+    return Buffer<std::uint64_t>(std::move(ids));
+  };
+  model.vertex_ids = counting(static_cast<std::size_t>(nv));
+  model.tet_ids = counting(static_cast<std::size_t>(model.n_tets()));
+  model.spring_ids = counting(static_cast<std::size_t>(model.n_springs()));
   model.next_vertex_id = static_cast<std::uint64_t>(nv);
+  model.next_tet_id = static_cast<std::uint64_t>(model.n_tets());
+  model.next_spring_id = static_cast<std::uint64_t>(model.n_springs());
   return model;
 }
 
 namespace detail {
+
+void carry_element_ids(const Model& old, Model& model) {
+  // keys of vertex-id sets, sorted
+  auto key = [](auto ids) {
+    std::sort(ids.begin(), ids.end());
+    return ids;
+  };
+  std::map<std::array<std::uint64_t, 4>, std::uint64_t> old_tets;
+  for (int t = 0; t < old.n_tets(); ++t) {
+    std::array<std::uint64_t, 4> k;
+    for (int a = 0; a < 4; ++a) k[static_cast<std::size_t>(a)] = old.vertex_ids[static_cast<std::size_t>(old.tets[4 * static_cast<std::size_t>(t) + a])];
+    old_tets[key(k)] = old.tet_ids[static_cast<std::size_t>(t)];
+  }
+  std::map<std::array<std::uint64_t, 2>, std::uint64_t> old_springs;
+  for (int s = 0; s < old.n_springs(); ++s)
+    old_springs[key(std::array<std::uint64_t, 2>{old.vertex_ids[static_cast<std::size_t>(old.springs[2 * static_cast<std::size_t>(s)])],
+                                                 old.vertex_ids[static_cast<std::size_t>(old.springs[2 * static_cast<std::size_t>(s) + 1])]})] =
+        old.spring_ids[static_cast<std::size_t>(s)];
+  model.next_tet_id = old.next_tet_id;
+  model.next_spring_id = old.next_spring_id;
+  std::vector<std::uint64_t> tet_ids(static_cast<std::size_t>(model.n_tets()));
+  for (int t = 0; t < model.n_tets(); ++t) {
+    std::array<std::uint64_t, 4> k;
+    for (int a = 0; a < 4; ++a) k[static_cast<std::size_t>(a)] = model.vertex_ids[static_cast<std::size_t>(model.tets[4 * static_cast<std::size_t>(t) + a])];
+    const auto found = old_tets.find(key(k));
+    tet_ids[static_cast<std::size_t>(t)] = found != old_tets.end() ? found->second : model.next_tet_id++;
+  }
+  std::vector<std::uint64_t> spring_ids(static_cast<std::size_t>(model.n_springs()));
+  for (int s = 0; s < model.n_springs(); ++s) {
+    const auto found = old_springs.find(key(std::array<std::uint64_t, 2>{
+        model.vertex_ids[static_cast<std::size_t>(model.springs[2 * static_cast<std::size_t>(s)])],
+        model.vertex_ids[static_cast<std::size_t>(model.springs[2 * static_cast<std::size_t>(s) + 1])]}));
+    spring_ids[static_cast<std::size_t>(s)] = found != old_springs.end() ? found->second : model.next_spring_id++;
+  }
+  model.tet_ids = Buffer<std::uint64_t>(std::move(tet_ids));
+  model.spring_ids = Buffer<std::uint64_t>(std::move(spring_ids));
+}
 
 TetMesh rest_mesh_unlocked(const Model& model) {
   TetMesh mesh;
@@ -255,18 +321,25 @@ void validate(const Model& model) {
   std::shared_lock guard(model.lock);
   auto fail = [](const std::string& what) { throw std::logic_error("model invalid: " + what); };
   const auto nv = static_cast<std::size_t>(model.n_vertices());
+  const auto nt = static_cast<std::size_t>(model.n_tets());
   const auto ns = static_cast<std::size_t>(model.n_springs());
   if (model.rest_positions.size() != 3 * nv || model.inverse_masses.size() != nv || model.fixed.size() != nv ||
       model.vertex_ids.size() != nv)
     fail("per-vertex array sizes differ");
-  if (model.tets.size() != 4 * static_cast<std::size_t>(model.n_tets())) fail("tet array sizes differ");
-  if (model.springs.size() != 2 * ns || model.stiffness.size() != ns || model.damping.size() != ns)
+  if (model.tets.size() != 4 * nt || model.tet_ids.size() != nt) fail("tet array sizes differ");
+  if (model.springs.size() != 2 * ns || model.stiffness.size() != ns || model.damping.size() != ns ||
+      model.spring_ids.size() != ns)
     fail("per-spring array sizes differ");
-  // ids unique and below next_vertex_id
-  std::vector<std::uint64_t> ids(model.vertex_ids.begin(), model.vertex_ids.end());
-  std::sort(ids.begin(), ids.end());
-  if (std::adjacent_find(ids.begin(), ids.end()) != ids.end()) fail("vertex ids repeat");
-  if (!ids.empty() && ids.back() >= model.next_vertex_id) fail("a vertex id is not below next_vertex_id");
+  // ids unique and below the next ones
+  auto check_ids = [&](const Buffer<std::uint64_t>& buffer, std::uint64_t next, const char* what) {
+    std::vector<std::uint64_t> ids(buffer.begin(), buffer.end());
+    std::sort(ids.begin(), ids.end());
+    if (std::adjacent_find(ids.begin(), ids.end()) != ids.end()) fail(std::string(what) + " ids repeat");
+    if (!ids.empty() && ids.back() >= next) fail(std::string("a ") + what + " id is not below the next one");
+  };
+  check_ids(model.vertex_ids, model.next_vertex_id, "vertex");
+  check_ids(model.tet_ids, model.next_tet_id, "tet");
+  check_ids(model.spring_ids, model.next_spring_id, "spring");
   // the rest mesh is valid and the parameters equal a fresh recomputation
   const TetMesh mesh = detail::rest_mesh_unlocked(model);
   try {
@@ -283,13 +356,54 @@ void validate(const Model& model) {
     const double inv = model.fixed[v] ? 0.0 : 1.0 / model.masses[v];
     if (model.inverse_masses[v] != inv) fail("inverse mass of vertex " + std::to_string(v));
   }
+  for (std::size_t t = 0; t < nt; ++t)
+    if (!same(model.tet_volumes[t], p.tet_volumes[static_cast<Eigen::Index>(t)])) fail("volume of tet " + std::to_string(t));
+  // springs in any order: each the fresh edge with the same end slots
+  std::map<std::pair<int, int>, Eigen::Index> fresh;
+  for (Eigen::Index e = 0; e < p.springs.rows(); ++e) fresh[{p.springs(e, 0), p.springs(e, 1)}] = e;
   for (std::size_t s = 0; s < ns; ++s) {
-    const auto e = static_cast<Eigen::Index>(s);
-    if (model.springs[2 * s] != p.springs(e, 0) || model.springs[2 * s + 1] != p.springs(e, 1))
-      fail("spring " + std::to_string(s) + " is not the tet edge it should be");
+    const int i = model.springs[2 * s], j = model.springs[2 * s + 1];
+    const auto found = fresh.find({i, j});
+    if (i >= j || found == fresh.end()) fail("spring " + std::to_string(s) + " is not a tet edge (i < j)");
+    const Eigen::Index e = found->second;
+    fresh.erase(found);
     if (!same(model.rest_lengths[s], p.rest_lengths[e]) || !same(model.stiffness[s], p.stiffness[e]) ||
         !same(model.damping[s], p.damping[e]))
       fail("parameters of spring " + std::to_string(s) + " differ from their rules");
+  }
+  // the stable steps are those of the parameters
+  double w2 = 0.0, g = 0.0, dt_undamped = 0.0, dt_damped = 0.0;
+  detail::spectral_bounds(model, w2, g);
+  detail::stable_steps(w2, g, dt_undamped, dt_damped);
+  if (!same(model.dt_undamped, dt_undamped) || !same(model.dt_damped, dt_damped)) fail("stable steps differ from the parameters'");
+  // the incidence, where built, is the arrays'
+  const Incidence& in = model.incidence;
+  if (in.built) {
+    if (in.vertex_tets.size() != nv || in.vertex_springs.size() != nv || in.vertex_slot.size() != nv ||
+        in.tet_slot.size() != nt || in.row_stiffness.size() != nv || in.row_damping.size() != nv)
+      fail("incidence sizes differ from the arrays'");
+    std::vector<std::size_t> tet_uses(nv, 0), spring_uses(nv, 0);
+    for (std::size_t t = 0; t < nt; ++t) {
+      for (int a = 0; a < 4; ++a) ++tet_uses[static_cast<std::size_t>(model.tets[4 * t + static_cast<std::size_t>(a)])];
+      const auto found = in.tet_slot.find(model.tet_ids[t]);
+      if (found == in.tet_slot.end() || found->second != static_cast<int>(t)) fail("tet slot map");
+    }
+    for (std::size_t s = 0; s < ns; ++s)
+      for (int a = 0; a < 2; ++a) ++spring_uses[static_cast<std::size_t>(model.springs[2 * s + static_cast<std::size_t>(a)])];
+    for (std::size_t v = 0; v < nv; ++v) {
+      const auto found = in.vertex_slot.find(model.vertex_ids[v]);
+      if (found == in.vertex_slot.end() || found->second != static_cast<int>(v)) fail("vertex slot map");
+      if (in.vertex_tets[v].size() != tet_uses[v] || in.vertex_springs[v].size() != spring_uses[v])
+        fail("incidence of vertex " + std::to_string(v));
+      for (const int t : in.vertex_tets[v]) {
+        const int* k = model.tets.data() + 4 * static_cast<std::size_t>(t);
+        if (k[0] != static_cast<int>(v) && k[1] != static_cast<int>(v) && k[2] != static_cast<int>(v) && k[3] != static_cast<int>(v))
+          fail("incidence of vertex " + std::to_string(v) + " lists a tet without it");
+      }
+      for (const int s : in.vertex_springs[v])
+        if (model.springs[2 * static_cast<std::size_t>(s)] != static_cast<int>(v) && model.springs[2 * static_cast<std::size_t>(s) + 1] != static_cast<int>(v))
+          fail("incidence of vertex " + std::to_string(v) + " lists a spring without it");
+    }
   }
 }
 

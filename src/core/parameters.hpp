@@ -20,6 +20,23 @@ struct Parameters {
 // Throws std::invalid_argument on absurd options (names the option).
 void check_options(const ModelOptions& options);
 
+// The per-element rules: the full computation and every local update evaluate these, so that an
+// incrementally updated model equals a fresh one.
+// mass, eq. 1: m = D V / 4, V the summed volume of the tets around the vertex [m^3]
+inline double vertex_mass(const ModelOptions& o, double incident_volume) {
+  return o.material.density * incident_volume / 4.0;
+}
+// stiffness [N/m] of a spring of rest length l [m] whose tets have the summed volume V [m^3]
+double spring_stiffness(const ModelOptions& o, double l, double incident_volume);
+// damping [N s/m] of a spring of stiffness k, end masses summing to M [kg], rest length l
+double spring_damping(const ModelOptions& o, double k, double end_masses, double l);
+
+// Row v of the block-Gershgorin bounds (see spectral_bounds) from the springs around v.
+void gershgorin_row(const Model& model, int v, const std::vector<int>& springs_of_v, double& stiffness_row,
+                    double& damping_row);
+// The stable explicit steps [s] of the largest row bounds (0 when there is no free spring).
+void stable_steps(double stiffness_bound, double damping_bound, double& dt_undamped, double& dt_damped);
+
 // The parameters of a valid mesh under the options' rules.
 Parameters compute_parameters(const TetMesh& mesh, const ModelOptions& options);
 
@@ -27,6 +44,13 @@ Parameters compute_parameters(const TetMesh& mesh, const ModelOptions& options);
 // topology id (vertex ids left to the caller). Throws std::invalid_argument if a parameter comes out
 // non-finite or not positive. Callers move it into place (the moves cannot throw).
 Model build(const ModelOptions& options, const TetMesh& mesh, const std::vector<std::uint8_t>& fixed);
+
+// Builds model.incidence from the model's arrays (O(#T)).
+void build_incidence(Model& model);
+
+// Gives the model's tets and springs ids: those whose vertices (by persistent id) a tet or spring of
+// `old` had keep its id, the others get new ones after old's. For a rebuild (change_mesh).
+void carry_element_ids(const Model& old, Model& model);
 
 // The rest mesh of a model, without taking its lock (for callers that hold it).
 TetMesh rest_mesh_unlocked(const Model& model);

@@ -157,6 +157,7 @@ void change_mesh(Model& model, State& state, const TetMesh& new_mesh, const Vert
   Model next = detail::build(model.options, new_mesh, fixed);
   next.vertex_ids = Buffer<std::uint64_t>(std::move(ids));
   next.next_vertex_id = next_id;
+  detail::carry_element_ids(model, next);
   Buffer<double> positions(std::move(x)), velocities(std::move(v3)), forces(std::move(f));
   Workspace work = sized_workspace(static_cast<std::size_t>(nv), static_cast<std::size_t>(next.n_springs()));
   model = std::move(next);  // the lock being held is not assigned (ModelLock's assignment does nothing)

@@ -1,0 +1,90 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#pragma once
+// A local change of the rest mesh (a change record), and its application to a model and its states.
+//
+// The mesh layer (live_mesh.hpp) turns each insertion or removal into a MeshChange: the tets it
+// destroyed and created and the vertices it added (with the barycentric sources their state is
+// interpolated from) or removed, all named by persistent id. apply_change updates the model locally:
+// only the elements around the change are touched, each affected parameter recomputed from its
+// incident tets by the same rules as a fresh model (no running sums), and the stable steps re-derived.
+// It returns which slots were removed, moved and added, so that anything indexed by slot (a collision
+// tree, a viewer, user arrays) can follow.
+
+#include <array>
+#include <cstdint>
+#include <span>
+#include <utility>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "viscera/model.hpp"
+#include "viscera/state.hpp"
+
+namespace viscera {
+
+inline constexpr std::uint64_t kNoId = ~std::uint64_t{0};  // an unused source
+
+struct AddedVertex {
+  std::uint64_t id = kNoId;                  // new, never used before in the model
+  Eigen::Vector3d rest_position{0, 0, 0};    // [m]
+  std::array<std::uint64_t, 4> sources{kNoId, kNoId, kNoId, kNoId};  // existing vertex ids, kNoId if unused
+  std::array<double, 4> weights{0, 0, 0, 0};  // barycentric weights of the sources, summing to 1
+};
+
+struct AddedTet {
+  std::uint64_t id = kNoId;                   // new, never used before in the model
+  std::array<std::uint64_t, 4> vertices{};    // vertex ids, positively oriented at rest
+};
+
+struct MeshChange {
+  std::vector<AddedVertex> added_vertices;
+  std::vector<std::uint64_t> removed_vertices;  // ids; no tet may use them after the change
+  std::vector<std::uint64_t> removed_tets;      // ids
+  std::vector<AddedTet> added_tets;
+  bool empty() const {
+    return added_vertices.empty() && removed_vertices.empty() && removed_tets.empty() && added_tets.empty();
+  }
+};
+
+// How the state of a new vertex is made.
+enum class Transfer {
+  interpolate,  // position and velocity interpolated from the sources (barycentric, in the deformed
+                // configuration): what the paper does; reproduces an affine deformation exactly
+  relax,        // interpolated, then the new vertices' positions relaxed to their local static
+                // equilibrium (springs and gravity) with every other vertex held: an interpolated
+                // vertex is not where the finer mesh wants it, and its springs would start stretched
+};
+Transfer transfer_from_name(std::string_view name);  // throws std::invalid_argument
+const char* name(Transfer transfer);
+
+struct TransferOptions {
+  Transfer transfer = Transfer::relax;
+  int relax_sweeps = 8;  // Newton sweeps over the new vertices (each a 3x3 solve per vertex)
+};
+
+// Slots before and after a change, for one kind of element.
+struct SlotChanges {
+  std::vector<int> removed;               // slots before the change of the elements it removed
+  std::vector<std::pair<int, int>> moved;  // (slot before, slot after) of kept elements that moved
+  std::vector<int> added;                 // slots after the change of the elements it created
+};
+
+struct ChangeMaps {
+  SlotChanges vertices, tets, springs;
+};
+
+// Applies a change to the model and carries every state in `states` through it: new vertices get
+// interpolated (and, by default, relaxed) positions and velocities and zero external force, and are
+// fixed when every source is; the other vertices keep their state. Removed elements are swap-removed
+// (the last element takes the slot), added ones appended, so arrays stay compact. The model and the
+// given states get a new topology_id; other states of the model are refused by every call until
+// reset() sizes them anew. Checks the whole change first (ids exist or are new, weights, orientation
+// and volume of the new tets, every remaining vertex still in a tet, no external force on a removed
+// vertex, states sized for the model): on an error, std::invalid_argument and nothing changes. Takes
+// the model's lock and each state's lock exclusively. O(size of the change) after the first call,
+// which builds the model's incidence (O(#T)).
+ChangeMaps apply_change(Model& model, std::span<State* const> states, const MeshChange& change,
+                        const TransferOptions& options = {});
+
+}  // namespace viscera
