@@ -58,7 +58,7 @@ target_include_directories(viscera_core PUBLIC include)
 target_link_libraries(viscera_core PUBLIC Eigen3::Eigen)
 
 # mesh: generated and (later) online Delaunay meshes; the only CGAL user
-add_library(viscera_mesh STATIC src/mesh/meshes.cpp)
+add_library(viscera_mesh STATIC src/mesh/meshes.cpp src/mesh/live_mesh.cpp src/mesh/multires.cpp)
 target_link_libraries(viscera_mesh PUBLIC viscera_core PRIVATE CGAL::CGAL)
 
 # a small program embedding the core

@@ -37,11 +37,20 @@ struct AddedTet {
   std::array<std::uint64_t, 4> vertices{};    // vertex ids, positively oriented at rest
 };
 
+// A triangle of the domain's boundary, oriented with its normal pointing out of the body.
+struct BoundaryFace {
+  std::uint64_t id = kNoId;                  // persistent
+  std::array<std::uint64_t, 3> vertices{};  // vertex ids
+};
+
 struct MeshChange {
   std::vector<AddedVertex> added_vertices;
   std::vector<std::uint64_t> removed_vertices;  // ids; no tet may use them after the change
   std::vector<std::uint64_t> removed_tets;      // ids
   std::vector<AddedTet> added_tets;
+  // the boundary surface (for collision trees and viewers; apply_change does not need them)
+  std::vector<std::uint64_t> removed_faces;  // ids
+  std::vector<BoundaryFace> added_faces;
   bool empty() const {
     return added_vertices.empty() && removed_vertices.empty() && removed_tets.empty() && added_tets.empty();
   }

@@ -134,7 +134,8 @@ void gershgorin_row(const Model& model, int v, const std::vector<int>& springs_o
 
 void stable_steps(double w2, double g, double& dt_undamped, double& dt_damped) {
   dt_undamped = w2 > 0.0 ? 0.9 * 2.0 / std::sqrt(w2) : 1e-3;
-  dt_damped = w2 > 0.0 ? 0.9 * (std::sqrt(g * g + 4.0 * w2) - g) / w2 : 1e-3;
+  // (sqrt(g^2 + 4 w2) - g) / w2, written without the cancellation that loses digits when g^2 >> w2
+  dt_damped = w2 > 0.0 ? 0.9 * 4.0 / (std::sqrt(g * g + 4.0 * w2) + g) : 1e-3;
 }
 
 void spectral_bounds(const Model& model, double& w2, double& g) {

@@ -1,0 +1,127 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#pragma once
+// Online multiresolution: a model whose rest mesh is refined and coarsened while it is simulated.
+//
+// A Multiresolution ties a model, the states that run on it and its live rest mesh (live_mesh.hpp):
+// every operation changes the live mesh, turns the change into a change record and applies it to the
+// model and every attached state (apply_change, change.hpp), locally. The policies choose what to
+// insert and remove: explicit points and vertices, a quality bound, a sizing field; each call takes a
+// budget (operations, microseconds) so that a real-time loop can spread the work over its steps.
+// Distances and sizes are those of the rest configuration.
+//
+// Threads: a call holds the Multiresolution's own mutex throughout, and the model's lock (exclusive)
+// and the attached states' locks only while a change is applied (apply_change), one operation at a
+// time, so that threads stepping the states get in between operations.
+
+#include <chrono>
+#include <cstdint>
+#include <functional>
+#include <limits>
+#include <mutex>
+#include <span>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "viscera/change.hpp"
+#include "viscera/live_mesh.hpp"
+#include "viscera/model.hpp"
+#include "viscera/state.hpp"
+
+namespace viscera {
+
+// How much work one call may do: it stops before the first operation past either limit.
+struct Budget {
+  long max_operations = std::numeric_limits<long>::max();  // successful and refused alike
+  double max_microseconds = std::numeric_limits<double>::infinity();
+};
+
+// What one call did.
+struct OperationStats {
+  long inserted = 0;  // points inserted where asked (or at a tet's circumcentre)
+  long split = 0;     // boundary faces split instead
+  long removed = 0;   // vertices removed
+  long refused = 0;   // operations refused, by reason below
+  long outside = 0, duplicate = 0, too_close = 0, boundary_conflict = 0;  // refused insertions
+  long reference = 0, unknown = 0, removal_conflict = 0, has_force = 0;     // refused removals
+  double microseconds = 0.0;  // wall time of the call [us]
+  bool complete = true;       // false when the budget ran out with work left
+};
+
+// Target edge length h(x) [m]: h_min at the regions of interest, growing in proportion to the
+// distance d from the nearest of them: h(x) = min(h_max, h_min + slope * d).
+struct SizingField {
+  double h_min = 0.0;                                        // [m]
+  double h_max = std::numeric_limits<double>::infinity();    // [m]
+  double slope = 0.5;                                        // dimensionless (m of h per m of distance)
+  std::vector<Eigen::Vector3d> points;                       // [m]
+  struct Box { Eigen::Vector3d lo, hi; };                    // axis-aligned [m]
+  std::vector<Box> boxes;
+  struct Ball { Eigen::Vector3d centre; double radius; };    // [m]
+  std::vector<Ball> balls;
+  double distance(const Eigen::Vector3d& x) const;  // to the nearest region [m]; infinite with none
+  double at(const Eigen::Vector3d& x) const;        // h(x) [m]
+};
+
+struct AdaptOptions {
+  // Hysteresis band eta: a tet is refined when its longest edge exceeds (1 + eta) h at its centroid;
+  // a non-reference vertex is removed when its longest edge is below h / (1 + eta). With eta = 0.5 a
+  // freshly split edge (>= 0.75 h) is not coarsened, and a coarsened region (edges ~ 2 h / 1.5) not
+  // refined again, so a steady field does not flicker.
+  double hysteresis = 0.5;
+  bool refine = true;
+  bool coarsen = true;
+};
+
+struct QualityOptions {
+  // Circumradius-to-shortest-edge bound B: a tet above it gets its circumcentre inserted. B >= 2
+  // makes Delaunay refinement terminate (with the minimum edge length as a second guard). A radius-
+  // edge bound does not remove slivers: report the minimum dihedral angle (tet_quality) as well.
+  double radius_edge_bound = 2.0;
+  // Optional bound varying in space (e.g. with local strain), evaluated at the tet's centroid [m].
+  std::function<double(const Eigen::Vector3d&)> bound_at;
+};
+
+class Multiresolution {
+ public:
+  // Makes the model's rest mesh live (see LiveMesh: its boundary must be Delaunay) and carries the
+  // given states along every change. Non-Delaunay interior tets of the model are replaced by Delaunay
+  // ones of the same region at once (an initial change).
+  Multiresolution(Model& model, std::vector<State*> states = {}, const LiveMeshOptions& mesh_options = {},
+                  const TransferOptions& transfer = {});
+
+  // States carried through every change (each must be sized for the model's current topology).
+  void attach(State& state);
+  void detach(const State& state);
+  std::vector<State*> states() const;
+
+  TransferOptions transfer;  // how new vertices get their state
+  // Called after every applied change (under the Multiresolution's mutex, outside the model's lock):
+  // collision trees, viewers and per-element user data follow the mesh from here.
+  std::function<void(const MeshChange&, const ChangeMaps&)> on_change;
+
+  // explicit operations
+  OperationStats insert(std::span<const Eigen::Vector3d> points, const Budget& budget = {});
+  OperationStats remove(std::span<const std::uint64_t> vertex_ids, const Budget& budget = {});
+  // refines the ball to edge length h (the sizing field of the ball, growing outside it), no coarsening
+  OperationStats refine_region(const Eigen::Vector3d& centre, double radius, double h, const Budget& budget = {});
+  // policies
+  OperationStats refine_quality(const QualityOptions& options = {}, const Budget& budget = {});
+  OperationStats adapt(const SizingField& field, const AdaptOptions& options = {}, const Budget& budget = {});
+
+  const LiveMesh& mesh() const { return mesh_; }
+  const Model& model() const { return model_; }
+  // LiveMesh::validate, and the model's tets, vertices and ids equal the live mesh's
+  void validate() const;
+
+ private:
+  class Call;
+  void apply(const MeshChange& change);
+  Model& model_;
+  std::vector<State*> states_;
+  LiveMesh mesh_;
+  mutable std::mutex mutex_;
+  std::uint64_t topology_ = 0;  // the model's topology after the last change made here
+};
+
+}  // namespace viscera

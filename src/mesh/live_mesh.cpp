@@ -1,0 +1,729 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// The live rest mesh (live_mesh.hpp): a CGAL Delaunay tetrahedralisation whose inside cells are the
+// simulated tets, refined and coarsened with the domain kept exactly.
+
+#include <algorithm>
+#include <cmath>
+#include <map>
+#include <set>
+#include <shared_mutex>
+#include <sstream>
+#include <stdexcept>
+#include <string>
+
+#include <Eigen/Geometry>
+
+#include "../core/names.hpp"
+#include "../core/parameters.hpp"
+#include "triangulation.hpp"
+
+namespace viscera {
+
+using namespace mesh;
+
+namespace {
+
+// the corners of the face opposite corner f, ordered so that its normal points out of a positively
+// oriented tet
+constexpr int kFaceCorners[4][3] = {{1, 2, 3}, {0, 3, 2}, {0, 1, 3}, {0, 2, 1}};
+
+constexpr detail::NameTable<InsertStatus, 6> kInsertStatus{{{"inserted", InsertStatus::inserted},
+                                                            {"split", InsertStatus::split},
+                                                            {"outside", InsertStatus::outside},
+                                                            {"duplicate", InsertStatus::duplicate},
+                                                            {"too_close", InsertStatus::too_close},
+                                                            {"boundary_conflict", InsertStatus::boundary_conflict}}};
+constexpr detail::NameTable<RemoveStatus, 4> kRemoveStatus{{{"removed", RemoveStatus::removed},
+                                                            {"reference", RemoveStatus::reference},
+                                                            {"unknown", RemoveStatus::unknown},
+                                                            {"boundary_conflict", RemoveStatus::boundary_conflict}}};
+
+FaceKey sorted(FaceKey k) {
+  std::sort(k.begin(), k.end());
+  return k;
+}
+
+Eigen::Vector3d xyz(Vertex_handle v) { return to_eigen(v->point()); }
+
+double cell_volume(Cell_handle c) {
+  return signed_volume(xyz(c->vertex(0)), xyz(c->vertex(1)), xyz(c->vertex(2)), xyz(c->vertex(3)));
+}
+
+// the boundary face of inside cell c opposite its corner f, outward
+BoundaryFace outward_face(Cell_handle c, int f) {
+  BoundaryFace face;
+  for (int a = 0; a < 3; ++a) face.vertices[static_cast<std::size_t>(a)] = c->vertex(kFaceCorners[f][a])->info().id;
+  return face;
+}
+
+}  // namespace
+
+const char* name(InsertStatus status) { return detail::name_of(status, kInsertStatus); }
+const char* name(RemoveStatus status) { return detail::name_of(status, kRemoveStatus); }
+
+namespace {
+
+// the boundary faces among the facets of some cells: key -> outward face (vertex ids)
+std::map<FaceKey, BoundaryFace> boundary_of(const LiveMesh::Impl& m, const std::vector<Cell_handle>& cells) {
+  std::map<FaceKey, BoundaryFace> out;
+  for (const Cell_handle c : cells) {
+    if (!m.inside(c)) continue;
+    for (int f = 0; f < 4; ++f)
+      if (!m.inside(c->neighbor(f))) {
+        BoundaryFace face = outward_face(c, f);
+        out.emplace(sorted(face.vertices), face);
+      }
+  }
+  return out;
+}
+
+// records the boundary faces that went and came between `before` and `after`, and updates the map
+void change_faces(LiveMesh::Impl& m, const std::map<FaceKey, BoundaryFace>& before,
+                  const std::map<FaceKey, BoundaryFace>& after, MeshChange& change) {
+  for (const auto& [key, face] : before)
+    if (!after.count(key)) {
+      const auto found = m.faces.find(key);
+      if (found == m.faces.end()) throw std::logic_error("live mesh: a boundary face without id");
+      change.removed_faces.push_back(found->second);
+      m.faces.erase(found);
+    }
+  for (const auto& [key, face] : after)
+    if (!before.count(key)) {
+      BoundaryFace added = face;
+      added.id = m.next_face_id++;
+      m.faces[key] = added.id;
+      change.added_faces.push_back(added);
+    }
+}
+
+AddedTet added_tet(Cell_handle c) {
+  AddedTet t;
+  t.id = c->info().id;
+  for (int a = 0; a < 4; ++a) t.vertices[static_cast<std::size_t>(a)] = c->vertex(a)->info().id;
+  return t;
+}
+
+// distance of x from the plane of a finite facet, relative to the facet's longest edge
+double plane_distance(const Facet& f, const Eigen::Vector3d& x) {
+  const Eigen::Vector3d a = xyz(f.first->vertex((f.second + 1) & 3)), b = xyz(f.first->vertex((f.second + 2) & 3)),
+                        c = xyz(f.first->vertex((f.second + 3) & 3));
+  const Eigen::Vector3d n = (b - a).cross(c - a);
+  const double size = std::max({(b - a).norm(), (c - a).norm(), (c - b).norm()});
+  return std::abs(n.normalized().dot(x - a)) / size;
+}
+
+// where a boundary face is split: its circumcentre when well inside it, else the midpoint of its
+// longest edge (which lies on the neighbouring face too: a crease stays a crease)
+Eigen::Vector3d split_point(const Facet& f) {
+  const Eigen::Vector3d p[3] = {xyz(f.first->vertex((f.second + 1) & 3)), xyz(f.first->vertex((f.second + 2) & 3)),
+                                xyz(f.first->vertex((f.second + 3) & 3))};
+  const Eigen::Vector3d ab = p[1] - p[0], ac = p[2] - p[0], n = ab.cross(ac);
+  const Eigen::Vector3d centre = p[0] + (ac.squaredNorm() * n.cross(ab) + ab.squaredNorm() * ac.cross(n)) / (2.0 * n.squaredNorm());
+  // barycentric coordinates of the circumcentre
+  const double area = n.norm();
+  double lowest = 1.0;
+  for (int a = 0; a < 3; ++a) {
+    const Eigen::Vector3d u = p[(a + 1) % 3] - centre, w = p[(a + 2) % 3] - centre;
+    lowest = std::min(lowest, u.cross(w).dot(n) / (area * area));
+  }
+  if (std::isfinite(lowest) && lowest >= 0.1) return centre;
+  int longest = 0;
+  double length = -1.0;
+  for (int a = 0; a < 3; ++a) {
+    const double l = (p[(a + 1) % 3] - p[a]).norm();
+    if (l > length) {
+      length = l;
+      longest = a;
+    }
+  }
+  return 0.5 * (p[longest] + p[(longest + 1) % 3]);
+}
+
+}  // namespace
+
+InsertResult LiveMesh::Impl::insert(const Eigen::Vector3d& x, int depth, Cell_handle split_cell, bool redirect_outside) {
+  InsertResult result;
+  result.point = x;
+  auto refuse = [&](InsertStatus status) {
+    result.status = status;
+    return result;
+  };
+  const Point p = to_point(x);
+  Delaunay::Locate_type lt;
+  int li = 0, lj = 0;
+  const Cell_handle c = dt.locate(p, lt, li, lj, hint);
+  if (lt == Delaunay::VERTEX) return refuse(InsertStatus::duplicate);
+  if (lt == Delaunay::OUTSIDE_AFFINE_HULL || (lt == Delaunay::OUTSIDE_CONVEX_HULL && !redirect_outside))
+    return refuse(InsertStatus::outside);
+  // the inside cell whose corners the new vertex is interpolated from
+  Cell_handle container;
+  if (inside(c)) container = c;
+  else if (lt == Delaunay::FACET && inside(c->neighbor(li))) container = c->neighbor(li);
+  else if (lt == Delaunay::EDGE) {
+    Delaunay::Cell_circulator around = dt.incident_cells(c, li, lj), done = around;
+    do {
+      if (inside(around)) {
+        container = around;
+        break;
+      }
+    } while (++around != done);
+  }
+  if (container == Cell_handle() && split_cell != Cell_handle()) container = split_cell;  // a split point, on the boundary
+  if (container == Cell_handle() && !redirect_outside) return refuse(InsertStatus::outside);
+
+  // the conflict zone, and the boundary faces inside it (those it would destroy)
+  std::vector<Cell_handle> cells;
+  std::vector<Facet> hole, internal;
+  cells.reserve(32);
+  hole.reserve(64);
+  dt.find_conflicts(p, c, std::back_inserter(hole), std::back_inserter(cells), std::back_inserter(internal));
+  const Facet* destroyed = nullptr;
+  double nearest = INFINITY;
+  for (const Facet& f : internal) {
+    if (inside(f.first) == inside(f.first->neighbor(f.second))) continue;
+    // a split point keeps a face it lies in the plane of (its own, and coplanar neighbours)
+    if (split_cell != Cell_handle() && plane_distance(f, x) <= 1e-9) continue;
+    const Eigen::Vector3d centre = (xyz(f.first->vertex((f.second + 1) & 3)) + xyz(f.first->vertex((f.second + 2) & 3)) +
+                                    xyz(f.first->vertex((f.second + 3) & 3))) / 3.0;
+    const double d = (centre - x).norm();
+    if (d < nearest) {
+      nearest = d;
+      destroyed = &f;
+    }
+  }
+  if (destroyed != nullptr) {
+    // split the nearest destroyed face instead (Shewchuk: a point that encroaches on a boundary face)
+    if (depth >= options.max_split_depth) return refuse(InsertStatus::boundary_conflict);
+    const Facet f = *destroyed;
+    const Cell_handle in = inside(f.first) ? f.first : f.first->neighbor(f.second);
+    InsertResult split = insert(split_point(f), depth + 1, in, false);
+    if (split.ok()) split.status = InsertStatus::split;
+    return split;
+  }
+
+  if (container == Cell_handle()) return refuse(InsertStatus::outside);  // outside, and no face to split
+
+  // the new cells, predicted: one per facet of the hole, inside when the conflict cell there was
+  double before = 0.0, after = 0.0;
+  for (const Cell_handle k : cells)
+    if (inside(k)) before += cell_volume(k);
+  for (const Facet& f : hole) {
+    for (int a = 1; a < 4; ++a) {
+      const Vertex_handle v = f.first->vertex((f.second + a) & 3);
+      if (!dt.is_infinite(v) && (xyz(v) - x).norm() < options.min_edge_length) return refuse(InsertStatus::too_close);
+    }
+    if (!inside(f.first)) continue;
+    std::array<Eigen::Vector3d, 4> q;
+    for (int a = 0; a < 4; ++a) q[static_cast<std::size_t>(a)] = a == f.second ? x : xyz(f.first->vertex(a));
+    const double v = signed_volume(q[0], q[1], q[2], q[3]);
+    if (!(v > 0.0)) return refuse(InsertStatus::boundary_conflict);  // degenerate in double
+    after += v;
+  }
+  if (!(std::abs(after - before) <= 1e-9 * before)) return refuse(InsertStatus::boundary_conflict);
+
+  // the sources: the containing tet's corners, with the point's barycentric coordinates in it
+  AddedVertex added;
+  {
+    std::array<Eigen::Vector3d, 4> q;
+    for (int a = 0; a < 4; ++a) q[static_cast<std::size_t>(a)] = xyz(container->vertex(a));
+    const double whole = signed_volume(q[0], q[1], q[2], q[3]);
+    double sum = 0.0;
+    for (int a = 0; a < 4; ++a) {
+      std::array<Eigen::Vector3d, 4> r = q;
+      r[static_cast<std::size_t>(a)] = x;
+      const double w = a < 3 ? signed_volume(r[0], r[1], r[2], r[3]) / whole : 1.0 - sum;
+      sum += w;
+      added.sources[static_cast<std::size_t>(a)] = container->vertex(a)->info().id;
+      added.weights[static_cast<std::size_t>(a)] = w;
+    }
+    // a point on a face or an edge of its tet: the weights of the corners off it are rounding
+    for (double& w : added.weights)
+      if (std::abs(w) < 1e-12) w = 0.0;
+  }
+
+  // commit: the hole re-triangulated around the new vertex (Bowyer-Watson)
+  MeshChange& change = result.change;
+  const std::map<FaceKey, BoundaryFace> faces_before = boundary_of(*this, cells);
+  for (const Cell_handle k : cells)
+    if (inside(k)) {
+      change.removed_tets.push_back(k->info().id);
+      tets.erase(k->info().id);
+    }
+  struct Outer {
+    Cell_handle cell;
+    int index;
+    bool inside;
+  };
+  std::vector<Outer> outer;
+  outer.reserve(hole.size());
+  for (const Facet& f : hole) {
+    const Cell_handle o = f.first->neighbor(f.second);
+    outer.push_back({o, o->index(f.first), inside(f.first)});
+  }
+  const Vertex_handle v = dt.insert_in_hole(p, cells.begin(), cells.end(), hole.front().first, hole.front().second);
+  v->info() = {next_vertex_id++, false};
+  vertices[v->info().id] = v;
+  std::vector<Cell_handle> created;
+  created.reserve(outer.size());
+  for (const Outer& o : outer) {
+    const Cell_handle k = o.cell->neighbor(o.index);
+    k->info() = {o.inside ? next_tet_id++ : kNoId, o.inside};
+    if (o.inside) {
+      change.added_tets.push_back(added_tet(k));
+      tets[k->info().id] = k;
+    }
+    created.push_back(k);
+  }
+  change_faces(*this, faces_before, boundary_of(*this, created), change);
+  added.id = v->info().id;
+  added.rest_position = x;
+  change.added_vertices.push_back(added);
+  hint = v->cell();
+  n_inside += static_cast<int>(change.added_tets.size()) - static_cast<int>(change.removed_tets.size());
+  volume += after - before;
+  result.vertex = added.id;
+  result.status = InsertStatus::inserted;
+  return result;
+}
+
+RemoveResult LiveMesh::Impl::remove(std::uint64_t id) {
+  RemoveResult result;
+  const auto found = vertices.find(id);
+  if (found == vertices.end()) {
+    result.status = RemoveStatus::unknown;
+    return result;
+  }
+  const Vertex_handle v = found->second;
+  if (v->info().reference) {
+    result.status = RemoveStatus::reference;
+    return result;
+  }
+  // the star of v, saved (for the flags of the new cells, and a rollback)
+  std::vector<Cell_handle> star;
+  dt.incident_cells(v, std::back_inserter(star));
+  struct Saved {
+    std::array<std::uint64_t, 4> key;  // sorted vertex ids (kNoId for the infinite vertex)
+    CellInfo info;
+    std::array<Eigen::Vector3d, 4> corners;
+    bool finite;
+  };
+  std::vector<Saved> saved;
+  saved.reserve(star.size());
+  bool any_in = false, any_out = false;
+  double before = 0.0;
+  for (const Cell_handle c : star) {
+    Saved s{{}, c->info(), {}, !dt.is_infinite(c)};
+    for (int a = 0; a < 4; ++a) {
+      s.key[static_cast<std::size_t>(a)] = dt.is_infinite(c->vertex(a)) ? kNoId : c->vertex(a)->info().id;
+      if (s.finite) s.corners[static_cast<std::size_t>(a)] = xyz(c->vertex(a));
+    }
+    std::sort(s.key.begin(), s.key.end());
+    const bool in = inside(c);
+    any_in = any_in || in;
+    any_out = any_out || !in;
+    if (in) before += cell_volume(c);
+    saved.push_back(s);
+  }
+  const std::map<FaceKey, BoundaryFace> faces_before = boundary_of(*this, star);
+  const Point point = v->point();
+  const VertexInfo info = v->info();
+
+  std::vector<Cell_handle> created;
+  dt.remove_and_give_new_cells(v, std::back_inserter(created));
+  vertices.erase(found);
+
+  // flags of the new cells: inside when in the inside part of the old star (by their centroid)
+  double after = 0.0;
+  bool ok = true;
+  for (const Cell_handle c : created) {
+    bool in = false;
+    if (!dt.is_infinite(c)) {
+      if (!any_out) {
+        in = true;
+      } else {
+        const Eigen::Vector3d centroid =
+            (xyz(c->vertex(0)) + xyz(c->vertex(1)) + xyz(c->vertex(2)) + xyz(c->vertex(3))) / 4.0;
+        double best = -INFINITY;
+        for (const Saved& s : saved) {
+          if (!s.finite) continue;
+          const auto& q = s.corners;
+          const double whole = signed_volume(q[0], q[1], q[2], q[3]);
+          double lowest = INFINITY;
+          for (int a = 0; a < 4; ++a) {
+            std::array<Eigen::Vector3d, 4> r = q;
+            r[static_cast<std::size_t>(a)] = centroid;
+            lowest = std::min(lowest, signed_volume(r[0], r[1], r[2], r[3]) / whole);
+          }
+          if (lowest > best) {
+            best = lowest;
+            in = s.info.inside;
+          }
+        }
+      }
+    }
+    c->info() = {kNoId, in};
+    if (in) {
+      const double vol = cell_volume(c);
+      ok = ok && vol > 0.0;
+      after += vol;
+    }
+  }
+  ok = ok && any_in && std::abs(after - before) <= 1e-9 * before;
+  if (!ok) {
+    // roll back: the Delaunay tetrahedralisation of a point set is unique (CGAL breaks ties by a
+    // symbolic perturbation), so inserting the point again gives back the old star
+    const Vertex_handle w = dt.insert(point, created.front());
+    w->info() = info;
+    vertices[id] = w;
+    std::vector<Cell_handle> again;
+    dt.incident_cells(w, std::back_inserter(again));
+    for (const Cell_handle c : again) {
+      std::array<std::uint64_t, 4> key;
+      for (int a = 0; a < 4; ++a) key[static_cast<std::size_t>(a)] = dt.is_infinite(c->vertex(a)) ? kNoId : c->vertex(a)->info().id;
+      std::sort(key.begin(), key.end());
+      const auto match = std::find_if(saved.begin(), saved.end(), [&](const Saved& s) { return s.key == key; });
+      if (match == saved.end()) throw std::logic_error("live mesh: a removal could not be rolled back");
+      c->info() = match->info;
+    }
+    hint = w->cell();
+    result.status = RemoveStatus::boundary_conflict;
+    return result;
+  }
+
+  MeshChange& change = result.change;
+  for (const Saved& s : saved)
+    if (s.info.inside) {
+      change.removed_tets.push_back(s.info.id);
+      tets.erase(s.info.id);
+    }
+  for (const Cell_handle c : created)
+    if (c->info().inside) {
+      c->info().id = next_tet_id++;
+      change.added_tets.push_back(added_tet(c));
+      tets[c->info().id] = c;
+    }
+  change.removed_vertices.push_back(id);
+  change_faces(*this, faces_before, boundary_of(*this, created), change);
+  hint = created.front();
+  n_inside += static_cast<int>(change.added_tets.size()) - static_cast<int>(change.removed_tets.size());
+  volume += after - before;
+  result.status = RemoveStatus::removed;
+  return result;
+}
+
+LiveMesh::LiveMesh(const Model& model, const LiveMeshOptions& options) : impl_(std::make_unique<Impl>()) {
+  Impl& m = *impl_;
+  m.options = options;
+  if (!(std::isfinite(options.min_edge_length) && options.min_edge_length >= 0.0))
+    throw std::invalid_argument("min_edge_length must be finite and >= 0 [m]");
+  if (options.max_split_depth < 0 || options.max_split_depth > 64) throw std::invalid_argument("max_split_depth must be in [0, 64]");
+  std::shared_lock guard(model.lock);
+  const int nv = model.n_vertices(), nt = model.n_tets();
+  if (nt == 0) throw std::invalid_argument("live mesh: the model has no tets");
+  // the Delaunay tetrahedralisation of the vertices, each with its id
+  std::vector<std::pair<Point, VertexInfo>> points;
+  points.reserve(static_cast<std::size_t>(nv));
+  Eigen::Vector3d lo = Eigen::Vector3d::Constant(INFINITY), hi = -lo;
+  for (int v = 0; v < nv; ++v) {
+    const Eigen::Vector3d x(model.rest_positions[3 * static_cast<std::size_t>(v)], model.rest_positions[3 * static_cast<std::size_t>(v) + 1],
+                            model.rest_positions[3 * static_cast<std::size_t>(v) + 2]);
+    lo = lo.cwiseMin(x);
+    hi = hi.cwiseMax(x);
+    points.emplace_back(to_point(x), VertexInfo{model.vertex_ids[static_cast<std::size_t>(v)], true});
+  }
+  if (m.options.min_edge_length == 0.0) m.options.min_edge_length = 1e-3 * (hi - lo).norm();
+  m.dt.insert(points.begin(), points.end());
+  if (static_cast<int>(m.dt.number_of_vertices()) != nv)
+    throw std::invalid_argument("live mesh: " + std::to_string(nv - static_cast<int>(m.dt.number_of_vertices())) +
+                                " vertices coincide with others (a cracked body cannot be kept as one Delaunay mesh)");
+  std::unordered_map<std::uint64_t, Vertex_handle> by_id;
+  for (auto v = m.dt.finite_vertices_begin(); v != m.dt.finite_vertices_end(); ++v) by_id[v->info().id] = v;
+  auto handle = [&](int slot) { return by_id.at(model.vertex_ids[static_cast<std::size_t>(slot)]); };
+
+  // the model's tets that are Delaunay cells keep their ids
+  std::vector<int> unmatched;
+  for (int t = 0; t < nt; ++t) {
+    Cell_handle c;
+    const int* k = model.tets.data() + 4 * static_cast<std::size_t>(t);
+    if (m.dt.is_cell(handle(k[0]), handle(k[1]), handle(k[2]), handle(k[3]), c))
+      c->info() = {model.tet_ids[static_cast<std::size_t>(t)], true};
+    else
+      unmatched.push_back(t);
+  }
+  if (!unmatched.empty()) {
+    // the domain by its boundary: each boundary triangle must be a Delaunay face; the cells behind
+    // them are inside, and so is every cell reached from those without crossing the boundary
+    for (auto c = m.dt.all_cells_begin(); c != m.dt.all_cells_end(); ++c) c->info() = {};
+    double model_volume = 0.0, hull_volume = 0.0;
+    for (int t = 0; t < nt; ++t) model_volume += model.tet_volumes[static_cast<std::size_t>(t)];
+    for (auto c = m.dt.finite_cells_begin(); c != m.dt.finite_cells_end(); ++c) hull_volume += cell_volume(c);
+    if (std::abs(hull_volume - model_volume) <= 1e-9 * model_volume) {
+      // a convex body: the domain is the hull, whatever the triangulation of its faces
+      for (auto c = m.dt.finite_cells_begin(); c != m.dt.finite_cells_end(); ++c) c->info().inside = true;
+    } else {
+      const TetMesh rest = detail::rest_mesh_unlocked(model);
+      const Faces boundary = boundary_faces(rest);
+      std::set<std::pair<Cell_handle, int>> walls;
+      std::vector<Cell_handle> todo;
+      for (Eigen::Index f = 0; f < boundary.rows(); ++f) {
+        Cell_handle c;
+        int i = 0, j = 0, k = 0;
+        const Vertex_handle a = handle(boundary(f, 0)), b = handle(boundary(f, 1)), d = handle(boundary(f, 2));
+        if (!m.dt.is_facet(a, b, d, c, i, j, k)) {
+          std::ostringstream s;
+          s << "live mesh: boundary triangle (" << boundary(f, 0) << ", " << boundary(f, 1) << ", " << boundary(f, 2)
+            << ") is not a face of the Delaunay tetrahedralisation of the vertices: the live mesh needs a Delaunay boundary "
+               "(mesh the surface with `viscera mesh surface`)";
+          throw std::invalid_argument(s.str());
+        }
+        const int opposite = 6 - i - j - k;
+        const Cell_handle n = c->neighbor(opposite);
+        walls.insert({c, opposite});
+        walls.insert({n, n->index(c)});
+        // the inside cell has its fourth vertex behind the outward face
+        const Cell_handle in = !m.dt.is_infinite(c->vertex(opposite)) &&
+                                       CGAL::orientation(a->point(), b->point(), d->point(), c->vertex(opposite)->point()) == CGAL::NEGATIVE
+                                   ? c
+                                   : n;
+        todo.push_back(in);
+      }
+      while (!todo.empty()) {
+        const Cell_handle c = todo.back();
+        todo.pop_back();
+        if (c->info().inside) continue;
+        if (m.dt.is_infinite(c)) throw std::invalid_argument("live mesh: the mesh's boundary is not closed");
+        c->info().inside = true;
+        for (int f = 0; f < 4; ++f)
+          if (!walls.count({c, f}) && !c->neighbor(f)->info().inside) todo.push_back(c->neighbor(f));
+      }
+    }
+    // ids: the model's tets that are cells keep theirs
+    std::map<std::array<std::uint64_t, 4>, std::uint64_t> model_tets;
+    for (int t = 0; t < nt; ++t) {
+      std::array<std::uint64_t, 4> key;
+      for (int a = 0; a < 4; ++a) key[static_cast<std::size_t>(a)] = model.vertex_ids[static_cast<std::size_t>(model.tets[4 * static_cast<std::size_t>(t) + a])];
+      std::sort(key.begin(), key.end());
+      model_tets[key] = model.tet_ids[static_cast<std::size_t>(t)];
+    }
+    m.next_tet_id = model.next_tet_id;
+    std::set<std::uint64_t> kept;
+    for (auto c = m.dt.finite_cells_begin(); c != m.dt.finite_cells_end(); ++c) {
+      if (!c->info().inside) continue;
+      std::array<std::uint64_t, 4> key;
+      for (int a = 0; a < 4; ++a) key[static_cast<std::size_t>(a)] = c->vertex(a)->info().id;
+      std::sort(key.begin(), key.end());
+      const auto found = model_tets.find(key);
+      if (found != model_tets.end()) {
+        c->info().id = found->second;
+        kept.insert(found->second);
+      } else {
+        c->info().id = m.next_tet_id++;
+        m.initial.added_tets.push_back(added_tet(c));
+      }
+    }
+    for (int t = 0; t < nt; ++t)
+      if (!kept.count(model.tet_ids[static_cast<std::size_t>(t)])) m.initial.removed_tets.push_back(model.tet_ids[static_cast<std::size_t>(t)]);
+  }
+  m.next_vertex_id = model.next_vertex_id;
+  m.next_tet_id = std::max(m.next_tet_id, model.next_tet_id);
+  // the domain's volume, vertices and boundary faces
+  double model_volume = 0.0;
+  for (int t = 0; t < nt; ++t) model_volume += model.tet_volumes[static_cast<std::size_t>(t)];
+  std::vector<Cell_handle> all;
+  for (auto c = m.dt.finite_cells_begin(); c != m.dt.finite_cells_end(); ++c)
+    if (c->info().inside) {
+      m.tets[c->info().id] = c;
+      ++m.n_inside;
+      m.volume += cell_volume(c);
+      all.push_back(c);
+    }
+  if (!(std::abs(m.volume - model_volume) <= 1e-9 * model_volume)) {
+    std::ostringstream s;
+    s << "live mesh: the Delaunay cells inside the boundary have volume " << m.volume << " m^3, the mesh " << model_volume
+      << " m^3 (its tets overlap, or its boundary is not Delaunay)";
+    throw std::invalid_argument(s.str());
+  }
+  m.vertices = std::move(by_id);
+  for (const auto& [key, face] : boundary_of(m, all)) m.faces[key] = m.next_face_id++;
+  m.hint = all.front();
+}
+
+LiveMesh::~LiveMesh() = default;
+LiveMesh::LiveMesh(LiveMesh&&) noexcept = default;
+LiveMesh& LiveMesh::operator=(LiveMesh&&) noexcept = default;
+
+const LiveMeshOptions& LiveMesh::options() const { return impl_->options; }
+
+MeshChange LiveMesh::initial_change() { return std::exchange(impl_->initial, MeshChange{}); }
+
+InsertResult LiveMesh::insert(const Eigen::Vector3d& point, Mode mode) {
+  if (!point.allFinite()) throw std::invalid_argument("insert: the point is not finite");
+  InsertResult r = impl_->insert(point, 0, Cell_handle(), mode == Mode::refinement);
+  Counters& n = impl_->counters;
+  switch (r.status) {
+    case InsertStatus::inserted: ++n.inserted; break;
+    case InsertStatus::split: ++n.split; break;
+    case InsertStatus::outside: ++n.outside; break;
+    case InsertStatus::duplicate: ++n.duplicate; break;
+    case InsertStatus::too_close: ++n.too_close; break;
+    case InsertStatus::boundary_conflict: ++n.boundary_conflict; break;
+  }
+  return r;
+}
+
+RemoveResult LiveMesh::remove(std::uint64_t id) {
+  RemoveResult r = impl_->remove(id);
+  Counters& n = impl_->counters;
+  switch (r.status) {
+    case RemoveStatus::removed: ++n.removed; break;
+    case RemoveStatus::reference: ++n.reference; break;
+    case RemoveStatus::unknown: ++n.unknown; break;
+    case RemoveStatus::boundary_conflict: ++n.removal_conflict; break;
+  }
+  return r;
+}
+
+int LiveMesh::n_vertices() const { return static_cast<int>(impl_->vertices.size()); }
+int LiveMesh::n_tets() const { return impl_->n_inside; }
+double LiveMesh::volume() const { return impl_->volume; }
+bool LiveMesh::has_vertex(std::uint64_t id) const { return impl_->vertices.count(id) != 0; }
+bool LiveMesh::is_reference(std::uint64_t id) const {
+  const auto found = impl_->vertices.find(id);
+  return found != impl_->vertices.end() && found->second->info().reference;
+}
+Eigen::Vector3d LiveMesh::position(std::uint64_t id) const {
+  const auto found = impl_->vertices.find(id);
+  if (found == impl_->vertices.end()) throw std::out_of_range("live mesh: no vertex " + std::to_string(id));
+  return mesh::to_eigen(found->second->point());
+}
+namespace {
+
+// the shortest and longest domain edge at a vertex [m]
+std::pair<double, double> edge_range(const LiveMesh::Impl& m, std::uint64_t id) {
+  const auto found = m.vertices.find(id);
+  if (found == m.vertices.end()) throw std::out_of_range("live mesh: no vertex " + std::to_string(id));
+  std::vector<Cell_handle> star;
+  m.dt.incident_cells(found->second, std::back_inserter(star));
+  const Eigen::Vector3d x = xyz(found->second);
+  double shortest = INFINITY, longest = 0.0;
+  for (const Cell_handle c : star)
+    if (m.inside(c))
+      for (int a = 0; a < 4; ++a)
+        if (c->vertex(a) != found->second) {
+          const double l = (xyz(c->vertex(a)) - x).norm();
+          shortest = std::min(shortest, l);
+          longest = std::max(longest, l);
+        }
+  return {shortest, longest};
+}
+
+}  // namespace
+
+double LiveMesh::shortest_edge(std::uint64_t id) const { return edge_range(*impl_, id).first; }
+double LiveMesh::longest_edge(std::uint64_t id) const { return edge_range(*impl_, id).second; }
+
+bool LiveMesh::find_tet(std::uint64_t id, LiveTet& t) const {
+  const auto found = impl_->tets.find(id);
+  if (found == impl_->tets.end()) return false;
+  t.id = id;
+  for (int a = 0; a < 4; ++a) {
+    t.vertices[static_cast<std::size_t>(a)] = found->second->vertex(a)->info().id;
+    t.points[static_cast<std::size_t>(a)] = xyz(found->second->vertex(a));
+  }
+  return true;
+}
+
+std::vector<std::uint64_t> LiveMesh::vertices() const {
+  std::vector<std::uint64_t> out;
+  out.reserve(impl_->vertices.size());
+  for (const auto& [id, v] : impl_->vertices) out.push_back(id);
+  std::sort(out.begin(), out.end());
+  return out;
+}
+std::vector<std::uint64_t> LiveMesh::non_reference_vertices() const {
+  std::vector<std::uint64_t> out;
+  for (const auto& [id, v] : impl_->vertices)
+    if (!v->info().reference) out.push_back(id);
+  std::sort(out.begin(), out.end());
+  return out;
+}
+void LiveMesh::for_each_tet(const std::function<void(const LiveTet&)>& visit) const {
+  for (auto c = impl_->dt.finite_cells_begin(); c != impl_->dt.finite_cells_end(); ++c) {
+    if (!c->info().inside) continue;
+    LiveTet t{c->info().id, {}, {}};
+    for (int a = 0; a < 4; ++a) {
+      t.vertices[static_cast<std::size_t>(a)] = c->vertex(a)->info().id;
+      t.points[static_cast<std::size_t>(a)] = mesh::to_eigen(c->vertex(a)->point());
+    }
+    visit(t);
+  }
+}
+std::vector<BoundaryFace> LiveMesh::boundary() const {
+  std::vector<Cell_handle> all;
+  for (auto c = impl_->dt.finite_cells_begin(); c != impl_->dt.finite_cells_end(); ++c) all.push_back(c);
+  std::vector<BoundaryFace> out;
+  for (auto& [key, face] : boundary_of(*impl_, all)) {
+    face.id = impl_->faces.at(key);
+    out.push_back(face);
+  }
+  std::sort(out.begin(), out.end(), [](const BoundaryFace& a, const BoundaryFace& b) { return a.id < b.id; });
+  return out;
+}
+TetMesh LiveMesh::mesh(std::vector<std::uint64_t>* vertex_ids, std::vector<std::uint64_t>* tet_ids) const {
+  const std::vector<std::uint64_t> ids = vertices();
+  std::unordered_map<std::uint64_t, int> row;
+  TetMesh out;
+  out.vertices.resize(static_cast<Eigen::Index>(ids.size()), 3);
+  for (std::size_t i = 0; i < ids.size(); ++i) {
+    row[ids[i]] = static_cast<int>(i);
+    out.vertices.row(static_cast<Eigen::Index>(i)) = position(ids[i]).transpose();
+  }
+  std::vector<std::pair<std::uint64_t, std::array<int, 4>>> tets;
+  for_each_tet([&](const LiveTet& t) {
+    tets.push_back({t.id, {row.at(t.vertices[0]), row.at(t.vertices[1]), row.at(t.vertices[2]), row.at(t.vertices[3])}});
+  });
+  std::sort(tets.begin(), tets.end());
+  out.tets.resize(static_cast<Eigen::Index>(tets.size()), 4);
+  for (std::size_t t = 0; t < tets.size(); ++t)
+    for (int a = 0; a < 4; ++a) out.tets(static_cast<Eigen::Index>(t), a) = tets[t].second[static_cast<std::size_t>(a)];
+  if (vertex_ids) *vertex_ids = ids;
+  if (tet_ids) {
+    tet_ids->clear();
+    for (const auto& t : tets) tet_ids->push_back(t.first);
+  }
+  return out;
+}
+
+void LiveMesh::validate() const {
+  const Impl& m = *impl_;
+  auto fail = [](const std::string& what) { throw std::logic_error("live mesh invalid: " + what); };
+  if (!m.dt.is_valid(false)) fail("CGAL's validity check of the triangulation fails");
+  std::set<std::uint64_t> ids;
+  std::set<std::uint64_t> in_domain;
+  std::vector<Cell_handle> all;
+  int n = 0;
+  for (auto c = m.dt.all_cells_begin(); c != m.dt.all_cells_end(); ++c) {
+    all.push_back(c);
+    if (!c->info().inside) continue;
+    if (m.dt.is_infinite(c)) fail("an infinite cell is inside");
+    if (!(cell_volume(c) > 0.0)) fail("inside cell " + std::to_string(c->info().id) + " has no positive volume");
+    if (c->info().id == kNoId || !ids.insert(c->info().id).second) fail("inside cell ids missing or repeated");
+    for (int a = 0; a < 4; ++a) in_domain.insert(c->vertex(a)->info().id);
+    ++n;
+  }
+  if (n != m.n_inside || m.tets.size() != static_cast<std::size_t>(n)) fail("the count of inside cells");
+  for (const auto& [id, c] : m.tets)
+    if (c->info().id != id || !c->info().inside) fail("the tet id map");
+  if (in_domain.size() != m.vertices.size() || m.vertices.size() != m.dt.number_of_vertices())
+    fail("every vertex must be in an inside cell, and in the id map");
+  for (const auto& [id, v] : m.vertices)
+    if (v->info().id != id) fail("the vertex id map");
+  const auto faces = boundary_of(m, all);
+  if (faces.size() != m.faces.size()) fail("the boundary faces differ from those between inside and outside cells");
+  for (const auto& [key, face] : faces)
+    if (!m.faces.count(key)) fail("a boundary face has no id");
+}
+
+const LiveMesh::Counters& LiveMesh::counters() const { return impl_->counters; }
+
+}  // namespace viscera

@@ -1,0 +1,342 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Online multiresolution (multires.hpp): the policies that choose what to insert and remove, and the
+// path of every change from the live mesh to the model and its states.
+
+#include "viscera/multires.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <queue>
+#include <shared_mutex>
+#include <sstream>
+#include <stdexcept>
+#include <unordered_map>
+
+#include <Eigen/Dense>
+
+namespace viscera {
+
+namespace {
+
+constexpr int kEdges[6][2] = {{0, 1}, {0, 2}, {0, 3}, {1, 2}, {1, 3}, {2, 3}};
+
+// circumcentre of a tet (its solve fails, non-finite, for a flat tet)
+Eigen::Vector3d circumcentre(const std::array<Eigen::Vector3d, 4>& p) {
+  Eigen::Matrix3d a;
+  Eigen::Vector3d b;
+  for (int r = 0; r < 3; ++r) {
+    const Eigen::Vector3d e = p[static_cast<std::size_t>(r) + 1] - p[0];
+    a.row(r) = 2.0 * e.transpose();
+    b[r] = e.squaredNorm();
+  }
+  return p[0] + a.partialPivLu().solve(b);
+}
+
+double longest_edge(const std::array<Eigen::Vector3d, 4>& p) {
+  double l = 0.0;
+  for (const auto& e : kEdges) l = std::max(l, (p[static_cast<std::size_t>(e[0])] - p[static_cast<std::size_t>(e[1])]).norm());
+  return l;
+}
+
+double radius_edge(const std::array<Eigen::Vector3d, 4>& p) {
+  double shortest = INFINITY;
+  for (const auto& e : kEdges) shortest = std::min(shortest, (p[static_cast<std::size_t>(e[0])] - p[static_cast<std::size_t>(e[1])]).norm());
+  return (circumcentre(p) - p[0]).norm() / shortest;
+}
+
+Eigen::Vector3d centroid(const std::array<Eigen::Vector3d, 4>& p) { return (p[0] + p[1] + p[2] + p[3]) / 4.0; }
+
+void count(OperationStats& s, InsertStatus status) {
+  switch (status) {
+    case InsertStatus::inserted: ++s.inserted; return;
+    case InsertStatus::split: ++s.split; return;
+    case InsertStatus::outside: ++s.outside; break;
+    case InsertStatus::duplicate: ++s.duplicate; break;
+    case InsertStatus::too_close: ++s.too_close; break;
+    case InsertStatus::boundary_conflict: ++s.boundary_conflict; break;
+  }
+  ++s.refused;
+}
+
+void count(OperationStats& s, RemoveStatus status) {
+  switch (status) {
+    case RemoveStatus::removed: ++s.removed; return;
+    case RemoveStatus::reference: ++s.reference; break;
+    case RemoveStatus::unknown: ++s.unknown; break;
+    case RemoveStatus::boundary_conflict: ++s.removal_conflict; break;
+  }
+  ++s.refused;
+}
+
+void check_budget(const Budget& b) {
+  if (b.max_operations < 0) throw std::invalid_argument("budget: max_operations must be >= 0");
+  if (!(b.max_microseconds >= 0.0)) throw std::invalid_argument("budget: max_microseconds must be >= 0");
+}
+
+}  // namespace
+
+double SizingField::distance(const Eigen::Vector3d& x) const {
+  double d = INFINITY;
+  for (const Eigen::Vector3d& p : points) d = std::min(d, (x - p).norm());
+  for (const Box& b : boxes) d = std::min(d, (x - x.cwiseMax(b.lo).cwiseMin(b.hi)).norm());
+  for (const Ball& b : balls) d = std::min(d, std::max(0.0, (x - b.centre).norm() - b.radius));
+  return d;
+}
+
+double SizingField::at(const Eigen::Vector3d& x) const {
+  const double d = distance(x);
+  return std::min(h_max, std::isfinite(d) ? h_min + slope * d : h_max);
+}
+
+// One call: the mutex, the clock and the budget, and the stats.
+class Multiresolution::Call {
+ public:
+  Call(Multiresolution& m, const Budget& budget) : m_(m), guard_(m.mutex_), budget_(budget), start_(Clock::now()) {
+    check_budget(budget);
+    std::shared_lock model_guard(m.model_.lock);
+    if (m.model_.topology_id != m.topology_)
+      throw std::logic_error("Multiresolution: the model's mesh was changed elsewhere (change_mesh); make a new Multiresolution");
+  }
+  // whether another operation fits the budget (marks the call incomplete when not)
+  bool more() {
+    if (operations_ >= budget_.max_operations || elapsed() >= budget_.max_microseconds) {
+      stats.complete = false;
+      return false;
+    }
+    return true;
+  }
+  InsertResult insert(const Eigen::Vector3d& x, LiveMesh::Mode mode) {
+    ++operations_;
+    InsertResult r = m_.mesh_.insert(x, mode);
+    count(stats, r.status);
+    if (r.ok()) m_.apply(r.change);
+    return r;
+  }
+  RemoveResult remove(std::uint64_t id) {
+    ++operations_;
+    // a vertex under an external force keeps it: refused (the force would be lost)
+    if (m_.mesh_.has_vertex(id) && !m_.mesh_.is_reference(id) && carries_force(id)) {
+      ++stats.has_force;
+      ++stats.refused;
+      return {};
+    }
+    RemoveResult r = m_.mesh_.remove(id);
+    count(stats, r.status);
+    if (r.ok()) m_.apply(r.change);
+    return r;
+  }
+  OperationStats finish() {
+    stats.microseconds = elapsed();
+    return stats;
+  }
+  OperationStats stats;
+
+ private:
+  using Clock = std::chrono::steady_clock;
+  double elapsed() const { return std::chrono::duration<double, std::micro>(Clock::now() - start_).count(); }
+  bool carries_force(std::uint64_t id) {
+    std::shared_lock model_guard(m_.model_.lock);
+    const auto slot = m_.model_.incidence.vertex_slot.find(id);
+    if (slot == m_.model_.incidence.vertex_slot.end()) return false;
+    for (State* s : m_.states_) {
+      std::lock_guard state_guard(s->lock);
+      for (int c = 0; c < 3; ++c)
+        if (s->external_forces[3 * static_cast<std::size_t>(slot->second) + c] != 0.0) return true;
+    }
+    return false;
+  }
+  Multiresolution& m_;
+  std::lock_guard<std::mutex> guard_;
+  Budget budget_;
+  Clock::time_point start_;
+  long operations_ = 0;
+};
+
+Multiresolution::Multiresolution(Model& model, std::vector<State*> states, const LiveMeshOptions& mesh_options,
+                                 const TransferOptions& transfer_options)
+    : transfer(transfer_options), model_(model), states_(std::move(states)), mesh_(model, mesh_options) {
+  for (const State* s : states_)
+    if (s == nullptr) throw std::invalid_argument("Multiresolution: a state is null");
+  const MeshChange initial = mesh_.initial_change();
+  if (initial.empty()) {
+    std::shared_lock model_guard(model_.lock);
+    topology_ = model_.topology_id;
+  } else {
+    apply(initial);
+  }
+}
+
+void Multiresolution::apply(const MeshChange& change) {
+  const ChangeMaps maps = apply_change(model_, states_, change, transfer);
+  topology_ = model_.topology_id;
+  if (on_change) on_change(change, maps);
+}
+
+void Multiresolution::attach(State& state) {
+  std::lock_guard guard(mutex_);
+  if (std::find(states_.begin(), states_.end(), &state) == states_.end()) {
+    {
+      std::shared_lock model_guard(model_.lock);
+      std::lock_guard state_guard(state.lock);
+      if (state.topology_id != model_.topology_id)
+        throw std::invalid_argument("attach: the state was sized for another model or topology (reset it first)");
+    }
+    states_.push_back(&state);
+  }
+}
+
+void Multiresolution::detach(const State& state) {
+  std::lock_guard guard(mutex_);
+  states_.erase(std::remove(states_.begin(), states_.end(), &state), states_.end());
+}
+
+std::vector<State*> Multiresolution::states() const {
+  std::lock_guard guard(mutex_);
+  return states_;
+}
+
+OperationStats Multiresolution::insert(std::span<const Eigen::Vector3d> points, const Budget& budget) {
+  for (const Eigen::Vector3d& p : points)
+    if (!p.allFinite()) throw std::invalid_argument("insert: a point is not finite");
+  Call call(*this, budget);
+  for (const Eigen::Vector3d& p : points) {
+    if (!call.more()) break;
+    call.insert(p, LiveMesh::Mode::point);
+  }
+  return call.finish();
+}
+
+OperationStats Multiresolution::remove(std::span<const std::uint64_t> ids, const Budget& budget) {
+  Call call(*this, budget);
+  for (const std::uint64_t id : ids) {
+    if (!call.more()) break;
+    call.remove(id);
+  }
+  return call.finish();
+}
+
+OperationStats Multiresolution::refine_region(const Eigen::Vector3d& centre, double radius, double h, const Budget& budget) {
+  if (!centre.allFinite()) throw std::invalid_argument("refine_region: the centre is not finite");
+  if (!(std::isfinite(radius) && radius >= 0.0)) throw std::invalid_argument("refine_region: radius must be finite and >= 0 [m]");
+  if (!(std::isfinite(h) && h > 0.0)) throw std::invalid_argument("refine_region: h must be finite and positive [m]");
+  SizingField field;
+  field.h_min = h;
+  field.balls.push_back({centre, radius});
+  AdaptOptions options;
+  options.coarsen = false;
+  return adapt(field, options, budget);
+}
+
+OperationStats Multiresolution::refine_quality(const QualityOptions& options, const Budget& budget) {
+  if (!options.bound_at && !(std::isfinite(options.radius_edge_bound) && options.radius_edge_bound >= 1.0))
+    throw std::invalid_argument("radius_edge_bound must be finite and >= 1 (>= 2 to be sure refinement ends)");
+  auto bound = [&](const Eigen::Vector3d& x) { return options.bound_at ? options.bound_at(x) : options.radius_edge_bound; };
+  Call call(*this, budget);
+  // the worst tets first
+  std::priority_queue<std::pair<double, std::uint64_t>> queue;
+  auto consider = [&](const LiveTet& t) {
+    const double r = radius_edge(t.points), b = bound(centroid(t.points));
+    if (std::isfinite(r) && r > b) queue.push({r / b, t.id});
+  };
+  mesh_.for_each_tet(consider);
+  while (!queue.empty()) {
+    if (!call.more()) break;
+    const std::uint64_t id = queue.top().second;
+    queue.pop();
+    LiveTet t;
+    if (!mesh_.find_tet(id, t)) continue;  // gone meanwhile
+    const Eigen::Vector3d c = circumcentre(t.points);
+    if (!c.allFinite()) continue;
+    const InsertResult r = call.insert(c, LiveMesh::Mode::refinement);
+    for (const AddedTet& added : r.change.added_tets)
+      if (mesh_.find_tet(added.id, t)) consider(t);
+  }
+  return call.finish();
+}
+
+OperationStats Multiresolution::adapt(const SizingField& field, const AdaptOptions& options, const Budget& budget) {
+  if (!(std::isfinite(field.h_min) && field.h_min > 0.0)) throw std::invalid_argument("sizing field: h_min must be finite and positive [m]");
+  if (!(field.h_max >= field.h_min)) throw std::invalid_argument("sizing field: h_max must be >= h_min [m]");
+  if (!(std::isfinite(field.slope) && field.slope >= 0.0)) throw std::invalid_argument("sizing field: slope must be finite and >= 0");
+  for (const auto& p : field.points)
+    if (!p.allFinite()) throw std::invalid_argument("sizing field: a point is not finite");
+  for (const auto& b : field.boxes)
+    if (!b.lo.allFinite() || !b.hi.allFinite() || (b.lo.array() > b.hi.array()).any())
+      throw std::invalid_argument("sizing field: a box needs finite corners lo <= hi");
+  for (const auto& b : field.balls)
+    if (!b.centre.allFinite() || !(std::isfinite(b.radius) && b.radius >= 0.0))
+      throw std::invalid_argument("sizing field: a ball needs a finite centre and radius >= 0");
+  if (!(std::isfinite(options.hysteresis) && options.hysteresis >= 0.0 && options.hysteresis <= 10.0))
+    throw std::invalid_argument("hysteresis must be in [0, 10]");
+  const double up = 1.0 + options.hysteresis;
+  Call call(*this, budget);
+  if (options.refine) {
+    // tets whose longest edge is above (1 + eta) h: their circumcentres, the most oversized first
+    std::priority_queue<std::pair<double, std::uint64_t>> queue;
+    auto consider = [&](const LiveTet& t) {
+      const double ratio = longest_edge(t.points) / field.at(centroid(t.points));
+      if (ratio > up) queue.push({ratio, t.id});
+    };
+    mesh_.for_each_tet(consider);
+    while (!queue.empty()) {
+      if (!call.more()) break;
+      const std::uint64_t id = queue.top().second;
+      queue.pop();
+      LiveTet t;
+      if (!mesh_.find_tet(id, t)) continue;
+      Eigen::Vector3d c = circumcentre(t.points);
+      InsertResult r;
+      if (c.allFinite()) r = call.insert(c, LiveMesh::Mode::refinement);
+      if (!r.ok() && r.status == InsertStatus::outside && call.more()) r = call.insert(centroid(t.points), LiveMesh::Mode::point);
+      for (const AddedTet& added : r.change.added_tets)
+        if (mesh_.find_tet(added.id, t)) consider(t);
+    }
+  }
+  if (options.coarsen && call.stats.complete) {
+    // non-reference vertices whose longest edge is below h / (1 + eta), the finest first
+    std::vector<std::pair<double, std::uint64_t>> candidates;
+    for (const std::uint64_t id : mesh_.non_reference_vertices()) {
+      const double ratio = mesh_.longest_edge(id) / field.at(mesh_.position(id));
+      if (ratio < 1.0 / up) candidates.push_back({ratio, id});
+    }
+    std::sort(candidates.begin(), candidates.end());
+    for (const auto& [ratio, id] : candidates) {
+      if (!call.more()) break;
+      if (!mesh_.has_vertex(id) || mesh_.longest_edge(id) / field.at(mesh_.position(id)) >= 1.0 / up) continue;
+      call.remove(id);
+    }
+  }
+  return call.finish();
+}
+
+void Multiresolution::validate() const {
+  std::lock_guard guard(mutex_);
+  mesh_.validate();
+  std::shared_lock model_guard(model_.lock);
+  auto fail = [](const std::string& what) { throw std::logic_error("multiresolution invalid: " + what); };
+  if (model_.n_vertices() != mesh_.n_vertices() || model_.n_tets() != mesh_.n_tets())
+    fail("the model's counts differ from the live mesh's");
+  std::unordered_map<std::uint64_t, int> slot;
+  for (int v = 0; v < model_.n_vertices(); ++v) {
+    const std::uint64_t id = model_.vertex_ids[static_cast<std::size_t>(v)];
+    slot[id] = v;
+    if (!mesh_.has_vertex(id)) fail("model vertex " + std::to_string(id) + " is not in the live mesh");
+    const Eigen::Vector3d x = mesh_.position(id);
+    for (int c = 0; c < 3; ++c)
+      if (model_.rest_positions[3 * static_cast<std::size_t>(v) + static_cast<std::size_t>(c)] != x[c]) fail("rest position of vertex " + std::to_string(id));
+  }
+  for (int t = 0; t < model_.n_tets(); ++t) {
+    LiveTet live;
+    if (!mesh_.find_tet(model_.tet_ids[static_cast<std::size_t>(t)], live)) fail("model tet is not in the live mesh");
+    std::array<std::uint64_t, 4> a, b;
+    for (int k = 0; k < 4; ++k) {
+      a[static_cast<std::size_t>(k)] = model_.vertex_ids[static_cast<std::size_t>(model_.tets[4 * static_cast<std::size_t>(t) + static_cast<std::size_t>(k)])];
+      b[static_cast<std::size_t>(k)] = live.vertices[static_cast<std::size_t>(k)];
+    }
+    std::sort(a.begin(), a.end());
+    std::sort(b.begin(), b.end());
+    if (a != b) fail("model tet " + std::to_string(model_.tet_ids[static_cast<std::size_t>(t)]) + " has other vertices than the live one");
+  }
+}
+
+}  // namespace viscera

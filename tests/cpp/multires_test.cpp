@@ -1,0 +1,221 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// The live mesh and online multiresolution: single operations by hand, and random sequences of
+// operations checked against the invariants (validity, conservation, fresh recomputation, ids).
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <random>
+#include <set>
+
+#include "viscera/change.hpp"
+#include "viscera/live_mesh.hpp"
+#include "viscera/meshes.hpp"
+#include "viscera/multires.hpp"
+#include "viscera/step.hpp"
+
+namespace viscera {
+namespace {
+
+double total_mass(const Model& m) {
+  double sum = 0.0;
+  for (const double x : m.masses) sum += x;
+  return sum;
+}
+
+double total_volume(const Model& m) {
+  double sum = 0.0;
+  for (const double x : m.tet_volumes) sum += x;
+  return sum;
+}
+
+ModelOptions base_fixed(const TetMesh& mesh) {
+  ModelOptions o;
+  for (int v = 0; v < mesh.vertices.rows(); ++v)
+    if (mesh.vertices(v, 2) == 0.0) o.fixed.push_back(v);
+  return o;
+}
+
+TEST(LiveMesh, BoxIsLiveAndItsTetsBecomeDelaunay) {
+  const TetMesh mesh = box(2);
+  Model model = make_model(mesh, base_fixed(mesh));
+  const double volume = total_volume(model);
+  Multiresolution multires(model);
+  multires.validate();
+  validate(model);
+  EXPECT_NEAR(multires.mesh().volume(), volume, 1e-15);
+  EXPECT_EQ(multires.mesh().n_vertices(), model.n_vertices());
+  // every boundary face is on the cube's faces
+  for (const BoundaryFace& f : multires.mesh().boundary()) {
+    bool on_a_face = false;
+    for (int axis = 0; axis < 3; ++axis)
+      for (const double plane : {0.0, 0.1}) {
+        bool all = true;
+        for (const std::uint64_t v : f.vertices) all = all && multires.mesh().position(v)[axis] == plane;
+        on_a_face = on_a_face || all;
+      }
+    EXPECT_TRUE(on_a_face);
+  }
+}
+
+TEST(LiveMesh, InsertionInsideKeepsMassAndInterpolatesAffinely) {
+  const TetMesh mesh = box(2);
+  Model model = make_model(mesh, {});
+  State state(model);
+  // an affine deformation of the rest shape
+  Eigen::Matrix3d a;
+  a << 1.1, 0.05, 0.0, -0.02, 0.9, 0.1, 0.03, 0.0, 1.2;
+  const Eigen::Vector3d b(0.01, -0.02, 0.005);
+  for (int v = 0; v < model.n_vertices(); ++v) {
+    const Eigen::Vector3d x(model.rest_positions[3 * v], model.rest_positions[3 * v + 1], model.rest_positions[3 * v + 2]);
+    const Eigen::Vector3d y = a * x + b;
+    for (int c = 0; c < 3; ++c) state.positions[3 * v + c] = y[c];
+  }
+  TransferOptions interpolate;
+  interpolate.transfer = Transfer::interpolate;
+  Multiresolution multires(model, {&state}, {}, interpolate);
+  const double mass = total_mass(model);
+  const std::vector<Eigen::Vector3d> points = {{0.031, 0.047, 0.052}, {0.07, 0.02, 0.09}};
+  const OperationStats stats = multires.insert(points);
+  EXPECT_EQ(stats.inserted, 2);
+  validate(model);
+  multires.validate();
+  EXPECT_NEAR(total_mass(model), mass, 1e-12 * mass);
+  for (int v = 0; v < model.n_vertices(); ++v) {
+    const Eigen::Vector3d x(model.rest_positions[3 * v], model.rest_positions[3 * v + 1], model.rest_positions[3 * v + 2]);
+    const Eigen::Vector3d y = a * x + b;
+    for (int c = 0; c < 3; ++c) EXPECT_NEAR(state.positions[3 * v + c], y[c], 1e-12);
+  }
+  EXPECT_EQ(state.topology_id, model.topology_id);
+  StepOptions o;
+  o.dt = 1e-5;
+  EXPECT_NO_THROW(step(model, state, o));
+}
+
+TEST(LiveMesh, APointOnTheBoundarySplitsAFaceAndAPointOutsideIsRefused) {
+  const TetMesh mesh = box(2);
+  Model model = make_model(mesh, {});
+  Multiresolution multires(model);
+  const double volume = total_volume(model);
+  const std::vector<Eigen::Vector3d> on_face = {{0.03, 0.04, 0.0}};
+  OperationStats s = multires.insert(on_face);
+  EXPECT_EQ(s.inserted + s.split, 1);
+  const std::vector<Eigen::Vector3d> outside = {{0.2, 0.05, 0.05}};
+  s = multires.insert(outside);
+  EXPECT_EQ(s.outside, 1);
+  validate(model);
+  multires.validate();
+  EXPECT_NEAR(total_volume(model), volume, 1e-12 * volume);
+}
+
+TEST(LiveMesh, RemovalRestoresAndReferenceVerticesStay) {
+  const TetMesh mesh = box(2);
+  Model model = make_model(mesh, {});
+  Multiresolution multires(model);
+  const int nv = model.n_vertices(), nt = model.n_tets();
+  const std::vector<Eigen::Vector3d> p = {{0.031, 0.047, 0.052}};
+  multires.insert(p);
+  const std::vector<std::uint64_t> added = multires.mesh().non_reference_vertices();
+  ASSERT_EQ(added.size(), 1u);
+  const OperationStats s = multires.remove(added);
+  EXPECT_EQ(s.removed, 1);
+  EXPECT_EQ(model.n_vertices(), nv);
+  EXPECT_EQ(model.n_tets(), nt);
+  validate(model);
+  const std::vector<std::uint64_t> reference = {0, 1};
+  EXPECT_EQ(multires.remove(reference).reference, 2);
+}
+
+// The property test of the issue: random sequences of operations (random points, points near and on
+// the boundary, cospherical lattice points, removals) keep every invariant.
+struct Property {
+  long inserted = 0, split = 0, removed = 0, refused = 0;
+};
+
+Property run_random(const TetMesh& mesh, std::uint64_t seed, long successes, int check_every) {
+  Model model = make_model(mesh, base_fixed(mesh));
+  State state(model), affine(model);
+  Eigen::Matrix3d a;
+  a << 1.05, 0.1, 0.0, 0.0, 0.95, -0.05, 0.02, 0.0, 1.1;
+  for (int v = 0; v < model.n_vertices(); ++v) {
+    const Eigen::Vector3d x(model.rest_positions[3 * v], model.rest_positions[3 * v + 1], model.rest_positions[3 * v + 2]);
+    const Eigen::Vector3d y = a * x;
+    for (int c = 0; c < 3; ++c) affine.positions[3 * v + c] = y[c];
+  }
+  TransferOptions interpolate;
+  interpolate.transfer = Transfer::interpolate;
+  Multiresolution multires(model, {&state, &affine}, {}, interpolate);
+  const double volume = total_volume(model), density = model.options.material.density;
+  std::set<std::uint64_t> seen_vertices(model.vertex_ids.begin(), model.vertex_ids.end());
+  std::set<std::uint64_t> seen_tets(model.tet_ids.begin(), model.tet_ids.end());
+  std::set<std::uint64_t> reference(model.vertex_ids.begin(), model.vertex_ids.end());
+  multires.on_change = [&](const MeshChange& change, const ChangeMaps&) {
+    for (const AddedVertex& v : change.added_vertices) EXPECT_TRUE(seen_vertices.insert(v.id).second) << "vertex id reused";
+    for (const AddedTet& t : change.added_tets) EXPECT_TRUE(seen_tets.insert(t.id).second) << "tet id reused";
+    for (const std::uint64_t v : change.removed_vertices) EXPECT_FALSE(reference.count(v)) << "reference vertex removed";
+  };
+  std::mt19937_64 rng(seed);
+  std::uniform_real_distribution<double> u(0.0, 0.1);
+  std::uniform_int_distribution<int> kind(0, 9), axis(0, 2), side(0, 1), lattice(0, 16);
+  Property p;
+  long ops = 0;
+  while (p.inserted + p.split + p.removed < successes) {
+    ++ops;
+    const std::vector<std::uint64_t> extra = multires.mesh().non_reference_vertices();
+    const int k = kind(rng);
+    OperationStats s;
+    if (k < 4 && !extra.empty() && (extra.size() > 60 || k < 2)) {
+      const std::vector<std::uint64_t> id = {extra[std::uniform_int_distribution<std::size_t>(0, extra.size() - 1)(rng)]};
+      s = multires.remove(id);
+    } else {
+      Eigen::Vector3d x(u(rng), u(rng), u(rng));
+      if (k == 4 || k == 5) x[axis(rng)] = side(rng) ? 0.1 : 0.0;                        // on the boundary
+      if (k == 6) x[axis(rng)] = side(rng) ? 0.1 - 1e-7 : 1e-7;                           // near it
+      if (k == 7) x = Eigen::Vector3d(lattice(rng), lattice(rng), lattice(rng)) * (0.1 / 16);  // cospherical
+      const std::vector<Eigen::Vector3d> pts = {x};
+      s = multires.insert(pts);
+    }
+    p.inserted += s.inserted;
+    p.split += s.split;
+    p.removed += s.removed;
+    p.refused += s.refused;
+    if (ops % check_every == 0) {
+      multires.validate();
+      validate(model);
+      EXPECT_NEAR(total_volume(model), volume, 1e-9 * volume);
+      EXPECT_NEAR(total_mass(model), density * volume, 1e-9 * density * volume);
+      for (const double v : model.tet_volumes) EXPECT_GT(v, 0.0);
+      // the affine state: every vertex where the affine map puts it
+      for (int v = 0; v < model.n_vertices(); ++v) {
+        const Eigen::Vector3d x(model.rest_positions[3 * v], model.rest_positions[3 * v + 1], model.rest_positions[3 * v + 2]);
+        const Eigen::Vector3d y = a * x;
+        for (int c = 0; c < 3; ++c) EXPECT_NEAR(affine.positions[3 * v + c], y[c], 1e-12);
+      }
+      EXPECT_EQ(state.topology_id, model.topology_id);
+      EXPECT_EQ(affine.topology_id, model.topology_id);
+      if (testing::Test::HasFailure()) break;
+    }
+  }
+  multires.validate();
+  validate(model);
+  return p;
+}
+
+TEST(MultiresProperty, TenThousandRandomOperationsKeepEveryInvariant) {
+  const Property p = run_random(box(2), 1, 10000, 25);
+  std::printf("[ property ] bcc box2: %ld inserted, %ld boundary splits, %ld removed, %ld refused\n", p.inserted, p.split,
+              p.removed, p.refused);
+  EXPECT_GE(p.inserted, 2000);
+  EXPECT_GE(p.split, 500);
+  EXPECT_GE(p.removed, 2500);
+}
+
+TEST(MultiresProperty, FiveTetLayout) {
+  const Property p = run_random(box(2, 0.1, BoxLayout::five), 2, 2000, 10);
+  std::printf("[ property ] five box2: %ld inserted, %ld boundary splits, %ld removed, %ld refused\n", p.inserted, p.split,
+              p.removed, p.refused);
+  EXPECT_GE(p.split, 50);
+}
+
+}  // namespace
+}  // namespace viscera
