@@ -58,7 +58,7 @@ target_include_directories(viscera_core PUBLIC include)
 target_link_libraries(viscera_core PUBLIC Eigen3::Eigen)
 
 # mesh: generated and (later) online Delaunay meshes; the only CGAL user
-add_library(viscera_mesh STATIC src/mesh/meshes.cpp src/mesh/live_mesh.cpp src/mesh/multires.cpp)
+add_library(viscera_mesh STATIC src/mesh/meshes.cpp src/mesh/live_mesh.cpp src/mesh/multires.cpp src/mesh/refine_benchmark.cpp)
 target_link_libraries(viscera_mesh PUBLIC viscera_core PRIVATE CGAL::CGAL)
 
 # a small program embedding the core
@@ -70,7 +70,7 @@ if(VISCERA_PYTHON)
   execute_process(COMMAND "${Python_EXECUTABLE}" -m nanobind --cmake_dir
                   OUTPUT_STRIP_TRAILING_WHITESPACE OUTPUT_VARIABLE nanobind_ROOT)
   find_package(nanobind CONFIG REQUIRED)
-  nanobind_add_module(_viscera NB_STATIC src/python/bindings.cpp)
+  nanobind_add_module(_viscera NB_STATIC src/python/bindings.cpp src/python/bind_multires.cpp)
   target_link_libraries(_viscera PRIVATE viscera_core viscera_mesh)
   install(TARGETS _viscera LIBRARY DESTINATION viscera)
   if(NOT VISCERA_SANITIZE)  # stubgen imports the module, which a sanitized build cannot without LD_PRELOAD

@@ -6,6 +6,7 @@
 // Parameters are computed from the rest geometry by the rules of the paper (eqs. 1-3), so that
 // the body behaves alike at any resolution. Every array is flat and indexed by vertex or spring.
 
+#include <algorithm>
 #include <cstdint>
 #include <string>
 #include <unordered_map>
@@ -81,6 +82,41 @@ struct Scales {
 };
 Scales reference_scales(const TetMesh& reference, const ModelOptions& options);
 
+// The maximum of a growable array of values >= 0 (a binary tournament tree): O(log n) to set one.
+class MaxTree {
+ public:
+  std::size_t size() const { return size_; }
+  double operator[](std::size_t i) const { return tree_[capacity_ + i]; }
+  double max() const { return size_ ? tree_[1] : 0.0; }
+  void clear() { tree_.clear(), capacity_ = 0, size_ = 0; }
+  // sets entry i; i == size() appends
+  void set(std::size_t i, double value) {
+    if (i == size_) {
+      if (size_ == capacity_) grow();
+      ++size_;
+    }
+    std::size_t k = capacity_ + i;
+    tree_[k] = value;
+    for (k /= 2; k >= 1; k /= 2) tree_[k] = std::max(tree_[2 * k], tree_[2 * k + 1]);
+  }
+  void pop_back() {
+    set(size_ - 1, 0.0);
+    --size_;
+  }
+
+ private:
+  void grow() {
+    const std::size_t capacity = capacity_ ? 2 * capacity_ : 64;
+    std::vector<double> tree(2 * capacity, 0.0);
+    for (std::size_t i = 0; i < size_; ++i) tree[capacity + i] = tree_[capacity_ + i];
+    for (std::size_t k = capacity - 1; k >= 1; --k) tree[k] = std::max(tree[2 * k], tree[2 * k + 1]);
+    tree_ = std::move(tree);
+    capacity_ = capacity;
+  }
+  std::vector<double> tree_;
+  std::size_t capacity_ = 0, size_ = 0;
+};
+
 // What a local change of the mesh needs to find the elements around a vertex: built on the first
 // apply_change (change.hpp), kept up to date by every later one, dropped by change_mesh. Slots are
 // array indices into the model's per-tet and per-spring arrays.
@@ -90,9 +126,9 @@ struct Incidence {
   std::vector<std::vector<int>> vertex_springs;  // #V lists of spring slots
   std::unordered_map<std::uint64_t, int> vertex_slot;  // persistent vertex id -> slot
   std::unordered_map<std::uint64_t, int> tet_slot;     // persistent tet id -> slot
-  // rows of the block-Gershgorin bounds behind dt_undamped and dt_damped (see spectral_bounds)
-  std::vector<double> row_stiffness, row_damping;  // #V [1/s^2], [1/s], 0 for fixed vertices
-  double max_row_stiffness = 0.0, max_row_damping = 0.0;
+  // rows of the block-Gershgorin bounds behind dt_undamped and dt_damped (see spectral_bounds), with
+  // their maxima: #V [1/s^2] and [1/s], 0 for fixed vertices
+  MaxTree row_stiffness, row_damping;
 };
 
 // Topology and parameters. Change it only through make_model(), change_mesh() (state.hpp) or

@@ -109,7 +109,14 @@ class Multiresolution {
   OperationStats refine_quality(const QualityOptions& options = {}, const Budget& budget = {});
   OperationStats adapt(const SizingField& field, const AdaptOptions& options = {}, const Budget& budget = {});
 
+  // The live mesh, for a thread that no other thread's call on this Multiresolution can overlap;
+  // inspect() calls f(mesh) under the Multiresolution's mutex, for any thread.
   const LiveMesh& mesh() const { return mesh_; }
+  template <class F>
+  auto inspect(F&& f) const {
+    std::lock_guard guard(mutex_);
+    return f(mesh_);
+  }
   const Model& model() const { return model_; }
   // LiveMesh::validate, and the model's tets, vertices and ids equal the live mesh's
   void validate() const;

@@ -66,7 +66,7 @@ __all__ = [
     "DivergenceError", "Energy", "Material", "MeshWarning", "Model", "ModelOptions", "Scales", "StaleViewError",
     "State", "StaticInfo", "StaticOptions", "StepInfo", "StepOptions", "TetMesh", "View", "box", "change_mesh",
     "check_mesh", "combined", "copy_state", "enclosed_volume", "energy", "make_model", "mesh_warnings",
-    "reference_scales", "reset", "simulate", "solve_static", "stable_dt", "step",
+    "reference_scales", "reset", "simulate", "solve_static", "stable_dt", "step", "Multiresolution",
 ]
 
 __version__ = "0.1.0"
@@ -193,6 +193,8 @@ for _name, _doc in {
     "fixed": "(#V,) uint8, 1 where the vertex is held at rest",
     "vertex_ids": "(#V,) uint64 persistent vertex ids (survive mesh changes)",
     "tets": "(#T, 4) vertex indices of the tets",
+    "tet_ids": "(#T,) uint64 persistent tet ids (survive mesh changes, never reused)",
+    "spring_ids": "(#S,) uint64 persistent spring ids (survive mesh changes, never reused)",
     "tet_volumes": "(#T,) tet volumes [m^3]",
     "springs": "(#S, 2) vertex indices of the springs (unique tet edges), i < j",
     "rest_lengths": "(#S,) spring rest lengths [m]",
@@ -283,3 +285,5 @@ def make_model(mesh: TetMesh, options: ModelOptions | None = None, *, fixed=None
     for message in mesh_warnings(mesh, opts.fixed):
         warnings.warn(message, MeshWarning, stacklevel=2)
     return model
+
+from .multires import Multiresolution  # noqa: E402  (uses the names above)

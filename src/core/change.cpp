@@ -8,8 +8,6 @@
 #include <mutex>
 #include <sstream>
 #include <stdexcept>
-#include <unordered_map>
-#include <unordered_set>
 
 #include <Eigen/Dense>
 
@@ -32,24 +30,51 @@ std::uint64_t edge_key(int a, int b) {
   return (static_cast<std::uint64_t>(static_cast<std::uint32_t>(a)) << 32) | static_cast<std::uint32_t>(b);
 }
 
+// Per-slot marks with a generation stamp: O(1) to mark a slot, to test it, and to clear them all.
+class Marks {
+ public:
+  void next() {
+    if (++stamp_ == 0) {  // wrapped: clear for real
+      std::fill(mark_.begin(), mark_.end(), 0u);
+      stamp_ = 1;
+    }
+  }
+  // marks slot i; true if it was not marked yet
+  bool mark(std::size_t i) {
+    if (i >= mark_.size()) mark_.resize(std::max<std::size_t>(2 * i + 1, 64), 0u);
+    if (mark_[i] == stamp_) return false;
+    mark_[i] = stamp_;
+    return true;
+  }
+  bool marked(std::size_t i) const { return i < mark_.size() && mark_[i] == stamp_; }
+
+ private:
+  std::vector<std::uint32_t> mark_;
+  std::uint32_t stamp_ = 0;
+};
+
 // Follows slots through swap-removes and appends, to report them as SlotChanges.
 class SlotTracker {
  public:
-  explicit SlotTracker(int size) : size_(size) {}
+  SlotTracker(int size, Marks& marks, std::vector<int>& origins) : size_(size), marks_(marks), origins_(origins) {
+    marks_.next();
+    touched_.clear();
+  }
   // the element at `slot` is removed and the last one takes its place
   void remove(int slot) {
     const int last = size_ - 1;
     const int origin = origin_of(slot);
     if (origin >= 0) removed_.push_back(origin);
-    if (slot != last) origins_[slot] = origin_of(last);
-    origins_.erase(last);
+    if (slot != last) set(slot, origin_of(last));
     --size_;
   }
-  void add() { origins_[size_++] = -1; }
+  void add() { set(size_++, -1); }
   SlotChanges result() const {
     SlotChanges out;
     out.removed = removed_;
-    for (const auto& [now, origin] : origins_) {
+    for (const int now : touched_) {
+      if (now >= size_) continue;  // gone (the list shrank past it)
+      const int origin = origins_[static_cast<std::size_t>(now)];
       if (origin < 0)
         out.added.push_back(now);
       else if (origin != now)
@@ -62,14 +87,40 @@ class SlotTracker {
   }
 
  private:
-  int origin_of(int slot) const {
-    const auto found = origins_.find(slot);
-    return found == origins_.end() ? slot : found->second;
+  int origin_of(int slot) const { return marks_.marked(static_cast<std::size_t>(slot)) ? origins_[static_cast<std::size_t>(slot)] : slot; }
+  void set(int slot, int origin) {
+    const auto i = static_cast<std::size_t>(slot);
+    if (marks_.mark(i)) touched_.push_back(slot);
+    if (i >= origins_.size()) origins_.resize(std::max<std::size_t>(2 * i + 1, 64));
+    origins_[i] = origin;
   }
   int size_;
-  std::unordered_map<int, int> origins_;  // slot now -> slot before (-1: new), for touched slots only
+  Marks& marks_;
+  std::vector<int>& origins_;  // slot now -> slot before (-1: new), valid where marked
+  std::vector<int> touched_;
   std::vector<int> removed_;
 };
+
+template <class T>
+void sort_unique(std::vector<T>& v) {
+  std::sort(v.begin(), v.end());
+  v.erase(std::unique(v.begin(), v.end()), v.end());
+}
+
+// scratch lists of apply_change, kept between calls (per thread) so that a change allocates only
+// when it is larger than any before
+struct Scratch {
+  std::vector<int> vertices, rows, damping, new_vertices;
+  std::vector<std::uint64_t> edges, ids;
+  std::vector<std::pair<int, int>> kept, counts;
+  Marks vertex_marks, spring_marks, row_marks;                  // dedupe of touched slots
+  Marks vertex_slots, tet_slots, spring_slots;                  // the slot trackers'
+  std::vector<int> vertex_origins, tet_origins, spring_origins;
+};
+Scratch& scratch() {
+  thread_local Scratch s;
+  return s;
+}
 
 void erase_value(std::vector<int>& list, int value) {
   const auto found = std::find(list.begin(), list.end(), value);
@@ -121,15 +172,14 @@ void build_incidence(Model& model) {
   for (int s = 0; s < ns; ++s)
     for (int a = 0; a < 2; ++a) in.vertex_springs[static_cast<std::size_t>(model.springs[2 * s + a])].push_back(s);
   for (int v = 0; v < nv; ++v) in.vertex_slot[model.vertex_ids[static_cast<std::size_t>(v)]] = v;
-  in.row_stiffness.assign(static_cast<std::size_t>(nv), 0.0);
-  in.row_damping.assign(static_cast<std::size_t>(nv), 0.0);
-  in.max_row_stiffness = 0.0;
-  in.max_row_damping = 0.0;
+  in.row_stiffness.clear();
+  in.row_damping.clear();
   for (int v = 0; v < nv; ++v) {
     const auto i = static_cast<std::size_t>(v);
-    if (!model.fixed[i]) gershgorin_row(model, v, in.vertex_springs[i], in.row_stiffness[i], in.row_damping[i]);
-    in.max_row_stiffness = std::max(in.max_row_stiffness, in.row_stiffness[i]);
-    in.max_row_damping = std::max(in.max_row_damping, in.row_damping[i]);
+    double kb = 0.0, cb = 0.0;
+    if (!model.fixed[i]) gershgorin_row(model, v, in.vertex_springs[i], kb, cb);
+    in.row_stiffness.set(i, kb);
+    in.row_damping.set(i, cb);
   }
   in.built = true;
 }
@@ -141,27 +191,36 @@ namespace {
 // the checks of a change, before anything is touched
 void check_change(const Model& model, std::span<State* const> states, const MeshChange& change) {
   const Incidence& in = model.incidence;
+  Scratch& tmp = scratch();
   for (const State* s : states) {
     if (s == nullptr) refuse("a state is null");
     if (s->topology_id != model.topology_id) refuse("a state was sized for another model or topology (reset it first)");
   }
-  // vertices: added ids new and unique, sources existing and not removed, weights summing to 1
-  std::unordered_set<std::uint64_t> removed_vertices(change.removed_vertices.begin(), change.removed_vertices.end());
-  if (removed_vertices.size() != change.removed_vertices.size()) refuse("a removed vertex is given twice");
+  auto repeats = [&](auto ids) {
+    tmp.ids.assign(ids.begin(), ids.end());
+    std::sort(tmp.ids.begin(), tmp.ids.end());
+    return std::adjacent_find(tmp.ids.begin(), tmp.ids.end()) != tmp.ids.end();
+  };
+  auto removed_vertex = [&](std::uint64_t id) {
+    return std::find(change.removed_vertices.begin(), change.removed_vertices.end(), id) != change.removed_vertices.end();
+  };
+  // vertices: removed ones exist; added ids new (ids are handed out in order and never reused, so
+  // an id at or above next_vertex_id is in no model), sources kept, weights summing to 1
+  if (repeats(change.removed_vertices)) refuse("a removed vertex is given twice");
   for (const std::uint64_t id : change.removed_vertices)
     if (!in.vertex_slot.count(id)) refuse("removed vertex id " + std::to_string(id) + " is not in the model");
-  std::unordered_map<std::uint64_t, Eigen::Vector3d> added_positions;
+  std::vector<std::uint64_t> added_ids;
+  for (const AddedVertex& v : change.added_vertices) added_ids.push_back(v.id);
+  if (repeats(added_ids)) refuse("an added vertex id repeats");
   for (const AddedVertex& v : change.added_vertices) {
-    if (v.id == kNoId || v.id < model.next_vertex_id || in.vertex_slot.count(v.id))
-      refuse("added vertex id " + std::to_string(v.id) + " is not new (ids are never reused)");
-    if (!added_positions.emplace(v.id, v.rest_position).second) refuse("added vertex id " + std::to_string(v.id) + " repeats");
+    if (v.id == kNoId || v.id < model.next_vertex_id) refuse("added vertex id " + std::to_string(v.id) + " is not new (ids are never reused)");
     if (!v.rest_position.allFinite()) refuse("added vertex " + std::to_string(v.id) + " has a non-finite rest position");
     double sum = 0.0;
     int used = 0;
     for (int a = 0; a < 4; ++a) {
-      if (v.sources[static_cast<std::size_t>(a)] == kNoId) continue;
       const std::uint64_t src = v.sources[static_cast<std::size_t>(a)];
-      if (!in.vertex_slot.count(src) || removed_vertices.count(src))
+      if (src == kNoId) continue;
+      if (!in.vertex_slot.count(src) || removed_vertex(src))
         refuse("added vertex " + std::to_string(v.id) + " has source " + std::to_string(src) + ", which is not a kept vertex");
       if (!std::isfinite(v.weights[static_cast<std::size_t>(a)])) refuse("added vertex " + std::to_string(v.id) + " has a non-finite weight");
       sum += v.weights[static_cast<std::size_t>(a)];
@@ -174,33 +233,36 @@ void check_change(const Model& model, std::span<State* const> states, const Mesh
     }
   }
   // tets: removed ones exist, added ones new, on kept or added vertices, positively oriented
-  std::unordered_set<std::uint64_t> removed_tets(change.removed_tets.begin(), change.removed_tets.end());
-  if (removed_tets.size() != change.removed_tets.size()) refuse("a removed tet is given twice");
-  std::unordered_map<int, int> tet_count_change;  // kept vertex slot -> change of its tet count
+  if (repeats(change.removed_tets)) refuse("a removed tet is given twice");
+  tmp.counts.clear();  // (kept vertex slot, +-1) for each tet it loses or gains
   for (const std::uint64_t id : change.removed_tets) {
     const auto found = in.tet_slot.find(id);
     if (found == in.tet_slot.end()) refuse("removed tet id " + std::to_string(id) + " is not in the model");
-    for (int a = 0; a < 4; ++a) --tet_count_change[model.tets[4 * static_cast<std::size_t>(found->second) + a]];
+    for (int a = 0; a < 4; ++a) tmp.counts.emplace_back(model.tets[4 * static_cast<std::size_t>(found->second) + a], -1);
   }
-  std::unordered_set<std::uint64_t> added_tets, used_new_vertices;
+  std::vector<std::uint64_t> tet_ids;
+  for (const AddedTet& t : change.added_tets) tet_ids.push_back(t.id);
+  if (repeats(tet_ids)) refuse("an added tet id repeats");
+  std::vector<char> used_new(change.added_vertices.size(), 0);
   for (const AddedTet& t : change.added_tets) {
-    if (t.id == kNoId || t.id < model.next_tet_id || in.tet_slot.count(t.id) || !added_tets.insert(t.id).second)
-      refuse("added tet id " + std::to_string(t.id) + " is not new (ids are never reused)");
+    if (t.id == kNoId || t.id < model.next_tet_id) refuse("added tet id " + std::to_string(t.id) + " is not new (ids are never reused)");
     std::array<Eigen::Vector3d, 4> p;
     for (int a = 0; a < 4; ++a) {
       const std::uint64_t v = t.vertices[static_cast<std::size_t>(a)];
       for (int b = 0; b < a; ++b)
         if (t.vertices[static_cast<std::size_t>(b)] == v) refuse("added tet " + std::to_string(t.id) + " repeats a vertex");
       const auto kept = in.vertex_slot.find(v);
-      if (kept != in.vertex_slot.end() && !removed_vertices.count(v)) {
+      if (kept != in.vertex_slot.end() && !removed_vertex(v)) {
         p[static_cast<std::size_t>(a)] = row3(model.rest_positions, kept->second);
-        ++tet_count_change[kept->second];
-      } else if (const auto added = added_positions.find(v); added != added_positions.end()) {
-        p[static_cast<std::size_t>(a)] = added->second;
-        used_new_vertices.insert(v);
-      } else {
-        refuse("added tet " + std::to_string(t.id) + " uses vertex " + std::to_string(v) + ", which is neither kept nor added");
+        tmp.counts.emplace_back(kept->second, +1);
+        continue;
       }
+      std::size_t k = 0;
+      while (k < change.added_vertices.size() && change.added_vertices[k].id != v) ++k;
+      if (k == change.added_vertices.size())
+        refuse("added tet " + std::to_string(t.id) + " uses vertex " + std::to_string(v) + ", which is neither kept nor added");
+      p[static_cast<std::size_t>(a)] = change.added_vertices[k].rest_position;
+      used_new[k] = 1;
     }
     const double volume = signed_volume(p[0], p[1], p[2], p[3]);
     if (!(std::isfinite(volume) && volume > 0.0)) {
@@ -209,18 +271,22 @@ void check_change(const Model& model, std::span<State* const> states, const Mesh
       refuse(s.str());
     }
   }
-  for (const AddedVertex& v : change.added_vertices)
-    if (!used_new_vertices.count(v.id)) refuse("added vertex " + std::to_string(v.id) + " is in no added tet");
+  for (std::size_t k = 0; k < used_new.size(); ++k)
+    if (!used_new[k]) refuse("added vertex " + std::to_string(change.added_vertices[k].id) + " is in no added tet");
   // every kept vertex keeps a tet; every removed one has none left
-  for (const auto& [slot, delta] : tet_count_change) {
-    const auto n = static_cast<long>(in.vertex_tets[static_cast<std::size_t>(slot)].size()) + delta;
+  std::sort(tmp.counts.begin(), tmp.counts.end());
+  for (std::size_t i = 0; i < tmp.counts.size();) {
+    const int slot = tmp.counts[i].first;
+    long n = static_cast<long>(in.vertex_tets[static_cast<std::size_t>(slot)].size());
+    for (; i < tmp.counts.size() && tmp.counts[i].first == slot; ++i) n += tmp.counts[i].second;
     const std::uint64_t id = model.vertex_ids[static_cast<std::size_t>(slot)];
-    if (n <= 0 && !removed_vertices.count(id)) refuse("vertex " + std::to_string(id) + " would be in no tet (it would have no mass)");
+    if (n <= 0 && !removed_vertex(id)) refuse("vertex " + std::to_string(id) + " would be in no tet (it would have no mass)");
+    if (n > 0 && removed_vertex(id)) refuse("removed vertex " + std::to_string(id) + " is still in a tet after the change");
   }
   for (const std::uint64_t id : change.removed_vertices) {
     const int slot = in.vertex_slot.at(id);
-    const auto delta = tet_count_change.count(slot) ? tet_count_change.at(slot) : 0;
-    if (static_cast<long>(in.vertex_tets[static_cast<std::size_t>(slot)].size()) + delta != 0)
+    const bool counted = std::any_of(tmp.counts.begin(), tmp.counts.end(), [&](const auto& c) { return c.first == slot; });
+    if (!counted && !in.vertex_tets[static_cast<std::size_t>(slot)].empty())
       refuse("removed vertex " + std::to_string(id) + " is still in a tet after the change");
     for (const State* s : states)
       for (int c = 0; c < 3; ++c)
@@ -278,20 +344,27 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
 
   Incidence& in = model.incidence;
   const ModelOptions& o = model.options;
-  SlotTracker vertex_slots(model.n_vertices()), tet_slots(model.n_tets()), spring_slots(model.n_springs());
-  std::unordered_set<int> touched_vertices;               // slots whose tets changed (mass and springs)
-  std::unordered_set<std::uint64_t> touched_edges;        // slot pairs whose tets changed
+  Scratch& tmp = scratch();
+  SlotTracker vertex_slots(model.n_vertices(), tmp.vertex_slots, tmp.vertex_origins);
+  SlotTracker tet_slots(model.n_tets(), tmp.tet_slots, tmp.tet_origins);
+  SlotTracker spring_slots(model.n_springs(), tmp.spring_slots, tmp.spring_origins);
+  std::vector<int>& touched = tmp.vertices;        // vertex slots whose tets changed (mass, springs)
+  std::vector<std::uint64_t>& edges = tmp.edges;   // slot pairs whose tets changed
+  std::vector<int>& new_vertices = tmp.new_vertices;
+  touched.clear();
+  edges.clear();
+  new_vertices.clear();
+  const auto u = [](int i) { return static_cast<std::size_t>(i); };
 
   // added vertices: appended, state interpolated in every state (in the deformed configuration)
-  std::vector<int> new_vertices;
   for (const AddedVertex& v : change.added_vertices) {
     const int slot = model.n_vertices();
     bool all_fixed = true;
     std::array<int, 4> src{-1, -1, -1, -1};
     for (int a = 0; a < 4; ++a)
-      if (v.sources[static_cast<std::size_t>(a)] != kNoId && v.weights[static_cast<std::size_t>(a)] != 0.0) {
-        src[static_cast<std::size_t>(a)] = in.vertex_slot.at(v.sources[static_cast<std::size_t>(a)]);
-        all_fixed = all_fixed && model.fixed[static_cast<std::size_t>(src[static_cast<std::size_t>(a)])];
+      if (v.sources[u(a)] != kNoId && v.weights[u(a)] != 0.0) {
+        src[u(a)] = in.vertex_slot.at(v.sources[u(a)]);
+        all_fixed = all_fixed && model.fixed[u(src[u(a)])];
       }
     for (int c = 0; c < 3; ++c) model.rest_positions.edit().push_back(v.rest_position[c]);
     model.masses.edit().push_back(0.0);  // set below, from the tets
@@ -300,28 +373,27 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     model.vertex_ids.edit().push_back(v.id);
     in.vertex_tets.emplace_back();
     in.vertex_springs.emplace_back();
-    in.row_stiffness.push_back(0.0);
-    in.row_damping.push_back(0.0);
+    in.row_stiffness.set(u(slot), 0.0);
+    in.row_damping.set(u(slot), 0.0);
     in.vertex_slot[v.id] = slot;
     vertex_slots.add();
     new_vertices.push_back(slot);
-    touched_vertices.insert(slot);
+    touched.push_back(slot);
     for (State* s : states) {
       std::vector<double>& x = s->positions.edit();
-      std::vector<double>& u = s->velocities.edit();
-      double xn[3] = {0, 0, 0}, un[3] = {0, 0, 0};
+      std::vector<double>& w = s->velocities.edit();
+      double xn[3] = {0, 0, 0}, wn[3] = {0, 0, 0};
       for (int a = 0; a < 4; ++a) {
-        const int j = src[static_cast<std::size_t>(a)];
+        const int j = src[u(a)];
         if (j < 0) continue;
-        const double w = v.weights[static_cast<std::size_t>(a)];
         for (int c = 0; c < 3; ++c) {
-          xn[c] += w * x[3 * static_cast<std::size_t>(j) + c];
-          un[c] += w * u[3 * static_cast<std::size_t>(j) + c];
+          xn[c] += v.weights[u(a)] * x[3 * u(j) + u(c)];
+          wn[c] += v.weights[u(a)] * w[3 * u(j) + u(c)];
         }
       }
       for (int c = 0; c < 3; ++c) {
         x.push_back(xn[c]);
-        u.push_back(all_fixed ? 0.0 : un[c]);
+        w.push_back(all_fixed ? 0.0 : wn[c]);
         s->external_forces.edit().push_back(0.0);
       }
     }
@@ -329,19 +401,19 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   }
 
   auto touch_tet = [&](int t) {
-    const int* k = model.tets.data() + 4 * static_cast<std::size_t>(t);
-    for (int a = 0; a < 4; ++a) touched_vertices.insert(k[a]);
-    for (const auto& e : kEdges) touched_edges.insert(edge_key(k[e[0]], k[e[1]]));
+    const int* k = model.tets.data() + 4 * u(t);
+    for (int a = 0; a < 4; ++a) touched.push_back(k[a]);
+    for (const auto& e : kEdges) edges.push_back(edge_key(k[e[0]], k[e[1]]));
   };
 
   // removed tets: swap-removed (the last tet takes the slot)
   for (const std::uint64_t id : change.removed_tets) {
     const int t = in.tet_slot.at(id), last = model.n_tets() - 1;
     touch_tet(t);
-    for (int a = 0; a < 4; ++a) erase_value(in.vertex_tets[static_cast<std::size_t>(model.tets[4 * static_cast<std::size_t>(t) + a])], t);
+    for (int a = 0; a < 4; ++a) erase_value(in.vertex_tets[u(model.tets[4 * u(t) + u(a)])], t);
     if (t != last) {
-      for (int a = 0; a < 4; ++a) replace_value(in.vertex_tets[static_cast<std::size_t>(model.tets[4 * static_cast<std::size_t>(last) + a])], last, t);
-      in.tet_slot[model.tet_ids[static_cast<std::size_t>(last)]] = t;
+      for (int a = 0; a < 4; ++a) replace_value(in.vertex_tets[u(model.tets[4 * u(last) + u(a)])], last, t);
+      in.tet_slot[model.tet_ids[u(last)]] = t;
     }
     swap_remove(model.tets, t, 4);
     swap_remove(model.tet_volumes, t, 1);
@@ -354,10 +426,10 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   for (const AddedTet& at : change.added_tets) {
     const int t = model.n_tets();
     std::array<int, 4> k;
-    for (int a = 0; a < 4; ++a) k[static_cast<std::size_t>(a)] = in.vertex_slot.at(at.vertices[static_cast<std::size_t>(a)]);
+    for (int a = 0; a < 4; ++a) k[u(a)] = in.vertex_slot.at(at.vertices[u(a)]);
     for (int a = 0; a < 4; ++a) {
-      model.tets.edit().push_back(k[static_cast<std::size_t>(a)]);
-      in.vertex_tets[static_cast<std::size_t>(k[static_cast<std::size_t>(a)])].push_back(t);
+      model.tets.edit().push_back(k[u(a)]);
+      in.vertex_tets[u(k[u(a)])].push_back(t);
     }
     model.tet_volumes.edit().push_back(signed_volume(row3(model.rest_positions, k[0]), row3(model.rest_positions, k[1]),
                                                      row3(model.rest_positions, k[2]), row3(model.rest_positions, k[3])));
@@ -367,44 +439,50 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     touch_tet(t);
     model.next_tet_id = std::max(model.next_tet_id, at.id + 1);
   }
+  tmp.vertex_marks.next();
+  touched.erase(std::remove_if(touched.begin(), touched.end(), [&](int v) { return !tmp.vertex_marks.mark(u(v)); }), touched.end());
+  sort_unique(edges);  // also a deterministic order of new springs
 
   // springs on the touched edges: removed where no tet is left, added where new, and the stiffness of
   // every one recomputed from the tets around it
   auto find_spring = [&](int a, int b) {
-    for (const int s : in.vertex_springs[static_cast<std::size_t>(a)]) {
-      const int i = model.springs[2 * static_cast<std::size_t>(s)], j = model.springs[2 * static_cast<std::size_t>(s) + 1];
+    if (in.vertex_springs[u(b)].size() < in.vertex_springs[u(a)].size()) std::swap(a, b);  // the shorter list
+    for (const int s : in.vertex_springs[u(a)]) {
+      const int i = model.springs[2 * u(s)], j = model.springs[2 * u(s) + 1];
       if ((i == a && j == b) || (i == b && j == a)) return s;
     }
     return -1;
   };
   auto edge_volume = [&](int a, int b) {
+    if (in.vertex_tets[u(b)].size() < in.vertex_tets[u(a)].size()) std::swap(a, b);  // the shorter list
     double volume = 0.0;
     bool any = false;
-    for (const int t : in.vertex_tets[static_cast<std::size_t>(a)]) {
-      const int* k = model.tets.data() + 4 * static_cast<std::size_t>(t);
+    for (const int t : in.vertex_tets[u(a)]) {
+      const int* k = model.tets.data() + 4 * u(t);
       if (k[0] == b || k[1] == b || k[2] == b || k[3] == b) {
-        volume += model.tet_volumes[static_cast<std::size_t>(t)];
+        volume += model.tet_volumes[u(t)];
         any = true;
       }
     }
     return any ? volume : -1.0;
   };
-  std::vector<std::uint64_t> edges(touched_edges.begin(), touched_edges.end());
-  std::sort(edges.begin(), edges.end());  // a deterministic spring order
-  std::vector<std::pair<int, int>> kept_edges;
+  std::vector<std::pair<int, int>>& kept = tmp.kept;  // (spring slot, -) of the touched edges that stay
+  kept.clear();
+  std::vector<double> kept_volume;
   for (const std::uint64_t key : edges) {
     const int a = static_cast<int>(key >> 32), b = static_cast<int>(key & 0xffffffffu);
     const double volume = edge_volume(a, b);
-    const int s = find_spring(a, b);
+    int s = find_spring(a, b);
     if (volume < 0.0) {
       if (s < 0) continue;
       // no tet left on the edge: its spring goes, the last spring takes its slot
       const int last = model.n_springs() - 1;
-      erase_value(in.vertex_springs[static_cast<std::size_t>(a)], s);
-      erase_value(in.vertex_springs[static_cast<std::size_t>(b)], s);
+      erase_value(in.vertex_springs[u(a)], s);
+      erase_value(in.vertex_springs[u(b)], s);
       if (s != last)
-        for (int e = 0; e < 2; ++e)
-          replace_value(in.vertex_springs[static_cast<std::size_t>(model.springs[2 * static_cast<std::size_t>(last) + e])], last, s);
+        for (int e = 0; e < 2; ++e) replace_value(in.vertex_springs[u(model.springs[2 * u(last) + u(e)])], last, s);
+      for (auto& k : kept)
+        if (k.first == last) k.first = s;
       swap_remove(model.springs, s, 2);
       swap_remove(model.spring_ids, s, 1);
       swap_remove(model.rest_lengths, s, 1);
@@ -414,79 +492,78 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
       continue;
     }
     if (s < 0) {
-      const int slot = model.n_springs();
+      s = model.n_springs();
       model.springs.edit().push_back(std::min(a, b));
       model.springs.edit().push_back(std::max(a, b));
       model.spring_ids.edit().push_back(model.next_spring_id++);
       model.rest_lengths.edit().push_back((row3(model.rest_positions, a) - row3(model.rest_positions, b)).norm());
       model.stiffness.edit().push_back(0.0);
       model.damping.edit().push_back(0.0);
-      in.vertex_springs[static_cast<std::size_t>(a)].push_back(slot);
-      in.vertex_springs[static_cast<std::size_t>(b)].push_back(slot);
+      in.vertex_springs[u(a)].push_back(s);
+      in.vertex_springs[u(b)].push_back(s);
       spring_slots.add();
     }
-    kept_edges.emplace_back(a, b);
+    kept.emplace_back(s, 0);
+    kept_volume.push_back(volume);
   }
-  for (const auto& [a, b] : kept_edges) {
-    const int s = find_spring(a, b);
-    const double volume = edge_volume(a, b);
-    model.stiffness.edit()[static_cast<std::size_t>(s)] = detail::spring_stiffness(o, model.rest_lengths[static_cast<std::size_t>(s)], volume);
+  std::vector<int>& damping = tmp.damping;  // springs whose damping follows, each once
+  damping.clear();
+  tmp.spring_marks.next();
+  for (std::size_t e = 0; e < kept.size(); ++e) {
+    const int s = kept[e].first;
+    model.stiffness.edit()[u(s)] = detail::spring_stiffness(o, model.rest_lengths[u(s)], kept_volume[e]);
+    if (tmp.spring_marks.mark(u(s))) damping.push_back(s);
   }
 
-  // masses of the touched vertices, from their tets
-  std::unordered_set<int> dirty_rows;
-  std::unordered_set<int> damping_springs;
-  for (const auto& [a, b] : kept_edges) damping_springs.insert(find_spring(a, b));
-  for (const int v : touched_vertices) {
-    const auto& tets = in.vertex_tets[static_cast<std::size_t>(v)];
+  // masses of the touched vertices, from their tets; the damping of every spring at them follows
+  // its end masses (the 2-ring of the change)
+  for (const int v : touched) {
+    const auto& tets = in.vertex_tets[u(v)];
     if (tets.empty()) continue;  // a removed vertex
     double volume = 0.0;
-    for (const int t : tets) volume += model.tet_volumes[static_cast<std::size_t>(t)];
+    for (const int t : tets) volume += model.tet_volumes[u(t)];
     const double m = detail::vertex_mass(o, volume);
-    model.masses.edit()[static_cast<std::size_t>(v)] = m;
-    model.inverse_masses.edit()[static_cast<std::size_t>(v)] = model.fixed[static_cast<std::size_t>(v)] ? 0.0 : 1.0 / m;
-    // the damping of every spring at v follows its end masses (the 2-ring of the change)
-    for (const int s : in.vertex_springs[static_cast<std::size_t>(v)]) {
-      damping_springs.insert(s);
-      for (int e = 0; e < 2; ++e) dirty_rows.insert(model.springs[2 * static_cast<std::size_t>(s) + e]);
-    }
+    model.masses.edit()[u(v)] = m;
+    model.inverse_masses.edit()[u(v)] = model.fixed[u(v)] ? 0.0 : 1.0 / m;
+    for (const int s : in.vertex_springs[u(v)])
+      if (tmp.spring_marks.mark(u(s))) damping.push_back(s);
   }
-  for (const int s : damping_springs) {
-    const int i = model.springs[2 * static_cast<std::size_t>(s)], j = model.springs[2 * static_cast<std::size_t>(s) + 1];
-    model.damping.edit()[static_cast<std::size_t>(s)] =
-        detail::spring_damping(o, model.stiffness[static_cast<std::size_t>(s)], model.masses[static_cast<std::size_t>(i)] + model.masses[static_cast<std::size_t>(j)],
-                               model.rest_lengths[static_cast<std::size_t>(s)]);
-    dirty_rows.insert(i);
-    dirty_rows.insert(j);
+  std::vector<int>& rows = tmp.rows;  // Gershgorin rows to recompute, each once
+  rows.clear();
+  tmp.row_marks.next();
+  for (const int s : damping) {
+    const int i = model.springs[2 * u(s)], j = model.springs[2 * u(s) + 1];
+    model.damping.edit()[u(s)] = detail::spring_damping(o, model.stiffness[u(s)], model.masses[u(i)] + model.masses[u(j)],
+                                                        model.rest_lengths[u(s)]);
+    if (tmp.row_marks.mark(u(i))) rows.push_back(i);
+    if (tmp.row_marks.mark(u(j))) rows.push_back(j);
   }
 
   // removed vertices (no tet, no spring left): swap-removed in the model and in every state
-  bool removed_max_row = false;
   for (const std::uint64_t id : change.removed_vertices) {
     const int v = in.vertex_slot.at(id), last = model.n_vertices() - 1;
-    dirty_rows.erase(v);
-    removed_max_row = removed_max_row || in.row_stiffness[static_cast<std::size_t>(v)] == in.max_row_stiffness ||
-                      in.row_damping[static_cast<std::size_t>(v)] == in.max_row_damping;
     if (v != last) {
-      for (const int t : in.vertex_tets[static_cast<std::size_t>(last)])
+      for (const int t : in.vertex_tets[u(last)])
         for (int a = 0; a < 4; ++a)
-          if (model.tets[4 * static_cast<std::size_t>(t) + a] == last) model.tets.edit()[4 * static_cast<std::size_t>(t) + a] = v;
-      for (const int s : in.vertex_springs[static_cast<std::size_t>(last)]) {
+          if (model.tets[4 * u(t) + u(a)] == last) model.tets.edit()[4 * u(t) + u(a)] = v;
+      for (const int s : in.vertex_springs[u(last)]) {
         std::vector<int>& sp = model.springs.edit();
-        int& i = sp[2 * static_cast<std::size_t>(s)];
-        int& j = sp[2 * static_cast<std::size_t>(s) + 1];
+        int& i = sp[2 * u(s)];
+        int& j = sp[2 * u(s) + 1];
         (i == last ? i : j) = v;
         if (i > j) std::swap(i, j);
       }
-      in.vertex_tets[static_cast<std::size_t>(v)] = std::move(in.vertex_tets[static_cast<std::size_t>(last)]);
-      in.vertex_springs[static_cast<std::size_t>(v)] = std::move(in.vertex_springs[static_cast<std::size_t>(last)]);
-      in.row_stiffness[static_cast<std::size_t>(v)] = in.row_stiffness[static_cast<std::size_t>(last)];
-      in.row_damping[static_cast<std::size_t>(v)] = in.row_damping[static_cast<std::size_t>(last)];
-      in.vertex_slot[model.vertex_ids[static_cast<std::size_t>(last)]] = v;
-      if (dirty_rows.erase(last)) dirty_rows.insert(v);
+      in.vertex_tets[u(v)] = std::move(in.vertex_tets[u(last)]);
+      in.vertex_springs[u(v)] = std::move(in.vertex_springs[u(last)]);
+      in.row_stiffness.set(u(v), in.row_stiffness[u(last)]);
+      in.row_damping.set(u(v), in.row_damping[u(last)]);
+      in.vertex_slot[model.vertex_ids[u(last)]] = v;
+      for (int& r : rows)
+        if (r == last) r = v;
       for (int& n : new_vertices)
         if (n == last) n = v;
     }
+    rows.erase(std::remove(rows.begin(), rows.end(), v == last ? v : -1), rows.end());
     in.vertex_tets.pop_back();
     in.vertex_springs.pop_back();
     in.row_stiffness.pop_back();
@@ -505,38 +582,21 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     vertex_slots.remove(v);
   }
 
-  // the stable steps: the Gershgorin rows around the change, then their maxima (a scan of every row
-  // only when a row that held a maximum went down or went away)
-  bool rescan = false;
-  auto update_row = [&](int v) {
+  // the stable steps: the Gershgorin rows around the change, then their maxima (the tree's root)
+  for (const int v : rows) {
     double kb = 0.0, cb = 0.0;
-    if (!model.fixed[static_cast<std::size_t>(v)]) detail::gershgorin_row(model, v, in.vertex_springs[static_cast<std::size_t>(v)], kb, cb);
-    double& k_old = in.row_stiffness[static_cast<std::size_t>(v)];
-    double& c_old = in.row_damping[static_cast<std::size_t>(v)];
-    rescan = rescan || (k_old == in.max_row_stiffness && kb < k_old) || (c_old == in.max_row_damping && cb < c_old);
-    k_old = kb;
-    c_old = cb;
-    in.max_row_stiffness = std::max(in.max_row_stiffness, kb);
-    in.max_row_damping = std::max(in.max_row_damping, cb);
-  };
-  for (const int v : dirty_rows) update_row(v);
-  rescan = rescan || removed_max_row;
-  if (rescan) {
-    in.max_row_stiffness = 0.0;
-    in.max_row_damping = 0.0;
-    for (std::size_t v = 0; v < in.row_stiffness.size(); ++v) {
-      in.max_row_stiffness = std::max(in.max_row_stiffness, in.row_stiffness[v]);
-      in.max_row_damping = std::max(in.max_row_damping, in.row_damping[v]);
-    }
+    if (!model.fixed[u(v)]) detail::gershgorin_row(model, v, in.vertex_springs[u(v)], kb, cb);
+    in.row_stiffness.set(u(v), kb);
+    in.row_damping.set(u(v), cb);
   }
-  detail::stable_steps(in.max_row_stiffness, in.max_row_damping, model.dt_undamped, model.dt_damped);
+  detail::stable_steps(in.row_stiffness.max(), in.row_damping.max(), model.dt_undamped, model.dt_damped);
 
   // the new vertices' positions relaxed, in every state
   if (options.transfer == Transfer::relax && !new_vertices.empty())
     for (State* s : states) relax(model, *s, new_vertices, options.relax_sweeps);
 
   // workspaces sized anew (scratch: contents need not survive), a new topology for all
-  const std::size_t nv3 = 3 * static_cast<std::size_t>(model.n_vertices()), ns = static_cast<std::size_t>(model.n_springs());
+  const std::size_t nv3 = 3 * u(model.n_vertices()), ns = u(model.n_springs());
   model.topology_id = TopologyId::next();
   for (State* s : states) {
     for (Buffer<double>* b : s->work.vertex_buffers()) b->edit().resize(nv3);

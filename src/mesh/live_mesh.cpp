@@ -141,7 +141,7 @@ Eigen::Vector3d split_point(const Facet& f) {
 
 }  // namespace
 
-InsertResult LiveMesh::Impl::insert(const Eigen::Vector3d& x, int depth, Cell_handle split_cell, bool redirect_outside) {
+InsertResult LiveMesh::Impl::insert(const Eigen::Vector3d& x, int depth, Cell_handle split_cell, bool refinement) {
   InsertResult result;
   result.point = x;
   auto refuse = [&](InsertStatus status) {
@@ -153,7 +153,7 @@ InsertResult LiveMesh::Impl::insert(const Eigen::Vector3d& x, int depth, Cell_ha
   int li = 0, lj = 0;
   const Cell_handle c = dt.locate(p, lt, li, lj, hint);
   if (lt == Delaunay::VERTEX) return refuse(InsertStatus::duplicate);
-  if (lt == Delaunay::OUTSIDE_AFFINE_HULL || (lt == Delaunay::OUTSIDE_CONVEX_HULL && !redirect_outside))
+  if (lt == Delaunay::OUTSIDE_AFFINE_HULL || (lt == Delaunay::OUTSIDE_CONVEX_HULL && !refinement))
     return refuse(InsertStatus::outside);
   // the inside cell whose corners the new vertex is interpolated from
   Cell_handle container;
@@ -169,7 +169,7 @@ InsertResult LiveMesh::Impl::insert(const Eigen::Vector3d& x, int depth, Cell_ha
     } while (++around != done);
   }
   if (container == Cell_handle() && split_cell != Cell_handle()) container = split_cell;  // a split point, on the boundary
-  if (container == Cell_handle() && !redirect_outside) return refuse(InsertStatus::outside);
+  if (container == Cell_handle() && !refinement) return refuse(InsertStatus::outside);
 
   // the conflict zone, and the boundary faces inside it (those it would destroy)
   std::vector<Cell_handle> cells;
@@ -191,8 +191,29 @@ InsertResult LiveMesh::Impl::insert(const Eigen::Vector3d& x, int depth, Cell_ha
       destroyed = &f;
     }
   }
+  // Delaunay refinement (Shewchuk): a point inside the diametral ball of a boundary face encroaches
+  // on it, and that face is split instead (else such a point makes a short edge to the face's later
+  // split); the boundary faces on the hole's boundary are the ones near enough to check
+  Facet encroached;
+  if (destroyed == nullptr && refinement && depth == 0) {
+    double deepest = 1.0;
+    for (const Facet& f : hole) {
+      const Cell_handle o = f.first->neighbor(f.second);
+      if (inside(f.first) == inside(o)) continue;
+      const Eigen::Vector3d a = xyz(f.first->vertex((f.second + 1) & 3)), b = xyz(f.first->vertex((f.second + 2) & 3)),
+                            c = xyz(f.first->vertex((f.second + 3) & 3));
+      const Eigen::Vector3d ab = b - a, ac = c - a, n = ab.cross(ac);
+      const Eigen::Vector3d centre = a + (ac.squaredNorm() * n.cross(ab) + ab.squaredNorm() * ac.cross(n)) / (2.0 * n.squaredNorm());
+      const double depth_in = (x - centre).norm() / (a - centre).norm();
+      if (depth_in < deepest * (1.0 - 1e-9)) {
+        deepest = depth_in;
+        encroached = f;
+        destroyed = &encroached;
+      }
+    }
+  }
   if (destroyed != nullptr) {
-    // split the nearest destroyed face instead (Shewchuk: a point that encroaches on a boundary face)
+    // split the nearest destroyed (or encroached) face instead (Shewchuk: a point that encroaches on a boundary face)
     if (depth >= options.max_split_depth) return refuse(InsertStatus::boundary_conflict);
     const Facet f = *destroyed;
     const Cell_handle in = inside(f.first) ? f.first : f.first->neighbor(f.second);

@@ -70,10 +70,11 @@ struct LiveMesh::Impl {
   MeshChange initial;
 
   bool inside(mesh::Cell_handle c) const { return !dt.is_infinite(c) && c->info().inside; }
-  // inserts x; a split point (depth > 0) lies on the boundary face of split_cell; with redirect_outside,
-  // a point outside the domain whose conflict zone reaches a boundary face splits that face (Delaunay
-  // refinement's circumcentres), else it is refused
-  InsertResult insert(const Eigen::Vector3d& x, int depth, mesh::Cell_handle split_cell, bool redirect_outside);
+  // inserts x; a split point (depth > 0) lies on the boundary face of split_cell. In refinement mode
+  // (Delaunay refinement's circumcentres) a point that encroaches on a boundary face (lies in its
+  // diametral ball), or lies outside the domain with a conflict zone that reaches a boundary face,
+  // splits that face instead; otherwise a point outside is refused
+  InsertResult insert(const Eigen::Vector3d& x, int depth, mesh::Cell_handle split_cell, bool refinement);
   RemoveResult remove(std::uint64_t id);
 };
 

@@ -28,6 +28,7 @@
 #include <nanobind/stl/vector.h>
 
 #include "viscera/viscera.hpp"
+#include "bind_multires.hpp"
 
 namespace nb = nanobind;
 using namespace nb::literals;
@@ -263,6 +264,8 @@ void take_model_array(ArrayView& v, const Model& m, const std::string& what) {
   if (what == "fixed") return take(v, m.fixed, 0);
   if (what == "vertex_ids") return take(v, m.vertex_ids, 0);
   if (what == "tets") return take(v, m.tets, 4);
+  if (what == "tet_ids") return take(v, m.tet_ids, 0);
+  if (what == "spring_ids") return take(v, m.spring_ids, 0);
   if (what == "tet_volumes") return take(v, m.tet_volumes, 0);
   if (what == "springs") return take(v, m.springs, 2);
   if (what == "rest_lengths") return take(v, m.rest_lengths, 0);
@@ -739,4 +742,7 @@ NB_MODULE(_viscera, m) {
       },
       "model"_a, "state"_a, "options"_a, "duration"_a, "probes"_a, "sample_interval"_a,
       "Steps for duration [s]; returns times (#K,) [s] and probe positions (#K, #P, 3) [m]. Raises what step raises.");
+
+  // online multiresolution (bind_multires.cpp)
+  bind_multires(m);
 }

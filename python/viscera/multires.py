@@ -1,0 +1,225 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Online multiresolution: a model whose rest mesh is refined and coarsened while it runs.
+
+    mr = vs.Multiresolution(model, states=[state])
+    mr.refine_region(centre=[0.05, 0.05, 0.1], radius=0.02, h=0.005)   # refine around a point
+    mr.adapt(h_min=0.005, points=[tool_tip], max_microseconds=500)     # a sizing field, on a budget
+    mr.remove(mr.non_reference_vertices())                             # back to the initial mesh
+
+The rest mesh is a Delaunay tetrahedralisation kept alive by CGAL; every operation changes it
+locally and carries the model (masses, springs, stiffness, damping, stable steps) and every attached
+state (positions and velocities of new vertices interpolated from their rest tet, and by default
+relaxed to local equilibrium) along. The domain is kept exactly: a point that would destroy a boundary
+face splits that face instead, and a removal that would change the domain is rolled back. The
+vertices of the initial mesh are reference vertices and are never removed. Distances and sizes are
+in metres, in the rest configuration; times in microseconds.
+
+Every operation changes the model's topology: array views taken before are stale afterwards.
+Each call returns its statistics as a dict: ``inserted``, ``split``, ``removed``, ``refused`` (and
+``refused_by_reason``), ``microseconds``, ``complete`` (False when the budget ran out with work left).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ._viscera import _Multiresolution
+
+TRANSFERS = ("relax", "interpolate")
+
+
+def _points(points, what="points"):
+    try:
+        array = np.ascontiguousarray(np.asarray(points, dtype=np.float64)).reshape(-1, 3)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{what} must be an array of shape (n, 3) [m]: {e}") from None
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{what} must be finite")
+    return array
+
+
+def _ids(ids):
+    array = np.asarray(ids)
+    if array.size and not np.issubdtype(array.dtype, np.integer):
+        raise ValueError("vertex ids must be integers")
+    if array.size and array.min() < 0:
+        raise ValueError("vertex ids are >= 0")
+    return np.ascontiguousarray(array.astype(np.uint64).reshape(-1))
+
+
+def _budget(max_operations, max_microseconds):
+    if max_operations is None:
+        max_operations = -1
+    elif isinstance(max_operations, bool) or not isinstance(max_operations, (int, np.integer)) or max_operations < 0:
+        raise ValueError("max_operations must be an integer >= 0 or None")
+    if max_microseconds is None:
+        max_microseconds = math.inf
+    elif not (isinstance(max_microseconds, (int, float, np.floating, np.integer)) and max_microseconds >= 0):
+        raise ValueError("max_microseconds must be a number >= 0 or None")
+    return int(max_operations), float(max_microseconds)
+
+
+class Multiresolution:
+    """The live rest mesh of a model, refined and coarsened online, with the states it carries.
+
+    Parameters
+    ----------
+    model : viscera.Model
+        Its rest mesh must have a Delaunay boundary (the box meshes and those of ``viscera mesh
+        surface`` have); interior tets that are not Delaunay are replaced by Delaunay ones at once.
+    states : list of viscera.State
+        States carried through every change (a reference run, a haptic predictor); more with
+        :meth:`attach`. Other states of the model must be ``reset`` after a change.
+    min_edge_length : float
+        No insertion makes an edge shorter than this [m] (it bounds how small the stable step gets);
+        0 means 1e-3 of the mesh's bounding-box diagonal.
+    transfer : 'relax' or 'interpolate'
+        'interpolate' places a new vertex by barycentric interpolation in its rest tet (the paper);
+        'relax' (default) then relaxes it to its local static equilibrium with the other vertices
+        held, so that the change adds no elastic energy from springs that start stretched.
+    """
+
+    def __init__(self, model, states=(), *, min_edge_length=0.0, max_split_depth=4, transfer="relax",
+                 relax_sweeps=8):
+        if transfer not in TRANSFERS:
+            raise ValueError(f"transfer must be one of {', '.join(TRANSFERS)}, got {transfer!r}")
+        states = list(states)
+        self._model = model
+        self._states = list(states)
+        self._impl = _Multiresolution(model, states, float(min_edge_length), int(max_split_depth), transfer,
+                                      int(relax_sweeps))
+
+    # states
+    def attach(self, state):
+        """Carries state through every later change (it must be sized for the model's topology)."""
+        self._impl.attach(state)
+        if all(s is not state for s in self._states):
+            self._states.append(state)
+
+    def detach(self, state):
+        """Stops carrying state."""
+        self._impl.detach(state)
+        self._states = [s for s in self._states if s is not state]
+
+    @property
+    def states(self):
+        """The states carried through every change (a copy of the list)."""
+        return list(self._states)
+
+    @property
+    def model(self):
+        return self._model
+
+    @property
+    def transfer(self):
+        """How new vertices get their state: 'relax' or 'interpolate'."""
+        return self._impl.transfer
+
+    @transfer.setter
+    def transfer(self, value):
+        if value not in TRANSFERS:
+            raise ValueError(f"transfer must be one of {', '.join(TRANSFERS)}, got {value!r}")
+        self._impl.transfer = value
+
+    # operations
+    def insert(self, points, *, max_operations=None, max_microseconds=None):
+        """Inserts points of the rest configuration (n, 3) [m]; refused outside the domain, on a
+        vertex, or closer than min_edge_length to one; a point that would destroy a boundary face
+        splits that face instead (counted as ``split``)."""
+        return self._impl.insert(_points(points), *_budget(max_operations, max_microseconds))
+
+    def remove(self, vertex_ids, *, max_operations=None, max_microseconds=None):
+        """Removes non-reference vertices by persistent id; the hole is re-triangulated (Delaunay).
+        Reference vertices, unknown ids, removals that would change the domain and vertices under an
+        external force are refused."""
+        return self._impl.remove(_ids(vertex_ids), *_budget(max_operations, max_microseconds))
+
+    def refine_region(self, centre, radius, h, *, max_operations=None, max_microseconds=None):
+        """Refines the ball (centre [m], radius [m]) to edge length h [m], the size growing outside
+        it with slope 0.5; no coarsening."""
+        centre = _points(centre, "centre")
+        if len(centre) != 1:
+            raise ValueError("centre must be one point [m]")
+        return self._impl.refine_region(centre[0], float(radius), float(h), *_budget(max_operations, max_microseconds))
+
+    def refine_quality(self, radius_edge_bound=2.0, *, max_operations=None, max_microseconds=None):
+        """Inserts the circumcentre of every tet whose circumradius-to-shortest-edge ratio exceeds the
+        bound (>= 2 to be sure it ends), the worst first. A radius-edge bound does not remove slivers."""
+        return self._impl.refine_quality(float(radius_edge_bound), *_budget(max_operations, max_microseconds))
+
+    def adapt(self, h_min, *, h_max=math.inf, slope=0.5, points=(), boxes=(), balls=(), hysteresis=0.5,
+              refine=True, coarsen=True, max_operations=None, max_microseconds=None):
+        """Refines and coarsens towards the sizing field h(x) = min(h_max, h_min + slope * d(x)) [m],
+        d the rest distance to the nearest region of interest: points (n, 3), boxes (n, 6: lo, hi)
+        and balls (n, 4: centre, radius) [m]. A tet is refined (circumcentre) when its longest edge
+        exceeds (1 + hysteresis) h at its centroid; a non-reference vertex is removed when its longest
+        edge is below h / (1 + hysteresis). Coarsening runs only when refinement finished."""
+        boxes = np.ascontiguousarray(np.asarray(boxes, dtype=np.float64).reshape(-1, 6))
+        balls = np.ascontiguousarray(np.asarray(balls, dtype=np.float64).reshape(-1, 4))
+        return self._impl.adapt(float(h_min), float(h_max), float(slope), _points(points), boxes, balls,
+                                float(hysteresis), bool(refine), bool(coarsen), *_budget(max_operations, max_microseconds))
+
+    # queries
+    @property
+    def n_vertices(self):
+        return self._impl.n_vertices
+
+    @property
+    def n_tets(self):
+        return self._impl.n_tets
+
+    @property
+    def volume(self):
+        """Volume of the domain [m^3]."""
+        return self._impl.volume
+
+    @property
+    def min_edge_length(self):
+        """[m]"""
+        return self._impl.min_edge_length
+
+    @property
+    def counters(self):
+        """What the live mesh did and refused since it was made, by kind (dict)."""
+        return self._impl.counters
+
+    def non_reference_vertices(self):
+        """Ids (uint64) of the vertices added since the start (the removable ones)."""
+        return self._impl.non_reference_vertices()
+
+    def is_reference(self, vertex_id):
+        return self._impl.is_reference(int(vertex_id))
+
+    def boundary(self):
+        """The domain's boundary: face ids (#F,) and their vertex ids (#F, 3), outward."""
+        return self._impl.boundary()
+
+    def vertex_slots(self, vertex_ids):
+        """Array slots (rows of the model's and states' arrays) of persistent vertex ids; -1 if gone."""
+        return self._impl.vertex_slots(_ids(vertex_ids))
+
+    def validate(self):
+        """Raises RuntimeError unless the live mesh is valid (CGAL's check, the domain, the boundary,
+        the ids) and the model's mesh is the live mesh's."""
+        self._impl.validate()
+
+    # the change record
+    @property
+    def recording(self):
+        """While True, every change is recorded for :meth:`take_changes`."""
+        return self._impl.recording
+
+    @recording.setter
+    def recording(self, on):
+        self._impl.recording = bool(on)
+
+    def take_changes(self):
+        """The changes recorded since the last call, oldest first: dicts of ids (added and removed
+        vertices, tets, boundary faces, the new vertices' sources and weights) and slot maps
+        (``vertex_slots``, ``tet_slots``, ``spring_slots``: removed, moved (before, after), added)."""
+        return self._impl.take_changes()
+
+    def __repr__(self):
+        return f"Multiresolution({self.n_vertices} vertices, {self.n_tets} tets, {len(self._states)} states)"

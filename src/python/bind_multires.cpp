@@ -1,0 +1,318 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Bindings of online multiresolution (multires.hpp): the C++ class `_Multiresolution`, which the
+// Python class viscera.Multiresolution wraps (argument checks, keeping the model and states alive).
+
+#include "bind_multires.hpp"
+
+#include <cstring>
+#include <mutex>
+#include <shared_mutex>
+#include <string>
+
+#include <nanobind/eigen/dense.h>
+#include <nanobind/ndarray.h>
+#include <nanobind/stl/function.h>
+#include <nanobind/stl/string.h>
+#include <nanobind/stl/vector.h>
+
+#include "viscera/viscera.hpp"
+
+namespace nb = nanobind;
+using namespace nb::literals;
+
+namespace viscera {
+
+namespace {
+
+using Points = nb::ndarray<const double, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
+using Ids = nb::ndarray<const std::uint64_t, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
+
+std::vector<Eigen::Vector3d> points_of(const Points& p) {
+  if (p.shape(1) != 3) throw std::invalid_argument("points must have shape (n, 3)");
+  std::vector<Eigen::Vector3d> out(p.shape(0));
+  for (std::size_t i = 0; i < out.size(); ++i) out[i] = Eigen::Vector3d(p(i, 0), p(i, 1), p(i, 2));
+  return out;
+}
+
+Budget budget_of(long max_operations, double max_microseconds) {
+  Budget b;
+  if (max_operations >= 0) b.max_operations = max_operations;
+  b.max_microseconds = max_microseconds;
+  return b;
+}
+
+nb::dict stats_dict(const OperationStats& s) {
+  nb::dict d;
+  d["inserted"] = s.inserted;
+  d["split"] = s.split;
+  d["removed"] = s.removed;
+  d["refused"] = s.refused;
+  nb::dict why;
+  why["outside"] = s.outside;
+  why["duplicate"] = s.duplicate;
+  why["too_close"] = s.too_close;
+  why["boundary_conflict"] = s.boundary_conflict;
+  why["reference"] = s.reference;
+  why["unknown"] = s.unknown;
+  why["removal_conflict"] = s.removal_conflict;
+  why["has_force"] = s.has_force;
+  d["refused_by_reason"] = why;
+  d["microseconds"] = s.microseconds;
+  d["complete"] = s.complete;
+  return d;
+}
+
+// a numpy array taking over a vector
+template <class T>
+nb::object adopt(std::vector<T>&& values, std::initializer_list<std::size_t> shape) {
+  auto* heap = new std::vector<T>(std::move(values));
+  nb::capsule owner(heap, [](void* p) noexcept { delete static_cast<std::vector<T>*>(p); });
+  return nb::cast(nb::ndarray<nb::numpy, T>(heap->data(), shape, owner));
+}
+
+nb::dict slots_dict(const SlotChanges& s) {
+  nb::dict d;
+  std::vector<int> moved;
+  for (const auto& [a, b] : s.moved) {
+    moved.push_back(a);
+    moved.push_back(b);
+  }
+  d["removed"] = adopt(std::vector<int>(s.removed), {s.removed.size()});
+  d["moved"] = adopt(std::move(moved), {s.moved.size(), 2});
+  d["added"] = adopt(std::vector<int>(s.added), {s.added.size()});
+  return d;
+}
+
+// one recorded change, as Python sees it
+nb::dict change_dict(const MeshChange& c, const ChangeMaps& maps) {
+  nb::dict d;
+  std::vector<std::uint64_t> ids, sources, tets, faces;
+  std::vector<double> positions, weights;
+  for (const AddedVertex& v : c.added_vertices) {
+    ids.push_back(v.id);
+    for (int a = 0; a < 3; ++a) positions.push_back(v.rest_position[a]);
+    for (int a = 0; a < 4; ++a) {
+      sources.push_back(v.sources[static_cast<std::size_t>(a)]);
+      weights.push_back(v.weights[static_cast<std::size_t>(a)]);
+    }
+  }
+  const std::size_t nv = ids.size();
+  d["added_vertices"] = adopt(std::move(ids), {nv});
+  d["added_rest_positions"] = adopt(std::move(positions), {nv, 3});
+  d["added_sources"] = adopt(std::move(sources), {nv, 4});
+  d["added_weights"] = adopt(std::move(weights), {nv, 4});
+  d["removed_vertices"] = adopt(std::vector<std::uint64_t>(c.removed_vertices), {c.removed_vertices.size()});
+  d["removed_tets"] = adopt(std::vector<std::uint64_t>(c.removed_tets), {c.removed_tets.size()});
+  std::vector<std::uint64_t> tet_ids;
+  for (const AddedTet& t : c.added_tets) {
+    tet_ids.push_back(t.id);
+    tets.insert(tets.end(), t.vertices.begin(), t.vertices.end());
+  }
+  d["added_tet_ids"] = adopt(std::move(tet_ids), {c.added_tets.size()});
+  d["added_tets"] = adopt(std::move(tets), {c.added_tets.size(), 4});
+  d["removed_faces"] = adopt(std::vector<std::uint64_t>(c.removed_faces), {c.removed_faces.size()});
+  std::vector<std::uint64_t> face_ids;
+  for (const BoundaryFace& f : c.added_faces) {
+    face_ids.push_back(f.id);
+    faces.insert(faces.end(), f.vertices.begin(), f.vertices.end());
+  }
+  d["added_face_ids"] = adopt(std::move(face_ids), {c.added_faces.size()});
+  d["added_faces"] = adopt(std::move(faces), {c.added_faces.size(), 3});
+  d["vertex_slots"] = slots_dict(maps.vertices);
+  d["tet_slots"] = slots_dict(maps.tets);
+  d["spring_slots"] = slots_dict(maps.springs);
+  return d;
+}
+
+// the C++ object with a record of its changes (for Python, which cannot take a callback under the
+// Multiresolution's mutex safely)
+struct PyMultires {
+  struct Recorded {
+    MeshChange change;
+    ChangeMaps maps;
+  };
+  std::mutex record_mutex;
+  std::vector<Recorded> recorded;
+  bool recording = false;
+  Multiresolution multires;
+
+  PyMultires(Model& model, std::vector<State*> states, const LiveMeshOptions& mesh, const TransferOptions& transfer)
+      : multires(model, std::move(states), mesh, transfer) {
+    multires.on_change = [this](const MeshChange& c, const ChangeMaps& m) {
+      std::lock_guard guard(record_mutex);
+      if (recording) recorded.push_back({c, m});
+    };
+  }
+};
+
+}  // namespace
+
+void bind_multires(nb::module_& m) {
+  nb::class_<PyMultires>(m, "_Multiresolution")
+      .def(
+          "__init__",
+          [](PyMultires* self, Model& model, std::vector<State*> states, double min_edge_length, int max_split_depth,
+             const std::string& transfer, int relax_sweeps) {
+            LiveMeshOptions mesh;
+            mesh.min_edge_length = min_edge_length;
+            mesh.max_split_depth = max_split_depth;
+            TransferOptions t;
+            t.transfer = transfer_from_name(transfer);
+            t.relax_sweeps = relax_sweeps;
+            nb::gil_scoped_release release;
+            new (self) PyMultires(model, std::move(states), mesh, t);
+          },
+          "model"_a, "states"_a, "min_edge_length"_a, "max_split_depth"_a, "transfer"_a, "relax_sweeps"_a)
+      .def("attach", [](PyMultires& p, State& s) { p.multires.attach(s); }, nb::call_guard<nb::gil_scoped_release>())
+      .def("detach", [](PyMultires& p, const State& s) { p.multires.detach(s); }, nb::call_guard<nb::gil_scoped_release>())
+      .def_prop_rw(
+          "transfer", [](const PyMultires& p) { return std::string(name(p.multires.transfer.transfer)); },
+          [](PyMultires& p, const std::string& s) { p.multires.transfer.transfer = transfer_from_name(s); })
+      .def(
+          "insert",
+          [](PyMultires& p, const Points& points, long max_operations, double max_us) {
+            const std::vector<Eigen::Vector3d> x = points_of(points);
+            OperationStats s;
+            {
+              nb::gil_scoped_release release;
+              s = p.multires.insert(x, budget_of(max_operations, max_us));
+            }
+            return stats_dict(s);
+          },
+          "points"_a, "max_operations"_a, "max_microseconds"_a)
+      .def(
+          "remove",
+          [](PyMultires& p, const Ids& ids, long max_operations, double max_us) {
+            const std::vector<std::uint64_t> v(ids.data(), ids.data() + ids.size());
+            OperationStats s;
+            {
+              nb::gil_scoped_release release;
+              s = p.multires.remove(v, budget_of(max_operations, max_us));
+            }
+            return stats_dict(s);
+          },
+          "vertex_ids"_a, "max_operations"_a, "max_microseconds"_a)
+      .def(
+          "refine_region",
+          [](PyMultires& p, const Eigen::Vector3d& centre, double radius, double h, long max_operations, double max_us) {
+            OperationStats s;
+            {
+              nb::gil_scoped_release release;
+              s = p.multires.refine_region(centre, radius, h, budget_of(max_operations, max_us));
+            }
+            return stats_dict(s);
+          },
+          "centre"_a, "radius"_a, "h"_a, "max_operations"_a, "max_microseconds"_a)
+      .def(
+          "refine_quality",
+          [](PyMultires& p, double bound, long max_operations, double max_us) {
+            QualityOptions q;
+            q.radius_edge_bound = bound;
+            OperationStats s;
+            {
+              nb::gil_scoped_release release;
+              s = p.multires.refine_quality(q, budget_of(max_operations, max_us));
+            }
+            return stats_dict(s);
+          },
+          "radius_edge_bound"_a, "max_operations"_a, "max_microseconds"_a)
+      .def(
+          "adapt",
+          [](PyMultires& p, double h_min, double h_max, double slope, const Points& points, const Points& boxes,
+             const Points& balls, double hysteresis, bool refine, bool coarsen, long max_operations, double max_us) {
+            SizingField f;
+            f.h_min = h_min;
+            f.h_max = h_max;
+            f.slope = slope;
+            f.points = points_of(points);
+            if (boxes.shape(1) != 6) throw std::invalid_argument("boxes must have shape (n, 6): lo, hi");
+            for (std::size_t i = 0; i < boxes.shape(0); ++i)
+              f.boxes.push_back({{boxes(i, 0), boxes(i, 1), boxes(i, 2)}, {boxes(i, 3), boxes(i, 4), boxes(i, 5)}});
+            if (balls.shape(1) != 4) throw std::invalid_argument("balls must have shape (n, 4): centre, radius");
+            for (std::size_t i = 0; i < balls.shape(0); ++i) f.balls.push_back({{balls(i, 0), balls(i, 1), balls(i, 2)}, balls(i, 3)});
+            AdaptOptions o;
+            o.hysteresis = hysteresis;
+            o.refine = refine;
+            o.coarsen = coarsen;
+            OperationStats s;
+            {
+              nb::gil_scoped_release release;
+              s = p.multires.adapt(f, o, budget_of(max_operations, max_us));
+            }
+            return stats_dict(s);
+          },
+          "h_min"_a, "h_max"_a, "slope"_a, "points"_a, "boxes"_a, "balls"_a, "hysteresis"_a, "refine"_a, "coarsen"_a,
+          "max_operations"_a, "max_microseconds"_a)
+      .def("validate", [](const PyMultires& p) { p.multires.validate(); }, nb::call_guard<nb::gil_scoped_release>())
+      .def_prop_ro("n_vertices", [](const PyMultires& p) { return p.multires.inspect([](const LiveMesh& l) { return l.n_vertices(); }); })
+      .def_prop_ro("n_tets", [](const PyMultires& p) { return p.multires.inspect([](const LiveMesh& l) { return l.n_tets(); }); })
+      .def_prop_ro("volume", [](const PyMultires& p) { return p.multires.inspect([](const LiveMesh& l) { return l.volume(); }); })
+      .def_prop_ro("min_edge_length", [](const PyMultires& p) { return p.multires.inspect([](const LiveMesh& l) { return l.options().min_edge_length; }); })
+      .def("non_reference_vertices", [](const PyMultires& p) {
+        std::vector<std::uint64_t> v = p.multires.inspect([](const LiveMesh& l) { return l.non_reference_vertices(); });
+        const std::size_t n = v.size();
+        return adopt(std::move(v), {n});
+      })
+      .def("is_reference", [](const PyMultires& p, std::uint64_t id) {
+        return p.multires.inspect([&](const LiveMesh& l) { return l.is_reference(id); });
+      })
+      .def("boundary", [](const PyMultires& p) {
+        const std::vector<BoundaryFace> faces = p.multires.inspect([](const LiveMesh& l) { return l.boundary(); });
+        std::vector<std::uint64_t> ids, v;
+        for (const BoundaryFace& f : faces) {
+          ids.push_back(f.id);
+          v.insert(v.end(), f.vertices.begin(), f.vertices.end());
+        }
+        return nb::make_tuple(adopt(std::move(ids), {faces.size()}), adopt(std::move(v), {faces.size(), 3}));
+      })
+      .def("vertex_slots", [](const PyMultires& p, const Ids& ids) {
+        const Model& model = p.multires.model();
+        std::vector<long> slots(ids.size(), -1);
+        {
+          std::shared_lock guard(model.lock);
+          const auto& map = model.incidence.vertex_slot;
+          if (model.incidence.built) {
+            for (std::size_t i = 0; i < slots.size(); ++i) {
+              const auto found = map.find(ids.data()[i]);
+              if (found != map.end()) slots[i] = found->second;
+            }
+          } else {
+            for (std::size_t i = 0; i < slots.size(); ++i)
+              for (int v = 0; v < model.n_vertices(); ++v)
+                if (model.vertex_ids[static_cast<std::size_t>(v)] == ids.data()[i]) slots[i] = v;
+          }
+        }
+        const std::size_t n = slots.size();
+        return adopt(std::move(slots), {n});
+      })
+      .def_prop_ro("counters", [](const PyMultires& p) {
+        const LiveMesh::Counters c = p.multires.inspect([](const LiveMesh& l) { return l.counters(); });
+        nb::dict d;
+        d["inserted"] = c.inserted;
+        d["split"] = c.split;
+        d["removed"] = c.removed;
+        d["outside"] = c.outside;
+        d["duplicate"] = c.duplicate;
+        d["too_close"] = c.too_close;
+        d["boundary_conflict"] = c.boundary_conflict;
+        d["reference"] = c.reference;
+        d["unknown"] = c.unknown;
+        d["removal_conflict"] = c.removal_conflict;
+        return d;
+      })
+      .def_prop_rw(
+          "recording", [](PyMultires& p) { std::lock_guard g(p.record_mutex); return p.recording; },
+          [](PyMultires& p, bool on) { std::lock_guard g(p.record_mutex); p.recording = on; })
+      .def("take_changes", [](PyMultires& p) {
+        std::vector<PyMultires::Recorded> taken;
+        {
+          std::lock_guard g(p.record_mutex);
+          taken.swap(p.recorded);
+        }
+        nb::list out;
+        for (const auto& r : taken) out.append(change_dict(r.change, r.maps));
+        return out;
+      });
+}
+
+}  // namespace viscera
