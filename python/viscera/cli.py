@@ -22,6 +22,7 @@ VERBS = {
     },
     "bench": {
         "step": ("viscera.bench", "springs per second of one explicit step (--integrators: integrator comparison)"),
+        "refine": ("viscera.bench_refine", "latency of one online insertion and removal, beside bare CGAL"),
     },
     "mesh": ("viscera.mesh_cli", "make, convert and inspect tetrahedral meshes"),
 }

@@ -53,6 +53,48 @@ class Marks {
   std::uint32_t stamp_ = 0;
 };
 
+// A set of 64-bit keys for the edges a change touches: open addressing, cleared by a stamp, with the
+// keys kept in the order they first came (a sort of random keys costs more than the change itself).
+class KeySet {
+ public:
+  void clear() {
+    keys_.clear();
+    if (++stamp_ == 0) {
+      std::fill(stamps_.begin(), stamps_.end(), 0u);
+      stamp_ = 1;
+    }
+  }
+  void insert(std::uint64_t key) {
+    if (2 * (keys_.size() + 1) > slots_.size()) grow();
+    const std::size_t mask = slots_.size() - 1;
+    for (std::size_t i = hash(key) & mask;; i = (i + 1) & mask) {
+      if (stamps_[i] != stamp_) {
+        stamps_[i] = stamp_;
+        slots_[i] = key;
+        keys_.push_back(key);
+        return;
+      }
+      if (slots_[i] == key) return;
+    }
+  }
+  const std::vector<std::uint64_t>& keys() const { return keys_; }
+
+ private:
+  static std::size_t hash(std::uint64_t k) { return static_cast<std::size_t>((k * 0x9E3779B97F4A7C15ull) >> 17); }
+  void grow() {
+    const std::size_t n = slots_.empty() ? 1024 : 2 * slots_.size();
+    slots_.assign(n, 0);
+    stamps_.assign(n, 0u);
+    stamp_ = 1;
+    const std::vector<std::uint64_t> keys = std::move(keys_);
+    keys_.clear();
+    for (const std::uint64_t k : keys) insert(k);
+  }
+  std::vector<std::uint64_t> slots_, keys_;
+  std::vector<std::uint32_t> stamps_;
+  std::uint32_t stamp_ = 0;
+};
+
 // Follows slots through swap-removes and appends, to report them as SlotChanges.
 class SlotTracker {
  public:
@@ -111,11 +153,14 @@ void sort_unique(std::vector<T>& v) {
 // when it is larger than any before
 struct Scratch {
   std::vector<int> vertices, rows, damping, new_vertices;
-  std::vector<std::uint64_t> edges, ids;
+  std::vector<std::uint64_t> ids;
   std::vector<std::pair<int, int>> kept, counts;
   Marks vertex_marks, spring_marks, row_marks;                  // dedupe of touched slots
   Marks vertex_slots, tet_slots, spring_slots;                  // the slot trackers'
   std::vector<int> vertex_origins, tet_origins, spring_origins;
+  KeySet edge_set;
+  Marks count_marks;
+  std::vector<long> tet_counts;  // per vertex slot, where count_marks marks it
 };
 Scratch& scratch() {
   thread_local Scratch s;
@@ -274,18 +319,22 @@ void check_change(const Model& model, std::span<State* const> states, const Mesh
   for (std::size_t k = 0; k < used_new.size(); ++k)
     if (!used_new[k]) refuse("added vertex " + std::to_string(change.added_vertices[k].id) + " is in no added tet");
   // every kept vertex keeps a tet; every removed one has none left
-  std::sort(tmp.counts.begin(), tmp.counts.end());
-  for (std::size_t i = 0; i < tmp.counts.size();) {
-    const int slot = tmp.counts[i].first;
-    long n = static_cast<long>(in.vertex_tets[static_cast<std::size_t>(slot)].size());
-    for (; i < tmp.counts.size() && tmp.counts[i].first == slot; ++i) n += tmp.counts[i].second;
+  tmp.count_marks.next();
+  for (const auto& [slot, delta] : tmp.counts) {
+    const auto i = static_cast<std::size_t>(slot);
+    if (i >= tmp.tet_counts.size()) tmp.tet_counts.resize(std::max<std::size_t>(2 * i + 1, 64));
+    if (tmp.count_marks.mark(i)) tmp.tet_counts[i] = static_cast<long>(in.vertex_tets[i].size());
+    tmp.tet_counts[i] += delta;
+  }
+  for (const auto& [slot, delta] : tmp.counts) {
+    const long n = tmp.tet_counts[static_cast<std::size_t>(slot)];
     const std::uint64_t id = model.vertex_ids[static_cast<std::size_t>(slot)];
     if (n <= 0 && !removed_vertex(id)) refuse("vertex " + std::to_string(id) + " would be in no tet (it would have no mass)");
     if (n > 0 && removed_vertex(id)) refuse("removed vertex " + std::to_string(id) + " is still in a tet after the change");
   }
   for (const std::uint64_t id : change.removed_vertices) {
     const int slot = in.vertex_slot.at(id);
-    const bool counted = std::any_of(tmp.counts.begin(), tmp.counts.end(), [&](const auto& c) { return c.first == slot; });
+    const bool counted = tmp.count_marks.marked(static_cast<std::size_t>(slot));
     if (!counted && !in.vertex_tets[static_cast<std::size_t>(slot)].empty())
       refuse("removed vertex " + std::to_string(id) + " is still in a tet after the change");
     for (const State* s : states)
@@ -349,10 +398,10 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   SlotTracker tet_slots(model.n_tets(), tmp.tet_slots, tmp.tet_origins);
   SlotTracker spring_slots(model.n_springs(), tmp.spring_slots, tmp.spring_origins);
   std::vector<int>& touched = tmp.vertices;        // vertex slots whose tets changed (mass, springs)
-  std::vector<std::uint64_t>& edges = tmp.edges;   // slot pairs whose tets changed
+  KeySet& edge_set = tmp.edge_set;                 // slot pairs whose tets changed
+  edge_set.clear();
   std::vector<int>& new_vertices = tmp.new_vertices;
   touched.clear();
-  edges.clear();
   new_vertices.clear();
   const auto u = [](int i) { return static_cast<std::size_t>(i); };
 
@@ -403,7 +452,7 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   auto touch_tet = [&](int t) {
     const int* k = model.tets.data() + 4 * u(t);
     for (int a = 0; a < 4; ++a) touched.push_back(k[a]);
-    for (const auto& e : kEdges) edges.push_back(edge_key(k[e[0]], k[e[1]]));
+    for (const auto& e : kEdges) edge_set.insert(edge_key(k[e[0]], k[e[1]]));
   };
 
   // removed tets: swap-removed (the last tet takes the slot)
@@ -441,7 +490,6 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   }
   tmp.vertex_marks.next();
   touched.erase(std::remove_if(touched.begin(), touched.end(), [&](int v) { return !tmp.vertex_marks.mark(u(v)); }), touched.end());
-  sort_unique(edges);  // also a deterministic order of new springs
 
   // springs on the touched edges: removed where no tet is left, added where new, and the stiffness of
   // every one recomputed from the tets around it
@@ -469,7 +517,7 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   std::vector<std::pair<int, int>>& kept = tmp.kept;  // (spring slot, -) of the touched edges that stay
   kept.clear();
   std::vector<double> kept_volume;
-  for (const std::uint64_t key : edges) {
+  for (const std::uint64_t key : edge_set.keys()) {  // in a deterministic order (that of the change)
     const int a = static_cast<int>(key >> 32), b = static_cast<int>(key & 0xffffffffu);
     const double volume = edge_volume(a, b);
     int s = find_spring(a, b);

@@ -15,6 +15,7 @@
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/vector.h>
 
+#include "viscera/refine_benchmark.hpp"
 #include "viscera/viscera.hpp"
 
 namespace nb = nanobind;
@@ -148,6 +149,29 @@ struct PyMultires {
 }  // namespace
 
 void bind_multires(nb::module_& m) {
+  m.def(
+      "_time_refinement",
+      [](const Model& model, int samples, int states, double step, std::uint64_t seed) {
+        RefineTimings t;
+        {
+          nb::gil_scoped_release release;
+          t = time_refinement(model, samples, states, step, seed);
+        }
+        nb::dict d;
+        d["tets"] = t.tets;
+        d["vertices"] = t.vertices;
+        d["states"] = t.states;
+        const std::size_t n = t.insert_us.size();
+        d["insert_us"] = adopt(std::move(t.insert_us), {n});
+        d["remove_us"] = adopt(std::move(t.remove_us), {n});
+        d["bare_insert_us"] = adopt(std::move(t.bare_insert_us), {n});
+        d["bare_remove_us"] = adopt(std::move(t.bare_remove_us), {n});
+        return d;
+      },
+      "model"_a, "samples"_a, "states"_a, "step"_a, "seed"_a,
+      "Latencies [us] of insert + remove through Multiresolution beside the bare CGAL operations (see "
+      "refine_benchmark.hpp).");
+
   nb::class_<PyMultires>(m, "_Multiresolution")
       .def(
           "__init__",

@@ -1,0 +1,72 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""``viscera bench refine``: the latency of one online insertion and one removal with all bookkeeping
+(live Delaunay mesh, change record, model parameters, stable step, every attached state), beside the
+bare CGAL operations on the same points in the same run (``insert(p, hint)`` with the containing cell
+as hint, and ``remove(v)``).
+
+The points follow a random walk inside the block (as a tool's would), each removed right after it
+was inserted, so that every sample sees the same mesh. Figures are medians and 99th percentiles over
+the samples of each run, then medians over runs; ``ratio`` = median / bare median. Nothing here
+asserts on time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import sys
+
+import numpy as np
+
+import viscera as vs
+from viscera.cli import integer, number, output_file
+
+
+def bench_refine(n: int, samples: int, states: int, repeats: int, step: float) -> dict:
+    """Runs the measurement `repeats` times on the n^3 bcc box (0.1 m, base fixed, default rules)."""
+    mesh = vs.box(n)
+    model = vs.make_model(mesh, fixed=lambda x: x[:, 2] < 1e-9)
+    runs = []
+    for r in range(repeats):
+        t = vs._viscera._time_refinement(model, samples, states, step, r + 1)
+        runs.append(t)
+        print(f"run {r + 1}/{repeats}: {len(t['insert_us'])} samples, insert {np.median(t['insert_us']):.1f} us "
+              f"(bare {np.median(t['bare_insert_us']):.1f}), remove {np.median(t['remove_us']):.1f} us "
+              f"(bare {np.median(t['bare_remove_us']):.1f})", file=sys.stderr)
+
+    def figures(full: str, bare: str) -> dict:
+        median = statistics.median(float(np.median(t[full])) for t in runs)
+        p99 = statistics.median(float(np.percentile(t[full], 99)) for t in runs)
+        bare_median = statistics.median(float(np.median(t[bare])) for t in runs)
+        bare_p99 = statistics.median(float(np.percentile(t[bare], 99)) for t in runs)
+        return {"median_us": median, "p99_us": p99, "bare_median_us": bare_median, "bare_p99_us": bare_p99,
+                "ratio": median / bare_median}
+
+    return {
+        "benchmark": "refine", "mesh": f"box{n} (bcc, 0.1 m)", "tets": runs[0]["tets"], "vertices": runs[0]["vertices"],
+        "states": states, "samples_per_run": samples, "runs": repeats, "walk_step_m": step,
+        "insert": figures("insert_us", "bare_insert_us"), "remove": figures("remove_us", "bare_remove_us"),
+    }
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", type=output_file, help="write the figures to this file too")
+    parser.add_argument("--n", type=integer(2, 64), default=20,
+                        help="box resolution: the mesh has about 13 n^3 tets (default 20: 1.04e5 tets)")
+    parser.add_argument("--samples", type=integer(10, 10**6), default=2000, help="insertions per run (default 2000)")
+    parser.add_argument("--states", type=integer(0, 16), default=2, help="states carried along (default 2)")
+    parser.add_argument("--repeats", type=integer(1, 100), default=3, help="runs (default 3)")
+    parser.add_argument("--step", type=number(0.0, 0.1, " m"), default=0.002,
+                        help="random-walk step of the inserted points [m] (default 0.002)")
+
+
+def run(args: argparse.Namespace) -> int:
+    result = bench_refine(args.n, args.samples, args.states, args.repeats, args.step)
+    result["machine"] = {"python": platform.python_version(), "processor": platform.processor() or platform.machine()}
+    text = json.dumps(result, indent=2)
+    print(text)
+    if args.json:
+        args.json.write_text(text + "\n")
+    return 0
