@@ -71,7 +71,8 @@ class Multiresolution:
         surface`` have); interior tets that are not Delaunay are replaced by Delaunay ones at once.
     states : list of viscera.State
         States carried through every change (a reference run, a haptic predictor); more with
-        :meth:`attach`. Other states of the model must be ``reset`` after a change.
+        :meth:`attach`. Other states of the model must be ``reset`` after a change, and making the
+        Multiresolution is one when it replaces non-Delaunay tets: pass the states here.
     min_edge_length : float
         No insertion makes an edge shorter than this [m] (it bounds how small the stable step gets);
         0 means 1e-3 of the mesh's bounding-box diagonal.

@@ -1,0 +1,201 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Online multiresolution from Python: the operations, the policies, the change record, the states
+carried along, bad input, and a refinement thread beside a stepping thread."""
+
+import threading
+
+import numpy as np
+import pytest
+
+import viscera as vs
+
+
+def block(n=2):
+    model = vs.make_model(vs.box(n), fixed=lambda x: x[:, 2] < 1e-9)
+    return model, vs.State(model)
+
+
+def test_refine_region_keeps_mass_volume_and_parameters():
+    model, state = block(3)
+    mass, volume = float(np.sum(model.masses)), float(np.sum(model.tet_volumes))
+    mr = vs.Multiresolution(model, [state])
+    stats = mr.refine_region([0.05, 0.05, 0.1], 0.02, 0.01)
+    assert stats["inserted"] + stats["split"] > 20 and stats["complete"]
+    assert stats["microseconds"] > 0
+    mr.validate()
+    model.validate()  # every parameter equals a fresh recomputation
+    assert np.sum(model.masses) == pytest.approx(mass, rel=1e-12)
+    assert np.sum(model.tet_volumes) == pytest.approx(volume, rel=1e-12)
+    assert mr.volume == pytest.approx(volume, rel=1e-12)
+    assert state.n_vertices == model.n_vertices == mr.n_vertices
+    assert len(model.springs) == len(model.rest_mesh().edges())
+    # the finest edges near the region, the coarse ones far from it
+    x = np.asarray(model.rest_positions)
+    springs, lengths = np.asarray(model.springs), np.asarray(model.rest_lengths)
+    mid = x[springs].mean(axis=1)
+    near = np.linalg.norm(mid - [0.05, 0.05, 0.1], axis=1) < 0.02
+    assert lengths[near].max() < lengths[~near].max()
+
+
+def test_views_go_stale_and_every_attached_state_follows():
+    model, state = block()
+    mr = vs.Multiresolution(model, [state])  # may change the topology (Delaunay tets): states first
+    other, unattached = vs.State(model), vs.State(model)
+    masses = model.masses
+    mr.attach(other)
+    mr.insert([[0.031, 0.047, 0.052]])
+    with pytest.raises(vs.StaleViewError):
+        np.asarray(masses)
+    assert state.topology_id == other.topology_id == model.topology_id
+    assert unattached.topology_id != model.topology_id
+    vs.step(model, state, vs.StepOptions(dt=1e-5), n=2)
+    vs.step(model, other, vs.StepOptions(dt=1e-5), n=2)
+    with pytest.raises(ValueError, match="topology"):
+        vs.step(model, unattached, vs.StepOptions(dt=1e-5))
+    vs.reset(model, unattached)  # sized anew, as documented
+    vs.step(model, unattached, vs.StepOptions(dt=1e-5))
+
+
+def test_interpolation_reproduces_an_affine_deformation():
+    model, state = block()
+    a = np.array([[1.1, 0.05, 0.0], [-0.02, 0.9, 0.1], [0.03, 0.0, 1.2]])
+    state.positions = np.asarray(model.rest_positions) @ a.T + [0.01, -0.02, 0.0]
+    state.velocities = np.asarray(model.rest_positions) @ a.T
+    mr = vs.Multiresolution(model, [state], transfer="interpolate")
+    rng = np.random.default_rng(4)
+    mr.insert(rng.uniform(0.01, 0.09, size=(20, 3)))
+    mr.insert([[0.05, 0.05, 0.1], [0.0, 0.03, 0.07]])  # on the boundary: face splits
+    x = np.asarray(model.rest_positions)
+    assert np.abs(state.positions - (x @ a.T + [0.01, -0.02, 0.0])).max() < 1e-12
+    free = np.asarray(model.fixed) == 0
+    assert np.abs((state.velocities - x @ a.T)[free]).max() < 1e-12
+
+
+def test_relaxed_transfer_leaves_less_elastic_energy_than_interpolation():
+    jumps = {}
+    for transfer in ("interpolate", "relax"):
+        model, state = block(2)
+        vs.solve_static(model, state)
+        before = vs.energy(model, state)
+        mr = vs.Multiresolution(model, [state], transfer=transfer)
+        mr.refine_region([0.05, 0.05, 0.05], 0.03, 0.02)
+        after = vs.energy(model, state)
+        jumps[transfer] = abs(after.total - before.total) / abs(before.elastic + before.kinetic)
+    assert jumps["relax"] < jumps["interpolate"]
+
+
+def test_adapt_refines_then_coarsens_back_without_flicker():
+    model, state = block(2)
+    mr = vs.Multiresolution(model, [state])
+    n0 = mr.n_vertices
+    tip = [[0.05, 0.05, 0.1]]
+    first = mr.adapt(0.01, points=tip, slope=0.5)
+    assert first["inserted"] + first["split"] > 0
+    again = mr.adapt(0.01, points=tip, slope=0.5)  # the same field: (almost) nothing to do
+    assert again["inserted"] + again["split"] + again["removed"] <= 0.05 * (first["inserted"] + first["split"])
+    away = mr.adapt(0.01, points=[[10.0, 10.0, 10.0]], slope=0.5)  # the tool left: coarsen
+    assert away["removed"] > 0
+    assert mr.n_vertices < n0 + first["inserted"] + first["split"]
+    mr.validate()
+    model.validate()
+
+
+def test_quality_refinement_and_budget():
+    model, state = block(2)
+    mr = vs.Multiresolution(model, [state])
+    limited = mr.refine_region([0.05, 0.05, 0.05], 0.05, 0.005, max_operations=5)
+    assert limited["inserted"] + limited["split"] + limited["refused"] <= 5
+    assert not limited["complete"]
+    stats = mr.refine_quality(2.0)
+    assert stats["complete"]
+    mr.validate()
+
+
+def test_change_record_names_what_changed_with_slot_maps():
+    model, state = block()
+    mr = vs.Multiresolution(model, [state])
+    mr.recording = True
+    mr.insert([[0.031, 0.047, 0.052]])
+    (change,) = mr.take_changes()
+    (vid,) = change["added_vertices"]
+    slots = change["vertex_slots"]["added"]
+    assert np.asarray(model.vertex_ids)[slots[0]] == vid
+    assert mr.vertex_slots([vid])[0] == slots[0]
+    assert len(change["removed_tets"]) > 0 and len(change["added_tets"]) > len(change["removed_tets"])
+    assert set(change["added_tet_ids"]) <= set(np.asarray(model.tet_ids).tolist())
+    assert np.allclose(change["added_weights"].sum(axis=1), 1.0)
+    mr.remove([vid])
+    (removal,) = mr.take_changes()
+    assert list(removal["removed_vertices"]) == [vid]
+    assert mr.vertex_slots([vid])[0] == -1
+    assert mr.take_changes() == []
+
+
+def test_refusals_are_counted_and_bad_input_raises():
+    model, state = block()
+    mr = vs.Multiresolution(model, [state])
+    assert mr.insert([[0.5, 0.5, 0.5]])["refused_by_reason"]["outside"] == 1
+    assert mr.remove([0])["refused_by_reason"]["reference"] == 1
+    assert mr.remove([10**9])["refused_by_reason"]["unknown"] == 1
+    mr.insert([[0.031, 0.047, 0.052]])
+    (vid,) = mr.non_reference_vertices()
+    forces = np.zeros((model.n_vertices, 3))
+    forces[mr.vertex_slots([vid])[0]] = [0.0, 0.0, -1.0]
+    state.external_forces = forces
+    assert mr.remove([vid])["refused_by_reason"]["has_force"] == 1  # the force is not lost
+    for bad in ([[np.nan, 0.0, 0.0]], [[1.0, 2.0]], "abc"):
+        with pytest.raises(ValueError):
+            mr.insert(bad)
+    with pytest.raises(ValueError):
+        mr.refine_region([0.05, 0.05, 0.05], -1.0, 0.01)
+    with pytest.raises(ValueError):
+        mr.refine_region([0.05, 0.05, 0.05], 0.01, 0.0)
+    with pytest.raises(ValueError):
+        mr.adapt(0.0)
+    with pytest.raises(ValueError):
+        mr.remove([-1])
+    with pytest.raises(ValueError):
+        vs.Multiresolution(model, [state], transfer="teleport")
+    with pytest.raises(ValueError):
+        mr.insert([[0.05, 0.05, 0.05]], max_operations=-1)
+    mr.validate()
+
+
+def test_a_cracked_mesh_cannot_be_live():
+    # two tets with a face each at the same place but no shared vertex: a crack (a warning for
+    # make_model), which one Delaunay triangulation cannot hold
+    one = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float) * 0.1
+    two = one * [1, 1, -1]
+    mesh = vs.TetMesh(np.vstack([one, two]), np.array([[0, 1, 2, 3], [4, 6, 5, 7]]))
+    with pytest.warns(vs.MeshWarning):
+        model = vs.make_model(mesh)
+    with pytest.raises(ValueError, match="coincide"):
+        vs.Multiresolution(model)
+
+
+def test_refinement_thread_beside_a_stepping_thread():
+    model, state = block(3)
+    mr = vs.Multiresolution(model, [state])
+    stop = threading.Event()
+    errors = []
+
+    def stepper():
+        try:
+            while not stop.is_set():
+                vs.step(model, state, vs.StepOptions(dt=2e-6), n=5)
+        except Exception as e:  # noqa: BLE001
+            errors.append(e)
+
+    thread = threading.Thread(target=stepper)
+    thread.start()
+    try:
+        rng = np.random.default_rng(1)
+        for _ in range(20):
+            mr.adapt(0.012, points=[rng.uniform(0.02, 0.08, 3)], max_operations=30)
+    finally:
+        stop.set()
+        thread.join()
+    assert not errors
+    mr.validate()
+    model.validate()
+    assert state.topology_id == model.topology_id
