@@ -69,7 +69,10 @@ const char* name(Transfer transfer);
 
 struct TransferOptions {
   Transfer transfer = Transfer::relax;
-  int relax_sweeps = 8;  // Newton sweeps over the new vertices (each a 3x3 solve per vertex)
+  int relax_sweeps = 8;   // Newton sweeps over the new vertices of one change (a 3x3 solve per vertex)
+  // A call that adds many vertices (Multiresolution) relaxes them together at its end, each with
+  // the others free: the relaxation of one insertion is stale once its neighbours are inserted.
+  int batch_sweeps = 32;
 };
 
 // Slots before and after a change, for one kind of element.
@@ -95,5 +98,11 @@ struct ChangeMaps {
 // which builds the model's incidence (O(#T)).
 ChangeMaps apply_change(Model& model, std::span<State* const> states, const MeshChange& change,
                         const TransferOptions& options = {});
+
+// Relaxes the given vertices (persistent ids; unknown ones skipped) of every state to their local
+// static equilibrium (springs, gravity, no external force) with every other vertex held: Gauss-Seidel
+// sweeps of 3x3 Newton steps, each at most a quarter of the vertex's shortest spring. Takes the model's
+// lock shared and each state's lock. For the vertices a batch of changes added (Transfer::relax).
+void relax_vertices(Model& model, std::span<State* const> states, std::span<const std::uint64_t> vertex_ids, int sweeps);
 
 }  // namespace viscera

@@ -43,14 +43,20 @@ enum class InsertStatus {
   outside,           // refused: the point is outside the domain
   duplicate,         // refused: a vertex is there already
   too_close,         // refused: an edge would be shorter than min_edge_length
-  boundary_conflict  // refused: no split keeps the boundary (deeper than max_split_depth, or degenerate)
+  boundary_conflict,  // refused: no split keeps the boundary (deeper than max_split_depth, or degenerate)
+  flat,               // refused: a new tet would be (nearly) flat: volume below kFlatness l^3, l its longest
+                      // edge (nearly coplanar points: the orientation of such a tet is rounding)
 };
 enum class RemoveStatus {
   removed,
   reference,         // refused: a reference vertex (of the initial mesh) is never removed
   unknown,           // refused: no vertex with that id
-  boundary_conflict  // refused (rolled back): the re-triangulated hole would not keep the domain
+  boundary_conflict,  // refused (rolled back): the re-triangulated hole would not keep the domain
+  flat,               // refused (rolled back): a new tet would be (nearly) flat (see InsertStatus::flat)
 };
+
+// The flatness bound of a new tet: volume >= kFlatness * (longest edge)^3 (a regular tet has 0.118).
+inline constexpr double kFlatness = 1e-9;
 const char* name(InsertStatus status);
 const char* name(RemoveStatus status);
 
@@ -133,8 +139,8 @@ class LiveMesh {
   // counters of what was refused, by status, and of boundary splits, since construction
   struct Counters {
     long inserted = 0, split = 0, removed = 0;
-    long outside = 0, duplicate = 0, too_close = 0, boundary_conflict = 0;  // refused insertions
-    long reference = 0, unknown = 0, removal_conflict = 0;                  // refused removals
+    long outside = 0, duplicate = 0, too_close = 0, boundary_conflict = 0, flat = 0;  // refused insertions
+    long reference = 0, unknown = 0, removal_conflict = 0, removal_flat = 0;        // refused removals
   };
   const Counters& counters() const;
 

@@ -42,8 +42,8 @@ struct OperationStats {
   long split = 0;     // boundary faces split instead
   long removed = 0;   // vertices removed
   long refused = 0;   // operations refused, by reason below
-  long outside = 0, duplicate = 0, too_close = 0, boundary_conflict = 0;  // refused insertions
-  long reference = 0, unknown = 0, removal_conflict = 0, has_force = 0;     // refused removals
+  long outside = 0, duplicate = 0, too_close = 0, boundary_conflict = 0, flat = 0;   // refused insertions
+  long reference = 0, unknown = 0, removal_conflict = 0, removal_flat = 0, has_force = 0;  // refused removals
   double microseconds = 0.0;  // wall time of the call [us]
   bool complete = true;       // false when the budget ran out with work left
 };
@@ -100,8 +100,10 @@ class Multiresolution {
   // collision trees, viewers and per-element user data follow the mesh from here.
   std::function<void(const MeshChange&, const ChangeMaps&)> on_change;
 
-  // explicit operations
-  OperationStats insert(std::span<const Eigen::Vector3d> points, const Budget& budget = {});
+  // explicit operations (insert: see LiveMesh::Mode; refinement splits the boundary faces the points
+  // encroach upon, as the policies do)
+  OperationStats insert(std::span<const Eigen::Vector3d> points, const Budget& budget = {},
+                        LiveMesh::Mode mode = LiveMesh::Mode::point);
   OperationStats remove(std::span<const std::uint64_t> vertex_ids, const Budget& budget = {});
   // refines the ball to edge length h (the sizing field of the ball, growing outside it), no coarsening
   OperationStats refine_region(const Eigen::Vector3d& centre, double radius, double h, const Budget& budget = {});

@@ -80,17 +80,20 @@ class Multiresolution:
         'interpolate' places a new vertex by barycentric interpolation in its rest tet (the paper);
         'relax' (default) then relaxes it to its local static equilibrium with the other vertices
         held, so that the change adds no elastic energy from springs that start stretched.
+    relax_sweeps, batch_sweeps : int
+        Gauss-Seidel sweeps of that relaxation: over the vertices of one insertion, and over all the
+        vertices that one call inserted, together, at its end.
     """
 
     def __init__(self, model, states=(), *, min_edge_length=0.0, max_split_depth=4, transfer="relax",
-                 relax_sweeps=8):
+                 relax_sweeps=8, batch_sweeps=32):
         if transfer not in TRANSFERS:
             raise ValueError(f"transfer must be one of {', '.join(TRANSFERS)}, got {transfer!r}")
         states = list(states)
         self._model = model
         self._states = list(states)
         self._impl = _Multiresolution(model, states, float(min_edge_length), int(max_split_depth), transfer,
-                                      int(relax_sweeps))
+                                      int(relax_sweeps), int(batch_sweeps))
 
     # states
     def attach(self, state):
@@ -125,11 +128,16 @@ class Multiresolution:
         self._impl.transfer = value
 
     # operations
-    def insert(self, points, *, max_operations=None, max_microseconds=None):
+    def insert(self, points, *, mode="point", max_operations=None, max_microseconds=None):
         """Inserts points of the rest configuration (n, 3) [m]; refused outside the domain, on a
         vertex, or closer than min_edge_length to one; a point that would destroy a boundary face
-        splits that face instead (counted as ``split``)."""
-        return self._impl.insert(_points(points), *_budget(max_operations, max_microseconds))
+        splits that face instead (counted as ``split``). A point on a flat side of the body is
+        inserted there. mode='refinement' treats the points as Delaunay refinement does its
+        circumcentres: one that encroaches upon a boundary face (lies in its diametral ball), or lies
+        outside with a conflict zone that reaches the boundary, splits that face instead."""
+        if mode not in ("point", "refinement"):
+            raise ValueError(f"mode must be 'point' or 'refinement', got {mode!r}")
+        return self._impl.insert(_points(points), mode, *_budget(max_operations, max_microseconds))
 
     def remove(self, vertex_ids, *, max_operations=None, max_microseconds=None):
         """Removes non-reference vertices by persistent id; the hole is re-triangulated (Delaunay).

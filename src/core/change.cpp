@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <cmath>
 #include <mutex>
+#include <shared_mutex>
 #include <sstream>
 #include <stdexcept>
 
@@ -653,6 +654,23 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     s->topology_id = model.topology_id;
   }
   return {vertex_slots.result(), tet_slots.result(), spring_slots.result()};
+}
+
+void relax_vertices(Model& model, std::span<State* const> states, std::span<const std::uint64_t> vertex_ids, int sweeps) {
+  if (sweeps < 0 || sweeps > 10000) throw std::invalid_argument("relax_vertices: sweeps must be in [0, 10000]");
+  std::shared_lock model_guard(model.lock);
+  if (!model.incidence.built) throw std::invalid_argument("relax_vertices: the model has had no local change");
+  std::vector<int> slots;
+  for (const std::uint64_t id : vertex_ids) {
+    const auto found = model.incidence.vertex_slot.find(id);
+    if (found != model.incidence.vertex_slot.end()) slots.push_back(found->second);
+  }
+  for (State* s : states) {
+    if (s == nullptr) throw std::invalid_argument("relax_vertices: a state is null");
+    std::lock_guard state_guard(s->lock);
+    if (s->topology_id != model.topology_id) throw std::invalid_argument("relax_vertices: a state was sized for another topology");
+    relax(model, *s, slots, sweeps);
+  }
 }
 
 }  // namespace viscera

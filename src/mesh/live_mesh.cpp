@@ -27,16 +27,18 @@ namespace {
 // oriented tet
 constexpr int kFaceCorners[4][3] = {{1, 2, 3}, {0, 3, 2}, {0, 1, 3}, {0, 2, 1}};
 
-constexpr detail::NameTable<InsertStatus, 6> kInsertStatus{{{"inserted", InsertStatus::inserted},
+constexpr detail::NameTable<InsertStatus, 7> kInsertStatus{{{"inserted", InsertStatus::inserted},
                                                             {"split", InsertStatus::split},
                                                             {"outside", InsertStatus::outside},
                                                             {"duplicate", InsertStatus::duplicate},
                                                             {"too_close", InsertStatus::too_close},
-                                                            {"boundary_conflict", InsertStatus::boundary_conflict}}};
-constexpr detail::NameTable<RemoveStatus, 4> kRemoveStatus{{{"removed", RemoveStatus::removed},
+                                                            {"boundary_conflict", InsertStatus::boundary_conflict},
+                                                            {"flat", InsertStatus::flat}}};
+constexpr detail::NameTable<RemoveStatus, 5> kRemoveStatus{{{"removed", RemoveStatus::removed},
                                                             {"reference", RemoveStatus::reference},
                                                             {"unknown", RemoveStatus::unknown},
-                                                            {"boundary_conflict", RemoveStatus::boundary_conflict}}};
+                                                            {"boundary_conflict", RemoveStatus::boundary_conflict},
+                                                            {"flat", RemoveStatus::flat}}};
 
 FaceKey sorted(FaceKey k) {
   std::sort(k.begin(), k.end());
@@ -44,6 +46,12 @@ FaceKey sorted(FaceKey k) {
 }
 
 Eigen::Vector3d xyz(Vertex_handle v) { return to_eigen(v->point()); }
+
+// whether a tet of volume v on these corners is too flat to trust (see kFlatness)
+bool too_flat(double v, const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c, const Eigen::Vector3d& d) {
+  const double l = std::max({(a - b).norm(), (a - c).norm(), (a - d).norm(), (b - c).norm(), (b - d).norm(), (c - d).norm()});
+  return !(v >= kFlatness * l * l * l);
+}
 
 double cell_volume(Cell_handle c) {
   return signed_volume(xyz(c->vertex(0)), xyz(c->vertex(1)), xyz(c->vertex(2)), xyz(c->vertex(3)));
@@ -181,8 +189,14 @@ InsertResult LiveMesh::Impl::insert(const Eigen::Vector3d& x, int depth, Cell_ha
   double nearest = INFINITY;
   for (const Facet& f : internal) {
     if (inside(f.first) == inside(f.first->neighbor(f.second))) continue;
-    // a split point keeps a face it lies in the plane of (its own, and coplanar neighbours)
-    if (split_cell != Cell_handle() && plane_distance(f, x) <= 1e-9) continue;
+    // a point in the plane of a face keeps the face's part of the boundary in that plane: exactly
+    // coplanar for a point given (a vertex on a flat side of the body), to rounding for a split point
+    // (computed on its face, and on coplanar neighbours)
+    if (split_cell != Cell_handle() ? plane_distance(f, x) <= 1e-9
+                                    : CGAL::orientation(f.first->vertex((f.second + 1) & 3)->point(),
+                                                        f.first->vertex((f.second + 2) & 3)->point(),
+                                                        f.first->vertex((f.second + 3) & 3)->point(), p) == CGAL::COPLANAR)
+      continue;
     const Eigen::Vector3d centre = (xyz(f.first->vertex((f.second + 1) & 3)) + xyz(f.first->vertex((f.second + 2) & 3)) +
                                     xyz(f.first->vertex((f.second + 3) & 3))) / 3.0;
     const double d = (centre - x).norm();
@@ -237,7 +251,7 @@ InsertResult LiveMesh::Impl::insert(const Eigen::Vector3d& x, int depth, Cell_ha
     std::array<Eigen::Vector3d, 4> q;
     for (int a = 0; a < 4; ++a) q[static_cast<std::size_t>(a)] = a == f.second ? x : xyz(f.first->vertex(a));
     const double v = signed_volume(q[0], q[1], q[2], q[3]);
-    if (!(v > 0.0)) return refuse(InsertStatus::boundary_conflict);  // degenerate in double
+    if (too_flat(v, q[0], q[1], q[2], q[3])) return refuse(InsertStatus::flat);
     after += v;
   }
   if (!(std::abs(after - before) <= 1e-9 * before)) return refuse(InsertStatus::boundary_conflict);
@@ -355,7 +369,7 @@ RemoveResult LiveMesh::Impl::remove(std::uint64_t id) {
 
   // flags of the new cells: inside when in the inside part of the old star (by their centroid)
   double after = 0.0;
-  bool ok = true;
+  bool ok = true, flat = false;
   for (const Cell_handle c : created) {
     bool in = false;
     if (!dt.is_infinite(c)) {
@@ -385,11 +399,11 @@ RemoveResult LiveMesh::Impl::remove(std::uint64_t id) {
     c->info() = {kNoId, in};
     if (in) {
       const double vol = cell_volume(c);
-      ok = ok && vol > 0.0;
+      flat = flat || too_flat(vol, xyz(c->vertex(0)), xyz(c->vertex(1)), xyz(c->vertex(2)), xyz(c->vertex(3)));
       after += vol;
     }
   }
-  ok = ok && any_in && std::abs(after - before) <= 1e-9 * before;
+  ok = ok && !flat && any_in && std::abs(after - before) <= 1e-9 * before;
   if (!ok) {
     // roll back: the Delaunay tetrahedralisation of a point set is unique (CGAL breaks ties by a
     // symbolic perturbation), so inserting the point again gives back the old star
@@ -405,9 +419,10 @@ RemoveResult LiveMesh::Impl::remove(std::uint64_t id) {
       const auto match = std::find_if(saved.begin(), saved.end(), [&](const Saved& s) { return s.key == key; });
       if (match == saved.end()) throw std::logic_error("live mesh: a removal could not be rolled back");
       c->info() = match->info;
+      if (c->info().inside) tets[c->info().id] = c;  // the same tet in a new cell
     }
     hint = w->cell();
-    result.status = RemoveStatus::boundary_conflict;
+    result.status = flat ? RemoveStatus::flat : RemoveStatus::boundary_conflict;
     return result;
   }
 
@@ -588,6 +603,7 @@ InsertResult LiveMesh::insert(const Eigen::Vector3d& point, Mode mode) {
     case InsertStatus::duplicate: ++n.duplicate; break;
     case InsertStatus::too_close: ++n.too_close; break;
     case InsertStatus::boundary_conflict: ++n.boundary_conflict; break;
+    case InsertStatus::flat: ++n.flat; break;
   }
   return r;
 }
@@ -600,6 +616,7 @@ RemoveResult LiveMesh::remove(std::uint64_t id) {
     case RemoveStatus::reference: ++n.reference; break;
     case RemoveStatus::unknown: ++n.unknown; break;
     case RemoveStatus::boundary_conflict: ++n.removal_conflict; break;
+    case RemoveStatus::flat: ++n.removal_flat; break;
   }
   return r;
 }

@@ -54,6 +54,7 @@ void count(OperationStats& s, InsertStatus status) {
     case InsertStatus::duplicate: ++s.duplicate; break;
     case InsertStatus::too_close: ++s.too_close; break;
     case InsertStatus::boundary_conflict: ++s.boundary_conflict; break;
+    case InsertStatus::flat: ++s.flat; break;
   }
   ++s.refused;
 }
@@ -64,6 +65,7 @@ void count(OperationStats& s, RemoveStatus status) {
     case RemoveStatus::reference: ++s.reference; break;
     case RemoveStatus::unknown: ++s.unknown; break;
     case RemoveStatus::boundary_conflict: ++s.removal_conflict; break;
+    case RemoveStatus::flat: ++s.removal_flat; break;
   }
   ++s.refused;
 }
@@ -109,7 +111,10 @@ class Multiresolution::Call {
     ++operations_;
     InsertResult r = m_.mesh_.insert(x, mode);
     count(stats, r.status);
-    if (r.ok()) m_.apply(r.change);
+    if (r.ok()) {
+      m_.apply(r.change);
+      added_.push_back(r.vertex);
+    }
     return r;
   }
   RemoveResult remove(std::uint64_t id) {
@@ -126,6 +131,9 @@ class Multiresolution::Call {
     return r;
   }
   OperationStats finish() {
+    // the vertices this call added, relaxed together (each insertion relaxed its own alone)
+    if (m_.transfer.transfer == Transfer::relax && added_.size() > 1 && m_.transfer.batch_sweeps > 0)
+      relax_vertices(m_.model_, m_.states_, added_, m_.transfer.batch_sweeps);
     stats.microseconds = elapsed();
     return stats;
   }
@@ -150,6 +158,7 @@ class Multiresolution::Call {
   Budget budget_;
   Clock::time_point start_;
   long operations_ = 0;
+  std::vector<std::uint64_t> added_;  // vertices inserted by this call
 };
 
 Multiresolution::Multiresolution(Model& model, std::vector<State*> states, const LiveMeshOptions& mesh_options,
@@ -195,13 +204,13 @@ std::vector<State*> Multiresolution::states() const {
   return states_;
 }
 
-OperationStats Multiresolution::insert(std::span<const Eigen::Vector3d> points, const Budget& budget) {
+OperationStats Multiresolution::insert(std::span<const Eigen::Vector3d> points, const Budget& budget, LiveMesh::Mode mode) {
   for (const Eigen::Vector3d& p : points)
     if (!p.allFinite()) throw std::invalid_argument("insert: a point is not finite");
   Call call(*this, budget);
   for (const Eigen::Vector3d& p : points) {
     if (!call.more()) break;
-    call.insert(p, LiveMesh::Mode::point);
+    call.insert(p, mode);
   }
   return call.finish();
 }

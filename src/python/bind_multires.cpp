@@ -53,6 +53,8 @@ nb::dict stats_dict(const OperationStats& s) {
   why["duplicate"] = s.duplicate;
   why["too_close"] = s.too_close;
   why["boundary_conflict"] = s.boundary_conflict;
+  why["flat"] = s.flat;
+  why["removal_flat"] = s.removal_flat;
   why["reference"] = s.reference;
   why["unknown"] = s.unknown;
   why["removal_conflict"] = s.removal_conflict;
@@ -176,17 +178,18 @@ void bind_multires(nb::module_& m) {
       .def(
           "__init__",
           [](PyMultires* self, Model& model, std::vector<State*> states, double min_edge_length, int max_split_depth,
-             const std::string& transfer, int relax_sweeps) {
+             const std::string& transfer, int relax_sweeps, int batch_sweeps) {
             LiveMeshOptions mesh;
             mesh.min_edge_length = min_edge_length;
             mesh.max_split_depth = max_split_depth;
             TransferOptions t;
             t.transfer = transfer_from_name(transfer);
             t.relax_sweeps = relax_sweeps;
+            t.batch_sweeps = batch_sweeps;
             nb::gil_scoped_release release;
             new (self) PyMultires(model, std::move(states), mesh, t);
           },
-          "model"_a, "states"_a, "min_edge_length"_a, "max_split_depth"_a, "transfer"_a, "relax_sweeps"_a)
+          "model"_a, "states"_a, "min_edge_length"_a, "max_split_depth"_a, "transfer"_a, "relax_sweeps"_a, "batch_sweeps"_a)
       .def("attach", [](PyMultires& p, State& s) { p.multires.attach(s); }, nb::call_guard<nb::gil_scoped_release>())
       .def("detach", [](PyMultires& p, const State& s) { p.multires.detach(s); }, nb::call_guard<nb::gil_scoped_release>())
       .def_prop_rw(
@@ -194,16 +197,18 @@ void bind_multires(nb::module_& m) {
           [](PyMultires& p, const std::string& s) { p.multires.transfer.transfer = transfer_from_name(s); })
       .def(
           "insert",
-          [](PyMultires& p, const Points& points, long max_operations, double max_us) {
+          [](PyMultires& p, const Points& points, const std::string& mode, long max_operations, double max_us) {
             const std::vector<Eigen::Vector3d> x = points_of(points);
+            if (mode != "point" && mode != "refinement") throw std::invalid_argument("mode must be 'point' or 'refinement'");
+            const LiveMesh::Mode m = mode == "point" ? LiveMesh::Mode::point : LiveMesh::Mode::refinement;
             OperationStats s;
             {
               nb::gil_scoped_release release;
-              s = p.multires.insert(x, budget_of(max_operations, max_us));
+              s = p.multires.insert(x, budget_of(max_operations, max_us), m);
             }
             return stats_dict(s);
           },
-          "points"_a, "max_operations"_a, "max_microseconds"_a)
+          "points"_a, "mode"_a, "max_operations"_a, "max_microseconds"_a)
       .def(
           "remove",
           [](PyMultires& p, const Ids& ids, long max_operations, double max_us) {
@@ -319,6 +324,8 @@ void bind_multires(nb::module_& m) {
         d["duplicate"] = c.duplicate;
         d["too_close"] = c.too_close;
         d["boundary_conflict"] = c.boundary_conflict;
+        d["flat"] = c.flat;
+        d["removal_flat"] = c.removal_flat;
         d["reference"] = c.reference;
         d["unknown"] = c.unknown;
         d["removal_conflict"] = c.removal_conflict;

@@ -5,6 +5,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstdlib>
 #include <random>
 #include <set>
 
@@ -132,7 +133,40 @@ struct Property {
   long inserted = 0, split = 0, removed = 0, refused = 0;
 };
 
+// The box (2 n)^3 of side 0.1 m with its octant x, y, z > 0.05 m cut away: a body with a re-entrant
+// corner, whose concave faces are Delaunay faces of its vertices (those of the Delaunay box's tets).
+TetMesh notched_box(int n) {
+  Model whole = make_model(box(n), {});
+  Multiresolution live(whole);
+  const TetMesh mesh = rest_mesh(whole);
+  std::vector<Eigen::RowVector4i> kept;
+  for (Eigen::Index t = 0; t < mesh.tets.rows(); ++t) {
+    Eigen::RowVector3d c = Eigen::RowVector3d::Zero();
+    for (int a = 0; a < 4; ++a) c += mesh.vertices.row(mesh.tets(t, a)) / 4.0;
+    if (!(c.array() > 0.05).all()) kept.push_back(mesh.tets.row(t));
+  }
+  // the vertices still used, renumbered
+  std::vector<int> index(static_cast<std::size_t>(mesh.vertices.rows()), -1);
+  TetMesh out;
+  out.tets.resize(static_cast<Eigen::Index>(kept.size()), 4);
+  std::vector<Eigen::RowVector3d> vertices;
+  for (std::size_t t = 0; t < kept.size(); ++t)
+    for (int a = 0; a < 4; ++a) {
+      int& i = index[static_cast<std::size_t>(kept[t][a])];
+      if (i < 0) {
+        i = static_cast<int>(vertices.size());
+        vertices.push_back(mesh.vertices.row(kept[t][a]));
+      }
+      out.tets(static_cast<Eigen::Index>(t), a) = i;
+    }
+  out.vertices.resize(static_cast<Eigen::Index>(vertices.size()), 3);
+  for (std::size_t v = 0; v < vertices.size(); ++v) out.vertices.row(static_cast<Eigen::Index>(v)) = vertices[v];
+  return out;
+}
+
+// Checks every check_every operations (VISCERA_CHECK_EVERY=1 in the environment: after each one).
 Property run_random(const TetMesh& mesh, std::uint64_t seed, long successes, int check_every) {
+  if (const char* every = std::getenv("VISCERA_CHECK_EVERY")) check_every = std::max(1, std::atoi(every));
   Model model = make_model(mesh, base_fixed(mesh));
   State state(model), affine(model);
   Eigen::Matrix3d a;
@@ -169,11 +203,17 @@ Property run_random(const TetMesh& mesh, std::uint64_t seed, long successes, int
       s = multires.remove(id);
     } else {
       Eigen::Vector3d x(u(rng), u(rng), u(rng));
-      if (k == 4 || k == 5) x[axis(rng)] = side(rng) ? 0.1 : 0.0;                        // on the boundary
-      if (k == 6) x[axis(rng)] = side(rng) ? 0.1 - 1e-7 : 1e-7;                           // near it
+      LiveMesh::Mode mode = LiveMesh::Mode::point;
+      if (k == 4) x[axis(rng)] = side(rng) ? 0.1 : 0.0;                                    // on the boundary
+      if (k == 5) x[axis(rng)] = side(rng) ? 0.05 : 0.0;                                   // on it, notched
+      if (k == 6) {                                                                        // near it: splits
+        x[axis(rng)] = side(rng) ? 0.1 - 1e-4 * u(rng) : 1e-4 * u(rng);
+        mode = LiveMesh::Mode::refinement;
+      }
       if (k == 7) x = Eigen::Vector3d(lattice(rng), lattice(rng), lattice(rng)) * (0.1 / 16);  // cospherical
+      if (k == 8) mode = LiveMesh::Mode::refinement;
       const std::vector<Eigen::Vector3d> pts = {x};
-      s = multires.insert(pts);
+      s = multires.insert(pts, {}, mode);
     }
     p.inserted += s.inserted;
     p.split += s.split;
@@ -215,6 +255,14 @@ TEST(MultiresProperty, FiveTetLayout) {
   std::printf("[ property ] five box2: %ld inserted, %ld boundary splits, %ld removed, %ld refused\n", p.inserted, p.split,
               p.removed, p.refused);
   EXPECT_GE(p.split, 50);
+}
+
+TEST(MultiresProperty, ANotchedBodyKeepsItsConcaveBoundary) {
+  const Property p = run_random(notched_box(2), 3, 3000, 10);
+  std::printf("[ property ] notched box2: %ld inserted, %ld boundary splits, %ld removed, %ld refused\n", p.inserted,
+              p.split, p.removed, p.refused);
+  EXPECT_GE(p.split, 100);
+  EXPECT_GE(p.removed, 800);
 }
 
 }  // namespace

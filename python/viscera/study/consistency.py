@@ -37,14 +37,16 @@ from pathlib import Path
 
 import numpy as np
 
-from viscera.study import analysis
+from viscera.study import analysis, online
 
 STIFFNESS_RULES = ("constant", "inverse_length", "van_gelder")
 # "none" is the undamped run, "paloc_literal" eq. 3 taken literally (lengths in metres)
 DAMPING_RULES = ("none", "constant", "critical", "paloc", "kelvin_voigt", "paloc_literal")
 # combined8|16 (about 35k springs) costs tens of minutes: its damping-limited runs and the literal eq. 3 (full study only)
-QUICK_MESHES = ("box2", "box4", "box8", "combined2|4", "combined4|8")
-FULL_MESHES = ("box2", "box4", "box8", "box16", "combined2|4", "combined4|8", "combined8|16")
+QUICK_MESHES = ("box2", "box4", "box8", "combined2|4", "combined4|8", "online2|4", "online4|8")
+FULL_MESHES = ("box2", "box4", "box8", "box16", "combined2|4", "combined4|8", "combined8|16", "online2|4", "online4|8")
+# the online runs of this rule pair are repeated with plain interpolation of the new vertices
+ONLINE_INTERPOLATE_PAIR = ("van_gelder", "paloc")
 FEM_POISSON = (0.25, 0.45)
 FINE_FEM_N = 16  # the box of the converged FEM reference
 # each run takes the cheaper of the explicit step and implicit damping (whose automatic step is the
@@ -83,24 +85,31 @@ class StudyError(RuntimeError):
 # --- meshes and models -------------------------------------------------------------------------
 
 def parse_mesh_name(name: str) -> tuple[str, int]:
-    """("box", n) for "boxN", ("combined", n) for "combinedN|2N"; raises UserError otherwise."""
+    """("box", n) for "boxN", ("combined", n) for "combinedN|2N", ("online", n) for "onlineN|2N";
+    raises UserError otherwise."""
     from viscera.cli import UserError
 
     match = re.fullmatch(r"box(\d+)", name)
     if match:
         return "box", int(match.group(1))
-    match = re.fullmatch(r"combined(\d+)\|(\d+)", name)
-    if match and int(match.group(2)) == 2 * int(match.group(1)):
-        return "combined", int(match.group(1))
-    raise UserError(f"unknown mesh {name!r}: expected boxN or combinedN|2N (for instance box4, combined4|8)")
+    for kind in ("combined", "online"):
+        match = re.fullmatch(kind + r"(\d+)\|(\d+)", name)
+        n = int(match.group(1)) if match else 0
+        if match and int(match.group(2)) == 2 * n and n >= 2 and n % 2 == 0:
+            return kind, n
+    raise UserError(f"unknown mesh {name!r}: expected boxN, combinedN|2N or onlineN|2N with N even "
+                    f"(for instance box4, combined4|8, online4|8)")
 
 
 def make_mesh(name: str, block: Block):
-    """The vs.TetMesh named ``name`` (see parse_mesh_name), filling the block's cube."""
+    """The vs.TetMesh named ``name`` (see parse_mesh_name), filling the block's cube: boxN as
+    vs.box makes it (mirrored), combinedN|2N as the online mesh makes it (the Delaunay
+    tetrahedralisation of its grid points, see viscera.study.online), and for onlineN|2N its
+    refined mesh (the same)."""
     import viscera as vs
 
     kind, n = parse_mesh_name(name)
-    return vs.box(n, side=block.side) if kind == "box" else vs.combined(n, side=block.side)
+    return vs.box(n, side=block.side) if kind == "box" else online.delaunay_combined(n, block.side)
 
 
 def top_centre_index(vertices: np.ndarray, block: Block, mesh_name: str = "mesh") -> int:
@@ -225,6 +234,26 @@ def spreads(runs: list[dict]) -> list[dict]:
     return result
 
 
+def online_summary(runs: list[dict]) -> list[dict]:
+    """For each online run: whether its frequency and sag lie within the range of the box meshes'
+    runs with the same rules (the spread of the box meshes)."""
+    result = []
+    for r in runs:
+        if "transfer" not in r:
+            continue
+        boxes = [b for b in runs if b["mesh"].startswith("box") and b["stiffness"] == r["stiffness"]
+                 and b["damping"] == r["damping"]]
+        entry = {"mesh": r["mesh"], "stiffness": r["stiffness"], "damping": r["damping"], "transfer": r["transfer"],
+                 "frequency_hz": r["frequency_hz"], "sag_m": r["sag_m"], "box_meshes": [b["mesh"] for b in boxes]}
+        for key, name in (("frequency_hz", "frequency"), ("sag_m", "sag")):
+            values = [b[key] for b in boxes if b[key] is not None]
+            entry[f"box_{name}_range"] = [min(values), max(values)] if values else None
+            entry[f"{name}_in_box_range"] = (bool(values) and r[key] is not None
+                                            and min(values) <= r[key] <= max(values))
+        result.append(entry)
+    return result
+
+
 def fem_comparison(meshes: dict, statics: dict, block: Block) -> dict:
     """Static sag of eq. 2 (van_gelder) against a linear tetrahedral FEM on the same box meshes.
 
@@ -297,7 +326,8 @@ def write_markdown(path: Path, result: dict) -> None:
               "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     mm = (lambda v: None if v is None else 1e3 * v)
     for r in result["runs"]:
-        lines.append(f"| {r['stiffness']} | {r['damping']} | {r['mesh']} | {r['integrator']} | "
+        mesh = r["mesh"] + (f" ({r['transfer']})" if "transfer" in r else "")
+        lines.append(f"| {r['stiffness']} | {r['damping']} | {mesh} | {r['integrator']} | "
                      f"{_fmt(r['dt_s'], 3)} | {_fmt(r['frequency_hz'])} | {_fmt(mm(r['amplitude_m']))} | "
                      f"{_fmt(mm(r['sag_m']))} | {_fmt(r['log_decrement'], 3)}, {_fmt(r['log_decrement_peaks'], 3)} | "
                      f"{_fmt(r['damping_ratio'], 3)} | "
@@ -305,6 +335,23 @@ def write_markdown(path: Path, result: dict) -> None:
     reasons = sorted({r[k] for r in result["runs"] for k in r if k.endswith("_reason") and r[k]})
     if reasons:
         lines += ["", "A dash is an undefined value: " + "; ".join(reasons) + "."]
+    if result.get("online_changes"):
+        lines += ["", "## Online changes: the block refined to 2n in one half and coarsened back while it runs", "",
+                  "| mesh | stiffness | damping | transfer | time [s] | change | inserted | removed "
+                  "| energy jump | momentum jump |", "|---|---|---|---|---|---|---|---|---|---|"]
+        for c in result["online_changes"]:
+            lines.append(f"| {c['mesh']} | {c['stiffness']} | {c['damping']} | {c['transfer']} | {c['time']:.3g} | "
+                         f"{c['kind']} | {c['inserted']} | {c['removed']} | {_fmt(c['energy_jump_rel'], 3)} | "
+                         f"{_fmt(c['momentum_jump_rel'], 3)} |")
+        lines += ["", "Energy jump: |change of kinetic + elastic + gravitational energy| / (kinetic + elastic energy "
+                  "before); momentum jump: |change of momentum| / (mass x RMS vertex speed).", "",
+                  "| mesh | stiffness | damping | transfer | f [Hz] | box range [Hz] | sag [mm] | box range [mm] |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for o in result["online"]:
+            f, g = o["box_frequency_range"], o["box_sag_range"]
+            lines.append(f"| {o['mesh']} | {o['stiffness']} | {o['damping']} | {o['transfer']} | {_fmt(o['frequency_hz'])} "
+                         f"| {_fmt(f[0]) if f else '-'} - {_fmt(f[1]) if f else '-'} | {_fmt(1e3 * o['sag_m'])} | "
+                         f"{_fmt(1e3 * g[0]) if g else '-'} - {_fmt(1e3 * g[1]) if g else '-'} |")
     fem = result["fem"]
     lines += ["", "## Static sag: eq. 2 (van_gelder) against a linear tetrahedral FEM on the same mesh", ""]
     if fem["reason"]:
@@ -446,29 +493,44 @@ def run(args: argparse.Namespace) -> int:
     # the runs
     runs, traces = [], {}
     bar = tqdm(total=len(meshes) * len(pairs), desc="consistency", unit="run", file=sys.stderr)
+    online_changes = []
     for name, mesh in meshes.items():
         probe = probes[name]
         rest = np.asarray(mesh.vertices)[probe]
+        kind, n = parse_mesh_name(name)
         for stiffness, damping in pairs:
             bar.set_postfix_str(f"{name} {stiffness}:{damping}")
-            model = make_model(mesh, stiffness, damping, block)
-            integrator = choose_integrator(model)
-            start = time.perf_counter()
-            try:
-                times, top, dt, n_steps = simulate_run(model, integrator, block, probe, SAMPLE_INTERVAL)
-            except StudyError as error:
-                raise StudyError(f"{name} {stiffness}:{damping}: {error}") from None
-            wall = time.perf_counter() - start
-            z_static = float(statics[(name, stiffness)][probe, 2])
-            record = {"stiffness": stiffness, "damping": damping, "mesh": name,
-                      "integrator": integrator, "dt_s": dt, "n_steps": n_steps,
-                      "n_vertices": model.n_vertices, "n_springs": model.n_springs}
-            record.update(measure(times, top, z_static, rest))
-            # the sideways offset of the top centre at static equilibrium (a lean) [m]
-            record["static_lateral_m"] = float(np.hypot(*(statics[(name, stiffness)][probe, :2] - rest[:2])))
-            record["wall_s"] = wall
-            runs.append(record)
-            traces[(stiffness, damping, name)] = (times, top[:, 2])
+            transfers = ["relax"] + (["interpolate"] if (stiffness, damping) == ONLINE_INTERPOLATE_PAIR else [])
+            for transfer in (transfers if kind == "online" else [None]):
+                start = time.perf_counter()
+                try:
+                    if kind == "online":
+                        times, top, fields, changes, _ = online.run_online(
+                            n, stiffness, damping, block, transfer, SAMPLE_INTERVAL, choose_integrator, make_model,
+                            lambda x: top_centre_index(x, block, name), IMPLICIT_CG_TOLERANCE)
+                    else:
+                        model = make_model(mesh, stiffness, damping, block)
+                        integrator = choose_integrator(model)
+                        times, top, dt, n_steps = simulate_run(model, integrator, block, probe, SAMPLE_INTERVAL)
+                        fields = {"integrator": integrator, "dt_s": dt, "n_steps": n_steps,
+                                  "n_vertices": model.n_vertices, "n_springs": model.n_springs}
+                except StudyError as error:
+                    raise StudyError(f"{name} {stiffness}:{damping}: {error}") from None
+                wall = time.perf_counter() - start
+                z_static = float(statics[(name, stiffness)][probe, 2])
+                record = {"stiffness": stiffness, "damping": damping, "mesh": name}
+                record.update(fields)
+                record.update(measure(times, top, z_static, rest))
+                # the sideways offset of the top centre at static equilibrium (a lean) [m]
+                record["static_lateral_m"] = float(np.hypot(*(statics[(name, stiffness)][probe, :2] - rest[:2])))
+                record["wall_s"] = wall
+                runs.append(record)
+                if kind == "online":
+                    for c in changes:
+                        online_changes.append({"mesh": name, "stiffness": stiffness, "damping": damping,
+                                               "transfer": transfer, **c})
+                if transfer in (None, "relax"):
+                    traces[(stiffness, damping, name)] = (times, top[:, 2])
             bar.update()
     bar.close()
 
@@ -485,8 +547,10 @@ def run(args: argparse.Namespace) -> int:
         "integrator_rule": f"the cheaper of {EXPLICIT} and {IMPLICIT_DAMPING} (CG tolerance "
                            f"{IMPLICIT_CG_TOLERANCE:g}), by force passes per simulated second (choose_integrator)",
         "runs": runs,
-        "spread": spreads(runs),
-        "fem": fem_comparison(meshes, statics, block),
+        "spread": spreads([r for r in runs if "transfer" not in r]),
+        "online": online_summary(runs),
+        "online_changes": online_changes,
+        "fem": fem_comparison({k: m for k, m in meshes.items() if parse_mesh_name(k)[0] != "online"}, statics, block),
     }
     figures = write_figures(out, traces, meshes, statics, mesh_names, block)
     result["wall_s"] = time.perf_counter() - started

@@ -1,0 +1,145 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The ``online`` mesh of the consistency study: the block refined and coarsened while it oscillates.
+
+``onlineN|2N`` starts as the Delaunay tetrahedralisation of the grid points of ``boxN`` (a live mesh,
+:class:`viscera.Multiresolution`). At ``REFINE_AT`` the grid points that ``combinedN|2N`` adds in its
+half x > side/2 are inserted into the running model, one at a time, through the live mesh (so the
+mesh becomes the Delaunay tetrahedralisation of the combined grid points: ``combinedN|2N`` of the
+study, which is built the same way); at ``COARSEN_AT`` they are removed again, back to the start.
+
+Both are plain Delaunay tetrahedralisations of their lattice, where CGAL's symbolic perturbation
+splits every cospherical group of points the same way; ``boxN`` instead is mirrored in x and y so
+that no diagonal is preferred (``viscera.box``). So ``onlineN|2N`` before the refinement is not
+``boxN``: it has the same vertices and a different choice of tets.
+
+At each change the jumps of energy and momentum are recorded (``online_changes`` of
+consistency.json): ``energy_jump_rel`` = |change of kinetic + elastic + gravitational energy| /
+(kinetic + elastic energy just before), ``momentum_jump_rel`` = |change of linear momentum| /
+(total mass x RMS vertex speed just before).
+"""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+
+# when the changes happen, as fractions of the run's duration (1 s by default: at 0.03 s, during the
+# first downswing, and at 0.5 s)
+REFINE_AT = 0.03
+COARSEN_AT = 0.5
+
+
+def parse_online_name(name: str) -> int | None:
+    """n for "onlineN|2N", None for another name."""
+    match = re.fullmatch(r"online(\d+)\|(\d+)", name)
+    if not match:
+        return None
+    n = int(match.group(1))
+    if int(match.group(2)) != 2 * n or n < 2 or n % 2:
+        from viscera.cli import UserError
+
+        raise UserError(f"mesh {name!r}: expected onlineN|2N with N even and >= 2 (for instance online4|8)")
+    return n
+
+
+def fine_points(n: int, side: float) -> np.ndarray:
+    """(#P, 3) [m]: the grid points of combined n|2n that box n does not have (its fine half)."""
+    import viscera as vs
+
+    unit = side / (4 * n)
+    key = lambda x: set(map(tuple, np.round(np.asarray(x) / unit).astype(np.int64)))  # noqa: E731
+    extra = sorted(key(vs.combined(n, side=side).vertices) - key(vs.box(n, side=side).vertices))
+    return np.array(extra, dtype=np.float64) * unit
+
+
+def delaunay_combined(n: int, side: float):
+    """combined n|2n built as the online mesh is: box n made live (the Delaunay tetrahedralisation of
+    its grid points), then the fine half's grid points inserted. A vs.TetMesh."""
+    import viscera as vs
+
+    model = vs.make_model(vs.box(n, side=side))
+    multires = vs.Multiresolution(model)
+    stats = multires.insert(fine_points(n, side))
+    if stats["inserted"] != len(fine_points(n, side)):
+        raise RuntimeError(f"combined{n}|{2 * n}: {stats['refused']} grid points were refused ({stats})")
+    return model.rest_mesh()
+
+
+def _momentum(model, state) -> np.ndarray:
+    return np.asarray(model.masses) @ np.asarray(state.velocities)
+
+
+def _jumps(model, state, change):
+    """The energy and momentum of the state before a change, and a function of the state after it
+    that returns the relative jumps."""
+    import viscera as vs
+
+    before = vs.energy(model, state)
+    momentum = _momentum(model, state)
+    speed = float(np.sqrt(np.mean(np.sum(np.asarray(state.velocities) ** 2, axis=1))))
+    mass = float(np.sum(model.masses))
+
+    def after():
+        e = vs.energy(model, state)
+        scale = before.kinetic + before.elastic
+        energy = abs(e.total - before.total) / scale if scale > 0 else None
+        p = float(np.linalg.norm(_momentum(model, state) - momentum))
+        return {"energy_jump_rel": energy, "momentum_jump_rel": p / (mass * speed) if speed > 0 else None,
+                "energy_before_j": before.total, "energy_after_j": e.total}
+
+    return after
+
+
+def run_online(n: int, stiffness: str, damping: str, block, transfer: str, sample_interval: float,
+               choose_integrator, make_model, probe_of, cg_tolerance: float):
+    """One online run: returns (times, top positions (#K, 3), record fields, changes).
+
+    ``choose_integrator(model)``, ``make_model(mesh, stiffness, damping, block)`` and
+    ``probe_of(vertices)`` are the study's own, so that the run is set up as every other."""
+    import viscera as vs
+
+    model = make_model(vs.box(n, side=block.side), stiffness, damping, block)
+    state = vs.State(model)
+    multires = vs.Multiresolution(model, [state], transfer=transfer)
+    probe_id = int(np.asarray(model.vertex_ids)[probe_of(np.asarray(model.rest_positions))])
+    points = fine_points(n, block.side)
+    times, tops, changes, steps, integrators = [], [], [], 0, set()
+
+    def advance(until):
+        nonlocal steps
+        integrator = choose_integrator(model)
+        integrators.add(integrator)
+        dt = float(vs.stable_dt(model, integrator))
+        duration = until - state.time
+        if duration <= 0:
+            return
+        options = vs.StepOptions(integrator=integrator, dt=dt, cg_tolerance=cg_tolerance)
+        probe = int(multires.vertex_slots([probe_id])[0])
+        t, x = vs.simulate(model, state, options, duration, probes=[probe], sample_interval=max(sample_interval, dt))
+        t, x = np.asarray(t), np.asarray(x)[:, 0, :]
+        if times:  # the first sample repeats the last one of the segment before
+            t, x = t[1:], x[1:]
+        times.append(t)
+        tops.append(x)
+        steps += int(round(duration / dt))
+
+    def change(do, what):
+        measure = _jumps(model, state, change)
+        stats = do()
+        entry = {"time": float(state.time), "kind": what, "inserted": stats["inserted"] + stats["split"],
+                 "removed": stats["removed"], "refused": stats["refused"]}
+        entry.update(measure())
+        changes.append(entry)
+
+    advance(REFINE_AT * block.duration)
+    change(lambda: multires.insert(points), "refine")
+    refined = model.rest_mesh()
+    advance(COARSEN_AT * block.duration)
+    change(lambda: multires.remove(multires.non_reference_vertices()), "coarsen")
+    advance(block.duration)
+    multires.validate()
+    record = {"integrator": "+".join(sorted(integrators)), "n_steps": steps, "transfer": transfer,
+              "n_vertices": int(len(refined.vertices)), "n_springs": int(len(refined.edges())),
+              "dt_s": float(vs.stable_dt(model, choose_integrator(model)))}
+    return np.concatenate(times), np.concatenate(tops), record, changes, refined
