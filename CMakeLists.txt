@@ -49,6 +49,7 @@ add_compile_options(-Wall -Wextra)
 add_library(viscera_core STATIC
   src/core/adjacency.cpp
   src/core/tet_mesh.cpp
+  src/core/quality.cpp
   src/core/model.cpp
   src/core/state.cpp
   src/core/step.cpp

@@ -3,6 +3,7 @@
 // The whole public API of the viscera core.
 #include "viscera/buffer.hpp"
 #include "viscera/meshes.hpp"
+#include "viscera/quality.hpp"
 #include "viscera/model.hpp"
 #include "viscera/simulate.hpp"
 #include "viscera/state.hpp"

@@ -1,0 +1,72 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Shape quality of tetrahedra: radius-edge ratio and dihedral angles.
+
+#include "viscera/quality.hpp"
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <limits>
+#include <numbers>
+#include <sstream>
+#include <stdexcept>
+
+#include <Eigen/Geometry>
+
+namespace viscera {
+
+double radius_edge_ratio(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c,
+                         const Eigen::Vector3d& d) {
+  // circumcentre relative to a: (|u|^2 v x w + |v|^2 w x u + |w|^2 u x v) / (2 u . (v x w))
+  const Eigen::Vector3d u = b - a, v = c - a, w = d - a;
+  const double det = 2.0 * u.dot(v.cross(w));
+  const Eigen::Vector3d centre = (u.squaredNorm() * v.cross(w) + v.squaredNorm() * w.cross(u) +
+                                  w.squaredNorm() * u.cross(v)) / det;
+  const double shortest = std::sqrt(std::min({u.squaredNorm(), v.squaredNorm(), w.squaredNorm(),
+                                              (c - b).squaredNorm(), (d - b).squaredNorm(), (d - c).squaredNorm()}));
+  if (det == 0.0 || shortest == 0.0) return std::numeric_limits<double>::infinity();
+  const double ratio = centre.norm() / shortest;
+  return std::isfinite(ratio) ? ratio : std::numeric_limits<double>::infinity();
+}
+
+Eigen::Matrix<double, 6, 1> dihedral_angles_deg(const Eigen::Vector3d& a, const Eigen::Vector3d& b,
+                                                const Eigen::Vector3d& c, const Eigen::Vector3d& d) {
+  const std::array<const Eigen::Vector3d*, 4> p{&a, &b, &c, &d};
+  // edge (i, j) and the two other corners (k, l)
+  static constexpr int kEdges[6][4] = {{0, 1, 2, 3}, {0, 2, 1, 3}, {0, 3, 1, 2},
+                                       {1, 2, 0, 3}, {1, 3, 0, 2}, {2, 3, 0, 1}};
+  Eigen::Matrix<double, 6, 1> out;
+  for (int e = 0; e < 6; ++e) {
+    const auto [i, j, k, l] = kEdges[e];
+    const Eigen::Vector3d edge = (*p[j] - *p[i]).normalized();
+    // the directions to k and l perpendicular to the edge; their angle is the dihedral angle
+    Eigen::Vector3d s = *p[k] - *p[i], t = *p[l] - *p[i];
+    s -= s.dot(edge) * edge;
+    t -= t.dot(edge) * edge;
+    out[e] = std::atan2(s.cross(t).norm(), s.dot(t)) * 180.0 / std::numbers::pi;
+  }
+  return out;
+}
+
+TetQuality tet_quality(const TetMesh& mesh) {
+  if (mesh.tets.rows() == 0) throw std::invalid_argument("tet_quality of a mesh without tets");
+  const Eigen::Index nv = mesh.vertices.rows();
+  TetQuality q{180.0, 0.0, 0.0};
+  for (Eigen::Index t = 0; t < mesh.tets.rows(); ++t) {
+    for (int a = 0; a < 4; ++a)
+      if (mesh.tets(t, a) < 0 || mesh.tets(t, a) >= nv) {
+        std::ostringstream s;
+        s << "tet " << t << " has vertex index " << mesh.tets(t, a) << " out of range [0, " << nv << ")";
+        throw std::invalid_argument(s.str());
+      }
+    const Eigen::Vector3d a = mesh.vertices.row(mesh.tets(t, 0)), b = mesh.vertices.row(mesh.tets(t, 1)),
+                          c = mesh.vertices.row(mesh.tets(t, 2)), d = mesh.vertices.row(mesh.tets(t, 3));
+    const auto angles = dihedral_angles_deg(a, b, c, d);
+    q.min_dihedral_deg = std::min(q.min_dihedral_deg, angles.minCoeff());
+    q.max_dihedral_deg = std::max(q.max_dihedral_deg, angles.maxCoeff());
+    q.max_radius_edge = std::max(q.max_radius_edge, radius_edge_ratio(a, b, c, d));
+  }
+  return q;
+}
+
+}  // namespace viscera
