@@ -58,7 +58,8 @@ target_include_directories(viscera_core PUBLIC include)
 target_link_libraries(viscera_core PUBLIC Eigen3::Eigen)
 
 # mesh: generated and (later) online Delaunay meshes; the only CGAL user
-add_library(viscera_mesh STATIC src/mesh/meshes.cpp)
+# (surface_mesh.cpp holds Mesh_3: about a minute and 3.4 GB to compile, so it is a unit of its own)
+add_library(viscera_mesh STATIC src/mesh/meshes.cpp src/mesh/surface_mesh.cpp)
 target_link_libraries(viscera_mesh PUBLIC viscera_core PRIVATE CGAL::CGAL)
 
 # a small program embedding the core

@@ -8,4 +8,5 @@
 #include "viscera/simulate.hpp"
 #include "viscera/state.hpp"
 #include "viscera/step.hpp"
+#include "viscera/surface_mesh.hpp"
 #include "viscera/tet_mesh.hpp"
