@@ -31,6 +31,7 @@ import numpy as np
 from numpy.lib.mixins import NDArrayOperatorsMixin
 
 from ._viscera import (
+    DelaunayReproduction,
     DivergenceError,
     Energy,
     Material,
@@ -44,21 +45,27 @@ from ._viscera import (
     StepInfo,
     StepOptions,
     TetMesh,
+    TetQuality,
     _ArrayView,
     box,
     change_mesh,
     check_mesh,
+    check_surface,
     combined,
     copy_state,
+    delaunay_reproduction,
     enclosed_volume,
+    mesh_surface,
     mesh_warnings,
     energy,
+    radius_edge_ratio,
     reference_scales,
     reset,
     simulate,
     solve_static,
     stable_dt,
     step,
+    tet_quality,
 )
 from ._viscera import make_model as _make_model
 
@@ -67,6 +74,9 @@ __all__ = [
     "State", "StaticInfo", "StaticOptions", "StepInfo", "StepOptions", "TetMesh", "View", "box", "change_mesh",
     "check_mesh", "combined", "copy_state", "enclosed_volume", "energy", "make_model", "mesh_warnings",
     "reference_scales", "reset", "simulate", "solve_static", "stable_dt", "step",
+    # surface meshing and tet quality
+    "DelaunayReproduction", "TetQuality", "check_surface", "delaunay_reproduction", "mesh_surface",
+    "radius_edge_ratio", "tet_quality",
 ]
 
 __version__ = "0.1.0"
