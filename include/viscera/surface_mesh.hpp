@@ -74,6 +74,8 @@ inline constexpr double kMaxSurfaceMeshTets = 5e6;
 // tet is not a cell of the Delaunay triangulation of the output vertices). Sharp creases are not kept
 // exactly: they are cut within about facet_distance. Returns the tets inside the surface, positively
 // oriented, and the vertices they use. Deterministic: the same input gives the same mesh.
+// The scaled surface must lie within 1e6 m of the origin and measure 1e-6 to 1e6 m across;
+// coordinates below 1e-100 m are taken as 0.
 TetMesh mesh_surface(const SurfaceMesh& surface, const SurfaceMeshOptions& options);
 
 // How much of a tet mesh the Delaunay triangulation of its vertices (CGAL, exact predicates)

@@ -24,6 +24,7 @@
 #include <CGAL/Delaunay_triangulation_3.h>
 #include <CGAL/Exact_predicates_inexact_constructions_kernel.h>
 #include <CGAL/Mesh_complex_3_in_triangulation_3.h>
+#include <CGAL/Mesh_3/Dump_c3t3.h>
 #include <CGAL/Mesh_criteria_3.h>
 #include <CGAL/Mesh_error_code.h>
 #include <CGAL/Mesh_triangulation_3.h>
@@ -31,10 +32,10 @@
 #include <CGAL/Polygon_mesh_processing/self_intersections.h>
 #include <CGAL/Polyhedral_mesh_domain_3.h>
 #include <CGAL/Random.h>
+#include <CGAL/exceptions.h>
 #include <CGAL/Surface_mesh.h>
 #include <CGAL/Triangulation_vertex_base_with_info_3.h>
 #include <CGAL/box_intersection_d.h>
-#include <CGAL/intersections.h>
 #include <CGAL/make_mesh_3.h>
 #include <CGAL/refine_mesh_3.h>
 
@@ -52,11 +53,29 @@ using Criteria = CGAL::Mesh_criteria_3<Tr>;
 
 namespace PMP = CGAL::Polygon_mesh_processing;
 
+}  // namespace
+}  // namespace viscera
+
+// Mesh_3 writes its complex to dump-bug.mesh and dump-bug.binary.cgal in the working folder before it
+// reports some internal errors: not from a library, and not for this complex (the error is reported)
+template <>
+struct CGAL::Dump_c3t3<viscera::C3t3, true> {
+  void dump_c3t3(const viscera::C3t3&, const std::string&) const {}
+};
+
+namespace viscera {
+namespace {
+
 // the self-intersections counted, and the pairs of overlapping face boxes examined, at most
 constexpr unsigned kMaxIntersections = 1000;
 constexpr double kMinBoxPairs = 1e7, kBoxPairsPerFace = 100;
-// the scaled surface's largest extent [m]
+// the largest coordinate check_surface takes, in any unit: beyond, a point plus a unit vector (the
+// rays of CGAL's inside tests) is the point again
+constexpr double kMaxCoordinate = 1e12;
+// the scaled surface's largest extent and distance from the origin [m], for the mesher
 constexpr double kMinExtent = 1e-6, kMaxExtent = 1e6;
+// coordinates [m] the mesher takes as 0
+constexpr double kTiny = 1e-100;
 // tets a unit of volume / edge_length^3, and vertices a tet: the interior of a large body (measured
 // at radius-edge bound 2: 4 to 9 tets); the refinement the surface needs comes on top (on the livers
 // at 1-2 cm, 15 to 90 tets a unit in all), and the bound on the vertices below catches it
@@ -76,6 +95,15 @@ std::string xyz(const Eigen::Vector3d& p) {
 std::string vertex_text(const Vertices& v, int i) { return "vertex " + std::to_string(i) + " " + xyz(v.row(i)); }
 
 [[noreturn]] void fail(const std::string& what) { throw std::invalid_argument("surface: " + what); }
+
+// one of CGAL's own checks failed (a CGAL::Failure_exception, several lines): a runtime_error, one line
+[[noreturn]] void failed(const std::string& who, const CGAL::Failure_exception& e, const std::string& advice = "") {
+  std::string what = e.message().empty() ? e.expression() : e.message();
+  std::replace(what.begin(), what.end(), '\n', ' ');
+  while (!what.empty() && what.back() == ' ') what.pop_back();
+  throw std::runtime_error(who + " (" + what + ", " + e.filename().substr(e.filename().rfind('/') + 1) + ":" +
+                           std::to_string(e.line_number()) + ")" + advice);
+}
 
 struct UnionFind {
   std::vector<int> parent;
@@ -104,12 +132,49 @@ void check_finite(const SurfaceMesh& s) {
       fail(vertex_text(s.vertices, static_cast<int>(v)) + " has a non-finite coordinate");
 }
 
+// where faces f and g cross, for the message: where an edge of one passes through the other (decided
+// with exact predicates on the input points, the point itself in double: no construction feeds a
+// predicate), else the centre of their corners (coplanar overlaps)
+Eigen::Vector3d crossing_point(const SurfaceMesh& s, int f, int g) {
+  auto point = [&](int i) { return Point(s.vertices(i, 0), s.vertices(i, 1), s.vertices(i, 2)); };
+  for (const auto& [a, b] : {std::pair{f, g}, std::pair{g, f}}) {
+    const std::array<int, 3> t{s.faces(b, 0), s.faces(b, 1), s.faces(b, 2)};
+    for (int e = 0; e < 3; ++e) {
+      const int p = s.faces(a, e), q = s.faces(a, (e + 1) % 3);
+      const auto op = CGAL::orientation(point(t[0]), point(t[1]), point(t[2]), point(p));
+      const auto oq = CGAL::orientation(point(t[0]), point(t[1]), point(t[2]), point(q));
+      if (op == CGAL::COPLANAR || oq == CGAL::COPLANAR || op == oq) continue;
+      const auto s0 = CGAL::orientation(point(p), point(q), point(t[0]), point(t[1]));
+      const auto s1 = CGAL::orientation(point(p), point(q), point(t[1]), point(t[2]));
+      const auto s2 = CGAL::orientation(point(p), point(q), point(t[2]), point(t[0]));
+      if ((s0 == -s1 && s0 != CGAL::COPLANAR) || (s1 == -s2 && s1 != CGAL::COPLANAR) ||
+          (s2 == -s0 && s2 != CGAL::COPLANAR))
+        continue;
+      const Eigen::Vector3d x0 = s.vertices.row(t[0]), x1 = s.vertices.row(t[1]), x2 = s.vertices.row(t[2]);
+      const Eigen::Vector3d xp = s.vertices.row(p), xq = s.vertices.row(q);
+      const Eigen::Vector3d n = (x1 - x0).cross(x2 - x0);
+      const double dp = n.dot(xp - x0), dq = n.dot(xq - x0);
+      return xp + (xq - xp) * (dp / (dp - dq));
+    }
+  }
+  Eigen::Vector3d centre = Eigen::Vector3d::Zero();
+  for (int a = 0; a < 3; ++a) centre += (s.vertices.row(s.faces(f, a)) + s.vertices.row(s.faces(g, a))).transpose() / 6.0;
+  return centre;
+}
+
 // the checks of check_surface, in its order; the surface as a Surface_mesh for the mesher
 CheckedSurface checked(const SurfaceMesh& s, bool allow_self_intersections) {
   const Eigen::Index nv = s.vertices.rows(), nf = s.faces.rows();
   if (nv == 0 || nf == 0)
     fail("empty (" + std::to_string(nv) + " vertices, " + std::to_string(nf) + " faces)");
   check_finite(s);
+  for (Eigen::Index v = 0; v < s.vertices.rows(); ++v)
+    if (s.vertices.row(v).cwiseAbs().maxCoeff() > kMaxCoordinate) {
+      std::ostringstream m;
+      m << vertex_text(s.vertices, static_cast<int>(v)) << " lies beyond " << kMaxCoordinate
+        << " of the origin: too far for the geometry of the checks (a unit of length far too small?)";
+      fail(m.str());
+    }
 
   // indices in range, no repeated corner
   for (Eigen::Index f = 0; f < nf; ++f) {
@@ -298,23 +363,12 @@ CheckedSurface checked(const SurfaceMesh& s, bool allow_self_intersections) {
     PMP::self_intersections(out.mesh, std::back_inserter(crossing),
                             CGAL::parameters::maximum_number(kMaxIntersections));
     if (!crossing.empty()) {
-      auto triangle = [&](Polyhedron::Face_index f) {
-        const auto r = s.faces.row(static_cast<Eigen::Index>(f.idx()));
-        return Kernel::Triangle_3(point(r[0]), point(r[1]), point(r[2]));
-      };
       const auto [f, g] = crossing.front();
-      const auto t = triangle(f), u = triangle(g);
-      Point at = CGAL::centroid(t);
-      if (const auto x = CGAL::intersection(t, u)) {
-        if (const Point* p = boost::get<Point>(&*x)) at = *p;
-        else if (const auto* q = boost::get<Kernel::Segment_3>(&*x)) at = CGAL::midpoint(q->source(), q->target());
-        else if (const auto* r = boost::get<Kernel::Triangle_3>(&*x)) at = CGAL::centroid(*r);
-        else if (const auto* v = boost::get<std::vector<Point>>(&*x); v && !v->empty()) at = (*v)[0];
-      }
+      const Eigen::Vector3d at = crossing_point(s, static_cast<int>(f.idx()), static_cast<int>(g.idx()));
       std::ostringstream m;
       m << "self-intersecting: " << crossing.size() << (crossing.size() >= kMaxIntersections ? " or more" : "")
         << " pair" << (crossing.size() > 1 ? "s" : "") << " of faces cross, the first faces " << f.idx() << " and "
-        << g.idx() << " near " << xyz(Eigen::Vector3d(at.x(), at.y(), at.z()));
+        << g.idx() << " near " << xyz(at);
       if (!allow_self_intersections) fail(m.str());
       out.warnings.push_back("surface: " + m.str());
     }
@@ -324,7 +378,7 @@ CheckedSurface checked(const SurfaceMesh& s, bool allow_self_intersections) {
   out.volume = enclosed_volume(s.vertices, s.faces);
   if (!(std::isfinite(out.volume) && out.volume != 0.0)) {
     std::ostringstream m;
-    m << "encloses no volume (" << out.volume << " m^3 by the divergence theorem)";
+    m << "encloses no volume (" << out.volume << " m^3 by the divergence theorem: flat, or too small for double)";
     fail(m.str());
   }
   if (out.volume < 0.0) {
@@ -408,7 +462,11 @@ struct SeededDefaultRandom {
 }  // namespace
 
 std::vector<std::string> check_surface(const SurfaceMesh& surface, bool allow_self_intersections) {
-  return checked(surface, allow_self_intersections).warnings;
+  try {
+    return checked(surface, allow_self_intersections).warnings;
+  } catch (const CGAL::Failure_exception& e) {
+    failed("check_surface: a CGAL check failed", e);
+  }
 }
 
 double enclosed_volume(const SurfaceMesh& surface) { return enclosed_volume(surface.vertices, surface.faces); }
@@ -421,6 +479,8 @@ TetMesh mesh_surface(const SurfaceMesh& input, const SurfaceMeshOptions& options
   // the surface, scaled and checked
   check_finite(input);
   SurfaceMesh surface{input.vertices * options.scale, input.faces};
+  // coordinates below 1e-100 m are 0 (subnormal ones made Mesh_3's AABB queries meet NaN and abort)
+  surface.vertices = surface.vertices.unaryExpr([](double x) { return std::abs(x) < kTiny ? 0.0 : x; });
   for (Eigen::Index v = 0; v < surface.vertices.rows(); ++v)
     if (!surface.vertices.row(v).allFinite()) {
       std::ostringstream m;
@@ -437,11 +497,17 @@ TetMesh mesh_surface(const SurfaceMesh& input, const SurfaceMeshOptions& options
         lo = lo.cwiseMin(surface.vertices.row(i).transpose());
         hi = hi.cwiseMax(surface.vertices.row(i).transpose());
       }
-    const double extent = (hi - lo).maxCoeff();
+    const double extent = (hi - lo).maxCoeff(), reach = std::max(lo.cwiseAbs().maxCoeff(), hi.cwiseAbs().maxCoeff());
     if (extent > 0.0 && !(extent >= kMinExtent && extent <= kMaxExtent)) {
       std::ostringstream m;
       m << "scale " << options.scale << " makes the surface " << extent << " m across: outside [" << kMinExtent
         << ", " << kMaxExtent << "] m";
+      throw std::invalid_argument(m.str());
+    }
+    if (reach > kMaxExtent) {
+      std::ostringstream m;
+      m << "the surface lies up to " << reach << " m from the origin (scale " << options.scale
+        << "): the mesher takes coordinates within " << kMaxExtent << " m of it";
       throw std::invalid_argument(m.str());
     }
   }
@@ -492,10 +558,14 @@ TetMesh mesh_surface(const SurfaceMesh& input, const SurfaceMeshOptions& options
 
   // refinement: no perturbation, exudation or smoothing (vertex weights stay zero)
   CGAL::Mesh_error_code error = CGAL::CGAL_MESH_3_NO_ERROR;
-  CGAL::refine_mesh_3(c3t3, domain, criteria, params::no_perturb(), params::no_exude(), params::no_odt(),
-                      params::no_lloyd(), params::no_reset_c3t3(),
-                      params::mesh_3_options(params::maximal_number_of_vertices = max_vertices,
-                                             params::pointer_to_error_code = &error));
+  try {
+    CGAL::refine_mesh_3(c3t3, domain, criteria, params::no_perturb(), params::no_exude(), params::no_odt(),
+                        params::no_lloyd(), params::no_reset_c3t3(),
+                        params::mesh_3_options(params::maximal_number_of_vertices = max_vertices,
+                                               params::pointer_to_error_code = &error));
+  } catch (const CGAL::Failure_exception& e) {
+    failed("mesh_surface: CGAL Mesh_3 failed on this surface", e, ": try another edge_length or facet_distance");
+  }
   if (error == CGAL::CGAL_MESH_3_MAXIMAL_NUMBER_OF_VERTICES_REACHED) {
     std::ostringstream m;
     m << "meshing stopped at " << max_vertices << " vertices (about " << estimate
@@ -536,17 +606,14 @@ TetMesh mesh_surface(const SurfaceMesh& input, const SurfaceMeshOptions& options
     }
   out.vertices.resize(static_cast<Eigen::Index>(points.size()), 3);
   for (std::size_t i = 0; i < points.size(); ++i) out.vertices.row(static_cast<Eigen::Index>(i)) = points[i];
-  for (Eigen::Index t = 0; t < out.tets.rows(); ++t) {
-    const auto r = out.tets.row(t);
-    if (signed_volume(out.vertices.row(r[0]), out.vertices.row(r[1]), out.vertices.row(r[2]), out.vertices.row(r[3])) < 0.0)
-      std::swap(out.tets(t, 2), out.tets(t, 3));
-  }
+  // (the cells are positively oriented, decided exactly: as ours, (b - a) . ((c - a) x (d - a)) > 0)
 
   // the output must be a valid mesh and a Delaunay tetrahedralisation of its vertices
   try {
     validate(out);
   } catch (const std::invalid_argument& e) {
-    throw std::runtime_error(std::string("mesh_surface: the mesher's output does not validate: ") + e.what());
+    throw std::runtime_error(std::string("mesh_surface: the mesher's output does not validate: ") + e.what() +
+                             " (a tet too flat for double precision): try another edge_length or facet_distance");
   }
   const DelaunayReproduction d = delaunay_reproduction(out);
   if (!d.all_tets()) {

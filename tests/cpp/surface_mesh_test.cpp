@@ -137,6 +137,10 @@ TEST(SurfaceMesh, ErrorsSayWhatIsWrong) {
   EXPECT_HAS(surface_error(nan), "vertex 2");
   EXPECT_HAS(surface_error(nan), "non-finite");
 
+  SurfaceMesh far = octahedron();
+  far.vertices(4, 2) = 1e234;  // (CGAL's inside tests would shoot degenerate rays from it)
+  EXPECT_HAS(surface_error(far), "vertex 4 (0, 0, 1e+234) lies beyond 1e+12 of the origin");
+
   SurfaceMesh range = octahedron();
   range.faces(3, 1) = 6;
   EXPECT_HAS(surface_error(range), "face 3 has vertex index 6 out of range");
@@ -212,12 +216,25 @@ TEST(SurfaceMesh, OptionsAreChecked) {
   o.scale = 1e300;
   EXPECT_HAS(mesh_error(s, o), "scale");
   o.scale = 1.0;
+  SurfaceMesh away = s;
+  away.vertices.col(0).array() += 2e6;
+  EXPECT_HAS(mesh_error(away, o), "from the origin");
   o.edge_length = 1e-5;  // 0.1 m across: about 1e9 tets
   EXPECT_HAS(mesh_error(s, o), "edge_length 1e-05 m is too small");
   o.edge_length = 0.03;
   SurfaceMesh open = s;
   open.faces.conservativeResize(7, 3);
   EXPECT_HAS(mesh_error(open, o), "not closed");
+}
+
+TEST(SurfaceMesh, SubnormalCoordinatesAreZero) {
+  // a subnormal coordinate made Mesh_3 meet a NaN (GMP then raised SIGFPE): the mesher takes it as 0
+  SurfaceMesh s = octahedron();
+  s.vertices(4, 0) = 1e-320;
+  SurfaceMeshOptions o;
+  o.edge_length = 0.03;
+  const TetMesh m = mesh_surface(s, o);
+  EXPECT_NO_THROW(validate(m));
 }
 
 TEST(SurfaceMesh, DelaunayReproductionOfANonDelaunayPair) {
