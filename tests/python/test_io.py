@@ -6,6 +6,7 @@ import os
 import stat
 import subprocess
 import sys
+import warnings
 import xml.etree.ElementTree as ElementTree
 from pathlib import Path
 
@@ -14,9 +15,10 @@ import numpy as np
 import pytest
 
 import viscera
+import viscera.shapes
 from helpers import insert_centroid
 from viscera.cli import main
-from viscera.io import TimeSeriesWriter, read_mesh, write_mesh, write_state
+from viscera.io import TimeSeriesWriter, read_mesh, read_surface, write_mesh, write_state
 
 DATA = Path(__file__).parents[2] / "../shared/data"
 
@@ -655,3 +657,82 @@ def test_cli_process_exit_code():
     result = subprocess.run([sys.executable, "-m", "viscera", "mesh", "info", "/nonexistent"], capture_output=True, text=True)
     assert result.returncode == 2
     assert len(result.stderr.strip().splitlines()) == 1 and "/nonexistent" in result.stderr
+
+
+# surfaces (read_surface)
+
+
+def surface_error(path):
+    """The message of the error read_surface raises on path: one line, a ValueError naming path."""
+    with pytest.raises(ValueError) as error:
+        read_surface(path)
+    assert_one_line(error, ValueError, path)
+    return str(error.value)
+
+
+def test_read_surface_obj_forms(tmp_path):
+    # corners as i, i/t, i//n, i/t/n and negative (relative) indices; other statements ignored; an unused vertex kept
+    path = tmp_path / "tet.obj"
+    path.write_text("# a tet\nmtllib x.mtl\no tet\nv 0 0 0\nv 1 0 0 1.0\nv 0 1 0 0.5 0.5 0.5\nv 0 0 1\nv 9 9 9\n"
+                    "vt 0 0\nvn 0 0 1\ng all\ns off\nusemtl skin\nf 2/1 3/1 4/1\nf 1//1 4//1 3//1\n"
+                    "f 1/1/1 2/1/1 4/1/1\nf -5 -3 -4\nl 1 2\n")
+    vertices, faces = read_surface(path)
+    assert vertices.dtype == np.float64 and faces.dtype == np.int32
+    np.testing.assert_array_equal(vertices, [[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [9, 9, 9]])
+    np.testing.assert_array_equal(faces, [[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]])
+    assert viscera.check_surface(vertices, faces) == []
+    assert viscera.enclosed_volume(vertices, faces) == pytest.approx(1 / 6)
+
+
+@pytest.mark.parametrize("extension, options", [(".stl", {}), (".stl", {"binary": True}), (".off", {}), (".ply", {})])
+def test_read_surface_through_meshio(tmp_path, extension, options):
+    vertices, faces = viscera.shapes.icosphere(0.05, 1)
+    path = tmp_path / f"sphere{extension}"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        meshio.write(path, meshio.Mesh(vertices, [("triangle", faces)]), **options)
+    back_vertices, back_faces = read_surface(path)
+    assert back_faces.shape == faces.shape and back_faces.dtype == np.int32
+    # the same triangles (an STL's corners are merged again, perhaps in another order)
+    np.testing.assert_allclose(np.sort(back_vertices[back_faces].reshape(-1, 3), axis=0),
+                               np.sort(vertices[faces].reshape(-1, 3), axis=0), atol=1e-6)
+    assert viscera.check_surface(back_vertices, back_faces) == []
+
+
+def test_read_surface_errors(tmp_path):
+    def obj(name, text):
+        path = tmp_path / name
+        path.write_text(text)
+        return path
+
+    assert "triangles only" in surface_error(obj("quad.obj", "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n"))
+    assert "line 4: face corner 4 refers to a vertex that is not defined" in surface_error(
+        obj("range.obj", "v 0 0 0\nv 1 0 0\nv 1 1 0\nf 1 2 4\n"))
+    assert "face corner -4" in surface_error(obj("negative.obj", "v 0 0 0\nv 1 0 0\nv 1 1 0\nf -1 -2 -4\n"))
+    assert "a vertex is 'v x y z'" in surface_error(obj("word.obj", "v 0 zero 0\n"))
+    assert "a vertex needs 3 coordinates" in surface_error(obj("short.obj", "v 0 0\n"))
+    assert "a face corner must be a vertex number" in surface_error(obj("corner.obj", "v 0 0 0\nf a b c\n"))
+    assert "no triangles" in surface_error(obj("points.obj", "v 0 0 0\n"))
+    assert "non-finite coordinate" in surface_error(obj("nan.obj", "v 0 0 nan\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"))
+    assert "the file is empty" in surface_error(obj("empty.obj", ""))
+    binary = tmp_path / "binary.obj"
+    binary.write_bytes(b"v 0 0 0\n\xff\xfe\x00garbage\n")
+    assert "binary data where text was expected" in surface_error(binary)
+    assert "unknown extension" in surface_error(obj("surface.xyz", "1 2 3\n"))
+    off = obj("quad.off", "OFF\n4 1 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n4 0 1 2 3\n")
+    assert "triangular faces" in surface_error(off)
+    assert "truncated" in surface_error(obj("broken.off", "OFF\n4 1\n0 0 0\n"))
+    with pytest.raises(FileNotFoundError, match="no such file"):
+        read_surface(tmp_path / "missing.stl")
+
+
+def test_read_surface_reads_the_shared_livers():
+    meshes = DATA / "meshes"
+    if not meshes.is_dir():
+        reason = f"the shared data is missing: {meshes.resolve()} not found"
+        print(reason)
+        pytest.skip(reason)
+    for name, counts in {"liver-smooth.obj": (2194, 4384), "liver.obj": (181, 274)}.items():
+        vertices, faces = read_surface(meshes / name)
+        assert (len(vertices), len(faces)) == counts
+        assert np.all(np.isfinite(vertices))
