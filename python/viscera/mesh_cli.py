@@ -5,8 +5,21 @@
     viscera mesh combined --n 4 [--side 0.1] --out FILE
     viscera mesh info FILE [--json FILE]
     viscera mesh convert IN OUT
+    viscera mesh surface IN --edge-length H [--scale S] [--radius-edge B] [--facet-distance D]
+                            [--allow-self-intersections] --out OUT [--json FILE]
 
 Files are .vtu, .msh (Gmsh) or .mesh (Medit); see ``viscera.io``.
+
+``mesh surface`` makes the initial tet mesh of the solid bounded by a closed triangle surface IN
+(.obj, .off, .ply, .stl; its coordinates times S are metres) with CGAL's Mesh_3 (see
+``viscera.mesh_surface``): tets of circumradius at most H [m], circumradius / shortest edge at most B
+(default 2, at least 2), boundary facets within D [m] of the surface (default H / 50). It prints the
+counts, the tet mesh's volume against the volume the (scaled) surface encloses, the range of dihedral
+angles, the largest radius-edge ratio and the time taken; ``--json FILE`` writes the same numbers
+(keys vertices, tets, volume and surface_volume [m^3], min_dihedral_deg, max_dihedral_deg,
+max_radius_edge, seconds). A surface that is not closed, not manifold, inconsistently oriented,
+self-intersecting (unless ``--allow-self-intersections``: then a warning), empty or not finite is a
+user error: one line on stderr, exit code 2.
 """
 
 from __future__ import annotations
@@ -23,6 +36,9 @@ from viscera.cli import UserError, integer, number, output_file
 LAYOUTS = ("bcc", "five")
 MAX_BOX = 128       # the largest box the engine makes (about 2.6e7 tets)
 MAX_COMBINED = 64
+# mesh_surface's options -> the flags of `viscera mesh surface`
+OPTION_FLAGS = {"edge_length": "--edge-length", "radius_edge_bound": "--radius-edge",
+                "facet_distance": "--facet-distance", "scale": "--scale"}
 
 
 def mesh_file(text: str) -> Path:
@@ -34,6 +50,14 @@ def mesh_file(text: str) -> Path:
         raise argparse.ArgumentTypeError(f"cannot write {text}: unknown extension {path.suffix or '(none)'!r}; "
                                          f"use one of {', '.join(WRITE_FORMATS)}")
     return path
+
+
+def radius_edge(text: str) -> float:
+    """An argparse type: a radius-edge bound, a finite number of at least 2."""
+    value = number(0.0, 1e6)(text)
+    if value < 2.0:
+        raise argparse.ArgumentTypeError(f"must be at least 2 (below, Delaunay refinement may not end), got {text}")
+    return value
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -60,6 +84,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     convert = actions.add_parser("convert", help="convert a mesh file to another format")
     convert.add_argument("input", metavar="IN", help="mesh file to read")
     convert.add_argument("output", type=mesh_file, metavar="OUT", help="mesh file to write (.vtu, .msh, .mesh)")
+
+    surface = actions.add_parser("surface", help="the tet mesh of the solid a closed triangle surface bounds (CGAL Mesh_3)")
+    surface.add_argument("input", metavar="IN", help="closed triangle surface (.obj, .off, .ply, .stl)")
+    surface.add_argument("--edge-length", type=number(0.0, 1e6, " m"), required=True, metavar="H",
+                         help="mesh size [m]: the largest tet circumradius and boundary facet radius")
+    surface.add_argument("--scale", type=number(0.0, 1e12), default=1.0, metavar="S",
+                         help="factor from the file's coordinates to metres (default 1; 0.03 for the shared livers)")
+    surface.add_argument("--radius-edge", type=radius_edge, default=2.0, metavar="B",
+                         help="largest tet circumradius / shortest edge, at least 2 (default 2)")
+    surface.add_argument("--facet-distance", type=number(0.0, 1e6, " m"), default=None, metavar="D",
+                         help="largest distance [m] of a boundary facet from the surface (default H / 50)")
+    surface.add_argument("--allow-self-intersections", action="store_true",
+                         help="mesh a surface whose faces cross (with a warning) instead of refusing it")
+    surface.add_argument("--out", type=mesh_file, required=True, help="output file (.vtu, .msh, .mesh)")
+    surface.add_argument("--json", type=output_file, metavar="FILE", help="also write the numbers as JSON to FILE")
 
 
 def mesh_info(mesh) -> dict:
@@ -133,4 +172,60 @@ def run(args: argparse.Namespace) -> int:
         print(f"wrote {args.output}: {len(mesh.vertices)} vertices, {len(mesh.tets)} tets")
         return 0
 
+    if args.action == "surface":
+        return _surface(args)
+
     raise UserError(f"unknown mesh action {args.action!r}")
+
+
+def _surface(args: argparse.Namespace) -> int:
+    """viscera mesh surface: read, check, mesh, report, write."""
+    import time
+
+    import viscera
+    from viscera.io import _shown, read_surface, write_mesh
+
+    vertices, faces = read_surface(args.input)
+    shown = _shown(Path(args.input))
+    try:
+        start = time.perf_counter()
+        mesh = viscera.mesh_surface(vertices, faces, args.edge_length, radius_edge_bound=args.radius_edge,
+                                    facet_distance=args.facet_distance or 0.0, scale=args.scale,
+                                    allow_self_intersections=args.allow_self_intersections)
+        seconds = time.perf_counter() - start
+        scaled = vertices * args.scale
+        if args.allow_self_intersections:  # what was allowed
+            for message in viscera.check_surface(scaled, faces, allow_self_intersections=True):
+                print(f"viscera: warning: {shown}: {message} (meshed anyway)", file=sys.stderr)
+        surface_volume = abs(viscera.enclosed_volume(scaled, faces))
+    except ValueError as error:
+        message = str(error)
+        for option, flag in OPTION_FLAGS.items():  # the engine's option names as the command's flags
+            if message.startswith(option + " "):
+                message = flag + message[len(option):]
+        raise UserError(f"{shown}: {message}") from None
+    except RuntimeError as error:  # the mesher's own failure (its output checked): not the user's mistake
+        print(f"viscera: error: {shown}: {str(error).strip().splitlines()[0]}", file=sys.stderr)
+        return 1
+    quality = viscera.tet_quality(mesh)
+    figures = {
+        "vertices": int(len(mesh.vertices)),
+        "tets": int(len(mesh.tets)),
+        "volume": float(mesh.volume()),
+        "surface_volume": float(surface_volume),
+        "min_dihedral_deg": float(quality.min_dihedral_deg),
+        "max_dihedral_deg": float(quality.max_dihedral_deg),
+        "max_radius_edge": float(quality.max_radius_edge),
+        "seconds": float(seconds),
+    }
+    _warn(mesh)
+    write_mesh(args.out, mesh)
+    if args.json:
+        args.json.write_text(json.dumps(figures, indent=2) + "\n")
+    error = 100.0 * (figures["volume"] / surface_volume - 1.0)
+    print(f"wrote {args.out}: {figures['vertices']} vertices, {figures['tets']} tets")
+    print(f"volume {figures['volume']:.6g} m^3, {error:+.2f}% of the {surface_volume:.6g} m^3 the surface encloses")
+    print(f"dihedral angles {figures['min_dihedral_deg']:.3g} to {figures['max_dihedral_deg']:.4g} degrees, "
+          f"largest radius-edge ratio {figures['max_radius_edge']:.3g}")
+    print(f"meshed in {seconds:.3g} s")
+    return 0
