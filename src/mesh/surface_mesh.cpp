@@ -641,34 +641,41 @@ DelaunayReproduction delaunay_reproduction(const TetMesh& mesh) {
   for (Eigen::Index i = 0; i < nv; ++i)
     input.emplace_back(Point(mesh.vertices(i, 0), mesh.vertices(i, 1), mesh.vertices(i, 2)), static_cast<int>(i));
   const Delaunay dt(input.begin(), input.end());
-  std::vector<Delaunay::Vertex_handle> handle(static_cast<std::size_t>(nv));
-  for (auto v = dt.finite_vertices_begin(); v != dt.finite_vertices_end(); ++v) handle[v->info()] = v;
-  // a vertex that coincides with another has no handle of its own: its tets are not found
+  // (a vertex that coincides with another is not a vertex of its own there: its tets are not found)
 
+  // the tets and the Delaunay cells as sorted corner lists, compared sorted
+  auto sorted = [](auto corners) {
+    std::sort(corners.begin(), corners.end());
+    return corners;
+  };
+  std::vector<std::array<int, 4>> tets, cells;
+  tets.reserve(static_cast<std::size_t>(mesh.tets.rows()));
+  for (Eigen::Index t = 0; t < mesh.tets.rows(); ++t)
+    tets.push_back(sorted(std::array<int, 4>{mesh.tets(t, 0), mesh.tets(t, 1), mesh.tets(t, 2), mesh.tets(t, 3)}));
+  cells.reserve(dt.number_of_finite_cells());
+  for (auto c = dt.finite_cells_begin(); c != dt.finite_cells_end(); ++c)
+    cells.push_back(sorted(std::array<int, 4>{c->vertex(0)->info(), c->vertex(1)->info(), c->vertex(2)->info(),
+                                              c->vertex(3)->info()}));
+  std::sort(cells.begin(), cells.end());
   DelaunayReproduction out;
-  out.tets = static_cast<std::size_t>(mesh.tets.rows());
-  Delaunay::Cell_handle c;
-  int i = 0, j = 0, k = 0, l = 0;
-  for (Eigen::Index t = 0; t < mesh.tets.rows(); ++t) {
-    std::array<Delaunay::Vertex_handle, 4> v;
-    bool all = true;
-    for (int a = 0; a < 4; ++a) {
-      v[a] = handle[mesh.tets(t, a)];
-      all = all && v[a] != Delaunay::Vertex_handle();
-    }
-    if (all && dt.is_cell(v[0], v[1], v[2], v[3], c, i, j, k, l)) ++out.tets_found;
-  }
+  out.tets = tets.size();
+  for (const auto& t : tets) out.tets_found += std::binary_search(cells.begin(), cells.end(), t);
+
+  // the boundary triangles and the Delaunay facets likewise
   const Faces boundary = boundary_faces(mesh);
-  out.boundary_faces = static_cast<std::size_t>(boundary.rows());
-  for (Eigen::Index f = 0; f < boundary.rows(); ++f) {
-    std::array<Delaunay::Vertex_handle, 3> v;
-    bool all = true;
-    for (int a = 0; a < 3; ++a) {
-      v[a] = handle[boundary(f, a)];
-      all = all && v[a] != Delaunay::Vertex_handle();
-    }
-    if (all && dt.is_facet(v[0], v[1], v[2], c, i, j, k)) ++out.boundary_faces_found;
+  std::vector<std::array<int, 3>> facets;
+  facets.reserve(2 * cells.size() + 8);
+  for (auto f = dt.finite_facets_begin(); f != dt.finite_facets_end(); ++f) {
+    std::array<int, 3> k{};
+    for (int a = 0, j = 0; a < 4; ++a)
+      if (a != f->second) k[j++] = f->first->vertex(a)->info();
+    facets.push_back(sorted(k));
   }
+  std::sort(facets.begin(), facets.end());
+  out.boundary_faces = static_cast<std::size_t>(boundary.rows());
+  for (Eigen::Index f = 0; f < boundary.rows(); ++f)
+    out.boundary_faces_found += std::binary_search(
+        facets.begin(), facets.end(), sorted(std::array<int, 3>{boundary(f, 0), boundary(f, 1), boundary(f, 2)}));
   return out;
 }
 
