@@ -49,6 +49,7 @@ add_compile_options(-Wall -Wextra)
 add_library(viscera_core STATIC
   src/core/adjacency.cpp
   src/core/tet_mesh.cpp
+  src/core/quality.cpp
   src/core/model.cpp
   src/core/state.cpp
   src/core/change.cpp
@@ -57,8 +58,10 @@ add_library(viscera_core STATIC
 target_include_directories(viscera_core PUBLIC include)
 target_link_libraries(viscera_core PUBLIC Eigen3::Eigen)
 
-# mesh: generated and (later) online Delaunay meshes; the only CGAL user
-add_library(viscera_mesh STATIC src/mesh/meshes.cpp src/mesh/live_mesh.cpp src/mesh/multires.cpp src/mesh/refine_benchmark.cpp)
+# mesh: generated meshes, surface meshing (Mesh_3) and the live Delaunay mesh; the only CGAL user
+# (surface_mesh.cpp holds Mesh_3: about a minute and 3.4 GB to compile, so it is a unit of its own)
+add_library(viscera_mesh STATIC src/mesh/meshes.cpp src/mesh/surface_mesh.cpp src/mesh/live_mesh.cpp src/mesh/multires.cpp
+            src/mesh/refine_benchmark.cpp)
 target_link_libraries(viscera_mesh PUBLIC viscera_core PRIVATE CGAL::CGAL)
 
 # a small program embedding the core
@@ -70,7 +73,7 @@ if(VISCERA_PYTHON)
   execute_process(COMMAND "${Python_EXECUTABLE}" -m nanobind --cmake_dir
                   OUTPUT_STRIP_TRAILING_WHITESPACE OUTPUT_VARIABLE nanobind_ROOT)
   find_package(nanobind CONFIG REQUIRED)
-  nanobind_add_module(_viscera NB_STATIC src/python/bindings.cpp src/python/bind_multires.cpp)
+  nanobind_add_module(_viscera NB_STATIC src/python/bindings.cpp src/python/bind_surface.cpp src/python/bind_multires.cpp)
   target_link_libraries(_viscera PRIVATE viscera_core viscera_mesh)
   install(TARGETS _viscera LIBRARY DESTINATION viscera)
   if(NOT VISCERA_SANITIZE)  # stubgen imports the module, which a sanitized build cannot without LD_PRELOAD
