@@ -109,8 +109,11 @@ class LiveMesh {
   };
   // Inserts a point of the rest configuration [m] (see InsertStatus). The new vertex's state is
   // interpolated from its containing tet (barycentric sources in the change). Throws
-  // std::invalid_argument for a point that is not finite.
-  InsertResult insert(const Eigen::Vector3d& point, Mode mode = Mode::point);
+  // std::invalid_argument for a point that is not finite. min_edge [m] raises the shortest new edge
+  // allowed above options().min_edge_length for this insertion (and the face splits it leads to): the
+  // policies pass a fraction of the local target size, so that a split point near a vertex is
+  // refused rather than inserted.
+  InsertResult insert(const Eigen::Vector3d& point, Mode mode = Mode::point, double min_edge = 0.0);
   // Removes a non-reference vertex; the hole is re-triangulated (Delaunay).
   RemoveResult remove(std::uint64_t vertex_id);
 

@@ -71,6 +71,8 @@ struct AdaptOptions {
   double hysteresis = 0.5;
   bool refine = true;
   bool coarsen = true;
+  // No insertion makes an edge shorter than this fraction of h at the tet it refines.
+  double min_edge_fraction = 0.4;
 };
 
 struct QualityOptions {
@@ -80,6 +82,9 @@ struct QualityOptions {
   double radius_edge_bound = 2.0;
   // Optional bound varying in space (e.g. with local strain), evaluated at the tet's centroid [m].
   std::function<double(const Eigen::Vector3d&)> bound_at;
+  // No insertion makes an edge shorter than this fraction of the longest edge of the tet it refines
+  // (its circumcentre is at least half that from every vertex).
+  double min_edge_fraction = 0.4;
 };
 
 class Multiresolution {

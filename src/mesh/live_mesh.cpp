@@ -149,7 +149,8 @@ Eigen::Vector3d split_point(const Facet& f) {
 
 }  // namespace
 
-InsertResult LiveMesh::Impl::insert(const Eigen::Vector3d& x, int depth, Cell_handle split_cell, bool refinement) {
+InsertResult LiveMesh::Impl::insert(const Eigen::Vector3d& x, int depth, Cell_handle split_cell, bool refinement,
+                                    double min_edge) {
   InsertResult result;
   result.point = x;
   auto refuse = [&](InsertStatus status) {
@@ -231,7 +232,22 @@ InsertResult LiveMesh::Impl::insert(const Eigen::Vector3d& x, int depth, Cell_ha
     if (depth >= options.max_split_depth) return refuse(InsertStatus::boundary_conflict);
     const Facet f = *destroyed;
     const Cell_handle in = inside(f.first) ? f.first : f.first->neighbor(f.second);
-    InsertResult split = insert(split_point(f), depth + 1, in, false);
+    // a split point (on one face) that destroys a face in another plane is near their common crease:
+    // split the edge of that face nearest to it at its midpoint, which lies on every face of the edge
+    // (Shewchuk splits the subsegment a subfacet's split point encroaches upon); else the face itself
+    Eigen::Vector3d target = split_point(f);
+    if (split_cell != Cell_handle()) {
+      double nearest_edge = INFINITY;
+      for (int a = 1; a < 4; ++a) {
+        const Eigen::Vector3d p0 = xyz(f.first->vertex((f.second + a) & 3)), p1 = xyz(f.first->vertex((f.second + a % 3 + 1) & 3));
+        const Eigen::Vector3d mid = 0.5 * (p0 + p1);
+        if ((mid - x).norm() < nearest_edge) {
+          nearest_edge = (mid - x).norm();
+          target = mid;
+        }
+      }
+    }
+    InsertResult split = insert(target, depth + 1, in, false, min_edge);
     if (split.ok()) split.status = InsertStatus::split;
     return split;
   }
@@ -245,7 +261,8 @@ InsertResult LiveMesh::Impl::insert(const Eigen::Vector3d& x, int depth, Cell_ha
   for (const Facet& f : hole) {
     for (int a = 1; a < 4; ++a) {
       const Vertex_handle v = f.first->vertex((f.second + a) & 3);
-      if (!dt.is_infinite(v) && (xyz(v) - x).norm() < options.min_edge_length) return refuse(InsertStatus::too_close);
+      if (!dt.is_infinite(v) && (xyz(v) - x).norm() < std::max(options.min_edge_length, min_edge))
+        return refuse(InsertStatus::too_close);
     }
     if (!inside(f.first)) continue;
     std::array<Eigen::Vector3d, 4> q;
@@ -592,9 +609,10 @@ const LiveMeshOptions& LiveMesh::options() const { return impl_->options; }
 
 MeshChange LiveMesh::initial_change() { return std::exchange(impl_->initial, MeshChange{}); }
 
-InsertResult LiveMesh::insert(const Eigen::Vector3d& point, Mode mode) {
+InsertResult LiveMesh::insert(const Eigen::Vector3d& point, Mode mode, double min_edge) {
   if (!point.allFinite()) throw std::invalid_argument("insert: the point is not finite");
-  InsertResult r = impl_->insert(point, 0, Cell_handle(), mode == Mode::refinement);
+  if (!(min_edge >= 0.0)) throw std::invalid_argument("insert: min_edge must be >= 0 [m]");
+  InsertResult r = impl_->insert(point, 0, Cell_handle(), mode == Mode::refinement, min_edge);
   Counters& n = impl_->counters;
   switch (r.status) {
     case InsertStatus::inserted: ++n.inserted; break;

@@ -107,9 +107,9 @@ class Multiresolution::Call {
     }
     return true;
   }
-  InsertResult insert(const Eigen::Vector3d& x, LiveMesh::Mode mode) {
+  InsertResult insert(const Eigen::Vector3d& x, LiveMesh::Mode mode, double min_edge = 0.0) {
     ++operations_;
-    InsertResult r = m_.mesh_.insert(x, mode);
+    InsertResult r = m_.mesh_.insert(x, mode, min_edge);
     count(stats, r.status);
     if (r.ok()) {
       m_.apply(r.change);
@@ -256,7 +256,9 @@ OperationStats Multiresolution::refine_quality(const QualityOptions& options, co
     if (!mesh_.find_tet(id, t)) continue;  // gone meanwhile
     const Eigen::Vector3d c = circumcentre(t.points);
     if (!c.allFinite()) continue;
-    const InsertResult r = call.insert(c, LiveMesh::Mode::refinement);
+    // no new edge shorter than a fraction of the tet's longest (its circumcentre is at least half
+    // the longest edge from every vertex; a face split near a vertex is refused)
+    const InsertResult r = call.insert(c, LiveMesh::Mode::refinement, options.min_edge_fraction * longest_edge(t.points));
     for (const AddedTet& added : r.change.added_tets)
       if (mesh_.find_tet(added.id, t)) consider(t);
   }
@@ -295,8 +297,12 @@ OperationStats Multiresolution::adapt(const SizingField& field, const AdaptOptio
       if (!mesh_.find_tet(id, t)) continue;
       Eigen::Vector3d c = circumcentre(t.points);
       InsertResult r;
-      if (c.allFinite()) r = call.insert(c, LiveMesh::Mode::refinement);
-      if (!r.ok() && r.status == InsertStatus::outside && call.more()) r = call.insert(centroid(t.points), LiveMesh::Mode::point);
+      // no new edge shorter than a fraction of the target size there (a circumcentre is at least
+      // (1 + eta) h / 2 from every vertex; a face split near a vertex is refused)
+      const double min_edge = options.min_edge_fraction * field.at(centroid(t.points));
+      if (c.allFinite()) r = call.insert(c, LiveMesh::Mode::refinement, min_edge);
+      if (!r.ok() && r.status == InsertStatus::outside && call.more())
+        r = call.insert(centroid(t.points), LiveMesh::Mode::point, min_edge);
       for (const AddedTet& added : r.change.added_tets)
         if (mesh_.find_tet(added.id, t)) consider(t);
     }

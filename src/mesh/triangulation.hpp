@@ -74,7 +74,8 @@ struct LiveMesh::Impl {
   // (Delaunay refinement's circumcentres) a point that encroaches on a boundary face (lies in its
   // diametral ball), or lies outside the domain with a conflict zone that reaches a boundary face,
   // splits that face instead; otherwise a point outside is refused
-  InsertResult insert(const Eigen::Vector3d& x, int depth, mesh::Cell_handle split_cell, bool refinement);
+  // (min_edge: the shortest new edge allowed [m], above options.min_edge_length)
+  InsertResult insert(const Eigen::Vector3d& x, int depth, mesh::Cell_handle split_cell, bool refinement, double min_edge);
   RemoveResult remove(std::uint64_t id);
 };
 

@@ -199,3 +199,35 @@ def test_refinement_thread_beside_a_stepping_thread():
     mr.validate()
     model.validate()
     assert state.topology_id == model.topology_id
+
+
+def test_a_liver_mesh_is_live_and_refines_at_its_curved_surface():
+    from pathlib import Path
+
+    from viscera.io import read_surface
+
+    path = Path(__file__).parents[2] / "../shared/data/meshes/liver.obj"
+    if not path.is_file():
+        reason = f"the shared data is missing: {path.resolve()} not found"
+        print(reason)
+        pytest.skip(reason)
+    vertices, faces = read_surface(path)
+    mesh = vs.mesh_surface(vertices, faces, edge_length=0.02, scale=0.03, facet_distance=0.002)
+    x = np.asarray(mesh.vertices)
+    model = vs.make_model(mesh, fixed=lambda p: p[:, 2] < x[:, 2].min() + 0.01)
+    state = vs.State(model)
+    mr = vs.Multiresolution(model, [state])
+    volume, shortest, h = mr.volume, float(np.min(model.rest_lengths)), 0.006
+    top = x[np.argmax(x[:, 2])]  # a ball on the surface: splits of curved boundary faces
+    stats = mr.refine_region(top, 0.03, h)
+    assert stats["split"] > 20 and stats["inserted"] > 100
+    mr.validate()
+    model.validate()
+    assert np.sum(model.tet_volumes) == pytest.approx(volume, rel=1e-9)
+    assert np.sum(model.masses) == pytest.approx(1000.0 * volume, rel=1e-9)
+    # no edge shorter than the policy allows (0.4 h), nor than the mesh had
+    assert np.min(model.rest_lengths) >= min(shortest, 0.4 * h) * (1 - 1e-12)
+    vs.step(model, state, vs.StepOptions(dt="auto"), n=20)
+    mr.remove(mr.non_reference_vertices())
+    mr.validate()
+    assert np.sum(model.tet_volumes) == pytest.approx(volume, rel=1e-9)
