@@ -7,7 +7,9 @@
 #include <cmath>
 #include <cstdlib>
 #include <random>
+#include <atomic>
 #include <set>
+#include <thread>
 
 #include "viscera/change.hpp"
 #include "viscera/live_mesh.hpp"
@@ -263,6 +265,63 @@ TEST(MultiresProperty, ANotchedBodyKeepsItsConcaveBoundary) {
               p.split, p.removed, p.refused);
   EXPECT_GE(p.split, 100);
   EXPECT_GE(p.removed, 800);
+}
+
+}  // namespace
+}  // namespace viscera
+
+namespace viscera {
+namespace {
+
+// A refinement thread beside two stepping threads and a reader (the haptic loop, a predictor, a
+// renderer): every call serialises through the locks, no step is lost, everything stays valid.
+TEST(MultiresConcurrency, RefineAndCoarsenWhileOthersStepAndRead) {
+  const TetMesh mesh = box(3);
+  Model model = make_model(mesh, base_fixed(mesh));
+  State a(model), b(model), view;
+  Multiresolution multires(model, {&a, &b});
+  std::atomic<bool> stop{false};
+  std::atomic<long> steps_a{0}, steps_b{0}, reads{0};
+  auto stepper = [&](State& s, std::atomic<long>& count) {
+    StepOptions o;
+    o.dt = 2e-6;
+    while (!stop) {
+      step(model, s, o);
+      ++count;
+    }
+  };
+  std::thread ta(stepper, std::ref(a), std::ref(steps_a)), tb(stepper, std::ref(b), std::ref(steps_b));
+  std::thread reader([&] {
+    while (!stop) {
+      copy_state(model, a, view);
+      ++reads;
+    }
+  });
+  std::mt19937_64 rng(5);
+  std::uniform_real_distribution<double> u(0.02, 0.08);
+  long changes = 0;
+  for (int i = 0; i < 60; ++i) {
+    SizingField field;
+    field.h_min = 0.012;
+    field.points.push_back({u(rng), u(rng), u(rng)});
+    Budget budget;
+    budget.max_operations = 20;
+    const OperationStats s = multires.adapt(field, {}, budget);
+    changes += s.inserted + s.split + s.removed;
+  }
+  stop = true;
+  ta.join();
+  tb.join();
+  reader.join();
+  std::printf("[ stress ] %ld mesh changes, %ld + %ld steps, %ld reads\n", changes, steps_a.load(), steps_b.load(), reads.load());
+  EXPECT_GT(changes, 50);
+  EXPECT_GT(steps_a.load(), 0);
+  EXPECT_GT(steps_b.load(), 0);
+  multires.validate();
+  validate(model);
+  EXPECT_EQ(a.topology_id, model.topology_id);
+  EXPECT_EQ(b.topology_id, model.topology_id);
+  EXPECT_EQ(a.n_vertices(), model.n_vertices());
 }
 
 }  // namespace
