@@ -60,9 +60,11 @@ struct MeshChange {
 enum class Transfer {
   interpolate,  // position and velocity interpolated from the sources (barycentric, in the deformed
                 // configuration): what the paper does; reproduces an affine deformation exactly
-  relax,        // interpolated, then the new vertices' positions relaxed to their local static
-                // equilibrium (springs and gravity) with every other vertex held: an interpolated
-                // vertex is not where the finer mesh wants it, and its springs would start stretched
+  relax,        // interpolated, then the new vertices' positions relaxed to their local dynamic
+                // equilibrium with every other vertex held: the forces on each (springs, damping,
+                // gravity) give it the acceleration interpolated from its sources, so that it moves
+                // with its surroundings (at rest: its static equilibrium). An interpolated vertex is
+                // not where the finer mesh wants it: its springs would start stretched
 };
 Transfer transfer_from_name(std::string_view name);  // throws std::invalid_argument
 const char* name(Transfer transfer);
@@ -84,6 +86,9 @@ struct SlotChanges {
 
 struct ChangeMaps {
   SlotChanges vertices, tets, springs;
+  // with Transfer::relax: the acceleration [m/s^2] each new vertex was relaxed towards, per state
+  // (state s, added vertex k at s * #added + k), for relax_vertices
+  std::vector<Eigen::Vector3d> accelerations;
 };
 
 // Applies a change to the model and carries every state in `states` through it: new vertices get
@@ -99,10 +104,12 @@ struct ChangeMaps {
 ChangeMaps apply_change(Model& model, std::span<State* const> states, const MeshChange& change,
                         const TransferOptions& options = {});
 
-// Relaxes the given vertices (persistent ids; unknown ones skipped) of every state to their local
-// static equilibrium (springs, gravity, no external force) with every other vertex held: Gauss-Seidel
-// sweeps of 3x3 Newton steps, each at most a quarter of the vertex's shortest spring. Takes the model's
-// lock shared and each state's lock. For the vertices a batch of changes added (Transfer::relax).
-void relax_vertices(Model& model, std::span<State* const> states, std::span<const std::uint64_t> vertex_ids, int sweeps);
+// Relaxes the given vertices (persistent ids; ones removed since are skipped) of every state to
+// their local dynamic equilibrium (see Transfer::relax) towards the given accelerations (state s,
+// vertex k at s * #ids + k: those apply_change returned), every other vertex held: Gauss-Seidel
+// sweeps of 3x3 Newton steps, each at most a quarter of the vertex's shortest spring. Takes the
+// model's lock shared and each state's lock. For the vertices a batch of changes added together.
+void relax_vertices(Model& model, std::span<State* const> states, std::span<const std::uint64_t> vertex_ids,
+                    std::span<const Eigen::Vector3d> accelerations, int sweeps);
 
 }  // namespace viscera

@@ -130,7 +130,7 @@ class Multiresolution {
 
  private:
   class Call;
-  void apply(const MeshChange& change);
+  ChangeMaps apply(const MeshChange& change);
   Model& model_;
   std::vector<State*> states_;
   LiveMesh mesh_;

@@ -346,36 +346,64 @@ void check_change(const Model& model, std::span<State* const> states, const Mesh
   }
 }
 
-// relaxes the free new vertices of one state to their local static equilibrium (springs, gravity),
-// every other vertex held: Gauss-Seidel sweeps of 3x3 Newton steps, each step at most a quarter of
-// the vertex's shortest rest length
-void relax(const Model& model, State& state, const std::vector<int>& new_vertices, int sweeps) {
+// the acceleration [m/s^2] of vertex v in a state: spring (elastic and damping), gravity and external
+// forces over its mass; 0 for a fixed vertex
+Eigen::Vector3d acceleration(const Model& model, const State& state, int v) {
+  const auto i = static_cast<std::size_t>(v);
+  if (model.fixed[i]) return Eigen::Vector3d::Zero();
+  const double* x = state.positions.data();
+  const double* u = state.velocities.data();
+  Eigen::Vector3d f(state.external_forces[3 * i], state.external_forces[3 * i + 1], state.external_forces[3 * i + 2]);
+  const Eigen::Vector3d xv(x[3 * i], x[3 * i + 1], x[3 * i + 2]), uv(u[3 * i], u[3 * i + 1], u[3 * i + 2]);
+  for (const int s : model.incidence.vertex_springs[i]) {
+    const auto k = static_cast<std::size_t>(s);
+    const auto o = static_cast<std::size_t>(model.springs[2 * k] == v ? model.springs[2 * k + 1] : model.springs[2 * k]);
+    const Eigen::Vector3d d = Eigen::Vector3d(x[3 * o], x[3 * o + 1], x[3 * o + 2]) - xv;
+    const double l = d.norm();
+    if (!(l > 0.0)) continue;
+    const Eigen::Vector3d n = d / l;
+    const double rate = (Eigen::Vector3d(u[3 * o], u[3 * o + 1], u[3 * o + 2]) - uv).dot(n);
+    f += (model.stiffness[k] * (l - model.rest_lengths[k]) + model.damping[k] * rate) * n;
+  }
+  return f / model.masses[i] + model.options.gravity;
+}
+
+// Moves the free new vertices of one state to their local dynamic equilibrium, every other vertex
+// held: the spring, damping and gravity forces on each give it the acceleration `target` (the one
+// interpolated from its sources, so that it moves with its surroundings; at rest, its static
+// equilibrium). Gauss-Seidel sweeps of 3x3 Newton steps (elastic stiffness as the Jacobian), each at
+// most a quarter of the vertex's shortest rest length. targets[k] goes with vertices[k].
+void relax(const Model& model, State& state, const std::vector<int>& vertices, const Eigen::Vector3d* targets, int sweeps) {
   const Incidence& in = model.incidence;
   double* x = state.positions.data();
+  const double* u = state.velocities.data();
   for (int sweep = 0; sweep < sweeps; ++sweep)
-    for (const int v : new_vertices) {
-      if (model.fixed[static_cast<std::size_t>(v)]) continue;
-      const double m = model.masses[static_cast<std::size_t>(v)];
-      Eigen::Vector3d g = -m * model.options.gravity;  // gradient of the energy
+    for (std::size_t k = 0; k < vertices.size(); ++k) {
+      const int v = vertices[k];
+      const auto i = static_cast<std::size_t>(v);
+      if (model.fixed[i]) continue;
+      const double m = model.masses[i];
+      Eigen::Vector3d r = m * (targets[k] - model.options.gravity);  // -(the forces it lacks)
       Eigen::Matrix3d h = Eigen::Matrix3d::Zero();
       double shortest = INFINITY;
-      const Eigen::Vector3d xv(x[3 * v], x[3 * v + 1], x[3 * v + 2]);
-      for (const int s : in.vertex_springs[static_cast<std::size_t>(v)]) {
-        const int i = model.springs[2 * static_cast<std::size_t>(s)], j = model.springs[2 * static_cast<std::size_t>(s) + 1];
-        const int o = i == v ? j : i;
+      const Eigen::Vector3d xv(x[3 * i], x[3 * i + 1], x[3 * i + 2]), uv(u[3 * i], u[3 * i + 1], u[3 * i + 2]);
+      for (const int s : in.vertex_springs[i]) {
+        const auto q = static_cast<std::size_t>(s);
+        const auto o = static_cast<std::size_t>(model.springs[2 * q] == v ? model.springs[2 * q + 1] : model.springs[2 * q]);
         const Eigen::Vector3d d = xv - Eigen::Vector3d(x[3 * o], x[3 * o + 1], x[3 * o + 2]);
-        const double l = d.norm(), l0 = model.rest_lengths[static_cast<std::size_t>(s)], k = model.stiffness[static_cast<std::size_t>(s)];
+        const double l = d.norm(), l0 = model.rest_lengths[q], ks = model.stiffness[q];
         shortest = std::min(shortest, l0);
         if (!(l > 0.0)) continue;
-        const Eigen::Vector3d u = d / l;
-        g += k * (l - l0) * u;
-        h += k * (u * u.transpose() + std::max(0.0, 1.0 - l0 / l) * (Eigen::Matrix3d::Identity() - u * u.transpose()));
+        const Eigen::Vector3d n = d / l;
+        const double rate = (uv - Eigen::Vector3d(u[3 * o], u[3 * o + 1], u[3 * o + 2])).dot(n);
+        r += (ks * (l - l0) + model.damping[q] * rate) * n;
+        h += ks * (n * n.transpose() + std::max(0.0, 1.0 - l0 / l) * (Eigen::Matrix3d::Identity() - n * n.transpose()));
       }
-      const Eigen::Vector3d step = h.ldlt().solve(-g);
+      const Eigen::Vector3d step = h.ldlt().solve(-r);
       if (!step.allFinite()) continue;
-      const double cap = 0.25 * shortest, n = step.norm();
-      const Eigen::Vector3d dx = n > cap ? Eigen::Vector3d(step * (cap / n)) : step;
-      for (int c = 0; c < 3; ++c) x[3 * v + c] += dx[c];
+      const double cap = 0.25 * shortest, length = step.norm();
+      const Eigen::Vector3d dx = length > cap ? Eigen::Vector3d(step * (cap / length)) : step;
+      for (int c = 0; c < 3; ++c) x[3 * i + static_cast<std::size_t>(c)] += dx[c];
     }
 }
 
@@ -391,6 +419,22 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   if (options.relax_sweeps < 0 || options.relax_sweeps > 1000) refuse("relax_sweeps must be in [0, 1000]");
   if (!model.incidence.built) detail::build_incidence(model);
   check_change(model, states, change);
+
+  // the accelerations the new vertices are relaxed towards: interpolated from their sources', before
+  // the change (state-major: state s, added vertex k at s * #added + k)
+  std::vector<Eigen::Vector3d> targets;
+  if (options.transfer == Transfer::relax) {
+    targets.reserve(states.size() * change.added_vertices.size());
+    for (const State* s : states)
+      for (const AddedVertex& v : change.added_vertices) {
+        Eigen::Vector3d a = Eigen::Vector3d::Zero();
+        for (int k = 0; k < 4; ++k)
+          if (v.sources[static_cast<std::size_t>(k)] != kNoId && v.weights[static_cast<std::size_t>(k)] != 0.0)
+            a += v.weights[static_cast<std::size_t>(k)] *
+                 acceleration(model, *s, model.incidence.vertex_slot.at(v.sources[static_cast<std::size_t>(k)]));
+        targets.push_back(a);
+      }
+  }
 
   Incidence& in = model.incidence;
   const ModelOptions& o = model.options;
@@ -642,7 +686,8 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
 
   // the new vertices' positions relaxed, in every state
   if (options.transfer == Transfer::relax && !new_vertices.empty())
-    for (State* s : states) relax(model, *s, new_vertices, options.relax_sweeps);
+    for (std::size_t s = 0; s < states.size(); ++s)
+      relax(model, *states[s], new_vertices, targets.data() + s * change.added_vertices.size(), options.relax_sweeps);
 
   // workspaces sized anew (scratch: contents need not survive), a new topology for all
   const std::size_t nv3 = 3 * u(model.n_vertices()), ns = u(model.n_springs());
@@ -653,23 +698,30 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     s->work.spring_lengths.edit().resize(ns);
     s->topology_id = model.topology_id;
   }
-  return {vertex_slots.result(), tet_slots.result(), spring_slots.result()};
+  return {vertex_slots.result(), tet_slots.result(), spring_slots.result(), std::move(targets)};
 }
 
-void relax_vertices(Model& model, std::span<State* const> states, std::span<const std::uint64_t> vertex_ids, int sweeps) {
+void relax_vertices(Model& model, std::span<State* const> states, std::span<const std::uint64_t> vertex_ids,
+                    std::span<const Eigen::Vector3d> accelerations, int sweeps) {
   if (sweeps < 0 || sweeps > 10000) throw std::invalid_argument("relax_vertices: sweeps must be in [0, 10000]");
+  if (accelerations.size() != states.size() * vertex_ids.size())
+    throw std::invalid_argument("relax_vertices: one acceleration per state and vertex");
   std::shared_lock model_guard(model.lock);
   if (!model.incidence.built) throw std::invalid_argument("relax_vertices: the model has had no local change");
-  std::vector<int> slots;
-  for (const std::uint64_t id : vertex_ids) {
-    const auto found = model.incidence.vertex_slot.find(id);
-    if (found != model.incidence.vertex_slot.end()) slots.push_back(found->second);
-  }
-  for (State* s : states) {
-    if (s == nullptr) throw std::invalid_argument("relax_vertices: a state is null");
-    std::lock_guard state_guard(s->lock);
-    if (s->topology_id != model.topology_id) throw std::invalid_argument("relax_vertices: a state was sized for another topology");
-    relax(model, *s, slots, sweeps);
+  for (std::size_t s = 0; s < states.size(); ++s) {
+    State* state = states[s];
+    if (state == nullptr) throw std::invalid_argument("relax_vertices: a state is null");
+    std::lock_guard state_guard(state->lock);
+    if (state->topology_id != model.topology_id) throw std::invalid_argument("relax_vertices: a state was sized for another topology");
+    std::vector<int> slots;
+    std::vector<Eigen::Vector3d> targets;
+    for (std::size_t k = 0; k < vertex_ids.size(); ++k) {
+      const auto found = model.incidence.vertex_slot.find(vertex_ids[k]);
+      if (found == model.incidence.vertex_slot.end()) continue;  // removed since
+      slots.push_back(found->second);
+      targets.push_back(accelerations[s * vertex_ids.size() + k]);
+    }
+    relax(model, *state, slots, targets.data(), sweeps);
   }
 }
 

@@ -112,8 +112,9 @@ class Multiresolution::Call {
     InsertResult r = m_.mesh_.insert(x, mode, min_edge);
     count(stats, r.status);
     if (r.ok()) {
-      m_.apply(r.change);
+      const ChangeMaps maps = m_.apply(r.change);
       added_.push_back(r.vertex);
+      targets_.push_back(maps.accelerations);
     }
     return r;
   }
@@ -132,8 +133,13 @@ class Multiresolution::Call {
   }
   OperationStats finish() {
     // the vertices this call added, relaxed together (each insertion relaxed its own alone)
-    if (m_.transfer.transfer == Transfer::relax && added_.size() > 1 && m_.transfer.batch_sweeps > 0)
-      relax_vertices(m_.model_, m_.states_, added_, m_.transfer.batch_sweeps);
+    if (m_.transfer.transfer == Transfer::relax && added_.size() > 1 && m_.transfer.batch_sweeps > 0) {
+      const std::size_t ns = m_.states_.size(), nv = added_.size();
+      std::vector<Eigen::Vector3d> accelerations(ns * nv, Eigen::Vector3d::Zero());
+      for (std::size_t k = 0; k < nv; ++k)
+        for (std::size_t s = 0; s < ns && s < targets_[k].size(); ++s) accelerations[s * nv + k] = targets_[k][s];
+      relax_vertices(m_.model_, m_.states_, added_, accelerations, m_.transfer.batch_sweeps);
+    }
     stats.microseconds = elapsed();
     return stats;
   }
@@ -158,7 +164,8 @@ class Multiresolution::Call {
   Budget budget_;
   Clock::time_point start_;
   long operations_ = 0;
-  std::vector<std::uint64_t> added_;  // vertices inserted by this call
+  std::vector<std::uint64_t> added_;                  // vertices inserted by this call
+  std::vector<std::vector<Eigen::Vector3d>> targets_;  // and the accelerations they were relaxed to, per state
 };
 
 Multiresolution::Multiresolution(Model& model, std::vector<State*> states, const LiveMeshOptions& mesh_options,
@@ -175,10 +182,11 @@ Multiresolution::Multiresolution(Model& model, std::vector<State*> states, const
   }
 }
 
-void Multiresolution::apply(const MeshChange& change) {
-  const ChangeMaps maps = apply_change(model_, states_, change, transfer);
+ChangeMaps Multiresolution::apply(const MeshChange& change) {
+  ChangeMaps maps = apply_change(model_, states_, change, transfer);
   topology_ = model_.topology_id;
   if (on_change) on_change(change, maps);
+  return maps;
 }
 
 void Multiresolution::attach(State& state) {

@@ -227,3 +227,28 @@ def test_top_centre_must_exist():
     with pytest.raises(ValueError):
         consistency.top_centre_index(vertices, block)
     assert consistency.top_centre_index(np.array([[0, 0, 0], [0.05, 0.05, 0.1]]), block) == 1
+
+
+def test_online_mesh_records_its_changes(tmp_path):
+    out = tmp_path / "online"
+    run = subprocess.run([sys.executable, "-m", "viscera", "study", "consistency", "--out", str(out),
+                          "--meshes", "box2,online2|4", "--duration", "1.0", "--rules", "van_gelder:paloc"],
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr
+    result = json.loads((out / "consistency.json").read_text())
+    online = [r for r in result["runs"] if r["mesh"] == "online2|4"]
+    assert sorted(r["transfer"] for r in online) == ["interpolate", "relax"]
+    changes = result["online_changes"]
+    assert [c["kind"] for c in changes if c["transfer"] == "relax"] == ["refine", "coarsen"]
+    for c in changes:
+        assert set(c) >= {"time", "inserted", "removed", "energy_jump_rel", "momentum_jump_rel"}
+        assert math.isfinite(c["energy_jump_rel"]) and math.isfinite(c["momentum_jump_rel"])
+    refine = [c for c in changes if c["kind"] == "refine"]
+    assert all(c["inserted"] == 121 and c["removed"] == 0 for c in refine)  # the fine half's grid points
+    coarsen = [c for c in changes if c["kind"] == "coarsen"]
+    assert all(c["removed"] == 121 for c in coarsen)
+    # relaxing the new vertices (refined at 0.03 s, mid-swing) leaves less energy than interpolating them
+    jump = {c["transfer"]: c["energy_jump_rel"] for c in refine}
+    assert jump["relax"] < jump["interpolate"]
+    assert {o["transfer"] for o in result["online"]} == {"relax", "interpolate"}
+    assert "Online changes" in (out / "consistency.md").read_text()
