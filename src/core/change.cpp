@@ -242,7 +242,7 @@ void check_change(const Model& model, std::span<State* const> states, const Mesh
     if (s == nullptr) refuse("a state is null");
     if (s->topology_id != model.topology_id) refuse("a state was sized for another model or topology (reset it first)");
   }
-  auto repeats = [&](auto ids) {
+  auto repeats = [&](const auto& ids) {
     tmp.ids.assign(ids.begin(), ids.end());
     std::sort(tmp.ids.begin(), tmp.ids.end());
     return std::adjacent_find(tmp.ids.begin(), tmp.ids.end()) != tmp.ids.end();
@@ -255,9 +255,11 @@ void check_change(const Model& model, std::span<State* const> states, const Mesh
   if (repeats(change.removed_vertices)) refuse("a removed vertex is given twice");
   for (const std::uint64_t id : change.removed_vertices)
     if (!in.vertex_slot.count(id)) refuse("removed vertex id " + std::to_string(id) + " is not in the model");
-  std::vector<std::uint64_t> added_ids;
-  for (const AddedVertex& v : change.added_vertices) added_ids.push_back(v.id);
-  if (repeats(added_ids)) refuse("an added vertex id repeats");
+  if (change.added_vertices.size() > 1) {
+    std::vector<std::uint64_t> added_ids;
+    for (const AddedVertex& v : change.added_vertices) added_ids.push_back(v.id);
+    if (repeats(added_ids)) refuse("an added vertex id repeats");
+  }
   for (const AddedVertex& v : change.added_vertices) {
     if (v.id == kNoId || v.id < model.next_vertex_id) refuse("added vertex id " + std::to_string(v.id) + " is not new (ids are never reused)");
     if (!v.rest_position.allFinite()) refuse("added vertex " + std::to_string(v.id) + " has a non-finite rest position");
@@ -286,9 +288,13 @@ void check_change(const Model& model, std::span<State* const> states, const Mesh
     if (found == in.tet_slot.end()) refuse("removed tet id " + std::to_string(id) + " is not in the model");
     for (int a = 0; a < 4; ++a) tmp.counts.emplace_back(model.tets[4 * static_cast<std::size_t>(found->second) + a], -1);
   }
-  std::vector<std::uint64_t> tet_ids;
-  for (const AddedTet& t : change.added_tets) tet_ids.push_back(t.id);
-  if (repeats(tet_ids)) refuse("an added tet id repeats");
+  {
+    std::vector<std::uint64_t>& ids = tmp.ids;
+    ids.clear();
+    for (const AddedTet& t : change.added_tets) ids.push_back(t.id);
+    std::sort(ids.begin(), ids.end());
+    if (std::adjacent_find(ids.begin(), ids.end()) != ids.end()) refuse("an added tet id repeats");
+  }
   std::vector<char> used_new(change.added_vertices.size(), 0);
   for (const AddedTet& t : change.added_tets) {
     if (t.id == kNoId || t.id < model.next_tet_id) refuse("added tet id " + std::to_string(t.id) + " is not new (ids are never reused)");
@@ -377,7 +383,8 @@ void relax(const Model& model, State& state, const std::vector<int>& vertices, c
   const Incidence& in = model.incidence;
   double* x = state.positions.data();
   const double* u = state.velocities.data();
-  for (int sweep = 0; sweep < sweeps; ++sweep)
+  for (int sweep = 0; sweep < sweeps; ++sweep) {
+    double moved = 0.0;  // the largest step of the sweep, relative to the vertex's shortest spring
     for (std::size_t k = 0; k < vertices.size(); ++k) {
       const int v = vertices[k];
       const auto i = static_cast<std::size_t>(v);
@@ -404,7 +411,10 @@ void relax(const Model& model, State& state, const std::vector<int>& vertices, c
       const double cap = 0.25 * shortest, length = step.norm();
       const Eigen::Vector3d dx = length > cap ? Eigen::Vector3d(step * (cap / length)) : step;
       for (int c = 0; c < 3; ++c) x[3 * i + static_cast<std::size_t>(c)] += dx[c];
+      moved = std::max(moved, std::min(length, cap) / shortest);
     }
+    if (moved < 1e-12) break;  // converged (Newton: a sweep or two past the last real step)
+  }
 }
 
 }  // namespace

@@ -111,10 +111,24 @@ AddedTet added_tet(Cell_handle c) {
   return t;
 }
 
+// The corners of a finite facet in the order of their vertex ids, and its key: the same numbers
+// whichever of its two cells names it (so that what is computed from a face, and the choice between
+// faces at equal distance, do not depend on the order CGAL's walks visit them in).
+struct Corners {
+  std::array<Eigen::Vector3d, 3> p;
+  FaceKey key;
+};
+Corners corners(const Facet& f) {
+  std::array<Vertex_handle, 3> v = {f.first->vertex((f.second + 1) & 3), f.first->vertex((f.second + 2) & 3),
+                                    f.first->vertex((f.second + 3) & 3)};
+  std::sort(v.begin(), v.end(), [](Vertex_handle a, Vertex_handle b) { return a->info().id < b->info().id; });
+  return {{xyz(v[0]), xyz(v[1]), xyz(v[2])}, {v[0]->info().id, v[1]->info().id, v[2]->info().id}};
+}
+
 // distance of x from the plane of a finite facet, relative to the facet's longest edge
 double plane_distance(const Facet& f, const Eigen::Vector3d& x) {
-  const Eigen::Vector3d a = xyz(f.first->vertex((f.second + 1) & 3)), b = xyz(f.first->vertex((f.second + 2) & 3)),
-                        c = xyz(f.first->vertex((f.second + 3) & 3));
+  const Corners k = corners(f);
+  const Eigen::Vector3d &a = k.p[0], &b = k.p[1], &c = k.p[2];
   const Eigen::Vector3d n = (b - a).cross(c - a);
   const double size = std::max({(b - a).norm(), (c - a).norm(), (c - b).norm()});
   return std::abs(n.normalized().dot(x - a)) / size;
@@ -123,8 +137,8 @@ double plane_distance(const Facet& f, const Eigen::Vector3d& x) {
 // where a boundary face is split: its circumcentre when well inside it, else the midpoint of its
 // longest edge (which lies on the neighbouring face too: a crease stays a crease)
 Eigen::Vector3d split_point(const Facet& f) {
-  const Eigen::Vector3d p[3] = {xyz(f.first->vertex((f.second + 1) & 3)), xyz(f.first->vertex((f.second + 2) & 3)),
-                                xyz(f.first->vertex((f.second + 3) & 3))};
+  const Corners k = corners(f);
+  const auto& p = k.p;
   const Eigen::Vector3d ab = p[1] - p[0], ac = p[2] - p[0], n = ab.cross(ac);
   const Eigen::Vector3d centre = p[0] + (ac.squaredNorm() * n.cross(ab) + ab.squaredNorm() * ac.cross(n)) / (2.0 * n.squaredNorm());
   // barycentric coordinates of the circumcentre
@@ -188,6 +202,7 @@ InsertResult LiveMesh::Impl::insert(const Eigen::Vector3d& x, int depth, Cell_ha
   dt.find_conflicts(p, c, std::back_inserter(hole), std::back_inserter(cells), std::back_inserter(internal));
   const Facet* destroyed = nullptr;
   double nearest = INFINITY;
+  FaceKey nearest_key{};
   for (const Facet& f : internal) {
     if (inside(f.first) == inside(f.first->neighbor(f.second))) continue;
     // a point in the plane of a face keeps the face's part of the boundary in that plane: exactly
@@ -198,11 +213,11 @@ InsertResult LiveMesh::Impl::insert(const Eigen::Vector3d& x, int depth, Cell_ha
                                                         f.first->vertex((f.second + 2) & 3)->point(),
                                                         f.first->vertex((f.second + 3) & 3)->point(), p) == CGAL::COPLANAR)
       continue;
-    const Eigen::Vector3d centre = (xyz(f.first->vertex((f.second + 1) & 3)) + xyz(f.first->vertex((f.second + 2) & 3)) +
-                                    xyz(f.first->vertex((f.second + 3) & 3))) / 3.0;
-    const double d = (centre - x).norm();
-    if (d < nearest) {
+    const Corners k = corners(f);
+    const double d = ((k.p[0] + k.p[1] + k.p[2]) / 3.0 - x).norm();
+    if (d < nearest || (d == nearest && k.key < nearest_key)) {
       nearest = d;
+      nearest_key = k.key;
       destroyed = &f;
     }
   }
@@ -211,17 +226,19 @@ InsertResult LiveMesh::Impl::insert(const Eigen::Vector3d& x, int depth, Cell_ha
   // split); the boundary faces on the hole's boundary are the ones near enough to check
   Facet encroached;
   if (destroyed == nullptr && refinement && depth == 0) {
-    double deepest = 1.0;
+    double deepest = 1.0 - 1e-9;  // strictly inside the ball
+    FaceKey deepest_key{};
     for (const Facet& f : hole) {
       const Cell_handle o = f.first->neighbor(f.second);
       if (inside(f.first) == inside(o)) continue;
-      const Eigen::Vector3d a = xyz(f.first->vertex((f.second + 1) & 3)), b = xyz(f.first->vertex((f.second + 2) & 3)),
-                            c = xyz(f.first->vertex((f.second + 3) & 3));
+      const Corners k = corners(f);
+      const Eigen::Vector3d &a = k.p[0], &b = k.p[1], &c = k.p[2];
       const Eigen::Vector3d ab = b - a, ac = c - a, n = ab.cross(ac);
       const Eigen::Vector3d centre = a + (ac.squaredNorm() * n.cross(ab) + ab.squaredNorm() * ac.cross(n)) / (2.0 * n.squaredNorm());
       const double depth_in = (x - centre).norm() / (a - centre).norm();
-      if (depth_in < deepest * (1.0 - 1e-9)) {
+      if (depth_in < deepest || (depth_in == deepest && destroyed != nullptr && k.key < deepest_key)) {
         deepest = depth_in;
+        deepest_key = k.key;
         encroached = f;
         destroyed = &encroached;
       }
@@ -238,9 +255,9 @@ InsertResult LiveMesh::Impl::insert(const Eigen::Vector3d& x, int depth, Cell_ha
     Eigen::Vector3d target = split_point(f);
     if (split_cell != Cell_handle()) {
       double nearest_edge = INFINITY;
-      for (int a = 1; a < 4; ++a) {
-        const Eigen::Vector3d p0 = xyz(f.first->vertex((f.second + a) & 3)), p1 = xyz(f.first->vertex((f.second + a % 3 + 1) & 3));
-        const Eigen::Vector3d mid = 0.5 * (p0 + p1);
+      const Corners k = corners(f);
+      for (int a = 0; a < 3; ++a) {
+        const Eigen::Vector3d mid = 0.5 * (k.p[static_cast<std::size_t>(a)] + k.p[static_cast<std::size_t>((a + 1) % 3)]);
         if ((mid - x).norm() < nearest_edge) {
           nearest_edge = (mid - x).norm();
           target = mid;
