@@ -4,10 +4,13 @@
 
 #include "bind_multires.hpp"
 
+#include "convert.hpp"
+
 #include <cstring>
 #include <mutex>
 #include <shared_mutex>
 #include <string>
+#include <vector>
 
 #include <nanobind/eigen/dense.h>
 #include <nanobind/ndarray.h>
@@ -25,6 +28,7 @@ namespace viscera {
 
 namespace {
 
+using python::adopt;
 using Points = nb::ndarray<const double, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
 using Ids = nb::ndarray<const std::uint64_t, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
 
@@ -63,14 +67,6 @@ nb::dict stats_dict(const OperationStats& s) {
   d["microseconds"] = s.microseconds;
   d["complete"] = s.complete;
   return d;
-}
-
-// a numpy array taking over a vector
-template <class T>
-nb::object adopt(std::vector<T>&& values, std::initializer_list<std::size_t> shape) {
-  auto* heap = new std::vector<T>(std::move(values));
-  nb::capsule owner(heap, [](void* p) noexcept { delete static_cast<std::vector<T>*>(p); });
-  return nb::cast(nb::ndarray<nb::numpy, T>(heap->data(), shape, owner));
 }
 
 nb::dict slots_dict(const SlotChanges& s) {

@@ -279,14 +279,6 @@ std::optional<double> dt_from_object(const nb::handle& dt) {
   return value;
 }
 
-// a numpy array taking over a vector
-template <class T>
-nb::object adopt(std::vector<T>&& values, std::initializer_list<std::size_t> shape) {
-  auto* heap = new std::vector<T>(std::move(values));
-  nb::capsule owner(heap, [](void* p) noexcept { delete static_cast<std::vector<T>*>(p); });
-  return nb::cast(nb::ndarray<nb::numpy, T>(heap->data(), shape, owner));
-}
-
 }  // namespace
 
 NB_MODULE(_viscera, m) {

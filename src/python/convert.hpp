@@ -8,6 +8,7 @@
 #include <limits>
 #include <stdexcept>
 #include <string>
+#include <vector>
 
 #include <Eigen/Core>
 #include <nanobind/nanobind.h>
@@ -88,6 +89,14 @@ Eigen::Matrix<double, Eigen::Dynamic, Columns, Eigen::RowMajor> to_reals(nb::han
   Out out(static_cast<Eigen::Index>(size / Columns), Columns);
   std::memcpy(out.data(), flat.data(), static_cast<std::size_t>(size) * sizeof(double));
   return out;
+}
+
+// a numpy array taking over a vector
+template <class T>
+inline nb::object adopt(std::vector<T>&& values, std::initializer_list<std::size_t> shape) {
+  auto* heap = new std::vector<T>(std::move(values));
+  nb::capsule owner(heap, [](void* p) noexcept { delete static_cast<std::vector<T>*>(p); });
+  return nb::cast(nb::ndarray<nb::numpy, T>(heap->data(), shape, owner));
 }
 
 }  // namespace viscera::python
