@@ -173,6 +173,8 @@ Multiresolution::Multiresolution(Model& model, std::vector<State*> states, const
     : transfer(transfer_options), model_(model), states_(std::move(states)), mesh_(model, mesh_options) {
   for (const State* s : states_)
     if (s == nullptr) throw std::invalid_argument("Multiresolution: a state is null");
+  if (transfer.relax_sweeps < 0 || transfer.relax_sweeps > 1000) throw std::invalid_argument("relax_sweeps must be in [0, 1000]");
+  if (transfer.batch_sweeps < 0 || transfer.batch_sweeps > 10000) throw std::invalid_argument("batch_sweeps must be in [0, 10000]");
   const MeshChange initial = mesh_.initial_change();
   if (initial.empty()) {
     std::shared_lock model_guard(model_.lock);

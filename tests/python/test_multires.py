@@ -156,6 +156,8 @@ def test_refusals_are_counted_and_bad_input_raises():
         mr.remove([-1])
     with pytest.raises(ValueError):
         vs.Multiresolution(model, [state], transfer="teleport")
+    with pytest.raises(ValueError, match="relax_sweeps"):
+        vs.Multiresolution(model, [state], relax_sweeps=-1)
     with pytest.raises(ValueError):
         mr.insert([[0.05, 0.05, 0.05]], max_operations=-1)
     mr.validate()
