@@ -73,6 +73,18 @@ struct RemoveResult {
   bool ok() const { return status == RemoveStatus::removed; }
 };
 
+// Operations by outcome: what was done, and what was refused, by reason.
+struct OperationCounts {
+  long inserted = 0;  // points inserted where asked (or at a tet's circumcentre)
+  long split = 0;     // boundary faces split instead
+  long removed = 0;   // vertices removed
+  long refused = 0;   // operations refused, by the reasons below
+  long outside = 0, duplicate = 0, too_close = 0, boundary_conflict = 0, flat = 0;  // refused insertions
+  long reference = 0, unknown = 0, removal_conflict = 0, removal_flat = 0;        // refused removals
+  void add(InsertStatus status);
+  void add(RemoveStatus status);
+};
+
 // One simulated tet as the policies see it.
 struct LiveTet {
   std::uint64_t id;
@@ -139,12 +151,8 @@ class LiveMesh {
   // faces are exactly the faces between inside and outside cells; every vertex is in an inside cell.
   void validate() const;
 
-  // counters of what was refused, by status, and of boundary splits, since construction
-  struct Counters {
-    long inserted = 0, split = 0, removed = 0;
-    long outside = 0, duplicate = 0, too_close = 0, boundary_conflict = 0, flat = 0;  // refused insertions
-    long reference = 0, unknown = 0, removal_conflict = 0, removal_flat = 0;        // refused removals
-  };
+  // what it did and refused since construction
+  using Counters = OperationCounts;
   const Counters& counters() const;
 
   struct Impl;

@@ -37,13 +37,8 @@ struct Budget {
 };
 
 // What one call did.
-struct OperationStats {
-  long inserted = 0;  // points inserted where asked (or at a tet's circumcentre)
-  long split = 0;     // boundary faces split instead
-  long removed = 0;   // vertices removed
-  long refused = 0;   // operations refused, by reason below
-  long outside = 0, duplicate = 0, too_close = 0, boundary_conflict = 0, flat = 0;   // refused insertions
-  long reference = 0, unknown = 0, removal_conflict = 0, removal_flat = 0, has_force = 0;  // refused removals
+struct OperationStats : OperationCounts {
+  long has_force = 0;         // refused removals of a vertex under an external force (in refused too)
   double microseconds = 0.0;  // wall time of the call [us]
   bool complete = true;       // false when the budget ran out with work left
 };

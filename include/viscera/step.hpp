@@ -31,6 +31,7 @@ class DivergenceError : public std::runtime_error {
   DivergenceError(const std::string& what, int vertex, double time)
       : std::runtime_error(what), vertex(vertex), time(time) {}
   int vertex;   // the first free vertex with a value that is not finite, else an end of the most stretched spring
+                // (-1 when there is neither: positions beyond the range of double in a body without springs)
   double time;  // [s], the state's time when it was found
 };
 

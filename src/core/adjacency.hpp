@@ -12,6 +12,8 @@ namespace viscera::detail {
 // The corners of face f of a tet (the face opposite corner f), ordered so that its normal points out
 // of a positively oriented tet.
 inline constexpr int kFaceCorners[4][3] = {{1, 2, 3}, {0, 3, 2}, {0, 1, 3}, {0, 2, 1}};
+// The corners (a, b) of a tet's 6 edges.
+inline constexpr int kTetEdges[6][2] = {{0, 1}, {0, 2}, {0, 3}, {1, 2}, {1, 3}, {2, 3}};
 
 // Throws std::invalid_argument naming the first tet with a vertex index outside [0, #V).
 void check_tet_indices(const TetMesh& mesh);

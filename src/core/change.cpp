@@ -12,6 +12,7 @@
 
 #include <Eigen/Dense>
 
+#include "adjacency.hpp"
 #include "names.hpp"
 #include "parameters.hpp"
 
@@ -21,8 +22,6 @@ namespace {
 
 constexpr detail::NameTable<Transfer, 2> kTransfers{{{"interpolate", Transfer::interpolate}, {"relax", Transfer::relax}}};
 
-// the corners (a, b) of a tet's 6 edges
-constexpr int kEdges[6][2] = {{0, 1}, {0, 2}, {0, 3}, {1, 2}, {1, 3}, {2, 3}};
 
 [[noreturn]] void refuse(const std::string& what) { throw std::invalid_argument("apply_change: " + what); }
 
@@ -507,7 +506,7 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   auto touch_tet = [&](int t) {
     const int* k = model.tets.data() + 4 * u(t);
     for (int a = 0; a < 4; ++a) touched.push_back(k[a]);
-    for (const auto& e : kEdges) edge_set.insert(edge_key(k[e[0]], k[e[1]]));
+    for (const auto& e : detail::kTetEdges) edge_set.insert(edge_key(k[e[0]], k[e[1]]));
   };
 
   // removed tets: swap-removed (the last tet takes the slot)

@@ -15,17 +15,21 @@
 
 namespace viscera {
 
-double radius_edge_ratio(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c,
-                         const Eigen::Vector3d& d) {
-  // circumcentre relative to a: (|u|^2 v x w + |v|^2 w x u + |w|^2 u x v) / (2 u . (v x w))
+Eigen::Vector3d circumcentre(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c,
+                             const Eigen::Vector3d& d) {
+  // relative to a: (|u|^2 v x w + |v|^2 w x u + |w|^2 u x v) / (2 u . (v x w))
   const Eigen::Vector3d u = b - a, v = c - a, w = d - a;
   const double det = 2.0 * u.dot(v.cross(w));
-  const Eigen::Vector3d centre = (u.squaredNorm() * v.cross(w) + v.squaredNorm() * w.cross(u) +
-                                  w.squaredNorm() * u.cross(v)) / det;
-  const double shortest = std::sqrt(std::min({u.squaredNorm(), v.squaredNorm(), w.squaredNorm(),
+  if (det == 0.0) return Eigen::Vector3d::Constant(std::numeric_limits<double>::quiet_NaN());
+  return a + (u.squaredNorm() * v.cross(w) + v.squaredNorm() * w.cross(u) + w.squaredNorm() * u.cross(v)) / det;
+}
+
+double radius_edge_ratio(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c,
+                         const Eigen::Vector3d& d) {
+  const double shortest = std::sqrt(std::min({(b - a).squaredNorm(), (c - a).squaredNorm(), (d - a).squaredNorm(),
                                               (c - b).squaredNorm(), (d - b).squaredNorm(), (d - c).squaredNorm()}));
-  if (det == 0.0 || shortest == 0.0) return std::numeric_limits<double>::infinity();
-  const double ratio = centre.norm() / shortest;
+  if (shortest == 0.0) return std::numeric_limits<double>::infinity();
+  const double ratio = (circumcentre(a, b, c, d) - a).norm() / shortest;
   return std::isfinite(ratio) ? ratio : std::numeric_limits<double>::infinity();
 }
 

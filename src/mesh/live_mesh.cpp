@@ -13,6 +13,7 @@
 
 #include <Eigen/Geometry>
 
+#include "../core/adjacency.hpp"
 #include "../core/names.hpp"
 #include "../core/parameters.hpp"
 #include "triangulation.hpp"
@@ -23,9 +24,6 @@ using namespace mesh;
 
 namespace {
 
-// the corners of the face opposite corner f, ordered so that its normal points out of a positively
-// oriented tet
-constexpr int kFaceCorners[4][3] = {{1, 2, 3}, {0, 3, 2}, {0, 1, 3}, {0, 2, 1}};
 
 constexpr detail::NameTable<InsertStatus, 7> kInsertStatus{{{"inserted", InsertStatus::inserted},
                                                             {"split", InsertStatus::split},
@@ -60,13 +58,37 @@ double cell_volume(Cell_handle c) {
 // the boundary face of inside cell c opposite its corner f, outward
 BoundaryFace outward_face(Cell_handle c, int f) {
   BoundaryFace face;
-  for (int a = 0; a < 3; ++a) face.vertices[static_cast<std::size_t>(a)] = c->vertex(kFaceCorners[f][a])->info().id;
+  for (int a = 0; a < 3; ++a) face.vertices[static_cast<std::size_t>(a)] = c->vertex(detail::kFaceCorners[f][a])->info().id;
   return face;
 }
 
 }  // namespace
 
 const char* name(InsertStatus status) { return detail::name_of(status, kInsertStatus); }
+
+void OperationCounts::add(InsertStatus status) {
+  switch (status) {
+    case InsertStatus::inserted: ++inserted; return;
+    case InsertStatus::split: ++split; return;
+    case InsertStatus::outside: ++outside; break;
+    case InsertStatus::duplicate: ++duplicate; break;
+    case InsertStatus::too_close: ++too_close; break;
+    case InsertStatus::boundary_conflict: ++boundary_conflict; break;
+    case InsertStatus::flat: ++flat; break;
+  }
+  ++refused;
+}
+
+void OperationCounts::add(RemoveStatus status) {
+  switch (status) {
+    case RemoveStatus::removed: ++removed; return;
+    case RemoveStatus::reference: ++reference; break;
+    case RemoveStatus::unknown: ++unknown; break;
+    case RemoveStatus::boundary_conflict: ++removal_conflict; break;
+    case RemoveStatus::flat: ++removal_flat; break;
+  }
+  ++refused;
+}
 const char* name(RemoveStatus status) { return detail::name_of(status, kRemoveStatus); }
 
 namespace {
@@ -630,29 +652,13 @@ InsertResult LiveMesh::insert(const Eigen::Vector3d& point, Mode mode, double mi
   if (!point.allFinite()) throw std::invalid_argument("insert: the point is not finite");
   if (!(min_edge >= 0.0)) throw std::invalid_argument("insert: min_edge must be >= 0 [m]");
   InsertResult r = impl_->insert(point, 0, Cell_handle(), mode == Mode::refinement, min_edge);
-  Counters& n = impl_->counters;
-  switch (r.status) {
-    case InsertStatus::inserted: ++n.inserted; break;
-    case InsertStatus::split: ++n.split; break;
-    case InsertStatus::outside: ++n.outside; break;
-    case InsertStatus::duplicate: ++n.duplicate; break;
-    case InsertStatus::too_close: ++n.too_close; break;
-    case InsertStatus::boundary_conflict: ++n.boundary_conflict; break;
-    case InsertStatus::flat: ++n.flat; break;
-  }
+  impl_->counters.add(r.status);
   return r;
 }
 
 RemoveResult LiveMesh::remove(std::uint64_t id) {
   RemoveResult r = impl_->remove(id);
-  Counters& n = impl_->counters;
-  switch (r.status) {
-    case RemoveStatus::removed: ++n.removed; break;
-    case RemoveStatus::reference: ++n.reference; break;
-    case RemoveStatus::unknown: ++n.unknown; break;
-    case RemoveStatus::boundary_conflict: ++n.removal_conflict; break;
-    case RemoveStatus::flat: ++n.removal_flat; break;
-  }
+  impl_->counters.add(r.status);
   return r;
 }
 

@@ -4,6 +4,10 @@
 
 #include "viscera/multires.hpp"
 
+#include "viscera/quality.hpp"
+
+#include "../core/adjacency.hpp"
+
 #include <algorithm>
 #include <cmath>
 #include <queue>
@@ -18,57 +22,17 @@ namespace viscera {
 
 namespace {
 
-constexpr int kEdges[6][2] = {{0, 1}, {0, 2}, {0, 3}, {1, 2}, {1, 3}, {2, 3}};
 
-// circumcentre of a tet (its solve fails, non-finite, for a flat tet)
-Eigen::Vector3d circumcentre(const std::array<Eigen::Vector3d, 4>& p) {
-  Eigen::Matrix3d a;
-  Eigen::Vector3d b;
-  for (int r = 0; r < 3; ++r) {
-    const Eigen::Vector3d e = p[static_cast<std::size_t>(r) + 1] - p[0];
-    a.row(r) = 2.0 * e.transpose();
-    b[r] = e.squaredNorm();
-  }
-  return p[0] + a.partialPivLu().solve(b);
-}
+// circumcentre of a tet (not finite for a flat one)
+Eigen::Vector3d circumcentre(const std::array<Eigen::Vector3d, 4>& p) { return viscera::circumcentre(p[0], p[1], p[2], p[3]); }
 
 double longest_edge(const std::array<Eigen::Vector3d, 4>& p) {
   double l = 0.0;
-  for (const auto& e : kEdges) l = std::max(l, (p[static_cast<std::size_t>(e[0])] - p[static_cast<std::size_t>(e[1])]).norm());
+  for (const auto& e : detail::kTetEdges) l = std::max(l, (p[static_cast<std::size_t>(e[0])] - p[static_cast<std::size_t>(e[1])]).norm());
   return l;
 }
 
-double radius_edge(const std::array<Eigen::Vector3d, 4>& p) {
-  double shortest = INFINITY;
-  for (const auto& e : kEdges) shortest = std::min(shortest, (p[static_cast<std::size_t>(e[0])] - p[static_cast<std::size_t>(e[1])]).norm());
-  return (circumcentre(p) - p[0]).norm() / shortest;
-}
-
 Eigen::Vector3d centroid(const std::array<Eigen::Vector3d, 4>& p) { return (p[0] + p[1] + p[2] + p[3]) / 4.0; }
-
-void count(OperationStats& s, InsertStatus status) {
-  switch (status) {
-    case InsertStatus::inserted: ++s.inserted; return;
-    case InsertStatus::split: ++s.split; return;
-    case InsertStatus::outside: ++s.outside; break;
-    case InsertStatus::duplicate: ++s.duplicate; break;
-    case InsertStatus::too_close: ++s.too_close; break;
-    case InsertStatus::boundary_conflict: ++s.boundary_conflict; break;
-    case InsertStatus::flat: ++s.flat; break;
-  }
-  ++s.refused;
-}
-
-void count(OperationStats& s, RemoveStatus status) {
-  switch (status) {
-    case RemoveStatus::removed: ++s.removed; return;
-    case RemoveStatus::reference: ++s.reference; break;
-    case RemoveStatus::unknown: ++s.unknown; break;
-    case RemoveStatus::boundary_conflict: ++s.removal_conflict; break;
-    case RemoveStatus::flat: ++s.removal_flat; break;
-  }
-  ++s.refused;
-}
 
 void check_budget(const Budget& b) {
   if (b.max_operations < 0) throw std::invalid_argument("budget: max_operations must be >= 0");
@@ -110,7 +74,7 @@ class Multiresolution::Call {
   InsertResult insert(const Eigen::Vector3d& x, LiveMesh::Mode mode, double min_edge = 0.0) {
     ++operations_;
     InsertResult r = m_.mesh_.insert(x, mode, min_edge);
-    count(stats, r.status);
+    stats.add(r.status);
     if (r.ok()) {
       const ChangeMaps maps = m_.apply(r.change);
       added_.push_back(r.vertex);
@@ -127,7 +91,7 @@ class Multiresolution::Call {
       return {};
     }
     RemoveResult r = m_.mesh_.remove(id);
-    count(stats, r.status);
+    stats.add(r.status);
     if (r.ok()) m_.apply(r.change);
     return r;
   }
@@ -254,7 +218,7 @@ OperationStats Multiresolution::refine_quality(const QualityOptions& options, co
   // the worst tets first
   std::priority_queue<std::pair<double, std::uint64_t>> queue;
   auto consider = [&](const LiveTet& t) {
-    const double r = radius_edge(t.points), b = bound(centroid(t.points));
+    const double r = radius_edge_ratio(t.points[0], t.points[1], t.points[2], t.points[3]), b = bound(centroid(t.points));
     if (std::isfinite(r) && r > b) queue.push({r / b, t.id});
   };
   mesh_.for_each_tet(consider);

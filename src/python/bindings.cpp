@@ -293,7 +293,7 @@ NB_MODULE(_viscera, m) {
   divergence_type = PyErr_NewExceptionWithDoc(
       "viscera._viscera.DivergenceError",
       "A step or a static solve met values that are not finite, or stretched a spring beyond StepOptions.max_stretch. "
-      "Attributes: vertex (the first bad vertex), time [s]. The state holds the failed step's values.",
+      "Attributes: vertex (the first bad vertex, -1 if none can be named), time [s]. The state holds the failed step's values.",
       PyExc_RuntimeError, nullptr);
   m.attr("DivergenceError") = nb::handle(divergence_type);
   nb::register_exception_translator([](const std::exception_ptr& p, void*) {

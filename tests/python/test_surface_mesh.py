@@ -146,14 +146,27 @@ def test_mesh_surface_is_deterministic_and_the_options_count():
 
 
 def test_mesh_surface_releases_the_gil():
+    import time
+
     vertices, faces = shapes.blob(0.05, subdivisions=3)
-    spins = 0
-    thread = threading.Thread(target=vs.mesh_surface, args=(vertices, faces, 0.006))
-    thread.start()
-    while thread.is_alive():
-        spins += 1
-    thread.join()
-    assert spins > 10000  # a call that held the GIL would have let this loop run only a few times
+
+    def spin_while(target, *args):
+        """Spins of this loop per second while target runs in a thread, and how long it ran [s]."""
+        spins, thread = 0, threading.Thread(target=target, args=args)
+        start = time.perf_counter()
+        thread.start()
+        while thread.is_alive():
+            spins += 1
+        elapsed = time.perf_counter() - start
+        thread.join()
+        return spins / elapsed, elapsed
+
+    alone, _ = spin_while(time.sleep, 0.1)  # the same loop beside a thread that needs nothing
+    rate, elapsed = spin_while(vs.mesh_surface, vertices, faces, 0.006)
+    # a call that held the GIL would let the loop run only until the call starts (one switch
+    # interval, 5 ms), a few percent of its duration
+    assert elapsed > 0.05, f"the call took {elapsed:.3f} s: too short to tell"
+    assert rate > 0.3 * alone, f"{rate:.0f} spins/s while meshing, {alone:.0f} beside a sleeping thread"
 
 
 def test_options_and_arrays_are_checked():
@@ -176,8 +189,9 @@ def test_quality_functions():
     assert vs.radius_edge_ratio(a, b, c, d) == pytest.approx(np.sqrt(6) / 4)
     q = vs.tet_quality(vs.TetMesh(np.array([a, b, d, c], float), [[0, 1, 2, 3]]))
     assert q.min_dihedral_deg == pytest.approx(np.degrees(np.arccos(1 / 3)))
-    assert q.as_dict() == {"min_dihedral_deg": q.min_dihedral_deg, "max_dihedral_deg": q.max_dihedral_deg,
-                           "max_radius_edge": q.max_radius_edge}
+    regular = {"min_dihedral_deg": np.degrees(np.arccos(1 / 3)), "max_dihedral_deg": np.degrees(np.arccos(1 / 3)),
+               "max_radius_edge": np.sqrt(6) / 4}
+    assert q.as_dict() == pytest.approx(regular)
     with pytest.raises(ValueError, match="3 real numbers"):
         vs.radius_edge_ratio(a, b, c, [0, 0])
 
