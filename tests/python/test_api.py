@@ -163,22 +163,20 @@ def test_step_releases_the_gil():
     # while one call of step() runs in a thread, this thread runs Python, and reads the state's time
     # between two of its steps, only if the GIL is released (a call that held it would let this loop
     # run only once it had ended). Reading the time takes the state's lock, for which the stepping
-    # thread competes: how many middle values show depends on the scheduler, so one is enough.
+    # thread competes: how many middle values show depends on the scheduler (and on a sanitizer's
+    # slowdown), so one is enough, and the loop's own count is not asserted.
     model = block(8)
     state = vs.State(model)
     options = vs.StepOptions()
     n = 3000
     thread = threading.Thread(target=vs.step, args=(model, state, options, n))
-    seen, spins = set(), 0
+    seen = set()
     thread.start()
     while thread.is_alive():
-        spins += 1
-        if spins % 16 == 0:
-            seen.add(state.time)
+        seen.add(state.time)
     thread.join()
     final = state.time
     assert final == pytest.approx(n * vs.stable_dt(model))
-    assert spins > 100
     assert {t for t in seen if 0.0 < t < final}
 
 
