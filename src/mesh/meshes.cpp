@@ -69,13 +69,17 @@ void add_bcc(std::set<LatticePoint>& points, int x0, int x1, int full, int step)
       }
 }
 
-// the tets of the Delaunay tetrahedralisation of lattice points (indices into `points`)
-std::vector<std::array<int, 4>> delaunay(const std::vector<LatticePoint>& points, double unit) {
+// the tets of the Delaunay tetrahedralisation of lattice points (indices into `points`), taken on
+// the integer coordinates themselves: lattice points are cospherical in groups, and scaled by a unit
+// that is not a power of two they would be so only up to rounding, which would then pick the tets
+// (the layout would depend on the mesh's size). Exact, the ties go to CGAL's symbolic perturbation,
+// which depends on the points' order alone.
+std::vector<std::array<int, 4>> delaunay(const std::vector<LatticePoint>& points) {
   std::vector<std::pair<Kernel::Point_3, int>> input;
   input.reserve(points.size());
   for (std::size_t i = 0; i < points.size(); ++i) {
     const auto& p = points[i];
-    input.emplace_back(Kernel::Point_3(p[0] * unit, p[1] * unit, p[2] * unit), static_cast<int>(i));
+    input.emplace_back(Kernel::Point_3(p[0], p[1], p[2]), static_cast<int>(i));
   }
   const Delaunay dt(input.begin(), input.end());
   std::vector<std::array<int, 4>> tets;
@@ -98,7 +102,7 @@ TetMesh symmetric_delaunay(const std::set<LatticePoint>& points, const std::vect
     for (const auto& [axis, plane] : mirrors) inside = inside && p[axis] <= plane;
     if (inside) part.push_back(p);
   }
-  std::vector<std::array<int, 4>> tets = delaunay(part, unit);
+  std::vector<std::array<int, 4>> tets = delaunay(part);
   for (const auto& [axis, plane] : mirrors) {
     // the mirror image of every point off the plane
     std::map<LatticePoint, int> index;

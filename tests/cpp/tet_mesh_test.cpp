@@ -210,3 +210,27 @@ TEST(Meshes, AreMirrorSymmetric) {
 
 }  // namespace
 }  // namespace viscera
+
+namespace viscera {
+namespace {
+
+// a box or combined mesh is the same layout at every size: its vertices scale, its tets stay (the
+// Delaunay ties of the lattice were once broken by rounding, so box(4) had 1028 tets at 0.1 m, 1076
+// at 0.04 m and 1108 at 1 m)
+TEST(Meshes, TheLayoutDoesNotDependOnTheSize) {
+  auto same_layout = [](const TetMesh& a, const TetMesh& b, double scale) {
+    if (a.tets != b.tets || a.vertices.rows() != b.vertices.rows()) return false;
+    return ((a.vertices * scale - b.vertices).cwiseAbs().maxCoeff() <= 1e-12 * scale);
+  };
+  for (const int n : {2, 3, 4, 5, 8}) {
+    const TetMesh unit = box(n, 1.0);
+    for (const double side : {0.1, 0.04, 0.3, 7.0})
+      EXPECT_TRUE(same_layout(unit, box(n, side), side)) << "box(" << n << ", " << side << ")";
+    EXPECT_TRUE(same_layout(box(n, 1.0, BoxLayout::five), box(n, 0.04, BoxLayout::five), 0.04));
+  }
+  for (const int n : {2, 4})
+    for (const double side : {0.1, 0.04, 0.3}) EXPECT_TRUE(same_layout(combined(n, 1.0), combined(n, side), side));
+}
+
+}  // namespace
+}  // namespace viscera

@@ -72,16 +72,17 @@ def test_interpolation_reproduces_an_affine_deformation():
 
 
 def test_relaxed_transfer_leaves_less_elastic_energy_than_interpolation():
-    jumps = {}
+    # at rest, the relaxation moves each new vertex to its equilibrium with the others held, which
+    # lowers the potential energy that the interpolated positions have (the jump's size may grow: the
+    # refined mesh is stiffer, and relaxed it can hold less energy than the coarse one did)
+    after = {}
     for transfer in ("interpolate", "relax"):
         model, state = block(2)
         vs.solve_static(model, state)
-        before = vs.energy(model, state)
         mr = vs.Multiresolution(model, [state], transfer=transfer)
         mr.refine_region([0.05, 0.05, 0.05], 0.03, 0.02)
-        after = vs.energy(model, state)
-        jumps[transfer] = abs(after.total - before.total) / abs(before.elastic + before.kinetic)
-    assert jumps["relax"] < jumps["interpolate"]
+        after[transfer] = vs.energy(model, state).total
+    assert after["relax"] < after["interpolate"]
 
 
 def test_adapt_refines_then_coarsens_back_without_flicker():
