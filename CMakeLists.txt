@@ -51,6 +51,7 @@ add_library(viscera_core STATIC
   src/core/tet_mesh.cpp
   src/core/quality.cpp
   src/core/model.cpp
+  src/core/tet_fit.cpp
   src/core/state.cpp
   src/core/change.cpp
   src/core/step.cpp

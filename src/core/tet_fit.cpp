@@ -1,0 +1,162 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// The isotropic_fit rule (tet_fit.hpp): a non-negative least-squares fit of a tet's 13 spring
+// tensors to the isotropic one.
+
+#include "tet_fit.hpp"
+
+#include <cmath>
+
+#include <Eigen/Geometry>
+#include <Eigen/QR>
+
+#include "adjacency.hpp"
+
+namespace viscera::detail {
+
+namespace {
+
+using Vector15 = Eigen::Matrix<double, 15, 1>;
+using Columns = Eigen::Matrix<double, 15, 13>;
+
+// the 15 index sets i <= j <= k <= l of a fully symmetric 4th-order tensor in 3D, and the square
+// root of how many of the 81 components each stands for
+struct SymmetricBasis {
+  int index[15][4];
+  double weight[15];
+  SymmetricBasis() {
+    int n = 0;
+    for (int i = 0; i < 3; ++i)
+      for (int j = i; j < 3; ++j)
+        for (int k = j; k < 3; ++k)
+          for (int l = k; l < 3; ++l) {
+            int count[3] = {0, 0, 0};
+            for (const int c : {i, j, k, l}) ++count[c];
+            const int f[5] = {1, 1, 2, 6, 24};
+            index[n][0] = i, index[n][1] = j, index[n][2] = k, index[n][3] = l;
+            weight[n] = std::sqrt(24.0 / (f[count[0]] * f[count[1]] * f[count[2]]));
+            ++n;
+          }
+  }
+};
+const SymmetricBasis kBasis;
+
+// u (x) u (x) u (x) u of a unit vector in the basis
+Vector15 fourth_power(const Eigen::Vector3d& u) {
+  Vector15 t;
+  for (int n = 0; n < 15; ++n) {
+    const int* k = kBasis.index[n];
+    t[n] = kBasis.weight[n] * u[k[0]] * u[k[1]] * u[k[2]] * u[k[3]];
+  }
+  return t;
+}
+
+Eigen::Vector3d row(const Eigen::Matrix<double, 4, 3>& x, int a) { return x.row(a).transpose(); }
+
+double volume(const Eigen::Matrix<double, 4, 3>& x) {
+  return (row(x, 1) - row(x, 0)).dot((row(x, 2) - row(x, 0)).cross(row(x, 3) - row(x, 0))) / 6.0;
+}
+
+// the tensor of one unit of stiffness [N/m] of each of the 13 springs: edges, then features
+Columns columns(const Eigen::Matrix<double, 4, 3>& x) {
+  const double v = volume(x);
+  Columns a;
+  for (int e = 0; e < 6; ++e) {
+    const Eigen::Vector3d d = row(x, kTetEdges[e][1]) - row(x, kTetEdges[e][0]);
+    const double l = d.norm();
+    a.col(e) = (l * l / v) * fourth_power(d / l);
+  }
+  for (int f = 0; f < kFeatureSprings; ++f) {
+    const int* p = kFeatureEdges[f];
+    const Eigen::Vector3d c = (row(x, p[1]) - row(x, p[0])).cross(row(x, p[3]) - row(x, p[2]));
+    const double q = 6.0 * v / c.norm();
+    a.col(6 + f) = (q * q / v) * fourth_power(c / c.norm());
+  }
+  return a;
+}
+
+// Lawson and Hanson's active-set method: min |A w - b| over w >= 0
+Eigen::Matrix<double, 13, 1> nnls(const Columns& A, const Vector15& b) {
+  using Vector13 = Eigen::Matrix<double, 13, 1>;
+  Vector13 w = Vector13::Zero();
+  bool passive[13] = {};
+  const double tolerance = 1e-12 * (A.transpose() * b).cwiseAbs().maxCoeff();
+  // the least-squares solution on the passive set, zero elsewhere
+  auto solve = [&]() {
+    int n = 0;
+    Eigen::Matrix<double, 15, Eigen::Dynamic, 0, 15, 13> sub(15, 13);
+    int which[13];
+    for (int j = 0; j < 13; ++j)
+      if (passive[j]) sub.col(n) = A.col(j), which[n++] = j;
+    sub.conservativeResize(15, n);
+    const Eigen::VectorXd s = sub.colPivHouseholderQr().solve(b);
+    Vector13 z = Vector13::Zero();
+    for (int k = 0; k < n; ++k) z[which[k]] = s[k];
+    return z;
+  };
+  for (int outer = 0; outer < 3 * 13; ++outer) {
+    const Vector13 g = A.transpose() * (b - A * w);
+    int best = -1;
+    for (int j = 0; j < 13; ++j)
+      if (!passive[j] && g[j] > tolerance && (best < 0 || g[j] > g[best])) best = j;
+    if (best < 0) break;
+    passive[best] = true;
+    Vector13 z = solve();
+    for (int inner = 0; inner < 13; ++inner) {
+      bool feasible = true;
+      double alpha = 1.0;
+      for (int j = 0; j < 13; ++j)
+        if (passive[j] && z[j] <= 0.0) {
+          feasible = false;
+          alpha = std::min(alpha, w[j] / (w[j] - z[j]));
+        }
+      if (feasible) break;
+      w += alpha * (z - w);
+      for (int j = 0; j < 13; ++j)
+        if (passive[j] && w[j] <= 0.0) passive[j] = false, w[j] = 0.0;
+      z = solve();
+    }
+    w = z.cwiseMax(0.0);
+  }
+  return w;
+}
+
+}  // namespace
+
+double feature_length(const Eigen::Matrix<double, 4, 3>& x, int f) {
+  const int* p = kFeatureEdges[f];
+  return 6.0 * volume(x) / (row(x, p[1]) - row(x, p[0])).cross(row(x, p[3]) - row(x, p[2])).norm();
+}
+
+Vector15 isotropic_tensor(double mu) {
+  Vector15 t;
+  for (int n = 0; n < 15; ++n) {
+    const int* k = kBasis.index[n];
+    const auto d = [](int a, int b) { return a == b ? 1.0 : 0.0; };
+    t[n] = kBasis.weight[n] * mu * (d(k[0], k[1]) * d(k[2], k[3]) + d(k[0], k[2]) * d(k[1], k[3]) + d(k[0], k[3]) * d(k[1], k[2]));
+  }
+  return t;
+}
+
+Vector15 spring_tensor(const Eigen::Matrix<double, 4, 3>& x, const TetFit& fit) {
+  Eigen::Matrix<double, 13, 1> w;
+  for (int e = 0; e < 6; ++e) w[e] = fit.edges[static_cast<std::size_t>(e)];
+  for (int f = 0; f < kFeatureSprings; ++f) w[6 + f] = fit.features[static_cast<std::size_t>(f)];
+  return columns(x) * w;
+}
+
+TetFit fit_tet(const Eigen::Matrix<double, 4, 3>& x, double mu) {
+  const Columns a = columns(x);
+  const Vector15 target = isotropic_tensor(mu);
+  Eigen::Matrix<double, 13, 1> w = nnls(a, target);
+  // the isotropic part of C_T is its projection on the target's direction (the fully symmetric
+  // isotropic tensors are one line): scaled to the target's
+  const double along = target.dot(a * w);
+  if (along > 0.0) w *= target.squaredNorm() / along;
+  TetFit fit;
+  for (int e = 0; e < 6; ++e) fit.edges[static_cast<std::size_t>(e)] = w[e];
+  for (int f = 0; f < kFeatureSprings; ++f) fit.features[static_cast<std::size_t>(f)] = w[6 + f];
+  fit.residual = (a * w - target).norm() / target.norm();
+  return fit;
+}
+
+}  // namespace viscera::detail

@@ -1,0 +1,52 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#pragma once
+// Internal: a tet's springs and the isotropic_fit rule that sets them.
+//
+// Linearised, a spring of stiffness k and rest length l along the unit vector u, in a tet of volume
+// V, is the P1 element of the elasticity tensor k l^2 / V u (x) u (x) u (x) u. So a tet's springs give
+// it the tensor C_T = sum_s k_s l_s^2 / V u_s^(x4): eq. 2 (k = E V / l^2 per tet) gives
+// E sum_e u_e^(x4), whose isotropic part is right on every tet but which is anisotropic (cubic on a
+// regular tet), and how the anisotropies of neighbouring tets add up depends on the layout.
+//
+// Six edge directions cannot make a fully symmetric tensor isotropic in general. A tet has seven more
+// lengths that behave like springs, each q = 6 V / |a x b| for two of its edge vectors a, b: the
+// heights of its 4 corners over the opposite faces and the 3 distances between opposite edges. For a
+// uniform strain e, dq / q = n . e n with n the unit normal of a and b, so each adds
+// kappa q^2 / V n^(x4). With the 13, most tets fit the isotropic tensor exactly.
+
+#include <array>
+
+#include <Eigen/Core>
+
+namespace viscera::detail {
+
+// The 7 feature springs of a tet: q = 6 V / |a x b|, a = x[p1] - x[p0], b = x[p3] - x[p2], listed as
+// {p0, p1, p2, p3}: the heights of corners 0..3 (a, b two edges of the opposite face), then the
+// distances between the opposite edges 01|23, 02|13, 03|12.
+inline constexpr int kFeatureSprings = 7;
+inline constexpr int kFeatureEdges[kFeatureSprings][4] = {{1, 2, 1, 3}, {0, 2, 0, 3}, {0, 1, 0, 3}, {0, 1, 0, 2},
+                                                          {0, 1, 2, 3}, {0, 2, 1, 3}, {0, 3, 1, 2}};
+
+// The length [m] of feature spring f of the tet x (corners as rows), > 0 for a positive tet.
+double feature_length(const Eigen::Matrix<double, 4, 3>& x, int f);
+
+struct TetFit {
+  std::array<double, 6> edges{};     // stiffness [N/m] this tet gives to each of its edges (kTetEdges order)
+  std::array<double, 7> features{};  // stiffness [N/m] of its feature springs (kFeatureEdges order)
+  double residual = 0.0;  // |C_T - C| / |C| (Frobenius): 0 = the tet's tensor is the target exactly
+};
+
+// The isotropic_fit of a positively oriented tet: the 13 stiffnesses >= 0 whose tensor C_T is closest
+// (least squares over its 81 components) to the fully symmetric isotropic tensor
+// C = mu (d_ij d_kl + d_ik d_jl + d_il d_jk) [Pa] (Lame lambda = mu: Poisson ratio 1/4), then scaled so
+// that the isotropic part of C_T is C's (a least-squares fit alone shrinks it where it cannot be exact).
+TetFit fit_tet(const Eigen::Matrix<double, 4, 3>& x, double mu);
+
+// The tensor C_T [Pa] of a tet's springs, as its 15 distinct components (i <= j <= k <= l), each
+// scaled by the square root of its multiplicity, so that Euclidean norms are Frobenius norms of the
+// full tensor.
+Eigen::Matrix<double, 15, 1> spring_tensor(const Eigen::Matrix<double, 4, 3>& x, const TetFit& fit);
+// The same for C = mu (d_ij d_kl + d_ik d_jl + d_il d_jk).
+Eigen::Matrix<double, 15, 1> isotropic_tensor(double mu);
+
+}  // namespace viscera::detail
