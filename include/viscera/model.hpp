@@ -26,6 +26,9 @@ enum class StiffnessRule {
   constant,        // k = ModelOptions::constant_stiffness
   inverse_length,  // k = a / l, a = ModelOptions::inverse_length_coefficient [N]
   van_gelder,      // eq. 2: k = E * sum_j V_j / l^2 over the tets sharing the edge
+  isotropic_fit,   // beyond the paper: each tet's 6 edge springs and 7 feature springs (its 4 heights
+                   // and the 3 distances between its opposite edges) fitted to the isotropic tensor of
+                   // E (see Model::feature_stiffness); a spring's k is the sum of its tets' shares
 };
 
 // How spring damping c [N s/m] follows from stiffness and masses.
@@ -47,6 +50,11 @@ const char* name(DampingRule rule);
 struct Material {
   double density = 1000.0;  // D [kg/m^3]
   double young = 3.0e4;     // E [Pa]
+  // Poisson ratio nu [-], in [0.25, 0.495], for the van_gelder and isotropic_fit rules. Springs alone
+  // make nu = 1/4; above it they take the shear modulus mu = E / (2 (1 + nu)) (their stiffness scaled
+  // by 1.25 / (1 + nu)) and each tet adds a volume term of modulus lambda - mu (see
+  // Model::volume_modulus). The constant and inverse_length rules take only 1/4.
+  double poisson = 0.25;
 };
 
 // Default reference length l_ref [m] of the paloc rule. Chosen so that the default block (0.1 m
@@ -155,12 +163,23 @@ struct Model {
   Buffer<int> tets;                    // #T x 4 vertex slots, positively oriented
   Buffer<double> tet_volumes;          // #T [m^3]
   Buffer<std::uint64_t> tet_ids;       // #T, persistent
+  // per tet, under the isotropic_fit rule only (empty otherwise)
+  Buffer<double> tet_edge_stiffness;   // #T x 6 [N/m]: the tet's share of the springs on its edges (k sums them)
+  Buffer<double> feature_stiffness;    // #T x 7 [N/m]: its feature springs, q = 6 V / |a x b| for two edge
+                                       // vectors: the heights of corners 0-3 over their faces, then the
+                                       // distances between the opposite edges 01|23, 02|13, 03|12
+  Buffer<double> feature_lengths;      // #T x 7 [m]: their rest lengths
+  Buffer<double> fit_residuals;        // #T: |C_T - C| / |C| of the tet's tensor against the isotropic one
   // per spring (#S): the unique edges of the tets, in no particular order
   Buffer<int> springs;                 // #S x 2 vertex slots, i < j
   Buffer<std::uint64_t> spring_ids;    // #S, persistent
   Buffer<double> rest_lengths;         // #S [m]
   Buffer<double> stiffness;            // #S [N/m]
   Buffer<double> damping;              // #S [N s/m]
+
+  // the modulus lambda - mu [Pa] of the tets' volume term (energy (lambda - mu) V0 / 2 (V / V0 - 1)^2
+  // a tet), 0 at a Poisson ratio of 1/4
+  double volume_modulus = 0.0;
 
   // stable explicit steps [s] of this model (see stable_dt in step.hpp), computed on every change.
   double dt_undamped = 0.0;

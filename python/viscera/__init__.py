@@ -210,6 +210,14 @@ for _name, _doc in {
     "rest_lengths": "(#S,) spring rest lengths [m]",
     "stiffness": "(#S,) spring stiffness k [N/m]",
     "damping": "(#S,) spring damping c [N s/m]",
+    "tet_edge_stiffness": "(#T, 6) each tet's share [N/m] of the springs on its edges (corners 01 02 03 12 13 23), "
+                          "under isotropic_fit; (0, 6) otherwise",
+    "feature_stiffness": "(#T, 7) stiffness [N/m] of each tet's feature springs: the heights of corners 0-3 over "
+                         "their faces, then the distances between the opposite edges 01|23, 02|13, 03|12 "
+                         "(isotropic_fit; (0, 7) otherwise)",
+    "feature_lengths": "(#T, 7) rest lengths [m] of the feature springs (isotropic_fit; (0, 7) otherwise)",
+    "fit_residuals": "(#T,) |C_T - C| / |C| of each tet's tensor against the isotropic one (isotropic_fit; empty "
+                     "otherwise): 0 where the fit is exact",
 }.items():
     setattr(Model, _name, _view_property(_name, _doc, writable=False))
 

@@ -15,10 +15,14 @@
 #include "adjacency.hpp"
 #include "names.hpp"
 #include "parameters.hpp"
+#include "tet_terms.hpp"
 
 namespace viscera {
 
 namespace {
+
+// the index in kTetEdges of the edge between corners a and b of a tet
+constexpr int kLocalEdge[4][4] = {{-1, 0, 1, 2}, {0, -1, 3, 4}, {1, 3, -1, 5}, {2, 4, 5, -1}};
 
 constexpr detail::NameTable<Transfer, 2> kTransfers{{{"interpolate", Transfer::interpolate}, {"relax", Transfer::relax}}};
 
@@ -161,6 +165,8 @@ struct Scratch {
   KeySet edge_set;
   Marks count_marks;
   std::vector<long> tet_counts;  // per vertex slot, where count_marks marks it
+  Marks tet_marks;               // dedupe of the tets whose own terms add to the rows
+  std::vector<double> row_sums;  // per vertex slot: a row's stiffness bound being summed
 };
 Scratch& scratch() {
   thread_local Scratch s;
@@ -222,7 +228,7 @@ void build_incidence(Model& model) {
   for (int v = 0; v < nv; ++v) {
     const auto i = static_cast<std::size_t>(v);
     double kb = 0.0, cb = 0.0;
-    if (!model.fixed[i]) gershgorin_row(model, v, in.vertex_springs[i], kb, cb);
+    if (!model.fixed[i]) gershgorin_row(model, v, in.vertex_springs[i], in.vertex_tets[i], kb, cb);
     in.row_stiffness.set(i, kb);
     in.row_damping.set(i, cb);
   }
@@ -380,6 +386,7 @@ Eigen::Vector3d acceleration(const Model& model, const State& state, int v) {
 // most a quarter of the vertex's shortest rest length. targets[k] goes with vertices[k].
 void relax(const Model& model, State& state, const std::vector<int>& vertices, const Eigen::Vector3d* targets, int sweeps) {
   const Incidence& in = model.incidence;
+  const detail::TetTermsView terms = detail::tet_terms_view(model);
   double* x = state.positions.data();
   const double* u = state.velocities.data();
   for (int sweep = 0; sweep < sweeps; ++sweep) {
@@ -405,6 +412,16 @@ void relax(const Model& model, State& state, const std::vector<int>& vertices, c
         r += (ks * (l - l0) + model.damping[q] * rate) * n;
         h += ks * (n * n.transpose() + std::max(0.0, 1.0 - l0 / l) * (Eigen::Matrix3d::Identity() - n * n.transpose()));
       }
+      if (terms.any())  // the tets' own terms on v: s e g_v, and their Gauss-Newton block s g_v g_v^T
+        for (const int t : in.vertex_tets[i]) {
+          const int* k = model.tets.data() + 4 * static_cast<std::size_t>(t);
+          const int c = k[0] == v ? 0 : k[1] == v ? 1 : k[2] == v ? 2 : 3;
+          detail::for_each_tet_term(terms, t, x, [&](double s, double e, const auto& g) {
+            const Eigen::Vector3d gv(g[c][0], g[c][1], g[c][2]);
+            r += s * e * gv;
+            h += s * gv * gv.transpose();
+          });
+        }
       const Eigen::Vector3d step = h.ldlt().solve(-r);
       if (!step.allFinite()) continue;
       const double cap = 0.25 * shortest, length = step.norm();
@@ -447,6 +464,7 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
 
   Incidence& in = model.incidence;
   const ModelOptions& o = model.options;
+  const bool tet_springs = detail::has_tet_springs(o);
   Scratch& tmp = scratch();
   SlotTracker vertex_slots(model.n_vertices(), tmp.vertex_slots, tmp.vertex_origins);
   SlotTracker tet_slots(model.n_tets(), tmp.tet_slots, tmp.tet_origins);
@@ -521,6 +539,12 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     swap_remove(model.tets, t, 4);
     swap_remove(model.tet_volumes, t, 1);
     swap_remove(model.tet_ids, t, 1);
+    if (tet_springs) {
+      swap_remove(model.tet_edge_stiffness, t, 6);
+      swap_remove(model.feature_stiffness, t, detail::kFeatureSprings);
+      swap_remove(model.feature_lengths, t, detail::kFeatureSprings);
+      swap_remove(model.fit_residuals, t, 1);
+    }
     in.tet_slot.erase(id);
     tet_slots.remove(t);
   }
@@ -537,6 +561,17 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     model.tet_volumes.edit().push_back(signed_volume(row3(model.rest_positions, k[0]), row3(model.rest_positions, k[1]),
                                                      row3(model.rest_positions, k[2]), row3(model.rest_positions, k[3])));
     model.tet_ids.edit().push_back(at.id);
+    if (tet_springs) {  // the rule's springs of the new tet
+      Eigen::Matrix<double, 4, 3> x;
+      for (int a = 0; a < 4; ++a) x.row(a) = row3(model.rest_positions, k[u(a)]).transpose();
+      const detail::TetFit fit = detail::tet_springs(o, x);
+      for (const double w : fit.edges) model.tet_edge_stiffness.edit().push_back(w);
+      for (int f = 0; f < detail::kFeatureSprings; ++f) {
+        model.feature_stiffness.edit().push_back(fit.features[u(f)]);
+        model.feature_lengths.edit().push_back(detail::feature_length(x, f));
+      }
+      model.fit_residuals.edit().push_back(fit.residual);
+    }
     in.tet_slot[at.id] = t;
     tet_slots.add();
     touch_tet(t);
@@ -555,25 +590,32 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     }
     return -1;
   };
-  auto edge_volume = [&](int a, int b) {
+  // the summed volume of the tets on edge ab (-1 if none) and, under isotropic_fit, their summed shares
+  auto edge_volume = [&](int a, int b, double& fitted) {
     if (in.vertex_tets[u(b)].size() < in.vertex_tets[u(a)].size()) std::swap(a, b);  // the shorter list
     double volume = 0.0;
     bool any = false;
+    fitted = 0.0;
     for (const int t : in.vertex_tets[u(a)]) {
       const int* k = model.tets.data() + 4 * u(t);
-      if (k[0] == b || k[1] == b || k[2] == b || k[3] == b) {
-        volume += model.tet_volumes[u(t)];
-        any = true;
+      const int cb = k[0] == b ? 0 : k[1] == b ? 1 : k[2] == b ? 2 : k[3] == b ? 3 : -1;
+      if (cb < 0) continue;
+      volume += model.tet_volumes[u(t)];
+      any = true;
+      if (tet_springs) {
+        const int ca = k[0] == a ? 0 : k[1] == a ? 1 : k[2] == a ? 2 : 3;
+        fitted += model.tet_edge_stiffness[6 * u(t) + u(kLocalEdge[ca][cb])];
       }
     }
     return any ? volume : -1.0;
   };
   std::vector<std::pair<int, int>>& kept = tmp.kept;  // (spring slot, -) of the touched edges that stay
   kept.clear();
-  std::vector<double> kept_volume;
+  std::vector<double> kept_volume, kept_fitted;
   for (const std::uint64_t key : edge_set.keys()) {  // in a deterministic order (that of the change)
     const int a = static_cast<int>(key >> 32), b = static_cast<int>(key & 0xffffffffu);
-    const double volume = edge_volume(a, b);
+    double fitted = 0.0;
+    const double volume = edge_volume(a, b, fitted);
     int s = find_spring(a, b);
     if (volume < 0.0) {
       if (s < 0) continue;
@@ -607,13 +649,14 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     }
     kept.emplace_back(s, 0);
     kept_volume.push_back(volume);
+    kept_fitted.push_back(fitted);
   }
   std::vector<int>& damping = tmp.damping;  // springs whose damping follows, each once
   damping.clear();
   tmp.spring_marks.next();
   for (std::size_t e = 0; e < kept.size(); ++e) {
     const int s = kept[e].first;
-    model.stiffness.edit()[u(s)] = detail::spring_stiffness(o, model.rest_lengths[u(s)], kept_volume[e]);
+    model.stiffness.edit()[u(s)] = detail::spring_stiffness(o, model.rest_lengths[u(s)], kept_volume[e], kept_fitted[e]);
     if (tmp.spring_marks.mark(u(s))) damping.push_back(s);
   }
 
@@ -685,12 +728,34 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   }
 
   // the stable steps: the Gershgorin rows around the change, then their maxima (the tree's root)
+  // (the tets' own terms, where the model has them: each tet around the rows once, added to those of
+  // its corners that are rows)
+  const detail::TetTermsView terms = detail::tet_terms_view(model);
+  std::vector<double>& sums = tmp.row_sums;
+  if (sums.size() < u(model.n_vertices())) sums.resize(u(model.n_vertices()));
+  tmp.vertex_marks.next();
+  static const std::vector<int> no_tets;
   for (const int v : rows) {
     double kb = 0.0, cb = 0.0;
-    if (!model.fixed[u(v)]) detail::gershgorin_row(model, v, in.vertex_springs[u(v)], kb, cb);
-    in.row_stiffness.set(u(v), kb);
+    if (!model.fixed[u(v)]) detail::gershgorin_row(model, v, in.vertex_springs[u(v)], no_tets, kb, cb);
+    sums[u(v)] = kb;
     in.row_damping.set(u(v), cb);
+    tmp.vertex_marks.mark(u(v));
   }
+  if (terms.any()) {
+    tmp.tet_marks.next();
+    double add[4];
+    for (const int v : rows)
+      for (const int t : in.vertex_tets[u(v)]) {
+        if (!tmp.tet_marks.mark(u(t))) continue;
+        detail::tet_gershgorin(model, t, add);
+        for (int c = 0; c < 4; ++c) {
+          const int corner = model.tets[4 * u(t) + u(c)];
+          if (tmp.vertex_marks.marked(u(corner))) sums[u(corner)] += add[c];
+        }
+      }
+  }
+  for (const int v : rows) in.row_stiffness.set(u(v), sums[u(v)]);
   detail::stable_steps(in.row_stiffness.max(), in.row_damping.max(), model.dt_undamped, model.dt_damped);
 
   // the new vertices' positions relaxed, in every state

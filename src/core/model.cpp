@@ -14,16 +14,18 @@
 #include "adjacency.hpp"
 #include "names.hpp"
 #include "parameters.hpp"
+#include "tet_terms.hpp"
 #include "viscera/step.hpp"
 
 namespace viscera {
 
 namespace {
 
-constexpr detail::NameTable<StiffnessRule, 3> kStiffness{{
+constexpr detail::NameTable<StiffnessRule, 4> kStiffness{{
     {"constant", StiffnessRule::constant},
     {"inverse_length", StiffnessRule::inverse_length},
     {"van_gelder", StiffnessRule::van_gelder},
+    {"isotropic_fit", StiffnessRule::isotropic_fit},
 }};
 constexpr detail::NameTable<DampingRule, 6> kDamping{{
     {"none", DampingRule::none},
@@ -64,16 +66,43 @@ void check_options(const ModelOptions& o) {
   if (o.damping == DampingRule::constant)
     require_positive(o.constant_damping, "constant_damping [N s/m] (needed by the constant damping rule)");
   if (o.damping == DampingRule::paloc) require_positive(o.reference_length, "reference_length l_ref [m]");
+  const double nu = o.material.poisson;
+  if (!(nu >= 0.25 && nu <= 0.495)) {
+    std::ostringstream s;
+    s << "Poisson ratio nu must lie in [0.25, 0.495] (springs make 1/4, a volume term adds to it), got " << nu;
+    throw std::invalid_argument(s.str());
+  }
+  if (nu != 0.25 && (o.stiffness == StiffnessRule::constant || o.stiffness == StiffnessRule::inverse_length)) {
+    std::ostringstream s;
+    s << "the " << name(o.stiffness) << " stiffness rule takes no Poisson ratio other than 0.25 (got " << nu
+      << "): use van_gelder or isotropic_fit";
+    throw std::invalid_argument(s.str());
+  }
   if (o.damping == DampingRule::kelvin_voigt) require_positive(o.retardation_time, "retardation_time beta [s]");
 }
 
-double spring_stiffness(const ModelOptions& o, double l, double incident_volume) {
+// the springs' share of the stiffness: mu / mu(nu = 1/4) = 1.25 / (1 + nu)
+double shear_fraction(const ModelOptions& o) { return 1.25 / (1.0 + o.material.poisson); }
+
+double spring_stiffness(const ModelOptions& o, double l, double incident_volume, double fitted) {
   switch (o.stiffness) {
     case StiffnessRule::constant: return o.constant_stiffness;
     case StiffnessRule::inverse_length: return o.inverse_length_coefficient / l;
-    case StiffnessRule::van_gelder: return o.material.young * incident_volume / (l * l);  // eq. 2
+    case StiffnessRule::van_gelder: return shear_fraction(o) * o.material.young * incident_volume / (l * l);  // eq. 2
+    case StiffnessRule::isotropic_fit: return fitted;
   }
   return 0.0;
+}
+
+double volume_modulus(const ModelOptions& o) {
+  const double e = o.material.young, nu = o.material.poisson;
+  if (nu == 0.25) return 0.0;
+  const double lambda = e * nu / ((1.0 + nu) * (1.0 - 2.0 * nu)), mu = e / (2.0 * (1.0 + nu));
+  return std::max(0.0, lambda - mu);
+}
+
+TetFit tet_springs(const ModelOptions& o, const Eigen::Matrix<double, 4, 3>& x) {
+  return fit_tet(x, o.material.young / (2.0 * (1.0 + o.material.poisson)));
 }
 
 double spring_damping(const ModelOptions& o, double k, double m, double l) {
@@ -103,6 +132,34 @@ Parameters compute_parameters(const TetMesh& mesh, const ModelOptions& o) {
   // springs: unique edges, each with the summed volume of the tets sharing it
   const std::vector<EdgeVolume> edges = edges_with_volumes(mesh, vertex_tets(mesh), p.tet_volumes);
   const auto ns = static_cast<Eigen::Index>(edges.size());
+  p.volume_modulus = volume_modulus(o);
+
+  // isotropic_fit: every tet's springs, and the sum of the tets' shares on each edge (edges are sorted)
+  Eigen::VectorXd fitted = Eigen::VectorXd::Zero(ns);
+  if (has_tet_springs(o)) {
+    p.tet_edge_stiffness.resize(6 * nt);
+    p.feature_stiffness.resize(kFeatureSprings * nt);
+    p.feature_lengths.resize(kFeatureSprings * nt);
+    p.fit_residuals.resize(nt);
+    for (Eigen::Index t = 0; t < nt; ++t) {
+      Eigen::Matrix<double, 4, 3> x;
+      for (int a = 0; a < 4; ++a) x.row(a) = mesh.vertices.row(mesh.tets(t, a));
+      const TetFit fit = tet_springs(o, x);
+      for (int e = 0; e < 6; ++e) {
+        p.tet_edge_stiffness[6 * t + e] = fit.edges[static_cast<std::size_t>(e)];
+        const int i = std::min(mesh.tets(t, kTetEdges[e][0]), mesh.tets(t, kTetEdges[e][1]));
+        const int j = std::max(mesh.tets(t, kTetEdges[e][0]), mesh.tets(t, kTetEdges[e][1]));
+        const auto at = std::lower_bound(edges.begin(), edges.end(), std::pair(i, j),
+                                         [](const EdgeVolume& a, std::pair<int, int> b) { return std::pair(a.i, a.j) < b; });
+        fitted[at - edges.begin()] += fit.edges[static_cast<std::size_t>(e)];
+      }
+      for (int f = 0; f < kFeatureSprings; ++f) {
+        p.feature_stiffness[kFeatureSprings * t + f] = fit.features[static_cast<std::size_t>(f)];
+        p.feature_lengths[kFeatureSprings * t + f] = feature_length(x, f);
+      }
+      p.fit_residuals[t] = fit.residual;
+    }
+  }
   p.springs.resize(ns, 2);
   p.rest_lengths.resize(ns);
   p.stiffness.resize(ns);
@@ -112,13 +169,14 @@ Parameters compute_parameters(const TetMesh& mesh, const ModelOptions& o) {
     p.springs.row(s) << e.i, e.j;
     const double l = (mesh.vertices.row(e.i) - mesh.vertices.row(e.j)).norm();
     p.rest_lengths[s] = l;
-    p.stiffness[s] = spring_stiffness(o, l, e.volume);
+    p.stiffness[s] = spring_stiffness(o, l, e.volume, fitted[s]);
     p.damping[s] = spring_damping(o, p.stiffness[s], p.masses[e.i] + p.masses[e.j], l);
   }
   return p;
 }
 
-void gershgorin_row(const Model& model, int v, const std::vector<int>& springs_of_v, double& kb, double& cb) {
+void gershgorin_row(const Model& model, int v, const std::vector<int>& springs_of_v, const std::vector<int>& tets_of_v,
+                    double& kb, double& cb) {
   // row v of M^-1/2 A M^-1/2: diagonal block norm <= sum a/m_v, off-diagonal blocks a/sqrt(m_v m_j)
   kb = 0.0;
   cb = 0.0;
@@ -130,6 +188,32 @@ void gershgorin_row(const Model& model, int v, const std::vector<int>& springs_o
     kb += model.stiffness[s] * (1.0 / m[v] + off);
     cb += model.damping[s] * (1.0 / m[v] + off);
   }
+  double rows[4];
+  for (const int t : tets_of_v) {
+    tet_gershgorin(model, t, rows);
+    for (int c = 0; c < 4; ++c)
+      if (model.tets[4 * static_cast<std::size_t>(t) + static_cast<std::size_t>(c)] == v) kb += rows[c];
+  }
+}
+
+void tet_gershgorin(const Model& model, int t, double rows[4]) {
+  for (int c = 0; c < 4; ++c) rows[c] = 0.0;
+  const TetTermsView view = tet_terms_view(model);
+  if (!view.any()) return;
+  const int* k = model.tets.data() + 4 * static_cast<std::size_t>(t);
+  const double* m = model.masses.data();
+  const std::uint8_t* fixed = model.fixed.data();
+  // a term s e^2 / 2 has the Hessian blocks s g_c g_d^T at rest, of norm s |g_c| |g_d|
+  for_each_tet_term(view, t, model.rest_positions.data(), [&](double s, double, const auto& g) {
+    double norm[4];
+    for (int c = 0; c < 4; ++c) norm[c] = std::sqrt(g[c][0] * g[c][0] + g[c][1] * g[c][1] + g[c][2] * g[c][2]);
+    for (int c = 0; c < 4; ++c) {
+      if (fixed[k[c]]) continue;
+      for (int d = 0; d < 4; ++d)
+        if (d == c) rows[c] += s * norm[c] * norm[c] / m[k[c]];
+        else if (!fixed[k[d]]) rows[c] += s * norm[c] * norm[d] / std::sqrt(m[k[c]] * m[k[d]]);
+    }
+  });
 }
 
 void stable_steps(double w2, double g, double& dt_undamped, double& dt_damped) {
@@ -153,6 +237,11 @@ void spectral_bounds(const Model& model, double& w2, double& g) {
     cb[i] += c * (1.0 / m[i] + off);
     cb[j] += c * (1.0 / m[j] + off);
   }
+  double rows[4];
+  for (int t = 0; t < model.n_tets(); ++t) {
+    tet_gershgorin(model, t, rows);
+    for (int c = 0; c < 4; ++c) kb[static_cast<std::size_t>(model.tets[4 * static_cast<std::size_t>(t) + static_cast<std::size_t>(c)])] += rows[c];
+  }
   w2 = 0.0;
   g = 0.0;
   for (int v = 0; v < nv; ++v)
@@ -162,7 +251,7 @@ void spectral_bounds(const Model& model, double& w2, double& g) {
     }
 }
 
-void check_parameters(const Parameters& p) {
+void check_parameters(const Parameters& p, const ModelOptions& o) {
   auto fail = [](const char* what, Eigen::Index i, double value, const char* unit) {
     std::ostringstream s;
     s << what << " " << i << " comes out as " << value << " " << unit
@@ -173,14 +262,16 @@ void check_parameters(const Parameters& p) {
     if (!(std::isfinite(p.masses[v]) && p.masses[v] > 0.0)) fail("the mass of vertex", v, p.masses[v], "kg");
   for (Eigen::Index s = 0; s < p.stiffness.size(); ++s) {
     if (!(std::isfinite(p.rest_lengths[s]) && p.rest_lengths[s] > 0.0)) fail("the rest length of spring", s, p.rest_lengths[s], "m");
-    if (!(std::isfinite(p.stiffness[s]) && p.stiffness[s] > 0.0)) fail("the stiffness of spring", s, p.stiffness[s], "N/m");
+    // (a fitted spring may be 0: its tets' feature springs carry what it would)
+    if (!(std::isfinite(p.stiffness[s]) && (p.stiffness[s] > 0.0 || (has_tet_springs(o) && p.stiffness[s] == 0.0))))
+      fail("the stiffness of spring", s, p.stiffness[s], "N/m");
     if (!(std::isfinite(p.damping[s]) && p.damping[s] >= 0.0)) fail("the damping of spring", s, p.damping[s], "N s/m");
   }
 }
 
 Model build(const ModelOptions& options, const TetMesh& mesh, const std::vector<std::uint8_t>& fixed) {
   const Parameters p = compute_parameters(mesh, options);
-  check_parameters(p);
+  check_parameters(p, options);
   const auto nv = static_cast<std::size_t>(mesh.vertices.rows());
   auto buffer = [](const auto& eigen) {
     using T = std::decay_t<decltype(eigen(0))>;
@@ -200,6 +291,11 @@ Model build(const ModelOptions& options, const TetMesh& mesh, const std::vector<
   model.rest_lengths = buffer(p.rest_lengths);
   model.stiffness = buffer(p.stiffness);
   model.damping = buffer(p.damping);
+  model.tet_edge_stiffness = buffer(p.tet_edge_stiffness);
+  model.feature_stiffness = buffer(p.feature_stiffness);
+  model.feature_lengths = buffer(p.feature_lengths);
+  model.fit_residuals = buffer(p.fit_residuals);
+  model.volume_modulus = p.volume_modulus;
   model.topology_id = TopologyId::next();
 
   // stable explicit steps at rest
@@ -359,6 +455,18 @@ void validate(const Model& model) {
   }
   for (std::size_t t = 0; t < nt; ++t)
     if (!same(model.tet_volumes[t], p.tet_volumes[static_cast<Eigen::Index>(t)])) fail("volume of tet " + std::to_string(t));
+  // the tets' own springs, where the rule gives them
+  auto same_array = [&](const Buffer<double>& b, const Eigen::VectorXd& fresh, const char* what) {
+    if (b.size() != static_cast<std::size_t>(fresh.size())) fail(std::string(what) + ": size differs from the rule's");
+    for (std::size_t i = 0; i < b.size(); ++i)
+      if (!(std::abs(b[i] - fresh[static_cast<Eigen::Index>(i)]) <= 1e-12 * std::max(std::abs(b[i]), std::abs(fresh[static_cast<Eigen::Index>(i)])) + 1e-300))
+        fail(std::string(what) + " of entry " + std::to_string(i) + " differs from its rule");
+  };
+  same_array(model.tet_edge_stiffness, p.tet_edge_stiffness, "tet_edge_stiffness");
+  same_array(model.feature_stiffness, p.feature_stiffness, "feature_stiffness");
+  same_array(model.feature_lengths, p.feature_lengths, "feature_lengths");
+  same_array(model.fit_residuals, p.fit_residuals, "fit_residuals");
+  if (model.volume_modulus != p.volume_modulus) fail("volume_modulus differs from the material's");
   // springs in any order: each the fresh edge with the same end slots
   std::map<std::pair<int, int>, Eigen::Index> fresh;
   for (Eigen::Index e = 0; e < p.springs.rows(); ++e) fresh[{p.springs(e, 0), p.springs(e, 1)}] = e;

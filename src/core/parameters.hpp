@@ -4,6 +4,7 @@
 
 #include <vector>
 
+#include "tet_fit.hpp"
 #include "viscera/model.hpp"
 
 namespace viscera::detail {
@@ -15,6 +16,9 @@ struct Parameters {
   Eigen::VectorXd rest_lengths;  // #S [m]
   Eigen::VectorXd stiffness;     // #S [N/m]
   Eigen::VectorXd damping;       // #S [N s/m]
+  // under isotropic_fit (empty otherwise), #T x 6, #T x 7, #T x 7, #T: see Model
+  Eigen::VectorXd tet_edge_stiffness, feature_stiffness, feature_lengths, fit_residuals;
+  double volume_modulus = 0.0;   // [Pa]
 };
 
 // Throws std::invalid_argument on absurd options (names the option).
@@ -26,14 +30,23 @@ void check_options(const ModelOptions& options);
 inline double vertex_mass(const ModelOptions& o, double incident_volume) {
   return o.material.density * incident_volume / 4.0;
 }
-// stiffness [N/m] of a spring of rest length l [m] whose tets have the summed volume V [m^3]
-double spring_stiffness(const ModelOptions& o, double l, double incident_volume);
+// stiffness [N/m] of a spring of rest length l [m] whose tets have the summed volume V [m^3] and, under
+// isotropic_fit, give it the summed share `fitted` [N/m]
+double spring_stiffness(const ModelOptions& o, double l, double incident_volume, double fitted);
+// whether the rule gives each tet springs of its own (the per-tet arrays of Model)
+inline bool has_tet_springs(const ModelOptions& o) { return o.stiffness == StiffnessRule::isotropic_fit; }
+// lambda - mu [Pa] of the options' material (0 at nu = 1/4)
+double volume_modulus(const ModelOptions& o);
+// the isotropic_fit of the tet with corners x (rows) under the options' material
+TetFit tet_springs(const ModelOptions& o, const Eigen::Matrix<double, 4, 3>& x);
 // damping [N s/m] of a spring of stiffness k, end masses summing to M [kg], rest length l
 double spring_damping(const ModelOptions& o, double k, double end_masses, double l);
 
-// Row v of the block-Gershgorin bounds (see spectral_bounds) from the springs around v.
-void gershgorin_row(const Model& model, int v, const std::vector<int>& springs_of_v, double& stiffness_row,
-                    double& damping_row);
+// Row v of the block-Gershgorin bounds (see spectral_bounds) from the springs and tets around v.
+void gershgorin_row(const Model& model, int v, const std::vector<int>& springs_of_v, const std::vector<int>& tets_of_v,
+                    double& stiffness_row, double& damping_row);
+// The Gershgorin row contributions of tet t's own terms (tet_terms.hpp) to its 4 corners, at rest.
+void tet_gershgorin(const Model& model, int t, double rows[4]);
 // The stable explicit steps [s] of the largest row bounds (0 when there is no free spring).
 void stable_steps(double stiffness_bound, double damping_bound, double& dt_undamped, double& dt_damped);
 

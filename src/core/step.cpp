@@ -4,6 +4,8 @@
 
 #include "viscera/step.hpp"
 
+#include "tet_terms.hpp"
+
 #include <algorithm>
 #include <array>
 #include <chrono>
@@ -34,10 +36,12 @@ struct ModelView {
   const int* spring;
   const std::uint8_t* fixed;
   double g[3];
+  detail::TetTermsView tet;  // the tets' own terms (feature springs, volume), when the model has them
   explicit ModelView(const Model& m)
       : nv(m.n_vertices()), ns(m.n_springs()), mass(m.masses.data()), inv_mass(m.inverse_masses.data()),
         l0(m.rest_lengths.data()), k(m.stiffness.data()), c(m.damping.data()), spring(m.springs.data()),
-        fixed(m.fixed.data()), g{m.options.gravity[0], m.options.gravity[1], m.options.gravity[2]} {}
+        fixed(m.fixed.data()), g{m.options.gravity[0], m.options.gravity[1], m.options.gravity[2]},
+        tet(detail::tet_terms_view(m)) {}
 };
 
 enum ForceTerms { kElastic = 1, kDamping = 2, kAll = 3 };
@@ -118,17 +122,28 @@ bool forces(const ModelView& m, const double* x, const double* v, const double* 
     }
     if constexpr (kCheckStretch) overstretched |= l > max_stretch * m.l0[s];
   }
+  // the tets' own terms: f = -s e grad e
+  if ((terms & kElastic) && m.tet.any())
+    for (int t = 0; t < m.tet.nt; ++t) {
+      const int* k = m.tet.tets + 4 * t;
+      detail::for_each_tet_term(m.tet, t, x, [&](double s, double e, const auto& g) {
+        for (int c = 0; c < 4; ++c)
+          for (int a = 0; a < 3; ++a) f[3 * k[c] + a] -= s * e * g[c][a];
+      });
+    }
   return overstretched;
 }
 
 // y = A p for A = a_m M + a_c C + a_k K, with C = sum c u u^T and K = sum k (u u^T + alpha (I - u u^T)),
 // alpha = max(0, 1 - l0/l) (the geometric term, clamped so that A stays positive definite);
-// rows of fixed vertices are the identity.
+// rows of fixed vertices are the identity. The tets' own terms add a_k sum s g g^T at the positions x
+// (their Gauss-Newton part: positive semidefinite).
 struct SystemMatrix {
   const ModelView& m;
   const double* dirs;
   const double* lengths;
   double a_m, a_c, a_k;
+  const double* x = nullptr;  // positions of the tets' terms (needed when a_k > 0 and the model has them)
 
   void apply(const double* p, double* y) const {
     for (int i = 0; i < m.nv; ++i)
@@ -149,6 +164,18 @@ struct SystemMatrix {
         if (!m.fixed[j]) y[3 * j + a] -= ya;
       }
     }
+    if (a_k > 0.0 && m.tet.any())
+      for (int t = 0; t < m.tet.nt; ++t) {
+        const int* k = m.tet.tets + 4 * t;
+        detail::for_each_tet_term(m.tet, t, x, [&](double s, double, const auto& g) {
+          double gp = 0.0;
+          for (int c = 0; c < 4; ++c)
+            if (!m.fixed[k[c]]) gp += g[c][0] * p[3 * k[c]] + g[c][1] * p[3 * k[c] + 1] + g[c][2] * p[3 * k[c] + 2];
+          for (int c = 0; c < 4; ++c)
+            if (!m.fixed[k[c]])
+              for (int a = 0; a < 3; ++a) y[3 * k[c] + a] += a_k * s * gp * g[c][a];
+        });
+      }
   }
 
   void diagonal(double* d) const {
@@ -164,6 +191,15 @@ struct SystemMatrix {
         if (!m.fixed[j]) d[3 * j + a] += daa;
       }
     }
+    if (a_k > 0.0 && m.tet.any())
+      for (int t = 0; t < m.tet.nt; ++t) {
+        const int* k = m.tet.tets + 4 * t;
+        detail::for_each_tet_term(m.tet, t, x, [&](double s, double, const auto& g) {
+          for (int c = 0; c < 4; ++c)
+            if (!m.fixed[k[c]])
+              for (int a = 0; a < 3; ++a) d[3 * k[c] + a] += a_k * s * g[c][a] * g[c][a];
+        });
+      }
   }
 };
 
@@ -309,7 +345,7 @@ Faults implicit_euler(const ModelView& m, State& state, double dt, const StepOpt
   double weights = 0.0;
   for (int i = 0; i < m.nv; ++i) weights += m.mass[i] * m.mass[i] * (m.g[0] * m.g[0] + m.g[1] * m.g[1] + m.g[2] * m.g[2]);
   const double scale = std::max(residual, dt * std::sqrt(weights)) + 1e-300;
-  const SystemMatrix A{m, w.spring_directions.data(), w.spring_lengths.data(), 1.0, dt, dt * dt};
+  const SystemMatrix A{m, w.spring_directions.data(), w.spring_lengths.data(), 1.0, dt, dt * dt, w.trial_positions.data()};
   for (int it = 0; it < o.max_newton_iterations && residual > o.newton_tolerance * scale; ++it) {
     // solve A delta = -g at the current iterate (directions were stored by the residual)
     for (int i = 0; i < n; ++i) {
@@ -384,7 +420,7 @@ Faults implicit_euler(const ModelView& m, State& state, double dt, const StepOpt
   throw DivergenceError(s.str(), v, state.time);
 }
 
-// sum of k (l - l0)^2 / 2 [J]
+// sum of k (l - l0)^2 / 2 over the springs and s e^2 / 2 over the tets' own terms [J]
 double elastic_energy(const ModelView& m, const double* x) {
   double e = 0.0;
   for (int s = 0; s < m.ns; ++s) {
@@ -393,6 +429,8 @@ double elastic_energy(const ModelView& m, const double* x) {
     const double stretch = std::sqrt(dx * dx + dy * dy + dz * dz) - m.l0[s];
     e += 0.5 * m.k[s] * stretch * stretch;
   }
+  if (m.tet.any())
+    for (int t = 0; t < m.tet.nt; ++t) detail::for_each_tet_term(m.tet, t, x, [&](double s, double d, const auto&) { e += 0.5 * s * d * d; });
   return e;
 }
 
@@ -521,7 +559,7 @@ StaticInfo solve_static(const Model& model, State& state, const StaticOptions& o
 
   const double* zero_v = w.velocity_iterate.data();
   std::fill(w.velocity_iterate.begin(), w.velocity_iterate.end(), 0.0);
-  const SystemMatrix K{m, w.spring_directions.data(), w.spring_lengths.data(), 0.0, 0.0, 1.0};
+  const SystemMatrix K{m, w.spring_directions.data(), w.spring_lengths.data(), 0.0, 0.0, 1.0, x};
   StaticInfo info;
   auto free_residual = [&] {  // the largest free force; NaN if any is
     double r = 0.0;

@@ -203,6 +203,10 @@ void take_model_array(ArrayView& v, const Model& m, const std::string& what) {
   if (what == "rest_lengths") return take(v, m.rest_lengths, 0);
   if (what == "stiffness") return take(v, m.stiffness, 0);
   if (what == "damping") return take(v, m.damping, 0);
+  if (what == "tet_edge_stiffness") return take(v, m.tet_edge_stiffness, 6);
+  if (what == "feature_stiffness") return take(v, m.feature_stiffness, 7);
+  if (what == "feature_lengths") return take(v, m.feature_lengths, 7);
+  if (what == "fit_residuals") return take(v, m.fit_residuals, 0);
   throw std::invalid_argument("no model array '" + what + "'");
 }
 
@@ -370,14 +374,19 @@ NB_MODULE(_viscera, m) {
   bind_surface(m);  // surface meshes (Mesh_3) and tet quality: bind_surface.cpp
 
   // model
-  nb::class_<Material>(m, "Material", "Tissue material: density D [kg/m^3] and Young's modulus E [Pa].")
+  nb::class_<Material>(m, "Material", "Tissue material: density D [kg/m^3], Young's modulus E [Pa], Poisson ratio nu [-].")
       .def(
-          "__init__", [](Material* self, double density, double young) { new (self) Material{density, young}; },
-          "density"_a = 1000.0, "young"_a = 3.0e4)
+          "__init__",
+          [](Material* self, double density, double young, double poisson) { new (self) Material{density, young, poisson}; },
+          "density"_a = 1000.0, "young"_a = 3.0e4, "poisson"_a = 0.25)
       .def_rw("density", &Material::density, "D [kg/m^3]")
       .def_rw("young", &Material::young, "E [Pa]")
+      .def_rw("poisson", &Material::poisson,
+              "nu [-] in [0.25, 0.495] (van_gelder and isotropic_fit): springs make 1/4; above it they take the shear "
+              "modulus E / (2 (1 + nu)) and each tet adds a volume term of modulus lambda - mu")
       .def("__repr__", [](const Material& x) {
-        return "Material(density=" + std::to_string(x.density) + ", young=" + std::to_string(x.young) + ")";
+        return "Material(density=" + std::to_string(x.density) + ", young=" + std::to_string(x.young) +
+               ", poisson=" + std::to_string(x.poisson) + ")";
       });
 
   nb::class_<ModelOptions>(m, "ModelOptions", "Material, parameter rules (by name), their scales, gravity, fixed vertices.")
@@ -387,7 +396,8 @@ NB_MODULE(_viscera, m) {
       .def_prop_rw(
           "stiffness", [](const ModelOptions& o) { return std::string(name(o.stiffness)); },
           [](ModelOptions& o, const std::string& s) { o.stiffness = stiffness_rule_from_name(s); },
-          "stiffness rule: 'constant', 'inverse_length' or 'van_gelder' (eq. 2)")
+          "stiffness rule: 'constant', 'inverse_length', 'van_gelder' (eq. 2) or 'isotropic_fit' (each tet's 6 edge "
+          "springs and 7 feature springs fitted to the isotropic tensor of E)")
       .def_prop_rw(
           "damping", [](const ModelOptions& o) { return std::string(name(o.damping)); },
           [](ModelOptions& o, const std::string& s) { o.damping = damping_rule_from_name(s); },
@@ -428,6 +438,8 @@ NB_MODULE(_viscera, m) {
                    "stable explicit step without damping [s]")
       .def_prop_ro("dt_damped", [](const Model& x) { return with_model(x, [&] { return x.dt_damped; }); },
                    "stable symplectic Euler step with damping [s]")
+      .def_prop_ro("volume_modulus", [](const Model& x) { return with_model(x, [&] { return x.volume_modulus; }); },
+                   "modulus lambda - mu [Pa] of the tets' volume term (0 at a Poisson ratio of 1/4)")
       .def_prop_ro("n_vertices", [](const Model& x) { return with_model(x, [&] { return x.n_vertices(); }); })
       .def_prop_ro("n_tets", [](const Model& x) { return with_model(x, [&] { return x.n_tets(); }); })
       .def_prop_ro("n_springs", [](const Model& x) { return with_model(x, [&] { return x.n_springs(); }); })

@@ -167,9 +167,13 @@ TetMesh notched_box(int n) {
 }
 
 // Checks every check_every operations (VISCERA_CHECK_EVERY=1 in the environment: after each one).
-Property run_random(const TetMesh& mesh, std::uint64_t seed, long successes, int check_every) {
+Property run_random(const TetMesh& mesh, std::uint64_t seed, long successes, int check_every,
+                    StiffnessRule rule = StiffnessRule::van_gelder, double poisson = 0.25) {
   if (const char* every = std::getenv("VISCERA_CHECK_EVERY")) check_every = std::max(1, std::atoi(every));
-  Model model = make_model(mesh, base_fixed(mesh));
+  ModelOptions options = base_fixed(mesh);
+  options.stiffness = rule;
+  options.material.poisson = poisson;
+  Model model = make_model(mesh, options);
   State state(model), affine(model);
   Eigen::Matrix3d a;
   a << 1.05, 0.1, 0.0, 0.0, 0.95, -0.05, 0.02, 0.0, 1.1;
@@ -257,6 +261,16 @@ TEST(MultiresProperty, FiveTetLayout) {
   std::printf("[ property ] five box2: %ld inserted, %ld boundary splits, %ld removed, %ld refused\n", p.inserted, p.split,
               p.removed, p.refused);
   EXPECT_GE(p.split, 50);
+}
+
+// the tets' own springs (isotropic_fit) and the volume term follow every change too: validate()
+// compares them, the springs' shares and the stable steps with a fresh recomputation
+TEST(MultiresProperty, IsotropicFitAndAVolumeTermFollowEveryChange) {
+  const Property p = run_random(box(2), 4, 2000, 10, StiffnessRule::isotropic_fit, 0.45);
+  std::printf("[ property ] bcc box2, isotropic_fit, nu = 0.45: %ld inserted, %ld boundary splits, %ld removed, %ld refused\n",
+              p.inserted, p.split, p.removed, p.refused);
+  EXPECT_GE(p.inserted, 400);
+  EXPECT_GE(p.removed, 400);
 }
 
 TEST(MultiresProperty, ANotchedBodyKeepsItsConcaveBoundary) {
