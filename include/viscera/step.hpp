@@ -90,7 +90,8 @@ double stable_dt(const Model& model, Integrator integrator);
 
 struct Energy {
   double kinetic = 0.0;        // [J]
-  double elastic = 0.0;        // [J], sum of k (l - l0)^2 / 2
+  double elastic = 0.0;        // [J], sum of k (l - l0)^2 / 2 over the springs, and over the tets' own terms
+                               // (feature springs, volume term: see Model)
   double gravitational = 0.0;  // [J], -sum m g . x
   double total() const { return kinetic + elastic + gravitational; }
 };

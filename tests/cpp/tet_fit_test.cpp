@@ -14,6 +14,10 @@
 
 #include "../../src/core/adjacency.hpp"
 #include "viscera/meshes.hpp"
+#include "viscera/model.hpp"
+#include "viscera/state.hpp"
+#include "viscera/step.hpp"
+#include "../../src/core/tet_terms.hpp"
 
 namespace viscera::detail {
 namespace {
@@ -146,6 +150,120 @@ TEST(TetFit, TheBoxLayoutsFitExactly) {
     if (layout == BoxLayout::five) EXPECT_LT(worst, 1e-9);
     else EXPECT_GT(exact, 0.4 * m.tets.rows());
   }
+}
+
+// a few jittered tets of the five layout, as a model under the rule (no gravity, no damping)
+Model jittered_model(double poisson, std::uint32_t seed) {
+  TetMesh mesh = box(1, 0.02, BoxLayout::five);
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<double> jitter(-0.002, 0.002);
+  for (Eigen::Index v = 0; v < mesh.vertices.rows(); ++v)
+    for (int c = 0; c < 3; ++c) mesh.vertices(v, c) += jitter(rng);
+  ModelOptions o;
+  o.stiffness = StiffnessRule::isotropic_fit;
+  o.damping = DampingRule::none;
+  o.material.poisson = poisson;
+  o.gravity = Eigen::Vector3d::Zero();
+  return make_model(mesh, o);
+}
+
+// linearised at rest, the 13 springs of every tet (and its volume term) are exactly the P1 element of
+// the tensor C_T (+ (lambda - mu) d d): stiffness matrices equal to 1e-12
+TEST(TetFit, TheSpringsAreTheP1ElementOfTheirTensor) {
+  for (const double poisson : {0.25, 0.45}) {
+    const Model model = jittered_model(poisson, 3);
+    const int nv = model.n_vertices();
+    Eigen::MatrixXd network = Eigen::MatrixXd::Zero(3 * nv, 3 * nv), fem = network;
+    for (int s = 0; s < model.n_springs(); ++s) {  // k u u^T in the blocks ii, jj, -ij, -ji
+      const int i = model.springs[2 * s], j = model.springs[2 * s + 1];
+      Eigen::Vector3d u;
+      for (int c = 0; c < 3; ++c) u[c] = model.rest_positions[3 * j + c] - model.rest_positions[3 * i + c];
+      const Eigen::Matrix3d b = model.stiffness[s] * u.normalized() * u.normalized().transpose();
+      network.block<3, 3>(3 * i, 3 * i) += b, network.block<3, 3>(3 * j, 3 * j) += b;
+      network.block<3, 3>(3 * i, 3 * j) -= b, network.block<3, 3>(3 * j, 3 * i) -= b;
+    }
+    const TetTermsView view = tet_terms_view(model);
+    for (int t = 0; t < model.n_tets(); ++t) {
+      const int* k = model.tets.data() + 4 * t;
+      for_each_tet_term(view, t, model.rest_positions.data(), [&](double s, double e, const auto& g) {
+        EXPECT_NEAR(e, 0.0, 1e-15);  // at rest
+        for (int c = 0; c < 4; ++c)
+          for (int d = 0; d < 4; ++d)
+            for (int a = 0; a < 3; ++a)
+              for (int b = 0; b < 3; ++b) network(3 * k[c] + a, 3 * k[d] + b) += s * g[c][a] * g[d][b];
+      });
+      // P1: K_(ca)(db) = V C_aibj G_ci G_dj, C_T from the tet's 13 stiffnesses by its definition
+      Corners x;
+      for (int c = 0; c < 4; ++c)
+        for (int a = 0; a < 3; ++a) x(c, a) = model.rest_positions[3 * k[c] + a];
+      const double v = volume(x);
+      Eigen::Matrix3d edges;
+      for (int c = 0; c < 3; ++c) edges.col(c) = (x.row(c + 1) - x.row(0)).transpose();
+      const Eigen::Matrix3d inverse = edges.inverse();  // rows: gradients of the barycentric coordinates 1..3
+      Eigen::Matrix<double, 4, 3> grad;
+      grad.bottomRows<3>() = inverse;
+      grad.row(0) = -inverse.colwise().sum();
+      double tensor[3][3][3][3] = {};
+      auto add = [&](Eigen::Vector3d n, double w) {
+        n.normalize();
+        for (int i = 0; i < 3; ++i)
+          for (int j = 0; j < 3; ++j)
+            for (int p = 0; p < 3; ++p)
+              for (int q = 0; q < 3; ++q) tensor[i][j][p][q] += w * n[i] * n[j] * n[p] * n[q];
+      };
+      for (int e = 0; e < 6; ++e) {
+        const Eigen::Vector3d d = (x.row(kTetEdges[e][1]) - x.row(kTetEdges[e][0])).transpose();
+        add(d, model.tet_edge_stiffness[6 * t + e] * d.squaredNorm() / v);
+      }
+      for (int f = 0; f < kFeatureSprings; ++f) {
+        const int* p = kFeatureEdges[f];
+        const Eigen::Vector3d a = (x.row(p[1]) - x.row(p[0])).transpose(), b = (x.row(p[3]) - x.row(p[2])).transpose();
+        const double q = model.feature_lengths[kFeatureSprings * t + f];
+        add(a.cross(b), model.feature_stiffness[kFeatureSprings * t + f] * q * q / v);
+      }
+      for (int i = 0; i < 3; ++i)
+        for (int p = 0; p < 3; ++p) tensor[i][i][p][p] += model.volume_modulus;
+      for (int c = 0; c < 4; ++c)
+        for (int d = 0; d < 4; ++d)
+          for (int a = 0; a < 3; ++a)
+            for (int b = 0; b < 3; ++b) {
+              double sum = 0.0;
+              for (int i = 0; i < 3; ++i)
+                for (int j = 0; j < 3; ++j) sum += tensor[a][i][b][j] * grad(c, i) * grad(d, j);
+              fem(3 * k[c] + a, 3 * k[d] + b) += v * sum;
+            }
+    }
+    EXPECT_EQ(poisson > 0.25, model.volume_modulus > 0.0);
+    EXPECT_LT((network - fem).norm(), 1e-12 * fem.norm()) << "nu = " << poisson;
+  }
+}
+
+// the forces of the tets' own terms are minus the gradient of their energy (central differences)
+TEST(TetFit, TetTermForcesAreTheGradientOfTheirEnergy) {
+  const Model model = jittered_model(0.45, 5);
+  State state(model);
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<double> push(-0.003, 0.003);  // large: 15 % of the size
+  for (double& x : state.positions) x += push(rng);
+  // the force, by one explicit step from rest: v = dt f / m
+  State stepped = state;
+  StepOptions step_options;
+  step_options.dt = 1e-6;
+  step(model, stepped, step_options);
+  double worst = 0.0, scale = 0.0;
+  const double h = 1e-7;
+  for (int v = 0; v < model.n_vertices(); ++v)
+    for (int c = 0; c < 3; ++c) {
+      const double force = model.masses[v] * stepped.velocities[3 * v + c] / 1e-6;
+      State plus = state, minus = state;
+      plus.positions[3 * v + c] += h;
+      minus.positions[3 * v + c] -= h;
+      const double gradient = (energy(model, plus).elastic - energy(model, minus).elastic) / (2 * h);
+      worst = std::max(worst, std::abs(force + gradient));
+      scale = std::max(scale, std::abs(force));
+    }
+  EXPECT_GT(scale, 0.0);
+  EXPECT_LT(worst, 1e-6 * scale);
 }
 
 }  // namespace
