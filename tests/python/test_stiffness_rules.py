@@ -1,0 +1,131 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The stiffness rules against linear elasticity: isotropic_fit, the Poisson ratio's volume term."""
+
+import numpy as np
+import pytest
+
+import viscera as vs
+from viscera import shapes
+from viscera.study.fem import linear_fem_static
+
+E, D, G = 3.0e4, 1000.0, 9.81
+
+
+def top_sag(model, mesh):
+    """Static sag [m] of the vertex at the top-face centre (0.05, 0.05, 0.1)."""
+    vertices = np.asarray(mesh.vertices)
+    top = int(np.argmin(np.linalg.norm(vertices - [0.05, 0.05, 0.1], axis=1)))
+    state = vs.State(model)
+    assert vs.solve_static(model, state).converged
+    return vertices[top, 2] - state.positions[top, 2], top
+
+
+@pytest.mark.parametrize("layout", ["bcc", "five"])
+@pytest.mark.parametrize("poisson", [0.25, 0.45])
+def test_isotropic_fit_sags_as_the_linear_fem_on_the_same_mesh(layout, poisson):
+    mesh = vs.box(4, layout=layout)
+    base = np.abs(np.asarray(mesh.vertices)[:, 2]) < 1e-9
+    sags = {}
+    for rule in ("van_gelder", "isotropic_fit"):
+        model = vs.make_model(mesh, material=vs.Material(D, E, poisson), stiffness=rule, fixed=base)
+        sags[rule], top = top_sag(model, mesh)
+    fem = -linear_fem_static(mesh.vertices, mesh.tets, E, poisson, D, (0, 0, -G), base)[top, 2]
+    # measured: isotropic_fit 0.984-0.997 of the FEM; eq. 2 0.84-1.11 (the layout effect)
+    assert sags["isotropic_fit"] == pytest.approx(fem, rel=0.03)
+    assert abs(sags["van_gelder"] / fem - 1) > 0.05
+
+
+def patch_deviation(mesh, rule, poisson, strain=1e-5):
+    """The largest distance of an interior vertex from the affine map that holds the boundary, over
+    the largest displacement, at equilibrium (no gravity)."""
+    vertices = np.asarray(mesh.vertices)
+    fixed = np.zeros(len(vertices), dtype=bool)
+    fixed[np.unique(np.asarray(mesh.boundary_faces()))] = True
+    model = vs.make_model(mesh, material=vs.Material(D, E, poisson), stiffness=rule, gravity=(0, 0, 0), fixed=fixed)
+    a = strain * np.array([[1.0, 0.3, -0.2], [0.1, -0.5, 0.4], [0.2, 0.0, 0.8]])
+    target = vertices + vertices @ a.T
+    state = vs.State(model)
+    state.positions = np.where(fixed[:, None], target, vertices)
+    options = vs.StaticOptions()
+    options.tolerance = 1e-12
+    assert vs.solve_static(model, state, options).converged
+    return np.abs(state.positions - target)[~fixed].max() / np.abs(vertices @ a.T).max()
+
+
+@pytest.mark.parametrize("poisson", [0.25, 0.45])
+def test_patch_test_on_irregular_meshes(poisson):
+    # an affine displacement of the boundary gives a uniform strain inside only if every tet has the
+    # same tensor: eq. 2's tets differ (cubic, each in its own axes), isotropic_fit's nearly agree
+    # (measured: at nu = 0.25 eq. 2 6-8 %, isotropic_fit 1.2-2 % of the displacement; at 0.45 2.3-4.4 %
+    # against 0.5-1.1 %, the exact volume term carrying more)
+    vertices, faces = shapes.box_surface(0.1, 1)
+    for mesh in (vs.box(4), vs.combined(4), vs.mesh_surface(vertices, faces, 0.03)):
+        eq2 = patch_deviation(mesh, "van_gelder", poisson)
+        fit = patch_deviation(mesh, "isotropic_fit", poisson)
+        assert fit < 0.5 * eq2, (len(mesh.tets), fit, eq2)
+    # on the five layout every tet fits exactly (and eq. 2 passes too, by the layout's symmetry)
+    five = vs.box(4, layout="five")
+    assert patch_deviation(five, "isotropic_fit", poisson) < 1e-5
+    assert patch_deviation(five, "van_gelder", poisson) < 1e-5
+
+
+def test_the_rule_stores_its_tets_springs():
+    mesh = vs.box(2)
+    fit = vs.make_model(mesh, stiffness="isotropic_fit")
+    assert fit.feature_stiffness.shape == (len(mesh.tets), 7)
+    assert fit.feature_lengths.shape == (len(mesh.tets), 7)
+    assert fit.tet_edge_stiffness.shape == (len(mesh.tets), 6)
+    assert ((fit.fit_residuals >= 0) & (fit.fit_residuals < 1)).all()
+    assert (fit.feature_stiffness >= 0).all() and (fit.stiffness >= 0).all()
+    assert (fit.feature_lengths > 0).all()
+    # a spring's k is the sum of its tets' shares
+    shares = {}
+    edges = [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]
+    for t, tet in enumerate(np.asarray(fit.tets)):
+        for e, (a, b) in enumerate(edges):
+            key = (min(tet[a], tet[b]), max(tet[a], tet[b]))
+            shares[key] = shares.get(key, 0.0) + fit.tet_edge_stiffness[t, e]
+    for s, (i, j) in enumerate(np.asarray(fit.springs)):
+        assert fit.stiffness[s] == pytest.approx(shares[(i, j)], rel=1e-12)
+    eq2 = vs.make_model(mesh)
+    assert eq2.feature_stiffness.shape == (0, 7) and eq2.fit_residuals.shape == (0,)
+    assert eq2.volume_modulus == 0.0
+    soft = vs.make_model(mesh, material=vs.Material(poisson=0.45))
+    lam, mu = E * 0.45 / (1.45 * 0.1), E / 2.9
+    assert soft.volume_modulus == pytest.approx(lam - mu, rel=1e-12)
+    assert soft.stiffness == pytest.approx(eq2.stiffness * 1.25 / 1.45, rel=1e-12)  # the springs carry mu
+
+
+def test_poisson_ratio_is_checked():
+    mesh = vs.box(2)
+    for bad in (0.2, 0.5, np.nan, 0.6):
+        with pytest.raises(ValueError, match="Poisson ratio"):
+            vs.make_model(mesh, material=vs.Material(poisson=bad))
+    with pytest.raises(ValueError, match="takes no Poisson ratio"):
+        vs.make_model(mesh, material=vs.Material(poisson=0.3), stiffness="constant", constant_stiffness=10.0)
+
+
+def test_the_volume_term_is_in_the_stable_step_and_every_integrator():
+    mesh = vs.box(2)
+    base = lambda x: x[:, 2] < 1e-9  # noqa: E731
+    steps = {nu: vs.make_model(mesh, material=vs.Material(poisson=nu), stiffness="isotropic_fit", damping="none",
+                               fixed=base).dt_undamped for nu in (0.25, 0.45, 0.49)}
+    assert steps[0.49] < steps[0.45] < steps[0.25]
+    # near incompressible, undamped, at the automatic step: bounded
+    model = vs.make_model(mesh, material=vs.Material(poisson=0.49), stiffness="isotropic_fit", damping="none", fixed=base)
+    state = vs.State(model)
+    vs.step(model, state, vs.StepOptions(), n=4000)
+    e = vs.energy(model, state)
+    assert np.isfinite(e.total) and e.kinetic + e.elastic < 10 * abs(e.gravitational - vs.energy(model, vs.State(model)).gravitational)
+    # each integrator comes to the static equilibrium of the same forces
+    static = vs.State(model)
+    assert vs.solve_static(model, static).converged
+    for integrator, dt in (("implicit_euler", 2e-3), ("implicit_damping", None)):
+        damped = vs.make_model(mesh, material=vs.Material(poisson=0.45), stiffness="isotropic_fit",
+                               damping="kelvin_voigt", fixed=base)
+        reference = vs.State(damped)
+        vs.solve_static(damped, reference)
+        state = vs.State(damped)
+        options = vs.StepOptions(integrator=integrator, dt=dt) if dt else vs.StepOptions(integrator=integrator)
+        vs.simulate(damped, state, options, 2.0, [0], 0.5)
+        assert np.abs(state.positions - reference.positions).max() < 0.02 * np.abs(reference.positions - damped.rest_positions).max()
