@@ -166,7 +166,7 @@ struct Scratch {
   Marks count_marks;
   std::vector<long> tet_counts;  // per vertex slot, where count_marks marks it
   Marks tet_marks;               // dedupe of the tets whose own terms add to the rows
-  std::vector<double> row_sums;  // per vertex slot: a row's stiffness bound being summed
+  std::vector<double> row_sums, damping_row_sums;  // per vertex slot: a row's bounds being summed
 };
 Scratch& scratch() {
   thread_local Scratch s;
@@ -418,7 +418,10 @@ void relax(const Model& model, State& state, const std::vector<int>& vertices, c
           const int c = k[0] == v ? 0 : k[1] == v ? 1 : k[2] == v ? 2 : 3;
           detail::for_each_tet_term(terms, t, x, [&](double s, double e, const auto& g) {
             const Eigen::Vector3d gv(g[c][0], g[c][1], g[c][2]);
-            r += s * e * gv;
+            double rate = 0.0;
+            for (int d = 0; d < 4; ++d)
+              for (int a = 0; a < 3; ++a) rate += g[d][a] * u[3 * static_cast<std::size_t>(k[d]) + static_cast<std::size_t>(a)];
+            r += s * (e + terms.retardation * rate) * gv;
             h += s * gv * gv.transpose();
           });
         }
@@ -732,14 +735,15 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   // its corners that are rows)
   const detail::TetTermsView terms = detail::tet_terms_view(model);
   std::vector<double>& sums = tmp.row_sums;
-  if (sums.size() < u(model.n_vertices())) sums.resize(u(model.n_vertices()));
+  std::vector<double>& damping_sums = tmp.damping_row_sums;
+  if (sums.size() < u(model.n_vertices())) sums.resize(u(model.n_vertices())), damping_sums.resize(u(model.n_vertices()));
   tmp.vertex_marks.next();
   static const std::vector<int> no_tets;
   for (const int v : rows) {
     double kb = 0.0, cb = 0.0;
     if (!model.fixed[u(v)]) detail::gershgorin_row(model, v, in.vertex_springs[u(v)], no_tets, kb, cb);
     sums[u(v)] = kb;
-    in.row_damping.set(u(v), cb);
+    damping_sums[u(v)] = cb;
     tmp.vertex_marks.mark(u(v));
   }
   if (terms.any()) {
@@ -751,11 +755,14 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
         detail::tet_gershgorin(model, t, add);
         for (int c = 0; c < 4; ++c) {
           const int corner = model.tets[4 * u(t) + u(c)];
-          if (tmp.vertex_marks.marked(u(corner))) sums[u(corner)] += add[c];
+          if (tmp.vertex_marks.marked(u(corner))) sums[u(corner)] += add[c], damping_sums[u(corner)] += terms.retardation * add[c];
         }
       }
   }
-  for (const int v : rows) in.row_stiffness.set(u(v), sums[u(v)]);
+  for (const int v : rows) {
+    in.row_stiffness.set(u(v), sums[u(v)]);
+    in.row_damping.set(u(v), damping_sums[u(v)]);
+  }
   detail::stable_steps(in.row_stiffness.max(), in.row_damping.max(), model.dt_undamped, model.dt_damped);
 
   // the new vertices' positions relaxed, in every state

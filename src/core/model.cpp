@@ -189,10 +189,11 @@ void gershgorin_row(const Model& model, int v, const std::vector<int>& springs_o
     cb += model.damping[s] * (1.0 / m[v] + off);
   }
   double rows[4];
+  const double beta = tet_terms_view(model).retardation;
   for (const int t : tets_of_v) {
     tet_gershgorin(model, t, rows);
     for (int c = 0; c < 4; ++c)
-      if (model.tets[4 * static_cast<std::size_t>(t) + static_cast<std::size_t>(c)] == v) kb += rows[c];
+      if (model.tets[4 * static_cast<std::size_t>(t) + static_cast<std::size_t>(c)] == v) kb += rows[c], cb += beta * rows[c];
   }
 }
 
@@ -238,9 +239,14 @@ void spectral_bounds(const Model& model, double& w2, double& g) {
     cb[j] += c * (1.0 / m[j] + off);
   }
   double rows[4];
+  const double beta = tet_terms_view(model).retardation;
   for (int t = 0; t < model.n_tets(); ++t) {
     tet_gershgorin(model, t, rows);
-    for (int c = 0; c < 4; ++c) kb[static_cast<std::size_t>(model.tets[4 * static_cast<std::size_t>(t) + static_cast<std::size_t>(c)])] += rows[c];
+    for (int c = 0; c < 4; ++c) {
+      const auto corner = static_cast<std::size_t>(model.tets[4 * static_cast<std::size_t>(t) + static_cast<std::size_t>(c)]);
+      kb[corner] += rows[c];
+      cb[corner] += beta * rows[c];
+    }
   }
   w2 = 0.0;
   g = 0.0;

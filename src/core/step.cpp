@@ -122,13 +122,20 @@ bool forces(const ModelView& m, const double* x, const double* v, const double* 
     }
     if constexpr (kCheckStretch) overstretched |= l > max_stretch * m.l0[s];
   }
-  // the tets' own terms: f = -s e grad e
-  if ((terms & kElastic) && m.tet.any())
+  // the tets' own terms: f = -s (e + beta de/dt) grad e
+  const bool elastic = terms & kElastic, damped = (terms & kDamping) && m.tet.retardation > 0.0;
+  if (m.tet.any() && (elastic || damped))
     for (int t = 0; t < m.tet.nt; ++t) {
       const int* k = m.tet.tets + 4 * t;
       detail::for_each_tet_term(m.tet, t, x, [&](double s, double e, const auto& g) {
+        double fs = elastic ? s * e : 0.0;
+        if (damped) {
+          double rate = 0.0;
+          for (int c = 0; c < 4; ++c) rate += g[c][0] * v[3 * k[c]] + g[c][1] * v[3 * k[c] + 1] + g[c][2] * v[3 * k[c] + 2];
+          fs += m.tet.retardation * s * rate;
+        }
         for (int c = 0; c < 4; ++c)
-          for (int a = 0; a < 3; ++a) f[3 * k[c] + a] -= s * e * g[c][a];
+          for (int a = 0; a < 3; ++a) f[3 * k[c] + a] -= fs * g[c][a];
       });
     }
   return overstretched;
@@ -136,14 +143,15 @@ bool forces(const ModelView& m, const double* x, const double* v, const double* 
 
 // y = A p for A = a_m M + a_c C + a_k K, with C = sum c u u^T and K = sum k (u u^T + alpha (I - u u^T)),
 // alpha = max(0, 1 - l0/l) (the geometric term, clamped so that A stays positive definite);
-// rows of fixed vertices are the identity. The tets' own terms add a_k sum s g g^T at the positions x
-// (their Gauss-Newton part: positive semidefinite).
+// rows of fixed vertices are the identity. The tets' own terms add (a_k + a_c beta) sum s g g^T at the
+// positions x (their Gauss-Newton part: positive semidefinite; beta = 0 unless kelvin_voigt).
 struct SystemMatrix {
   const ModelView& m;
   const double* dirs;
   const double* lengths;
   double a_m, a_c, a_k;
-  const double* x = nullptr;  // positions of the tets' terms (needed when a_k > 0 and the model has them)
+  const double* x = nullptr;  // positions of the tets' terms (needed when the model has them)
+  double tet_coefficient() const { return a_k + a_c * m.tet.retardation; }
 
   void apply(const double* p, double* y) const {
     for (int i = 0; i < m.nv; ++i)
@@ -164,7 +172,8 @@ struct SystemMatrix {
         if (!m.fixed[j]) y[3 * j + a] -= ya;
       }
     }
-    if (a_k > 0.0 && m.tet.any())
+    const double tk = tet_coefficient();
+    if (tk > 0.0 && m.tet.any())
       for (int t = 0; t < m.tet.nt; ++t) {
         const int* k = m.tet.tets + 4 * t;
         detail::for_each_tet_term(m.tet, t, x, [&](double s, double, const auto& g) {
@@ -173,7 +182,7 @@ struct SystemMatrix {
             if (!m.fixed[k[c]]) gp += g[c][0] * p[3 * k[c]] + g[c][1] * p[3 * k[c] + 1] + g[c][2] * p[3 * k[c] + 2];
           for (int c = 0; c < 4; ++c)
             if (!m.fixed[k[c]])
-              for (int a = 0; a < 3; ++a) y[3 * k[c] + a] += a_k * s * gp * g[c][a];
+              for (int a = 0; a < 3; ++a) y[3 * k[c] + a] += tk * s * gp * g[c][a];
         });
       }
   }
@@ -191,13 +200,14 @@ struct SystemMatrix {
         if (!m.fixed[j]) d[3 * j + a] += daa;
       }
     }
-    if (a_k > 0.0 && m.tet.any())
+    const double tk = tet_coefficient();
+    if (tk > 0.0 && m.tet.any())
       for (int t = 0; t < m.tet.nt; ++t) {
         const int* k = m.tet.tets + 4 * t;
         detail::for_each_tet_term(m.tet, t, x, [&](double s, double, const auto& g) {
           for (int c = 0; c < 4; ++c)
             if (!m.fixed[k[c]])
-              for (int a = 0; a < 3; ++a) d[3 * k[c] + a] += a_k * s * g[c][a] * g[c][a];
+              for (int a = 0; a < 3; ++a) d[3 * k[c] + a] += tk * s * g[c][a] * g[c][a];
         });
       }
   }
@@ -301,7 +311,7 @@ Faults implicit_damping(const ModelView& m, State& state, double dt, const StepO
   for (int i = 0; i < m.nv; ++i)
     for (int a = 0; a < 3; ++a) b[3 * i + a] = m.fixed[i] ? 0.0 : m.mass[i] * v[3 * i + a] + dt * f[3 * i + a];
   std::copy(v, v + 3 * m.nv, vs);
-  const SystemMatrix A{m, w.spring_directions.data(), w.spring_lengths.data(), 1.0, dt, 0.0};
+  const SystemMatrix A{m, w.spring_directions.data(), w.spring_lengths.data(), 1.0, dt, 0.0, x};
   const Solve solve = conjugate_gradient(A, b, vs, w, o.max_cg_iterations, o.cg_tolerance, poll);
   info.cg_iterations = solve.iterations;
   info.converged = solve.converged;

@@ -6,7 +6,9 @@
 //
 // Each term is a scalar e(x) of the tet's corners with energy s e^2 / 2: a feature spring has
 // e = q - q0 and s = its stiffness [N/m]; the volume term e = V - V0 and s = (lambda - mu) / V0
-// [Pa / m^3], so that its energy density is (lambda - mu) / 2 (tr eps)^2 to first order.
+// [Pa / m^3], so that its energy density is (lambda - mu) / 2 (tr eps)^2 to first order. Under the
+// kelvin_voigt damping rule each is damped as the springs are, by c = beta s on the rate de/dt;
+// under the other rules they are undamped (those rules are defined on springs between two masses).
 
 #include <cmath>
 
@@ -22,6 +24,7 @@ struct TetTermsView {
   const double* feature_stiffness = nullptr;  // #T x 7 [N/m], null without feature springs
   const double* feature_lengths = nullptr;    // #T x 7 rest lengths [m]
   double volume_modulus = 0.0;              // lambda - mu [Pa], 0 without the volume term
+  double retardation = 0.0;  // beta [s] of the kelvin_voigt rule (damping c = beta s), 0 under the others
   bool any() const { return feature_stiffness != nullptr || volume_modulus > 0.0; }
 };
 
@@ -35,6 +38,7 @@ inline TetTermsView tet_terms_view(const Model& model) {
     v.feature_lengths = model.feature_lengths.data();
   }
   v.volume_modulus = model.volume_modulus;
+  if (model.options.damping == DampingRule::kelvin_voigt) v.retardation = model.options.retardation_time;
   return v;
 }
 

@@ -167,31 +167,42 @@ Model jittered_model(double poisson, std::uint32_t seed) {
   return make_model(mesh, o);
 }
 
+// the stiffness matrix at rest of the springs (k u u^T) and the tets' own terms (s g g^T)
+Eigen::MatrixXd network_stiffness(const Model& model) {
+  const int nv = model.n_vertices();
+  Eigen::MatrixXd network = Eigen::MatrixXd::Zero(3 * nv, 3 * nv);
+  for (int s = 0; s < model.n_springs(); ++s) {  // k u u^T in the blocks ii, jj, -ij, -ji
+    const int i = model.springs[2 * s], j = model.springs[2 * s + 1];
+    Eigen::Vector3d u;
+    for (int c = 0; c < 3; ++c) u[c] = model.rest_positions[3 * j + c] - model.rest_positions[3 * i + c];
+    const Eigen::Matrix3d b = model.stiffness[s] * u.normalized() * u.normalized().transpose();
+    network.block<3, 3>(3 * i, 3 * i) += b, network.block<3, 3>(3 * j, 3 * j) += b;
+    network.block<3, 3>(3 * i, 3 * j) -= b, network.block<3, 3>(3 * j, 3 * i) -= b;
+  }
+  const TetTermsView view = tet_terms_view(model);
+  for (int t = 0; t < model.n_tets(); ++t) {
+    const int* k = model.tets.data() + 4 * t;
+    for_each_tet_term(view, t, model.rest_positions.data(), [&](double s, double e, const auto& g) {
+      EXPECT_NEAR(e, 0.0, 1e-15);  // at rest
+      for (int c = 0; c < 4; ++c)
+        for (int d = 0; d < 4; ++d)
+          for (int a = 0; a < 3; ++a)
+            for (int b = 0; b < 3; ++b) network(3 * k[c] + a, 3 * k[d] + b) += s * g[c][a] * g[d][b];
+    });
+  }
+  return network;
+}
+
 // linearised at rest, the 13 springs of every tet (and its volume term) are exactly the P1 element of
 // the tensor C_T (+ (lambda - mu) d d): stiffness matrices equal to 1e-12
 TEST(TetFit, TheSpringsAreTheP1ElementOfTheirTensor) {
   for (const double poisson : {0.25, 0.45}) {
     const Model model = jittered_model(poisson, 3);
     const int nv = model.n_vertices();
-    Eigen::MatrixXd network = Eigen::MatrixXd::Zero(3 * nv, 3 * nv), fem = network;
-    for (int s = 0; s < model.n_springs(); ++s) {  // k u u^T in the blocks ii, jj, -ij, -ji
-      const int i = model.springs[2 * s], j = model.springs[2 * s + 1];
-      Eigen::Vector3d u;
-      for (int c = 0; c < 3; ++c) u[c] = model.rest_positions[3 * j + c] - model.rest_positions[3 * i + c];
-      const Eigen::Matrix3d b = model.stiffness[s] * u.normalized() * u.normalized().transpose();
-      network.block<3, 3>(3 * i, 3 * i) += b, network.block<3, 3>(3 * j, 3 * j) += b;
-      network.block<3, 3>(3 * i, 3 * j) -= b, network.block<3, 3>(3 * j, 3 * i) -= b;
-    }
-    const TetTermsView view = tet_terms_view(model);
+    const Eigen::MatrixXd network = network_stiffness(model);
+    Eigen::MatrixXd fem = Eigen::MatrixXd::Zero(3 * nv, 3 * nv);
     for (int t = 0; t < model.n_tets(); ++t) {
       const int* k = model.tets.data() + 4 * t;
-      for_each_tet_term(view, t, model.rest_positions.data(), [&](double s, double e, const auto& g) {
-        EXPECT_NEAR(e, 0.0, 1e-15);  // at rest
-        for (int c = 0; c < 4; ++c)
-          for (int d = 0; d < 4; ++d)
-            for (int a = 0; a < 3; ++a)
-              for (int b = 0; b < 3; ++b) network(3 * k[c] + a, 3 * k[d] + b) += s * g[c][a] * g[d][b];
-      });
       // P1: K_(ca)(db) = V C_aibj G_ci G_dj, C_T from the tet's 13 stiffnesses by its definition
       Corners x;
       for (int c = 0; c < 4; ++c)
@@ -264,6 +275,32 @@ TEST(TetFit, TetTermForcesAreTheGradientOfTheirEnergy) {
     }
   EXPECT_GT(scale, 0.0);
   EXPECT_LT(worst, 1e-6 * scale);
+}
+
+// under kelvin_voigt every term is damped by c = beta s: at rest the damping force is -beta K v
+TEST(TetFit, KelvinVoigtDampsTheTetsTermsAsTheSprings) {
+  TetMesh mesh = box(1, 0.02, BoxLayout::five);
+  ModelOptions o;
+  o.stiffness = StiffnessRule::isotropic_fit;
+  o.damping = DampingRule::kelvin_voigt;
+  o.material.poisson = 0.4;
+  o.gravity = Eigen::Vector3d::Zero();
+  const Model model = make_model(mesh, o);
+  const Eigen::MatrixXd k = network_stiffness(model);
+  State state(model);
+  std::mt19937 rng(2);
+  std::uniform_real_distribution<double> speed(-0.01, 0.01);
+  for (double& v : state.velocities) v = speed(rng);
+  const Eigen::VectorXd v0 = Eigen::Map<const Eigen::VectorXd>(state.velocities.data(), 3 * model.n_vertices());
+  StepOptions options;
+  options.dt = 1e-9;  // the positions barely move: the force is that at rest
+  step(model, state, options);
+  const Eigen::VectorXd expected = -model.options.retardation_time * (k * v0);
+  double worst = 0.0;
+  for (int v = 0; v < model.n_vertices(); ++v)
+    for (int c = 0; c < 3; ++c)
+      worst = std::max(worst, std::abs(model.masses[v] * (state.velocities[3 * v + c] - v0[3 * v + c]) / 1e-9 - expected[3 * v + c]));
+  EXPECT_LT(worst, 1e-6 * expected.cwiseAbs().maxCoeff());
 }
 
 }  // namespace
