@@ -74,8 +74,9 @@ Columns columns(const Eigen::Matrix<double, 4, 3>& x) {
   return a;
 }
 
-// Lawson and Hanson's active-set method: min |A w - b| over w >= 0
-Eigen::Matrix<double, 13, 1> nnls(const Columns& A, const Vector15& b) {
+// Lawson and Hanson's active-set method: min |A w - b| over w >= 0 (A: rows x 13)
+template <int Rows>
+Eigen::Matrix<double, 13, 1> nnls(const Eigen::Matrix<double, Rows, 13>& A, const Eigen::Matrix<double, Rows, 1>& b) {
   using Vector13 = Eigen::Matrix<double, 13, 1>;
   Vector13 w = Vector13::Zero();
   bool passive[13] = {};
@@ -83,11 +84,11 @@ Eigen::Matrix<double, 13, 1> nnls(const Columns& A, const Vector15& b) {
   // the least-squares solution on the passive set, zero elsewhere
   auto solve = [&]() {
     int n = 0;
-    Eigen::Matrix<double, 15, Eigen::Dynamic, 0, 15, 13> sub(15, 13);
+    Eigen::Matrix<double, Rows, Eigen::Dynamic, 0, Rows, 13> sub(Rows, 13);
     int which[13];
     for (int j = 0; j < 13; ++j)
       if (passive[j]) sub.col(n) = A.col(j), which[n++] = j;
-    sub.conservativeResize(15, n);
+    sub.conservativeResize(Rows, n);
     const Eigen::VectorXd s = sub.colPivHouseholderQr().solve(b);
     Vector13 z = Vector13::Zero();
     for (int k = 0; k < n; ++k) z[which[k]] = s[k];
@@ -102,17 +103,20 @@ Eigen::Matrix<double, 13, 1> nnls(const Columns& A, const Vector15& b) {
     passive[best] = true;
     Vector13 z = solve();
     for (int inner = 0; inner < 13; ++inner) {
-      bool feasible = true;
+      // step from w towards z as far as w stays feasible; the variable that blocks leaves the passive
+      // set (by its index, not by a test w_j <= 0 that round-off can miss, which would loop)
+      int blocking = -1;
       double alpha = 1.0;
       for (int j = 0; j < 13; ++j)
         if (passive[j] && z[j] <= 0.0) {
-          feasible = false;
-          alpha = std::min(alpha, w[j] / (w[j] - z[j]));
+          const double a = w[j] / (w[j] - z[j]);
+          if (blocking < 0 || a < alpha) alpha = a, blocking = j;
         }
-      if (feasible) break;
+      if (blocking < 0) break;  // z is feasible
       w += alpha * (z - w);
+      passive[blocking] = false;
       for (int j = 0; j < 13; ++j)
-        if (passive[j] && w[j] <= 0.0) passive[j] = false, w[j] = 0.0;
+        if (!passive[j] || w[j] <= 0.0) passive[j] = false, w[j] = 0.0;
       z = solve();
     }
     w = z.cwiseMax(0.0);
@@ -147,7 +151,20 @@ Vector15 spring_tensor(const Eigen::Matrix<double, 4, 3>& x, const TetFit& fit) 
 TetFit fit_tet(const Eigen::Matrix<double, 4, 3>& x, double mu) {
   const Columns a = columns(x);
   const Vector15 target = isotropic_tensor(mu);
-  Eigen::Matrix<double, 13, 1> w = nnls(a, target);
+  // Where the 13 tensors are linearly dependent (symmetric tets, as on the lattices) the least-squares
+  // fit is not unique, and the active-set method would pick one by the order of the corners: a
+  // mirrored tet would get other springs than its image, and the body would lean. A small ridge term
+  // eps |z|^2 on the column-normalised stiffnesses z makes the minimiser unique (of all the equally
+  // good fits, the one that spreads the stiffness most evenly) at a cost of order eps in the residual.
+  constexpr double kRidge = 1e-6;
+  Eigen::Matrix<double, 13, 1> norms;
+  for (int j = 0; j < 13; ++j) norms[j] = a.col(j).norm();
+  Eigen::Matrix<double, 28, 13> ridged = Eigen::Matrix<double, 28, 13>::Zero();
+  Eigen::Matrix<double, 28, 1> rhs = Eigen::Matrix<double, 28, 1>::Zero();
+  for (int j = 0; j < 13; ++j) ridged.block<15, 1>(0, j) = a.col(j) / norms[j];
+  ridged.bottomRows<13>().diagonal().setConstant(std::sqrt(kRidge));  // z has the units of the target
+  rhs.head<15>() = target;
+  Eigen::Matrix<double, 13, 1> w = nnls(ridged, rhs).cwiseQuotient(norms);
   // the isotropic part of C_T is its projection on the target's direction (the fully symmetric
   // isotropic tensors are one line): scaled to the target's
   const double along = target.dot(a * w);

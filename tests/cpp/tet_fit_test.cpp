@@ -131,7 +131,7 @@ TEST(TetFit, EqTwoIsExactlyIsotropicInTheMeanButNotPerTet) {
   for (int e = 0; e < 6; ++e) vg.edges[e] = volume(x) / 8.0;  // E = 1, l^2 = 8
   EXPECT_NEAR(spring_tensor(x, vg).dot(isotropic_tensor(mu)), isotropic_tensor(mu).squaredNorm(), 1e-12);
   EXPECT_NEAR(full_tensor_error(x, vg, mu), std::sqrt(1.0 / 24.0), 1e-12);  // 3 (0.2 E)^2 + 18 (0.1 E)^2 over 45 (0.4 E)^2
-  EXPECT_LT(fit_tet(x, mu).residual, 1e-9);  // with the feature springs, exact
+  EXPECT_LT(fit_tet(x, mu).residual, 1e-6);  // with the feature springs, exact (but for the ridge term, ~1e-7)
 }
 
 TEST(TetFit, TheBoxLayoutsFitExactly) {
@@ -142,14 +142,57 @@ TEST(TetFit, TheBoxLayoutsFitExactly) {
     for (Eigen::Index t = 0; t < m.tets.rows(); ++t) {
       const double r = fit_tet(corners(m, t), 1.2e4).residual;
       worst = std::max(worst, r);
-      exact += r < 1e-9;
+      exact += r < 1e-5;
     }
     std::printf("%s: %d of %d tets exact, worst residual %.3f\n", name(layout), exact, int(m.tets.rows()), worst);
     // the five layout's tets (cube corners and the regular tet) all fit; of the bcc layout's, the
     // lattice tets do, the half octahedra at the faces (and the mirror planes) do not
-    if (layout == BoxLayout::five) EXPECT_LT(worst, 1e-9);
+    if (layout == BoxLayout::five) EXPECT_LT(worst, 1e-6);
     else EXPECT_GT(exact, 0.4 * m.tets.rows());
   }
+}
+
+// the springs of a tet do not depend on the order of its corners: where the least-squares fit is not
+// unique (symmetric tets) the ridge term picks one fit, the same for every order (a mirrored tet gets
+// its image's springs, and the body does not lean)
+TEST(TetFit, TheSpringsDoNotDependOnTheOrderOfTheCorners) {
+  static constexpr int kEven[12][4] = {{0, 1, 2, 3}, {0, 2, 3, 1}, {0, 3, 1, 2}, {1, 0, 3, 2}, {1, 2, 0, 3}, {1, 3, 2, 0},
+                                       {2, 0, 1, 3}, {2, 1, 3, 0}, {2, 3, 0, 1}, {3, 0, 2, 1}, {3, 1, 0, 2}, {3, 2, 1, 0}};
+  auto edge_of = [](int a, int b) {
+    for (int e = 0; e < 6; ++e)
+      if ((kTetEdges[e][0] == a && kTetEdges[e][1] == b) || (kTetEdges[e][0] == b && kTetEdges[e][1] == a)) return e;
+    return -1;
+  };
+  std::vector<Corners> tets;
+  Corners regular;
+  regular << 1, 1, 1, -1, 1, -1, 1, -1, -1, -1, -1, 1;
+  tets.push_back(regular);
+  const TetMesh m = box(2, 0.1, BoxLayout::bcc);
+  for (Eigen::Index t = 0; t < m.tets.rows(); t += 7) tets.push_back(corners(m, t));
+  const TetMesh five = box(1, 0.1, BoxLayout::five);
+  for (Eigen::Index t = 0; t < five.tets.rows(); ++t) tets.push_back(corners(five, t));
+  double worst = 0.0;
+  for (const Corners& x : tets) {
+    const TetFit fit = fit_tet(x, 1.2e4);
+    double scale = 0.0;
+    for (const double k : fit.edges) scale = std::max(scale, k);
+    for (const double k : fit.features) scale = std::max(scale, k);
+    for (const auto& p : kEven) {
+      Corners y;
+      for (int c = 0; c < 4; ++c) y.row(c) = x.row(p[c]);
+      const TetFit other = fit_tet(y, 1.2e4);
+      for (int e = 0; e < 6; ++e)
+        worst = std::max(worst, std::abs(other.edges[e] - fit.edges[edge_of(p[kTetEdges[e][0]], p[kTetEdges[e][1]])]) / scale);
+      for (int c = 0; c < 4; ++c) worst = std::max(worst, std::abs(other.features[c] - fit.features[p[c]]) / scale);
+      for (int f = 4; f < 7; ++f) {  // the distance between edges p0p1 and p2p3 is the old one of the pair holding p0p1
+        const int* q = kFeatureEdges[f];
+        const int old = edge_of(p[q[0]], p[q[1]]);
+        const int match = old == 0 || old == 5 ? 4 : old == 1 || old == 4 ? 5 : 6;
+        worst = std::max(worst, std::abs(other.features[f] - fit.features[match]) / scale);
+      }
+    }
+  }
+  EXPECT_LT(worst, 1e-6);
 }
 
 // a few jittered tets of the five layout, as a model under the rule (no gravity, no damping)

@@ -5,7 +5,9 @@
 
 A cube of tissue (side 0.1 m, D = 1000 kg/m^3, E = 3e4 Pa), its base held, is released from rest
 under gravity and oscillates about its static sag for 1 s. The run is repeated on several meshes
-(box n, and combined n|2n: half at n, half at 2n) for every stiffness rule times every damping rule.
+(box n in its two layouts, bcc and five; combined n|2n: half at n, half at 2n; the online mesh; a
+CGAL Mesh_3 quality mesh of the cube's surface) for every stiffness rule times every damping rule
+at a Poisson ratio of 1/4, and for the rules that take one (van_gelder, isotropic_fit) at 0.45 too.
 Each run tracks the top-face centre and measures (see ``viscera.study.analysis``):
 
 - ``frequency_hz``: frequency of the dominant vertical mode (damped-sine fit of z - z_static);
@@ -13,12 +15,15 @@ Each run tracks the top-face centre and measures (see ``viscera.study.analysis``
 - ``sag_m``: the static sag (static equilibrium solve on a fresh state);
 - ``log_decrement`` and ``damping_ratio``: decay per period of that mode (from the fit), and
   ``log_decrement_peaks`` from the successive peaks as a cross-check;
-- ``lateral_m``: the largest horizontal drift of the top centre; ``static_lateral_m`` its offset at rest.
+- ``lateral_m``: the largest horizontal drift of the top centre; ``static_lateral_m`` its offset at rest;
+- ``poisson_ratio`` (the run's; 0.25 unless it sets one) and ``sag_fem_ratio``: its sag over that of a
+  linear FEM (P1) on the same mesh at the same Poisson ratio.
 
 An undefined quantity is null, with a reason in ``<quantity>_reason``. For each (stiffness,
-damping) pair, ``spread`` gives (max - min) / mean over the meshes of frequency, amplitude and sag,
-and ``n_meshes`` the number of non-null values each was taken over. The ``fem`` section compares
-the static sag of eq. 2 with a linear tetrahedral FEM on the same mesh.
+damping, Poisson ratio), ``spread`` gives (max - min) / mean over the meshes of frequency, amplitude,
+sag and damping ratio, and ``n_meshes`` the number of non-null values each was taken over. The
+``fem`` section compares the static sag of the tet-based rules with a linear tetrahedral FEM on the
+same mesh and on a fine one, and, when ../shared/data holds it, on a Mesh_3 mesh of a liver.
 
 Writes DIR/consistency.json, DIR/consistency.md and the figures DIR/fig1_block.png,
 DIR/fig2_stiffness.png, DIR/fig3_damping.png.
@@ -39,12 +44,25 @@ import numpy as np
 
 from viscera.study import analysis, online
 
-STIFFNESS_RULES = ("constant", "inverse_length", "van_gelder")
+STIFFNESS_RULES = ("constant", "inverse_length", "van_gelder", "isotropic_fit")
+# the rules that take a Poisson ratio other than 1/4, and the (stiffness, damping) pairs run at 0.45 too
+POISSON_RULES = ("van_gelder", "isotropic_fit")
+HIGH_POISSON = 0.45
+HIGH_POISSON_PAIRS = (("van_gelder", "paloc"), ("isotropic_fit", "paloc"), ("isotropic_fit", "kelvin_voigt"))
 # "none" is the undamped run, "paloc_literal" eq. 3 taken literally (lengths in metres)
 DAMPING_RULES = ("none", "constant", "critical", "paloc", "kelvin_voigt", "paloc_literal")
 # combined8|16 (about 35k springs) costs tens of minutes: its damping-limited runs and the literal eq. 3 (full study only)
-QUICK_MESHES = ("box2", "box4", "box8", "combined2|4", "combined4|8", "online2|4", "online4|8")
-FULL_MESHES = ("box2", "box4", "box8", "box16", "combined2|4", "combined4|8", "combined8|16", "online2|4", "online4|8")
+QUICK_MESHES = ("box2", "box4", "box8", "five4", "five8", "combined2|4", "combined4|8", "online2|4", "online4|8")
+FULL_MESHES = ("box2", "box4", "box8", "box16", "five4", "five8", "five16", "combined2|4", "combined4|8",
+               "combined8|16", "online2|4", "online4|8")
+# meshes of the static comparison with the FEM only: the Mesh_3 meshes have slivers (min dihedral angle
+# about 0.5 degrees, no exudation), whose stiff feature springs and short edges make a 1 s run take
+# minutes (run them with --meshes to have them anyway)
+QUICK_STATIC_MESHES = ("mesh3_20",)
+FULL_STATIC_MESHES = ("mesh3_20", "mesh3_12")
+# the surface of the FEM section's liver (--liver, e.g. ../shared/data/meshes/liver-smooth.obj) is scaled
+# to metres by this, meshed at this edge length [m] and held along a band of this width [m] at its smallest x
+LIVER_SCALE, LIVER_EDGE, LIVER_BAND = 0.03, 0.015, 0.03
 # the online runs of this rule pair are repeated with plain interpolation of the new vertices
 ONLINE_INTERPOLATE_PAIR = ("van_gelder", "paloc")
 FEM_POISSON = (0.25, 0.45)
@@ -85,31 +103,45 @@ class StudyError(RuntimeError):
 # --- meshes and models -------------------------------------------------------------------------
 
 def parse_mesh_name(name: str) -> tuple[str, int]:
-    """("box", n) for "boxN", ("combined", n) for "combinedN|2N", ("online", n) for "onlineN|2N";
-    raises UserError otherwise."""
+    """("box", n) for "boxN", ("five", n) for "fiveN" (the 5-tet layout), ("combined", n) for
+    "combinedN|2N", ("online", n) for "onlineN|2N", ("mesh3", h) for "mesh3_H" (a Mesh_3 mesh of the
+    cube's surface at edge length H mm); raises UserError otherwise."""
     from viscera.cli import UserError
 
-    match = re.fullmatch(r"box(\d+)", name)
-    if match:
-        return "box", int(match.group(1))
+    for kind in ("box", "five"):
+        match = re.fullmatch(kind + r"(\d+)", name)
+        if match and 1 <= int(match.group(1)) <= 128:
+            return kind, int(match.group(1))
+    match = re.fullmatch(r"mesh3_(\d+)", name)
+    if match and 5 <= int(match.group(1)) <= 100:
+        return "mesh3", int(match.group(1))
     for kind in ("combined", "online"):
         match = re.fullmatch(kind + r"(\d+)\|(\d+)", name)
         n = int(match.group(1)) if match else 0
         if match and int(match.group(2)) == 2 * n and n >= 2 and n % 2 == 0:
             return kind, n
-    raise UserError(f"unknown mesh {name!r}: expected boxN, combinedN|2N or onlineN|2N with N even "
-                    f"(for instance box4, combined4|8, online4|8)")
+    raise UserError(f"unknown mesh {name!r}: expected boxN, fiveN, combinedN|2N or onlineN|2N with N even, "
+                    f"or mesh3_H with H in [5, 100] mm (for instance box4, five4, combined4|8, online4|8, mesh3_20)")
 
 
 def make_mesh(name: str, block: Block):
-    """The vs.TetMesh named ``name`` (see parse_mesh_name), filling the block's cube: boxN as
-    vs.box makes it (mirrored), combinedN|2N as the online mesh makes it (the Delaunay
-    tetrahedralisation of its grid points, see viscera.study.online), and for onlineN|2N its
-    refined mesh (the same)."""
+    """The vs.TetMesh named ``name`` (see parse_mesh_name), filling the block's cube: boxN and fiveN
+    as vs.box makes them (layouts bcc and five), combinedN|2N as the online mesh makes it (the
+    Delaunay tetrahedralisation of its grid points, see viscera.study.online), for onlineN|2N its
+    refined mesh (the same), and mesh3_H as vs.mesh_surface makes it from the cube's surface, with
+    the top-face centre inserted as a vertex (the probe) by the live mesh."""
     import viscera as vs
+    from viscera import shapes
 
     kind, n = parse_mesh_name(name)
-    return vs.box(n, side=block.side) if kind == "box" else online.delaunay_combined(n, block.side)
+    if kind in ("box", "five"):
+        return vs.box(n, side=block.side, layout="bcc" if kind == "box" else "five")
+    if kind == "mesh3":
+        vertices, faces = shapes.box_surface(block.side, 2)
+        model = vs.make_model(vs.mesh_surface(vertices, faces, n * 1e-3))
+        vs.Multiresolution(model, []).insert([block.top_centre])
+        return model.rest_mesh()
+    return online.delaunay_combined(n, block.side)
 
 
 def top_centre_index(vertices: np.ndarray, block: Block, mesh_name: str = "mesh") -> int:
@@ -127,16 +159,16 @@ def base_mask(vertices: np.ndarray, block: Block) -> np.ndarray:
     return np.abs(np.asarray(vertices)[:, 2]) < 1e-9 * block.side
 
 
-def make_model(mesh, stiffness: str, damping: str, block: Block):
+def make_model(mesh, stiffness: str, damping: str, block: Block, poisson: float = 0.25):
     """The vs.Model of the block on ``mesh`` with the named rules (library defaults for scales)."""
     import viscera as vs
 
-    return vs.make_model(mesh, material=vs.Material(density=block.density, young=block.young),
+    return vs.make_model(mesh, material=vs.Material(density=block.density, young=block.young, poisson=poisson),
                          stiffness=stiffness, damping=damping, gravity=block.gravity_vector,
                          fixed=base_mask(mesh.vertices, block))
 
 
-def static_positions(mesh, stiffness: str, block: Block) -> np.ndarray:
+def static_positions(mesh, stiffness: str, block: Block, poisson: float = 0.25) -> np.ndarray:
     """(#V,3) [m]: the static equilibrium under gravity (damping plays no part in it).
 
     Accepted when the largest free-vertex force is below STATIC_TOLERANCE times the largest vertex
@@ -144,7 +176,7 @@ def static_positions(mesh, stiffness: str, block: Block) -> np.ndarray:
     """
     import viscera as vs
 
-    model = make_model(mesh, stiffness, "none", block)
+    model = make_model(mesh, stiffness, "none", block, poisson)
     state = vs.State(model)
     info = vs.solve_static(model, state)
     positions = np.array(state.positions, copy=True)
@@ -217,19 +249,25 @@ def simulate_run(model, integrator: str, block: Block, probe: int, sample_interv
 # --- across meshes -----------------------------------------------------------------------------
 
 def spreads(runs: list[dict]) -> list[dict]:
-    """For each (stiffness, damping) pair of ``runs``, the spread (max - min) / mean across meshes of
-    frequency, amplitude and sag, with reasons where undefined and the counts used (n_meshes)."""
-    pairs = list(dict.fromkeys((r["stiffness"], r["damping"]) for r in runs))
+    """For each (stiffness, damping, Poisson ratio) of ``runs``, the spread (max - min) / mean across
+    meshes of frequency, amplitude, sag and damping ratio, with reasons where undefined and the counts
+    used (n_meshes)."""
+    groups = list(dict.fromkeys((r["stiffness"], r["damping"], r["poisson_ratio"]) for r in runs))
     result = []
-    for stiffness, damping in pairs:
-        group = [r for r in runs if r["stiffness"] == stiffness and r["damping"] == damping]
-        entry = {"stiffness": stiffness, "damping": damping, "meshes": [r["mesh"] for r in group],
-                 "n_meshes": {}}
-        for name, key in (("frequency", "frequency_hz"), ("amplitude", "amplitude_m"), ("sag", "sag_m")):
+    for stiffness, damping, poisson in groups:
+        group = [r for r in runs if (r["stiffness"], r["damping"], r["poisson_ratio"]) == (stiffness, damping, poisson)]
+        entry = {"stiffness": stiffness, "damping": damping, "poisson_ratio": poisson,
+                 "meshes": [r["mesh"] for r in group], "n_meshes": {}}
+        for name, key in (("frequency", "frequency_hz"), ("amplitude", "amplitude_m"), ("sag", "sag_m"),
+                          ("damping_ratio", "damping_ratio")):
             value, count = analysis.spread([r[key] for r in group])
             entry[name] = value.value
             entry[f"{name}_reason"] = value.reason
             entry["n_meshes"][name] = count
+        ratios = [r["damping_ratio"] for r in group if r["damping_ratio"] is not None]
+        entry["damping_ratio_range"] = [min(ratios), max(ratios)] if ratios else None
+        fem = [r["sag_fem_ratio"] for r in group if r.get("sag_fem_ratio") is not None]
+        entry["sag_fem_ratio_range"] = [min(fem), max(fem)] if fem else None
         result.append(entry)
     return result
 
@@ -242,8 +280,9 @@ def online_summary(runs: list[dict]) -> list[dict]:
         if "transfer" not in r:
             continue
         boxes = [b for b in runs if b["mesh"].startswith("box") and b["stiffness"] == r["stiffness"]
-                 and b["damping"] == r["damping"]]
-        entry = {"mesh": r["mesh"], "stiffness": r["stiffness"], "damping": r["damping"], "transfer": r["transfer"],
+                 and b["damping"] == r["damping"] and b["poisson_ratio"] == r["poisson_ratio"]]
+        entry = {"mesh": r["mesh"], "stiffness": r["stiffness"], "damping": r["damping"],
+                 "poisson_ratio": r["poisson_ratio"], "transfer": r["transfer"],
                  "frequency_hz": r["frequency_hz"], "sag_m": r["sag_m"], "box_meshes": [b["mesh"] for b in boxes]}
         for key, name in (("frequency_hz", "frequency"), ("sag_m", "sag")):
             values = [b[key] for b in boxes if b[key] is not None]
@@ -254,46 +293,108 @@ def online_summary(runs: list[dict]) -> list[dict]:
     return result
 
 
-def fem_comparison(meshes: dict, statics: dict, block: Block) -> dict:
-    """Static sag of eq. 2 (van_gelder) against a linear tetrahedral FEM on the same box meshes.
+class FemSags:
+    """The sag [m] of the linear P1 FEM at the top-face centre, per (mesh name, Poisson ratio), computed
+    once each."""
 
-    ``meshes``: name -> vs.TetMesh; ``statics``: (name, stiffness) -> (#V,3) static positions.
-    Returns {"poisson": [...], "comparisons": [{mesh, poisson, mss_sag_m, fem_sag_m, ratio}],
-    "reason": None or why there is no comparison}.
+    def __init__(self, meshes: dict, block: Block):
+        from viscera.study.fem import linear_fem_static
+
+        self._solve, self._meshes, self._block, self._cache = linear_fem_static, meshes, block, {}
+
+    def __call__(self, name: str, poisson: float) -> float:
+        if (name, poisson) not in self._cache:
+            mesh, block = self._meshes[name], self._block
+            vertices, tets = np.asarray(mesh.vertices), np.asarray(mesh.tets)
+            top = top_centre_index(vertices, block, name)
+            displacement = np.asarray(self._solve(vertices, tets, block.young, poisson, block.density,
+                                                  block.gravity_vector, base_mask(vertices, block)))
+            sag = float(-displacement[top, 2])
+            if not (math.isfinite(sag) and sag > 0):
+                raise StudyError(f"the FEM reference gave a sag of {sag} m on {name}")
+            self._cache[(name, poisson)] = sag
+        return self._cache[(name, poisson)]
+
+
+def liver_comparison(path: Path | None, block: Block, rules: list[str]) -> dict:
+    """The tet-based rules against the linear FEM on a Mesh_3 mesh of a closed surface (``--liver``,
+    e.g. ../shared/data/meshes/liver-smooth.obj, in its units scaled by LIVER_SCALE): held along a
+    band at its smallest x, under gravity; the sag is the vertical displacement of the vertex that the
+    FEM moves most, and ``compliance_ratio`` the ratio of the work of gravity (a whole-body
+    stiffness). Null with a reason without a surface."""
+    import meshio
+
+    import viscera as vs
+    from viscera.study.fem import linear_fem_static
+
+    section = {"surface": str(path) if path else None, "scale": LIVER_SCALE, "edge_length_m": LIVER_EDGE,
+               "band_m": LIVER_BAND, "comparisons": [], "reason": None}
+    if path is None:
+        section["reason"] = "no surface given (--liver FILE)"
+        return section
+    surface = meshio.read(path)
+    # (the shared liver-smooth.obj crosses itself in 7 pairs of faces: meshed anyway, a small defect)
+    mesh = vs.mesh_surface(surface.points, surface.cells_dict["triangle"], LIVER_EDGE, scale=LIVER_SCALE,
+                           allow_self_intersections=True)
+    vertices, tets = np.asarray(mesh.vertices), np.asarray(mesh.tets)
+    fixed = vertices[:, 0] < vertices[:, 0].min() + LIVER_BAND
+    section.update({"n_vertices": int(len(vertices)), "n_tets": int(len(tets))})
+    for poisson in FEM_POISSON:
+        fem = np.asarray(linear_fem_static(vertices, tets, block.young, poisson, block.density, block.gravity_vector, fixed))
+        probe = int(np.argmax(np.linalg.norm(fem, axis=1)))
+        for stiffness in rules:
+            model = vs.make_model(mesh, material=vs.Material(block.density, block.young, poisson), stiffness=stiffness,
+                                  damping="none", gravity=block.gravity_vector, fixed=fixed)
+            state = vs.State(model)
+            info = vs.solve_static(model, state)
+            u = np.asarray(state.positions) - vertices
+            weights = np.asarray(model.masses)[:, None] * np.asarray(block.gravity_vector)[None, :]
+            section["comparisons"].append({
+                "stiffness": stiffness, "poisson": poisson, "converged": bool(info.converged),
+                "mss_sag_m": float(-u[probe, 2]), "fem_sag_m": float(-fem[probe, 2]),
+                "ratio": float(u[probe, 2] / fem[probe, 2]),
+                "compliance_ratio": float(np.sum(weights * u) / np.sum(weights * fem))})
+    return section
+
+
+def fem_comparison(meshes: dict, statics: dict, block: Block, fem_sags: FemSags, rules: list[str],
+                   liver: Path | None) -> dict:
+    """Static sag of the tet-based rules against a linear tetrahedral FEM on the same meshes.
+
+    ``meshes``: name -> vs.TetMesh; ``statics``: (name, stiffness, poisson) -> (#V,3) static positions.
+    Returns {"poisson": [...], "comparisons": [{mesh, stiffness, poisson, mss_sag_m, fem_sag_m, ratio,
+    ratio_to_fine_fem}], "fine_fem", "liver", "reason": None or why there is no comparison}.
     """
     section = {"poisson": list(FEM_POISSON), "comparisons": [], "reason": None,
                "note": "ratio = mss_sag_m / fem_sag_m at the top-face centre; linear elasticity, "
                        "small strain, same mesh, same fixed base"}
-    try:
-        from viscera.study.fem import linear_fem_static
-    except ImportError as error:
-        section["reason"] = f"no FEM reference: viscera.study.fem is not available ({error})"
-        return section
     for name, mesh in meshes.items():
-        if (name, "van_gelder") not in statics:
-            continue
-        vertices, tets = np.asarray(mesh.vertices), np.asarray(mesh.tets)
+        vertices = np.asarray(mesh.vertices)
         top = top_centre_index(vertices, block, name)
-        mss_sag = float(vertices[top, 2] - statics[(name, "van_gelder")][top, 2])
-        for poisson in FEM_POISSON:
-            displacement = np.asarray(linear_fem_static(vertices, tets, block.young, poisson, block.density,
-                                                        block.gravity_vector, base_mask(vertices, block)))
-            fem_sag = float(-displacement[top, 2])
-            if not (math.isfinite(fem_sag) and fem_sag > 0):
-                raise StudyError(f"the FEM reference gave a sag of {fem_sag} m on {name}")
-            section["comparisons"].append({"mesh": name, "poisson": poisson, "mss_sag_m": mss_sag,
-                                           "fem_sag_m": fem_sag, "ratio": mss_sag / fem_sag})
+        for stiffness in rules:
+            for poisson in FEM_POISSON:
+                if (name, stiffness, poisson) not in statics:
+                    statics[(name, stiffness, poisson)] = static_positions(mesh, stiffness, block, poisson)
+                mss_sag = float(vertices[top, 2] - statics[(name, stiffness, poisson)][top, 2])
+                fem_sag = fem_sags(name, poisson)
+                section["comparisons"].append({"mesh": name, "stiffness": stiffness, "poisson": poisson,
+                                               "mss_sag_m": mss_sag, "fem_sag_m": fem_sag, "ratio": mss_sag / fem_sag})
     # the FEM on one mesh is itself too stiff; a fine FEM (box16) is the reference for all meshes
     fine = make_mesh(f"box{FINE_FEM_N}", block)
-    vertices, tets = np.asarray(fine.vertices), np.asarray(fine.tets)
-    top = top_centre_index(vertices, block, "fine")
-    section["fine_fem"] = {"mesh": f"box{FINE_FEM_N}", "sag_m": {}}
-    for poisson in FEM_POISSON:
-        displacement = np.asarray(linear_fem_static(vertices, tets, block.young, poisson, block.density,
-                                                    block.gravity_vector, base_mask(vertices, block)))
-        section["fine_fem"]["sag_m"][str(poisson)] = float(-displacement[top, 2])
+    fine_sags = FemSags({"fine": fine}, block)
+    section["fine_fem"] = {"mesh": f"box{FINE_FEM_N}", "sag_m": {str(p): fine_sags("fine", p) for p in FEM_POISSON}}
     for c in section["comparisons"]:
         c["ratio_to_fine_fem"] = c["mss_sag_m"] / section["fine_fem"]["sag_m"][str(c["poisson"])]
+    # per rule and Poisson ratio, the spread of the sag over the meshes
+    section["sag_spread"] = []
+    for stiffness in rules:
+        for poisson in FEM_POISSON:
+            group = [c for c in section["comparisons"] if c["stiffness"] == stiffness and c["poisson"] == poisson]
+            value, count = analysis.spread([c["mss_sag_m"] for c in group])
+            ratios = [c["ratio"] for c in group]
+            section["sag_spread"].append({"stiffness": stiffness, "poisson": poisson, "spread": value.value,
+                                          "n_meshes": count, "ratio_range": [min(ratios), max(ratios)] if ratios else None})
+    section["liver"] = liver_comparison(liver, block, rules)
     return section
 
 
@@ -313,23 +414,26 @@ def write_markdown(path: Path, result: dict) -> None:
              f"released from rest, {result['block']['duration_s']} s; the top-face centre is tracked. "
              f"Total wall time {result['wall_s']:.1f} s.", "",
              "## Spread across meshes, (max - min) / mean", "",
-             "| stiffness | damping | frequency | amplitude | sag | n (f, a, s) |",
-             "|---|---|---|---|---|---|"]
+             "| stiffness | damping | nu | frequency | amplitude | sag | damping ratio (range) | sag / FEM same mesh "
+             "| n (f, a, s) |", "|---|---|---|---|---|---|---|---|---|"]
+    rng = (lambda r, d=3: "-" if r is None else f"{_fmt(r[0], d)} - {_fmt(r[1], d)}")
     for s in result["spread"]:
         n = s["n_meshes"]
-        lines.append(f"| {s['stiffness']} | {s['damping']} | {_fmt(s['frequency'], 3)} | "
-                     f"{_fmt(s['amplitude'], 3)} | {_fmt(s['sag'], 3)} | "
+        lines.append(f"| {s['stiffness']} | {s['damping']} | {s['poisson_ratio']:g} | {_fmt(s['frequency'], 3)} | "
+                     f"{_fmt(s['amplitude'], 3)} | {_fmt(s['sag'], 3)} | {_fmt(s['damping_ratio'], 3)} "
+                     f"({rng(s['damping_ratio_range'])}) | {rng(s['sag_fem_ratio_range'])} | "
                      f"{n['frequency']}, {n['amplitude']}, {n['sag']} |")
     lines += ["", "## Runs", "",
-              "| stiffness | damping | mesh | integrator | dt [s] | f [Hz] | overshoot [mm] | sag [mm] "
+              "| stiffness | damping | nu | mesh | integrator | dt [s] | f [Hz] | overshoot [mm] | sag [mm] | sag / FEM "
               "| log decrement (fit, peaks) | damping ratio | lateral [mm] | wall [s] |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     mm = (lambda v: None if v is None else 1e3 * v)
     for r in result["runs"]:
         mesh = r["mesh"] + (f" ({r['transfer']})" if "transfer" in r else "")
-        lines.append(f"| {r['stiffness']} | {r['damping']} | {mesh} | {r['integrator']} | "
+        lines.append(f"| {r['stiffness']} | {r['damping']} | {r['poisson_ratio']:g} | {mesh} | {r['integrator']} | "
                      f"{_fmt(r['dt_s'], 3)} | {_fmt(r['frequency_hz'])} | {_fmt(mm(r['amplitude_m']))} | "
-                     f"{_fmt(mm(r['sag_m']))} | {_fmt(r['log_decrement'], 3)}, {_fmt(r['log_decrement_peaks'], 3)} | "
+                     f"{_fmt(mm(r['sag_m']))} | {_fmt(r['sag_fem_ratio'], 3)} | "
+                     f"{_fmt(r['log_decrement'], 3)}, {_fmt(r['log_decrement_peaks'], 3)} | "
                      f"{_fmt(r['damping_ratio'], 3)} | "
                      f"{_fmt(mm(r['lateral_m']), 3)} | {r['wall_s']:.2f} |")
     reasons = sorted({r[k] for r in result["runs"] for k in r if k.endswith("_reason") and r[k]})
@@ -353,15 +457,30 @@ def write_markdown(path: Path, result: dict) -> None:
                          f"| {_fmt(f[0]) if f else '-'} - {_fmt(f[1]) if f else '-'} | {_fmt(1e3 * o['sag_m'])} | "
                          f"{_fmt(1e3 * g[0]) if g else '-'} - {_fmt(1e3 * g[1]) if g else '-'} |")
     fem = result["fem"]
-    lines += ["", "## Static sag: eq. 2 (van_gelder) against a linear tetrahedral FEM on the same mesh", ""]
+    lines += ["", "## Static sag against a linear tetrahedral FEM (P1) on the same mesh", ""]
     if fem["reason"]:
         lines.append(fem["reason"])
     else:
-        lines += [f"| mesh | Poisson ratio | MSS sag [mm] | FEM sag [mm] | MSS / FEM | MSS / FEM on "
-                  f"{fem['fine_fem']['mesh']} |", "|---|---|---|---|---|---|"]
+        lines += [f"| mesh | stiffness | Poisson ratio | MSS sag [mm] | FEM sag [mm] | MSS / FEM | MSS / FEM on "
+                  f"{fem['fine_fem']['mesh']} |", "|---|---|---|---|---|---|---|"]
         for c in fem["comparisons"]:
-            lines.append(f"| {c['mesh']} | {c['poisson']} | {_fmt(1e3 * c['mss_sag_m'])} | "
+            lines.append(f"| {c['mesh']} | {c['stiffness']} | {c['poisson']} | {_fmt(1e3 * c['mss_sag_m'])} | "
                          f"{_fmt(1e3 * c['fem_sag_m'])} | {_fmt(c['ratio'], 3)} | {_fmt(c['ratio_to_fine_fem'], 3)} |")
+        lines += ["", "| stiffness | Poisson ratio | sag spread over the meshes | MSS / FEM (range) |", "|---|---|---|---|"]
+        for g in fem["sag_spread"]:
+            lines.append(f"| {g['stiffness']} | {g['poisson']} | {_fmt(g['spread'], 3)} | {rng(g['ratio_range'])} |")
+        liver = fem["liver"]
+        lines += ["", f"Liver ({liver['surface']}, scaled {liver['scale']:g}, Mesh_3 at {liver['edge_length_m']:g} m, "
+                  f"held along {liver['band_m']:g} m at its smallest x): "]
+        if liver["reason"]:
+            lines[-1] += liver["reason"] + "."
+        else:
+            lines[-1] += f"{liver['n_tets']} tets; sag at the vertex the FEM moves most, compliance = work of gravity."
+            lines += ["", "| stiffness | Poisson ratio | MSS sag [mm] | FEM sag [mm] | MSS / FEM | compliance MSS / FEM |",
+                      "|---|---|---|---|---|---|"]
+            for c in liver["comparisons"]:
+                lines.append(f"| {c['stiffness']} | {c['poisson']} | {_fmt(1e3 * c['mss_sag_m'])} | {_fmt(1e3 * c['fem_sag_m'])} "
+                             f"| {_fmt(c['ratio'], 3)} | {_fmt(c['compliance_ratio'], 3)} |")
     lines += ["", f"Integrators (dt auto): {result['integrator_rule']}."]
     path.write_text("\n".join(lines) + "\n")
 
@@ -394,7 +513,8 @@ def write_figures(out: Path, traces: dict, meshes: dict, statics: dict, mesh_nam
     combined = [m for m in mesh_names if m.startswith("combined")]
     box = "box8" if "box8" in boxes else (boxes[-1] if boxes else None)
     comb = "combined4|8" if "combined4|8" in combined else (combined[0] if combined else None)
-    wanted = [(box, "van_gelder", "eq. 2"), (comb, "inverse_length", "k = a / l"), (comb, "van_gelder", "eq. 2")]
+    wanted = [(box, "van_gelder", "eq. 2"), (box, "isotropic_fit", "isotropic_fit"), (comb, "inverse_length", "k = a / l"),
+              (comb, "van_gelder", "eq. 2"), (comb, "isotropic_fit", "isotropic_fit")]
     views = []
     first = box or comb
     if first:
@@ -403,10 +523,10 @@ def write_figures(out: Path, traces: dict, meshes: dict, statics: dict, mesh_nam
     for name, stiffness, title in wanted:
         if name is None:
             continue
-        if (name, stiffness) not in statics:
-            statics[(name, stiffness)] = static_positions(meshes[name], stiffness, block)
+        if (name, stiffness, 0.25) not in statics:
+            statics[(name, stiffness, 0.25)] = static_positions(meshes[name], stiffness, block)
         rest = np.asarray(meshes[name].vertices)
-        displacement = statics[(name, stiffness)] - rest
+        displacement = statics[(name, stiffness, 0.25)] - rest
         views.append(plots.BlockView(f"{name}, {title}", rest + FIG1_EXAGGERATION * displacement,
                                      np.asarray(meshes[name].boundary_faces()),
                                      np.linalg.norm(displacement, axis=1)))
@@ -429,33 +549,55 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=output_folder, required=True, metavar="DIR",
                         help="folder for the JSON, markdown and figures (made if missing)")
     parser.add_argument("--json", type=output_file, metavar="FILE", help="also write the JSON here")
+    parser.add_argument("--liver", type=_existing_file, metavar="FILE",
+                        help="a closed surface (e.g. ../shared/data/meshes/liver-smooth.obj, scaled by "
+                             f"{LIVER_SCALE:g}) for the FEM comparison on a Mesh_3 mesh of an organ")
     # for tests: a smaller study
     parser.add_argument("--meshes", help=argparse.SUPPRESS)     # comma list, e.g. box2,combined2|4
     parser.add_argument("--duration", type=number(0.0, 1000.0, " s"), help=argparse.SUPPRESS)  # [s]
     parser.add_argument("--rules", help=argparse.SUPPRESS)      # comma list of stiffness:damping
 
 
-def _parse_rules(text: str | None) -> list[tuple[str, str]]:
-    """[(stiffness, damping)]: every combination, or those of "k:c,k:c"; raises UserError."""
+def _existing_file(text: str) -> Path:
+    """A path that names an existing file (argparse type; its error is a usage error, exit 2)."""
+    path = Path(text)
+    if not path.is_file():
+        raise argparse.ArgumentTypeError(f"no such file: {text}")
+    return path
+
+
+def _parse_rules(text: str | None) -> list[tuple[str, str, float]]:
+    """[(stiffness, damping, Poisson ratio)]: every combination at 0.25 and HIGH_POISSON_PAIRS at
+    HIGH_POISSON, or those of "k:c[:nu],..."; raises UserError."""
     from viscera.cli import UserError
 
     if text is None:
-        return [(k, c) for k in STIFFNESS_RULES for c in DAMPING_RULES]
-    pairs = []
+        return ([(k, c, 0.25) for k in STIFFNESS_RULES for c in DAMPING_RULES]
+                + [(k, c, HIGH_POISSON) for k, c in HIGH_POISSON_PAIRS])
+    rules = []
     for item in text.split(","):
-        stiffness, _, damping = item.strip().partition(":")
+        stiffness, damping, *rest = item.strip().split(":") + ([] if item.count(":") else [""])
         if stiffness not in STIFFNESS_RULES:
             raise UserError(f"unknown stiffness rule {stiffness!r} in --rules (one of {', '.join(STIFFNESS_RULES)})")
         if damping not in DAMPING_RULES:
             raise UserError(f"unknown damping rule {damping!r} in --rules (one of {', '.join(DAMPING_RULES)})")
-        pairs.append((stiffness, damping))
-    return pairs
+        poisson = 0.25
+        if rest:
+            try:
+                poisson = float(rest[0])
+            except ValueError:
+                poisson = math.nan
+            if len(rest) > 1 or not 0.25 <= poisson <= 0.495 or (poisson != 0.25 and stiffness not in POISSON_RULES):
+                raise UserError(f"bad Poisson ratio in --rules item {item!r}: a number in [0.25, 0.495], and only "
+                                f"for {' or '.join(POISSON_RULES)}")
+        rules.append((stiffness, damping, poisson))
+    return rules
 
 
 def _command_line(args: argparse.Namespace) -> str:
     """The command that reproduces this study (for the JSON and markdown)."""
     words = ["viscera study consistency"] + (["--quick"] if args.quick else []) + [f"--out {args.out}"]
-    for option in ("json", "meshes", "duration", "rules"):
+    for option in ("json", "liver", "meshes", "duration", "rules"):
         if getattr(args, option) is not None:
             words.append(f"--{option} {getattr(args, option)}")
     return " ".join(words)
@@ -479,57 +621,66 @@ def run(args: argparse.Namespace) -> int:
         raise UserError("--meshes names no mesh")
     for name in mesh_names:
         parse_mesh_name(name)
-    pairs = _parse_rules(args.rules)
+    rules = _parse_rules(args.rules)
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
 
-    # meshes, their probes and static equilibria (one per stiffness rule)
+    # meshes, their probes and static equilibria (one per stiffness rule and Poisson ratio)
     meshes = {name: make_mesh(name, block) for name in mesh_names}
+    static_meshes = {name: make_mesh(name, block) for name in
+                     ((QUICK_STATIC_MESHES if args.quick else FULL_STATIC_MESHES) if args.meshes is None else ())}
     probes = {name: top_centre_index(mesh.vertices, block, name) for name, mesh in meshes.items()}
-    stiffnesses = list(dict.fromkeys(k for k, _ in pairs))
-    statics = {(name, k): static_positions(mesh, k, block) for name, mesh in meshes.items() for k in stiffnesses}
+    elastic = list(dict.fromkeys((k, nu) for k, _, nu in rules))
+    statics = {(name, k, nu): static_positions(mesh, k, block, nu) for name, mesh in meshes.items() for k, nu in elastic}
+    fem_sags = FemSags(meshes, block)
 
     # the runs
     runs, traces = [], {}
-    bar = tqdm(total=len(meshes) * len(pairs), desc="consistency", unit="run", file=sys.stderr)
+    bar = tqdm(total=len(meshes) * len(rules), desc="consistency", unit="run", file=sys.stderr)
     online_changes = []
     for name, mesh in meshes.items():
         probe = probes[name]
         rest = np.asarray(mesh.vertices)[probe]
         kind, n = parse_mesh_name(name)
-        for stiffness, damping in pairs:
-            bar.set_postfix_str(f"{name} {stiffness}:{damping}")
-            transfers = ["relax"] + (["interpolate"] if (stiffness, damping) == ONLINE_INTERPOLATE_PAIR else [])
+        for stiffness, damping, poisson in rules:
+            bar.set_postfix_str(f"{name} {stiffness}:{damping}:{poisson:g}")
+            interpolate = (stiffness, damping) == ONLINE_INTERPOLATE_PAIR and poisson == 0.25
+            transfers = ["relax"] + (["interpolate"] if interpolate else [])
+
+            def model_of(mesh, stiffness, damping, block, poisson=poisson):
+                return make_model(mesh, stiffness, damping, block, poisson)
+
             for transfer in (transfers if kind == "online" else [None]):
                 start = time.perf_counter()
                 try:
                     if kind == "online":
                         times, top, fields, changes, _ = online.run_online(
-                            n, stiffness, damping, block, transfer, SAMPLE_INTERVAL, choose_integrator, make_model,
+                            n, stiffness, damping, block, transfer, SAMPLE_INTERVAL, choose_integrator, model_of,
                             lambda x: top_centre_index(x, block, name), IMPLICIT_CG_TOLERANCE)
                     else:
-                        model = make_model(mesh, stiffness, damping, block)
+                        model = model_of(mesh, stiffness, damping, block)
                         integrator = choose_integrator(model)
                         times, top, dt, n_steps = simulate_run(model, integrator, block, probe, SAMPLE_INTERVAL)
                         fields = {"integrator": integrator, "dt_s": dt, "n_steps": n_steps,
                                   "n_vertices": model.n_vertices, "n_springs": model.n_springs}
                 except StudyError as error:
-                    raise StudyError(f"{name} {stiffness}:{damping}: {error}") from None
+                    raise StudyError(f"{name} {stiffness}:{damping}:{poisson:g}: {error}") from None
                 wall = time.perf_counter() - start
-                z_static = float(statics[(name, stiffness)][probe, 2])
-                record = {"stiffness": stiffness, "damping": damping, "mesh": name}
+                z_static = float(statics[(name, stiffness, poisson)][probe, 2])
+                record = {"stiffness": stiffness, "damping": damping, "poisson_ratio": poisson, "mesh": name}
                 record.update(fields)
                 record.update(measure(times, top, z_static, rest))
+                record["sag_fem_ratio"] = record["sag_m"] / fem_sags(name, poisson)
                 # the sideways offset of the top centre at static equilibrium (a lean) [m]
-                record["static_lateral_m"] = float(np.hypot(*(statics[(name, stiffness)][probe, :2] - rest[:2])))
+                record["static_lateral_m"] = float(np.hypot(*(statics[(name, stiffness, poisson)][probe, :2] - rest[:2])))
                 record["wall_s"] = wall
                 runs.append(record)
                 if kind == "online":
                     for c in changes:
                         online_changes.append({"mesh": name, "stiffness": stiffness, "damping": damping,
-                                               "transfer": transfer, **c})
-                if transfer in (None, "relax"):
+                                               "poisson_ratio": poisson, "transfer": transfer, **c})
+                if transfer in (None, "relax") and poisson == 0.25:
                     traces[(stiffness, damping, name)] = (times, top[:, 2])
             bar.update()
     bar.close()
@@ -550,7 +701,9 @@ def run(args: argparse.Namespace) -> int:
         "spread": spreads([r for r in runs if "transfer" not in r]),
         "online": online_summary(runs),
         "online_changes": online_changes,
-        "fem": fem_comparison({k: m for k, m in meshes.items() if parse_mesh_name(k)[0] != "online"}, statics, block),
+        "fem": fem_comparison({**{k: m for k, m in meshes.items() if parse_mesh_name(k)[0] != "online"}, **static_meshes},
+                              statics, block, FemSags({**meshes, **static_meshes}, block),
+                              [k for k in POISSON_RULES if k in {r[0] for r in rules}], args.liver),
     }
     figures = write_figures(out, traces, meshes, statics, mesh_names, block)
     result["wall_s"] = time.perf_counter() - started
