@@ -17,6 +17,7 @@
 
 #include "viscera/buffer.hpp"
 #include "viscera/concurrency.hpp"
+#include "viscera/id_map.hpp"
 #include "viscera/tet_mesh.hpp"
 
 namespace viscera {
@@ -97,7 +98,12 @@ class MaxTree {
     }
     std::size_t k = capacity_ + i;
     tree_[k] = value;
-    for (k /= 2; k >= 1; k /= 2) tree_[k] = std::max(tree_[2 * k], tree_[2 * k + 1]);
+    // up to the first ancestor whose maximum stays what it was (those above it stay too)
+    for (k /= 2; k >= 1; k /= 2) {
+      const double m = std::max(tree_[2 * k], tree_[2 * k + 1]);
+      if (m == tree_[k]) break;
+      tree_[k] = m;
+    }
   }
   void pop_back() {
     set(size_ - 1, 0.0);
@@ -124,11 +130,14 @@ struct Incidence {
   bool built = false;
   std::vector<std::vector<int>> vertex_tets;     // #V lists of tet slots
   std::vector<std::vector<int>> vertex_springs;  // #V lists of spring slots
-  std::unordered_map<std::uint64_t, int> vertex_slot;  // persistent vertex id -> slot
-  std::unordered_map<std::uint64_t, int> tet_slot;     // persistent tet id -> slot
+  IdMap<int> vertex_slot;  // persistent vertex id -> slot
+  IdMap<int> tet_slot;     // persistent tet id -> slot
   // rows of the block-Gershgorin bounds behind dt_undamped and dt_damped (see spectral_bounds), with
   // their maxima: #V [1/s^2] and [1/s], 0 for fixed vertices
   MaxTree row_stiffness, row_damping;
+  // #V: 1/sqrt(mass) of each free vertex, 0 for fixed ones (the factors of the rows' off-diagonal
+  // blocks, 1/sqrt(m_i m_j), so that recomputing a row takes no square root)
+  std::vector<double> row_scale;
 };
 
 // Topology and parameters. Change it only through make_model(), change_mesh() (state.hpp) or

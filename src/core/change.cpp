@@ -167,6 +167,26 @@ Scratch& scratch() {
   return s;
 }
 
+// row v of the block-Gershgorin bounds, as detail::gershgorin_row, with the off-diagonal factors
+// 1/sqrt(m_i m_j) as products of the kept 1/sqrt(m) (equal to rounding)
+void row_bounds(const Model& model, int v, double& kb, double& cb) {
+  const Incidence& in = model.incidence;
+  const double* scale = in.row_scale.data();
+  const int* springs = model.springs.data();
+  const double* k = model.stiffness.data();
+  const double* c = model.damping.data();
+  const double diagonal = 1.0 / model.masses[static_cast<std::size_t>(v)];
+  double ks = 0.0, cs = 0.0;
+  for (const int s : in.vertex_springs[static_cast<std::size_t>(v)]) {
+    const auto q = static_cast<std::size_t>(s);
+    const double w = diagonal + scale[springs[2 * q]] * scale[springs[2 * q + 1]];
+    ks += k[q] * w;
+    cs += c[q] * w;
+  }
+  kb = ks;
+  cb = cs;
+}
+
 void erase_value(std::vector<int>& list, int value) {
   const auto found = std::find(list.begin(), list.end(), value);
   if (found != list.end()) {
@@ -219,8 +239,10 @@ void build_incidence(Model& model) {
   for (int v = 0; v < nv; ++v) in.vertex_slot[model.vertex_ids[static_cast<std::size_t>(v)]] = v;
   in.row_stiffness.clear();
   in.row_damping.clear();
+  in.row_scale.assign(static_cast<std::size_t>(nv), 0.0);
   for (int v = 0; v < nv; ++v) {
     const auto i = static_cast<std::size_t>(v);
+    if (!model.fixed[i]) in.row_scale[i] = 1.0 / std::sqrt(model.masses[i]);
     double kb = 0.0, cb = 0.0;
     if (!model.fixed[i]) gershgorin_row(model, v, in.vertex_springs[i], kb, cb);
     in.row_stiffness.set(i, kb);
@@ -474,10 +496,11 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     model.inverse_masses.edit().push_back(0.0);
     model.fixed.edit().push_back(all_fixed ? 1 : 0);
     model.vertex_ids.edit().push_back(v.id);
-    in.vertex_tets.emplace_back();
-    in.vertex_springs.emplace_back();
+    in.vertex_tets.emplace_back().reserve(32);  // about 24 tets and 14 springs at an inserted vertex
+    in.vertex_springs.emplace_back().reserve(24);
     in.row_stiffness.set(u(slot), 0.0);
     in.row_damping.set(u(slot), 0.0);
+    in.row_scale.push_back(0.0);  // set with the mass, below
     in.vertex_slot[v.id] = slot;
     vertex_slots.add();
     new_vertices.push_back(slot);
@@ -627,6 +650,7 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     const double m = detail::vertex_mass(o, volume);
     model.masses.edit()[u(v)] = m;
     model.inverse_masses.edit()[u(v)] = model.fixed[u(v)] ? 0.0 : 1.0 / m;
+    in.row_scale[u(v)] = model.fixed[u(v)] ? 0.0 : 1.0 / std::sqrt(m);
     for (const int s : in.vertex_springs[u(v)])
       if (tmp.spring_marks.mark(u(s))) damping.push_back(s);
   }
@@ -659,6 +683,7 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
       in.vertex_springs[u(v)] = std::move(in.vertex_springs[u(last)]);
       in.row_stiffness.set(u(v), in.row_stiffness[u(last)]);
       in.row_damping.set(u(v), in.row_damping[u(last)]);
+      in.row_scale[u(v)] = in.row_scale[u(last)];
       in.vertex_slot[model.vertex_ids[u(last)]] = v;
       for (int& r : rows)
         if (r == last) r = v;
@@ -670,6 +695,7 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     in.vertex_springs.pop_back();
     in.row_stiffness.pop_back();
     in.row_damping.pop_back();
+    in.row_scale.pop_back();
     swap_remove(model.rest_positions, v, 3);
     swap_remove(model.masses, v, 1);
     swap_remove(model.inverse_masses, v, 1);
@@ -687,7 +713,7 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   // the stable steps: the Gershgorin rows around the change, then their maxima (the tree's root)
   for (const int v : rows) {
     double kb = 0.0, cb = 0.0;
-    if (!model.fixed[u(v)]) detail::gershgorin_row(model, v, in.vertex_springs[u(v)], kb, cb);
+    if (!model.fixed[u(v)]) row_bounds(model, v, kb, cb);
     in.row_stiffness.set(u(v), kb);
     in.row_damping.set(u(v), cb);
   }

@@ -396,6 +396,8 @@ void validate(const Model& model) {
       if (found == in.vertex_slot.end() || found->second != static_cast<int>(v)) fail("vertex slot map");
       if (in.vertex_tets[v].size() != tet_uses[v] || in.vertex_springs[v].size() != spring_uses[v])
         fail("incidence of vertex " + std::to_string(v));
+      if (in.row_scale.size() != nv || !same(in.row_scale[v], model.fixed[v] ? 0.0 : 1.0 / std::sqrt(model.masses[v])))
+        fail("row scale of vertex " + std::to_string(v));
       for (const int t : in.vertex_tets[v]) {
         const int* k = model.tets.data() + 4 * static_cast<std::size_t>(t);
         if (k[0] != static_cast<int>(v) && k[1] != static_cast<int>(v) && k[2] != static_cast<int>(v) && k[3] != static_cast<int>(v))
