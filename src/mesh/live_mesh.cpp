@@ -93,32 +93,42 @@ const char* name(RemoveStatus status) { return detail::name_of(status, kRemoveSt
 
 namespace {
 
-// the boundary faces among the facets of some cells: key -> outward face (vertex ids)
-std::map<FaceKey, BoundaryFace> boundary_of(const LiveMesh::Impl& m, const std::vector<Cell_handle>& cells) {
-  std::map<FaceKey, BoundaryFace> out;
+// the boundary faces among the facets of some cells, sorted by key (each once: the first found)
+void boundary_of(const LiveMesh::Impl& m, const std::vector<Cell_handle>& cells, FaceList& out) {
+  out.clear();
   for (const Cell_handle c : cells) {
     if (!m.inside(c)) continue;
     for (int f = 0; f < 4; ++f)
       if (!m.inside(c->neighbor(f))) {
         BoundaryFace face = outward_face(c, f);
-        out.emplace(sorted(face.vertices), face);
+        out.emplace_back(sorted(face.vertices), face);
       }
   }
+  std::stable_sort(out.begin(), out.end(), [](const auto& a, const auto& b) { return a.first < b.first; });
+  out.erase(std::unique(out.begin(), out.end(), [](const auto& a, const auto& b) { return a.first == b.first; }), out.end());
+}
+FaceList boundary_of(const LiveMesh::Impl& m, const std::vector<Cell_handle>& cells) {
+  FaceList out;
+  boundary_of(m, cells, out);
   return out;
 }
 
+bool has_face(const FaceList& faces, const FaceKey& key) {
+  return std::binary_search(faces.begin(), faces.end(), std::pair<FaceKey, BoundaryFace>{key, {}},
+                            [](const auto& a, const auto& b) { return a.first < b.first; });
+}
+
 // records the boundary faces that went and came between `before` and `after`, and updates the map
-void change_faces(LiveMesh::Impl& m, const std::map<FaceKey, BoundaryFace>& before,
-                  const std::map<FaceKey, BoundaryFace>& after, MeshChange& change) {
+void change_faces(LiveMesh::Impl& m, const FaceList& before, const FaceList& after, MeshChange& change) {
   for (const auto& [key, face] : before)
-    if (!after.count(key)) {
+    if (!has_face(after, key)) {
       const auto found = m.faces.find(key);
       if (found == m.faces.end()) throw std::logic_error("live mesh: a boundary face without id");
       change.removed_faces.push_back(found->second);
       m.faces.erase(found);
     }
   for (const auto& [key, face] : after)
-    if (!before.count(key)) {
+    if (!has_face(before, key)) {
       BoundaryFace added = face;
       added.id = m.next_face_id++;
       m.faces[key] = added.id;
@@ -217,10 +227,12 @@ InsertResult LiveMesh::Impl::insert(const Eigen::Vector3d& x, int depth, Cell_ha
   if (container == Cell_handle() && !refinement) return refuse(InsertStatus::outside);
 
   // the conflict zone, and the boundary faces inside it (those it would destroy)
-  std::vector<Cell_handle> cells;
-  std::vector<Facet> hole, internal;
-  cells.reserve(32);
-  hole.reserve(64);
+  Scratch& tmp = scratch[static_cast<std::size_t>(depth)];
+  std::vector<Cell_handle>& cells = tmp.cells;
+  std::vector<Facet>&hole = tmp.hole, &internal = tmp.internal;
+  cells.clear();
+  hole.clear();
+  internal.clear();
   dt.find_conflicts(p, c, std::back_inserter(hole), std::back_inserter(cells), std::back_inserter(internal));
   const Facet* destroyed = nullptr;
   double nearest = INFINITY;
@@ -334,19 +346,17 @@ InsertResult LiveMesh::Impl::insert(const Eigen::Vector3d& x, int depth, Cell_ha
 
   // commit: the hole re-triangulated around the new vertex (Bowyer-Watson)
   MeshChange& change = result.change;
-  const std::map<FaceKey, BoundaryFace> faces_before = boundary_of(*this, cells);
+  change.removed_tets.reserve(cells.size());
+  change.added_tets.reserve(hole.size());
+  FaceList& faces_before = tmp.before;
+  boundary_of(*this, cells, faces_before);
   for (const Cell_handle k : cells)
     if (inside(k)) {
       change.removed_tets.push_back(k->info().id);
       tets.erase(k->info().id);
     }
-  struct Outer {
-    Cell_handle cell;
-    int index;
-    bool inside;
-  };
-  std::vector<Outer> outer;
-  outer.reserve(hole.size());
+  std::vector<Outer>& outer = tmp.outer;
+  outer.clear();
   for (const Facet& f : hole) {
     const Cell_handle o = f.first->neighbor(f.second);
     outer.push_back({o, o->index(f.first), inside(f.first)});
@@ -354,8 +364,8 @@ InsertResult LiveMesh::Impl::insert(const Eigen::Vector3d& x, int depth, Cell_ha
   const Vertex_handle v = dt.insert_in_hole(p, cells.begin(), cells.end(), hole.front().first, hole.front().second);
   v->info() = {next_vertex_id++, false};
   vertices[v->info().id] = v;
-  std::vector<Cell_handle> created;
-  created.reserve(outer.size());
+  std::vector<Cell_handle>& created = tmp.created;
+  created.clear();
   for (const Outer& o : outer) {
     const Cell_handle k = o.cell->neighbor(o.index);
     k->info() = {o.inside ? next_tet_id++ : kNoId, o.inside};
@@ -365,7 +375,8 @@ InsertResult LiveMesh::Impl::insert(const Eigen::Vector3d& x, int depth, Cell_ha
     }
     created.push_back(k);
   }
-  change_faces(*this, faces_before, boundary_of(*this, created), change);
+  boundary_of(*this, created, tmp.after);
+  change_faces(*this, faces_before, tmp.after, change);
   added.id = v->info().id;
   added.rest_position = x;
   change.added_vertices.push_back(added);
@@ -390,36 +401,36 @@ RemoveResult LiveMesh::Impl::remove(std::uint64_t id) {
     return result;
   }
   // the star of v, saved (for the flags of the new cells, and a rollback)
-  std::vector<Cell_handle> star;
+  Scratch& tmp = scratch.front();
+  std::vector<Cell_handle>& star = tmp.cells;
+  star.clear();
   dt.incident_cells(v, std::back_inserter(star));
-  struct Saved {
-    std::array<std::uint64_t, 4> key;  // sorted vertex ids (kNoId for the infinite vertex)
-    CellInfo info;
-    std::array<Eigen::Vector3d, 4> corners;
-    bool finite;
-  };
-  std::vector<Saved> saved;
-  saved.reserve(star.size());
+  std::vector<Saved>& saved = tmp.saved;
+  saved.clear();
   bool any_in = false, any_out = false;
+  for (const Cell_handle c : star) {
+    const bool in = inside(c);
+    any_in = any_in || in;
+    any_out = any_out || !in;
+  }
   double before = 0.0;
   for (const Cell_handle c : star) {
     Saved s{{}, c->info(), {}, !dt.is_infinite(c)};
     for (int a = 0; a < 4; ++a) {
       s.key[static_cast<std::size_t>(a)] = dt.is_infinite(c->vertex(a)) ? kNoId : c->vertex(a)->info().id;
-      if (s.finite) s.corners[static_cast<std::size_t>(a)] = xyz(c->vertex(a));
+      if (s.finite && any_out) s.corners[static_cast<std::size_t>(a)] = xyz(c->vertex(a));  // for the flags below
     }
     std::sort(s.key.begin(), s.key.end());
-    const bool in = inside(c);
-    any_in = any_in || in;
-    any_out = any_out || !in;
-    if (in) before += cell_volume(c);
+    if (inside(c)) before += cell_volume(c);
     saved.push_back(s);
   }
-  const std::map<FaceKey, BoundaryFace> faces_before = boundary_of(*this, star);
+  FaceList& faces_before = tmp.before;
+  boundary_of(*this, star, faces_before);
   const Point point = v->point();
   const VertexInfo info = v->info();
 
-  std::vector<Cell_handle> created;
+  std::vector<Cell_handle>& created = tmp.created;
+  created.clear();
   dt.remove_and_give_new_cells(v, std::back_inserter(created));
   vertices.erase(found);
 
@@ -483,6 +494,8 @@ RemoveResult LiveMesh::Impl::remove(std::uint64_t id) {
   }
 
   MeshChange& change = result.change;
+  change.removed_tets.reserve(saved.size());
+  change.added_tets.reserve(created.size());
   for (const Saved& s : saved)
     if (s.info.inside) {
       change.removed_tets.push_back(s.info.id);
@@ -495,7 +508,8 @@ RemoveResult LiveMesh::Impl::remove(std::uint64_t id) {
       tets[c->info().id] = c;
     }
   change.removed_vertices.push_back(id);
-  change_faces(*this, faces_before, boundary_of(*this, created), change);
+  boundary_of(*this, created, tmp.after);
+  change_faces(*this, faces_before, tmp.after, change);
   hint = created.front();
   n_inside += static_cast<int>(change.added_tets.size()) - static_cast<int>(change.removed_tets.size());
   volume += after - before;
@@ -509,6 +523,7 @@ LiveMesh::LiveMesh(const Model& model, const LiveMeshOptions& options) : impl_(s
   if (!(std::isfinite(options.min_edge_length) && options.min_edge_length >= 0.0))
     throw std::invalid_argument("min_edge_length must be finite and >= 0 [m]");
   if (options.max_split_depth < 0 || options.max_split_depth > 64) throw std::invalid_argument("max_split_depth must be in [0, 64]");
+  m.scratch.resize(static_cast<std::size_t>(options.max_split_depth) + 1);  // never resized (insert recurses holding its own)
   std::shared_lock guard(model.lock);
   const int nv = model.n_vertices(), nt = model.n_tets();
   if (nt == 0) throw std::invalid_argument("live mesh: the model has no tets");
@@ -528,7 +543,8 @@ LiveMesh::LiveMesh(const Model& model, const LiveMeshOptions& options) : impl_(s
   if (static_cast<int>(m.dt.number_of_vertices()) != nv)
     throw std::invalid_argument("live mesh: " + std::to_string(nv - static_cast<int>(m.dt.number_of_vertices())) +
                                 " vertices coincide with others (a cracked body cannot be kept as one Delaunay mesh)");
-  std::unordered_map<std::uint64_t, Vertex_handle> by_id;
+  IdMap<Vertex_handle> by_id;
+  by_id.reserve(static_cast<std::size_t>(nv));
   for (auto v = m.dt.finite_vertices_begin(); v != m.dt.finite_vertices_end(); ++v) by_id[v->info().id] = v;
   auto handle = [&](int slot) { return by_id.at(model.vertex_ids[static_cast<std::size_t>(slot)]); };
 

@@ -14,6 +14,7 @@
 #include <CGAL/Triangulation_cell_base_with_info_3.h>
 #include <CGAL/Triangulation_vertex_base_with_info_3.h>
 
+#include "viscera/id_map.hpp"
 #include "viscera/live_mesh.hpp"
 
 namespace viscera::mesh {
@@ -49,6 +50,30 @@ struct FaceKeyHash {
   }
 };
 
+// boundary faces by key (sorted, each once) -> outward face (vertex ids)
+using FaceList = std::vector<std::pair<FaceKey, BoundaryFace>>;
+
+// what an insertion and a removal keep between calls (so that one allocates only when it is larger
+// than any before): the conflict zone, the cells made, the boundary faces before and after
+struct Outer {  // a cell outside a hole, and its facet on the hole's boundary
+  Cell_handle cell;
+  int index;
+  bool inside;
+};
+struct Saved {  // a cell of a removed vertex's star
+  std::array<std::uint64_t, 4> key;  // sorted vertex ids (kNoId for the infinite vertex)
+  CellInfo info;
+  std::array<Eigen::Vector3d, 4> corners;
+  bool finite;
+};
+struct Scratch {
+  std::vector<Cell_handle> cells, created;
+  std::vector<Facet> hole, internal;
+  std::vector<Outer> outer;
+  std::vector<Saved> saved;
+  FaceList before, after;
+};
+
 inline Eigen::Vector3d to_eigen(const Point& p) { return {p.x(), p.y(), p.z()}; }
 inline Point to_point(const Eigen::Vector3d& x) { return {x[0], x[1], x[2]}; }
 
@@ -59,8 +84,8 @@ namespace viscera {
 struct LiveMesh::Impl {
   mesh::Delaunay dt;
   LiveMeshOptions options;
-  std::unordered_map<std::uint64_t, mesh::Vertex_handle> vertices;            // id -> vertex, domain vertices
-  std::unordered_map<std::uint64_t, mesh::Cell_handle> tets;                  // id -> inside cell
+  IdMap<mesh::Vertex_handle> vertices;                                        // id -> vertex, domain vertices
+  IdMap<mesh::Cell_handle> tets;                                              // id -> inside cell
   std::unordered_map<mesh::FaceKey, std::uint64_t, mesh::FaceKeyHash> faces;  // boundary faces -> id
   std::uint64_t next_vertex_id = 0, next_tet_id = 0, next_face_id = 0;
   mesh::Cell_handle hint;
@@ -68,6 +93,7 @@ struct LiveMesh::Impl {
   int n_inside = 0;
   double volume = 0.0;
   MeshChange initial;
+  std::vector<mesh::Scratch> scratch;  // one per split depth (0 .. options.max_split_depth), for insert and remove
 
   bool inside(mesh::Cell_handle c) const { return !dt.is_infinite(c) && c->info().inside; }
   // inserts x; a split point (depth > 0) lies on the boundary face of split_cell. In refinement mode
