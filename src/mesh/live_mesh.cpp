@@ -47,7 +47,10 @@ Eigen::Vector3d xyz(Vertex_handle v) { return to_eigen(v->point()); }
 
 // whether a tet of volume v on these corners is too flat to trust (see kFlatness)
 bool too_flat(double v, const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c, const Eigen::Vector3d& d) {
-  const double l = std::max({(a - b).norm(), (a - c).norm(), (a - d).norm(), (b - c).norm(), (b - d).norm(), (c - d).norm()});
+  // the longest edge: sqrt is monotonic and correctly rounded, so the root of the largest square is
+  // exactly the largest root (one sqrt instead of six)
+  const double l = std::sqrt(std::max({(a - b).squaredNorm(), (a - c).squaredNorm(), (a - d).squaredNorm(), (b - c).squaredNorm(),
+                                       (b - d).squaredNorm(), (c - d).squaredNorm()}));
   return !(v >= kFlatness * l * l * l);
 }
 
@@ -309,11 +312,14 @@ InsertResult LiveMesh::Impl::insert(const Eigen::Vector3d& x, int depth, Cell_ha
   double before = 0.0, after = 0.0;
   for (const Cell_handle k : cells)
     if (inside(k)) before += cell_volume(k);
+  const double shortest = std::max(options.min_edge_length, min_edge);
+  const double clearly_far = 1.01 * shortest * (1.01 * shortest);  // beyond it no vertex needs its distance's root
   for (const Facet& f : hole) {
     for (int a = 1; a < 4; ++a) {
       const Vertex_handle v = f.first->vertex((f.second + a) & 3);
-      if (!dt.is_infinite(v) && (xyz(v) - x).norm() < std::max(options.min_edge_length, min_edge))
-        return refuse(InsertStatus::too_close);
+      if (dt.is_infinite(v)) continue;
+      const double squared = (xyz(v) - x).squaredNorm();
+      if (!(squared > clearly_far) && std::sqrt(squared) < shortest) return refuse(InsertStatus::too_close);
     }
     if (!inside(f.first)) continue;
     std::array<Eigen::Vector3d, 4> q;
