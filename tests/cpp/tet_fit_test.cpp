@@ -5,6 +5,7 @@
 
 #include <cmath>
 #include <algorithm>
+#include <array>
 #include <cstdio>
 #include <random>
 #include <vector>
@@ -34,9 +35,11 @@ double volume(const Corners& x) {
   return (x.row(1) - x.row(0)).dot(Eigen::RowVector3d(x.row(2) - x.row(0)).cross(Eigen::RowVector3d(x.row(3) - x.row(0)))) / 6.0;
 }
 
-// the full 81-component tensor sum_s k_s q_s^2 / V n_s^(x4), built here from the definition
-double full_tensor_error(const Corners& x, const TetFit& fit, double mu) {
-  double c[3][3][3][3] = {};
+// the full 81-component tensor sum_s k_s q_s^2 / V n_s^(x4) of a tet's 13 springs, built here from the
+// definition (q: the spring's length, n: its direction, the normal of a and b for a feature spring)
+using Tensor = std::array<std::array<std::array<std::array<double, 3>, 3>, 3>, 3>;
+Tensor full_tensor(const Corners& x, const TetFit& fit) {
+  Tensor c{};
   auto add = [&](Eigen::Vector3d n, double weight) {
     n.normalize();
     for (int i = 0; i < 3; ++i)
@@ -55,6 +58,11 @@ double full_tensor_error(const Corners& x, const TetFit& fit, double mu) {
     const double q = feature_length(x, f);
     add(a.cross(b), fit.features[f] * q * q / v);
   }
+  return c;
+}
+
+double full_tensor_error(const Corners& x, const TetFit& fit, double mu) {
+  const Tensor c = full_tensor(x, fit);
   double error = 0.0, norm = 0.0;
   for (int i = 0; i < 3; ++i)
     for (int j = 0; j < 3; ++j)
@@ -257,24 +265,10 @@ TEST(TetFit, TheSpringsAreTheP1ElementOfTheirTensor) {
       Eigen::Matrix<double, 4, 3> grad;
       grad.bottomRows<3>() = inverse;
       grad.row(0) = -inverse.colwise().sum();
-      double tensor[3][3][3][3] = {};
-      auto add = [&](Eigen::Vector3d n, double w) {
-        n.normalize();
-        for (int i = 0; i < 3; ++i)
-          for (int j = 0; j < 3; ++j)
-            for (int p = 0; p < 3; ++p)
-              for (int q = 0; q < 3; ++q) tensor[i][j][p][q] += w * n[i] * n[j] * n[p] * n[q];
-      };
-      for (int e = 0; e < 6; ++e) {
-        const Eigen::Vector3d d = (x.row(kTetEdges[e][1]) - x.row(kTetEdges[e][0])).transpose();
-        add(d, model.tet_edge_stiffness[6 * t + e] * d.squaredNorm() / v);
-      }
-      for (int f = 0; f < kFeatureSprings; ++f) {
-        const int* p = kFeatureEdges[f];
-        const Eigen::Vector3d a = (x.row(p[1]) - x.row(p[0])).transpose(), b = (x.row(p[3]) - x.row(p[2])).transpose();
-        const double q = model.feature_lengths[kFeatureSprings * t + f];
-        add(a.cross(b), model.feature_stiffness[kFeatureSprings * t + f] * q * q / v);
-      }
+      TetFit fit;
+      for (int e = 0; e < 6; ++e) fit.edges[e] = model.tet_edge_stiffness[6 * t + e];
+      for (int f = 0; f < kFeatureSprings; ++f) fit.features[f] = model.feature_stiffness[kFeatureSprings * t + f];
+      Tensor tensor = full_tensor(x, fit);
       for (int i = 0; i < 3; ++i)
         for (int p = 0; p < 3; ++p) tensor[i][i][p][p] += model.volume_modulus;
       for (int c = 0; c < 4; ++c)
