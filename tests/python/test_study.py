@@ -157,7 +157,7 @@ def small_study(tmp_path_factory):
     extra = out / "copy.json"
     code = main(["study", "consistency", "--out", str(out), "--json", str(extra),
                  "--meshes", "box2,combined2|4", "--duration", "0.3",
-                 "--rules", "van_gelder:paloc,constant:none,van_gelder:paloc_literal"])
+                 "--rules", "van_gelder:paloc,constant:none,van_gelder:paloc_literal,isotropic_fit:kelvin_voigt:0.45"])
     assert code == 0
     return out, json.loads((out / "consistency.json").read_text()), json.loads(extra.read_text())
 
@@ -166,9 +166,10 @@ def test_study_json_schema(small_study):
     out, result, copy = small_study
     assert copy == result
     runs = result["runs"]
-    assert len(runs) == 2 * 3
-    assert {(r["stiffness"], r["damping"]) for r in runs} == {
-        ("van_gelder", "paloc"), ("constant", "none"), ("van_gelder", "paloc_literal")}
+    assert len(runs) == 2 * 4
+    assert {(r["stiffness"], r["damping"], r["poisson_ratio"]) for r in runs} == {
+        ("van_gelder", "paloc", 0.25), ("constant", "none", 0.25), ("van_gelder", "paloc_literal", 0.25),
+        ("isotropic_fit", "kelvin_voigt", 0.45)}
     for r in runs:
         for key in ("stiffness", "damping", "mesh", "frequency_hz", "amplitude_m", "sag_m", "log_decrement",
                     "lateral_m", "static_lateral_m", "integrator", "dt_s", "n_vertices", "n_springs", "wall_s"):
@@ -179,13 +180,18 @@ def test_study_json_schema(small_study):
             assert math.isfinite(r[key]) and r[key] >= 0
         assert 0 < r["sag_m"] < 0.02  # metres: about a millimetre for this block
         assert r["dt_s"] > 0
-    assert len(result["spread"]) == 3
+        assert 0.2 < r["sag_fem_ratio"] < 5.0  # (constant k: 2.1 on box2)
+    assert len(result["spread"]) == 4
     for s in result["spread"]:
         for key in ("frequency", "amplitude", "sag"):
             assert _finite_or_reasoned(s, key, f"{key}_reason")
             assert isinstance(s["n_meshes"][key], int)
         assert s["n_meshes"]["sag"] == 2
     assert "fem" in result and result["fem"]["poisson"] == [0.25, 0.45]
+    # the FEM comparison has each tet-based rule of the study at both Poisson ratios, on both meshes
+    assert {(c["mesh"], c["stiffness"], c["poisson"]) for c in result["fem"]["comparisons"]} == {
+        (m, k, nu) for m in ("box2", "combined2|4") for k in ("van_gelder", "isotropic_fit") for nu in (0.25, 0.45)}
+    assert result["fem"]["liver"]["reason"]  # none given
     for name in ("consistency.md", "fig1_block.png", "fig2_stiffness.png", "fig3_damping.png"):
         assert (out / name).stat().st_size > 0
 
@@ -208,10 +214,16 @@ def test_study_physics(small_study):
         by[("van_gelder", "paloc_literal", "box2")]["sag_m"])
     # the undamped run does not decay
     assert abs(by[("constant", "none", "box2")]["damping_ratio"]) < 0.02
+    # isotropic_fit sags nearly as the FEM on the same mesh at nu = 0.45 too (measured on these n = 2
+    # meshes: 0.984 and 0.939; within 3 % from n = 4 on, see test_stiffness_rules.py)
+    for mesh in ("box2", "combined2|4"):
+        assert by[("isotropic_fit", "kelvin_voigt", mesh)]["sag_fem_ratio"] == pytest.approx(1.0, abs=0.08)
 
 
 @pytest.mark.parametrize("option,value", [("--meshes", "box2,sphere3"), ("--meshes", "combined2|5"),
                                           ("--rules", "van_gelder:sticky"), ("--rules", "springy:paloc"),
+                                          ("--rules", "van_gelder:paloc:0.6"), ("--rules", "constant:paloc:0.3"),
+                                          ("--rules", "van_gelder:paloc:soft"), ("--liver", "/nonexistent.obj"),
                                           ("--duration", "-1")])
 def test_bad_names_exit_2_with_one_line(tmp_path, option, value):
     proc = subprocess.run([sys.executable, "-m", "viscera", "study", "consistency", "--out", str(tmp_path),

@@ -48,7 +48,11 @@ STIFFNESS_RULES = ("constant", "inverse_length", "van_gelder", "isotropic_fit")
 # the rules that take a Poisson ratio other than 1/4, and the (stiffness, damping) pairs run at 0.45 too
 POISSON_RULES = ("van_gelder", "isotropic_fit")
 HIGH_POISSON = 0.45
-HIGH_POISSON_PAIRS = (("van_gelder", "paloc"), ("isotropic_fit", "paloc"), ("isotropic_fit", "kelvin_voigt"))
+HIGH_POISSON_PAIRS = (("van_gelder", "paloc"), ("isotropic_fit", "paloc"))
+# isotropic_fit runs with the damping rules that damp its feature springs (kelvin_voigt) or that the
+# paper uses (paloc) only: its step costs about 20 times eq. 2's (box8), and kelvin_voigt at nu = 0.45
+# takes minutes a run (run it with --rules isotropic_fit:kelvin_voigt:0.45)
+FIT_DAMPING_RULES = ("paloc", "kelvin_voigt")
 # "none" is the undamped run, "paloc_literal" eq. 3 taken literally (lengths in metres)
 DAMPING_RULES = ("none", "constant", "critical", "paloc", "kelvin_voigt", "paloc_literal")
 # combined8|16 (about 35k springs) costs tens of minutes: its damping-limited runs and the literal eq. 3 (full study only)
@@ -567,12 +571,14 @@ def _existing_file(text: str) -> Path:
 
 
 def _parse_rules(text: str | None) -> list[tuple[str, str, float]]:
-    """[(stiffness, damping, Poisson ratio)]: every combination at 0.25 and HIGH_POISSON_PAIRS at
-    HIGH_POISSON, or those of "k:c[:nu],..."; raises UserError."""
+    """[(stiffness, damping, Poisson ratio)]: every combination at 0.25 (isotropic_fit with
+    FIT_DAMPING_RULES only) and HIGH_POISSON_PAIRS at HIGH_POISSON, or those of "k:c[:nu],...";
+    raises UserError."""
     from viscera.cli import UserError
 
     if text is None:
-        return ([(k, c, 0.25) for k in STIFFNESS_RULES for c in DAMPING_RULES]
+        return ([(k, c, 0.25) for k in STIFFNESS_RULES for c in DAMPING_RULES
+                 if k != "isotropic_fit" or c in FIT_DAMPING_RULES]
                 + [(k, c, HIGH_POISSON) for k, c in HIGH_POISSON_PAIRS])
     rules = []
     for item in text.split(","):
