@@ -81,17 +81,16 @@ Eigen::Matrix<double, 13, 1> nnls(const Eigen::Matrix<double, Rows, 13>& A, cons
   Vector13 w = Vector13::Zero();
   bool passive[13] = {};
   const double tolerance = 1e-12 * (A.transpose() * b).cwiseAbs().maxCoeff();
-  // the least-squares solution on the passive set, zero elsewhere
+  // the least-squares solution on the passive set, zero elsewhere: the other columns zeroed, so that
+  // every matrix has a fixed size (nothing allocates; the pivoting QR leaves zero columns at zero)
   auto solve = [&]() {
-    int n = 0;
-    Eigen::Matrix<double, Rows, Eigen::Dynamic, 0, Rows, 13> sub(Rows, 13);
-    int which[13];
+    Eigen::Matrix<double, Rows, 13> sub = A;
     for (int j = 0; j < 13; ++j)
-      if (passive[j]) sub.col(n) = A.col(j), which[n++] = j;
-    sub.conservativeResize(Rows, n);
-    const Eigen::VectorXd s = sub.colPivHouseholderQr().solve(b);
-    Vector13 z = Vector13::Zero();
-    for (int k = 0; k < n; ++k) z[which[k]] = s[k];
+      if (!passive[j]) sub.col(j).setZero();
+    const Eigen::ColPivHouseholderQR<Eigen::Matrix<double, Rows, 13>> qr(sub);
+    Vector13 z = qr.solve(b);
+    for (int j = 0; j < 13; ++j)
+      if (!passive[j]) z[j] = 0.0;
     return z;
   };
   for (int outer = 0; outer < 3 * 13; ++outer) {

@@ -266,7 +266,8 @@ TEST(MultiresProperty, FiveTetLayout) {
 // the tets' own springs (isotropic_fit) and the volume term follow every change too: validate()
 // compares them, the springs' shares and the stable steps with a fresh recomputation
 TEST(MultiresProperty, IsotropicFitAndAVolumeTermFollowEveryChange) {
-  const Property p = run_random(box(2), 4, 2000, 10, StiffnessRule::isotropic_fit, 0.45);
+  // (checked every 50 operations: validate() refits every tet, which costs minutes under ASan every 10)
+  const Property p = run_random(box(2), 4, 2000, 50, StiffnessRule::isotropic_fit, 0.45);
   std::printf("[ property ] bcc box2, isotropic_fit, nu = 0.45: %ld inserted, %ld boundary splits, %ld removed, %ld refused\n",
               p.inserted, p.split, p.removed, p.refused);
   EXPECT_GE(p.inserted, 400);
