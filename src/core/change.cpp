@@ -173,7 +173,7 @@ Scratch& scratch() {
   return s;
 }
 
-// row v of the block-Gershgorin bounds, as detail::gershgorin_row, with the off-diagonal factors
+// row v of the block-Gershgorin bounds of the springs around v, as detail::spectral_rows, with the off-diagonal factors
 // 1/sqrt(m_i m_j) as products of the kept 1/sqrt(m) (equal to rounding)
 void row_bounds(const Model& model, int v, double& kb, double& cb) {
   const Incidence& in = model.incidence;
@@ -246,13 +246,13 @@ void build_incidence(Model& model) {
   in.row_stiffness.clear();
   in.row_damping.clear();
   in.row_scale.assign(static_cast<std::size_t>(nv), 0.0);
+  std::vector<double> kb, cb;
+  spectral_rows(model, kb, cb);
   for (int v = 0; v < nv; ++v) {
     const auto i = static_cast<std::size_t>(v);
     if (!model.fixed[i]) in.row_scale[i] = 1.0 / std::sqrt(model.masses[i]);
-    double kb = 0.0, cb = 0.0;
-    if (!model.fixed[i]) gershgorin_row(model, v, in.vertex_springs[i], in.vertex_tets[i], kb, cb);
-    in.row_stiffness.set(i, kb);
-    in.row_damping.set(i, cb);
+    in.row_stiffness.set(i, kb[i]);
+    in.row_damping.set(i, cb[i]);
   }
   in.built = true;
 }

@@ -175,28 +175,6 @@ Parameters compute_parameters(const TetMesh& mesh, const ModelOptions& o) {
   return p;
 }
 
-void gershgorin_row(const Model& model, int v, const std::vector<int>& springs_of_v, const std::vector<int>& tets_of_v,
-                    double& kb, double& cb) {
-  // row v of M^-1/2 A M^-1/2: diagonal block norm <= sum a/m_v, off-diagonal blocks a/sqrt(m_v m_j)
-  kb = 0.0;
-  cb = 0.0;
-  const double* m = model.masses.data();
-  const std::uint8_t* fixed = model.fixed.data();
-  for (const int s : springs_of_v) {
-    const int i = model.springs[2 * s], j = model.springs[2 * s + 1];
-    const double off = fixed[i] || fixed[j] ? 0.0 : 1.0 / std::sqrt(m[i] * m[j]);
-    kb += model.stiffness[s] * (1.0 / m[v] + off);
-    cb += model.damping[s] * (1.0 / m[v] + off);
-  }
-  double rows[4];
-  const double beta = tet_terms_view(model).retardation;
-  for (const int t : tets_of_v) {
-    tet_gershgorin(model, t, rows);
-    for (int c = 0; c < 4; ++c)
-      if (model.tets[4 * static_cast<std::size_t>(t) + static_cast<std::size_t>(c)] == v) kb += rows[c], cb += beta * rows[c];
-  }
-}
-
 void tet_gershgorin(const Model& model, int t, double rows[4]) {
   for (int c = 0; c < 4; ++c) rows[c] = 0.0;
   const TetTermsView view = tet_terms_view(model);
@@ -223,9 +201,10 @@ void stable_steps(double w2, double g, double& dt_undamped, double& dt_damped) {
   dt_damped = w2 > 0.0 ? 0.9 * 4.0 / (std::sqrt(g * g + 4.0 * w2) + g) : 1e-3;
 }
 
-void spectral_bounds(const Model& model, double& w2, double& g) {
+void spectral_rows(const Model& model, std::vector<double>& kb, std::vector<double>& cb) {
   const int nv = model.n_vertices();
-  std::vector<double> kb(static_cast<std::size_t>(nv), 0.0), cb(static_cast<std::size_t>(nv), 0.0);
+  kb.assign(static_cast<std::size_t>(nv), 0.0);
+  cb.assign(static_cast<std::size_t>(nv), 0.0);
   const double* m = model.masses.data();
   const std::uint8_t* fixed = model.fixed.data();
   // row i of M^-1/2 A M^-1/2: diagonal block norm <= sum a/m_i, off-diagonal blocks a/sqrt(m_i m_j)
@@ -238,6 +217,7 @@ void spectral_bounds(const Model& model, double& w2, double& g) {
     cb[i] += c * (1.0 / m[i] + off);
     cb[j] += c * (1.0 / m[j] + off);
   }
+  // the tets' own terms, each tet once
   double rows[4];
   const double beta = tet_terms_view(model).retardation;
   for (int t = 0; t < model.n_tets(); ++t) {
@@ -248,13 +228,15 @@ void spectral_bounds(const Model& model, double& w2, double& g) {
       cb[corner] += beta * rows[c];
     }
   }
-  w2 = 0.0;
-  g = 0.0;
   for (int v = 0; v < nv; ++v)
-    if (!fixed[v]) {
-      w2 = std::max(w2, kb[v]);
-      g = std::max(g, cb[v]);
-    }
+    if (fixed[v]) kb[static_cast<std::size_t>(v)] = cb[static_cast<std::size_t>(v)] = 0.0;
+}
+
+void spectral_bounds(const Model& model, double& w2, double& g) {
+  std::vector<double> kb, cb;
+  spectral_rows(model, kb, cb);
+  w2 = kb.empty() ? 0.0 : *std::max_element(kb.begin(), kb.end());
+  g = cb.empty() ? 0.0 : *std::max_element(cb.begin(), cb.end());
 }
 
 void check_parameters(const Parameters& p, const ModelOptions& o) {

@@ -42,9 +42,9 @@ TetFit tet_springs(const ModelOptions& o, const Eigen::Matrix<double, 4, 3>& x);
 // damping [N s/m] of a spring of stiffness k, end masses summing to M [kg], rest length l
 double spring_damping(const ModelOptions& o, double k, double end_masses, double l);
 
-// Row v of the block-Gershgorin bounds (see spectral_bounds) from the springs and tets around v.
-void gershgorin_row(const Model& model, int v, const std::vector<int>& springs_of_v, const std::vector<int>& tets_of_v,
-                    double& stiffness_row, double& damping_row);
+// Every row of the block-Gershgorin bounds (see spectral_bounds) from the springs and the tets' own
+// terms: #V values [1/s^2] and [1/s], 0 at fixed vertices.
+void spectral_rows(const Model& model, std::vector<double>& stiffness_rows, std::vector<double>& damping_rows);
 // The Gershgorin row contributions of tet t's own terms (tet_terms.hpp) to its 4 corners, at rest.
 void tet_gershgorin(const Model& model, int t, double rows[4]);
 // The stable explicit steps [s] of the largest row bounds (0 when there is no free spring).
