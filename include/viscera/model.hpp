@@ -146,6 +146,10 @@ struct Incidence {
   // #V: 1/sqrt(mass) of each free vertex, 0 for fixed ones (the factors of the rows' off-diagonal
   // blocks, 1/sqrt(m_i m_j), so that recomputing a row takes no square root)
   std::vector<double> row_scale;
+  // #T x 10: the Gershgorin weights of each tet's own terms at rest (they depend on its rest geometry
+  // alone, so a change recomputes a row from them without re-evaluating the tets around it); empty
+  // for a model without such terms
+  std::vector<double> tet_row_weights;
 };
 
 // Topology and parameters. Change it only through make_model(), change_mesh() (state.hpp) or

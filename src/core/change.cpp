@@ -208,12 +208,15 @@ void replace_value(std::vector<int>& list, int from, int to) {
 
 // swap-removes row `slot` of a flat array of rows of `width` values
 template <class T>
-void swap_remove(Buffer<T>& buffer, int slot, std::size_t width) {
-  std::vector<T>& v = buffer.edit();
+void swap_remove(std::vector<T>& v, int slot, std::size_t width) {
   const std::size_t last = v.size() / width - 1, s = static_cast<std::size_t>(slot);
   if (s != last)
     for (std::size_t c = 0; c < width; ++c) v[width * s + c] = v[width * last + c];
   v.resize(width * last);
+}
+template <class T>
+void swap_remove(Buffer<T>& buffer, int slot, std::size_t width) {
+  swap_remove(buffer.edit(), slot, width);
 }
 
 Eigen::Vector3d row3(const Buffer<double>& b, int i) {
@@ -246,6 +249,11 @@ void build_incidence(Model& model) {
   in.row_stiffness.clear();
   in.row_damping.clear();
   in.row_scale.assign(static_cast<std::size_t>(nv), 0.0);
+  in.tet_row_weights.clear();
+  if (tet_terms_view(model).any()) {
+    in.tet_row_weights.resize(kRowWeights * static_cast<std::size_t>(nt));
+    for (int t = 0; t < nt; ++t) tet_row_weights(model, t, in.tet_row_weights.data() + kRowWeights * static_cast<std::size_t>(t));
+  }
   std::vector<double> kb, cb;
   spectral_rows(model, kb, cb);
   for (int v = 0; v < nv; ++v) {
@@ -490,6 +498,7 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   Incidence& in = model.incidence;
   const ModelOptions& o = model.options;
   const bool tet_springs = detail::has_tet_springs(o);
+  const bool tet_terms = detail::tet_terms_view(model).any();  // feature springs or a volume term
   Scratch& tmp = scratch();
   SlotTracker vertex_slots(model.n_vertices(), tmp.vertex_slots, tmp.vertex_origins);
   SlotTracker tet_slots(model.n_tets(), tmp.tet_slots, tmp.tet_origins);
@@ -571,6 +580,7 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
       swap_remove(model.feature_lengths, t, detail::kFeatureSprings);
       swap_remove(model.fit_residuals, t, 1);
     }
+    if (!in.tet_row_weights.empty()) swap_remove(in.tet_row_weights, t, detail::kRowWeights);
     in.tet_slot.erase(id);
     tet_slots.remove(t);
   }
@@ -597,6 +607,10 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
         model.feature_lengths.edit().push_back(detail::feature_length(x, f));
       }
       model.fit_residuals.edit().push_back(fit.residual);
+    }
+    if (tet_terms) {  // its Gershgorin weights (its terms are in place now)
+      in.tet_row_weights.resize(in.tet_row_weights.size() + detail::kRowWeights);
+      detail::tet_row_weights(model, t, in.tet_row_weights.data() + detail::kRowWeights * u(t));
     }
     in.tet_slot[at.id] = t;
     tet_slots.add();
@@ -771,15 +785,17 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     damping_sums[u(v)] = cb;
     tmp.vertex_marks.mark(u(v));
   }
-  if (terms.any()) {
+  if (tet_terms) {
     tmp.tet_marks.next();
-    double add[4];
+    double add[4], r[4];
     for (const int v : rows)
       for (const int t : in.vertex_tets[u(v)]) {
         if (!tmp.tet_marks.mark(u(t))) continue;
-        detail::tet_gershgorin(model, t, add);
+        const int* k = model.tets.data() + 4 * u(t);
+        for (int c = 0; c < 4; ++c) r[c] = in.row_scale[u(k[c])];
+        detail::tet_rows(in.tet_row_weights.data() + detail::kRowWeights * u(t), r, add);
         for (int c = 0; c < 4; ++c) {
-          const int corner = model.tets[4 * u(t) + u(c)];
+          const int corner = k[c];
           if (tmp.vertex_marks.marked(u(corner))) sums[u(corner)] += add[c], damping_sums[u(corner)] += terms.retardation * add[c];
         }
       }

@@ -175,24 +175,30 @@ Parameters compute_parameters(const TetMesh& mesh, const ModelOptions& o) {
   return p;
 }
 
-void tet_gershgorin(const Model& model, int t, double rows[4]) {
-  for (int c = 0; c < 4; ++c) rows[c] = 0.0;
+namespace {
+// the packed index of corners c <= d (row-major upper triangle)
+constexpr int kPacked[4][4] = {{0, 1, 2, 3}, {1, 4, 5, 6}, {2, 5, 7, 8}, {3, 6, 8, 9}};
+}  // namespace
+
+void tet_row_weights(const Model& model, int t, double w[kRowWeights]) {
+  for (int i = 0; i < kRowWeights; ++i) w[i] = 0.0;
   const TetTermsView view = tet_terms_view(model);
   if (!view.any()) return;
-  const int* k = model.tets.data() + 4 * static_cast<std::size_t>(t);
-  const double* m = model.masses.data();
-  const std::uint8_t* fixed = model.fixed.data();
   // a term s e^2 / 2 has the Hessian blocks s g_c g_d^T at rest, of norm s |g_c| |g_d|
   for_each_tet_term(view, t, model.rest_positions.data(), [&](double s, double, const auto& g) {
     double norm[4];
     for (int c = 0; c < 4; ++c) norm[c] = std::sqrt(g[c][0] * g[c][0] + g[c][1] * g[c][1] + g[c][2] * g[c][2]);
-    for (int c = 0; c < 4; ++c) {
-      if (fixed[k[c]]) continue;
-      for (int d = 0; d < 4; ++d)
-        if (d == c) rows[c] += s * norm[c] * norm[c] / m[k[c]];
-        else if (!fixed[k[d]]) rows[c] += s * norm[c] * norm[d] / std::sqrt(m[k[c]] * m[k[d]]);
-    }
+    for (int c = 0; c < 4; ++c)
+      for (int d = c; d < 4; ++d) w[kPacked[c][d]] += s * norm[c] * norm[d];
   });
+}
+
+void tet_rows(const double w[kRowWeights], const double r[4], double rows[4]) {
+  for (int c = 0; c < 4; ++c) {
+    double sum = 0.0;
+    for (int d = 0; d < 4; ++d) sum += w[kPacked[c][d]] * r[d];
+    rows[c] = r[c] * sum;
+  }
 }
 
 void stable_steps(double w2, double g, double& dt_undamped, double& dt_damped) {
@@ -218,14 +224,18 @@ void spectral_rows(const Model& model, std::vector<double>& kb, std::vector<doub
     cb[j] += c * (1.0 / m[j] + off);
   }
   // the tets' own terms, each tet once
-  double rows[4];
-  const double beta = tet_terms_view(model).retardation;
-  for (int t = 0; t < model.n_tets(); ++t) {
-    tet_gershgorin(model, t, rows);
-    for (int c = 0; c < 4; ++c) {
-      const auto corner = static_cast<std::size_t>(model.tets[4 * static_cast<std::size_t>(t) + static_cast<std::size_t>(c)]);
-      kb[corner] += rows[c];
-      cb[corner] += beta * rows[c];
+  const TetTermsView view = tet_terms_view(model);
+  if (view.any()) {
+    double w[kRowWeights], r[4], rows[4];
+    for (int t = 0; t < model.n_tets(); ++t) {
+      const int* k = model.tets.data() + 4 * static_cast<std::size_t>(t);
+      tet_row_weights(model, t, w);
+      for (int c = 0; c < 4; ++c) r[c] = fixed[k[c]] ? 0.0 : 1.0 / std::sqrt(m[k[c]]);
+      tet_rows(w, r, rows);
+      for (int c = 0; c < 4; ++c) {
+        kb[static_cast<std::size_t>(k[c])] += rows[c];
+        cb[static_cast<std::size_t>(k[c])] += view.retardation * rows[c];
+      }
     }
   }
   for (int v = 0; v < nv; ++v)
@@ -479,6 +489,14 @@ void validate(const Model& model) {
     if (in.vertex_tets.size() != nv || in.vertex_springs.size() != nv || in.vertex_slot.size() != nv ||
         in.tet_slot.size() != nt || in.row_stiffness.size() != nv || in.row_damping.size() != nv)
       fail("incidence sizes differ from the arrays'");
+    const bool terms = detail::tet_terms_view(model).any();
+    if (in.tet_row_weights.size() != (terms ? detail::kRowWeights * nt : 0)) fail("incidence: tet_row_weights has the wrong size");
+    double w[detail::kRowWeights];
+    for (std::size_t t = 0; terms && t < nt; ++t) {
+      detail::tet_row_weights(model, static_cast<int>(t), w);
+      for (int i = 0; i < detail::kRowWeights; ++i)
+        if (!same(in.tet_row_weights[detail::kRowWeights * t + static_cast<std::size_t>(i)], w[i])) fail("Gershgorin weights of tet " + std::to_string(t));
+    }
     std::vector<std::size_t> tet_uses(nv, 0), spring_uses(nv, 0);
     for (std::size_t t = 0; t < nt; ++t) {
       for (int a = 0; a < 4; ++a) ++tet_uses[static_cast<std::size_t>(model.tets[4 * t + static_cast<std::size_t>(a)])];

@@ -45,8 +45,14 @@ double spring_damping(const ModelOptions& o, double k, double end_masses, double
 // Every row of the block-Gershgorin bounds (see spectral_bounds) from the springs and the tets' own
 // terms: #V values [1/s^2] and [1/s], 0 at fixed vertices.
 void spectral_rows(const Model& model, std::vector<double>& stiffness_rows, std::vector<double>& damping_rows);
-// The Gershgorin row contributions of tet t's own terms (tet_terms.hpp) to its 4 corners, at rest.
-void tet_gershgorin(const Model& model, int t, double rows[4]);
+// The Gershgorin weights of tet t's own terms (tet_terms.hpp) at rest: w(c, d) = the sum over its
+// terms of s |g_c| |g_d|, the norms of their Hessian blocks, for corners c <= d packed in 10 [N/m]
+// (they depend on the rest geometry alone; Incidence keeps them per tet).
+inline constexpr int kRowWeights = 10;
+void tet_row_weights(const Model& model, int t, double w[kRowWeights]);
+// The tet's contributions to the rows of its 4 corners: rows[c] = r_c sum_d w(c, d) r_d, with
+// r = 1/sqrt(mass) of each corner, 0 for a fixed one [1/s^2].
+void tet_rows(const double w[kRowWeights], const double r[4], double rows[4]);
 // The stable explicit steps [s] of the largest row bounds (0 when there is no free spring).
 void stable_steps(double stiffness_bound, double damping_bound, double& dt_undamped, double& dt_damped);
 

@@ -4,10 +4,11 @@
 
 #include "tet_fit.hpp"
 
+#include <algorithm>
 #include <cmath>
 
 #include <Eigen/Geometry>
-#include <Eigen/QR>
+#include <Eigen/Cholesky>
 
 #include "adjacency.hpp"
 
@@ -74,27 +75,53 @@ Columns columns(const Eigen::Matrix<double, 4, 3>& x) {
   return a;
 }
 
-// Lawson and Hanson's active-set method: min |A w - b| over w >= 0 (A: rows x 13)
-template <int Rows>
-Eigen::Matrix<double, 13, 1> nnls(const Eigen::Matrix<double, Rows, 13>& A, const Eigen::Matrix<double, Rows, 1>& b) {
+// Lawson and Hanson's active-set method, min |A w - b| over w >= 0, on the normal equations: G = A^T A
+// and c = A^T b (13 x 13; G positive definite, see the ridge term in fit_tet). Each least-squares
+// solve on the passive set is a Cholesky factorisation of its rows and columns of G (nothing allocates)
+Eigen::Matrix<double, 13, 1> nnls(const Eigen::Matrix<double, 13, 13>& G, const Eigen::Matrix<double, 13, 1>& c) {
   using Vector13 = Eigen::Matrix<double, 13, 1>;
   Vector13 w = Vector13::Zero();
   bool passive[13] = {};
-  const double tolerance = 1e-12 * (A.transpose() * b).cwiseAbs().maxCoeff();
-  // the least-squares solution on the passive set, zero elsewhere: the other columns zeroed, so that
-  // every matrix has a fixed size (nothing allocates; the pivoting QR leaves zero columns at zero)
+  const double tolerance = 1e-12 * c.cwiseAbs().maxCoeff();
+  // (the passive rows and columns gathered into a matrix of at most 13 x 13, held inline)
+  using Small = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, 13, 13>;
+  using SmallVector = Eigen::Matrix<double, Eigen::Dynamic, 1, 0, 13, 1>;
   auto solve = [&]() {
-    Eigen::Matrix<double, Rows, 13> sub = A;
+    int index[13], n = 0;
     for (int j = 0; j < 13; ++j)
-      if (!passive[j]) sub.col(j).setZero();
-    const Eigen::ColPivHouseholderQR<Eigen::Matrix<double, Rows, 13>> qr(sub);
-    Vector13 z = qr.solve(b);
-    for (int j = 0; j < 13; ++j)
-      if (!passive[j]) z[j] = 0.0;
+      if (passive[j]) index[n++] = j;
+    Small sub(n, n);
+    SmallVector rhs(n);
+    for (int p = 0; p < n; ++p) {
+      rhs[p] = c[index[p]];
+      for (int q = 0; q < n; ++q) sub(p, q) = G(index[p], index[q]);
+    }
+    const SmallVector x = Eigen::LLT<Small>(sub).solve(rhs);
+    Vector13 z = Vector13::Zero();
+    for (int p = 0; p < n; ++p) z[index[p]] = x[p];
     return z;
   };
+  // A guess first: from the unconstrained solution, the most negative stiffness dropped or the
+  // steepest zero one taken back, one at a time (most tets keep 12 of the 13); kept once it meets the
+  // optimality conditions (zero gradient on the passive set, none pointing into the feasible set
+  // elsewhere), which identify the unique minimiser. Else the method proper, from zero.
+  std::fill(passive, passive + 13, true);
+  for (int guess = 0; guess < 6; ++guess) {
+    const Vector13 z = solve();
+    int worst = -1;
+    for (int j = 0; j < 13; ++j)
+      if (passive[j] && z[j] <= 0.0 && (worst < 0 || z[j] < z[worst])) worst = j;
+    if (worst < 0) {
+      const Vector13 g = c - G * z;
+      for (int j = 0; j < 13; ++j)
+        if (!passive[j] && g[j] > tolerance && (worst < 0 || g[j] > g[worst])) worst = j;
+      if (worst < 0) return z;
+    }
+    passive[worst] = !passive[worst];
+  }
+  std::fill(passive, passive + 13, false);
   for (int outer = 0; outer < 3 * 13; ++outer) {
-    const Vector13 g = A.transpose() * (b - A * w);
+    const Vector13 g = c - G * w;
     int best = -1;
     for (int j = 0; j < 13; ++j)
       if (!passive[j] && g[j] > tolerance && (best < 0 || g[j] > g[best])) best = j;
@@ -158,12 +185,11 @@ TetFit fit_tet(const Eigen::Matrix<double, 4, 3>& x, double mu) {
   constexpr double kRidge = 1e-6;
   Eigen::Matrix<double, 13, 1> norms;
   for (int j = 0; j < 13; ++j) norms[j] = a.col(j).norm();
-  Eigen::Matrix<double, 28, 13> ridged = Eigen::Matrix<double, 28, 13>::Zero();
-  Eigen::Matrix<double, 28, 1> rhs = Eigen::Matrix<double, 28, 1>::Zero();
-  for (int j = 0; j < 13; ++j) ridged.block<15, 1>(0, j) = a.col(j) / norms[j];
-  ridged.bottomRows<13>().diagonal().setConstant(std::sqrt(kRidge));  // z has the units of the target
-  rhs.head<15>() = target;
-  Eigen::Matrix<double, 13, 1> w = nnls(ridged, rhs).cwiseQuotient(norms);
+  Eigen::Matrix<double, 15, 13> normalised;
+  for (int j = 0; j < 13; ++j) normalised.col(j) = a.col(j) / norms[j];
+  Eigen::Matrix<double, 13, 13> gram = normalised.transpose().lazyProduct(normalised);
+  gram.diagonal().array() += kRidge;  // z has the units of the target
+  Eigen::Matrix<double, 13, 1> w = nnls(gram, normalised.transpose() * target).cwiseQuotient(norms);
   // the isotropic part of C_T is its projection on the target's direction (the fully symmetric
   // isotropic tensors are one line): scaled to the target's
   const double along = target.dot(a * w);
