@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import platform
 import statistics
 import sys
@@ -26,36 +27,49 @@ def _summary(values: list[float]) -> dict:
     return {"median": statistics.median(values), "min": min(values), "max": max(values), "runs": len(values)}
 
 
-def _block(n: int, damping: str = "paloc") -> vs.Model:
-    """The study's default block (base fixed, van_gelder stiffness) on the n^3 bcc box."""
+def _block(n: int, damping: str = "paloc", stiffness: str = "van_gelder", poisson: float = 0.25) -> vs.Model:
+    """The study's default block (base fixed; van_gelder stiffness unless given) on the n^3 bcc box."""
     block = consistency.Block()
-    return consistency.make_model(vs.box(n, side=block.side), "van_gelder", damping, block)
+    return consistency.make_model(vs.box(n, side=block.side), stiffness, damping, block, poisson)
 
 
-def bench_step(sizes: list[int], repeats: int, seconds: float) -> dict:
-    """Springs per second of one symplectic Euler step on bcc boxes of n^3 cubes."""
+def bench_step(sizes: list[int], repeats: int, seconds: float,
+               rules: tuple[tuple[str, float], ...] = (("van_gelder", 0.25),)) -> dict:
+    """Springs per second of one symplectic Euler step on bcc boxes of n^3 cubes, per stiffness rule
+    and Poisson ratio. The rules' runs alternate on each mesh; with several rules each row has
+    ``step_cost_ratio``, its median step time over the first rule's on the same mesh."""
     rows = []
+    options = vs.StepOptions(integrator="symplectic_euler", dt="auto")
     for n in sizes:
-        model = _block(n)
-        state = vs.State(model)
-        options = vs.StepOptions(integrator="symplectic_euler", dt="auto")
-        # size the batch so that one run takes about `seconds`
-        t0 = time.perf_counter()
-        vs.step(model, state, options, n=3)
-        per_step = (time.perf_counter() - t0) / 3
-        batch = max(1, int(seconds / max(per_step, 1e-9)))
-        rates = []
-        for _ in range(repeats):
+        runs = []
+        for stiffness, poisson in rules:
+            model = _block(n, stiffness=stiffness, poisson=poisson)
+            state = vs.State(model)
+            # size the batch so that one run takes about `seconds`
             t0 = time.perf_counter()
-            vs.step(model, state, options, n=batch)
-            elapsed = time.perf_counter() - t0
-            rates.append(model.n_springs * batch / elapsed)
-        rows.append({
-            "mesh": f"box{n}", "n_vertices": model.n_vertices, "n_springs": model.n_springs,
-            "steps_per_run": batch, "springs_per_second": _summary(rates),
-            "step_us": _summary([model.n_springs / r * 1e6 for r in rates]),
-        })
-        print(f"box{n}: {model.n_springs} springs, {statistics.median(rates):.3g} springs/s", file=sys.stderr)
+            vs.step(model, state, options, n=3)
+            per_step = (time.perf_counter() - t0) / 3
+            runs.append((model, state, max(1, int(seconds / max(per_step, 1e-9))), []))
+        for _ in range(repeats):
+            for model, state, batch, rates in runs:
+                t0 = time.perf_counter()
+                vs.step(model, state, options, n=batch)
+                rates.append(model.n_springs * batch / (time.perf_counter() - t0))
+        for (stiffness, poisson), (model, _, batch, rates) in zip(rules, runs):
+            row = {
+                "mesh": f"box{n}", "stiffness": stiffness, "poisson_ratio": poisson, "n_vertices": model.n_vertices,
+                "n_tets": model.n_tets, "n_springs": model.n_springs, "steps_per_run": batch,
+                "springs_per_second": _summary(rates), "step_us": _summary([model.n_springs / r * 1e6 for r in rates]),
+            }
+            rows.append(row)
+        if len(rules) > 1:
+            first = rows[-len(rules)]
+            for row in rows[-len(rules):]:
+                row["step_cost_ratio"] = row["step_us"]["median"] / first["step_us"]["median"]
+        for row in rows[-len(rules):]:
+            print(f"box{n} {row['stiffness']} nu={row['poisson_ratio']:g}: {row['n_springs']} springs, "
+                  f"{row['springs_per_second']['median']:.3g} springs/s, {row['step_us']['median']:.1f} us a step"
+                  + (f" ({row['step_cost_ratio']:.2f}x the first rule's)" if len(rules) > 1 else ""), file=sys.stderr)
     return {"benchmark": "step", "integrator": "symplectic_euler", "results": rows}
 
 
@@ -111,6 +125,23 @@ def sizes(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(f"{text!r}: each size {error}") from None
 
 
+def step_rules(text: str) -> tuple[tuple[str, float], ...]:
+    """An argparse type: comma-separated STIFFNESS[:POISSON] (Poisson ratio 0.25 unless given)."""
+    rules = []
+    for item in text.split(","):
+        name, _, nu = item.partition(":")
+        if name not in consistency.STIFFNESS_RULES:
+            raise argparse.ArgumentTypeError(f"{item!r}: unknown stiffness rule (one of {', '.join(consistency.STIFFNESS_RULES)})")
+        try:
+            poisson = float(nu) if nu else 0.25
+        except ValueError:
+            poisson = math.nan
+        if not 0.25 <= poisson <= 0.495:
+            raise argparse.ArgumentTypeError(f"{item!r}: the Poisson ratio must be a number in [0.25, 0.495]")
+        rules.append((name, poisson))
+    return tuple(rules)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", type=output_file, help="write the figures to this file too")
     parser.add_argument("--repeats", type=integer(1, 1000), default=5, help="runs per figure (default 5)")
@@ -120,6 +151,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="instead: compare symplectic Euler, implicit damping and implicit Euler on the block")
     parser.add_argument("--seconds", type=number(0.0, 600.0, " s"), default=0.3,
                         help="length of one timed run [s], at most 600 (default 0.3)")
+    parser.add_argument("--rules", type=step_rules, default=(("van_gelder", 0.25),),
+                        help="step: comma-separated stiffness rules, each optionally :POISSON (default van_gelder; "
+                             "e.g. van_gelder,isotropic_fit,isotropic_fit:0.45), timed side by side")
     parser.add_argument("--dt-scale", type=number(0.0, 1000.0), default=1.0,
                         help="with --integrators: steps of this many times the automatic step (default 1)")
 
@@ -129,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
     if args.integrators:
         result = bench_integrators(sizes or [4, 8], args.repeats, duration=0.2, dt_scale=args.dt_scale)
     else:
-        result = bench_step(sizes or [10, 16, 25, 40], args.repeats, args.seconds)
+        result = bench_step(sizes or [10, 16, 25, 40], args.repeats, args.seconds, args.rules)
     result["machine"] = {"python": platform.python_version(), "processor": platform.processor() or platform.machine()}
     text = json.dumps(result, indent=2)
     print(text)

@@ -72,14 +72,15 @@ inline void for_each_tet_term(const TetTermsView& m, int t, const double* x, Ter
     sub(p[q[1]], p[q[0]], a), sub(p[q[3]], p[q[2]], b), cross(a, b, c);
     const double norm = std::sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2]);
     if (!(norm > 0.0)) continue;  // two parallel edges: no length to measure (a degenerate tet)
-    for (double& ci : c) ci /= norm;
+    const double inverse = 1.0 / norm;
+    for (double& ci : c) ci *= inverse;
     // q = 6 V / |c|: dq = 6 dV / |c| - q d|c| / |c|, d|c| = (b x n) . da + (n x a) . db
-    const double length = 6.0 * volume / norm;
+    const double length = 6.0 * volume * inverse;
     double g[4][3], bn[3], na[3];
     cross(b, c, bn), cross(c, a, na);
     for (int corner = 0; corner < 4; ++corner)
-      for (int i = 0; i < 3; ++i) g[corner][i] = 6.0 * gv[corner][i] / norm;
-    const double w = length / norm;
+      for (int i = 0; i < 3; ++i) g[corner][i] = 6.0 * inverse * gv[corner][i];
+    const double w = length * inverse;
     for (int i = 0; i < 3; ++i) {
       g[q[1]][i] -= w * bn[i];
       g[q[0]][i] += w * bn[i];

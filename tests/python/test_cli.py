@@ -16,6 +16,9 @@ def viscera(*args):
     ["bench", "step", "--repeats", "0"],
     ["bench", "step", "--sizes", "4,x"],
     ["bench", "step", "--sizes", "0"],
+    ["bench", "step", "--rules", "stiff"],
+    ["bench", "step", "--rules", "isotropic_fit:0.6"],
+    ["bench", "step", "--rules", "isotropic_fit:nan"],
     ["frobnicate"],
     ["study", "consistency"],  # --out missing
 ])
@@ -44,6 +47,17 @@ def test_bench_step_prints_json(tmp_path):
     assert row["n_springs"] > 0 and row["springs_per_second"]["runs"] == 2
     assert row["springs_per_second"]["min"] <= row["springs_per_second"]["median"] <= row["springs_per_second"]["max"]
     assert json.loads(out.read_text()) == figures
+
+
+def test_bench_step_times_rules_side_by_side():
+    result = viscera("bench", "step", "--sizes", "2", "--repeats", "2", "--seconds", "0.02",
+                     "--rules", "van_gelder,isotropic_fit:0.45")
+    assert result.returncode == 0, result.stderr
+    rows = json.loads(result.stdout)["results"]
+    assert [(r["stiffness"], r["poisson_ratio"]) for r in rows] == [("van_gelder", 0.25), ("isotropic_fit", 0.45)]
+    assert rows[0]["step_cost_ratio"] == 1.0
+    assert rows[1]["step_cost_ratio"] == rows[1]["step_us"]["median"] / rows[0]["step_us"]["median"]
+    assert rows[0]["n_tets"] == rows[1]["n_tets"] > 0
 
 
 # --- hardening (item 11): every mistake is caught before any work, with one line and exit code 2
