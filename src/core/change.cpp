@@ -387,8 +387,8 @@ void check_change(const Model& model, std::span<State* const> states, const Mesh
   }
 }
 
-// the acceleration [m/s^2] of vertex v in a state: spring (elastic and damping), gravity and external
-// forces over its mass; 0 for a fixed vertex
+// the acceleration [m/s^2] of vertex v in a state: spring and tet-term (elastic and damping), gravity
+// and external forces over its mass; 0 for a fixed vertex
 Eigen::Vector3d acceleration(const Model& model, const State& state, int v) {
   const auto i = static_cast<std::size_t>(v);
   if (model.fixed[i]) return Eigen::Vector3d::Zero();
@@ -406,6 +406,18 @@ Eigen::Vector3d acceleration(const Model& model, const State& state, int v) {
     const double rate = (Eigen::Vector3d(u[3 * o], u[3 * o + 1], u[3 * o + 2]) - uv).dot(n);
     f += (model.stiffness[k] * (l - model.rest_lengths[k]) + model.damping[k] * rate) * n;
   }
+  const detail::TetTermsView terms = detail::tet_terms_view(model);
+  if (terms.any())  // the tets' own terms on v: -s (e + beta de/dt) g_v
+    for (const int t : model.incidence.vertex_tets[i]) {
+      const int* k = model.tets.data() + 4 * static_cast<std::size_t>(t);
+      const int c = k[0] == v ? 0 : k[1] == v ? 1 : k[2] == v ? 2 : 3;
+      detail::for_each_tet_term(terms, t, x, [&](double s, double e, const auto& g) {
+        double rate = 0.0;
+        for (int d = 0; d < 4; ++d)
+          for (int a = 0; a < 3; ++a) rate += g[d][a] * u[3 * static_cast<std::size_t>(k[d]) + static_cast<std::size_t>(a)];
+        f -= s * (e + terms.retardation * rate) * Eigen::Vector3d(g[c][0], g[c][1], g[c][2]);
+      });
+    }
   return f / model.masses[i] + model.options.gravity;
 }
 

@@ -125,25 +125,7 @@ bool forces(const ModelView& m, const double* x, const double* v, const double* 
   // the tets' own terms: f = -s (e + beta de/dt) grad e
   const bool elastic = terms & kElastic, damped = (terms & kDamping) && m.tet.retardation > 0.0;
   if (m.tet.any() && (elastic || damped))
-    for (int t = 0; t < m.tet.nt; ++t) {
-      const int* k = m.tet.tets + 4 * t;
-      double u[4][3], ft[4][3] = {};  // the corners' velocities; the tet's forces, summed before they are scattered
-      if (damped)
-        for (int c = 0; c < 4; ++c)
-          for (int a = 0; a < 3; ++a) u[c][a] = v[3 * k[c] + a];
-      detail::for_each_tet_term(m.tet, t, x, [&](double s, double e, const auto& g) {
-        double fs = elastic ? s * e : 0.0;
-        if (damped) {
-          double rate = 0.0;
-          for (int c = 0; c < 4; ++c) rate += g[c][0] * u[c][0] + g[c][1] * u[c][1] + g[c][2] * u[c][2];
-          fs += m.tet.retardation * s * rate;
-        }
-        for (int c = 0; c < 4; ++c)
-          for (int a = 0; a < 3; ++a) ft[c][a] -= fs * g[c][a];
-      });
-      for (int c = 0; c < 4; ++c)
-        for (int a = 0; a < 3; ++a) f[3 * k[c] + a] += ft[c][a];
-    }
+    for (int t = 0; t < m.tet.nt; ++t) detail::add_tet_forces(m.tet, t, x, damped ? v : nullptr, elastic, f);
   return overstretched;
 }
 

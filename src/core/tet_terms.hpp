@@ -42,6 +42,23 @@ inline TetTermsView tet_terms_view(const Model& model) {
   return v;
 }
 
+// The signed volume [m^3] of the tet with corners p and its gradient g[c] with respect to each corner
+// (written out, each value once: the compiler's packing of in-place updates stalled on its stores).
+inline double volume_gradient(const double p[4][3], double g[4][3]) {
+  constexpr double sixth = 1.0 / 6.0;
+  const double e1[3] = {p[1][0] - p[0][0], p[1][1] - p[0][1], p[1][2] - p[0][2]};
+  const double e2[3] = {p[2][0] - p[0][0], p[2][1] - p[0][1], p[2][2] - p[0][2]};
+  const double e3[3] = {p[3][0] - p[0][0], p[3][1] - p[0][1], p[3][2] - p[0][2]};
+  for (int a = 0; a < 3; ++a) {
+    const int b = (a + 1) % 3, c = (a + 2) % 3;
+    g[1][a] = sixth * (e2[b] * e3[c] - e2[c] * e3[b]);
+    g[2][a] = sixth * (e3[b] * e1[c] - e3[c] * e1[b]);
+    g[3][a] = sixth * (e1[b] * e2[c] - e1[c] * e2[b]);
+    g[0][a] = -(g[1][a] + g[2][a] + g[3][a]);
+  }
+  return e1[0] * g[1][0] + e1[1] * g[1][1] + e1[2] * g[1][2];
+}
+
 // Calls term(s, e, g) for each term of tet t at positions x (#V x 3) whose stiffness is not zero, with
 // g[c][0..2] the gradient of e with respect to corner c.
 template <class Term>
@@ -54,14 +71,8 @@ inline void for_each_tet_term(const TetTermsView& m, int t, const double* x, Ter
   auto cross = [](const double* u, const double* v, double* w) {
     w[0] = u[1] * v[2] - u[2] * v[1], w[1] = u[2] * v[0] - u[0] * v[2], w[2] = u[0] * v[1] - u[1] * v[0];
   };
-  double e1[3], e2[3], e3[3], gv[4][3];
-  sub(p[1], p[0], e1), sub(p[2], p[0], e2), sub(p[3], p[0], e3);
-  cross(e2, e3, gv[1]), cross(e3, e1, gv[2]), cross(e1, e2, gv[3]);
-  for (int a = 0; a < 3; ++a) {
-    gv[1][a] /= 6.0, gv[2][a] /= 6.0, gv[3][a] /= 6.0;
-    gv[0][a] = -(gv[1][a] + gv[2][a] + gv[3][a]);
-  }
-  const double volume = e1[0] * gv[1][0] + e1[1] * gv[1][1] + e1[2] * gv[1][2];
+  double gv[4][3];
+  const double volume = volume_gradient(p, gv);
   if (m.volume_modulus > 0.0) term(m.volume_modulus / m.rest_volumes[t], volume - m.rest_volumes[t], gv);
   if (m.feature_stiffness == nullptr) return;
   for (int f = 0; f < kFeatureSprings; ++f) {
@@ -89,6 +100,75 @@ inline void for_each_tet_term(const TetTermsView& m, int t, const double* x, Ter
     }
     term(s, length - m.feature_lengths[kFeatureSprings * t + f], g);
   }
+}
+
+// The forces of tet t's own terms, -s (e + beta de/dt) grad e (the elastic part when `elastic`, the
+// damping part when v is given: velocities, #V x 3), added to f (#V x 3): for_each_tet_term with that
+// force, factored for the step kernel. A feature's gradient is 6 / |c| grad V plus terms at the ends of
+// its two edges, so that grad V is scaled once per tet and each feature adds to its 4 corners alone.
+inline void add_tet_forces(const TetTermsView& m, int t, const double* x, const double* v, bool elastic, double* f) {
+  const int* k = m.tets + 4 * t;
+  double p[4][3], u[4][3];
+  for (int c = 0; c < 4; ++c)
+    for (int a = 0; a < 3; ++a) p[c][a] = x[3 * k[c] + a];
+  if (v != nullptr)
+    for (int c = 0; c < 4; ++c)
+      for (int a = 0; a < 3; ++a) u[c][a] = v[3 * k[c] + a];
+  auto sub = [](const double* a, const double* b, double* w) { w[0] = a[0] - b[0], w[1] = a[1] - b[1], w[2] = a[2] - b[2]; };
+  auto cross = [](const double* a, const double* b, double* w) {
+    w[0] = a[1] * b[2] - a[2] * b[1], w[1] = a[2] * b[0] - a[0] * b[2], w[2] = a[0] * b[1] - a[1] * b[0];
+  };
+  auto dot = [](const double* a, const double* b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; };
+  double gv[4][3];
+  const double volume = volume_gradient(p, gv);
+  double volume_rate = 0.0;
+  if (v != nullptr)
+    for (int c = 0; c < 4; ++c) volume_rate += dot(gv[c], u[c]);
+  double along = 0.0;  // the forces along grad V: -along grad V
+  if (m.volume_modulus > 0.0) {
+    const double s = m.volume_modulus / m.rest_volumes[t];
+    along += (elastic ? s * (volume - m.rest_volumes[t]) : 0.0) + (v != nullptr ? m.retardation * s * volume_rate : 0.0);
+  }
+  if (m.feature_stiffness == nullptr) {
+    for (int c = 0; c < 4; ++c)
+      for (int a = 0; a < 3; ++a) f[3 * k[c] + a] -= along * gv[c][a];
+    return;
+  }
+  double fc[4][3];  // and the features' terms at their edges' ends
+  for (int c = 0; c < 4; ++c) fc[c][0] = fc[c][1] = fc[c][2] = 0.0;
+  {
+    for (int q = 0; q < kFeatureSprings; ++q) {
+      const double s = m.feature_stiffness[kFeatureSprings * t + q];
+      if (s == 0.0) continue;
+      const int* e = kFeatureEdges[q];
+      double a[3], b[3], n[3];
+      sub(p[e[1]], p[e[0]], a), sub(p[e[3]], p[e[2]], b), cross(a, b, n);
+      const double norm = std::sqrt(dot(n, n));
+      if (!(norm > 0.0)) continue;  // two parallel edges: no length to measure (a degenerate tet)
+      const double inverse = 1.0 / norm;
+      for (double& ni : n) ni *= inverse;
+      // q = 6 V / |c|: grad q = 6 grad V / |c| - (q / |c|) grad |c|, grad |c| = b x n at e1 (minus at e0), n x a at e3
+      const double length = 6.0 * volume * inverse, w = length * inverse;
+      double bn[3], na[3];
+      cross(b, n, bn), cross(n, a, na);
+      double fs = elastic ? s * (length - m.feature_lengths[kFeatureSprings * t + q]) : 0.0;
+      if (v != nullptr) {
+        double du1[3], du3[3];
+        sub(u[e[1]], u[e[0]], du1), sub(u[e[3]], u[e[2]], du3);
+        fs += m.retardation * s * (6.0 * inverse * volume_rate - w * (dot(bn, du1) + dot(na, du3)));
+      }
+      along += 6.0 * inverse * fs;
+      const double side = fs * w;
+      for (int i = 0; i < 3; ++i) {
+        fc[e[1]][i] += side * bn[i];
+        fc[e[0]][i] -= side * bn[i];
+        fc[e[3]][i] += side * na[i];
+        fc[e[2]][i] -= side * na[i];
+      }
+    }
+  }
+  for (int c = 0; c < 4; ++c)
+    for (int a = 0; a < 3; ++a) f[3 * k[c] + a] += fc[c][a] - along * gv[c][a];
 }
 
 }  // namespace viscera::detail

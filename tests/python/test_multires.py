@@ -85,6 +85,25 @@ def test_relaxed_transfer_leaves_less_elastic_energy_than_interpolation():
     assert after["relax"] < after["interpolate"]
 
 
+@pytest.mark.parametrize("stiffness,poisson", [("van_gelder", 0.25), ("van_gelder", 0.45), ("isotropic_fit", 0.25),
+                                                ("isotropic_fit", 0.45)])
+def test_a_vertex_relaxed_at_equilibrium_is_in_equilibrium(stiffness, poisson):
+    # at static equilibrium every source has no acceleration, so the relaxed new vertex has none either:
+    # its target counts every force on the sources, the tets' own terms (feature springs, volume) too
+    model = vs.make_model(vs.box(2), material=vs.Material(poisson=poisson), stiffness=stiffness, damping="none",
+                          fixed=lambda x: x[:, 2] < 1e-9)
+    state = vs.State(model)
+    mr = vs.Multiresolution(model, [state])  # the live mesh's tets first, then their equilibrium
+    vs.solve_static(model, state)
+    before = set(np.asarray(model.vertex_ids).tolist())
+    assert mr.insert([[0.031, 0.047, 0.052]])["inserted"] == 1
+    new = [i for i, v in enumerate(np.asarray(model.vertex_ids)) if v not in before]
+    dt = 1e-8
+    vs.step(model, state, vs.StepOptions(integrator="symplectic_euler", dt=dt))  # from rest: v = a dt
+    acceleration = np.linalg.norm(np.asarray(state.velocities)[new] / dt, axis=1)
+    assert acceleration.max() < 1e-4 * 9.81
+
+
 def test_adapt_refines_then_coarsens_back_without_flicker():
     model, state = block(2)
     mr = vs.Multiresolution(model, [state])
