@@ -88,6 +88,12 @@ if(VISCERA_FUZZ)
   add_executable(viscera_model_fuzzer fuzz/model_fuzzer.cpp)
   target_link_libraries(viscera_model_fuzzer PRIVATE viscera_core)
   target_link_options(viscera_model_fuzzer PRIVATE -fsanitize=fuzzer)
+  # the live mesh and its policies, built from their sources without Mesh_3 (surface_mesh.cpp), which
+  # the target does not need and which takes minutes to compile instrumented
+  add_executable(viscera_multires_fuzzer fuzz/multires_fuzzer.cpp src/mesh/meshes.cpp src/mesh/live_mesh.cpp
+                 src/mesh/multires.cpp)
+  target_link_libraries(viscera_multires_fuzzer PRIVATE viscera_core CGAL::CGAL)
+  target_link_options(viscera_multires_fuzzer PRIVATE -fsanitize=fuzzer)
 endif()
 
 if(VISCERA_TESTS)

@@ -106,12 +106,15 @@ test-tsan: system $(VENV)/.deps
 # (build-fuzz/corpus-*), never into the repository; a crash leaves its input in build-fuzz/.
 FUZZ_SECONDS ?= 600
 fuzz: setup
-	@mkdir -p build-fuzz/corpus-model build-fuzz/corpus-read_mesh && echo '*' > build-fuzz/.gitignore
+	@mkdir -p build-fuzz/corpus-model build-fuzz/corpus-multires build-fuzz/corpus-read_mesh && echo '*' > build-fuzz/.gitignore
 	CXX=clang++ cmake -S . -B build-fuzz -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo "-DCMAKE_CXX_FLAGS_RELWITHDEBINFO=-O1 -g" \
 	  -DVISCERA_FUZZ=ON -DVISCERA_TESTS=OFF -DVISCERA_PYTHON=OFF > /dev/null
-	cmake --build build-fuzz --target viscera_model_fuzzer -j2
+	cmake --build build-fuzz --target viscera_model_fuzzer viscera_multires_fuzzer -j2
 	cd build-fuzz && ./viscera_model_fuzzer corpus-model ../fuzz/corpus/model -max_total_time=$(FUZZ_SECONDS) \
 	  -timeout=10 -rss_limit_mb=4096 -print_final_stats=1 2>&1 | grep -E 'stat::number_of_executed_units|stat::new_units|Done|ERROR|finding|runtime error|SUMMARY' ; \
+	  exit $${PIPESTATUS[0]}
+	cd build-fuzz && ./viscera_multires_fuzzer corpus-multires ../fuzz/corpus/multires -max_total_time=$(FUZZ_SECONDS) \
+	  -timeout=20 -rss_limit_mb=4096 -print_final_stats=1 2>&1 | grep -E 'stat::number_of_executed_units|stat::new_units|Done|ERROR|finding|runtime error|SUMMARY' ; \
 	  exit $${PIPESTATUS[0]}
 	cd build-fuzz && ../$(PY) ../fuzz/fuzz_read_mesh.py corpus-read_mesh ../fuzz/corpus/read_mesh \
 	  -max_total_time=$(FUZZ_SECONDS) -timeout=10 -print_final_stats=1 2>&1 | grep -E 'stat::number_of_executed_units|stat::new_units|Done|ERROR|finding|Traceback|Error' ; \

@@ -103,7 +103,8 @@ TetMesh mutate(TetMesh m, FuzzedDataProvider& in) {
 
 ModelOptions options(FuzzedDataProvider& in, int nv) {
   ModelOptions o;
-  o.stiffness = static_cast<StiffnessRule>(in.ConsumeIntegralInRange(0, 2));
+  o.stiffness = static_cast<StiffnessRule>(in.ConsumeIntegralInRange(0, 3));
+  if (in.ConsumeBool()) o.material.poisson = in.ConsumeBool() ? 0.45 : in.ConsumeFloatingPoint<double>();
   o.damping = static_cast<DampingRule>(in.ConsumeIntegralInRange(0, 5));
   o.constant_stiffness = in.ConsumeBool() ? 100.0 : in.ConsumeFloatingPoint<double>();
   o.inverse_length_coefficient = in.ConsumeBool() ? 10.0 : in.ConsumeFloatingPoint<double>();

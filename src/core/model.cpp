@@ -196,8 +196,9 @@ void tet_row_weights(const Model& model, int t, double w[kRowWeights]) {
 void tet_rows(const double w[kRowWeights], const double r[4], double rows[4]) {
   for (int c = 0; c < 4; ++c) {
     double sum = 0.0;
-    for (int d = 0; d < 4; ++d) sum += w[kPacked[c][d]] * r[d];
-    rows[c] = r[c] * sum;
+    for (int d = 0; d < 4; ++d)
+      if (r[d] != 0.0) sum += w[kPacked[c][d]] * r[d];  // (a fixed corner adds nothing, not 0 x an overflow)
+    rows[c] = r[c] != 0.0 ? r[c] * sum : 0.0;
   }
 }
 
@@ -300,6 +301,12 @@ Model build(const ModelOptions& options, const TetMesh& mesh, const std::vector<
   double w2 = 0.0, g = 0.0;
   spectral_bounds(model, w2, g);
   stable_steps(w2, g, model.dt_undamped, model.dt_damped);
+  if (!(std::isfinite(model.dt_undamped) && model.dt_undamped > 0.0 && std::isfinite(model.dt_damped) && model.dt_damped > 0.0)) {
+    std::ostringstream s;
+    s << "the stable explicit step comes out as " << model.dt_damped << " s (undamped " << model.dt_undamped
+      << " s): the mesh or the material is beyond the range of double";
+    throw std::invalid_argument(s.str());
+  }
   return model;
 }
 
@@ -482,7 +489,13 @@ void validate(const Model& model) {
   double w2 = 0.0, g = 0.0, dt_undamped = 0.0, dt_damped = 0.0;
   detail::spectral_bounds(model, w2, g);
   detail::stable_steps(w2, g, dt_undamped, dt_damped);
-  if (!same(model.dt_undamped, dt_undamped) || !same(model.dt_damped, dt_damped)) fail("stable steps differ from the parameters'");
+  if (!same(model.dt_undamped, dt_undamped) || !same(model.dt_damped, dt_damped)) {
+    std::ostringstream s;
+    s.precision(17);
+    s << "stable steps differ from the parameters' (undamped " << model.dt_undamped << " s against " << dt_undamped
+      << ", damped " << model.dt_damped << " s against " << dt_damped << ")";
+    fail(s.str());
+  }
   // the incidence, where built, is the arrays'
   const Incidence& in = model.incidence;
   if (in.built) {

@@ -99,6 +99,14 @@ def test_bad_model_input_raises_value_error(fields, message):
         vs.make_model(vs.box(2), **fields)
 
 
+@pytest.mark.parametrize("stiffness", ["van_gelder", "isotropic_fit"])
+def test_a_material_beyond_the_range_of_double_is_refused(stiffness):
+    # every parameter finite, but the stiffest Gershgorin row overflows: no stable step (the fuzzer
+    # found a NaN one accepted, with isotropic_fit and a fixed vertex)
+    with pytest.raises(ValueError, match="beyond the range of double"):
+        vs.make_model(vs.box(2), material=vs.Material(young=1e307), stiffness=stiffness, fixed=lambda x: x[:, 2] < 1e-9)
+
+
 def test_bad_meshes_raise_value_error():
     mesh = vs.box(2)
     vertices = mesh.vertices.copy()
