@@ -21,13 +21,25 @@ import sys
 import numpy as np
 
 import viscera as vs
+from viscera.bench import step_rules
 from viscera.cli import integer, number, output_file
 
 
-def bench_refine(n: int, samples: int, states: int, repeats: int, step: float) -> dict:
-    """Runs the measurement `repeats` times on the n^3 bcc box (0.1 m, base fixed, default rules)."""
+def step_rule(text: str) -> tuple[str, float]:
+    """An argparse type: one STIFFNESS[:POISSON] (see viscera.bench.step_rules)."""
+    rules = step_rules(text)
+    if len(rules) != 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: one rule")
+    return rules[0]
+
+
+def bench_refine(n: int, samples: int, states: int, repeats: int, step: float,
+                 stiffness: str = "van_gelder", poisson: float = 0.25) -> dict:
+    """Runs the measurement `repeats` times on the n^3 bcc box (0.1 m, base fixed, default damping;
+    the stiffness rule and Poisson ratio given)."""
     mesh = vs.box(n)
-    model = vs.make_model(mesh, fixed=lambda x: x[:, 2] < 1e-9)
+    model = vs.make_model(mesh, material=vs.Material(poisson=poisson), stiffness=stiffness,
+                          fixed=lambda x: x[:, 2] < 1e-9)
     runs = []
     for r in range(repeats):
         t = vs._viscera._time_refinement(model, samples, states, step, r + 1)
@@ -45,7 +57,7 @@ def bench_refine(n: int, samples: int, states: int, repeats: int, step: float) -
                 "ratio": median / bare_median}
 
     return {
-        "benchmark": "refine", "mesh": f"box{n} (bcc, 0.1 m)", "tets": runs[0]["tets"], "vertices": runs[0]["vertices"],
+        "benchmark": "refine", "mesh": f"box{n} (bcc, 0.1 m)", "stiffness": stiffness, "poisson_ratio": poisson, "tets": runs[0]["tets"], "vertices": runs[0]["vertices"],
         "states": states, "samples_per_run": samples, "runs": repeats, "walk_step_m": step,
         "insert": figures("insert_us", "bare_insert_us"), "remove": figures("remove_us", "bare_remove_us"),
     }
@@ -58,12 +70,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--samples", type=integer(10, 10**6), default=2000, help="insertions per run (default 2000)")
     parser.add_argument("--states", type=integer(0, 16), default=2, help="states carried along (default 2)")
     parser.add_argument("--repeats", type=integer(1, 100), default=3, help="runs (default 3)")
+    parser.add_argument("--stiffness", type=step_rule, default=("van_gelder", 0.25), metavar="RULE[:POISSON]",
+                        help="the model's stiffness rule and Poisson ratio (default van_gelder; e.g. isotropic_fit:0.45)")
     parser.add_argument("--step", type=number(0.0, 0.1, " m"), default=0.002,
                         help="random-walk step of the inserted points [m] (default 0.002)")
 
 
 def run(args: argparse.Namespace) -> int:
-    result = bench_refine(args.n, args.samples, args.states, args.repeats, args.step)
+    result = bench_refine(args.n, args.samples, args.states, args.repeats, args.step, *args.stiffness)
     result["machine"] = {"python": platform.python_version(), "processor": platform.processor() or platform.machine()}
     text = json.dumps(result, indent=2)
     print(text)

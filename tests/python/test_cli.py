@@ -19,6 +19,8 @@ def viscera(*args):
     ["bench", "step", "--rules", "stiff"],
     ["bench", "step", "--rules", "isotropic_fit:0.6"],
     ["bench", "step", "--rules", "isotropic_fit:nan"],
+    ["bench", "refine", "--stiffness", "van_gelder,isotropic_fit"],
+    ["bench", "refine", "--samples", "5"],
     ["frobnicate"],
     ["study", "consistency"],  # --out missing
 ])
@@ -47,6 +49,17 @@ def test_bench_step_prints_json(tmp_path):
     assert row["n_springs"] > 0 and row["springs_per_second"]["runs"] == 2
     assert row["springs_per_second"]["min"] <= row["springs_per_second"]["median"] <= row["springs_per_second"]["max"]
     assert json.loads(out.read_text()) == figures
+
+
+def test_bench_refine_prints_json_for_a_rule():
+    result = viscera("bench", "refine", "--n", "3", "--samples", "20", "--repeats", "1", "--stiffness", "isotropic_fit:0.45")
+    assert result.returncode == 0, result.stderr
+    figures = json.loads(result.stdout)
+    assert (figures["stiffness"], figures["poisson_ratio"]) == ("isotropic_fit", 0.45)
+    for operation in ("insert", "remove"):
+        row = figures[operation]
+        assert 0 < row["bare_median_us"] and 0 < row["median_us"] <= row["p99_us"]
+        assert row["ratio"] == row["median_us"] / row["bare_median_us"]
 
 
 def test_bench_step_times_rules_side_by_side():
