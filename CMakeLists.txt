@@ -54,6 +54,7 @@ add_library(viscera_core STATIC
   src/core/tet_fit.cpp
   src/core/state.cpp
   src/core/change.cpp
+  src/core/renumber.cpp
   src/core/step.cpp
   src/sim/simulate.cpp)
 target_include_directories(viscera_core PUBLIC include)

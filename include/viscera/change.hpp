@@ -104,6 +104,15 @@ struct ChangeMaps {
 ChangeMaps apply_change(Model& model, std::span<State* const> states, const MeshChange& change,
                         const TransferOptions& options = {});
 
+// Renumbers the model's slots in a spatially coherent order: vertices by the Morton (Z-order) code of
+// their rest positions, tets and springs by their vertices in that order. Refinement appends vertices
+// and removals swap-remove, so after many changes neighbours lie far apart in the arrays and the step
+// loses speed to cache misses; call this now and then (O(#T log #T)). Ids, parameters and every given
+// state's values stay with their elements (only slots change: ChangeMaps lists each moved element);
+// the model and the given states get a new topology_id (other states must be reset). Takes the
+// model's lock and each state's lock exclusively. With a Multiresolution, call its renumber().
+ChangeMaps renumber(Model& model, std::span<State* const> states);
+
 // Relaxes the given vertices (persistent ids; ones removed since are skipped) of every state to
 // their local dynamic equilibrium (see Transfer::relax) towards the given accelerations (state s,
 // vertex k at s * #ids + k: those apply_change returned), every other vertex held: Gauss-Seidel

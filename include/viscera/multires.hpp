@@ -111,6 +111,10 @@ class Multiresolution {
   OperationStats refine_quality(const QualityOptions& options = {}, const Budget& budget = {});
   OperationStats adapt(const SizingField& field, const AdaptOptions& options = {}, const Budget& budget = {});
 
+  // Renumbers the model's slots in a spatially coherent order (viscera::renumber) and carries every
+  // attached state along; on_change is called with an empty change and the maps.
+  ChangeMaps renumber();
+
   // The live mesh, for a thread that no other thread's call on this Multiresolution can overlap;
   // inspect() calls f(mesh) under the Multiresolution's mutex, for any thread.
   const LiveMesh& mesh() const { return mesh_; }

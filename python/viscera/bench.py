@@ -33,17 +33,37 @@ def _block(n: int, damping: str = "paloc", stiffness: str = "van_gelder", poisso
     return consistency.make_model(vs.box(n, side=block.side), stiffness, damping, block, poisson)
 
 
+ORDERS = ("generated", "shuffled", "renumbered")
+
+
+def _ordered_block(n: int, stiffness: str, poisson: float, order: str) -> vs.Model:
+    """The block with its vertices in the generator's order, shuffled (seed 0: as after many online
+    changes), or shuffled and then renumbered (viscera.renumber)."""
+    if order == "generated":
+        return _block(n, stiffness=stiffness, poisson=poisson)
+    mesh = vs.box(n, side=consistency.Block().side)
+    permutation = np.random.default_rng(0).permutation(len(mesh.vertices))
+    vertices = np.empty_like(mesh.vertices)
+    vertices[permutation] = mesh.vertices
+    shuffled = vs.TetMesh(vertices, permutation[mesh.tets])
+    model = consistency.make_model(shuffled, stiffness, "paloc", consistency.Block(), poisson)
+    if order == "renumbered":
+        vs.renumber(model, [])
+    return model
+
+
 def bench_step(sizes: list[int], repeats: int, seconds: float,
-               rules: tuple[tuple[str, float], ...] = (("van_gelder", 0.25),)) -> dict:
+               rules: tuple[tuple[str, float], ...] = (("van_gelder", 0.25),), orders: tuple[str, ...] = ("generated",)) -> dict:
     """Springs per second of one symplectic Euler step on bcc boxes of n^3 cubes, per stiffness rule
-    and Poisson ratio. The rules' runs alternate on each mesh; with several rules each row has
-    ``step_cost_ratio``, its median step time over the first rule's on the same mesh."""
+    and Poisson ratio and per vertex order (ORDERS). The variants' runs alternate on each mesh; with
+    several, each row has ``step_cost_ratio``, its median step time over the first variant's."""
     rows = []
     options = vs.StepOptions(integrator="symplectic_euler", dt="auto")
+    variants = [(stiffness, poisson, order) for stiffness, poisson in rules for order in orders]
     for n in sizes:
         runs = []
-        for stiffness, poisson in rules:
-            model = _block(n, stiffness=stiffness, poisson=poisson)
+        for stiffness, poisson, order in variants:
+            model = _ordered_block(n, stiffness, poisson, order)
             state = vs.State(model)
             # size the batch so that one run takes about `seconds`
             t0 = time.perf_counter()
@@ -55,21 +75,22 @@ def bench_step(sizes: list[int], repeats: int, seconds: float,
                 t0 = time.perf_counter()
                 vs.step(model, state, options, n=batch)
                 rates.append(model.n_springs * batch / (time.perf_counter() - t0))
-        for (stiffness, poisson), (model, _, batch, rates) in zip(rules, runs):
+        for (stiffness, poisson, order), (model, _, batch, rates) in zip(variants, runs):
             row = {
-                "mesh": f"box{n}", "stiffness": stiffness, "poisson_ratio": poisson, "n_vertices": model.n_vertices,
-                "n_tets": model.n_tets, "n_springs": model.n_springs, "steps_per_run": batch,
-                "springs_per_second": _summary(rates), "step_us": _summary([model.n_springs / r * 1e6 for r in rates]),
+                "mesh": f"box{n}", "stiffness": stiffness, "poisson_ratio": poisson, "order": order,
+                "n_vertices": model.n_vertices, "n_tets": model.n_tets, "n_springs": model.n_springs,
+                "steps_per_run": batch, "springs_per_second": _summary(rates),
+                "step_us": _summary([model.n_springs / r * 1e6 for r in rates]),
             }
             rows.append(row)
-        if len(rules) > 1:
-            first = rows[-len(rules)]
-            for row in rows[-len(rules):]:
+        if len(variants) > 1:
+            first = rows[-len(variants)]
+            for row in rows[-len(variants):]:
                 row["step_cost_ratio"] = row["step_us"]["median"] / first["step_us"]["median"]
-        for row in rows[-len(rules):]:
-            print(f"box{n} {row['stiffness']} nu={row['poisson_ratio']:g}: {row['n_springs']} springs, "
+        for row in rows[-len(variants):]:
+            print(f"box{n} {row['stiffness']} nu={row['poisson_ratio']:g} {row['order']}: {row['n_springs']} springs, "
                   f"{row['springs_per_second']['median']:.3g} springs/s, {row['step_us']['median']:.1f} us a step"
-                  + (f" ({row['step_cost_ratio']:.2f}x the first rule's)" if len(rules) > 1 else ""), file=sys.stderr)
+                  + (f" ({row['step_cost_ratio']:.2f}x the first's)" if len(variants) > 1 else ""), file=sys.stderr)
     return {"benchmark": "step", "integrator": "symplectic_euler", "results": rows}
 
 
@@ -125,6 +146,15 @@ def sizes(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(f"{text!r}: each size {error}") from None
 
 
+def orders(text: str) -> tuple[str, ...]:
+    """An argparse type: comma-separated vertex orders (ORDERS)."""
+    items = tuple(text.split(","))
+    for item in items:
+        if item not in ORDERS:
+            raise argparse.ArgumentTypeError(f"{item!r}: unknown order (one of {', '.join(ORDERS)})")
+    return items
+
+
 def step_rules(text: str) -> tuple[tuple[str, float], ...]:
     """An argparse type: comma-separated STIFFNESS[:POISSON] (Poisson ratio 0.25 unless given)."""
     rules = []
@@ -154,6 +184,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rules", type=step_rules, default=(("van_gelder", 0.25),),
                         help="step: comma-separated stiffness rules, each optionally :POISSON (default van_gelder; "
                              "e.g. van_gelder,isotropic_fit,isotropic_fit:0.45), timed side by side")
+    parser.add_argument("--orders", type=orders, default=("generated",),
+                        help=f"step: comma-separated vertex orders, of {', '.join(ORDERS)} (default generated; shuffled "
+                             "is the state of a mesh after many online changes), timed side by side")
     parser.add_argument("--dt-scale", type=number(0.0, 1000.0), default=1.0,
                         help="with --integrators: steps of this many times the automatic step (default 1)")
 
@@ -163,7 +196,7 @@ def run(args: argparse.Namespace) -> int:
     if args.integrators:
         result = bench_integrators(sizes or [4, 8], args.repeats, duration=0.2, dt_scale=args.dt_scale)
     else:
-        result = bench_step(sizes or [10, 16, 25, 40], args.repeats, args.seconds, args.rules)
+        result = bench_step(sizes or [10, 16, 25, 40], args.repeats, args.seconds, args.rules, args.orders)
     result["machine"] = {"python": platform.python_version(), "processor": platform.processor() or platform.machine()}
     text = json.dumps(result, indent=2)
     print(text)

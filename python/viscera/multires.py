@@ -209,6 +209,14 @@ class Multiresolution:
         """Array slots (rows of the model's and states' arrays) of persistent vertex ids; -1 if gone."""
         return self._impl.vertex_slots(_ids(vertex_ids))
 
+    def renumber(self):
+        """Renumbers the model's slots in a spatially coherent order (see :func:`viscera.renumber`) and
+        carries every attached state along: refinement appends vertices and removals swap-remove, so
+        after many changes neighbours lie far apart in the arrays and a step costs more. Ids and values
+        stay with their elements; views go stale. Returns the slot maps (as :func:`viscera.renumber`);
+        a change recorded for :meth:`take_changes` has no ids, only the maps."""
+        return self._impl.renumber()
+
     def validate(self):
         """Raises RuntimeError unless the live mesh is valid (CGAL's check, the domain, the boundary,
         the ids) and the model's mesh is the live mesh's."""

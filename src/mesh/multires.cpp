@@ -61,7 +61,7 @@ class Multiresolution::Call {
     check_budget(budget);
     std::shared_lock model_guard(m.model_.lock);
     if (m.model_.topology_id != m.topology_)
-      throw std::logic_error("Multiresolution: the model's mesh was changed elsewhere (change_mesh); make a new Multiresolution");
+      throw std::logic_error("Multiresolution: the model's mesh was changed elsewhere (change_mesh, or renumber outside this Multiresolution); make a new Multiresolution");
   }
   // whether another operation fits the budget (marks the call incomplete when not)
   bool more() {
@@ -152,6 +152,19 @@ ChangeMaps Multiresolution::apply(const MeshChange& change) {
   ChangeMaps maps = apply_change(model_, states_, change, transfer);
   topology_ = model_.topology_id;
   if (on_change) on_change(change, maps);
+  return maps;
+}
+
+ChangeMaps Multiresolution::renumber() {
+  std::lock_guard guard(mutex_);
+  {
+    std::shared_lock model_guard(model_.lock);
+    if (model_.topology_id != topology_)
+      throw std::logic_error("Multiresolution: the model's mesh was changed elsewhere (change_mesh, or renumber outside this Multiresolution); make a new Multiresolution");
+  }
+  ChangeMaps maps = viscera::renumber(model_, states_);
+  topology_ = model_.topology_id;
+  if (on_change) on_change(MeshChange{}, maps);
   return maps;
 }
 

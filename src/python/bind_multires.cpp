@@ -82,6 +82,15 @@ nb::dict slots_dict(const SlotChanges& s) {
   return d;
 }
 
+// the slot maps of a change
+nb::dict maps_dict(const ChangeMaps& maps) {
+  nb::dict d;
+  d["vertex_slots"] = slots_dict(maps.vertices);
+  d["tet_slots"] = slots_dict(maps.tets);
+  d["spring_slots"] = slots_dict(maps.springs);
+  return d;
+}
+
 // one recorded change, as Python sees it
 nb::dict change_dict(const MeshChange& c, const ChangeMaps& maps) {
   nb::dict d;
@@ -117,9 +126,7 @@ nb::dict change_dict(const MeshChange& c, const ChangeMaps& maps) {
   }
   d["added_face_ids"] = adopt(std::move(face_ids), {c.added_faces.size()});
   d["added_faces"] = adopt(std::move(faces), {c.added_faces.size(), 3});
-  d["vertex_slots"] = slots_dict(maps.vertices);
-  d["tet_slots"] = slots_dict(maps.tets);
-  d["spring_slots"] = slots_dict(maps.springs);
+  d.attr("update")(maps_dict(maps));
   return d;
 }
 
@@ -147,6 +154,21 @@ struct PyMultires {
 }  // namespace
 
 void bind_multires(nb::module_& m) {
+  m.def(
+      "renumber",
+      [](Model& model, std::vector<State*> states) {
+        ChangeMaps maps;
+        {
+          nb::gil_scoped_release release;
+          maps = renumber(model, states);
+        }
+        return maps_dict(maps);
+      },
+      "model"_a, "states"_a,
+      "Renumbers the model's slots in a spatially coherent order (vertices by the Morton code of their rest "
+      "positions [m], tets and springs by their vertices) and carries the given states along; ids and values "
+      "stay with their elements. Returns the slot maps (vertex_slots, tet_slots, spring_slots: moved (before, "
+      "after)). The model and the given states get a new topology (other states must be reset; views go stale).");
   m.def(
       "_time_refinement",
       [](const Model& model, int samples, int states, double step, std::uint64_t seed) {
@@ -330,6 +352,15 @@ void bind_multires(nb::module_& m) {
       .def_prop_rw(
           "recording", [](PyMultires& p) { std::lock_guard g(p.record_mutex); return p.recording; },
           [](PyMultires& p, bool on) { std::lock_guard g(p.record_mutex); p.recording = on; })
+      .def("renumber",
+           [](PyMultires& p) {
+             ChangeMaps maps;
+             {
+               nb::gil_scoped_release release;
+               maps = p.multires.renumber();
+             }
+             return maps_dict(maps);
+           })
       .def("take_changes", [](PyMultires& p) {
         std::vector<PyMultires::Recorded> taken;
         {

@@ -6,6 +6,7 @@
 
 #include <cmath>
 #include <cstdlib>
+#include <numeric>
 #include <random>
 #include <atomic>
 #include <set>
@@ -337,6 +338,117 @@ TEST(MultiresConcurrency, RefineAndCoarsenWhileOthersStepAndRead) {
   EXPECT_EQ(a.topology_id, model.topology_id);
   EXPECT_EQ(b.topology_id, model.topology_id);
   EXPECT_EQ(a.n_vertices(), model.n_vertices());
+}
+
+}  // namespace
+}  // namespace viscera
+
+
+namespace viscera {
+namespace {
+
+// renumber: every element keeps its values under its id, only its slot moves, and neighbours end up
+// near each other in the arrays; a model under it steps as before, and a live mesh goes on over it
+TEST(Renumber, KeepsEveryValueAndMakesTheArraysLocal) {
+  // box4 with its vertices shuffled (as after many changes), under a rule with every per-tet array
+  TetMesh mesh = box(4);
+  std::mt19937 rng(3);
+  std::vector<int> order(static_cast<std::size_t>(mesh.vertices.rows()));
+  std::iota(order.begin(), order.end(), 0);
+  std::shuffle(order.begin(), order.end(), rng);
+  TetMesh shuffled = mesh;
+  for (std::size_t k = 0; k < order.size(); ++k) shuffled.vertices.row(order[k]) = mesh.vertices.row(static_cast<Eigen::Index>(k));
+  for (Eigen::Index t = 0; t < mesh.tets.rows(); ++t)
+    for (int a = 0; a < 4; ++a) shuffled.tets(t, a) = order[static_cast<std::size_t>(mesh.tets(t, a))];
+  ModelOptions o;
+  o.stiffness = StiffnessRule::isotropic_fit;
+  o.damping = DampingRule::kelvin_voigt;
+  o.material.poisson = 0.45;
+  for (int v = 0; v < shuffled.vertices.rows(); ++v)
+    if (shuffled.vertices(v, 2) < 1e-9) o.fixed.push_back(v);
+  Model model = make_model(shuffled, o);
+  Model reference = model;
+  State state(model), twice(model), stepped(reference);
+  std::uniform_real_distribution<double> jitter(-1e-3, 1e-3);
+  for (std::size_t i = 0; i < state.positions.size(); ++i) {
+    state.positions[i] += jitter(rng);
+    state.velocities[i] = 10 * jitter(rng);
+  }
+  state.external_forces[3 * 5 + 2] = -0.01;
+  copy_state(model, state, stepped);
+  auto bandwidth = [](const Model& m) {  // mean |i - j| over the springs
+    double sum = 0.0;
+    for (int s = 0; s < m.n_springs(); ++s) sum += m.springs[2 * s + 1] - m.springs[2 * s];
+    return sum / m.n_springs();
+  };
+  const double before = bandwidth(model);
+  const Energy e0 = energy(model, state);
+  std::vector<State*> states = {&state, &twice, &state};  // a state given twice is renumbered once
+  const ChangeMaps maps = renumber(model, states);
+  validate(model);
+  const double generated = bandwidth(make_model(mesh, {}));  // the generator's own (lattice) order
+  std::printf("[ renumber ] mean |i - j| of the springs: shuffled %.1f, renumbered %.1f, as generated %.1f\n", before,
+              bandwidth(model), generated);
+  EXPECT_LT(bandwidth(model), 0.5 * before);
+  EXPECT_LT(bandwidth(model), 1.2 * generated);
+  EXPECT_TRUE(maps.vertices.removed.empty() && maps.vertices.added.empty());
+  EXPECT_GT(maps.vertices.moved.size(), 0.9 * model.n_vertices());
+  for (const auto& [from, to] : maps.vertices.moved) {
+    ASSERT_EQ(model.vertex_ids[to], reference.vertex_ids[from]);
+    for (int c = 0; c < 3; ++c) {
+      EXPECT_EQ(state.positions[3 * to + c], stepped.positions[3 * from + c]);
+      EXPECT_EQ(model.rest_positions[3 * to + c], reference.rest_positions[3 * from + c]);
+    }
+    EXPECT_EQ(model.masses[to], reference.masses[from]);
+  }
+  for (const auto& [from, to] : maps.tets.moved) {
+    ASSERT_EQ(model.tet_ids[to], reference.tet_ids[from]);
+    for (int f = 0; f < 7; ++f) EXPECT_EQ(model.feature_stiffness[7 * to + f], reference.feature_stiffness[7 * from + f]);
+  }
+  for (const auto& [from, to] : maps.springs.moved) {
+    ASSERT_EQ(model.spring_ids[to], reference.spring_ids[from]);
+    EXPECT_EQ(model.stiffness[to], reference.stiffness[from]);
+  }
+  EXPECT_EQ(model.dt_damped, reference.dt_damped);
+  const Energy e1 = energy(model, state);
+  EXPECT_NEAR(e1.total(), e0.total(), 1e-12 * std::abs(e0.total()));
+  // a step after it is the step before it (the sums in another order: to rounding)
+  StepOptions so;
+  step(model, state, so);
+  step(reference, stepped, so);
+  std::vector<int> slot(static_cast<std::size_t>(model.n_vertices()));
+  for (int v = 0; v < model.n_vertices(); ++v) slot[static_cast<std::size_t>(v)] = v;
+  for (const auto& [from, to] : maps.vertices.moved) slot[static_cast<std::size_t>(from)] = to;
+  for (int v = 0; v < reference.n_vertices(); ++v)
+    for (int c = 0; c < 3; ++c)
+      EXPECT_NEAR(state.positions[3 * slot[v] + c], stepped.positions[3 * v + c], 1e-15);
+  // an unattached state is refused until reset
+  State other(reference);
+  EXPECT_THROW(step(model, other, so), std::invalid_argument);
+}
+
+TEST(Renumber, ALiveMeshGoesOnOverIt) {
+  Model model = make_model(box(3), {});
+  State state(model);
+  Multiresolution multires(model, {&state});
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<double> inside(0.01, 0.09);
+  int calls = 0;
+  multires.on_change = [&](const MeshChange&, const ChangeMaps&) { ++calls; };
+  for (int round = 0; round < 3; ++round) {
+    std::vector<Eigen::Vector3d> points;
+    for (int k = 0; k < 30; ++k) points.emplace_back(inside(rng), inside(rng), inside(rng));
+    multires.insert(points);
+    const std::vector<std::uint64_t> some = multires.mesh().non_reference_vertices();
+    multires.remove(std::span(some.data(), some.size() / 2));
+    const int before = calls;
+    multires.renumber();
+    EXPECT_EQ(calls, before + 1);
+    multires.validate();
+    validate(model);
+    EXPECT_EQ(state.topology_id, model.topology_id);
+    step(model, state, StepOptions{});
+  }
 }
 
 }  // namespace

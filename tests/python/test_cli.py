@@ -21,6 +21,7 @@ def viscera(*args):
     ["bench", "step", "--rules", "isotropic_fit:nan"],
     ["bench", "refine", "--stiffness", "van_gelder,isotropic_fit"],
     ["bench", "refine", "--samples", "5"],
+    ["bench", "step", "--orders", "generated,random"],
     ["frobnicate"],
     ["study", "consistency"],  # --out missing
 ])
@@ -60,6 +61,15 @@ def test_bench_refine_prints_json_for_a_rule():
         row = figures[operation]
         assert 0 < row["bare_median_us"] and 0 < row["median_us"] <= row["p99_us"]
         assert row["ratio"] == row["median_us"] / row["bare_median_us"]
+
+
+def test_bench_step_times_vertex_orders_side_by_side():
+    result = viscera("bench", "step", "--sizes", "3", "--repeats", "2", "--seconds", "0.02",
+                     "--orders", "generated,shuffled,renumbered")
+    assert result.returncode == 0, result.stderr
+    rows = json.loads(result.stdout)["results"]
+    assert [r["order"] for r in rows] == ["generated", "shuffled", "renumbered"]
+    assert len({(r["n_vertices"], r["n_springs"]) for r in rows}) == 1 and rows[0]["step_cost_ratio"] == 1.0
 
 
 def test_bench_step_times_rules_side_by_side():

@@ -253,3 +253,31 @@ def test_a_liver_mesh_is_live_and_refines_at_its_curved_surface():
     mr.remove(mr.non_reference_vertices())
     mr.validate()
     assert np.sum(model.tet_volumes) == pytest.approx(volume, rel=1e-9)
+
+
+def test_renumber_keeps_each_vertex_and_makes_views_stale():
+    model, state = block(3)
+    mr = vs.Multiresolution(model, [state])
+    mr.insert(np.random.default_rng(2).uniform(0.01, 0.09, size=(40, 3)))
+    vs.step(model, state, vs.StepOptions(), n=3)
+    by_id = dict(zip(np.asarray(model.vertex_ids).tolist(), np.array(state.positions).tolist()))
+    springs = {frozenset(p) for p in np.asarray(model.vertex_ids)[np.asarray(model.springs)].tolist()}
+    positions = state.positions
+    mr.recording = True
+    maps = mr.renumber()
+    with pytest.raises(vs.StaleViewError):
+        np.asarray(positions)
+    assert len(maps["vertex_slots"]["moved"]) > 0
+    assert [c["vertex_slots"]["moved"].shape for c in mr.take_changes()] == [maps["vertex_slots"]["moved"].shape]
+    assert dict(zip(np.asarray(model.vertex_ids).tolist(), np.array(state.positions).tolist())) == by_id
+    assert {frozenset(p) for p in np.asarray(model.vertex_ids)[np.asarray(model.springs)].tolist()} == springs
+    mr.validate()
+    model.validate()
+    mr.insert([[0.05, 0.05, 0.05]])  # the live mesh goes on
+    vs.renumber(model, [state])  # outside the Multiresolution: it refuses to go on
+    with pytest.raises(RuntimeError, match="changed elsewhere"):
+        mr.insert([[0.04, 0.05, 0.05]])
+    other = vs.State(model)
+    vs.renumber(model, [state])
+    with pytest.raises(ValueError, match="topology"):
+        vs.step(model, other, vs.StepOptions())
