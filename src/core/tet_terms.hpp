@@ -13,20 +13,10 @@
 #include <cmath>
 
 #include "tet_fit.hpp"
+#include "tet_terms_view.hpp"
 #include "viscera/model.hpp"
 
 namespace viscera::detail {
-
-struct TetTermsView {
-  int nt = 0;
-  const int* tets = nullptr;                // #T x 4
-  const double* rest_volumes = nullptr;     // #T [m^3]
-  const double* feature_stiffness = nullptr;  // #T x 7 [N/m], null without feature springs
-  const double* feature_lengths = nullptr;    // #T x 7 rest lengths [m]
-  double volume_modulus = 0.0;              // lambda - mu [Pa], 0 without the volume term
-  double retardation = 0.0;  // beta [s] of the kelvin_voigt rule (damping c = beta s), 0 under the others
-  bool any() const { return feature_stiffness != nullptr || volume_modulus > 0.0; }
-};
 
 inline TetTermsView tet_terms_view(const Model& model) {
   TetTermsView v;
