@@ -55,9 +55,22 @@ add_library(viscera_core STATIC
   src/core/state.cpp
   src/core/change.cpp
   src/core/step.cpp
+  src/core/tet_forces.cpp
+  src/core/tet_forces_avx2.cpp
   src/sim/simulate.cpp)
 target_include_directories(viscera_core PUBLIC include)
 target_link_libraries(viscera_core PUBLIC Eigen3::Eigen)
+# the step's tet forces: a 4-lane kernel compiled for AVX2 + FMA in a unit of its own, run only where
+# the processor has both (chosen at start-up, src/core/tet_forces.cpp); everything else stays at the
+# target's baseline (SSE2 on x86-64)
+include(CheckCXXCompilerFlag)
+check_cxx_compiler_flag(-mavx2 VISCERA_CXX_HAS_MAVX2)
+check_cxx_compiler_flag(-mfma VISCERA_CXX_HAS_MFMA)
+if(CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64|amd64)$" AND VISCERA_CXX_HAS_MAVX2 AND VISCERA_CXX_HAS_MFMA
+   AND CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
+  set_source_files_properties(src/core/tet_forces_avx2.cpp PROPERTIES COMPILE_OPTIONS "-mavx2;-mfma")
+  target_compile_definitions(viscera_core PRIVATE VISCERA_AVX2_KERNEL)
+endif()
 
 # mesh: generated meshes, surface meshing (Mesh_3) and the live Delaunay mesh; the only CGAL user
 # (surface_mesh.cpp holds Mesh_3: about a minute and 3.4 GB to compile, so it is a unit of its own)

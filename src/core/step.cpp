@@ -4,6 +4,7 @@
 
 #include "viscera/step.hpp"
 
+#include "tet_forces.hpp"
 #include "tet_terms.hpp"
 
 #include <algorithm>
@@ -124,8 +125,7 @@ bool forces(const ModelView& m, const double* x, const double* v, const double* 
   }
   // the tets' own terms: f = -s (e + beta de/dt) grad e
   const bool elastic = terms & kElastic, damped = (terms & kDamping) && m.tet.retardation > 0.0;
-  if (m.tet.any() && (elastic || damped))
-    for (int t = 0; t < m.tet.nt; ++t) detail::add_tet_forces(m.tet, t, x, damped ? v : nullptr, elastic, f);
+  if (m.tet.any() && (elastic || damped)) detail::add_all_tet_forces(m.tet, x, damped ? v : nullptr, elastic, f);
   return overstretched;
 }
 

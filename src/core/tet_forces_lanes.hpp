@@ -1,0 +1,187 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#pragma once
+// Internal: the batched kernel of the tets' own forces (tet_forces.hpp), generic in its lane width W,
+// written with the compiler's vector extensions (GCC, Clang). Included by tet_forces.cpp (W = 2, the
+// target's baseline: SSE2 on x86-64) and by tet_forces_avx2.cpp (W = 4, compiled with -mavx2 -mfma).
+//
+// Everything here has internal linkage (an unnamed namespace) and calls no function defined elsewhere
+// but the compiler's intrinsics: code compiled with AVX2 must not reach other callers through the
+// linker, as an inline function of external linkage would (the linker keeps one of its copies for
+// every caller, perhaps the AVX2 one, which then runs on processors without AVX2).
+//
+// Each batch is W consecutive tets, one a lane. It computes, lane by lane, what add_tet_forces
+// (tet_terms.hpp) computes for one tet, in the same order of operations, and adds each tet's corner
+// forces to f one tet after the other, as the scalar loop does. A feature of zero stiffness or with
+// parallel edges (|a x b| = 0, or not a number) has its inverse 1 / |a x b| set to 0 (no division by
+// 0 is made), so its normal, length and forces are zero in its lane: it contributes nothing, as
+// add_tet_forces skips it, and no infinity or NaN reaches another lane (each lane is computed apart).
+
+#if !defined(__GNUC__)
+#error "tet_forces_lanes.hpp needs the GCC / Clang vector extensions"
+#endif
+
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
+#if defined(__AVX__)
+#include <immintrin.h>
+#endif
+
+#include "feature_edges.hpp"
+#include "tet_terms_view.hpp"
+
+namespace viscera::detail {
+namespace {
+
+template <int W>
+struct Lanes;
+
+template <>
+struct Lanes<2> {
+  typedef double V __attribute__((vector_size(16)));
+  typedef long long M __attribute__((vector_size(16)));
+  template <class Get>
+  static V make(Get&& get) { return V{get(0), get(1)}; }  // lane l = get(l)
+#if defined(__SSE2__)
+  static V sqrt(V a) { return _mm_sqrt_pd(a); }
+#else
+  static V sqrt(V a) { return V{__builtin_sqrt(a[0]), __builtin_sqrt(a[1])}; }
+#endif
+};
+
+#if defined(__AVX__)
+template <>
+struct Lanes<4> {
+  typedef double V __attribute__((vector_size(32)));
+  typedef long long M __attribute__((vector_size(32)));
+  template <class Get>
+  static V make(Get&& get) { return V{get(0), get(1), get(2), get(3)}; }
+  static V sqrt(V a) { return _mm256_sqrt_pd(a); }
+};
+#endif
+
+// the batches [begin, begin + W * batches) of the tets, with (kFeatures) or without feature springs,
+// their elastic part (kElastic) and/or their damping part (kDamped: v given)
+template <int W, bool kFeatures, bool kElastic, bool kDamped>
+void add_batches(const TetTermsView& m, int begin, int batches, const double* x, const double* v, double* f) {
+  using V = typename Lanes<W>::V;
+  using M = typename Lanes<W>::M;
+  using L = Lanes<W>;
+  constexpr V zero = {};
+  const V one = zero + 1.0, six = zero + 6.0, sixth = zero + 1.0 / 6.0;
+  const bool volume_term = m.volume_modulus > 0.0;
+  const V modulus = zero + m.volume_modulus, beta = zero + m.retardation;
+  for (int batch = 0; batch < batches; ++batch) {
+    const int t0 = begin + W * batch;
+    const int* k = m.tets + 4 * t0;  // tet t0 + l: corners k[4 l .. 4 l + 3]
+    V p[4][3], u[4][3];
+    for (int c = 0; c < 4; ++c)
+      for (int a = 0; a < 3; ++a) p[c][a] = L::make([&](int l) { return x[3 * k[4 * l + c] + a]; });
+    if constexpr (kDamped)
+      for (int c = 0; c < 4; ++c)
+        for (int a = 0; a < 3; ++a) u[c][a] = L::make([&](int l) { return v[3 * k[4 * l + c] + a]; });
+    auto dot = [](const V* a, const V* b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; };
+    // the volume and its gradient gv (volume_gradient)
+    V gv[4][3];
+    V e1[3], e2[3], e3[3];
+    for (int a = 0; a < 3; ++a) e1[a] = p[1][a] - p[0][a], e2[a] = p[2][a] - p[0][a], e3[a] = p[3][a] - p[0][a];
+    for (int a = 0; a < 3; ++a) {
+      const int b = (a + 1) % 3, c = (a + 2) % 3;
+      gv[1][a] = sixth * (e2[b] * e3[c] - e2[c] * e3[b]);
+      gv[2][a] = sixth * (e3[b] * e1[c] - e3[c] * e1[b]);
+      gv[3][a] = sixth * (e1[b] * e2[c] - e1[c] * e2[b]);
+      gv[0][a] = -(gv[1][a] + gv[2][a] + gv[3][a]);
+    }
+    const V volume = e1[0] * gv[1][0] + e1[1] * gv[1][1] + e1[2] * gv[1][2];
+    V volume_rate = zero;
+    if constexpr (kDamped)
+      for (int c = 0; c < 4; ++c) volume_rate += dot(gv[c], u[c]);
+    V along = zero;  // the forces along grad V: -along grad V
+    if (volume_term) {
+      V rest;
+      __builtin_memcpy(&rest, m.rest_volumes + t0, sizeof rest);
+      const V s = modulus / rest;
+      along += (kElastic ? s * (volume - rest) : zero) + (kDamped ? beta * s * volume_rate : zero);
+    }
+    V out[4][3];  // the corner forces of the batch
+    if constexpr (!kFeatures) {
+      for (int c = 0; c < 4; ++c)
+        for (int a = 0; a < 3; ++a) out[c][a] = -(along * gv[c][a]);
+    } else {
+      V fc[4][3] = {};  // the features' terms at their edges' ends
+      const double* stiffness = m.feature_stiffness + kFeatureSprings * t0;
+      const double* lengths = m.feature_lengths + kFeatureSprings * t0;
+      auto feature = [&]<int q>() __attribute__((always_inline)) {
+        constexpr int e0 = kFeatureEdges[q][0], e1_ = kFeatureEdges[q][1], e2_ = kFeatureEdges[q][2],
+                      e3_ = kFeatureEdges[q][3];
+        const V s = L::make([&](int l) { return stiffness[kFeatureSprings * l + q]; });
+        V a[3], b[3], n[3];
+        for (int i = 0; i < 3; ++i) a[i] = p[e1_][i] - p[e0][i], b[i] = p[e3_][i] - p[e2_][i];
+        n[0] = a[1] * b[2] - a[2] * b[1], n[1] = a[2] * b[0] - a[0] * b[2], n[2] = a[0] * b[1] - a[1] * b[0];
+        const V norm = Lanes<W>::sqrt(dot(n, n));
+        const M live = (M)(norm > zero) & (M)(s != zero);
+        const V inverse = (V)((M)(one / (V)(((M)norm & live) | ((M)one & ~live))) & live);  // 0 where not live
+        for (V& ni : n) ni *= inverse;
+        const V length = six * volume * inverse, w = length * inverse;
+        V bn[3], na[3];
+        bn[0] = b[1] * n[2] - b[2] * n[1], bn[1] = b[2] * n[0] - b[0] * n[2], bn[2] = b[0] * n[1] - b[1] * n[0];
+        na[0] = n[1] * a[2] - n[2] * a[1], na[1] = n[2] * a[0] - n[0] * a[2], na[2] = n[0] * a[1] - n[1] * a[0];
+        V fs = zero;
+        if constexpr (kElastic) {
+          const V rest = L::make([&](int l) { return lengths[kFeatureSprings * l + q]; });
+          fs = s * (length - rest);
+        }
+        if constexpr (kDamped) {
+          V du1[3], du3[3];
+          for (int i = 0; i < 3; ++i) du1[i] = u[e1_][i] - u[e0][i], du3[i] = u[e3_][i] - u[e2_][i];
+          fs += beta * s * (six * inverse * volume_rate - w * (dot(bn, du1) + dot(na, du3)));
+        }
+        along += six * inverse * fs;
+        const V side = fs * w;
+        for (int i = 0; i < 3; ++i) {
+          fc[e1_][i] += side * bn[i];
+          fc[e0][i] -= side * bn[i];
+          fc[e3_][i] += side * na[i];
+          fc[e2_][i] -= side * na[i];
+        }
+      };
+      static_assert(kFeatureSprings == 7);
+      feature.template operator()<0>();
+      feature.template operator()<1>();
+      feature.template operator()<2>();
+      feature.template operator()<3>();
+      feature.template operator()<4>();
+      feature.template operator()<5>();
+      feature.template operator()<6>();
+      for (int c = 0; c < 4; ++c)
+        for (int a = 0; a < 3; ++a) out[c][a] = fc[c][a] - along * gv[c][a];
+    }
+    // the scatter, one tet after the other
+    for (int l = 0; l < W; ++l)
+      for (int c = 0; c < 4; ++c) {
+        double* fv = f + 3 * k[4 * l + c];
+        fv[0] += out[c][0][l], fv[1] += out[c][1][l], fv[2] += out[c][2][l];
+      }
+  }
+}
+
+// add_batches with the terms chosen at run time (nothing to do without features, volume term, elastic
+// and damping parts)
+template <int W>
+void run_batches(const TetTermsView& m, int begin, int batches, const double* x, const double* v, bool elastic,
+                 double* f) {
+  const bool features = m.feature_stiffness != nullptr, damped = v != nullptr;
+  if (!(features || m.volume_modulus > 0.0) || !(elastic || damped)) return;
+  if (features) {
+    if (elastic && damped) add_batches<W, true, true, true>(m, begin, batches, x, v, f);
+    else if (elastic) add_batches<W, true, true, false>(m, begin, batches, x, v, f);
+    else add_batches<W, true, false, true>(m, begin, batches, x, v, f);
+  } else {
+    if (elastic && damped) add_batches<W, false, true, true>(m, begin, batches, x, v, f);
+    else if (elastic) add_batches<W, false, true, false>(m, begin, batches, x, v, f);
+    else add_batches<W, false, false, true>(m, begin, batches, x, v, f);
+  }
+}
+
+}  // namespace
+}  // namespace viscera::detail
