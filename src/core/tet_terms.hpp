@@ -96,6 +96,9 @@ inline void for_each_tet_term(const TetTermsView& m, int t, const double* x, Ter
 // damping part when v is given: velocities, #V x 3), added to f (#V x 3): for_each_tet_term with that
 // force, factored for the step kernel. A feature's gradient is 6 / |c| grad V plus terms at the ends of
 // its two edges, so that grad V is scaled once per tet and each feature adds to its 4 corners alone.
+// The step runs it through add_all_tet_forces (tet_forces.hpp): batched SIMD kernels that compute the
+// same, several tets at once, and this one for the tail; a change here is a change there
+// (tet_forces_lanes.hpp), which tests/cpp/tet_forces_test.cpp compares.
 inline void add_tet_forces(const TetTermsView& m, int t, const double* x, const double* v, bool elastic, double* f) {
   const int* k = m.tets + 4 * t;
   double p[4][3], u[4][3];
