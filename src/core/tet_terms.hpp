@@ -13,20 +13,10 @@
 #include <cmath>
 
 #include "tet_fit.hpp"
+#include "tet_terms_view.hpp"
 #include "viscera/model.hpp"
 
 namespace viscera::detail {
-
-struct TetTermsView {
-  int nt = 0;
-  const int* tets = nullptr;                // #T x 4
-  const double* rest_volumes = nullptr;     // #T [m^3]
-  const double* feature_stiffness = nullptr;  // #T x 7 [N/m], null without feature springs
-  const double* feature_lengths = nullptr;    // #T x 7 rest lengths [m]
-  double volume_modulus = 0.0;              // lambda - mu [Pa], 0 without the volume term
-  double retardation = 0.0;  // beta [s] of the kelvin_voigt rule (damping c = beta s), 0 under the others
-  bool any() const { return feature_stiffness != nullptr || volume_modulus > 0.0; }
-};
 
 inline TetTermsView tet_terms_view(const Model& model) {
   TetTermsView v;
@@ -106,6 +96,9 @@ inline void for_each_tet_term(const TetTermsView& m, int t, const double* x, Ter
 // damping part when v is given: velocities, #V x 3), added to f (#V x 3): for_each_tet_term with that
 // force, factored for the step kernel. A feature's gradient is 6 / |c| grad V plus terms at the ends of
 // its two edges, so that grad V is scaled once per tet and each feature adds to its 4 corners alone.
+// The step runs it through add_all_tet_forces (tet_forces.hpp): batched SIMD kernels that compute the
+// same, several tets at once, and this one for the tail; a change here is a change there
+// (tet_forces_lanes.hpp), which tests/cpp/tet_forces_test.cpp compares.
 inline void add_tet_forces(const TetTermsView& m, int t, const double* x, const double* v, bool elastic, double* f) {
   const int* k = m.tets + 4 * t;
   double p[4][3], u[4][3];
