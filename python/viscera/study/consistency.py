@@ -50,8 +50,8 @@ POISSON_RULES = ("van_gelder", "isotropic_fit")
 HIGH_POISSON = 0.45
 HIGH_POISSON_PAIRS = (("van_gelder", "paloc"), ("isotropic_fit", "paloc"))
 # isotropic_fit runs with the damping rules that damp its feature springs (kelvin_voigt) or that the
-# paper uses (paloc) only: a step of it costs 8-24 times one of eq. 2 on box8 (the quick study's wall time per step), and kelvin_voigt at nu = 0.45
-# takes minutes a run (run it with --rules isotropic_fit:kelvin_voigt:0.45)
+# paper uses (paloc) only: a step of it costs about 4 times one of eq. 2 (viscera bench step --rules),
+# and kelvin_voigt at nu = 0.45 takes a much smaller damped step (run it with --rules isotropic_fit:kelvin_voigt:0.45)
 FIT_DAMPING_RULES = ("paloc", "kelvin_voigt")
 # "none" is the undamped run, "paloc_literal" eq. 3 taken literally (lengths in metres)
 DAMPING_RULES = ("none", "constant", "critical", "paloc", "kelvin_voigt", "paloc_literal")
