@@ -129,35 +129,33 @@ inline void add_tet_forces(const TetTermsView& m, int t, const double* x, const 
   }
   double fc[4][3];  // and the features' terms at their edges' ends
   for (int c = 0; c < 4; ++c) fc[c][0] = fc[c][1] = fc[c][2] = 0.0;
-  {
-    for (int q = 0; q < kFeatureSprings; ++q) {
-      const double s = m.feature_stiffness[kFeatureSprings * t + q];
-      if (s == 0.0) continue;
-      const int* e = kFeatureEdges[q];
-      double a[3], b[3], n[3];
-      sub(p[e[1]], p[e[0]], a), sub(p[e[3]], p[e[2]], b), cross(a, b, n);
-      const double norm = std::sqrt(dot(n, n));
-      if (!(norm > 0.0)) continue;  // two parallel edges: no length to measure (a degenerate tet)
-      const double inverse = 1.0 / norm;
-      for (double& ni : n) ni *= inverse;
-      // q = 6 V / |c|: grad q = 6 grad V / |c| - (q / |c|) grad |c|, grad |c| = b x n at e1 (minus at e0), n x a at e3
-      const double length = 6.0 * volume * inverse, w = length * inverse;
-      double bn[3], na[3];
-      cross(b, n, bn), cross(n, a, na);
-      double fs = elastic ? s * (length - m.feature_lengths[kFeatureSprings * t + q]) : 0.0;
-      if (v != nullptr) {
-        double du1[3], du3[3];
-        sub(u[e[1]], u[e[0]], du1), sub(u[e[3]], u[e[2]], du3);
-        fs += m.retardation * s * (6.0 * inverse * volume_rate - w * (dot(bn, du1) + dot(na, du3)));
-      }
-      along += 6.0 * inverse * fs;
-      const double side = fs * w;
-      for (int i = 0; i < 3; ++i) {
-        fc[e[1]][i] += side * bn[i];
-        fc[e[0]][i] -= side * bn[i];
-        fc[e[3]][i] += side * na[i];
-        fc[e[2]][i] -= side * na[i];
-      }
+  for (int q = 0; q < kFeatureSprings; ++q) {
+    const double s = m.feature_stiffness[kFeatureSprings * t + q];
+    if (s == 0.0) continue;
+    const int* e = kFeatureEdges[q];
+    double a[3], b[3], n[3];
+    sub(p[e[1]], p[e[0]], a), sub(p[e[3]], p[e[2]], b), cross(a, b, n);
+    const double norm = std::sqrt(dot(n, n));
+    if (!(norm > 0.0)) continue;  // two parallel edges: no length to measure (a degenerate tet)
+    const double inverse = 1.0 / norm;
+    for (double& ni : n) ni *= inverse;
+    // q = 6 V / |c|: grad q = 6 grad V / |c| - (q / |c|) grad |c|, grad |c| = b x n at e1 (minus at e0), n x a at e3
+    const double length = 6.0 * volume * inverse, w = length * inverse;
+    double bn[3], na[3];
+    cross(b, n, bn), cross(n, a, na);
+    double fs = elastic ? s * (length - m.feature_lengths[kFeatureSprings * t + q]) : 0.0;
+    if (v != nullptr) {
+      double du1[3], du3[3];
+      sub(u[e[1]], u[e[0]], du1), sub(u[e[3]], u[e[2]], du3);
+      fs += m.retardation * s * (6.0 * inverse * volume_rate - w * (dot(bn, du1) + dot(na, du3)));
+    }
+    along += 6.0 * inverse * fs;
+    const double side = fs * w;
+    for (int i = 0; i < 3; ++i) {
+      fc[e[1]][i] += side * bn[i];
+      fc[e[0]][i] -= side * bn[i];
+      fc[e[3]][i] += side * na[i];
+      fc[e[2]][i] -= side * na[i];
     }
   }
   for (int c = 0; c < 4; ++c)

@@ -2,11 +2,23 @@
 #pragma once
 // Tiny meshes and mesh edits shared by the tests.
 
+#include <cstdint>
+#include <random>
+
 #include "viscera/model.hpp"
 #include "viscera/state.hpp"
 #include "viscera/tet_mesh.hpp"
 
 namespace viscera::test {
+
+// every vertex of a mesh moved by a uniform random amount in [-amount, amount] per coordinate [m]
+inline TetMesh jittered(TetMesh mesh, double amount, std::uint32_t seed) {
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<double> jitter(-amount, amount);
+  for (Eigen::Index v = 0; v < mesh.vertices.rows(); ++v)
+    for (int c = 0; c < 3; ++c) mesh.vertices(v, c) += jitter(rng);
+  return mesh;
+}
 
 // the corner tet of edge a [m]: three axis edges of length a, three face diagonals of length a sqrt(2)
 inline TetMesh corner_tet(double a) {

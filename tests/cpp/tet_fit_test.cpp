@@ -14,6 +14,7 @@
 #include <gtest/gtest.h>
 
 #include "../../src/core/adjacency.hpp"
+#include "fixtures.hpp"
 #include "viscera/meshes.hpp"
 #include "viscera/model.hpp"
 #include "viscera/state.hpp"
@@ -205,11 +206,7 @@ TEST(TetFit, TheSpringsDoNotDependOnTheOrderOfTheCorners) {
 
 // a few jittered tets of the five layout, as a model under the rule (no gravity, no damping)
 Model jittered_model(double poisson, std::uint32_t seed) {
-  TetMesh mesh = box(1, 0.02, BoxLayout::five);
-  std::mt19937 rng(seed);
-  std::uniform_real_distribution<double> jitter(-0.002, 0.002);
-  for (Eigen::Index v = 0; v < mesh.vertices.rows(); ++v)
-    for (int c = 0; c < 3; ++c) mesh.vertices(v, c) += jitter(rng);
+  const TetMesh mesh = test::jittered(box(1, 0.02, BoxLayout::five), 0.002, seed);
   ModelOptions o;
   o.stiffness = StiffnessRule::isotropic_fit;
   o.damping = DampingRule::none;

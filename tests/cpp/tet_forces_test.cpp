@@ -12,6 +12,7 @@
 #include <gtest/gtest.h>
 
 #include "../../src/core/tet_terms.hpp"
+#include "fixtures.hpp"
 #include "viscera/meshes.hpp"
 #include "viscera/model.hpp"
 
@@ -20,11 +21,7 @@ namespace {
 
 // box(3, five) jittered: 135 tets, not a multiple of 2 or 4 (each kernel has a tail)
 Model jittered_model(StiffnessRule rule, double poisson, std::uint32_t seed) {
-  TetMesh mesh = box(3, 0.03, BoxLayout::five);
-  std::mt19937 rng(seed);
-  std::uniform_real_distribution<double> jitter(-0.002, 0.002);
-  for (Eigen::Index v = 0; v < mesh.vertices.rows(); ++v)
-    for (int c = 0; c < 3; ++c) mesh.vertices(v, c) += jitter(rng);
+  const TetMesh mesh = test::jittered(box(3, 0.03, BoxLayout::five), 0.002, seed);
   ModelOptions o;
   o.stiffness = rule;
   o.damping = DampingRule::kelvin_voigt;  // the tets' terms are damped (retardation > 0)
