@@ -387,6 +387,25 @@ void check_change(const Model& model, std::span<State* const> states, const Mesh
   }
 }
 
+// Calls term(s, e + beta de/dt, g_v) for each own term of each tet at vertex v (tet_terms.hpp), at
+// positions x and velocities u (#V x 3), g_v the term's gradient with respect to v; nothing without
+// such terms. Its force on v is -s (e + beta de/dt) g_v.
+template <class Term>
+void for_each_term_at(const Model& model, const detail::TetTermsView& terms, int v, const double* x, const double* u,
+                      Term&& term) {
+  if (!terms.any()) return;
+  for (const int t : model.incidence.vertex_tets[static_cast<std::size_t>(v)]) {
+    const int* k = model.tets.data() + 4 * static_cast<std::size_t>(t);
+    const int c = k[0] == v ? 0 : k[1] == v ? 1 : k[2] == v ? 2 : 3;
+    detail::for_each_tet_term(terms, t, x, [&](double s, double e, const auto& g) {
+      double rate = 0.0;
+      for (int d = 0; d < 4; ++d)
+        for (int a = 0; a < 3; ++a) rate += g[d][a] * u[3 * static_cast<std::size_t>(k[d]) + static_cast<std::size_t>(a)];
+      term(s, e + terms.retardation * rate, Eigen::Vector3d(g[c][0], g[c][1], g[c][2]));
+    });
+  }
+}
+
 // the acceleration [m/s^2] of vertex v in a state: spring and tet-term (elastic and damping), gravity
 // and external forces over its mass; 0 for a fixed vertex
 Eigen::Vector3d acceleration(const Model& model, const State& state, int v) {
@@ -406,18 +425,8 @@ Eigen::Vector3d acceleration(const Model& model, const State& state, int v) {
     const double rate = (Eigen::Vector3d(u[3 * o], u[3 * o + 1], u[3 * o + 2]) - uv).dot(n);
     f += (model.stiffness[k] * (l - model.rest_lengths[k]) + model.damping[k] * rate) * n;
   }
-  const detail::TetTermsView terms = detail::tet_terms_view(model);
-  if (terms.any())  // the tets' own terms on v: -s (e + beta de/dt) g_v
-    for (const int t : model.incidence.vertex_tets[i]) {
-      const int* k = model.tets.data() + 4 * static_cast<std::size_t>(t);
-      const int c = k[0] == v ? 0 : k[1] == v ? 1 : k[2] == v ? 2 : 3;
-      detail::for_each_tet_term(terms, t, x, [&](double s, double e, const auto& g) {
-        double rate = 0.0;
-        for (int d = 0; d < 4; ++d)
-          for (int a = 0; a < 3; ++a) rate += g[d][a] * u[3 * static_cast<std::size_t>(k[d]) + static_cast<std::size_t>(a)];
-        f -= s * (e + terms.retardation * rate) * Eigen::Vector3d(g[c][0], g[c][1], g[c][2]);
-      });
-    }
+  for_each_term_at(model, detail::tet_terms_view(model), v, x, u,
+                   [&](double s, double e_damped, const Eigen::Vector3d& gv) { f -= s * e_damped * gv; });
   return f / model.masses[i] + model.options.gravity;
 }
 
@@ -454,19 +463,11 @@ void relax(const Model& model, State& state, const std::vector<int>& vertices, c
         r += (ks * (l - l0) + model.damping[q] * rate) * n;
         h += ks * (n * n.transpose() + std::max(0.0, 1.0 - l0 / l) * (Eigen::Matrix3d::Identity() - n * n.transpose()));
       }
-      if (terms.any())  // the tets' own terms on v: s e g_v, and their Gauss-Newton block s g_v g_v^T
-        for (const int t : in.vertex_tets[i]) {
-          const int* k = model.tets.data() + 4 * static_cast<std::size_t>(t);
-          const int c = k[0] == v ? 0 : k[1] == v ? 1 : k[2] == v ? 2 : 3;
-          detail::for_each_tet_term(terms, t, x, [&](double s, double e, const auto& g) {
-            const Eigen::Vector3d gv(g[c][0], g[c][1], g[c][2]);
-            double rate = 0.0;
-            for (int d = 0; d < 4; ++d)
-              for (int a = 0; a < 3; ++a) rate += g[d][a] * u[3 * static_cast<std::size_t>(k[d]) + static_cast<std::size_t>(a)];
-            r += s * (e + terms.retardation * rate) * gv;
-            h += s * gv * gv.transpose();
-          });
-        }
+      // the tets' own terms on v: s e g_v, and their Gauss-Newton block s g_v g_v^T
+      for_each_term_at(model, terms, v, x, u, [&](double s, double e_damped, const Eigen::Vector3d& gv) {
+        r += s * e_damped * gv;
+        h += s * gv * gv.transpose();
+      });
       const Eigen::Vector3d step = h.ldlt().solve(-r);
       if (!step.allFinite()) continue;
       const double cap = 0.25 * shortest, length = step.norm();

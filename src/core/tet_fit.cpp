@@ -75,10 +75,13 @@ Columns columns(const Eigen::Matrix<double, 4, 3>& x) {
   return a;
 }
 
+
+}  // namespace
+
 // Lawson and Hanson's active-set method, min |A w - b| over w >= 0, on the normal equations: G = A^T A
 // and c = A^T b (13 x 13; G positive definite, see the ridge term in fit_tet). Each least-squares
 // solve on the passive set is a Cholesky factorisation of its rows and columns of G (nothing allocates)
-Eigen::Matrix<double, 13, 1> nnls(const Eigen::Matrix<double, 13, 13>& G, const Eigen::Matrix<double, 13, 1>& c) {
+Eigen::Matrix<double, 13, 1> nnls(const Eigen::Matrix<double, 13, 13>& G, const Eigen::Matrix<double, 13, 1>& c, bool guess) {
   using Vector13 = Eigen::Matrix<double, 13, 1>;
   Vector13 w = Vector13::Zero();
   bool passive[13] = {};
@@ -106,7 +109,7 @@ Eigen::Matrix<double, 13, 1> nnls(const Eigen::Matrix<double, 13, 13>& G, const 
   // optimality conditions (zero gradient on the passive set, none pointing into the feasible set
   // elsewhere), which identify the unique minimiser. Else the method proper, from zero.
   std::fill(passive, passive + 13, true);
-  for (int guess = 0; guess < 6; ++guess) {
+  for (int tries = 0; guess && tries < 6; ++tries) {
     const Vector13 z = solve();
     int worst = -1;
     for (int j = 0; j < 13; ++j)
@@ -149,8 +152,6 @@ Eigen::Matrix<double, 13, 1> nnls(const Eigen::Matrix<double, 13, 13>& G, const 
   }
   return w;
 }
-
-}  // namespace
 
 double feature_length(const Eigen::Matrix<double, 4, 3>& x, int f) {
   const int* p = kFeatureEdges[f];

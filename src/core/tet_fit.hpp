@@ -37,6 +37,13 @@ struct TetFit {
 // that the isotropic part of C_T is C's (a least-squares fit alone shrinks it where it cannot be exact).
 TetFit fit_tet(const Eigen::Matrix<double, 4, 3>& x, double mu);
 
+// The fit's solver: min |A w - b| over w >= 0, given the normal equations G = A^T A (positive
+// definite) and c = A^T b. With `guess`, a passive set guessed from the unconstrained solution is
+// tried first and kept when it meets the optimality conditions; Lawson and Hanson's active-set method
+// from zero otherwise (alone without `guess`). The minimiser is unique, so both give it.
+Eigen::Matrix<double, 13, 1> nnls(const Eigen::Matrix<double, 13, 13>& G, const Eigen::Matrix<double, 13, 1>& c,
+                                  bool guess = true);
+
 // The tensor C_T [Pa] of a tet's springs, as its 15 distinct components (i <= j <= k <= l), each
 // scaled by the square root of its multiplicity, so that Euclidean norms are Frobenius norms of the
 // full tensor.

@@ -339,3 +339,39 @@ TEST(TetFit, KelvinVoigtDampsTheTetsTermsAsTheSprings) {
 
 }  // namespace
 }  // namespace viscera::detail
+
+namespace viscera::detail {
+namespace {
+
+// the fit's solver: the guessed passive set and Lawson-Hanson from zero give the same minimiser, which
+// meets the optimality conditions; random problems, many of them with most of the unconstrained
+// solution negative, so that the guess fails and falls back too
+TEST(TetFit, TheGuessAndTheActiveSetMethodAgree) {
+  std::mt19937 rng(11);
+  std::normal_distribution<double> normal(0.0, 1.0);
+  int constrained = 0;
+  for (int trial = 0; trial < 500; ++trial) {
+    Eigen::Matrix<double, 15, 13> a;
+    Eigen::Matrix<double, 15, 1> b;
+    for (int i = 0; i < 15; ++i) {
+      b[i] = normal(rng) + (trial % 2 ? 0.0 : -1.0);
+      for (int j = 0; j < 13; ++j) a(i, j) = normal(rng);
+    }
+    Eigen::Matrix<double, 13, 13> g = a.transpose() * a;
+    g.diagonal().array() += 1e-6;
+    const Eigen::Matrix<double, 13, 1> c = a.transpose() * b;
+    const Eigen::Matrix<double, 13, 1> guessed = nnls(g, c, true), plain = nnls(g, c, false);
+    EXPECT_LT((guessed - plain).norm(), 1e-9 * (1.0 + plain.norm())) << "trial " << trial;
+    const Eigen::Matrix<double, 13, 1> gradient = c - g * plain;  // KKT: 0 where w > 0, <= 0 where w = 0
+    for (int j = 0; j < 13; ++j) {
+      EXPECT_GE(plain[j], 0.0);
+      if (plain[j] > 0.0) EXPECT_NEAR(gradient[j], 0.0, 1e-9 * c.norm());
+      else EXPECT_LE(gradient[j], 1e-9 * c.norm());
+    }
+    constrained += (plain.array() == 0.0).count() > 3;
+  }
+  EXPECT_GT(constrained, 100);  // the problems do reach the constraints (and the guess's limit)
+}
+
+}  // namespace
+}  // namespace viscera::detail
