@@ -79,6 +79,13 @@ add_library(viscera_mesh STATIC src/mesh/meshes.cpp src/mesh/surface_mesh.cpp sr
             src/mesh/refine_benchmark.cpp)
 target_link_libraries(viscera_mesh PUBLIC viscera_core PRIVATE CGAL::CGAL)
 
+# collide: tools (oriented boxes, poses, trajectories), exact box-triangle queries, the surface tree
+# refitted to the deforming tissue, and the contact response; sim/interaction: the split step of a
+# tissue and a tool (collide, then relax). No CGAL: the mesh layer reaches it only through change records.
+file(GLOB VISCERA_COLLIDE_SOURCES CONFIGURE_DEPENDS src/collide/*.cpp)
+add_library(viscera_collide STATIC ${VISCERA_COLLIDE_SOURCES} src/sim/interaction.cpp)
+target_link_libraries(viscera_collide PUBLIC viscera_core)
+
 # a small program embedding the core
 add_executable(viscera_example_block examples/block.cpp)
 target_link_libraries(viscera_example_block PRIVATE viscera_core viscera_mesh)
@@ -89,7 +96,7 @@ if(VISCERA_PYTHON)
                   OUTPUT_STRIP_TRAILING_WHITESPACE OUTPUT_VARIABLE nanobind_ROOT)
   find_package(nanobind CONFIG REQUIRED)
   nanobind_add_module(_viscera NB_STATIC src/python/bindings.cpp src/python/bind_surface.cpp src/python/bind_multires.cpp)
-  target_link_libraries(_viscera PRIVATE viscera_core viscera_mesh)
+  target_link_libraries(_viscera PRIVATE viscera_core viscera_mesh viscera_collide)
   install(TARGETS _viscera LIBRARY DESTINATION viscera)
   if(NOT VISCERA_SANITIZE)  # stubgen imports the module, which a sanitized build cannot without LD_PRELOAD
     nanobind_add_stub(_viscera_stub MODULE _viscera OUTPUT _viscera.pyi
@@ -115,7 +122,7 @@ if(VISCERA_TESTS)
   enable_testing()
   file(GLOB VISCERA_TEST_SOURCES CONFIGURE_DEPENDS tests/cpp/*_test.cpp)
   add_executable(viscera_tests ${VISCERA_TEST_SOURCES})
-  target_link_libraries(viscera_tests PRIVATE viscera_core viscera_mesh GTest::gtest GTest::gtest_main)
+  target_link_libraries(viscera_tests PRIVATE viscera_core viscera_mesh viscera_collide GTest::gtest GTest::gtest_main)
   include(GoogleTest)
   gtest_discover_tests(viscera_tests DISCOVERY_TIMEOUT 60)
   add_test(NAME example_block COMMAND viscera_example_block)

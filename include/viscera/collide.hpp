@@ -1,0 +1,57 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#pragma once
+// Exact geometric queries between a tool's oriented boxes and the tissue's surface triangles, in
+// double precision. Lengths in metres. Every function is pure and allocates nothing.
+
+#include <array>
+
+#include <Eigen/Core>
+#include <Eigen/Geometry>
+
+#include "viscera/tool.hpp"
+
+namespace viscera {
+
+// Whether the closed box and the closed triangle (a, b, c) share a point: the separating-axis test
+// on the 13 candidate axes (the box's 3 face normals, the triangle's normal, and the 9 cross
+// products of box axes with triangle edges). A degenerate triangle (a segment or a point) is
+// handled: it overlaps when its segment or point does.
+bool overlaps(const Obb& box, const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c);
+
+// Whether the closed box and the closed axis-aligned box share a point (15-axis separating-axis test).
+bool overlaps(const Obb& box, const Eigen::AlignedBox3d& aabb);
+
+// The axis-aligned bounding box of an oriented box.
+Eigen::AlignedBox3d bounding_box(const Obb& box);
+
+// The points where the box's surface and the triangle's meet along the boundary of their
+// intersection: where each triangle edge enters or leaves the box (at most 2 per edge) and where
+// each of the box's 12 edges crosses the triangle (at most 1 per edge, none when the edge lies in the
+// triangle's plane). At most 18 points; none when they do not touch or the triangle lies inside the
+// box. Each point lies on the box's surface and on the triangle (to rounding). A triangle edge lying
+// in a box face gives the ends of its part in that face.
+struct IntersectionPoints {
+  static constexpr int kMax = 18;
+  std::array<Eigen::Vector3d, kMax> points;
+  int count = 0;
+};
+IntersectionPoints intersection_points(const Obb& box, const Eigen::Vector3d& a, const Eigen::Vector3d& b,
+                                       const Eigen::Vector3d& c);
+
+// The closest point of the closed box to p (p itself when inside) and the distance to it [m].
+Eigen::Vector3d closest_point(const Obb& box, const Eigen::Vector3d& p);
+double distance(const Obb& box, const Eigen::Vector3d& p);
+// The distance [m] from p to the nearest of the tool's boxes in the world (0 inside one).
+double distance(const Tool& tool, const Eigen::Vector3d& p);
+
+// For a point inside the box: the nearest point on the box's surface (through the face of least
+// depth), that face's outward unit normal and the depth [m] (>= 0). For a point outside: the
+// closest point, the unit direction from it to p, and depth 0.
+struct Exit {
+  Eigen::Vector3d point{0, 0, 0};
+  Eigen::Vector3d normal{0, 0, 0};
+  double depth = 0.0;
+};
+Exit nearest_exit(const Obb& box, const Eigen::Vector3d& p);
+
+}  // namespace viscera
