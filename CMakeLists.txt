@@ -95,7 +95,8 @@ if(VISCERA_PYTHON)
   execute_process(COMMAND "${Python_EXECUTABLE}" -m nanobind --cmake_dir
                   OUTPUT_STRIP_TRAILING_WHITESPACE OUTPUT_VARIABLE nanobind_ROOT)
   find_package(nanobind CONFIG REQUIRED)
-  nanobind_add_module(_viscera NB_STATIC src/python/bindings.cpp src/python/bind_surface.cpp src/python/bind_multires.cpp)
+  nanobind_add_module(_viscera NB_STATIC src/python/bindings.cpp src/python/bind_surface.cpp src/python/bind_multires.cpp
+                    src/python/bind_collide.cpp)
   target_link_libraries(_viscera PRIVATE viscera_core viscera_mesh viscera_collide)
   install(TARGETS _viscera LIBRARY DESTINATION viscera)
   if(NOT VISCERA_SANITIZE)  # stubgen imports the module, which a sanitized build cannot without LD_PRELOAD

@@ -8,7 +8,8 @@
 
 namespace viscera {
 
-struct Trajectory {
+// The probes' positions a run recorded.
+struct Recording {
   std::vector<double> times;      // #K [s]
   std::vector<double> positions;  // #K x #P x 3 [m], the probes' positions at those times
 };
@@ -17,7 +18,7 @@ struct Trajectory {
 // then every `sample_interval` seconds (at the first step on or after each sample time), and at the end.
 // Holds the model's lock shared and the state's exclusive for the whole run (a mesh change waits for
 // its end). Throws what step() throws; options.interrupted is polled between steps.
-Trajectory simulate(const Model& model, State& state, const StepOptions& options, double duration,
+Recording simulate(const Model& model, State& state, const StepOptions& options, double duration,
                     const std::vector<int>& probes, double sample_interval);
 
 }  // namespace viscera

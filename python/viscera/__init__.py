@@ -31,6 +31,7 @@ import numpy as np
 from numpy.lib.mixins import NDArrayOperatorsMixin
 
 from ._viscera import (
+    ContactOptions,
     DelaunayReproduction,
     DivergenceError,
     Energy,
@@ -46,6 +47,11 @@ from ._viscera import (
     StepOptions,
     TetMesh,
     TetQuality,
+    Obb,
+    Pose,
+    Tool,
+    Trajectory,
+    Twist,
     _ArrayView,
     box,
     change_mesh,
@@ -55,7 +61,12 @@ from ._viscera import (
     copy_state,
     delaunay_reproduction,
     enclosed_volume,
+    intersection_points,
+    make_grasper,
+    make_probe,
     mesh_surface,
+    overlaps,
+    tool_distance,
     mesh_warnings,
     energy,
     radius_edge_ratio,
@@ -78,6 +89,9 @@ __all__ = [
     # surface meshing and tet quality
     "DelaunayReproduction", "TetQuality", "check_surface", "delaunay_reproduction", "mesh_surface",
     "radius_edge_ratio", "tet_quality",
+    # instruments and the split step of a tissue and a tool
+    "ContactOptions", "Interaction", "Obb", "Pose", "Tool", "Trajectory", "Twist", "intersection_points",
+    "make_grasper", "make_probe", "overlaps", "tool_distance",
 ]
 
 __version__ = "0.1.0"
@@ -306,3 +320,4 @@ def make_model(mesh: TetMesh, options: ModelOptions | None = None, *, fixed=None
     return model
 
 from .multires import Multiresolution  # noqa: E402  (uses the names above)
+from .interaction import Interaction  # noqa: E402

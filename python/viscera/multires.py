@@ -95,6 +95,11 @@ class Multiresolution:
         self._impl = _Multiresolution(model, states, float(min_edge_length), int(max_split_depth), transfer,
                                       int(relax_sweeps), int(batch_sweeps))
 
+    def _follow(self, interaction):
+        """Passes every later change to an Interaction (kept alive as long as this object)."""
+        self._impl._follow(interaction._impl)
+        self._followers = getattr(self, "_followers", []) + [interaction]
+
     # states
     def attach(self, state):
         """Carries state through every later change (it must be sized for the model's topology)."""

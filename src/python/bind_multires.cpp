@@ -18,6 +18,7 @@
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/vector.h>
 
+#include "viscera/interaction.hpp"
 #include "viscera/refine_benchmark.hpp"
 #include "viscera/viscera.hpp"
 
@@ -140,11 +141,14 @@ struct PyMultires {
   std::mutex record_mutex;
   std::vector<Recorded> recorded;
   bool recording = false;
+  // interactions whose surface trees follow every change (the Python wrapper keeps them alive)
+  std::vector<Interaction*> followers;
   Multiresolution multires;
 
   PyMultires(Model& model, std::vector<State*> states, const LiveMeshOptions& mesh, const TransferOptions& transfer)
       : multires(model, std::move(states), mesh, transfer) {
     multires.on_change = [this](const MeshChange& c, const ChangeMaps& m) {
+      for (Interaction* follower : followers) follower->update(c, m);
       std::lock_guard guard(record_mutex);
       if (recording) recorded.push_back({c, m});
     };
@@ -361,6 +365,9 @@ void bind_multires(nb::module_& m) {
              }
              return maps_dict(maps);
            })
+      .def("_follow", [](PyMultires& p, Interaction& i) { p.followers.push_back(&i); },
+           "Passes every later change to the interaction (its surface tree follows the mesh).")
+      .def("_unfollow", [](PyMultires& p, Interaction& i) { std::erase(p.followers, &i); })
       .def("take_changes", [](PyMultires& p) {
         std::vector<PyMultires::Recorded> taken;
         {

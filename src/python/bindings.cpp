@@ -31,6 +31,7 @@
 #include "convert.hpp"
 #include "viscera/viscera.hpp"
 #include "bind_multires.hpp"
+#include "bind_collide.hpp"
 
 namespace nb = nanobind;
 using namespace nb::literals;
@@ -673,7 +674,7 @@ NB_MODULE(_viscera, m) {
         const std::vector<int> probes = to_index_list(probes_obj, "probes");
         StepOptions o = options;
         o.interrupted = python_interrupt();
-        Trajectory t = interruptible([&] { return simulate(model, state, o, duration, probes, sample_interval); });
+        Recording t = interruptible([&] { return simulate(model, state, o, duration, probes, sample_interval); });
         const std::size_t k = t.times.size();
         return nb::make_tuple(adopt(std::move(t.times), {k}), adopt(std::move(t.positions), {k, probes.size(), 3}));
       },
@@ -682,4 +683,6 @@ NB_MODULE(_viscera, m) {
 
   // online multiresolution (bind_multires.cpp)
   bind_multires(m);
+  // tools, box-triangle queries, the split step of a tissue and a tool (bind_collide.cpp)
+  bind_collide(m);
 }

@@ -14,7 +14,7 @@
 
 namespace viscera {
 
-Trajectory simulate(const Model& model, State& state, const StepOptions& options, double duration,
+Recording simulate(const Model& model, State& state, const StepOptions& options, double duration,
                     const std::vector<int>& probes, double sample_interval) {
   std::shared_lock model_guard(model.lock);
   std::lock_guard state_guard(state.lock);
@@ -35,7 +35,7 @@ Trajectory simulate(const Model& model, State& state, const StepOptions& options
     throw std::invalid_argument("simulate: " + std::to_string(steps) + " steps and " + std::to_string(sample_count) +
                                 " samples are too many (raise dt or sample_interval)");
   const auto samples = static_cast<std::size_t>(sample_count);
-  Trajectory out;
+  Recording out;
   out.times.reserve(samples);
   out.positions.reserve(samples * probes.size() * 3);
   auto record = [&] {

@@ -1,0 +1,66 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#pragma once
+// The contact response between the tissue and a rigid tool: tissue inside a tool box goes back to
+// the box's surface (a position constraint) and its velocity towards the tool is removed (velocity
+// correction), on surface vertices and on surface faces (a box corner or edge that pierces a face
+// between its vertices pushes the face off), so a tool cannot slip between coarse vertices. The
+// velocity corrections are the impulse the tool gives the tissue: their negative over the step is
+// the force the tissue exerts on the tool, the haptic force. Frictionless: tangential velocities stay.
+
+#include <cstdint>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "viscera/model.hpp"
+#include "viscera/state.hpp"
+#include "viscera/surface_tree.hpp"
+#include "viscera/tool.hpp"
+
+namespace viscera {
+
+struct ContactOptions {
+  bool faces = true;    // resolve box corners and edges against faces, not only vertices against boxes
+  int iterations = 2;   // passes over the tool's boxes (several boxes can push one vertex)
+};
+
+// How deep a box pierces a face between its vertices: the deepest point of the box under the face's
+// plane (the side its outward normal, (b - a) x (c - a), points away from) within the face's prism
+// (the face swept along its normal). It is the minimum of n . (p - a) over the polytope box ∩ prism,
+// found among its vertices: box corners inside the prism, box edges crossing the prism's sides, and
+// the lines through the face's vertices along n entering the box. Depth 0 when the box does not reach
+// under the face there or the face is degenerate.
+struct Pierce {
+  double depth = 0.0;                // [m] of the deepest point under the plane (> 0: pierced)
+  Eigen::Vector3d point{0, 0, 0};    // the deepest point [m]
+  Eigen::Vector3d weights{0, 0, 0};  // barycentric coordinates of its projection onto the face
+};
+Pierce pierce(const Obb& box, const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c);
+
+// What one contact response did.
+struct ContactResult {
+  Eigen::Vector3d force{0, 0, 0};   // [N] on the tool by the tissue, averaged over the step
+  Eigen::Vector3d torque{0, 0, 0};  // [N m] on the tool about its pose's position (the tool origin)
+  Eigen::Vector3d impulse{0, 0, 0}; // [N s] given to the tissue by the tool (= -force * dt)
+  int vertices = 0;       // vertex projections done (a vertex counts once per box and pass)
+  int faces = 0;          // face pushes done
+  double max_depth = 0.0; // [m] the deepest penetration resolved
+};
+
+// Resolves the contact between the tool (its pose and velocity) and the state's tissue, whose
+// surface `tree` holds refitted at the state's current positions; dt [s] is the step the tissue just
+// took (the force is the impulse over it). Fixed vertices do not move: a face whose vertices are all
+// fixed is not pushed. The tree is refitted to the corrected positions at the end. A reusable
+// scratch (sized to the model) keeps the call free of allocation once warm.
+class ContactSolver {
+ public:
+  ContactResult resolve(const Model& model, State& state, const Tool& tool, SurfaceTree& tree, double dt,
+                        const ContactOptions& options = {});
+
+ private:
+  std::vector<int> faces_;       // faces a box overlaps
+  std::vector<int> stamp_;       // #V: the last (box, pass) visit of each vertex
+  int visit_ = 0;
+};
+
+}  // namespace viscera

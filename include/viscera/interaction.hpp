@@ -1,0 +1,89 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#pragma once
+// The split step of a tissue and a tool, for a device loop (as MuJoCo's mj_step1 / mj_step2):
+//
+//   collide()       refits the surface tree to the state and finds the faces each tool box overlaps
+//                   and the points where the tool's surface crosses the tissue's (refinement inserts
+//                   points there);
+//   set_pose()      the device (or a trajectory) moves the tool, between the halves or at any time;
+//   relax(options)  one step of the tissue (any integrator), then the contact response at the tool's
+//                   pose: tissue inside the tool goes back to its surface, its velocity towards the
+//                   tool is removed, and the impulse of those corrections over the step is the force
+//                   on the tool (force(), the haptic force).
+//
+// The tissue's mesh may change between calls (Multiresolution): pass each change to update()
+// (e.g. from Multiresolution::on_change), which patches the surface tree locally.
+//
+// Threads: an Interaction is used from one thread at a time (the loop that steps the tissue); its
+// calls take the model's lock shared and the state's lock, as step() does. update() runs in the
+// thread that makes the change, so the loop that changes the mesh is the loop that steps it.
+
+#include <span>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "viscera/change.hpp"
+#include "viscera/contact.hpp"
+#include "viscera/model.hpp"
+#include "viscera/state.hpp"
+#include "viscera/step.hpp"
+#include "viscera/surface_tree.hpp"
+#include "viscera/tool.hpp"
+
+namespace viscera {
+
+// What collide() found, for each tool box: the faces it overlaps and the intersection points of
+// the tool's surface and the tissue's (world positions at the state's positions).
+struct Contacts {
+  std::vector<int> faces;                // face indices of the surface tree (box of each in face_box)
+  std::vector<int> face_box;             // the tool box of each entry of faces
+  std::vector<Eigen::Vector3d> points;   // [m], intersection points of all boxes and faces
+  bool empty() const { return faces.empty(); }
+};
+
+class Interaction {
+ public:
+  // The tissue's surface is the boundary of the model's rest mesh (or, with a live mesh, the given
+  // faces: LiveMesh::boundary()). Throws std::invalid_argument for an invalid tool (validate) or a
+  // state not sized for the model's topology.
+  Interaction(const Model& model, State& state, Tool tool, const ContactOptions& options = {});
+  Interaction(const Model& model, State& state, Tool tool, std::span<const BoundaryFace> faces,
+              const ContactOptions& options = {});
+
+  // Moves the tool (pose and velocity, see Tool). Throws std::invalid_argument if not finite or the
+  // orientation is not a unit quaternion; allocates nothing.
+  void set_pose(const Pose& pose, const Twist& velocity = {});
+  const Tool& tool() const { return tool_; }
+
+  // The first half: refit and collision detection at the state's positions. Allocates nothing once
+  // the contact buffers have grown to the largest contact seen.
+  const Contacts& collide();
+  const Contacts& contacts() const { return contacts_; }
+
+  // The second half: step() with these options, then the contact response. Returns step()'s info;
+  // contact() holds the response's. Throws as step() does (the contact is then not applied).
+  StepInfo relax(const StepOptions& options);
+  const ContactResult& contact() const { return contact_; }
+  Eigen::Vector3d force() const { return contact_.force; }  // [N] on the tool, over the last relax
+  Eigen::Vector3d torque() const { return contact_.torque; }  // [N m] about the tool origin
+
+  // Follows a change applied to the model and the state (apply_change's maps): patches the tree.
+  void update(const MeshChange& change, const ChangeMaps& maps);
+
+  const SurfaceTree& tree() const { return tree_; }
+  ContactOptions options;
+
+ private:
+  void check_topology() const;
+  const Model& model_;
+  State& state_;
+  Tool tool_;
+  SurfaceTree tree_;
+  ContactSolver solver_;
+  Contacts contacts_;
+  ContactResult contact_;
+  std::uint64_t topology_ = 0;  // the model's topology the tree follows
+};
+
+}  // namespace viscera

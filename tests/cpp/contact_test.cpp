@@ -1,0 +1,329 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Tools, trajectories, the contact response and the split step of a tissue and a tool.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <limits>
+
+#include "fixtures.hpp"
+#include "viscera/collide.hpp"
+#include "viscera/contact.hpp"
+#include "viscera/interaction.hpp"
+#include "viscera/meshes.hpp"
+#include "viscera/multires.hpp"
+#include "viscera/step.hpp"
+#include "viscera/tool.hpp"
+
+namespace viscera {
+namespace {
+
+using Eigen::Vector3d;
+
+Vector3d at(const State& s, int i) { return {s.positions[3 * i], s.positions[3 * i + 1], s.positions[3 * i + 2]}; }
+Vector3d velocity(const State& s, int i) {
+  return {s.velocities[3 * i], s.velocities[3 * i + 1], s.velocities[3 * i + 2]};
+}
+
+// --- tools and trajectories
+
+TEST(Tool, TheProbesTipEndsAtTheToolOrigin) {
+  const Tool probe = make_probe(0.1, 0.006, 0.01, 0.004);
+  validate(probe);
+  ASSERT_EQ(probe.boxes.size(), 2u);
+  const Obb tip = probe.world_box(1);
+  EXPECT_NEAR(tip.centre.z() - tip.half_extents.z(), 0.0, 1e-15);
+  EXPECT_NEAR(tip.half_extents.x(), 0.002, 1e-15);
+  const Obb shaft = probe.world_box(0);
+  EXPECT_NEAR(shaft.centre.z() - shaft.half_extents.z(), 0.01, 1e-15);  // on the tip
+  const Tool grasper = make_grasper();
+  validate(grasper);
+  EXPECT_EQ(grasper.box_names.at(2), "jaw_right");
+}
+
+TEST(Tool, APoseMovesAndTurnsItsBoxes) {
+  Tool probe = make_probe();
+  probe.pose.position = {1, 2, 3};
+  probe.pose.orientation = Eigen::Quaterniond(Eigen::AngleAxisd(M_PI / 2, Vector3d::UnitX()));
+  const Obb tip = probe.world_box(1);
+  // the tool's +z turns to -y
+  EXPECT_TRUE(tip.centre.isApprox(Vector3d(1, 2 - 0.005, 3), 1e-12));
+  EXPECT_TRUE(tip.axes.col(2).isApprox(Vector3d(0, -1, 0), 1e-12));
+  EXPECT_TRUE(tip.contains(Vector3d(1, 2 - 0.009, 3)));
+  EXPECT_FALSE(tip.contains(Vector3d(1, 2 + 0.001, 3)));
+}
+
+TEST(Tool, AnInvalidToolIsRefusedWithItsProblem) {
+  const auto message = [](const Tool& tool) {
+    try {
+      validate(tool);
+    } catch (const std::invalid_argument& e) {
+      return std::string(e.what());
+    }
+    return std::string("accepted");
+  };
+  EXPECT_EQ(message(Tool{}), "the tool has no box");
+  Tool flat = make_probe();
+  flat.boxes[1].half_extents.z() = 0;
+  EXPECT_NE(message(flat).find("box 1 (tip)"), std::string::npos);
+  Tool nan = make_probe();
+  nan.boxes[0].centre.x() = std::nan("");
+  EXPECT_NE(message(nan).find("not finite"), std::string::npos);
+  Tool skew = make_probe();
+  skew.boxes[0].axes(0, 1) = 0.1;
+  EXPECT_NE(message(skew).find("orthonormal"), std::string::npos);
+  Tool mirrored = make_probe();
+  mirrored.boxes[0].axes.col(2) *= -1;
+  EXPECT_NE(message(mirrored).find("right-handed"), std::string::npos);
+  Tool turned = make_probe();
+  turned.pose.orientation.coeffs() *= 2;
+  EXPECT_NE(message(turned).find("unit quaternion"), std::string::npos);
+  EXPECT_THROW(make_probe(-1), std::invalid_argument);
+  EXPECT_THROW(make_grasper(0.1, 0.01, 0.02, 0.003, std::nan("")), std::invalid_argument);
+}
+
+TEST(Trajectory, InterpolatesPositionsLinearlyAndOrientationsBySlerp) {
+  const Eigen::Quaterniond quarter(Eigen::AngleAxisd(M_PI / 2, Vector3d::UnitZ()));
+  const Trajectory path({{0.0, {Vector3d(0, 0, 0), Eigen::Quaterniond::Identity()}},
+                         {2.0, {Vector3d(2, 0, 0), quarter}},
+                         {3.0, {Vector3d(2, 1, 0), quarter}}});
+  EXPECT_TRUE(path.at(1.0).position.isApprox(Vector3d(1, 0, 0)));
+  EXPECT_NEAR(Eigen::AngleAxisd(path.at(1.0).orientation).angle(), M_PI / 4, 1e-12);
+  EXPECT_TRUE(path.at(2.5).position.isApprox(Vector3d(2, 0.5, 0)));
+  // held outside the keyframes
+  EXPECT_TRUE(path.at(-1.0).position.isApprox(Vector3d(0, 0, 0)));
+  EXPECT_TRUE(path.at(9.0).position.isApprox(Vector3d(2, 1, 0)));
+  EXPECT_EQ(path.velocity(9.0).linear, Vector3d::Zero());
+  // the velocity is the derivative of the pose
+  for (double t : {0.3, 1.7, 2.2}) {
+    const double h = 1e-6;
+    const Twist twist = path.velocity(t);
+    const Vector3d linear = (path.at(t + h).position - path.at(t - h).position) / (2 * h);
+    EXPECT_TRUE(twist.linear.isApprox(linear, 1e-8)) << t;
+    const Eigen::AngleAxisd turn(path.at(t + h).orientation * path.at(t - h).orientation.conjugate());
+    EXPECT_NEAR((twist.angular - turn.angle() / (2 * h) * turn.axis()).norm(), 0.0, 1e-6) << t;
+  }
+  EXPECT_NEAR(path.velocity(1.0).angular.z(), M_PI / 4, 1e-12);
+}
+
+TEST(Trajectory, RefusesKeyframesOutOfOrderOrNotFinite) {
+  const Pose pose;
+  EXPECT_THROW(Trajectory({}), std::invalid_argument);
+  EXPECT_THROW(Trajectory({{1.0, pose}, {1.0, pose}}), std::invalid_argument);
+  EXPECT_THROW(Trajectory({{std::nan(""), pose}}), std::invalid_argument);
+  Pose zero;
+  zero.orientation.coeffs().setZero();
+  EXPECT_THROW(Trajectory({{0.0, zero}}), std::invalid_argument);
+  Pose far;
+  far.position.x() = std::numeric_limits<double>::infinity();
+  EXPECT_THROW(Trajectory({{0.0, far}}), std::invalid_argument);
+}
+
+// --- contact
+
+// the block (0.1 m cube, base fixed) and a probe over its top, between the lattice's vertices
+struct Pressed {
+  explicit Pressed(int n = 4, const ContactOptions& options = {}) : model(make_model(box(n), test::base_fixed(box(n)))),
+                                                                    state(model),
+                                                                    interaction(model, state, make_probe(), options) {}
+  // the tip's end from 1 mm above the top to `depth` under it, over `seconds`
+  Trajectory press(double depth, double seconds) const {
+    const Vector3d above(0.0612, 0.0587, 0.101), under(0.0612, 0.0587, 0.1 - depth);
+    return Trajectory({{0.0, {above, Eigen::Quaterniond::Identity()}}, {seconds, {under, Eigen::Quaterniond::Identity()}}});
+  }
+  Model model;
+  State state;
+  Interaction interaction;
+};
+
+// the height of the tissue's top surface over (x, y): its upward faces at the state's positions
+double top_height(const Model& model, const State& state, const SurfaceTree& tree, double x, double y) {
+  double height = -std::numeric_limits<double>::infinity();
+  for (int f = 0; f < tree.n_faces(); ++f) {
+    const auto& s = tree.face_vertices(f);
+    const Vector3d a = at(state, s[0]), b = at(state, s[1]), c = at(state, s[2]);
+    const Vector3d n = (b - a).cross(c - a);
+    if (!(n.z() > 0.5 * n.norm())) continue;
+    // barycentric coordinates in the xy plane
+    const double d = (b.x() - a.x()) * (c.y() - a.y()) - (c.x() - a.x()) * (b.y() - a.y());
+    const double wb = ((x - a.x()) * (c.y() - a.y()) - (c.x() - a.x()) * (y - a.y())) / d;
+    const double wc = ((b.x() - a.x()) * (y - a.y()) - (x - a.x()) * (b.y() - a.y())) / d;
+    if (wb < -1e-12 || wc < -1e-12 || wb + wc > 1 + 1e-12) continue;
+    height = std::max(height, a.z() + wb * (b.z() - a.z()) + wc * (c.z() - a.z()));
+  }
+  (void)model;
+  return height;
+}
+
+// how far the tip's bottom face reaches under the top surface [m] (sampled on a 5 x 5 grid)
+double tip_penetration(const Pressed& p) {
+  const Obb tip = p.interaction.tool().world_box(1);
+  double worst = -std::numeric_limits<double>::infinity();
+  for (int i = 0; i <= 4; ++i)
+    for (int j = 0; j <= 4; ++j) {
+      const Vector3d q = tip.centre + (i / 2.0 - 1) * tip.half_extents.x() * tip.axes.col(0) +
+                         (j / 2.0 - 1) * tip.half_extents.y() * tip.axes.col(1) - tip.half_extents.z() * tip.axes.col(2);
+      worst = std::max(worst, top_height(p.model, p.state, p.interaction.tree(), q.x(), q.y()) - q.z());
+    }
+  return worst;
+}
+
+// runs the press for `steps` explicit steps; returns the largest vertex depth inside the tool after a relax
+double run_press(Pressed& p, int steps, double depth, std::vector<double>* penetration = nullptr) {
+  const double dt = stable_dt(p.model, Integrator::symplectic_euler);
+  const Trajectory path = p.press(depth, steps * dt);
+  StepOptions options;
+  options.dt = dt;
+  double deepest = 0.0;
+  for (int k = 0; k < steps; ++k) {
+    p.interaction.set_pose(path.at(p.state.time), path.velocity(p.state.time));
+    p.interaction.collide();
+    p.interaction.relax(options);
+    for (int v = 0; v < p.model.n_vertices(); ++v)
+      for (std::size_t b = 0; b < p.interaction.tool().boxes.size(); ++b) {
+        const Obb box = p.interaction.tool().world_box(static_cast<int>(b));
+        if (box.contains(at(p.state, v))) deepest = std::max(deepest, nearest_exit(box, at(p.state, v)).depth);
+      }
+    if (penetration) penetration->push_back(tip_penetration(p));
+  }
+  return deepest;
+}
+
+TEST(Contact, AfterARelaxNoVertexIsInsideTheToolAndNoFaceIsPierced) {
+  Pressed p;
+  std::vector<double> penetration;
+  EXPECT_LE(run_press(p, 300, 0.008, &penetration), 1e-12);
+  // the tip (4 mm) is narrower than the coarse faces (25 mm): it sits on them, not between vertices
+  EXPECT_LE(*std::max_element(penetration.begin(), penetration.end()), 1e-9);
+  EXPECT_GT(p.interaction.contact().faces, 0);
+  // the tissue pushes the tool back, upwards
+  const Vector3d force = p.interaction.force();
+  EXPECT_GT(force.z(), 0.0);
+  EXPECT_LT(std::hypot(force.x(), force.y()), 0.2 * force.z());
+}
+
+TEST(Contact, WithoutFacesTheTipSlipsBetweenCoarseVertices) {
+  ContactOptions vertices_only;
+  vertices_only.faces = false;
+  Pressed p(4, vertices_only);
+  std::vector<double> penetration;
+  run_press(p, 300, 0.008, &penetration);
+  EXPECT_GT(penetration.back(), 0.005);  // the tip went through the surface
+}
+
+TEST(Contact, MomentumBalance) {
+  // tool force + support reaction + gravity = the rate of change of the body's momentum, each step
+  Pressed p;
+  const double dt = stable_dt(p.model, Integrator::symplectic_euler);
+  const Trajectory path = p.press(0.006, 200 * dt);
+  StepOptions options;
+  options.dt = dt;
+  const Model& m = p.model;
+  int checked = 0;
+  for (int k = 0; k < 200; ++k) {
+    p.interaction.set_pose(path.at(p.state.time), path.velocity(p.state.time));
+    p.interaction.collide();
+    // before the step: momentum, gravity on the free vertices, the springs' pull on the fixed ones
+    Vector3d momentum = Vector3d::Zero(), gravity = Vector3d::Zero(), support = Vector3d::Zero();
+    for (int v = 0; v < m.n_vertices(); ++v)
+      if (!m.fixed[v]) momentum += m.masses[v] * velocity(p.state, v), gravity += m.masses[v] * m.options.gravity;
+    for (int s = 0; s < m.n_springs(); ++s) {
+      const int i = m.springs[2 * s], j = m.springs[2 * s + 1];
+      if (m.fixed[i] == m.fixed[j]) continue;
+      const int fixed = m.fixed[i] ? i : j, free = m.fixed[i] ? j : i;
+      const Vector3d d = at(p.state, fixed) - at(p.state, free);
+      const Vector3d u = d.normalized();
+      const double tension = m.stiffness[s] * (d.norm() - m.rest_lengths[s]) +
+                             m.damping[s] * (velocity(p.state, fixed) - velocity(p.state, free)).dot(u);
+      support += tension * u;  // the spring pulls its free end towards the fixed one: the support, through it
+    }
+    p.interaction.relax(options);
+    Vector3d after = Vector3d::Zero();
+    for (int v = 0; v < m.n_vertices(); ++v)
+      if (!m.fixed[v]) after += m.masses[v] * velocity(p.state, v);
+    const Vector3d tool_on_body = -p.interaction.force();
+    const Vector3d residual = (after - momentum) / dt - (tool_on_body + support + gravity);
+    EXPECT_LE(residual.norm(), 1e-9 * (gravity.norm() + support.norm() + tool_on_body.norm())) << k;
+    checked += p.interaction.contact().faces + p.interaction.contact().vertices > 0;
+  }
+  EXPECT_GT(checked, 50);  // steps in contact
+}
+
+TEST(Contact, ImplicitIntegratorsKeepTheToolOut) {
+  for (Integrator integrator : {Integrator::implicit_euler, Integrator::implicit_damping}) {
+    Pressed p;
+    StepOptions options;
+    options.integrator = integrator;
+    options.dt = 1e-3;
+    const Trajectory path = p.press(0.01, 0.1);
+    double deepest = 0.0, penetration = 0.0;
+    for (int k = 0; k < 150; ++k) {
+      p.interaction.set_pose(path.at(p.state.time), path.velocity(p.state.time));
+      p.interaction.collide();
+      p.interaction.relax(options);
+      penetration = std::max(penetration, tip_penetration(p));
+      for (int v = 0; v < p.model.n_vertices(); ++v)
+        deepest = std::max(deepest, nearest_exit(p.interaction.tool().world_box(1), at(p.state, v)).depth);
+      for (int v = 0; v < p.model.n_vertices(); ++v) ASSERT_TRUE(at(p.state, v).allFinite());
+    }
+    EXPECT_LE(deepest, 1e-12) << name(integrator);
+    EXPECT_LE(penetration, 1e-9) << name(integrator);
+    EXPECT_GT(p.interaction.force().z(), 0.0) << name(integrator);
+  }
+}
+
+TEST(Pierce, FindsTheDeepestPointOfABoxUnderAFace) {
+  // a unit box centred 0.3 under a big horizontal face: its top corners reach 0.2 above, the bottom 0.8 under
+  Obb box{Vector3d(0, 0, -0.3), Eigen::Matrix3d::Identity(), Vector3d(0.5, 0.5, 0.5)};
+  const Vector3d a(-5, -5, 0), b(5, -5, 0), c(0, 5, 0);
+  Pierce deep = pierce(box, a, b, c);
+  EXPECT_NEAR(deep.depth, 0.8, 1e-12);
+  EXPECT_NEAR(deep.weights.sum(), 1.0, 1e-12);
+  // a small face over the middle of the box's top: the prism's lines reach the bottom
+  deep = pierce(box, Vector3d(-0.1, -0.1, 0), Vector3d(0.1, -0.1, 0), Vector3d(0, 0.1, 0));
+  EXPECT_NEAR(deep.depth, 0.8, 1e-12);
+  // turned 45 degrees about x: the edge along x is the lowest, under a face across it
+  box.axes = Eigen::AngleAxisd(M_PI / 4, Vector3d::UnitX()).toRotationMatrix();
+  box.centre = Vector3d(0, 0, 0.5);  // its lowest edge at 0.5 - sqrt(0.5) under the plane z = 0
+  deep = pierce(box, Vector3d(-0.1, -0.1, 0), Vector3d(0.1, -0.1, 0), Vector3d(0, 0.1, 0));
+  EXPECT_NEAR(deep.depth, std::sqrt(0.5) - 0.5, 1e-12);
+  // a face the box does not reach under
+  EXPECT_EQ(pierce(box, Vector3d(3, 3, 0), Vector3d(4, 3, 0), Vector3d(3, 4, 0)).depth, 0.0);
+  // the face turned over: the box is on its inner side, its deepest point is measured the other way
+  deep = pierce(box, Vector3d(-0.1, -0.1, 0), Vector3d(0, 0.1, 0), Vector3d(0.1, -0.1, 0));
+  EXPECT_NEAR(deep.depth, 0.5 + std::sqrt(0.5), 1e-12);
+}
+
+// --- the split step on a live mesh
+
+TEST(Interaction, FollowsTheLiveMeshThroughItsChanges) {
+  Model model = make_model(box(3), test::base_fixed(box(3)));
+  State state(model);
+  Multiresolution mr(model, {&state});
+  Interaction interaction(model, state, make_probe(), mr.mesh().boundary());
+  mr.on_change = [&](const MeshChange& change, const ChangeMaps& maps) { interaction.update(change, maps); };
+  const double dt = stable_dt(model, Integrator::symplectic_euler);
+  StepOptions options;
+  options.dt = dt;
+  const Vector3d tip(0.0612, 0.0587, 0.1);
+  for (int k = 0; k < 40; ++k) {
+    interaction.set_pose({tip - Vector3d(0, 0, 0.0001 * k), Eigen::Quaterniond::Identity()});
+    const Contacts& contacts = interaction.collide();
+    if (k % 10 == 5 && !contacts.points.empty()) {
+      const OperationStats stats = mr.refine_region(contacts.points.front(), 0.02, 0.01, Budget{20});
+      EXPECT_GT(stats.inserted + stats.split, 0);
+    }
+    options.dt = stable_dt(model, Integrator::symplectic_euler);
+    interaction.relax(options);
+    interaction.tree().validate(std::span<const double>(state.positions.data(), state.positions.size()));
+  }
+  EXPECT_GT(model.n_vertices(), box(3).vertices.rows());
+  EXPECT_EQ(interaction.tree().n_faces(), static_cast<int>(mr.mesh().boundary().size()));
+  // a change the interaction did not follow is refused
+  mr.on_change = nullptr;
+  mr.refine_region(tip, 0.03, 0.008, Budget{5});
+  EXPECT_THROW(interaction.relax(options), std::invalid_argument);
+  EXPECT_THROW(interaction.collide(), std::invalid_argument);
+}
+
+}  // namespace
+}  // namespace viscera

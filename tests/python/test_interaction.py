@@ -1,0 +1,99 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Tools, trajectories, box-triangle queries and the split step of a tissue and a tool, from Python."""
+
+import numpy as np
+import pytest
+
+import viscera as vs
+
+
+def block(n=4):
+    mesh = vs.box(n)
+    model = vs.make_model(mesh, fixed=lambda x: x[:, 2] < 1e-9)
+    return model, vs.State(model)
+
+
+def press(depth=0.008, seconds=0.1):
+    above = vs.Pose([0.0612, 0.0587, 0.101])
+    under = vs.Pose([0.0612, 0.0587, 0.1 - depth])
+    return vs.Trajectory([0.0, seconds], [above, under])
+
+
+def test_a_probe_is_two_boxes_whose_tip_ends_at_the_origin():
+    probe = vs.make_probe()
+    probe.validate()
+    assert probe.box_names == ["shaft", "tip"]
+    tip = probe.world_box(1)
+    assert tip.centre[2] - tip.half_extents[2] == pytest.approx(0.0, abs=1e-15)
+    probe.pose = vs.Pose([0, 0, 1.0])
+    assert probe.world_box(1).contains([0, 0, 1.001])
+
+
+def test_bad_tools_and_keyframes_raise_value_errors_that_name_the_problem():
+    with pytest.raises(ValueError, match="no box"):
+        vs.Tool().validate()
+    with pytest.raises(ValueError, match="must be finite and > 0"):
+        vs.make_probe(shaft_length=-1.0)
+    with pytest.raises(ValueError, match="increase strictly"):
+        vs.Trajectory([0.0, 0.0], [vs.Pose(), vs.Pose()])
+    with pytest.raises(ValueError, match="one pose per time"):
+        vs.Trajectory([0.0, 1.0], [vs.Pose()])
+    model, state = block(2)
+    interaction = vs.Interaction(model, state, vs.make_probe())
+    with pytest.raises(ValueError, match="unit quaternion"):
+        interaction.set_pose(vs.Pose([0, 0, 0], [2, 0, 0, 0]))
+    with pytest.raises(ValueError, match="not finite"):
+        interaction.set_pose(vs.Pose([np.nan, 0, 0]))
+
+
+def test_a_trajectory_interpolates_and_its_velocity_is_the_derivative():
+    path = press(0.01, 0.1)
+    assert path.at(0.05).position == pytest.approx([0.0612, 0.0587, 0.0955])
+    assert path.velocity(0.05).linear == pytest.approx([0, 0, -0.11])
+    assert path.at(1.0).position == pytest.approx([0.0612, 0.0587, 0.09])
+
+
+def test_overlap_and_intersection_points():
+    box = vs.Obb([0, 0, 0], np.eye(3), [1, 1, 1])
+    a, b, c = np.array([-3.0, -3, 0]), np.array([3.0, -3, 0]), np.array([0.0, 3, 0])
+    assert vs.overlaps(box, a, b, c)
+    assert not vs.overlaps(box, a + [0, 0, 1.5], b + [0, 0, 1.5], c + [0, 0, 1.5])
+    points = vs.intersection_points(box, a, b, c)
+    assert points.shape == (4, 3)  # the four vertical edges cross the triangle
+    assert np.abs(points[:, 2]).max() < 1e-12
+    assert vs.distance(box, [3.0, 0, 0]) == pytest.approx(2.0)
+
+
+def test_pressing_a_block_pushes_the_tool_back_and_no_vertex_gets_inside():
+    model, state = block(4)
+    interaction = vs.Interaction(model, state, vs.make_probe())
+    opts = vs.StepOptions(dt="auto")
+    path = press()
+    for _ in range(300):
+        interaction.set_pose(path.at(state.time), path.velocity(state.time))
+        interaction.collide()
+        interaction.relax(opts)
+    tip = interaction.tool.world_box(1)
+    positions = np.array(state.positions)
+    local = (positions - tip.centre) @ tip.axes
+    inside = np.all(np.abs(local) < tip.half_extents - 1e-12, axis=1)
+    assert not inside.any()
+    assert interaction.force[2] > 0
+    assert interaction.contact["faces"] > 0
+    found = interaction.collide()
+    assert len(found["points"]) > 0 and found["points"].shape[1] == 3
+
+
+def test_an_interaction_follows_a_live_mesh():
+    model, state = block(3)
+    mr = vs.Multiresolution(model, [state])
+    interaction = vs.Interaction(model, state, vs.make_probe(), multires=mr)
+    faces = interaction.n_faces
+    interaction.set_pose(vs.Pose([0.0612, 0.0587, 0.0995]))
+    found = interaction.collide()
+    assert len(found["points"]) > 0
+    stats = mr.refine_region(found["points"][0], 0.02, 0.01)
+    assert stats["inserted"] + stats["split"] > 0
+    assert interaction.n_faces > faces
+    interaction.relax(vs.StepOptions(dt="auto"))
+    assert interaction.force[2] >= 0
