@@ -60,7 +60,7 @@ class SurfaceTree {
   const std::array<int, 3>& face_vertices(int face) const { return face_slots_[face]; }  // vertex slots
   const Eigen::AlignedBox3d& face_box(int face) const;
   Eigen::AlignedBox3d bounds() const;  // of every face (empty without faces)
-  int depth() const;                   // of the deepest leaf (0: a single leaf)
+  int depth() const;                   // of the deepest leaf (0: a single leaf, or no face)
 
   // Throws std::logic_error unless every node's box contains its children's, every face's box is
   // its triangle's at `positions`, each face is in exactly one leaf, and ids and slots are consistent.
@@ -72,12 +72,26 @@ class SurfaceTree {
     int parent = -1;
     int left = -1, right = -1;  // children; -1 for a leaf
     int face = -1;              // the face of a leaf
+    int height = 0;             // of the subtree: 0 for a leaf
   };
+  void init(const Model& model, std::span<const double> positions, std::span<const std::uint64_t> ids,
+            std::span<const std::array<int, 3>> slots);
+  void set_points(int face, std::span<const double> positions);
+  void rebuild();
+  int build(std::vector<int>& order, int first, int last, int parent, const std::vector<Eigen::Vector3d>& centroids);
+  int allocate_node();
+  void insert_leaf(int leaf);
+  void remove_leaf(int leaf);
+  void fix_upwards(int node);
+  void remove_face(int face);
+  void size_scratch();
+
   std::vector<Node> nodes_;
   std::vector<int> free_nodes_;
   int root_ = -1;
   std::vector<std::uint64_t> face_ids_;
   std::vector<std::array<int, 3>> face_slots_;
+  std::vector<std::array<Eigen::Vector3d, 3>> face_points_;  // the corners at the last refit / build / update [m]
   std::vector<int> face_leaf_;
   IdMap<int> face_index_;                        // face id -> face index
   std::vector<std::vector<int>> vertex_faces_;   // #V: faces using each vertex slot
