@@ -12,28 +12,20 @@
 #include <numbers>
 #include <stdexcept>
 
+#include "allocations.hpp"
 #include "fixtures.hpp"
 #include "viscera/meshes.hpp"
 #include "viscera/simulate.hpp"
 
-// every allocation of this test binary is counted: malloc and friends are interposed (glibc), which
-// catches operator new, aligned new and Eigen's own allocations alike. Under AddressSanitizer or
-// ThreadSanitizer the sanitizer owns malloc: nothing is interposed, and the test that counts skips.
-#if defined(__SANITIZE_ADDRESS__) || defined(__SANITIZE_THREAD__)
-#define VISCERA_COUNTS_ALLOCATIONS 0
-namespace {
-std::atomic<long> g_allocations{0};
-}
-#else
-#define VISCERA_COUNTS_ALLOCATIONS 1
+// every allocation of this test binary is counted (allocations.hpp): malloc and friends are
+// interposed here
+using viscera::test::g_allocations;
+#if VISCERA_COUNTS_ALLOCATIONS
 extern "C" {
 void* __libc_malloc(std::size_t);
 void* __libc_calloc(std::size_t, std::size_t);
 void* __libc_realloc(void*, std::size_t);
 void* __libc_memalign(std::size_t, std::size_t);
-}
-namespace {
-std::atomic<long> g_allocations{0};
 }
 extern "C" {
 void* malloc(std::size_t n) {
