@@ -15,10 +15,14 @@ namespace viscera {
 // Whether the closed box and the closed triangle (a, b, c) share a point: the separating-axis test
 // on the 13 candidate axes (the box's 3 face normals, the triangle's normal, and the 9 cross
 // products of box axes with triangle edges). A degenerate triangle (a segment or a point) is
-// handled: it overlaps when its segment or point does.
+// handled: it overlaps when its segment or point does. Touching counts. An axis shorter than 1e-12
+// times the lengths it is the cross product of (edges parallel to within 1e-12 rad, a sliver that
+// thin) is skipped, which can only turn "apart" into "overlap", for a triangle within about 1e-12 of
+// its size of the box; no division, so no NaN from a zero axis.
 bool overlaps(const Obb& box, const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c);
 
-// Whether the closed box and the closed axis-aligned box share a point (15-axis separating-axis test).
+// Whether the closed box and the closed axis-aligned box share a point (15-axis separating-axis test,
+// near-parallel cross axes skipped as above). An empty aligned box overlaps nothing.
 bool overlaps(const Obb& box, const Eigen::AlignedBox3d& aabb);
 
 // The axis-aligned bounding box of an oriented box.
@@ -26,10 +30,12 @@ Eigen::AlignedBox3d bounding_box(const Obb& box);
 
 // The points where the box's surface and the triangle's meet along the boundary of their
 // intersection: where each triangle edge enters or leaves the box (at most 2 per edge) and where
-// each of the box's 12 edges crosses the triangle (at most 1 per edge, none when the edge lies in the
-// triangle's plane). At most 18 points; none when they do not touch or the triangle lies inside the
-// box. Each point lies on the box's surface and on the triangle (to rounding). A triangle edge lying
-// in a box face gives the ends of its part in that face.
+// each of the box's 12 edges crosses the triangle (at most 1 per edge, none when the edge is parallel
+// to the triangle's plane, none for a degenerate triangle). At most 18 points; none when they do not
+// touch or the triangle lies in the box's interior. Each point lies on the box's surface and on the
+// triangle (to rounding). A triangle edge lying in a box face gives the ends of its part in that face;
+// a triangle vertex on the surface ends two edges and comes twice, a point where a box edge crosses a
+// triangle edge comes from both (the points are not deduplicated).
 struct IntersectionPoints {
   static constexpr int kMax = 18;
   std::array<Eigen::Vector3d, kMax> points;

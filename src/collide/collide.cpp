@@ -131,8 +131,9 @@ IntersectionPoints intersection_points(const Obb& box, const Eigen::Vector3d& a,
     if (misses || t0 > t1) continue;
     const Vector3d along = world[f] - world[e];
     const bool first = enters || in_face, second = leaves || in_face;
-    if (first) add(world[e] + t0 * along);
-    if (second && (t1 > t0 || !first)) add(world[e] + t1 * along);
+    const Vector3d start = world[e] + t0 * along, end = world[e] + t1 * along;
+    if (first) add(start);
+    if (second && (!first || end != start)) add(end);
   }
 
   // where each of the box's 12 edges crosses the triangle (none for a degenerate triangle, none for
