@@ -37,15 +37,20 @@ class SurfaceTree {
   SurfaceTree(const Model& model, const State& state);
 
   // Recomputes every box from the positions (#V x 3, the same slots as the model's) bottom-up,
-  // keeping the hierarchy. O(F); allocates nothing.
+  // keeping the hierarchy. O(F); allocates nothing. Throws std::invalid_argument for positions not
+  // sized for the tree's vertices.
   void refit(std::span<const double> positions);
   void refit(const State& state) { refit(std::span<const double>(state.positions.data(), state.positions.size())); }
 
   // Follows a change applied to the model (apply_change's maps, the model after the change): removes
   // the leaves of removed faces, renames moved vertex slots, inserts the added faces at the given
   // positions (the state after the change). Local: O((faces changed + slots moved) log F), with a full
-  // rebuild only when the hierarchy has grown too deep. Throws std::invalid_argument for a removed
-  // face it does not hold or an added face whose id it holds or whose vertex the model lacks.
+  // rebuild only when the hierarchy has grown too deep (past 2 log2 F + 16). The kept faces keep the
+  // boxes of the last refit. Throws std::invalid_argument, and changes nothing, for a removed face it
+  // does not hold, an added face whose id it holds or whose vertex the model lacks, a removed vertex
+  // with a face the change keeps, or maps and positions that do not fit the tree and the model.
+  // (Under Multiresolution::on_change: a call that relaxes the vertices it added together, at its end,
+  // moves them after its last change; refit before querying.)
   void update(const Model& model, const MeshChange& change, const ChangeMaps& maps,
               std::span<const double> positions);
 

@@ -34,16 +34,14 @@ std::string face_label(std::uint64_t id) { return "face " + std::to_string(id); 
 // the tree is rebuilt past this depth: twice a balanced tree's, and some
 int depth_limit(int faces) { return static_cast<int>(2.0 * std::log2(std::max(faces, 1)) + 16.0); }
 
-// vertex id -> slot: the model's incidence map once a change has built it, otherwise made here
+// vertex id -> slot: the model's incidence map once a change has built it, otherwise one made here
+// on the first look-up
 class SlotLookup {
  public:
-  explicit SlotLookup(const Model& model) : model_(model) {
-    if (!model.incidence.built) {
-      own_.reserve(static_cast<std::size_t>(model.n_vertices()));
-      for (int v = 0; v < model.n_vertices(); ++v) own_[model.vertex_ids[v]] = v;
-    }
-  }
-  int find(std::uint64_t id) const {
+  explicit SlotLookup(const Model& model) : model_(model) {}
+  int find(std::uint64_t id) {
+    if (!model_.incidence.built && own_.empty())
+      for (int v = 0; v < model_.n_vertices(); ++v) own_[model_.vertex_ids[v]] = v;
     const IdMap<int>& map = model_.incidence.built ? model_.incidence.vertex_slot : own_;
     const auto it = map.find(id);
     return it == map.end() ? -1 : it->second;
@@ -62,7 +60,7 @@ SurfaceTree::SurfaceTree(const Model& model, const State& state, std::span<const
   if (state.topology_id != model.topology_id || state.n_vertices() != model.n_vertices() ||
       state.positions.size() != 3 * static_cast<std::size_t>(model.n_vertices()))
     throw std::invalid_argument("SurfaceTree: the state is not sized for the model's topology (reset it first)");
-  const SlotLookup lookup(model);
+  SlotLookup lookup(model);
   std::vector<std::uint64_t> ids;
   std::vector<std::array<int, 3>> slots;
   ids.reserve(faces.size());
@@ -321,7 +319,7 @@ void SurfaceTree::remove_face(int face) {
 void SurfaceTree::update(const Model& model, const MeshChange& change, const ChangeMaps& maps,
                          std::span<const double> positions) {
   const int nv = model.n_vertices();
-  const SlotLookup lookup(model);
+  SlotLookup lookup(model);
 
   // everything checked before anything changes
   if (positions.size() != 3 * static_cast<std::size_t>(nv))
