@@ -37,15 +37,20 @@ class SurfaceTree {
   SurfaceTree(const Model& model, const State& state);
 
   // Recomputes every box from the positions (#V x 3, the same slots as the model's) bottom-up,
-  // keeping the hierarchy. O(F); allocates nothing.
+  // keeping the hierarchy. O(F); allocates nothing. Throws std::invalid_argument for positions not
+  // sized for the tree's vertices.
   void refit(std::span<const double> positions);
   void refit(const State& state) { refit(std::span<const double>(state.positions.data(), state.positions.size())); }
 
   // Follows a change applied to the model (apply_change's maps, the model after the change): removes
   // the leaves of removed faces, renames moved vertex slots, inserts the added faces at the given
   // positions (the state after the change). Local: O((faces changed + slots moved) log F), with a full
-  // rebuild only when the hierarchy has grown too deep. Throws std::invalid_argument for a removed
-  // face it does not hold or an added face whose id it holds or whose vertex the model lacks.
+  // rebuild only when the hierarchy has grown too deep (past 2 log2 F + 16). The kept faces keep the
+  // boxes of the last refit. Throws std::invalid_argument, and changes nothing, for a removed face it
+  // does not hold, an added face whose id it holds or whose vertex the model lacks, a removed vertex
+  // with a face the change keeps, or maps and positions that do not fit the tree and the model.
+  // (Under Multiresolution::on_change: a call that relaxes the vertices it added together, at its end,
+  // moves them after its last change; refit before querying.)
   void update(const Model& model, const MeshChange& change, const ChangeMaps& maps,
               std::span<const double> positions);
 
@@ -60,7 +65,7 @@ class SurfaceTree {
   const std::array<int, 3>& face_vertices(int face) const { return face_slots_[face]; }  // vertex slots
   const Eigen::AlignedBox3d& face_box(int face) const;
   Eigen::AlignedBox3d bounds() const;  // of every face (empty without faces)
-  int depth() const;                   // of the deepest leaf (0: a single leaf)
+  int depth() const;                   // of the deepest leaf (0: a single leaf, or no face)
 
   // Throws std::logic_error unless every node's box contains its children's, every face's box is
   // its triangle's at `positions`, each face is in exactly one leaf, and ids and slots are consistent.
@@ -72,12 +77,26 @@ class SurfaceTree {
     int parent = -1;
     int left = -1, right = -1;  // children; -1 for a leaf
     int face = -1;              // the face of a leaf
+    int height = 0;             // of the subtree: 0 for a leaf
   };
+  void init(const Model& model, std::span<const double> positions, std::span<const std::uint64_t> ids,
+            std::span<const std::array<int, 3>> slots);
+  void set_points(int face, std::span<const double> positions);
+  void rebuild();
+  int build(std::vector<int>& order, int first, int last, int parent, const std::vector<Eigen::Vector3d>& centroids);
+  int allocate_node();
+  void insert_leaf(int leaf);
+  void remove_leaf(int leaf);
+  void fix_upwards(int node);
+  void remove_face(int face);
+  void size_scratch();
+
   std::vector<Node> nodes_;
   std::vector<int> free_nodes_;
   int root_ = -1;
   std::vector<std::uint64_t> face_ids_;
   std::vector<std::array<int, 3>> face_slots_;
+  std::vector<std::array<Eigen::Vector3d, 3>> face_points_;  // the corners at the last refit / build / update [m]
   std::vector<int> face_leaf_;
   IdMap<int> face_index_;                        // face id -> face index
   std::vector<std::vector<int>> vertex_faces_;   // #V: faces using each vertex slot
