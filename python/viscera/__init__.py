@@ -60,6 +60,7 @@ from ._viscera import (
     combined,
     copy_state,
     delaunay_reproduction,
+    distance,
     enclosed_volume,
     intersection_points,
     make_grasper,
@@ -90,7 +91,7 @@ __all__ = [
     "DelaunayReproduction", "TetQuality", "check_surface", "delaunay_reproduction", "mesh_surface",
     "radius_edge_ratio", "tet_quality",
     # instruments and the split step of a tissue and a tool
-    "ContactOptions", "Interaction", "Obb", "Pose", "Tool", "Trajectory", "Twist", "intersection_points",
+    "ContactOptions", "Interaction", "Obb", "distance", "Pose", "Tool", "Trajectory", "Twist", "intersection_points",
     "make_grasper", "make_probe", "overlaps", "tool_distance",
 ]
 

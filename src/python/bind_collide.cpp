@@ -28,6 +28,34 @@ namespace {
 using Eigen::Vector3d;
 using Eigen::Vector4d;
 
+// a fixed-size vector from any sequence of real numbers (a list, a tuple, a numpy array)
+template <int N>
+Eigen::Matrix<double, N, 1> vector_of(nb::handle obj, const char* what) {
+  nb::object array;
+  try {
+    array = python::numpy().attr("asarray")(obj, "dtype"_a = "float64");
+  } catch (const nb::python_error& e) {
+    if (!e.matches(PyExc_ValueError) && !e.matches(PyExc_TypeError)) throw;
+    throw std::invalid_argument(std::string(what) + " must be " + std::to_string(N) + " real numbers");
+  }
+  if (nb::cast<int>(array.attr("ndim")) != 1 || nb::cast<long long>(array.attr("size")) != N)
+    throw std::invalid_argument(std::string(what) + " must be " + std::to_string(N) + " real numbers, got shape " +
+                                python::text_of(array.attr("shape")));
+  Eigen::Matrix<double, N, 1> out;
+  for (int k = 0; k < N; ++k) out(k) = nb::cast<double>(array[nb::int_(k)]);
+  return out;
+}
+Vector3d v3(nb::handle obj, const char* what) { return vector_of<3>(obj, what); }
+Eigen::Matrix3d m3(nb::handle obj, const char* what) {
+  const nb::object array = python::numpy().attr("asarray")(obj, "dtype"_a = "float64");
+  if (nb::cast<int>(array.attr("ndim")) != 2 || nb::cast<long long>(array.attr("size")) != 9)
+    throw std::invalid_argument(std::string(what) + " must be a 3 x 3 matrix, got shape " + python::text_of(array.attr("shape")));
+  Eigen::Matrix3d out;
+  for (int r = 0; r < 3; ++r)
+    for (int c = 0; c < 3; ++c) out(r, c) = nb::cast<double>(array[nb::make_tuple(r, c)]);
+  return out;
+}
+
 Eigen::Quaterniond quaternion_of(const Vector4d& wxyz) { return {wxyz(0), wxyz(1), wxyz(2), wxyz(3)}; }
 Vector4d wxyz_of(const Eigen::Quaterniond& q) { return {q.w(), q.x(), q.y(), q.z()}; }
 
@@ -49,14 +77,16 @@ void bind_collide(nb::module_& m) {
                             "half_extents [m].")
       .def(
           "__init__",
-          [](Obb* self, const Vector3d& centre, const Eigen::Matrix3d& axes, const Vector3d& half_extents) {
-            new (self) Obb{centre, axes, half_extents};
+          [](Obb* self, nb::handle centre, nb::handle axes, nb::handle half_extents) {
+            new (self) Obb{v3(centre, "centre"), m3(axes, "axes"), v3(half_extents, "half_extents")};
           },
-          "centre"_a = Vector3d::Zero(), "axes"_a = Eigen::Matrix3d::Identity(), "half_extents"_a = Vector3d::Zero())
-      .def_rw("centre", &Obb::centre)
-      .def_rw("axes", &Obb::axes)
-      .def_rw("half_extents", &Obb::half_extents)
-      .def("contains", &Obb::contains, "point"_a, "Whether the closed box holds the point [m].")
+          "centre"_a, "axes"_a, "half_extents"_a)
+      .def_prop_rw("centre", [](const Obb& b) { return b.centre; }, [](Obb& b, nb::handle v) { b.centre = v3(v, "centre"); })
+      .def_prop_rw("axes", [](const Obb& b) { return b.axes; }, [](Obb& b, nb::handle v) { b.axes = m3(v, "axes"); })
+      .def_prop_rw("half_extents", [](const Obb& b) { return b.half_extents; },
+                   [](Obb& b, nb::handle v) { b.half_extents = v3(v, "half_extents"); })
+      .def("contains", [](const Obb& b, nb::handle p) { return b.contains(v3(p, "point")); }, "point"_a,
+           "Whether the closed box holds the point [m].")
       .def("corner", &Obb::corner, "k"_a, "Corner k (0..7; bit a set: + half extent along axis a) [m].")
       .def("__repr__", [](const Obb& b) {
         return "Obb(centre=" + python::text_of(nb::cast(b.centre)) + ", half_extents=" + python::text_of(nb::cast(b.half_extents)) + ")";
@@ -66,22 +96,31 @@ void bind_collide(nb::module_& m) {
                               "unit quaternion (w, x, y, z).")
       .def(
           "__init__",
-          [](Pose* self, const Vector3d& position, const Vector4d& orientation) {
-            new (self) Pose{position, quaternion_of(orientation)};
+          [](Pose* self, nb::handle position, nb::handle orientation) {
+            new (self) Pose{position.is_none() ? Vector3d::Zero() : v3(position, "position"),
+                            orientation.is_none() ? Eigen::Quaterniond::Identity()
+                                                  : quaternion_of(vector_of<4>(orientation, "orientation (w, x, y, z)"))};
           },
-          "position"_a = Vector3d::Zero(), "orientation"_a = Vector4d(1, 0, 0, 0))
-      .def_rw("position", &Pose::position)
+          "position"_a = nb::none(), "orientation"_a = nb::none())
+      .def_prop_rw("position", [](const Pose& p) { return p.position; },
+                   [](Pose& p, nb::handle v) { p.position = v3(v, "position"); })
       .def_prop_rw(
           "orientation", [](const Pose& p) { return wxyz_of(p.orientation); },
-          [](Pose& p, const Vector4d& q) { p.orientation = quaternion_of(q); })
-      .def("apply", &Pose::apply, "point"_a, "The world position [m] of a point given in the tool frame [m].");
+          [](Pose& p, nb::handle q) { p.orientation = quaternion_of(vector_of<4>(q, "orientation (w, x, y, z)")); })
+      .def("apply", [](const Pose& p, nb::handle x) { return p.apply(v3(x, "point")); }, "point"_a,
+           "The world position [m] of a point given in the tool frame [m].");
 
   nb::class_<Twist>(m, "Twist", "A rigid body's velocity: linear [m/s] of its frame's origin, angular [rad/s], world axes.")
       .def(
-          "__init__", [](Twist* self, const Vector3d& linear, const Vector3d& angular) { new (self) Twist{linear, angular}; },
-          "linear"_a = Vector3d::Zero(), "angular"_a = Vector3d::Zero())
-      .def_rw("linear", &Twist::linear)
-      .def_rw("angular", &Twist::angular);
+          "__init__",
+          [](Twist* self, nb::handle linear, nb::handle angular) {
+            new (self) Twist{linear.is_none() ? Vector3d::Zero() : v3(linear, "linear"),
+                             angular.is_none() ? Vector3d::Zero() : v3(angular, "angular")};
+          },
+          "linear"_a = nb::none(), "angular"_a = nb::none())
+      .def_prop_rw("linear", [](const Twist& t) { return t.linear; }, [](Twist& t, nb::handle v) { t.linear = v3(v, "linear"); })
+      .def_prop_rw("angular", [](const Twist& t) { return t.angular; },
+                   [](Twist& t, nb::handle v) { t.angular = v3(v, "angular"); });
 
   nb::class_<Tool>(m, "Tool", "A rigid instrument: boxes in the tool frame, placed by pose, moving with velocity.")
       .def(nb::init<>())
@@ -116,12 +155,14 @@ void bind_collide(nb::module_& m) {
       .def_prop_ro("start", &Trajectory::start)
       .def_prop_ro("end", &Trajectory::end);
 
-  m.def("overlaps", nb::overload_cast<const Obb&, const Vector3d&, const Vector3d&, const Vector3d&>(&overlaps), "box"_a,
-        "a"_a, "b"_a, "c"_a, "Whether the closed box and the closed triangle (a, b, c) [m] share a point.");
+  m.def(
+      "overlaps",
+      [](const Obb& box, nb::handle a, nb::handle b, nb::handle c) { return overlaps(box, v3(a, "a"), v3(b, "b"), v3(c, "c")); },
+      "box"_a, "a"_a, "b"_a, "c"_a, "Whether the closed box and the closed triangle (a, b, c) [m] share a point.");
   m.def(
       "intersection_points",
-      [](const Obb& box, const Vector3d& a, const Vector3d& b, const Vector3d& c) {
-        const IntersectionPoints p = intersection_points(box, a, b, c);
+      [](const Obb& box, nb::handle a, nb::handle b, nb::handle c) {
+        const IntersectionPoints p = intersection_points(box, v3(a, "a"), v3(b, "b"), v3(c, "c"));
         Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor> out(p.count, 3);
         for (int k = 0; k < p.count; ++k) out.row(k) = p.points[static_cast<std::size_t>(k)];
         return out;
@@ -129,9 +170,9 @@ void bind_collide(nb::module_& m) {
       "box"_a, "a"_a, "b"_a, "c"_a,
       "The points [m] (#P x 3, at most 18) where the box's surface and the triangle meet along the boundary of "
       "their intersection.");
-  m.def("distance", nb::overload_cast<const Obb&, const Vector3d&>(&distance), "box"_a, "point"_a,
+  m.def("distance", [](const Obb& box, nb::handle p) { return distance(box, v3(p, "point")); }, "box"_a, "point"_a,
         "Distance [m] from a point to the closed box (0 inside).");
-  m.def("tool_distance", nb::overload_cast<const Tool&, const Vector3d&>(&distance), "tool"_a, "point"_a,
+  m.def("tool_distance", [](const Tool& tool, nb::handle p) { return distance(tool, v3(p, "point")); }, "tool"_a, "point"_a,
         "Distance [m] from a point to the nearest of the tool's boxes (0 inside one).");
 
   nb::class_<ContactOptions>(m, "ContactOptions")

@@ -107,7 +107,7 @@ TEST(Trajectory, InterpolatesPositionsLinearlyAndOrientationsBySlerp) {
 
 TEST(Trajectory, RefusesKeyframesOutOfOrderOrNotFinite) {
   const Pose pose;
-  EXPECT_THROW(Trajectory({}), std::invalid_argument);
+  EXPECT_THROW(Trajectory(std::vector<Keyframe>{}), std::invalid_argument);
   EXPECT_THROW(Trajectory({{1.0, pose}, {1.0, pose}}), std::invalid_argument);
   EXPECT_THROW(Trajectory({{std::nan(""), pose}}), std::invalid_argument);
   Pose zero;
@@ -195,10 +195,11 @@ TEST(Contact, AfterARelaxNoVertexIsInsideTheToolAndNoFaceIsPierced) {
   // the tip (4 mm) is narrower than the coarse faces (25 mm): it sits on them, not between vertices
   EXPECT_LE(*std::max_element(penetration.begin(), penetration.end()), 1e-9);
   EXPECT_GT(p.interaction.contact().faces, 0);
-  // the tissue pushes the tool back, upwards
+  // the tissue pushes the tool back, upwards (frictionless: along the normals of the faces under the
+  // tip, which the 8 mm indentation of a 25 mm face tilts by about 20 degrees)
   const Vector3d force = p.interaction.force();
   EXPECT_GT(force.z(), 0.0);
-  EXPECT_LT(std::hypot(force.x(), force.y()), 0.2 * force.z());
+  EXPECT_LT(std::hypot(force.x(), force.y()), 0.5 * force.z());
 }
 
 TEST(Contact, WithoutFacesTheTipSlipsBetweenCoarseVertices) {

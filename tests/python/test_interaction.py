@@ -55,7 +55,7 @@ def test_a_trajectory_interpolates_and_its_velocity_is_the_derivative():
 
 def test_overlap_and_intersection_points():
     box = vs.Obb([0, 0, 0], np.eye(3), [1, 1, 1])
-    a, b, c = np.array([-3.0, -3, 0]), np.array([3.0, -3, 0]), np.array([0.0, 3, 0])
+    a, b, c = np.array([-5.0, -5, 0]), np.array([5.0, -5, 0]), np.array([0.0, 5, 0])
     assert vs.overlaps(box, a, b, c)
     assert not vs.overlaps(box, a + [0, 0, 1.5], b + [0, 0, 1.5], c + [0, 0, 1.5])
     points = vs.intersection_points(box, a, b, c)
@@ -80,6 +80,8 @@ def test_pressing_a_block_pushes_the_tool_back_and_no_vertex_gets_inside():
     assert not inside.any()
     assert interaction.force[2] > 0
     assert interaction.contact["faces"] > 0
+    # touching after the response (to rounding); half a millimetre deeper, the surfaces cross
+    interaction.set_pose(vs.Pose(path.at(state.time).position - [0, 0, 5e-4]))
     found = interaction.collide()
     assert len(found["points"]) > 0 and found["points"].shape[1] == 3
 
