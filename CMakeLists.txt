@@ -80,11 +80,16 @@ add_library(viscera_mesh STATIC src/mesh/meshes.cpp src/mesh/surface_mesh.cpp sr
 target_link_libraries(viscera_mesh PUBLIC viscera_core PRIVATE CGAL::CGAL)
 
 # collide: tools (oriented boxes, poses, trajectories), exact box-triangle queries, the surface tree
-# refitted to the deforming tissue, and the contact response; sim/interaction: the split step of a
-# tissue and a tool (collide, then relax). No CGAL: the mesh layer reaches it only through change records.
+# refitted to the deforming tissue, and the contact response. No CGAL: the mesh layer reaches it only
+# through change records.
 file(GLOB VISCERA_COLLIDE_SOURCES CONFIGURE_DEPENDS src/collide/*.cpp)
-add_library(viscera_collide STATIC ${VISCERA_COLLIDE_SOURCES} src/sim/interaction.cpp)
+add_library(viscera_collide STATIC ${VISCERA_COLLIDE_SOURCES})
 target_link_libraries(viscera_collide PUBLIC viscera_core)
+
+# sim: the loops over a tissue and a tool: the split step (collide, then relax) and the refinement at
+# the tool (on the live mesh)
+add_library(viscera_sim STATIC src/sim/interaction.cpp src/sim/tool_refinement.cpp)
+target_link_libraries(viscera_sim PUBLIC viscera_collide viscera_mesh)
 
 # a small program embedding the core
 add_executable(viscera_example_block examples/block.cpp)
@@ -97,7 +102,7 @@ if(VISCERA_PYTHON)
   find_package(nanobind CONFIG REQUIRED)
   nanobind_add_module(_viscera NB_STATIC src/python/bindings.cpp src/python/bind_surface.cpp src/python/bind_multires.cpp
                     src/python/bind_collide.cpp)
-  target_link_libraries(_viscera PRIVATE viscera_core viscera_mesh viscera_collide)
+  target_link_libraries(_viscera PRIVATE viscera_core viscera_mesh viscera_collide viscera_sim)
   install(TARGETS _viscera LIBRARY DESTINATION viscera)
   if(NOT VISCERA_SANITIZE)  # stubgen imports the module, which a sanitized build cannot without LD_PRELOAD
     nanobind_add_stub(_viscera_stub MODULE _viscera OUTPUT _viscera.pyi
@@ -123,7 +128,7 @@ if(VISCERA_TESTS)
   enable_testing()
   file(GLOB VISCERA_TEST_SOURCES CONFIGURE_DEPENDS tests/cpp/*_test.cpp)
   add_executable(viscera_tests ${VISCERA_TEST_SOURCES})
-  target_link_libraries(viscera_tests PRIVATE viscera_core viscera_mesh viscera_collide GTest::gtest GTest::gtest_main)
+  target_link_libraries(viscera_tests PRIVATE viscera_core viscera_mesh viscera_collide viscera_sim GTest::gtest GTest::gtest_main)
   include(GoogleTest)
   gtest_discover_tests(viscera_tests DISCOVERY_TIMEOUT 60)
   add_test(NAME example_block COMMAND viscera_example_block)

@@ -56,6 +56,7 @@ class ContactSolver {
  public:
   ContactResult resolve(const Model& model, State& state, const Tool& tool, SurfaceTree& tree, double dt,
                         const ContactOptions& options = {});
+  void reserve(std::size_t faces) { faces_.reserve(faces); }
 
  private:
   std::vector<int> faces_;       // faces a box overlaps

@@ -39,6 +39,7 @@ struct Contacts {
   std::vector<int> faces;                // face indices of the surface tree (box of each in face_box)
   std::vector<int> face_box;             // the tool box of each entry of faces
   std::vector<Eigen::Vector3d> points;   // [m], intersection points of all boxes and faces
+  std::vector<int> point_entry;          // the entry of faces (and face_box) each point lies on
   bool empty() const { return faces.empty(); }
 };
 
@@ -56,13 +57,14 @@ class Interaction {
   void set_pose(const Pose& pose, const Twist& velocity = {});
   const Tool& tool() const { return tool_; }
 
-  // The first half: refit and collision detection at the state's positions. Allocates nothing once
-  // the contact buffers have grown to the largest contact seen.
+  // The first half: refit and collision detection at the state's positions. Allocates nothing while
+  // the contact stays within the room reserved at construction (1024 faces); a larger one grows it once.
   const Contacts& collide();
   const Contacts& contacts() const { return contacts_; }
 
   // The second half: step() with these options, then the contact response. Returns step()'s info;
   // contact() holds the response's. Throws as step() does (the contact is then not applied).
+  // Allocates nothing (as step() and collide()).
   StepInfo relax(const StepOptions& options);
   const ContactResult& contact() const { return contact_; }
   Eigen::Vector3d force() const { return contact_.force; }  // [N] on the tool, over the last relax
@@ -72,10 +74,13 @@ class Interaction {
   void update(const MeshChange& change, const ChangeMaps& maps);
 
   const SurfaceTree& tree() const { return tree_; }
+  const Model& model() const { return model_; }
+  const State& state() const { return state_; }
   ContactOptions options;
 
  private:
   void check_topology() const;
+  void reserve();
   const Model& model_;
   State& state_;
   Tool tool_;

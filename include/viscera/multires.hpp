@@ -41,6 +41,7 @@ struct OperationStats : OperationCounts {
   long has_force = 0;         // refused removals of a vertex under an external force (in refused too)
   double microseconds = 0.0;  // wall time of the call [us]
   bool complete = true;       // false when the budget ran out with work left
+  std::vector<std::uint64_t> added_vertices;  // ids of the vertices the call added (inserted or split)
 };
 
 // Target edge length h(x) [m]: h_min at the regions of interest, growing in proportion to the

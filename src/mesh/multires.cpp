@@ -104,6 +104,7 @@ class Multiresolution::Call {
         for (std::size_t s = 0; s < ns && s < targets_[k].size(); ++s) accelerations[s * nv + k] = targets_[k][s];
       relax_vertices(m_.model_, m_.states_, added_, accelerations, m_.transfer.batch_sweeps);
     }
+    stats.added_vertices = added_;
     stats.microseconds = elapsed();
     return stats;
   }

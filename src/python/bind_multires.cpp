@@ -67,6 +67,7 @@ nb::dict stats_dict(const OperationStats& s) {
   d["refused_by_reason"] = why;
   d["microseconds"] = s.microseconds;
   d["complete"] = s.complete;
+  d["added_vertices"] = adopt(std::vector<std::uint64_t>(s.added_vertices), {s.added_vertices.size()});
   return d;
 }
 

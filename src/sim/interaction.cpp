@@ -19,6 +19,7 @@ Interaction::Interaction(const Model& model, State& state, Tool tool, const Cont
   detail::check_state(model, state);
   tree_ = SurfaceTree(model, state);
   topology_ = model.topology_id;
+  reserve();
 }
 
 Interaction::Interaction(const Model& model, State& state, Tool tool, std::span<const BoundaryFace> faces,
@@ -30,6 +31,16 @@ Interaction::Interaction(const Model& model, State& state, Tool tool, std::span<
   detail::check_state(model, state);
   tree_ = SurfaceTree(model, state, faces);
   topology_ = model.topology_id;
+  reserve();
+}
+
+void Interaction::reserve() {
+  // room for a large contact (a tool pressed into many faces), so that the loop allocates nothing
+  // until a contact outgrows it
+  constexpr std::size_t kFaces = 1024;
+  contacts_.faces.reserve(kFaces), contacts_.face_box.reserve(kFaces);
+  contacts_.points.reserve(4 * kFaces), contacts_.point_entry.reserve(4 * kFaces);
+  solver_.reserve(kFaces);
 }
 
 void Interaction::set_pose(const Pose& pose, const Twist& velocity) {
@@ -53,7 +64,7 @@ const Contacts& Interaction::collide() {
   std::lock_guard state_guard(state_.lock);
   check_topology();
   tree_.refit(state_);
-  contacts_.faces.clear(), contacts_.face_box.clear(), contacts_.points.clear();
+  contacts_.faces.clear(), contacts_.face_box.clear(), contacts_.points.clear(), contacts_.point_entry.clear();
   const double* x = state_.positions.data();
   const auto at = [x](int i) { return Eigen::Vector3d(x[3 * i], x[3 * i + 1], x[3 * i + 2]); };
   for (int b = 0; b < static_cast<int>(tool_.boxes.size()); ++b) {
@@ -65,6 +76,7 @@ const Contacts& Interaction::collide() {
       const auto& s = tree_.face_vertices(contacts_.faces[k]);
       const IntersectionPoints points = intersection_points(box, at(s[0]), at(s[1]), at(s[2]));
       contacts_.points.insert(contacts_.points.end(), points.points.begin(), points.points.begin() + points.count);
+      contacts_.point_entry.resize(contacts_.points.size(), static_cast<int>(k));
     }
   }
   return contacts_;

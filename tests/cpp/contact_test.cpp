@@ -5,6 +5,7 @@
 #include <cmath>
 #include <limits>
 
+#include "allocations.hpp"
 #include "fixtures.hpp"
 #include "viscera/collide.hpp"
 #include "viscera/contact.hpp"
@@ -292,6 +293,28 @@ TEST(Pierce, FindsTheDeepestPointOfABoxUnderAFace) {
   // the face turned over: the box is on its inner side, its deepest point is measured the other way
   deep = pierce(box, Vector3d(-0.1, -0.1, 0), Vector3d(0, 0.1, 0), Vector3d(0.1, -0.1, 0));
   EXPECT_NEAR(deep.depth, 0.5 + std::sqrt(0.5), 1e-12);
+}
+
+TEST(Contact, TheSplitStepAllocatesNothingOnceWarm) {
+  if (!VISCERA_COUNTS_ALLOCATIONS) GTEST_SKIP() << "the sanitizer owns malloc: allocations are not counted";
+  Pressed p;
+  const double dt = stable_dt(p.model, Integrator::symplectic_euler);
+  const Trajectory path = p.press(0.008, 300 * dt);
+  StepOptions options;
+  options.dt = dt;
+  const auto iterate = [&](int from, int to) {
+    for (int k = from; k < to; ++k) {
+      const double t = k * dt;
+      p.interaction.set_pose(path.at(t), path.velocity(t));
+      p.interaction.collide();
+      p.interaction.relax(options);
+    }
+  };
+  iterate(0, 200);  // into contact: the buffers grow to the contact's size
+  const long before = test::g_allocations.load();
+  iterate(200, 300);
+  EXPECT_EQ(test::g_allocations.load() - before, 0);
+  EXPECT_GT(p.interaction.contact().faces + p.interaction.contact().vertices, 0);
 }
 
 // --- the split step on a live mesh

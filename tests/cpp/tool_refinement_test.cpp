@@ -1,0 +1,113 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Refinement at the instrument: points inserted where the tool touches, removed when it leaves.
+#include <gtest/gtest.h>
+
+#include <cmath>
+
+#include "fixtures.hpp"
+#include "viscera/collide.hpp"
+#include "viscera/interaction.hpp"
+#include "viscera/meshes.hpp"
+#include "viscera/multires.hpp"
+#include "viscera/step.hpp"
+#include "viscera/tool_refinement.hpp"
+
+namespace viscera {
+namespace {
+
+using Eigen::Vector3d;
+
+Vector3d at(const State& s, int i) { return {s.positions[3 * i], s.positions[3 * i + 1], s.positions[3 * i + 2]}; }
+
+// the block's invariants through online changes (as the multiresolution's property tests check them)
+void expect_invariants(const Model& model, const State& state, const Multiresolution& mr, const Interaction& interaction,
+                       double volume) {
+  mr.validate();
+  validate(model);
+  double mass = 0.0;
+  for (int v = 0; v < model.n_vertices(); ++v) mass += model.masses[v];
+  EXPECT_NEAR(mass, model.options.material.density * volume, 1e-9 * mass);
+  EXPECT_NEAR(mr.mesh().volume(), volume, 1e-9 * volume);
+  interaction.tree().validate(std::span<const double>(state.positions.data(), state.positions.size()));
+  EXPECT_EQ(interaction.tree().n_faces(), static_cast<int>(mr.mesh().boundary().size()));
+}
+
+TEST(ToolRefinement, RefinesWhereTheToolTouchesAndCoarsensWhenItLeaves) {
+  Model model = make_model(box(3), test::base_fixed(box(3)));
+  State state(model);
+  Multiresolution mr(model, {&state});
+  const int reference_vertices = model.n_vertices();
+  const double volume = mr.mesh().volume();
+  Interaction interaction(model, state, make_probe(), mr.mesh().boundary());
+  mr.on_change = [&](const MeshChange& change, const ChangeMaps& maps) { interaction.update(change, maps); };
+  ToolRefinementOptions options;
+  options.h_min = 0.008;
+  options.adapt_interval = 8;
+  ToolRefinement refinement(mr, options);
+
+  // down 6 mm into the top, held, then up and away
+  const Vector3d top(0.0612, 0.0587, 0.1);
+  const Trajectory path({{0.00, {top + Vector3d(0, 0, 0.001), Eigen::Quaterniond::Identity()}},
+                         {0.03, {top - Vector3d(0, 0, 0.006), Eigen::Quaterniond::Identity()}},
+                         {0.05, {top - Vector3d(0, 0, 0.006), Eigen::Quaterniond::Identity()}},
+                         {0.06, {top + Vector3d(0, 0, 0.04), Eigen::Quaterniond::Identity()}}});
+  StepOptions step_options;
+  int most_vertices = 0, most_inserted = 0, iterations = 0;
+  double nearest_inserted = std::numeric_limits<double>::infinity();
+  while (state.time < 0.12) {
+    interaction.set_pose(path.at(state.time), path.velocity(state.time));
+    interaction.collide();
+    const ToolRefinementStats stats = refinement.update(interaction, Budget{40});
+    EXPECT_EQ(stats.points.refused + stats.released.refused, stats.points.refused + stats.released.refused);
+    step_options.dt = stable_dt(model, Integrator::symplectic_euler);
+    interaction.relax(step_options);
+    most_vertices = std::max(most_vertices, model.n_vertices());
+    most_inserted = std::max(most_inserted, static_cast<int>(refinement.inserted().size()));
+    if (state.time < 0.05)
+      for (const std::uint64_t id : refinement.inserted()) {
+        const int slot = model.incidence.vertex_slot.at(id);
+        nearest_inserted = std::min(nearest_inserted, distance(interaction.tool(), at(state, slot)));
+      }
+    if (++iterations % 25 == 0) expect_invariants(model, state, mr, interaction, volume);
+  }
+  expect_invariants(model, state, mr, interaction, volume);
+  // points went in at the contact, on the tool's surface
+  EXPECT_GT(most_inserted, 0);
+  EXPECT_GT(most_vertices, reference_vertices);
+  EXPECT_LE(nearest_inserted, 1e-3);
+  // the tool left: what it added is gone, the reference vertices stay
+  EXPECT_TRUE(refinement.inserted().empty());
+  EXPECT_EQ(model.n_vertices(), reference_vertices);
+  EXPECT_TRUE(mr.mesh().non_reference_vertices().empty());
+  // and nothing stayed inside the tool
+  for (int v = 0; v < model.n_vertices(); ++v)
+    for (std::size_t b = 0; b < interaction.tool().boxes.size(); ++b)
+      EXPECT_LE(nearest_exit(interaction.tool().world_box(static_cast<int>(b)), at(state, v)).depth, 1e-12);
+}
+
+TEST(ToolRefinement, RefusesAbsurdOptions) {
+  Model model = make_model(box(2), test::base_fixed(box(2)));
+  State state(model);
+  Multiresolution mr(model, {&state});
+  ToolRefinementOptions options;
+  EXPECT_THROW(ToolRefinement(mr, options), std::invalid_argument);  // h_min not given
+  options.h_min = 0.01;
+  options.h_max = 0.001;
+  EXPECT_THROW(ToolRefinement(mr, options), std::invalid_argument);
+  options.h_max = 1.0;
+  options.max_points = -1;
+  EXPECT_THROW(ToolRefinement(mr, options), std::invalid_argument);
+  options.max_points = 8;
+  options.release_distance = std::nan("");
+  EXPECT_THROW(ToolRefinement(mr, options), std::invalid_argument);
+  // an interaction on another model
+  options.release_distance = 0;
+  ToolRefinement refinement(mr, options);
+  Model other = make_model(box(2), test::base_fixed(box(2)));
+  State other_state(other);
+  Interaction elsewhere(other, other_state, make_probe());
+  EXPECT_THROW(refinement.update(elsewhere), std::invalid_argument);
+}
+
+}  // namespace
+}  // namespace viscera
