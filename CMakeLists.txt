@@ -88,7 +88,7 @@ target_link_libraries(viscera_collide PUBLIC viscera_core)
 
 # sim: the loops over a tissue and a tool: the split step (collide, then relax) and the refinement at
 # the tool (on the live mesh)
-add_library(viscera_sim STATIC src/sim/interaction.cpp src/sim/tool_refinement.cpp)
+add_library(viscera_sim STATIC src/sim/interaction.cpp src/sim/tool_refinement.cpp src/sim/contact_loop.cpp)
 target_link_libraries(viscera_sim PUBLIC viscera_collide viscera_mesh)
 
 # a small program embedding the core

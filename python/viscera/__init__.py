@@ -92,7 +92,7 @@ __all__ = [
     "radius_edge_ratio", "tet_quality",
     # instruments and the split step of a tissue and a tool
     "ContactOptions", "Interaction", "Obb", "distance", "Pose", "Tool", "Trajectory", "Twist", "intersection_points",
-    "make_grasper", "make_probe", "overlaps", "tool_distance",
+    "make_grasper", "make_probe", "overlaps", "tool_distance", "ToolRefinement", "run_contact_loop",
 ]
 
 __version__ = "0.1.0"
@@ -321,4 +321,4 @@ def make_model(mesh: TetMesh, options: ModelOptions | None = None, *, fixed=None
     return model
 
 from .multires import Multiresolution  # noqa: E402  (uses the names above)
-from .interaction import Interaction  # noqa: E402
+from .interaction import Interaction, ToolRefinement, run_contact_loop  # noqa: E402

@@ -25,9 +25,11 @@ change of the mesh (refinement at the contact inserts points at ``found["points"
 
 from __future__ import annotations
 
-from ._viscera import ContactOptions, Twist, _Interaction
+import math
 
-__all__ = ["Interaction"]
+from ._viscera import ContactOptions, Twist, _Interaction, _run_contact_loop, _ToolRefinement
+
+__all__ = ["Interaction", "ToolRefinement", "run_contact_loop"]
 
 
 class Interaction:
@@ -102,3 +104,59 @@ class Interaction:
     def n_faces(self):
         """Faces of the tissue's surface the tree holds."""
         return self._impl.n_faces
+
+
+def _budget(max_operations, max_microseconds):
+    if max_operations is None:
+        max_operations = -1
+    elif int(max_operations) < 0:
+        raise ValueError("max_operations must be >= 0 or None")
+    if max_microseconds is None:
+        max_microseconds = math.inf
+    elif not float(max_microseconds) >= 0:
+        raise ValueError("max_microseconds must be a number >= 0 or None")
+    return int(max_operations), float(max_microseconds)
+
+
+class ToolRefinement:
+    """Refinement of a live mesh where a tool touches the tissue (the paper's section 2.3).
+
+    Each :meth:`update` (after :meth:`Interaction.collide`) inserts the intersection points of the
+    tool's surface and the tissue's (mapped to the rest configuration through their face, merged
+    within ``merge_fraction * h_min``, at most ``max_points``), removes those the tool has left by
+    more than ``release_distance`` [m] (default ``2 h_min``: the band is the hysteresis), and every
+    ``adapt_interval`` calls grades the mesh with the sizing field ``h = min(h_max, h_min + slope d)``
+    around the contact (``d`` the rest distance to it [m]), coarsening where the tool has gone.
+    """
+
+    def __init__(self, multires, h_min, *, h_max=math.inf, slope=0.5, merge_fraction=0.5, max_points=8,
+                 release_distance=0.0, adapt_interval=16, hysteresis=0.5):
+        self._multires = multires
+        self._impl = _ToolRefinement(multires._impl, float(h_min), float(h_max), float(slope), float(merge_fraction),
+                                     int(max_points), float(release_distance), int(adapt_interval), float(hysteresis))
+
+    def update(self, interaction, *, max_operations=None, max_microseconds=None):
+        """One pass at the interaction's contact; returns what it did (points, released, adapted: counts
+        and microseconds each; merged)."""
+        return self._impl.update(interaction._impl, *_budget(max_operations, max_microseconds))
+
+    @property
+    def inserted(self):
+        """Ids of the points inserted at the contact and not yet released."""
+        return self._impl.inserted
+
+    @property
+    def release_distance(self):
+        """[m]"""
+        return self._impl.release_distance
+
+
+def run_contact_loop(interaction, path, until, *, refinement=None, integrator="symplectic_euler",
+                     max_operations=None, max_microseconds=None):
+    """Runs the paper's iteration until the state's time reaches `until` [s]: the tool at
+    ``path.at(t)``, collision detection, refinement (a :class:`ToolRefinement`, optional, within the
+    budget per iteration), and one step of the stable size the current mesh allows. Returns a dict of
+    per-iteration arrays: time, dt [s]; collision_us, refinement_us, relaxation_us [us]; vertices,
+    tets; force (#I, 3) [N] on the tool; contact_faces."""
+    return _run_contact_loop(interaction._impl, path, None if refinement is None else refinement._impl, float(until),
+                             integrator, *_budget(max_operations, max_microseconds))

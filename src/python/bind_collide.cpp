@@ -12,7 +12,11 @@
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/vector.h>
 
+#include "bind_multires.hpp"
 #include "convert.hpp"
+#include "interrupt.hpp"
+#include "viscera/contact_loop.hpp"
+#include "viscera/tool_refinement.hpp"
 #include "viscera/collide.hpp"
 #include "viscera/contact.hpp"
 #include "viscera/interaction.hpp"
@@ -58,6 +62,21 @@ Eigen::Matrix3d m3(nb::handle obj, const char* what) {
 
 Eigen::Quaterniond quaternion_of(const Vector4d& wxyz) { return {wxyz(0), wxyz(1), wxyz(2), wxyz(3)}; }
 Vector4d wxyz_of(const Eigen::Quaterniond& q) { return {q.w(), q.x(), q.y(), q.z()}; }
+
+nb::dict operation_dict(const OperationStats& s) {
+  nb::dict d;
+  d["inserted"] = s.inserted;
+  d["split"] = s.split;
+  d["removed"] = s.removed;
+  d["refused"] = s.refused;
+  d["microseconds"] = s.microseconds;
+  return d;
+}
+
+template <class T>
+nb::object array_of(const std::vector<T>& v) {
+  return python::adopt(std::vector<T>(v), {v.size()});
+}
 
 nb::dict contact_dict(const ContactResult& c) {
   nb::dict d;
@@ -224,6 +243,81 @@ void bind_collide(nb::module_& m) {
       .def_prop_ro("force", &Interaction::force)
       .def_prop_ro("torque", &Interaction::torque)
       .def_prop_ro("n_faces", [](const Interaction& self) { return self.tree().n_faces(); });
+
+  nb::class_<ToolRefinement>(m, "_ToolRefinement")
+      .def(
+          "__init__",
+          [](ToolRefinement* self, PyMultires& multires, double h_min, double h_max, double slope, double merge_fraction,
+             int max_points, double release_distance, int adapt_interval, double hysteresis) {
+            ToolRefinementOptions o;
+            o.h_min = h_min, o.h_max = h_max, o.slope = slope, o.merge_fraction = merge_fraction;
+            o.max_points = max_points, o.release_distance = release_distance, o.adapt_interval = adapt_interval;
+            o.adapt.hysteresis = hysteresis;
+            new (self) ToolRefinement(multires.multires, o);
+          },
+          "multires"_a, "h_min"_a, "h_max"_a, "slope"_a, "merge_fraction"_a, "max_points"_a, "release_distance"_a,
+          "adapt_interval"_a, "hysteresis"_a, nb::keep_alive<1, 2>())
+      .def(
+          "update",
+          [](ToolRefinement& self, const Interaction& interaction, long max_operations, double max_us) {
+            Budget b;
+            if (max_operations >= 0) b.max_operations = max_operations;
+            b.max_microseconds = max_us;
+            ToolRefinementStats s;
+            {
+              nb::gil_scoped_release release;
+              s = self.update(interaction, b);
+            }
+            nb::dict d;
+            d["points"] = operation_dict(s.points);
+            d["released"] = operation_dict(s.released);
+            d["adapted"] = operation_dict(s.adapted);
+            d["adapt_ran"] = s.adapt_ran;
+            d["merged"] = s.merged;
+            d["microseconds"] = s.microseconds;
+            return d;
+          },
+          "interaction"_a, "max_operations"_a, "max_microseconds"_a)
+      .def_prop_ro("inserted", [](const ToolRefinement& self) { return array_of(self.inserted()); })
+      .def_prop_ro("release_distance", [](const ToolRefinement& self) { return self.options().release_distance; });
+
+  m.def(
+      "_run_contact_loop",
+      [](Interaction& interaction, const Trajectory& path, ToolRefinement* refinement, double until,
+         const std::string& integrator, long max_operations, double max_us) {
+        LoopOptions o;
+        o.until = until;
+        o.integrator = integrator_from_name(integrator);
+        if (max_operations >= 0) o.refinement_budget.max_operations = max_operations;
+        o.refinement_budget.max_microseconds = max_us;
+        o.interrupted = python::python_interrupt();
+        LoopRecord r;
+        bool interrupted = false;
+        {
+          nb::gil_scoped_release release;
+          try {
+            r = run_contact_loop(interaction, path, refinement, o);
+          } catch (const Interrupted&) {
+            interrupted = true;
+          }
+        }
+        if (interrupted) python::raise_interrupt();
+        nb::dict d;
+        d["time"] = array_of(r.time);
+        d["dt"] = array_of(r.dt);
+        d["collision_us"] = array_of(r.collision_us);
+        d["refinement_us"] = array_of(r.refinement_us);
+        d["relaxation_us"] = array_of(r.relaxation_us);
+        d["vertices"] = array_of(r.vertices);
+        d["tets"] = array_of(r.tets);
+        d["force"] = python::adopt(std::vector<double>(r.force), {r.size(), 3});
+        d["contact_faces"] = array_of(r.contact_faces);
+        return d;
+      },
+      "interaction"_a, "path"_a, "refinement"_a.none(), "until"_a, "integrator"_a, "max_operations"_a,
+      "max_microseconds"_a,
+      "Iterations of the tool at path, collision, refinement (refinement may be None) and one stable step, until the "
+      "state's time reaches until [s]; per-iteration records as arrays (times [s], phases [us], counts, forces [N]).");
 }
 
 }  // namespace viscera

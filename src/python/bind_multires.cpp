@@ -132,30 +132,6 @@ nb::dict change_dict(const MeshChange& c, const ChangeMaps& maps) {
   return d;
 }
 
-// the C++ object with a record of its changes (for Python, which cannot take a callback under the
-// Multiresolution's mutex safely)
-struct PyMultires {
-  struct Recorded {
-    MeshChange change;
-    ChangeMaps maps;
-  };
-  std::mutex record_mutex;
-  std::vector<Recorded> recorded;
-  bool recording = false;
-  // interactions whose surface trees follow every change (the Python wrapper keeps them alive)
-  std::vector<Interaction*> followers;
-  Multiresolution multires;
-
-  PyMultires(Model& model, std::vector<State*> states, const LiveMeshOptions& mesh, const TransferOptions& transfer)
-      : multires(model, std::move(states), mesh, transfer) {
-    multires.on_change = [this](const MeshChange& c, const ChangeMaps& m) {
-      for (Interaction* follower : followers) follower->update(c, m);
-      std::lock_guard guard(record_mutex);
-      if (recording) recorded.push_back({c, m});
-    };
-  }
-};
-
 }  // namespace
 
 void bind_multires(nb::module_& m) {

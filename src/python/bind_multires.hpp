@@ -1,9 +1,43 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #pragma once
-// Bindings of online multiresolution (bind_multires.cpp), called from the module's definition.
+// Bindings of online multiresolution (bind_multires.cpp), called from the module's definition, and
+// the C++ object behind viscera.Multiresolution (bind_collide.cpp refines its mesh at a tool).
+
+#include <mutex>
+#include <vector>
 
 #include <nanobind/nanobind.h>
 
+#include "viscera/interaction.hpp"
+#include "viscera/multires.hpp"
+
 namespace viscera {
+
 void bind_multires(nanobind::module_& m);
-}
+
+// the C++ object with a record of its changes (for Python, which cannot take a callback under the
+// Multiresolution's mutex safely)
+struct PyMultires {
+  struct Recorded {
+    MeshChange change;
+    ChangeMaps maps;
+  };
+  std::mutex record_mutex;
+  std::vector<Recorded> recorded;
+  bool recording = false;
+  // interactions whose surface trees follow every change (the Python wrapper keeps them alive)
+  std::vector<Interaction*> followers;
+  Multiresolution multires;
+
+  PyMultires(Model& model, std::vector<State*> states, const LiveMeshOptions& mesh, const TransferOptions& transfer)
+      : multires(model, std::move(states), mesh, transfer) {
+    multires.on_change = [this](const MeshChange& c, const ChangeMaps& m) {
+      for (Interaction* follower : followers) follower->update(c, m);
+      std::lock_guard guard(record_mutex);
+      if (recording) recorded.push_back({c, m});
+    };
+  }
+};
+
+
+}  // namespace viscera
