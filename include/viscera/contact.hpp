@@ -22,6 +22,10 @@ namespace viscera {
 struct ContactOptions {
   bool faces = true;    // resolve box corners and edges against faces, not only vertices against boxes
   int iterations = 2;   // passes over the tool's boxes (several boxes can push one vertex)
+  // A box that reaches under a face deeper than this fraction of the face's longest edge did not
+  // come through that face (it came round it, or through elsewhere, as a long shaft beside a tilted
+  // face does): the face is not pushed, its vertices are resolved against the box as usual.
+  double max_face_depth = 0.5;
 };
 
 // How deep a box pierces a face between its vertices: the deepest point of the box under the face's

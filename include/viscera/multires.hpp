@@ -18,6 +18,7 @@
 #include <functional>
 #include <limits>
 #include <mutex>
+#include <optional>
 #include <span>
 #include <vector>
 
@@ -103,8 +104,9 @@ class Multiresolution {
 
   // explicit operations (insert: see LiveMesh::Mode; refinement splits the boundary faces the points
   // encroach upon, as the policies do)
+  // (`how`: this call's transfer instead of `transfer.transfer`)
   OperationStats insert(std::span<const Eigen::Vector3d> points, const Budget& budget = {},
-                        LiveMesh::Mode mode = LiveMesh::Mode::point);
+                        LiveMesh::Mode mode = LiveMesh::Mode::point, std::optional<Transfer> how = std::nullopt);
   OperationStats remove(std::span<const std::uint64_t> vertex_ids, const Budget& budget = {});
   // refines the ball to edge length h (the sizing field of the ball, growing outside it), no coarsening
   OperationStats refine_region(const Eigen::Vector3d& centre, double radius, double h, const Budget& budget = {});

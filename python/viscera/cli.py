@@ -25,6 +25,9 @@ VERBS = {
         "refine": ("viscera.bench_refine", "latency of one online insertion and removal, beside bare CGAL"),
     },
     "mesh": ("viscera.mesh_cli", "make, convert and inspect tetrahedral meshes"),
+    "scenario": {
+        "organ": ("viscera.scenario.organ_cli", "a probe indents an organ: low, high and multires models (Fig. 4)"),
+    },
 }
 
 

@@ -103,8 +103,11 @@ ContactResult ContactSolver::resolve(const Model& model, State& state, const Too
       if (options.faces)
         for (int f : faces_) {
           const auto& s = tree.face_vertices(f);
-          const Pierce pierce = viscera::pierce(box, at(x, s[0]), at(x, s[1]), at(x, s[2]));
+          const Vector3d a = at(x, s[0]), b = at(x, s[1]), c = at(x, s[2]);
+          const Pierce pierce = viscera::pierce(box, a, b, c);
           if (!(pierce.depth > 0)) continue;
+          const double longest = std::sqrt(std::max({(b - a).squaredNorm(), (c - a).squaredNorm(), (c - b).squaredNorm()}));
+          if (pierce.depth > options.max_face_depth * longest) continue;
           double denominator = 0.0;
           for (int k = 0; k < 3; ++k) denominator += pierce.weights(k) * pierce.weights(k) * inverse_mass[s[k]];
           if (!(denominator > 0)) continue;  // every vertex fixed

@@ -192,10 +192,18 @@ std::vector<State*> Multiresolution::states() const {
   return states_;
 }
 
-OperationStats Multiresolution::insert(std::span<const Eigen::Vector3d> points, const Budget& budget, LiveMesh::Mode mode) {
+OperationStats Multiresolution::insert(std::span<const Eigen::Vector3d> points, const Budget& budget, LiveMesh::Mode mode,
+                                       std::optional<Transfer> how) {
   for (const Eigen::Vector3d& p : points)
     if (!p.allFinite()) throw std::invalid_argument("insert: a point is not finite");
   Call call(*this, budget);
+  // this call's transfer, under the mutex, restored however the call ends
+  struct Restore {
+    TransferOptions& options;
+    Transfer kept;
+    ~Restore() { options.transfer = kept; }
+  } restore{transfer, transfer.transfer};
+  if (how) transfer.transfer = *how;
   for (const Eigen::Vector3d& p : points) {
     if (!call.more()) break;
     call.insert(p, mode);

@@ -106,7 +106,10 @@ ToolRefinementStats ToolRefinement::update(const Interaction& interaction, const
   // 1. the intersection points (a point on the boundary splits its face)
   long spent = 0;
   if (!points.empty()) {
-    stats.points = multires_.insert(points, remaining(budget, spent, start), LiveMesh::Mode::refinement);
+    // interpolated, not relaxed: a point at the tool's surface relaxed with the contact ignored would
+    // move into the tool (the springs pull it back towards the rest shape the tool holds away)
+    stats.points = multires_.insert(points, remaining(budget, spent, start), LiveMesh::Mode::refinement,
+                                    Transfer::interpolate);
     spent += operations(stats.points);
     inserted_.insert(inserted_.end(), stats.points.added_vertices.begin(), stats.points.added_vertices.end());
   }

@@ -1,0 +1,447 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The organ scenario (the paper's section 3 and Fig. 4): a probe indents a liver-sized organ, slides
+and leaves, on three models that share the domain and the reference vertices:
+
+- ``low``: the coarse mesh (Mesh_3 of the surface at edge length ``h_coarse``);
+- ``high``: the same mesh refined uniformly, with the live mesh's own refinement, to ``h_min``;
+- ``multires``: the coarse mesh refined online around the tool (:class:`viscera.ToolRefinement`) to
+  ``h_min`` at the contact, coarsened again when the tool has left.
+
+An iteration is one pass of collision detection, refinement (multires only) and one relaxation step
+of the stable size the current mesh allows (symplectic Euler). The organ starts at its static
+equilibrium under gravity, held along a band of its underside (its ligament).
+
+Python use::
+
+    from viscera.scenario import organ
+    result = organ.run("multires", organ.ScenarioOptions(seconds=0.2), out="out/organ")
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+import viscera as vs
+from viscera import shapes
+
+MODELS = ("low", "high", "multires")
+# the trajectory's keyframes at the default 20 s, as fractions of the duration: above, touching,
+# deepest, slid, back at the surface, away
+_KEYS = (0.0, 0.2, 0.4, 0.7, 0.85, 1.0)
+_CONTACT = (0.2, 0.85)  # the contact phase (touching to back at the surface)
+_FRAMES = {"approach": 0.15, "deepest": 0.4, "slide": 0.55}
+
+
+@dataclass
+class ScenarioOptions:
+    """The scenario's parameters (lengths [m], times [s])."""
+
+    seconds: float = 20.0      # simulated time; the trajectory is time-scaled to it
+    h_coarse: float = 0.025    # edge length of the coarse mesh (Mesh_3)
+    h_min: float = 0.006       # the finest edge length: high everywhere, multires at the contact
+    slope: float = 0.5         # multires' sizing field growth away from the contact [m per m]
+    indentation: float = 0.015  # depth of the indentation under the rest surface
+    slide: float = 0.04        # length of the slide along x
+    band: float = 0.12         # the fixed band: the lowest band * height of the organ
+    stiffness: str = "van_gelder"
+    damping: str = "paloc"
+    mesh: str | None = None    # a closed surface file; None: the generated organ
+    scale: float = 1.0         # applied to --mesh's coordinates
+    budget: int = 64           # refinement operations per iteration (multires)
+    frames: dict = field(default_factory=lambda: dict(_FRAMES))
+
+
+# --- the organ and the trajectory ----------------------------------------------------------------
+
+def organ_surface() -> tuple[np.ndarray, np.ndarray]:
+    """A smooth, liver-sized closed surface: about 20 x 15 x 10 cm [m], thick at -x and thin at +x,
+    its top arched. (vertices (#V, 3) [m], faces (#F, 3), outward.)"""
+    vertices, faces = shapes.icosphere(1.0, 4)
+    x, y, z = vertices.T
+    out = np.column_stack([0.10 * x, 0.075 * y * (1 - 0.15 * x), 0.05 * z * (1 - 0.4 * x) + 0.015 * (x * x - 0.5)])
+    return out, faces
+
+
+def surface_height(vertices: np.ndarray, faces: np.ndarray, x: float, y: float) -> float:
+    """The highest z [m] of the surface over (x, y); raises ValueError if the vertical misses it."""
+    a, b, c = (vertices[faces[:, k]] for k in range(3))
+    d = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        wb = ((x - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (y - a[:, 1])) / d
+        wc = ((b[:, 0] - a[:, 0]) * (y - a[:, 1]) - (x - a[:, 0]) * (b[:, 1] - a[:, 1])) / d
+        hit = (d != 0) & (wb >= 0) & (wc >= 0) & (wb + wc <= 1)
+    if not hit.any():
+        raise ValueError(f"the surface has no point over ({x:.4g}, {y:.4g}) m")
+    z = a[:, 2] + wb * (b[:, 2] - a[:, 2]) + wc * (c[:, 2] - a[:, 2])
+    return float(z[hit].max())
+
+
+def trajectory(vertices: np.ndarray, faces: np.ndarray, options: ScenarioOptions):
+    """The probe's path over the surface: down over the top's middle from 3 cm above, touching, to
+    `indentation` under the rest surface, slid by `slide` along x, back up and away. Returns the
+    Trajectory and the rest contact point [m]."""
+    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    x0, y0 = (lo[0] + hi[0]) / 2 - options.slide / 2, (lo[1] + hi[1]) / 2
+    x1 = x0 + options.slide
+    z0, z1 = surface_height(vertices, faces, x0, y0), surface_height(vertices, faces, x1, y0)
+    d = options.indentation
+    points = [(x0, y0, z0 + 0.03), (x0, y0, z0), (x0, y0, z0 - d), (x1, y0, z1 - d), (x1, y0, z1), (x1, y0, z1 + 0.03)]
+    times = [k * options.seconds for k in _KEYS]
+    return vs.Trajectory(times, [vs.Pose(p) for p in points]), np.array([x0, y0, z0])
+
+
+# --- one model ------------------------------------------------------------------------------------
+
+def _surface(options: ScenarioOptions) -> tuple[np.ndarray, np.ndarray]:
+    if options.mesh is None:
+        return organ_surface()
+    from viscera.io import read_surface
+
+    vertices, faces = read_surface(options.mesh)
+    return np.asarray(vertices, dtype=float) * options.scale, faces
+
+
+def _check(options: ScenarioOptions) -> None:
+    for name in ("seconds", "h_coarse", "h_min", "indentation", "band", "scale"):
+        value = getattr(options, name)
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be finite and > 0, got {value}")
+    if not options.h_min < options.h_coarse:
+        raise ValueError(f"h_min ({options.h_min} m) must be below h_coarse ({options.h_coarse} m)")
+
+
+class Organ:
+    """One model of the scenario, ready to run: the organ at its static equilibrium, its live mesh,
+    the probe and (multires) the refinement at it."""
+
+    def __init__(self, kind: str, options: ScenarioOptions, surface=None):
+        if kind not in MODELS:
+            raise ValueError(f"model must be one of {', '.join(MODELS)}, got {kind!r}")
+        _check(options)
+        self.kind, self.options = kind, options
+        vertices, faces = surface if surface is not None else _surface(options)
+        self.path, self.contact_point = trajectory(vertices, faces, options)
+        mesh = vs.mesh_surface(vertices, faces, options.h_coarse)
+        z = mesh.vertices[:, 2]
+        band = z.min() + options.band * (z.max() - z.min())
+        self.model = vs.make_model(mesh, fixed=lambda p: p[:, 2] < band, stiffness=options.stiffness,
+                                   damping=options.damping)
+        self.reference_vertices = mesh.vertices.shape[0]
+        self.state = vs.State(self.model)
+        self.multires = vs.Multiresolution(self.model, [self.state], min_edge_length=0.3 * options.h_min)
+        if kind == "high":
+            self.multires.adapt(options.h_min, h_max=options.h_min, refine=True, coarsen=False)
+        vs.solve_static(self.model, self.state)
+        tool = vs.make_probe(shaft_length=0.1, shaft_width=0.008, tip_length=0.02, tip_width=0.006)
+        self.interaction = vs.Interaction(self.model, self.state, tool, multires=self.multires)
+        self.refinement = (vs.ToolRefinement(self.multires, options.h_min, slope=options.slope)
+                           if kind == "multires" else None)
+
+    def run_until(self, t: float) -> dict:
+        return vs.run_contact_loop(self.interaction, self.path, t, refinement=self.refinement,
+                                   max_operations=self.options.budget)
+
+    def surface(self):
+        """The deformed boundary: positions (#V, 3) [m] and faces (#F, 3) as slots."""
+        ids, vertices = self.multires.boundary()
+        slots = self.multires.vertex_slots(vertices.reshape(-1)).reshape(-1, 3)
+        return np.array(self.state.positions), slots
+
+    def reference_displacements(self, radius: float = 0.03) -> dict[int, np.ndarray]:
+        """Displacements [m] of the reference vertices within radius [m] (rest) of the contact point, by id."""
+        ids = np.array(self.model.vertex_ids)
+        rest = np.array(self.model.rest_positions)
+        x = np.array(self.state.positions)
+        near = (ids < self.reference_vertices) & (np.linalg.norm(rest - self.contact_point, axis=1) < radius)
+        return {int(i): x[k] - rest[k] for k, i in zip(np.flatnonzero(near), ids[near])}
+
+
+def _concat(parts: list[dict]) -> dict:
+    return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]} if parts else {}
+
+
+def force_samples(record: dict, rate: float = 1000.0) -> np.ndarray:
+    """The force on the tool averaged over windows of 1 / rate [s] (a haptic device's period):
+    rows (t, fx, fy, fz) [s, N], t the window's centre."""
+    t, dt, f = record["time"], record["dt"], record["force"]
+    if len(t) == 0:
+        return np.zeros((0, 4))
+    bins = np.floor(t * rate).astype(np.int64)
+    out = []
+    for b in np.unique(bins):
+        k = bins == b
+        w = dt[k] / dt[k].sum()
+        out.append([(b + 0.5) / rate, *(w @ f[k])])
+    return np.array(out)
+
+
+def _phase_ms(values_us: np.ndarray) -> dict:
+    ms = values_us / 1000.0
+    return {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99))}
+
+
+def run(kind: str, options: ScenarioOptions, out: str | Path | None = None, *, progress: bool = True,
+        surface=None) -> dict:
+    """Runs one model of the scenario; writes DIR/summary.json, DIR/phases.png, the frames (PNG and
+    .vtu) and DIR/record.npz under `out` (a folder per model: out/kind) when given. Returns the summary
+    with the record, the 1 kHz force samples and the frames' reference displacements (keys starting
+    with an underscore, not in the JSON)."""
+    from tqdm import tqdm
+
+    start = time.perf_counter()
+    organ = Organ(kind, options, surface)
+    setup_seconds = time.perf_counter() - start
+    folder = Path(out) / kind if out is not None else None
+    if folder is not None:
+        folder.mkdir(parents=True, exist_ok=True)
+    frames = sorted((fraction * options.seconds, name) for name, fraction in options.frames.items())
+    chunks = np.linspace(0.0, options.seconds, 201)[1:]
+    stops = sorted(set([t for t, _ in frames] + list(chunks)))
+    parts, displacements, images = [], {}, {}
+    bar = tqdm(total=options.seconds, desc=f"organ {kind}", unit="s", file=sys.stderr, disable=not progress,
+               bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} s [{elapsed}<{remaining}]")
+    wall = 0.0
+    for stop in stops:
+        t0 = time.perf_counter()
+        parts.append(organ.run_until(stop))
+        wall += time.perf_counter() - t0
+        bar.update(stop - bar.n)
+        for t, name in frames:
+            if t == stop:
+                displacements[name] = organ.reference_displacements()
+                if folder is not None:
+                    images[name] = _frame(organ, folder, name, t)
+    bar.close()
+    record = _concat(parts)
+    iteration_us = record["collision_us"] + record["refinement_us"] + record["relaxation_us"]
+    summary = {
+        "model": kind,
+        "iterations": int(len(record["time"])),
+        "sim_seconds": float(options.seconds),
+        "wall_seconds": wall,
+        "setup_seconds": setup_seconds,
+        "iteration_rate_hz": float(len(record["time"]) / iteration_us.sum() * 1e6),
+        "realtime_ratio": float(options.seconds / wall),
+        "phase_ms": {name: _phase_ms(record[f"{name}_us"]) for name in ("collision", "refinement", "relaxation")},
+        "vertices": {"min": int(record["vertices"].min()), "max": int(record["vertices"].max())},
+        "tets": {"min": int(record["tets"].min()), "max": int(record["tets"].max())},
+        "dt": {"min": float(record["dt"].min()), "max": float(record["dt"].max())},
+        "options": asdict(options),
+    }
+    samples = force_samples(record)
+    summary["force_N"] = samples.round(9).tolist()
+    if folder is not None:
+        (folder / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+        np.savez_compressed(folder / "record.npz", **record)
+        _plot_phases(record, folder / "phases.png", kind)
+        summary["_files"] = {"summary": str(folder / "summary.json"), "phases": str(folder / "phases.png"), **images}
+    summary["_record"], summary["_forces"], summary["_displacements"] = record, samples, displacements
+    return summary
+
+
+# --- comparison -----------------------------------------------------------------------------------
+
+def _contact_mask(t: np.ndarray, seconds: float) -> np.ndarray:
+    return (t >= _CONTACT[0] * seconds) & (t <= _CONTACT[1] * seconds)
+
+
+def _displacement_error(model: dict, high: dict) -> float:
+    common = sorted(set(model) & set(high))
+    if not common:
+        return float("nan")
+    a = np.array([model[i] for i in common])
+    b = np.array([high[i] for i in common])
+    return float(np.linalg.norm(a - b) / np.linalg.norm(b))
+
+
+def compare(results: dict[str, dict], seconds: float) -> dict:
+    """compare.json's content from the three runs' summaries (see :func:`run`)."""
+    high = results["high"]
+    hf = high["_forces"]
+    in_contact = _contact_mask(hf[:, 0], seconds)
+    rms_high = float(np.sqrt(np.mean(np.sum(hf[in_contact, 1:] ** 2, axis=1))))
+
+    def rate(summary):
+        r = summary["_record"]
+        us = r["collision_us"] + r["refinement_us"] + r["relaxation_us"]
+        return float(1e6 / np.median(us[_contact_mask(r["time"], seconds)]))
+
+    out = {"high": {"iteration_rate_hz": rate(high), "realtime_ratio": high["realtime_ratio"]}}
+    for kind in ("low", "multires"):
+        s = results[kind]
+        f = s["_forces"]
+        n = min(len(f), len(hf))
+        diff = f[:n, 1:] - hf[:n, 1:]
+        mask = in_contact[:n]
+        out[kind] = {
+            "iteration_rate_hz": rate(s),
+            "iteration_rate_ratio": rate(s) / rate(high),
+            "realtime_ratio": s["realtime_ratio"],
+            "force_rms_error_rel": float(np.sqrt(np.mean(np.sum(diff[mask] ** 2, axis=1))) / rms_high),
+            "displacement_error_rel": _displacement_error(s["_displacements"].get("deepest", {}),
+                                                          high["_displacements"].get("deepest", {})),
+            "collision_refinement_share": _share(s, seconds),
+        }
+    out["high"]["collision_refinement_share"] = _share(high, seconds)
+    return out
+
+
+def _share(summary: dict, seconds: float) -> float:
+    """(collision + refinement) / iteration time over the contact phase."""
+    r = summary["_record"]
+    m = _contact_mask(r["time"], seconds)
+    cr = (r["collision_us"][m] + r["refinement_us"][m]).sum()
+    return float(cr / (cr + r["relaxation_us"][m].sum()))
+
+
+# --- figures --------------------------------------------------------------------------------------
+
+def _plot_phases(record: dict, path: Path, kind: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = record["time"]
+    bins = np.linspace(t.min(), t.max() + 1e-12, 201)
+    which = np.digitize(t, bins) - 1
+    centres = (bins[:-1] + bins[1:]) / 2
+    fig, ax = plt.subplots(figsize=(8, 4.2))
+    stacks = []
+    for name in ("collision", "refinement", "relaxation"):
+        v = record[f"{name}_us"] / 1000.0
+        stacks.append([np.median(v[which == b]) if np.any(which == b) else np.nan for b in range(len(centres))])
+    ax.stackplot(centres, *stacks, labels=["collision detection", "refinement", "relaxation"],
+                 colors=["tab:orange", "tab:green", "tab:blue"], alpha=0.85)
+    ax.set_xlabel("simulated time [s]")
+    ax.set_ylabel("time per iteration [ms] (median per bin)")
+    ax.set_title(f"organ scenario, {kind} model: time per iteration by phase")
+    twin = ax.twinx()
+    twin.plot(t, record["vertices"], color="k", lw=0.8, label="vertices")
+    twin.set_ylabel("vertices")
+    ax.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _frame(organ: Organ, folder: Path, name: str, t: float) -> str:
+    """A rendered frame (PNG) and the tet mesh (.vtu, ParaView) at this moment."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    from viscera.io import write_mesh
+
+    x, faces = organ.surface()
+    rest = np.array(organ.model.rest_positions)
+    u = np.linalg.norm(x - rest, axis=1)
+    write_mesh(folder / f"frame_{name}.vtu", (x, np.array(organ.model.tets)),
+               point_data={"displacement": x - rest, "vertex_id": np.array(organ.model.vertex_ids).astype(float)})
+    fig = plt.figure(figsize=(6.4, 5.2))
+    ax = fig.add_subplot(projection="3d")
+    tri = x[faces]
+    colour = plt.cm.viridis(np.clip(u[faces].mean(axis=1) / max(organ.options.indentation, 1e-12), 0, 1))
+    ax.add_collection3d(Poly3DCollection(tri, facecolors=colour, edgecolors=(0, 0, 0, 0.25), linewidths=0.2))
+    tool = organ.interaction.tool
+    for b in range(len(tool.boxes)):
+        box = tool.world_box(b)
+        corners = np.array([box.corner(k) for k in range(8)])
+        for k in range(8):
+            for a in range(3):
+                if not k & (1 << a):
+                    p, q = corners[k], corners[k | (1 << a)]
+                    ax.plot(*zip(p, q), color="crimson", lw=1.2)
+    lo, hi = x.min(axis=0), x.max(axis=0)
+    centre, half = (lo + hi) / 2, (hi - lo).max() / 2
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_zlim(centre[2] - half, centre[2] + half)
+    ax.view_init(elev=28, azim=-60)
+    ax.set_title(f"{organ.kind}: {name}, t = {t:.3g} s, {organ.model.n_vertices} vertices", fontsize=9)
+    ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.set_zlabel("z [m]")
+    path = folder / f"frame_{name}.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return str(path)
+
+
+def _plot_forces(results: dict[str, dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for kind, colour in (("low", "tab:red"), ("multires", "tab:blue"), ("high", "k")):
+        f = results[kind]["_forces"]
+        ax.plot(f[:, 0], np.linalg.norm(f[:, 1:], axis=1), color=colour, lw=1.0, label=kind)
+    ax.set_xlabel("simulated time [s]")
+    ax.set_ylabel("|force on the tool| [N] (1 ms means)")
+    ax.set_title("organ scenario: the haptic force of the three models")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# --- the command ----------------------------------------------------------------------------------
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from viscera.cli import number, output_file, output_folder
+
+    parser.add_argument("--model", choices=MODELS, help="the model to run (or --compare for all three)")
+    parser.add_argument("--compare", action="store_true", help="run low, high and multires; write compare.json")
+    parser.add_argument("--mesh", type=str, help="a closed surface (.obj .stl .off .ply) instead of the generated organ")
+    parser.add_argument("--scale", type=number(1e-9, 1e9), default=1.0, help="scale of --mesh's coordinates")
+    parser.add_argument("--seconds", type=number(1e-6, 1e5, "s"), default=20.0, help="simulated time [s] (default 20)")
+    parser.add_argument("--h-coarse", type=number(1e-6, 10, "m"), default=0.025, help="coarse edge length [m]")
+    parser.add_argument("--h-min", type=number(1e-6, 10, "m"), default=0.006, help="finest edge length [m]")
+    parser.add_argument("--out", type=output_folder, required=True, help="folder for the results")
+    parser.add_argument("--json", type=output_file, help="also write the summary (or comparison) here")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def main_run(args: argparse.Namespace) -> int:
+    from viscera.cli import UserError
+
+    if args.compare == (args.model is not None):
+        raise UserError("give either --model {low,high,multires} or --compare")
+    if args.mesh is not None and not Path(args.mesh).is_file():
+        raise UserError(f"--mesh {args.mesh}: no such file")
+    options = ScenarioOptions(seconds=args.seconds, h_coarse=args.h_coarse, h_min=args.h_min, mesh=args.mesh,
+                              scale=args.scale)
+    _check(options)
+    surface = _surface(options)
+    out = Path(args.out)
+    kinds = MODELS if args.compare else (args.model,)
+    results = {kind: run(kind, options, out, progress=not args.quiet, surface=surface) for kind in kinds}
+    for kind, s in results.items():
+        print(f"{kind:9s} {s['iterations']:8d} iterations, {s['iteration_rate_hz']:9.1f} it/s, "
+              f"realtime x{s['realtime_ratio']:.3g}, vertices {s['vertices']['min']}-{s['vertices']['max']}: "
+              f"{out / kind}")
+    written = {kind: {k: v for k, v in s.items() if not k.startswith("_")} for kind, s in results.items()}
+    if args.compare:
+        comparison = compare(results, options.seconds)
+        (out / "compare.json").write_text(json.dumps(comparison, indent=1) + "\n")
+        _plot_forces(results, out / "forces.png")
+        for kind in ("low", "multires"):
+            c = comparison[kind]
+            print(f"{kind:9s} vs high: iteration rate x{c['iteration_rate_ratio']:.3g}, force error "
+                  f"{100 * c['force_rms_error_rel']:.1f} %, displacement error {100 * c['displacement_error_rel']:.1f} %")
+        print(f"comparison: {out / 'compare.json'}, {out / 'forces.png'}")
+        written = comparison
+    if args.json is not None:
+        Path(args.json).write_text(json.dumps(written if args.compare else written[args.model], indent=1) + "\n")
+    return 0
+
