@@ -54,7 +54,7 @@ struct ContactResult {
 // Resolves the contact between the tool (its pose and velocity) and the state's tissue, whose
 // surface `tree` holds refitted at the state's current positions; dt [s] is the step the tissue just
 // took (the force is the impulse over it). Fixed vertices do not move: a face whose vertices are all
-// fixed is not pushed. The tree is refitted to the corrected positions at the end. A reusable
+// fixed is not pushed. The tree is refitted between passes, not after the last (its boxes are then the step's, before the corrections). A reusable
 // scratch (sized to the model) keeps the call free of allocation once warm.
 class ContactSolver {
  public:

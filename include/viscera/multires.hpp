@@ -20,6 +20,7 @@
 #include <mutex>
 #include <optional>
 #include <span>
+#include <unordered_set>
 #include <vector>
 
 #include <Eigen/Core>
@@ -138,6 +139,10 @@ class Multiresolution {
   LiveMesh mesh_;
   mutable std::mutex mutex_;
   std::uint64_t topology_ = 0;  // the model's topology after the last change made here
+  // tets whose refinement point was refused for a reason no size lifts (flat, outside, boundary):
+  // the policies do not retry them until a change destroys them (else every call of a real-time loop
+  // spends its budget on the same refusals)
+  std::unordered_set<std::uint64_t> stuck_;
 };
 
 }  // namespace viscera

@@ -11,10 +11,11 @@
 //   2. points inserted so are removed once farther than release_distance from the tool (in the
 //      deformed configuration): they were inserted at distance 0, so the band between is the
 //      hysteresis that keeps a tool resting on the surface from making them flicker;
-//   3. every adapt_interval calls, the sizing field h(x) = min(h_max, h_min + slope d) with d the
-//      rest distance to the contact (its points and the inserted points not yet released) grades the
-//      mesh around it and coarsens the rest (Multiresolution::adapt, with its hysteresis band); with
-//      no contact left, every point refinement added is removed, budget permitting.
+//   3. every adapt_interval calls, the sizing field h(x) = min(h_max, h_min + slope d), with d the
+//      rest distance to balls of radius contact_radius around the contact (its points and the
+//      inserted points not yet released, merged within h_min), grades the mesh around it and coarsens
+//      the rest (Multiresolution::adapt, with its hysteresis band); with no contact left, every
+//      point refinement added is removed, budget permitting.
 // The live mesh's min_edge_length stays the floor: no edge gets shorter, whatever the points.
 
 #include <cstdint>
@@ -32,6 +33,9 @@ struct ToolRefinementOptions {
   double h_min = 0.0;  // [m] target edge length at the contact; required, > 0
   double h_max = std::numeric_limits<double>::infinity();  // [m] the sizing field's cap
   double slope = 0.5;  // growth of h with the rest distance from the contact [m per m]
+  // [m] h is h_min within this rest distance of the contact (balls around its points), growing
+  // beyond; 0 means 3 h_min (a tool's tip and the tissue it drags along)
+  double contact_radius = 0.0;
   // intersection points within merge_fraction * h_min of a point already taken this call, or of a
   // corner of their face, are not inserted (and no insertion makes an edge shorter than that)
   double merge_fraction = 0.5;
@@ -71,6 +75,7 @@ class ToolRefinement {
   Multiresolution& multires_;
   ToolRefinementOptions options_;
   std::vector<std::uint64_t> inserted_;
+  std::vector<Eigen::Vector3d> refused_;  // rest points of calls with refusals since the last sizing-field pass
   long calls_ = 0;
 };
 

@@ -155,8 +155,8 @@ ContactResult ContactSolver::resolve(const Model& model, State& state, const Too
           ++result.vertices, moved = true;
         }
     }
-    if (!moved) break;
-    tree.refit(state);
+    if (!moved || pass + 1 == options.iterations) break;
+    tree.refit(state);  // for the next pass (collide() refits before the next query)
   }
   result.impulse = impulse;
   result.force = -impulse / dt;

@@ -34,6 +34,13 @@ double longest_edge(const std::array<Eigen::Vector3d, 4>& p) {
 
 Eigen::Vector3d centroid(const std::array<Eigen::Vector3d, 4>& p) { return (p[0] + p[1] + p[2] + p[3]) / 4.0; }
 
+// a refusal that only a change of the tet's neighbourhood can lift, whatever the sizes asked (a
+// too_close refusal depends on the minimum edge the call passes)
+bool refused_for_good(InsertStatus status) {
+  return status == InsertStatus::flat || status == InsertStatus::outside || status == InsertStatus::boundary_conflict ||
+         status == InsertStatus::duplicate;
+}
+
 void check_budget(const Budget& b) {
   if (b.max_operations < 0) throw std::invalid_argument("budget: max_operations must be >= 0");
   if (!(b.max_microseconds >= 0.0)) throw std::invalid_argument("budget: max_microseconds must be >= 0");
@@ -151,6 +158,7 @@ Multiresolution::Multiresolution(Model& model, std::vector<State*> states, const
 
 ChangeMaps Multiresolution::apply(const MeshChange& change) {
   ChangeMaps maps = apply_change(model_, states_, change, transfer);
+  for (const std::uint64_t id : change.removed_tets) stuck_.erase(id);
   topology_ = model_.topology_id;
   if (on_change) on_change(change, maps);
   return maps;
@@ -241,7 +249,7 @@ OperationStats Multiresolution::refine_quality(const QualityOptions& options, co
   std::priority_queue<std::pair<double, std::uint64_t>> queue;
   auto consider = [&](const LiveTet& t) {
     const double r = radius_edge_ratio(t.points[0], t.points[1], t.points[2], t.points[3]), b = bound(centroid(t.points));
-    if (std::isfinite(r) && r > b) queue.push({r / b, t.id});
+    if (std::isfinite(r) && r > b && !stuck_.count(t.id)) queue.push({r / b, t.id});
   };
   mesh_.for_each_tet(consider);
   while (!queue.empty()) {
@@ -255,6 +263,7 @@ OperationStats Multiresolution::refine_quality(const QualityOptions& options, co
     // no new edge shorter than a fraction of the tet's longest (its circumcentre is at least half
     // the longest edge from every vertex; a face split near a vertex is refused)
     const InsertResult r = call.insert(c, LiveMesh::Mode::refinement, options.min_edge_fraction * longest_edge(t.points));
+    if (!r.ok() && refused_for_good(r.status)) stuck_.insert(id);
     for (const AddedTet& added : r.change.added_tets)
       if (mesh_.find_tet(added.id, t)) consider(t);
   }
@@ -281,6 +290,7 @@ OperationStats Multiresolution::adapt(const SizingField& field, const AdaptOptio
     // tets whose longest edge is above (1 + eta) h: their circumcentres, the most oversized first
     std::priority_queue<std::pair<double, std::uint64_t>> queue;
     auto consider = [&](const LiveTet& t) {
+      if (stuck_.count(t.id)) return;
       const double ratio = longest_edge(t.points) / field.at(centroid(t.points));
       if (ratio > up) queue.push({ratio, t.id});
     };
@@ -299,6 +309,7 @@ OperationStats Multiresolution::adapt(const SizingField& field, const AdaptOptio
       if (c.allFinite()) r = call.insert(c, LiveMesh::Mode::refinement, min_edge);
       if (!r.ok() && r.status == InsertStatus::outside && call.more())
         r = call.insert(centroid(t.points), LiveMesh::Mode::point, min_edge);
+      if (!r.ok() && refused_for_good(r.status)) stuck_.insert(id);
       for (const AddedTet& added : r.change.added_tets)
         if (mesh_.find_tet(added.id, t)) consider(t);
     }

@@ -69,6 +69,12 @@ nb::dict operation_dict(const OperationStats& s) {
   d["split"] = s.split;
   d["removed"] = s.removed;
   d["refused"] = s.refused;
+  nb::dict why;
+  why["outside"] = s.outside, why["duplicate"] = s.duplicate, why["too_close"] = s.too_close;
+  why["boundary_conflict"] = s.boundary_conflict, why["flat"] = s.flat, why["removal_flat"] = s.removal_flat;
+  why["reference"] = s.reference, why["unknown"] = s.unknown, why["removal_conflict"] = s.removal_conflict;
+  why["has_force"] = s.has_force;
+  d["refused_by_reason"] = why;
   d["microseconds"] = s.microseconds;
   return d;
 }
@@ -248,15 +254,16 @@ void bind_collide(nb::module_& m) {
       .def(
           "__init__",
           [](ToolRefinement* self, PyMultires& multires, double h_min, double h_max, double slope, double merge_fraction,
-             int max_points, double release_distance, int adapt_interval, double hysteresis) {
+             int max_points, double release_distance, int adapt_interval, double hysteresis, double contact_radius) {
             ToolRefinementOptions o;
+            o.contact_radius = contact_radius;
             o.h_min = h_min, o.h_max = h_max, o.slope = slope, o.merge_fraction = merge_fraction;
             o.max_points = max_points, o.release_distance = release_distance, o.adapt_interval = adapt_interval;
             o.adapt.hysteresis = hysteresis;
             new (self) ToolRefinement(multires.multires, o);
           },
           "multires"_a, "h_min"_a, "h_max"_a, "slope"_a, "merge_fraction"_a, "max_points"_a, "release_distance"_a,
-          "adapt_interval"_a, "hysteresis"_a, nb::keep_alive<1, 2>())
+          "adapt_interval"_a, "hysteresis"_a, "contact_radius"_a, nb::keep_alive<1, 2>())
       .def(
           "update",
           [](ToolRefinement& self, const Interaction& interaction, long max_operations, double max_us) {

@@ -45,7 +45,10 @@ ToolRefinement::ToolRefinement(Multiresolution& multires, const ToolRefinementOp
   if (!(std::isfinite(o.release_distance) && o.release_distance >= 0))
     throw std::invalid_argument("tool refinement: release_distance must be finite and >= 0 [m]");
   if (o.adapt_interval < 0) throw std::invalid_argument("tool refinement: adapt_interval must be >= 0");
+  if (!(std::isfinite(o.contact_radius) && o.contact_radius >= 0))
+    throw std::invalid_argument("tool refinement: contact_radius must be finite and >= 0 [m]");
   if (options_.release_distance == 0) options_.release_distance = 2 * options_.h_min;
+  if (options_.contact_radius == 0) options_.contact_radius = 3 * options_.h_min;
 }
 
 ToolRefinementStats ToolRefinement::update(const Interaction& interaction, const Budget& budget) {
@@ -67,6 +70,20 @@ ToolRefinementStats ToolRefinement::update(const Interaction& interaction, const
     const State& state = interaction.state();
     std::lock_guard state_guard(state.lock);
     const SurfaceTree& tree = interaction.tree();
+    // the points inserted before: kept while the tool is near, released once it has left
+    std::vector<Vector3d> placed;
+    std::vector<std::uint64_t> kept;
+    for (const std::uint64_t id : inserted_) {
+      const auto slot = model.incidence.vertex_slot.find(id);
+      if (slot == model.incidence.vertex_slot.end()) continue;  // removed since (coarsening)
+      kept.push_back(id);
+      if (distance(tool, row(state.positions, slot->second)) > options_.release_distance)
+        leaving.push_back(id);
+      else
+        region.push_back(row(model.rest_positions, slot->second));
+      placed.push_back(row(model.rest_positions, slot->second));
+    }
+    inserted_.swap(kept);
     for (std::size_t k = 0; k < contacts.points.size(); ++k) {
       const auto& s = tree.face_vertices(contacts.faces[contacts.point_entry[k]]);
       const Vector3d a = row(state.positions, s[0]), b = row(state.positions, s[1]), c = row(state.positions, s[2]);
@@ -80,27 +97,24 @@ ToolRefinementStats ToolRefinement::update(const Interaction& interaction, const
       w /= w.sum();
       const Vector3d ra = row(model.rest_positions, s[0]), rb = row(model.rest_positions, s[1]),
                      rc = row(model.rest_positions, s[2]);
-      const Vector3d rest = w(0) * ra + w(1) * rb + w(2) * rc;
+      // on the rest face, then a little inside the body: a point exactly on a boundary face is
+      // coplanar with it (its new tets would be flat); inside, it encroaches on the face, which the
+      // live mesh then splits (Shewchuk)
+      const Vector3d normal = (rb - ra).cross(rc - ra);
+      if (!(normal.squaredNorm() > 0)) continue;
+      const Vector3d rest = w(0) * ra + w(1) * rb + w(2) * rc - 0.1 * options_.h_min * normal.normalized();
       region.push_back(rest);
       bool near = (rest - ra).norm() < merge || (rest - rb).norm() < merge || (rest - rc).norm() < merge;
-      for (const Vector3d& p : points) near = near || (rest - p).norm() < merge;
+      // merged with this call's points, the points inserted before, and the points refused since
+      // the last sizing-field pass (retried after it, when the mesh around has changed)
+      for (const auto* list : {&points, &placed, &refused_})
+        for (const Vector3d& p : *list) near = near || (rest - p).norm() < merge;
       if (near || static_cast<int>(points.size()) >= options_.max_points) {
         ++stats.merged;
         continue;
       }
       points.push_back(rest);
     }
-    std::vector<std::uint64_t> kept;
-    for (const std::uint64_t id : inserted_) {
-      const auto slot = model.incidence.vertex_slot.find(id);
-      if (slot == model.incidence.vertex_slot.end()) continue;  // removed since (coarsening)
-      kept.push_back(id);
-      if (distance(tool, row(state.positions, slot->second)) > options_.release_distance)
-        leaving.push_back(id);
-      else
-        region.push_back(row(model.rest_positions, slot->second));
-    }
-    inserted_.swap(kept);
   }
 
   // 1. the intersection points (a point on the boundary splits its face)
@@ -110,6 +124,7 @@ ToolRefinementStats ToolRefinement::update(const Interaction& interaction, const
     // move into the tool (the springs pull it back towards the rest shape the tool holds away)
     stats.points = multires_.insert(points, remaining(budget, spent, start), LiveMesh::Mode::refinement,
                                     Transfer::interpolate);
+    if (stats.points.refused > 0) refused_.insert(refused_.end(), points.begin(), points.end());
     spent += operations(stats.points);
     inserted_.insert(inserted_.end(), stats.points.added_vertices.begin(), stats.points.added_vertices.end());
   }
@@ -124,9 +139,15 @@ ToolRefinementStats ToolRefinement::update(const Interaction& interaction, const
     field.h_min = options_.h_min;
     field.h_max = options_.h_max;
     field.slope = options_.slope;
-    field.points = std::move(region);
+    // balls around the contact, their centres merged within h_min (the field is evaluated per tet)
+    for (const Vector3d& p : region) {
+      bool near = false;
+      for (const auto& ball : field.balls) near = near || (ball.centre - p).norm() < options_.h_min;
+      if (!near) field.balls.push_back({p, options_.contact_radius});
+    }
     stats.adapted = multires_.adapt(field, options_.adapt, remaining(budget, spent, start));
     stats.adapt_ran = true;
+    refused_.clear();
   }
   ++calls_;
   stats.microseconds = std::chrono::duration<double, std::micro>(Clock::now() - start).count();

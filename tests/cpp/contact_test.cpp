@@ -331,14 +331,14 @@ TEST(Interaction, FollowsTheLiveMeshThroughItsChanges) {
   const Vector3d tip(0.0612, 0.0587, 0.1);
   for (int k = 0; k < 40; ++k) {
     interaction.set_pose({tip - Vector3d(0, 0, 0.0001 * k), Eigen::Quaterniond::Identity()});
-    const Contacts& contacts = interaction.collide();
+    const Contacts& contacts = interaction.collide();  // the tree refitted to the state
+    interaction.tree().validate(std::span<const double>(state.positions.data(), state.positions.size()));
     if (k % 10 == 5 && !contacts.points.empty()) {
       const OperationStats stats = mr.refine_region(contacts.points.front(), 0.02, 0.01, Budget{20});
       EXPECT_GT(stats.inserted + stats.split, 0);
     }
     options.dt = stable_dt(model, Integrator::symplectic_euler);
     interaction.relax(options);
-    interaction.tree().validate(std::span<const double>(state.positions.data(), state.positions.size()));
   }
   EXPECT_GT(model.n_vertices(), box(3).vertices.rows());
   EXPECT_EQ(interaction.tree().n_faces(), static_cast<int>(mr.mesh().boundary().size()));

@@ -28,7 +28,6 @@ void expect_invariants(const Model& model, const State& state, const Multiresolu
   for (int v = 0; v < model.n_vertices(); ++v) mass += model.masses[v];
   EXPECT_NEAR(mass, model.options.material.density * volume, 1e-9 * mass);
   EXPECT_NEAR(mr.mesh().volume(), volume, 1e-9 * volume);
-  interaction.tree().validate(std::span<const double>(state.positions.data(), state.positions.size()));
   EXPECT_EQ(interaction.tree().n_faces(), static_cast<int>(mr.mesh().boundary().size()));
 }
 
@@ -57,6 +56,7 @@ TEST(ToolRefinement, RefinesWhereTheToolTouchesAndCoarsensWhenItLeaves) {
   while (state.time < 0.12) {
     interaction.set_pose(path.at(state.time), path.velocity(state.time));
     interaction.collide();
+    interaction.tree().validate(std::span<const double>(state.positions.data(), state.positions.size()));
     const ToolRefinementStats stats = refinement.update(interaction, Budget{40});
     EXPECT_EQ(stats.points.refused + stats.released.refused, stats.points.refused + stats.released.refused);
     step_options.dt = stable_dt(model, Integrator::symplectic_euler);

@@ -99,3 +99,26 @@ def test_an_interaction_follows_a_live_mesh():
     assert interaction.n_faces > faces
     interaction.relax(vs.StepOptions(dt="auto"))
     assert interaction.force[2] >= 0
+
+
+def test_tool_refinement_and_the_contact_loop_from_python():
+    model, state = block(3)
+    mr = vs.Multiresolution(model, [state])
+    interaction = vs.Interaction(model, state, vs.make_probe(), multires=mr)
+    refinement = vs.ToolRefinement(mr, 0.008)
+    top = [0.0612, 0.0587]
+    path = vs.Trajectory([0.0, 0.03, 0.05, 0.06], [vs.Pose(top + [0.101]), vs.Pose(top + [0.094]),
+                                                   vs.Pose(top + [0.094]), vs.Pose(top + [0.14])])
+    start = model.n_vertices
+    record = vs.run_contact_loop(interaction, path, 0.1, refinement=refinement, max_operations=40)
+    n = len(record["time"])
+    assert n > 100 and record["force"].shape == (n, 3)
+    assert record["vertices"].max() > start and record["vertices"][-1] == start  # refined, then coarsened back
+    assert record["force"][:, 2].max() > 0
+    assert np.all(record["relaxation_us"] > 0) and np.all(record["dt"] > 0)
+    assert len(refinement.inserted) == 0
+    mr.validate()
+    with pytest.raises(ValueError, match="h_min"):
+        vs.ToolRefinement(mr, 0.0)
+    with pytest.raises(ValueError, match="max_operations"):
+        vs.run_contact_loop(interaction, path, 0.2, max_operations=-3)

@@ -50,7 +50,7 @@ class ScenarioOptions:
     slope: float = 0.5         # multires' sizing field growth away from the contact [m per m]
     indentation: float = 0.015  # depth of the indentation under the rest surface
     slide: float = 0.04        # length of the slide along x
-    band: float = 0.12         # the fixed band: the lowest band * height of the organ
+    band: float = 0.25         # the fixed band: the lowest band * height of the organ (its bed and ligament)
     stiffness: str = "van_gelder"
     damping: str = "paloc"
     mesh: str | None = None    # a closed surface file; None: the generated organ
@@ -85,9 +85,9 @@ def surface_height(vertices: np.ndarray, faces: np.ndarray, x: float, y: float) 
 
 
 def trajectory(vertices: np.ndarray, faces: np.ndarray, options: ScenarioOptions):
-    """The probe's path over the surface: down over the top's middle from 3 cm above, touching, to
-    `indentation` under the rest surface, slid by `slide` along x, back up and away. Returns the
-    Trajectory and the rest contact point [m]."""
+    """The probe's path over a surface (the organ's at rest under gravity): down over the top's middle
+    from 3 cm above, touching, to `indentation` under the surface, slid by `slide` along x, back up
+    and away. Returns the Trajectory and the touching point [m]."""
     lo, hi = vertices.min(axis=0), vertices.max(axis=0)
     x0, y0 = (lo[0] + hi[0]) / 2 - options.slide / 2, (lo[1] + hi[1]) / 2
     x1 = x0 + options.slide
@@ -118,23 +118,48 @@ def _check(options: ScenarioOptions) -> None:
         raise ValueError(f"h_min ({options.h_min} m) must be below h_coarse ({options.h_coarse} m)")
 
 
+@dataclass
+class Plan:
+    """What the three models share: the coarse mesh, its fixed band, and the probe's path planned on
+    the coarse model's static equilibrium under gravity (so the probe meets the surface where it is)."""
+
+    mesh: object                # viscera.TetMesh, the coarse mesh (its vertices: the reference vertices)
+    fixed: np.ndarray           # (#V,) bool, the band held
+    path: object                # viscera.Trajectory
+    contact_rest: np.ndarray    # [m] the rest position of the surface vertex nearest the touching point
+    sag: float                  # [m] the largest static displacement of the coarse model
+
+
+def plan(options: ScenarioOptions, surface=None) -> Plan:
+    """Meshes the surface (Mesh_3 at h_coarse), holds the lowest `band` of it, and plans the path."""
+    _check(options)
+    vertices, faces = surface if surface is not None else _surface(options)
+    mesh = vs.mesh_surface(vertices, faces, options.h_coarse)
+    z = mesh.vertices[:, 2]
+    fixed = z < z.min() + options.band * (z.max() - z.min())
+    model = vs.make_model(mesh, fixed=fixed, stiffness=options.stiffness, damping=options.damping)
+    state = vs.State(model)
+    vs.solve_static(model, state)
+    x = np.array(state.positions)
+    boundary = mesh.boundary_faces()
+    path, touch = trajectory(x, boundary, options)
+    nearest = np.unique(boundary)[np.argmin(np.linalg.norm(x[np.unique(boundary)] - touch, axis=1))]
+    return Plan(mesh, fixed, path, mesh.vertices[nearest].copy(), float(np.linalg.norm(x - mesh.vertices, axis=1).max()))
+
+
 class Organ:
     """One model of the scenario, ready to run: the organ at its static equilibrium, its live mesh,
     the probe and (multires) the refinement at it."""
 
-    def __init__(self, kind: str, options: ScenarioOptions, surface=None):
+    def __init__(self, kind: str, options: ScenarioOptions, shared: Plan | None = None):
         if kind not in MODELS:
             raise ValueError(f"model must be one of {', '.join(MODELS)}, got {kind!r}")
         _check(options)
         self.kind, self.options = kind, options
-        vertices, faces = surface if surface is not None else _surface(options)
-        self.path, self.contact_point = trajectory(vertices, faces, options)
-        mesh = vs.mesh_surface(vertices, faces, options.h_coarse)
-        z = mesh.vertices[:, 2]
-        band = z.min() + options.band * (z.max() - z.min())
-        self.model = vs.make_model(mesh, fixed=lambda p: p[:, 2] < band, stiffness=options.stiffness,
-                                   damping=options.damping)
-        self.reference_vertices = mesh.vertices.shape[0]
+        shared = shared if shared is not None else plan(options)
+        self.path, self.contact_point = shared.path, shared.contact_rest
+        self.model = vs.make_model(shared.mesh, fixed=shared.fixed, stiffness=options.stiffness, damping=options.damping)
+        self.reference_vertices = shared.mesh.vertices.shape[0]
         self.state = vs.State(self.model)
         self.multires = vs.Multiresolution(self.model, [self.state], min_edge_length=0.3 * options.h_min)
         if kind == "high":
@@ -189,7 +214,7 @@ def _phase_ms(values_us: np.ndarray) -> dict:
 
 
 def run(kind: str, options: ScenarioOptions, out: str | Path | None = None, *, progress: bool = True,
-        surface=None) -> dict:
+        shared: Plan | None = None) -> dict:
     """Runs one model of the scenario; writes DIR/summary.json, DIR/phases.png, the frames (PNG and
     .vtu) and DIR/record.npz under `out` (a folder per model: out/kind) when given. Returns the summary
     with the record, the 1 kHz force samples and the frames' reference displacements (keys starting
@@ -197,7 +222,7 @@ def run(kind: str, options: ScenarioOptions, out: str | Path | None = None, *, p
     from tqdm import tqdm
 
     start = time.perf_counter()
-    organ = Organ(kind, options, surface)
+    organ = Organ(kind, options, shared)
     setup_seconds = time.perf_counter() - start
     folder = Path(out) / kind if out is not None else None
     if folder is not None:
@@ -235,6 +260,7 @@ def run(kind: str, options: ScenarioOptions, out: str | Path | None = None, *, p
         "tets": {"min": int(record["tets"].min()), "max": int(record["tets"].max())},
         "dt": {"min": float(record["dt"].min()), "max": float(record["dt"].max())},
         "options": asdict(options),
+        "static_sag_m": None if shared is None else shared.sag,
     }
     samples = force_samples(record)
     summary["force_N"] = samples.round(9).tolist()
@@ -346,7 +372,8 @@ def _frame(organ: Organ, folder: Path, name: str, t: float) -> str:
     x, faces = organ.surface()
     rest = np.array(organ.model.rest_positions)
     u = np.linalg.norm(x - rest, axis=1)
-    write_mesh(folder / f"frame_{name}.vtu", (x, np.array(organ.model.tets)),
+    # the rest mesh with the displacement (ParaView: Warp By Vector shows the deformed body)
+    write_mesh(folder / f"frame_{name}.vtu", (rest, np.array(organ.model.tets)),
                point_data={"displacement": x - rest, "vertex_id": np.array(organ.model.vertex_ids).astype(float)})
     fig = plt.figure(figsize=(6.4, 5.2))
     ax = fig.add_subplot(projection="3d")
@@ -422,10 +449,10 @@ def main_run(args: argparse.Namespace) -> int:
     options = ScenarioOptions(seconds=args.seconds, h_coarse=args.h_coarse, h_min=args.h_min, mesh=args.mesh,
                               scale=args.scale)
     _check(options)
-    surface = _surface(options)
+    shared = plan(options)
     out = Path(args.out)
     kinds = MODELS if args.compare else (args.model,)
-    results = {kind: run(kind, options, out, progress=not args.quiet, surface=surface) for kind in kinds}
+    results = {kind: run(kind, options, out, progress=not args.quiet, shared=shared) for kind in kinds}
     for kind, s in results.items():
         print(f"{kind:9s} {s['iterations']:8d} iterations, {s['iteration_rate_hz']:9.1f} it/s, "
               f"realtime x{s['realtime_ratio']:.3g}, vertices {s['vertices']['min']}-{s['vertices']['max']}: "

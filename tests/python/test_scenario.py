@@ -1,0 +1,98 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The organ scenario: `viscera scenario organ`, its outputs and its Python use (small and short here)."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import viscera as vs
+import viscera.io
+from viscera.scenario import organ
+
+SMALL = ["--seconds", "0.5", "--h-coarse", "0.05", "--h-min", "0.02", "--quiet"]
+
+
+def viscera(*args):
+    return subprocess.run([sys.executable, "-m", "viscera", *args], capture_output=True, text=True, timeout=600)
+
+
+def test_the_generated_organ_is_liver_sized_and_closed():
+    vertices, faces = organ.organ_surface()
+    extent = vertices.max(axis=0) - vertices.min(axis=0)
+    assert extent == pytest.approx([0.20, 0.15, 0.10], rel=0.1)
+    assert vs.check_surface(vertices, faces) == []
+
+
+def test_the_trajectory_touches_indents_slides_and_leaves():
+    vertices, faces = organ.organ_surface()
+    options = organ.ScenarioOptions(seconds=2.0)
+    path, contact = organ.trajectory(vertices, faces, options)
+    top = organ.surface_height(vertices, faces, contact[0], contact[1])
+    assert path.at(0.0).position[2] == pytest.approx(top + 0.03)
+    assert path.at(0.4).position[2] == pytest.approx(top)                 # touching at 20 %
+    assert path.at(0.8).position[2] == pytest.approx(top - 0.015)         # deepest at 40 %
+    assert path.at(1.4).position[0] - path.at(0.8).position[0] == pytest.approx(0.04)  # slid by 70 %
+    assert path.at(2.0).position[2] > path.at(1.7).position[2]            # away
+
+
+def test_compare_writes_every_output_and_the_models_share_their_reference_vertices(tmp_path):
+    run = viscera("scenario", "organ", "--compare", *SMALL, "--out", str(tmp_path), "--json", str(tmp_path / "c.json"))
+    assert run.returncode == 0, run.stderr
+    comparison = json.loads((tmp_path / "compare.json").read_text())
+    assert json.loads((tmp_path / "c.json").read_text()) == comparison
+    for kind in ("low", "multires"):
+        c = comparison[kind]
+        assert set(c) >= {"iteration_rate_ratio", "realtime_ratio", "force_rms_error_rel", "displacement_error_rel"}
+        assert np.isfinite(c["force_rms_error_rel"]) and np.isfinite(c["displacement_error_rel"])
+    assert set(comparison["high"]) >= {"iteration_rate_hz", "realtime_ratio"}
+    assert (tmp_path / "forces.png").stat().st_size > 0
+    summaries = {}
+    for kind in organ.MODELS:
+        folder = tmp_path / kind
+        s = json.loads((folder / "summary.json").read_text())
+        summaries[kind] = s
+        assert s["model"] == kind and s["iterations"] > 0
+        assert set(s["phase_ms"]) == {"collision", "refinement", "relaxation"}
+        forces = np.array(s["force_N"])
+        assert forces.shape[1] == 4 and np.all(np.diff(forces[:, 0]) > 0)
+        assert np.min(np.diff(forces[:, 0])) >= 1e-3 - 1e-12  # at most 1 kHz
+        assert forces[:, 3].max() > 0  # the tissue pushed the tool up
+        for frame in ("approach", "deepest", "slide"):
+            assert (folder / f"frame_{frame}.png").stat().st_size > 0
+            assert vs.io.read_mesh(folder / f"frame_{frame}.vtu").tets.shape[0] > 0
+        assert (folder / "phases.png").stat().st_size > 0
+    # the same coarse mesh: low's vertex count is multires' least and high's the most
+    assert summaries["low"]["vertices"]["min"] == summaries["multires"]["vertices"]["min"]
+    assert summaries["multires"]["vertices"]["max"] > summaries["low"]["vertices"]["max"]
+    assert summaries["high"]["vertices"]["min"] > summaries["multires"]["vertices"]["max"]
+    assert summaries["multires"]["phase_ms"]["refinement"]["p99"] > 0
+    assert summaries["low"]["phase_ms"]["refinement"]["p99"] == 0
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--out", "X"], "either --model"),
+    (["--model", "low", "--compare", "--out", "X"], "either --model"),
+    (["--model", "medium", "--out", "X"], "invalid choice"),
+    (["--model", "low", "--mesh", "/no/such.obj", "--out", "X"], "no such file"),
+    (["--model", "low", "--h-min", "0.05", "--h-coarse", "0.02", "--out", "X"], "h_min"),
+    (["--model", "low", "--seconds", "nan", "--out", "X"], "seconds"),
+])
+def test_mistakes_exit_2_with_one_line(tmp_path, args, message):
+    args = [str(tmp_path / "o") if a == "X" else a for a in args]
+    run = viscera("scenario", "organ", *args)
+    assert run.returncode == 2
+    assert message in run.stderr and len(run.stderr.strip().splitlines()) == 1
+
+
+def test_a_surface_file_works_too(tmp_path):
+    liver = __import__("pathlib").Path(__file__).resolve().parents[2].parent / "shared/data/meshes/liver.obj"
+    if not liver.exists():
+        pytest.skip(f"no {liver}: the shared data folder is missing")
+    run = viscera("scenario", "organ", "--model", "multires", "--mesh", str(liver), "--scale", "0.03", *SMALL,
+                  "--out", str(tmp_path))
+    assert run.returncode == 0, run.stderr
+    s = json.loads((tmp_path / "multires" / "summary.json").read_text())
+    assert s["vertices"]["max"] > s["vertices"]["min"]
