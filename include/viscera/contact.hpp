@@ -26,6 +26,9 @@ struct ContactOptions {
   // come through that face (it came round it, or through elsewhere, as a long shaft beside a tilted
   // face does): the face is not pushed, its vertices are resolved against the box as usual.
   double max_face_depth = 0.5;
+  // Interaction: the surface tree is refitted once the vertices may have moved more than this
+  // fraction of the tool's smallest half extent since its last refit (its queries widen by that)
+  double refit_fraction = 0.25;
 };
 
 // How deep a box pierces a face between its vertices: the deepest point of the box under the face's
@@ -51,19 +54,23 @@ struct ContactResult {
   double max_depth = 0.0; // [m] the deepest penetration resolved
 };
 
-// Resolves the contact between the tool (its pose and velocity) and the state's tissue, whose
-// surface `tree` holds refitted at the state's current positions; dt [s] is the step the tissue just
-// took (the force is the impulse over it). Fixed vertices do not move: a face whose vertices are all
-// fixed is not pushed. The tree is refitted between passes, not after the last (its boxes are then the step's, before the corrections). A reusable
-// scratch (sized to the model) keeps the call free of allocation once warm.
+// Resolves the contact between the tool (its pose and velocity) and the state's tissue. The faces
+// it considers are those whose boxes in `tree` come within `margin` [m] of a tool box: the tree may
+// have been fitted before the step, margin then bounds how far any vertex has moved since (the step's
+// dt times the largest speed); each is then tested at the state's current positions. dt [s] is the
+// step the tissue just took (the force is the impulse over it). Fixed vertices do not move: a face
+// whose vertices are all fixed is not pushed. A reusable scratch (sized to the model and the
+// contact) keeps the call free of allocation once warm.
 class ContactSolver {
  public:
-  ContactResult resolve(const Model& model, State& state, const Tool& tool, SurfaceTree& tree, double dt,
-                        const ContactOptions& options = {});
-  void reserve(std::size_t faces) { faces_.reserve(faces); }
+  ContactResult resolve(const Model& model, State& state, const Tool& tool, const SurfaceTree& tree, double dt,
+                        double margin, const ContactOptions& options = {});
+  void reserve(std::size_t faces) { faces_.reserve(faces), candidates_.reserve(4 * faces); }
 
  private:
   std::vector<int> faces_;       // faces a box overlaps
+  std::vector<int> candidates_;  // faces near each box, box i's from reach_[i] to reach_[i + 1]
+  std::vector<int> reach_;
   std::vector<int> stamp_;       // #V: the last (box, pass) visit of each vertex
   int visit_ = 0;
 };

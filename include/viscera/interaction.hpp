@@ -2,14 +2,17 @@
 #pragma once
 // The split step of a tissue and a tool, for a device loop (as MuJoCo's mj_step1 / mj_step2):
 //
-//   collide()       refits the surface tree to the state and finds the faces each tool box overlaps
-//                   and the points where the tool's surface crosses the tissue's (refinement inserts
-//                   points there);
+//   collide()       finds the faces each tool box overlaps and the points where the tool's surface
+//                   crosses the tissue's (refinement inserts points there), from the surface tree,
+//                   refitted when the vertices have moved enough since its last refit;
 //   set_pose()      the device (or a trajectory) moves the tool, between the halves or at any time;
 //   relax(options)  one step of the tissue (any integrator), then the contact response at the tool's
 //                   pose: tissue inside the tool goes back to its surface, its velocity towards the
 //                   tool is removed, and the impulse of those corrections over the step is the force
 //                   on the tool (force(), the haptic force).
+// Both widen the tree's boxes by a bound on how far the vertices have moved since its last refit
+// (each step's dt times its largest speed, and the contact's corrections): positions written by hand
+// are not in that bound, so call refit() after writing them.
 //
 // The tissue's mesh may change between calls (Multiresolution): pass each change to update()
 // (e.g. from Multiresolution::on_change), which patches the surface tree locally.
@@ -57,7 +60,9 @@ class Interaction {
   void set_pose(const Pose& pose, const Twist& velocity = {});
   const Tool& tool() const { return tool_; }
 
-  // The first half: refit and collision detection at the state's positions. Allocates nothing while
+  // The first half: collision detection at the state's positions. The tree is refitted when the
+  // vertices may have moved more than ContactOptions::refit_fraction of the tool's smallest half
+  // extent since its last refit (its queries are widened by that bound). Allocates nothing while
   // the contact stays within the room reserved at construction (1024 faces); a larger one grows it once.
   const Contacts& collide();
   const Contacts& contacts() const { return contacts_; }
@@ -69,6 +74,10 @@ class Interaction {
   const ContactResult& contact() const { return contact_; }
   Eigen::Vector3d force() const { return contact_.force; }  // [N] on the tool, over the last relax
   Eigen::Vector3d torque() const { return contact_.torque; }  // [N m] about the tool origin
+
+  // Refits the surface tree to the state now: after positions were written by hand (collide() and
+  // relax() track only the engine's own moves).
+  void refit();
 
   // Follows a change applied to the model and the state (apply_change's maps): patches the tree.
   void update(const MeshChange& change, const ChangeMaps& maps);
@@ -89,6 +98,11 @@ class Interaction {
   Contacts contacts_;
   ContactResult contact_;
   std::uint64_t topology_ = 0;  // the model's topology the tree follows
+  bool changed_ = true;         // the mesh changed since the tree's last refit
+  double slack_ = 0.0;          // [m] how far any vertex may have moved since the tree's last refit
+  std::vector<int> candidates_;
+  void refit_unlocked();
+  double refit_slack() const;
 };
 
 }  // namespace viscera

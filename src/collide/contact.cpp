@@ -79,8 +79,8 @@ Pierce pierce(const Obb& box, const Vector3d& a, const Vector3d& b, const Vector
   return best;
 }
 
-ContactResult ContactSolver::resolve(const Model& model, State& state, const Tool& tool, SurfaceTree& tree,
-                                     double dt, const ContactOptions& options) {
+ContactResult ContactSolver::resolve(const Model& model, State& state, const Tool& tool, const SurfaceTree& tree,
+                                     double dt, double margin, const ContactOptions& options) {
   ContactResult result;
   const int nv = model.n_vertices();
   if (static_cast<int>(stamp_.size()) != nv) stamp_.assign(nv, -1), visit_ = 0;
@@ -91,12 +91,29 @@ ContactResult ContactSolver::resolve(const Model& model, State& state, const Too
   const Vector3d origin = tool.pose.position;
   Vector3d impulse = Vector3d::Zero(), angular = Vector3d::Zero();
 
+  // the faces near each box by the tree's boxes, widened by the margin (how far the vertices may
+  // have moved since the tree was fitted): the candidates of every pass
+  const int nb = static_cast<int>(tool.boxes.size());
+  if (static_cast<int>(reach_.size()) != nb + 1) reach_.assign(nb + 1, 0);
+  candidates_.clear();
+  for (int i = 0; i < nb; ++i) {
+    reach_[i] = static_cast<int>(candidates_.size());
+    Eigen::AlignedBox3d wide = bounding_box(tool.world_box(i));
+    wide.min().array() -= margin, wide.max().array() += margin;
+    tree.query(wide, candidates_);
+  }
+  reach_[nb] = static_cast<int>(candidates_.size());
+
   for (int pass = 0; pass < options.iterations; ++pass) {
     bool moved = false;
     for (int i = 0; i < static_cast<int>(tool.boxes.size()); ++i) {
       const Obb box = tool.world_box(i);
+      // the faces whose triangle at the current positions overlaps the box, among those near it
       faces_.clear();
-      tree.query(box, faces_);
+      for (int k = reach_[i]; k < reach_[i + 1]; ++k) {
+        const auto& s = tree.face_vertices(candidates_[k]);
+        if (overlaps(box, at(x, s[0]), at(x, s[1]), at(x, s[2]))) faces_.push_back(candidates_[k]);
+      }
       if (faces_.empty()) continue;
 
       // faces pierced between their vertices by a corner or an edge of the box: pushed off it
@@ -155,8 +172,7 @@ ContactResult ContactSolver::resolve(const Model& model, State& state, const Too
           ++result.vertices, moved = true;
         }
     }
-    if (!moved || pass + 1 == options.iterations) break;
-    tree.refit(state);  // for the next pass (collide() refits before the next query)
+    if (!moved) break;
   }
   result.impulse = impulse;
   result.force = -impulse / dt;

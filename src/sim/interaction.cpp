@@ -2,6 +2,9 @@
 // The split step of a tissue and a tool (interaction.hpp).
 #include "viscera/interaction.hpp"
 
+#include <algorithm>
+#include <cmath>
+#include <limits>
 #include <mutex>
 #include <shared_mutex>
 #include <stdexcept>
@@ -40,6 +43,7 @@ void Interaction::reserve() {
   constexpr std::size_t kFaces = 1024;
   contacts_.faces.reserve(kFaces), contacts_.face_box.reserve(kFaces);
   contacts_.points.reserve(4 * kFaces), contacts_.point_entry.reserve(4 * kFaces);
+  candidates_.reserve(4 * kFaces);
   solver_.reserve(kFaces);
 }
 
@@ -59,24 +63,51 @@ void Interaction::check_topology() const {
   detail::check_state(model_, state_);
 }
 
+void Interaction::refit() {
+  std::shared_lock model_guard(model_.lock);
+  std::lock_guard state_guard(state_.lock);
+  check_topology();
+  refit_unlocked();
+}
+
+void Interaction::refit_unlocked() {
+  tree_.refit(state_);
+  slack_ = 0.0;
+  changed_ = false;
+}
+
+double Interaction::refit_slack() const {
+  double smallest = std::numeric_limits<double>::infinity();
+  for (const Obb& box : tool_.boxes) smallest = std::min(smallest, box.half_extents.minCoeff());
+  return options.refit_fraction * smallest;
+}
+
 const Contacts& Interaction::collide() {
   std::shared_lock model_guard(model_.lock);
   std::lock_guard state_guard(state_.lock);
   check_topology();
-  tree_.refit(state_);
+  // the tree's boxes are kept while the vertices have moved less than a fraction of the tool's
+  // smallest half extent since they were fitted (the queries widen them by that much)
+  if (changed_ || !(slack_ <= refit_slack())) refit_unlocked();
   contacts_.faces.clear(), contacts_.face_box.clear(), contacts_.points.clear(), contacts_.point_entry.clear();
   const double* x = state_.positions.data();
   const auto at = [x](int i) { return Eigen::Vector3d(x[3 * i], x[3 * i + 1], x[3 * i + 2]); };
   for (int b = 0; b < static_cast<int>(tool_.boxes.size()); ++b) {
     const Obb box = tool_.world_box(b);
-    const std::size_t first = contacts_.faces.size();
-    tree_.query(box, contacts_.faces);
-    contacts_.face_box.resize(contacts_.faces.size(), b);
-    for (std::size_t k = first; k < contacts_.faces.size(); ++k) {
-      const auto& s = tree_.face_vertices(contacts_.faces[k]);
-      const IntersectionPoints points = intersection_points(box, at(s[0]), at(s[1]), at(s[2]));
+    // the faces whose boxes come within the slack of the box, then those that overlap it now
+    candidates_.clear();
+    Eigen::AlignedBox3d wide = bounding_box(box);
+    wide.min().array() -= slack_, wide.max().array() += slack_;
+    tree_.query(wide, candidates_);
+    for (const int f : candidates_) {
+      const auto& s = tree_.face_vertices(f);
+      const Eigen::Vector3d p0 = at(s[0]), p1 = at(s[1]), p2 = at(s[2]);
+      if (!overlaps(box, p0, p1, p2)) continue;
+      contacts_.faces.push_back(f);
+      contacts_.face_box.push_back(b);
+      const IntersectionPoints points = intersection_points(box, p0, p1, p2);
       contacts_.points.insert(contacts_.points.end(), points.points.begin(), points.points.begin() + points.count);
-      contacts_.point_entry.resize(contacts_.points.size(), static_cast<int>(k));
+      contacts_.point_entry.resize(contacts_.points.size(), static_cast<int>(contacts_.faces.size() - 1));
     }
   }
   return contacts_;
@@ -87,8 +118,18 @@ StepInfo Interaction::relax(const StepOptions& step_options) {
   std::lock_guard state_guard(state_.lock);
   check_topology();
   const StepInfo info = detail::step_unlocked(model_, state_, step_options);
-  tree_.refit(state_);
-  contact_ = solver_.resolve(model_, state_, tool_, tree_, info.dt, options);
+  // the contact from the tree's boxes, widened by how far the vertices may have moved since they
+  // were fitted: the slack before, and this step (x gains dt v in every integrator); refitted first
+  // when the mesh changed (its new vertices may have been relaxed after the tree took them)
+  if (changed_) refit_unlocked();
+  double fastest = 0.0;
+  const double* v = state_.velocities.data();
+  for (std::size_t k = 0; k < state_.velocities.size(); k += 3)
+    fastest = std::max(fastest, v[k] * v[k] + v[k + 1] * v[k + 1] + v[k + 2] * v[k + 2]);
+  slack_ += info.dt * std::sqrt(fastest) * (1 + 1e-9) + 1e-12 * tree_.bounds().diagonal().norm();
+  contact_ = solver_.resolve(model_, state_, tool_, tree_, info.dt, slack_, options);
+  // the corrections moved vertices too (by at most the deepest penetration, plus rounding)
+  slack_ += contact_.max_depth * (1 + 1e-9);
   return info;
 }
 
@@ -98,6 +139,7 @@ void Interaction::update(const MeshChange& change, const ChangeMaps& maps) {
   detail::check_state(model_, state_);
   tree_.update(model_, change, maps, std::span<const double>(state_.positions.data(), state_.positions.size()));
   topology_ = model_.topology_id;
+  changed_ = true;
 }
 
 }  // namespace viscera

@@ -4,6 +4,7 @@
 
 #include <cmath>
 #include <limits>
+#include <set>
 
 #include "allocations.hpp"
 #include "fixtures.hpp"
@@ -319,6 +320,40 @@ TEST(Contact, TheSplitStepAllocatesNothingOnceWarm) {
 
 // --- the split step on a live mesh
 
+// collide()'s faces, box by box, are those whose triangle at the state's positions overlaps the box
+// (its tree is refitted only now and then, its queries widened by how far the vertices have moved)
+void expect_contacts_as_brute_force(const Interaction& interaction, const State& state) {
+  const Contacts& contacts = interaction.contacts();
+  const SurfaceTree& tree = interaction.tree();
+  for (int b = 0; b < static_cast<int>(interaction.tool().boxes.size()); ++b) {
+    const Obb box = interaction.tool().world_box(b);
+    std::set<std::uint64_t> expected, found;
+    for (int f = 0; f < tree.n_faces(); ++f) {
+      const auto& s = tree.face_vertices(f);
+      if (overlaps(box, at(state, s[0]), at(state, s[1]), at(state, s[2]))) expected.insert(tree.face_id(f));
+    }
+    for (std::size_t k = 0; k < contacts.faces.size(); ++k)
+      if (contacts.face_box[k] == b) found.insert(tree.face_id(contacts.faces[k]));
+    EXPECT_EQ(found, expected) << "box " << b;
+  }
+}
+
+TEST(Interaction, CollisionBetweenRefitsFindsWhatARefittedTreeFinds) {
+  Pressed p;
+  const double dt = stable_dt(p.model, Integrator::symplectic_euler);
+  const Trajectory path = p.press(0.008, 300 * dt);
+  StepOptions options;
+  options.dt = dt;
+  int touching = 0;
+  for (int k = 0; k < 300; ++k) {
+    p.interaction.set_pose(path.at(p.state.time), path.velocity(p.state.time));
+    touching += !p.interaction.collide().empty();
+    expect_contacts_as_brute_force(p.interaction, p.state);
+    p.interaction.relax(options);
+  }
+  EXPECT_GT(touching, 100);
+}
+
 TEST(Interaction, FollowsTheLiveMeshThroughItsChanges) {
   Model model = make_model(box(3), test::base_fixed(box(3)));
   State state(model);
@@ -331,7 +366,9 @@ TEST(Interaction, FollowsTheLiveMeshThroughItsChanges) {
   const Vector3d tip(0.0612, 0.0587, 0.1);
   for (int k = 0; k < 40; ++k) {
     interaction.set_pose({tip - Vector3d(0, 0, 0.0001 * k), Eigen::Quaterniond::Identity()});
-    const Contacts& contacts = interaction.collide();  // the tree refitted to the state
+    const Contacts& contacts = interaction.collide();
+    expect_contacts_as_brute_force(interaction, state);
+    interaction.refit();  // the tree fitted exactly, for its full check
     interaction.tree().validate(std::span<const double>(state.positions.data(), state.positions.size()));
     if (k % 10 == 5 && !contacts.points.empty()) {
       const OperationStats stats = mr.refine_region(contacts.points.front(), 0.02, 0.01, Budget{20});

@@ -56,6 +56,7 @@ TEST(ToolRefinement, RefinesWhereTheToolTouchesAndCoarsensWhenItLeaves) {
   while (state.time < 0.12) {
     interaction.set_pose(path.at(state.time), path.velocity(state.time));
     interaction.collide();
+    interaction.refit();  // the tree fitted exactly, for its full check
     interaction.tree().validate(std::span<const double>(state.positions.data(), state.positions.size()));
     const ToolRefinementStats stats = refinement.update(interaction, Budget{40});
     EXPECT_EQ(stats.points.refused + stats.released.refused, stats.points.refused + stats.released.refused);

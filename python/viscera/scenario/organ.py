@@ -56,6 +56,8 @@ class ScenarioOptions:
     mesh: str | None = None    # a closed surface file; None: the generated organ
     scale: float = 1.0         # applied to --mesh's coordinates
     budget: int = 64           # refinement operations per iteration (multires)
+    adapt_interval: int = 16   # iterations between the sizing field's passes (multires)
+    tip_width: float = 0.01    # the probe's square tip, 20 mm long, on a shaft at least 8 mm wide
     frames: dict = field(default_factory=lambda: dict(_FRAMES))
 
 
@@ -165,9 +167,11 @@ class Organ:
         if kind == "high":
             self.multires.adapt(options.h_min, h_max=options.h_min, refine=True, coarsen=False)
         vs.solve_static(self.model, self.state)
-        tool = vs.make_probe(shaft_length=0.1, shaft_width=0.008, tip_length=0.02, tip_width=0.006)
+        tool = vs.make_probe(shaft_length=0.1, shaft_width=max(0.008, options.tip_width), tip_length=0.02,
+                             tip_width=options.tip_width)
         self.interaction = vs.Interaction(self.model, self.state, tool, multires=self.multires)
-        self.refinement = (vs.ToolRefinement(self.multires, options.h_min, slope=options.slope)
+        self.refinement = (vs.ToolRefinement(self.multires, options.h_min, slope=options.slope,
+                                             adapt_interval=options.adapt_interval)
                            if kind == "multires" else None)
 
     def run_until(self, t: float) -> dict:
