@@ -1,6 +1,7 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 # make setup: install what is missing (Debian packages, .venv, the package), idempotent and fast.
-# make demo:  the quick consistency study.     make test: every test, C++ and Python.
+# make demo:  the organ scenario, three models compared (about 2 min).   make study: the quick consistency study.
+# make test: every test, C++ and Python.
 # make test-asan: every test under AddressSanitizer + UndefinedBehaviorSanitizer (build-asan/).
 # make test-tsan: the threading tests under ThreadSanitizer (build-tsan/).
 # make fuzz:      the fuzz targets for FUZZ_SECONDS each (default 600; make test runs them for 30).
@@ -16,7 +17,7 @@ PY_BUILD_DEPS := "scikit-build-core>=0.10" "nanobind>=2.0"
 SOURCES := $(shell find src include tests/cpp examples -type f) CMakeLists.txt pyproject.toml
 OUT ?= out
 
-.PHONY: setup system demo test test-cpp test-python test-fuzz test-asan test-tsan fuzz bench clean
+.PHONY: setup system demo study test test-cpp test-python test-fuzz test-asan test-tsan fuzz bench clean
 
 setup: system $(VENV)/.installed
 
@@ -45,6 +46,10 @@ $(VENV)/.installed: $(VENV)/.deps $(SOURCES)
 	@touch $@
 
 demo: setup
+	$(VENV)/bin/viscera scenario organ --compare --seconds 0.5 --out $(OUT)/organ
+	@echo "figures and numbers: $(OUT)/organ/ (compare.json, forces.png; low/, high/, multires/: summary.json, phases.png, frame_*.png, frame_*.vtu)"
+
+study: setup
 	$(VENV)/bin/viscera study consistency --quick --out $(OUT)/consistency
 	@echo "figures and tables: $(OUT)/consistency/ (consistency.md, fig1_block.png, fig2_stiffness.png, fig3_damping.png)"
 

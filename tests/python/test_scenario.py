@@ -91,7 +91,8 @@ def test_a_surface_file_works_too(tmp_path):
     liver = __import__("pathlib").Path(__file__).resolve().parents[2].parent / "shared/data/meshes/liver.obj"
     if not liver.exists():
         pytest.skip(f"no {liver}: the shared data folder is missing")
-    run = viscera("scenario", "organ", "--model", "multires", "--mesh", str(liver), "--scale", "0.03", *SMALL,
+    short = ["--seconds", "0.2", "--h-coarse", "0.05", "--h-min", "0.02", "--quiet"]
+    run = viscera("scenario", "organ", "--model", "multires", "--mesh", str(liver), "--scale", "0.03", *short,
                   "--out", str(tmp_path))
     assert run.returncode == 0, run.stderr
     s = json.loads((tmp_path / "multires" / "summary.json").read_text())

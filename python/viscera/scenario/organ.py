@@ -55,8 +55,9 @@ class ScenarioOptions:
     damping: str = "paloc"
     mesh: str | None = None    # a closed surface file; None: the generated organ
     scale: float = 1.0         # applied to --mesh's coordinates
+    allow_self_intersections: bool = False  # mesh a surface whose faces cross (a small fold: a small defect)
     budget: int = 64           # refinement operations per iteration (multires)
-    adapt_interval: int = 16   # iterations between the sizing field's passes (multires)
+    adapt_interval: int = 64   # iterations between the sizing field's passes (multires)
     tip_width: float = 0.01    # the probe's square tip, 20 mm long, on a shaft at least 8 mm wide
     frames: dict = field(default_factory=lambda: dict(_FRAMES))
 
@@ -136,7 +137,7 @@ def plan(options: ScenarioOptions, surface=None) -> Plan:
     """Meshes the surface (Mesh_3 at h_coarse), holds the lowest `band` of it, and plans the path."""
     _check(options)
     vertices, faces = surface if surface is not None else _surface(options)
-    mesh = vs.mesh_surface(vertices, faces, options.h_coarse)
+    mesh = vs.mesh_surface(vertices, faces, options.h_coarse, allow_self_intersections=options.allow_self_intersections)
     z = mesh.vertices[:, 2]
     fixed = z < z.min() + options.band * (z.max() - z.min())
     model = vs.make_model(mesh, fixed=fixed, stiffness=options.stiffness, damping=options.damping)
@@ -435,6 +436,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--compare", action="store_true", help="run low, high and multires; write compare.json")
     parser.add_argument("--mesh", type=str, help="a closed surface (.obj .stl .off .ply) instead of the generated organ")
     parser.add_argument("--scale", type=number(1e-9, 1e9), default=1.0, help="scale of --mesh's coordinates")
+    parser.add_argument("--allow-self-intersections", action="store_true",
+                        help="mesh a --mesh whose faces cross (as viscera mesh surface does)")
     parser.add_argument("--seconds", type=number(1e-6, 1e5, "s"), default=20.0, help="simulated time [s] (default 20)")
     parser.add_argument("--h-coarse", type=number(1e-6, 10, "m"), default=0.025, help="coarse edge length [m]")
     parser.add_argument("--h-min", type=number(1e-6, 10, "m"), default=0.006, help="finest edge length [m]")
@@ -451,7 +454,7 @@ def main_run(args: argparse.Namespace) -> int:
     if args.mesh is not None and not Path(args.mesh).is_file():
         raise UserError(f"--mesh {args.mesh}: no such file")
     options = ScenarioOptions(seconds=args.seconds, h_coarse=args.h_coarse, h_min=args.h_min, mesh=args.mesh,
-                              scale=args.scale)
+                              scale=args.scale, allow_self_intersections=args.allow_self_intersections)
     _check(options)
     shared = plan(options)
     out = Path(args.out)
