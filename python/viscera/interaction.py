@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 
 from ._viscera import ContactOptions, Twist, _Interaction, _run_contact_loop, _ToolRefinement
+from .multires import _budget
 
 __all__ = ["Interaction", "ToolRefinement", "run_contact_loop"]
 
@@ -104,18 +105,6 @@ class Interaction:
     def n_faces(self):
         """Faces of the tissue's surface the tree holds."""
         return self._impl.n_faces
-
-
-def _budget(max_operations, max_microseconds):
-    if max_operations is None:
-        max_operations = -1
-    elif int(max_operations) < 0:
-        raise ValueError("max_operations must be >= 0 or None")
-    if max_microseconds is None:
-        max_microseconds = math.inf
-    elif not float(max_microseconds) >= 0:
-        raise ValueError("max_microseconds must be a number >= 0 or None")
-    return int(max_operations), float(max_microseconds)
 
 
 class ToolRefinement:

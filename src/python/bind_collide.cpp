@@ -63,22 +63,6 @@ Eigen::Matrix3d m3(nb::handle obj, const char* what) {
 Eigen::Quaterniond quaternion_of(const Vector4d& wxyz) { return {wxyz(0), wxyz(1), wxyz(2), wxyz(3)}; }
 Vector4d wxyz_of(const Eigen::Quaterniond& q) { return {q.w(), q.x(), q.y(), q.z()}; }
 
-nb::dict operation_dict(const OperationStats& s) {
-  nb::dict d;
-  d["inserted"] = s.inserted;
-  d["split"] = s.split;
-  d["removed"] = s.removed;
-  d["refused"] = s.refused;
-  nb::dict why;
-  why["outside"] = s.outside, why["duplicate"] = s.duplicate, why["too_close"] = s.too_close;
-  why["boundary_conflict"] = s.boundary_conflict, why["flat"] = s.flat, why["removal_flat"] = s.removal_flat;
-  why["reference"] = s.reference, why["unknown"] = s.unknown, why["removal_conflict"] = s.removal_conflict;
-  why["has_force"] = s.has_force;
-  d["refused_by_reason"] = why;
-  d["microseconds"] = s.microseconds;
-  return d;
-}
-
 template <class T>
 nb::object array_of(const std::vector<T>& v) {
   return python::adopt(std::vector<T>(v), {v.size()});
@@ -276,9 +260,9 @@ void bind_collide(nb::module_& m) {
               s = self.update(interaction, b);
             }
             nb::dict d;
-            d["points"] = operation_dict(s.points);
-            d["released"] = operation_dict(s.released);
-            d["adapted"] = operation_dict(s.adapted);
+            d["points"] = stats_dict(s.points);
+            d["released"] = stats_dict(s.released);
+            d["adapted"] = stats_dict(s.adapted);
             d["adapt_ran"] = s.adapt_ran;
             d["merged"] = s.merged;
             d["microseconds"] = s.microseconds;

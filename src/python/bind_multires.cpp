@@ -47,30 +47,6 @@ Budget budget_of(long max_operations, double max_microseconds) {
   return b;
 }
 
-nb::dict stats_dict(const OperationStats& s) {
-  nb::dict d;
-  d["inserted"] = s.inserted;
-  d["split"] = s.split;
-  d["removed"] = s.removed;
-  d["refused"] = s.refused;
-  nb::dict why;
-  why["outside"] = s.outside;
-  why["duplicate"] = s.duplicate;
-  why["too_close"] = s.too_close;
-  why["boundary_conflict"] = s.boundary_conflict;
-  why["flat"] = s.flat;
-  why["removal_flat"] = s.removal_flat;
-  why["reference"] = s.reference;
-  why["unknown"] = s.unknown;
-  why["removal_conflict"] = s.removal_conflict;
-  why["has_force"] = s.has_force;
-  d["refused_by_reason"] = why;
-  d["microseconds"] = s.microseconds;
-  d["complete"] = s.complete;
-  d["added_vertices"] = adopt(std::vector<std::uint64_t>(s.added_vertices), {s.added_vertices.size()});
-  return d;
-}
-
 nb::dict slots_dict(const SlotChanges& s) {
   nb::dict d;
   std::vector<int> moved;
@@ -133,6 +109,30 @@ nb::dict change_dict(const MeshChange& c, const ChangeMaps& maps) {
 }
 
 }  // namespace
+
+nb::dict stats_dict(const OperationStats& s) {
+  nb::dict d;
+  d["inserted"] = s.inserted;
+  d["split"] = s.split;
+  d["removed"] = s.removed;
+  d["refused"] = s.refused;
+  nb::dict why;
+  why["outside"] = s.outside;
+  why["duplicate"] = s.duplicate;
+  why["too_close"] = s.too_close;
+  why["boundary_conflict"] = s.boundary_conflict;
+  why["flat"] = s.flat;
+  why["removal_flat"] = s.removal_flat;
+  why["reference"] = s.reference;
+  why["unknown"] = s.unknown;
+  why["removal_conflict"] = s.removal_conflict;
+  why["has_force"] = s.has_force;
+  d["refused_by_reason"] = why;
+  d["microseconds"] = s.microseconds;
+  d["complete"] = s.complete;
+  d["added_vertices"] = adopt(std::vector<std::uint64_t>(s.added_vertices), {s.added_vertices.size()});
+  return d;
+}
 
 void bind_multires(nb::module_& m) {
   m.def(

@@ -15,6 +15,9 @@ namespace viscera {
 
 void bind_multires(nanobind::module_& m);
 
+// what one Multiresolution call did, as Python sees it (inserted, split, removed, refused and why, ...)
+nanobind::dict stats_dict(const OperationStats& stats);
+
 // the C++ object with a record of its changes (for Python, which cannot take a callback under the
 // Multiresolution's mutex safely)
 struct PyMultires {
