@@ -17,10 +17,15 @@
 // The tissue's mesh may change between calls (Multiresolution): pass each change to update()
 // (e.g. from Multiresolution::on_change), which patches the surface tree locally.
 //
-// Threads: an Interaction is used from one thread at a time (the loop that steps the tissue); its
-// calls take the model's lock shared and the state's lock, as step() does. update() runs in the
-// thread that makes the change, so the loop that changes the mesh is the loop that steps it.
+// Threads: every call takes the Interaction's own mutex, then the model's lock shared and the
+// state's lock (as step() does), so calls from several threads are serialised, never torn. The
+// references that tool(), contacts(), contact() and tree() return are for the thread that makes the
+// calls (the next call changes them). Run the loop that changes the mesh (and so calls update())
+// in the thread that steps the tissue: a step between a change and its update() is refused (the
+// interaction has not followed the mesh yet). lock() holds the mutex for a reader of those references
+// (ToolRefinement reads the contacts so, and lets go before it changes the mesh).
 
+#include <mutex>
 #include <span>
 #include <vector>
 
@@ -83,6 +88,7 @@ class Interaction {
   void update(const MeshChange& change, const ChangeMaps& maps);
 
   const SurfaceTree& tree() const { return tree_; }
+  std::unique_lock<std::mutex> lock() const { return std::unique_lock(mutex_); }
   const Model& model() const { return model_; }
   const State& state() const { return state_; }
   ContactOptions options;
@@ -97,6 +103,7 @@ class Interaction {
   ContactSolver solver_;
   Contacts contacts_;
   ContactResult contact_;
+  mutable std::mutex mutex_;
   std::uint64_t topology_ = 0;  // the model's topology the tree follows
   bool changed_ = true;         // the mesh changed since the tree's last refit
   double slack_ = 0.0;          // [m] how far any vertex may have moved since the tree's last refit

@@ -53,6 +53,7 @@ void Interaction::set_pose(const Pose& pose, const Twist& velocity) {
     throw std::invalid_argument("the tool's pose or velocity is not finite");
   if (!(std::abs(pose.orientation.norm() - 1.0) <= 1e-9))
     throw std::invalid_argument("the tool's orientation is not a unit quaternion");
+  std::lock_guard guard(mutex_);
   tool_.pose = pose;
   tool_.velocity = velocity;
 }
@@ -64,6 +65,7 @@ void Interaction::check_topology() const {
 }
 
 void Interaction::refit() {
+  std::lock_guard guard(mutex_);
   std::shared_lock model_guard(model_.lock);
   std::lock_guard state_guard(state_.lock);
   check_topology();
@@ -83,6 +85,7 @@ double Interaction::refit_slack() const {
 }
 
 const Contacts& Interaction::collide() {
+  std::lock_guard guard(mutex_);
   std::shared_lock model_guard(model_.lock);
   std::lock_guard state_guard(state_.lock);
   check_topology();
@@ -114,6 +117,7 @@ const Contacts& Interaction::collide() {
 }
 
 StepInfo Interaction::relax(const StepOptions& step_options) {
+  std::lock_guard guard(mutex_);
   std::shared_lock model_guard(model_.lock);
   std::lock_guard state_guard(state_.lock);
   check_topology();
@@ -134,6 +138,7 @@ StepInfo Interaction::relax(const StepOptions& step_options) {
 }
 
 void Interaction::update(const MeshChange& change, const ChangeMaps& maps) {
+  std::lock_guard guard(mutex_);
   std::shared_lock model_guard(model_.lock);
   std::lock_guard state_guard(state_.lock);
   detail::check_state(model_, state_);

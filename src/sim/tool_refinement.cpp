@@ -66,6 +66,7 @@ ToolRefinementStats ToolRefinement::update(const Interaction& interaction, const
   std::vector<Vector3d> points, region;
   std::vector<std::uint64_t> leaving;
   {
+    const auto interaction_guard = interaction.lock();  // let go before the mesh changes (update() takes it)
     std::shared_lock model_guard(model.lock);
     const State& state = interaction.state();
     std::lock_guard state_guard(state.lock);

@@ -2,7 +2,9 @@
 // Tools, trajectories, the contact response and the split step of a tissue and a tool.
 #include <gtest/gtest.h>
 
+#include <atomic>
 #include <cmath>
+#include <thread>
 #include <limits>
 #include <set>
 
@@ -384,6 +386,48 @@ TEST(Interaction, FollowsTheLiveMeshThroughItsChanges) {
   mr.refine_region(tip, 0.03, 0.008, Budget{5});
   EXPECT_THROW(interaction.relax(options), std::invalid_argument);
   EXPECT_THROW(interaction.collide(), std::invalid_argument);
+}
+
+}  // namespace
+}  // namespace viscera
+
+namespace viscera {
+namespace {
+
+TEST(InteractionConcurrency, CallsFromTwoThreadsAreSerialised) {
+  // a device thread moving the tool and reading the force beside a thread stepping the tissue
+  Pressed p;
+  const double dt = stable_dt(p.model, Integrator::symplectic_euler);
+  const Trajectory path = p.press(0.006, 400 * dt);
+  StepOptions options;
+  options.dt = dt;
+  p.interaction.set_pose(path.at(0.0));  // over the block before either thread runs
+  std::atomic<bool> done{false};
+  std::atomic<int> step{0};
+  std::atomic<long> poses{0};
+  std::thread device([&] {
+    while (!done) {
+      const double t = step * dt;
+      p.interaction.set_pose(path.at(t), path.velocity(t));
+      p.interaction.collide();
+      ++poses;
+    }
+  });
+  try {
+    for (int k = 0; k < 400; ++k) {
+      step = k;
+      p.interaction.collide();
+      p.interaction.relax(options);
+    }
+  } catch (...) {
+    done = true;
+    device.join();
+    throw;
+  }
+  done = true;
+  device.join();
+  EXPECT_GT(poses.load(), 0);
+  for (int v = 0; v < p.model.n_vertices(); ++v) EXPECT_TRUE(at(p.state, v).allFinite());
 }
 
 }  // namespace
