@@ -20,7 +20,7 @@
 #include <mutex>
 #include <optional>
 #include <span>
-#include <unordered_set>
+#include <unordered_map>
 #include <vector>
 
 #include <Eigen/Core>
@@ -139,10 +139,12 @@ class Multiresolution {
   LiveMesh mesh_;
   mutable std::mutex mutex_;
   std::uint64_t topology_ = 0;  // the model's topology after the last change made here
-  // tets whose refinement point was refused for a reason no size lifts (flat, outside, boundary):
-  // the policies do not retry them until a change destroys them (else every call of a real-time loop
-  // spends its budget on the same refusals)
-  std::unordered_set<std::uint64_t> stuck_;
+  // tets whose refinement point was refused, with the smallest minimum edge that may lift it (0: no
+  // size does): the policies do not retry them until a change destroys them (else every call of a
+  // real-time loop spends its budget on the same refusals)
+  std::unordered_map<std::uint64_t, double> stuck_;
+  void remember_refusal(std::uint64_t tet, InsertStatus status, double min_edge);
+  bool stuck(std::uint64_t tet, double min_edge) const;
 };
 
 }  // namespace viscera

@@ -34,12 +34,7 @@ double longest_edge(const std::array<Eigen::Vector3d, 4>& p) {
 
 Eigen::Vector3d centroid(const std::array<Eigen::Vector3d, 4>& p) { return (p[0] + p[1] + p[2] + p[3]) / 4.0; }
 
-// a refusal that only a change of the tet's neighbourhood can lift, whatever the sizes asked (a
-// too_close refusal depends on the minimum edge the call passes)
-bool refused_for_good(InsertStatus status) {
-  return status == InsertStatus::flat || status == InsertStatus::outside || status == InsertStatus::boundary_conflict ||
-         status == InsertStatus::duplicate;
-}
+
 
 void check_budget(const Budget& b) {
   if (b.max_operations < 0) throw std::invalid_argument("budget: max_operations must be >= 0");
@@ -156,6 +151,18 @@ Multiresolution::Multiresolution(Model& model, std::vector<State*> states, const
   }
 }
 
+// A tet whose refinement point was refused is not retried until a change destroys it: for a reason
+// no size lifts (flat, outside, boundary conflict, duplicate) whatever the minimum edge asked, for a
+// vertex too close while the minimum edge asked is not below the refused one.
+void Multiresolution::remember_refusal(std::uint64_t tet, InsertStatus status, double min_edge) {
+  stuck_[tet] = status == InsertStatus::too_close ? min_edge : 0.0;
+}
+
+bool Multiresolution::stuck(std::uint64_t tet, double min_edge) const {
+  const auto found = stuck_.find(tet);
+  return found != stuck_.end() && min_edge >= found->second;
+}
+
 ChangeMaps Multiresolution::apply(const MeshChange& change) {
   ChangeMaps maps = apply_change(model_, states_, change, transfer);
   for (const std::uint64_t id : change.removed_tets) stuck_.erase(id);
@@ -249,7 +256,8 @@ OperationStats Multiresolution::refine_quality(const QualityOptions& options, co
   std::priority_queue<std::pair<double, std::uint64_t>> queue;
   auto consider = [&](const LiveTet& t) {
     const double r = radius_edge_ratio(t.points[0], t.points[1], t.points[2], t.points[3]), b = bound(centroid(t.points));
-    if (std::isfinite(r) && r > b && !stuck_.count(t.id)) queue.push({r / b, t.id});
+    if (std::isfinite(r) && r > b && !stuck(t.id, options.min_edge_fraction * longest_edge(t.points)))
+      queue.push({r / b, t.id});
   };
   mesh_.for_each_tet(consider);
   while (!queue.empty()) {
@@ -262,8 +270,9 @@ OperationStats Multiresolution::refine_quality(const QualityOptions& options, co
     if (!c.allFinite()) continue;
     // no new edge shorter than a fraction of the tet's longest (its circumcentre is at least half
     // the longest edge from every vertex; a face split near a vertex is refused)
-    const InsertResult r = call.insert(c, LiveMesh::Mode::refinement, options.min_edge_fraction * longest_edge(t.points));
-    if (!r.ok() && refused_for_good(r.status)) stuck_.insert(id);
+    const double min_edge = options.min_edge_fraction * longest_edge(t.points);
+    const InsertResult r = call.insert(c, LiveMesh::Mode::refinement, min_edge);
+    if (!r.ok()) remember_refusal(id, r.status, min_edge);
     for (const AddedTet& added : r.change.added_tets)
       if (mesh_.find_tet(added.id, t)) consider(t);
   }
@@ -290,9 +299,9 @@ OperationStats Multiresolution::adapt(const SizingField& field, const AdaptOptio
     // tets whose longest edge is above (1 + eta) h: their circumcentres, the most oversized first
     std::priority_queue<std::pair<double, std::uint64_t>> queue;
     auto consider = [&](const LiveTet& t) {
-      if (stuck_.count(t.id)) return;
-      const double ratio = longest_edge(t.points) / field.at(centroid(t.points));
-      if (ratio > up) queue.push({ratio, t.id});
+      const double h = field.at(centroid(t.points));
+      const double ratio = longest_edge(t.points) / h;
+      if (ratio > up && !stuck(t.id, options.min_edge_fraction * h)) queue.push({ratio, t.id});
     };
     mesh_.for_each_tet(consider);
     while (!queue.empty()) {
@@ -309,7 +318,7 @@ OperationStats Multiresolution::adapt(const SizingField& field, const AdaptOptio
       if (c.allFinite()) r = call.insert(c, LiveMesh::Mode::refinement, min_edge);
       if (!r.ok() && r.status == InsertStatus::outside && call.more())
         r = call.insert(centroid(t.points), LiveMesh::Mode::point, min_edge);
-      if (!r.ok() && refused_for_good(r.status)) stuck_.insert(id);
+      if (!r.ok()) remember_refusal(id, r.status, min_edge);
       for (const AddedTet& added : r.change.added_tets)
         if (mesh_.find_tet(added.id, t)) consider(t);
     }
