@@ -77,8 +77,16 @@ class Interaction {
   // Allocates nothing (as step() and collide()).
   StepInfo relax(const StepOptions& options);
   const ContactResult& contact() const { return contact_; }
-  Eigen::Vector3d force() const { return contact_.force; }  // [N] on the tool, over the last relax
-  Eigen::Vector3d torque() const { return contact_.torque; }  // [N m] about the tool origin
+  // [N] on the tool, over the last relax; [N m] about the tool origin (both under the mutex: a
+  // device thread may read them while another steps)
+  Eigen::Vector3d force() const {
+    std::lock_guard guard(mutex_);
+    return contact_.force;
+  }
+  Eigen::Vector3d torque() const {
+    std::lock_guard guard(mutex_);
+    return contact_.torque;
+  }
 
   // Refits the surface tree to the state now: after positions were written by hand (collide() and
   // relax() track only the engine's own moves).

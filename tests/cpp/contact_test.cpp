@@ -410,6 +410,7 @@ TEST(InteractionConcurrency, CallsFromTwoThreadsAreSerialised) {
       const double t = step * dt;
       p.interaction.set_pose(path.at(t), path.velocity(t));
       p.interaction.collide();
+      EXPECT_TRUE(p.interaction.force().allFinite());  // the haptic force, read beside the steps
       ++poses;
     }
   });
