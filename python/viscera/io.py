@@ -303,7 +303,8 @@ def _read_msh1(path: Path) -> tuple[np.ndarray, np.ndarray, list[str]]:
 
 
 def _check_node_tags(path: Path) -> None:
-    """Refuse a Gmsh 2 or 4 file whose node tags would make meshio fill gigabytes.
+    """Refuse a Gmsh 2 or 4 file whose node tags, or (binary) declared counts of nodes and elements,
+    would make meshio fill gigabytes.
 
     meshio maps node tags to indices through an array as long as the largest tag, so one corrupt
     tag in a small file would cost 8 bytes per unit of it: the tags are read first, as meshio
@@ -320,7 +321,11 @@ def _check_node_tags(path: Path) -> None:
                     binary, size = mode == b"1", int(size)
                 elif line.strip() == b"$Nodes" and version:
                     n, largest = _node_tags(f, version, binary, size)
+                elif line.strip() == b"$Elements" and version and binary:
+                    _check_element_count(f, version, size)
                     break
+    except _Oversized as error:
+        raise ValueError(f"{_shown(path)}: {error}; the file is probably corrupt or truncated") from None
     except Exception:  # a malformed file
         pass
     if largest > max(64 * n, 1 << 24):
@@ -330,11 +335,38 @@ def _check_node_tags(path: Path) -> None:
         )
 
 
+def _check_element_count(f, version: bytes, size: int) -> None:
+    """Raises _Oversized when a binary $Elements section whose first line f is at declares more
+    elements than the rest of the file can hold (each takes at least a tag and a node: 2 numbers)."""
+    left = os.fstat(f.fileno()).st_size - f.tell()
+    if version.startswith(b"2"):
+        declared, least = int(f.readline()), 16  # a header of 3 int32 per group, then a tag and a node
+    else:
+        unsigned = np.dtype("L") if version.startswith(b"4.0") else np.dtype(f"u{size}")
+        header = np.frombuffer(f.read(2 * unsigned.itemsize), unsigned)
+        if len(header) < 2:
+            return
+        declared, least = int(header[1]), 2 * unsigned.itemsize
+    if declared * least > left:
+        raise _Oversized(f"$Elements declares {declared} elements of at least {least} bytes, but only {left} bytes follow")
+
+
+class _Oversized(Exception):
+    """A binary count that the rest of the file cannot hold."""
+
+
 def _node_tags(f, version: bytes, binary: bool, size: int) -> tuple[int, int]:
-    """(number, largest) of the node tags of the $Nodes section whose first line f is at."""
+    """(number, largest) of the node tags of the $Nodes section whose first line f is at.
+    Raises _Oversized for a binary block that declares more than the rest of the file holds (meshio
+    would allocate for the count it declares)."""
+    end = os.fstat(f.fileno()).st_size
+
     def read(dtype, n: int) -> np.ndarray:
         """n binary numbers of dtype (fewer at the end of the file)."""
         dtype = np.dtype(dtype)
+        left = end - f.tell()
+        if n * dtype.itemsize > left:
+            raise _Oversized(f"a $Nodes block declares {n} numbers of {dtype.itemsize} bytes, but only {left} bytes follow")
         data = f.read(n * dtype.itemsize)
         return np.frombuffer(data, dtype, len(data) // dtype.itemsize)
 
@@ -345,12 +377,22 @@ def _node_tags(f, version: bytes, binary: bool, size: int) -> tuple[int, int]:
     # MSH 2: a count, then "tag x y z" lines (binary: meshio insists on the tags 1..n)
     if version.startswith(b"2"):
         n = int(f.readline())
+        if binary and n * 28 > end - f.tell():
+            raise _Oversized(f"$Nodes declares {n} nodes of 28 bytes, but only {end - f.tell()} bytes follow")
         return n, (n if binary else int(np.max(first_numbers(n), initial=0)))
 
     # MSH 4: blocks of nodes; 4.0 has a "tag x y z" per node, 4.1 all the block's tags, then its coordinates
     legacy = version.startswith(b"4.0")
     unsigned = np.dtype("L") if legacy else np.dtype(f"u{size}")
-    blocks = int(read(unsigned, 2 if legacy else 4)[0]) if binary else int(f.readline().split()[0])
+    if binary:
+        header = read(unsigned, 2 if legacy else 4)
+        blocks, declared = int(header[0]), int(header[1])
+        # every node takes its coordinates (3 doubles) and, in 4.1, its tag
+        per_node = 24 + (4 if legacy else size)
+        if declared * per_node > end - f.tell():
+            raise _Oversized(f"$Nodes declares {declared} nodes of {per_node} bytes, but only {end - f.tell()} bytes follow")
+    else:
+        blocks = int(f.readline().split()[0])
     n, largest = 0, 0
     for _ in range(blocks):
         if binary:

@@ -349,6 +349,25 @@ def test_gmsh_node_tags_that_would_need_gigabytes(tmp_path):
     assert f"node tags reach {3 << 40} for 5 nodes" in read_error(path)
 
 
+def test_gmsh_binary_counts_the_file_cannot_hold(tmp_path):
+    # a binary MSH 4.1 file whose $Nodes (or $Elements) header declares far more than follows:
+    # meshio would allocate for the count (the fuzzer's first finding here: 637534213 nodes, 14 GiB)
+    path = sample(tmp_path, "msh41-binary")
+    good = path.read_bytes()
+    data = bytearray(good)
+    at = data.index(b"$Nodes\n") + 7 + 8  # the header's total number of nodes
+    assert int.from_bytes(data[at : at + 8], "little") == 5
+    data[at : at + 8] = (637534213).to_bytes(8, "little")
+    path.write_bytes(bytes(data))
+    assert "$Nodes declares 637534213 nodes of 32 bytes, but only" in read_error(path)
+    data = bytearray(good)
+    at = data.index(b"$Elements\n") + 10 + 8  # the header's total number of elements
+    assert int.from_bytes(data[at : at + 8], "little") == 2
+    data[at : at + 8] = (1 << 40).to_bytes(8, "little")
+    path.write_bytes(bytes(data))
+    assert f"$Elements declares {1 << 40} elements of at least 16 bytes" in read_error(path)
+
+
 def test_a_file_it_refers_to_is_missing(tmp_path):
     path = tmp_path / "include.inp"
     path.write_text("*HEADING\n*INCLUDE, INPUT=elsewhere.inp\n")
