@@ -80,7 +80,8 @@ UBSAN_ENV := UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1
 # otherwise aborts at the first C++ exception ("CHECK failed: ... real___cxa_throw").
 ASAN_CPP_ENV := ASAN_OPTIONS=halt_on_error=1:detect_leaks=1:detect_stack_use_after_return=1 $(UBSAN_ENV)
 ASAN_PY_ENV := LD_PRELOAD="$(shell g++ -print-file-name=libasan.so) $(shell g++ -print-file-name=libstdc++.so)" \
-               ASAN_OPTIONS=halt_on_error=1:detect_leaks=0 $(UBSAN_ENV) PYTHONMALLOC=malloc PYTHONUNBUFFERED=1
+               ASAN_OPTIONS=halt_on_error=1:detect_leaks=0 $(UBSAN_ENV) PYTHONMALLOC=malloc PYTHONUNBUFFERED=1 \
+               VISCERA_SANITIZED=address
 # threading tests, by name: C++ (gtest names, ctest -R) and Python (pytest -k, names and markers)
 TSAN_CTEST_REGEX := Concurrency|Thread|Stress
 TSAN_PYTEST_K := thread or concurrent or stress

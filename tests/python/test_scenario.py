@@ -2,6 +2,7 @@
 """The organ scenario: `viscera scenario organ`, its outputs and its Python use (small and short here)."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -13,6 +14,11 @@ import viscera.io
 from viscera.scenario import organ
 
 SMALL = ["--seconds", "0.5", "--h-coarse", "0.05", "--h-min", "0.02", "--quiet"]
+
+# whole scenario runs in subprocesses: under a sanitizer (make test-asan sets VISCERA_SANITIZED) they
+# take minutes of the CI's budget, and the C++ they run is what the sanitized C++ tests run
+end_to_end = pytest.mark.skipif(bool(os.environ.get("VISCERA_SANITIZED")),
+                                reason="whole scenario runs are left to the unsanitized suite (make test)")
 
 
 def viscera(*args):
@@ -38,6 +44,7 @@ def test_the_trajectory_touches_indents_slides_and_leaves():
     assert path.at(2.0).position[2] > path.at(1.7).position[2]            # away
 
 
+@end_to_end
 def test_compare_writes_every_output_and_the_models_share_their_reference_vertices(tmp_path):
     run = viscera("scenario", "organ", "--compare", *SMALL, "--out", str(tmp_path), "--json", str(tmp_path / "c.json"))
     assert run.returncode == 0, run.stderr
@@ -87,6 +94,7 @@ def test_mistakes_exit_2_with_one_line(tmp_path, args, message):
     assert message in run.stderr and len(run.stderr.strip().splitlines()) == 1
 
 
+@end_to_end
 def test_a_surface_file_works_too(tmp_path):
     liver = __import__("pathlib").Path(__file__).resolve().parents[2].parent / "shared/data/meshes/liver.obj"
     if not liver.exists():
