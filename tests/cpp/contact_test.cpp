@@ -140,7 +140,7 @@ struct Pressed {
 };
 
 // the height of the tissue's top surface over (x, y): its upward faces at the state's positions
-double top_height(const Model& model, const State& state, const SurfaceTree& tree, double x, double y) {
+double top_height(const State& state, const SurfaceTree& tree, double x, double y) {
   double height = -std::numeric_limits<double>::infinity();
   for (int f = 0; f < tree.n_faces(); ++f) {
     const auto& s = tree.face_vertices(f);
@@ -154,7 +154,6 @@ double top_height(const Model& model, const State& state, const SurfaceTree& tre
     if (wb < -1e-12 || wc < -1e-12 || wb + wc > 1 + 1e-12) continue;
     height = std::max(height, a.z() + wb * (b.z() - a.z()) + wc * (c.z() - a.z()));
   }
-  (void)model;
   return height;
 }
 
@@ -166,7 +165,7 @@ double tip_penetration(const Pressed& p) {
     for (int j = 0; j <= 4; ++j) {
       const Vector3d q = tip.centre + (i / 2.0 - 1) * tip.half_extents.x() * tip.axes.col(0) +
                          (j / 2.0 - 1) * tip.half_extents.y() * tip.axes.col(1) - tip.half_extents.z() * tip.axes.col(2);
-      worst = std::max(worst, top_height(p.model, p.state, p.interaction.tree(), q.x(), q.y()) - q.z());
+      worst = std::max(worst, top_height(p.state, p.interaction.tree(), q.x(), q.y()) - q.z());
     }
   return worst;
 }

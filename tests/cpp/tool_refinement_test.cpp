@@ -20,7 +20,7 @@ using Eigen::Vector3d;
 Vector3d at(const State& s, int i) { return {s.positions[3 * i], s.positions[3 * i + 1], s.positions[3 * i + 2]}; }
 
 // the block's invariants through online changes (as the multiresolution's property tests check them)
-void expect_invariants(const Model& model, const State& state, const Multiresolution& mr, const Interaction& interaction,
+void expect_invariants(const Model& model, const Multiresolution& mr, const Interaction& interaction,
                        double volume) {
   mr.validate();
   validate(model);
@@ -59,7 +59,9 @@ TEST(ToolRefinement, RefinesWhereTheToolTouchesAndCoarsensWhenItLeaves) {
     interaction.refit();  // the tree fitted exactly, for its full check
     interaction.tree().validate(std::span<const double>(state.positions.data(), state.positions.size()));
     const ToolRefinementStats stats = refinement.update(interaction, Budget{40});
-    EXPECT_EQ(stats.points.refused + stats.released.refused, stats.points.refused + stats.released.refused);
+    // the three steps share the call's budget of 40 operations
+    const auto ops = [](const OperationStats& o) { return o.inserted + o.split + o.removed + o.refused; };
+    EXPECT_LE(ops(stats.points) + ops(stats.released) + ops(stats.adapted), 40);
     step_options.dt = stable_dt(model, Integrator::symplectic_euler);
     interaction.relax(step_options);
     most_vertices = std::max(most_vertices, model.n_vertices());
@@ -69,9 +71,9 @@ TEST(ToolRefinement, RefinesWhereTheToolTouchesAndCoarsensWhenItLeaves) {
         const int slot = model.incidence.vertex_slot.at(id);
         nearest_inserted = std::min(nearest_inserted, distance(interaction.tool(), at(state, slot)));
       }
-    if (++iterations % 25 == 0) expect_invariants(model, state, mr, interaction, volume);
+    if (++iterations % 25 == 0) expect_invariants(model, mr, interaction, volume);
   }
-  expect_invariants(model, state, mr, interaction, volume);
+  expect_invariants(model, mr, interaction, volume);
   // points went in at the contact, on the tool's surface
   EXPECT_GT(most_inserted, 0);
   EXPECT_GT(most_vertices, reference_vertices);
