@@ -86,6 +86,12 @@ def test_compare_writes_every_output_and_the_models_share_their_reference_vertic
     (["--model", "low", "--mesh", "/no/such.obj", "--out", "X"], "no such file"),
     (["--model", "low", "--h-min", "0.05", "--h-coarse", "0.02", "--out", "X"], "h_min"),
     (["--model", "low", "--seconds", "nan", "--out", "X"], "seconds"),
+    (["--model", "low", "--h-min", "0.02,0.01", "--out", "X"], "need --compare"),
+    (["--compare", "--h-min", "0.02,0.02", "--out", "X"], "repeated"),
+    (["--compare", "--h-min", "0.02,0.06", "--out", "X"], "h_min"),
+    (["--model", "low", "--stiffness", "hooke", "--out", "X"], "unknown stiffness rule"),
+    (["--model", "low", "--stiffness", "isotropic_fit:0.6", "--out", "X"], "Poisson ratio"),
+    (["--model", "low", "--damping", "viscous", "--out", "X"], "invalid choice"),
 ])
 def test_mistakes_exit_2_with_one_line(tmp_path, args, message):
     args = [str(tmp_path / "o") if a == "X" else a for a in args]
@@ -105,3 +111,41 @@ def test_a_surface_file_works_too(tmp_path):
     assert run.returncode == 0, run.stderr
     s = json.loads((tmp_path / "multires" / "summary.json").read_text())
     assert s["vertices"]["max"] > s["vertices"]["min"]
+
+
+@end_to_end
+def test_a_list_of_h_min_makes_the_tradeoff_curve(tmp_path):
+    short = ["--seconds", "0.3", "--h-coarse", "0.05", "--quiet"]
+    run = viscera("scenario", "organ", "--compare", *short, "--h-min", "0.03,0.02", "--out", str(tmp_path),
+                  "--json", str(tmp_path / "t.json"))
+    assert run.returncode == 0, run.stderr
+    curve = json.loads((tmp_path / "tradeoff.json").read_text())
+    assert json.loads((tmp_path / "t.json").read_text()) == curve
+    assert (curve["stiffness"], curve["poisson"], curve["damping"]) == ("van_gelder", 0.25, "paloc")
+    assert [row["h_min"] for row in curve["runs"]] == [0.03, 0.02]  # coarsest first
+    assert (tmp_path / "tradeoff.png").stat().st_size > 0
+    for row in curve["runs"]:
+        folder = tmp_path / f"h_min_{1000 * row['h_min']:g}mm"
+        assert json.loads((folder / "compare.json").read_text())["multires"] == {
+            k: v for k, v in row["multires"].items() if k != "vertices"}
+        assert json.loads((folder / "multires" / "summary.json").read_text())["options"]["h_min"] == row["h_min"]
+    # the finer h_min refines more, in high and at the tool
+    coarse, fine = curve["runs"]
+    assert fine["high"]["vertices"] > coarse["high"]["vertices"]
+    assert fine["multires"]["vertices"]["max"] > coarse["multires"]["vertices"]["max"]
+    # low runs once (out/low), and is compared with each row's high
+    assert (tmp_path / "low" / "summary.json").exists() and not (tmp_path / "h_min_20mm" / "low").exists()
+    assert coarse["low"]["iteration_rate_hz"] == fine["low"]["iteration_rate_hz"]
+    assert coarse["low"]["force_rms_error_rel"] != fine["low"]["force_rms_error_rel"]
+
+
+@end_to_end
+def test_the_stiffness_and_damping_rules_given_reach_the_model(tmp_path):
+    run = viscera("scenario", "organ", "--model", "low", "--seconds", "0.3", "--h-coarse", "0.05", "--h-min", "0.02",
+                  "--quiet", "--stiffness", "isotropic_fit:0.3", "--damping", "kelvin_voigt", "--out", str(tmp_path))
+    assert run.returncode == 0, run.stderr
+    summary = json.loads((tmp_path / "low" / "summary.json").read_text())
+    assert [summary["options"][k] for k in ("stiffness", "poisson", "damping")] == ["isotropic_fit", 0.3, "kelvin_voigt"]
+    # the same mesh under eq. 2 and paloc has another stable step
+    default = organ.Organ("low", organ.ScenarioOptions(seconds=0.3, h_coarse=0.05, h_min=0.02))
+    assert summary["dt"]["min"] != pytest.approx(default.model.dt_damped, rel=1e-3)

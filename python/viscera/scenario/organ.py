@@ -15,6 +15,8 @@ Python use::
 
     from viscera.scenario import organ
     result = organ.run("multires", organ.ScenarioOptions(seconds=0.2), out="out/organ")
+    curve = organ.tradeoff(organ.ScenarioOptions(seconds=0.5, stiffness="isotropic_fit"),
+                           [0.012, 0.009], out="out/tradeoff")   # the comparison at each h_min [m]
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ import json
 import math
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +55,7 @@ class ScenarioOptions:
     band: float = 0.25         # the fixed band: the lowest band * height of the organ (its bed and ligament)
     stiffness: str = "van_gelder"
     damping: str = "paloc"
+    poisson: float = 0.25      # the material's Poisson ratio (above 1/4 adds the tets' volume term)
     mesh: str | None = None    # a closed surface file; None: the generated organ
     scale: float = 1.0         # applied to --mesh's coordinates
     allow_self_intersections: bool = False  # mesh a surface whose faces cross (a small fold: a small defect)
@@ -140,7 +143,8 @@ def plan(options: ScenarioOptions, surface=None) -> Plan:
     mesh = vs.mesh_surface(vertices, faces, options.h_coarse, allow_self_intersections=options.allow_self_intersections)
     z = mesh.vertices[:, 2]
     fixed = z < z.min() + options.band * (z.max() - z.min())
-    model = vs.make_model(mesh, fixed=fixed, stiffness=options.stiffness, damping=options.damping)
+    model = vs.make_model(mesh, fixed=fixed, material=vs.Material(poisson=options.poisson),
+                          stiffness=options.stiffness, damping=options.damping)
     state = vs.State(model)
     vs.solve_static(model, state)
     x = np.array(state.positions)
@@ -161,7 +165,8 @@ class Organ:
         self.kind, self.options = kind, options
         shared = shared if shared is not None else plan(options)
         self.path, self.contact_point = shared.path, shared.contact_rest
-        self.model = vs.make_model(shared.mesh, fixed=shared.fixed, stiffness=options.stiffness, damping=options.damping)
+        self.model = vs.make_model(shared.mesh, fixed=shared.fixed, material=vs.Material(poisson=options.poisson),
+                                   stiffness=options.stiffness, damping=options.damping)
         self.reference_vertices = shared.mesh.vertices.shape[0]
         self.state = vs.State(self.model)
         self.multires = vs.Multiresolution(self.model, [self.state], min_edge_length=0.3 * options.h_min)
@@ -325,6 +330,42 @@ def compare(results: dict[str, dict], seconds: float) -> dict:
     return out
 
 
+def _write_comparison(results: dict[str, dict], seconds: float, out: Path) -> dict:
+    """compare.json and forces.png in `out`; returns the comparison."""
+    comparison = compare(results, seconds)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "compare.json").write_text(json.dumps(comparison, indent=1) + "\n")
+    _plot_forces(results, out / "forces.png")
+    return comparison
+
+
+def tradeoff(options: ScenarioOptions, h_mins, out: str | Path, *, progress: bool = True,
+             shared: Plan | None = None) -> dict:
+    """The trade-off over the finest edge length: the comparison (:func:`compare`) at each h_min [m]
+    of `h_mins`. The low model does not depend on h_min and runs once (out/low); high and multires run
+    per value in out/h_min_<mm>mm/, each with its compare.json and forces.png. Writes out/tradeoff.json
+    (returned) and out/tradeoff.png (force error and collision + refinement share against the
+    iteration-rate ratio)."""
+    out = Path(out)
+    shared = shared if shared is not None else plan(options)
+    low = run("low", options, out, progress=progress, shared=shared)
+    rows = []
+    for h in sorted(h_mins, reverse=True):
+        at = replace(options, h_min=float(h))
+        folder = out / f"h_min_{1000 * h:g}mm"
+        results = {"low": low, **{kind: run(kind, at, folder, progress=progress, shared=shared)
+                                  for kind in ("high", "multires")}}
+        c = _write_comparison(results, options.seconds, folder)
+        c["high"]["vertices"] = results["high"]["vertices"]["max"]
+        c["multires"]["vertices"] = results["multires"]["vertices"]
+        rows.append({"h_min": float(h), **c, "folder": str(folder)})
+    curve = {"seconds": options.seconds, "h_coarse": options.h_coarse, "stiffness": options.stiffness,
+             "poisson": options.poisson, "damping": options.damping, "mesh": options.mesh, "runs": rows}
+    (out / "tradeoff.json").write_text(json.dumps(curve, indent=1) + "\n")
+    _plot_tradeoff(curve, out / "tradeoff.png")
+    return curve
+
+
 def _share(summary: dict, seconds: float) -> float:
     """(collision + refinement) / iteration time over the contact phase."""
     r = summary["_record"]
@@ -427,10 +468,50 @@ def _plot_forces(results: dict[str, dict], path: Path) -> None:
     plt.close(fig)
 
 
+def _plot_tradeoff(curve: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = curve["runs"]
+    rate = [r["multires"]["iteration_rate_ratio"] for r in rows]
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    ax.plot(rate, [100 * r["multires"]["force_rms_error_rel"] for r in rows], "o-", color="tab:blue",
+            label="multires force error")
+    ax.plot(rate, [100 * r["multires"]["displacement_error_rel"] for r in rows], "s--", color="tab:green",
+            label="multires displacement error")
+    ax.plot(rate, [100 * r["multires"]["collision_refinement_share"] for r in rows], "^:", color="tab:orange",
+            label="collision + refinement share")
+    ax.plot([r["low"]["iteration_rate_ratio"] for r in rows], [100 * r["low"]["force_rms_error_rel"] for r in rows],
+            "x", color="tab:red", label="low force error")
+    for r, x in zip(rows, rate):
+        ax.annotate(f"{1000 * r['h_min']:g} mm", (x, 100 * r["multires"]["force_rms_error_rel"]),
+                    textcoords="offset points", xytext=(4, 4), fontsize=8)
+    ax.axhline(5, color="grey", lw=0.6, ls=":")
+    ax.set_xscale("log")
+    ax.set_xlabel("iteration rate / high's at the same h_min (contact phase, medians)")
+    ax.set_ylabel("% (against high)")
+    ax.set_title(f"organ scenario: the trade-off over the finest edge length ({curve['stiffness']})")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 # --- the command ----------------------------------------------------------------------------------
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from viscera.bench_refine import step_rule
     from viscera.cli import number, output_file, output_folder
+    from viscera.study.consistency import DAMPING_RULES
+
+    def lengths(text: str) -> tuple[float, ...]:
+        parse = number(1e-6, 10, " m")
+        values = tuple(parse(item) for item in text.split(","))
+        if len(set(values)) != len(values):
+            raise argparse.ArgumentTypeError(f"{text!r}: a value is repeated")
+        return values
 
     parser.add_argument("--model", choices=MODELS, help="the model to run (or --compare for all three)")
     parser.add_argument("--compare", action="store_true", help="run low, high and multires; write compare.json")
@@ -440,7 +521,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="mesh a --mesh whose faces cross (as viscera mesh surface does)")
     parser.add_argument("--seconds", type=number(1e-6, 1e5, "s"), default=20.0, help="simulated time [s] (default 20)")
     parser.add_argument("--h-coarse", type=number(1e-6, 10, "m"), default=0.025, help="coarse edge length [m]")
-    parser.add_argument("--h-min", type=number(1e-6, 10, "m"), default=0.006, help="finest edge length [m]")
+    parser.add_argument("--h-min", type=lengths, default=(0.006,),
+                        help="finest edge length [m] (default 0.006); with --compare, a comma-separated list "
+                             "makes the trade-off curve over it (tradeoff.json, tradeoff.png)")
+    parser.add_argument("--stiffness", type=step_rule, default=("van_gelder", 0.25),
+                        help="stiffness rule, optionally :POISSON (default van_gelder; isotropic_fit matches "
+                             "linear elasticity on every mesh)")
+    parser.add_argument("--damping", choices=DAMPING_RULES, default="paloc", help="damping rule (default paloc)")
     parser.add_argument("--out", type=output_folder, required=True, help="folder for the results")
     parser.add_argument("--json", type=output_file, help="also write the summary (or comparison) here")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -451,13 +538,28 @@ def main_run(args: argparse.Namespace) -> int:
 
     if args.compare == (args.model is not None):
         raise UserError("give either --model {low,high,multires} or --compare")
+    if len(args.h_min) > 1 and not args.compare:
+        raise UserError("several --h-min values (a trade-off curve) need --compare")
     if args.mesh is not None and not Path(args.mesh).is_file():
         raise UserError(f"--mesh {args.mesh}: no such file")
-    options = ScenarioOptions(seconds=args.seconds, h_coarse=args.h_coarse, h_min=args.h_min, mesh=args.mesh,
-                              scale=args.scale, allow_self_intersections=args.allow_self_intersections)
-    _check(options)
+    options = ScenarioOptions(seconds=args.seconds, h_coarse=args.h_coarse, h_min=args.h_min[0], mesh=args.mesh,
+                              scale=args.scale, allow_self_intersections=args.allow_self_intersections,
+                              stiffness=args.stiffness[0], poisson=args.stiffness[1], damping=args.damping)
+    for h in args.h_min:
+        _check(replace(options, h_min=h))
     shared = plan(options)
     out = Path(args.out)
+    if len(args.h_min) > 1:
+        curve = tradeoff(options, args.h_min, out, progress=not args.quiet, shared=shared)
+        for row in curve["runs"]:
+            print(f"h_min {1000 * row['h_min']:5.2f} mm: high {row['high']['vertices']} vertices; multires "
+                  f"x{row['multires']['iteration_rate_ratio']:.3g}, force error "
+                  f"{100 * row['multires']['force_rms_error_rel']:.1f} % (low {100 * row['low']['force_rms_error_rel']:.1f} %), "
+                  f"share {100 * row['multires']['collision_refinement_share']:.1f} %")
+        print(f"trade-off: {out / 'tradeoff.json'}, {out / 'tradeoff.png'}")
+        if args.json is not None:
+            Path(args.json).write_text(json.dumps(curve, indent=1) + "\n")
+        return 0
     kinds = MODELS if args.compare else (args.model,)
     results = {kind: run(kind, options, out, progress=not args.quiet, shared=shared) for kind in kinds}
     for kind, s in results.items():
@@ -466,9 +568,7 @@ def main_run(args: argparse.Namespace) -> int:
               f"{out / kind}")
     written = {kind: {k: v for k, v in s.items() if not k.startswith("_")} for kind, s in results.items()}
     if args.compare:
-        comparison = compare(results, options.seconds)
-        (out / "compare.json").write_text(json.dumps(comparison, indent=1) + "\n")
-        _plot_forces(results, out / "forces.png")
+        comparison = _write_comparison(results, options.seconds, out)
         for kind in ("low", "multires"):
             c = comparison[kind]
             print(f"{kind:9s} vs high: iteration rate x{c['iteration_rate_ratio']:.3g}, force error "
@@ -478,4 +578,3 @@ def main_run(args: argparse.Namespace) -> int:
     if args.json is not None:
         Path(args.json).write_text(json.dumps(written if args.compare else written[args.model], indent=1) + "\n")
     return 0
-
