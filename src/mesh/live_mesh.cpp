@@ -139,11 +139,34 @@ void change_faces(LiveMesh::Impl& m, const FaceList& before, const FaceList& aft
     }
 }
 
+// A new tet's corners, listed from its smallest vertex id by an even permutation (the orientation
+// kept): the same list whatever order CGAL holds the cell's vertices in.
 AddedTet added_tet(Cell_handle c) {
   AddedTet t;
   t.id = c->info().id;
-  for (int a = 0; a < 4; ++a) t.vertices[static_cast<std::size_t>(a)] = c->vertex(a)->info().id;
+  std::array<std::uint64_t, 4> v;
+  for (int a = 0; a < 4; ++a) v[static_cast<std::size_t>(a)] = c->vertex(a)->info().id;
+  const auto lowest = static_cast<std::size_t>(std::min_element(v.begin(), v.end()) - v.begin());
+  // the even permutation that brings the lowest to the front: (01)(23), (02)(13), (03)(12)
+  static constexpr std::array<std::array<std::size_t, 4>, 4> front{{{0, 1, 2, 3}, {1, 0, 3, 2}, {2, 3, 0, 1}, {3, 2, 1, 0}}};
+  for (std::size_t a = 0; a < 4; ++a) t.vertices[a] = v[front[lowest][a]];
+  // then rotate the other three (a cyclic rotation is even) to start from their lowest
+  std::rotate(t.vertices.begin() + 1, std::min_element(t.vertices.begin() + 1, t.vertices.end()), t.vertices.end());
   return t;
+}
+
+// Cells in the order of their sorted vertex ids (the infinite vertex last). CGAL's removal grows the
+// re-triangulation of a hole from an unordered map keyed by vertex handles, so the order of the cells
+// it gives, and of every walk after it, follows where the allocator put them: new tets are numbered
+// and listed in this order instead, so that the model's arrays (and their rounding) repeat exactly.
+void sort_cells(const Delaunay& dt, std::vector<Cell_handle>& cells) {
+  const auto key = [&](Cell_handle c) {
+    std::array<std::uint64_t, 4> k;
+    for (int a = 0; a < 4; ++a) k[static_cast<std::size_t>(a)] = dt.is_infinite(c->vertex(a)) ? kNoId : c->vertex(a)->info().id;
+    std::sort(k.begin(), k.end());
+    return k;
+  };
+  std::sort(cells.begin(), cells.end(), [&](Cell_handle a, Cell_handle b) { return key(a) < key(b); });
 }
 
 // The corners of a finite facet in the order of their vertex ids, and its key: the same numbers
@@ -333,8 +356,13 @@ InsertResult LiveMesh::Impl::insert(const Eigen::Vector3d& x, int depth, Cell_ha
   // the sources: the containing tet's corners, with the point's barycentric coordinates in it
   AddedVertex added;
   {
+    // the corners in the order of their ids (the weights, and the sums over them, then repeat
+    // exactly whatever order CGAL holds the cell's vertices in)
+    std::array<Vertex_handle, 4> corner;
+    for (int a = 0; a < 4; ++a) corner[static_cast<std::size_t>(a)] = container->vertex(a);
+    std::sort(corner.begin(), corner.end(), [](Vertex_handle a, Vertex_handle b) { return a->info().id < b->info().id; });
     std::array<Eigen::Vector3d, 4> q;
-    for (int a = 0; a < 4; ++a) q[static_cast<std::size_t>(a)] = xyz(container->vertex(a));
+    for (std::size_t a = 0; a < 4; ++a) q[a] = xyz(corner[a]);
     const double whole = signed_volume(q[0], q[1], q[2], q[3]);
     double sum = 0.0;
     for (int a = 0; a < 4; ++a) {
@@ -342,7 +370,7 @@ InsertResult LiveMesh::Impl::insert(const Eigen::Vector3d& x, int depth, Cell_ha
       r[static_cast<std::size_t>(a)] = x;
       const double w = a < 3 ? signed_volume(r[0], r[1], r[2], r[3]) / whole : 1.0 - sum;
       sum += w;
-      added.sources[static_cast<std::size_t>(a)] = container->vertex(a)->info().id;
+      added.sources[static_cast<std::size_t>(a)] = corner[static_cast<std::size_t>(a)]->info().id;
       added.weights[static_cast<std::size_t>(a)] = w;
     }
     // a point on a face or an edge of its tet: the weights of the corners off it are rounding
@@ -374,13 +402,17 @@ InsertResult LiveMesh::Impl::insert(const Eigen::Vector3d& x, int depth, Cell_ha
   created.clear();
   for (const Outer& o : outer) {
     const Cell_handle k = o.cell->neighbor(o.index);
-    k->info() = {o.inside ? next_tet_id++ : kNoId, o.inside};
-    if (o.inside) {
+    k->info() = {kNoId, o.inside};
+    created.push_back(k);
+  }
+  sort_cells(dt, created);
+  for (const Cell_handle k : created)
+    if (k->info().inside) {
+      k->info().id = next_tet_id++;
       change.added_tets.push_back(added_tet(k));
       tets[k->info().id] = k;
     }
-    created.push_back(k);
-  }
+  std::sort(change.removed_tets.begin(), change.removed_tets.end());
   boundary_of(*this, created, tmp.after);
   change_faces(*this, faces_before, tmp.after, change);
   added.id = v->info().id;
@@ -411,6 +443,7 @@ RemoveResult LiveMesh::Impl::remove(std::uint64_t id) {
   std::vector<Cell_handle>& star = tmp.cells;
   star.clear();
   dt.incident_cells(v, std::back_inserter(star));
+  sort_cells(dt, star);
   std::vector<Saved>& saved = tmp.saved;
   saved.clear();
   bool any_in = false, any_out = false;
@@ -438,6 +471,7 @@ RemoveResult LiveMesh::Impl::remove(std::uint64_t id) {
   std::vector<Cell_handle>& created = tmp.created;
   created.clear();
   dt.remove_and_give_new_cells(v, std::back_inserter(created));
+  sort_cells(dt, created);
   vertices.erase(found);
 
   // flags of the new cells: inside when in the inside part of the old star (by their centroid)
@@ -513,6 +547,7 @@ RemoveResult LiveMesh::Impl::remove(std::uint64_t id) {
       change.added_tets.push_back(added_tet(c));
       tets[c->info().id] = c;
     }
+  std::sort(change.removed_tets.begin(), change.removed_tets.end());
   change.removed_vertices.push_back(id);
   boundary_of(*this, created, tmp.after);
   change_faces(*this, faces_before, tmp.after, change);

@@ -281,3 +281,25 @@ def test_renumber_keeps_each_vertex_and_makes_views_stale():
     vs.renumber(model, [state])
     with pytest.raises(ValueError, match="topology"):
         vs.step(model, other, vs.StepOptions())
+
+
+def test_the_same_changes_give_the_same_arrays_bit_for_bit():
+    """CGAL's removal orders the cells it makes by memory address; the live mesh numbers and lists
+    them by vertex ids, so two live meshes given the same changes repeat each other exactly (a run is
+    reproducible), wherever their cells were allocated."""
+    def run():
+        model, state = block(3)
+        mr = vs.Multiresolution(model, [state])
+        garbage = [vs.Multiresolution(m, [st]) for m, st in (block(2), block(2))]  # other cells, elsewhere in memory
+        mr.refine_region([0.05, 0.05, 0.1], 0.03, 0.008)
+        vs.step(model, state, vs.StepOptions(dt="auto"))
+        mr.adapt(0.02, balls=[[0.02, 0.02, 0.1, 0.01]], refine=True, coarsen=True)  # removals and insertions
+        mr.refine_region([0.08, 0.05, 0.05], 0.02, 0.01)
+        del garbage
+        return {name: np.array(getattr(model, name)) for name in
+                ("vertex_ids", "tets", "tet_ids", "springs", "spring_ids", "masses", "stiffness", "damping",
+                 "rest_positions")} | {"positions": np.array(state.positions)}
+    first, second = run(), run()
+    assert first["tets"].shape[0] > 300  # refined, then partly coarsened
+    for name in first:
+        assert np.array_equal(first[name], second[name]), name
