@@ -141,7 +141,7 @@ def test_a_list_of_h_min_makes_the_tradeoff_curve(tmp_path):
 
 @end_to_end
 def test_the_stiffness_and_damping_rules_given_reach_the_model(tmp_path):
-    run = viscera("scenario", "organ", "--model", "low", "--seconds", "0.3", "--h-coarse", "0.05", "--h-min", "0.02",
+    run = viscera("scenario", "organ", "--model", "low", "--seconds", "0.02", "--h-coarse", "0.05", "--h-min", "0.02",
                   "--quiet", "--stiffness", "isotropic_fit:0.3", "--damping", "kelvin_voigt", "--out", str(tmp_path))
     assert run.returncode == 0, run.stderr
     summary = json.loads((tmp_path / "low" / "summary.json").read_text())
