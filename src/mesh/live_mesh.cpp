@@ -159,14 +159,17 @@ AddedTet added_tet(Cell_handle c) {
 // re-triangulation of a hole from an unordered map keyed by vertex handles, so the order of the cells
 // it gives, and of every walk after it, follows where the allocator put them: new tets are numbered
 // and listed in this order instead, so that the model's arrays (and their rounding) repeat exactly.
-void sort_cells(const Delaunay& dt, std::vector<Cell_handle>& cells) {
-  const auto key = [&](Cell_handle c) {
+void sort_cells(const Delaunay& dt, std::vector<Cell_handle>& cells, Scratch& tmp) {
+  auto& keyed = tmp.keyed;  // each key computed once (kept between calls: no allocation once warm)
+  keyed.clear();
+  for (const Cell_handle c : cells) {
     std::array<std::uint64_t, 4> k;
     for (int a = 0; a < 4; ++a) k[static_cast<std::size_t>(a)] = dt.is_infinite(c->vertex(a)) ? kNoId : c->vertex(a)->info().id;
     std::sort(k.begin(), k.end());
-    return k;
-  };
-  std::sort(cells.begin(), cells.end(), [&](Cell_handle a, Cell_handle b) { return key(a) < key(b); });
+    keyed.emplace_back(k, c);
+  }
+  std::sort(keyed.begin(), keyed.end(), [](const auto& a, const auto& b) { return a.first < b.first; });
+  for (std::size_t i = 0; i < cells.size(); ++i) cells[i] = keyed[i].second;
 }
 
 // The corners of a finite facet in the order of their vertex ids, and its key: the same numbers
@@ -405,7 +408,7 @@ InsertResult LiveMesh::Impl::insert(const Eigen::Vector3d& x, int depth, Cell_ha
     k->info() = {kNoId, o.inside};
     created.push_back(k);
   }
-  sort_cells(dt, created);
+  sort_cells(dt, created, tmp);
   for (const Cell_handle k : created)
     if (k->info().inside) {
       k->info().id = next_tet_id++;
@@ -443,7 +446,7 @@ RemoveResult LiveMesh::Impl::remove(std::uint64_t id) {
   std::vector<Cell_handle>& star = tmp.cells;
   star.clear();
   dt.incident_cells(v, std::back_inserter(star));
-  sort_cells(dt, star);
+  sort_cells(dt, star, tmp);
   std::vector<Saved>& saved = tmp.saved;
   saved.clear();
   bool any_in = false, any_out = false;
@@ -471,7 +474,7 @@ RemoveResult LiveMesh::Impl::remove(std::uint64_t id) {
   std::vector<Cell_handle>& created = tmp.created;
   created.clear();
   dt.remove_and_give_new_cells(v, std::back_inserter(created));
-  sort_cells(dt, created);
+  sort_cells(dt, created, tmp);
   vertices.erase(found);
 
   // flags of the new cells: inside when in the inside part of the old star (by their centroid)

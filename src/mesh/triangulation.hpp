@@ -72,6 +72,7 @@ struct Scratch {
   std::vector<Outer> outer;
   std::vector<Saved> saved;
   FaceList before, after;
+  std::vector<std::pair<std::array<std::uint64_t, 4>, Cell_handle>> keyed;  // cells by their sorted vertex ids
 };
 
 inline Eigen::Vector3d to_eigen(const Point& p) { return {p.x(), p.y(), p.z()}; }

@@ -126,13 +126,13 @@ def test_a_list_of_h_min_makes_the_tradeoff_curve(tmp_path):
     assert (tmp_path / "tradeoff.png").stat().st_size > 0
     for row in curve["runs"]:
         folder = tmp_path / f"h_min_{1000 * row['h_min']:g}mm"
-        assert json.loads((folder / "compare.json").read_text())["multires"] == {
-            k: v for k, v in row["multires"].items() if k != "vertices"}
+        comparison = json.loads((folder / "compare.json").read_text())
+        assert {kind: row[kind] for kind in comparison} == comparison
         assert json.loads((folder / "multires" / "summary.json").read_text())["options"]["h_min"] == row["h_min"]
     # the finer h_min refines more, in high and at the tool
     coarse, fine = curve["runs"]
-    assert fine["high"]["vertices"] > coarse["high"]["vertices"]
-    assert fine["multires"]["vertices"]["max"] > coarse["multires"]["vertices"]["max"]
+    assert fine["vertices"]["high"]["min"] > coarse["vertices"]["high"]["max"]
+    assert fine["vertices"]["multires"]["max"] > coarse["vertices"]["multires"]["max"]
     # low runs once (out/low), and is compared with each row's high
     assert (tmp_path / "low" / "summary.json").exists() and not (tmp_path / "h_min_20mm" / "low").exists()
     assert coarse["low"]["iteration_rate_hz"] == fine["low"]["iteration_rate_hz"]

@@ -344,7 +344,7 @@ def tradeoff(options: ScenarioOptions, h_mins, out: str | Path, *, progress: boo
     """The trade-off over the finest edge length: the comparison (:func:`compare`) at each h_min [m]
     of `h_mins`. The low model does not depend on h_min and runs once (out/low); high and multires run
     per value in out/h_min_<mm>mm/, each with its compare.json and forces.png. Writes out/tradeoff.json
-    (returned) and out/tradeoff.png (force error and collision + refinement share against the
+    (returned: a row per h_min, its compare.json's content with the models' vertex ranges) and out/tradeoff.png (force error and collision + refinement share against the
     iteration-rate ratio)."""
     out = Path(out)
     shared = shared if shared is not None else plan(options)
@@ -355,10 +355,9 @@ def tradeoff(options: ScenarioOptions, h_mins, out: str | Path, *, progress: boo
         folder = out / f"h_min_{1000 * h:g}mm"
         results = {"low": low, **{kind: run(kind, at, folder, progress=progress, shared=shared)
                                   for kind in ("high", "multires")}}
-        c = _write_comparison(results, options.seconds, folder)
-        c["high"]["vertices"] = results["high"]["vertices"]["max"]
-        c["multires"]["vertices"] = results["multires"]["vertices"]
-        rows.append({"h_min": float(h), **c, "folder": str(folder)})
+        rows.append({"h_min": float(h), "folder": str(folder),
+                     "vertices": {kind: results[kind]["vertices"] for kind in ("high", "multires")},
+                     **_write_comparison(results, options.seconds, folder)})
     curve = {"seconds": options.seconds, "h_coarse": options.h_coarse, "stiffness": options.stiffness,
              "poisson": options.poisson, "damping": options.damping, "mesh": options.mesh, "runs": rows}
     (out / "tradeoff.json").write_text(json.dumps(curve, indent=1) + "\n")
@@ -552,7 +551,7 @@ def main_run(args: argparse.Namespace) -> int:
     if len(args.h_min) > 1:
         curve = tradeoff(options, args.h_min, out, progress=not args.quiet, shared=shared)
         for row in curve["runs"]:
-            print(f"h_min {1000 * row['h_min']:5.2f} mm: high {row['high']['vertices']} vertices; multires "
+            print(f"h_min {1000 * row['h_min']:5.2f} mm: high {row['vertices']['high']['max']} vertices; multires "
                   f"x{row['multires']['iteration_rate_ratio']:.3g}, force error "
                   f"{100 * row['multires']['force_rms_error_rel']:.1f} % (low {100 * row['low']['force_rms_error_rel']:.1f} %), "
                   f"share {100 * row['multires']['collision_refinement_share']:.1f} %")
