@@ -100,6 +100,7 @@ Energy energy(const Model& model, const State& state);
 struct StaticOptions {
   int max_iterations = 100;
   double tolerance = 1e-9;  // largest free-vertex force, relative to the largest vertex weight m |g|
+  // the conjugate gradient's limits (both preconditioners)
   int max_cg_iterations = 2000;
   double cg_tolerance = 1e-10;
   InterruptCallback interrupted;
@@ -111,7 +112,9 @@ struct StaticInfo {
 };
 
 // Moves the state to the static equilibrium under gravity and external forces (Newton with a line
-// search on the potential energy), velocities zero. Never writes a non-finite position: an iterate
+// search on the potential energy; each direction by CG on the assembled Gauss-Newton stiffness,
+// preconditioned by its incomplete Cholesky factorisation, or by matrix-free Jacobi-preconditioned CG
+// where that fails), velocities zero. Allocates (the matrix): a set-up call, not one for the haptic loop. Never writes a non-finite position: an iterate
 // that is not finite ends the solve (converged = false) at the last good one. Throws
 // std::invalid_argument without fixed vertices (the equilibrium is then not unique) or for bad
 // limits, DivergenceError if the state's positions or external forces are not finite to begin with,

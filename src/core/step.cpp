@@ -1,11 +1,14 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // Forces, the three integrators, energy and the static equilibrium solve.
-// Everything here runs on raw pointers into buffers sized beforehand: nothing allocates.
+// Everything the steps do runs on raw pointers into buffers sized beforehand: nothing allocates.
+// solve_static (a set-up call, not the hot path) assembles its Newton matrix for a preconditioner.
 
 #include "viscera/step.hpp"
 
 #include "tet_forces.hpp"
 #include "tet_terms.hpp"
+
+#include <Eigen/IterativeLinearSolvers>
 
 #include <algorithm>
 #include <array>
@@ -16,6 +19,7 @@
 #include <sstream>
 #include <stdexcept>
 #include <string>
+#include <vector>
 
 #include "names.hpp"
 #include "stepping.hpp"
@@ -175,6 +179,48 @@ struct SystemMatrix {
       }
   }
 
+  // The matrix's lower triangle as triplets (the same entries, in the same order, for every x: a
+  // pattern analysed once serves every Newton iteration). Fixed rows and columns: the identity.
+  void lower_triplets(std::vector<Eigen::Triplet<double>>& out) const {
+    out.clear();
+    const auto add = [&](int vi, int vj, int a, int b, double value) {  // vertex vi's dof a, vj's dof b
+      const int r = 3 * vi + a, c = 3 * vj + b;
+      if (r >= c) out.emplace_back(r, c, value);
+    };
+    for (int i = 0; i < m.nv; ++i)
+      for (int a = 0; a < 3; ++a) add(i, i, a, a, m.fixed[i] ? 1.0 : a_m * m.mass[i]);
+    for (int s = 0; s < m.ns; ++s) {
+      const int i = m.spring[2 * s], j = m.spring[2 * s + 1];
+      const double* u = dirs + 3 * s;
+      const double alpha = a_k > 0.0 ? std::max(0.0, 1.0 - m.l0[s] / lengths[s]) : 0.0;
+      const double along = a_c * m.c[s] + a_k * m.k[s] * (1.0 - alpha), across = a_k * m.k[s] * alpha;
+      for (int a = 0; a < 3; ++a)
+        for (int b = 0; b < 3; ++b) {
+          const double v = along * u[a] * u[b] + (a == b ? across : 0.0);
+          if (!m.fixed[i]) add(i, i, a, b, v);
+          if (!m.fixed[j]) add(j, j, a, b, v);
+          if (!m.fixed[i] && !m.fixed[j]) add(i, j, a, b, -v), add(j, i, a, b, -v);
+        }
+    }
+    const double tk = tet_coefficient();
+    if (tk > 0.0 && m.tet.any())
+      for (int t = 0; t < m.tet.nt; ++t) {
+        const int* k = m.tet.tets + 4 * t;
+        double local[12][12] = {};
+        detail::for_each_tet_term(m.tet, t, x, [&](double s, double, const auto& g) {
+          for (int c = 0; c < 4; ++c)
+            for (int a = 0; a < 3; ++a)
+              for (int d = 0; d < 4; ++d)
+                for (int b = 0; b < 3; ++b) local[3 * c + a][3 * d + b] += tk * s * g[c][a] * g[d][b];
+        });
+        for (int c = 0; c < 4; ++c)
+          for (int d = 0; d < 4; ++d)
+            if (!m.fixed[k[c]] && !m.fixed[k[d]])
+              for (int a = 0; a < 3; ++a)
+                for (int b = 0; b < 3; ++b) add(k[c], k[d], a, b, local[3 * c + a][3 * d + b]);
+      }
+  }
+
   void diagonal(double* d) const {
     for (int i = 0; i < m.nv; ++i)
       for (int a = 0; a < 3; ++a) d[3 * i + a] = m.fixed[i] ? 1.0 : a_m * m.mass[i];
@@ -213,31 +259,31 @@ struct Solve {
   bool finite = true;  // the system's right-hand side and residual were finite
 };
 
-// Jacobi-preconditioned conjugate gradient on A x = b; x holds the initial guess.
-Solve conjugate_gradient(const SystemMatrix& A, const double* b, double* x, Workspace& w, int max_iterations,
-                         double tolerance, Poll& poll) {
-  const int n = 3 * A.m.nv;
-  double *r = w.r.data(), *z = w.z.data(), *p = w.p.data(), *ap = w.ap.data(), *d = w.diagonal.data();
-  A.diagonal(d);
-  A.apply(x, ap);
+// Preconditioned conjugate gradient on A x = b (n unknowns), x holding the initial guess: apply(p, y)
+// sets y = A p, precondition(r, z) sets z = M^-1 r. Polls every iteration.
+template <class Apply, class Precondition>
+Solve preconditioned_cg(int n, const Apply& apply, const Precondition& precondition, const double* b, double* x,
+                        Workspace& w, int max_iterations, double tolerance, Poll& poll) {
+  double *r = w.r.data(), *z = w.z.data(), *p = w.p.data(), *ap = w.ap.data();
+  apply(x, ap);
   for (int i = 0; i < n; ++i) r[i] = b[i] - ap[i];
   const double stop = tolerance * tolerance * std::max(dot(b, b, n), 1e-300);
-  for (int i = 0; i < n; ++i) z[i] = r[i] / d[i];
+  precondition(r, z);
   for (int i = 0; i < n; ++i) p[i] = z[i];
   double rz = dot(r, z, n), rr = dot(r, r, n);
   const bool finite = std::isfinite(rr);  // a NaN or infinite force: no iteration would run
   int it = 0;
   for (; it < max_iterations && rr > stop; ++it) {
     poll();
-    A.apply(p, ap);
+    apply(p, ap);
     const double pap = dot(p, ap, n);
     if (!(pap > 0.0)) break;
     const double alpha = rz / pap;
     for (int i = 0; i < n; ++i) {
       x[i] += alpha * p[i];
       r[i] -= alpha * ap[i];
-      z[i] = r[i] / d[i];
     }
+    precondition(r, z);
     const double rz_new = dot(r, z, n);
     const double beta = rz_new / rz;
     rz = rz_new;
@@ -245,6 +291,20 @@ Solve conjugate_gradient(const SystemMatrix& A, const double* b, double* x, Work
     for (int i = 0; i < n; ++i) p[i] = z[i] + beta * p[i];
   }
   return {it, rr <= stop, finite && std::isfinite(rr)};
+}
+
+// Jacobi-preconditioned conjugate gradient on A x = b, matrix-free; x holds the initial guess.
+Solve conjugate_gradient(const SystemMatrix& A, const double* b, double* x, Workspace& w, int max_iterations,
+                         double tolerance, Poll& poll) {
+  const int n = 3 * A.m.nv;
+  const double* d = w.diagonal.data();
+  A.diagonal(w.diagonal.data());
+  return preconditioned_cg(
+      n, [&](const double* p, double* y) { A.apply(p, y); },
+      [&](const double* r, double* z) {
+        for (int i = 0; i < n; ++i) z[i] = r[i] / d[i];
+      },
+      b, x, w, max_iterations, tolerance, poll);
 }
 
 }  // namespace
@@ -559,6 +619,33 @@ StaticInfo solve_static(const Model& model, State& state, const StaticOptions& o
   std::fill(w.velocity_iterate.begin(), w.velocity_iterate.end(), 0.0);
   const SystemMatrix K{m, w.spring_directions.data(), w.spring_lengths.data(), 0.0, 0.0, 1.0, x};
   StaticInfo info;
+  // Newton directions by CG preconditioned with an incomplete Cholesky factorisation of the assembled
+  // matrix (Eigen's, its pattern analysed once), matrix-free Jacobi-preconditioned CG where that
+  // fails: the tets' terms (isotropic_fit's feature springs, the volume term) condition the matrix
+  // too badly for Jacobi (145 s at 3,756 vertices against 12 s; an exact sparse LDL^T, Eigen's
+  // simplicial one, took 45 s there even under eq. 2).
+  std::vector<Eigen::Triplet<double>> triplets;
+  Eigen::SparseMatrix<double> matrix(n, n);
+  Eigen::IncompleteCholesky<double, Eigen::Lower> cholesky;
+  bool analysed = false;
+  using Vector = Eigen::Map<Eigen::VectorXd>;
+  using ConstVector = Eigen::Map<const Eigen::VectorXd>;
+  const auto preconditioned = [&]() {
+    K.lower_triplets(triplets);
+    matrix.setFromTriplets(triplets.begin(), triplets.end());
+    if (!analysed) cholesky.analyzePattern(matrix), analysed = true;
+    cholesky.factorize(matrix);
+    if (cholesky.info() != Eigen::Success) return false;
+    std::fill(delta, delta + n, 0.0);
+    const Solve solve = preconditioned_cg(
+        n,
+        [&](const double* p, double* y) {
+          Vector(y, n).noalias() = matrix.selfadjointView<Eigen::Lower>() * ConstVector(p, n);
+        },
+        [&](const double* r, double* z) { Vector(z, n) = cholesky.solve(ConstVector(r, n)); }, f, delta, w,
+        o.max_cg_iterations, o.cg_tolerance, poll);
+    return solve.finite && ConstVector(delta, n).allFinite();
+  };
   auto free_residual = [&] {  // the largest free force; NaN if any is
     double r = 0.0;
     for (int i = 0; i < m.nv; ++i)
@@ -575,8 +662,10 @@ StaticInfo solve_static(const Model& model, State& state, const StaticOptions& o
     // Newton direction: K delta = f on the free vertices
     for (int i = 0; i < m.nv; ++i)
       for (int a = 0; a < 3; ++a) f[3 * i + a] = m.fixed[i] ? 0.0 : f[3 * i + a];
-    std::fill(delta, delta + n, 0.0);
-    conjugate_gradient(K, f, delta, w, o.max_cg_iterations, o.cg_tolerance, poll);
+    if (!preconditioned()) {
+      std::fill(delta, delta + n, 0.0);
+      conjugate_gradient(K, f, delta, w, o.max_cg_iterations, o.cg_tolerance, poll);
+    }
     // backtracking on the potential energy (a non-finite trial has a non-finite energy and is never
     // taken); near the solution energy differences drown in round-off: accept within a few ulps of |pe|
     double s = 1.0;
