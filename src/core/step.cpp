@@ -622,8 +622,8 @@ StaticInfo solve_static(const Model& model, State& state, const StaticOptions& o
   // Newton directions by CG preconditioned with an incomplete Cholesky factorisation of the assembled
   // matrix (Eigen's, its pattern analysed once), matrix-free Jacobi-preconditioned CG where that
   // fails: the tets' terms (isotropic_fit's feature springs, the volume term) condition the matrix
-  // too badly for Jacobi (145 s at 3,756 vertices against 12 s; an exact sparse LDL^T, Eigen's
-  // simplicial one, took 45 s there even under eq. 2).
+  // too badly for Jacobi (the organ scenario's 3,756-vertex isotropic_fit model: 82 s of set-up
+  // before, 8.4 s now; an exact sparse LDL^T, Eigen's simplicial one, took 45 s there even under eq. 2).
   std::vector<Eigen::Triplet<double>> triplets;
   Eigen::SparseMatrix<double> matrix(n, n);
   Eigen::IncompleteCholesky<double, Eigen::Lower> cholesky;
