@@ -21,9 +21,17 @@ if(VISCERA_SANITIZE)
   if(NOT VISCERA_SANITIZE MATCHES "^(address|undefined|address,undefined|undefined,address|thread)$")
     message(FATAL_ERROR "VISCERA_SANITIZE=${VISCERA_SANITIZE}: use address,undefined or thread")
   endif()
-  add_compile_options(-fsanitize=${VISCERA_SANITIZE} -fno-omit-frame-pointer -g)
+  # -g1: line tables, all a report's stack needs (full -g made the CGAL files 40 % slower to build)
+  add_compile_options(-fsanitize=${VISCERA_SANITIZE} -fno-omit-frame-pointer -g1)
   if(VISCERA_SANITIZE MATCHES "undefined")
     add_compile_options(-fno-sanitize-recover=undefined)  # a UBSan finding ends the program
+    # UBSan's checks inlined through CGAL's Mesh_3 and triangulation templates were most of the CI's
+    # sanitizer build (surface_mesh.cpp alone: 300 s with them, 170 s with ASan only, against 5 min
+    # for everything else): the files that are mostly calls into CGAL (the surface mesher, the
+    # symmetric meshes, the refinement benchmark) get ASan only; the live mesh, whose own index
+    # arithmetic is most of it, keeps both
+    set_source_files_properties(src/mesh/surface_mesh.cpp src/mesh/meshes.cpp src/mesh/refine_benchmark.cpp
+                                PROPERTIES COMPILE_OPTIONS "-fno-sanitize=undefined")
   endif()
   add_link_options(-fsanitize=${VISCERA_SANITIZE})
 endif()
@@ -35,7 +43,7 @@ if(VISCERA_FUZZ)
   if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
     message(FATAL_ERROR "VISCERA_FUZZ needs clang (CMAKE_CXX_COMPILER=clang++), not ${CMAKE_CXX_COMPILER_ID}")
   endif()
-  add_compile_options(-fsanitize=fuzzer-no-link,address,undefined -fno-sanitize-recover=undefined -g)
+  add_compile_options(-fsanitize=fuzzer-no-link,address,undefined -fno-sanitize-recover=undefined -g1)
   add_link_options(-fsanitize=address,undefined)
 endif()
 
@@ -129,6 +137,9 @@ if(VISCERA_TESTS)
   file(GLOB VISCERA_TEST_SOURCES CONFIGURE_DEPENDS tests/cpp/*_test.cpp)
   add_executable(viscera_tests ${VISCERA_TEST_SOURCES})
   target_link_libraries(viscera_tests PRIVATE viscera_core viscera_mesh viscera_collide viscera_sim GTest::gtest GTest::gtest_main)
+  if(VISCERA_SANITIZE)  # the property tests check their invariants less often (each check recomputes everything)
+    target_compile_definitions(viscera_tests PRIVATE VISCERA_SANITIZED=1)
+  endif()
   include(GoogleTest)
   gtest_discover_tests(viscera_tests DISCOVERY_TIMEOUT 60)
   add_test(NAME example_block COMMAND viscera_example_block)

@@ -59,10 +59,11 @@ test-cpp: setup
 	ctest --test-dir build --output-on-failure -j2
 
 test-python: setup
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=10
 
-# --- sanitizers: every target (core, mesh, tests, the Python module) built with VISCERA_SANITIZE in
-# a build folder of its own, at -O1 with debug info and asserts (faster overall than -O0: same build
+# --- sanitizers: every target (core, mesh, tests, the Python module) built with VISCERA_SANITIZE (UBSan
+# left out of the three files that are mostly CGAL templates: see CMakeLists.txt) in
+# a build folder of its own, at -O1 with line tables (-g1) and asserts (faster overall than -O0: same build
 # time, tests about 1.4x faster). The Python tests run the sanitized module in the uninstrumented
 # python with the runtime (linked dynamically) preloaded; tests/sanitizers/stage-python gives them a
 # venv of their own (BUILD/venv), since the editable install of .venv always imports the plain module,
@@ -70,9 +71,9 @@ test-python: setup
 # Python level (--capture=sys) so that a sanitizer report, written to fd 2 by a process that then
 # exits, is printed rather than lost with pytest's capture file; -v and PYTHONUNBUFFERED name the test
 # that was running (a sanitizer ends the process: pytest prints no summary then).
-SAN_CMAKE := cmake -S . -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo "-DCMAKE_CXX_FLAGS_RELWITHDEBINFO=-O1 -g" \
+SAN_CMAKE := cmake -S . -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo "-DCMAKE_CXX_FLAGS_RELWITHDEBINFO=-O1 -g1" \
              -DPython_EXECUTABLE=$(CURDIR)/$(PY)
-SAN_PYTEST := -m pytest -p no:cacheprovider --capture=sys
+SAN_PYTEST := -m pytest -p no:cacheprovider --capture=sys --durations=15
 UBSAN_ENV := UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1
 # C++ tests: leaks are findings. Python: CPython and numpy keep memory to the end by design, so no
 # leak check there; PYTHONMALLOC=malloc sends Python's objects through ASan's malloc too (overflows
@@ -113,7 +114,7 @@ test-tsan: system $(VENV)/.deps
 FUZZ_SECONDS ?= 600
 fuzz: setup
 	@mkdir -p build-fuzz/corpus-model build-fuzz/corpus-multires build-fuzz/corpus-read_mesh && echo '*' > build-fuzz/.gitignore
-	CXX=clang++ cmake -S . -B build-fuzz -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo "-DCMAKE_CXX_FLAGS_RELWITHDEBINFO=-O1 -g" \
+	CXX=clang++ cmake -S . -B build-fuzz -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo "-DCMAKE_CXX_FLAGS_RELWITHDEBINFO=-O1 -g1" \
 	  -DVISCERA_FUZZ=ON -DVISCERA_TESTS=OFF -DVISCERA_PYTHON=OFF > /dev/null
 	cmake --build build-fuzz --target viscera_model_fuzzer viscera_multires_fuzzer -j2
 	cd build-fuzz && ./viscera_model_fuzzer corpus-model ../fuzz/corpus/model -max_total_time=$(FUZZ_SECONDS) \

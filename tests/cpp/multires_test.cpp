@@ -167,9 +167,19 @@ TetMesh notched_box(int n) {
   return out;
 }
 
-// Checks every check_every operations (VISCERA_CHECK_EVERY=1 in the environment: after each one).
+#ifdef VISCERA_SANITIZED
+// under a sanitizer the operations are what is checked; the invariants' full recomputation, 5 times
+// less often (the 10,000 operations took 4 minutes of the CI's sanitizer run, checked every 25)
+constexpr int kSanitizedCheckScale = 5;
+#else
+constexpr int kSanitizedCheckScale = 1;
+#endif
+
+// Checks every check_every operations (VISCERA_CHECK_EVERY=1 in the environment: after each one;
+// 5 times less often under a sanitizer).
 Property run_random(const TetMesh& mesh, std::uint64_t seed, long successes, int check_every,
                     StiffnessRule rule = StiffnessRule::van_gelder, double poisson = 0.25) {
+  check_every *= kSanitizedCheckScale;
   if (const char* every = std::getenv("VISCERA_CHECK_EVERY")) check_every = std::max(1, std::atoi(every));
   ModelOptions options = base_fixed(mesh);
   options.stiffness = rule;

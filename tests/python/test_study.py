@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import os
 import math
 import subprocess
 import sys
@@ -150,7 +151,10 @@ def _finite_or_reasoned(entry, key, reason_key):
 
 @pytest.fixture(scope="module")
 def small_study(tmp_path_factory):
-    """A shrunk study: two meshes, three rule pairs, 0.3 s."""
+    """A shrunk study: two meshes, three rule pairs, 0.3 s (a minute under a sanitizer, whose C++ the
+    sanitized unit tests run: left to the unsanitized suite)."""
+    if os.environ.get("VISCERA_SANITIZED"):
+        pytest.skip("the whole study run is left to the unsanitized suite (make test)")
     from viscera.cli import main
 
     out = tmp_path_factory.mktemp("study")
