@@ -51,6 +51,7 @@ struct ContactResult {
   Eigen::Vector3d impulse{0, 0, 0}; // [N s] given to the tissue by the tool (= -force * dt)
   int vertices = 0;       // vertex projections done (a vertex counts once per box and pass)
   int faces = 0;          // face pushes done
+  int skipped = 0;        // faces pierced deeper than ContactOptions::max_face_depth, left to their vertices
   double max_depth = 0.0; // [m] the deepest penetration resolved
 };
 

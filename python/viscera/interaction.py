@@ -98,7 +98,9 @@ class Interaction:
 
     @property
     def contact(self):
-        """What the last contact response did: force, torque, impulse, vertices, faces, max_depth."""
+        """What the last contact response did: force [N], torque [N m], impulse [N s], vertices and
+        faces (projections and pushes done), skipped (faces pierced deeper than the bound, left to
+        their vertices), max_depth [m]."""
         return self._impl.contact
 
     @property

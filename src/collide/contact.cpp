@@ -124,7 +124,10 @@ ContactResult ContactSolver::resolve(const Model& model, State& state, const Too
           const Pierce pierce = viscera::pierce(box, a, b, c);
           if (!(pierce.depth > 0)) continue;
           const double longest = std::sqrt(std::max({(b - a).squaredNorm(), (c - a).squaredNorm(), (c - b).squaredNorm()}));
-          if (pierce.depth > options.max_face_depth * longest) continue;
+          if (pierce.depth > options.max_face_depth * longest) {
+            ++result.skipped;
+            continue;
+          }
           double denominator = 0.0;
           for (int k = 0; k < 3; ++k) denominator += pierce.weights(k) * pierce.weights(k) * inverse_mass[s[k]];
           if (!(denominator > 0)) continue;  // every vertex fixed

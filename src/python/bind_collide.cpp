@@ -75,6 +75,7 @@ nb::dict contact_dict(const ContactResult& c) {
   d["impulse"] = c.impulse;
   d["vertices"] = c.vertices;
   d["faces"] = c.faces;
+  d["skipped"] = c.skipped;
   d["max_depth"] = c.max_depth;
   return d;
 }

@@ -44,6 +44,25 @@ def test_the_trajectory_touches_indents_slides_and_leaves():
     assert path.at(2.0).position[2] > path.at(1.7).position[2]            # away
 
 
+def test_inverted_tets_counts_the_folded_ones():
+    model = vs.make_model(vs.box(2), fixed=lambda x: x[:, 2] < 1e-9)
+    state = vs.State(model)
+    assert organ.inverted_tets(model, state) == 0
+    tets = np.array(model.tets)
+    x = np.array(state.positions)
+    t = tets[0]
+    # the first corner through the opposite face: its reflection in that face's plane
+    a, b, c = x[t[1]], x[t[2]], x[t[3]]
+    n = np.cross(b - a, c - a)
+    n /= np.linalg.norm(n)
+    x[t[0]] -= 2 * np.dot(x[t[0]] - a, n) * n
+    state.positions = x
+    folded = sum(t[0] in tet for tet in tets)  # every tet at that corner is touched; tet 0 is inverted
+    assert 1 <= organ.inverted_tets(model, state) <= folded
+    p = x[tets[0]]
+    assert np.dot(np.cross(p[2] - p[0], p[3] - p[0]), p[1] - p[0]) < 0
+
+
 @end_to_end
 def test_compare_writes_every_output_and_the_models_share_their_reference_vertices(tmp_path):
     run = viscera("scenario", "organ", "--compare", *SMALL, "--out", str(tmp_path), "--json", str(tmp_path / "c.json"))
@@ -62,6 +81,7 @@ def test_compare_writes_every_output_and_the_models_share_their_reference_vertic
         s = json.loads((folder / "summary.json").read_text())
         summaries[kind] = s
         assert s["model"] == kind and s["iterations"] > 0
+        assert s["inverted_tets_max"] >= 0
         assert set(s["phase_ms"]) == {"collision", "refinement", "relaxation"}
         forces = np.array(s["force_N"])
         assert forces.shape[1] == 4 and np.all(np.diff(forces[:, 0]) > 0)

@@ -218,6 +218,15 @@ def force_samples(record: dict, rate: float = 1000.0) -> np.ndarray:
     return np.array(out)
 
 
+def inverted_tets(model, state) -> int:
+    """How many of the model's tets have a signed volume <= 0 at the state's positions (folded: a
+    spring network does not resist inversion, and tissue under a tool can fold through itself)."""
+    x = np.asarray(state.positions)
+    p = x[np.asarray(model.tets)]
+    e = p[:, 1:] - p[:, :1]
+    return int(np.count_nonzero(np.einsum("ti,ti->t", e[:, 0], np.cross(e[:, 1], e[:, 2])) <= 0.0))
+
+
 def _phase_ms(values_us: np.ndarray) -> dict:
     ms = values_us / 1000.0
     return {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99))}
@@ -240,7 +249,7 @@ def run(kind: str, options: ScenarioOptions, out: str | Path | None = None, *, p
     frames = sorted((fraction * options.seconds, name) for name, fraction in options.frames.items())
     chunks = np.linspace(0.0, options.seconds, 201)[1:]
     stops = sorted(set([t for t, _ in frames] + list(chunks)))
-    parts, displacements, images = [], {}, {}
+    parts, displacements, images, inverted = [], {}, {}, []
     bar = tqdm(total=options.seconds, desc=f"organ {kind}", unit="s", file=sys.stderr, disable=not progress,
                bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} s [{elapsed}<{remaining}]")
     wall = 0.0
@@ -249,6 +258,7 @@ def run(kind: str, options: ScenarioOptions, out: str | Path | None = None, *, p
         parts.append(organ.run_until(stop))
         wall += time.perf_counter() - t0
         bar.update(stop - bar.n)
+        inverted.append((stop, inverted_tets(organ.model, organ.state)))
         for t, name in frames:
             if t == stop:
                 displacements[name] = organ.reference_displacements()
@@ -256,6 +266,8 @@ def run(kind: str, options: ScenarioOptions, out: str | Path | None = None, *, p
                     images[name] = _frame(organ, folder, name, t)
     bar.close()
     record = _concat(parts)
+    record["inverted_time"], record["inverted_tets"] = (np.array(c, dtype=dtype) for c, dtype in
+                                                        zip(zip(*inverted), (float, np.int64)))
     iteration_us = record["collision_us"] + record["refinement_us"] + record["relaxation_us"]
     summary = {
         "model": kind,
@@ -269,6 +281,7 @@ def run(kind: str, options: ScenarioOptions, out: str | Path | None = None, *, p
         "vertices": {"min": int(record["vertices"].min()), "max": int(record["vertices"].max())},
         "tets": {"min": int(record["tets"].min()), "max": int(record["tets"].max())},
         "dt": {"min": float(record["dt"].min()), "max": float(record["dt"].max())},
+        "inverted_tets_max": int(record["inverted_tets"].max()),
         "options": asdict(options),
         "static_sag_m": None if shared is None else shared.sag,
     }
@@ -325,8 +338,10 @@ def compare(results: dict[str, dict], seconds: float) -> dict:
             "displacement_error_rel": _displacement_error(s["_displacements"].get("deepest", {}),
                                                           high["_displacements"].get("deepest", {})),
             "collision_refinement_share": _share(s, seconds),
+            "inverted_tets_max": s["inverted_tets_max"],
         }
     out["high"]["collision_refinement_share"] = _share(high, seconds)
+    out["high"]["inverted_tets_max"] = high["inverted_tets_max"]
     return out
 
 
