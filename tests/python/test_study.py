@@ -245,6 +245,8 @@ def test_top_centre_must_exist():
     assert consistency.top_centre_index(np.array([[0, 0, 0], [0.05, 0.05, 0.1]]), block) == 1
 
 
+@pytest.mark.skipif(bool(os.environ.get("VISCERA_SANITIZED")),
+                    reason="a whole study run (40 s under a sanitizer) is left to the unsanitized suite (make test)")
 def test_online_mesh_records_its_changes(tmp_path):
     out = tmp_path / "online"
     run = subprocess.run([sys.executable, "-m", "viscera", "study", "consistency", "--out", str(out),
