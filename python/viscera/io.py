@@ -510,9 +510,15 @@ def _meshio_read(path: Path, file_format: str) -> meshio.Mesh:
     raise ValueError(f"{_shown(path)}: {reason}")
 
 
+def _check_points(path: Path, points: np.ndarray) -> None:
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"{_shown(path)}: its points are not 3-D (shape {points.shape}); read_mesh wants 3-D coordinates")
+
+
 def _tets_of(path: Path, data: meshio.Mesh) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """Points (#V by 3 float64), tets (#T by 4 int32, the corners of tetra and tetra10) and cell types."""
     points = np.asarray(data.points, dtype=np.float64)
+    _check_points(path, points)  # before its length is taken (a reader can give a 0-d array)
     blocks = []
     for block in data.cells:
         nodes = {"tetra": 4, "tetra10": 10}.get(block.type)
@@ -541,8 +547,7 @@ def _tets_of(path: Path, data: meshio.Mesh) -> tuple[np.ndarray, np.ndarray, lis
 def _checked_mesh(path: Path, points: np.ndarray, tets: np.ndarray) -> viscera.TetMesh:
     """The TetMesh of points and tets (int32, changed in place) as read_mesh describes it."""
     shown = _shown(path)
-    if points.ndim != 2 or points.shape[1] != 3:
-        raise ValueError(f"{shown}: its points are not 3-D (shape {points.shape}); read_mesh wants 3-D coordinates")
+    _check_points(path, points)
     finite = np.isfinite(points).all(axis=1)
     if not finite.all():
         v = int(np.flatnonzero(~finite)[0])

@@ -274,6 +274,19 @@ def test_msh1_errors_name_the_file_and_the_line(tmp_path, old, new, line, proble
     assert f": line {line}: " in str(error.value) and problem in str(error.value)
 
 
+def test_a_reader_that_gives_no_points_array_is_refused_in_one_line(tmp_path):
+    # a fuzzing finding (CI, 2026-12-21): a binary Medit file from which meshio returns a 0-d array of
+    # points; len() of it raised TypeError before the shape was checked
+    corpus = Path(__file__).resolve().parents[2] / "fuzz" / "corpus" / "read_mesh" / "meshb_scalar_points"
+    data = corpus.read_bytes()
+    assert data[:1] == b"4"  # the harness's extension byte: .meshb
+    path = tmp_path / "m.meshb"
+    path.write_bytes(data[1:])
+    with pytest.raises(ValueError, match=r"its points are not 3-D \(shape \(\)\)") as error:
+        viscera.io.read_mesh(path)
+    assert str(path) in str(error.value) and len(str(error.value).splitlines()) == 1
+
+
 def test_msh1_binary_data_names_its_byte(tmp_path):
     path = tmp_path / "binary.msh"
     at = MSH1.index("42 0 0 0.01") + 3
