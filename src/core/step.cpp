@@ -297,8 +297,8 @@ Solve preconditioned_cg(int n, const Apply& apply, const Precondition& precondit
 Solve conjugate_gradient(const SystemMatrix& A, const double* b, double* x, Workspace& w, int max_iterations,
                          double tolerance, Poll& poll) {
   const int n = 3 * A.m.nv;
-  const double* d = w.diagonal.data();
-  A.diagonal(w.diagonal.data());
+  double* d = w.diagonal.data();
+  A.diagonal(d);
   return preconditioned_cg(
       n, [&](const double* p, double* y) { A.apply(p, y); },
       [&](const double* r, double* z) {
@@ -619,11 +619,12 @@ StaticInfo solve_static(const Model& model, State& state, const StaticOptions& o
   std::fill(w.velocity_iterate.begin(), w.velocity_iterate.end(), 0.0);
   const SystemMatrix K{m, w.spring_directions.data(), w.spring_lengths.data(), 0.0, 0.0, 1.0, x};
   StaticInfo info;
-  // Newton directions by CG preconditioned with an incomplete Cholesky factorisation of the assembled
-  // matrix (Eigen's, its pattern analysed once), matrix-free Jacobi-preconditioned CG where that
-  // fails: the tets' terms (isotropic_fit's feature springs, the volume term) condition the matrix
-  // too badly for Jacobi (the organ scenario's 3,756-vertex isotropic_fit model: 82 s of set-up
-  // before, 8.4 s now; an exact sparse LDL^T, Eigen's simplicial one, took 45 s there even under eq. 2).
+  // Newton directions by CG on the assembled matrix (its sparse product: K's matrix-free apply, which
+  // recomputes the tets' gradients, made the solve 2.4 times slower), preconditioned with its
+  // incomplete Cholesky factorisation (Eigen's, its pattern analysed once), Jacobi where that fails:
+  // the tets' terms (isotropic_fit's feature springs, the volume term) condition the matrix too
+  // badly for Jacobi (the organ scenario's 3,756-vertex isotropic_fit model: 82 s of set-up before,
+  // 8.4 s now).
   std::vector<Eigen::Triplet<double>> triplets;
   Eigen::SparseMatrix<double> matrix(n, n);
   Eigen::IncompleteCholesky<double, Eigen::Lower> cholesky;

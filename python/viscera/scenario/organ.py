@@ -266,8 +266,8 @@ def run(kind: str, options: ScenarioOptions, out: str | Path | None = None, *, p
                     images[name] = _frame(organ, folder, name, t)
     bar.close()
     record = _concat(parts)
-    record["inverted_time"], record["inverted_tets"] = (np.array(c, dtype=dtype) for c, dtype in
-                                                        zip(zip(*inverted), (float, np.int64)))
+    record["inverted_time"] = np.array([t for t, _ in inverted])
+    record["inverted_tets"] = np.array([count for _, count in inverted], dtype=np.int64)
     iteration_us = record["collision_us"] + record["refinement_us"] + record["relaxation_us"]
     summary = {
         "model": kind,
