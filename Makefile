@@ -58,8 +58,11 @@ test: test-cpp test-python test-fuzz
 test-cpp: setup
 	ctest --test-dir build --output-on-failure -j2
 
+# pytest runs on PYTEST_JOBS workers (pytest-xdist), as ctest and the builds use -j2; a worker that a
+# crash or a sanitizer ends is named with the test it was running, and the others go on.
+PYTEST_JOBS ?= 2
 test-python: setup
-	$(PY) -m pytest -q --durations=10
+	$(PY) -m pytest -q -n $(PYTEST_JOBS) --durations=10
 
 # --- sanitizers: every target (core, mesh, tests, the Python module) built with VISCERA_SANITIZE (UBSan
 # left out of the three files that are mostly CGAL templates: see CMakeLists.txt) in
@@ -70,10 +73,10 @@ test-python: setup
 # and which_viscera.py prints and checks which module they import. pytest captures only at the
 # Python level (--capture=sys) so that a sanitizer report, written to fd 2 by a process that then
 # exits, is printed rather than lost with pytest's capture file; -v and PYTHONUNBUFFERED name the test
-# that was running (a sanitizer ends the process: pytest prints no summary then).
+# that was running (a sanitizer ends its xdist worker: pytest names the test the worker was running).
 SAN_CMAKE := cmake -S . -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo "-DCMAKE_CXX_FLAGS_RELWITHDEBINFO=-O1 -g1" \
              -DPython_EXECUTABLE=$(CURDIR)/$(PY)
-SAN_PYTEST := -m pytest -p no:cacheprovider --capture=sys --durations=15
+SAN_PYTEST := -m pytest -p no:cacheprovider --capture=sys --durations=15 -n $(PYTEST_JOBS)
 UBSAN_ENV := UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1
 # C++ tests: leaks are findings. Python: CPython and numpy keep memory to the end by design, so no
 # leak check there; PYTHONMALLOC=malloc sends Python's objects through ASan's malloc too (overflows
