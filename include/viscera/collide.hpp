@@ -59,5 +59,8 @@ struct Exit {
   double depth = 0.0;
 };
 Exit nearest_exit(const Obb& box, const Eigen::Vector3d& p);
+// The same for the box `core` rounded by `radius` [m] (swept by a ball of it): depth <= 0 when p is
+// outside the rounded box.
+Exit nearest_exit(const Obb& core, double radius, const Eigen::Vector3d& p);
 
 }  // namespace viscera

@@ -29,7 +29,16 @@ struct ContactOptions {
   // Interaction: the surface tree is refitted once the vertices may have moved more than this
   // fraction of the tool's smallest half extent since its last refit (its queries widen by that)
   double refit_fraction = 0.25;
+  // [m] the tool's boxes are rounded boxes: each box's edges and corners are rounded with this radius
+  // (the box shrunk by it, swept by a ball of it; capped below the smallest half extent). A sharp
+  // edge holds a surface vertex that sits on it in any push within its normal cone (and drags it
+  // along a slide); a rounded one has one normal at each point, so the tissue slides round it. 0:
+  // sharp boxes.
+  double rounding = 0.0;
 };
+
+// Throws std::invalid_argument naming the option that is out of range.
+void validate(const ContactOptions& options);
 
 // How deep a box pierces a face between its vertices: the deepest point of the box under the face's
 // plane (the side its outward normal, (b - a) x (c - a), points away from) within the face's prism
@@ -43,6 +52,10 @@ struct Pierce {
   Eigen::Vector3d weights{0, 0, 0};  // barycentric coordinates of its projection onto the face
 };
 Pierce pierce(const Obb& box, const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c);
+// The same for the box rounded by radius [m] (the box is its core, swept by a ball of that radius):
+// the core's deepest point within the prism, moved by the radius along -n.
+Pierce pierce(const Obb& core, double radius, const Eigen::Vector3d& a, const Eigen::Vector3d& b,
+              const Eigen::Vector3d& c);
 
 // What one contact response did.
 struct ContactResult {

@@ -49,12 +49,17 @@ class Interaction:
         against the tool (default True: a thin tool cannot slip between coarse vertices).
     iterations : int
         Passes over the tool's boxes in each contact response.
+    rounding : float
+        Radius [m] by which the tool's box edges and corners are rounded in the contact (default 0:
+        sharp boxes). A sharp edge holds a tissue vertex that sits on it and drags it along a slide;
+        tissue slides round a rounded one.
     """
 
-    def __init__(self, model, state, tool, *, multires=None, faces=True, iterations=2):
+    def __init__(self, model, state, tool, *, multires=None, faces=True, iterations=2, rounding=0.0):
         options = ContactOptions()
         options.faces = bool(faces)
         options.iterations = int(iterations)
+        options.rounding = float(rounding)
         if multires is None:
             self._impl = _Interaction(model, state, tool, options)
         else:

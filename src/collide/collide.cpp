@@ -203,4 +203,13 @@ Exit nearest_exit(const Obb& box, const Eigen::Vector3d& p) {
   return exit;
 }
 
+Exit nearest_exit(const Obb& core, double radius, const Eigen::Vector3d& p) {
+  Exit exit = nearest_exit(core, p);
+  if (radius == 0.0) return exit;
+  // outside the core: depth = radius - the distance to it; inside: through its nearest face
+  exit.depth = exit.depth > 0.0 || core.contains(p) ? exit.depth + radius : radius - (p - exit.point).norm();
+  exit.point += radius * exit.normal;
+  return exit;
+}
+
 }  // namespace viscera

@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <stdexcept>
 
 #include "viscera/collide.hpp"
 
@@ -21,8 +22,21 @@ void add(double* x, int i, const Vector3d& d) {
 
 }  // namespace
 
-Pierce pierce(const Obb& box, const Vector3d& a, const Vector3d& b, const Vector3d& c) {
+void validate(const ContactOptions& o) {
+  if (o.iterations < 1) throw std::invalid_argument("contact: iterations must be >= 1");
+  if (!(std::isfinite(o.max_face_depth) && o.max_face_depth > 0))
+    throw std::invalid_argument("contact: max_face_depth must be finite and > 0");
+  if (!(std::isfinite(o.refit_fraction) && o.refit_fraction >= 0))
+    throw std::invalid_argument("contact: refit_fraction must be finite and >= 0");
+  if (!(std::isfinite(o.rounding) && o.rounding >= 0))
+    throw std::invalid_argument("contact: rounding must be finite and >= 0 [m]");
+}
+
+Pierce pierce(const Obb& box, const Vector3d& a, const Vector3d& b, const Vector3d& c) { return pierce(box, 0.0, a, b, c); }
+
+Pierce pierce(const Obb& box, double radius, const Vector3d& a, const Vector3d& b, const Vector3d& c) {
   Pierce best;
+  best.depth = -radius;
   const Vector3d area = (b - a).cross(c - a);
   const double area2 = area.squaredNorm();
   const double scale = std::max({(b - a).squaredNorm(), (c - a).squaredNorm(), (c - b).squaredNorm()});
@@ -76,6 +90,8 @@ Pierce pierce(const Obb& box, const Vector3d& a, const Vector3d& b, const Vector
     }
     if (lo <= hi && std::isfinite(lo)) consider(q + lo * n);
   }
+  if (!(best.depth > -radius)) return Pierce{};
+  best.depth += radius, best.point -= radius * n;
   return best;
 }
 
@@ -108,6 +124,10 @@ ContactResult ContactSolver::resolve(const Model& model, State& state, const Too
     bool moved = false;
     for (int i = 0; i < static_cast<int>(tool.boxes.size()); ++i) {
       const Obb box = tool.world_box(i);
+      // the rounded box: its core, and the radius swept round it
+      const double radius = std::clamp(options.rounding, 0.0, 0.5 * box.half_extents.minCoeff());
+      Obb core = box;
+      core.half_extents.array() -= radius;
       // the faces whose triangle at the current positions overlaps the box, among those near it
       faces_.clear();
       for (int k = reach_[i]; k < reach_[i + 1]; ++k) {
@@ -121,7 +141,7 @@ ContactResult ContactSolver::resolve(const Model& model, State& state, const Too
         for (int f : faces_) {
           const auto& s = tree.face_vertices(f);
           const Vector3d a = at(x, s[0]), b = at(x, s[1]), c = at(x, s[2]);
-          const Pierce pierce = viscera::pierce(box, a, b, c);
+          const Pierce pierce = viscera::pierce(core, radius, a, b, c);
           if (!(pierce.depth > 0)) continue;
           const double longest = std::sqrt(std::max({(b - a).squaredNorm(), (c - a).squaredNorm(), (c - b).squaredNorm()}));
           if (pierce.depth > options.max_face_depth * longest) {
@@ -163,7 +183,8 @@ ContactResult ContactSolver::resolve(const Model& model, State& state, const Too
           if (inverse_mass[slot] == 0.0) continue;
           const Vector3d p = at(x, slot);
           if (!box.contains(p)) continue;
-          const Exit exit = nearest_exit(box, p);
+          const Exit exit = nearest_exit(core, radius, p);
+          if (!(exit.depth > 0)) continue;  // in a corner of the box, outside its rounding
           add(x, slot, exit.point - p);
           const double approach = (at(v, slot) - tool.velocity.at(exit.point, origin)).dot(exit.normal);
           if (approach < 0) {

@@ -188,7 +188,9 @@ void bind_collide(nb::module_& m) {
   nb::class_<ContactOptions>(m, "ContactOptions")
       .def(nb::init<>())
       .def_rw("faces", &ContactOptions::faces, "Resolve box corners and edges against faces too (default True).")
-      .def_rw("iterations", &ContactOptions::iterations, "Passes over the tool's boxes (default 2).");
+      .def_rw("iterations", &ContactOptions::iterations, "Passes over the tool's boxes (default 2).")
+      .def_rw("rounding", &ContactOptions::rounding,
+              "Radius [m] of the rounding of the tool's box edges and corners (default 0: sharp boxes).");
 
   nb::class_<Interaction>(m, "_Interaction")
       .def(

@@ -297,6 +297,92 @@ TEST(Pierce, FindsTheDeepestPointOfABoxUnderAFace) {
   EXPECT_NEAR(deep.depth, 0.5 + std::sqrt(0.5), 1e-12);
 }
 
+TEST(Pierce, ARoundedBoxReachesItsCoresDeepestPointPlusTheRadius) {
+  // a unit box (half extents 1) under a face whose plane cuts off its corner (1, 1, 1): the face's
+  // outward normal points to -(1, 1, 1), its plane through (0.9, 0.9, 0.9)
+  const Obb box{Vector3d::Zero(), Eigen::Matrix3d::Identity(), Vector3d(1, 1, 1)};
+  const Vector3d u = Vector3d(1, 1, 1).normalized(), e1 = Vector3d(1, -1, 0).normalized(), e2 = u.cross(e1);
+  const Vector3d o(0.9, 0.9, 0.9);
+  // counter-clockwise seen from -u: (b - a) x (c - a) points to -u
+  const Vector3d a = o + 5 * e1, b = o - 2.5 * e1 - 4.33 * e2, c = o - 2.5 * e1 + 4.33 * e2;
+  ASSERT_GT((b - a).cross(c - a).dot(-u), 0.0);
+  EXPECT_NEAR(pierce(box, a, b, c).depth, 0.3 / std::sqrt(3.0), 1e-12);
+  // rounded by 0.05: the core's corner (0.95, 0.95, 0.95) is 0.15 / sqrt(3) under the plane, and the
+  // ball round it reaches 0.05 further
+  const double r = 0.05;
+  Obb core = box;
+  core.half_extents.array() -= r;
+  const Pierce rounded = pierce(core, r, a, b, c);
+  EXPECT_NEAR(rounded.depth, 0.15 / std::sqrt(3.0) + r, 1e-12);
+  EXPECT_NEAR((rounded.point - (Vector3d(0.95, 0.95, 0.95) + r * u)).norm(), 0.0, 1e-12);
+  // under the middle of a face of the box the rounding changes nothing
+  const Vector3d f(0, 0, 0.9);
+  EXPECT_NEAR(pierce(core, r, f + Vector3d(-0.1, -0.1, 0), f + Vector3d(0, 0.1, 0), f + Vector3d(0.1, -0.1, 0)).depth,
+              pierce(box, f + Vector3d(-0.1, -0.1, 0), f + Vector3d(0, 0.1, 0), f + Vector3d(0.1, -0.1, 0)).depth, 1e-12);
+  // a plane that only the cut-off corner of the sharp box reaches: not pierced once rounded
+  const Vector3d g(0.99, 0.99, 0.99);
+  EXPECT_GT(pierce(box, g + 5 * e1, g - 2.5 * e1 - 4.33 * e2, g - 2.5 * e1 + 4.33 * e2).depth, 0.0);
+  EXPECT_EQ(pierce(core, r, g + 5 * e1, g - 2.5 * e1 - 4.33 * e2, g - 2.5 * e1 + 4.33 * e2).depth, 0.0);
+}
+
+TEST(NearestExit, ARoundedBoxPushesOutAlongTheNormalOfItsRounding) {
+  const double r = 0.1;
+  const Obb core{Vector3d::Zero(), Eigen::Matrix3d::Identity(), Vector3d(0.9, 0.9, 0.9)};
+  // near the edge along y at x = z = 1 of the sharp box: out along the bisector of its two faces
+  Exit exit = nearest_exit(core, r, Vector3d(0.95, 0.3, 0.95));
+  EXPECT_NEAR(exit.depth, r - std::sqrt(2.0) * 0.05, 1e-12);
+  EXPECT_NEAR((exit.normal - Vector3d(1, 0, 1).normalized()).norm(), 0.0, 1e-12);
+  EXPECT_NEAR((exit.point - (Vector3d(0.9, 0.3, 0.9) + r * Vector3d(1, 0, 1).normalized())).norm(), 0.0, 1e-12);
+  // on the sharp box's edge: outside the rounded box
+  EXPECT_LE(nearest_exit(core, r, Vector3d(1, 0.3, 1)).depth, 0.0);
+  // inside the core: through its nearest face, to the rounded box's flat face
+  exit = nearest_exit(core, r, Vector3d(0.2, 0.1, 0.85));
+  EXPECT_NEAR(exit.depth, 0.05 + r, 1e-12);
+  EXPECT_NEAR((exit.point - Vector3d(0.2, 0.1, 1.0)).norm(), 0.0, 1e-12);
+  EXPECT_NEAR((exit.normal - Vector3d::UnitZ()).norm(), 0.0, 1e-12);
+}
+
+TEST(Contact, ARoundedToolKeepsTheVerticesOutOfItsRoundedBoxes) {
+  ContactOptions rounded;
+  rounded.rounding = 0.001;  // the tip is 4 mm wide
+  Pressed p(4, rounded);
+  const double dt = stable_dt(p.model, Integrator::symplectic_euler);
+  const Trajectory path = p.press(0.008, 300 * dt);
+  StepOptions options;
+  options.dt = dt;
+  double deepest = 0.0;
+  for (int k = 0; k < 300; ++k) {
+    p.interaction.set_pose(path.at(p.state.time), path.velocity(p.state.time));
+    p.interaction.collide();
+    p.interaction.relax(options);
+    for (std::size_t b = 0; b < p.interaction.tool().boxes.size(); ++b) {
+      Obb core = p.interaction.tool().world_box(static_cast<int>(b));
+      const double r = std::min(rounded.rounding, 0.5 * core.half_extents.minCoeff());
+      core.half_extents.array() -= r;
+      for (int v = 0; v < p.model.n_vertices(); ++v) deepest = std::max(deepest, nearest_exit(core, r, at(p.state, v)).depth);
+    }
+  }
+  EXPECT_LE(deepest, 1e-12);
+  EXPECT_GT(p.interaction.contact().faces, 0);
+  EXPECT_GT(p.interaction.force().z(), 0.0);
+}
+
+TEST(Contact, OptionsOutOfRangeAreRefusedByName) {
+  for (const double bad : {-0.001, std::numeric_limits<double>::quiet_NaN(), std::numeric_limits<double>::infinity()}) {
+    ContactOptions options;
+    options.rounding = bad;
+    try {
+      Pressed p(2, options);
+      ADD_FAILURE() << "rounding " << bad << " accepted";
+    } catch (const std::invalid_argument& e) {
+      EXPECT_NE(std::string(e.what()).find("rounding"), std::string::npos) << e.what();
+    }
+  }
+  ContactOptions none;
+  none.iterations = 0;
+  EXPECT_THROW(Pressed(2, none), std::invalid_argument);
+}
+
 TEST(Contact, TheSplitStepAllocatesNothingOnceWarm) {
   if (!VISCERA_COUNTS_ALLOCATIONS) GTEST_SKIP() << "the sanitizer owns malloc: allocations are not counted";
   Pressed p;

@@ -44,6 +44,11 @@ def test_bad_tools_and_keyframes_raise_value_errors_that_name_the_problem():
         interaction.set_pose(vs.Pose([0, 0, 0], [2, 0, 0, 0]))
     with pytest.raises(ValueError, match="not finite"):
         interaction.set_pose(vs.Pose([np.nan, 0, 0]))
+    for bad in (-0.001, np.nan, np.inf):
+        with pytest.raises(ValueError, match="rounding must be finite and >= 0"):
+            vs.Interaction(model, state, vs.make_probe(), rounding=bad)
+    with pytest.raises(ValueError, match="iterations must be >= 1"):
+        vs.Interaction(model, state, vs.make_probe(), iterations=0)
 
 
 def test_a_trajectory_interpolates_and_its_velocity_is_the_derivative():

@@ -112,6 +112,8 @@ def test_compare_writes_every_output_and_the_models_share_their_reference_vertic
     (["--model", "low", "--stiffness", "hooke", "--out", "X"], "unknown stiffness rule"),
     (["--model", "low", "--stiffness", "isotropic_fit:0.6", "--out", "X"], "Poisson ratio"),
     (["--model", "low", "--damping", "viscous", "--out", "X"], "invalid choice"),
+    (["--model", "low", "--rounding", "-0.001", "--out", "X"], "--rounding"),
+    (["--model", "low", "--rounding", "0.01", "--out", "X"], "--rounding"),
 ])
 def test_mistakes_exit_2_with_one_line(tmp_path, args, message):
     args = [str(tmp_path / "o") if a == "X" else a for a in args]

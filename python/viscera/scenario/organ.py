@@ -62,6 +62,7 @@ class ScenarioOptions:
     budget: int = 64           # refinement operations per iteration (multires)
     adapt_interval: int = 64   # iterations between the sizing field's passes (multires)
     tip_width: float = 0.01    # the probe's square tip, 20 mm long, on a shaft at least 8 mm wide
+    rounding: float = 0.001    # radius of the probe's rounded edges in the contact (0: sharp boxes)
     frames: dict = field(default_factory=lambda: dict(_FRAMES))
 
 
@@ -120,6 +121,8 @@ def _check(options: ScenarioOptions) -> None:
         value = getattr(options, name)
         if not (math.isfinite(value) and value > 0):
             raise ValueError(f"{name} must be finite and > 0, got {value}")
+    if not (math.isfinite(options.rounding) and 0 <= options.rounding <= options.tip_width / 2):
+        raise ValueError(f"rounding must be in [0, tip_width / 2] = [0, {options.tip_width / 2}] m, got {options.rounding}")
     if not options.h_min < options.h_coarse:
         raise ValueError(f"h_min ({options.h_min} m) must be below h_coarse ({options.h_coarse} m)")
 
@@ -175,7 +178,8 @@ class Organ:
         vs.solve_static(self.model, self.state)
         tool = vs.make_probe(shaft_length=0.1, shaft_width=max(0.008, options.tip_width), tip_length=0.02,
                              tip_width=options.tip_width)
-        self.interaction = vs.Interaction(self.model, self.state, tool, multires=self.multires)
+        self.interaction = vs.Interaction(self.model, self.state, tool, multires=self.multires,
+                                          rounding=options.rounding)
         self.refinement = (vs.ToolRefinement(self.multires, options.h_min, slope=options.slope,
                                              adapt_interval=options.adapt_interval)
                            if kind == "multires" else None)
@@ -541,6 +545,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stiffness", type=step_rule, default=("van_gelder", 0.25),
                         help="stiffness rule, optionally :POISSON (default van_gelder; isotropic_fit matches "
                              "linear elasticity on every mesh)")
+    def radius(text: str) -> float:
+        value = number(-1.0, 0.005, " m")(text)
+        if value < 0:
+            raise argparse.ArgumentTypeError(f"must be >= 0 m, got {text}")
+        return value
+
+    parser.add_argument("--rounding", type=radius, default=0.001,
+                        help="radius [m] of the probe's rounded edges in the contact (default 0.001; 0: sharp)")
     parser.add_argument("--damping", choices=DAMPING_RULES, default="paloc", help="damping rule (default paloc)")
     parser.add_argument("--out", type=output_folder, required=True, help="folder for the results")
     parser.add_argument("--json", type=output_file, help="also write the summary (or comparison) here")
@@ -558,7 +570,8 @@ def main_run(args: argparse.Namespace) -> int:
         raise UserError(f"--mesh {args.mesh}: no such file")
     options = ScenarioOptions(seconds=args.seconds, h_coarse=args.h_coarse, h_min=args.h_min[0], mesh=args.mesh,
                               scale=args.scale, allow_self_intersections=args.allow_self_intersections,
-                              stiffness=args.stiffness[0], poisson=args.stiffness[1], damping=args.damping)
+                              stiffness=args.stiffness[0], poisson=args.stiffness[1], damping=args.damping,
+                              rounding=args.rounding)
     for h in args.h_min:
         _check(replace(options, h_min=h))
     shared = plan(options)
