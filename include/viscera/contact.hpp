@@ -8,6 +8,7 @@
 // the force the tissue exerts on the tool, the haptic force. Frictionless: tangential velocities stay.
 
 #include <cstdint>
+#include <limits>
 #include <vector>
 
 #include <Eigen/Core>
@@ -72,13 +73,18 @@ struct ContactResult {
 // it considers are those whose boxes in `tree` come within `margin` [m] of a tool box: the tree may
 // have been fitted before the step, margin then bounds how far any vertex has moved since (the step's
 // dt times the largest speed); each is then tested at the state's current positions. dt [s] is the
-// step the tissue just took (the force is the impulse over it). Fixed vertices do not move: a face
-// whose vertices are all fixed is not pushed. A reusable scratch (sized to the model and the
+// step the tissue just took (the force is the impulse over it). `reach` [m] bounds how deep a face
+// can have been pierced through its interior since the last response (how far the tool and the
+// tissue moved, plus what that response left): a face pierced deeper did not meet the box there, the
+// box came round it (as past a vertex it had held on an edge), and pushing it that far in one step
+// would fling its vertices; it is skipped (counted), its vertices resolved as usual. Fixed vertices do
+// not move: a face whose vertices are all fixed is not pushed. A reusable scratch (sized to the model and the
 // contact) keeps the call free of allocation once warm.
 class ContactSolver {
  public:
   ContactResult resolve(const Model& model, State& state, const Tool& tool, const SurfaceTree& tree, double dt,
-                        double margin, const ContactOptions& options = {});
+                        double margin, double reach = std::numeric_limits<double>::infinity(),
+                        const ContactOptions& options = {});
   void reserve(std::size_t faces) { faces_.reserve(faces), candidates_.reserve(4 * faces); }
 
  private:

@@ -26,6 +26,7 @@
 // (ToolRefinement reads the contacts so, and lets go before it changes the mesh).
 
 #include <mutex>
+#include <optional>
 #include <span>
 #include <vector>
 
@@ -89,7 +90,9 @@ class Interaction {
   }
 
   // Refits the surface tree to the state now: after positions were written by hand (collide() and
-  // relax() track only the engine's own moves).
+  // relax() track only the engine's own moves). The next contact response then pushes faces however
+  // deep they are pierced (it otherwise skips a face pierced deeper than the tool and the tissue
+  // moved since the last response: see ContactSolver::resolve).
   void refit();
 
   // Follows a change applied to the model and the state (apply_change's maps): patches the tree.
@@ -115,6 +118,7 @@ class Interaction {
   std::uint64_t topology_ = 0;  // the model's topology the tree follows
   bool changed_ = true;         // the mesh changed since the tree's last refit
   double slack_ = 0.0;          // [m] how far any vertex may have moved since the tree's last refit
+  std::optional<Pose> resolved_pose_;  // the tool's pose at the last contact response
   std::vector<int> candidates_;
   void refit_unlocked();
   double refit_slack() const;

@@ -96,7 +96,7 @@ Pierce pierce(const Obb& box, double radius, const Vector3d& a, const Vector3d& 
 }
 
 ContactResult ContactSolver::resolve(const Model& model, State& state, const Tool& tool, const SurfaceTree& tree,
-                                     double dt, double margin, const ContactOptions& options) {
+                                     double dt, double margin, double reach, const ContactOptions& options) {
   ContactResult result;
   const int nv = model.n_vertices();
   if (static_cast<int>(stamp_.size()) != nv) stamp_.assign(nv, -1), visit_ = 0;
@@ -144,7 +144,7 @@ ContactResult ContactSolver::resolve(const Model& model, State& state, const Too
           const Pierce pierce = viscera::pierce(core, radius, a, b, c);
           if (!(pierce.depth > 0)) continue;
           const double longest = std::sqrt(std::max({(b - a).squaredNorm(), (c - a).squaredNorm(), (c - b).squaredNorm()}));
-          if (pierce.depth > options.max_face_depth * longest) {
+          if (pierce.depth > options.max_face_depth * longest || pierce.depth > reach) {
             ++result.skipped;
             continue;
           }

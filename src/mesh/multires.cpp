@@ -316,8 +316,12 @@ OperationStats Multiresolution::adapt(const SizingField& field, const AdaptOptio
       // (1 + eta) h / 2 from every vertex; a face split near a vertex is refused)
       const double min_edge = options.min_edge_fraction * field.at(centroid(t.points));
       if (c.allFinite()) r = call.insert(c, LiveMesh::Mode::refinement, min_edge);
+      // a boundary tet whose circumcentre lies outside: its centroid, by the same rule (a centroid
+      // in a boundary face's diametral ball splits the face: inserted as a plain point, it made flat
+      // tets under the boundary, 71 with min height / longest edge < 0.01 in the organ's 9 mm high
+      // mesh, against 31)
       if (!r.ok() && r.status == InsertStatus::outside && call.more())
-        r = call.insert(centroid(t.points), LiveMesh::Mode::point, min_edge);
+        r = call.insert(centroid(t.points), LiveMesh::Mode::refinement, min_edge);
       if (!r.ok()) remember_refusal(id, r.status, min_edge);
       for (const AddedTet& added : r.change.added_tets)
         if (mesh_.find_tet(added.id, t)) consider(t);

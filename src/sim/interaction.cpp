@@ -72,6 +72,7 @@ void Interaction::refit() {
   std::lock_guard state_guard(state_.lock);
   check_topology();
   refit_unlocked();
+  resolved_pose_.reset();
 }
 
 void Interaction::refit_unlocked() {
@@ -132,8 +133,20 @@ StepInfo Interaction::relax(const StepOptions& step_options) {
   const double* v = state_.velocities.data();
   for (std::size_t k = 0; k < state_.velocities.size(); k += 3)
     fastest = std::max(fastest, v[k] * v[k] + v[k + 1] * v[k + 1] + v[k + 2] * v[k + 2]);
-  slack_ += info.dt * std::sqrt(fastest) * (1 + 1e-9) + 1e-12 * tree_.bounds().diagonal().norm();
-  contact_ = solver_.resolve(model_, state_, tool_, tree_, info.dt, slack_, options);
+  const double moved = info.dt * std::sqrt(fastest) * (1 + 1e-9) + 1e-12 * tree_.bounds().diagonal().norm();
+  slack_ += moved;
+  // how deep a face can have been pierced since the last response: the tool's corners' and the
+  // tissue's motion since then, twice, and twice what that response left (no bound at the first)
+  double reach = std::numeric_limits<double>::infinity();
+  if (resolved_pose_) {
+    double corners = 0.0;
+    for (const Obb& box : tool_.boxes)
+      for (int k = 0; k < 8; ++k)
+        corners = std::max(corners, (tool_.pose.apply(box.corner(k)) - resolved_pose_->apply(box.corner(k))).norm());
+    reach = 2.0 * (corners + moved + contact_.max_depth) + 1e-9 * tree_.bounds().diagonal().norm();
+  }
+  contact_ = solver_.resolve(model_, state_, tool_, tree_, info.dt, slack_, reach, options);
+  resolved_pose_ = tool_.pose;
   // the corrections moved vertices too (by at most the deepest penetration, plus rounding)
   slack_ += contact_.max_depth * (1 + 1e-9);
   return info;

@@ -181,11 +181,13 @@ double run_press(Pressed& p, int steps, double depth, std::vector<double>* penet
     p.interaction.set_pose(path.at(p.state.time), path.velocity(p.state.time));
     p.interaction.collide();
     p.interaction.relax(options);
-    for (int v = 0; v < p.model.n_vertices(); ++v)
-      for (std::size_t b = 0; b < p.interaction.tool().boxes.size(); ++b) {
-        const Obb box = p.interaction.tool().world_box(static_cast<int>(b));
-        if (box.contains(at(p.state, v))) deepest = std::max(deepest, nearest_exit(box, at(p.state, v)).depth);
-      }
+    // inside the boxes, rounded as the contact rounds them
+    for (std::size_t b = 0; b < p.interaction.tool().boxes.size(); ++b) {
+      Obb core = p.interaction.tool().world_box(static_cast<int>(b));
+      const double r = std::min(p.interaction.options.rounding, 0.5 * core.half_extents.minCoeff());
+      core.half_extents.array() -= r;
+      for (int v = 0; v < p.model.n_vertices(); ++v) deepest = std::max(deepest, nearest_exit(core, r, at(p.state, v)).depth);
+    }
     if (penetration) penetration->push_back(tip_penetration(p));
   }
   return deepest;
@@ -346,25 +348,33 @@ TEST(Contact, ARoundedToolKeepsTheVerticesOutOfItsRoundedBoxes) {
   ContactOptions rounded;
   rounded.rounding = 0.001;  // the tip is 4 mm wide
   Pressed p(4, rounded);
-  const double dt = stable_dt(p.model, Integrator::symplectic_euler);
-  const Trajectory path = p.press(0.008, 300 * dt);
-  StepOptions options;
-  options.dt = dt;
-  double deepest = 0.0;
-  for (int k = 0; k < 300; ++k) {
-    p.interaction.set_pose(path.at(p.state.time), path.velocity(p.state.time));
-    p.interaction.collide();
-    p.interaction.relax(options);
-    for (std::size_t b = 0; b < p.interaction.tool().boxes.size(); ++b) {
-      Obb core = p.interaction.tool().world_box(static_cast<int>(b));
-      const double r = std::min(rounded.rounding, 0.5 * core.half_extents.minCoeff());
-      core.half_extents.array() -= r;
-      for (int v = 0; v < p.model.n_vertices(); ++v) deepest = std::max(deepest, nearest_exit(core, r, at(p.state, v)).depth);
-    }
-  }
-  EXPECT_LE(deepest, 1e-12);
+  EXPECT_LE(run_press(p, 300, 0.008), 1e-12);
   EXPECT_GT(p.interaction.contact().faces, 0);
   EXPECT_GT(p.interaction.force().z(), 0.0);
+}
+
+TEST(Contact, AFacePiercedDeeperThanTheReachIsSkippedNotFlung) {
+  // a small box whose bottom is 3 mm under the middle of a top face of box(2) (its faces 50 mm): the
+  // face's vertices are outside the box, the face is pierced between them
+  const Model model = make_model(box(2), test::base_fixed(box(2)));
+  State state(model);
+  const SurfaceTree tree(model, state);
+  Tool tool;
+  tool.boxes.push_back(Obb{Vector3d(0.0612, 0.0587, 0.1 + 0.005 - 0.003), Eigen::Matrix3d::Identity(), Vector3d(0.002, 0.002, 0.005)});
+  const std::vector<double> rest(state.positions.begin(), state.positions.end());
+  ContactSolver solver;
+  const double dt = 1e-5;
+  // 3 mm in one step, when the tool and the tissue moved 0.1 mm since the last response: it came
+  // round the face (or was put there), not through it; the face stays and is counted
+  ContactResult r = solver.resolve(model, state, tool, tree, dt, 1e-3, 1e-4);
+  EXPECT_GE(r.skipped, 1);
+  EXPECT_EQ(r.faces, 0);
+  EXPECT_EQ(std::vector<double>(state.positions.begin(), state.positions.end()), rest);
+  // with no bound the face goes down to the box's bottom
+  r = solver.resolve(model, state, tool, tree, dt, 1e-3);
+  EXPECT_GE(r.faces, 1);
+  EXPECT_NEAR(r.max_depth, 0.003, 1e-9);
+  EXPECT_NE(std::vector<double>(state.positions.begin(), state.positions.end()), rest);
 }
 
 TEST(Contact, OptionsOutOfRangeAreRefusedByName) {

@@ -255,6 +255,33 @@ def test_a_liver_mesh_is_live_and_refines_at_its_curved_surface():
     assert np.sum(model.tet_volumes) == pytest.approx(volume, rel=1e-9)
 
 
+def test_refining_under_a_curved_boundary_makes_few_flat_tets():
+    # a boundary tet whose circumcentre lies outside the domain is refined at its centroid, by the
+    # Delaunay refinement rule (a centroid in a boundary face's diametral ball splits that face);
+    # inserted as a plain point, a centroid just under a boundary face made a flat tet there
+    from viscera.scenario.organ import organ_surface
+
+    vertices, faces = organ_surface()
+    model = vs.make_model(vs.mesh_surface(vertices, faces, edge_length=0.025), fixed=lambda p: p[:, 2] < p[:, 2].min() + 0.01)
+    references = np.asarray(model.rest_positions).shape[0]
+    mr = vs.Multiresolution(model, [vs.State(model)], min_edge_length=0.0036)
+    mr.adapt(0.012, h_max=0.012, refine=True, coarsen=False)
+    mr.validate()
+    tets = np.asarray(model.tets)
+    p = np.asarray(model.rest_positions)[tets]
+    e = p[:, 1:] - p[:, :1]
+    volume = np.abs(np.einsum("ti,ti->t", e[:, 0], np.cross(e[:, 1], e[:, 2]))) / 6
+    longest = np.max([np.linalg.norm(p[:, a] - p[:, b], axis=1) for a in range(4) for b in range(a + 1, 4)], axis=0)
+    areas = np.stack([np.linalg.norm(np.cross(p[:, b] - p[:, a], p[:, c] - p[:, a]), axis=1) / 2
+                      for a, b, c in [(1, 2, 3), (0, 2, 3), (0, 1, 3), (0, 1, 2)]], axis=1)
+    height = (3 * volume[:, None] / areas).min(axis=1) / longest  # the lowest height over the longest edge
+    refined = (np.asarray(model.vertex_ids)[tets] >= references).any(axis=1)
+    flat = int(np.count_nonzero(refined & (height < 0.05)))
+    assert refined.sum() > 5000
+    # 106 of 8884 with the centroid inserted as a plain point; 48 of 8557 by the refinement rule
+    assert flat <= 75, f"{flat} flat tets (lowest height < 5 % of the longest edge) among {refined.sum()} refined ones"
+
+
 def test_renumber_keeps_each_vertex_and_makes_views_stale():
     model, state = block(3)
     mr = vs.Multiresolution(model, [state])

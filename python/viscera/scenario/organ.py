@@ -62,7 +62,7 @@ class ScenarioOptions:
     budget: int = 64           # refinement operations per iteration (multires)
     adapt_interval: int = 64   # iterations between the sizing field's passes (multires)
     tip_width: float = 0.01    # the probe's square tip, 20 mm long, on a shaft at least 8 mm wide
-    rounding: float = 0.001    # radius of the probe's rounded edges in the contact (0: sharp boxes)
+    rounding: float = 0.0      # radius of the probe's rounded edges in the contact (0: sharp boxes)
     frames: dict = field(default_factory=lambda: dict(_FRAMES))
 
 
@@ -551,8 +551,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             raise argparse.ArgumentTypeError(f"must be >= 0 m, got {text}")
         return value
 
-    parser.add_argument("--rounding", type=radius, default=0.001,
-                        help="radius [m] of the probe's rounded edges in the contact (default 0.001; 0: sharp)")
+    parser.add_argument("--rounding", type=radius, default=0.0,
+                        help="radius [m] of the probe's rounded edges in the contact (default 0: sharp)")
     parser.add_argument("--damping", choices=DAMPING_RULES, default="paloc", help="damping rule (default paloc)")
     parser.add_argument("--out", type=output_folder, required=True, help="folder for the results")
     parser.add_argument("--json", type=output_file, help="also write the summary (or comparison) here")
