@@ -59,8 +59,16 @@ struct Exit {
   double depth = 0.0;
 };
 Exit nearest_exit(const Obb& box, const Eigen::Vector3d& p);
-// The same for the box `core` rounded by `radius` [m] (swept by a ball of it): depth <= 0 when p is
-// outside the rounded box.
-Exit nearest_exit(const Obb& core, double radius, const Eigen::Vector3d& p);
+
+// A box with rounded edges and corners: its core swept by a ball of the radius [m].
+struct RoundedBox {
+  Obb core;
+  double radius = 0.0;
+};
+// `box` with its edges and corners rounded by `rounding` [m], capped at its smallest half extent (the
+// core is then flat along that axis); 0: the box itself.
+RoundedBox rounded(const Obb& box, double rounding);
+// nearest_exit for a rounded box: depth <= 0 when p is outside it.
+Exit nearest_exit(const RoundedBox& box, const Eigen::Vector3d& p);
 
 }  // namespace viscera

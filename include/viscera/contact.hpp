@@ -13,6 +13,7 @@
 
 #include <Eigen/Core>
 
+#include "viscera/collide.hpp"
 #include "viscera/model.hpp"
 #include "viscera/state.hpp"
 #include "viscera/surface_tree.hpp"
@@ -31,15 +32,17 @@ struct ContactOptions {
   // fraction of the tool's smallest half extent since its last refit (its queries widen by that)
   double refit_fraction = 0.25;
   // [m] the tool's boxes are rounded boxes: each box's edges and corners are rounded with this radius
-  // (the box shrunk by it, swept by a ball of it; capped below the smallest half extent). A sharp
+  // (the box shrunk by it, swept by a ball of it: see rounded(); at most each box's smallest half
+  // extent, which an Interaction checks). A sharp
   // edge holds a surface vertex that sits on it in any push within its normal cone (and drags it
   // along a slide); a rounded one has one normal at each point, so the tissue slides round it. 0:
   // sharp boxes.
   double rounding = 0.0;
 };
 
-// Throws std::invalid_argument naming the option that is out of range.
-void validate(const ContactOptions& options);
+// Throws std::invalid_argument naming the option that is out of range (the rounding: for every box
+// of the tool, at most its smallest half extent).
+void validate(const ContactOptions& options, const Tool& tool);
 
 // How deep a box pierces a face between its vertices: the deepest point of the box under the face's
 // plane (the side its outward normal, (b - a) x (c - a), points away from) within the face's prism
@@ -53,10 +56,8 @@ struct Pierce {
   Eigen::Vector3d weights{0, 0, 0};  // barycentric coordinates of its projection onto the face
 };
 Pierce pierce(const Obb& box, const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c);
-// The same for the box rounded by radius [m] (the box is its core, swept by a ball of that radius):
-// the core's deepest point within the prism, moved by the radius along -n.
-Pierce pierce(const Obb& core, double radius, const Eigen::Vector3d& a, const Eigen::Vector3d& b,
-              const Eigen::Vector3d& c);
+// The same for a rounded box: its core's deepest point within the prism, moved by the radius along -n.
+Pierce pierce(const RoundedBox& box, const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c);
 
 // What one contact response did.
 struct ContactResult {
@@ -65,7 +66,7 @@ struct ContactResult {
   Eigen::Vector3d impulse{0, 0, 0}; // [N s] given to the tissue by the tool (= -force * dt)
   int vertices = 0;       // vertex projections done (a vertex counts once per box and pass)
   int faces = 0;          // face pushes done
-  int skipped = 0;        // faces pierced deeper than ContactOptions::max_face_depth, left to their vertices
+  int skipped = 0;        // faces pierced deeper than max_face_depth allows or than the reach, left to their vertices
   double max_depth = 0.0; // [m] the deepest penetration resolved
 };
 

@@ -203,12 +203,18 @@ Exit nearest_exit(const Obb& box, const Eigen::Vector3d& p) {
   return exit;
 }
 
-Exit nearest_exit(const Obb& core, double radius, const Eigen::Vector3d& p) {
-  Exit exit = nearest_exit(core, p);
-  if (radius == 0.0) return exit;
-  // outside the core: depth = radius - the distance to it; inside: through its nearest face
-  exit.depth = exit.depth > 0.0 || core.contains(p) ? exit.depth + radius : radius - (p - exit.point).norm();
-  exit.point += radius * exit.normal;
+RoundedBox rounded(const Obb& box, double rounding) {
+  RoundedBox out{box, std::clamp(rounding, 0.0, box.half_extents.minCoeff())};
+  out.core.half_extents.array() -= out.radius;
+  return out;
+}
+
+Exit nearest_exit(const RoundedBox& box, const Eigen::Vector3d& p) {
+  Exit exit = nearest_exit(box.core, p);
+  if (box.radius == 0.0) return exit;
+  // inside the core: out through its nearest face; outside: the radius less the distance to it
+  exit.depth = box.core.contains(p) ? exit.depth + box.radius : box.radius - (p - exit.point).norm();
+  exit.point += box.radius * exit.normal;
   return exit;
 }
 

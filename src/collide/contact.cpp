@@ -6,6 +6,7 @@
 #include <cmath>
 #include <limits>
 #include <stdexcept>
+#include <string>
 
 #include "viscera/collide.hpp"
 
@@ -22,7 +23,7 @@ void add(double* x, int i, const Vector3d& d) {
 
 }  // namespace
 
-void validate(const ContactOptions& o) {
+void validate(const ContactOptions& o, const Tool& tool) {
   if (o.iterations < 1) throw std::invalid_argument("contact: iterations must be >= 1");
   if (!(std::isfinite(o.max_face_depth) && o.max_face_depth > 0))
     throw std::invalid_argument("contact: max_face_depth must be finite and > 0");
@@ -30,11 +31,18 @@ void validate(const ContactOptions& o) {
     throw std::invalid_argument("contact: refit_fraction must be finite and >= 0");
   if (!(std::isfinite(o.rounding) && o.rounding >= 0))
     throw std::invalid_argument("contact: rounding must be finite and >= 0 [m]");
+  for (std::size_t b = 0; b < tool.boxes.size(); ++b)
+    if (o.rounding > tool.boxes[b].half_extents.minCoeff())
+      throw std::invalid_argument("contact: rounding (" + std::to_string(o.rounding) + " m) exceeds the smallest half extent of box " +
+                                  (b < tool.box_names.size() ? "'" + tool.box_names[b] + "'" : std::to_string(b)) + " (" +
+                                  std::to_string(tool.boxes[b].half_extents.minCoeff()) + " m)");
 }
 
-Pierce pierce(const Obb& box, const Vector3d& a, const Vector3d& b, const Vector3d& c) { return pierce(box, 0.0, a, b, c); }
+Pierce pierce(const Obb& box, const Vector3d& a, const Vector3d& b, const Vector3d& c) { return pierce(RoundedBox{box}, a, b, c); }
 
-Pierce pierce(const Obb& box, double radius, const Vector3d& a, const Vector3d& b, const Vector3d& c) {
+Pierce pierce(const RoundedBox& rounded, const Vector3d& a, const Vector3d& b, const Vector3d& c) {
+  const Obb& box = rounded.core;
+  const double radius = rounded.radius;
   Pierce best;
   best.depth = -radius;
   const Vector3d area = (b - a).cross(c - a);
@@ -124,10 +132,7 @@ ContactResult ContactSolver::resolve(const Model& model, State& state, const Too
     bool moved = false;
     for (int i = 0; i < static_cast<int>(tool.boxes.size()); ++i) {
       const Obb box = tool.world_box(i);
-      // the rounded box: its core, and the radius swept round it
-      const double radius = std::clamp(options.rounding, 0.0, 0.5 * box.half_extents.minCoeff());
-      Obb core = box;
-      core.half_extents.array() -= radius;
+      const RoundedBox rounded_box = rounded(box, options.rounding);
       // the faces whose triangle at the current positions overlaps the box, among those near it
       faces_.clear();
       for (int k = reach_[i]; k < reach_[i + 1]; ++k) {
@@ -141,7 +146,7 @@ ContactResult ContactSolver::resolve(const Model& model, State& state, const Too
         for (int f : faces_) {
           const auto& s = tree.face_vertices(f);
           const Vector3d a = at(x, s[0]), b = at(x, s[1]), c = at(x, s[2]);
-          const Pierce pierce = viscera::pierce(core, radius, a, b, c);
+          const Pierce pierce = viscera::pierce(rounded_box, a, b, c);
           if (!(pierce.depth > 0)) continue;
           const double longest = std::sqrt(std::max({(b - a).squaredNorm(), (c - a).squaredNorm(), (c - b).squaredNorm()}));
           if (pierce.depth > options.max_face_depth * longest || pierce.depth > reach) {
@@ -183,7 +188,7 @@ ContactResult ContactSolver::resolve(const Model& model, State& state, const Too
           if (inverse_mass[slot] == 0.0) continue;
           const Vector3d p = at(x, slot);
           if (!box.contains(p)) continue;
-          const Exit exit = nearest_exit(core, radius, p);
+          const Exit exit = nearest_exit(rounded_box, p);
           if (!(exit.depth > 0)) continue;  // in a corner of the box, outside its rounding
           add(x, slot, exit.point - p);
           const double approach = (at(v, slot) - tool.velocity.at(exit.point, origin)).dot(exit.normal);

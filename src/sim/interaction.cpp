@@ -17,7 +17,7 @@ namespace viscera {
 Interaction::Interaction(const Model& model, State& state, Tool tool, const ContactOptions& contact_options)
     : options(contact_options), model_(model), state_(state), tool_(std::move(tool)) {
   validate(tool_);
-  validate(options);
+  validate(options, tool_);
   std::shared_lock model_guard(model.lock);
   std::lock_guard state_guard(state.lock);
   detail::check_state(model, state);
@@ -30,7 +30,7 @@ Interaction::Interaction(const Model& model, State& state, Tool tool, std::span<
                          const ContactOptions& contact_options)
     : options(contact_options), model_(model), state_(state), tool_(std::move(tool)) {
   validate(tool_);
-  validate(options);
+  validate(options, tool_);
   std::shared_lock model_guard(model.lock);
   std::lock_guard state_guard(state.lock);
   detail::check_state(model, state);

@@ -183,10 +183,8 @@ double run_press(Pressed& p, int steps, double depth, std::vector<double>* penet
     p.interaction.relax(options);
     // inside the boxes, rounded as the contact rounds them
     for (std::size_t b = 0; b < p.interaction.tool().boxes.size(); ++b) {
-      Obb core = p.interaction.tool().world_box(static_cast<int>(b));
-      const double r = std::min(p.interaction.options.rounding, 0.5 * core.half_extents.minCoeff());
-      core.half_extents.array() -= r;
-      for (int v = 0; v < p.model.n_vertices(); ++v) deepest = std::max(deepest, nearest_exit(core, r, at(p.state, v)).depth);
+      const RoundedBox box = rounded(p.interaction.tool().world_box(static_cast<int>(b)), p.interaction.options.rounding);
+      for (int v = 0; v < p.model.n_vertices(); ++v) deepest = std::max(deepest, nearest_exit(box, at(p.state, v)).depth);
     }
     if (penetration) penetration->push_back(tip_penetration(p));
   }
@@ -312,33 +310,33 @@ TEST(Pierce, ARoundedBoxReachesItsCoresDeepestPointPlusTheRadius) {
   // rounded by 0.05: the core's corner (0.95, 0.95, 0.95) is 0.15 / sqrt(3) under the plane, and the
   // ball round it reaches 0.05 further
   const double r = 0.05;
-  Obb core = box;
-  core.half_extents.array() -= r;
-  const Pierce rounded = pierce(core, r, a, b, c);
-  EXPECT_NEAR(rounded.depth, 0.15 / std::sqrt(3.0) + r, 1e-12);
-  EXPECT_NEAR((rounded.point - (Vector3d(0.95, 0.95, 0.95) + r * u)).norm(), 0.0, 1e-12);
+  const RoundedBox round = rounded(box, r);
+  EXPECT_NEAR(round.core.half_extents.maxCoeff(), 0.95, 1e-15);
+  const Pierce deep = pierce(round, a, b, c);
+  EXPECT_NEAR(deep.depth, 0.15 / std::sqrt(3.0) + r, 1e-12);
+  EXPECT_NEAR((deep.point - (Vector3d(0.95, 0.95, 0.95) + r * u)).norm(), 0.0, 1e-12);
   // under the middle of a face of the box the rounding changes nothing
   const Vector3d f(0, 0, 0.9);
-  EXPECT_NEAR(pierce(core, r, f + Vector3d(-0.1, -0.1, 0), f + Vector3d(0, 0.1, 0), f + Vector3d(0.1, -0.1, 0)).depth,
+  EXPECT_NEAR(pierce(round, f + Vector3d(-0.1, -0.1, 0), f + Vector3d(0, 0.1, 0), f + Vector3d(0.1, -0.1, 0)).depth,
               pierce(box, f + Vector3d(-0.1, -0.1, 0), f + Vector3d(0, 0.1, 0), f + Vector3d(0.1, -0.1, 0)).depth, 1e-12);
   // a plane that only the cut-off corner of the sharp box reaches: not pierced once rounded
   const Vector3d g(0.99, 0.99, 0.99);
   EXPECT_GT(pierce(box, g + 5 * e1, g - 2.5 * e1 - 4.33 * e2, g - 2.5 * e1 + 4.33 * e2).depth, 0.0);
-  EXPECT_EQ(pierce(core, r, g + 5 * e1, g - 2.5 * e1 - 4.33 * e2, g - 2.5 * e1 + 4.33 * e2).depth, 0.0);
+  EXPECT_EQ(pierce(round, g + 5 * e1, g - 2.5 * e1 - 4.33 * e2, g - 2.5 * e1 + 4.33 * e2).depth, 0.0);
 }
 
 TEST(NearestExit, ARoundedBoxPushesOutAlongTheNormalOfItsRounding) {
   const double r = 0.1;
-  const Obb core{Vector3d::Zero(), Eigen::Matrix3d::Identity(), Vector3d(0.9, 0.9, 0.9)};
+  const RoundedBox core = rounded(Obb{Vector3d::Zero(), Eigen::Matrix3d::Identity(), Vector3d(1, 1, 1)}, r);
   // near the edge along y at x = z = 1 of the sharp box: out along the bisector of its two faces
-  Exit exit = nearest_exit(core, r, Vector3d(0.95, 0.3, 0.95));
+  Exit exit = nearest_exit(core, Vector3d(0.95, 0.3, 0.95));
   EXPECT_NEAR(exit.depth, r - std::sqrt(2.0) * 0.05, 1e-12);
   EXPECT_NEAR((exit.normal - Vector3d(1, 0, 1).normalized()).norm(), 0.0, 1e-12);
   EXPECT_NEAR((exit.point - (Vector3d(0.9, 0.3, 0.9) + r * Vector3d(1, 0, 1).normalized())).norm(), 0.0, 1e-12);
   // on the sharp box's edge: outside the rounded box
-  EXPECT_LE(nearest_exit(core, r, Vector3d(1, 0.3, 1)).depth, 0.0);
+  EXPECT_LE(nearest_exit(core, Vector3d(1, 0.3, 1)).depth, 0.0);
   // inside the core: through its nearest face, to the rounded box's flat face
-  exit = nearest_exit(core, r, Vector3d(0.2, 0.1, 0.85));
+  exit = nearest_exit(core, Vector3d(0.2, 0.1, 0.85));
   EXPECT_NEAR(exit.depth, 0.05 + r, 1e-12);
   EXPECT_NEAR((exit.point - Vector3d(0.2, 0.1, 1.0)).norm(), 0.0, 1e-12);
   EXPECT_NEAR((exit.normal - Vector3d::UnitZ()).norm(), 0.0, 1e-12);
@@ -391,6 +389,17 @@ TEST(Contact, OptionsOutOfRangeAreRefusedByName) {
   ContactOptions none;
   none.iterations = 0;
   EXPECT_THROW(Pressed(2, none), std::invalid_argument);
+  // a rounding beyond a box's smallest half extent (the probe's tip: 2 mm) names the box
+  ContactOptions round;
+  round.rounding = 0.0025;
+  try {
+    Pressed p(2, round);
+    ADD_FAILURE() << "a rounding of 2.5 mm accepted on a 4 mm tip";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("smallest half extent of box 'tip'"), std::string::npos) << e.what();
+  }
+  round.rounding = 0.002;
+  EXPECT_NO_THROW(Pressed(2, round));
 }
 
 TEST(Contact, TheSplitStepAllocatesNothingOnceWarm) {

@@ -1,9 +1,20 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Small mesh edits shared by the tests."""
+"""Small mesh edits shared by the tests, and the marker of the runs left to the unsanitized suite."""
+
+import os
 
 import numpy as np
+import pytest
 
 import viscera as vs
+
+# make test-asan runs the Python tests against the sanitized module with VISCERA_SANITIZED set
+SANITIZED = bool(os.environ.get("VISCERA_SANITIZED"))
+
+
+def unsanitized_only(reason):
+    """Skips a test under a sanitizer, for `reason` (a run whose C++ the sanitized C++ tests cover)."""
+    return pytest.mark.skipif(SANITIZED, reason=reason)
 
 
 def split_tet_at_centroid(mesh, t):

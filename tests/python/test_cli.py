@@ -2,11 +2,11 @@
 """The `viscera` command: user mistakes end with exit code 2 and one line on stderr."""
 
 import json
-import os
 import subprocess
 import sys
 
 import pytest
+from helpers import unsanitized_only
 
 
 def viscera(*args):
@@ -136,8 +136,7 @@ def test_convert_onto_itself_keeps_the_file(tmp_path):
         assert path.read_bytes() == before
 
 
-@pytest.mark.skipif(bool(os.environ.get("VISCERA_SANITIZED")),
-                    reason="memory under a sanitizer's allocator is not the program's (and the run takes 40 s there)")
+@unsanitized_only("memory under a sanitizer's allocator is not the program's (and the run takes 40 s there)")
 def test_mesh_info_memory_grows_slowly_with_the_mesh(tmp_path):
     # item 13: `viscera mesh info` on a 128^3 box needed 11 GB (about 470 bytes a tet, measured on box24
     # before the fix); now 2.7 GB there (105 bytes a tet). Measured here on box32 (4.1e5 tets) as the

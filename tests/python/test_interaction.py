@@ -49,6 +49,8 @@ def test_bad_tools_and_keyframes_raise_value_errors_that_name_the_problem():
             vs.Interaction(model, state, vs.make_probe(), rounding=bad)
     with pytest.raises(ValueError, match="iterations must be >= 1"):
         vs.Interaction(model, state, vs.make_probe(), iterations=0)
+    with pytest.raises(ValueError, match="exceeds the smallest half extent of box 'shaft'"):
+        vs.Interaction(model, state, vs.make_probe(), rounding=0.01)
 
 
 def test_a_trajectory_interpolates_and_its_velocity_is_the_derivative():

@@ -2,7 +2,6 @@
 """The organ scenario: `viscera scenario organ`, its outputs and its Python use (small and short here)."""
 
 import json
-import os
 import subprocess
 import sys
 
@@ -12,13 +11,13 @@ import pytest
 import viscera as vs
 import viscera.io
 from viscera.scenario import organ
+from helpers import unsanitized_only
 
 SMALL = ["--seconds", "0.5", "--h-coarse", "0.05", "--h-min", "0.02", "--quiet"]
 
 # whole scenario runs in subprocesses: under a sanitizer (make test-asan sets VISCERA_SANITIZED) they
 # take minutes of the CI's budget, and the C++ they run is what the sanitized C++ tests run
-end_to_end = pytest.mark.skipif(bool(os.environ.get("VISCERA_SANITIZED")),
-                                reason="whole scenario runs are left to the unsanitized suite (make test)")
+end_to_end = unsanitized_only("whole scenario runs are left to the unsanitized suite (make test)")
 
 
 def viscera(*args):

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import json
-import os
 import math
 import subprocess
 import sys
@@ -13,6 +12,7 @@ import numpy as np
 import pytest
 
 from viscera.study import analysis, consistency
+from helpers import SANITIZED, unsanitized_only
 
 
 def damped_sine(f=12.0, zeta=0.1, amplitude=1.5e-3, duration=1.0, dt=5e-4):
@@ -153,7 +153,7 @@ def _finite_or_reasoned(entry, key, reason_key):
 def small_study(tmp_path_factory):
     """A shrunk study: two meshes, three rule pairs, 0.3 s (a minute under a sanitizer, whose C++ the
     sanitized unit tests run: left to the unsanitized suite)."""
-    if os.environ.get("VISCERA_SANITIZED"):
+    if SANITIZED:
         pytest.skip("the whole study run is left to the unsanitized suite (make test)")
     from viscera.cli import main
 
@@ -245,8 +245,7 @@ def test_top_centre_must_exist():
     assert consistency.top_centre_index(np.array([[0, 0, 0], [0.05, 0.05, 0.1]]), block) == 1
 
 
-@pytest.mark.skipif(bool(os.environ.get("VISCERA_SANITIZED")),
-                    reason="a whole study run (40 s under a sanitizer) is left to the unsanitized suite (make test)")
+@unsanitized_only("a whole study run (40 s under a sanitizer) is left to the unsanitized suite (make test)")
 def test_online_mesh_records_its_changes(tmp_path):
     out = tmp_path / "online"
     run = subprocess.run([sys.executable, "-m", "viscera", "study", "consistency", "--out", str(out),

@@ -2,7 +2,6 @@
 """The tet mesh of a closed surface (viscera.mesh_surface, CGAL Mesh_3) and ``viscera mesh surface``."""
 
 import json
-import os
 import subprocess
 import sys
 import threading
@@ -14,6 +13,7 @@ import pytest
 import viscera as vs
 from viscera import shapes
 from viscera.io import read_mesh, read_surface
+from helpers import unsanitized_only
 
 DATA = Path(__file__).parents[2] / "../shared/data"
 LIVERS = ("liver-smooth.obj", "liver.obj")
@@ -70,9 +70,8 @@ def test_liver_is_meshed_within_one_percent_of_its_volume(name):
     assert 1000 < len(mesh.tets) < 30000
 
 
-@pytest.mark.skipif(bool(os.environ.get("VISCERA_SANITIZED")),
-                    reason="the command's run (30 s under a sanitizer) is left to the unsanitized suite; the "
-                           "sanitized tests mesh the livers in process")
+@unsanitized_only("the command's run (30 s under a sanitizer) is left to the unsanitized suite; the "
+                  "sanitized tests mesh the livers in process")
 def test_mesh_surface_cli_on_a_liver_writes_the_numbers(tmp_path):
     path = shared("liver.obj")
     out, numbers = tmp_path / "liver.vtu", tmp_path / "liver.json"
