@@ -46,7 +46,7 @@ $(VENV)/.installed: $(VENV)/.deps $(SOURCES)
 	@touch $@
 
 demo: setup
-	$(VENV)/bin/viscera scenario organ --compare --seconds 0.5 --out $(OUT)/organ
+	$(VENV)/bin/viscera scenario organ --compare --seconds 0.5 --h-min 0.009 --out $(OUT)/organ
 	@echo "figures and numbers: $(OUT)/organ/ (compare.json, forces.png; low/, high/, multires/: summary.json, phases.png, frame_*.png, frame_*.vtu)"
 
 study: setup

@@ -112,7 +112,10 @@ def test_compare_writes_every_output_and_the_models_share_their_reference_vertic
     (["--model", "low", "--stiffness", "isotropic_fit:0.6", "--out", "X"], "Poisson ratio"),
     (["--model", "low", "--damping", "viscous", "--out", "X"], "invalid choice"),
     (["--model", "low", "--rounding", "-0.001", "--out", "X"], "--rounding"),
-    (["--model", "low", "--rounding", "0.01", "--out", "X"], "--rounding"),
+    (["--model", "low", "--rounding", "0.06", "--out", "X"], "--rounding"),
+    (["--model", "low", "--tip-width", "0.01", "--rounding", "0.006", "--out", "X"], "rounding must be in [0, tip_width / 2]"),
+    (["--model", "low", "--tip-width", "0", "--out", "X"], "--tip-width"),
+    (["--model", "low", "--tip-width", "0.2", "--out", "X"], "--tip-width"),
 ])
 def test_mistakes_exit_2_with_one_line(tmp_path, args, message):
     args = [str(tmp_path / "o") if a == "X" else a for a in args]
@@ -142,7 +145,7 @@ def test_a_list_of_h_min_makes_the_tradeoff_curve(tmp_path):
     assert run.returncode == 0, run.stderr
     curve = json.loads((tmp_path / "tradeoff.json").read_text())
     assert json.loads((tmp_path / "t.json").read_text()) == curve
-    assert (curve["stiffness"], curve["poisson"], curve["damping"]) == ("van_gelder", 0.25, "paloc")
+    assert (curve["stiffness"], curve["poisson"], curve["damping"]) == ("isotropic_fit", 0.25, "paloc")
     assert [row["h_min"] for row in curve["runs"]] == [0.03, 0.02]  # coarsest first
     assert (tmp_path / "tradeoff.png").stat().st_size > 0
     for row in curve["runs"]:
@@ -163,10 +166,10 @@ def test_a_list_of_h_min_makes_the_tradeoff_curve(tmp_path):
 @end_to_end
 def test_the_stiffness_and_damping_rules_given_reach_the_model(tmp_path):
     run = viscera("scenario", "organ", "--model", "low", "--seconds", "0.02", "--h-coarse", "0.05", "--h-min", "0.02",
-                  "--quiet", "--stiffness", "isotropic_fit:0.3", "--damping", "kelvin_voigt", "--out", str(tmp_path))
+                  "--quiet", "--stiffness", "van_gelder:0.3", "--damping", "kelvin_voigt", "--out", str(tmp_path))
     assert run.returncode == 0, run.stderr
     summary = json.loads((tmp_path / "low" / "summary.json").read_text())
-    assert [summary["options"][k] for k in ("stiffness", "poisson", "damping")] == ["isotropic_fit", 0.3, "kelvin_voigt"]
-    # the same mesh under eq. 2 and paloc has another stable step
+    assert [summary["options"][k] for k in ("stiffness", "poisson", "damping")] == ["van_gelder", 0.3, "kelvin_voigt"]
+    # the same mesh under the default rules (isotropic_fit, paloc) has another stable step
     default = organ.Organ("low", organ.ScenarioOptions(seconds=0.3, h_coarse=0.05, h_min=0.02))
     assert summary["dt"]["min"] != pytest.approx(default.model.dt_damped, rel=1e-3)

@@ -53,7 +53,9 @@ class ScenarioOptions:
     indentation: float = 0.015  # depth of the indentation under the rest surface
     slide: float = 0.04        # length of the slide along x
     band: float = 0.25         # the fixed band: the lowest band * height of the organ (its bed and ligament)
-    stiffness: str = "van_gelder"
+    # the fidelity issue's rule: the same linear elasticity on every mesh (under eq. 2, "van_gelder",
+    # the coarse model is 2-3 times too stiff under the probe and the body folds under it)
+    stiffness: str = "isotropic_fit"
     damping: str = "paloc"
     poisson: float = 0.25      # the material's Poisson ratio (above 1/4 adds the tets' volume term)
     mesh: str | None = None    # a closed surface file; None: the generated organ
@@ -61,7 +63,11 @@ class ScenarioOptions:
     allow_self_intersections: bool = False  # mesh a surface whose faces cross (a small fold: a small defect)
     budget: int = 64           # refinement operations per iteration (multires)
     adapt_interval: int = 64   # iterations between the sizing field's passes (multires)
-    tip_width: float = 0.01    # the probe's square tip, 20 mm long, on a shaft at least 8 mm wide
+    # the probe's square tip, 20 mm long, on a shaft as wide (at least 8 mm). 30 mm, a blunt probe: the
+    # contact then spans several of the finest tets at the h_min high can be run at (6-12 mm); a 10 mm
+    # tip is narrower than one of them, and the comparison measures which vertex happens to sit on its
+    # edges (README, the organ scenario)
+    tip_width: float = 0.03
     rounding: float = 0.0      # radius of the probe's rounded edges in the contact (0: sharp boxes)
     frames: dict = field(default_factory=lambda: dict(_FRAMES))
 
@@ -117,7 +123,7 @@ def _surface(options: ScenarioOptions) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _check(options: ScenarioOptions) -> None:
-    for name in ("seconds", "h_coarse", "h_min", "indentation", "band", "scale"):
+    for name in ("seconds", "h_coarse", "h_min", "indentation", "band", "scale", "tip_width"):
         value = getattr(options, name)
         if not (math.isfinite(value) and value > 0):
             raise ValueError(f"{name} must be finite and > 0, got {value}")
@@ -542,17 +548,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--h-min", type=lengths, default=(0.006,),
                         help="finest edge length [m] (default 0.006); with --compare, a comma-separated list "
                              "makes the trade-off curve over it (tradeoff.json, tradeoff.png)")
-    parser.add_argument("--stiffness", type=step_rule, default=("van_gelder", 0.25),
-                        help="stiffness rule, optionally :POISSON (default van_gelder; isotropic_fit matches "
-                             "linear elasticity on every mesh)")
+    parser.add_argument("--stiffness", type=step_rule, default=(ScenarioOptions.stiffness, 0.25),
+                        help="stiffness rule, optionally :POISSON (default isotropic_fit, which matches linear "
+                             "elasticity on every mesh; van_gelder: the paper's eq. 2)")
     def radius(text: str) -> float:
-        value = number(-1.0, 0.005, " m")(text)
+        value = number(-1.0, 0.05, " m")(text)
         if value < 0:
             raise argparse.ArgumentTypeError(f"must be >= 0 m, got {text}")
         return value
 
     parser.add_argument("--rounding", type=radius, default=0.0,
-                        help="radius [m] of the probe's rounded edges in the contact (default 0: sharp)")
+                        help="radius [m] of the probe's rounded edges in the contact, at most half the tip's width "
+                             "(default 0: sharp)")
+    parser.add_argument("--tip-width", type=number(1e-4, 0.1, " m"), default=ScenarioOptions.tip_width,
+                        help=f"side [m] of the probe's square tip (default {ScenarioOptions.tip_width:g})")
     parser.add_argument("--damping", choices=DAMPING_RULES, default="paloc", help="damping rule (default paloc)")
     parser.add_argument("--out", type=output_folder, required=True, help="folder for the results")
     parser.add_argument("--json", type=output_file, help="also write the summary (or comparison) here")
@@ -571,7 +580,7 @@ def main_run(args: argparse.Namespace) -> int:
     options = ScenarioOptions(seconds=args.seconds, h_coarse=args.h_coarse, h_min=args.h_min[0], mesh=args.mesh,
                               scale=args.scale, allow_self_intersections=args.allow_self_intersections,
                               stiffness=args.stiffness[0], poisson=args.stiffness[1], damping=args.damping,
-                              rounding=args.rounding)
+                              rounding=args.rounding, tip_width=args.tip_width)
     for h in args.h_min:
         _check(replace(options, h_min=h))
     shared = plan(options)
