@@ -166,10 +166,16 @@ def test_a_list_of_h_min_makes_the_tradeoff_curve(tmp_path):
 @end_to_end
 def test_the_stiffness_and_damping_rules_given_reach_the_model(tmp_path):
     run = viscera("scenario", "organ", "--model", "low", "--seconds", "0.02", "--h-coarse", "0.05", "--h-min", "0.02",
-                  "--quiet", "--stiffness", "van_gelder:0.3", "--damping", "kelvin_voigt", "--out", str(tmp_path))
+                  "--quiet", "--stiffness", "van_gelder:0.3", "--damping", "kelvin_voigt", "--tip-width", "0.02",
+                  "--out", str(tmp_path))
     assert run.returncode == 0, run.stderr
     summary = json.loads((tmp_path / "low" / "summary.json").read_text())
     assert [summary["options"][k] for k in ("stiffness", "poisson", "damping")] == ["van_gelder", 0.3, "kelvin_voigt"]
+    assert summary["options"]["tip_width"] == 0.02
     # the same mesh under the default rules (isotropic_fit, paloc) has another stable step
     default = organ.Organ("low", organ.ScenarioOptions(seconds=0.3, h_coarse=0.05, h_min=0.02))
     assert summary["dt"]["min"] != pytest.approx(default.model.dt_damped, rel=1e-3)
+    # the probe's tip is the default's width (the summary's options are what ran)
+    tool = default.interaction.tool
+    tip = tool.world_box(list(tool.box_names).index("tip"))
+    assert list(tip.half_extents)[:2] == pytest.approx([organ.ScenarioOptions.tip_width / 2] * 2)  # across the tip
