@@ -66,7 +66,8 @@ struct ContactResult {
   Eigen::Vector3d impulse{0, 0, 0}; // [N s] given to the tissue by the tool (= -force * dt)
   int vertices = 0;       // vertex projections done (a vertex counts once per box and pass)
   int faces = 0;          // face pushes done
-  int skipped = 0;        // faces pierced deeper than max_face_depth allows or than the reach, left to their vertices
+  int skipped = 0;        // faces pierced deeper than max_face_depth allows, left to their vertices
+  int beyond_reach = 0;   // faces pierced deeper than the reach (see resolve), left to their vertices
   double max_depth = 0.0; // [m] the deepest penetration resolved
 };
 
@@ -78,7 +79,7 @@ struct ContactResult {
 // can have been pierced through its interior since the last response (how far the tool and the
 // tissue moved, plus what that response left): a face pierced deeper did not meet the box there, the
 // box came round it (as past a vertex it had held on an edge), and pushing it that far in one step
-// would fling its vertices; it is skipped (counted), its vertices resolved as usual. Fixed vertices do
+// would fling its vertices; it is not pushed (counted in beyond_reach), its vertices resolved as usual. Fixed vertices do
 // not move: a face whose vertices are all fixed is not pushed. A reusable scratch (sized to the model and the
 // contact) keeps the call free of allocation once warm.
 class ContactSolver {

@@ -104,7 +104,9 @@ class Interaction:
     @property
     def contact(self):
         """What the last contact response did: force [N], torque [N m], impulse [N s], vertices and
-        faces (projections and pushes done), skipped (faces pierced deeper than the bound, left to
+        faces (projections and pushes done), skipped (faces pierced deeper than ``max_face_depth``
+        of their longest edge, left to their vertices), beyond_reach (faces pierced deeper than the tool and the tissue
+        moved since the last response, twice, plus twice what that response left: not pushed, left to
         their vertices), max_depth [m]."""
         return self._impl.contact
 

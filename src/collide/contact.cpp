@@ -149,8 +149,12 @@ ContactResult ContactSolver::resolve(const Model& model, State& state, const Too
           const Pierce pierce = viscera::pierce(rounded_box, a, b, c);
           if (!(pierce.depth > 0)) continue;
           const double longest = std::sqrt(std::max({(b - a).squaredNorm(), (c - a).squaredNorm(), (c - b).squaredNorm()}));
-          if (pierce.depth > options.max_face_depth * longest || pierce.depth > reach) {
+          if (pierce.depth > options.max_face_depth * longest) {
             ++result.skipped;
+            continue;
+          }
+          if (pierce.depth > reach) {
+            ++result.beyond_reach;
             continue;
           }
           double denominator = 0.0;

@@ -76,6 +76,7 @@ nb::dict contact_dict(const ContactResult& c) {
   d["vertices"] = c.vertices;
   d["faces"] = c.faces;
   d["skipped"] = c.skipped;
+  d["beyond_reach"] = c.beyond_reach;
   d["max_depth"] = c.max_depth;
   return d;
 }

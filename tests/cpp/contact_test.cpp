@@ -365,11 +365,13 @@ TEST(Contact, AFacePiercedDeeperThanTheReachIsSkippedNotFlung) {
   // 3 mm in one step, when the tool and the tissue moved 0.1 mm since the last response: it came
   // round the face (or was put there), not through it; the face stays and is counted
   ContactResult r = solver.resolve(model, state, tool, tree, dt, 1e-3, 1e-4);
-  EXPECT_GE(r.skipped, 1);
+  EXPECT_GE(r.beyond_reach, 1);
+  EXPECT_EQ(r.skipped, 0);  // not deeper than half its longest edge
   EXPECT_EQ(r.faces, 0);
   EXPECT_EQ(std::vector<double>(state.positions.begin(), state.positions.end()), rest);
   // with no bound the face goes down to the box's bottom
   r = solver.resolve(model, state, tool, tree, dt, 1e-3);
+  EXPECT_EQ(r.beyond_reach, 0);
   EXPECT_GE(r.faces, 1);
   EXPECT_NEAR(r.max_depth, 0.003, 1e-9);
   EXPECT_NE(std::vector<double>(state.positions.begin(), state.positions.end()), rest);

@@ -113,7 +113,8 @@ def test_compare_writes_every_output_and_the_models_share_their_reference_vertic
     (["--model", "low", "--damping", "viscous", "--out", "X"], "invalid choice"),
     (["--model", "low", "--rounding", "-0.001", "--out", "X"], "--rounding"),
     (["--model", "low", "--rounding", "0.06", "--out", "X"], "--rounding"),
-    (["--model", "low", "--tip-width", "0.01", "--rounding", "0.006", "--out", "X"], "rounding must be in [0, tip_width / 2]"),
+    (["--model", "low", "--tip-width", "0.01", "--rounding", "0.006", "--out", "X"], "rounding must be in [0, min(tip_width"),
+    (["--model", "low", "--rounding", "0.012", "--out", "X"], "= [0, 0.01] m"),  # the 20 mm tip's half length
     (["--model", "low", "--tip-width", "0", "--out", "X"], "--tip-width"),
     (["--model", "low", "--tip-width", "0.2", "--out", "X"], "--tip-width"),
 ])

@@ -42,6 +42,9 @@ _CONTACT = (0.2, 0.85)  # the contact phase (touching to back at the surface)
 _FRAMES = {"approach": 0.15, "deepest": 0.4, "slide": 0.55}
 
 
+TIP_LENGTH = 0.02  # [m] of the probe's tip
+
+
 @dataclass
 class ScenarioOptions:
     """The scenario's parameters (lengths [m], times [s])."""
@@ -127,8 +130,12 @@ def _check(options: ScenarioOptions) -> None:
         value = getattr(options, name)
         if not (math.isfinite(value) and value > 0):
             raise ValueError(f"{name} must be finite and > 0, got {value}")
-    if not (math.isfinite(options.rounding) and 0 <= options.rounding <= options.tip_width / 2):
-        raise ValueError(f"rounding must be in [0, tip_width / 2] = [0, {options.tip_width / 2}] m, got {options.rounding}")
+    # the contact refuses a rounding beyond a box's smallest half extent: the tip's is the smallest
+    # (the shaft is at least as wide), checked here before the meshing and the static solve
+    most = min(options.tip_width, TIP_LENGTH) / 2
+    if not (math.isfinite(options.rounding) and 0 <= options.rounding <= most):
+        raise ValueError(f"rounding must be in [0, min(tip_width, tip length {TIP_LENGTH} m) / 2] = [0, {most}] m, "
+                         f"got {options.rounding}")
     if not options.h_min < options.h_coarse:
         raise ValueError(f"h_min ({options.h_min} m) must be below h_coarse ({options.h_coarse} m)")
 
@@ -182,7 +189,7 @@ class Organ:
         if kind == "high":
             self.multires.adapt(options.h_min, h_max=options.h_min, refine=True, coarsen=False)
         vs.solve_static(self.model, self.state)
-        tool = vs.make_probe(shaft_length=0.1, shaft_width=max(0.008, options.tip_width), tip_length=0.02,
+        tool = vs.make_probe(shaft_length=0.1, shaft_width=max(0.008, options.tip_width), tip_length=TIP_LENGTH,
                              tip_width=options.tip_width)
         self.interaction = vs.Interaction(self.model, self.state, tool, multires=self.multires,
                                           rounding=options.rounding)
@@ -559,7 +566,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     parser.add_argument("--rounding", type=radius, default=0.0,
                         help="radius [m] of the probe's rounded edges in the contact, at most half the tip's width "
-                             "(default 0: sharp)")
+                             "and half its 20 mm length (default 0: sharp)")
     parser.add_argument("--tip-width", type=number(1e-4, 0.1, " m"), default=ScenarioOptions.tip_width,
                         help=f"side [m] of the probe's square tip (default {ScenarioOptions.tip_width:g})")
     parser.add_argument("--damping", choices=DAMPING_RULES, default="paloc", help="damping rule (default paloc)")
