@@ -30,6 +30,10 @@ enum class StiffnessRule {
   isotropic_fit,   // beyond the paper: each tet's 6 edge springs and 7 feature springs (its 4 heights
                    // and the 3 distances between its opposite edges) fitted to the isotropic tensor of
                    // E (see Model::feature_stiffness); a spring's k is the sum of its tets' shares
+  isotropic_fibres,  // beyond the paper: no edge springs (k = 0); each tet's stiffness is carried by 6
+                     // fibres along the axes of an icosahedron (see Model::fibre_stiffness), exactly
+                     // the isotropic tensor of E on every tet, and one nonlinear material everywhere.
+                     // Damped by kelvin_voigt (or none, or constant on the edges)
 };
 
 // How spring damping c [N s/m] follows from stiffness and masses.
@@ -176,12 +180,17 @@ struct Model {
   Buffer<int> tets;                    // #T x 4 vertex slots, positively oriented
   Buffer<double> tet_volumes;          // #T [m^3]
   Buffer<std::uint64_t> tet_ids;       // #T, persistent
-  // per tet, under the isotropic_fit rule only (empty otherwise)
+  // per tet, under the isotropic_fit and isotropic_fibres rules only (empty otherwise; each rule's
+  // own: the other's hold zeros)
   Buffer<double> tet_edge_stiffness;   // #T x 6 [N/m]: the tet's share of the springs on its edges (k sums them)
   Buffer<double> feature_stiffness;    // #T x 7 [N/m]: its feature springs, q = 6 V / |a x b| for two edge
                                        // vectors: the heights of corners 0-3 over their faces, then the
                                        // distances between the opposite edges 01|23, 02|13, 03|12
   Buffer<double> feature_lengths;      // #T x 7 [m]: their rest lengths
+  Buffer<double> fibre_stiffness;      // #T x 6 [J]: its fibres (isotropic_fibres), energy s (|F n| - 1)^2 / 2
+                                       // along 6 fixed axes n (an icosahedron's), F the tet's deformation
+                                       // gradient
+  Buffer<double> fibre_frames;         // #T x 9 [1/m]: the inverse of its rest edge matrix (row-major), F = Ds G
   Buffer<double> fit_residuals;        // #T: |C_T - C| / |C| of the tet's tensor against the isotropic one
   // per spring (#S): the unique edges of the tets, in no particular order
   Buffer<int> springs;                 // #S x 2 vertex slots, i < j

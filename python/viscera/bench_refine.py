@@ -35,11 +35,12 @@ def step_rule(text: str) -> tuple[str, float]:
 
 def bench_refine(n: int, samples: int, states: int, repeats: int, step: float,
                  stiffness: str = "van_gelder", poisson: float = 0.25) -> dict:
-    """Runs the measurement `repeats` times on the n^3 bcc box (0.1 m, base fixed, default damping;
-    the stiffness rule and Poisson ratio given)."""
+    """Runs the measurement `repeats` times on the n^3 bcc box (0.1 m, base fixed, default damping, or
+    kelvin_voigt under isotropic_fibres; the stiffness rule and Poisson ratio given)."""
     mesh = vs.box(n)
+    damping = {"damping": "kelvin_voigt"} if stiffness == "isotropic_fibres" else {}
     model = vs.make_model(mesh, material=vs.Material(poisson=poisson), stiffness=stiffness,
-                          fixed=lambda x: x[:, 2] < 1e-9)
+                          fixed=lambda x: x[:, 2] < 1e-9, **damping)
     runs = []
     for r in range(repeats):
         t = vs._viscera._time_refinement(model, samples, states, step, r + 1)

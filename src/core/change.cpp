@@ -591,6 +591,8 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
       swap_remove(model.tet_edge_stiffness, t, 6);
       swap_remove(model.feature_stiffness, t, detail::kFeatureSprings);
       swap_remove(model.feature_lengths, t, detail::kFeatureSprings);
+      swap_remove(model.fibre_stiffness, t, detail::kFibres);
+      swap_remove(model.fibre_frames, t, 9);
       swap_remove(model.fit_residuals, t, 1);
     }
     if (!in.tet_row_weights.empty()) swap_remove(in.tet_row_weights, t, detail::kRowWeights);
@@ -619,6 +621,8 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
         model.feature_stiffness.edit().push_back(fit.features[u(f)]);
         model.feature_lengths.edit().push_back(detail::feature_length(x, f));
       }
+      for (const double s : fit.fibres) model.fibre_stiffness.edit().push_back(s);
+      for (const double g : detail::fibre_frame(x)) model.fibre_frames.edit().push_back(g);
       model.fit_residuals.edit().push_back(fit.residual);
     }
     if (tet_terms) {  // its Gershgorin weights (its terms are in place now)

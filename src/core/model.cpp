@@ -21,11 +21,12 @@ namespace viscera {
 
 namespace {
 
-constexpr detail::NameTable<StiffnessRule, 4> kStiffness{{
+constexpr detail::NameTable<StiffnessRule, 5> kStiffness{{
     {"constant", StiffnessRule::constant},
     {"inverse_length", StiffnessRule::inverse_length},
     {"van_gelder", StiffnessRule::van_gelder},
     {"isotropic_fit", StiffnessRule::isotropic_fit},
+    {"isotropic_fibres", StiffnessRule::isotropic_fibres},
 }};
 constexpr detail::NameTable<DampingRule, 6> kDamping{{
     {"none", DampingRule::none},
@@ -75,10 +76,17 @@ void check_options(const ModelOptions& o) {
   if (nu != 0.25 && (o.stiffness == StiffnessRule::constant || o.stiffness == StiffnessRule::inverse_length)) {
     std::ostringstream s;
     s << "the " << name(o.stiffness) << " stiffness rule takes no Poisson ratio other than 0.25 (got " << nu
-      << "): use van_gelder or isotropic_fit";
+      << "): use van_gelder, isotropic_fit or isotropic_fibres";
     throw std::invalid_argument(s.str());
   }
   if (o.damping == DampingRule::kelvin_voigt) require_positive(o.retardation_time, "retardation_time beta [s]");
+  if (o.stiffness == StiffnessRule::isotropic_fibres &&
+      (o.damping == DampingRule::critical || o.damping == DampingRule::paloc || o.damping == DampingRule::paloc_literal)) {
+    std::ostringstream s;
+    s << "the " << name(o.damping) << " damping rule damps springs by their stiffness, and isotropic_fibres has "
+      << "none on the edges (its fibres are in the tets): it would leave the body undamped; use kelvin_voigt";
+    throw std::invalid_argument(s.str());
+  }
 }
 
 // the springs' share of the stiffness: mu / mu(nu = 1/4) = 1.25 / (1 + nu)
@@ -89,7 +97,8 @@ double spring_stiffness(const ModelOptions& o, double l, double incident_volume,
     case StiffnessRule::constant: return o.constant_stiffness;
     case StiffnessRule::inverse_length: return o.inverse_length_coefficient / l;
     case StiffnessRule::van_gelder: return shear_fraction(o) * o.material.young * incident_volume / (l * l);  // eq. 2
-    case StiffnessRule::isotropic_fit: return fitted;
+    case StiffnessRule::isotropic_fit:
+    case StiffnessRule::isotropic_fibres: return fitted;  // (0: no tet gives its edges a share)
   }
   return 0.0;
 }
@@ -102,7 +111,8 @@ double volume_modulus(const ModelOptions& o) {
 }
 
 TetFit tet_springs(const ModelOptions& o, const Eigen::Matrix<double, 4, 3>& x) {
-  return fit_tet(x, o.material.young / (2.0 * (1.0 + o.material.poisson)));
+  const double mu = o.material.young / (2.0 * (1.0 + o.material.poisson));
+  return o.stiffness == StiffnessRule::isotropic_fibres ? fibre_tet(x, mu) : fit_tet(x, mu);
 }
 
 double spring_damping(const ModelOptions& o, double k, double m, double l) {
@@ -140,6 +150,8 @@ Parameters compute_parameters(const TetMesh& mesh, const ModelOptions& o) {
     p.tet_edge_stiffness.resize(6 * nt);
     p.feature_stiffness.resize(kFeatureSprings * nt);
     p.feature_lengths.resize(kFeatureSprings * nt);
+    p.fibre_stiffness.resize(kFibres * nt);
+    p.fibre_frames.resize(9 * nt);
     p.fit_residuals.resize(nt);
     for (Eigen::Index t = 0; t < nt; ++t) {
       Eigen::Matrix<double, 4, 3> x;
@@ -157,6 +169,9 @@ Parameters compute_parameters(const TetMesh& mesh, const ModelOptions& o) {
         p.feature_stiffness[kFeatureSprings * t + f] = fit.features[static_cast<std::size_t>(f)];
         p.feature_lengths[kFeatureSprings * t + f] = feature_length(x, f);
       }
+      const std::array<double, 9> frame = fibre_frame(x);
+      for (int b = 0; b < kFibres; ++b) p.fibre_stiffness[kFibres * t + b] = fit.fibres[static_cast<std::size_t>(b)];
+      for (int c = 0; c < 9; ++c) p.fibre_frames[9 * t + c] = frame[static_cast<std::size_t>(c)];
       p.fit_residuals[t] = fit.residual;
     }
   }
@@ -293,6 +308,8 @@ Model build(const ModelOptions& options, const TetMesh& mesh, const std::vector<
   model.tet_edge_stiffness = buffer(p.tet_edge_stiffness);
   model.feature_stiffness = buffer(p.feature_stiffness);
   model.feature_lengths = buffer(p.feature_lengths);
+  model.fibre_stiffness = buffer(p.fibre_stiffness);
+  model.fibre_frames = buffer(p.fibre_frames);
   model.fit_residuals = buffer(p.fit_residuals);
   model.volume_modulus = p.volume_modulus;
   model.topology_id = TopologyId::next();
@@ -470,6 +487,8 @@ void validate(const Model& model) {
   same_array(model.tet_edge_stiffness, p.tet_edge_stiffness, "tet_edge_stiffness");
   same_array(model.feature_stiffness, p.feature_stiffness, "feature_stiffness");
   same_array(model.feature_lengths, p.feature_lengths, "feature_lengths");
+  same_array(model.fibre_stiffness, p.fibre_stiffness, "fibre_stiffness");
+  same_array(model.fibre_frames, p.fibre_frames, "fibre_frames");
   same_array(model.fit_residuals, p.fit_residuals, "fit_residuals");
   if (model.volume_modulus != p.volume_modulus) fail("volume_modulus differs from the material's");
   // springs in any order: each the fresh edge with the same end slots

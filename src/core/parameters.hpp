@@ -17,7 +17,7 @@ struct Parameters {
   Eigen::VectorXd stiffness;     // #S [N/m]
   Eigen::VectorXd damping;       // #S [N s/m]
   // under isotropic_fit (empty otherwise), #T x 6, #T x 7, #T x 7, #T: see Model
-  Eigen::VectorXd tet_edge_stiffness, feature_stiffness, feature_lengths, fit_residuals;
+  Eigen::VectorXd tet_edge_stiffness, feature_stiffness, feature_lengths, fibre_stiffness, fibre_frames, fit_residuals;
   double volume_modulus = 0.0;   // [Pa]
 };
 
@@ -34,7 +34,9 @@ inline double vertex_mass(const ModelOptions& o, double incident_volume) {
 // isotropic_fit, give it the summed share `fitted` [N/m]
 double spring_stiffness(const ModelOptions& o, double l, double incident_volume, double fitted);
 // whether the rule gives each tet springs of its own (the per-tet arrays of Model)
-inline bool has_tet_springs(const ModelOptions& o) { return o.stiffness == StiffnessRule::isotropic_fit; }
+inline bool has_tet_springs(const ModelOptions& o) {
+  return o.stiffness == StiffnessRule::isotropic_fit || o.stiffness == StiffnessRule::isotropic_fibres;
+}
 // lambda - mu [Pa] of the options' material (0 at nu = 1/4)
 double volume_modulus(const ModelOptions& o);
 // the isotropic_fit of the tet with corners x (rows) under the options' material

@@ -1,11 +1,11 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #pragma once
 // Internal: the elastic terms of a tet beside its edge springs, for the step kernel (header only, so
-// that it inlines): the 7 feature springs of the isotropic_fit rule (tet_fit.hpp) and the volume term
-// of a Poisson ratio above 1/4.
+// that it inlines): the 7 feature springs of the isotropic_fit rule and the 6 fibres of isotropic_fibres
+// (tet_fit.hpp), and the volume term of a Poisson ratio above 1/4.
 //
 // Each term is a scalar e(x) of the tet's corners with energy s e^2 / 2: a feature spring has
-// e = q - q0 and s = its stiffness [N/m]; the volume term e = V - V0 and s = (lambda - mu) / V0
+// e = q - q0 and s = its stiffness [N/m], a fibre e = |F n| - 1 and s [J]; the volume term e = V - V0 and s = (lambda - mu) / V0
 // [Pa / m^3], so that its energy density is (lambda - mu) / 2 (tr eps)^2 to first order. Under the
 // kelvin_voigt damping rule each is damped as the springs are, by c = beta s on the rate de/dt;
 // under the other rules they are undamped (those rules are defined on springs between two masses).
@@ -23,9 +23,14 @@ inline TetTermsView tet_terms_view(const Model& model) {
   v.nt = model.n_tets();
   v.tets = model.tets.data();
   v.rest_volumes = model.tet_volumes.data();
-  if (model.feature_stiffness.size() != 0) {
+  // (each rule's own terms: the other's arrays hold zeros, which the kernels need not visit)
+  if (model.options.stiffness == StiffnessRule::isotropic_fit && model.feature_stiffness.size() != 0) {
     v.feature_stiffness = model.feature_stiffness.data();
     v.feature_lengths = model.feature_lengths.data();
+  }
+  if (model.options.stiffness == StiffnessRule::isotropic_fibres && model.fibre_stiffness.size() != 0) {
+    v.fibre_stiffness = model.fibre_stiffness.data();
+    v.fibre_frames = model.fibre_frames.data();
   }
   v.volume_modulus = model.volume_modulus;
   if (model.options.damping == DampingRule::kelvin_voigt) v.retardation = model.options.retardation_time;
@@ -49,6 +54,95 @@ inline double volume_gradient(const double p[4][3], double g[4][3]) {
   return e1[0] * g[1][0] + e1[1] * g[1][1] + e1[2] * g[1][2];
 }
 
+// Calls fibre(s, stretch, gamma, u) for each fibre of tet t (corners p) whose stiffness is not zero:
+// its stretch |F n| (1 at rest), the weights gamma[c] of the corners in F n = sum_c gamma[c] p[c]
+// (gamma[0] = -(gamma[1] + gamma[2] + gamma[3])) and u = F n / |F n|, so that the gradient of the
+// stretch with respect to corner c is gamma[c] u.
+template <class Fibre>
+inline void for_each_fibre(const TetTermsView& m, int t, const double p[4][3], Fibre&& fibre) {
+  const double* frame = m.fibre_frames + 9 * t;
+  const double* stiffness = m.fibre_stiffness + kFibres * t;
+  double e[3][3];  // the edges from corner 0
+  for (int a = 0; a < 3; ++a)
+    for (int i = 0; i < 3; ++i) e[a][i] = p[a + 1][i] - p[0][i];
+  for (int b = 0; b < kFibres; ++b) {
+    const double s = stiffness[b];
+    if (s == 0.0) continue;
+    const double* n = kFibreAxes[b];
+    double gamma[4], d[3] = {0.0, 0.0, 0.0};
+    for (int a = 0; a < 3; ++a) {
+      gamma[a + 1] = frame[3 * a] * n[0] + frame[3 * a + 1] * n[1] + frame[3 * a + 2] * n[2];
+      for (int i = 0; i < 3; ++i) d[i] += gamma[a + 1] * e[a][i];
+    }
+    gamma[0] = -(gamma[1] + gamma[2] + gamma[3]);
+    const double stretch = std::sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+    if (!(stretch > 0.0)) continue;  // the tet flattened onto a plane normal to the fibre: no direction
+    const double u[3] = {d[0] / stretch, d[1] / stretch, d[2] / stretch};
+    fibre(s, stretch, gamma, u);
+  }
+}
+
+// The forces of tet t's fibres, -s (e + beta de/dt) grad e with e = |F n| - 1 (see add_tet_forces),
+// added to f. The batched kernels leave the fibres to this one. Written as a P1 element: with d = F n,
+// u = d / |d| and the fibre's force fs, the corner forces are -fs (G n)_a u, so that
+// P = sum fs u n^T is gathered first and corner a (1..3) gets -P G_a (G_a the row a of G), corner 0
+// minus their sum; the rate of a stretch is u . (dF/dt) n.
+inline void add_tet_fibre_forces(const TetTermsView& m, int t, const double* x, const double* v, bool elastic, double* f) {
+  if (m.fibre_stiffness == nullptr) return;
+  const int* k = m.tets + 4 * t;
+  const double* g = m.fibre_frames + 9 * t;
+  const double* stiffness = m.fibre_stiffness + kFibres * t;
+  // F = sum_a (x_a - x_0) G_a^T, and dF/dt the same of the velocities
+  double big_f[3][3] = {}, rate_f[3][3] = {};
+  for (int a = 0; a < 3; ++a) {
+    const double* xa = x + 3 * k[a + 1];
+    const double* x0 = x + 3 * k[0];
+    for (int i = 0; i < 3; ++i) {
+      const double e = xa[i] - x0[i];
+      for (int j = 0; j < 3; ++j) big_f[i][j] += e * g[3 * a + j];
+    }
+    if (v != nullptr) {
+      const double* va = v + 3 * k[a + 1];
+      const double* v0 = v + 3 * k[0];
+      for (int i = 0; i < 3; ++i) {
+        const double e = va[i] - v0[i];
+        for (int j = 0; j < 3; ++j) rate_f[i][j] += e * g[3 * a + j];
+      }
+    }
+  }
+  double p[3][3] = {};  // sum over the fibres of fs u n^T
+  // (unrolled, without branches: the axes' zero components fold away; a fibre of zero stiffness adds
+  // 0, one of zero length no direction, u = 0, as for_each_fibre skips both)
+#pragma GCC unroll 6
+  for (int b = 0; b < kFibres; ++b) {
+    const double s = stiffness[b];
+    const double* n = kFibreAxes[b];
+    double d[3];
+    for (int i = 0; i < 3; ++i) d[i] = big_f[i][0] * n[0] + big_f[i][1] * n[1] + big_f[i][2] * n[2];
+    const double stretch = std::sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+    const double inverse = stretch > 0.0 ? 1.0 / stretch : 0.0;
+    const double u[3] = {d[0] * inverse, d[1] * inverse, d[2] * inverse};
+    double fs = elastic ? s * (stretch - 1.0) : 0.0;
+    if (v != nullptr) {
+      double rate = 0.0;
+      for (int i = 0; i < 3; ++i) rate += u[i] * (rate_f[i][0] * n[0] + rate_f[i][1] * n[1] + rate_f[i][2] * n[2]);
+      fs += m.retardation * s * rate;
+    }
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) p[i][j] += fs * u[i] * n[j];
+  }
+  double f0[3] = {0.0, 0.0, 0.0};
+  for (int a = 0; a < 3; ++a) {
+    double* fa = f + 3 * k[a + 1];
+    for (int i = 0; i < 3; ++i) {
+      const double force = p[i][0] * g[3 * a] + p[i][1] * g[3 * a + 1] + p[i][2] * g[3 * a + 2];
+      fa[i] -= force;
+      f0[i] += force;
+    }
+  }
+  for (int i = 0; i < 3; ++i) f[3 * k[0] + i] += f0[i];
+}
+
 // Calls term(s, e, g) for each term of tet t at positions x (#V x 3) whose stiffness is not zero, with
 // g[c][0..2] the gradient of e with respect to corner c.
 template <class Term>
@@ -64,8 +158,7 @@ inline void for_each_tet_term(const TetTermsView& m, int t, const double* x, Ter
   double gv[4][3];
   const double volume = volume_gradient(p, gv);
   if (m.volume_modulus > 0.0) term(m.volume_modulus / m.rest_volumes[t], volume - m.rest_volumes[t], gv);
-  if (m.feature_stiffness == nullptr) return;
-  for (int f = 0; f < kFeatureSprings; ++f) {
+  for (int f = 0; m.feature_stiffness != nullptr && f < kFeatureSprings; ++f) {
     const double s = m.feature_stiffness[kFeatureSprings * t + f];
     if (s == 0.0) continue;
     const int* q = kFeatureEdges[f];
@@ -90,6 +183,13 @@ inline void for_each_tet_term(const TetTermsView& m, int t, const double* x, Ter
     }
     term(s, length - m.feature_lengths[kFeatureSprings * t + f], g);
   }
+  if (m.fibre_stiffness == nullptr) return;
+  for_each_fibre(m, t, p, [&](double s, double stretch, const double gamma[4], const double* u) {
+    double g[4][3];
+    for (int corner = 0; corner < 4; ++corner)
+      for (int i = 0; i < 3; ++i) g[corner][i] = gamma[corner] * u[i];
+    term(s, stretch - 1.0, g);
+  });
 }
 
 // The forces of tet t's own terms, -s (e + beta de/dt) grad e (the elastic part when `elastic`, the
@@ -125,6 +225,7 @@ inline void add_tet_forces(const TetTermsView& m, int t, const double* x, const 
   if (m.feature_stiffness == nullptr) {
     for (int c = 0; c < 4; ++c)
       for (int a = 0; a < 3; ++a) f[3 * k[c] + a] -= along * gv[c][a];
+    add_tet_fibre_forces(m, t, x, v, elastic, f);
     return;
   }
   double fc[4][3];  // and the features' terms at their edges' ends
@@ -160,6 +261,7 @@ inline void add_tet_forces(const TetTermsView& m, int t, const double* x, const 
   }
   for (int c = 0; c < 4; ++c)
     for (int a = 0; a < 3; ++a) f[3 * k[c] + a] += fc[c][a] - along * gv[c][a];
+  add_tet_fibre_forces(m, t, x, v, elastic, f);
 }
 
 }  // namespace viscera::detail

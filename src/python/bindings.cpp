@@ -170,6 +170,8 @@ void take_model_array(ArrayView& v, const Model& m, const std::string& what) {
   if (what == "tet_edge_stiffness") return take(v, m.tet_edge_stiffness, 6);
   if (what == "feature_stiffness") return take(v, m.feature_stiffness, 7);
   if (what == "feature_lengths") return take(v, m.feature_lengths, 7);
+  if (what == "fibre_stiffness") return take(v, m.fibre_stiffness, 6);
+  if (what == "fibre_frames") return take(v, m.fibre_frames, 9);
   if (what == "fit_residuals") return take(v, m.fit_residuals, 0);
   throw std::invalid_argument("no model array '" + what + "'");
 }
@@ -360,8 +362,10 @@ NB_MODULE(_viscera, m) {
       .def_prop_rw(
           "stiffness", [](const ModelOptions& o) { return std::string(name(o.stiffness)); },
           [](ModelOptions& o, const std::string& s) { o.stiffness = stiffness_rule_from_name(s); },
-          "stiffness rule: 'constant', 'inverse_length', 'van_gelder' (eq. 2) or 'isotropic_fit' (each tet's 6 edge "
-          "springs and 7 feature springs fitted to the isotropic tensor of E)")
+          "stiffness rule: 'constant', 'inverse_length', 'van_gelder' (eq. 2), 'isotropic_fit' (each tet's 6 edge "
+          "springs and 7 feature springs fitted to the isotropic tensor of E) or 'isotropic_fibres' (no edge springs: "
+          "each tet's 6 fibres along an icosahedron's axes, exactly isotropic on every tet; damping kelvin_voigt, "
+          "constant or none)")
       .def_prop_rw(
           "damping", [](const ModelOptions& o) { return std::string(name(o.damping)); },
           [](ModelOptions& o, const std::string& s) { o.damping = damping_rule_from_name(s); },

@@ -184,6 +184,7 @@ Property run_random(const TetMesh& mesh, std::uint64_t seed, long successes, int
   ModelOptions options = base_fixed(mesh);
   options.stiffness = rule;
   options.material.poisson = poisson;
+  if (rule == StiffnessRule::isotropic_fibres) options.damping = DampingRule::kelvin_voigt;  // (its only damping)
   Model model = make_model(mesh, options);
   State state(model), affine(model);
   Eigen::Matrix3d a;
@@ -283,6 +284,14 @@ TEST(MultiresProperty, IsotropicFitAndAVolumeTermFollowEveryChange) {
               p.inserted, p.split, p.removed, p.refused);
   EXPECT_GE(p.inserted, 400);
   EXPECT_GE(p.removed, 400);
+}
+
+TEST(MultiresProperty, IsotropicFibresFollowEveryChange) {
+  const Property p = run_random(box(2), 6, 1000, 50, StiffnessRule::isotropic_fibres, 0.25);
+  std::printf("[ property ] bcc box2, isotropic_fibres: %ld inserted, %ld boundary splits, %ld removed, %ld refused\n",
+              p.inserted, p.split, p.removed, p.refused);
+  EXPECT_GE(p.inserted, 200);
+  EXPECT_GE(p.removed, 200);
 }
 
 TEST(MultiresProperty, ANotchedBodyKeepsItsConcaveBoundary) {

@@ -36,8 +36,9 @@ double volume(const Corners& x) {
   return (x.row(1) - x.row(0)).dot(Eigen::RowVector3d(x.row(2) - x.row(0)).cross(Eigen::RowVector3d(x.row(3) - x.row(0)))) / 6.0;
 }
 
-// the full 81-component tensor sum_s k_s q_s^2 / V n_s^(x4) of a tet's 13 springs, built here from the
-// definition (q: the spring's length, n: its direction, the normal of a and b for a feature spring)
+// the full 81-component tensor sum_s k_s q_s^2 / V n_s^(x4) of a tet's 13 springs and its 6 fibres (s / V
+// n^(x4)), built here from the definition (q: the spring's length, n: its direction, the normal of a
+// and b for a feature spring, the icosahedron's axis for a fibre)
 using Tensor = std::array<std::array<std::array<std::array<double, 3>, 3>, 3>, 3>;
 Tensor full_tensor(const Corners& x, const TetFit& fit) {
   Tensor c{};
@@ -59,6 +60,8 @@ Tensor full_tensor(const Corners& x, const TetFit& fit) {
     const double q = feature_length(x, f);
     add(a.cross(b), fit.features[f] * q * q / v);
   }
+  for (int b = 0; b < kFibres; ++b)  // a fibre of stiffness s [J]: s / V n^(x4)
+    add(Eigen::Vector3d(kFibreAxes[b][0], kFibreAxes[b][1], kFibreAxes[b][2]), fit.fibres[b] / v);
   return c;
 }
 
@@ -106,6 +109,7 @@ TEST(TetFit, TheFittedTensorIsTheReportedDistanceFromTheTarget) {
     ++n;
     for (const double k : fit.edges) EXPECT_GE(k, 0.0);
     for (const double k : fit.features) EXPECT_GE(k, 0.0);
+    for (const double k : fit.fibres) EXPECT_EQ(k, 0.0);  // (isotropic_fibres' own)
     EXPECT_NEAR(full_tensor_error(x, fit, mu), fit.residual, 1e-9);
     EXPECT_NEAR((spring_tensor(x, fit) - isotropic_tensor(mu)).norm() / isotropic_tensor(mu).norm(), fit.residual, 1e-12);
     // the isotropic part is exact: <C_T, T> = <T, T>
@@ -153,7 +157,7 @@ TEST(TetFit, TheBoxLayoutsFitExactly) {
       worst = std::max(worst, r);
       exact += r < 1e-5;
     }
-    std::printf("%s: %d of %d tets exact, worst residual %.3f\n", name(layout), exact, int(m.tets.rows()), worst);
+    std::printf("%s: %d of %d tets exact, worst residual %.3g\n", name(layout), exact, int(m.tets.rows()), worst);
     // the five layout's tets (cube corners and the regular tet) all fit; of the bcc layout's, the
     // lattice tets do, the half octahedra at the faces (and the mirror planes) do not
     if (layout == BoxLayout::five) EXPECT_LT(worst, 1e-6);
@@ -186,6 +190,8 @@ TEST(TetFit, TheSpringsDoNotDependOnTheOrderOfTheCorners) {
     double scale = 0.0;
     for (const double k : fit.edges) scale = std::max(scale, k);
     for (const double k : fit.features) scale = std::max(scale, k);
+    double fibre_scale = 1e-300;  // [J]
+    for (const double k : fit.fibres) fibre_scale = std::max(fibre_scale, k);
     for (const auto& p : kEven) {
       Corners y;
       for (int c = 0; c < 4; ++c) y.row(c) = x.row(p[c]);
@@ -199,16 +205,18 @@ TEST(TetFit, TheSpringsDoNotDependOnTheOrderOfTheCorners) {
         const int match = old == 0 || old == 5 ? 4 : old == 1 || old == 4 ? 5 : 6;
         worst = std::max(worst, std::abs(other.features[f] - fit.features[match]) / scale);
       }
+      for (int b = 0; b < kFibres; ++b)  // (fixed in the rest frame: the same whatever the order)
+        worst = std::max(worst, std::abs(other.fibres[b] - fit.fibres[b]) / fibre_scale);
     }
   }
   EXPECT_LT(worst, 1e-6);
 }
 
 // a few jittered tets of the five layout, as a model under the rule (no gravity, no damping)
-Model jittered_model(double poisson, std::uint32_t seed) {
+Model jittered_model(double poisson, std::uint32_t seed, StiffnessRule rule = StiffnessRule::isotropic_fit) {
   const TetMesh mesh = test::jittered(box(1, 0.02, BoxLayout::five), 0.002, seed);
   ModelOptions o;
-  o.stiffness = StiffnessRule::isotropic_fit;
+  o.stiffness = rule;
   o.damping = DampingRule::none;
   o.material.poisson = poisson;
   o.gravity = Eigen::Vector3d::Zero();
@@ -244,8 +252,9 @@ Eigen::MatrixXd network_stiffness(const Model& model) {
 // linearised at rest, the 13 springs of every tet (and its volume term) are exactly the P1 element of
 // the tensor C_T (+ (lambda - mu) d d): stiffness matrices equal to 1e-12
 TEST(TetFit, TheSpringsAreTheP1ElementOfTheirTensor) {
-  for (const double poisson : {0.25, 0.45}) {
-    const Model model = jittered_model(poisson, 3);
+  for (const auto& [rule, poisson] : {std::pair(StiffnessRule::isotropic_fit, 0.25), std::pair(StiffnessRule::isotropic_fit, 0.45),
+                                     std::pair(StiffnessRule::isotropic_fibres, 0.25), std::pair(StiffnessRule::isotropic_fibres, 0.45)}) {
+    const Model model = jittered_model(poisson, 3, rule);
     const int nv = model.n_vertices();
     const Eigen::MatrixXd network = network_stiffness(model);
     Eigen::MatrixXd fem = Eigen::MatrixXd::Zero(3 * nv, 3 * nv);
@@ -265,6 +274,7 @@ TEST(TetFit, TheSpringsAreTheP1ElementOfTheirTensor) {
       TetFit fit;
       for (int e = 0; e < 6; ++e) fit.edges[e] = model.tet_edge_stiffness[6 * t + e];
       for (int f = 0; f < kFeatureSprings; ++f) fit.features[f] = model.feature_stiffness[kFeatureSprings * t + f];
+      for (int b = 0; b < kFibres; ++b) fit.fibres[b] = model.fibre_stiffness[kFibres * t + b];
       Tensor tensor = full_tensor(x, fit);
       for (int i = 0; i < 3; ++i)
         for (int p = 0; p < 3; ++p) tensor[i][i][p][p] += model.volume_modulus;
@@ -279,13 +289,100 @@ TEST(TetFit, TheSpringsAreTheP1ElementOfTheirTensor) {
             }
     }
     EXPECT_EQ(poisson > 0.25, model.volume_modulus > 0.0);
-    EXPECT_LT((network - fem).norm(), 1e-12 * fem.norm()) << "nu = " << poisson;
+    EXPECT_LT((network - fem).norm(), 1e-12 * fem.norm()) << name(rule) << ", nu = " << poisson;
+  }
+}
+
+// isotropic_fibres: on every tet, however badly shaped (slivers, needles, caps), the 6 fibres' tensor is
+// the isotropic one, and linearised the tet is the P1 element of C(E, nu) itself
+TEST(TetFit, TheFibresAreExactlyIsotropicOnEveryTet) {
+  std::mt19937 rng(21);
+  std::uniform_real_distribution<double> coordinate(-1.0, 1.0);
+  const double mu = 1.2e4;
+  int n = 0;
+  double worst = 0.0;
+  for (int trial = 0; trial < 2000; ++trial) {
+    Corners x;
+    for (int a = 0; a < 4; ++a)
+      for (int c = 0; c < 3; ++c) x(a, c) = 0.01 * coordinate(rng);
+    if (trial % 4 == 0) x.row(3) = 0.3 * x.row(0) + 0.3 * x.row(1) + 0.4 * x.row(2) + 1e-4 * x.row(3);  // a sliver
+    if (volume(x) < 0.0) x.row(0).swap(x.row(1));
+    if (!(volume(x) > 0.0)) continue;
+    const TetFit fit = fibre_tet(x, mu);
+    ++n;
+    for (const double k : fit.edges) EXPECT_EQ(k, 0.0);
+    for (const double k : fit.features) EXPECT_EQ(k, 0.0);
+    for (const double k : fit.fibres) EXPECT_NEAR(k, 2.5 * mu * volume(x), 1e-9 * mu * volume(x));  // (a sliver's volume: to rounding)
+    worst = std::max(worst, full_tensor_error(x, fit, mu));
+    EXPECT_LT(fit.residual, 1e-14);
+  }
+  EXPECT_GT(n, 1900);
+  EXPECT_LT(worst, 1e-9);  // (rebuilt here with this file's volume, which a sliver's rounding shifts by ~1e-12)
+  // and the fibres' stretch is 1 at rest and follows F: under x -> A x, |A n| (a fibre's gradient of
+  // corner c is gamma_c u, so sum_c gamma_c x_c = F n)
+  Corners x;
+  x << 0, 0, 0, 0.02, 0.001, 0, 0.003, 0.015, 0, 0.002, 0.004, 0.01;
+  Eigen::Matrix3d a;
+  a << 1.1, 0.2, -0.1, 0.05, 0.9, 0.3, -0.2, 0.1, 1.3;
+  Model model = jittered_model(0.25, 1, StiffnessRule::isotropic_fibres);
+  const TetTermsView view = tet_terms_view(model);
+  ASSERT_NE(view.fibre_stiffness, nullptr);
+  ASSERT_EQ(view.feature_stiffness, nullptr);
+  std::vector<double> deformed(model.rest_positions.begin(), model.rest_positions.end());
+  for (int v = 0; v < model.n_vertices(); ++v) {
+    const Eigen::Vector3d p = a * Eigen::Vector3d(deformed[3 * v], deformed[3 * v + 1], deformed[3 * v + 2]);
+    for (int c = 0; c < 3; ++c) deformed[3 * v + c] = p[c];
+  }
+  int fibres = 0;
+  for (int t = 0; t < model.n_tets(); ++t) {
+    const int* k = model.tets.data() + 4 * t;
+    double p[4][3], rest[4][3];
+    for (int c = 0; c < 4; ++c)
+      for (int i = 0; i < 3; ++i) p[c][i] = deformed[3 * k[c] + i], rest[c][i] = model.rest_positions[3 * k[c] + i];
+    int b = 0;
+    for_each_fibre(view, t, rest, [&](double, double stretch, const double*, const double*) { EXPECT_NEAR(stretch, 1.0, 1e-14); });
+    for_each_fibre(view, t, p, [&](double, double stretch, const double gamma[4], const double* u) {
+      const Eigen::Vector3d n(kFibreAxes[b][0], kFibreAxes[b][1], kFibreAxes[b][2]);
+      EXPECT_NEAR(stretch, (a * n).norm(), 1e-13);
+      Eigen::Vector3d fn = Eigen::Vector3d::Zero();
+      for (int c = 0; c < 4; ++c) fn += gamma[c] * Eigen::Vector3d(p[c][0], p[c][1], p[c][2]);
+      EXPECT_LT((fn - a * n).norm(), 1e-13);
+      EXPECT_LT((Eigen::Vector3d(u[0], u[1], u[2]) - (a * n).normalized()).norm(), 1e-13);
+      ++b, ++fibres;
+    });
+  }
+  EXPECT_EQ(fibres, 6 * model.n_tets());
+}
+
+// isotropic_fibres takes no damping rule that damps springs by their stiffness: it has none on the edges
+TEST(TetFit, TheFibresRuleRefusesTheSpringDampingRules) {
+  const TetMesh mesh = box(1, 0.02, BoxLayout::five);
+  for (const DampingRule damping : {DampingRule::critical, DampingRule::paloc, DampingRule::paloc_literal}) {
+    ModelOptions o;
+    o.stiffness = StiffnessRule::isotropic_fibres;
+    o.damping = damping;
+    try {
+      make_model(mesh, o);
+      ADD_FAILURE() << name(damping) << " was accepted";
+    } catch (const std::invalid_argument& e) {
+      EXPECT_NE(std::string(e.what()).find("kelvin_voigt"), std::string::npos) << e.what();
+    }
+  }
+  for (const DampingRule damping : {DampingRule::none, DampingRule::kelvin_voigt}) {
+    ModelOptions o;
+    o.stiffness = StiffnessRule::isotropic_fibres;
+    o.damping = damping;
+    const Model model = make_model(mesh, o);
+    for (std::size_t s = 0; s < model.stiffness.size(); ++s) EXPECT_EQ(model.stiffness[s], 0.0);
+    EXPECT_NO_THROW(validate(model));
   }
 }
 
 // the forces of the tets' own terms are minus the gradient of their energy (central differences)
 TEST(TetFit, TetTermForcesAreTheGradientOfTheirEnergy) {
-  const Model model = jittered_model(0.45, 5);
+  for (const StiffnessRule rule : {StiffnessRule::isotropic_fit, StiffnessRule::isotropic_fibres}) {
+  SCOPED_TRACE(name(rule));
+  const Model model = jittered_model(0.45, 5, rule);
   State state(model);
   std::mt19937 rng(11);
   std::uniform_real_distribution<double> push(-0.003, 0.003);  // large: 15 % of the size
@@ -309,13 +406,16 @@ TEST(TetFit, TetTermForcesAreTheGradientOfTheirEnergy) {
     }
   EXPECT_GT(scale, 0.0);
   EXPECT_LT(worst, 1e-6 * scale);
+  }
 }
 
 // under kelvin_voigt every term is damped by c = beta s: at rest the damping force is -beta K v
 TEST(TetFit, KelvinVoigtDampsTheTetsTermsAsTheSprings) {
+  for (const StiffnessRule rule : {StiffnessRule::isotropic_fit, StiffnessRule::isotropic_fibres}) {
+  SCOPED_TRACE(name(rule));
   TetMesh mesh = box(1, 0.02, BoxLayout::five);
   ModelOptions o;
-  o.stiffness = StiffnessRule::isotropic_fit;
+  o.stiffness = rule;
   o.damping = DampingRule::kelvin_voigt;
   o.material.poisson = 0.4;
   o.gravity = Eigen::Vector3d::Zero();
@@ -335,6 +435,7 @@ TEST(TetFit, KelvinVoigtDampsTheTetsTermsAsTheSprings) {
     for (int c = 0; c < 3; ++c)
       worst = std::max(worst, std::abs(model.masses[v] * (state.velocities[3 * v + c] - v0[3 * v + c]) / 1e-9 - expected[3 * v + c]));
   EXPECT_LT(worst, 1e-6 * expected.cwiseAbs().maxCoeff());
+  }
 }
 
 }  // namespace

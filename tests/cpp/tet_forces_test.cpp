@@ -119,6 +119,22 @@ TEST(TetForces, BatchedKernelsEqualTheScalarOneOnIsotropicFit) {
   }
 }
 
+// isotropic_fibres: the batches do the volume term, the fibres follow tet by tet
+TEST(TetForces, BatchedKernelsEqualTheScalarOneOnIsotropicFibres) {
+  for (const double poisson : {0.25, 0.45}) {
+    const Model model = jittered_model(StiffnessRule::isotropic_fibres, poisson, 12);
+    const TetTermsView view = tet_terms_view(model);
+    ASSERT_NE(view.fibre_stiffness, nullptr);
+    ASSERT_EQ(view.feature_stiffness, nullptr);
+    ASSERT_GT(view.retardation, 0.0);
+    for (std::uint32_t seed = 1; seed <= 3; ++seed) {
+      std::vector<double> x, v;
+      random_state(model, seed, x, v);
+      expect_kernels_match(view, x, v, seed, poisson > 0.25 ? "isotropic_fibres, nu 0.45" : "isotropic_fibres, nu 0.25");
+    }
+  }
+}
+
 TEST(TetForces, BatchedKernelsEqualTheScalarOneOnTheVolumeTermAlone) {
   const Model model = jittered_model(StiffnessRule::van_gelder, 0.45, 8);
   const TetTermsView view = tet_terms_view(model);

@@ -25,6 +25,9 @@ def viscera(*args):
     ["bench", "step", "--orders", "generated,random"],
     ["frobnicate"],
     ["study", "consistency"],  # --out missing
+    ["study", "consistency", "--out", "/tmp/unused", "--rules", "isotropic_fibres:paloc"],  # no edge springs to damp
+    ["scenario", "organ", "--model", "low", "--stiffness", "isotropic_fibres", "--seconds", "0.01", "--out",
+     "/tmp/unused"],  # its default damping is paloc
 ])
 def test_user_mistakes_exit_2_with_one_line(args):
     result = viscera(*args)
@@ -51,6 +54,16 @@ def test_bench_step_prints_json(tmp_path):
     assert row["n_springs"] > 0 and row["springs_per_second"]["runs"] == 2
     assert row["springs_per_second"]["min"] <= row["springs_per_second"]["median"] <= row["springs_per_second"]["max"]
     assert json.loads(out.read_text()) == figures
+
+
+def test_bench_refine_and_step_take_isotropic_fibres():
+    result = viscera("bench", "refine", "--n", "3", "--samples", "20", "--repeats", "1", "--stiffness", "isotropic_fibres")
+    assert result.returncode == 0, result.stderr
+    assert json.loads(result.stdout)["stiffness"] == "isotropic_fibres"
+    result = viscera("bench", "step", "--sizes", "3", "--repeats", "1", "--seconds", "0.02", "--rules",
+                     "isotropic_fit,isotropic_fibres")
+    assert result.returncode == 0, result.stderr
+    assert {row["stiffness"] for row in json.loads(result.stdout)["results"]} == {"isotropic_fit", "isotropic_fibres"}
 
 
 def test_bench_refine_prints_json_for_a_rule():

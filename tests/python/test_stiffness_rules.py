@@ -1,5 +1,6 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""The stiffness rules against linear elasticity: isotropic_fit, the Poisson ratio's volume term."""
+"""The stiffness rules against linear elasticity: isotropic_fit, isotropic_fibres, the Poisson ratio's
+volume term."""
 
 import numpy as np
 import pytest
@@ -41,13 +42,14 @@ def patch_deviation(mesh, rule, poisson, strain=1e-5):
     vertices = np.asarray(mesh.vertices)
     fixed = np.zeros(len(vertices), dtype=bool)
     fixed[np.unique(np.asarray(mesh.boundary_faces()))] = True
-    model = vs.make_model(mesh, material=vs.Material(D, E, poisson), stiffness=rule, gravity=(0, 0, 0), fixed=fixed)
+    model = vs.make_model(mesh, material=vs.Material(D, E, poisson), stiffness=rule, damping="none", gravity=(0, 0, 0),
+                          fixed=fixed)
     a = strain * np.array([[1.0, 0.3, -0.2], [0.1, -0.5, 0.4], [0.2, 0.0, 0.8]])
     target = vertices + vertices @ a.T
     state = vs.State(model)
     state.positions = np.where(fixed[:, None], target, vertices)
     options = vs.StaticOptions()
-    options.tolerance = 1e-12
+    options.tolerance = 1e-10  # [N] (isotropic_fibres on a Mesh_3 mesh's slivers stalls at ~1e-11: F = Ds Dm^-1 rounds)
     assert vs.solve_static(model, state, options).converged
     return np.abs(state.positions - target)[~fixed].max() / np.abs(vertices @ a.T).max()
 
@@ -63,6 +65,9 @@ def test_patch_test_on_irregular_meshes(poisson):
         eq2 = patch_deviation(mesh, "van_gelder", poisson)
         fit = patch_deviation(mesh, "isotropic_fit", poisson)
         assert fit < 0.5 * eq2, (len(mesh.tets), fit, eq2)
+        # every tet of isotropic_fibres has the isotropic tensor: the patch test passes on any mesh (to
+        # the solver's tolerance and the geometric nonlinearity of a 1e-5 strain)
+        assert patch_deviation(mesh, "isotropic_fibres", poisson) < 1e-5
     # on the five layout every tet fits exactly (and eq. 2 passes too, by the layout's symmetry)
     five = vs.box(4, layout="five")
     assert patch_deviation(five, "isotropic_fit", poisson) < 1e-5
@@ -94,6 +99,41 @@ def test_the_rule_stores_its_tets_springs():
     lam, mu = E * 0.45 / (1.45 * 0.1), E / 2.9
     assert soft.volume_modulus == pytest.approx(lam - mu, rel=1e-12)
     assert soft.stiffness == pytest.approx(eq2.stiffness * 1.25 / 1.45, rel=1e-12)  # the springs carry mu
+
+
+@pytest.mark.parametrize("poisson", [0.25, 0.45])
+def test_isotropic_fibres_is_the_linear_fem_on_every_mesh(poisson):
+    # linearised, isotropic_fibres is the P1 FEM of C(E, nu) on every mesh: at a small load the sag
+    # equals the FEM's to the solver's tolerance, on the layouts where isotropic_fit fits exactly (five)
+    # and where it does not (bcc's boundary layers, a Mesh_3 cube's tets: relative residuals 0.2-0.5)
+    vertices, faces = shapes.box_surface(0.1, 1)
+    mesh3 = vs.mesh_surface(vertices, faces, 0.03)
+    for mesh in (vs.box(4), vs.box(4, layout="five"), mesh3):
+        base = np.abs(np.asarray(mesh.vertices)[:, 2]) < 1e-9
+        g = 0.01 * G  # (a strain of 3e-4: linear to 1e-4)
+        model = vs.make_model(mesh, material=vs.Material(D, E, poisson), stiffness="isotropic_fibres",
+                              damping="kelvin_voigt", gravity=(0, 0, -g), fixed=base)
+        vertices_m = np.asarray(mesh.vertices)
+        state = vs.State(model)
+        options = vs.StaticOptions()
+        options.tolerance = 1e-10
+        assert vs.solve_static(model, state, options).converged
+        fem = linear_fem_static(mesh.vertices, mesh.tets, E, poisson, D, (0, 0, -g), base)
+        moved = np.abs(fem).max()
+        assert np.abs((state.positions - vertices_m) - fem).max() < 2e-3 * moved, len(mesh.tets)
+    fibres = vs.make_model(mesh3, stiffness="isotropic_fibres", damping="kelvin_voigt")
+    assert fibres.fibre_stiffness.shape == (len(mesh3.tets), 6) and fibres.fibre_frames.shape == (len(mesh3.tets), 9)
+    assert (fibres.stiffness == 0).all() and fibres.fit_residuals.max() < 1e-12
+    volumes = np.asarray(fibres.tet_volumes)
+    mu = E / 2.5
+    assert fibres.fibre_stiffness == pytest.approx(np.repeat(2.5 * mu * volumes[:, None], 6, axis=1), rel=1e-12)
+    assert vs.make_model(mesh3, stiffness="isotropic_fit").fit_residuals.max() > 0.1  # (where the fit is not exact)
+
+
+def test_isotropic_fibres_refuses_the_spring_damping_rules():
+    for damping in ("paloc", "critical", "paloc_literal"):
+        with pytest.raises(ValueError, match="use kelvin_voigt"):
+            vs.make_model(vs.box(2), stiffness="isotropic_fibres", damping=damping)
 
 
 def test_poisson_ratio_is_checked():

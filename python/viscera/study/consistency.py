@@ -7,7 +7,8 @@ A cube of tissue (side 0.1 m, D = 1000 kg/m^3, E = 3e4 Pa), its base held, is re
 under gravity and oscillates about its static sag for 1 s. The run is repeated on several meshes
 (box n in its two layouts, bcc and five; combined n|2n: half at n, half at 2n; the online mesh; a
 CGAL Mesh_3 quality mesh of the cube's surface) for every stiffness rule times every damping rule
-at a Poisson ratio of 1/4, and for the rules that take one (van_gelder, isotropic_fit) at 0.45 too.
+at a Poisson ratio of 1/4, and for the rules that take one (van_gelder, isotropic_fit, isotropic_fibres)
+at 0.45 too.
 Each run tracks the top-face centre and measures (see ``viscera.study.analysis``):
 
 - ``frequency_hz``: frequency of the dominant vertical mode (damped-sine fit of z - z_static);
@@ -32,6 +33,7 @@ DIR/fig2_stiffness.png, DIR/fig3_damping.png.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import re
@@ -44,15 +46,20 @@ import numpy as np
 
 from viscera.study import analysis, online
 
-STIFFNESS_RULES = ("constant", "inverse_length", "van_gelder", "isotropic_fit")
+STIFFNESS_RULES = ("constant", "inverse_length", "van_gelder", "isotropic_fit", "isotropic_fibres")
 # the rules that take a Poisson ratio other than 1/4, and the (stiffness, damping) pairs run at 0.45 too
-POISSON_RULES = ("van_gelder", "isotropic_fit")
+POISSON_RULES = ("van_gelder", "isotropic_fit", "isotropic_fibres")
 HIGH_POISSON = 0.45
-HIGH_POISSON_PAIRS = (("van_gelder", "paloc"), ("isotropic_fit", "paloc"))
+HIGH_POISSON_PAIRS = (("van_gelder", "paloc"), ("isotropic_fit", "paloc"), ("isotropic_fibres", "none"))
 # isotropic_fit runs with the damping rules that damp its feature springs (kelvin_voigt) or that the
 # paper uses (paloc) only: a step of it costs about 4 times one of eq. 2 (viscera bench step --rules),
 # and kelvin_voigt at nu = 0.45 takes a much smaller damped step (run it with --rules isotropic_fit:kelvin_voigt:0.45)
 FIT_DAMPING_RULES = ("paloc", "kelvin_voigt")
+# isotropic_fibres has no springs on the edges for the spring damping rules to damp: kelvin_voigt only
+# (the model refuses critical, paloc and paloc_literal); at nu = 0.45 undamped, as kelvin_voigt damps
+# the volume term too and its damped step is then some 10 times smaller (the static sag, which the
+# FEM comparison uses, does not depend on the damping)
+FIBRE_DAMPING_RULES = ("kelvin_voigt",)
 # "none" is the undamped run, "paloc_literal" eq. 3 taken literally (lengths in metres)
 DAMPING_RULES = ("none", "constant", "critical", "paloc", "kelvin_voigt", "paloc_literal")
 # combined8|16 (about 35k springs) costs tens of minutes: its damping-limited runs and the literal eq. 3 (full study only)
@@ -70,6 +77,9 @@ LIVER_SCALE, LIVER_EDGE, LIVER_BAND = 0.03, 0.015, 0.03
 # the online runs of this rule pair are repeated with plain interpolation of the new vertices
 ONLINE_INTERPOLATE_PAIR = ("van_gelder", "paloc")
 FEM_POISSON = (0.25, 0.45)
+# the linear response: the static sag under this fraction of gravity, divided by it (a strain of ~3e-4
+# at the base, against ~3e-2 under gravity, where the geometric nonlinearity moves the sag by 1-2 %)
+LINEAR_LOAD = 0.01
 FINE_FEM_N = 16  # the box of the converged FEM reference
 # each run takes the cheaper of the explicit step and implicit damping (whose automatic step is the
 # undamped limit): where damping limits the explicit step, implicit damping takes fewer, dearer steps
@@ -361,13 +371,23 @@ def liver_comparison(path: Path | None, block: Block, rules: list[str]) -> dict:
     return section
 
 
+def _resolution_at_least_4(name: str) -> bool:
+    """Whether the mesh named ``name`` has n >= 4 (boxN, fiveN, combinedN|2N) or is a Mesh_3 mesh."""
+    kind, n = parse_mesh_name(name)
+    return kind == "mesh3" or n >= 4
+
+
 def fem_comparison(meshes: dict, statics: dict, block: Block, fem_sags: FemSags, rules: list[str],
                    liver: Path | None) -> dict:
     """Static sag of the tet-based rules against a linear tetrahedral FEM on the same meshes.
 
     ``meshes``: name -> vs.TetMesh; ``statics``: (name, stiffness, poisson) -> (#V,3) static positions.
     Returns {"poisson": [...], "comparisons": [{mesh, stiffness, poisson, mss_sag_m, fem_sag_m, ratio,
-    ratio_to_fine_fem}], "fine_fem", "liver", "reason": None or why there is no comparison}.
+    ratio_to_fine_fem, linear_sag_m, linear_ratio}], "sag_spread", "fine_fem", "liver", "reason": None or why
+    there is no comparison}. ``linear_sag_m``: the sag under LINEAR_LOAD times gravity, divided by
+    LINEAR_LOAD (the linear response, which the linear FEM is); ``sag_spread`` per rule and Poisson ratio
+    over all the meshes and (``*_n4``) over those at n >= 4 and Mesh_3's: of the sag, of the linear sag
+    and of the FEM's own.
     """
     section = {"poisson": list(FEM_POISSON), "comparisons": [], "reason": None,
                "note": "ratio = mss_sag_m / fem_sag_m at the top-face centre; linear elasticity, "
@@ -380,9 +400,13 @@ def fem_comparison(meshes: dict, statics: dict, block: Block, fem_sags: FemSags,
                 if (name, stiffness, poisson) not in statics:
                     statics[(name, stiffness, poisson)] = static_positions(mesh, stiffness, block, poisson)
                 mss_sag = float(vertices[top, 2] - statics[(name, stiffness, poisson)][top, 2])
+                light = static_positions(mesh, stiffness, dataclasses.replace(block, gravity=LINEAR_LOAD * block.gravity),
+                                         poisson)
+                linear_sag = float(vertices[top, 2] - light[top, 2]) / LINEAR_LOAD
                 fem_sag = fem_sags(name, poisson)
                 section["comparisons"].append({"mesh": name, "stiffness": stiffness, "poisson": poisson,
-                                               "mss_sag_m": mss_sag, "fem_sag_m": fem_sag, "ratio": mss_sag / fem_sag})
+                                               "mss_sag_m": mss_sag, "fem_sag_m": fem_sag, "ratio": mss_sag / fem_sag,
+                                               "linear_sag_m": linear_sag, "linear_ratio": linear_sag / fem_sag})
     # the FEM on one mesh is itself too stiff; a fine FEM (box16) is the reference for all meshes
     fine = make_mesh(f"box{FINE_FEM_N}", block)
     fine_sags = FemSags({"fine": fine}, block)
@@ -396,8 +420,17 @@ def fem_comparison(meshes: dict, statics: dict, block: Block, fem_sags: FemSags,
             group = [c for c in section["comparisons"] if c["stiffness"] == stiffness and c["poisson"] == poisson]
             value, count = analysis.spread([c["mss_sag_m"] for c in group])
             ratios = [c["ratio"] for c in group]
+            # the fidelity issue's target: over the meshes at n >= 4 (and the Mesh_3 ones); and the linear response's
+            fine = [c for c in group if _resolution_at_least_4(c["mesh"])]
+            fine_value, fine_count = analysis.spread([c["mss_sag_m"] for c in fine])
+            linear_value, _ = analysis.spread([c["linear_sag_m"] for c in fine])
+            fem_value, _ = analysis.spread([c["fem_sag_m"] for c in fine])
             section["sag_spread"].append({"stiffness": stiffness, "poisson": poisson, "spread": value.value,
-                                          "n_meshes": count, "ratio_range": [min(ratios), max(ratios)] if ratios else None})
+                                          "n_meshes": count, "ratio_range": [min(ratios), max(ratios)] if ratios else None,
+                                          "spread_n4": fine_value.value, "n_meshes_n4": fine_count,
+                                          "linear_spread_n4": linear_value.value, "fem_spread_n4": fem_value.value,
+                                          "linear_ratio_range": [min(c["linear_ratio"] for c in group),
+                                                                 max(c["linear_ratio"] for c in group)] if group else None})
     section["liver"] = liver_comparison(liver, block, rules)
     return section
 
@@ -466,13 +499,18 @@ def write_markdown(path: Path, result: dict) -> None:
         lines.append(fem["reason"])
     else:
         lines += [f"| mesh | stiffness | Poisson ratio | MSS sag [mm] | FEM sag [mm] | MSS / FEM | MSS / FEM on "
-                  f"{fem['fine_fem']['mesh']} |", "|---|---|---|---|---|---|---|"]
+                  f"{fem['fine_fem']['mesh']} | linear MSS / FEM |", "|---|---|---|---|---|---|---|---|"]
         for c in fem["comparisons"]:
             lines.append(f"| {c['mesh']} | {c['stiffness']} | {c['poisson']} | {_fmt(1e3 * c['mss_sag_m'])} | "
-                         f"{_fmt(1e3 * c['fem_sag_m'])} | {_fmt(c['ratio'], 3)} | {_fmt(c['ratio_to_fine_fem'], 3)} |")
-        lines += ["", "| stiffness | Poisson ratio | sag spread over the meshes | MSS / FEM (range) |", "|---|---|---|---|"]
+                         f"{_fmt(1e3 * c['fem_sag_m'])} | {_fmt(c['ratio'], 3)} | {_fmt(c['ratio_to_fine_fem'], 3)} | "
+                         f"{_fmt(c['linear_ratio'], 4)} |")
+        lines += ["", "| stiffness | Poisson ratio | sag spread over the meshes | MSS / FEM (range) | sag spread, n >= 4 "
+                  "| linear sag spread, n >= 4 | FEM's spread, n >= 4 | linear MSS / FEM (range) |",
+                  "|---|---|---|---|---|---|---|---|"]
         for g in fem["sag_spread"]:
-            lines.append(f"| {g['stiffness']} | {g['poisson']} | {_fmt(g['spread'], 3)} | {rng(g['ratio_range'])} |")
+            lines.append(f"| {g['stiffness']} | {g['poisson']} | {_fmt(g['spread'], 3)} | {rng(g['ratio_range'])} | "
+                         f"{_fmt(g['spread_n4'], 3)} | {_fmt(g['linear_spread_n4'], 3)} | {_fmt(g['fem_spread_n4'], 3)} | "
+                         f"{rng(g['linear_ratio_range'], 4)} |")
         liver = fem["liver"]
         lines += ["", f"Liver ({liver['surface']}, scaled {liver['scale']:g}, Mesh_3 at {liver['edge_length_m']:g} m, "
                   f"held along {liver['band_m']:g} m at its smallest x): "]
@@ -572,13 +610,14 @@ def _existing_file(text: str) -> Path:
 
 def _parse_rules(text: str | None) -> list[tuple[str, str, float]]:
     """[(stiffness, damping, Poisson ratio)]: every combination at 0.25 (isotropic_fit with
-    FIT_DAMPING_RULES only) and HIGH_POISSON_PAIRS at HIGH_POISSON, or those of "k:c[:nu],...";
+    FIT_DAMPING_RULES only, isotropic_fibres with FIBRE_DAMPING_RULES) and HIGH_POISSON_PAIRS at HIGH_POISSON, or those of "k:c[:nu],...";
     raises UserError."""
     from viscera.cli import UserError
 
     if text is None:
         return ([(k, c, 0.25) for k in STIFFNESS_RULES for c in DAMPING_RULES
-                 if k != "isotropic_fit" or c in FIT_DAMPING_RULES]
+                 if {"isotropic_fit": FIT_DAMPING_RULES, "isotropic_fibres": FIBRE_DAMPING_RULES}.get(k, DAMPING_RULES)
+                 .count(c)]
                 + [(k, c, HIGH_POISSON) for k, c in HIGH_POISSON_PAIRS])
     rules = []
     for item in text.split(","):
@@ -596,6 +635,9 @@ def _parse_rules(text: str | None) -> list[tuple[str, str, float]]:
             if len(rest) > 1 or not 0.25 <= poisson <= 0.495 or (poisson != 0.25 and stiffness not in POISSON_RULES):
                 raise UserError(f"bad Poisson ratio in --rules item {item!r}: a number in [0.25, 0.495], and only "
                                 f"for {' or '.join(POISSON_RULES)}")
+        if stiffness == "isotropic_fibres" and damping in ("critical", "paloc", "paloc_literal"):
+            raise UserError(f"--rules item {item!r}: isotropic_fibres has no edge springs for {damping} to damp; "
+                            f"use kelvin_voigt (or none, constant)")
         rules.append((stiffness, damping, poisson))
     return rules
 
