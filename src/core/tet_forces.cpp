@@ -77,7 +77,6 @@ void add_all_tet_forces(TetKernel kernel, const TetTermsView& m, const double* x
     add_tet_forces_sse2(m, 0, m.nt / 2, x, v, elastic, f);
     batched = m.nt / 2 * 2;
   }
-  for (int t = 0; t < batched; ++t) add_tet_fibre_forces(m, t, x, v, elastic, f);  // (not in the batches)
   add_scalar(m, batched, m.nt, x, v, elastic, f);
 }
 

@@ -8,8 +8,8 @@
 // volume term and the 7 feature springs computed lane by lane, then each tet's 4 x 3 corner forces added
 // to f in scalar code, one tet after the other (tets of a batch may share vertices). A feature of zero
 // stiffness or with parallel edges (|a x b| = 0) contributes zero, as add_tet_forces skips it. The
-// results equal add_tet_forces' up to rounding (the AVX2 kernel contracts to FMA). The fibres of
-// isotropic_fibres are added after the batches, tet by tet (add_tet_fibre_forces).
+// results equal add_tet_forces' up to rounding (the AVX2 kernel contracts to FMA). The 6 fibres of
+// isotropic_fibres are batched the same way, in place of the feature springs.
 
 #include "tet_terms_view.hpp"
 

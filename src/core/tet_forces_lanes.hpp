@@ -10,7 +10,7 @@
 // every caller, perhaps the AVX2 one, which then runs on processors without AVX2).
 //
 // Each batch is W consecutive tets, one a lane. It computes, lane by lane, what add_tet_forces
-// (tet_terms.hpp) computes for one tet, in the same order of operations, and adds each tet's corner
+// (tet_terms.hpp) computes for one tet (the fibres' in another order of the sums), and adds each tet's corner
 // forces to f one tet after the other, as the scalar loop does. A feature of zero stiffness or with
 // parallel edges (|a x b| = 0, or not a number) has its inverse 1 / |a x b| set to 0 (no division by
 // 0 is made), so its normal, length and forces are zero in its lane: it contributes nothing, as
@@ -60,9 +60,12 @@ struct Lanes<4> {
 };
 #endif
 
-// the batches [begin, begin + W * batches) of the tets, with (kFeatures) or without feature springs,
-// their elastic part (kElastic) and/or their damping part (kDamped: v given)
-template <int W, bool kFeatures, bool kElastic, bool kDamped>
+// what a batch computes beside the volume term
+enum Terms { kVolumeOnly = 0, kWithFeatures = 1, kWithFibres = 2 };
+
+// the batches [begin, begin + W * batches) of the tets, with the feature springs, the fibres or neither
+// (kTerms), their elastic part (kElastic) and/or their damping part (kDamped: v given)
+template <int W, int kTerms, bool kElastic, bool kDamped>
 void add_batches(const TetTermsView& m, int begin, int batches, const double* x, const double* v, double* f) {
   using V = typename Lanes<W>::V;
   using M = typename Lanes<W>::M;
@@ -104,9 +107,63 @@ void add_batches(const TetTermsView& m, int begin, int batches, const double* x,
       along += (kElastic ? s * (volume - rest) : zero) + (kDamped ? beta * s * volume_rate : zero);
     }
     V out[4][3];  // the corner forces of the batch
-    if constexpr (!kFeatures) {
+    if constexpr (kTerms == kVolumeOnly) {
       for (int c = 0; c < 4; ++c)
         for (int a = 0; a < 3; ++a) out[c][a] = -(along * gv[c][a]);
+    } else if constexpr (kTerms == kWithFibres) {
+      // add_tet_fibre_forces, lane by lane: F = sum_a e_a G_a^T (and dF/dt), P = sum fs u n^T, corner a
+      // (1..3) -P G_a, corner 0 their negated sum; a fibre of zero length has u = 0 (its inverse masked)
+      const double* frame = m.fibre_frames + 9 * t0;
+      const double* stiffness = m.fibre_stiffness + kFibres * t0;
+      V g[3][3];
+      for (int a = 0; a < 3; ++a)
+        for (int j = 0; j < 3; ++j) g[a][j] = L::make([&](int l) { return frame[9 * l + 3 * a + j]; });
+      const V* e[3] = {e1, e2, e3};
+      V big_f[3][3], rate_f[3][3];
+      for (int i = 0; i < 3; ++i)
+        for (int j = 0; j < 3; ++j) {
+          big_f[i][j] = e[0][i] * g[0][j] + e[1][i] * g[1][j] + e[2][i] * g[2][j];
+          if constexpr (kDamped)
+            rate_f[i][j] = (u[1][i] - u[0][i]) * g[0][j] + (u[2][i] - u[0][i]) * g[1][j] + (u[3][i] - u[0][i]) * g[2][j];
+        }
+      V stress[3][3] = {};
+      auto fibre = [&]<int b>() __attribute__((always_inline)) {
+        constexpr double n0 = kFibreAxes[b][0], n1 = kFibreAxes[b][1], n2 = kFibreAxes[b][2];
+        const V s = L::make([&](int l) { return stiffness[kFibres * l + b]; });
+        V d[3];
+        for (int i = 0; i < 3; ++i) d[i] = big_f[i][0] * n0 + big_f[i][1] * n1 + big_f[i][2] * n2;
+        const V stretch = Lanes<W>::sqrt(dot(d, d));
+        const M live = (M)(stretch > zero);
+        const V inverse = (V)((M)(one / (V)(((M)stretch & live) | ((M)one & ~live))) & live);  // 0 where not live
+        V dir[3];
+        for (int i = 0; i < 3; ++i) dir[i] = d[i] * inverse;
+        V fs = zero;
+        if constexpr (kElastic) fs = s * (stretch - one);
+        if constexpr (kDamped) {
+          V rate = zero;
+          for (int i = 0; i < 3; ++i) rate += dir[i] * (rate_f[i][0] * n0 + rate_f[i][1] * n1 + rate_f[i][2] * n2);
+          fs += beta * s * rate;
+        }
+        for (int i = 0; i < 3; ++i) {
+          const V side = fs * dir[i];
+          stress[i][0] += side * n0, stress[i][1] += side * n1, stress[i][2] += side * n2;
+        }
+      };
+      static_assert(kFibres == 6);
+      fibre.template operator()<0>();
+      fibre.template operator()<1>();
+      fibre.template operator()<2>();
+      fibre.template operator()<3>();
+      fibre.template operator()<4>();
+      fibre.template operator()<5>();
+      for (int c = 0; c < 4; ++c)
+        for (int a = 0; a < 3; ++a) out[c][a] = -(along * gv[c][a]);
+      for (int a = 0; a < 3; ++a)
+        for (int i = 0; i < 3; ++i) {
+          const V force = stress[i][0] * g[a][0] + stress[i][1] * g[a][1] + stress[i][2] * g[a][2];
+          out[a + 1][i] -= force;
+          out[0][i] += force;
+        }
     } else {
       V fc[4][3] = {};  // the features' terms at their edges' ends
       const double* stiffness = m.feature_stiffness + kFeatureSprings * t0;
@@ -165,22 +222,22 @@ void add_batches(const TetTermsView& m, int begin, int batches, const double* x,
   }
 }
 
-// add_batches with the terms chosen at run time (nothing to do without features, volume term, elastic
-// and damping parts)
+// add_batches with the parts chosen at run time
+template <int W, int kTerms>
+void run_parts(const TetTermsView& m, int begin, int batches, const double* x, const double* v, bool elastic, double* f) {
+  if (elastic && v != nullptr) add_batches<W, kTerms, true, true>(m, begin, batches, x, v, f);
+  else if (elastic) add_batches<W, kTerms, true, false>(m, begin, batches, x, v, f);
+  else if (v != nullptr) add_batches<W, kTerms, false, true>(m, begin, batches, x, v, f);
+}
+
+// add_batches with the terms chosen at run time (nothing to do without features, fibres, volume term,
+// elastic and damping parts)
 template <int W>
 void run_batches(const TetTermsView& m, int begin, int batches, const double* x, const double* v, bool elastic,
                  double* f) {
-  const bool features = m.feature_stiffness != nullptr, damped = v != nullptr;
-  if (!(features || m.volume_modulus > 0.0) || !(elastic || damped)) return;
-  if (features) {
-    if (elastic && damped) add_batches<W, true, true, true>(m, begin, batches, x, v, f);
-    else if (elastic) add_batches<W, true, true, false>(m, begin, batches, x, v, f);
-    else add_batches<W, true, false, true>(m, begin, batches, x, v, f);
-  } else {
-    if (elastic && damped) add_batches<W, false, true, true>(m, begin, batches, x, v, f);
-    else if (elastic) add_batches<W, false, true, false>(m, begin, batches, x, v, f);
-    else add_batches<W, false, false, true>(m, begin, batches, x, v, f);
-  }
+  if (m.feature_stiffness != nullptr) run_parts<W, kWithFeatures>(m, begin, batches, x, v, elastic, f);
+  else if (m.fibre_stiffness != nullptr) run_parts<W, kWithFibres>(m, begin, batches, x, v, elastic, f);
+  else if (m.volume_modulus > 0.0) run_parts<W, kVolumeOnly>(m, begin, batches, x, v, elastic, f);
 }
 
 }  // namespace

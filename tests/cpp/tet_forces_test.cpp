@@ -201,6 +201,26 @@ TEST(TetForces, FeaturesWithParallelEdgesContributeNothing) {
   }
 }
 
+// isotropic_fibres: a tet whose corners all meet in one point (F = 0: every fibre of zero length, no
+// direction) in the middle of a batch, and one flattened onto a plane (F n = 0 for no axis, but V = 0)
+TEST(TetForces, FibresOfZeroLengthContributeNothing) {
+  const Model model = jittered_model(StiffnessRule::isotropic_fibres, 0.45, 13);
+  const TetTermsView view = tet_terms_view(model);
+  std::vector<double> x, v;
+  random_state(model, 7, x, v);
+  const int* k = view.tets + 4 * 5;
+  for (int a = 0; a < 4; ++a)
+    for (int i = 0; i < 3; ++i) x[3 * k[a] + i] = 0.01 * (i + 1);
+  expect_kernels_match(view, x, v, 7, "fibres, a point");
+  const int* j = view.tets + 4 * 10;
+  for (int a = 0; a < 4; ++a) x[3 * j[a] + 2] = 0.02;
+  expect_kernels_match(view, x, v, 7, "fibres, a point and a flat tet");
+  // and the point's corner forces are those of its volume term alone (no fibre adds a NaN or a force)
+  std::vector<double> f(x.size(), 0.0);
+  add_tet_forces(view, 5, x.data(), nullptr, true, f.data());
+  for (const double value : f) EXPECT_TRUE(std::isfinite(value));
+}
+
 // fewer tets than a batch: the tail alone
 TEST(TetForces, FewerTetsThanALaneWidth) {
   const Model model = jittered_model(StiffnessRule::isotropic_fit, 0.45, 11);

@@ -169,3 +169,20 @@ def test_the_volume_term_is_in_the_stable_step_and_every_integrator():
         options = vs.StepOptions(integrator=integrator, dt=dt) if dt else vs.StepOptions(integrator=integrator)
         vs.simulate(damped, state, options, 2.0, [0], 0.5)
         assert np.abs(state.positions - reference.positions).max() < 0.02 * np.abs(reference.positions - damped.rest_positions).max()
+
+
+@pytest.mark.parametrize("poisson", [0.25, 0.45])
+def test_isotropic_fibres_in_every_integrator(poisson):
+    # each integrator, at its automatic step (implicit Euler at 2 ms), comes to the static equilibrium
+    # of the fibres' forces (measured: within 1e-7 of the displacement after 2 s)
+    mesh = vs.box(2)
+    model = vs.make_model(mesh, material=vs.Material(poisson=poisson), stiffness="isotropic_fibres",
+                          damping="kelvin_voigt", fixed=lambda x: x[:, 2] < 1e-9)
+    reference = vs.State(model)
+    assert vs.solve_static(model, reference).converged
+    moved = np.abs(reference.positions - model.rest_positions).max()
+    for integrator, dt in (("symplectic_euler", None), ("implicit_damping", None), ("implicit_euler", 2e-3)):
+        state = vs.State(model)
+        options = vs.StepOptions(integrator=integrator, dt=dt) if dt else vs.StepOptions(integrator=integrator)
+        vs.simulate(model, state, options, 2.0, [0], 0.5)
+        assert np.abs(state.positions - reference.positions).max() < 1e-4 * moved, integrator
