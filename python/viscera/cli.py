@@ -132,7 +132,11 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except RuntimeError as error:  # the engine's numerical faults (DivergenceError): not the user's mistake
         import viscera
+        from viscera.study.consistency import StudyError
 
+        if isinstance(error, StudyError):  # a study's run that gave no result
+            print(f"viscera: study failed: {_first_line(error)}", file=sys.stderr)
+            return 1
         if not isinstance(error, viscera.DivergenceError):
             raise
         print(f"viscera: diverged: {_first_line(error)}", file=sys.stderr)

@@ -195,6 +195,11 @@ def test_study_json_schema(small_study):
     # the FEM comparison has each tet-based rule of the study at both Poisson ratios, on both meshes
     assert {(c["mesh"], c["stiffness"], c["poisson"]) for c in result["fem"]["comparisons"]} == {
         (m, k, nu) for m in ("box2", "combined2|4") for k in ("van_gelder", "isotropic_fit") for nu in (0.25, 0.45)}
+    for c in result["fem"]["comparisons"]:  # the linear response beside the sag under gravity
+        assert c["linear_ratio"] == pytest.approx(c["linear_sag_m"] / c["fem_sag_m"])
+        assert 0.5 < c["linear_sag_m"] / c["mss_sag_m"] < 2.0
+    for g in result["fem"]["sag_spread"]:  # no mesh here is at n >= 4
+        assert g["n_meshes"] == 2 and g["n_meshes_n4"] == 0 and g["spread_n4"] is None
     assert result["fem"]["liver"]["reason"]  # none given
     for name in ("consistency.md", "fig1_block.png", "fig2_stiffness.png", "fig3_damping.png"):
         assert (out / name).stat().st_size > 0
@@ -235,6 +240,21 @@ def test_bad_names_exit_2_with_one_line(tmp_path, option, value):
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("viscera: error:"), proc.stderr
+
+
+def test_combined_meshes_build_at_every_size():
+    # at the block's size the lattice of combined8|16 rounds into nearly flat tets, which the live mesh
+    # refuses; it is then triangulated at integer coordinates and scaled
+    from viscera.study import online
+
+    mesh = online.delaunay_combined(8, 0.1)
+    vertices, tets = np.asarray(mesh.vertices), np.asarray(mesh.tets)
+    import viscera as vs
+
+    assert len(vertices) == len(vs.box(8).vertices) + len(online.fine_points(8, 0.1))  # box8's and the fine half's
+    e1, e2, e3 = (vertices[tets[:, c]] - vertices[tets[:, 0]] for c in (1, 2, 3))
+    volumes = np.einsum("ij,ij->i", e1, np.cross(e2, e3)) / 6.0
+    assert volumes.min() > 1e-6 * volumes.max() and volumes.sum() == pytest.approx(1e-3, rel=1e-12)
 
 
 def test_top_centre_must_exist():

@@ -55,15 +55,29 @@ def fine_points(n: int, side: float) -> np.ndarray:
 
 def delaunay_combined(n: int, side: float):
     """combined n|2n built as the online mesh is: box n made live (the Delaunay tetrahedralisation of
-    its grid points), then the fine half's grid points inserted. A vs.TetMesh."""
+    its grid points), then the fine half's grid points inserted. A vs.TetMesh.
+
+    At the block's size the lattice coordinates are rounded (side / 4n is not a binary fraction), and
+    from n = 8 on some points of the diagonal planes come out nearly coplanar: the live mesh refuses
+    their insertion as flat (11 of combined8|16's at side 0.1). Then the lattice is triangulated at
+    integer coordinates (exact, cospherical ties broken by CGAL's symbolic perturbation) and scaled,
+    which no longer is what the online mesh makes at that size (onlineN|2N runs n = 2 and 4 only)."""
     import viscera as vs
 
     model = vs.make_model(vs.box(n, side=side))
-    multires = vs.Multiresolution(model)
-    stats = multires.insert(fine_points(n, side))
-    if stats["inserted"] != len(fine_points(n, side)):
-        raise RuntimeError(f"combined{n}|{2 * n}: {stats['refused']} grid points were refused ({stats})")
-    return model.rest_mesh()
+    points = fine_points(n, side)
+    stats = vs.Multiresolution(model).insert(points)
+    if stats["inserted"] == len(points):
+        return model.rest_mesh()
+    lattice = vs.make_model(vs.box(n, side=4.0 * n))
+    stats = vs.Multiresolution(lattice).insert(fine_points(n, 4.0 * n))
+    if stats["inserted"] != len(points):
+        from viscera.study.consistency import StudyError
+
+        raise StudyError(f"combined{n}|{2 * n}: {stats['refused']} of its grid points were refused by the live mesh "
+                         f"even at integer coordinates ({stats['refused_by_reason']})")
+    mesh = lattice.rest_mesh()
+    return vs.TetMesh(np.asarray(mesh.vertices) * (side / (4.0 * n)), np.asarray(mesh.tets))
 
 
 def _momentum(model, state) -> np.ndarray:
