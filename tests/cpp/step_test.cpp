@@ -227,11 +227,11 @@ TEST(Step, StepAllocatesNothing) {
     for (int i = 0; i < 1000; ++i) step(model, state, so);
     EXPECT_EQ(g_allocations.load() - before, 0) << name(integrator);
   }
-  // with the tets' own terms (feature springs, volume term, damped: the batched tet kernels)
-  {
+  // with the tets' own terms (feature springs or fibres, volume term, damped: the batched tet kernels)
+  for (const StiffnessRule rule : {StiffnessRule::isotropic_fit, StiffnessRule::isotropic_fibres}) {
     const TetMesh mesh = box(4);
     ModelOptions o = block_options(DampingRule::kelvin_voigt);
-    o.stiffness = StiffnessRule::isotropic_fit;
+    o.stiffness = rule;
     o.material.poisson = 0.45;
     for (Eigen::Index v = 0; v < mesh.vertices.rows(); ++v)
       if (mesh.vertices(v, 2) < 1e-12) o.fixed.push_back(static_cast<int>(v));
@@ -241,7 +241,7 @@ TEST(Step, StepAllocatesNothing) {
     step(fit, state, so);  // warm
     const long before = g_allocations.load();
     for (int i = 0; i < 200; ++i) step(fit, state, so);
-    EXPECT_EQ(g_allocations.load() - before, 0) << "isotropic_fit";
+    EXPECT_EQ(g_allocations.load() - before, 0) << name(rule);
   }
   // the counter sees allocations (so that the test above can fail)
   const long before = g_allocations.load();
