@@ -111,6 +111,7 @@ def test_compare_writes_every_output_and_the_models_share_their_reference_vertic
     (["--model", "low", "--stiffness", "hooke", "--out", "X"], "unknown stiffness rule"),
     (["--model", "low", "--stiffness", "isotropic_fit:0.6", "--out", "X"], "Poisson ratio"),
     (["--model", "low", "--damping", "viscous", "--out", "X"], "invalid choice"),
+    (["--model", "low", "--integrator", "leapfrog", "--out", "X"], "invalid choice"),
     (["--model", "low", "--rounding", "-0.001", "--out", "X"], "--rounding"),
     (["--model", "low", "--rounding", "0.06", "--out", "X"], "--rounding"),
     (["--model", "low", "--tip-width", "0.01", "--rounding", "0.006", "--out", "X"], "rounding must be in [0, min(tip_width"),
@@ -168,10 +169,11 @@ def test_a_list_of_h_min_makes_the_tradeoff_curve(tmp_path):
 def test_the_stiffness_and_damping_rules_given_reach_the_model(tmp_path):
     run = viscera("scenario", "organ", "--model", "low", "--seconds", "0.02", "--h-coarse", "0.05", "--h-min", "0.02",
                   "--quiet", "--stiffness", "van_gelder:0.3", "--damping", "kelvin_voigt", "--tip-width", "0.02",
-                  "--out", str(tmp_path))
+                  "--integrator", "implicit_damping", "--out", str(tmp_path))
     assert run.returncode == 0, run.stderr
     summary = json.loads((tmp_path / "low" / "summary.json").read_text())
     assert [summary["options"][k] for k in ("stiffness", "poisson", "damping")] == ["van_gelder", 0.3, "kelvin_voigt"]
+    assert summary["options"]["integrator"] == "implicit_damping"
     assert summary["options"]["tip_width"] == 0.02
     # the same mesh under the default rules (isotropic_fit, paloc) has another stable step
     default = organ.Organ("low", organ.ScenarioOptions(seconds=0.3, h_coarse=0.05, h_min=0.02))

@@ -60,6 +60,9 @@ class ScenarioOptions:
     # the coarse model is 2-3 times too stiff under the probe and the body folds under it)
     stiffness: str = "isotropic_fit"
     damping: str = "paloc"
+    # the step: symplectic_euler at the stable step of the mesh, or implicit_damping (the damping
+    # implicit, at the undamped stable step: for kelvin_voigt, whose damped explicit step is short)
+    integrator: str = "symplectic_euler"
     poisson: float = 0.25      # the material's Poisson ratio (above 1/4 adds the tets' volume term)
     mesh: str | None = None    # a closed surface file; None: the generated organ
     scale: float = 1.0         # applied to --mesh's coordinates
@@ -199,7 +202,7 @@ class Organ:
 
     def run_until(self, t: float) -> dict:
         return vs.run_contact_loop(self.interaction, self.path, t, refinement=self.refinement,
-                                   max_operations=self.options.budget)
+                                   integrator=self.options.integrator, max_operations=self.options.budget)
 
     def surface(self):
         """The deformed boundary: positions (#V, 3) [m] and faces (#F, 3) as slots."""
@@ -391,7 +394,8 @@ def tradeoff(options: ScenarioOptions, h_mins, out: str | Path, *, progress: boo
                      "vertices": {kind: results[kind]["vertices"] for kind in ("high", "multires")},
                      **_write_comparison(results, options.seconds, folder)})
     curve = {"seconds": options.seconds, "h_coarse": options.h_coarse, "stiffness": options.stiffness,
-             "poisson": options.poisson, "damping": options.damping, "mesh": options.mesh, "runs": rows}
+             "poisson": options.poisson, "damping": options.damping, "integrator": options.integrator,
+             "mesh": options.mesh, "runs": rows}
     (out / "tradeoff.json").write_text(json.dumps(curve, indent=1) + "\n")
     _plot_tradeoff(curve, out / "tradeoff.png")
     return curve
@@ -570,6 +574,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tip-width", type=number(1e-4, 0.1, " m"), default=ScenarioOptions.tip_width,
                         help=f"side [m] of the probe's square tip (default {ScenarioOptions.tip_width:g})")
     parser.add_argument("--damping", choices=DAMPING_RULES, default="paloc", help="damping rule (default paloc)")
+    parser.add_argument("--integrator", choices=("symplectic_euler", "implicit_damping", "implicit_euler"),
+                        default="symplectic_euler",
+                        help="the step (default symplectic_euler; implicit_damping for kelvin_voigt damping, "
+                             "whose damped explicit step is short)")
     parser.add_argument("--out", type=output_folder, required=True, help="folder for the results")
     parser.add_argument("--json", type=output_file, help="also write the summary (or comparison) here")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -587,7 +595,7 @@ def main_run(args: argparse.Namespace) -> int:
     options = ScenarioOptions(seconds=args.seconds, h_coarse=args.h_coarse, h_min=args.h_min[0], mesh=args.mesh,
                               scale=args.scale, allow_self_intersections=args.allow_self_intersections,
                               stiffness=args.stiffness[0], poisson=args.stiffness[1], damping=args.damping,
-                              rounding=args.rounding, tip_width=args.tip_width)
+                              integrator=args.integrator, rounding=args.rounding, tip_width=args.tip_width)
     for h in args.h_min:
         _check(replace(options, h_min=h))
     shared = plan(options)
