@@ -180,8 +180,8 @@ struct Model {
   Buffer<int> tets;                    // #T x 4 vertex slots, positively oriented
   Buffer<double> tet_volumes;          // #T [m^3]
   Buffer<std::uint64_t> tet_ids;       // #T, persistent
-  // per tet, under the isotropic_fit and isotropic_fibres rules only (empty otherwise; each rule's
-  // own: the other's hold zeros)
+  // per tet, each rule's own (empty under the other rules): isotropic_fit's springs, isotropic_fibres'
+  // fibres, and the residual of either
   Buffer<double> tet_edge_stiffness;   // #T x 6 [N/m]: the tet's share of the springs on its edges (k sums them)
   Buffer<double> feature_stiffness;    // #T x 7 [N/m]: its feature springs, q = 6 V / |a x b| for two edge
                                        // vectors: the heights of corners 0-3 over their faces, then the
@@ -192,6 +192,7 @@ struct Model {
                                        // gradient
   Buffer<double> fibre_frames;         // #T x 9 [1/m]: the inverse of its rest edge matrix (row-major), F = Ds G
   Buffer<double> fit_residuals;        // #T: |C_T - C| / |C| of the tet's tensor against the isotropic one
+                                       // (isotropic_fit and isotropic_fibres)
   // per spring (#S): the unique edges of the tets, in no particular order
   Buffer<int> springs;                 // #S x 2 vertex slots, i < j
   Buffer<std::uint64_t> spring_ids;    // #S, persistent

@@ -27,17 +27,11 @@ def _summary(values: list[float]) -> dict:
     return {"median": statistics.median(values), "min": min(values), "max": max(values), "runs": len(values)}
 
 
-def _damping_of(stiffness: str) -> str:
-    """The damping the step benchmarks use with a stiffness rule: paloc, kelvin_voigt for isotropic_fibres
-    (which has no edge springs for paloc to damp)."""
-    return "kelvin_voigt" if stiffness == "isotropic_fibres" else "paloc"
-
-
 def _block(n: int, damping: str | None = None, stiffness: str = "van_gelder", poisson: float = 0.25) -> vs.Model:
     """The study's default block (base fixed; van_gelder stiffness unless given; damping _damping_of the
-    rule unless given) on the n^3 bcc box."""
+    rule unless given: consistency.default_damping) on the n^3 bcc box."""
     block = consistency.Block()
-    return consistency.make_model(vs.box(n, side=block.side), stiffness, damping or _damping_of(stiffness), block,
+    return consistency.make_model(vs.box(n, side=block.side), stiffness, damping or consistency.default_damping(stiffness), block,
                                   poisson)
 
 
@@ -54,7 +48,8 @@ def _ordered_block(n: int, stiffness: str, poisson: float, order: str) -> vs.Mod
     vertices = np.empty_like(mesh.vertices)
     vertices[permutation] = mesh.vertices
     shuffled = vs.TetMesh(vertices, permutation[mesh.tets])
-    model = consistency.make_model(shuffled, stiffness, _damping_of(stiffness), consistency.Block(), poisson)
+    model = consistency.make_model(shuffled, stiffness, consistency.default_damping(stiffness), consistency.Block(),
+                                   poisson)
     if order == "renumbered":
         vs.renumber(model, [])
     return model

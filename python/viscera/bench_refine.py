@@ -23,6 +23,7 @@ import numpy as np
 import viscera as vs
 from viscera.bench import step_rules
 from viscera.cli import integer, number, output_file
+from viscera.study import consistency
 
 
 def step_rule(text: str) -> tuple[str, float]:
@@ -35,12 +36,11 @@ def step_rule(text: str) -> tuple[str, float]:
 
 def bench_refine(n: int, samples: int, states: int, repeats: int, step: float,
                  stiffness: str = "van_gelder", poisson: float = 0.25) -> dict:
-    """Runs the measurement `repeats` times on the n^3 bcc box (0.1 m, base fixed, default damping, or
-    kelvin_voigt under isotropic_fibres; the stiffness rule and Poisson ratio given)."""
+    """Runs the measurement `repeats` times on the n^3 bcc box (0.1 m, base fixed, the damping of
+    consistency.default_damping; the stiffness rule and Poisson ratio given)."""
     mesh = vs.box(n)
-    damping = {"damping": "kelvin_voigt"} if stiffness == "isotropic_fibres" else {}
     model = vs.make_model(mesh, material=vs.Material(poisson=poisson), stiffness=stiffness,
-                          fixed=lambda x: x[:, 2] < 1e-9, **damping)
+                          damping=consistency.default_damping(stiffness), fixed=lambda x: x[:, 2] < 1e-9)
     runs = []
     for r in range(repeats):
         t = vs._viscera._time_refinement(model, samples, states, step, r + 1)

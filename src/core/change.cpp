@@ -209,6 +209,7 @@ void replace_value(std::vector<int>& list, int from, int to) {
 // swap-removes row `slot` of a flat array of rows of `width` values
 template <class T>
 void swap_remove(std::vector<T>& v, int slot, std::size_t width) {
+  if (v.empty()) return;  // (an array the model's rule leaves empty)
   const std::size_t last = v.size() / width - 1, s = static_cast<std::size_t>(slot);
   if (s != last)
     for (std::size_t c = 0; c < width; ++c) v[width * s + c] = v[width * last + c];
@@ -510,7 +511,7 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
 
   Incidence& in = model.incidence;
   const ModelOptions& o = model.options;
-  const bool tet_springs = detail::has_tet_springs(o);
+  const bool tet_springs = detail::has_tet_springs(o), tet_fibres = detail::has_tet_fibres(o);
   const bool tet_terms = detail::tet_terms_view(model).any();  // feature springs or a volume term
   Scratch& tmp = scratch();
   SlotTracker vertex_slots(model.n_vertices(), tmp.vertex_slots, tmp.vertex_origins);
@@ -591,10 +592,12 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
       swap_remove(model.tet_edge_stiffness, t, 6);
       swap_remove(model.feature_stiffness, t, detail::kFeatureSprings);
       swap_remove(model.feature_lengths, t, detail::kFeatureSprings);
+    }
+    if (tet_fibres) {
       swap_remove(model.fibre_stiffness, t, detail::kFibres);
       swap_remove(model.fibre_frames, t, 9);
-      swap_remove(model.fit_residuals, t, 1);
     }
+    if (tet_springs || tet_fibres) swap_remove(model.fit_residuals, t, 1);
     if (!in.tet_row_weights.empty()) swap_remove(in.tet_row_weights, t, detail::kRowWeights);
     in.tet_slot.erase(id);
     tet_slots.remove(t);
@@ -612,17 +615,20 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     model.tet_volumes.edit().push_back(signed_volume(row3(model.rest_positions, k[0]), row3(model.rest_positions, k[1]),
                                                      row3(model.rest_positions, k[2]), row3(model.rest_positions, k[3])));
     model.tet_ids.edit().push_back(at.id);
-    if (tet_springs) {  // the rule's springs of the new tet
+    if (tet_springs || tet_fibres) {  // the rule's springs or fibres of the new tet
       Eigen::Matrix<double, 4, 3> x;
       for (int a = 0; a < 4; ++a) x.row(a) = row3(model.rest_positions, k[u(a)]).transpose();
       const detail::TetFit fit = detail::tet_springs(o, x);
-      for (const double w : fit.edges) model.tet_edge_stiffness.edit().push_back(w);
-      for (int f = 0; f < detail::kFeatureSprings; ++f) {
-        model.feature_stiffness.edit().push_back(fit.features[u(f)]);
-        model.feature_lengths.edit().push_back(detail::feature_length(x, f));
+      if (tet_springs) {
+        for (const double w : fit.edges) model.tet_edge_stiffness.edit().push_back(w);
+        for (int f = 0; f < detail::kFeatureSprings; ++f) {
+          model.feature_stiffness.edit().push_back(fit.features[u(f)]);
+          model.feature_lengths.edit().push_back(detail::feature_length(x, f));
+        }
+      } else {
+        for (const double s : fit.fibres) model.fibre_stiffness.edit().push_back(s);
+        for (const double g : detail::fibre_frame(x)) model.fibre_frames.edit().push_back(g);
       }
-      for (const double s : fit.fibres) model.fibre_stiffness.edit().push_back(s);
-      for (const double g : detail::fibre_frame(x)) model.fibre_frames.edit().push_back(g);
       model.fit_residuals.edit().push_back(fit.residual);
     }
     if (tet_terms) {  // its Gershgorin weights (its terms are in place now)

@@ -145,18 +145,27 @@ Parameters compute_parameters(const TetMesh& mesh, const ModelOptions& o) {
   p.volume_modulus = volume_modulus(o);
 
   // isotropic_fit: every tet's springs, and the sum of the tets' shares on each edge (edges are sorted)
+  // (isotropic_fibres: every tet's fibres, and no shares)
   Eigen::VectorXd fitted = Eigen::VectorXd::Zero(ns);
-  if (has_tet_springs(o)) {
-    p.tet_edge_stiffness.resize(6 * nt);
-    p.feature_stiffness.resize(kFeatureSprings * nt);
-    p.feature_lengths.resize(kFeatureSprings * nt);
-    p.fibre_stiffness.resize(kFibres * nt);
-    p.fibre_frames.resize(9 * nt);
+  const bool springs = has_tet_springs(o), fibres = has_tet_fibres(o);
+  if (springs || fibres) {
+    p.tet_edge_stiffness.resize(springs ? 6 * nt : 0);
+    p.feature_stiffness.resize(springs ? kFeatureSprings * nt : 0);
+    p.feature_lengths.resize(springs ? kFeatureSprings * nt : 0);
+    p.fibre_stiffness.resize(fibres ? kFibres * nt : 0);
+    p.fibre_frames.resize(fibres ? 9 * nt : 0);
     p.fit_residuals.resize(nt);
     for (Eigen::Index t = 0; t < nt; ++t) {
       Eigen::Matrix<double, 4, 3> x;
       for (int a = 0; a < 4; ++a) x.row(a) = mesh.vertices.row(mesh.tets(t, a));
       const TetFit fit = tet_springs(o, x);
+      p.fit_residuals[t] = fit.residual;
+      if (fibres) {
+        const std::array<double, 9> frame = fibre_frame(x);
+        for (int b = 0; b < kFibres; ++b) p.fibre_stiffness[kFibres * t + b] = fit.fibres[static_cast<std::size_t>(b)];
+        for (int c = 0; c < 9; ++c) p.fibre_frames[9 * t + c] = frame[static_cast<std::size_t>(c)];
+        continue;
+      }
       for (int e = 0; e < 6; ++e) {
         p.tet_edge_stiffness[6 * t + e] = fit.edges[static_cast<std::size_t>(e)];
         const int i = std::min(mesh.tets(t, kTetEdges[e][0]), mesh.tets(t, kTetEdges[e][1]));
@@ -169,10 +178,6 @@ Parameters compute_parameters(const TetMesh& mesh, const ModelOptions& o) {
         p.feature_stiffness[kFeatureSprings * t + f] = fit.features[static_cast<std::size_t>(f)];
         p.feature_lengths[kFeatureSprings * t + f] = feature_length(x, f);
       }
-      const std::array<double, 9> frame = fibre_frame(x);
-      for (int b = 0; b < kFibres; ++b) p.fibre_stiffness[kFibres * t + b] = fit.fibres[static_cast<std::size_t>(b)];
-      for (int c = 0; c < 9; ++c) p.fibre_frames[9 * t + c] = frame[static_cast<std::size_t>(c)];
-      p.fit_residuals[t] = fit.residual;
     }
   }
   p.springs.resize(ns, 2);
@@ -277,7 +282,7 @@ void check_parameters(const Parameters& p, const ModelOptions& o) {
   for (Eigen::Index s = 0; s < p.stiffness.size(); ++s) {
     if (!(std::isfinite(p.rest_lengths[s]) && p.rest_lengths[s] > 0.0)) fail("the rest length of spring", s, p.rest_lengths[s], "m");
     // (a fitted spring may be 0: its tets' feature springs carry what it would)
-    if (!(std::isfinite(p.stiffness[s]) && (p.stiffness[s] > 0.0 || (has_tet_springs(o) && p.stiffness[s] == 0.0))))
+    if (!(std::isfinite(p.stiffness[s]) && (p.stiffness[s] > 0.0 || ((has_tet_springs(o) || has_tet_fibres(o)) && p.stiffness[s] == 0.0))))
       fail("the stiffness of spring", s, p.stiffness[s], "N/m");
     if (!(std::isfinite(p.damping[s]) && p.damping[s] >= 0.0)) fail("the damping of spring", s, p.damping[s], "N s/m");
   }

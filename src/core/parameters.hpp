@@ -16,7 +16,8 @@ struct Parameters {
   Eigen::VectorXd rest_lengths;  // #S [m]
   Eigen::VectorXd stiffness;     // #S [N/m]
   Eigen::VectorXd damping;       // #S [N s/m]
-  // under isotropic_fit (empty otherwise), #T x 6, #T x 7, #T x 7, #T: see Model
+  // under isotropic_fit, #T x 6, #T x 7, #T x 7; under isotropic_fibres #T x 6, #T x 9; under either #T
+  // (empty otherwise): see Model
   Eigen::VectorXd tet_edge_stiffness, feature_stiffness, feature_lengths, fibre_stiffness, fibre_frames, fit_residuals;
   double volume_modulus = 0.0;   // [Pa]
 };
@@ -33,10 +34,10 @@ inline double vertex_mass(const ModelOptions& o, double incident_volume) {
 // stiffness [N/m] of a spring of rest length l [m] whose tets have the summed volume V [m^3] and, under
 // isotropic_fit, give it the summed share `fitted` [N/m]
 double spring_stiffness(const ModelOptions& o, double l, double incident_volume, double fitted);
-// whether the rule gives each tet springs of its own (the per-tet arrays of Model)
-inline bool has_tet_springs(const ModelOptions& o) {
-  return o.stiffness == StiffnessRule::isotropic_fit || o.stiffness == StiffnessRule::isotropic_fibres;
-}
+// whether the rule gives each tet springs of its own (isotropic_fit: Model's tet_edge_stiffness and
+// feature arrays), or fibres (isotropic_fibres: its fibre arrays); either fills fit_residuals
+inline bool has_tet_springs(const ModelOptions& o) { return o.stiffness == StiffnessRule::isotropic_fit; }
+inline bool has_tet_fibres(const ModelOptions& o) { return o.stiffness == StiffnessRule::isotropic_fibres; }
 // lambda - mu [Pa] of the options' material (0 at nu = 1/4)
 double volume_modulus(const ModelOptions& o);
 // the isotropic_fit of the tet with corners x (rows) under the options' material

@@ -18,7 +18,7 @@ namespace viscera::detail {
 namespace {
 
 using Vector15 = Eigen::Matrix<double, 15, 1>;
-using Columns = Eigen::Matrix<double, 15, 19>;
+using Columns = Eigen::Matrix<double, 15, 13>;
 
 // the 15 index sets i <= j <= k <= l of a fully symmetric 4th-order tensor in 3D, and the square
 // root of how many of the 81 components each stands for
@@ -58,7 +58,7 @@ double volume(const Eigen::Matrix<double, 4, 3>& x) {
   return (row(x, 1) - row(x, 0)).dot((row(x, 2) - row(x, 0)).cross(row(x, 3) - row(x, 0))) / 6.0;
 }
 
-// the tensor of one unit of stiffness of each of the 19 terms: edges, features [N/m], then fibres [J]
+// the tensor of one unit of stiffness [N/m] of each of the 13 springs: edges, then features
 Columns columns(const Eigen::Matrix<double, 4, 3>& x) {
   const double v = volume(x);
   Columns a;
@@ -73,54 +73,26 @@ Columns columns(const Eigen::Matrix<double, 4, 3>& x) {
     const double q = 6.0 * v / c.norm();
     a.col(6 + f) = (q * q / v) * fourth_power(c / c.norm());
   }
-  for (int b = 0; b < kFibres; ++b)
-    a.col(13 + b) = fourth_power(Eigen::Vector3d(kFibreAxes[b][0], kFibreAxes[b][1], kFibreAxes[b][2])) / v;
   return a;
 }
 
-// the least-squares fit over the first N columns of a, as fit_tet describes it: the stiffnesses (0 for
-// the other columns)
-constexpr double kRidge = 1e-6;
-
-template <int N>
-Eigen::Matrix<double, 19, 1> fit_columns(const Columns& a, const Vector15& target, double ridge) {
-  // Where the tensors are linearly dependent (symmetric tets, as on the lattices) the least-squares
-  // fit is not unique, and the active-set method would pick one by the order of the corners: a
-  // mirrored tet would get other springs than its image, and the body would lean. A small ridge term
-  // eps |z|^2 on the column-normalised stiffnesses z makes the minimiser unique (of all the equally
-  // good fits, the one that spreads the stiffness most evenly) at a cost of order eps in the residual.
-  Eigen::Matrix<double, N, 1> norms;
-  Eigen::Matrix<double, 15, N> normalised;
-  for (int j = 0; j < N; ++j) norms[j] = a.col(j).norm(), normalised.col(j) = a.col(j) / norms[j];
-  Eigen::Matrix<double, N, N> gram = normalised.transpose().lazyProduct(normalised);
-  gram.diagonal().array() += ridge;  // z has the units of the target
-  const Eigen::Matrix<double, N, 1> z = nnls<N>(gram, normalised.transpose() * target);
-  Eigen::Matrix<double, 19, 1> w = Eigen::Matrix<double, 19, 1>::Zero();
-  w.template head<N>() = z.cwiseQuotient(norms);
-  // the isotropic part of C_T is its projection on the target's direction (the fully symmetric
-  // isotropic tensors are one line): scaled to the target's
-  const double along = target.dot(a * w);
-  if (along > 0.0) w *= target.squaredNorm() / along;
-  return w;
-}
 
 }  // namespace
 
 // Lawson and Hanson's active-set method, min |A w - b| over w >= 0, on the normal equations: G = A^T A
-// and c = A^T b (N x N; G positive definite, see the ridge term in fit_tet). Each least-squares
+// and c = A^T b (13 x 13; G positive definite, see the ridge term in fit_tet). Each least-squares
 // solve on the passive set is a Cholesky factorisation of its rows and columns of G (nothing allocates)
-template <int N>
-Eigen::Matrix<double, N, 1> nnls(const Eigen::Matrix<double, N, N>& G, const Eigen::Matrix<double, N, 1>& c, bool guess) {
-  using VectorN = Eigen::Matrix<double, N, 1>;
-  VectorN w = VectorN::Zero();
-  bool passive[N] = {};
+Eigen::Matrix<double, 13, 1> nnls(const Eigen::Matrix<double, 13, 13>& G, const Eigen::Matrix<double, 13, 1>& c, bool guess) {
+  using Vector13 = Eigen::Matrix<double, 13, 1>;
+  Vector13 w = Vector13::Zero();
+  bool passive[13] = {};
   const double tolerance = 1e-12 * c.cwiseAbs().maxCoeff();
-  // (the passive rows and columns gathered into a matrix of at most N x N, held inline)
-  using Small = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, N, N>;
-  using SmallVector = Eigen::Matrix<double, Eigen::Dynamic, 1, 0, N, 1>;
+  // (the passive rows and columns gathered into a matrix of at most 13 x 13, held inline)
+  using Small = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, 13, 13>;
+  using SmallVector = Eigen::Matrix<double, Eigen::Dynamic, 1, 0, 13, 1>;
   auto solve = [&]() {
-    int index[N], n = 0;
-    for (int j = 0; j < N; ++j)
+    int index[13], n = 0;
+    for (int j = 0; j < 13; ++j)
       if (passive[j]) index[n++] = j;
     Small sub(n, n);
     SmallVector rhs(n);
@@ -129,43 +101,43 @@ Eigen::Matrix<double, N, 1> nnls(const Eigen::Matrix<double, N, N>& G, const Eig
       for (int q = 0; q < n; ++q) sub(p, q) = G(index[p], index[q]);
     }
     const SmallVector x = Eigen::LLT<Small>(sub).solve(rhs);
-    VectorN z = VectorN::Zero();
+    Vector13 z = Vector13::Zero();
     for (int p = 0; p < n; ++p) z[index[p]] = x[p];
     return z;
   };
   // A guess first: from the unconstrained solution, the most negative stiffness dropped or the
-  // steepest zero one taken back, one at a time (most tets keep all but one); kept once it meets the
+  // steepest zero one taken back, one at a time (most tets keep 12 of the 13); kept once it meets the
   // optimality conditions (zero gradient on the passive set, none pointing into the feasible set
   // elsewhere), which identify the unique minimiser. Else the method proper, from zero.
-  std::fill(passive, passive + N, true);
+  std::fill(passive, passive + 13, true);
   for (int tries = 0; guess && tries < 6; ++tries) {
-    const VectorN z = solve();
+    const Vector13 z = solve();
     int worst = -1;
-    for (int j = 0; j < N; ++j)
+    for (int j = 0; j < 13; ++j)
       if (passive[j] && z[j] <= 0.0 && (worst < 0 || z[j] < z[worst])) worst = j;
     if (worst < 0) {
-      const VectorN g = c - G * z;
-      for (int j = 0; j < N; ++j)
+      const Vector13 g = c - G * z;
+      for (int j = 0; j < 13; ++j)
         if (!passive[j] && g[j] > tolerance && (worst < 0 || g[j] > g[worst])) worst = j;
       if (worst < 0) return z;
     }
     passive[worst] = !passive[worst];
   }
-  std::fill(passive, passive + N, false);
-  for (int outer = 0; outer < 3 * N; ++outer) {
-    const VectorN g = c - G * w;
+  std::fill(passive, passive + 13, false);
+  for (int outer = 0; outer < 3 * 13; ++outer) {
+    const Vector13 g = c - G * w;
     int best = -1;
-    for (int j = 0; j < N; ++j)
+    for (int j = 0; j < 13; ++j)
       if (!passive[j] && g[j] > tolerance && (best < 0 || g[j] > g[best])) best = j;
     if (best < 0) break;
     passive[best] = true;
-    VectorN z = solve();
-    for (int inner = 0; inner < N; ++inner) {
+    Vector13 z = solve();
+    for (int inner = 0; inner < 13; ++inner) {
       // step from w towards z as far as w stays feasible; the variable that blocks leaves the passive
       // set (by its index, not by a test w_j <= 0 that round-off can miss, which would loop)
       int blocking = -1;
       double alpha = 1.0;
-      for (int j = 0; j < N; ++j)
+      for (int j = 0; j < 13; ++j)
         if (passive[j] && z[j] <= 0.0) {
           const double a = w[j] / (w[j] - z[j]);
           if (blocking < 0 || a < alpha) alpha = a, blocking = j;
@@ -173,7 +145,7 @@ Eigen::Matrix<double, N, 1> nnls(const Eigen::Matrix<double, N, N>& G, const Eig
       if (blocking < 0) break;  // z is feasible
       w += alpha * (z - w);
       passive[blocking] = false;
-      for (int j = 0; j < N; ++j)
+      for (int j = 0; j < 13; ++j)
         if (!passive[j] || w[j] <= 0.0) passive[j] = false, w[j] = 0.0;
       z = solve();
     }
@@ -181,8 +153,6 @@ Eigen::Matrix<double, N, 1> nnls(const Eigen::Matrix<double, N, N>& G, const Eig
   }
   return w;
 }
-
-template Eigen::Matrix<double, 13, 1> nnls<13>(const Eigen::Matrix<double, 13, 13>&, const Eigen::Matrix<double, 13, 1>&, bool);
 
 double feature_length(const Eigen::Matrix<double, 4, 3>& x, int f) {
   const int* p = kFeatureEdges[f];
@@ -200,17 +170,38 @@ Vector15 isotropic_tensor(double mu) {
 }
 
 Vector15 spring_tensor(const Eigen::Matrix<double, 4, 3>& x, const TetFit& fit) {
-  Eigen::Matrix<double, 19, 1> w;
+  Eigen::Matrix<double, 13, 1> w;
   for (int e = 0; e < 6; ++e) w[e] = fit.edges[static_cast<std::size_t>(e)];
   for (int f = 0; f < kFeatureSprings; ++f) w[6 + f] = fit.features[static_cast<std::size_t>(f)];
-  for (int b = 0; b < kFibres; ++b) w[13 + b] = fit.fibres[static_cast<std::size_t>(b)];
-  return columns(x) * w;
+  Vector15 tensor = columns(x) * w;
+  // a fibre of stiffness s [J] along n: s / V n^(x4)
+  const double v = volume(x);
+  for (int b = 0; b < kFibres; ++b)
+    tensor += (fit.fibres[static_cast<std::size_t>(b)] / v) *
+              fourth_power(Eigen::Vector3d(kFibreAxes[b][0], kFibreAxes[b][1], kFibreAxes[b][2]));
+  return tensor;
 }
 
 TetFit fit_tet(const Eigen::Matrix<double, 4, 3>& x, double mu) {
   const Columns a = columns(x);
   const Vector15 target = isotropic_tensor(mu);
-  const Eigen::Matrix<double, 19, 1> w = fit_columns<13>(a, target, kRidge);
+  // Where the 13 tensors are linearly dependent (symmetric tets, as on the lattices) the least-squares
+  // fit is not unique, and the active-set method would pick one by the order of the corners: a
+  // mirrored tet would get other springs than its image, and the body would lean. A small ridge term
+  // eps |z|^2 on the column-normalised stiffnesses z makes the minimiser unique (of all the equally
+  // good fits, the one that spreads the stiffness most evenly) at a cost of order eps in the residual.
+  constexpr double kRidge = 1e-6;
+  Eigen::Matrix<double, 13, 1> norms;
+  for (int j = 0; j < 13; ++j) norms[j] = a.col(j).norm();
+  Eigen::Matrix<double, 15, 13> normalised;
+  for (int j = 0; j < 13; ++j) normalised.col(j) = a.col(j) / norms[j];
+  Eigen::Matrix<double, 13, 13> gram = normalised.transpose().lazyProduct(normalised);
+  gram.diagonal().array() += kRidge;  // z has the units of the target
+  Eigen::Matrix<double, 13, 1> w = nnls(gram, normalised.transpose() * target).cwiseQuotient(norms);
+  // the isotropic part of C_T is its projection on the target's direction (the fully symmetric
+  // isotropic tensors are one line): scaled to the target's
+  const double along = target.dot(a * w);
+  if (along > 0.0) w *= target.squaredNorm() / along;
   TetFit fit;
   for (int e = 0; e < 6; ++e) fit.edges[static_cast<std::size_t>(e)] = w[e];
   for (int f = 0; f < kFeatureSprings; ++f) fit.features[static_cast<std::size_t>(f)] = w[6 + f];

@@ -58,11 +58,8 @@ std::array<double, 9> fibre_frame(const Eigen::Matrix<double, 4, 3>& x);
 // definite) and c = A^T b. With `guess`, a passive set guessed from the unconstrained solution is
 // tried first and kept when it meets the optimality conditions; Lawson and Hanson's active-set method
 // from zero otherwise (alone without `guess`). The minimiser is unique, so both give it.
-template <int N>
-Eigen::Matrix<double, N, 1> nnls(const Eigen::Matrix<double, N, N>& G, const Eigen::Matrix<double, N, 1>& c,
-                                 bool guess = true);
-extern template Eigen::Matrix<double, 13, 1> nnls<13>(const Eigen::Matrix<double, 13, 13>&, const Eigen::Matrix<double, 13, 1>&, bool);
-
+Eigen::Matrix<double, 13, 1> nnls(const Eigen::Matrix<double, 13, 13>& G, const Eigen::Matrix<double, 13, 1>& c,
+                                  bool guess = true);
 
 // The tensor C_T [Pa] of a tet's springs, as its 15 distinct components (i <= j <= k <= l), each
 // scaled by the square root of its multiplicity, so that Euclidean norms are Frobenius norms of the

@@ -60,6 +60,23 @@ struct Lanes<4> {
 };
 #endif
 
+// body.template operator()<q>() for q = 0 .. N - 1, each inlined (the compile-time index of a feature
+// spring or a fibre)
+template <int N, class Body>
+__attribute__((always_inline)) inline void unrolled(Body& body) {
+  if constexpr (N > 0) {
+    unrolled<N - 1>(body);
+    body.template operator()<N - 1>();
+  }
+}
+
+// 1 / x in the lanes where `live`, 0 elsewhere, with no division by 0 made
+template <class V, class M>
+__attribute__((always_inline)) inline V masked_inverse(V x, M live) {
+  const V one = V{} + 1.0;
+  return (V)((M)(one / (V)(((M)x & live) | ((M)one & ~live))) & live);
+}
+
 // what a batch computes beside the volume term
 enum Terms { kVolumeOnly = 0, kWithFeatures = 1, kWithFibres = 2 };
 
@@ -133,8 +150,7 @@ void add_batches(const TetTermsView& m, int begin, int batches, const double* x,
         V d[3];
         for (int i = 0; i < 3; ++i) d[i] = big_f[i][0] * n0 + big_f[i][1] * n1 + big_f[i][2] * n2;
         const V stretch = Lanes<W>::sqrt(dot(d, d));
-        const M live = (M)(stretch > zero);
-        const V inverse = (V)((M)(one / (V)(((M)stretch & live) | ((M)one & ~live))) & live);  // 0 where not live
+        const V inverse = masked_inverse(stretch, (M)(stretch > zero));
         V dir[3];
         for (int i = 0; i < 3; ++i) dir[i] = d[i] * inverse;
         V fs = zero;
@@ -149,13 +165,7 @@ void add_batches(const TetTermsView& m, int begin, int batches, const double* x,
           stress[i][0] += side * n0, stress[i][1] += side * n1, stress[i][2] += side * n2;
         }
       };
-      static_assert(kFibres == 6);
-      fibre.template operator()<0>();
-      fibre.template operator()<1>();
-      fibre.template operator()<2>();
-      fibre.template operator()<3>();
-      fibre.template operator()<4>();
-      fibre.template operator()<5>();
+      unrolled<kFibres>(fibre);
       for (int c = 0; c < 4; ++c)
         for (int a = 0; a < 3; ++a) out[c][a] = -(along * gv[c][a]);
       for (int a = 0; a < 3; ++a)
@@ -176,8 +186,7 @@ void add_batches(const TetTermsView& m, int begin, int batches, const double* x,
         for (int i = 0; i < 3; ++i) a[i] = p[e1_][i] - p[e0][i], b[i] = p[e3_][i] - p[e2_][i];
         n[0] = a[1] * b[2] - a[2] * b[1], n[1] = a[2] * b[0] - a[0] * b[2], n[2] = a[0] * b[1] - a[1] * b[0];
         const V norm = Lanes<W>::sqrt(dot(n, n));
-        const M live = (M)(norm > zero) & (M)(s != zero);
-        const V inverse = (V)((M)(one / (V)(((M)norm & live) | ((M)one & ~live))) & live);  // 0 where not live
+        const V inverse = masked_inverse(norm, (M)(norm > zero) & (M)(s != zero));
         for (V& ni : n) ni *= inverse;
         const V length = six * volume * inverse, w = length * inverse;
         V bn[3], na[3];
@@ -202,14 +211,7 @@ void add_batches(const TetTermsView& m, int begin, int batches, const double* x,
           fc[e2_][i] -= side * na[i];
         }
       };
-      static_assert(kFeatureSprings == 7);
-      feature.template operator()<0>();
-      feature.template operator()<1>();
-      feature.template operator()<2>();
-      feature.template operator()<3>();
-      feature.template operator()<4>();
-      feature.template operator()<5>();
-      feature.template operator()<6>();
+      unrolled<kFeatureSprings>(feature);
       for (int c = 0; c < 4; ++c)
         for (int a = 0; a < 3; ++a) out[c][a] = fc[c][a] - along * gv[c][a];
     }

@@ -23,12 +23,11 @@ inline TetTermsView tet_terms_view(const Model& model) {
   v.nt = model.n_tets();
   v.tets = model.tets.data();
   v.rest_volumes = model.tet_volumes.data();
-  // (each rule's own terms: the other's arrays hold zeros, which the kernels need not visit)
-  if (model.options.stiffness == StiffnessRule::isotropic_fit && model.feature_stiffness.size() != 0) {
+  if (model.feature_stiffness.size() != 0) {
     v.feature_stiffness = model.feature_stiffness.data();
     v.feature_lengths = model.feature_lengths.data();
   }
-  if (model.options.stiffness == StiffnessRule::isotropic_fibres && model.fibre_stiffness.size() != 0) {
+  if (model.fibre_stiffness.size() != 0) {
     v.fibre_stiffness = model.fibre_stiffness.data();
     v.fibre_frames = model.fibre_frames.data();
   }

@@ -190,8 +190,6 @@ TEST(TetFit, TheSpringsDoNotDependOnTheOrderOfTheCorners) {
     double scale = 0.0;
     for (const double k : fit.edges) scale = std::max(scale, k);
     for (const double k : fit.features) scale = std::max(scale, k);
-    double fibre_scale = 1e-300;  // [J]
-    for (const double k : fit.fibres) fibre_scale = std::max(fibre_scale, k);
     for (const auto& p : kEven) {
       Corners y;
       for (int c = 0; c < 4; ++c) y.row(c) = x.row(p[c]);
@@ -205,8 +203,6 @@ TEST(TetFit, TheSpringsDoNotDependOnTheOrderOfTheCorners) {
         const int match = old == 0 || old == 5 ? 4 : old == 1 || old == 4 ? 5 : 6;
         worst = std::max(worst, std::abs(other.features[f] - fit.features[match]) / scale);
       }
-      for (int b = 0; b < kFibres; ++b)  // (fixed in the rest frame: the same whatever the order)
-        worst = std::max(worst, std::abs(other.fibres[b] - fit.fibres[b]) / fibre_scale);
     }
   }
   EXPECT_LT(worst, 1e-6);
@@ -272,9 +268,13 @@ TEST(TetFit, TheSpringsAreTheP1ElementOfTheirTensor) {
       grad.bottomRows<3>() = inverse;
       grad.row(0) = -inverse.colwise().sum();
       TetFit fit;
-      for (int e = 0; e < 6; ++e) fit.edges[e] = model.tet_edge_stiffness[6 * t + e];
-      for (int f = 0; f < kFeatureSprings; ++f) fit.features[f] = model.feature_stiffness[kFeatureSprings * t + f];
-      for (int b = 0; b < kFibres; ++b) fit.fibres[b] = model.fibre_stiffness[kFibres * t + b];
+      // (each rule's own arrays: the other's are empty)
+      if (rule == StiffnessRule::isotropic_fit) {
+        for (int e = 0; e < 6; ++e) fit.edges[e] = model.tet_edge_stiffness[6 * t + e];
+        for (int f = 0; f < kFeatureSprings; ++f) fit.features[f] = model.feature_stiffness[kFeatureSprings * t + f];
+      } else {
+        for (int b = 0; b < kFibres; ++b) fit.fibres[b] = model.fibre_stiffness[kFibres * t + b];
+      }
       Tensor tensor = full_tensor(x, fit);
       for (int i = 0; i < 3; ++i)
         for (int p = 0; p < 3; ++p) tensor[i][i][p][p] += model.volume_modulus;

@@ -211,14 +211,17 @@ TEST(TetForces, FibresOfZeroLengthContributeNothing) {
   const int* k = view.tets + 4 * 5;
   for (int a = 0; a < 4; ++a)
     for (int i = 0; i < 3; ++i) x[3 * k[a] + i] = 0.01 * (i + 1);
+  // the point's fibres add no force at all, elastic or damped, and no NaN (nor does its volume term:
+  // grad V is 0 there)
+  std::vector<double> f(x.size(), 0.0);
+  add_tet_fibre_forces(view, 5, x.data(), v.data(), true, f.data());
+  for (const double value : f) EXPECT_EQ(value, 0.0);
+  add_tet_forces(view, 5, x.data(), v.data(), true, f.data());
+  for (const double value : f) EXPECT_EQ(value, 0.0);
   expect_kernels_match(view, x, v, 7, "fibres, a point");
   const int* j = view.tets + 4 * 10;
   for (int a = 0; a < 4; ++a) x[3 * j[a] + 2] = 0.02;
   expect_kernels_match(view, x, v, 7, "fibres, a point and a flat tet");
-  // and the point's corner forces are those of its volume term alone (no fibre adds a NaN or a force)
-  std::vector<double> f(x.size(), 0.0);
-  add_tet_forces(view, 5, x.data(), nullptr, true, f.data());
-  for (const double value : f) EXPECT_TRUE(std::isfinite(value));
 }
 
 // fewer tets than a batch: the tail alone

@@ -124,10 +124,14 @@ def test_isotropic_fibres_is_the_linear_fem_on_every_mesh(poisson):
     fibres = vs.make_model(mesh3, stiffness="isotropic_fibres", damping="kelvin_voigt")
     assert fibres.fibre_stiffness.shape == (len(mesh3.tets), 6) and fibres.fibre_frames.shape == (len(mesh3.tets), 9)
     assert (fibres.stiffness == 0).all() and fibres.fit_residuals.max() < 1e-12
+    # each rule keeps its own per-tet arrays only
+    assert fibres.feature_stiffness.shape == (0, 7) and fibres.tet_edge_stiffness.shape == (0, 6)
+    fit = vs.make_model(mesh3, stiffness="isotropic_fit")
+    assert fit.fibre_stiffness.shape == (0, 6) and fit.fibre_frames.shape == (0, 9)
     volumes = np.asarray(fibres.tet_volumes)
     mu = E / 2.5
     assert fibres.fibre_stiffness == pytest.approx(np.repeat(2.5 * mu * volumes[:, None], 6, axis=1), rel=1e-12)
-    assert vs.make_model(mesh3, stiffness="isotropic_fit").fit_residuals.max() > 0.1  # (where the fit is not exact)
+    assert fit.fit_residuals.max() > 0.1  # (where the fit is not exact)
 
 
 def test_isotropic_fibres_refuses_the_spring_damping_rules():

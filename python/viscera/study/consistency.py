@@ -60,6 +60,13 @@ FIT_DAMPING_RULES = ("paloc", "kelvin_voigt")
 # the volume term too and its damped step is then some 10 times smaller (the static sag, which the
 # FEM comparison uses, does not depend on the damping)
 FIBRE_DAMPING_RULES = ("kelvin_voigt",)
+
+
+def default_damping(stiffness: str) -> str:
+    """The damping rule that benchmarks use with a stiffness rule: paloc (the paper's), kelvin_voigt for
+    isotropic_fibres, which has no edge springs for paloc to damp."""
+    return FIBRE_DAMPING_RULES[0] if stiffness == "isotropic_fibres" else "paloc"
+
 # "none" is the undamped run, "paloc_literal" eq. 3 taken literally (lengths in metres)
 DAMPING_RULES = ("none", "constant", "critical", "paloc", "kelvin_voigt", "paloc_literal")
 # combined8|16 (about 35k springs) costs tens of minutes: its damping-limited runs and the literal eq. 3 (full study only)
@@ -616,8 +623,7 @@ def _parse_rules(text: str | None) -> list[tuple[str, str, float]]:
 
     if text is None:
         return ([(k, c, 0.25) for k in STIFFNESS_RULES for c in DAMPING_RULES
-                 if {"isotropic_fit": FIT_DAMPING_RULES, "isotropic_fibres": FIBRE_DAMPING_RULES}.get(k, DAMPING_RULES)
-                 .count(c)]
+                 if c in {"isotropic_fit": FIT_DAMPING_RULES, "isotropic_fibres": FIBRE_DAMPING_RULES}.get(k, DAMPING_RULES)]
                 + [(k, c, HIGH_POISSON) for k, c in HIGH_POISSON_PAIRS])
     rules = []
     for item in text.split(","):
@@ -635,9 +641,14 @@ def _parse_rules(text: str | None) -> list[tuple[str, str, float]]:
             if len(rest) > 1 or not 0.25 <= poisson <= 0.495 or (poisson != 0.25 and stiffness not in POISSON_RULES):
                 raise UserError(f"bad Poisson ratio in --rules item {item!r}: a number in [0.25, 0.495], and only "
                                 f"for {' or '.join(POISSON_RULES)}")
-        if stiffness == "isotropic_fibres" and damping in ("critical", "paloc", "paloc_literal"):
-            raise UserError(f"--rules item {item!r}: isotropic_fibres has no edge springs for {damping} to damp; "
-                            f"use kelvin_voigt (or none, constant)")
+        # the rules' own checks (e.g. isotropic_fibres takes no spring damping rule), before any run: on a
+        # one-cell box
+        import viscera as vs
+
+        try:
+            vs.make_model(vs.box(1), stiffness=stiffness, damping=damping, material=vs.Material(poisson=poisson))
+        except ValueError as error:
+            raise UserError(f"--rules item {item!r}: {error}") from None
         rules.append((stiffness, damping, poisson))
     return rules
 
