@@ -80,6 +80,11 @@ struct ModelOptions {
   double constant_damping = 0.0;            // [N s/m]
   double reference_length = kDefaultReferenceLength;  // l_ref [m], paloc
   double retardation_time = kDefaultRetardationTime;  // beta [s], kelvin_voigt
+  // alpha [1/s] of a mass-proportional (Rayleigh) damping, beside the springs' rule: each free
+  // vertex feels -alpha m_i v_i. It damps a mode of frequency w [rad/s] by the ratio alpha / (2 w) on
+  // every mesh (the masses are the body's), and unlike the springs' damping it does not shorten the
+  // stable explicit step as the mesh is refined; it also damps a free body's rigid motion. 0: none.
+  double mass_damping = 0.0;
   Eigen::Vector3d gravity{0.0, 0.0, -9.81};           // [m/s^2]
   std::vector<int> fixed;                             // indices of vertices held at rest, each once
 };

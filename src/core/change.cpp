@@ -428,7 +428,7 @@ Eigen::Vector3d acceleration(const Model& model, const State& state, int v) {
   }
   for_each_term_at(model, detail::tet_terms_view(model), v, x, u,
                    [&](double s, double e_damped, const Eigen::Vector3d& gv) { f -= s * e_damped * gv; });
-  return f / model.masses[i] + model.options.gravity;
+  return f / model.masses[i] + model.options.gravity - model.options.mass_damping * uv;
 }
 
 // Moves the free new vertices of one state to their local dynamic equilibrium, every other vertex
@@ -448,7 +448,8 @@ void relax(const Model& model, State& state, const std::vector<int>& vertices, c
       const auto i = static_cast<std::size_t>(v);
       if (model.fixed[i]) continue;
       const double m = model.masses[i];
-      Eigen::Vector3d r = m * (targets[k] - model.options.gravity);  // -(the forces it lacks)
+      // -(the forces it lacks), the mass damping's among them
+      Eigen::Vector3d r = m * (targets[k] - model.options.gravity + model.options.mass_damping * Eigen::Vector3d(u[3 * i], u[3 * i + 1], u[3 * i + 2]));
       Eigen::Matrix3d h = Eigen::Matrix3d::Zero();
       double shortest = INFINITY;
       const Eigen::Vector3d xv(x[3 * i], x[3 * i + 1], x[3 * i + 2]), uv(u[3 * i], u[3 * i + 1], u[3 * i + 2]);
@@ -827,7 +828,8 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     in.row_stiffness.set(u(v), sums[u(v)]);
     in.row_damping.set(u(v), damping_sums[u(v)]);
   }
-  detail::stable_steps(in.row_stiffness.max(), in.row_damping.max(), model.dt_undamped, model.dt_damped);
+  detail::stable_steps(in.row_stiffness.max(), in.row_damping.max() + detail::mass_damping_row(model), model.dt_undamped,
+                       model.dt_damped);
 
   // the new vertices' positions relaxed, in every state
   if (options.transfer == Transfer::relax && !new_vertices.empty())

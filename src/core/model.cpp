@@ -80,11 +80,17 @@ void check_options(const ModelOptions& o) {
     throw std::invalid_argument(s.str());
   }
   if (o.damping == DampingRule::kelvin_voigt) require_positive(o.retardation_time, "retardation_time beta [s]");
+  if (!(std::isfinite(o.mass_damping) && o.mass_damping >= 0.0 && o.mass_damping <= 1e6)) {
+    std::ostringstream s;
+    s << "mass_damping alpha must be finite and in [0, 1e6] 1/s, got " << o.mass_damping;
+    throw std::invalid_argument(s.str());
+  }
   if (o.stiffness == StiffnessRule::isotropic_fibres &&
       (o.damping == DampingRule::critical || o.damping == DampingRule::paloc || o.damping == DampingRule::paloc_literal)) {
     std::ostringstream s;
     s << "the " << name(o.damping) << " damping rule damps springs by their stiffness, and isotropic_fibres has "
-      << "none on the edges (its fibres are in the tets): it would leave the body undamped; use kelvin_voigt";
+      << "none on the edges (its fibres are in the tets): it would leave the body undamped; use kelvin_voigt, or "
+      << "none with mass_damping";
     throw std::invalid_argument(s.str());
   }
 }
@@ -268,6 +274,7 @@ void spectral_bounds(const Model& model, double& w2, double& g) {
   spectral_rows(model, kb, cb);
   w2 = kb.empty() ? 0.0 : *std::max_element(kb.begin(), kb.end());
   g = cb.empty() ? 0.0 : *std::max_element(cb.begin(), cb.end());
+  g += mass_damping_row(model);
 }
 
 void check_parameters(const Parameters& p, const ModelOptions& o) {

@@ -56,6 +56,9 @@ void tet_row_weights(const Model& model, int t, double w[kRowWeights]);
 // The tet's contributions to the rows of its 4 corners: rows[c] = r_c sum_d w(c, d) r_d, with
 // r = 1/sqrt(mass) of each corner, 0 for a fixed one [1/s^2].
 void tet_rows(const double w[kRowWeights], const double r[4], double rows[4]);
+// What the mass-proportional damping adds to every free row of the damping bounds: alpha [1/s] (the
+// rows are those of M^-1/2 C M^-1/2, and alpha M adds alpha on its diagonal), 0 without it.
+inline double mass_damping_row(const Model& model) { return model.options.mass_damping; }
 // The stable explicit steps [s] of the largest row bounds (0 when there is no free spring).
 void stable_steps(double stiffness_bound, double damping_bound, double& dt_undamped, double& dt_damped);
 

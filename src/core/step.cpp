@@ -41,12 +41,13 @@ struct ModelView {
   const int* spring;
   const std::uint8_t* fixed;
   double g[3];
+  double alpha;              // the mass-proportional damping [1/s]: -alpha m v on each vertex
   detail::TetTermsView tet;  // the tets' own terms (feature springs, volume), when the model has them
   explicit ModelView(const Model& m)
       : nv(m.n_vertices()), ns(m.n_springs()), mass(m.masses.data()), inv_mass(m.inverse_masses.data()),
         l0(m.rest_lengths.data()), k(m.stiffness.data()), c(m.damping.data()), spring(m.springs.data()),
         fixed(m.fixed.data()), g{m.options.gravity[0], m.options.gravity[1], m.options.gravity[2]},
-        tet(detail::tet_terms_view(m)) {}
+        alpha(m.options.mass_damping), tet(detail::tet_terms_view(m)) {}
 };
 
 enum ForceTerms { kElastic = 1, kDamping = 2, kAll = 3 };
@@ -92,15 +93,20 @@ inline void commit(double* x, double* v, int i, const double vn[3], double dt, d
 // percent of the force loop; an unstable run takes many more steps than this to overflow)
 constexpr int kStretchCheckInterval = 16;
 
-// f = gravity + external + spring forces (elastic and/or damping) at (x, v); stores each spring's
+// f = gravity + external + spring forces (elastic and/or damping, the mass damping with the latter) at (x, v); stores each spring's
 // unit direction and length at x when dirs/lengths are given. Returns whether a spring is longer than
 // max_stretch times its rest length (checked when kCheckStretch).
 template <bool kCheckStretch = false>
 bool forces(const ModelView& m, const double* x, const double* v, const double* fext, double* f, int terms,
             double* dirs = nullptr, double* lengths = nullptr, double max_stretch = HUGE_VAL) {
   bool overstretched = false;
-  for (int i = 0; i < m.nv; ++i)
-    for (int a = 0; a < 3; ++a) f[3 * i + a] = m.mass[i] * m.g[a] + fext[3 * i + a];
+  if ((terms & kDamping) && m.alpha > 0.0) {
+    for (int i = 0; i < m.nv; ++i)
+      for (int a = 0; a < 3; ++a) f[3 * i + a] = m.mass[i] * (m.g[a] - m.alpha * v[3 * i + a]) + fext[3 * i + a];
+  } else {
+    for (int i = 0; i < m.nv; ++i)
+      for (int a = 0; a < 3; ++a) f[3 * i + a] = m.mass[i] * m.g[a] + fext[3 * i + a];
+  }
   for (int s = 0; s < m.ns; ++s) {
     const int i = m.spring[2 * s], j = m.spring[2 * s + 1];
     const double dx = x[3 * i] - x[3 * j], dy = x[3 * i + 1] - x[3 * j + 1], dz = x[3 * i + 2] - x[3 * j + 2];
@@ -133,7 +139,8 @@ bool forces(const ModelView& m, const double* x, const double* v, const double* 
   return overstretched;
 }
 
-// y = A p for A = a_m M + a_c C + a_k K, with C = sum c u u^T and K = sum k (u u^T + alpha (I - u u^T)),
+// y = A p for A = a_m M + a_c C + a_k K, with C = alpha_m M + sum c u u^T (alpha_m: the mass damping)
+// and K = sum k (u u^T + alpha (I - u u^T)),
 // alpha = max(0, 1 - l0/l) (the geometric term, clamped so that A stays positive definite);
 // rows of fixed vertices are the identity. The tets' own terms add (a_k + a_c beta) sum s g g^T at the
 // positions x (their Gauss-Newton part: positive semidefinite; beta = 0 unless kelvin_voigt).
@@ -144,10 +151,11 @@ struct SystemMatrix {
   double a_m, a_c, a_k;
   const double* x = nullptr;  // positions of the tets' terms (needed when the model has them)
   double tet_coefficient() const { return a_k + a_c * m.tet.retardation; }
+  double mass_coefficient() const { return a_m + a_c * m.alpha; }
 
   void apply(const double* p, double* y) const {
     for (int i = 0; i < m.nv; ++i)
-      for (int a = 0; a < 3; ++a) y[3 * i + a] = (m.fixed[i] ? 1.0 : a_m * m.mass[i]) * p[3 * i + a];
+      for (int a = 0; a < 3; ++a) y[3 * i + a] = (m.fixed[i] ? 1.0 : mass_coefficient() * m.mass[i]) * p[3 * i + a];
     for (int s = 0; s < m.ns; ++s) {
       const int i = m.spring[2 * s], j = m.spring[2 * s + 1];
       const double* u = dirs + 3 * s;
@@ -188,7 +196,7 @@ struct SystemMatrix {
       if (r >= c) out.emplace_back(r, c, value);
     };
     for (int i = 0; i < m.nv; ++i)
-      for (int a = 0; a < 3; ++a) add(i, i, a, a, m.fixed[i] ? 1.0 : a_m * m.mass[i]);
+      for (int a = 0; a < 3; ++a) add(i, i, a, a, m.fixed[i] ? 1.0 : mass_coefficient() * m.mass[i]);
     for (int s = 0; s < m.ns; ++s) {
       const int i = m.spring[2 * s], j = m.spring[2 * s + 1];
       const double* u = dirs + 3 * s;
@@ -223,7 +231,7 @@ struct SystemMatrix {
 
   void diagonal(double* d) const {
     for (int i = 0; i < m.nv; ++i)
-      for (int a = 0; a < 3; ++a) d[3 * i + a] = m.fixed[i] ? 1.0 : a_m * m.mass[i];
+      for (int a = 0; a < 3; ++a) d[3 * i + a] = m.fixed[i] ? 1.0 : mass_coefficient() * m.mass[i];
     for (int s = 0; s < m.ns; ++s) {
       const int i = m.spring[2 * s], j = m.spring[2 * s + 1];
       const double* u = dirs + 3 * s;

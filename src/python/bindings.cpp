@@ -375,6 +375,11 @@ NB_MODULE(_viscera, m) {
       .def_rw("constant_damping", &ModelOptions::constant_damping, "c of the constant rule [N s/m]")
       .def_rw("reference_length", &ModelOptions::reference_length, "l_ref of the paloc rule [m]")
       .def_rw("retardation_time", &ModelOptions::retardation_time, "beta of the kelvin_voigt rule [s]")
+      .def_rw("mass_damping", &ModelOptions::mass_damping,
+              "alpha [1/s] of a mass-proportional (Rayleigh) damping beside the springs' rule: -alpha m v on "
+              "each free vertex; it damps a mode of frequency w [rad/s] by the ratio alpha / (2 w) on every "
+              "mesh and does not shorten the stable explicit step as the mesh is refined (it also damps a "
+              "free body's rigid motion); 0, the default: none")
       .def_rw("gravity", &ModelOptions::gravity, "gravity [m/s^2], a 3-vector")
       .def_prop_rw(
           "fixed", [](const ModelOptions& o) { return o.fixed; },

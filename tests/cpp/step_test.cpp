@@ -250,6 +250,66 @@ TEST(Step, StepAllocatesNothing) {
   EXPECT_GE(g_allocations.load() - before, 2);
 }
 
+// Internal forces (springs, fibres, their damping) sum to zero, so the body's momentum P feels the
+// mass damping alone: dP/dt = -alpha P. Symplectic Euler gives P (1 - alpha dt) per step, the implicit
+// integrators (the damping implicit) P / (1 + alpha dt).
+TEST(Step, MassDampingDecaysAFreeBodysMomentumAsItsIntegratorPredicts) {
+  for (const StiffnessRule rule : {StiffnessRule::van_gelder, StiffnessRule::isotropic_fibres}) {
+    ModelOptions o;
+    o.stiffness = rule;
+    o.damping = rule == StiffnessRule::isotropic_fibres ? DampingRule::kelvin_voigt : DampingRule::paloc;
+    o.gravity.setZero();
+    o.mass_damping = 40.0;
+    const Model model = make_model(box(2), o);
+    for (const Integrator integrator : {Integrator::symplectic_euler, Integrator::implicit_damping, Integrator::implicit_euler}) {
+      State state(model);
+      // a rigid drift plus a random field (so that the internal forces act)
+      std::srand(7);
+      for (std::size_t i = 0; i < state.velocities.size(); ++i)
+        state.velocities[i] = (i % 3 == 0 ? 0.05 : 0.0) + 0.02 * (std::rand() / double(RAND_MAX) - 0.5);
+      auto momentum = [&] {
+        Eigen::Vector3d p = Eigen::Vector3d::Zero();
+        for (int v = 0; v < model.n_vertices(); ++v)
+          for (int a = 0; a < 3; ++a) p[a] += model.masses[v] * state.velocities[3 * static_cast<std::size_t>(v) + a];
+        return p;
+      };
+      StepOptions so;
+      so.integrator = integrator;
+      const double dt = 0.5 * model.dt_damped;
+      so.dt = dt;
+      so.cg_tolerance = 1e-13;
+      so.newton_tolerance = 1e-13;
+      const Eigen::Vector3d p0 = momentum();
+      const int n = 200;
+      for (int i = 0; i < n; ++i) step(model, state, so);
+      const double factor = integrator == Integrator::symplectic_euler ? std::pow(1.0 - o.mass_damping * dt, n)
+                                                                       : std::pow(1.0 + o.mass_damping * dt, -n);
+      ASSERT_LT(factor, 0.9) << "the test must see the damping";
+      EXPECT_LT((momentum() - factor * p0).norm(), 1e-8 * p0.norm()) << name(rule) << ", " << name(integrator);
+    }
+  }
+}
+
+// alpha M adds alpha to every free row of M^-1 C: the damped step is that of the bound g + alpha
+TEST(Step, MassDampingEntersTheDampedStableStep) {
+  ModelOptions o = block_options(DampingRule::none);
+  const TetMesh mesh = box(2);
+  for (Eigen::Index v = 0; v < mesh.vertices.rows(); ++v)
+    if (mesh.vertices(v, 2) < 1e-12) o.fixed.push_back(static_cast<int>(v));
+  const Model undamped = make_model(mesh, o);
+  EXPECT_DOUBLE_EQ(undamped.dt_damped, undamped.dt_undamped);
+  o.mass_damping = 2e4;
+  const Model model = make_model(mesh, o);
+  EXPECT_DOUBLE_EQ(model.dt_undamped, undamped.dt_undamped);
+  const double w = 0.9 * 2.0 / model.dt_undamped;  // sqrt of the stiffness bound
+  EXPECT_NEAR(model.dt_damped, 0.9 * 4.0 / (std::sqrt(2e4 * 2e4 + 4.0 * w * w) + 2e4), 1e-12 * model.dt_damped);
+  EXPECT_LT(model.dt_damped, 0.5 * model.dt_undamped);
+  // the step it gives is stable
+  State state(model);
+  for (int i = 0; i < 2000; ++i) step(model, state, StepOptions{});
+  EXPECT_TRUE(finite(state));
+}
+
 TEST(Step, BadInputRaises) {
   const Model model = block(box(2), DampingRule::paloc);
   State state(model);
@@ -261,6 +321,11 @@ TEST(Step, BadInputRaises) {
   so.dt = std::nan("");
   EXPECT_THROW(step(model, state, so), std::invalid_argument);
   EXPECT_THROW(integrator_from_name("rk4"), std::invalid_argument);
+  for (const double alpha : {-1.0, std::nan(""), 1e7}) {
+    ModelOptions o;
+    o.mass_damping = alpha;
+    EXPECT_THROW(make_model(box(2), o), std::invalid_argument) << alpha;
+  }
   // a state of another topology
   const Model other = block(box(4), DampingRule::paloc);
   State foreign(other);

@@ -104,6 +104,25 @@ def test_a_vertex_relaxed_at_equilibrium_is_in_equilibrium(stiffness, poisson):
     assert acceleration.max() < 1e-4 * 9.81
 
 
+def test_a_vertex_relaxed_in_a_drifting_mass_damped_body_drifts_with_it():
+    # a free body in uniform motion under mass damping alone: every vertex decelerates by alpha v and no
+    # spring is strained. A vertex inserted (relaxed) there must do the same: its target counts the mass
+    # damping of its sources, and its own residual the mass damping on it. The stable steps follow.
+    alpha, v0 = 50.0, np.array([0.02, -0.01, 0.03])
+    model = vs.make_model(vs.box(2), damping="none", mass_damping=alpha, gravity=[0.0, 0.0, 0.0])
+    state = vs.State(model)
+    mr = vs.Multiresolution(model, [state])
+    state.velocities[:] = v0
+    assert mr.insert([[0.031, 0.047, 0.052], [0.062, 0.021, 0.07]])["inserted"] == 2
+    mr.validate()
+    model.validate()  # the stable steps too (mass damping in the damped step's bound)
+    assert np.asarray(state.positions) == pytest.approx(np.asarray(model.rest_positions), abs=1e-15)
+    dt = 1e-6
+    vs.step(model, state, vs.StepOptions(integrator="symplectic_euler", dt=dt))
+    acceleration = (np.asarray(state.velocities) - v0) / dt
+    assert acceleration == pytest.approx(np.tile(-alpha * v0, (model.n_vertices, 1)), rel=1e-6, abs=1e-9)
+
+
 def test_adapt_refines_then_coarsens_back_without_flicker():
     model, state = block(2)
     mr = vs.Multiresolution(model, [state])

@@ -140,6 +140,32 @@ def test_isotropic_fibres_refuses_the_spring_damping_rules():
             vs.make_model(vs.box(2), stiffness="isotropic_fibres", damping=damping)
 
 
+@pytest.mark.parametrize("mesh", ["box2", "five2"])
+def test_mass_damping_damps_the_fundamental_mode_by_alpha_over_two_omega(mesh):
+    # C = alpha M damps every mode of frequency w by zeta = alpha / (2 w), whatever the mesh
+    from viscera.study import analysis
+
+    alpha = 17.0
+    model = vs.make_model(vs.box(2, layout="bcc" if mesh == "box2" else "five"), stiffness="isotropic_fibres",
+                          damping="none", mass_damping=alpha, fixed=lambda x: x[:, 2] < 1e-9)
+    assert model.options.mass_damping == alpha
+    rest = np.asarray(model.rest_positions)
+    top = int(np.argmin(np.linalg.norm(rest - [0.05, 0.05, 0.1], axis=1)))
+    dt = float(vs.stable_dt(model, "symplectic_euler"))
+    statics = vs.State(model)
+    assert vs.solve_static(model, statics).converged
+    t, x = vs.simulate(model, vs.State(model), vs.StepOptions(dt=dt), 0.4, probes=[top], sample_interval=2e-4)
+    freq, fit = analysis.frequency(np.asarray(t), np.asarray(x)[:, 0, 2] - statics.positions[top, 2])
+    zeta = analysis.damping_ratio(analysis.log_decrement(fit).value)
+    assert zeta == pytest.approx(alpha / (4 * np.pi * freq.value), rel=0.03)
+
+
+def test_mass_damping_is_checked():
+    for bad in (-1.0, np.nan, 1e7):
+        with pytest.raises(ValueError, match="mass_damping"):
+            vs.make_model(vs.box(2), mass_damping=bad)
+
+
 def test_poisson_ratio_is_checked():
     mesh = vs.box(2)
     for bad in (0.2, 0.5, np.nan, 0.6):

@@ -60,6 +60,11 @@ class ScenarioOptions:
     # the coarse model is 2-3 times too stiff under the probe and the body folds under it)
     stiffness: str = "isotropic_fit"
     damping: str = "paloc"
+    # alpha [1/s] of a mass-proportional damping beside the springs' rule (ModelOptions.mass_damping);
+    # with damping "none" it is the damping isotropic_fibres can step explicitly (kelvin_voigt's damped
+    # explicit step is far too short on the refined organ). 17 /s damps the default block's
+    # fundamental mode (13.7 Hz) by a ratio of 0.1
+    mass_damping: float = 0.0
     # the step: symplectic_euler at the stable step of the mesh, or implicit_damping (the damping
     # implicit, at the undamped stable step: for kelvin_voigt, whose damped explicit step is short)
     integrator: str = "symplectic_euler"
@@ -139,6 +144,8 @@ def _check(options: ScenarioOptions) -> None:
     if not (math.isfinite(options.rounding) and 0 <= options.rounding <= most):
         raise ValueError(f"rounding must be in [0, min(tip_width, tip length {TIP_LENGTH} m) / 2] = [0, {most}] m, "
                          f"got {options.rounding}")
+    if not (math.isfinite(options.mass_damping) and 0 <= options.mass_damping <= 1e6):
+        raise ValueError(f"mass_damping must be in [0, 1e6] 1/s, got {options.mass_damping}")
     if not options.h_min < options.h_coarse:
         raise ValueError(f"h_min ({options.h_min} m) must be below h_coarse ({options.h_coarse} m)")
 
@@ -163,7 +170,7 @@ def plan(options: ScenarioOptions, surface=None) -> Plan:
     z = mesh.vertices[:, 2]
     fixed = z < z.min() + options.band * (z.max() - z.min())
     model = vs.make_model(mesh, fixed=fixed, material=vs.Material(poisson=options.poisson),
-                          stiffness=options.stiffness, damping=options.damping)
+                          stiffness=options.stiffness, damping=options.damping, mass_damping=options.mass_damping)
     state = vs.State(model)
     vs.solve_static(model, state)
     x = np.array(state.positions)
@@ -185,7 +192,8 @@ class Organ:
         shared = shared if shared is not None else plan(options)
         self.path, self.contact_point = shared.path, shared.contact_rest
         self.model = vs.make_model(shared.mesh, fixed=shared.fixed, material=vs.Material(poisson=options.poisson),
-                                   stiffness=options.stiffness, damping=options.damping)
+                                   stiffness=options.stiffness, damping=options.damping,
+                                   mass_damping=options.mass_damping)
         self.reference_vertices = shared.mesh.vertices.shape[0]
         self.state = vs.State(self.model)
         self.multires = vs.Multiresolution(self.model, [self.state], min_edge_length=0.3 * options.h_min)
@@ -394,7 +402,8 @@ def tradeoff(options: ScenarioOptions, h_mins, out: str | Path, *, progress: boo
                      "vertices": {kind: results[kind]["vertices"] for kind in ("high", "multires")},
                      **_write_comparison(results, options.seconds, folder)})
     curve = {"seconds": options.seconds, "h_coarse": options.h_coarse, "stiffness": options.stiffness,
-             "poisson": options.poisson, "damping": options.damping, "integrator": options.integrator,
+             "poisson": options.poisson, "damping": options.damping, "mass_damping": options.mass_damping,
+             "integrator": options.integrator,
              "mesh": options.mesh, "runs": rows}
     (out / "tradeoff.json").write_text(json.dumps(curve, indent=1) + "\n")
     _plot_tradeoff(curve, out / "tradeoff.png")
@@ -574,6 +583,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tip-width", type=number(1e-4, 0.1, " m"), default=ScenarioOptions.tip_width,
                         help=f"side [m] of the probe's square tip (default {ScenarioOptions.tip_width:g})")
     parser.add_argument("--damping", choices=DAMPING_RULES, default="paloc", help="damping rule (default paloc)")
+    def rate(text: str) -> float:
+        value = number(-1.0, 1e6, " 1/s")(text)
+        if value < 0:
+            raise argparse.ArgumentTypeError(f"must be >= 0 1/s, got {text}")
+        return value
+
+    parser.add_argument("--mass-damping", type=rate, default=0.0, metavar="ALPHA",
+                        help="alpha [1/s] of a mass-proportional damping beside --damping (default 0); "
+                             "isotropic_fibres with --damping none --mass-damping 17 steps at the undamped "
+                             "stable step (17 /s: damping ratio 0.1 at the default block's 13.7 Hz)")
     parser.add_argument("--integrator", choices=("symplectic_euler", "implicit_damping", "implicit_euler"),
                         default="symplectic_euler",
                         help="the step (default symplectic_euler; implicit_damping for kelvin_voigt damping, "
@@ -595,7 +614,7 @@ def main_run(args: argparse.Namespace) -> int:
     options = ScenarioOptions(seconds=args.seconds, h_coarse=args.h_coarse, h_min=args.h_min[0], mesh=args.mesh,
                               scale=args.scale, allow_self_intersections=args.allow_self_intersections,
                               stiffness=args.stiffness[0], poisson=args.stiffness[1], damping=args.damping,
-                              integrator=args.integrator, rounding=args.rounding, tip_width=args.tip_width)
+                              mass_damping=args.mass_damping, integrator=args.integrator, rounding=args.rounding, tip_width=args.tip_width)
     for h in args.h_min:
         _check(replace(options, h_min=h))
     shared = plan(options)
