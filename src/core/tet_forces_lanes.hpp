@@ -89,8 +89,9 @@ void add_batches(const TetTermsView& m, int begin, int batches, const double* x,
   using L = Lanes<W>;
   constexpr V zero = {};
   const V one = zero + 1.0, six = zero + 6.0, sixth = zero + 1.0 / 6.0;
-  const bool volume_term = m.volume_modulus > 0.0;
-  const V modulus = zero + m.volume_modulus, beta = zero + m.retardation;
+  const bool volume_term = m.volume_modulus > 0.0, barrier = m.barrier_modulus > 0.0;
+  const V modulus = zero + m.volume_modulus, beta = zero + m.retardation, barrier_modulus = zero + m.barrier_modulus;
+  const V ratio = zero + kBarrierRatio;
   for (int batch = 0; batch < batches; ++batch) {
     const int t0 = begin + W * batch;
     const int* k = m.tets + 4 * t0;  // tet t0 + l: corners k[4 l .. 4 l + 3]
@@ -117,11 +118,20 @@ void add_batches(const TetTermsView& m, int begin, int batches, const double* x,
     if constexpr (kDamped)
       for (int c = 0; c < 4; ++c) volume_rate += dot(gv[c], u[c]);
     V along = zero;  // the forces along grad V: -along grad V
-    if (volume_term) {
+    if (volume_term || barrier) {
       V rest;
       __builtin_memcpy(&rest, m.rest_volumes + t0, sizeof rest);
-      const V s = modulus / rest;
-      along += (kElastic ? s * (volume - rest) : zero) + (kDamped ? beta * s * volume_rate : zero);
+      if (volume_term) {
+        const V s = modulus / rest;
+        along += (kElastic ? s * (volume - rest) : zero) + (kDamped ? beta * s * volume_rate : zero);
+      }
+      if (barrier) {  // the inversion barrier (add_tet_forces), d = ratio V0 - V where positive, 0 elsewhere
+        const V gap = ratio * rest - volume;
+        const V d = (V)((M)gap & (M)(gap > zero));
+        const V c = ratio * rest, inverse = one / (d + c);
+        const V s = barrier_modulus / rest, e = d * d * inverse, slope = d * (d + c + c) * inverse * inverse;
+        along += (kElastic ? -(s * e * slope) : zero) + (kDamped ? beta * s * slope * slope * volume_rate : zero);
+      }
     }
     V out[4][3];  // the corner forces of the batch
     if constexpr (kTerms == kVolumeOnly) {
@@ -239,7 +249,7 @@ void run_batches(const TetTermsView& m, int begin, int batches, const double* x,
                  double* f) {
   if (m.feature_stiffness != nullptr) run_parts<W, kWithFeatures>(m, begin, batches, x, v, elastic, f);
   else if (m.fibre_stiffness != nullptr) run_parts<W, kWithFibres>(m, begin, batches, x, v, elastic, f);
-  else if (m.volume_modulus > 0.0) run_parts<W, kVolumeOnly>(m, begin, batches, x, v, elastic, f);
+  else if (m.volume_modulus > 0.0 || m.barrier_modulus > 0.0) run_parts<W, kVolumeOnly>(m, begin, batches, x, v, elastic, f);
 }
 
 }  // namespace

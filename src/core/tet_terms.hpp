@@ -6,7 +6,8 @@
 //
 // Each term is a scalar e(x) of the tet's corners with energy s e^2 / 2: a feature spring has
 // e = q - q0 and s = its stiffness [N/m], a fibre e = |F n| - 1 and s [J]; the volume term e = V - V0 and s = (lambda - mu) / V0
-// [Pa / m^3], so that its energy density is (lambda - mu) / 2 (tr eps)^2 to first order. Under the
+// [Pa / m^3], so that its energy density is (lambda - mu) / 2 (tr eps)^2 to first order; the inversion
+// barrier of isotropic_fibres (tet_terms_view.hpp) e = d^2 / (d + kBarrierRatio V0), d = kBarrierRatio V0 - V > 0, and s = K / V0. Under the
 // kelvin_voigt damping rule each is damped as the springs are, by c = beta s on the rate de/dt;
 // under the other rules they are undamped (those rules are defined on springs between two masses).
 
@@ -32,6 +33,10 @@ inline TetTermsView tet_terms_view(const Model& model) {
     v.fibre_frames = model.fibre_frames.data();
   }
   v.volume_modulus = model.volume_modulus;
+  if (model.options.stiffness == StiffnessRule::isotropic_fibres) {
+    const double bulk = model.options.material.young / (3.0 * (1.0 - 2.0 * model.options.material.poisson));
+    v.barrier_modulus = bulk;
+  }
   if (model.options.damping == DampingRule::kelvin_voigt) v.retardation = model.options.retardation_time;
   return v;
 }
@@ -157,6 +162,16 @@ inline void for_each_tet_term(const TetTermsView& m, int t, const double* x, Ter
   double gv[4][3];
   const double volume = volume_gradient(p, gv);
   if (m.volume_modulus > 0.0) term(m.volume_modulus / m.rest_volumes[t], volume - m.rest_volumes[t], gv);
+  if (m.barrier_modulus > 0.0) {
+    const double v0 = m.rest_volumes[t], d = kBarrierRatio * v0 - volume;
+    if (d > 0.0) {  // e = d^2 / (d + c), de/dx = -(d (d + 2 c) / (d + c)^2) grad V, c = kBarrierRatio V0
+      const double c = kBarrierRatio * v0, inverse = 1.0 / (d + c), slope = d * (d + 2.0 * c) * inverse * inverse;
+      double g[4][3];
+      for (int corner = 0; corner < 4; ++corner)
+        for (int i = 0; i < 3; ++i) g[corner][i] = -slope * gv[corner][i];
+      term(m.barrier_modulus / v0, d * d * inverse, g);
+    }
+  }
   for (int f = 0; m.feature_stiffness != nullptr && f < kFeatureSprings; ++f) {
     const double s = m.feature_stiffness[kFeatureSprings * t + f];
     if (s == 0.0) continue;
@@ -220,6 +235,14 @@ inline void add_tet_forces(const TetTermsView& m, int t, const double* x, const 
   if (m.volume_modulus > 0.0) {
     const double s = m.volume_modulus / m.rest_volumes[t];
     along += (elastic ? s * (volume - m.rest_volumes[t]) : 0.0) + (v != nullptr ? m.retardation * s * volume_rate : 0.0);
+  }
+  if (m.barrier_modulus > 0.0) {  // -s (e + beta de/dt) grad e, grad e = -e' grad V, de/dt = -e' dV/dt
+    const double v0 = m.rest_volumes[t], d = kBarrierRatio * v0 - volume;
+    if (d > 0.0) {
+      const double s = m.barrier_modulus / v0, c = kBarrierRatio * v0, inverse = 1.0 / (d + c);
+      const double e = d * d * inverse, slope = d * (d + 2.0 * c) * inverse * inverse;
+      along += (elastic ? -s * e * slope : 0.0) + (v != nullptr ? m.retardation * s * slope * slope * volume_rate : 0.0);
+    }
   }
   if (m.feature_stiffness == nullptr) {
     for (int c = 0; c < 4; ++c)

@@ -409,6 +409,68 @@ TEST(TetFit, TetTermForcesAreTheGradientOfTheirEnergy) {
   }
 }
 
+// the same where the inversion barrier of isotropic_fibres acts: the box crushed to 30 % of its height
+// (every tet below half its rest volume), and mirrored (every tet inside out)
+TEST(TetFit, TheInversionBarriersForcesAreTheGradientOfItsEnergy) {
+  for (const double poisson : {0.25, 0.45})
+    for (const double squeeze : {0.3, -0.4}) {
+      SCOPED_TRACE(testing::Message() << "nu " << poisson << ", z scaled by " << squeeze);
+      const Model model = jittered_model(poisson, 5, StiffnessRule::isotropic_fibres);
+      ASSERT_GT(detail::tet_terms_view(model).barrier_modulus, 0.0);
+      State state(model);
+      std::mt19937 rng(3);
+      std::uniform_real_distribution<double> push(-0.0005, 0.0005);
+      for (int v = 0; v < model.n_vertices(); ++v) {
+        state.positions[3 * static_cast<std::size_t>(v) + 2] *= squeeze;
+        for (int c = 0; c < 3; ++c) state.positions[3 * static_cast<std::size_t>(v) + c] += push(rng);
+      }
+      State stepped = state;
+      StepOptions step_options;
+      step_options.dt = 1e-6;
+      step(model, stepped, step_options);
+      double worst = 0.0, scale = 0.0;
+      const double h = 1e-8;
+      for (int v = 0; v < model.n_vertices(); ++v)
+        for (int c = 0; c < 3; ++c) {
+          const double force = model.masses[v] * stepped.velocities[3 * v + c] / 1e-6;
+          State plus = state, minus = state;
+          plus.positions[3 * v + c] += h;
+          minus.positions[3 * v + c] -= h;
+          const double gradient = (energy(model, plus).elastic - energy(model, minus).elastic) / (2 * h);
+          worst = std::max(worst, std::abs(force + gradient));
+          scale = std::max(scale, std::abs(force));
+        }
+      EXPECT_GT(scale, 0.0);
+      EXPECT_LT(worst, 1e-6 * scale);
+    }
+}
+
+// A tet mirrored through one face has every fibre at its rest length (F is a reflection): without the
+// barrier it would stay inside out at zero energy: its energy is the barrier's alone, by the formula.
+// The barrier turns it back, and it comes to rest at its rest volume.
+TEST(TetFit, AnInvertedTetIsTurnedBackByTheBarrier) {
+  const TetMesh mesh = test::corner_tet(0.01);
+  ModelOptions o;
+  o.stiffness = StiffnessRule::isotropic_fibres;
+  o.damping = DampingRule::none;
+  o.mass_damping = 200.0;
+  o.gravity.setZero();
+  const Model model = make_model(mesh, o);
+  const double v0 = model.tet_volumes[0];
+  auto volume = [&](const State& s) {
+    auto p = [&](int c) { return Eigen::Vector3d(s.positions[3 * c], s.positions[3 * c + 1], s.positions[3 * c + 2]); };
+    return signed_volume(p(0), p(1), p(2), p(3));
+  };
+  State state(model);
+  state.positions[11] = -0.01;  // corner 3 through the face z = 0
+  ASSERT_NEAR(volume(state), -v0, 1e-18);
+  const double bulk = o.material.young / (3.0 * (1.0 - 2.0 * o.material.poisson));
+  const double s = bulk / v0, c = detail::kBarrierRatio * v0, d = c + v0, e = d * d / (d + c);
+  EXPECT_NEAR(energy(model, state).elastic, 0.5 * s * e * e, 1e-9 * s * e * e);
+  for (int i = 0; i < 20000; ++i) step(model, state, StepOptions{});
+  EXPECT_NEAR(volume(state), v0, 1e-3 * v0);
+}
+
 // under kelvin_voigt every term is damped by c = beta s: at rest the damping force is -beta K v
 TEST(TetFit, KelvinVoigtDampsTheTetsTermsAsTheSprings) {
   for (const StiffnessRule rule : {StiffnessRule::isotropic_fit, StiffnessRule::isotropic_fibres}) {

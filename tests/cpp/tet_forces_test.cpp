@@ -135,6 +135,32 @@ TEST(TetForces, BatchedKernelsEqualTheScalarOneOnIsotropicFibres) {
   }
 }
 
+// the inversion barrier (isotropic_fibres), in the batches' volume part: the box crushed to 30 % of its
+// height, mirrored, and half of each (the barrier acts in some lanes of a batch and not in others)
+TEST(TetForces, BatchedKernelsEqualTheScalarOneOnTheInversionBarrier) {
+  for (const double poisson : {0.25, 0.45}) {
+    const Model model = jittered_model(StiffnessRule::isotropic_fibres, poisson, 12);
+    const TetTermsView view = tet_terms_view(model);
+    ASSERT_GT(view.barrier_modulus, 0.0);
+    for (std::uint32_t seed = 1; seed <= 3; ++seed) {
+      std::vector<double> x, v;
+      random_state(model, seed, x, v);
+      const double squeeze = seed == 1 ? 0.3 : -0.4;
+      for (std::size_t i = 2; i < x.size(); i += 3)
+        if (seed != 3 || model.rest_positions[i - 2] < 0.015) x[i] *= squeeze;
+      int crushed = 0;
+      for (int t = 0; t < model.n_tets(); ++t) {
+        const int* k = model.tets.data() + 4 * t;
+        auto p = [&](int c) { return Eigen::Vector3d(x[3 * k[c]], x[3 * k[c] + 1], x[3 * k[c] + 2]); };
+        crushed += signed_volume(p(0), p(1), p(2), p(3)) < kBarrierRatio * model.tet_volumes[t];
+      }
+      ASSERT_GT(crushed, 0);
+      if (seed == 3) ASSERT_LT(crushed, model.n_tets());
+      expect_kernels_match(view, x, v, seed, poisson > 0.25 ? "barrier, nu 0.45" : "barrier, nu 0.25");
+    }
+  }
+}
+
 TEST(TetForces, BatchedKernelsEqualTheScalarOneOnTheVolumeTermAlone) {
   const Model model = jittered_model(StiffnessRule::van_gelder, 0.45, 8);
   const TetTermsView view = tet_terms_view(model);
