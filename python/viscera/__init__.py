@@ -291,7 +291,8 @@ def make_model(mesh: TetMesh, options: ModelOptions | None = None, *, fixed=None
     """Builds the model of a mesh.
 
     ``options`` (a ModelOptions) or keyword fields of ModelOptions set the material, the rules by name
-    (``stiffness="van_gelder"``, ``damping="paloc"``), their scales, ``gravity`` [m/s^2] and ``fixed``:
+    (``stiffness="van_gelder"``, ``damping="paloc"``), their scales, ``mass_damping`` (alpha [1/s] of a
+    mass-proportional damping beside the springs' rule, 0 by default), ``gravity`` [m/s^2] and ``fixed``:
     vertex indices, a (#V,) bool mask, or a callable taking the (#V, 3) rest positions [m] and returning
     a mask. Scales that the constant and inverse_length rules need and that are not given default to
     :func:`default_scales`. Raises ValueError on bad input (see :func:`check_mesh`); issues a

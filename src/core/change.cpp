@@ -448,11 +448,11 @@ void relax(const Model& model, State& state, const std::vector<int>& vertices, c
       const auto i = static_cast<std::size_t>(v);
       if (model.fixed[i]) continue;
       const double m = model.masses[i];
+      const Eigen::Vector3d xv(x[3 * i], x[3 * i + 1], x[3 * i + 2]), uv(u[3 * i], u[3 * i + 1], u[3 * i + 2]);
       // -(the forces it lacks), the mass damping's among them
-      Eigen::Vector3d r = m * (targets[k] - model.options.gravity + model.options.mass_damping * Eigen::Vector3d(u[3 * i], u[3 * i + 1], u[3 * i + 2]));
+      Eigen::Vector3d r = m * (targets[k] - model.options.gravity + model.options.mass_damping * uv);
       Eigen::Matrix3d h = Eigen::Matrix3d::Zero();
       double shortest = INFINITY;
-      const Eigen::Vector3d xv(x[3 * i], x[3 * i + 1], x[3 * i + 2]), uv(u[3 * i], u[3 * i + 1], u[3 * i + 2]);
       for (const int s : in.vertex_springs[i]) {
         const auto q = static_cast<std::size_t>(s);
         const auto o = static_cast<std::size_t>(model.springs[2 * q] == v ? model.springs[2 * q + 1] : model.springs[2 * q]);

@@ -119,6 +119,7 @@ def test_compare_writes_every_output_and_the_models_share_their_reference_vertic
     (["--model", "low", "--tip-width", "0", "--out", "X"], "--tip-width"),
     (["--model", "low", "--tip-width", "0.2", "--out", "X"], "--tip-width"),
     (["--model", "low", "--mass-damping", "-1", "--out", "X"], "--mass-damping"),
+    (["--model", "low", "--slope", "0", "--out", "X"], "--slope"),
     (["--model", "low", "--mass-damping", "nan", "--out", "X"], "--mass-damping"),
 ])
 def test_mistakes_exit_2_with_one_line(tmp_path, args, message):
@@ -171,11 +172,12 @@ def test_a_list_of_h_min_makes_the_tradeoff_curve(tmp_path):
 def test_the_stiffness_and_damping_rules_given_reach_the_model(tmp_path):
     run = viscera("scenario", "organ", "--model", "low", "--seconds", "0.02", "--h-coarse", "0.05", "--h-min", "0.02",
                   "--quiet", "--stiffness", "van_gelder:0.3", "--damping", "kelvin_voigt", "--tip-width", "0.02",
-                  "--integrator", "implicit_damping", "--mass-damping", "5", "--out", str(tmp_path))
+                  "--integrator", "implicit_damping", "--mass-damping", "5", "--slope", "0.3", "--out", str(tmp_path))
     assert run.returncode == 0, run.stderr
     summary = json.loads((tmp_path / "low" / "summary.json").read_text())
     assert [summary["options"][k] for k in ("stiffness", "poisson", "damping")] == ["van_gelder", 0.3, "kelvin_voigt"]
     assert summary["options"]["mass_damping"] == 5.0
+    assert summary["options"]["slope"] == 0.3
     damped = organ.Organ("low", organ.ScenarioOptions(seconds=0.3, h_coarse=0.05, h_min=0.02, mass_damping=5.0))
     assert damped.model.options.mass_damping == 5.0
     assert summary["options"]["integrator"] == "implicit_damping"

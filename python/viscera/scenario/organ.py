@@ -134,7 +134,7 @@ def _surface(options: ScenarioOptions) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _check(options: ScenarioOptions) -> None:
-    for name in ("seconds", "h_coarse", "h_min", "indentation", "band", "scale", "tip_width"):
+    for name in ("seconds", "h_coarse", "h_min", "indentation", "band", "scale", "tip_width", "slope"):
         value = getattr(options, name)
         if not (math.isfinite(value) and value > 0):
             raise ValueError(f"{name} must be finite and > 0, got {value}")
@@ -401,7 +401,7 @@ def tradeoff(options: ScenarioOptions, h_mins, out: str | Path, *, progress: boo
         rows.append({"h_min": float(h), "folder": str(folder),
                      "vertices": {kind: results[kind]["vertices"] for kind in ("high", "multires")},
                      **_write_comparison(results, options.seconds, folder)})
-    curve = {"seconds": options.seconds, "h_coarse": options.h_coarse, "stiffness": options.stiffness,
+    curve = {"seconds": options.seconds, "h_coarse": options.h_coarse, "slope": options.slope, "stiffness": options.stiffness,
              "poisson": options.poisson, "damping": options.damping, "mass_damping": options.mass_damping,
              "integrator": options.integrator,
              "mesh": options.mesh, "runs": rows}
@@ -568,6 +568,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--h-min", type=lengths, default=(0.006,),
                         help="finest edge length [m] (default 0.006); with --compare, a comma-separated list "
                              "makes the trade-off curve over it (tradeoff.json, tradeoff.png)")
+    parser.add_argument("--slope", type=number(0.0, 10.0), default=ScenarioOptions.slope,
+                        help=f"multires' sizing field: the edge length grows by this many metres per metre away "
+                             f"from the contact (default {ScenarioOptions.slope:g}; smaller keeps more of the body "
+                             f"fine: closer to high, and slower)")
     parser.add_argument("--stiffness", type=step_rule, default=(ScenarioOptions.stiffness, 0.25),
                         help="stiffness rule, optionally :POISSON (default isotropic_fit, which matches linear "
                              "elasticity on every mesh; van_gelder: the paper's eq. 2)")
@@ -614,7 +618,7 @@ def main_run(args: argparse.Namespace) -> int:
     options = ScenarioOptions(seconds=args.seconds, h_coarse=args.h_coarse, h_min=args.h_min[0], mesh=args.mesh,
                               scale=args.scale, allow_self_intersections=args.allow_self_intersections,
                               stiffness=args.stiffness[0], poisson=args.stiffness[1], damping=args.damping,
-                              mass_damping=args.mass_damping, integrator=args.integrator, rounding=args.rounding, tip_width=args.tip_width)
+                              mass_damping=args.mass_damping, integrator=args.integrator, slope=args.slope, rounding=args.rounding, tip_width=args.tip_width)
     for h in args.h_min:
         _check(replace(options, h_min=h))
     shared = plan(options)
