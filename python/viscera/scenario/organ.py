@@ -536,7 +536,8 @@ def _plot_tradeoff(curve: dict, path: Path) -> None:
     ax.set_xscale("log")
     ax.set_xlabel("iteration rate / high's at the same h_min (contact phase, medians)")
     ax.set_ylabel("% (against high)")
-    ax.set_title(f"organ scenario: the trade-off over the finest edge length ({curve['stiffness']})")
+    slope = f", slope {curve['slope']:g}" if "slope" in curve else ""
+    ax.set_title(f"organ scenario: the trade-off over the finest edge length ({curve['stiffness']}{slope})")
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
