@@ -378,22 +378,14 @@ TEST(TetFit, TheFibresRuleRefusesTheSpringDampingRules) {
   }
 }
 
-// the forces of the tets' own terms are minus the gradient of their energy (central differences)
-TEST(TetFit, TetTermForcesAreTheGradientOfTheirEnergy) {
-  for (const StiffnessRule rule : {StiffnessRule::isotropic_fit, StiffnessRule::isotropic_fibres}) {
-  SCOPED_TRACE(name(rule));
-  const Model model = jittered_model(0.45, 5, rule);
-  State state(model);
-  std::mt19937 rng(11);
-  std::uniform_real_distribution<double> push(-0.003, 0.003);  // large: 15 % of the size
-  for (double& x : state.positions) x += push(rng);
-  // the force, by one explicit step from rest: v = dt f / m
+// that the forces at the state's positions (by one explicit step from rest: v = dt f / m) are minus
+// the gradient of the elastic energy (central differences of step h), to 1e-6 of the largest
+void expect_forces_are_the_energys_gradient(const Model& model, const State& state, double h) {
   State stepped = state;
   StepOptions step_options;
   step_options.dt = 1e-6;
   step(model, stepped, step_options);
   double worst = 0.0, scale = 0.0;
-  const double h = 1e-7;
   for (int v = 0; v < model.n_vertices(); ++v)
     for (int c = 0; c < 3; ++c) {
       const double force = model.masses[v] * stepped.velocities[3 * v + c] / 1e-6;
@@ -406,6 +398,18 @@ TEST(TetFit, TetTermForcesAreTheGradientOfTheirEnergy) {
     }
   EXPECT_GT(scale, 0.0);
   EXPECT_LT(worst, 1e-6 * scale);
+}
+
+// the forces of the tets' own terms are minus the gradient of their energy (central differences)
+TEST(TetFit, TetTermForcesAreTheGradientOfTheirEnergy) {
+  for (const StiffnessRule rule : {StiffnessRule::isotropic_fit, StiffnessRule::isotropic_fibres}) {
+    SCOPED_TRACE(name(rule));
+    const Model model = jittered_model(0.45, 5, rule);
+    State state(model);
+    std::mt19937 rng(11);
+    std::uniform_real_distribution<double> push(-0.003, 0.003);  // large: 15 % of the size
+    for (double& x : state.positions) x += push(rng);
+    expect_forces_are_the_energys_gradient(model, state, 1e-7);
   }
 }
 
@@ -424,24 +428,7 @@ TEST(TetFit, TheInversionBarriersForcesAreTheGradientOfItsEnergy) {
         state.positions[3 * static_cast<std::size_t>(v) + 2] *= squeeze;
         for (int c = 0; c < 3; ++c) state.positions[3 * static_cast<std::size_t>(v) + c] += push(rng);
       }
-      State stepped = state;
-      StepOptions step_options;
-      step_options.dt = 1e-6;
-      step(model, stepped, step_options);
-      double worst = 0.0, scale = 0.0;
-      const double h = 1e-8;
-      for (int v = 0; v < model.n_vertices(); ++v)
-        for (int c = 0; c < 3; ++c) {
-          const double force = model.masses[v] * stepped.velocities[3 * v + c] / 1e-6;
-          State plus = state, minus = state;
-          plus.positions[3 * v + c] += h;
-          minus.positions[3 * v + c] -= h;
-          const double gradient = (energy(model, plus).elastic - energy(model, minus).elastic) / (2 * h);
-          worst = std::max(worst, std::abs(force + gradient));
-          scale = std::max(scale, std::abs(force));
-        }
-      EXPECT_GT(scale, 0.0);
-      EXPECT_LT(worst, 1e-6 * scale);
+      expect_forces_are_the_energys_gradient(model, state, 1e-8);
     }
 }
 
