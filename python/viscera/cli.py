@@ -51,15 +51,18 @@ def integer(low: int, high: int):
     return parse
 
 
-def number(low: float, high: float, unit: str = ""):
-    """An argparse type: a finite number in (low, high] (low exclusive)."""
+def number(low: float, high: float, unit: str = "", *, low_included: bool = False):
+    """An argparse type: a finite number in (low, high] (low exclusive), or [low, high] when
+    ``low_included``."""
     def parse(text: str) -> float:
         try:
             value = float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-        if not (math.isfinite(value) and low < value <= high):
-            raise argparse.ArgumentTypeError(f"must be a finite number above {low:g} and at most {high:g}{unit}, got {text}")
+        above = value >= low if low_included else value > low
+        if not (math.isfinite(value) and above and value <= high):
+            bound = f"at least {low:g}" if low_included else f"above {low:g}"
+            raise argparse.ArgumentTypeError(f"must be a finite number {bound} and at most {high:g}{unit}, got {text}")
         return value
     parse.__name__ = "number"
     return parse

@@ -249,7 +249,7 @@ void run_batches(const TetTermsView& m, int begin, int batches, const double* x,
                  double* f) {
   if (m.feature_stiffness != nullptr) run_parts<W, kWithFeatures>(m, begin, batches, x, v, elastic, f);
   else if (m.fibre_stiffness != nullptr) run_parts<W, kWithFibres>(m, begin, batches, x, v, elastic, f);
-  else if (m.volume_modulus > 0.0 || m.barrier_modulus > 0.0) run_parts<W, kVolumeOnly>(m, begin, batches, x, v, elastic, f);
+  else if (m.volume_modulus > 0.0) run_parts<W, kVolumeOnly>(m, begin, batches, x, v, elastic, f);
 }
 
 }  // namespace

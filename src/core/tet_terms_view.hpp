@@ -9,11 +9,13 @@ namespace viscera::detail {
 // The inversion barrier of isotropic_fibres (a fibre's energy depends on its length alone, so without it
 // a tet turned inside out costs nothing). Below kBarrierRatio of its rest volume V0 a tet gets the
 // energy s e^2 / 2 of a term of the kind the others are, with d = kBarrierRatio V0 - V > 0,
-// e = d^2 / (d + kBarrierRatio V0) [m^3] and s = b / V0, b = the bulk modulus K. It is zero, with its
+// e = d^2 / (d + kBarrierRatio V0) [m^3] and s = K / V0, K the bulk modulus. It is zero, with its
 // first three derivatives, down to kBarrierRatio V0, so the linear response and everything near rest
 // are the fibres' alone. Its stiffness d^2 W / dV^2 = (K / V0) x^2 ((x + 2)^2 + 2) / (x + 1)^4,
 // x = d / (kBarrierRatio V0), rises with d towards K / V0, the volume stiffness a tet of the isotropic
-// material has at rest, and never exceeds it (so that the stable step taken at rest stays about right).
+// material has at rest, and never exceeds it. The stable step is bounded at rest, where the barrier
+// is 0: a tet far inside out adds up to that much stiffness the bound does not count (a mirrored tet
+// is turned back at the automatic step, tests/cpp/tet_fit_test.cpp).
 inline constexpr double kBarrierRatio = 0.5;
 
 struct TetTermsView {
@@ -25,11 +27,9 @@ struct TetTermsView {
   const double* fibre_stiffness = nullptr;    // #T x 6 [J], null but under isotropic_fibres
   const double* fibre_frames = nullptr;       // #T x 9 [1/m]: inverse rest edge matrices, row-major
   double volume_modulus = 0.0;              // lambda - mu [Pa], 0 without the volume term
-  double barrier_modulus = 0.0;             // b = K [Pa] of the inversion barrier (isotropic_fibres), else 0
+  double barrier_modulus = 0.0;             // K [Pa] of the inversion barrier; > 0 only with the fibres
   double retardation = 0.0;  // beta [s] of the kelvin_voigt rule (damping c = beta s), 0 under the others
-  bool any() const {
-    return feature_stiffness != nullptr || fibre_stiffness != nullptr || volume_modulus > 0.0 || barrier_modulus > 0.0;
-  }
+  bool any() const { return feature_stiffness != nullptr || fibre_stiffness != nullptr || volume_modulus > 0.0; }
 };
 
 }  // namespace viscera::detail

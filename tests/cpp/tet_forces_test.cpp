@@ -155,7 +155,9 @@ TEST(TetForces, BatchedKernelsEqualTheScalarOneOnTheInversionBarrier) {
         crushed += signed_volume(p(0), p(1), p(2), p(3)) < kBarrierRatio * model.tet_volumes[t];
       }
       ASSERT_GT(crushed, 0);
-      if (seed == 3) ASSERT_LT(crushed, model.n_tets());
+      if (seed == 3) {
+        ASSERT_LT(crushed, model.n_tets());
+      }
       expect_kernels_match(view, x, v, seed, poisson > 0.25 ? "barrier, nu 0.45" : "barrier, nu 0.25");
     }
   }

@@ -401,10 +401,9 @@ def tradeoff(options: ScenarioOptions, h_mins, out: str | Path, *, progress: boo
         rows.append({"h_min": float(h), "folder": str(folder),
                      "vertices": {kind: results[kind]["vertices"] for kind in ("high", "multires")},
                      **_write_comparison(results, options.seconds, folder)})
-    curve = {"seconds": options.seconds, "h_coarse": options.h_coarse, "slope": options.slope, "stiffness": options.stiffness,
-             "poisson": options.poisson, "damping": options.damping, "mass_damping": options.mass_damping,
-             "integrator": options.integrator,
-             "mesh": options.mesh, "runs": rows}
+    curve = {"seconds": options.seconds, "h_coarse": options.h_coarse, "slope": options.slope,
+             "stiffness": options.stiffness, "poisson": options.poisson, "damping": options.damping,
+             "mass_damping": options.mass_damping, "integrator": options.integrator, "mesh": options.mesh, "runs": rows}
     (out / "tradeoff.json").write_text(json.dumps(curve, indent=1) + "\n")
     _plot_tradeoff(curve, out / "tradeoff.png")
     return curve
@@ -536,8 +535,8 @@ def _plot_tradeoff(curve: dict, path: Path) -> None:
     ax.set_xscale("log")
     ax.set_xlabel("iteration rate / high's at the same h_min (contact phase, medians)")
     ax.set_ylabel("% (against high)")
-    slope = f", slope {curve['slope']:g}" if "slope" in curve else ""
-    ax.set_title(f"organ scenario: the trade-off over the finest edge length ({curve['stiffness']}{slope})")
+    ax.set_title(f"organ scenario: the trade-off over the finest edge length ({curve['stiffness']}, "
+                 f"slope {curve['slope']:g})")
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -576,25 +575,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stiffness", type=step_rule, default=(ScenarioOptions.stiffness, 0.25),
                         help="stiffness rule, optionally :POISSON (default isotropic_fit, which matches linear "
                              "elasticity on every mesh; van_gelder: the paper's eq. 2)")
-    def radius(text: str) -> float:
-        value = number(-1.0, 0.05, " m")(text)
-        if value < 0:
-            raise argparse.ArgumentTypeError(f"must be >= 0 m, got {text}")
-        return value
-
-    parser.add_argument("--rounding", type=radius, default=0.0,
+    parser.add_argument("--rounding", type=number(0.0, 0.05, " m", low_included=True), default=0.0,
                         help="radius [m] of the probe's rounded edges in the contact, at most half the tip's width "
                              "and half its 20 mm length (default 0: sharp)")
     parser.add_argument("--tip-width", type=number(1e-4, 0.1, " m"), default=ScenarioOptions.tip_width,
                         help=f"side [m] of the probe's square tip (default {ScenarioOptions.tip_width:g})")
     parser.add_argument("--damping", choices=DAMPING_RULES, default="paloc", help="damping rule (default paloc)")
-    def rate(text: str) -> float:
-        value = number(-1.0, 1e6, " 1/s")(text)
-        if value < 0:
-            raise argparse.ArgumentTypeError(f"must be >= 0 1/s, got {text}")
-        return value
-
-    parser.add_argument("--mass-damping", type=rate, default=0.0, metavar="ALPHA",
+    parser.add_argument("--mass-damping", type=number(0.0, 1e6, " 1/s", low_included=True), default=0.0, metavar="ALPHA",
                         help="alpha [1/s] of a mass-proportional damping beside --damping (default 0); "
                              "isotropic_fibres with --damping none --mass-damping 17 steps at the undamped "
                              "stable step (17 /s: damping ratio 0.1 at the default block's 13.7 Hz)")
@@ -619,7 +606,8 @@ def main_run(args: argparse.Namespace) -> int:
     options = ScenarioOptions(seconds=args.seconds, h_coarse=args.h_coarse, h_min=args.h_min[0], mesh=args.mesh,
                               scale=args.scale, allow_self_intersections=args.allow_self_intersections,
                               stiffness=args.stiffness[0], poisson=args.stiffness[1], damping=args.damping,
-                              mass_damping=args.mass_damping, integrator=args.integrator, slope=args.slope, rounding=args.rounding, tip_width=args.tip_width)
+                              mass_damping=args.mass_damping, integrator=args.integrator, slope=args.slope,
+                              rounding=args.rounding, tip_width=args.tip_width)
     for h in args.h_min:
         _check(replace(options, h_min=h))
     shared = plan(options)
