@@ -42,6 +42,11 @@ struct Budget {
 struct OperationStats : OperationCounts {
   long has_force = 0;         // refused removals of a vertex under an external force (in refused too)
   double microseconds = 0.0;  // wall time of the call [us]
+  // of which: in the live mesh's operations (CGAL and the domain, under this object's mutex only),
+  // and in applying their changes to the model and its states (apply_change: the model's lock held
+  // exclusively, so a stepping thread waits that long) [us]
+  double mesh_microseconds = 0.0;
+  double model_microseconds = 0.0;
   bool complete = true;       // false when the budget ran out with work left
   std::vector<std::uint64_t> added_vertices;  // ids of the vertices the call added (inserted or split)
 };
@@ -133,7 +138,7 @@ class Multiresolution {
 
  private:
   class Call;
-  ChangeMaps apply(const MeshChange& change);
+  ChangeMaps apply(const MeshChange& change, double* model_microseconds = nullptr);
   Model& model_;
   std::vector<State*> states_;
   LiveMesh mesh_;

@@ -17,6 +17,9 @@ struct RefineTimings {
   // Delaunay_triangulation_3 of the same points (insert(p, hint) with the containing cell as hint,
   // remove(v)); samples that the live mesh refused are left out of both
   std::vector<double> insert_us, remove_us, bare_insert_us, bare_remove_us;
+  // the parts of each full operation (OperationStats): in the live mesh, and in the model's update
+  // (apply_change, the model's lock held) [us]
+  std::vector<double> insert_mesh_us, insert_model_us, remove_mesh_us, remove_model_us;
 };
 
 // Inserts and removes `samples` points of a random walk (steps of `step` metres) inside the model's

@@ -6,8 +6,12 @@ as hint, and ``remove(v)``).
 
 The points follow a random walk inside the block (as a tool's would), each removed right after it
 was inserted, so that every sample sees the same mesh. Figures are medians and 99th percentiles over
-the samples of each run, then medians over runs; ``ratio`` = median / bare median. Nothing here
-asserts on time.
+the samples of each run, then medians over runs; ``ratio`` = median / bare median. Each operation is
+also split in two (the call's ``mesh_microseconds`` and ``model_microseconds``): ``mesh_median_us``,
+the live mesh's part (CGAL's operation with the domain's checks, boundary faces and ids; ``mesh_ratio``
+= it / bare median), and ``model_median_us`` / ``model_p99_us``, the model's update (apply_change:
+masses, springs, stiffness and damping of the 2-ring, stable step, every state; the time the model's
+lock is held, which a stepping thread waits). Nothing here asserts on time.
 """
 
 from __future__ import annotations
@@ -49,18 +53,23 @@ def bench_refine(n: int, samples: int, states: int, repeats: int, step: float,
               f"(bare {np.median(t['bare_insert_us']):.1f}), remove {np.median(t['remove_us']):.1f} us "
               f"(bare {np.median(t['bare_remove_us']):.1f})", file=sys.stderr)
 
-    def figures(full: str, bare: str) -> dict:
-        median = statistics.median(float(np.median(t[full])) for t in runs)
-        p99 = statistics.median(float(np.percentile(t[full], 99)) for t in runs)
-        bare_median = statistics.median(float(np.median(t[bare])) for t in runs)
-        bare_p99 = statistics.median(float(np.percentile(t[bare], 99)) for t in runs)
+    def median_of(key: str) -> float:
+        return statistics.median(float(np.median(t[key])) for t in runs)
+
+    def figures(op: str) -> dict:
+        median, bare_median = median_of(f"{op}_us"), median_of(f"bare_{op}_us")
+        p99 = statistics.median(float(np.percentile(t[f"{op}_us"], 99)) for t in runs)
+        bare_p99 = statistics.median(float(np.percentile(t[f"bare_{op}_us"], 99)) for t in runs)
+        mesh, model = median_of(f"{op}_mesh_us"), median_of(f"{op}_model_us")
         return {"median_us": median, "p99_us": p99, "bare_median_us": bare_median, "bare_p99_us": bare_p99,
-                "ratio": median / bare_median}
+                "ratio": median / bare_median, "mesh_median_us": mesh, "mesh_ratio": mesh / bare_median,
+                "model_median_us": model,
+                "model_p99_us": statistics.median(float(np.percentile(t[f"{op}_model_us"], 99)) for t in runs)}
 
     return {
         "benchmark": "refine", "mesh": f"box{n} (bcc, 0.1 m)", "stiffness": stiffness, "poisson_ratio": poisson, "tets": runs[0]["tets"], "vertices": runs[0]["vertices"],
         "states": states, "samples_per_run": samples, "runs": repeats, "walk_step_m": step,
-        "insert": figures("insert_us", "bare_insert_us"), "remove": figures("remove_us", "bare_remove_us"),
+        "insert": figures("insert"), "remove": figures("remove"),
     }
 
 

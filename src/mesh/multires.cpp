@@ -75,10 +75,12 @@ class Multiresolution::Call {
   }
   InsertResult insert(const Eigen::Vector3d& x, LiveMesh::Mode mode, double min_edge = 0.0) {
     ++operations_;
+    const Clock::time_point start = Clock::now();
     InsertResult r = m_.mesh_.insert(x, mode, min_edge);
+    stats.mesh_microseconds += since(start);
     stats.add(r.status);
     if (r.ok()) {
-      const ChangeMaps maps = m_.apply(r.change);
+      const ChangeMaps maps = m_.apply(r.change, &stats.model_microseconds);
       added_.push_back(r.vertex);
       targets_.push_back(maps.accelerations);
     }
@@ -92,9 +94,11 @@ class Multiresolution::Call {
       ++stats.refused;
       return {};
     }
+    const Clock::time_point start = Clock::now();
     RemoveResult r = m_.mesh_.remove(id);
+    stats.mesh_microseconds += since(start);
     stats.add(r.status);
-    if (r.ok()) m_.apply(r.change);
+    if (r.ok()) m_.apply(r.change, &stats.model_microseconds);
     return r;
   }
   OperationStats finish() {
@@ -114,7 +118,8 @@ class Multiresolution::Call {
 
  private:
   using Clock = std::chrono::steady_clock;
-  double elapsed() const { return std::chrono::duration<double, std::micro>(Clock::now() - start_).count(); }
+  static double since(Clock::time_point t) { return std::chrono::duration<double, std::micro>(Clock::now() - t).count(); }
+  double elapsed() const { return since(start_); }
   bool carries_force(std::uint64_t id) {
     std::shared_lock model_guard(m_.model_.lock);
     const auto slot = m_.model_.incidence.vertex_slot.find(id);
@@ -163,8 +168,11 @@ bool Multiresolution::stuck(std::uint64_t tet, double min_edge) const {
   return found != stuck_.end() && min_edge >= found->second;
 }
 
-ChangeMaps Multiresolution::apply(const MeshChange& change) {
+ChangeMaps Multiresolution::apply(const MeshChange& change, double* model_microseconds) {
+  const auto start = std::chrono::steady_clock::now();
   ChangeMaps maps = apply_change(model_, states_, change, transfer);
+  if (model_microseconds)
+    *model_microseconds += std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - start).count();
   for (const std::uint64_t id : change.removed_tets) stuck_.erase(id);
   topology_ = model_.topology_id;
   if (on_change) on_change(change, maps);

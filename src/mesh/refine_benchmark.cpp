@@ -61,7 +61,7 @@ RefineTimings time_refinement(const Model& source, int samples, int n_states, do
     if (s.inserted != 1 || added == kNoId) continue;
     const std::vector<std::uint64_t> id = {added};
     const auto c = Clock::now();
-    multires.remove(id);
+    const OperationStats r = multires.remove(id);
     const auto d = Clock::now();
     // bare: the containing cell as hint (located outside the timing), then the two operations
     hint = bare.locate(mesh::to_point(x), hint);
@@ -77,6 +77,10 @@ RefineTimings time_refinement(const Model& source, int samples, int n_states, do
     t.remove_us.push_back(us(c, d));
     t.bare_insert_us.push_back(us(e, f));
     t.bare_remove_us.push_back(us(g, h));
+    t.insert_mesh_us.push_back(s.mesh_microseconds);
+    t.insert_model_us.push_back(s.model_microseconds);
+    t.remove_mesh_us.push_back(r.mesh_microseconds);
+    t.remove_model_us.push_back(r.model_microseconds);
   }
   return t;
 }

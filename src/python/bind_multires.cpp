@@ -129,6 +129,8 @@ nb::dict stats_dict(const OperationStats& s) {
   why["has_force"] = s.has_force;
   d["refused_by_reason"] = why;
   d["microseconds"] = s.microseconds;
+  d["mesh_microseconds"] = s.mesh_microseconds;
+  d["model_microseconds"] = s.model_microseconds;
   d["complete"] = s.complete;
   d["added_vertices"] = adopt(std::vector<std::uint64_t>(s.added_vertices), {s.added_vertices.size()});
   return d;
@@ -167,6 +169,10 @@ void bind_multires(nb::module_& m) {
         d["remove_us"] = adopt(std::move(t.remove_us), {n});
         d["bare_insert_us"] = adopt(std::move(t.bare_insert_us), {n});
         d["bare_remove_us"] = adopt(std::move(t.bare_remove_us), {n});
+        d["insert_mesh_us"] = adopt(std::move(t.insert_mesh_us), {n});
+        d["insert_model_us"] = adopt(std::move(t.insert_model_us), {n});
+        d["remove_mesh_us"] = adopt(std::move(t.remove_mesh_us), {n});
+        d["remove_model_us"] = adopt(std::move(t.remove_model_us), {n});
         return d;
       },
       "model"_a, "samples"_a, "states"_a, "step"_a, "seed"_a,

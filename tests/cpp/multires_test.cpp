@@ -123,6 +123,10 @@ TEST(LiveMesh, RemovalRestoresAndReferenceVerticesStay) {
   ASSERT_EQ(added.size(), 1u);
   const OperationStats s = multires.remove(added);
   EXPECT_EQ(s.removed, 1);
+  // the call's time and its two parts: the live mesh's removal, the model's update
+  EXPECT_GT(s.mesh_microseconds, 0.0);
+  EXPECT_GT(s.model_microseconds, 0.0);
+  EXPECT_LE(s.mesh_microseconds + s.model_microseconds, s.microseconds);
   EXPECT_EQ(model.n_vertices(), nv);
   EXPECT_EQ(model.n_tets(), nt);
   validate(model);

@@ -75,6 +75,9 @@ def test_bench_refine_prints_json_for_a_rule():
         row = figures[operation]
         assert 0 < row["bare_median_us"] and 0 < row["median_us"] <= row["p99_us"]
         assert row["ratio"] == row["median_us"] / row["bare_median_us"]
+        # its parts: the live mesh's and the model's update
+        assert 0 < row["mesh_median_us"] and 0 < row["model_median_us"] <= row["model_p99_us"]
+        assert row["mesh_ratio"] == row["mesh_median_us"] / row["bare_median_us"]
 
 
 def test_bench_step_times_vertex_orders_side_by_side():

@@ -21,7 +21,11 @@ def test_refine_region_keeps_mass_volume_and_parameters():
     mr = vs.Multiresolution(model, [state])
     stats = mr.refine_region([0.05, 0.05, 0.1], 0.02, 0.01)
     assert stats["inserted"] + stats["split"] > 20 and stats["complete"]
-    assert stats["microseconds"] > 0
+    # the call's time, and its parts in the live mesh and in the model's updates
+    assert stats["mesh_microseconds"] > 0 and stats["model_microseconds"] > 0
+    assert stats["mesh_microseconds"] + stats["model_microseconds"] <= stats["microseconds"]
+    refused = mr.insert([[1.0, 1.0, 1.0]])  # outside: the live mesh alone, no change to apply
+    assert refused["refused"] == 1 and refused["mesh_microseconds"] > 0 and refused["model_microseconds"] == 0
     mr.validate()
     model.validate()  # every parameter equals a fresh recomputation
     assert np.sum(model.masses) == pytest.approx(mass, rel=1e-12)
