@@ -7,6 +7,7 @@
 #include <cmath>
 #include <mutex>
 #include <shared_mutex>
+#include <span>
 #include <sstream>
 #include <stdexcept>
 
@@ -407,28 +408,79 @@ void for_each_term_at(const Model& model, const detail::TetTermsView& terms, int
   }
 }
 
-// the acceleration [m/s^2] of vertex v in a state: spring and tet-term (elastic and damping), gravity
-// and external forces over its mass; 0 for a fixed vertex
-Eigen::Vector3d acceleration(const Model& model, const State& state, int v) {
-  const auto i = static_cast<std::size_t>(v);
-  if (model.fixed[i]) return Eigen::Vector3d::Zero();
+// The forces of tet t's own terms (elastic and damping) on its 4 corners, added to f (4 x 3): the
+// step's kernel (add_tet_forces) on a view of that tet alone.
+void tet_term_forces(const detail::TetTermsView& terms, int t, const double* x, const double* u, double f[12]) {
+  static constexpr int kCorners[4] = {0, 1, 2, 3};
+  const auto i = static_cast<std::size_t>(t);
+  detail::TetTermsView one = terms;
+  one.nt = 1;
+  one.tets = kCorners;
+  one.rest_volumes = terms.rest_volumes + i;
+  if (terms.feature_stiffness != nullptr) {
+    one.feature_stiffness = terms.feature_stiffness + detail::kFeatureSprings * i;
+    one.feature_lengths = terms.feature_lengths + detail::kFeatureSprings * i;
+  }
+  if (terms.fibre_stiffness != nullptr) {
+    one.fibre_stiffness = terms.fibre_stiffness + detail::kFibres * i;
+    one.fibre_frames = terms.fibre_frames + 9 * i;
+  }
+  double xl[12], ul[12];
+  const int* k = terms.tets + 4 * i;
+  for (int c = 0; c < 4; ++c)
+    for (int a = 0; a < 3; ++a) {
+      xl[3 * c + a] = x[3 * static_cast<std::size_t>(k[c]) + static_cast<std::size_t>(a)];
+      ul[3 * c + a] = u[3 * static_cast<std::size_t>(k[c]) + static_cast<std::size_t>(a)];
+    }
+  detail::add_tet_forces(one, 0, xl, ul, true, f);
+}
+
+// The accelerations [m/s^2] of some vertices (slots, out[j] for vertices[j]) in a state: spring and
+// tet-term forces (elastic and damping), gravity and external forces over the mass, and the mass
+// damping; 0 for a fixed vertex. The tets around them are visited once each (a new vertex's sources
+// share most of theirs).
+void accelerations(const Model& model, const State& state, std::span<const int> vertices, Eigen::Vector3d* out) {
   const double* x = state.positions.data();
   const double* u = state.velocities.data();
-  Eigen::Vector3d f(state.external_forces[3 * i], state.external_forces[3 * i + 1], state.external_forces[3 * i + 2]);
-  const Eigen::Vector3d xv(x[3 * i], x[3 * i + 1], x[3 * i + 2]), uv(u[3 * i], u[3 * i + 1], u[3 * i + 2]);
-  for (const int s : model.incidence.vertex_springs[i]) {
-    const auto k = static_cast<std::size_t>(s);
-    const auto o = static_cast<std::size_t>(model.springs[2 * k] == v ? model.springs[2 * k + 1] : model.springs[2 * k]);
-    const Eigen::Vector3d d = Eigen::Vector3d(x[3 * o], x[3 * o + 1], x[3 * o + 2]) - xv;
-    const double l = d.norm();
-    if (!(l > 0.0)) continue;
-    const Eigen::Vector3d n = d / l;
-    const double rate = (Eigen::Vector3d(u[3 * o], u[3 * o + 1], u[3 * o + 2]) - uv).dot(n);
-    f += (model.stiffness[k] * (l - model.rest_lengths[k]) + model.damping[k] * rate) * n;
+  for (std::size_t j = 0; j < vertices.size(); ++j) {
+    const auto i = static_cast<std::size_t>(vertices[j]);
+    const int v = vertices[j];
+    Eigen::Vector3d f(state.external_forces[3 * i], state.external_forces[3 * i + 1], state.external_forces[3 * i + 2]);
+    const Eigen::Vector3d xv(x[3 * i], x[3 * i + 1], x[3 * i + 2]), uv(u[3 * i], u[3 * i + 1], u[3 * i + 2]);
+    for (const int s : model.incidence.vertex_springs[i]) {
+      const auto k = static_cast<std::size_t>(s);
+      const auto o = static_cast<std::size_t>(model.springs[2 * k] == v ? model.springs[2 * k + 1] : model.springs[2 * k]);
+      const Eigen::Vector3d d = Eigen::Vector3d(x[3 * o], x[3 * o + 1], x[3 * o + 2]) - xv;
+      const double l = d.norm();
+      if (!(l > 0.0)) continue;
+      const Eigen::Vector3d n = d / l;
+      const double rate = (Eigen::Vector3d(u[3 * o], u[3 * o + 1], u[3 * o + 2]) - uv).dot(n);
+      f += (model.stiffness[k] * (l - model.rest_lengths[k]) + model.damping[k] * rate) * n;
+    }
+    out[j] = f;
   }
-  for_each_term_at(model, detail::tet_terms_view(model), v, x, u,
-                   [&](double s, double e_damped, const Eigen::Vector3d& gv) { f -= s * e_damped * gv; });
-  return f / model.masses[i] + model.options.gravity - model.options.mass_damping * uv;
+  const detail::TetTermsView terms = detail::tet_terms_view(model);
+  if (terms.any()) {
+    // the tets at any of the vertices, each once, in a fixed order (that of the vertices' lists)
+    Marks& seen = scratch().tet_marks;
+    seen.next();
+    for (const int v : vertices)
+      for (const int t : model.incidence.vertex_tets[static_cast<std::size_t>(v)]) {
+        if (!seen.mark(static_cast<std::size_t>(t))) continue;
+        const int* k = model.tets.data() + 4 * static_cast<std::size_t>(t);
+        double f[12] = {};
+        tet_term_forces(terms, t, x, u, f);
+        for (int c = 0; c < 4; ++c)
+          for (std::size_t j = 0; j < vertices.size(); ++j)
+            if (vertices[j] == k[c]) out[j] += Eigen::Vector3d(f[3 * c], f[3 * c + 1], f[3 * c + 2]);
+      }
+  }
+  for (std::size_t j = 0; j < vertices.size(); ++j) {
+    const auto i = static_cast<std::size_t>(vertices[j]);
+    const Eigen::Vector3d uv(u[3 * i], u[3 * i + 1], u[3 * i + 2]);
+    out[j] = model.fixed[i] ? Eigen::Vector3d::Zero()
+                            : Eigen::Vector3d(out[j] / model.masses[i] + model.options.gravity - model.options.mass_damping * uv);
+  }
 }
 
 // Moves the free new vertices of one state to their local dynamic equilibrium, every other vertex
@@ -501,12 +553,19 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     targets.reserve(states.size() * change.added_vertices.size());
     for (const State* s : states)
       for (const AddedVertex& v : change.added_vertices) {
-        Eigen::Vector3d a = Eigen::Vector3d::Zero();
+        int sources[4];
+        double weights[4];
+        int n = 0;
         for (int k = 0; k < 4; ++k)
-          if (v.sources[static_cast<std::size_t>(k)] != kNoId && v.weights[static_cast<std::size_t>(k)] != 0.0)
-            a += v.weights[static_cast<std::size_t>(k)] *
-                 acceleration(model, *s, model.incidence.vertex_slot.at(v.sources[static_cast<std::size_t>(k)]));
-        targets.push_back(a);
+          if (v.sources[static_cast<std::size_t>(k)] != kNoId && v.weights[static_cast<std::size_t>(k)] != 0.0) {
+            sources[n] = model.incidence.vertex_slot.at(v.sources[static_cast<std::size_t>(k)]);
+            weights[n++] = v.weights[static_cast<std::size_t>(k)];
+          }
+        Eigen::Vector3d a[4];
+        accelerations(model, *s, std::span<const int>(sources, static_cast<std::size_t>(n)), a);
+        Eigen::Vector3d target = Eigen::Vector3d::Zero();
+        for (int k = 0; k < n; ++k) target += weights[k] * a[k];
+        targets.push_back(target);
       }
   }
 
