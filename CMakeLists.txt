@@ -99,9 +99,11 @@ target_link_libraries(viscera_collide PUBLIC viscera_core)
 add_library(viscera_sim STATIC src/sim/interaction.cpp src/sim/tool_refinement.cpp src/sim/contact_loop.cpp)
 target_link_libraries(viscera_sim PUBLIC viscera_collide viscera_mesh)
 
-# a small program embedding the core
+# small programs embedding the core: the block sagging; a probe pressed into it while the mesh refines
 add_executable(viscera_example_block examples/block.cpp)
 target_link_libraries(viscera_example_block PRIVATE viscera_core viscera_mesh)
+add_executable(viscera_example_probe examples/probe.cpp)
+target_link_libraries(viscera_example_probe PRIVATE viscera_sim)
 
 if(VISCERA_PYTHON)
   find_package(Python 3.10 COMPONENTS Interpreter Development.Module REQUIRED)
@@ -143,4 +145,5 @@ if(VISCERA_TESTS)
   include(GoogleTest)
   gtest_discover_tests(viscera_tests DISCOVERY_TIMEOUT 60)
   add_test(NAME example_block COMMAND viscera_example_block)
+  add_test(NAME example_probe COMMAND viscera_example_probe)
 endif()
