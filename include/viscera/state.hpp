@@ -15,6 +15,9 @@
 namespace viscera {
 
 // Scratch space of the integrators, sized once per topology so that a step allocates nothing.
+// a tet's 12 x 12 block of the implicit steps' matrix (its own terms'), row-major
+inline constexpr std::size_t kTetBlock = 144;
+
 struct Workspace {
   Buffer<double> force;              // #V x 3 [N]
   Buffer<double> rhs, solution;      // #V x 3, the linear system of a Newton or implicit step
@@ -25,6 +28,9 @@ struct Workspace {
   Buffer<double> trial_positions;    // #V x 3 [m]
   Buffer<double> spring_directions;  // #S x 3, unit vectors at the linearisation point
   Buffer<double> spring_lengths;     // #S
+  // #T x kTetBlock: the Gauss-Newton blocks of the tets' own terms (feature springs, fibres, volume
+  // term) in an implicit step; empty until a state's first implicit step of a model with such terms
+  Buffer<double> tet_blocks;
   int steps_since_stretch_check = 0; // symplectic Euler checks spring stretch every few steps
 
   // the #V x 3 buffers above (for sizing them and checking their sizes)

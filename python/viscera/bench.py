@@ -97,46 +97,55 @@ def bench_step(sizes: list[int], repeats: int, seconds: float,
     return {"benchmark": "step", "integrator": "symplectic_euler", "results": rows}
 
 
-def bench_integrators(sizes: list[int], repeats: int, duration: float, dt_scale: float = 1.0) -> dict:
+# the damping rules each stiffness rule is compared with by --integrators
+INTEGRATOR_DAMPINGS = {"isotropic_fit": consistency.FIT_DAMPING_RULES, "isotropic_fibres": consistency.FIBRE_DAMPING_RULES}
+
+
+def bench_integrators(sizes: list[int], repeats: int, duration: float, dt_scale: float = 1.0,
+                      rules: tuple[tuple[str, float], ...] = (("van_gelder", 0.25),)) -> dict:
     """Wall time to simulate `duration` seconds of the default block with each integrator at `dt_scale`
     times its automatic step, and how far its top-centre trajectory is from a symplectic Euler run at a
-    quarter of the automatic step. A run diverged when the engine's own check raised DivergenceError
+    quarter of the automatic step; for each stiffness rule of `rules` (with its Poisson ratio) and each
+    of its damping rules (paloc, critical and paloc_literal; isotropic_fit: paloc and kelvin_voigt;
+    isotropic_fibres: kelvin_voigt). A run diverged when the engine's own check raised DivergenceError
     (a value not finite, or a spring stretched beyond StepOptions.max_stretch): then its error and wall time are
     null."""
     rows = []
-    for n in sizes:
-        for damping in ("paloc", "critical", "paloc_literal"):
-            model = _block(n, damping)
-            top = consistency.top_centre_index(model.rest_positions, consistency.Block(), f"box{n}")
-            reference_dt = vs.stable_dt(model, "symplectic_euler") / 4
-            ref_t, ref = vs.simulate(model, vs.State(model), vs.StepOptions(dt=reference_dt), duration, [top], 1e-3)
-            for integrator in ("symplectic_euler", "implicit_damping", "implicit_euler"):
-                options = vs.StepOptions(integrator=integrator, dt=dt_scale * vs.stable_dt(model, integrator))
-                walls, times, traj, diverged = [], None, None, None
-                for _ in range(repeats):
-                    state = vs.State(model)
-                    t0 = time.perf_counter()
-                    try:
-                        times, traj = vs.simulate(model, state, options, duration, [top], 1e-3)
-                    except vs.DivergenceError as error:
-                        diverged = error
-                        break
-                    walls.append(time.perf_counter() - t0)
-                error = None
-                if diverged is None:
-                    # against the reference at the same times (samples fall on each run's own steps)
-                    inside = times <= ref_t[-1]
-                    error = float(np.max(np.abs(traj[inside, 0, 2] - np.interp(times[inside], ref_t, ref[:, 0, 2]))))
-                rows.append({
-                    "mesh": f"box{n}", "damping": damping, "integrator": integrator,
-                    "dt_s": options.dt, "wall_s": None if diverged else _summary(walls),
-                    "max_error_m": error, "diverged": diverged is not None,
-                    "diverged_at_s": None if diverged is None else diverged.time,
-                    "sag_scale_m": float(0.1 - ref[-1, 0, 2]),
-                })
-                outcome = f"diverged at t = {diverged.time:.3g} s" if diverged else \
-                    f"{statistics.median(walls):.3f} s, error {error:.2e} m"
-                print(f"box{n} {damping:13s} {integrator:16s} dt {rows[-1]['dt_s']:.2e} s, {outcome}", file=sys.stderr)
+    cases = [(n, stiffness, poisson, damping) for n in sizes for stiffness, poisson in rules
+             for damping in INTEGRATOR_DAMPINGS.get(stiffness, ("paloc", "critical", "paloc_literal"))]
+    for n, stiffness, poisson, damping in cases:
+        model = _block(n, damping, stiffness, poisson)
+        top = consistency.top_centre_index(model.rest_positions, consistency.Block(), f"box{n}")
+        reference_dt = vs.stable_dt(model, "symplectic_euler") / 4
+        ref_t, ref = vs.simulate(model, vs.State(model), vs.StepOptions(dt=reference_dt), duration, [top], 1e-3)
+        for integrator in ("symplectic_euler", "implicit_damping", "implicit_euler"):
+            options = vs.StepOptions(integrator=integrator, dt=dt_scale * vs.stable_dt(model, integrator))
+            walls, times, traj, diverged = [], None, None, None
+            for _ in range(repeats):
+                state = vs.State(model)
+                t0 = time.perf_counter()
+                try:
+                    times, traj = vs.simulate(model, state, options, duration, [top], 1e-3)
+                except vs.DivergenceError as error:
+                    diverged = error
+                    break
+                walls.append(time.perf_counter() - t0)
+            error = None
+            if diverged is None:
+                # against the reference at the same times (samples fall on each run's own steps)
+                inside = times <= ref_t[-1]
+                error = float(np.max(np.abs(traj[inside, 0, 2] - np.interp(times[inside], ref_t, ref[:, 0, 2]))))
+            rows.append({
+                "mesh": f"box{n}", "stiffness": stiffness, "poisson_ratio": poisson, "damping": damping,
+                "integrator": integrator,
+                "dt_s": options.dt, "wall_s": None if diverged else _summary(walls),
+                "max_error_m": error, "diverged": diverged is not None,
+                "diverged_at_s": None if diverged is None else diverged.time,
+                "sag_scale_m": float(0.1 - ref[-1, 0, 2]),
+            })
+            outcome = f"diverged at t = {diverged.time:.3g} s" if diverged else \
+                f"{statistics.median(walls):.3f} s, error {error:.2e} m"
+            print(f"box{n} {stiffness}:{poisson:g} {damping:13s} {integrator:16s} dt {rows[-1]['dt_s']:.2e} s, {outcome}", file=sys.stderr)
     return {"benchmark": "integrators", "duration_s": duration, "dt_scale": dt_scale, "results": rows}
 
 
@@ -185,7 +194,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds", type=number(0.0, 600.0, " s"), default=0.3,
                         help="length of one timed run [s], at most 600 (default 0.3)")
     parser.add_argument("--rules", type=step_rules, default=(("van_gelder", 0.25),),
-                        help="step: comma-separated stiffness rules, each optionally :POISSON (default van_gelder; "
+                        help="step (and --integrators): comma-separated stiffness rules, each optionally :POISSON (default van_gelder; "
                              "e.g. van_gelder,isotropic_fit,isotropic_fit:0.45), timed side by side")
     parser.add_argument("--orders", type=orders, default=("generated",),
                         help=f"step: comma-separated vertex orders, of {', '.join(ORDERS)} (default generated; shuffled "
@@ -197,7 +206,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     sizes = args.sizes
     if args.integrators:
-        result = bench_integrators(sizes or [4, 8], args.repeats, duration=0.2, dt_scale=args.dt_scale)
+        result = bench_integrators(sizes or [4, 8], args.repeats, duration=0.2, dt_scale=args.dt_scale, rules=args.rules)
     else:
         result = bench_step(sizes or [10, 16, 25, 40], args.repeats, args.seconds, args.rules, args.orders)
     result["machine"] = {"python": platform.python_version(), "processor": platform.processor() or platform.machine()}

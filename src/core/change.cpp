@@ -902,6 +902,7 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     for (Buffer<double>* b : s->work.vertex_buffers()) b->edit().resize(nv3);
     s->work.spring_directions.edit().resize(3 * ns);
     s->work.spring_lengths.edit().resize(ns);
+    if (s->work.tet_blocks.size() != 0) s->work.tet_blocks.edit().resize(kTetBlock * u(model.n_tets()));  // (kept for the next implicit step)
     s->topology_id = model.topology_id;
   }
   return {vertex_slots.result(), tet_slots.result(), spring_slots.result(), std::move(targets)};

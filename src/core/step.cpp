@@ -150,8 +150,29 @@ struct SystemMatrix {
   const double* lengths;
   double a_m, a_c, a_k;
   const double* x = nullptr;  // positions of the tets' terms (needed when the model has them)
+  // Where given (#T x kTetBlock, the workspace's), the tets' terms' Gauss-Newton blocks at x, set by
+  // assemble_tet_blocks() and then read by apply() and diagonal(): the terms' gradients are evaluated
+  // once per linear solve, not once per product (a conjugate-gradient solve takes tens of products).
+  double* blocks = nullptr;
   double tet_coefficient() const { return a_k + a_c * m.tet.retardation; }
   double mass_coefficient() const { return a_m + a_c * m.alpha; }
+  bool has_tet_terms() const { return tet_coefficient() > 0.0 && m.tet.any(); }
+
+  // each tet's sum of s g g^T over its terms (g: the term's gradient, 4 corners x 3), unscaled by
+  // tet_coefficient(): a 12 x 12 matrix, row-major (whole, so that its product is plain sums)
+  void assemble_tet_blocks() const {
+    for (int t = 0; t < m.tet.nt; ++t) {
+      double* b = blocks + kTetBlock * static_cast<std::size_t>(t);
+      std::fill(b, b + kTetBlock, 0.0);
+      detail::for_each_tet_term(m.tet, t, x, [&](double s, double, const auto& g) {
+        const double* q = &g[0][0];
+        for (int r = 0; r < 12; ++r) {
+          const double sr = s * q[r];
+          for (int c = 0; c < 12; ++c) b[12 * r + c] += sr * q[c];
+        }
+      });
+    }
+  }
 
   void apply(const double* p, double* y) const {
     for (int i = 0; i < m.nv; ++i)
@@ -173,7 +194,23 @@ struct SystemMatrix {
       }
     }
     const double tk = tet_coefficient();
-    if (tk > 0.0 && m.tet.any())
+    if (has_tet_terms() && blocks != nullptr)
+      for (int t = 0; t < m.tet.nt; ++t) {
+        const int* k = m.tet.tets + 4 * t;
+        const double* b = blocks + kTetBlock * static_cast<std::size_t>(t);
+        double q[12], out[12];
+        for (int c = 0; c < 4; ++c)
+          for (int a = 0; a < 3; ++a) q[3 * c + a] = m.fixed[k[c]] ? 0.0 : p[3 * k[c] + a];
+        // out = B q as a sum of B's columns (its rows: B is symmetric), twelve independent sums
+        // rather than a chain of additions per entry
+        for (int r = 0; r < 12; ++r) out[r] = 0.0;
+        for (int c = 0; c < 12; ++c)
+          for (int r = 0; r < 12; ++r) out[r] += b[12 * c + r] * q[c];
+        for (int c = 0; c < 4; ++c)
+          if (!m.fixed[k[c]])
+            for (int a = 0; a < 3; ++a) y[3 * k[c] + a] += tk * out[3 * c + a];
+      }
+    else if (has_tet_terms())
       for (int t = 0; t < m.tet.nt; ++t) {
         const int* k = m.tet.tets + 4 * t;
         detail::for_each_tet_term(m.tet, t, x, [&](double s, double, const auto& g) {
@@ -243,7 +280,18 @@ struct SystemMatrix {
       }
     }
     const double tk = tet_coefficient();
-    if (tk > 0.0 && m.tet.any())
+    if (has_tet_terms() && blocks != nullptr)
+      for (int t = 0; t < m.tet.nt; ++t) {
+        const int* k = m.tet.tets + 4 * t;
+        const double* b = blocks + kTetBlock * static_cast<std::size_t>(t);
+        for (int c = 0; c < 4; ++c)
+          if (!m.fixed[k[c]])
+            for (int a = 0; a < 3; ++a) {
+              const int r = 3 * c + a;
+              d[3 * k[c] + a] += tk * b[13 * r];  // entry (r, r)
+            }
+      }
+    else if (has_tet_terms())
       for (int t = 0; t < m.tet.nt; ++t) {
         const int* k = m.tet.tets + 4 * t;
         detail::for_each_tet_term(m.tet, t, x, [&](double s, double, const auto& g) {
@@ -305,6 +353,7 @@ Solve preconditioned_cg(int n, const Apply& apply, const Precondition& precondit
 Solve conjugate_gradient(const SystemMatrix& A, const double* b, double* x, Workspace& w, int max_iterations,
                          double tolerance, Poll& poll) {
   const int n = 3 * A.m.nv;
+  if (A.blocks != nullptr && A.has_tet_terms()) A.assemble_tet_blocks();
   double* d = w.diagonal.data();
   A.diagonal(d);
   return preconditioned_cg(
@@ -355,6 +404,16 @@ Faults symplectic_euler(const ModelView& m, State& state, double dt, const StepO
   return faults;
 }
 
+// The workspace's blocks of the tets' terms (SystemMatrix::blocks) where the model has such terms:
+// sized by a state's first implicit step (the only allocation of the hot path, 144 doubles a tet:
+// never made for a state that steps explicitly), kept sized by every mesh change after it
+double* tet_blocks(const ModelView& m, Workspace& w, bool in_matrix) {
+  if (!in_matrix || !m.tet.any()) return nullptr;
+  const std::size_t size = kTetBlock * static_cast<std::size_t>(m.tet.nt);
+  if (w.tet_blocks.size() != size) w.tet_blocks.edit().assign(size, 0.0);
+  return w.tet_blocks.data();
+}
+
 // elastic forces explicit, damping implicit: (M + dt C) v' = M v + dt f_elastic(x), solved into the
 // workspace and committed only once solved (an interrupted solve leaves the state as it was)
 Faults implicit_damping(const ModelView& m, State& state, double dt, const StepOptions& o, Poll& poll, StepInfo& info) {
@@ -367,7 +426,9 @@ Faults implicit_damping(const ModelView& m, State& state, double dt, const StepO
   for (int i = 0; i < m.nv; ++i)
     for (int a = 0; a < 3; ++a) b[3 * i + a] = m.fixed[i] ? 0.0 : m.mass[i] * v[3 * i + a] + dt * f[3 * i + a];
   std::copy(v, v + 3 * m.nv, vs);
-  const SystemMatrix A{m, w.spring_directions.data(), w.spring_lengths.data(), 1.0, dt, 0.0, x};
+  // (the tets' terms are in its matrix only through their damping, kelvin_voigt's)
+  const SystemMatrix A{m, w.spring_directions.data(), w.spring_lengths.data(), 1.0, dt, 0.0, x,
+                       tet_blocks(m, w, m.tet.retardation > 0.0)};
   const Solve solve = conjugate_gradient(A, b, vs, w, o.max_cg_iterations, o.cg_tolerance, poll);
   info.cg_iterations = solve.iterations;
   info.converged = solve.converged;
@@ -411,7 +472,8 @@ Faults implicit_euler(const ModelView& m, State& state, double dt, const StepOpt
   double weights = 0.0;
   for (int i = 0; i < m.nv; ++i) weights += m.mass[i] * m.mass[i] * (m.g[0] * m.g[0] + m.g[1] * m.g[1] + m.g[2] * m.g[2]);
   const double scale = std::max(residual, dt * std::sqrt(weights)) + 1e-300;
-  const SystemMatrix A{m, w.spring_directions.data(), w.spring_lengths.data(), 1.0, dt, dt * dt, w.trial_positions.data()};
+  const SystemMatrix A{m, w.spring_directions.data(), w.spring_lengths.data(), 1.0, dt, dt * dt, w.trial_positions.data(),
+                       tet_blocks(m, w, true)};
   for (int it = 0; it < o.max_newton_iterations && residual > o.newton_tolerance * scale; ++it) {
     // solve A delta = -g at the current iterate (directions were stored by the residual)
     for (int i = 0; i < n; ++i) {

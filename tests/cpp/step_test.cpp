@@ -190,6 +190,40 @@ TEST(Step, ImplicitEulerIsStableAtFiftyTimesTheExplicitLimitAndFindsTheStatics) 
   EXPECT_LT(max_distance(imex, statics), 1e-6);
 }
 
+// The implicit steps' matrix holds the tets' own terms (feature springs, fibres, the volume term) as
+// blocks assembled once per linear solve: with them Newton converges in a few iterations at 50 times
+// the explicit limit, and the run settles at the statics (a wrong block slows or stops Newton).
+TEST(Step, ImplicitEulerWithTetTermsConvergesAndFindsTheStatics) {
+  for (const StiffnessRule rule : {StiffnessRule::isotropic_fit, StiffnessRule::isotropic_fibres}) {
+    const TetMesh mesh = box(4);
+    ModelOptions o = block_options(rule == StiffnessRule::isotropic_fibres ? DampingRule::kelvin_voigt : DampingRule::paloc);
+    o.stiffness = rule;
+    o.material.poisson = 0.45;  // the volume term too
+    for (Eigen::Index v = 0; v < mesh.vertices.rows(); ++v)
+      if (mesh.vertices(v, 2) < 1e-12) o.fixed.push_back(static_cast<int>(v));
+    const Model model = make_model(mesh, o);
+    State statics(model);
+    ASSERT_TRUE(solve_static(model, statics).converged) << name(rule);
+    State implicit(model);
+    StepOptions io;
+    io.integrator = Integrator::implicit_euler;
+    io.dt = 50.0 * model.dt_undamped;
+    int most = 0;
+    for (int i = 0; i < 200; ++i) {
+      const StepInfo info = step(model, implicit, io);
+      ASSERT_TRUE(info.converged) << name(rule) << " step " << i;
+      most = std::max(most, info.newton_iterations);
+    }
+    EXPECT_LE(most, 5) << name(rule);  // (the products recomputed from the terms take 5 and 4 too)
+    EXPECT_LT(max_distance(implicit, statics), 1e-7) << name(rule);
+    // the implicit-damping variant (damping in the matrix, with the tets' terms under kelvin_voigt)
+    State imex(model);
+    StepOptions xo;
+    xo.integrator = Integrator::implicit_damping;
+    for (int i = 0; i < 20; ++i) ASSERT_TRUE(step(model, imex, xo).converged) << name(rule);
+  }
+}
+
 TEST(Step, StaticSolveBalancesTheForces) {
   const Model model = block(combined(2), DampingRule::paloc);
   State s(model);

@@ -66,6 +66,17 @@ def test_bench_refine_and_step_take_isotropic_fibres():
     assert {row["stiffness"] for row in json.loads(result.stdout)["results"]} == {"isotropic_fit", "isotropic_fibres"}
 
 
+def test_bench_integrators_take_rules():
+    result = viscera("bench", "step", "--integrators", "--sizes", "2", "--repeats", "1", "--rules",
+                     "isotropic_fit:0.45,isotropic_fibres")
+    assert result.returncode == 0, result.stderr
+    rows = json.loads(result.stdout)["results"]
+    # each rule with its damping rules, each with the three integrators
+    assert sorted({(r["stiffness"], r["poisson_ratio"], r["damping"]) for r in rows}) == [
+        ("isotropic_fibres", 0.25, "kelvin_voigt"), ("isotropic_fit", 0.45, "kelvin_voigt"), ("isotropic_fit", 0.45, "paloc")]
+    assert len(rows) == 9 and all(not r["diverged"] and r["max_error_m"] < 1e-3 for r in rows)
+
+
 def test_bench_refine_prints_json_for_a_rule():
     result = viscera("bench", "refine", "--n", "3", "--samples", "20", "--repeats", "1", "--stiffness", "isotropic_fit:0.45")
     assert result.returncode == 0, result.stderr
