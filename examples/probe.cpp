@@ -69,6 +69,10 @@ int main() {
   const LoopRecord record = run_contact_loop(interaction, path, &refinement, loop);
   done = true;
   device.join();
+  if (record.size() == 0) {
+    std::fprintf(stderr, "the loop ran no iteration\n");
+    return 1;
+  }
 
   const auto [fewest, most] = std::minmax_element(record.vertices.begin(), record.vertices.end());
   const std::size_t last = record.size() - 1;

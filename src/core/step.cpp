@@ -150,13 +150,25 @@ struct SystemMatrix {
   const double* lengths;
   double a_m, a_c, a_k;
   const double* x = nullptr;  // positions of the tets' terms (needed when the model has them)
-  // Where given (#T x kTetBlock, the workspace's), the tets' terms' Gauss-Newton blocks at x, set by
-  // assemble_tet_blocks() and then read by apply() and diagonal(): the terms' gradients are evaluated
-  // once per linear solve, not once per product (a conjugate-gradient solve takes tens of products).
+  // With the tets' terms in the matrix (has_tet_terms), their Gauss-Newton blocks at x (#T x kTetBlock,
+  // the workspace's: with_tet_blocks), set by assemble_tet_blocks() at the start of each solve and read
+  // by apply(), diagonal() and lower_triplets(): the terms' gradients are evaluated once per linear
+  // solve, not once per product (a conjugate-gradient solve takes tens of products).
   double* blocks = nullptr;
   double tet_coefficient() const { return a_k + a_c * m.tet.retardation; }
   double mass_coefficient() const { return a_m + a_c * m.alpha; }
   bool has_tet_terms() const { return tet_coefficient() > 0.0 && m.tet.any(); }
+
+  // the matrix with its blocks in the workspace where it has the tets' terms: sized by a state's first
+  // implicit step (the only allocation of the hot path, 144 doubles a tet: never made for a state that
+  // steps explicitly), kept sized by every mesh change after it
+  SystemMatrix& with_tet_blocks(Workspace& w) {
+    if (!has_tet_terms()) return *this;
+    const std::size_t size = kTetBlock * static_cast<std::size_t>(m.tet.nt);
+    if (w.tet_blocks.size() != size) w.tet_blocks.edit().assign(size, 0.0);
+    blocks = w.tet_blocks.data();
+    return *this;
+  }
 
   // each tet's sum of s g g^T over its terms (g: the term's gradient, 4 corners x 3), unscaled by
   // tet_coefficient(): a 12 x 12 matrix, row-major (whole, so that its product is plain sums)
@@ -194,7 +206,7 @@ struct SystemMatrix {
       }
     }
     const double tk = tet_coefficient();
-    if (has_tet_terms() && blocks != nullptr)
+    if (has_tet_terms())
       for (int t = 0; t < m.tet.nt; ++t) {
         const int* k = m.tet.tets + 4 * t;
         const double* b = blocks + kTetBlock * static_cast<std::size_t>(t);
@@ -209,18 +221,6 @@ struct SystemMatrix {
         for (int c = 0; c < 4; ++c)
           if (!m.fixed[k[c]])
             for (int a = 0; a < 3; ++a) y[3 * k[c] + a] += tk * out[3 * c + a];
-      }
-    else if (has_tet_terms())
-      for (int t = 0; t < m.tet.nt; ++t) {
-        const int* k = m.tet.tets + 4 * t;
-        detail::for_each_tet_term(m.tet, t, x, [&](double s, double, const auto& g) {
-          double gp = 0.0;
-          for (int c = 0; c < 4; ++c)
-            if (!m.fixed[k[c]]) gp += g[c][0] * p[3 * k[c]] + g[c][1] * p[3 * k[c] + 1] + g[c][2] * p[3 * k[c] + 2];
-          for (int c = 0; c < 4; ++c)
-            if (!m.fixed[k[c]])
-              for (int a = 0; a < 3; ++a) y[3 * k[c] + a] += tk * s * gp * g[c][a];
-        });
       }
   }
 
@@ -248,22 +248,18 @@ struct SystemMatrix {
         }
     }
     const double tk = tet_coefficient();
-    if (tk > 0.0 && m.tet.any())
+    if (has_tet_terms()) {
+      assemble_tet_blocks();
       for (int t = 0; t < m.tet.nt; ++t) {
         const int* k = m.tet.tets + 4 * t;
-        double local[12][12] = {};
-        detail::for_each_tet_term(m.tet, t, x, [&](double s, double, const auto& g) {
-          for (int c = 0; c < 4; ++c)
-            for (int a = 0; a < 3; ++a)
-              for (int d = 0; d < 4; ++d)
-                for (int b = 0; b < 3; ++b) local[3 * c + a][3 * d + b] += tk * s * g[c][a] * g[d][b];
-        });
+        const double* b = blocks + kTetBlock * static_cast<std::size_t>(t);
         for (int c = 0; c < 4; ++c)
           for (int d = 0; d < 4; ++d)
             if (!m.fixed[k[c]] && !m.fixed[k[d]])
               for (int a = 0; a < 3; ++a)
-                for (int b = 0; b < 3; ++b) add(k[c], k[d], a, b, local[3 * c + a][3 * d + b]);
+                for (int e = 0; e < 3; ++e) add(k[c], k[d], a, e, tk * b[12 * (3 * c + a) + 3 * d + e]);
       }
+    }
   }
 
   void diagonal(double* d) const {
@@ -280,7 +276,7 @@ struct SystemMatrix {
       }
     }
     const double tk = tet_coefficient();
-    if (has_tet_terms() && blocks != nullptr)
+    if (has_tet_terms())
       for (int t = 0; t < m.tet.nt; ++t) {
         const int* k = m.tet.tets + 4 * t;
         const double* b = blocks + kTetBlock * static_cast<std::size_t>(t);
@@ -290,15 +286,6 @@ struct SystemMatrix {
               const int r = 3 * c + a;
               d[3 * k[c] + a] += tk * b[13 * r];  // entry (r, r)
             }
-      }
-    else if (has_tet_terms())
-      for (int t = 0; t < m.tet.nt; ++t) {
-        const int* k = m.tet.tets + 4 * t;
-        detail::for_each_tet_term(m.tet, t, x, [&](double s, double, const auto& g) {
-          for (int c = 0; c < 4; ++c)
-            if (!m.fixed[k[c]])
-              for (int a = 0; a < 3; ++a) d[3 * k[c] + a] += tk * s * g[c][a] * g[c][a];
-        });
       }
   }
 };
@@ -353,7 +340,7 @@ Solve preconditioned_cg(int n, const Apply& apply, const Precondition& precondit
 Solve conjugate_gradient(const SystemMatrix& A, const double* b, double* x, Workspace& w, int max_iterations,
                          double tolerance, Poll& poll) {
   const int n = 3 * A.m.nv;
-  if (A.blocks != nullptr && A.has_tet_terms()) A.assemble_tet_blocks();
+  if (A.has_tet_terms()) A.assemble_tet_blocks();
   double* d = w.diagonal.data();
   A.diagonal(d);
   return preconditioned_cg(
@@ -404,16 +391,6 @@ Faults symplectic_euler(const ModelView& m, State& state, double dt, const StepO
   return faults;
 }
 
-// The workspace's blocks of the tets' terms (SystemMatrix::blocks) where the model has such terms:
-// sized by a state's first implicit step (the only allocation of the hot path, 144 doubles a tet:
-// never made for a state that steps explicitly), kept sized by every mesh change after it
-double* tet_blocks(const ModelView& m, Workspace& w, bool in_matrix) {
-  if (!in_matrix || !m.tet.any()) return nullptr;
-  const std::size_t size = kTetBlock * static_cast<std::size_t>(m.tet.nt);
-  if (w.tet_blocks.size() != size) w.tet_blocks.edit().assign(size, 0.0);
-  return w.tet_blocks.data();
-}
-
 // elastic forces explicit, damping implicit: (M + dt C) v' = M v + dt f_elastic(x), solved into the
 // workspace and committed only once solved (an interrupted solve leaves the state as it was)
 Faults implicit_damping(const ModelView& m, State& state, double dt, const StepOptions& o, Poll& poll, StepInfo& info) {
@@ -427,8 +404,8 @@ Faults implicit_damping(const ModelView& m, State& state, double dt, const StepO
     for (int a = 0; a < 3; ++a) b[3 * i + a] = m.fixed[i] ? 0.0 : m.mass[i] * v[3 * i + a] + dt * f[3 * i + a];
   std::copy(v, v + 3 * m.nv, vs);
   // (the tets' terms are in its matrix only through their damping, kelvin_voigt's)
-  const SystemMatrix A{m, w.spring_directions.data(), w.spring_lengths.data(), 1.0, dt, 0.0, x,
-                       tet_blocks(m, w, m.tet.retardation > 0.0)};
+  const SystemMatrix A =
+      SystemMatrix{m, w.spring_directions.data(), w.spring_lengths.data(), 1.0, dt, 0.0, x}.with_tet_blocks(w);
   const Solve solve = conjugate_gradient(A, b, vs, w, o.max_cg_iterations, o.cg_tolerance, poll);
   info.cg_iterations = solve.iterations;
   info.converged = solve.converged;
@@ -472,8 +449,9 @@ Faults implicit_euler(const ModelView& m, State& state, double dt, const StepOpt
   double weights = 0.0;
   for (int i = 0; i < m.nv; ++i) weights += m.mass[i] * m.mass[i] * (m.g[0] * m.g[0] + m.g[1] * m.g[1] + m.g[2] * m.g[2]);
   const double scale = std::max(residual, dt * std::sqrt(weights)) + 1e-300;
-  const SystemMatrix A{m, w.spring_directions.data(), w.spring_lengths.data(), 1.0, dt, dt * dt, w.trial_positions.data(),
-                       tet_blocks(m, w, true)};
+  const SystemMatrix A =
+      SystemMatrix{m, w.spring_directions.data(), w.spring_lengths.data(), 1.0, dt, dt * dt, w.trial_positions.data()}
+          .with_tet_blocks(w);
   for (int it = 0; it < o.max_newton_iterations && residual > o.newton_tolerance * scale; ++it) {
     // solve A delta = -g at the current iterate (directions were stored by the residual)
     for (int i = 0; i < n; ++i) {
@@ -687,10 +665,9 @@ StaticInfo solve_static(const Model& model, State& state, const StaticOptions& o
 
   const double* zero_v = w.velocity_iterate.data();
   std::fill(w.velocity_iterate.begin(), w.velocity_iterate.end(), 0.0);
-  const SystemMatrix K{m, w.spring_directions.data(), w.spring_lengths.data(), 0.0, 0.0, 1.0, x};
+  const SystemMatrix K = SystemMatrix{m, w.spring_directions.data(), w.spring_lengths.data(), 0.0, 0.0, 1.0, x}.with_tet_blocks(w);
   StaticInfo info;
-  // Newton directions by CG on the assembled matrix (its sparse product: K's matrix-free apply, which
-  // recomputes the tets' gradients, made the solve 2.4 times slower), preconditioned with its
+  // Newton directions by CG on the assembled matrix, preconditioned with its
   // incomplete Cholesky factorisation (Eigen's, its pattern analysed once), Jacobi where that fails:
   // the tets' terms (isotropic_fit's feature springs, the volume term) condition the matrix too
   // badly for Jacobi (the organ scenario's 3,756-vertex isotropic_fit model: 82 s of set-up before,

@@ -125,15 +125,17 @@ void add_batches(const TetTermsView& m, int begin, int batches, const double* x,
         const V s = modulus / rest;
         along += (kElastic ? s * (volume - rest) : zero) + (kDamped ? beta * s * volume_rate : zero);
       }
-      const V gap = ratio * rest - volume;
-      const M active = (M)(gap > zero);
-      bool compressed = false;  // (rarely: the divisions below are skipped for a batch it spares)
-      for (int l = 0; l < W; ++l) compressed = compressed || active[l] != 0;
-      if (barrier && compressed) {  // the inversion barrier (add_tet_forces), d = ratio V0 - V where positive, 0 elsewhere
-        const V d = (V)((M)gap & active);
-        const V c = ratio * rest, inverse = one / (d + c);
-        const V s = barrier_modulus / rest, e = d * d * inverse, slope = d * (d + c + c) * inverse * inverse;
-        along += (kElastic ? -(s * e * slope) : zero) + (kDamped ? beta * s * slope * slope * volume_rate : zero);
+      if (barrier) {  // the inversion barrier (add_tet_forces), d = ratio V0 - V where positive, 0 elsewhere
+        const V gap = ratio * rest - volume;
+        const M active = (M)(gap > zero);
+        bool compressed = false;  // (rarely: the divisions below are skipped for a batch it spares)
+        for (int l = 0; l < W; ++l) compressed = compressed || active[l] != 0;
+        if (compressed) {
+          const V d = (V)((M)gap & active);
+          const V c = ratio * rest, inverse = one / (d + c);
+          const V s = barrier_modulus / rest, e = d * d * inverse, slope = d * (d + c + c) * inverse * inverse;
+          along += (kElastic ? -(s * e * slope) : zero) + (kDamped ? beta * s * slope * slope * volume_rate : zero);
+        }
       }
     }
     V out[4][3];  // the corner forces of the batch

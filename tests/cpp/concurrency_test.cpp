@@ -62,21 +62,27 @@ TEST(Concurrency, ThreadChangesTheMeshWhileOthersStep) {
   State state(model);
   State other(model);
   std::atomic<bool> done{false};
-  std::atomic<int> refused{0};
+  std::atomic<int> refused{0}, other_steps{0};
   std::thread stepper([&] {
     while (!done) step(model, state, fixed_step(1e-4));
   });
-  std::thread other_stepper([&] {  // its state is left behind by the first change: refused, then reset
+  std::thread other_stepper([&] {  // its state is left behind by each change: refused, then reset
     while (!done) {
       try {
         step(model, other, fixed_step(1e-4));
+        ++other_steps;
       } catch (const std::invalid_argument&) {
         ++refused;
         reset(model, other);
       }
     }
   });
-  for (int k = 0; k < 20; ++k) test::insert_centroid(model, state, k);
+  for (int k = 0; k < 20; ++k) {
+    // the other state has stepped since the last change (so that a refusal must follow this one,
+    // however the threads are scheduled)
+    for (const int seen = other_steps.load(); other_steps.load() == seen;) std::this_thread::yield();
+    test::insert_centroid(model, state, k);
+  }
   done = true;
   stepper.join();
   other_stepper.join();
