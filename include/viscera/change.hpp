@@ -64,7 +64,14 @@ enum class Transfer {
                 // equilibrium with every other vertex held: the forces on each (springs, damping,
                 // gravity) give it the acceleration interpolated from its sources, so that it moves
                 // with its surroundings (at rest: its static equilibrium). An interpolated vertex is
-                // not where the finer mesh wants it: its springs would start stretched
+                // not where the finer mesh wants it: its springs would start stretched. A removal's
+                // ring (the kept free vertices of the removed vertex's tets), whose masses and
+                // springs change, is relaxed the same way towards the acceleration field around it
+                // before the change (the affine least-squares fit over those tets' corners: the
+                // finer mesh's short modes left out). The coarser mesh cannot hold the finer one's
+                // field, so its kept vertices must be placed anew; an insertion needs no such step,
+                // the finer mesh holding the coarser one's field. A vertex under an external force
+                // is not moved.
 };
 Transfer transfer_from_name(std::string_view name);  // throws std::invalid_argument
 const char* name(Transfer transfer);
@@ -72,8 +79,11 @@ const char* name(Transfer transfer);
 struct TransferOptions {
   Transfer transfer = Transfer::relax;
   int relax_sweeps = 8;   // Newton sweeps over the new vertices of one change (a 3x3 solve per vertex)
-  // A call that adds many vertices (Multiresolution) relaxes them together at its end, each with
-  // the others free: the relaxation of one insertion is stale once its neighbours are inserted.
+  // Newton sweeps over a removal's ring (each costs about what the model update of a removal does
+  // under eq. 2, several times that under isotropic_fit: `viscera bench refine`); 0: no ring
+  int ring_sweeps = 2;
+  // A call that makes many changes (Multiresolution) relaxes their new vertices and rings together at
+  // its end, each with the others free: the relaxation of one change is stale once its neighbours change.
   int batch_sweeps = 32;
 };
 
@@ -89,6 +99,10 @@ struct ChangeMaps {
   // with Transfer::relax: the acceleration [m/s^2] each new vertex was relaxed towards, per state
   // (state s, added vertex k at s * #added + k), for relax_vertices
   std::vector<Eigen::Vector3d> accelerations;
+  // with Transfer::relax: a removal's ring (ids; see Transfer::relax) and the accelerations it was
+  // relaxed towards (state s, ring vertex k at s * #ring + k)
+  std::vector<std::uint64_t> ring;
+  std::vector<Eigen::Vector3d> ring_accelerations;
 };
 
 // Applies a change to the model and carries every state in `states` through it: new vertices get

@@ -80,22 +80,30 @@ class Multiresolution:
         0 means 1e-3 of the mesh's bounding-box diagonal.
     transfer : 'relax' or 'interpolate'
         'interpolate' places a new vertex by barycentric interpolation in its rest tet (the paper);
-        'relax' (default) then relaxes it to its local static equilibrium with the other vertices
-        held, so that the change adds no elastic energy from springs that start stretched.
-    relax_sweeps, batch_sweeps : int
-        Gauss-Seidel sweeps of that relaxation: over the vertices of one insertion, and over all the
-        vertices that one call inserted, together, at its end.
+        'relax' (default) then relaxes it to its local dynamic equilibrium with the other vertices
+        held (the forces on it give it the acceleration interpolated from its sources: at rest, its
+        static equilibrium), so that the change adds no elastic energy from springs that start
+        stretched; and relaxes a removal's ring (the kept vertices of the removed vertex's tets,
+        whose masses and springs change: the coarser mesh cannot hold the finer one's field) towards
+        the affine least-squares fit of the accelerations [m/s^2] around it before the change (the
+        finer mesh's short modes left out). A vertex under an external force is not moved.
+        'interpolate' moves no kept vertex.
+    relax_sweeps, ring_sweeps, batch_sweeps : int
+        Gauss-Seidel sweeps of that relaxation: over the new vertices of one insertion, over the
+        ring of one removal (0: no ring relaxed; each sweep costs about what the removal's model
+        update does under eq. 2, several times that under isotropic_fit), and over all the new
+        vertices and rings of one call, together, at its end.
     """
 
     def __init__(self, model, states=(), *, min_edge_length=0.0, max_split_depth=4, transfer="relax",
-                 relax_sweeps=8, batch_sweeps=32):
+                 relax_sweeps=8, ring_sweeps=2, batch_sweeps=32):
         if transfer not in TRANSFERS:
             raise ValueError(f"transfer must be one of {', '.join(TRANSFERS)}, got {transfer!r}")
         states = list(states)
         self._model = model
         self._states = list(states)
         self._impl = _Multiresolution(model, states, float(min_edge_length), int(max_split_depth), transfer,
-                                      int(relax_sweeps), int(batch_sweeps))
+                                      int(relax_sweeps), int(ring_sweeps), int(batch_sweeps))
 
     def _follow(self, interaction):
         """Passes every later change to an Interaction (kept alive as long as this object)."""

@@ -483,6 +483,49 @@ void accelerations(const Model& model, const State& state, std::span<const int> 
   }
 }
 
+// The acceleration field [m/s^2] a removal's ring is relaxed towards: the affine field that fits the
+// accelerations a of the patch's vertices (the removed tets' corners) best in the mass-weighted least
+// squares, as a function of the rest position. Not the ring's own accelerations: on a finer mesh those
+// carry its short modes too, and a vertex of the coarser mesh relaxed towards them moves
+// (omega_fine / omega_coarse)^2 times as far, which turns that vibration into a static offset (the
+// online study's coarsening jump under isotropic_fit was 4.9 % so, against 1.0 % with the fit). The fit keeps what
+// either mesh carries, and exactly a uniform or affine acceleration (a falling, spinning or uniformly
+// accelerating body); the patch's mean acceleration where its rest positions are flat.
+struct AffineField {
+  Eigen::Vector3d mean = Eigen::Vector3d::Zero(), centre = Eigen::Vector3d::Zero();
+  Eigen::Matrix3d gradient_t = Eigen::Matrix3d::Zero();  // transposed
+  Eigen::Vector3d operator()(const Eigen::Vector3d& rest) const { return mean + gradient_t.transpose() * (rest - centre); }
+};
+AffineField smooth_accelerations(const Model& model, std::span<const int> patch, std::span<const Eigen::Vector3d> a) {
+  const auto rest = [&](int v) {
+    const auto i = 3 * static_cast<std::size_t>(v);
+    return Eigen::Vector3d(model.rest_positions[i], model.rest_positions[i + 1], model.rest_positions[i + 2]);
+  };
+  AffineField field;
+  double mass = 0.0;
+  for (std::size_t j = 0; j < patch.size(); ++j) {
+    const double m = model.masses[static_cast<std::size_t>(patch[j])];
+    mass += m;
+    field.centre += m * rest(patch[j]);
+    field.mean += m * a[j];
+  }
+  field.centre /= mass;
+  field.mean /= mass;
+  // the gradient from the weighted normal equations of the centred positions
+  Eigen::Matrix3d xx = Eigen::Matrix3d::Zero(), xa = Eigen::Matrix3d::Zero();
+  double extent = 0.0;
+  for (std::size_t j = 0; j < patch.size(); ++j) {
+    const double m = model.masses[static_cast<std::size_t>(patch[j])];
+    const Eigen::Vector3d d = rest(patch[j]) - field.centre;
+    xx += m * d * d.transpose();
+    xa += m * d * (a[j] - field.mean).transpose();
+    extent = std::max(extent, d.squaredNorm());
+  }
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eigen(xx);
+  if (eigen.eigenvalues()[0] > 1e-6 * mass * extent) field.gradient_t = xx.ldlt().solve(xa);
+  return field;
+}
+
 // Moves the free new vertices of one state to their local dynamic equilibrium, every other vertex
 // held: the spring, damping and gravity forces on each give it the acceleration `target` (the one
 // interpolated from its sources, so that it moves with its surroundings; at rest, its static
@@ -543,6 +586,7 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     if (s != nullptr && std::none_of(state_guards.begin(), state_guards.end(), [&](auto& g) { return g.mutex() == &s->lock; }))
       state_guards.emplace_back(s->lock);
   if (options.relax_sweeps < 0 || options.relax_sweeps > 1000) refuse("relax_sweeps must be in [0, 1000]");
+  if (options.ring_sweeps < 0 || options.ring_sweeps > 1000) refuse("ring_sweeps must be in [0, 1000]");
   if (!model.incidence.built) detail::build_incidence(model);
   check_change(model, states, change);
 
@@ -567,6 +611,46 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
         for (int k = 0; k < n; ++k) target += weights[k] * a[k];
         targets.push_back(target);
       }
+  }
+  // with relax, a removal's ring: the kept free vertices of the removed vertices' tets, whose masses
+  // and springs change, relaxed after the change towards the smoothed acceleration field around
+  // them before it (ring_targets, state-major). Vertices under an external force stay where they
+  // are, and out of the fit. (An insertion needs none: the finer mesh holds the coarser one's
+  // field, and only the new vertices must be placed.)
+  std::vector<std::uint64_t> ring_ids;
+  std::vector<Eigen::Vector3d> ring_targets;
+  if (options.transfer == Transfer::relax && options.ring_sweeps > 0 && !change.removed_vertices.empty()) {
+    std::vector<int> patch, ring;  // the removed tets' corners but those under a force; the kept free ones
+    const auto loaded = [&](int v) {
+      for (const State* s : states)
+        for (int c = 0; c < 3; ++c)
+          if (s->external_forces[3 * static_cast<std::size_t>(v) + static_cast<std::size_t>(c)] != 0.0) return true;
+      return false;
+    };
+    for (const std::uint64_t id : change.removed_tets) {
+      const int* k = model.tets.data() + 4 * static_cast<std::size_t>(model.incidence.tet_slot.at(id));
+      for (int c = 0; c < 4; ++c) {
+        if (std::find(patch.begin(), patch.end(), k[c]) != patch.end() || loaded(k[c])) continue;
+        patch.push_back(k[c]);
+        const std::uint64_t vid = model.vertex_ids[static_cast<std::size_t>(k[c])];
+        if (model.fixed[static_cast<std::size_t>(k[c])] ||
+            std::find(change.removed_vertices.begin(), change.removed_vertices.end(), vid) != change.removed_vertices.end())
+          continue;
+        ring.push_back(k[c]);
+        ring_ids.push_back(vid);
+      }
+    }
+    ring_targets.resize(states.size() * ring.size());
+    std::vector<Eigen::Vector3d> a(patch.size());
+    for (std::size_t s = 0; s < states.size() && !patch.empty(); ++s) {
+      accelerations(model, *states[s], patch, a.data());
+      const AffineField field = smooth_accelerations(model, patch, a);
+      for (std::size_t j = 0; j < ring.size(); ++j) {
+        const auto i = 3 * static_cast<std::size_t>(ring[j]);
+        ring_targets[s * ring.size() + j] =
+            field(Eigen::Vector3d(model.rest_positions[i], model.rest_positions[i + 1], model.rest_positions[i + 2]));
+      }
+    }
   }
 
   Incidence& in = model.incidence;
@@ -890,10 +974,17 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   detail::stable_steps(in.row_stiffness.max(), in.row_damping.max() + detail::mass_damping_row(model), model.dt_undamped,
                        model.dt_damped);
 
-  // the new vertices' positions relaxed, in every state
+  // the new vertices' positions relaxed, in every state, and a removal's ring
   if (options.transfer == Transfer::relax && !new_vertices.empty())
     for (std::size_t s = 0; s < states.size(); ++s)
       relax(model, *states[s], new_vertices, targets.data() + s * change.added_vertices.size(), options.relax_sweeps);
+  if (!ring_ids.empty()) {
+    std::vector<int> ring;
+    ring.reserve(ring_ids.size());
+    for (const std::uint64_t id : ring_ids) ring.push_back(in.vertex_slot.at(id));
+    for (std::size_t s = 0; s < states.size(); ++s)
+      relax(model, *states[s], ring, ring_targets.data() + s * ring.size(), options.ring_sweeps);
+  }
 
   // workspaces sized anew (scratch: contents need not survive), a new topology for all
   const std::size_t nv3 = 3 * u(model.n_vertices()), ns = u(model.n_springs());
@@ -905,7 +996,8 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     if (s->work.tet_blocks.size() != 0) s->work.tet_blocks.edit().resize(kTetBlock * u(model.n_tets()));  // (kept for the next implicit step)
     s->topology_id = model.topology_id;
   }
-  return {vertex_slots.result(), tet_slots.result(), spring_slots.result(), std::move(targets)};
+  return {vertex_slots.result(), tet_slots.result(), spring_slots.result(), std::move(targets), std::move(ring_ids),
+          std::move(ring_targets)};
 }
 
 void relax_vertices(Model& model, std::span<State* const> states, std::span<const std::uint64_t> vertex_ids,

@@ -136,7 +136,7 @@ ChangeMaps renumber(Model& model, std::span<State* const> states) {
     permute(s->external_forces, vertex_order, 3);
     s->topology_id = model.topology_id;  // (the workspace is scratch of the same sizes)
   }
-  return {moves(vertex_new), moves(tet_new), moves(spring_new), {}};
+  return {moves(vertex_new), moves(tet_new), moves(spring_new), {}, {}, {}};
 }
 
 }  // namespace viscera

@@ -15,6 +15,7 @@
 #include <sstream>
 #include <stdexcept>
 #include <unordered_map>
+#include <unordered_set>
 
 #include <Eigen/Dense>
 
@@ -81,8 +82,12 @@ class Multiresolution::Call {
     stats.add(r.status);
     if (r.ok()) {
       const ChangeMaps maps = m_.apply(r.change, &stats.model_microseconds);
+      ++relaxed_changes_;
       added_.push_back(r.vertex);
-      targets_.push_back(maps.accelerations);
+      if (relaxed_.insert(r.vertex).second) {
+        relax_ids_.push_back(r.vertex);
+        targets_.push_back(maps.accelerations);
+      }
     }
     return r;
   }
@@ -98,17 +103,34 @@ class Multiresolution::Call {
     RemoveResult r = m_.mesh_.remove(id);
     stats.mesh_microseconds += since(start);
     stats.add(r.status);
-    if (r.ok()) m_.apply(r.change, &stats.model_microseconds);
+    if (r.ok()) {
+      const ChangeMaps maps = m_.apply(r.change, &stats.model_microseconds);
+      ++relaxed_changes_;
+      collect_ring(maps);
+    }
     return r;
   }
+  // a removal's ring, each vertex with the acceleration of its first change in this call
+  void collect_ring(const ChangeMaps& maps) {
+    const std::size_t nr = maps.ring.size();
+    for (std::size_t k = 0; k < nr; ++k) {
+      if (!relaxed_.insert(maps.ring[k]).second) continue;
+      relax_ids_.push_back(maps.ring[k]);
+      std::vector<Eigen::Vector3d> per_state;
+      for (std::size_t s = 0; s < m_.states_.size() && s * nr + k < maps.ring_accelerations.size(); ++s)
+        per_state.push_back(maps.ring_accelerations[s * nr + k]);
+      targets_.push_back(std::move(per_state));
+    }
+  }
   OperationStats finish() {
-    // the vertices this call added, relaxed together (each insertion relaxed its own alone)
-    if (m_.transfer.transfer == Transfer::relax && added_.size() > 1 && m_.transfer.batch_sweeps > 0) {
-      const std::size_t ns = m_.states_.size(), nv = added_.size();
+    // the vertices this call added and the rings of its removals, relaxed together (each change relaxed
+    // its own alone)
+    if (m_.transfer.transfer == Transfer::relax && relaxed_changes_ > 1 && m_.transfer.batch_sweeps > 0) {
+      const std::size_t ns = m_.states_.size(), nv = relax_ids_.size();
       std::vector<Eigen::Vector3d> accelerations(ns * nv, Eigen::Vector3d::Zero());
       for (std::size_t k = 0; k < nv; ++k)
         for (std::size_t s = 0; s < ns && s < targets_[k].size(); ++s) accelerations[s * nv + k] = targets_[k][s];
-      relax_vertices(m_.model_, m_.states_, added_, accelerations, m_.transfer.batch_sweeps);
+      relax_vertices(m_.model_, m_.states_, relax_ids_, accelerations, m_.transfer.batch_sweeps);
     }
     stats.added_vertices = added_;
     stats.microseconds = elapsed();
@@ -137,7 +159,12 @@ class Multiresolution::Call {
   Clock::time_point start_;
   long operations_ = 0;
   std::vector<std::uint64_t> added_;                  // vertices inserted by this call
-  std::vector<std::vector<Eigen::Vector3d>> targets_;  // and the accelerations they were relaxed to, per state
+  // the vertices its changes relaxed (inserted ones, removals' rings), each once, and the accelerations
+  // they were first relaxed to, per state
+  std::vector<std::uint64_t> relax_ids_;
+  std::vector<std::vector<Eigen::Vector3d>> targets_;
+  std::unordered_set<std::uint64_t> relaxed_;
+  int relaxed_changes_ = 0;  // changes that relaxed vertices
 };
 
 Multiresolution::Multiresolution(Model& model, std::vector<State*> states, const LiveMeshOptions& mesh_options,
@@ -146,6 +173,7 @@ Multiresolution::Multiresolution(Model& model, std::vector<State*> states, const
   for (const State* s : states_)
     if (s == nullptr) throw std::invalid_argument("Multiresolution: a state is null");
   if (transfer.relax_sweeps < 0 || transfer.relax_sweeps > 1000) throw std::invalid_argument("relax_sweeps must be in [0, 1000]");
+  if (transfer.ring_sweeps < 0 || transfer.ring_sweeps > 1000) throw std::invalid_argument("ring_sweeps must be in [0, 1000]");
   if (transfer.batch_sweeps < 0 || transfer.batch_sweeps > 10000) throw std::invalid_argument("batch_sweeps must be in [0, 10000]");
   const MeshChange initial = mesh_.initial_change();
   if (initial.empty()) {

@@ -183,18 +183,20 @@ void bind_multires(nb::module_& m) {
       .def(
           "__init__",
           [](PyMultires* self, Model& model, std::vector<State*> states, double min_edge_length, int max_split_depth,
-             const std::string& transfer, int relax_sweeps, int batch_sweeps) {
+             const std::string& transfer, int relax_sweeps, int ring_sweeps, int batch_sweeps) {
             LiveMeshOptions mesh;
             mesh.min_edge_length = min_edge_length;
             mesh.max_split_depth = max_split_depth;
             TransferOptions t;
             t.transfer = transfer_from_name(transfer);
             t.relax_sweeps = relax_sweeps;
+            t.ring_sweeps = ring_sweeps;
             t.batch_sweeps = batch_sweeps;
             nb::gil_scoped_release release;
             new (self) PyMultires(model, std::move(states), mesh, t);
           },
-          "model"_a, "states"_a, "min_edge_length"_a, "max_split_depth"_a, "transfer"_a, "relax_sweeps"_a, "batch_sweeps"_a)
+          "model"_a, "states"_a, "min_edge_length"_a, "max_split_depth"_a, "transfer"_a, "relax_sweeps"_a, "ring_sweeps"_a,
+          "batch_sweeps"_a)
       .def("attach", [](PyMultires& p, State& s) { p.multires.attach(s); }, nb::call_guard<nb::gil_scoped_release>())
       .def("detach", [](PyMultires& p, const State& s) { p.multires.detach(s); }, nb::call_guard<nb::gil_scoped_release>())
       .def_prop_rw(

@@ -6,6 +6,7 @@
 
 #include <cmath>
 #include <cstdlib>
+#include <map>
 #include <numeric>
 #include <random>
 #include <atomic>
@@ -132,6 +133,78 @@ TEST(LiveMesh, RemovalRestoresAndReferenceVerticesStay) {
   validate(model);
   const std::vector<std::uint64_t> reference = {0, 1};
   EXPECT_EQ(multires.remove(reference).reference, 2);
+}
+
+// The accelerations [m/s^2] of the given slots from rest: one symplectic Euler step of 1e-8 s gives
+// v = a dt (a copy of the state is stepped).
+std::vector<double> accelerations_from_rest(const Model& model, const State& state, const std::vector<int>& slots) {
+  State probe(model);
+  copy_state(model, state, probe);
+  StepOptions o;
+  o.integrator = Integrator::symplectic_euler;
+  o.dt = 1e-8;
+  step(model, probe, o);
+  std::vector<double> out;
+  for (const int v : slots) {
+    const auto i = 3 * static_cast<std::size_t>(v);
+    out.push_back(std::hypot(probe.velocities[i], probe.velocities[i + 1], probe.velocities[i + 2]) / *o.dt);
+  }
+  return out;
+}
+
+// A removal with Transfer::relax relaxes its ring (the kept neighbours, whose masses and springs
+// change) to the coarser mesh's equilibrium; plain interpolation leaves them where they were, out of
+// it. And a ring vertex under an external force is left where it is.
+TEST(LiveMesh, RemovalRelaxesItsRingAndLeavesALoadedVertex) {
+  const TetMesh mesh = box(2);
+  for (const Transfer transfer : {Transfer::relax, Transfer::interpolate}) {
+    Model model = make_model(mesh, base_fixed(mesh));
+    State state(model);
+    TransferOptions t;
+    t.transfer = transfer;
+    t.ring_sweeps = 200;
+    Multiresolution multires(model, {&state}, {}, t);
+    const std::vector<Eigen::Vector3d> p = {{0.031, 0.047, 0.052}};
+    ASSERT_EQ(multires.insert(p).inserted, 1);
+    solve_static(model, state);  // the refined mesh at rest
+    std::map<std::uint64_t, Eigen::Vector3d> before;
+    for (int v = 0; v < model.n_vertices(); ++v)
+      before[model.vertex_ids[static_cast<std::size_t>(v)]] = {state.positions[3 * v], state.positions[3 * v + 1], state.positions[3 * v + 2]};
+    ASSERT_EQ(multires.remove(multires.mesh().non_reference_vertices()).removed, 1);
+    std::vector<int> moved;
+    for (int v = 0; v < model.n_vertices(); ++v) {
+      const Eigen::Vector3d x(state.positions[3 * v], state.positions[3 * v + 1], state.positions[3 * v + 2]);
+      if ((x - before.at(model.vertex_ids[static_cast<std::size_t>(v)])).norm() > 1e-12) moved.push_back(v);
+    }
+    if (transfer == Transfer::interpolate) {
+      EXPECT_TRUE(moved.empty());
+      continue;
+    }
+    ASSERT_GE(moved.size(), 4u);  // the ring
+    for (const double a : accelerations_from_rest(model, state, moved)) EXPECT_LT(a, 1e-4 * 9.81);
+  }
+  // the same removal with an external force on one vertex of the ring: that vertex stays
+  Model model = make_model(mesh, base_fixed(mesh));
+  State state(model);
+  Multiresolution multires(model, {&state});
+  const std::vector<Eigen::Vector3d> p = {{0.031, 0.047, 0.052}};
+  ASSERT_EQ(multires.insert(p).inserted, 1);
+  const std::uint64_t added = multires.mesh().non_reference_vertices().at(0);
+  const int slot = model.incidence.vertex_slot.at(added);
+  int loaded = -1;  // a free neighbour of the new vertex
+  for (const int s : model.incidence.vertex_springs[static_cast<std::size_t>(slot)]) {
+    const int o = model.springs[2 * s] == slot ? model.springs[2 * s + 1] : model.springs[2 * s];
+    if (!model.fixed[static_cast<std::size_t>(o)]) loaded = o;
+  }
+  ASSERT_GE(loaded, 0);
+  const std::uint64_t loaded_id = model.vertex_ids[static_cast<std::size_t>(loaded)];
+  state.external_forces[3 * loaded + 2] = -0.5;
+  solve_static(model, state);
+  const Eigen::Vector3d x0(state.positions[3 * loaded], state.positions[3 * loaded + 1], state.positions[3 * loaded + 2]);
+  ASSERT_EQ(multires.remove(std::vector<std::uint64_t>{added}).removed, 1);
+  const int after = model.incidence.vertex_slot.at(loaded_id);
+  const Eigen::Vector3d x1(state.positions[3 * after], state.positions[3 * after + 1], state.positions[3 * after + 2]);
+  EXPECT_EQ(x0, x1);
 }
 
 // The property test of the issue: random sequences of operations (random points, points near and on

@@ -108,6 +108,32 @@ def test_a_vertex_relaxed_at_equilibrium_is_in_equilibrium(stiffness, poisson):
     assert acceleration.max() < 1e-4 * 9.81
 
 
+def test_a_removal_relaxes_its_ring_to_the_coarser_meshs_equilibrium():
+    # at static equilibrium of the refined mesh, a removal's ring (the kept neighbours) is out of the
+    # coarser mesh's equilibrium; relaxed (ring_sweeps) it is back in it, interpolated it is not moved
+    ring = None
+    for transfer in ("relax", "interpolate"):
+        model = vs.make_model(vs.box(2), stiffness="isotropic_fit", damping="none", fixed=lambda x: x[:, 2] < 1e-9)
+        state = vs.State(model)
+        mr = vs.Multiresolution(model, [state], transfer=transfer, ring_sweeps=200)
+        assert mr.insert([[0.031, 0.047, 0.052]])["inserted"] == 1
+        vs.solve_static(model, state)
+        before = dict(zip(np.asarray(model.vertex_ids).tolist(), np.array(state.positions)))
+        assert mr.remove(mr.non_reference_vertices())["removed"] == 1
+        ids = np.asarray(model.vertex_ids).tolist()
+        moved = [v for i, v in enumerate(ids) if np.linalg.norm(np.asarray(state.positions)[i] - before[v]) > 1e-9]
+        dt = 1e-8
+        vs.step(model, state, vs.StepOptions(integrator="symplectic_euler", dt=dt))  # from rest: v = a dt
+        a = np.linalg.norm(np.asarray(state.velocities) / dt, axis=1)
+        if transfer == "relax":
+            ring = moved
+            assert len(ring) >= 4
+            assert a[mr.vertex_slots(ring)].max() < 1e-4 * 9.81
+        else:
+            assert moved == []
+            assert a[mr.vertex_slots(ring)].max() > 1e-2 * 9.81  # out of equilibrium
+
+
 def test_a_vertex_relaxed_in_a_drifting_mass_damped_body_drifts_with_it():
     # a free body in uniform motion under mass damping alone: every vertex decelerates by alpha v and no
     # spring is strained. A vertex inserted (relaxed) there must do the same: its target counts the mass
@@ -201,6 +227,8 @@ def test_refusals_are_counted_and_bad_input_raises():
         vs.Multiresolution(model, [state], transfer="teleport")
     with pytest.raises(ValueError, match="relax_sweeps"):
         vs.Multiresolution(model, [state], relax_sweeps=-1)
+    with pytest.raises(ValueError, match="ring_sweeps"):
+        vs.Multiresolution(model, [state], ring_sweeps=1001)
     with pytest.raises(ValueError):
         mr.insert([[0.05, 0.05, 0.05]], max_operations=-1)
     mr.validate()

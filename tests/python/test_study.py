@@ -280,6 +280,9 @@ def test_online_mesh_records_its_changes(tmp_path):
     for c in changes:
         assert set(c) >= {"time", "inserted", "removed", "energy_jump_rel", "momentum_jump_rel"}
         assert math.isfinite(c["energy_jump_rel"]) and math.isfinite(c["momentum_jump_rel"])
+        # no state of the new mesh has less energy than its static equilibrium: the floor bounds the jump
+        assert 0.0 <= c["energy_jump_floor_rel"] <= c["energy_jump_rel"] + 1e-6
+        assert math.isfinite(c["static_energy_change_rel"])
     refine = [c for c in changes if c["kind"] == "refine"]
     assert all(c["inserted"] == 121 and c["removed"] == 0 for c in refine)  # the fine half's grid points
     coarsen = [c for c in changes if c["kind"] == "coarsen"]

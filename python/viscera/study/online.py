@@ -84,11 +84,25 @@ def _momentum(model, state) -> np.ndarray:
     return np.asarray(model.masses) @ np.asarray(state.velocities)
 
 
-def _jumps(model, state, change):
-    """The energy and momentum of the state before a change, and a function of the state after it
-    that returns the relative jumps."""
+def _static_energy(model) -> float:
+    """[J] The potential (elastic + gravitational) energy of the model's static equilibrium."""
     import viscera as vs
 
+    state = vs.State(model)
+    vs.solve_static(model, state)
+    return vs.energy(model, state).total
+
+
+def _jumps(model, state, change):
+    """The energy and momentum of the state before a change, and a function of the state after it
+    that returns the relative jumps, and what the two meshes' static equilibria imply for them:
+    ``static_energy_change_rel`` = (E_static after - E_static before) / scale, the energy a transfer
+    that leaves the oscillation about the equilibrium as it was must add, and ``energy_jump_floor_rel``
+    = max(0, E_static after - E before) / scale, below which no transfer can take the jump (no state of
+    the new mesh has less energy than its static equilibrium); scale = kinetic + elastic energy before."""
+    import viscera as vs
+
+    static_before = _static_energy(model)
     before = vs.energy(model, state)
     momentum = _momentum(model, state)
     speed = float(np.sqrt(np.mean(np.sum(np.asarray(state.velocities) ** 2, axis=1))))
@@ -99,8 +113,11 @@ def _jumps(model, state, change):
         scale = before.kinetic + before.elastic
         energy = abs(e.total - before.total) / scale if scale > 0 else None
         p = float(np.linalg.norm(_momentum(model, state) - momentum))
+        static_after = _static_energy(model)
         return {"energy_jump_rel": energy, "momentum_jump_rel": p / (mass * speed) if speed > 0 else None,
-                "energy_before_j": before.total, "energy_after_j": e.total}
+                "energy_before_j": before.total, "energy_after_j": e.total,
+                "static_energy_change_rel": (static_after - static_before) / scale if scale > 0 else None,
+                "energy_jump_floor_rel": max(0.0, static_after - before.total) / scale if scale > 0 else None}
 
     return after
 
