@@ -113,12 +113,15 @@ class Multiresolution {
   // (`how`: this call's transfer instead of `transfer.transfer`)
   OperationStats insert(std::span<const Eigen::Vector3d> points, const Budget& budget = {},
                         LiveMesh::Mode mode = LiveMesh::Mode::point, std::optional<Transfer> how = std::nullopt);
-  OperationStats remove(std::span<const std::uint64_t> vertex_ids, const Budget& budget = {});
+  // (`ring_sweeps`: this call's instead of `transfer.ring_sweeps`)
+  OperationStats remove(std::span<const std::uint64_t> vertex_ids, const Budget& budget = {},
+                        std::optional<int> ring_sweeps = std::nullopt);
   // refines the ball to edge length h (the sizing field of the ball, growing outside it), no coarsening
   OperationStats refine_region(const Eigen::Vector3d& centre, double radius, double h, const Budget& budget = {});
   // policies
   OperationStats refine_quality(const QualityOptions& options = {}, const Budget& budget = {});
-  OperationStats adapt(const SizingField& field, const AdaptOptions& options = {}, const Budget& budget = {});
+  OperationStats adapt(const SizingField& field, const AdaptOptions& options = {}, const Budget& budget = {},
+                       std::optional<int> ring_sweeps = std::nullopt);
 
   // Renumbers the model's slots in a spatially coherent order (viscera::renumber) and carries every
   // attached state along; on_change is called with an empty change and the maps.

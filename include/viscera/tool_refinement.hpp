@@ -43,6 +43,11 @@ struct ToolRefinementOptions {
   // [m] a point inserted at the contact is removed once farther than this from the tool; 0 means 2 h_min
   double release_distance = 0.0;
   int adapt_interval = 16;  // calls between the sizing field's passes (each scans every tet); 0: never
+  // Gauss-Seidel sweeps over the ring of each removal (TransferOptions::ring_sweeps) in the release
+  // and the sizing field's pass. 0: none. A ring relaxed with the contact ignored moves towards the
+  // smoothed accelerations of a region the tool deforms: on the make-demo organ (9 mm) 2 sweeps
+  // raised the multires model's force error from 6.0 % to 7.1 % and its inverted tets from 7 to 30.
+  int ring_sweeps = 0;
   AdaptOptions adapt;       // the sizing field's pass: hysteresis, refine, coarsen
 };
 

@@ -125,15 +125,19 @@ class ToolRefinement:
     more than ``release_distance`` [m] (default ``2 h_min``: the band is the hysteresis), and every
     ``adapt_interval`` calls grades the mesh with the sizing field ``h = min(h_max, h_min + slope d)``
     around the contact (``d`` the rest distance [m] to balls of ``contact_radius`` [m], default
-    ``3 h_min``, around it), coarsening where the tool has gone.
+    ``3 h_min``, around it), coarsening where the tool has gone. ``ring_sweeps``: the relaxation of
+    each removal's ring in those passes (see :class:`Multiresolution`); 0 by default, since a ring
+    relaxed with the contact ignored moves towards the smoothed accelerations of the region the tool
+    deforms (on the make-demo organ 2 sweeps raised the force error from 6.0 % to 7.1 % and the
+    inverted tets from 7 to 30).
     """
 
     def __init__(self, multires, h_min, *, h_max=math.inf, slope=0.5, merge_fraction=0.5, max_points=8,
-                 release_distance=0.0, adapt_interval=16, hysteresis=0.5, contact_radius=0.0):
+                 release_distance=0.0, adapt_interval=16, hysteresis=0.5, contact_radius=0.0, ring_sweeps=0):
         self._multires = multires
         self._impl = _ToolRefinement(multires._impl, float(h_min), float(h_max), float(slope), float(merge_fraction),
                                      int(max_points), float(release_distance), int(adapt_interval), float(hysteresis),
-                                     float(contact_radius))
+                                     float(contact_radius), int(ring_sweeps))
 
     def update(self, interaction, *, max_operations=None, max_microseconds=None):
         """One pass at the interaction's contact; returns what it did (points, released, adapted: counts

@@ -488,9 +488,9 @@ void accelerations(const Model& model, const State& state, std::span<const int> 
 // squares, as a function of the rest position. Not the ring's own accelerations: on a finer mesh those
 // carry its short modes too, and a vertex of the coarser mesh relaxed towards them moves
 // (omega_fine / omega_coarse)^2 times as far, which turns that vibration into a static offset (the
-// online study's coarsening jump under isotropic_fit was 4.9 % so, against 1.0 % with the fit). The fit keeps what
-// either mesh carries, and exactly a uniform or affine acceleration (a falling, spinning or uniformly
-// accelerating body); the patch's mean acceleration where its rest positions are flat.
+// online study's coarsening jump under isotropic_fit was 4.9 % so, 1.0 % with the fit). The fit keeps
+// what either mesh carries, and exactly a uniform or affine acceleration (a falling, spinning or
+// uniformly accelerating body); the patch's mean acceleration where its rest positions are flat.
 struct AffineField {
   Eigen::Vector3d mean = Eigen::Vector3d::Zero(), centre = Eigen::Vector3d::Zero();
   Eigen::Matrix3d gradient_t = Eigen::Matrix3d::Zero();  // transposed

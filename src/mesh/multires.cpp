@@ -243,6 +243,20 @@ std::vector<State*> Multiresolution::states() const {
   return states_;
 }
 
+namespace {
+// a call's ring_sweeps instead of the Multiresolution's (set under its mutex, restored however the call ends)
+struct RingSweeps {
+  TransferOptions& options;
+  int kept;
+  RingSweeps(TransferOptions& o, std::optional<int> with) : options(o), kept(o.ring_sweeps) {
+    if (!with) return;
+    if (*with < 0 || *with > 1000) throw std::invalid_argument("ring_sweeps must be in [0, 1000]");
+    options.ring_sweeps = *with;
+  }
+  ~RingSweeps() { options.ring_sweeps = kept; }
+};
+}  // namespace
+
 OperationStats Multiresolution::insert(std::span<const Eigen::Vector3d> points, const Budget& budget, LiveMesh::Mode mode,
                                        std::optional<Transfer> how) {
   for (const Eigen::Vector3d& p : points)
@@ -262,8 +276,10 @@ OperationStats Multiresolution::insert(std::span<const Eigen::Vector3d> points, 
   return call.finish();
 }
 
-OperationStats Multiresolution::remove(std::span<const std::uint64_t> ids, const Budget& budget) {
+OperationStats Multiresolution::remove(std::span<const std::uint64_t> ids, const Budget& budget,
+                                       std::optional<int> ring_sweeps) {
   Call call(*this, budget);
+  const RingSweeps ring(transfer, ring_sweeps);
   for (const std::uint64_t id : ids) {
     if (!call.more()) break;
     call.remove(id);
@@ -315,7 +331,8 @@ OperationStats Multiresolution::refine_quality(const QualityOptions& options, co
   return call.finish();
 }
 
-OperationStats Multiresolution::adapt(const SizingField& field, const AdaptOptions& options, const Budget& budget) {
+OperationStats Multiresolution::adapt(const SizingField& field, const AdaptOptions& options, const Budget& budget,
+                                      std::optional<int> ring_sweeps) {
   if (!(std::isfinite(field.h_min) && field.h_min > 0.0)) throw std::invalid_argument("sizing field: h_min must be finite and positive [m]");
   if (!(field.h_max >= field.h_min)) throw std::invalid_argument("sizing field: h_max must be >= h_min [m]");
   if (!(std::isfinite(field.slope) && field.slope >= 0.0)) throw std::invalid_argument("sizing field: slope must be finite and >= 0");
@@ -331,6 +348,7 @@ OperationStats Multiresolution::adapt(const SizingField& field, const AdaptOptio
     throw std::invalid_argument("hysteresis must be in [0, 10]");
   const double up = 1.0 + options.hysteresis;
   Call call(*this, budget);
+  const RingSweeps ring(transfer, ring_sweeps);
   if (options.refine) {
     // tets whose longest edge is above (1 + eta) h: their circumcentres, the most oversized first
     std::priority_queue<std::pair<double, std::uint64_t>> queue;

@@ -45,6 +45,7 @@ ToolRefinement::ToolRefinement(Multiresolution& multires, const ToolRefinementOp
   if (!(std::isfinite(o.release_distance) && o.release_distance >= 0))
     throw std::invalid_argument("tool refinement: release_distance must be finite and >= 0 [m]");
   if (o.adapt_interval < 0) throw std::invalid_argument("tool refinement: adapt_interval must be >= 0");
+  if (o.ring_sweeps < 0 || o.ring_sweeps > 1000) throw std::invalid_argument("tool refinement: ring_sweeps must be in [0, 1000]");
   if (!(std::isfinite(o.contact_radius) && o.contact_radius >= 0))
     throw std::invalid_argument("tool refinement: contact_radius must be finite and >= 0 [m]");
   if (options_.release_distance == 0) options_.release_distance = 2 * options_.h_min;
@@ -131,7 +132,7 @@ ToolRefinementStats ToolRefinement::update(const Interaction& interaction, const
   }
   // 2. the points the tool has left
   if (!leaving.empty()) {
-    stats.released = multires_.remove(leaving, remaining(budget, spent, start));
+    stats.released = multires_.remove(leaving, remaining(budget, spent, start), options_.ring_sweeps);
     spent += operations(stats.released);
   }
   // 3. the sizing field around the contact
@@ -146,7 +147,7 @@ ToolRefinementStats ToolRefinement::update(const Interaction& interaction, const
       for (const auto& ball : field.balls) near = near || (ball.centre - p).norm() < options_.h_min;
       if (!near) field.balls.push_back({p, options_.contact_radius});
     }
-    stats.adapted = multires_.adapt(field, options_.adapt, remaining(budget, spent, start));
+    stats.adapted = multires_.adapt(field, options_.adapt, remaining(budget, spent, start), options_.ring_sweeps);
     stats.adapt_ran = true;
     refused_.clear();
   }

@@ -157,7 +157,9 @@ std::vector<double> accelerations_from_rest(const Model& model, const State& sta
 // it. And a ring vertex under an external force is left where it is.
 TEST(LiveMesh, RemovalRelaxesItsRingAndLeavesALoadedVertex) {
   const TetMesh mesh = box(2);
-  for (const Transfer transfer : {Transfer::relax, Transfer::interpolate}) {
+  // (the third: relax, with this call's ring_sweeps 0)
+  for (const int run : {0, 1, 2}) {
+    const Transfer transfer = run == 1 ? Transfer::interpolate : Transfer::relax;
     Model model = make_model(mesh, base_fixed(mesh));
     State state(model);
     TransferOptions t;
@@ -170,13 +172,15 @@ TEST(LiveMesh, RemovalRelaxesItsRingAndLeavesALoadedVertex) {
     std::map<std::uint64_t, Eigen::Vector3d> before;
     for (int v = 0; v < model.n_vertices(); ++v)
       before[model.vertex_ids[static_cast<std::size_t>(v)]] = {state.positions[3 * v], state.positions[3 * v + 1], state.positions[3 * v + 2]};
-    ASSERT_EQ(multires.remove(multires.mesh().non_reference_vertices()).removed, 1);
+    const std::optional<int> sweeps = run == 2 ? std::optional<int>(0) : std::nullopt;
+    ASSERT_EQ(multires.remove(multires.mesh().non_reference_vertices(), {}, sweeps).removed, 1);
+    EXPECT_EQ(multires.transfer.ring_sweeps, 200);  // the call's own, restored
     std::vector<int> moved;
     for (int v = 0; v < model.n_vertices(); ++v) {
       const Eigen::Vector3d x(state.positions[3 * v], state.positions[3 * v + 1], state.positions[3 * v + 2]);
       if ((x - before.at(model.vertex_ids[static_cast<std::size_t>(v)])).norm() > 1e-12) moved.push_back(v);
     }
-    if (transfer == Transfer::interpolate) {
+    if (run > 0) {
       EXPECT_TRUE(moved.empty());
       continue;
     }

@@ -103,6 +103,12 @@ TEST(ToolRefinement, RefusesAbsurdOptions) {
   options.max_points = 8;
   options.release_distance = std::nan("");
   EXPECT_THROW(ToolRefinement(mr, options), std::invalid_argument);
+  options.release_distance = 0;
+  options.ring_sweeps = -1;
+  EXPECT_THROW(ToolRefinement(mr, options), std::invalid_argument);
+  options.ring_sweeps = 0;
+  const std::vector<std::uint64_t> none;
+  EXPECT_THROW(mr.remove(none, {}, 1001), std::invalid_argument);
   // an interaction on another model
   options.release_distance = 0;
   ToolRefinement refinement(mr, options);

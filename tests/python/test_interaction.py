@@ -127,5 +127,7 @@ def test_tool_refinement_and_the_contact_loop_from_python():
     mr.validate()
     with pytest.raises(ValueError, match="h_min"):
         vs.ToolRefinement(mr, 0.0)
+    with pytest.raises(ValueError, match="ring_sweeps"):
+        vs.ToolRefinement(mr, 0.008, ring_sweeps=-1)
     with pytest.raises(ValueError, match="max_operations"):
         vs.run_contact_loop(interaction, path, 0.2, max_operations=-3)
