@@ -63,6 +63,14 @@ def _budget(max_operations, max_microseconds):
     return int(max_operations), float(max_microseconds)
 
 
+def _sweeps(ring_sweeps):
+    if ring_sweeps is None:
+        return None
+    if isinstance(ring_sweeps, bool) or not isinstance(ring_sweeps, (int, np.integer)):
+        raise ValueError("ring_sweeps must be an integer in [0, 1000] or None")
+    return int(ring_sweeps)
+
+
 class Multiresolution:
     """The live rest mesh of a model, refined and coarsened online, with the states it carries.
 
@@ -154,11 +162,12 @@ class Multiresolution:
             raise ValueError(f"mode must be 'point' or 'refinement', got {mode!r}")
         return self._impl.insert(_points(points), mode, *_budget(max_operations, max_microseconds))
 
-    def remove(self, vertex_ids, *, max_operations=None, max_microseconds=None):
+    def remove(self, vertex_ids, *, max_operations=None, max_microseconds=None, ring_sweeps=None):
         """Removes non-reference vertices by persistent id; the hole is re-triangulated (Delaunay).
         Reference vertices, unknown ids, removals that would change the domain and vertices under an
-        external force are refused."""
-        return self._impl.remove(_ids(vertex_ids), *_budget(max_operations, max_microseconds))
+        external force are refused. ``ring_sweeps``: this call's relaxation of each removal's ring
+        instead of the Multiresolution's (0: none)."""
+        return self._impl.remove(_ids(vertex_ids), *_budget(max_operations, max_microseconds), _sweeps(ring_sweeps))
 
     def refine_region(self, centre, radius, h, *, max_operations=None, max_microseconds=None):
         """Refines the ball (centre [m], radius [m]) to edge length h [m], the size growing outside
@@ -174,16 +183,18 @@ class Multiresolution:
         return self._impl.refine_quality(float(radius_edge_bound), *_budget(max_operations, max_microseconds))
 
     def adapt(self, h_min, *, h_max=math.inf, slope=0.5, points=(), boxes=(), balls=(), hysteresis=0.5,
-              refine=True, coarsen=True, max_operations=None, max_microseconds=None):
+              refine=True, coarsen=True, max_operations=None, max_microseconds=None, ring_sweeps=None):
         """Refines and coarsens towards the sizing field h(x) = min(h_max, h_min + slope * d(x)) [m],
         d the rest distance to the nearest region of interest: points (n, 3), boxes (n, 6: lo, hi)
         and balls (n, 4: centre, radius) [m]. A tet is refined (circumcentre) when its longest edge
         exceeds (1 + hysteresis) h at its centroid; a non-reference vertex is removed when its longest
-        edge is below h / (1 + hysteresis). Coarsening runs only when refinement finished."""
+        edge is below h / (1 + hysteresis). Coarsening runs only when refinement finished.
+        ``ring_sweeps``: as in :meth:`remove`."""
         boxes = np.ascontiguousarray(np.asarray(boxes, dtype=np.float64).reshape(-1, 6))
         balls = np.ascontiguousarray(np.asarray(balls, dtype=np.float64).reshape(-1, 4))
         return self._impl.adapt(float(h_min), float(h_max), float(slope), _points(points), boxes, balls,
-                                float(hysteresis), bool(refine), bool(coarsen), *_budget(max_operations, max_microseconds))
+                                float(hysteresis), bool(refine), bool(coarsen), *_budget(max_operations, max_microseconds),
+                                _sweeps(ring_sweeps))
 
     # queries
     @property

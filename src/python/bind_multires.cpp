@@ -15,6 +15,7 @@
 #include <nanobind/eigen/dense.h>
 #include <nanobind/ndarray.h>
 #include <nanobind/stl/function.h>
+#include <nanobind/stl/optional.h>
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/vector.h>
 
@@ -218,16 +219,16 @@ void bind_multires(nb::module_& m) {
           "points"_a, "mode"_a, "max_operations"_a, "max_microseconds"_a)
       .def(
           "remove",
-          [](PyMultires& p, const Ids& ids, long max_operations, double max_us) {
+          [](PyMultires& p, const Ids& ids, long max_operations, double max_us, std::optional<int> ring_sweeps) {
             const std::vector<std::uint64_t> v(ids.data(), ids.data() + ids.size());
             OperationStats s;
             {
               nb::gil_scoped_release release;
-              s = p.multires.remove(v, budget_of(max_operations, max_us));
+              s = p.multires.remove(v, budget_of(max_operations, max_us), ring_sweeps);
             }
             return stats_dict(s);
           },
-          "vertex_ids"_a, "max_operations"_a, "max_microseconds"_a)
+          "vertex_ids"_a, "max_operations"_a, "max_microseconds"_a, "ring_sweeps"_a.none())
       .def(
           "refine_region",
           [](PyMultires& p, const Eigen::Vector3d& centre, double radius, double h, long max_operations, double max_us) {
@@ -255,7 +256,8 @@ void bind_multires(nb::module_& m) {
       .def(
           "adapt",
           [](PyMultires& p, double h_min, double h_max, double slope, const Points& points, const Points& boxes,
-             const Points& balls, double hysteresis, bool refine, bool coarsen, long max_operations, double max_us) {
+             const Points& balls, double hysteresis, bool refine, bool coarsen, long max_operations, double max_us,
+             std::optional<int> ring_sweeps) {
             SizingField f;
             f.h_min = h_min;
             f.h_max = h_max;
@@ -273,12 +275,12 @@ void bind_multires(nb::module_& m) {
             OperationStats s;
             {
               nb::gil_scoped_release release;
-              s = p.multires.adapt(f, o, budget_of(max_operations, max_us));
+              s = p.multires.adapt(f, o, budget_of(max_operations, max_us), ring_sweeps);
             }
             return stats_dict(s);
           },
           "h_min"_a, "h_max"_a, "slope"_a, "points"_a, "boxes"_a, "balls"_a, "hysteresis"_a, "refine"_a, "coarsen"_a,
-          "max_operations"_a, "max_microseconds"_a)
+          "max_operations"_a, "max_microseconds"_a, "ring_sweeps"_a.none())
       .def("validate", [](const PyMultires& p) { p.multires.validate(); }, nb::call_guard<nb::gil_scoped_release>())
       .def_prop_ro("n_vertices", [](const PyMultires& p) { return p.multires.inspect([](const LiveMesh& l) { return l.n_vertices(); }); })
       .def_prop_ro("n_tets", [](const PyMultires& p) { return p.multires.inspect([](const LiveMesh& l) { return l.n_tets(); }); })

@@ -115,11 +115,11 @@ def test_a_removal_relaxes_its_ring_to_the_coarser_meshs_equilibrium():
     for transfer in ("relax", "interpolate"):
         model = vs.make_model(vs.box(2), stiffness="isotropic_fit", damping="none", fixed=lambda x: x[:, 2] < 1e-9)
         state = vs.State(model)
-        mr = vs.Multiresolution(model, [state], transfer=transfer, ring_sweeps=200)
+        mr = vs.Multiresolution(model, [state], transfer=transfer, ring_sweeps=0)
         assert mr.insert([[0.031, 0.047, 0.052]])["inserted"] == 1
         vs.solve_static(model, state)
         before = dict(zip(np.asarray(model.vertex_ids).tolist(), np.array(state.positions)))
-        assert mr.remove(mr.non_reference_vertices())["removed"] == 1
+        assert mr.remove(mr.non_reference_vertices(), ring_sweeps=200)["removed"] == 1  # this call's
         ids = np.asarray(model.vertex_ids).tolist()
         moved = [v for i, v in enumerate(ids) if np.linalg.norm(np.asarray(state.positions)[i] - before[v]) > 1e-9]
         dt = 1e-8
@@ -229,6 +229,10 @@ def test_refusals_are_counted_and_bad_input_raises():
         vs.Multiresolution(model, [state], relax_sweeps=-1)
     with pytest.raises(ValueError, match="ring_sweeps"):
         vs.Multiresolution(model, [state], ring_sweeps=1001)
+    with pytest.raises(ValueError, match="ring_sweeps"):
+        mr.remove(mr.non_reference_vertices(), ring_sweeps=-1)
+    with pytest.raises(ValueError, match="ring_sweeps"):
+        mr.adapt(0.05, ring_sweeps=2.5)
     with pytest.raises(ValueError):
         mr.insert([[0.05, 0.05, 0.05]], max_operations=-1)
     mr.validate()
