@@ -85,6 +85,8 @@ struct TransferOptions {
   // A call that makes many changes (Multiresolution) relaxes their new vertices and rings together at
   // its end, each with the others free: the relaxation of one change is stale once its neighbours change.
   int batch_sweeps = 32;
+  // throws std::invalid_argument for sweeps out of range (relax and ring [0, 1000], batch [0, 10000])
+  void validate() const;
 };
 
 // Slots before and after a change, for one kind of element.

@@ -103,7 +103,9 @@ class Multiresolution {
   void detach(const State& state);
   std::vector<State*> states() const;
 
-  TransferOptions transfer;  // how new vertices get their state
+  // how changes carry the states (new vertices, removals' rings); each call reads it under the mutex
+  // when it starts (set it between calls)
+  TransferOptions transfer;
   // Called after every applied change (under the Multiresolution's mutex, outside the model's lock):
   // collision trees, viewers and per-element user data follow the mesh from here.
   std::function<void(const MeshChange&, const ChangeMaps&)> on_change;
@@ -141,7 +143,7 @@ class Multiresolution {
 
  private:
   class Call;
-  ChangeMaps apply(const MeshChange& change, double* model_microseconds = nullptr);
+  ChangeMaps apply(const MeshChange& change, const TransferOptions& options, double* model_microseconds = nullptr);
   Model& model_;
   std::vector<State*> states_;
   LiveMesh mesh_;

@@ -46,7 +46,8 @@ struct ToolRefinementOptions {
   // Gauss-Seidel sweeps over the ring of each removal (TransferOptions::ring_sweeps) in the release
   // and the sizing field's pass. 0: none. A ring relaxed with the contact ignored moves towards the
   // smoothed accelerations of a region the tool deforms: on the make-demo organ (9 mm) 2 sweeps
-  // raised the multires model's force error from 6.0 % to 7.1 % and its inverted tets from 7 to 30.
+  // raised the multires model's force error from 6.0 % to 7.1 % and its inverted tets from 7 to 30
+  // (`viscera scenario organ --compare --seconds 0.5 --h-min 0.009 --ring-sweeps 2`, and without it).
   int ring_sweeps = 0;
   AdaptOptions adapt;       // the sizing field's pass: hysteresis, refine, coarsen
 };

@@ -129,7 +129,8 @@ class ToolRefinement:
     each removal's ring in those passes (see :class:`Multiresolution`); 0 by default, since a ring
     relaxed with the contact ignored moves towards the smoothed accelerations of the region the tool
     deforms (on the make-demo organ 2 sweeps raised the force error from 6.0 % to 7.1 % and the
-    inverted tets from 7 to 30).
+    inverted tets from 7 to 30: ``viscera scenario organ --compare --seconds 0.5 --h-min 0.009
+    --ring-sweeps 2``, and without it).
     """
 
     def __init__(self, multires, h_min, *, h_max=math.inf, slope=0.5, merge_fraction=0.5, max_points=8,

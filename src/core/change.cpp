@@ -271,6 +271,14 @@ void build_incidence(Model& model) {
 
 namespace {
 
+// whether vertex slot v carries an external force in any of the states
+bool loaded(std::span<State* const> states, int v) {
+  for (const State* s : states)
+    for (int c = 0; c < 3; ++c)
+      if (s->external_forces[3 * static_cast<std::size_t>(v) + static_cast<std::size_t>(c)] != 0.0) return true;
+  return false;
+}
+
 // the checks of a change, before anything is touched
 void check_change(const Model& model, std::span<State* const> states, const MeshChange& change) {
   const Incidence& in = model.incidence;
@@ -381,11 +389,9 @@ void check_change(const Model& model, std::span<State* const> states, const Mesh
     const bool counted = tmp.count_marks.marked(static_cast<std::size_t>(slot));
     if (!counted && !in.vertex_tets[static_cast<std::size_t>(slot)].empty())
       refuse("removed vertex " + std::to_string(id) + " is still in a tet after the change");
-    for (const State* s : states)
-      for (int c = 0; c < 3; ++c)
-        if (s->external_forces[3 * static_cast<std::size_t>(slot) + c] != 0.0)
-          refuse("removed vertex " + std::to_string(id) +
-                 " carries an external force in a state (the force would be lost: move it to another vertex first)");
+    if (loaded(states, slot))
+      refuse("removed vertex " + std::to_string(id) +
+             " carries an external force in a state (the force would be lost: move it to another vertex first)");
   }
 }
 
@@ -487,9 +493,8 @@ void accelerations(const Model& model, const State& state, std::span<const int> 
 // accelerations a of the patch's vertices (the removed tets' corners) best in the mass-weighted least
 // squares, as a function of the rest position. Not the ring's own accelerations: on a finer mesh those
 // carry its short modes too, and a vertex of the coarser mesh relaxed towards them moves
-// (omega_fine / omega_coarse)^2 times as far, which turns that vibration into a static offset (the
-// online study's coarsening jump under isotropic_fit was 4.9 % so, 1.0 % with the fit). The fit keeps
-// what either mesh carries, and exactly a uniform or affine acceleration (a falling, spinning or
+// (omega_fine / omega_coarse)^2 times as far, which turns that vibration into a static offset. The
+// fit keeps what either mesh carries, and exactly a uniform or affine acceleration (a falling, spinning or
 // uniformly accelerating body); the patch's mean acceleration where its rest positions are flat.
 struct AffineField {
   Eigen::Vector3d mean = Eigen::Vector3d::Zero(), centre = Eigen::Vector3d::Zero();
@@ -578,6 +583,12 @@ void relax(const Model& model, State& state, const std::vector<int>& vertices, c
 
 }  // namespace
 
+void TransferOptions::validate() const {
+  if (relax_sweeps < 0 || relax_sweeps > 1000) throw std::invalid_argument("relax_sweeps must be in [0, 1000]");
+  if (ring_sweeps < 0 || ring_sweeps > 1000) throw std::invalid_argument("ring_sweeps must be in [0, 1000]");
+  if (batch_sweeps < 0 || batch_sweeps > 10000) throw std::invalid_argument("batch_sweeps must be in [0, 10000]");
+}
+
 ChangeMaps apply_change(Model& model, std::span<State* const> states, const MeshChange& change,
                         const TransferOptions& options) {
   std::lock_guard model_guard(model.lock);
@@ -585,8 +596,7 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   for (State* s : states)
     if (s != nullptr && std::none_of(state_guards.begin(), state_guards.end(), [&](auto& g) { return g.mutex() == &s->lock; }))
       state_guards.emplace_back(s->lock);
-  if (options.relax_sweeps < 0 || options.relax_sweeps > 1000) refuse("relax_sweeps must be in [0, 1000]");
-  if (options.ring_sweeps < 0 || options.ring_sweeps > 1000) refuse("ring_sweeps must be in [0, 1000]");
+  options.validate();
   if (!model.incidence.built) detail::build_incidence(model);
   check_change(model, states, change);
 
@@ -621,16 +631,10 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   std::vector<Eigen::Vector3d> ring_targets;
   if (options.transfer == Transfer::relax && options.ring_sweeps > 0 && !change.removed_vertices.empty()) {
     std::vector<int> patch, ring;  // the removed tets' corners but those under a force; the kept free ones
-    const auto loaded = [&](int v) {
-      for (const State* s : states)
-        for (int c = 0; c < 3; ++c)
-          if (s->external_forces[3 * static_cast<std::size_t>(v) + static_cast<std::size_t>(c)] != 0.0) return true;
-      return false;
-    };
     for (const std::uint64_t id : change.removed_tets) {
       const int* k = model.tets.data() + 4 * static_cast<std::size_t>(model.incidence.tet_slot.at(id));
       for (int c = 0; c < 4; ++c) {
-        if (std::find(patch.begin(), patch.end(), k[c]) != patch.end() || loaded(k[c])) continue;
+        if (std::find(patch.begin(), patch.end(), k[c]) != patch.end() || loaded(states, k[c])) continue;
         patch.push_back(k[c]);
         const std::uint64_t vid = model.vertex_ids[static_cast<std::size_t>(k[c])];
         if (model.fixed[static_cast<std::size_t>(k[c])] ||

@@ -57,11 +57,17 @@ double SizingField::at(const Eigen::Vector3d& x) const {
   return std::min(h_max, std::isfinite(d) ? h_min + slope * d : h_max);
 }
 
-// One call: the mutex, the clock and the budget, and the stats.
+// One call: the mutex, the clock and the budget, the call's transfer options (the Multiresolution's,
+// taken under the mutex, with the call's own transfer and ring sweeps where given), and the stats.
 class Multiresolution::Call {
  public:
-  Call(Multiresolution& m, const Budget& budget) : m_(m), guard_(m.mutex_), budget_(budget), start_(Clock::now()) {
+  Call(Multiresolution& m, const Budget& budget, std::optional<Transfer> how = std::nullopt,
+       std::optional<int> ring_sweeps = std::nullopt)
+      : m_(m), guard_(m.mutex_), budget_(budget), start_(Clock::now()), transfer_(m.transfer) {
     check_budget(budget);
+    if (how) transfer_.transfer = *how;
+    if (ring_sweeps) transfer_.ring_sweeps = *ring_sweeps;
+    transfer_.validate();
     std::shared_lock model_guard(m.model_.lock);
     if (m.model_.topology_id != m.topology_)
       throw std::logic_error("Multiresolution: the model's mesh was changed elsewhere (change_mesh, or renumber outside this Multiresolution); make a new Multiresolution");
@@ -81,13 +87,11 @@ class Multiresolution::Call {
     stats.mesh_microseconds += since(start);
     stats.add(r.status);
     if (r.ok()) {
-      const ChangeMaps maps = m_.apply(r.change, &stats.model_microseconds);
-      ++relaxed_changes_;
+      const ChangeMaps maps = m_.apply(r.change, transfer_, &stats.model_microseconds);
       added_.push_back(r.vertex);
-      if (relaxed_.insert(r.vertex).second) {
-        relax_ids_.push_back(r.vertex);
-        targets_.push_back(maps.accelerations);
-      }
+      relaxed_.insert(r.vertex);  // (a new id)
+      relax_ids_.push_back(r.vertex);
+      targets_.push_back(maps.accelerations);
     }
     return r;
   }
@@ -104,9 +108,7 @@ class Multiresolution::Call {
     stats.mesh_microseconds += since(start);
     stats.add(r.status);
     if (r.ok()) {
-      const ChangeMaps maps = m_.apply(r.change, &stats.model_microseconds);
-      ++relaxed_changes_;
-      collect_ring(maps);
+      collect_ring(m_.apply(r.change, transfer_, &stats.model_microseconds));
     }
     return r;
   }
@@ -125,12 +127,13 @@ class Multiresolution::Call {
   OperationStats finish() {
     // the vertices this call added and the rings of its removals, relaxed together (each change relaxed
     // its own alone)
-    if (m_.transfer.transfer == Transfer::relax && relaxed_changes_ > 1 && m_.transfer.batch_sweeps > 0) {
+    const long changes = stats.inserted + stats.split + stats.removed;
+    if (transfer_.transfer == Transfer::relax && changes > 1 && transfer_.batch_sweeps > 0) {
       const std::size_t ns = m_.states_.size(), nv = relax_ids_.size();
       std::vector<Eigen::Vector3d> accelerations(ns * nv, Eigen::Vector3d::Zero());
       for (std::size_t k = 0; k < nv; ++k)
         for (std::size_t s = 0; s < ns && s < targets_[k].size(); ++s) accelerations[s * nv + k] = targets_[k][s];
-      relax_vertices(m_.model_, m_.states_, relax_ids_, accelerations, m_.transfer.batch_sweeps);
+      relax_vertices(m_.model_, m_.states_, relax_ids_, accelerations, transfer_.batch_sweeps);
     }
     stats.added_vertices = added_;
     stats.microseconds = elapsed();
@@ -157,6 +160,7 @@ class Multiresolution::Call {
   std::lock_guard<std::mutex> guard_;
   Budget budget_;
   Clock::time_point start_;
+  TransferOptions transfer_;
   long operations_ = 0;
   std::vector<std::uint64_t> added_;                  // vertices inserted by this call
   // the vertices its changes relaxed (inserted ones, removals' rings), each once, and the accelerations
@@ -164,7 +168,6 @@ class Multiresolution::Call {
   std::vector<std::uint64_t> relax_ids_;
   std::vector<std::vector<Eigen::Vector3d>> targets_;
   std::unordered_set<std::uint64_t> relaxed_;
-  int relaxed_changes_ = 0;  // changes that relaxed vertices
 };
 
 Multiresolution::Multiresolution(Model& model, std::vector<State*> states, const LiveMeshOptions& mesh_options,
@@ -172,15 +175,13 @@ Multiresolution::Multiresolution(Model& model, std::vector<State*> states, const
     : transfer(transfer_options), model_(model), states_(std::move(states)), mesh_(model, mesh_options) {
   for (const State* s : states_)
     if (s == nullptr) throw std::invalid_argument("Multiresolution: a state is null");
-  if (transfer.relax_sweeps < 0 || transfer.relax_sweeps > 1000) throw std::invalid_argument("relax_sweeps must be in [0, 1000]");
-  if (transfer.ring_sweeps < 0 || transfer.ring_sweeps > 1000) throw std::invalid_argument("ring_sweeps must be in [0, 1000]");
-  if (transfer.batch_sweeps < 0 || transfer.batch_sweeps > 10000) throw std::invalid_argument("batch_sweeps must be in [0, 10000]");
+  transfer.validate();
   const MeshChange initial = mesh_.initial_change();
   if (initial.empty()) {
     std::shared_lock model_guard(model_.lock);
     topology_ = model_.topology_id;
   } else {
-    apply(initial);
+    apply(initial, transfer);
   }
 }
 
@@ -196,9 +197,9 @@ bool Multiresolution::stuck(std::uint64_t tet, double min_edge) const {
   return found != stuck_.end() && min_edge >= found->second;
 }
 
-ChangeMaps Multiresolution::apply(const MeshChange& change, double* model_microseconds) {
+ChangeMaps Multiresolution::apply(const MeshChange& change, const TransferOptions& options, double* model_microseconds) {
   const auto start = std::chrono::steady_clock::now();
-  ChangeMaps maps = apply_change(model_, states_, change, transfer);
+  ChangeMaps maps = apply_change(model_, states_, change, options);
   if (model_microseconds)
     *model_microseconds += std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - start).count();
   for (const std::uint64_t id : change.removed_tets) stuck_.erase(id);
@@ -243,32 +244,11 @@ std::vector<State*> Multiresolution::states() const {
   return states_;
 }
 
-namespace {
-// a call's ring_sweeps instead of the Multiresolution's (set under its mutex, restored however the call ends)
-struct RingSweeps {
-  TransferOptions& options;
-  int kept;
-  RingSweeps(TransferOptions& o, std::optional<int> with) : options(o), kept(o.ring_sweeps) {
-    if (!with) return;
-    if (*with < 0 || *with > 1000) throw std::invalid_argument("ring_sweeps must be in [0, 1000]");
-    options.ring_sweeps = *with;
-  }
-  ~RingSweeps() { options.ring_sweeps = kept; }
-};
-}  // namespace
-
 OperationStats Multiresolution::insert(std::span<const Eigen::Vector3d> points, const Budget& budget, LiveMesh::Mode mode,
                                        std::optional<Transfer> how) {
   for (const Eigen::Vector3d& p : points)
     if (!p.allFinite()) throw std::invalid_argument("insert: a point is not finite");
-  Call call(*this, budget);
-  // this call's transfer, under the mutex, restored however the call ends
-  struct Restore {
-    TransferOptions& options;
-    Transfer kept;
-    ~Restore() { options.transfer = kept; }
-  } restore{transfer, transfer.transfer};
-  if (how) transfer.transfer = *how;
+  Call call(*this, budget, how);
   for (const Eigen::Vector3d& p : points) {
     if (!call.more()) break;
     call.insert(p, mode);
@@ -278,8 +258,7 @@ OperationStats Multiresolution::insert(std::span<const Eigen::Vector3d> points, 
 
 OperationStats Multiresolution::remove(std::span<const std::uint64_t> ids, const Budget& budget,
                                        std::optional<int> ring_sweeps) {
-  Call call(*this, budget);
-  const RingSweeps ring(transfer, ring_sweeps);
+  Call call(*this, budget, std::nullopt, ring_sweeps);
   for (const std::uint64_t id : ids) {
     if (!call.more()) break;
     call.remove(id);
@@ -347,8 +326,7 @@ OperationStats Multiresolution::adapt(const SizingField& field, const AdaptOptio
   if (!(std::isfinite(options.hysteresis) && options.hysteresis >= 0.0 && options.hysteresis <= 10.0))
     throw std::invalid_argument("hysteresis must be in [0, 10]");
   const double up = 1.0 + options.hysteresis;
-  Call call(*this, budget);
-  const RingSweeps ring(transfer, ring_sweeps);
+  Call call(*this, budget, std::nullopt, ring_sweeps);
   if (options.refine) {
     // tets whose longest edge is above (1 + eta) h: their circumcentres, the most oversized first
     std::priority_queue<std::pair<double, std::uint64_t>> queue;

@@ -121,6 +121,7 @@ def test_compare_writes_every_output_and_the_models_share_their_reference_vertic
     (["--model", "low", "--mass-damping", "-1", "--out", "X"], "--mass-damping"),
     (["--model", "low", "--slope", "0", "--out", "X"], "--slope"),
     (["--model", "low", "--mass-damping", "nan", "--out", "X"], "--mass-damping"),
+    (["--model", "low", "--ring-sweeps", "-1", "--out", "X"], "--ring-sweeps"),
 ])
 def test_mistakes_exit_2_with_one_line(tmp_path, args, message):
     args = [str(tmp_path / "o") if a == "X" else a for a in args]

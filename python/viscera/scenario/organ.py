@@ -74,6 +74,7 @@ class ScenarioOptions:
     allow_self_intersections: bool = False  # mesh a surface whose faces cross (a small fold: a small defect)
     budget: int = 64           # refinement operations per iteration (multires)
     adapt_interval: int = 64   # iterations between the sizing field's passes (multires)
+    ring_sweeps: int = 0       # multires: the relaxation of each removal's ring at the tool (ToolRefinement)
     # the probe's square tip, 20 mm long, on a shaft as wide (at least 8 mm). 30 mm, a blunt probe: the
     # contact then spans several of the finest tets at the h_min high can be run at (6-12 mm); a 10 mm
     # tip is narrower than one of them, and the comparison measures which vertex happens to sit on its
@@ -205,7 +206,7 @@ class Organ:
         self.interaction = vs.Interaction(self.model, self.state, tool, multires=self.multires,
                                           rounding=options.rounding)
         self.refinement = (vs.ToolRefinement(self.multires, options.h_min, slope=options.slope,
-                                             adapt_interval=options.adapt_interval)
+                                             adapt_interval=options.adapt_interval, ring_sweeps=options.ring_sweeps)
                            if kind == "multires" else None)
 
     def run_until(self, t: float) -> dict:
@@ -547,7 +548,7 @@ def _plot_tradeoff(curve: dict, path: Path) -> None:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from viscera.bench_refine import step_rule
-    from viscera.cli import number, output_file, output_folder
+    from viscera.cli import integer, number, output_file, output_folder
     from viscera.study.consistency import DAMPING_RULES
 
     def lengths(text: str) -> tuple[float, ...]:
@@ -572,6 +573,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"multires' sizing field: the edge length grows by this many metres per metre away "
                              f"from the contact (default {ScenarioOptions.slope:g}; smaller keeps more of the body "
                              f"fine: closer to high, and slower)")
+    parser.add_argument("--ring-sweeps", type=integer(0, 1000), default=ScenarioOptions.ring_sweeps,
+                        help="multires: Gauss-Seidel sweeps relaxing each removal's ring at the tool (default 0; "
+                             "relaxed with the contact ignored, rings move towards the smoothed accelerations "
+                             "of the region the tool deforms)")
     parser.add_argument("--stiffness", type=step_rule, default=(ScenarioOptions.stiffness, 0.25),
                         help="stiffness rule, optionally :POISSON (default isotropic_fit, which matches linear "
                              "elasticity on every mesh; van_gelder: the paper's eq. 2)")
@@ -607,7 +612,7 @@ def main_run(args: argparse.Namespace) -> int:
                               scale=args.scale, allow_self_intersections=args.allow_self_intersections,
                               stiffness=args.stiffness[0], poisson=args.stiffness[1], damping=args.damping,
                               mass_damping=args.mass_damping, integrator=args.integrator, slope=args.slope,
-                              rounding=args.rounding, tip_width=args.tip_width)
+                              rounding=args.rounding, tip_width=args.tip_width, ring_sweeps=args.ring_sweeps)
     for h in args.h_min:
         _check(replace(options, h_min=h))
     shared = plan(options)

@@ -195,17 +195,21 @@ def static_positions(mesh, stiffness: str, block: Block, poisson: float = 0.25) 
     Accepted when the largest free-vertex force is below STATIC_TOLERANCE times the largest vertex
     weight, even if the solver did not reach its own (tighter) tolerance.
     """
+    return np.array(static_state(make_model(mesh, stiffness, "none", block, poisson)).positions, copy=True)
+
+
+def static_state(model):
+    """A vs.State of the model at its static equilibrium under its gravity, accepted as static_positions
+    says; StudyError otherwise."""
     import viscera as vs
 
-    model = make_model(mesh, stiffness, "none", block, poisson)
     state = vs.State(model)
     info = vs.solve_static(model, state)
-    positions = np.array(state.positions, copy=True)
-    weight = float(np.max(np.asarray(model.masses))) * block.gravity
-    if not (info.residual <= STATIC_TOLERANCE * weight and np.all(np.isfinite(positions))):
-        raise StudyError(f"static solve with {stiffness} stiffness did not converge "
+    weight = float(np.max(np.asarray(model.masses))) * float(np.linalg.norm(model.options.gravity))
+    if not (info.residual <= STATIC_TOLERANCE * weight and np.all(np.isfinite(np.asarray(state.positions)))):
+        raise StudyError(f"static solve with {model.options.stiffness} stiffness did not converge "
                          f"(residual {info.residual:g} N after {info.iterations} iterations)")
-    return positions
+    return state
 
 
 # --- one run -----------------------------------------------------------------------------------

@@ -87,10 +87,9 @@ def _momentum(model, state) -> np.ndarray:
 def _static_energy(model) -> float:
     """[J] The potential (elastic + gravitational) energy of the model's static equilibrium."""
     import viscera as vs
+    from viscera.study.consistency import static_state
 
-    state = vs.State(model)
-    vs.solve_static(model, state)
-    return vs.energy(model, state).total
+    return vs.energy(model, static_state(model)).total
 
 
 def _jumps(model, state, change):
