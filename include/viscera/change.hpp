@@ -105,6 +105,9 @@ struct ChangeMaps {
   // relaxed towards (state s, ring vertex k at s * #ring + k)
   std::vector<std::uint64_t> ring;
   std::vector<Eigen::Vector3d> ring_accelerations;
+  // how long the call held the model's lock exclusively [us] (a stepping thread waits that long; the
+  // new tets' rest data were computed before, under the lock shared)
+  double locked_microseconds = 0.0;
 };
 
 // Applies a change to the model and carries every state in `states` through it: new vertices get
@@ -115,8 +118,9 @@ struct ChangeMaps {
 // reset() sizes them anew. Checks the whole change first (ids exist or are new, weights, orientation
 // and volume of the new tets, every remaining vertex still in a tet, no external force on a removed
 // vertex, states sized for the model): on an error, std::invalid_argument and nothing changes. Takes
-// the model's lock and each state's lock exclusively. O(size of the change) after the first call,
-// which builds the model's incidence (O(#T)).
+// the model's lock and each state's lock exclusively, after computing the new tets' rest data (volumes,
+// the rule's springs or fibres, stable-step weights) under the model's lock shared, so that steps go on
+// meanwhile. O(size of the change) after the first call, which builds the model's incidence (O(#T)).
 ChangeMaps apply_change(Model& model, std::span<State* const> states, const MeshChange& change,
                         const TransferOptions& options = {});
 

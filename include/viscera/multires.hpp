@@ -43,10 +43,11 @@ struct OperationStats : OperationCounts {
   long has_force = 0;         // refused removals of a vertex under an external force (in refused too)
   double microseconds = 0.0;  // wall time of the call [us]
   // of which: in the live mesh's operations (CGAL and the domain, under this object's mutex only),
-  // and in applying their changes to the model and its states (apply_change: the model's lock held
-  // exclusively, so a stepping thread waits that long) [us]
+  // and in applying their changes to the model and its states (apply_change) [us]
   double mesh_microseconds = 0.0;
   double model_microseconds = 0.0;
+  // of model_microseconds, the model's lock held exclusively (a stepping thread waits that long) [us]
+  double locked_microseconds = 0.0;
   bool complete = true;       // false when the budget ran out with work left
   std::vector<std::uint64_t> added_vertices;  // ids of the vertices the call added (inserted or split)
 };
@@ -143,7 +144,7 @@ class Multiresolution {
 
  private:
   class Call;
-  ChangeMaps apply(const MeshChange& change, const TransferOptions& options, double* model_microseconds = nullptr);
+  ChangeMaps apply(const MeshChange& change, const TransferOptions& options, OperationStats* stats = nullptr);
   Model& model_;
   std::vector<State*> states_;
   LiveMesh mesh_;

@@ -18,8 +18,8 @@ struct RefineTimings {
   // remove(v)); samples that the live mesh refused are left out of both
   std::vector<double> insert_us, remove_us, bare_insert_us, bare_remove_us;
   // the parts of each full operation (OperationStats): in the live mesh, and in the model's update
-  // (apply_change, the model's lock held) [us]
-  std::vector<double> insert_mesh_us, insert_model_us, remove_mesh_us, remove_model_us;
+  // (apply_change), and of the latter the model's lock held exclusively [us]
+  std::vector<double> insert_mesh_us, insert_model_us, remove_mesh_us, remove_model_us, insert_locked_us, remove_locked_us;
 };
 
 // Inserts and removes `samples` points of a random walk (steps of `step` metres) inside the model's

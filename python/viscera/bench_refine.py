@@ -10,8 +10,10 @@ the samples of each run, then medians over runs; ``ratio`` = median / bare media
 also split in two (the call's ``mesh_microseconds`` and ``model_microseconds``): ``mesh_median_us``,
 the live mesh's part (CGAL's operation with the domain's checks, boundary faces and ids; ``mesh_ratio``
 = it / bare median), and ``model_median_us`` / ``model_p99_us``, the model's update (apply_change:
-masses, springs, stiffness and damping of the 2-ring, stable step, every state; the time the model's
-lock is held, which a stepping thread waits). Nothing here asserts on time.
+masses, springs, stiffness and damping of the 2-ring, stable step, every state), and of it
+``locked_median_us`` / ``locked_p99_us``, the time the model's lock is held exclusively, which a
+stepping thread waits (the new tets' rest data, the rule's fits among them, are computed before, under
+the lock shared). Nothing here asserts on time.
 """
 
 from __future__ import annotations
@@ -64,7 +66,9 @@ def bench_refine(n: int, samples: int, states: int, repeats: int, step: float,
         return {"median_us": median, "p99_us": p99, "bare_median_us": bare_median, "bare_p99_us": bare_p99,
                 "ratio": median / bare_median, "mesh_median_us": mesh, "mesh_ratio": mesh / bare_median,
                 "model_median_us": model,
-                "model_p99_us": statistics.median(float(np.percentile(t[f"{op}_model_us"], 99)) for t in runs)}
+                "model_p99_us": statistics.median(float(np.percentile(t[f"{op}_model_us"], 99)) for t in runs),
+                "locked_median_us": median_of(f"{op}_locked_us"),
+                "locked_p99_us": statistics.median(float(np.percentile(t[f"{op}_locked_us"], 99)) for t in runs)}
 
     return {
         "benchmark": "refine", "mesh": f"box{n} (bcc, 0.1 m)", "stiffness": stiffness, "poisson_ratio": poisson, "tets": runs[0]["tets"], "vertices": runs[0]["vertices"],

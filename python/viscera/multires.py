@@ -17,8 +17,9 @@ in metres, in the rest configuration; times in microseconds.
 Every operation changes the model's topology: array views taken before are stale afterwards.
 Each call returns its statistics as a dict: ``inserted``, ``split``, ``removed``, ``refused`` (and
 ``refused_by_reason``), ``microseconds``, of which ``mesh_microseconds`` in the live mesh's operations
-and ``model_microseconds`` in the model's updates (the model's lock held: a stepping thread waits that
-long), ``complete`` (False when the budget ran out with work left).
+and ``model_microseconds`` in the model's updates, and of the latter ``locked_microseconds`` with the
+model's lock held exclusively (a stepping thread waits that long; the new tets' rest data are computed
+before, under the lock shared), ``complete`` (False when the budget ran out with work left).
 """
 
 from __future__ import annotations

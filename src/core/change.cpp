@@ -4,6 +4,7 @@
 #include "viscera/change.hpp"
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <mutex>
 #include <shared_mutex>
@@ -58,8 +59,9 @@ class Marks {
   std::uint32_t stamp_ = 0;
 };
 
-// A set of 64-bit keys for the edges a change touches: open addressing, cleared by a stamp, with the
-// keys kept in the order they first came (a sort of random keys costs more than the change itself).
+// A set of 64-bit keys for the edges or tets a change touches: open addressing, cleared by a stamp,
+// with the keys kept in the order they first came (a sort of random keys costs more than the change
+// itself). Small, so it stays in cache where per-slot Marks over all the tets would miss on each test.
 class KeySet {
  public:
   void clear() {
@@ -159,14 +161,18 @@ void sort_unique(std::vector<T>& v) {
 struct Scratch {
   std::vector<int> vertices, rows, damping, new_vertices;
   std::vector<std::uint64_t> ids;
-  std::vector<std::pair<int, int>> kept, counts;
+  std::vector<std::pair<int, int>> counts;
+  std::vector<int> kept;                         // spring slots of the touched edges that stay
+  std::vector<double> kept_volume, kept_fitted;  // with their tets' summed volumes and fitted shares
+  Marks kept_marks;                              // where kept_index holds a slot's place in kept
+  std::vector<int> kept_index;                   // per spring slot (-1: moved away)
   Marks vertex_marks, spring_marks, row_marks;                  // dedupe of touched slots
   Marks vertex_slots, tet_slots, spring_slots;                  // the slot trackers'
   std::vector<int> vertex_origins, tet_origins, spring_origins;
   KeySet edge_set;
   Marks count_marks;
   std::vector<long> tet_counts;  // per vertex slot, where count_marks marks it
-  Marks tet_marks;               // dedupe of the tets whose own terms add to the rows
+  KeySet tet_set;                // dedupe of the tets whose own terms add to the rows or accelerations
   std::vector<double> row_sums, damping_row_sums;  // per vertex slot: a row's bounds being summed
 };
 Scratch& scratch() {
@@ -468,18 +474,19 @@ void accelerations(const Model& model, const State& state, std::span<const int> 
   const detail::TetTermsView terms = detail::tet_terms_view(model);
   if (terms.any()) {
     // the tets at any of the vertices, each once, in a fixed order (that of the vertices' lists)
-    Marks& seen = scratch().tet_marks;
-    seen.next();
+    KeySet& around = scratch().tet_set;
+    around.clear();
     for (const int v : vertices)
-      for (const int t : model.incidence.vertex_tets[static_cast<std::size_t>(v)]) {
-        if (!seen.mark(static_cast<std::size_t>(t))) continue;
-        const int* k = model.tets.data() + 4 * static_cast<std::size_t>(t);
-        double f[12] = {};
-        tet_term_forces(terms, t, x, u, f);
-        for (int c = 0; c < 4; ++c)
-          for (std::size_t j = 0; j < vertices.size(); ++j)
-            if (vertices[j] == k[c]) out[j] += Eigen::Vector3d(f[3 * c], f[3 * c + 1], f[3 * c + 2]);
-      }
+      for (const int t : model.incidence.vertex_tets[static_cast<std::size_t>(v)]) around.insert(static_cast<std::uint64_t>(t));
+    for (const std::uint64_t key : around.keys()) {
+      const int t = static_cast<int>(key);
+      const int* k = model.tets.data() + 4 * static_cast<std::size_t>(t);
+      double f[12] = {};
+      tet_term_forces(terms, t, x, u, f);
+      for (int c = 0; c < 4; ++c)
+        for (std::size_t j = 0; j < vertices.size(); ++j)
+          if (vertices[j] == k[c]) out[j] += Eigen::Vector3d(f[3 * c], f[3 * c + 1], f[3 * c + 2]);
+    }
   }
   for (std::size_t j = 0; j < vertices.size(); ++j) {
     const auto i = static_cast<std::size_t>(vertices[j]);
@@ -581,6 +588,94 @@ void relax(const Model& model, State& state, const std::vector<int>& vertices, c
   }
 }
 
+// What a change's new tets get from the rest geometry alone (their corners' rest positions and the
+// model's rules), computed before the change takes the model's lock exclusively: under isotropic_fit
+// the fit of a tet is most of an insertion's cost, and stepping threads go on meanwhile. Tet j of
+// change.added_tets has entry j of each list (the widths of the model's arrays; empty where the rules
+// keep no such array).
+struct NewTets {
+  std::uint64_t topology = 0;  // the model's topology id when computed; 0: not computed
+  std::vector<double> volumes, edge_stiffness, feature_stiffness, feature_lengths, fibre_stiffness, fibre_frames,
+      residuals, row_weights;
+};
+
+// Computes `out` for change's new tets (false, and out.topology 0, if a corner is neither a vertex of
+// the model nor one the change adds: check_change names the error). Reads the model only.
+bool compute_new_tets(const Model& model, const MeshChange& change, NewTets& out) {
+  out = NewTets{};
+  if (!model.incidence.built) return false;
+  const ModelOptions& o = model.options;
+  const bool tet_springs = detail::has_tet_springs(o), tet_fibres = detail::has_tet_fibres(o);
+  detail::TetTermsView terms = detail::tet_terms_view(model);
+  const bool tet_terms = terms.any();
+  std::vector<std::pair<std::uint64_t, std::size_t>> added;  // (id, index in added_vertices), sorted
+  added.reserve(change.added_vertices.size());
+  for (std::size_t i = 0; i < change.added_vertices.size(); ++i) added.emplace_back(change.added_vertices[i].id, i);
+  std::sort(added.begin(), added.end());
+  const auto rest = [&](std::uint64_t id, double x[3]) {
+    const auto slot = model.incidence.vertex_slot.find(id);
+    if (slot != model.incidence.vertex_slot.end()) {
+      const auto i = 3 * static_cast<std::size_t>(slot->second);
+      for (std::size_t c = 0; c < 3; ++c) x[c] = model.rest_positions[i + c];
+      return true;
+    }
+    const auto a = std::lower_bound(added.begin(), added.end(), std::pair(id, std::size_t{0}));
+    if (a == added.end() || a->first != id) return false;
+    for (int c = 0; c < 3; ++c) x[c] = change.added_vertices[a->second].rest_position[c];
+    return true;
+  };
+  const std::size_t n = change.added_tets.size();
+  out.volumes.reserve(n);
+  if (tet_springs) out.edge_stiffness.reserve(6 * n), out.feature_stiffness.reserve(detail::kFeatureSprings * n),
+      out.feature_lengths.reserve(detail::kFeatureSprings * n);
+  if (tet_fibres) out.fibre_stiffness.reserve(detail::kFibres * n), out.fibre_frames.reserve(9 * n);
+  if (tet_terms) out.row_weights.resize(detail::kRowWeights * n);
+  for (std::size_t j = 0; j < n; ++j) {
+    double p[4][3];
+    for (int a = 0; a < 4; ++a)
+      if (!rest(change.added_tets[j].vertices[static_cast<std::size_t>(a)], p[a])) return false;
+    Eigen::Matrix<double, 4, 3> x;
+    for (int a = 0; a < 4; ++a) x.row(a) << p[a][0], p[a][1], p[a][2];
+    const auto r = [&](int a) { return Eigen::Vector3d(p[a][0], p[a][1], p[a][2]); };
+    out.volumes.push_back(signed_volume(r(0), r(1), r(2), r(3)));
+    if (tet_springs || tet_fibres) {  // the rule's springs or fibres of the new tet
+      const detail::TetFit fit = detail::tet_springs(o, x);
+      if (tet_springs) {
+        for (const double w : fit.edges) out.edge_stiffness.push_back(w);
+        for (int f = 0; f < detail::kFeatureSprings; ++f) {
+          out.feature_stiffness.push_back(fit.features[static_cast<std::size_t>(f)]);
+          out.feature_lengths.push_back(detail::feature_length(x, f));
+        }
+      } else {
+        for (const double s : fit.fibres) out.fibre_stiffness.push_back(s);
+        for (const double g : detail::fibre_frame(x)) out.fibre_frames.push_back(g);
+      }
+      out.residuals.push_back(fit.residual);
+    }
+  }
+  if (tet_terms) {  // their Gershgorin weights, from the terms just computed (each tet as a model of one)
+    static constexpr int kCorners[4] = {0, 1, 2, 3};
+    terms.nt = 1;
+    terms.tets = kCorners;
+    for (std::size_t j = 0; j < n; ++j) {
+      double x[12];
+      for (int a = 0; a < 4; ++a) rest(change.added_tets[j].vertices[static_cast<std::size_t>(a)], x + 3 * a);
+      terms.rest_volumes = out.volumes.data() + j;
+      if (tet_springs) {
+        terms.feature_stiffness = out.feature_stiffness.data() + detail::kFeatureSprings * j;
+        terms.feature_lengths = out.feature_lengths.data() + detail::kFeatureSprings * j;
+      }
+      if (tet_fibres) {
+        terms.fibre_stiffness = out.fibre_stiffness.data() + detail::kFibres * j;
+        terms.fibre_frames = out.fibre_frames.data() + 9 * j;
+      }
+      detail::tet_row_weights(terms, 0, x, out.row_weights.data() + detail::kRowWeights * j);
+    }
+  }
+  out.topology = model.topology_id;
+  return true;
+}
+
 }  // namespace
 
 void TransferOptions::validate() const {
@@ -591,7 +686,15 @@ void TransferOptions::validate() const {
 
 ChangeMaps apply_change(Model& model, std::span<State* const> states, const MeshChange& change,
                         const TransferOptions& options) {
+  // the new tets' rest data first, the model's lock shared (steps go on); again under the exclusive
+  // lock if another change came between
+  NewTets fresh;
+  {
+    std::shared_lock shared_guard(model.lock);
+    compute_new_tets(model, change, fresh);
+  }
   std::lock_guard model_guard(model.lock);
+  const auto locked = std::chrono::steady_clock::now();
   std::vector<std::unique_lock<StateLock>> state_guards;
   for (State* s : states)
     if (s != nullptr && std::none_of(state_guards.begin(), state_guards.end(), [&](auto& g) { return g.mutex() == &s->lock; }))
@@ -599,6 +702,7 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   options.validate();
   if (!model.incidence.built) detail::build_incidence(model);
   check_change(model, states, change);
+  if (fresh.topology == 0 || fresh.topology != model.topology_id) compute_new_tets(model, change, fresh);
 
   // the accelerations the new vertices are relaxed towards: interpolated from their sources', before
   // the change (state-major: state s, added vertex k at s * #added + k)
@@ -751,8 +855,9 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     tet_slots.remove(t);
   }
 
-  // added tets: appended
-  for (const AddedTet& at : change.added_tets) {
+  // added tets: appended, with their rest data (fresh)
+  for (std::size_t j = 0; j < change.added_tets.size(); ++j) {
+    const AddedTet& at = change.added_tets[j];
     const int t = model.n_tets();
     std::array<int, 4> k;
     for (int a = 0; a < 4; ++a) k[u(a)] = in.vertex_slot.at(at.vertices[u(a)]);
@@ -760,29 +865,25 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
       model.tets.edit().push_back(k[u(a)]);
       in.vertex_tets[u(k[u(a)])].push_back(t);
     }
-    model.tet_volumes.edit().push_back(signed_volume(row3(model.rest_positions, k[0]), row3(model.rest_positions, k[1]),
-                                                     row3(model.rest_positions, k[2]), row3(model.rest_positions, k[3])));
+    model.tet_volumes.edit().push_back(fresh.volumes[j]);
     model.tet_ids.edit().push_back(at.id);
-    if (tet_springs || tet_fibres) {  // the rule's springs or fibres of the new tet
-      Eigen::Matrix<double, 4, 3> x;
-      for (int a = 0; a < 4; ++a) x.row(a) = row3(model.rest_positions, k[u(a)]).transpose();
-      const detail::TetFit fit = detail::tet_springs(o, x);
-      if (tet_springs) {
-        for (const double w : fit.edges) model.tet_edge_stiffness.edit().push_back(w);
-        for (int f = 0; f < detail::kFeatureSprings; ++f) {
-          model.feature_stiffness.edit().push_back(fit.features[u(f)]);
-          model.feature_lengths.edit().push_back(detail::feature_length(x, f));
-        }
-      } else {
-        for (const double s : fit.fibres) model.fibre_stiffness.edit().push_back(s);
-        for (const double g : detail::fibre_frame(x)) model.fibre_frames.edit().push_back(g);
-      }
-      model.fit_residuals.edit().push_back(fit.residual);
+    const auto append = [j](Buffer<double>& to, const std::vector<double>& from, std::size_t width) {
+      to.edit().insert(to.edit().end(), from.begin() + static_cast<std::ptrdiff_t>(width * j),
+                       from.begin() + static_cast<std::ptrdiff_t>(width * (j + 1)));
+    };
+    if (tet_springs) {
+      append(model.tet_edge_stiffness, fresh.edge_stiffness, 6);
+      append(model.feature_stiffness, fresh.feature_stiffness, detail::kFeatureSprings);
+      append(model.feature_lengths, fresh.feature_lengths, detail::kFeatureSprings);
     }
-    if (tet_terms) {  // its Gershgorin weights (its terms are in place now)
-      in.tet_row_weights.resize(in.tet_row_weights.size() + detail::kRowWeights);
-      detail::tet_row_weights(model, t, in.tet_row_weights.data() + detail::kRowWeights * u(t));
+    if (tet_fibres) {
+      append(model.fibre_stiffness, fresh.fibre_stiffness, detail::kFibres);
+      append(model.fibre_frames, fresh.fibre_frames, 9);
     }
+    if (tet_springs || tet_fibres) model.fit_residuals.edit().push_back(fresh.residuals[j]);
+    if (tet_terms)
+      in.tet_row_weights.insert(in.tet_row_weights.end(), fresh.row_weights.begin() + static_cast<std::ptrdiff_t>(detail::kRowWeights * j),
+                                fresh.row_weights.begin() + static_cast<std::ptrdiff_t>(detail::kRowWeights * (j + 1)));
     in.tet_slot[at.id] = t;
     tet_slots.add();
     touch_tet(t);
@@ -820,9 +921,16 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     }
     return any ? volume : -1.0;
   };
-  std::vector<std::pair<int, int>>& kept = tmp.kept;  // (spring slot, -) of the touched edges that stay
-  kept.clear();
-  std::vector<double> kept_volume, kept_fitted;
+  std::vector<int>& kept = tmp.kept;
+  std::vector<double>& kept_volume = tmp.kept_volume;
+  std::vector<double>& kept_fitted = tmp.kept_fitted;
+  kept.clear(), kept_volume.clear(), kept_fitted.clear();
+  tmp.kept_marks.next();
+  const auto keep = [&](int s, std::size_t e) {  // spring slot s is kept[e]
+    if (u(s) >= tmp.kept_index.size()) tmp.kept_index.resize(2 * u(s) + 1);
+    tmp.kept_marks.mark(u(s));
+    tmp.kept_index[u(s)] = static_cast<int>(e);
+  };
   for (const std::uint64_t key : edge_set.keys()) {  // in a deterministic order (that of the change)
     const int a = static_cast<int>(key >> 32), b = static_cast<int>(key & 0xffffffffu);
     double fitted = 0.0;
@@ -836,8 +944,12 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
       erase_value(in.vertex_springs[u(b)], s);
       if (s != last)
         for (int e = 0; e < 2; ++e) replace_value(in.vertex_springs[u(model.springs[2 * u(last) + u(e)])], last, s);
-      for (auto& k : kept)
-        if (k.first == last) k.first = s;
+      if (tmp.kept_marks.marked(u(last)) && tmp.kept_index[u(last)] >= 0) {  // a kept spring moves to s
+        const auto e = u(tmp.kept_index[u(last)]);
+        kept[e] = s;
+        tmp.kept_index[u(last)] = -1;
+        keep(s, e);
+      }
       swap_remove(model.springs, s, 2);
       swap_remove(model.spring_ids, s, 1);
       swap_remove(model.rest_lengths, s, 1);
@@ -858,7 +970,8 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
       in.vertex_springs[u(b)].push_back(s);
       spring_slots.add();
     }
-    kept.emplace_back(s, 0);
+    keep(s, kept.size());
+    kept.push_back(s);
     kept_volume.push_back(volume);
     kept_fitted.push_back(fitted);
   }
@@ -866,7 +979,7 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   damping.clear();
   tmp.spring_marks.next();
   for (std::size_t e = 0; e < kept.size(); ++e) {
-    const int s = kept[e].first;
+    const int s = kept[e];
     model.stiffness.edit()[u(s)] = detail::spring_stiffness(o, model.rest_lengths[u(s)], kept_volume[e], kept_fitted[e]);
     if (tmp.spring_marks.mark(u(s))) damping.push_back(s);
   }
@@ -957,19 +1070,28 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     tmp.vertex_marks.mark(u(v));
   }
   if (tet_terms) {
-    tmp.tet_marks.next();
-    double add[4], r[4];
+    KeySet& around = tmp.tet_set;  // the tets at the rows, each once, in the order they come
+    around.clear();
     for (const int v : rows)
-      for (const int t : in.vertex_tets[u(v)]) {
-        if (!tmp.tet_marks.mark(u(t))) continue;
-        const int* k = model.tets.data() + 4 * u(t);
-        for (int c = 0; c < 4; ++c) r[c] = in.row_scale[u(k[c])];
-        detail::tet_rows(in.tet_row_weights.data() + detail::kRowWeights * u(t), r, add);
-        for (int c = 0; c < 4; ++c) {
-          const int corner = k[c];
-          if (tmp.vertex_marks.marked(u(corner))) sums[u(corner)] += add[c], damping_sums[u(corner)] += terms.retardation * add[c];
-        }
+      for (const int t : in.vertex_tets[u(v)]) around.insert(static_cast<std::uint64_t>(t));
+    double add[4], r[4];
+    const std::vector<std::uint64_t>& keys = around.keys();
+    for (std::size_t j = 0; j < keys.size(); ++j) {
+      if (j + 8 < keys.size()) {  // the tets come in no memory order: their rows fetched ahead
+        const auto ahead = static_cast<std::size_t>(keys[j + 8]);
+        __builtin_prefetch(model.tets.data() + 4 * ahead);
+        __builtin_prefetch(in.tet_row_weights.data() + detail::kRowWeights * ahead);
+        __builtin_prefetch(in.tet_row_weights.data() + detail::kRowWeights * ahead + 8);
       }
+      const int t = static_cast<int>(keys[j]);
+      const int* k = model.tets.data() + 4 * u(t);
+      for (int c = 0; c < 4; ++c) r[c] = in.row_scale[u(k[c])];
+      detail::tet_rows(in.tet_row_weights.data() + detail::kRowWeights * u(t), r, add);
+      for (int c = 0; c < 4; ++c) {
+        const int corner = k[c];
+        if (tmp.vertex_marks.marked(u(corner))) sums[u(corner)] += add[c], damping_sums[u(corner)] += terms.retardation * add[c];
+      }
+    }
   }
   for (const int v : rows) {
     in.row_stiffness.set(u(v), sums[u(v)]);
@@ -1000,8 +1122,10 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     if (s->work.tet_blocks.size() != 0) s->work.tet_blocks.edit().resize(kTetBlock * u(model.n_tets()));  // (kept for the next implicit step)
     s->topology_id = model.topology_id;
   }
-  return {vertex_slots.result(), tet_slots.result(), spring_slots.result(), std::move(targets), std::move(ring_ids),
-          std::move(ring_targets)};
+  ChangeMaps maps{vertex_slots.result(), tet_slots.result(), spring_slots.result(), std::move(targets), std::move(ring_ids),
+                  std::move(ring_targets)};
+  maps.locked_microseconds = std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - locked).count();
+  return maps;
 }
 
 void relax_vertices(Model& model, std::span<State* const> states, std::span<const std::uint64_t> vertex_ids,

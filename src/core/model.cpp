@@ -207,11 +207,14 @@ constexpr int kPacked[4][4] = {{0, 1, 2, 3}, {1, 4, 5, 6}, {2, 5, 7, 8}, {3, 6, 
 }  // namespace
 
 void tet_row_weights(const Model& model, int t, double w[kRowWeights]) {
+  tet_row_weights(tet_terms_view(model), t, model.rest_positions.data(), w);
+}
+
+void tet_row_weights(const TetTermsView& view, int t, const double* rest, double w[kRowWeights]) {
   for (int i = 0; i < kRowWeights; ++i) w[i] = 0.0;
-  const TetTermsView view = tet_terms_view(model);
   if (!view.any()) return;
   // a term s e^2 / 2 has the Hessian blocks s g_c g_d^T at rest, of norm s |g_c| |g_d|
-  for_each_tet_term(view, t, model.rest_positions.data(), [&](double s, double, const auto& g) {
+  for_each_tet_term(view, t, rest, [&](double s, double, const auto& g) {
     double norm[4];
     for (int c = 0; c < 4; ++c) norm[c] = std::sqrt(g[c][0] * g[c][0] + g[c][1] * g[c][1] + g[c][2] * g[c][2]);
     for (int c = 0; c < 4; ++c)

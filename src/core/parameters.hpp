@@ -5,6 +5,7 @@
 #include <vector>
 
 #include "tet_fit.hpp"
+#include "tet_terms_view.hpp"
 #include "viscera/model.hpp"
 
 namespace viscera::detail {
@@ -53,6 +54,8 @@ void spectral_rows(const Model& model, std::vector<double>& stiffness_rows, std:
 // (they depend on the rest geometry alone; Incidence keeps them per tet).
 inline constexpr int kRowWeights = 10;
 void tet_row_weights(const Model& model, int t, double w[kRowWeights]);
+// the same of tet t of a view, its corners' rest positions in rest (#V x 3) [m]
+void tet_row_weights(const TetTermsView& terms, int t, const double* rest, double w[kRowWeights]);
 // The tet's contributions to the rows of its 4 corners: rows[c] = r_c sum_d w(c, d) r_d, with
 // r = 1/sqrt(mass) of each corner, 0 for a fixed one [1/s^2].
 void tet_rows(const double w[kRowWeights], const double r[4], double rows[4]);

@@ -87,7 +87,7 @@ class Multiresolution::Call {
     stats.mesh_microseconds += since(start);
     stats.add(r.status);
     if (r.ok()) {
-      const ChangeMaps maps = m_.apply(r.change, transfer_, &stats.model_microseconds);
+      const ChangeMaps maps = m_.apply(r.change, transfer_, &stats);
       added_.push_back(r.vertex);
       relaxed_.insert(r.vertex);  // (a new id)
       relax_ids_.push_back(r.vertex);
@@ -108,7 +108,7 @@ class Multiresolution::Call {
     stats.mesh_microseconds += since(start);
     stats.add(r.status);
     if (r.ok()) {
-      collect_ring(m_.apply(r.change, transfer_, &stats.model_microseconds));
+      collect_ring(m_.apply(r.change, transfer_, &stats));
     }
     return r;
   }
@@ -197,11 +197,13 @@ bool Multiresolution::stuck(std::uint64_t tet, double min_edge) const {
   return found != stuck_.end() && min_edge >= found->second;
 }
 
-ChangeMaps Multiresolution::apply(const MeshChange& change, const TransferOptions& options, double* model_microseconds) {
+ChangeMaps Multiresolution::apply(const MeshChange& change, const TransferOptions& options, OperationStats* stats) {
   const auto start = std::chrono::steady_clock::now();
   ChangeMaps maps = apply_change(model_, states_, change, options);
-  if (model_microseconds)
-    *model_microseconds += std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - start).count();
+  if (stats) {
+    stats->model_microseconds += std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - start).count();
+    stats->locked_microseconds += maps.locked_microseconds;
+  }
   for (const std::uint64_t id : change.removed_tets) stuck_.erase(id);
   topology_ = model_.topology_id;
   if (on_change) on_change(change, maps);

@@ -132,6 +132,7 @@ nb::dict stats_dict(const OperationStats& s) {
   d["microseconds"] = s.microseconds;
   d["mesh_microseconds"] = s.mesh_microseconds;
   d["model_microseconds"] = s.model_microseconds;
+  d["locked_microseconds"] = s.locked_microseconds;
   d["complete"] = s.complete;
   d["added_vertices"] = adopt(std::vector<std::uint64_t>(s.added_vertices), {s.added_vertices.size()});
   return d;
@@ -174,6 +175,8 @@ void bind_multires(nb::module_& m) {
         d["insert_model_us"] = adopt(std::move(t.insert_model_us), {n});
         d["remove_mesh_us"] = adopt(std::move(t.remove_mesh_us), {n});
         d["remove_model_us"] = adopt(std::move(t.remove_model_us), {n});
+        d["insert_locked_us"] = adopt(std::move(t.insert_locked_us), {n});
+        d["remove_locked_us"] = adopt(std::move(t.remove_locked_us), {n});
         return d;
       },
       "model"_a, "samples"_a, "states"_a, "step"_a, "seed"_a,

@@ -128,6 +128,9 @@ TEST(LiveMesh, RemovalRestoresAndReferenceVerticesStay) {
   EXPECT_GT(s.mesh_microseconds, 0.0);
   EXPECT_GT(s.model_microseconds, 0.0);
   EXPECT_LE(s.mesh_microseconds + s.model_microseconds, s.microseconds);
+  // of the model's update, the time its lock was held exclusively
+  EXPECT_GT(s.locked_microseconds, 0.0);
+  EXPECT_LE(s.locked_microseconds, s.model_microseconds);
   EXPECT_EQ(model.n_vertices(), nv);
   EXPECT_EQ(model.n_tets(), nt);
   validate(model);

@@ -88,6 +88,8 @@ def test_bench_refine_prints_json_for_a_rule():
         assert row["ratio"] == row["median_us"] / row["bare_median_us"]
         # its parts: the live mesh's and the model's update
         assert 0 < row["mesh_median_us"] and 0 < row["model_median_us"] <= row["model_p99_us"]
+        # of the model's update, the model's lock held exclusively
+        assert 0 < row["locked_median_us"] <= row["model_median_us"] and row["locked_median_us"] <= row["locked_p99_us"]
         assert row["mesh_ratio"] == row["mesh_median_us"] / row["bare_median_us"]
 
 
