@@ -104,19 +104,21 @@ class Multiresolution {
   void detach(const State& state);
   std::vector<State*> states() const;
 
-  // how changes carry the states (new vertices, removals' rings); each call reads it under the mutex
-  // when it starts (set it between calls)
-  TransferOptions transfer;
+  // How changes carry the states (new vertices, removals' rings): each call takes a copy when it
+  // starts. Both take the mutex (set_transfer waits for a running call to end, then checks the
+  // options: std::invalid_argument on one out of range, and nothing changes).
+  TransferOptions transfer() const;
+  void set_transfer(const TransferOptions& options);
   // Called after every applied change (under the Multiresolution's mutex, outside the model's lock):
   // collision trees, viewers and per-element user data follow the mesh from here.
   std::function<void(const MeshChange&, const ChangeMaps&)> on_change;
 
   // explicit operations (insert: see LiveMesh::Mode; refinement splits the boundary faces the points
   // encroach upon, as the policies do)
-  // (`how`: this call's transfer instead of `transfer.transfer`)
+  // (`how`: this call's transfer instead of `transfer().transfer`)
   OperationStats insert(std::span<const Eigen::Vector3d> points, const Budget& budget = {},
                         LiveMesh::Mode mode = LiveMesh::Mode::point, std::optional<Transfer> how = std::nullopt);
-  // (`ring_sweeps`: this call's instead of `transfer.ring_sweeps`)
+  // (`ring_sweeps`: this call's instead of `transfer().ring_sweeps`)
   OperationStats remove(std::span<const std::uint64_t> vertex_ids, const Budget& budget = {},
                         std::optional<int> ring_sweeps = std::nullopt);
   // refines the ball to edge length h (the sizing field of the ball, growing outside it), no coarsening
@@ -145,6 +147,7 @@ class Multiresolution {
  private:
   class Call;
   ChangeMaps apply(const MeshChange& change, const TransferOptions& options, OperationStats* stats = nullptr);
+  TransferOptions transfer_;
   Model& model_;
   std::vector<State*> states_;
   LiveMesh mesh_;

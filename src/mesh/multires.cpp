@@ -63,7 +63,7 @@ class Multiresolution::Call {
  public:
   Call(Multiresolution& m, const Budget& budget, std::optional<Transfer> how = std::nullopt,
        std::optional<int> ring_sweeps = std::nullopt)
-      : m_(m), guard_(m.mutex_), budget_(budget), start_(Clock::now()), transfer_(m.transfer) {
+      : m_(m), guard_(m.mutex_), budget_(budget), start_(Clock::now()), transfer_(m.transfer_) {
     check_budget(budget);
     if (how) transfer_.transfer = *how;
     if (ring_sweeps) transfer_.ring_sweeps = *ring_sweeps;
@@ -172,17 +172,28 @@ class Multiresolution::Call {
 
 Multiresolution::Multiresolution(Model& model, std::vector<State*> states, const LiveMeshOptions& mesh_options,
                                  const TransferOptions& transfer_options)
-    : transfer(transfer_options), model_(model), states_(std::move(states)), mesh_(model, mesh_options) {
+    : transfer_(transfer_options), model_(model), states_(std::move(states)), mesh_(model, mesh_options) {
   for (const State* s : states_)
     if (s == nullptr) throw std::invalid_argument("Multiresolution: a state is null");
-  transfer.validate();
+  transfer_.validate();
   const MeshChange initial = mesh_.initial_change();
   if (initial.empty()) {
     std::shared_lock model_guard(model_.lock);
     topology_ = model_.topology_id;
   } else {
-    apply(initial, transfer);
+    apply(initial, transfer_);
   }
+}
+
+TransferOptions Multiresolution::transfer() const {
+  std::lock_guard guard(mutex_);
+  return transfer_;
+}
+
+void Multiresolution::set_transfer(const TransferOptions& options) {
+  options.validate();
+  std::lock_guard guard(mutex_);
+  transfer_ = options;
 }
 
 // A tet whose refinement point was refused is not retried until a change destroys it: for a reason

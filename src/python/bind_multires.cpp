@@ -204,8 +204,19 @@ void bind_multires(nb::module_& m) {
       .def("attach", [](PyMultires& p, State& s) { p.multires.attach(s); }, nb::call_guard<nb::gil_scoped_release>())
       .def("detach", [](PyMultires& p, const State& s) { p.multires.detach(s); }, nb::call_guard<nb::gil_scoped_release>())
       .def_prop_rw(
-          "transfer", [](const PyMultires& p) { return std::string(name(p.multires.transfer.transfer)); },
-          [](PyMultires& p, const std::string& s) { p.multires.transfer.transfer = transfer_from_name(s); })
+          // (the GIL released while waiting for a running call, whose on_change may need it)
+          "transfer",
+          [](const PyMultires& p) {
+            nb::gil_scoped_release release;
+            return std::string(name(p.multires.transfer().transfer));
+          },
+          [](PyMultires& p, const std::string& s) {
+            const Transfer how = transfer_from_name(s);
+            nb::gil_scoped_release release;
+            TransferOptions t = p.multires.transfer();
+            t.transfer = how;
+            p.multires.set_transfer(t);
+          })
       .def(
           "insert",
           [](PyMultires& p, const Points& points, const std::string& mode, long max_operations, double max_us) {

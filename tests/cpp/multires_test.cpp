@@ -10,6 +10,7 @@
 #include <numeric>
 #include <random>
 #include <atomic>
+#include <chrono>
 #include <set>
 #include <thread>
 
@@ -177,7 +178,7 @@ TEST(LiveMesh, RemovalRelaxesItsRingAndLeavesALoadedVertex) {
       before[model.vertex_ids[static_cast<std::size_t>(v)]] = {state.positions[3 * v], state.positions[3 * v + 1], state.positions[3 * v + 2]};
     const std::optional<int> sweeps = run == 2 ? std::optional<int>(0) : std::nullopt;
     ASSERT_EQ(multires.remove(multires.mesh().non_reference_vertices(), {}, sweeps).removed, 1);
-    EXPECT_EQ(multires.transfer.ring_sweeps, 200);  // the call's own, restored
+    EXPECT_EQ(multires.transfer().ring_sweeps, 200);  // the call's own; the Multiresolution's unchanged
     std::vector<int> moved;
     for (int v = 0; v < model.n_vertices(); ++v) {
       const Eigen::Vector3d x(state.positions[3 * v], state.positions[3 * v + 1], state.positions[3 * v + 2]);
@@ -394,13 +395,17 @@ namespace {
 
 // A refinement thread beside two stepping threads and a reader (the haptic loop, a predictor, a
 // renderer): every call serialises through the locks, no step is lost, everything stays valid.
+// (isotropic_fit: the new tets' fits are computed under the model's lock shared, beside the steps;
+// another thread switches the transfer between calls)
 TEST(MultiresConcurrency, RefineAndCoarsenWhileOthersStepAndRead) {
   const TetMesh mesh = box(3);
-  Model model = make_model(mesh, base_fixed(mesh));
+  ModelOptions options = base_fixed(mesh);
+  options.stiffness = StiffnessRule::isotropic_fit;
+  Model model = make_model(mesh, options);
   State a(model), b(model), view;
   Multiresolution multires(model, {&a, &b});
   std::atomic<bool> stop{false};
-  std::atomic<long> steps_a{0}, steps_b{0}, reads{0};
+  std::atomic<long> steps_a{0}, steps_b{0}, reads{0}, switches{0};
   auto stepper = [&](State& s, std::atomic<long>& count) {
     StepOptions o;
     o.dt = 2e-6;
@@ -414,6 +419,15 @@ TEST(MultiresConcurrency, RefineAndCoarsenWhileOthersStepAndRead) {
     while (!stop) {
       copy_state(model, a, view);
       ++reads;
+    }
+  });
+  std::thread switcher([&] {
+    while (!stop) {
+      TransferOptions t = multires.transfer();
+      t.transfer = t.transfer == Transfer::relax ? Transfer::interpolate : Transfer::relax;
+      multires.set_transfer(t);
+      ++switches;
+      std::this_thread::sleep_for(std::chrono::microseconds(200));
     }
   });
   std::mt19937_64 rng(5);
@@ -432,7 +446,9 @@ TEST(MultiresConcurrency, RefineAndCoarsenWhileOthersStepAndRead) {
   ta.join();
   tb.join();
   reader.join();
-  std::printf("[ stress ] %ld mesh changes, %ld + %ld steps, %ld reads\n", changes, steps_a.load(), steps_b.load(), reads.load());
+  switcher.join();
+  std::printf("[ stress ] %ld mesh changes, %ld + %ld steps, %ld reads, %ld transfer switches\n", changes, steps_a.load(),
+              steps_b.load(), reads.load(), switches.load());
   EXPECT_GT(changes, 50);
   EXPECT_GT(steps_a.load(), 0);
   EXPECT_GT(steps_b.load(), 0);
