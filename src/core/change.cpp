@@ -600,7 +600,8 @@ struct NewTets {
 };
 
 // Computes `out` for change's new tets (false, and out.topology 0, if a corner is neither a vertex of
-// the model nor one the change adds: check_change names the error). Reads the model only.
+// the model nor one the change adds, or a tet is not positively oriented: check_change names the
+// error, and no rule is evaluated on such input). Reads the model only.
 bool compute_new_tets(const Model& model, const MeshChange& change, NewTets& out) {
   out = NewTets{};
   if (!model.incidence.built) return false;
@@ -638,6 +639,7 @@ bool compute_new_tets(const Model& model, const MeshChange& change, NewTets& out
     for (int a = 0; a < 4; ++a) x.row(a) << p[a][0], p[a][1], p[a][2];
     const auto r = [&](int a) { return Eigen::Vector3d(p[a][0], p[a][1], p[a][2]); };
     out.volumes.push_back(signed_volume(r(0), r(1), r(2), r(3)));
+    if (!(out.volumes.back() > 0.0) || !std::isfinite(out.volumes.back())) return false;
     if (tet_springs || tet_fibres) {  // the rule's springs or fibres of the new tet
       const detail::TetFit fit = detail::tet_springs(o, x);
       if (tet_springs) {
@@ -702,7 +704,8 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   options.validate();
   if (!model.incidence.built) detail::build_incidence(model);
   check_change(model, states, change);
-  if (fresh.topology == 0 || fresh.topology != model.topology_id) compute_new_tets(model, change, fresh);
+  if ((fresh.topology == 0 || fresh.topology != model.topology_id) && !compute_new_tets(model, change, fresh))
+    throw std::logic_error("apply_change: the new tets' rest data failed after the change's checks passed");
 
   // the accelerations the new vertices are relaxed towards: interpolated from their sources', before
   // the change (state-major: state s, added vertex k at s * #added + k)

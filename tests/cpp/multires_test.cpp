@@ -572,3 +572,59 @@ TEST(Renumber, ALiveMeshGoesOnOverIt) {
 
 }  // namespace
 }  // namespace viscera
+
+namespace viscera {
+namespace {
+
+// apply_change on a change that is wrong (a tet inside out, a vertex that exists nowhere, a NaN rest
+// position, a tet that is not in the model): std::invalid_argument that names the problem, and the
+// model and its state as they were; the same change made right then applies (isotropic_fit: the new
+// tets' fits are computed before the checks run, and must not be evaluated on such input either)
+TEST(ApplyChange, RefusesAWrongChangeAndLeavesTheModelAsItWas) {
+  const TetMesh mesh = box(2);
+  ModelOptions options;
+  options.stiffness = StiffnessRule::isotropic_fit;
+  Model model = make_model(mesh, options);
+  State state(model);
+  LiveMesh live(model);
+  const MeshChange initial = live.initial_change();
+  std::vector<State*> states = {&state};
+  if (!initial.empty()) apply_change(model, states, initial);
+  const InsertResult r = live.insert({0.031, 0.047, 0.052});
+  ASSERT_TRUE(r.ok());
+  ASSERT_FALSE(r.change.added_tets.empty());
+  const std::uint64_t topology = model.topology_id;
+  const int nv = model.n_vertices(), nt = model.n_tets();
+  const auto refused = [&](const MeshChange& wrong, const std::string& says) {
+    try {
+      apply_change(model, states, wrong);
+      ADD_FAILURE() << "accepted a change that should say: " << says;
+    } catch (const std::invalid_argument& e) {
+      EXPECT_NE(std::string(e.what()).find(says), std::string::npos) << e.what();
+      std::printf("[ refused ] %s\n", e.what());
+    }
+    EXPECT_EQ(model.topology_id, topology);
+    EXPECT_EQ(model.n_vertices(), nv);
+    EXPECT_EQ(model.n_tets(), nt);
+    EXPECT_EQ(state.topology_id, topology);
+  };
+  MeshChange inverted = r.change;
+  std::swap(inverted.added_tets.front().vertices[0], inverted.added_tets.front().vertices[1]);
+  refused(inverted, "must be positive");
+  MeshChange unknown = r.change;
+  unknown.added_tets.front().vertices[2] = 1u << 30;
+  refused(unknown, "neither kept nor added");
+  MeshChange nan = r.change;
+  nan.added_vertices.front().rest_position.x() = std::nan("");
+  refused(nan, "rest");
+  MeshChange missing = r.change;
+  missing.removed_tets.front() = 1u << 30;
+  refused(missing, "is not in the model");
+  validate(model);
+  apply_change(model, states, r.change);
+  EXPECT_EQ(model.n_vertices(), nv + 1);
+  validate(model);
+}
+
+}  // namespace
+}  // namespace viscera
