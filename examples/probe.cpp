@@ -84,11 +84,15 @@ int main() {
   std::printf("per iteration [us], median / p99: collision %.1f / %.1f, refinement %.1f / %.1f, relaxation %.1f / %.1f\n",
               percentile(record.collision_us, 0.5), percentile(record.collision_us, 0.99), percentile(record.refinement_us, 0.5),
               percentile(record.refinement_us, 0.99), percentile(record.relaxation_us, 0.5), percentile(record.relaxation_us, 0.99));
+  std::printf("of the refinement, the longest hold of the model's or the state's lock (what a thread stepping beside it "
+              "would wait at once) [us]: p99 %.1f, max %.1f\n",
+              percentile(record.locked_us, 0.99), *std::max_element(record.locked_us.begin(), record.locked_us.end()));
   // the points the tool left behind go once it is lifted: one call, its time split in two
   const OperationStats back = multires.remove(multires.mesh().non_reference_vertices());
   std::printf("coarsened back: %ld removed (%ld refused) in %.0f us, of which %.0f in the live mesh and %.0f in the model's "
-              "updates (the model's lock held)\n",
-              back.removed, back.refused, back.microseconds, back.mesh_microseconds, back.model_microseconds);
+              "updates; a stepping thread could not step for %.0f us in all, %.0f at most at once\n",
+              back.removed, back.refused, back.microseconds, back.mesh_microseconds, back.model_microseconds,
+              back.locked_microseconds, back.longest_lock_microseconds);
   multires.validate();
   validate(model);
   return 0;

@@ -26,6 +26,10 @@ struct LoopRecord {
   std::vector<double> dt;             // [s] the step taken
   std::vector<double> collision_us;   // [us] wall time of collision detection (refit, queries, points)
   std::vector<double> refinement_us;  // [us] of the refinement at the tool (0 without one)
+  // [us] of refinement_us, its longest single hold of the model's lock (exclusive) or of the state's:
+  // the longest a thread stepping this model beside the refinement (a haptic loop) would have waited
+  // at once (OperationStats::longest_lock_microseconds)
+  std::vector<double> locked_us;
   std::vector<double> relaxation_us;  // [us] of the relaxation step and the contact response
   std::vector<int> vertices, tets;    // of the mesh during the relaxation
   std::vector<double> force;          // #I x 3 [N] on the tool by the tissue

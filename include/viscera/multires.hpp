@@ -46,8 +46,13 @@ struct OperationStats : OperationCounts {
   // and in applying their changes to the model and its states (apply_change) [us]
   double mesh_microseconds = 0.0;
   double model_microseconds = 0.0;
-  // of model_microseconds, the model's lock held exclusively (a stepping thread waits that long) [us]
+  // How long a thread stepping the model beside the call could not step [us]: the model's lock held
+  // exclusively by each change (apply_change; of model_microseconds) and a state's lock held by the
+  // call's final relaxation of its new vertices and rings together (relax_vertices, in slices, the
+  // model's lock shared). In all, and the longest single hold (a stepping thread gets in between two:
+  // the longest it waits at once).
   double locked_microseconds = 0.0;
+  double longest_lock_microseconds = 0.0;
   bool complete = true;       // false when the budget ran out with work left
   std::vector<std::uint64_t> added_vertices;  // ids of the vertices the call added (inserted or split)
 };

@@ -12,7 +12,7 @@ the live mesh's part (CGAL's operation with the domain's checks, boundary faces 
 = it / bare median), and ``model_median_us`` / ``model_p99_us``, the model's update (apply_change:
 masses, springs, stiffness and damping of the 2-ring, stable step, every state), and of it
 ``locked_median_us`` / ``locked_p99_us``, the time the model's lock is held exclusively, which a
-stepping thread waits (the new tets' rest data, the rule's fits among them, are computed before, under
+stepping thread waits (``locked_microseconds``: a call of one change has no batch relaxation) (the new tets' rest data, the rule's fits among them, are computed before, under
 the lock shared). Nothing here asserts on time.
 """
 

@@ -161,7 +161,9 @@ def run_contact_loop(interaction, path, until, *, refinement=None, integrator="s
     """Runs the paper's iteration until the state's time reaches `until` [s]: the tool at
     ``path.at(t)``, collision detection, refinement (a :class:`ToolRefinement`, optional, within the
     budget per iteration), and one step of the stable size the current mesh allows. Returns a dict of
-    per-iteration arrays: time, dt [s]; collision_us, refinement_us, relaxation_us [us]; vertices,
-    tets; force (#I, 3) [N] on the tool; contact_faces."""
+    per-iteration arrays: time, dt [s]; collision_us, refinement_us, relaxation_us [us]; locked_us
+    [us], of refinement_us the longest single hold of the model's lock (exclusive) or the state's: the
+    longest a thread stepping the model beside the refinement (a haptic loop) would have waited at
+    once; vertices, tets; force (#I, 3) [N] on the tool; contact_faces."""
     return _run_contact_loop(interaction._impl, path, None if refinement is None else refinement._impl, float(until),
                              integrator, *_budget(max_operations, max_microseconds))

@@ -17,9 +17,12 @@ in metres, in the rest configuration; times in microseconds.
 Every operation changes the model's topology: array views taken before are stale afterwards.
 Each call returns its statistics as a dict: ``inserted``, ``split``, ``removed``, ``refused`` (and
 ``refused_by_reason``), ``microseconds``, of which ``mesh_microseconds`` in the live mesh's operations
-and ``model_microseconds`` in the model's updates, and of the latter ``locked_microseconds`` with the
-model's lock held exclusively (a stepping thread waits that long; the new tets' rest data are computed
-before, under the lock shared), ``complete`` (False when the budget ran out with work left).
+and ``model_microseconds`` in the model's updates; ``locked_microseconds``, how long a thread stepping
+the model beside the call could not step (the model's lock held exclusively by each change, the new
+tets' rest data being computed before under the lock shared, and the states' locks held by the call's
+final relaxation of its new vertices and rings), and ``longest_lock_microseconds``, the longest single
+such hold (the longest a stepping thread waits at once: it gets in between two); ``complete`` (False
+when the budget ran out with work left).
 """
 
 from __future__ import annotations

@@ -542,14 +542,16 @@ AffineField smooth_accelerations(const Model& model, std::span<const int> patch,
 // held: the spring, damping and gravity forces on each give it the acceleration `target` (the one
 // interpolated from its sources, so that it moves with its surroundings; at rest, its static
 // equilibrium). Gauss-Seidel sweeps of 3x3 Newton steps (elastic stiffness as the Jacobian), each at
-// most a quarter of the vertex's shortest rest length. targets[k] goes with vertices[k].
-void relax(const Model& model, State& state, const std::vector<int>& vertices, const Eigen::Vector3d* targets, int sweeps) {
+// most a quarter of the vertex's shortest rest length. targets[k] goes with vertices[k]. Returns the
+// last sweep's largest step relative to its vertex's shortest rest length (0 without a sweep).
+double relax(const Model& model, State& state, const std::vector<int>& vertices, const Eigen::Vector3d* targets, int sweeps) {
   const Incidence& in = model.incidence;
   const detail::TetTermsView terms = detail::tet_terms_view(model);
   double* x = state.positions.data();
   const double* u = state.velocities.data();
+  double moved = 0.0;  // the largest step of the sweep, relative to the vertex's shortest spring
   for (int sweep = 0; sweep < sweeps; ++sweep) {
-    double moved = 0.0;  // the largest step of the sweep, relative to the vertex's shortest spring
+    moved = 0.0;
     for (std::size_t k = 0; k < vertices.size(); ++k) {
       const int v = vertices[k];
       const auto i = static_cast<std::size_t>(v);
@@ -586,6 +588,7 @@ void relax(const Model& model, State& state, const std::vector<int>& vertices, c
     }
     if (moved < 1e-12) break;  // converged (Newton: a sweep or two past the last real step)
   }
+  return moved;
 }
 
 // What a change's new tets get from the rest geometry alone (their corners' rest positions and the
@@ -1131,28 +1134,60 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   return maps;
 }
 
-void relax_vertices(Model& model, std::span<State* const> states, std::span<const std::uint64_t> vertex_ids,
-                    std::span<const Eigen::Vector3d> accelerations, int sweeps) {
+LockHolds relax_vertices(Model& model, std::span<State* const> states, std::span<const std::uint64_t> vertex_ids,
+                         std::span<const Eigen::Vector3d> accelerations, int sweeps) {
   if (sweeps < 0 || sweeps > 10000) throw std::invalid_argument("relax_vertices: sweeps must be in [0, 10000]");
   if (accelerations.size() != states.size() * vertex_ids.size())
     throw std::invalid_argument("relax_vertices: one acceleration per state and vertex");
-  std::shared_lock model_guard(model.lock);
-  if (!model.incidence.built) throw std::invalid_argument("relax_vertices: the model has had no local change");
-  for (std::size_t s = 0; s < states.size(); ++s) {
-    State* state = states[s];
-    if (state == nullptr) throw std::invalid_argument("relax_vertices: a state is null");
-    std::lock_guard state_guard(state->lock);
-    if (state->topology_id != model.topology_id) throw std::invalid_argument("relax_vertices: a state was sized for another topology");
-    std::vector<int> slots;
-    std::vector<Eigen::Vector3d> targets;
-    for (std::size_t k = 0; k < vertex_ids.size(); ++k) {
-      const auto found = model.incidence.vertex_slot.find(vertex_ids[k]);
-      if (found == model.incidence.vertex_slot.end()) continue;  // removed since
-      slots.push_back(found->second);
-      targets.push_back(accelerations[s * vertex_ids.size() + k]);
+  std::uint64_t topology = 0;
+  {
+    std::shared_lock model_guard(model.lock);
+    if (!model.incidence.built) throw std::invalid_argument("relax_vertices: the model has had no local change");
+    topology = model.topology_id;
+    for (State* state : states) {
+      if (state == nullptr) throw std::invalid_argument("relax_vertices: a state is null");
+      std::lock_guard state_guard(state->lock);
+      if (state->topology_id != topology) throw std::invalid_argument("relax_vertices: a state was sized for another topology");
     }
-    relax(model, *state, slots, targets.data(), sweeps);
   }
+  // Sweep by sweep, and slices of kSlice vertices, each under its own locks (the model's shared, the
+  // state's), so that a thread stepping a state gets in between: one slice holds them for tens of
+  // microseconds, where the whole relaxation of a large batch took tens of milliseconds. A mesh
+  // change made elsewhere in between ends it (its slots are gone; what was relaxed stays).
+  constexpr std::size_t kSlice = 32;
+  LockHolds holds;
+  std::vector<char> converged(states.size(), 0);
+  std::vector<int> slots;
+  std::vector<Eigen::Vector3d> targets;
+  for (int sweep = 0; sweep < sweeps; ++sweep) {
+    bool all = true;
+    for (std::size_t s = 0; s < states.size(); ++s) {
+      if (converged[s]) continue;
+      double moved = 0.0;
+      for (std::size_t begin = 0; begin < vertex_ids.size(); begin += kSlice) {
+        std::shared_lock model_guard(model.lock);
+        std::lock_guard state_guard(states[s]->lock);
+        const auto held = std::chrono::steady_clock::now();
+        if (model.topology_id != topology || states[s]->topology_id != topology) return holds;
+        slots.clear();
+        targets.clear();
+        for (std::size_t k = begin; k < std::min(begin + kSlice, vertex_ids.size()); ++k) {
+          const auto found = model.incidence.vertex_slot.find(vertex_ids[k]);
+          if (found == model.incidence.vertex_slot.end()) continue;  // removed since
+          slots.push_back(found->second);
+          targets.push_back(accelerations[s * vertex_ids.size() + k]);
+        }
+        moved = std::max(moved, relax(model, *states[s], slots, targets.data(), 1));
+        const double us = std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - held).count();
+        holds.total_microseconds += us;
+        holds.longest_microseconds = std::max(holds.longest_microseconds, us);
+      }
+      converged[s] = moved < 1e-12;  // (as relax: a sweep past the last real step)
+      all = all && converged[s];
+    }
+    if (all) break;
+  }
+  return holds;
 }
 
 }  // namespace viscera

@@ -133,7 +133,9 @@ class Multiresolution::Call {
       std::vector<Eigen::Vector3d> accelerations(ns * nv, Eigen::Vector3d::Zero());
       for (std::size_t k = 0; k < nv; ++k)
         for (std::size_t s = 0; s < ns && s < targets_[k].size(); ++s) accelerations[s * nv + k] = targets_[k][s];
-      relax_vertices(m_.model_, m_.states_, relax_ids_, accelerations, transfer_.batch_sweeps);
+      const LockHolds held = relax_vertices(m_.model_, m_.states_, relax_ids_, accelerations, transfer_.batch_sweeps);
+      stats.locked_microseconds += held.total_microseconds;
+      stats.longest_lock_microseconds = std::max(stats.longest_lock_microseconds, held.longest_microseconds);
     }
     stats.added_vertices = added_;
     stats.microseconds = elapsed();
@@ -214,6 +216,7 @@ ChangeMaps Multiresolution::apply(const MeshChange& change, const TransferOption
   if (stats) {
     stats->model_microseconds += std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - start).count();
     stats->locked_microseconds += maps.locked_microseconds;
+    stats->longest_lock_microseconds = std::max(stats->longest_lock_microseconds, maps.locked_microseconds);
   }
   for (const std::uint64_t id : change.removed_tets) stuck_.erase(id);
   topology_ = model_.topology_id;

@@ -304,6 +304,7 @@ void bind_collide(nb::module_& m) {
         d["dt"] = array_of(r.dt);
         d["collision_us"] = array_of(r.collision_us);
         d["refinement_us"] = array_of(r.refinement_us);
+        d["locked_us"] = array_of(r.locked_us);
         d["relaxation_us"] = array_of(r.relaxation_us);
         d["vertices"] = array_of(r.vertices);
         d["tets"] = array_of(r.tets);

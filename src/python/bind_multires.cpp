@@ -133,6 +133,7 @@ nb::dict stats_dict(const OperationStats& s) {
   d["mesh_microseconds"] = s.mesh_microseconds;
   d["model_microseconds"] = s.model_microseconds;
   d["locked_microseconds"] = s.locked_microseconds;
+  d["longest_lock_microseconds"] = s.longest_lock_microseconds;
   d["complete"] = s.complete;
   d["added_vertices"] = adopt(std::vector<std::uint64_t>(s.added_vertices), {s.added_vertices.size()});
   return d;

@@ -2,6 +2,7 @@
 // The loop of a tissue and a tool (contact_loop.hpp).
 #include "viscera/contact_loop.hpp"
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <stdexcept>
@@ -23,7 +24,7 @@ LoopRecord run_contact_loop(Interaction& interaction, const Trajectory& path, To
   const double span = options.until - state.time;
   if (span > 0 && dt0 > 0) {
     const std::size_t n = static_cast<std::size_t>(std::min(span / dt0 * 1.25 + 16, 5e7));
-    for (auto* v : {&record.time, &record.dt, &record.collision_us, &record.refinement_us, &record.relaxation_us})
+    for (auto* v : {&record.time, &record.dt, &record.collision_us, &record.refinement_us, &record.locked_us, &record.relaxation_us})
       v->reserve(n);
     record.vertices.reserve(n), record.tets.reserve(n), record.contact_faces.reserve(n), record.force.reserve(3 * n);
   }
@@ -37,7 +38,12 @@ LoopRecord run_contact_loop(Interaction& interaction, const Trajectory& path, To
     const Contacts& contacts = interaction.collide();
     const int faces = static_cast<int>(contacts.faces.size());
     const auto t1 = Clock::now();
-    if (refinement) refinement->update(interaction, options.refinement_budget);
+    double locked = 0.0;
+    if (refinement) {
+      const ToolRefinementStats s = refinement->update(interaction, options.refinement_budget);
+      locked = std::max({s.points.longest_lock_microseconds, s.released.longest_lock_microseconds,
+                         s.adapted.longest_lock_microseconds});
+    }
     const auto t2 = Clock::now();
     step_options.dt = stable_dt(model, options.integrator);
     const StepInfo info = interaction.relax(step_options);
@@ -46,6 +52,7 @@ LoopRecord run_contact_loop(Interaction& interaction, const Trajectory& path, To
     record.dt.push_back(info.dt);
     record.collision_us.push_back(us(t0, t1));
     record.refinement_us.push_back(refinement ? us(t1, t2) : 0.0);
+    record.locked_us.push_back(locked);
     record.relaxation_us.push_back(us(t2, t3));
     record.vertices.push_back(model.n_vertices());
     record.tets.push_back(model.n_tets());

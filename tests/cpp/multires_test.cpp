@@ -129,9 +129,10 @@ TEST(LiveMesh, RemovalRestoresAndReferenceVerticesStay) {
   EXPECT_GT(s.mesh_microseconds, 0.0);
   EXPECT_GT(s.model_microseconds, 0.0);
   EXPECT_LE(s.mesh_microseconds + s.model_microseconds, s.microseconds);
-  // of the model's update, the time its lock was held exclusively
+  // of the model's update, the time its lock was held exclusively (one change: no batch relaxation)
   EXPECT_GT(s.locked_microseconds, 0.0);
   EXPECT_LE(s.locked_microseconds, s.model_microseconds);
+  EXPECT_EQ(s.longest_lock_microseconds, s.locked_microseconds);
   EXPECT_EQ(model.n_vertices(), nv);
   EXPECT_EQ(model.n_tets(), nt);
   validate(model);
@@ -623,6 +624,37 @@ TEST(ApplyChange, RefusesAWrongChangeAndLeavesTheModelAsItWas) {
   validate(model);
   apply_change(model, states, r.change);
   EXPECT_EQ(model.n_vertices(), nv + 1);
+  validate(model);
+}
+
+}  // namespace
+}  // namespace viscera
+
+namespace viscera {
+namespace {
+
+// relax_vertices takes a state's lock slice by slice (32 vertices of a sweep), so that a thread
+// stepping the state gets in between: over 100 vertices its longest hold is a part of the whole
+TEST(RelaxVertices, HoldsTheStateLockBySlices) {
+  const TetMesh mesh = box(3);
+  Model model = make_model(mesh, base_fixed(mesh));
+  State state(model);
+  TransferOptions interpolate;
+  interpolate.transfer = Transfer::interpolate;
+  Multiresolution multires(model, {&state}, {}, interpolate);
+  std::mt19937_64 rng(11);
+  std::uniform_real_distribution<double> u(0.01, 0.09);
+  std::vector<Eigen::Vector3d> points;
+  for (int i = 0; i < 150; ++i) points.push_back({u(rng), u(rng), u(rng)});
+  const OperationStats s = multires.insert(points);
+  ASSERT_GE(s.added_vertices.size(), 100u);
+  const std::vector<Eigen::Vector3d> at_rest(s.added_vertices.size(), Eigen::Vector3d::Zero());
+  std::vector<State*> states = {&state};
+  const std::vector<double> before(state.positions.begin(), state.positions.end());
+  const LockHolds holds = relax_vertices(model, states, s.added_vertices, at_rest, 4);
+  EXPECT_GT(holds.longest_microseconds, 0.0);
+  EXPECT_LT(holds.longest_microseconds, holds.total_microseconds);
+  EXPECT_NE(std::vector<double>(state.positions.begin(), state.positions.end()), before);  // it moved them
   validate(model);
 }
 

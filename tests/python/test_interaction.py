@@ -123,6 +123,8 @@ def test_tool_refinement_and_the_contact_loop_from_python():
     assert record["vertices"].max() > start and record["vertices"][-1] == start  # refined, then coarsened back
     assert record["force"][:, 2].max() > 0
     assert np.all(record["relaxation_us"] > 0) and np.all(record["dt"] > 0)
+    # of each iteration's refinement, the model's lock held exclusively: some, never more than all of it
+    assert np.all(record["locked_us"] <= record["refinement_us"]) and record["locked_us"].max() > 0
     assert len(refinement.inserted) == 0
     mr.validate()
     with pytest.raises(ValueError, match="h_min"):

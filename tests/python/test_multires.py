@@ -24,10 +24,12 @@ def test_refine_region_keeps_mass_volume_and_parameters():
     # the call's time, and its parts in the live mesh and in the model's updates
     assert stats["mesh_microseconds"] > 0 and stats["model_microseconds"] > 0
     assert stats["mesh_microseconds"] + stats["model_microseconds"] <= stats["microseconds"]
-    assert 0 < stats["locked_microseconds"] <= stats["model_microseconds"]  # the model's lock held exclusively
+    # how long a stepping thread could not step: the changes' exclusive holds and the final batch
+    # relaxation's, in all and at most at once
+    assert 0 < stats["longest_lock_microseconds"] <= stats["locked_microseconds"] <= stats["microseconds"]
     refused = mr.insert([[1.0, 1.0, 1.0]])  # outside: the live mesh alone, no change to apply
     assert refused["refused"] == 1 and refused["mesh_microseconds"] > 0 and refused["model_microseconds"] == 0
-    assert refused["locked_microseconds"] == 0
+    assert refused["locked_microseconds"] == 0 and refused["longest_lock_microseconds"] == 0
     mr.validate()
     model.validate()  # every parameter equals a fresh recomputation
     assert np.sum(model.masses) == pytest.approx(mass, rel=1e-12)

@@ -96,6 +96,11 @@ def test_compare_writes_every_output_and_the_models_share_their_reference_vertic
     assert summaries["high"]["vertices"]["min"] > summaries["multires"]["vertices"]["max"]
     assert summaries["multires"]["phase_ms"]["refinement"]["p99"] > 0
     assert summaries["low"]["phase_ms"]["refinement"]["p99"] == 0
+    # the model's lock held by the refinement: part of its time, and none without one
+    locked, refinement = summaries["multires"]["locked_ms"], summaries["multires"]["phase_ms"]["refinement"]
+    assert 0 < locked["max"] and locked["p99"] <= min(locked["max"], refinement["p99"])
+    assert locked["median"] <= refinement["median"]
+    assert summaries["low"]["locked_ms"]["max"] == 0
 
 
 @pytest.mark.parametrize("args, message", [

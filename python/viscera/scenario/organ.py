@@ -307,6 +307,9 @@ def run(kind: str, options: ScenarioOptions, out: str | Path | None = None, *, p
         "iteration_rate_hz": float(len(record["time"]) / iteration_us.sum() * 1e6),
         "realtime_ratio": float(options.seconds / wall),
         "phase_ms": {name: _phase_ms(record[f"{name}_us"]) for name in ("collision", "refinement", "relaxation")},
+        # of the refinement, its longest single hold of the model's or the state's lock per iteration:
+        # how long a thread stepping the model beside it would have waited at once
+        "locked_ms": {**_phase_ms(record["locked_us"]), "max": float(record["locked_us"].max() / 1000.0)},
         "vertices": {"min": int(record["vertices"].min()), "max": int(record["vertices"].max())},
         "tets": {"min": int(record["tets"].min()), "max": int(record["tets"].max())},
         "dt": {"min": float(record["dt"].min()), "max": float(record["dt"].max())},
