@@ -142,10 +142,9 @@ struct LockHolds {  // how long a call held a state's lock [us]: in all, and the
 // their local dynamic equilibrium (see Transfer::relax) towards the given accelerations (state s,
 // vertex k at s * #ids + k: those apply_change returned), every other vertex held: Gauss-Seidel
 // sweeps of 3x3 Newton steps, each at most a quarter of the vertex's shortest spring. Takes the
-// model's lock shared and a state's lock for each slice of 32 vertices of a sweep, so that a thread
-// stepping the state gets in between (it then relaxes a state that has moved on: a smoother, not an
-// exact transfer); a mesh change made elsewhere in between ends it. For the vertices a batch of
-// changes added together. Returns how long it held a state's lock.
+// model's lock shared and each state's lock in turn, for that state's whole relaxation (a thread
+// stepping it waits that long: tens of milliseconds for hundreds of vertices). For the vertices a
+// batch of changes added together. Returns how long it held the states' locks.
 LockHolds relax_vertices(Model& model, std::span<State* const> states, std::span<const std::uint64_t> vertex_ids,
                          std::span<const Eigen::Vector3d> accelerations, int sweeps);
 

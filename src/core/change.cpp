@@ -1139,53 +1139,34 @@ LockHolds relax_vertices(Model& model, std::span<State* const> states, std::span
   if (sweeps < 0 || sweeps > 10000) throw std::invalid_argument("relax_vertices: sweeps must be in [0, 10000]");
   if (accelerations.size() != states.size() * vertex_ids.size())
     throw std::invalid_argument("relax_vertices: one acceleration per state and vertex");
-  std::uint64_t topology = 0;
-  {
-    std::shared_lock model_guard(model.lock);
-    if (!model.incidence.built) throw std::invalid_argument("relax_vertices: the model has had no local change");
-    topology = model.topology_id;
-    for (State* state : states) {
-      if (state == nullptr) throw std::invalid_argument("relax_vertices: a state is null");
-      std::lock_guard state_guard(state->lock);
-      if (state->topology_id != topology) throw std::invalid_argument("relax_vertices: a state was sized for another topology");
-    }
-  }
-  // Sweep by sweep, and slices of kSlice vertices, each under its own locks (the model's shared, the
-  // state's), so that a thread stepping a state gets in between: one slice holds them for tens of
-  // microseconds, where the whole relaxation of a large batch took tens of milliseconds. A mesh
-  // change made elsewhere in between ends it (its slots are gone; what was relaxed stays).
-  constexpr std::size_t kSlice = 32;
+  // Each state under its lock (the model's shared) for its whole relaxation. Taking the locks slice by
+  // slice (32 vertices of a sweep, or runs of slices of 100 us) cut a hold to that, but starved this
+  // thread: a thread that steps without pause takes the state's mutex back at once on every release,
+  // and MultiresConcurrency's adapt calls took 4-5 times as long (24-33 s against 5-7 s, under load).
+  // It needs a fair state lock first.
+  std::shared_lock model_guard(model.lock);
+  if (!model.incidence.built) throw std::invalid_argument("relax_vertices: the model has had no local change");
   LockHolds holds;
-  std::vector<char> converged(states.size(), 0);
   std::vector<int> slots;
   std::vector<Eigen::Vector3d> targets;
-  for (int sweep = 0; sweep < sweeps; ++sweep) {
-    bool all = true;
-    for (std::size_t s = 0; s < states.size(); ++s) {
-      if (converged[s]) continue;
-      double moved = 0.0;
-      for (std::size_t begin = 0; begin < vertex_ids.size(); begin += kSlice) {
-        std::shared_lock model_guard(model.lock);
-        std::lock_guard state_guard(states[s]->lock);
-        const auto held = std::chrono::steady_clock::now();
-        if (model.topology_id != topology || states[s]->topology_id != topology) return holds;
-        slots.clear();
-        targets.clear();
-        for (std::size_t k = begin; k < std::min(begin + kSlice, vertex_ids.size()); ++k) {
-          const auto found = model.incidence.vertex_slot.find(vertex_ids[k]);
-          if (found == model.incidence.vertex_slot.end()) continue;  // removed since
-          slots.push_back(found->second);
-          targets.push_back(accelerations[s * vertex_ids.size() + k]);
-        }
-        moved = std::max(moved, relax(model, *states[s], slots, targets.data(), 1));
-        const double us = std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - held).count();
-        holds.total_microseconds += us;
-        holds.longest_microseconds = std::max(holds.longest_microseconds, us);
-      }
-      converged[s] = moved < 1e-12;  // (as relax: a sweep past the last real step)
-      all = all && converged[s];
+  for (std::size_t s = 0; s < states.size(); ++s) {
+    State* state = states[s];
+    if (state == nullptr) throw std::invalid_argument("relax_vertices: a state is null");
+    std::lock_guard state_guard(state->lock);
+    const auto held = std::chrono::steady_clock::now();
+    if (state->topology_id != model.topology_id) throw std::invalid_argument("relax_vertices: a state was sized for another topology");
+    slots.clear();
+    targets.clear();
+    for (std::size_t k = 0; k < vertex_ids.size(); ++k) {
+      const auto found = model.incidence.vertex_slot.find(vertex_ids[k]);
+      if (found == model.incidence.vertex_slot.end()) continue;  // removed since
+      slots.push_back(found->second);
+      targets.push_back(accelerations[s * vertex_ids.size() + k]);
     }
-    if (all) break;
+    relax(model, *state, slots, targets.data(), sweeps);
+    const double us = std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - held).count();
+    holds.total_microseconds += us;
+    holds.longest_microseconds = std::max(holds.longest_microseconds, us);
   }
   return holds;
 }

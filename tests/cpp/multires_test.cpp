@@ -633,28 +633,30 @@ TEST(ApplyChange, RefusesAWrongChangeAndLeavesTheModelAsItWas) {
 namespace viscera {
 namespace {
 
-// relax_vertices takes a state's lock slice by slice (32 vertices of a sweep), so that a thread
-// stepping the state gets in between: over 100 vertices its longest hold is a part of the whole
-TEST(RelaxVertices, HoldsTheStateLockBySlices) {
+// relax_vertices holds each state's lock in turn, and reports each hold: with two states, the longest
+// is a part of the whole, and both states' new vertices move
+TEST(RelaxVertices, ReportsEachStatesHold) {
   const TetMesh mesh = box(3);
   Model model = make_model(mesh, base_fixed(mesh));
-  State state(model);
+  State state(model), other(model);
   TransferOptions interpolate;
   interpolate.transfer = Transfer::interpolate;
-  Multiresolution multires(model, {&state}, {}, interpolate);
+  Multiresolution multires(model, {&state, &other}, {}, interpolate);
   std::mt19937_64 rng(11);
   std::uniform_real_distribution<double> u(0.01, 0.09);
   std::vector<Eigen::Vector3d> points;
   for (int i = 0; i < 150; ++i) points.push_back({u(rng), u(rng), u(rng)});
   const OperationStats s = multires.insert(points);
   ASSERT_GE(s.added_vertices.size(), 100u);
-  const std::vector<Eigen::Vector3d> at_rest(s.added_vertices.size(), Eigen::Vector3d::Zero());
-  std::vector<State*> states = {&state};
+  const std::vector<Eigen::Vector3d> at_rest(2 * s.added_vertices.size(), Eigen::Vector3d::Zero());
+  std::vector<State*> states = {&state, &other};
   const std::vector<double> before(state.positions.begin(), state.positions.end());
+  const std::vector<double> other_before(other.positions.begin(), other.positions.end());
   const LockHolds holds = relax_vertices(model, states, s.added_vertices, at_rest, 4);
   EXPECT_GT(holds.longest_microseconds, 0.0);
   EXPECT_LT(holds.longest_microseconds, holds.total_microseconds);
-  EXPECT_NE(std::vector<double>(state.positions.begin(), state.positions.end()), before);  // it moved them
+  EXPECT_NE(std::vector<double>(state.positions.begin(), state.positions.end()), before);
+  EXPECT_NE(std::vector<double>(other.positions.begin(), other.positions.end()), other_before);
   validate(model);
 }
 
