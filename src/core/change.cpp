@@ -1140,10 +1140,9 @@ LockHolds relax_vertices(Model& model, std::span<State* const> states, std::span
   if (accelerations.size() != states.size() * vertex_ids.size())
     throw std::invalid_argument("relax_vertices: one acceleration per state and vertex");
   // Each state under its lock (the model's shared) for its whole relaxation. Taking the locks slice by
-  // slice (32 vertices of a sweep, or runs of slices of 100 us) cut a hold to that, but starved this
-  // thread: a thread that steps without pause takes the state's mutex back at once on every release,
-  // and MultiresConcurrency's adapt calls took 4-5 times as long (24-33 s against 5-7 s, under load).
-  // It needs a fair state lock first.
+  // slice (commit 494e6f1) cut a hold below a millisecond but starved this thread: a thread that steps
+  // without pause takes the state's mutex back at once on every release, and MultiresConcurrency's
+  // adapt calls took several times as long. It needs a fair state lock first.
   std::shared_lock model_guard(model.lock);
   if (!model.incidence.built) throw std::invalid_argument("relax_vertices: the model has had no local change");
   LockHolds holds;
