@@ -133,18 +133,24 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
 // model's lock and each state's lock exclusively. With a Multiresolution, call its renumber().
 ChangeMaps renumber(Model& model, std::span<State* const> states);
 
-struct LockHolds {  // how long a call held a state's lock [us]: in all, and the longest single hold
+struct LockHolds {  // how long a call held a state's lock [us]: in all, the longest single hold, how many
   double total_microseconds = 0.0;
   double longest_microseconds = 0.0;
+  int count = 0;
 };
 
 // Relaxes the given vertices (persistent ids; ones removed since are skipped) of every state to
 // their local dynamic equilibrium (see Transfer::relax) towards the given accelerations (state s,
 // vertex k at s * #ids + k: those apply_change returned), every other vertex held: Gauss-Seidel
-// sweeps of 3x3 Newton steps, each at most a quarter of the vertex's shortest spring. Takes the
-// model's lock shared and each state's lock in turn, for that state's whole relaxation (a thread
-// stepping it waits that long: tens of milliseconds for hundreds of vertices). For the vertices a
-// batch of changes added together. Returns how long it held the states' locks.
+// sweeps of 3x3 Newton steps, each at most a quarter of the vertex's shortest spring. For the
+// vertices a batch of changes added together. Takes the model's lock shared and each state's lock in
+// turn; when another thread waits for either (a step, a change) after a hold of
+// kRelaxSliceMicroseconds, it lets both go and takes them again (the state's lock serves in order: it
+// comes back right after the step). A stepping thread so waits about that long at most, where a
+// whole relaxation of hundreds of vertices takes tens of milliseconds; the state it stepped is relaxed
+// on from there (a smoother then, not the exact transfer of an undisturbed relaxation). A mesh change
+// made in between ends it, and what was relaxed stays. Returns its holds of the states' locks.
+inline constexpr double kRelaxSliceMicroseconds = 100.0;
 LockHolds relax_vertices(Model& model, std::span<State* const> states, std::span<const std::uint64_t> vertex_ids,
                          std::span<const Eigen::Vector3d> accelerations, int sweeps);
 

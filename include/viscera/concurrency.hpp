@@ -8,7 +8,9 @@
 //                                                                            the state's lock exclusive
 //   change_mesh:                                                            both exclusive
 // A model's lock prefers writers: a waiting change_mesh stops new readers from entering, so that
-// threads that step without pause cannot starve it. Locks are always taken model first, then state;
+// threads that step without pause cannot starve it. A state's lock serves its callers in the order they
+// came, for the same reason: a long call that holds it (a refinement thread's relaxation) can let a
+// waiting step in between and be sure to get it back next. Locks are always taken model first, then state;
 // neither is recursive. The one call back into user code under a lock is an `interrupted` callback
 // (step.hpp): it must not call the engine.
 // Copies of a model or a state get fresh, unlocked locks.
@@ -69,27 +71,50 @@ class ModelLock {
     writing_ = false;
     changed_.notify_all();
   }
+  // Whether a writer waits (for a reader that holds the lock long: it should let go in between, since
+  // the waiting writer keeps every new reader out meanwhile). Any thread; a snapshot.
+  bool writer_waiting() const { return waiting_writers_.load(std::memory_order_relaxed) > 0; }
 
  private:
   std::mutex mutex_;
   std::condition_variable changed_;
   int readers_ = 0;
-  int waiting_writers_ = 0;
+  std::atomic<int> waiting_writers_{0};  // (written under mutex_)
   bool writing_ = false;
 };
 
-// The lock of a state: one call at a time.
+// The lock of a state: one call at a time, in the order the calls came (a ticket lock; a waiting
+// thread sleeps on a futex, through C++20's atomic wait). A thread that steps without pause cannot
+// take it back ahead of one that waits: a std::mutex would let it, and starve the other thread.
 class StateLock {
  public:
   StateLock() = default;
   StateLock(const StateLock&) {}
   StateLock& operator=(const StateLock&) { return *this; }
-  void lock() { mutex_.lock(); }
-  void unlock() { mutex_.unlock(); }
-  bool try_lock() { return mutex_.try_lock(); }
+  void lock() {
+    const std::uint32_t ticket = next_.fetch_add(1, std::memory_order_relaxed);
+    for (std::uint32_t now = serving_.load(std::memory_order_acquire); now != ticket;
+         now = serving_.load(std::memory_order_acquire))
+      serving_.wait(now, std::memory_order_acquire);
+  }
+  void unlock() {
+    serving_.fetch_add(1, std::memory_order_release);
+    serving_.notify_all();  // (a waiter's ticket may be any: all wake, the one served goes on)
+  }
+  // Takes it if nobody holds it and nobody waits (may fail spuriously, as std::mutex's may).
+  bool try_lock() {
+    const std::uint32_t now = serving_.load(std::memory_order_acquire);
+    std::uint32_t expected = now;
+    return next_.compare_exchange_strong(expected, now + 1, std::memory_order_acquire, std::memory_order_relaxed);
+  }
+  // For the thread that holds it: whether another thread waits for it.
+  bool contended() const {
+    return next_.load(std::memory_order_relaxed) - serving_.load(std::memory_order_relaxed) > 1;
+  }
 
  private:
-  std::mutex mutex_;
+  std::atomic<std::uint32_t> next_{0};     // the next ticket handed out
+  std::atomic<std::uint32_t> serving_{0};  // the ticket that holds the lock (or may take it)
 };
 
 }  // namespace viscera

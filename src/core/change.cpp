@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <functional>
 #include <mutex>
 #include <shared_mutex>
 #include <span>
@@ -542,17 +543,21 @@ AffineField smooth_accelerations(const Model& model, std::span<const int> patch,
 // held: the spring, damping and gravity forces on each give it the acceleration `target` (the one
 // interpolated from its sources, so that it moves with its surroundings; at rest, its static
 // equilibrium). Gauss-Seidel sweeps of 3x3 Newton steps (elastic stiffness as the Jacobian), each at
-// most a quarter of the vertex's shortest rest length. targets[k] goes with vertices[k]. Returns the
-// last sweep's largest step relative to its vertex's shortest rest length (0 without a sweep).
-double relax(const Model& model, State& state, const std::vector<int>& vertices, const Eigen::Vector3d* targets, int sweeps) {
+// most a quarter of the vertex's shortest rest length. targets[k] goes with vertices[k]. Between two
+// vertices it calls `pause` (if given), which may let the locks go and take them again (the arrays are
+// read anew after it) and returns false to end the relaxation. Returns the last sweep's largest step
+// relative to its vertex's shortest rest length (0 without a sweep).
+double relax(const Model& model, State& state, const std::vector<int>& vertices, const Eigen::Vector3d* targets, int sweeps,
+             const std::function<bool()>& pause = {}) {
   const Incidence& in = model.incidence;
-  const detail::TetTermsView terms = detail::tet_terms_view(model);
-  double* x = state.positions.data();
-  const double* u = state.velocities.data();
   double moved = 0.0;  // the largest step of the sweep, relative to the vertex's shortest spring
   for (int sweep = 0; sweep < sweeps; ++sweep) {
     moved = 0.0;
     for (std::size_t k = 0; k < vertices.size(); ++k) {
+      if ((sweep > 0 || k > 0) && pause && !pause()) return moved;
+      const detail::TetTermsView terms = detail::tet_terms_view(model);
+      double* x = state.positions.data();
+      const double* u = state.velocities.data();
       const int v = vertices[k];
       const auto i = static_cast<std::size_t>(v);
       if (model.fixed[i]) continue;
@@ -1139,21 +1144,18 @@ LockHolds relax_vertices(Model& model, std::span<State* const> states, std::span
   if (sweeps < 0 || sweeps > 10000) throw std::invalid_argument("relax_vertices: sweeps must be in [0, 10000]");
   if (accelerations.size() != states.size() * vertex_ids.size())
     throw std::invalid_argument("relax_vertices: one acceleration per state and vertex");
-  // Each state under its lock (the model's shared) for its whole relaxation. Taking the locks slice by
-  // slice (commit 494e6f1) cut a hold below a millisecond but starved this thread: a thread that steps
-  // without pause takes the state's mutex back at once on every release, and MultiresConcurrency's
-  // adapt calls took several times as long. It needs a fair state lock first.
   std::shared_lock model_guard(model.lock);
   if (!model.incidence.built) throw std::invalid_argument("relax_vertices: the model has had no local change");
+  const std::uint64_t topology = model.topology_id;
   LockHolds holds;
   std::vector<int> slots;
   std::vector<Eigen::Vector3d> targets;
   for (std::size_t s = 0; s < states.size(); ++s) {
     State* state = states[s];
     if (state == nullptr) throw std::invalid_argument("relax_vertices: a state is null");
-    std::lock_guard state_guard(state->lock);
-    const auto held = std::chrono::steady_clock::now();
-    if (state->topology_id != model.topology_id) throw std::invalid_argument("relax_vertices: a state was sized for another topology");
+    std::unique_lock state_guard(state->lock);
+    auto held = std::chrono::steady_clock::now();
+    if (state->topology_id != topology) throw std::invalid_argument("relax_vertices: a state was sized for another topology");
     slots.clear();
     targets.clear();
     for (std::size_t k = 0; k < vertex_ids.size(); ++k) {
@@ -1162,10 +1164,30 @@ LockHolds relax_vertices(Model& model, std::span<State* const> states, std::span
       slots.push_back(found->second);
       targets.push_back(accelerations[s * vertex_ids.size() + k]);
     }
-    relax(model, *state, slots, targets.data(), sweeps);
-    const double us = std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - held).count();
-    holds.total_microseconds += us;
-    holds.longest_microseconds = std::max(holds.longest_microseconds, us);
+    const auto since_held = [&] {
+      return std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - held).count();
+    };
+    const auto end_hold = [&] {
+      const double us = since_held();
+      holds.total_microseconds += us;
+      holds.longest_microseconds = std::max(holds.longest_microseconds, us);
+      ++holds.count;
+    };
+    bool unchanged = true;
+    const std::function<bool()> pause = [&] {
+      if (!(state->lock.contended() || model.lock.writer_waiting()) || since_held() < kRelaxSliceMicroseconds) return true;
+      end_hold();
+      state_guard.unlock();
+      model_guard.unlock();
+      model_guard.lock();  // (model first, then state)
+      state_guard.lock();
+      held = std::chrono::steady_clock::now();
+      unchanged = model.topology_id == topology && state->topology_id == topology;
+      return unchanged;
+    };
+    relax(model, *state, slots, targets.data(), sweeps, pause);
+    end_hold();
+    if (!unchanged) break;
   }
   return holds;
 }

@@ -40,6 +40,50 @@ TEST(Concurrency, TopologyIdsAreUniqueAcrossModels) {
   EXPECT_THROW(step(a, resized, StepOptions{}), std::invalid_argument);
 }
 
+// A state's lock serves in order: a thread that lets it go and takes it back at once comes after one
+// that waited (a std::mutex lets the first take it back, and a refinement thread that relaxes a state in
+// slices beside a thread that steps without pause starved on it).
+TEST(Concurrency, AStatesLockServesTheWaitingThreadFirst) {
+  StateLock lock;
+  lock.lock();
+  EXPECT_FALSE(lock.contended());
+  EXPECT_FALSE(lock.try_lock());
+  std::atomic<int> served{0};
+  std::thread waiting([&] {
+    lock.lock();
+    served = 1;
+    lock.unlock();
+  });
+  while (!lock.contended()) std::this_thread::yield();  // it has its ticket
+  for (int i = 0; i < 100; ++i) {
+    lock.unlock();
+    lock.lock();
+    EXPECT_EQ(served.load(), 1) << "taken back ahead of the waiting thread, time " << i;
+  }
+  lock.unlock();
+  waiting.join();
+  ASSERT_TRUE(lock.try_lock());
+  lock.unlock();
+  // two states locked together (std::scoped_lock tries one while it holds the other)
+  StateLock other;
+  std::vector<std::thread> pairs;
+  long count = 0;
+  for (int t = 0; t < 2; ++t)
+    pairs.emplace_back([&, t] {
+      for (int i = 0; i < 2000; ++i) {
+        if (t == 0) {
+          std::scoped_lock both(lock, other);
+          ++count;
+        } else {
+          std::scoped_lock both(other, lock);
+          ++count;
+        }
+      }
+    });
+  for (auto& t : pairs) t.join();
+  EXPECT_EQ(count, 4000);
+}
+
 TEST(Concurrency, ConcurrentStepsOnOneStateLoseNone) {
   const TetMesh mesh = box(4);
   const Model model = make_model(mesh, test::base_fixed(mesh));

@@ -152,24 +152,20 @@ def test_mesh_surface_releases_the_gil():
     import time
 
     vertices, faces = shapes.blob(0.05, subdivisions=3)
-
-    def spin_while(target, *args):
-        """Spins of this loop per second while target runs in a thread, and how long it ran [s]."""
-        spins, thread = 0, threading.Thread(target=target, args=args)
-        start = time.perf_counter()
-        thread.start()
-        while thread.is_alive():
-            spins += 1
-        elapsed = time.perf_counter() - start
-        thread.join()
-        return spins / elapsed, elapsed
-
-    alone, _ = spin_while(time.sleep, 0.1)  # the same loop beside a thread that needs nothing
-    rate, elapsed = spin_while(vs.mesh_surface, vertices, faces, 0.006)
-    # a call that held the GIL would let the loop run only until the call starts (one switch
-    # interval, 5 ms), a few percent of its duration
+    thread = threading.Thread(target=vs.mesh_surface, args=(vertices, faces, 0.006))
+    start = last = time.perf_counter()
+    thread.start()
+    longest = 0.0
+    while thread.is_alive():
+        now = time.perf_counter()
+        longest, last = max(longest, now - last), now
+    elapsed = time.perf_counter() - start
+    thread.join()
+    # a call that held the GIL would stop this loop from the start of the call (after one switch
+    # interval, 5 ms) to its end; released, the loop waits only for the scheduler (the longest gap,
+    # not a rate, so that other processes on the machine do not make it fail)
     assert elapsed > 0.05, f"the call took {elapsed:.3f} s: too short to tell"
-    assert rate > 0.3 * alone, f"{rate:.0f} spins/s while meshing, {alone:.0f} beside a sleeping thread"
+    assert longest < 0.5 * elapsed, f"this thread stood still {longest:.3f} s of the call's {elapsed:.3f} s"
 
 
 def test_options_and_arrays_are_checked():
