@@ -71,15 +71,12 @@ class ModelLock {
     writing_ = false;
     changed_.notify_all();
   }
-  // Whether a writer waits (for a reader that holds the lock long: it should let go in between, since
-  // the waiting writer keeps every new reader out meanwhile). Any thread; a snapshot.
-  bool writer_waiting() const { return waiting_writers_.load(std::memory_order_relaxed) > 0; }
 
  private:
   std::mutex mutex_;
   std::condition_variable changed_;
   int readers_ = 0;
-  std::atomic<int> waiting_writers_{0};  // (written under mutex_)
+  int waiting_writers_ = 0;
   bool writing_ = false;
 };
 

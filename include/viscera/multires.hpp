@@ -48,8 +48,8 @@ struct OperationStats : OperationCounts {
   double model_microseconds = 0.0;
   // How long a thread stepping the model beside the call could not step [us]: the model's lock held
   // exclusively by each change (apply_change; of model_microseconds) and a state's lock held by the
-  // call's final relaxation of its new vertices and rings together (relax_vertices, each state's for
-  // its whole relaxation, the model's lock shared). In all, and the longest single hold (a stepping
+  // call's final relaxation of its new vertices and rings together (relax_vertices, the model's lock
+  // shared, in holds of about kRelaxSliceMicroseconds). In all, and the longest single hold (a stepping
   // thread gets in between two: the longest it waits at once).
   double locked_microseconds = 0.0;
   double longest_lock_microseconds = 0.0;

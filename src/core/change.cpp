@@ -1175,7 +1175,7 @@ LockHolds relax_vertices(Model& model, std::span<State* const> states, std::span
     };
     bool unchanged = true;
     const std::function<bool()> pause = [&] {
-      if (!(state->lock.contended() || model.lock.writer_waiting()) || since_held() < kRelaxSliceMicroseconds) return true;
+      if (since_held() < kRelaxSliceMicroseconds) return true;
       end_hold();
       state_guard.unlock();
       model_guard.unlock();

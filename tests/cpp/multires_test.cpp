@@ -654,32 +654,33 @@ TEST(RelaxVertices, ReportsEachStatesHold) {
   const std::vector<double> other_before(other.positions.begin(), other.positions.end());
   const LockHolds holds = relax_vertices(model, states, s.added_vertices, at_rest, 4);
   EXPECT_GT(holds.longest_microseconds, 0.0);
-  EXPECT_EQ(holds.count, 2);  // (nobody waits: one hold per state)
+  EXPECT_GE(holds.count, 2);
   EXPECT_LT(holds.longest_microseconds, holds.total_microseconds);
   EXPECT_NE(std::vector<double>(state.positions.begin(), state.positions.end()), before);
   EXPECT_NE(std::vector<double>(other.positions.begin(), other.positions.end()), other_before);
   validate(model);
 }
 
-// Beside a thread that steps one of the states without pause, relax_vertices lets that state's lock go
-// after a hold of kRelaxSliceMicroseconds, and gets it back next: more holds than states, each short
-// (the longest a stepping thread waits), and the relaxation still moves both states.
+// relax_vertices lets the state's lock go after each hold of about kRelaxSliceMicroseconds, and a
+// thread that steps the state without pause gets in between: it steps during the relaxation (which it
+// could not while the whole relaxation held the lock), and the relaxation still ends and moves the
+// vertices.
 TEST(RelaxVertices, LetsAWaitingStepInBetween) {
   const TetMesh mesh = box(4);
   Model model = make_model(mesh, base_fixed(mesh));
-  State state(model), other(model);
+  State state(model);
   TransferOptions interpolate;
   interpolate.transfer = Transfer::interpolate;
-  Multiresolution multires(model, {&state, &other}, {}, interpolate);
+  Multiresolution multires(model, {&state}, {}, interpolate);
   std::mt19937_64 rng(12);
   std::uniform_real_distribution<double> u(0.005, 0.095);
   std::vector<Eigen::Vector3d> points;
   for (int i = 0; i < 600; ++i) points.push_back({u(rng), u(rng), u(rng)});
   const OperationStats s = multires.insert(points);
   ASSERT_GE(s.added_vertices.size(), 300u);
-  std::vector<State*> states = {&state, &other};
-  const std::vector<Eigen::Vector3d> at_rest(2 * s.added_vertices.size(), Eigen::Vector3d::Zero());
-  std::atomic<bool> stop{false}, stepped{false};
+  std::vector<State*> states = {&state};
+  const std::vector<Eigen::Vector3d> at_rest(s.added_vertices.size(), Eigen::Vector3d::Zero());
+  std::atomic<bool> stop{false};
   std::atomic<long> steps{0};
   std::thread stepper([&] {
     StepOptions o;
@@ -687,22 +688,27 @@ TEST(RelaxVertices, LetsAWaitingStepInBetween) {
     while (!stop) {
       step(model, state, o);
       ++steps;
-      stepped = true;
     }
   });
-  while (!stepped) std::this_thread::yield();
-  // (a whole relaxation takes milliseconds, so the stepper waits in it; tried a few times in case the
-  // scheduler kept it off the processor throughout)
+  while (steps == 0) std::this_thread::yield();
+  // (a whole relaxation takes milliseconds, so the stepper comes to wait in it; tried a few times in
+  // case the scheduler kept it off the processor throughout)
+  const std::vector<double> before(state.positions.begin(), state.positions.end());
   LockHolds holds;
-  const std::vector<double> other_before(other.positions.begin(), other.positions.end());
-  for (int attempt = 0; attempt < 5 && holds.count <= 2; ++attempt) holds = relax_vertices(model, states, s.added_vertices, at_rest, 8);
+  long beside = 0;
+  for (int attempt = 0; attempt < 5 && beside < 3; ++attempt) {
+    const long start = steps;
+    holds = relax_vertices(model, states, s.added_vertices, at_rest, 8);
+    beside = steps - start;
+  }
   stop = true;
   stepper.join();
   std::printf("[ holds ] %d holds, %.0f us in all, longest %.0f us; %ld steps beside\n", holds.count, holds.total_microseconds,
-              holds.longest_microseconds, steps.load());
+              holds.longest_microseconds, beside);
+  EXPECT_GE(beside, 3);
   EXPECT_GT(holds.count, 2);
   EXPECT_LT(holds.longest_microseconds, holds.total_microseconds);
-  EXPECT_NE(std::vector<double>(other.positions.begin(), other.positions.end()), other_before);
+  EXPECT_NE(std::vector<double>(state.positions.begin(), state.positions.end()), before);
   EXPECT_EQ(state.topology_id, model.topology_id);
   validate(model);
 }
