@@ -102,10 +102,13 @@ class Interaction {
   std::unique_lock<std::mutex> lock() const { return std::unique_lock(mutex_); }
   const Model& model() const { return model_; }
   const State& state() const { return state_; }
+  // Throws std::invalid_argument if the model's mesh changed since update() last followed it, or the
+  // state is not sized for the model: before the tree's or the contacts' slots index the state. For a
+  // caller holding lock(), the model's lock shared and the state's lock.
+  void check_topology() const;
   ContactOptions options;
 
  private:
-  void check_topology() const;
   void reserve();
   const Model& model_;
   State& state_;

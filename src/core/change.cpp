@@ -18,6 +18,7 @@
 #include "adjacency.hpp"
 #include "names.hpp"
 #include "parameters.hpp"
+#include "stepping.hpp"
 #include "tet_terms.hpp"
 
 namespace viscera {
@@ -292,7 +293,7 @@ void check_change(const Model& model, std::span<State* const> states, const Mesh
   Scratch& tmp = scratch();
   for (const State* s : states) {
     if (s == nullptr) refuse("a state is null");
-    if (s->topology_id != model.topology_id) refuse("a state was sized for another model or topology (reset it first)");
+    if (!detail::sized_for(model, *s)) refuse("a state was sized for another model or topology (reset it first)");
   }
   auto repeats = [&](const auto& ids) {
     tmp.ids.assign(ids.begin(), ids.end());
@@ -596,6 +597,89 @@ double relax(const Model& model, State& state, const std::vector<int>& vertices,
   return moved;
 }
 
+// The accelerations a change's new vertices are relaxed towards, and a removal's ring with its
+// targets (see apply_change), from the model and the states before the change; computed before the
+// change takes the model's lock exclusively (the model's lock shared and the states' held), so a
+// stepping thread may step the states between this and the change: its targets are then a step old
+// (accelerations, smooth in time at a stable step). Returns false, out.topology 0, where the change
+// names an element the model lacks or a state is not sized for the model (check_change names the
+// error). Reads the model and the states only.
+struct Targets {
+  std::uint64_t topology = 0;  // the model's topology id when computed; 0: not computed
+  std::vector<Eigen::Vector3d> vertices;  // state s, added vertex k at s * #added + k
+  std::vector<std::uint64_t> ring;        // the ring's vertex ids
+  std::vector<Eigen::Vector3d> ring_targets;  // state s, ring vertex j at s * #ring + j
+};
+bool compute_targets(const Model& model, std::span<State* const> states, const MeshChange& change,
+                     const TransferOptions& options, Targets& out) {
+  out = Targets{};
+  if (options.transfer != Transfer::relax) {
+    out.topology = model.topology_id;
+    return true;
+  }
+  if (!model.incidence.built) return false;
+  for (const State* s : states)
+    if (s == nullptr || !detail::sized_for(model, *s)) return false;
+  const auto slot = [&](std::uint64_t id) {
+    const auto found = model.incidence.vertex_slot.find(id);
+    return found == model.incidence.vertex_slot.end() ? -1 : found->second;
+  };
+  // the new vertices': interpolated from their sources'
+  out.vertices.reserve(states.size() * change.added_vertices.size());
+  for (const State* s : states)
+    for (const AddedVertex& v : change.added_vertices) {
+      int sources[4];
+      double weights[4];
+      int n = 0;
+      for (int k = 0; k < 4; ++k)
+        if (v.sources[static_cast<std::size_t>(k)] != kNoId && v.weights[static_cast<std::size_t>(k)] != 0.0) {
+          sources[n] = slot(v.sources[static_cast<std::size_t>(k)]);
+          if (sources[n] < 0) return false;
+          weights[n++] = v.weights[static_cast<std::size_t>(k)];
+        }
+      Eigen::Vector3d a[4];
+      accelerations(model, *s, std::span<const int>(sources, static_cast<std::size_t>(n)), a);
+      Eigen::Vector3d target = Eigen::Vector3d::Zero();
+      for (int k = 0; k < n; ++k) target += weights[k] * a[k];
+      out.vertices.push_back(target);
+    }
+  // a removal's ring: the kept free vertices of the removed vertices' tets, whose masses and springs
+  // change, relaxed after the change towards the smoothed acceleration field around them before it.
+  // Vertices under an external force stay where they are, and out of the fit. (An insertion needs
+  // none: the finer mesh holds the coarser one's field, and only the new vertices must be placed.)
+  if (options.ring_sweeps > 0 && !change.removed_vertices.empty()) {
+    std::vector<int> patch, ring;  // the removed tets' corners but those under a force; the kept free ones
+    for (const std::uint64_t id : change.removed_tets) {
+      const auto found = model.incidence.tet_slot.find(id);
+      if (found == model.incidence.tet_slot.end()) return false;
+      const int* k = model.tets.data() + 4 * static_cast<std::size_t>(found->second);
+      for (int c = 0; c < 4; ++c) {
+        if (std::find(patch.begin(), patch.end(), k[c]) != patch.end() || loaded(states, k[c])) continue;
+        patch.push_back(k[c]);
+        const std::uint64_t vid = model.vertex_ids[static_cast<std::size_t>(k[c])];
+        if (model.fixed[static_cast<std::size_t>(k[c])] ||
+            std::find(change.removed_vertices.begin(), change.removed_vertices.end(), vid) != change.removed_vertices.end())
+          continue;
+        ring.push_back(k[c]);
+        out.ring.push_back(vid);
+      }
+    }
+    out.ring_targets.resize(states.size() * ring.size());
+    std::vector<Eigen::Vector3d> a(patch.size());
+    for (std::size_t s = 0; s < states.size() && !patch.empty(); ++s) {
+      accelerations(model, *states[s], patch, a.data());
+      const AffineField field = smooth_accelerations(model, patch, a);
+      for (std::size_t j = 0; j < ring.size(); ++j) {
+        const auto i = 3 * static_cast<std::size_t>(ring[j]);
+        out.ring_targets[s * ring.size() + j] =
+            field(Eigen::Vector3d(model.rest_positions[i], model.rest_positions[i + 1], model.rest_positions[i + 2]));
+      }
+    }
+  }
+  out.topology = model.topology_id;
+  return true;
+}
+
 // What a change's new tets get from the rest geometry alone (their corners' rest positions and the
 // model's rules), computed before the change takes the model's lock exclusively: under isotropic_fit
 // the fit of a tet is most of an insertion's cost, and stepping threads go on meanwhile. Tet j of
@@ -698,79 +782,38 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
                         const TransferOptions& options) {
   // the new tets' rest data first, the model's lock shared (steps go on); again under the exclusive
   // lock if another change came between
+  // and the accelerations the new vertices and a removal's ring are relaxed towards, the states'
+  // locks held too
+  const auto lock_states = [&] {
+    std::vector<std::unique_lock<StateLock>> guards;
+    for (State* s : states)
+      if (s != nullptr && std::none_of(guards.begin(), guards.end(), [&](auto& g) { return g.mutex() == &s->lock; }))
+        guards.emplace_back(s->lock);
+    return guards;
+  };
   NewTets fresh;
+  Targets relaxed;
   {
     std::shared_lock shared_guard(model.lock);
     compute_new_tets(model, change, fresh);
+    if (options.transfer == Transfer::relax) {
+      const auto guards = lock_states();
+      compute_targets(model, states, change, options, relaxed);
+    }
   }
   std::lock_guard model_guard(model.lock);
   const auto locked = std::chrono::steady_clock::now();
-  std::vector<std::unique_lock<StateLock>> state_guards;
-  for (State* s : states)
-    if (s != nullptr && std::none_of(state_guards.begin(), state_guards.end(), [&](auto& g) { return g.mutex() == &s->lock; }))
-      state_guards.emplace_back(s->lock);
+  const std::vector<std::unique_lock<StateLock>> state_guards = lock_states();
   options.validate();
   if (!model.incidence.built) detail::build_incidence(model);
   check_change(model, states, change);
   if ((fresh.topology == 0 || fresh.topology != model.topology_id) && !compute_new_tets(model, change, fresh))
     throw std::logic_error("apply_change: the new tets' rest data failed after the change's checks passed");
-
-  // the accelerations the new vertices are relaxed towards: interpolated from their sources', before
-  // the change (state-major: state s, added vertex k at s * #added + k)
-  std::vector<Eigen::Vector3d> targets;
-  if (options.transfer == Transfer::relax) {
-    targets.reserve(states.size() * change.added_vertices.size());
-    for (const State* s : states)
-      for (const AddedVertex& v : change.added_vertices) {
-        int sources[4];
-        double weights[4];
-        int n = 0;
-        for (int k = 0; k < 4; ++k)
-          if (v.sources[static_cast<std::size_t>(k)] != kNoId && v.weights[static_cast<std::size_t>(k)] != 0.0) {
-            sources[n] = model.incidence.vertex_slot.at(v.sources[static_cast<std::size_t>(k)]);
-            weights[n++] = v.weights[static_cast<std::size_t>(k)];
-          }
-        Eigen::Vector3d a[4];
-        accelerations(model, *s, std::span<const int>(sources, static_cast<std::size_t>(n)), a);
-        Eigen::Vector3d target = Eigen::Vector3d::Zero();
-        for (int k = 0; k < n; ++k) target += weights[k] * a[k];
-        targets.push_back(target);
-      }
-  }
-  // with relax, a removal's ring: the kept free vertices of the removed vertices' tets, whose masses
-  // and springs change, relaxed after the change towards the smoothed acceleration field around
-  // them before it (ring_targets, state-major). Vertices under an external force stay where they
-  // are, and out of the fit. (An insertion needs none: the finer mesh holds the coarser one's
-  // field, and only the new vertices must be placed.)
-  std::vector<std::uint64_t> ring_ids;
-  std::vector<Eigen::Vector3d> ring_targets;
-  if (options.transfer == Transfer::relax && options.ring_sweeps > 0 && !change.removed_vertices.empty()) {
-    std::vector<int> patch, ring;  // the removed tets' corners but those under a force; the kept free ones
-    for (const std::uint64_t id : change.removed_tets) {
-      const int* k = model.tets.data() + 4 * static_cast<std::size_t>(model.incidence.tet_slot.at(id));
-      for (int c = 0; c < 4; ++c) {
-        if (std::find(patch.begin(), patch.end(), k[c]) != patch.end() || loaded(states, k[c])) continue;
-        patch.push_back(k[c]);
-        const std::uint64_t vid = model.vertex_ids[static_cast<std::size_t>(k[c])];
-        if (model.fixed[static_cast<std::size_t>(k[c])] ||
-            std::find(change.removed_vertices.begin(), change.removed_vertices.end(), vid) != change.removed_vertices.end())
-          continue;
-        ring.push_back(k[c]);
-        ring_ids.push_back(vid);
-      }
-    }
-    ring_targets.resize(states.size() * ring.size());
-    std::vector<Eigen::Vector3d> a(patch.size());
-    for (std::size_t s = 0; s < states.size() && !patch.empty(); ++s) {
-      accelerations(model, *states[s], patch, a.data());
-      const AffineField field = smooth_accelerations(model, patch, a);
-      for (std::size_t j = 0; j < ring.size(); ++j) {
-        const auto i = 3 * static_cast<std::size_t>(ring[j]);
-        ring_targets[s * ring.size() + j] =
-            field(Eigen::Vector3d(model.rest_positions[i], model.rest_positions[i + 1], model.rest_positions[i + 2]));
-      }
-    }
-  }
+  if ((relaxed.topology == 0 || relaxed.topology != model.topology_id) && !compute_targets(model, states, change, options, relaxed))
+    throw std::logic_error("apply_change: the relaxation's targets failed after the change's checks passed");
+  std::vector<Eigen::Vector3d>& targets = relaxed.vertices;
+  std::vector<std::uint64_t>& ring_ids = relaxed.ring;
+  std::vector<Eigen::Vector3d>& ring_targets = relaxed.ring_targets;
 
   Incidence& in = model.incidence;
   const ModelOptions& o = model.options;
@@ -1155,7 +1198,7 @@ LockHolds relax_vertices(Model& model, std::span<State* const> states, std::span
     if (state == nullptr) throw std::invalid_argument("relax_vertices: a state is null");
     std::unique_lock state_guard(state->lock);
     auto held = std::chrono::steady_clock::now();
-    if (state->topology_id != topology) throw std::invalid_argument("relax_vertices: a state was sized for another topology");
+    if (!detail::sized_for(model, *state)) throw std::invalid_argument("relax_vertices: a state was sized for another topology");
     slots.clear();
     targets.clear();
     for (std::size_t k = 0; k < vertex_ids.size(); ++k) {

@@ -9,6 +9,7 @@
 #include <stdexcept>
 
 #include "parameters.hpp"
+#include "stepping.hpp"
 #include "tet_fit.hpp"
 #include "viscera/change.hpp"
 
@@ -70,7 +71,7 @@ ChangeMaps renumber(Model& model, std::span<State* const> states) {
     }
   }
   for (const State* s : unique)
-    if (s->topology_id != model.topology_id) throw std::invalid_argument("renumber: a state was sized for another model or topology (reset it first)");
+    if (!detail::sized_for(model, *s)) throw std::invalid_argument("renumber: a state was sized for another model or topology (reset it first)");
   const auto u = [](int i) { return static_cast<std::size_t>(i); };
   const int nv = model.n_vertices(), nt = model.n_tets(), ns = model.n_springs();
 

@@ -10,6 +10,7 @@
 #include <stdexcept>
 
 #include "parameters.hpp"
+#include "stepping.hpp"
 
 namespace viscera {
 
@@ -37,7 +38,7 @@ void move_in(State& state, Buffer<double> x, Buffer<double> v, Buffer<double> f,
 void reset_unlocked(const Model& model, State& state) {
   const auto nv = static_cast<std::size_t>(model.n_vertices());
   std::vector<double> rest(model.rest_positions.begin(), model.rest_positions.end());
-  if (state.topology_id == model.topology_id) {
+  if (detail::sized_for(model, state)) {
     state.positions.assign(std::move(rest));
     state.velocities.fill(0.0);
     state.external_forces.fill(0.0);
@@ -65,9 +66,9 @@ void copy_state(const Model& model, const State& source, State& target) {
   if (&source == &target) return;
   std::shared_lock model_guard(model.lock);
   std::scoped_lock guard(source.lock, target.lock);  // in an order that cannot deadlock
-  if (source.topology_id != model.topology_id)
+  if (!detail::sized_for(model, source))
     throw std::invalid_argument("copy_state: the source state was sized for another model or topology");
-  if (target.topology_id != source.topology_id)
+  if (!detail::sized_for(model, target))
     move_in(target, Buffer<double>(source.positions.size()), Buffer<double>(source.velocities.size()),
             Buffer<double>(source.external_forces.size()),
             sized_workspace(static_cast<std::size_t>(model.n_vertices()), static_cast<std::size_t>(model.n_springs())),
@@ -83,7 +84,7 @@ void change_mesh(Model& model, State& state, const TetMesh& new_mesh, const Vert
   validate(new_mesh);
   std::lock_guard model_guard(model.lock);
   std::lock_guard state_guard(state.lock);
-  if (state.topology_id != model.topology_id)
+  if (!detail::sized_for(model, state))
     throw std::invalid_argument("change_mesh: the state was sized for another model or topology");
   detail::check_options(model.options);  // the fields are public: check them again
   const auto nv_old = static_cast<int>(model.n_vertices());

@@ -355,14 +355,18 @@ Solve conjugate_gradient(const SystemMatrix& A, const double* b, double* x, Work
 
 // a state is stepped only with the model (and topology) it was sized for: the sizes of every array
 // are checked too, as a C++ caller can resize them
-void detail::check_state(const Model& model, const State& state) {
+bool detail::sized_for(const Model& model, const State& state) {
   const auto nv3 = 3 * static_cast<std::size_t>(model.n_vertices()), ns = static_cast<std::size_t>(model.n_springs());
   const Workspace& w = state.work;
   bool sized = state.topology_id == model.topology_id && state.positions.size() == nv3 &&
                state.velocities.size() == nv3 && state.external_forces.size() == nv3 &&
                w.spring_directions.size() == 3 * ns && w.spring_lengths.size() == ns;
   for (const Buffer<double>* b : w.vertex_buffers()) sized = sized && b->size() == nv3;
-  if (!sized)
+  return sized;
+}
+
+void detail::check_state(const Model& model, const State& state) {
+  if (!sized_for(model, state))
     throw std::invalid_argument("the state was sized for another model or topology: make a new State, or "
                                 "carry it over with change_mesh, or reset it");
 }

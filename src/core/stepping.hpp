@@ -11,8 +11,10 @@ namespace viscera::detail {
 StepInfo step_unlocked(const Model& model, State& state, const StepOptions& options);
 double stable_dt_unlocked(const Model& model, Integrator integrator);
 double step_size_unlocked(const Model& model, const StepOptions& options);
-// Throws std::invalid_argument unless the state is sized for the model's topology (its id and the
-// sizes of every array).
+// Whether the state is sized for the model's topology: its id and the sizes of every array (a C++
+// caller can resize them by hand). Every call checks it before it touches a state's arrays;
+// check_state throws std::invalid_argument unless it holds.
+bool sized_for(const Model& model, const State& state);
 void check_state(const Model& model, const State& state);
 
 }  // namespace viscera::detail

@@ -7,6 +7,7 @@
 #include "viscera/quality.hpp"
 
 #include "../core/adjacency.hpp"
+#include "../core/stepping.hpp"
 
 #include <algorithm>
 #include <cmath>
@@ -71,6 +72,12 @@ class Multiresolution::Call {
     std::shared_lock model_guard(m.model_.lock);
     if (m.model_.topology_id != m.topology_)
       throw std::logic_error("Multiresolution: the model's mesh was changed elsewhere (change_mesh, or renumber outside this Multiresolution); make a new Multiresolution");
+    // (before the live mesh changes: apply_change would refuse the change after it)
+    for (const State* s : m.states_) {
+      std::lock_guard state_guard(s->lock);
+      if (!detail::sized_for(m.model_, *s))
+        throw std::invalid_argument("Multiresolution: an attached state was sized for another model or topology (reset it first)");
+    }
   }
   // whether another operation fits the budget (marks the call incomplete when not)
   bool more() {
@@ -153,6 +160,7 @@ class Multiresolution::Call {
     if (slot == m_.model_.incidence.vertex_slot.end()) return false;
     for (State* s : m_.states_) {
       std::lock_guard state_guard(s->lock);
+      if (!detail::sized_for(m_.model_, *s)) return false;  // (apply_change refuses it, and says why)
       for (int c = 0; c < 3; ++c)
         if (s->external_forces[3 * static_cast<std::size_t>(slot->second) + c] != 0.0) return true;
     }
@@ -243,7 +251,7 @@ void Multiresolution::attach(State& state) {
     {
       std::shared_lock model_guard(model_.lock);
       std::lock_guard state_guard(state.lock);
-      if (state.topology_id != model_.topology_id)
+      if (!detail::sized_for(model_, state))
         throw std::invalid_argument("attach: the state was sized for another model or topology (reset it first)");
     }
     states_.push_back(&state);

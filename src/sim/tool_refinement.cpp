@@ -71,6 +71,7 @@ ToolRefinementStats ToolRefinement::update(const Interaction& interaction, const
     std::shared_lock model_guard(model.lock);
     const State& state = interaction.state();
     std::lock_guard state_guard(state.lock);
+    interaction.check_topology();  // (its contacts index the state)
     const SurfaceTree& tree = interaction.tree();
     // the points inserted before: kept while the tool is near, released once it has left
     std::vector<Vector3d> placed;

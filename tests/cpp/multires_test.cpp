@@ -633,6 +633,43 @@ TEST(ApplyChange, RefusesAWrongChangeAndLeavesTheModelAsItWas) {
 namespace viscera {
 namespace {
 
+// A state whose arrays a C++ caller resized by hand (its topology id unchanged) is refused by every
+// call that would index it, before anything changes (a Multiresolution's live mesh included)
+TEST(ApplyChange, EveryCallRefusesAStateResizedByHand) {
+  const TetMesh mesh = box(2);
+  Model model = make_model(mesh, base_fixed(mesh));
+  State state(model);
+  Multiresolution multires(model, {&state});
+  State good(model), copy(model);
+  const int vertices = multires.mesh().n_vertices();
+  state.external_forces = Buffer<double>(3);
+  const std::vector<Eigen::Vector3d> point = {{0.03, 0.04, 0.05}};
+  EXPECT_THROW(multires.insert(point), std::invalid_argument);
+  EXPECT_EQ(multires.mesh().n_vertices(), vertices);
+  std::vector<State*> states = {&state};
+  const std::vector<Eigen::Vector3d> none(1, Eigen::Vector3d::Zero());
+  const std::vector<std::uint64_t> ids = {model.vertex_ids[0]};
+  EXPECT_THROW(relax_vertices(model, states, ids, none, 1), std::invalid_argument);
+  EXPECT_THROW(renumber(model, states), std::invalid_argument);
+  EXPECT_THROW(copy_state(model, state, copy), std::invalid_argument);
+  EXPECT_THROW(step(model, state, StepOptions{}), std::invalid_argument);
+  Model other_model = make_model(mesh, base_fixed(mesh));
+  State other_state(other_model);
+  Multiresolution other_multires(other_model, {});
+  reset(other_model, other_state);  // (sized for the model as the Multiresolution left it)
+  other_state.velocities = Buffer<double>(3);
+  EXPECT_THROW(other_multires.attach(other_state), std::invalid_argument);
+  // a copy into a state resized by hand sizes it anew
+  copy.positions = Buffer<double>(6);
+  copy_state(model, good, copy);
+  EXPECT_EQ(copy.positions.size(), good.positions.size());
+  EXPECT_EQ(copy.external_forces.size(), good.external_forces.size());
+  // reset sizes it anew too, and the change then applies
+  reset(model, state);
+  EXPECT_EQ(multires.insert(point).inserted, 1);
+  validate(model);
+}
+
 // relax_vertices holds each state's lock in turn, and reports each hold: with two states, the longest
 // is a part of the whole, and both states' new vertices move
 TEST(RelaxVertices, ReportsEachStatesHold) {

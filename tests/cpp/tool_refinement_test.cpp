@@ -31,6 +31,29 @@ void expect_invariants(const Model& model, const Multiresolution& mr, const Inte
   EXPECT_EQ(interaction.tree().n_faces(), static_cast<int>(mr.mesh().boundary().size()));
 }
 
+// An interaction that has not followed a change of the mesh (no on_change) is refused by the
+// refinement before its contacts' slots index the state (they may lie past its end)
+TEST(ToolRefinement, RefusesAnInteractionThatHasNotFollowedTheMesh) {
+  Model model = make_model(box(3), test::base_fixed(box(3)));
+  State state(model);
+  Multiresolution mr(model, {&state});
+  Interaction interaction(model, state, make_probe(), mr.mesh().boundary());
+  ToolRefinementOptions options;
+  options.h_min = 0.008;
+  ToolRefinement refinement(mr, options);
+  const Vector3d top(0.0612, 0.0587, 0.1);
+  interaction.set_pose({top - Vector3d(0, 0, 0.004), Eigen::Quaterniond::Identity()});
+  interaction.collide();
+  ASSERT_GT(interaction.contacts().points.size(), 0u);
+  EXPECT_GT(mr.insert(std::vector<Vector3d>{{0.041, 0.052, 0.047}}).inserted, 0);  // not passed to the interaction
+  try {
+    refinement.update(interaction, Budget{});
+    ADD_FAILURE() << "refined with an interaction that had not followed the mesh";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("pass every change to update()"), std::string::npos) << e.what();
+  }
+}
+
 TEST(ToolRefinement, RefinesWhereTheToolTouchesAndCoarsensWhenItLeaves) {
   Model model = make_model(box(3), test::base_fixed(box(3)));
   State state(model);
