@@ -108,6 +108,9 @@ struct ChangeMaps {
   // how long the call held the model's lock exclusively [us] (a stepping thread waits that long; the
   // new tets' rest data were computed before, under the lock shared)
   double locked_microseconds = 0.0;
+  // how long it held the states' locks before that, the model's shared, for the relaxation's targets
+  // [us] (a thread stepping one of the states waits that long; 0 without Transfer::relax)
+  double targets_microseconds = 0.0;
 };
 
 // Applies a change to the model and carries every state in `states` through it: new vertices get

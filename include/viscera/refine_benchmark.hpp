@@ -18,8 +18,10 @@ struct RefineTimings {
   // remove(v)); samples that the live mesh refused are left out of both
   std::vector<double> insert_us, remove_us, bare_insert_us, bare_remove_us;
   // the parts of each full operation (OperationStats): in the live mesh, and in the model's update
-  // (apply_change), and of the latter the model's lock held exclusively [us]
-  std::vector<double> insert_mesh_us, insert_model_us, remove_mesh_us, remove_model_us, insert_locked_us, remove_locked_us;
+  // (apply_change), and of the latter the locks held that a stepping thread waits for, in all and the
+  // longest hold [us]
+  std::vector<double> insert_mesh_us, insert_model_us, remove_mesh_us, remove_model_us, insert_locked_us, remove_locked_us,
+      insert_longest_lock_us, remove_longest_lock_us;
 };
 
 // Inserts and removes `samples` points of a random walk (steps of `step` metres) inside the model's

@@ -10,10 +10,13 @@ the samples of each run, then medians over runs; ``ratio`` = median / bare media
 also split in two (the call's ``mesh_microseconds`` and ``model_microseconds``): ``mesh_median_us``,
 the live mesh's part (CGAL's operation with the domain's checks, boundary faces and ids; ``mesh_ratio``
 = it / bare median), and ``model_median_us`` / ``model_p99_us``, the model's update (apply_change:
-masses, springs, stiffness and damping of the 2-ring, stable step, every state), and of it
-``locked_median_us`` / ``locked_p99_us``, the time the model's lock is held exclusively, which a
-stepping thread waits (``locked_microseconds``: a call of one change has no batch relaxation) (the new tets' rest data, the rule's fits among them, are computed before, under
-the lock shared). Nothing here asserts on time.
+masses, springs, stiffness and damping of the 2-ring, stable step, every state). Of the model's
+update, a stepping thread waits only for the locks it holds (the call's ``locked_microseconds``): the
+model's lock held exclusively, and the states' locks held before, with the model's shared, for the
+relaxation's targets; the new tets' rest data, the rule's fits among them, are computed before under
+the model's lock shared, and a call of one change has no batch relaxation. ``locked_median_us`` /
+``locked_p99_us`` give their sum, ``longest_lock_median_us`` / ``longest_lock_p99_us`` the longer of
+the two (what a stepping thread waits at once). Nothing here asserts on time.
 """
 
 from __future__ import annotations
@@ -68,7 +71,9 @@ def bench_refine(n: int, samples: int, states: int, repeats: int, step: float,
                 "model_median_us": model,
                 "model_p99_us": statistics.median(float(np.percentile(t[f"{op}_model_us"], 99)) for t in runs),
                 "locked_median_us": median_of(f"{op}_locked_us"),
-                "locked_p99_us": statistics.median(float(np.percentile(t[f"{op}_locked_us"], 99)) for t in runs)}
+                "locked_p99_us": statistics.median(float(np.percentile(t[f"{op}_locked_us"], 99)) for t in runs),
+                "longest_lock_median_us": median_of(f"{op}_longest_lock_us"),
+                "longest_lock_p99_us": statistics.median(float(np.percentile(t[f"{op}_longest_lock_us"], 99)) for t in runs)}
 
     return {
         "benchmark": "refine", "mesh": f"box{n} (bcc, 0.1 m)", "stiffness": stiffness, "poisson_ratio": poisson, "tets": runs[0]["tets"], "vertices": runs[0]["vertices"],

@@ -19,8 +19,9 @@ Each call returns its statistics as a dict: ``inserted``, ``split``, ``removed``
 ``refused_by_reason``), ``microseconds``, of which ``mesh_microseconds`` in the live mesh's operations
 and ``model_microseconds`` in the model's updates; ``locked_microseconds``, how long a thread stepping
 the model beside the call could not step (the model's lock held exclusively by each change, the new
-tets' rest data being computed before under the lock shared, and the states' locks held by the call's
-final relaxation of its new vertices and rings), and ``longest_lock_microseconds``, the longest single
+tets' rest data being computed before under the lock shared; the states' locks held before it for the
+relaxation's targets; and those held by the call's final relaxation of its new vertices and rings, in
+holds of about 100 us), and ``longest_lock_microseconds``, the longest single
 such hold (the longest a stepping thread waits at once: it gets in between two); ``complete`` (False
 when the budget ran out with work left).
 """

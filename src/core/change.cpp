@@ -780,10 +780,9 @@ void TransferOptions::validate() const {
 
 ChangeMaps apply_change(Model& model, std::span<State* const> states, const MeshChange& change,
                         const TransferOptions& options) {
-  // the new tets' rest data first, the model's lock shared (steps go on); again under the exclusive
-  // lock if another change came between
-  // and the accelerations the new vertices and a removal's ring are relaxed towards, the states'
-  // locks held too
+  // first, the model's lock shared (steps go on): the new tets' rest data, and with the states' locks
+  // held, the accelerations the new vertices and a removal's ring are relaxed towards; both again
+  // under the exclusive lock if another change came between
   const auto lock_states = [&] {
     std::vector<std::unique_lock<StateLock>> guards;
     for (State* s : states)
@@ -793,12 +792,16 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   };
   NewTets fresh;
   Targets relaxed;
+  double targets_microseconds = 0.0;
   {
     std::shared_lock shared_guard(model.lock);
     compute_new_tets(model, change, fresh);
     if (options.transfer == Transfer::relax) {
       const auto guards = lock_states();
+      const auto held = std::chrono::steady_clock::now();
       compute_targets(model, states, change, options, relaxed);
+      if (!guards.empty())
+        targets_microseconds = std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - held).count();
     }
   }
   std::lock_guard model_guard(model.lock);
@@ -1179,6 +1182,7 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   ChangeMaps maps{vertex_slots.result(), tet_slots.result(), spring_slots.result(), std::move(targets), std::move(ring_ids),
                   std::move(ring_targets)};
   maps.locked_microseconds = std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - locked).count();
+  maps.targets_microseconds = targets_microseconds;
   return maps;
 }
 

@@ -80,9 +80,11 @@ RefineTimings time_refinement(const Model& source, int samples, int n_states, do
     t.insert_mesh_us.push_back(s.mesh_microseconds);
     t.insert_model_us.push_back(s.model_microseconds);
     t.insert_locked_us.push_back(s.locked_microseconds);
+    t.insert_longest_lock_us.push_back(s.longest_lock_microseconds);
     t.remove_mesh_us.push_back(r.mesh_microseconds);
     t.remove_model_us.push_back(r.model_microseconds);
     t.remove_locked_us.push_back(r.locked_microseconds);
+    t.remove_longest_lock_us.push_back(r.longest_lock_microseconds);
   }
   return t;
 }

@@ -178,6 +178,8 @@ void bind_multires(nb::module_& m) {
         d["remove_model_us"] = adopt(std::move(t.remove_model_us), {n});
         d["insert_locked_us"] = adopt(std::move(t.insert_locked_us), {n});
         d["remove_locked_us"] = adopt(std::move(t.remove_locked_us), {n});
+        d["insert_longest_lock_us"] = adopt(std::move(t.insert_longest_lock_us), {n});
+        d["remove_longest_lock_us"] = adopt(std::move(t.remove_longest_lock_us), {n});
         return d;
       },
       "model"_a, "samples"_a, "states"_a, "step"_a, "seed"_a,

@@ -114,6 +114,27 @@ TEST(LiveMesh, APointOnTheBoundarySplitsAFaceAndAPointOutsideIsRefused) {
   EXPECT_NEAR(total_volume(model), volume, 1e-12 * volume);
 }
 
+// With a state and the relaxing transfer, a change holds the state's lock twice: for the relaxation's
+// targets (the model's lock shared), then with the model's exclusively; a stepping thread gets in
+// between, so the longest hold is less than their sum. With plain interpolation there is one.
+TEST(LiveMesh, AChangeHoldsTheStatesLockForItsTargetsApart) {
+  const TetMesh mesh = box(2);
+  Model model = make_model(mesh, base_fixed(mesh));
+  State state(model);
+  Multiresolution multires(model, {&state});
+  const std::vector<Eigen::Vector3d> p = {{0.031, 0.047, 0.052}};
+  const OperationStats inserted = multires.insert(p);
+  ASSERT_EQ(inserted.inserted, 1);
+  EXPECT_LT(inserted.longest_lock_microseconds, inserted.locked_microseconds);
+  const OperationStats removed = multires.remove(multires.mesh().non_reference_vertices());
+  ASSERT_EQ(removed.removed, 1);
+  EXPECT_LT(removed.longest_lock_microseconds, removed.locked_microseconds);
+  const OperationStats plain = multires.insert(p, {}, LiveMesh::Mode::point, Transfer::interpolate);
+  ASSERT_EQ(plain.inserted, 1);
+  EXPECT_EQ(plain.longest_lock_microseconds, plain.locked_microseconds);
+  validate(model);
+}
+
 TEST(LiveMesh, RemovalRestoresAndReferenceVerticesStay) {
   const TetMesh mesh = box(2);
   Model model = make_model(mesh, {});
@@ -129,7 +150,8 @@ TEST(LiveMesh, RemovalRestoresAndReferenceVerticesStay) {
   EXPECT_GT(s.mesh_microseconds, 0.0);
   EXPECT_GT(s.model_microseconds, 0.0);
   EXPECT_LE(s.mesh_microseconds + s.model_microseconds, s.microseconds);
-  // of the model's update, the time its lock was held exclusively (one change: no batch relaxation)
+  // of the model's update, the time its lock was held exclusively (one change: no batch relaxation),
+  // and the states' locks for the targets (none here)
   EXPECT_GT(s.locked_microseconds, 0.0);
   EXPECT_LE(s.locked_microseconds, s.model_microseconds);
   EXPECT_EQ(s.longest_lock_microseconds, s.locked_microseconds);
@@ -670,6 +692,15 @@ TEST(ApplyChange, EveryCallRefusesAStateResizedByHand) {
   validate(model);
 }
 
+// n points uniformly random in the cube [lo, hi]^3, inserted in one call
+OperationStats insert_random(Multiresolution& multires, int n, double lo, double hi, std::uint64_t seed) {
+  std::mt19937_64 rng(seed);
+  std::uniform_real_distribution<double> u(lo, hi);
+  std::vector<Eigen::Vector3d> points;
+  for (int i = 0; i < n; ++i) points.push_back({u(rng), u(rng), u(rng)});
+  return multires.insert(points);
+}
+
 // relax_vertices holds each state's lock in turn, and reports each hold: with two states, the longest
 // is a part of the whole, and both states' new vertices move
 TEST(RelaxVertices, ReportsEachStatesHold) {
@@ -679,11 +710,7 @@ TEST(RelaxVertices, ReportsEachStatesHold) {
   TransferOptions interpolate;
   interpolate.transfer = Transfer::interpolate;
   Multiresolution multires(model, {&state, &other}, {}, interpolate);
-  std::mt19937_64 rng(11);
-  std::uniform_real_distribution<double> u(0.01, 0.09);
-  std::vector<Eigen::Vector3d> points;
-  for (int i = 0; i < 150; ++i) points.push_back({u(rng), u(rng), u(rng)});
-  const OperationStats s = multires.insert(points);
+  const OperationStats s = insert_random(multires, 150, 0.01, 0.09, 11);
   ASSERT_GE(s.added_vertices.size(), 100u);
   const std::vector<Eigen::Vector3d> at_rest(2 * s.added_vertices.size(), Eigen::Vector3d::Zero());
   std::vector<State*> states = {&state, &other};
@@ -709,11 +736,7 @@ TEST(RelaxVertices, LetsAWaitingStepInBetween) {
   TransferOptions interpolate;
   interpolate.transfer = Transfer::interpolate;
   Multiresolution multires(model, {&state}, {}, interpolate);
-  std::mt19937_64 rng(12);
-  std::uniform_real_distribution<double> u(0.005, 0.095);
-  std::vector<Eigen::Vector3d> points;
-  for (int i = 0; i < 600; ++i) points.push_back({u(rng), u(rng), u(rng)});
-  const OperationStats s = multires.insert(points);
+  const OperationStats s = insert_random(multires, 600, 0.005, 0.095, 12);
   ASSERT_GE(s.added_vertices.size(), 300u);
   std::vector<State*> states = {&state};
   const std::vector<Eigen::Vector3d> at_rest(s.added_vertices.size(), Eigen::Vector3d::Zero());

@@ -88,8 +88,10 @@ def test_bench_refine_prints_json_for_a_rule():
         assert row["ratio"] == row["median_us"] / row["bare_median_us"]
         # its parts: the live mesh's and the model's update
         assert 0 < row["mesh_median_us"] and 0 < row["model_median_us"] <= row["model_p99_us"]
-        # of the model's update, the model's lock held exclusively
+        # of the model's update, the locks a stepping thread waits for: in all, and the longest hold
         assert 0 < row["locked_median_us"] <= row["model_median_us"] and row["locked_median_us"] <= row["locked_p99_us"]
+        assert 0 < row["longest_lock_median_us"] <= row["locked_median_us"]
+        assert row["longest_lock_median_us"] <= row["longest_lock_p99_us"]
         assert row["mesh_ratio"] == row["mesh_median_us"] / row["bare_median_us"]
 
 
