@@ -87,7 +87,7 @@ ASAN_PY_ENV := LD_PRELOAD="$(shell g++ -print-file-name=libasan.so) $(shell g++ 
                ASAN_OPTIONS=halt_on_error=1:detect_leaks=0 $(UBSAN_ENV) PYTHONMALLOC=malloc PYTHONUNBUFFERED=1 \
                VISCERA_SANITIZED=address
 # threading tests, by name: C++ (gtest names, ctest -R) and Python (pytest -k, names and markers)
-TSAN_CTEST_REGEX := Concurrency|Thread|Stress
+TSAN_CTEST_REGEX := Concurrency|Thread|Stress|RelaxVertices
 TSAN_PYTEST_K := thread or concurrent or stress
 TSAN_ENV := TSAN_OPTIONS=halt_on_error=1:second_deadlock_stack=1
 TSAN_PY_ENV := LD_PRELOAD="$(shell g++ -print-file-name=libtsan.so)" $(TSAN_ENV) PYTHONMALLOC=malloc PYTHONUNBUFFERED=1

@@ -8,14 +8,15 @@
 //                                                                            the state's lock exclusive
 //   change_mesh:                                                            both exclusive
 // A model's lock prefers writers: a waiting change_mesh stops new readers from entering, so that
-// threads that step without pause cannot starve it. A state's lock serves its callers in the order they
-// came, for the same reason: a long call that holds it (a refinement thread's relaxation) can let a
-// waiting step in between and be sure to get it back next. Locks are always taken model first, then state;
+// threads that step without pause cannot starve it. A state's lock lets a long call that holds it (a
+// refinement thread's relaxation) yield to a waiting step and be sure to get it back next, for the same
+// reason. Locks are always taken model first, then state;
 // neither is recursive. The one call back into user code under a lock is an `interrupted` callback
 // (step.hpp): it must not call the engine.
 // Copies of a model or a state get fresh, unlocked locks.
 
 #include <atomic>
+#include <chrono>
 #include <condition_variable>
 #include <cstdint>
 #include <mutex>
@@ -71,47 +72,76 @@ class ModelLock {
     writing_ = false;
     changed_.notify_all();
   }
+  // Whether a writer waits (for a reader that holds the lock long: a waiting writer keeps every new
+  // reader out, so it should let go). A snapshot, from any thread.
+  bool writer_waiting() const { return waiting_writers_.load(std::memory_order_relaxed) > 0; }
 
  private:
   std::mutex mutex_;
   std::condition_variable changed_;
   int readers_ = 0;
-  int waiting_writers_ = 0;
+  std::atomic<int> waiting_writers_{0};  // (written under mutex_)
   bool writing_ = false;
 };
 
-// The lock of a state: one call at a time, in the order the calls came (a ticket lock; a waiting
-// thread sleeps on a futex, through C++20's atomic wait). A thread that steps without pause cannot
-// take it back ahead of one that waits: a std::mutex would let it, and starve the other thread.
+// The lock of a state: one call at a time. Steps and reads take it as a std::mutex (whoever runs takes
+// it); the calls of a refinement thread (apply_change, relax_vertices, renumber, a Multiresolution's)
+// take it ahead of them (lock_ahead), so that threads that step without pause cannot starve them, and
+// one that holds it long (the batch relaxation) lets the others in now and then with yield(): a thread
+// that waits gets it, and the yielding call takes it back right after, ahead of any that comes later.
+// (A strict first-come order for all made every hand-over wait for a sleeping thread to wake, and
+// threads that step without pause on a loaded machine several times slower.)
 class StateLock {
  public:
   StateLock() = default;
   StateLock(const StateLock&) {}
   StateLock& operator=(const StateLock&) { return *this; }
   void lock() {
-    const std::uint32_t ticket = next_.fetch_add(1, std::memory_order_relaxed);
-    for (std::uint32_t now = serving_.load(std::memory_order_acquire); now != ticket;
-         now = serving_.load(std::memory_order_acquire))
-      serving_.wait(now, std::memory_order_acquire);
+    waiting_.fetch_add(1);
+    for (int ahead = ahead_.load(); ahead > 0; ahead = ahead_.load()) ahead_.wait(ahead);
+    mutex_.lock();
+    taken();
   }
-  void unlock() {
-    serving_.fetch_add(1, std::memory_order_release);
-    serving_.notify_all();  // (a waiter's ticket may be any: all wake, the one served goes on)
-  }
-  // Takes it if nobody holds it and nobody waits (may fail spuriously, as std::mutex's may).
+  void unlock() { mutex_.unlock(); }
   bool try_lock() {
-    const std::uint32_t now = serving_.load(std::memory_order_acquire);
-    std::uint32_t expected = now;
-    return next_.compare_exchange_strong(expected, now + 1, std::memory_order_acquire, std::memory_order_relaxed);
+    if (ahead_.load() > 0 || !mutex_.try_lock()) return false;
+    waiting_.fetch_add(1);
+    taken();
+    return true;
+  }
+  // lock() ahead of every thread that has not begun to wait yet (they wait for this one)
+  void lock_ahead() {
+    ahead_.fetch_add(1);
+    mutex_.lock();
+    if (ahead_.fetch_sub(1) == 1) ahead_.notify_all();
+  }
+  // For the thread that holds it: if another thread waits, lets it go until one has had it, then takes
+  // it back ahead of later threads. Returns whether it let go; `hand_over` (if given) gets how long the
+  // waiting thread took to take it [us] (it wakes up; on a machine with more busy threads than cores
+  // it may wait to be scheduled).
+  bool yield(double* hand_over = nullptr) {
+    if (waiting_.load() == 0) return false;
+    const auto start = std::chrono::steady_clock::now();
+    const std::uint32_t before = taken_.load();
+    mutex_.unlock();
+    for (std::uint32_t now = taken_.load(); now == before; now = taken_.load()) taken_.wait(now);
+    if (hand_over) *hand_over = std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - start).count();
+    lock_ahead();
+    return true;
   }
   // For the thread that holds it: whether another thread waits for it.
-  bool contended() const {
-    return next_.load(std::memory_order_relaxed) - serving_.load(std::memory_order_relaxed) > 1;
-  }
+  bool contended() const { return waiting_.load() > 0; }
 
  private:
-  std::atomic<std::uint32_t> next_{0};     // the next ticket handed out
-  std::atomic<std::uint32_t> serving_{0};  // the ticket that holds the lock (or may take it)
+  void taken() {
+    waiting_.fetch_sub(1);
+    taken_.fetch_add(1);
+    taken_.notify_all();
+  }
+  std::mutex mutex_;
+  std::atomic<int> waiting_{0};        // threads in lock() that do not hold it yet
+  std::atomic<int> ahead_{0};          // threads in lock_ahead(): lock() waits for them
+  std::atomic<std::uint32_t> taken_{0};  // how many times lock() or try_lock() took it
 };
 
 }  // namespace viscera

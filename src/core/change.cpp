@@ -786,8 +786,10 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   const auto lock_states = [&] {
     std::vector<std::unique_lock<StateLock>> guards;
     for (State* s : states)
-      if (s != nullptr && std::none_of(guards.begin(), guards.end(), [&](auto& g) { return g.mutex() == &s->lock; }))
-        guards.emplace_back(s->lock);
+      if (s != nullptr && std::none_of(guards.begin(), guards.end(), [&](auto& g) { return g.mutex() == &s->lock; })) {
+        s->lock.lock_ahead();  // (see StateLock)
+        guards.emplace_back(s->lock, std::adopt_lock);
+      }
     return guards;
   };
   NewTets fresh;
@@ -1200,7 +1202,8 @@ LockHolds relax_vertices(Model& model, std::span<State* const> states, std::span
   for (std::size_t s = 0; s < states.size(); ++s) {
     State* state = states[s];
     if (state == nullptr) throw std::invalid_argument("relax_vertices: a state is null");
-    std::unique_lock state_guard(state->lock);
+    state->lock.lock_ahead();
+    std::unique_lock state_guard(state->lock, std::adopt_lock);
     auto held = std::chrono::steady_clock::now();
     if (!detail::sized_for(model, *state)) throw std::invalid_argument("relax_vertices: a state was sized for another topology");
     slots.clear();
@@ -1220,16 +1223,30 @@ LockHolds relax_vertices(Model& model, std::span<State* const> states, std::span
       holds.longest_microseconds = std::max(holds.longest_microseconds, us);
       ++holds.count;
     };
+    // every slice a hold ends: a thread waiting for the state gets it (yield), or a change waiting for
+    // the model gets both (the states' topology checked again after it). A slice lasts
+    // kRelaxSliceMicroseconds, or as long as the last hand-over took (until the waiting thread had
+    // the lock) if that was longer: on a machine with more busy threads than cores a waiting thread
+    // may take milliseconds to be scheduled, and slices of 100 us then made the relaxation ten times
+    // slower (MultiresConcurrency.*); so it keeps at least half of the time it does not wait for steps.
     bool unchanged = true;
+    double slice = kRelaxSliceMicroseconds;
     const std::function<bool()> pause = [&] {
-      if (since_held() < kRelaxSliceMicroseconds) return true;
+      if (since_held() < slice) return true;
       end_hold();
-      state_guard.unlock();
-      model_guard.unlock();
-      model_guard.lock();  // (model first, then state)
-      state_guard.lock();
+      double hand_over = 0.0;
+      if (model.lock.writer_waiting()) {
+        state_guard.unlock();
+        model_guard.unlock();
+        model_guard.lock();  // (model first, then state)
+        state->lock.lock_ahead();
+        state_guard = std::unique_lock(state->lock, std::adopt_lock);
+        unchanged = model.topology_id == topology && state->topology_id == topology;
+      } else {
+        state->lock.yield(&hand_over);  // (nobody waits: nothing to do)
+      }
       held = std::chrono::steady_clock::now();
-      unchanged = model.topology_id == topology && state->topology_id == topology;
+      slice = std::max(kRelaxSliceMicroseconds, hand_over);
       return unchanged;
     };
     relax(model, *state, slots, targets.data(), sweeps, pause);

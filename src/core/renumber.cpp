@@ -67,7 +67,8 @@ ChangeMaps renumber(Model& model, std::span<State* const> states) {
     if (s == nullptr) throw std::invalid_argument("renumber: a state is null");
     if (std::find(unique.begin(), unique.end(), s) == unique.end()) {
       unique.push_back(s);
-      state_guards.emplace_back(s->lock);
+      s->lock.lock_ahead();  // (see StateLock)
+      state_guards.emplace_back(s->lock, std::adopt_lock);
     }
   }
   for (const State* s : unique)

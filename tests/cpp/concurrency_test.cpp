@@ -40,28 +40,32 @@ TEST(Concurrency, TopologyIdsAreUniqueAcrossModels) {
   EXPECT_THROW(step(a, resized, StepOptions{}), std::invalid_argument);
 }
 
-// A state's lock serves in order: a thread that lets it go and takes it back at once comes after one
-// that waited (a std::mutex lets the first take it back, and a refinement thread that relaxes a state in
-// slices beside a thread that steps without pause starved on it).
-TEST(Concurrency, AStatesLockServesTheWaitingThreadFirst) {
+// A state's lock lets a long holder yield to a waiting thread and get it back next: beside a thread
+// that takes it without pause, each yield lets that thread in (a std::mutex let go and taken again
+// would mostly be taken back at once, and a refinement thread relaxing a state in slices starved on it)
+TEST(Concurrency, AStatesLockYieldsToAWaitingThreadAndGetsItBack) {
   StateLock lock;
   lock.lock();
   EXPECT_FALSE(lock.contended());
-  EXPECT_FALSE(lock.try_lock());
-  std::atomic<int> served{0};
-  std::thread waiting([&] {
-    lock.lock();
-    served = 1;
-    lock.unlock();
+  EXPECT_FALSE(lock.yield());  // nobody waits: kept
+  std::atomic<bool> stop{false};
+  std::atomic<long> turns{0};
+  std::thread stepper([&] {
+    while (!stop) {
+      lock.lock();
+      ++turns;
+      lock.unlock();
+    }
   });
-  while (!lock.contended()) std::this_thread::yield();  // it has its ticket
-  for (int i = 0; i < 100; ++i) {
-    lock.unlock();
-    lock.lock();
-    EXPECT_EQ(served.load(), 1) << "taken back ahead of the waiting thread, time " << i;
+  for (int i = 0; i < 200; ++i) {
+    while (!lock.contended()) std::this_thread::yield();  // the stepper waits
+    const long before = turns;
+    ASSERT_TRUE(lock.yield());
+    EXPECT_GT(turns.load(), before) << "yield " << i << " came back before the waiting thread had the lock";
   }
+  stop = true;
   lock.unlock();
-  waiting.join();
+  stepper.join();
   ASSERT_TRUE(lock.try_lock());
   lock.unlock();
   // two states locked together (std::scoped_lock tries one while it holds the other)
