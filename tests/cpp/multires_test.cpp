@@ -727,8 +727,8 @@ TEST(RelaxVertices, ReportsEachStatesHold) {
 
 // relax_vertices lets the state's lock go after each hold of about kRelaxSliceMicroseconds, and a
 // thread that steps the state without pause gets in between: it steps during the relaxation (which it
-// could not while the whole relaxation held the lock), and the relaxation still ends and moves the
-// vertices.
+// could not while the whole relaxation held the lock), and the relaxation still ends (that it moves
+// the vertices: ReportsEachStatesHold).
 TEST(RelaxVertices, LetsAWaitingStepInBetween) {
   const TetMesh mesh = box(4);
   Model model = make_model(mesh, base_fixed(mesh));
@@ -753,7 +753,6 @@ TEST(RelaxVertices, LetsAWaitingStepInBetween) {
   while (steps == 0) std::this_thread::yield();
   // (a whole relaxation takes milliseconds, so the stepper comes to wait in it; tried a few times in
   // case the scheduler kept it off the processor throughout)
-  const std::vector<double> before(state.positions.begin(), state.positions.end());
   LockHolds holds;
   long beside = 0;
   for (int attempt = 0; attempt < 5 && beside < 3; ++attempt) {
@@ -768,7 +767,6 @@ TEST(RelaxVertices, LetsAWaitingStepInBetween) {
   EXPECT_GE(beside, 3);
   EXPECT_GT(holds.count, 2);
   EXPECT_LT(holds.longest_microseconds, holds.total_microseconds);
-  EXPECT_NE(std::vector<double>(state.positions.begin(), state.positions.end()), before);
   EXPECT_EQ(state.topology_id, model.topology_id);
   validate(model);
 }
