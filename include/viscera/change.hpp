@@ -147,13 +147,14 @@ struct LockHolds {  // how long a call held a state's lock [us]: in all, the lon
 // vertex k at s * #ids + k: those apply_change returned), every other vertex held: Gauss-Seidel
 // sweeps of 3x3 Newton steps, each at most a quarter of the vertex's shortest spring. For the
 // vertices a batch of changes added together. Takes the model's lock shared and each state's lock in
-// turn, in holds of about kRelaxSliceMicroseconds: at the end of each, a thread waiting for the state
-// gets it (StateLock::yield: this call takes it back right after that step), and a change waiting for
-// the model gets both. A stepping thread so waits about that long at most, where a whole relaxation of
-// hundreds of vertices takes tens of milliseconds; a state stepped in between is relaxed on from where
-// it went (a smoother then, not the exact transfer of an undisturbed relaxation, which it stays when
-// nobody steps). A mesh change made in between ends it, and what was relaxed stays. Returns its holds
-// of the states' locks (one per slice, waited for or not).
+// turn, in holds of about kRelaxSliceMicroseconds (or as long as the last hand-over to a waiting
+// thread took, if longer: on a loaded machine it so keeps at least half of its time). At the end of
+// each, a thread waiting for the state gets it (StateLock::yield: this call takes it back right after
+// that step), and a change waiting for the model gets both. A stepping thread so waits about that long
+// at most, where a whole relaxation of hundreds of vertices takes tens of milliseconds; a state
+// stepped in between is relaxed on from where it went (a smoother then, not the exact transfer of an
+// undisturbed relaxation, which it stays when nobody steps). A mesh change made in between ends it,
+// and what was relaxed stays. Returns its holds of the states' locks (one per slice, waited for or not).
 inline constexpr double kRelaxSliceMicroseconds = 100.0;
 LockHolds relax_vertices(Model& model, std::span<State* const> states, std::span<const std::uint64_t> vertex_ids,
                          std::span<const Eigen::Vector3d> accelerations, int sweeps);

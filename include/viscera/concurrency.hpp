@@ -100,12 +100,12 @@ class StateLock {
     waiting_.fetch_add(1);
     for (int ahead = ahead_.load(); ahead > 0; ahead = ahead_.load()) ahead_.wait(ahead);
     mutex_.lock();
+    waiting_.fetch_sub(1);
     taken();
   }
   void unlock() { mutex_.unlock(); }
   bool try_lock() {
     if (ahead_.load() > 0 || !mutex_.try_lock()) return false;
-    waiting_.fetch_add(1);
     taken();
     return true;
   }
@@ -133,8 +133,7 @@ class StateLock {
   bool contended() const { return waiting_.load() > 0; }
 
  private:
-  void taken() {
-    waiting_.fetch_sub(1);
+  void taken() {  // (for a yield() that waits for another thread to have it)
     taken_.fetch_add(1);
     taken_.notify_all();
   }
@@ -143,5 +142,11 @@ class StateLock {
   std::atomic<int> ahead_{0};          // threads in lock_ahead(): lock() waits for them
   std::atomic<std::uint32_t> taken_{0};  // how many times lock() or try_lock() took it
 };
+
+// StateLock::lock_ahead, owned by a std::unique_lock
+inline std::unique_lock<StateLock> lock_ahead(StateLock& lock) {
+  lock.lock_ahead();
+  return std::unique_lock<StateLock>(lock, std::adopt_lock);
+}
 
 }  // namespace viscera

@@ -783,15 +783,6 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   // first, the model's lock shared (steps go on): the new tets' rest data, and with the states' locks
   // held, the accelerations the new vertices and a removal's ring are relaxed towards; both again
   // under the exclusive lock if another change came between
-  const auto lock_states = [&] {
-    std::vector<std::unique_lock<StateLock>> guards;
-    for (State* s : states)
-      if (s != nullptr && std::none_of(guards.begin(), guards.end(), [&](auto& g) { return g.mutex() == &s->lock; })) {
-        s->lock.lock_ahead();  // (see StateLock)
-        guards.emplace_back(s->lock, std::adopt_lock);
-      }
-    return guards;
-  };
   NewTets fresh;
   Targets relaxed;
   double targets_microseconds = 0.0;
@@ -799,7 +790,7 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     std::shared_lock shared_guard(model.lock);
     compute_new_tets(model, change, fresh);
     if (options.transfer == Transfer::relax) {
-      const auto guards = lock_states();
+      const auto guards = detail::lock_states_ahead(states);
       const auto held = std::chrono::steady_clock::now();
       compute_targets(model, states, change, options, relaxed);
       if (!guards.empty())
@@ -808,7 +799,7 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   }
   std::lock_guard model_guard(model.lock);
   const auto locked = std::chrono::steady_clock::now();
-  const std::vector<std::unique_lock<StateLock>> state_guards = lock_states();
+  const auto state_guards = detail::lock_states_ahead(states);
   options.validate();
   if (!model.incidence.built) detail::build_incidence(model);
   check_change(model, states, change);
@@ -1202,8 +1193,7 @@ LockHolds relax_vertices(Model& model, std::span<State* const> states, std::span
   for (std::size_t s = 0; s < states.size(); ++s) {
     State* state = states[s];
     if (state == nullptr) throw std::invalid_argument("relax_vertices: a state is null");
-    state->lock.lock_ahead();
-    std::unique_lock state_guard(state->lock, std::adopt_lock);
+    std::unique_lock state_guard = lock_ahead(state->lock);
     auto held = std::chrono::steady_clock::now();
     if (!detail::sized_for(model, *state)) throw std::invalid_argument("relax_vertices: a state was sized for another topology");
     slots.clear();
@@ -1227,8 +1217,8 @@ LockHolds relax_vertices(Model& model, std::span<State* const> states, std::span
     // the model gets both (the states' topology checked again after it). A slice lasts
     // kRelaxSliceMicroseconds, or as long as the last hand-over took (until the waiting thread had
     // the lock) if that was longer: on a machine with more busy threads than cores a waiting thread
-    // may take milliseconds to be scheduled, and slices of 100 us then made the relaxation ten times
-    // slower (MultiresConcurrency.*); so it keeps at least half of the time it does not wait for steps.
+    // may take milliseconds to be scheduled, and fixed slices of 100 us made MultiresConcurrency.*
+    // about eight times as long (19 s against 2.2 s); so it keeps at least half of its own time.
     bool unchanged = true;
     double slice = kRelaxSliceMicroseconds;
     const std::function<bool()> pause = [&] {
@@ -1239,8 +1229,7 @@ LockHolds relax_vertices(Model& model, std::span<State* const> states, std::span
         state_guard.unlock();
         model_guard.unlock();
         model_guard.lock();  // (model first, then state)
-        state->lock.lock_ahead();
-        state_guard = std::unique_lock(state->lock, std::adopt_lock);
+        state_guard = lock_ahead(state->lock);
         unchanged = model.topology_id == topology && state->topology_id == topology;
       } else {
         state->lock.yield(&hand_over);  // (nobody waits: nothing to do)

@@ -62,15 +62,11 @@ SlotChanges moves(const std::vector<int>& inverse) {
 ChangeMaps renumber(Model& model, std::span<State* const> states) {
   std::lock_guard model_guard(model.lock);
   std::vector<State*> unique;  // each state once (one given twice is renumbered once)
-  std::vector<std::unique_lock<StateLock>> state_guards;
   for (State* s : states) {
     if (s == nullptr) throw std::invalid_argument("renumber: a state is null");
-    if (std::find(unique.begin(), unique.end(), s) == unique.end()) {
-      unique.push_back(s);
-      s->lock.lock_ahead();  // (see StateLock)
-      state_guards.emplace_back(s->lock, std::adopt_lock);
-    }
+    if (std::find(unique.begin(), unique.end(), s) == unique.end()) unique.push_back(s);
   }
+  const auto state_guards = detail::lock_states_ahead(unique);
   for (const State* s : unique)
     if (!detail::sized_for(model, *s)) throw std::invalid_argument("renumber: a state was sized for another model or topology (reset it first)");
   const auto u = [](int i) { return static_cast<std::size_t>(i); };

@@ -3,6 +3,7 @@
 
 #include "viscera/state.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <mutex>
 #include <shared_mutex>
@@ -60,6 +61,14 @@ void reset(const Model& model, State& state) {
   std::shared_lock model_guard(model.lock);
   std::lock_guard state_guard(state.lock);
   reset_unlocked(model, state);
+}
+
+std::vector<std::unique_lock<StateLock>> detail::lock_states_ahead(std::span<State* const> states) {
+  std::vector<std::unique_lock<StateLock>> guards;
+  for (State* s : states)
+    if (s != nullptr && std::none_of(guards.begin(), guards.end(), [&](const auto& g) { return g.mutex() == &s->lock; }))
+      guards.push_back(lock_ahead(s->lock));
+  return guards;
 }
 
 void copy_state(const Model& model, const State& source, State& target) {

@@ -2,6 +2,10 @@
 #pragma once
 // Internal: the step without its locks, for callers that hold them over many steps (simulate).
 
+#include <mutex>
+#include <span>
+#include <vector>
+
 #include "viscera/step.hpp"
 
 namespace viscera::detail {
@@ -16,5 +20,8 @@ double step_size_unlocked(const Model& model, const StepOptions& options);
 // check_state throws std::invalid_argument unless it holds.
 bool sized_for(const Model& model, const State& state);
 void check_state(const Model& model, const State& state);
+// The locks of the given states for a refinement-side call (StateLock::lock_ahead), each state once,
+// in the order given; null entries are skipped (the caller refuses them).
+std::vector<std::unique_lock<StateLock>> lock_states_ahead(std::span<State* const> states);
 
 }  // namespace viscera::detail

@@ -74,8 +74,7 @@ class Multiresolution::Call {
       throw std::logic_error("Multiresolution: the model's mesh was changed elsewhere (change_mesh, or renumber outside this Multiresolution); make a new Multiresolution");
     // (before the live mesh changes: apply_change would refuse the change after it)
     for (const State* s : m.states_) {
-      s->lock.lock_ahead();  // (see StateLock)
-      std::lock_guard state_guard(s->lock, std::adopt_lock);
+      const auto state_guard = lock_ahead(s->lock);
       if (!detail::sized_for(m.model_, *s))
         throw std::invalid_argument("Multiresolution: an attached state was sized for another model or topology (reset it first)");
     }
@@ -160,8 +159,7 @@ class Multiresolution::Call {
     const auto slot = m_.model_.incidence.vertex_slot.find(id);
     if (slot == m_.model_.incidence.vertex_slot.end()) return false;
     for (State* s : m_.states_) {
-      s->lock.lock_ahead();  // (see StateLock)
-      std::lock_guard state_guard(s->lock, std::adopt_lock);
+      const auto state_guard = lock_ahead(s->lock);
       if (!detail::sized_for(m_.model_, *s)) return false;  // (apply_change refuses it, and says why)
       for (int c = 0; c < 3; ++c)
         if (s->external_forces[3 * static_cast<std::size_t>(slot->second) + c] != 0.0) return true;
@@ -253,8 +251,7 @@ void Multiresolution::attach(State& state) {
   if (std::find(states_.begin(), states_.end(), &state) == states_.end()) {
     {
       std::shared_lock model_guard(model_.lock);
-      state.lock.lock_ahead();
-      std::lock_guard state_guard(state.lock, std::adopt_lock);
+      const auto state_guard = lock_ahead(state.lock);
       if (!detail::sized_for(model_, state))
         throw std::invalid_argument("attach: the state was sized for another model or topology (reset it first)");
     }
