@@ -89,6 +89,12 @@ struct TransferOptions {
   void validate() const;
 };
 
+struct LockHolds {  // how long a call held a state's lock [us]: in all, the longest single hold, how many
+  double total_microseconds = 0.0;
+  double longest_microseconds = 0.0;
+  int count = 0;
+};
+
 // Slots before and after a change, for one kind of element.
 struct SlotChanges {
   std::vector<int> removed;               // slots before the change of the elements it removed
@@ -111,6 +117,9 @@ struct ChangeMaps {
   // how long it held the states' locks before that, the model's shared, for the relaxation's targets
   // [us] (a thread stepping one of the states waits that long; 0 without Transfer::relax)
   double targets_microseconds = 0.0;
+  // with Transfer::relax: its holds of the states' locks after that, the model's shared, for the
+  // relaxation of the new vertices and the ring (in slices: see apply_change)
+  LockHolds relaxation{};
 };
 
 // Applies a change to the model and carries every state in `states` through it: new vertices get
@@ -121,9 +130,16 @@ struct ChangeMaps {
 // reset() sizes them anew. Checks the whole change first (ids exist or are new, weights, orientation
 // and volume of the new tets, every remaining vertex still in a tet, no external force on a removed
 // vertex, states sized for the model): on an error, std::invalid_argument and nothing changes. Takes
-// the model's lock and each state's lock exclusively, after computing the new tets' rest data (volumes,
-// the rule's springs or fibres, stable-step weights) under the model's lock shared, so that steps go on
-// meanwhile. O(size of the change) after the first call, which builds the model's incidence (O(#T)).
+// the model's lock and each state's lock exclusively for the change itself, after computing the new
+// tets' rest data (volumes, the rule's springs or fibres, stable-step weights) under the model's lock
+// shared, so that steps go on meanwhile, and the relaxation's targets with the states' locks held too.
+// With Transfer::relax, the relaxation comes last, with the model's lock shared (downgraded: no other
+// change comes in between) and each state's in holds of about kRelaxSliceMicroseconds, as in
+// relax_vertices: a thread stepping a state may step between the change and the relaxation, or
+// between two slices, and the relaxation goes on from there (nobody stepping, the transfer is that of
+// a relaxation under the exclusive lock); a change waiting for the model's lock ends it early. A
+// reader may so see a state interpolated but not yet relaxed. O(size of the change) after the first
+// call, which builds the model's incidence (O(#T)).
 ChangeMaps apply_change(Model& model, std::span<State* const> states, const MeshChange& change,
                         const TransferOptions& options = {});
 
@@ -135,12 +151,6 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
 // the model and the given states get a new topology_id (other states must be reset). Takes the
 // model's lock and each state's lock exclusively. With a Multiresolution, call its renumber().
 ChangeMaps renumber(Model& model, std::span<State* const> states);
-
-struct LockHolds {  // how long a call held a state's lock [us]: in all, the longest single hold, how many
-  double total_microseconds = 0.0;
-  double longest_microseconds = 0.0;
-  int count = 0;
-};
 
 // Relaxes the given vertices (persistent ids; ones removed since are skipped) of every state to
 // their local dynamic equilibrium (see Transfer::relax) towards the given accelerations (state s,

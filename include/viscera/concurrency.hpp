@@ -72,6 +72,14 @@ class ModelLock {
     writing_ = false;
     changed_.notify_all();
   }
+  // Exclusive to shared, with no writer in between (a change's last part reads the model it made, and
+  // lets stepping threads in). A writer that waits stays ahead of new readers.
+  void downgrade() {
+    std::lock_guard<std::mutex> guard(mutex_);
+    writing_ = false;
+    ++readers_;
+    changed_.notify_all();
+  }
   // Whether a writer waits (for a reader that holds the lock long: a waiting writer keeps every new
   // reader out, so it should let go). A snapshot, from any thread.
   bool writer_waiting() const { return waiting_writers_.load(std::memory_order_relaxed) > 0; }

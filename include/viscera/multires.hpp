@@ -48,8 +48,8 @@ struct OperationStats : OperationCounts {
   double model_microseconds = 0.0;
   // How long a thread stepping the model beside the call could not step [us]: the model's lock held
   // exclusively by each change (apply_change; of model_microseconds), the states' locks held before
-  // it for the relaxation's targets (ChangeMaps::targets_microseconds), and a state's lock held by the
-  // call's final relaxation of its new vertices and rings together (relax_vertices, the model's lock
+  // it for the relaxation's targets (ChangeMaps::targets_microseconds) and after it for its relaxation
+  // (ChangeMaps::relaxation, in slices), and a state's lock held by the call's final relaxation of its new vertices and rings together (relax_vertices, the model's lock
   // shared, in holds of about kRelaxSliceMicroseconds). In all, and the longest single hold (a stepping
   // thread gets in between two: the longest it waits at once).
   double locked_microseconds = 0.0;

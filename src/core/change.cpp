@@ -597,6 +597,54 @@ double relax(const Model& model, State& state, const std::vector<int>& vertices,
   return moved;
 }
 
+// relax() of one state in holds of about kRelaxSliceMicroseconds (see relax_vertices), with the
+// model's lock held shared by `model_guard` and the state's by `state_guard`, both from topology
+// `topology`: at the end of each hold a thread waiting for the state gets it (yield), or a change
+// waiting for the model gets both (the topology checked again after it). Adds the holds to `holds`
+// (the first from `held`, when the state's lock was taken). Returns false where a change came in
+// between (the relaxation ended there, and `vertices` are no longer its slots).
+bool relax_in_slices(Model& model, std::shared_lock<ModelLock>& model_guard, State& state,
+                     std::unique_lock<StateLock>& state_guard, std::chrono::steady_clock::time_point held,
+                     const std::vector<int>& vertices, const Eigen::Vector3d* targets, int sweeps, std::uint64_t topology,
+                     LockHolds& holds) {
+  const auto since_held = [&] {
+    return std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - held).count();
+  };
+  const auto end_hold = [&] {
+    const double us = since_held();
+    holds.total_microseconds += us;
+    holds.longest_microseconds = std::max(holds.longest_microseconds, us);
+    ++holds.count;
+  };
+  // A slice lasts kRelaxSliceMicroseconds, or as long as the last hand-over took (until the waiting
+  // thread had the lock) if that was longer: on a machine with more busy threads than cores a waiting
+  // thread may take milliseconds to be scheduled, and fixed slices of 100 us made
+  // MultiresConcurrency.* about eight times as long (19 s against 2.2 s); so it keeps at least half
+  // of its own time.
+  bool unchanged = true;
+  double slice = kRelaxSliceMicroseconds;
+  const std::function<bool()> pause = [&] {
+    if (since_held() < slice) return true;
+    end_hold();
+    double hand_over = 0.0;
+    if (model.lock.writer_waiting()) {
+      state_guard.unlock();
+      model_guard.unlock();
+      model_guard.lock();  // (model first, then state)
+      state_guard = lock_ahead(state.lock);
+      unchanged = model.topology_id == topology && state.topology_id == topology;
+    } else {
+      state.lock.yield(&hand_over);  // (nobody waits: nothing to do)
+    }
+    held = std::chrono::steady_clock::now();
+    slice = std::max(kRelaxSliceMicroseconds, hand_over);
+    return unchanged;
+  };
+  relax(model, state, vertices, targets, sweeps, pause);
+  end_hold();
+  return unchanged;
+}
+
 // The accelerations a change's new vertices are relaxed towards, and a removal's ring with its
 // targets (see apply_change), from the model and the states before the change; computed before the
 // change takes the model's lock exclusively (the model's lock shared and the states' held), so a
@@ -797,9 +845,9 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
         targets_microseconds = std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - held).count();
     }
   }
-  std::lock_guard model_guard(model.lock);
+  std::unique_lock model_guard(model.lock);
   const auto locked = std::chrono::steady_clock::now();
-  const auto state_guards = detail::lock_states_ahead(states);
+  auto state_guards = detail::lock_states_ahead(states);
   options.validate();
   if (!model.incidence.built) detail::build_incidence(model);
   check_change(model, states, change);
@@ -1150,18 +1198,6 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   detail::stable_steps(in.row_stiffness.max(), in.row_damping.max() + detail::mass_damping_row(model), model.dt_undamped,
                        model.dt_damped);
 
-  // the new vertices' positions relaxed, in every state, and a removal's ring
-  if (options.transfer == Transfer::relax && !new_vertices.empty())
-    for (std::size_t s = 0; s < states.size(); ++s)
-      relax(model, *states[s], new_vertices, targets.data() + s * change.added_vertices.size(), options.relax_sweeps);
-  if (!ring_ids.empty()) {
-    std::vector<int> ring;
-    ring.reserve(ring_ids.size());
-    for (const std::uint64_t id : ring_ids) ring.push_back(in.vertex_slot.at(id));
-    for (std::size_t s = 0; s < states.size(); ++s)
-      relax(model, *states[s], ring, ring_targets.data() + s * ring.size(), options.ring_sweeps);
-  }
-
   // workspaces sized anew (scratch: contents need not survive), a new topology for all
   const std::size_t nv3 = 3 * u(model.n_vertices()), ns = u(model.n_springs());
   model.topology_id = TopologyId::next();
@@ -1172,10 +1208,38 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     if (s->work.tet_blocks.size() != 0) s->work.tet_blocks.edit().resize(kTetBlock * u(model.n_tets()));  // (kept for the next implicit step)
     s->topology_id = model.topology_id;
   }
+  std::vector<int> ring;
+  ring.reserve(ring_ids.size());
+  for (const std::uint64_t id : ring_ids) ring.push_back(in.vertex_slot.at(id));
+  const std::uint64_t topology = model.topology_id;
   ChangeMaps maps{vertex_slots.result(), tet_slots.result(), spring_slots.result(), std::move(targets), std::move(ring_ids),
                   std::move(ring_targets)};
   maps.locked_microseconds = std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - locked).count();
   maps.targets_microseconds = targets_microseconds;
+
+  // last, the new vertices' positions relaxed in every state, and a removal's ring: with the model's
+  // lock shared (downgraded, so no change comes in between) and each state's in turn, in slices
+  // (relax_in_slices), so that a stepping thread waits for the change itself and one slice at most,
+  // and may step in between (from the interpolated positions: the relaxation goes on from where it
+  // went). Nobody stepping, the transfer is the same as under the exclusive lock.
+  if (options.transfer != Transfer::relax || ((new_vertices.empty() || options.relax_sweeps == 0) && (ring.empty() || options.ring_sweeps == 0)))
+    return maps;
+  state_guards.clear();
+  model_guard.release();
+  model.lock.downgrade();
+  std::shared_lock shared(model.lock, std::adopt_lock);
+  bool unchanged = true;
+  for (std::size_t pass = 0; pass < 2 && unchanged; ++pass) {
+    const std::vector<int>& vertices = pass == 0 ? new_vertices : ring;
+    const std::vector<Eigen::Vector3d>& to = pass == 0 ? maps.accelerations : maps.ring_accelerations;
+    const int sweeps = pass == 0 ? options.relax_sweeps : options.ring_sweeps;
+    if (vertices.empty() || sweeps == 0) continue;
+    for (std::size_t s = 0; s < states.size() && unchanged; ++s) {
+      std::unique_lock state_guard = lock_ahead(states[s]->lock);
+      unchanged = relax_in_slices(model, shared, *states[s], state_guard, std::chrono::steady_clock::now(), vertices,
+                                  to.data() + s * vertices.size(), sweeps, topology, maps.relaxation);
+    }
+  }
   return maps;
 }
 
@@ -1194,7 +1258,7 @@ LockHolds relax_vertices(Model& model, std::span<State* const> states, std::span
     State* state = states[s];
     if (state == nullptr) throw std::invalid_argument("relax_vertices: a state is null");
     std::unique_lock state_guard = lock_ahead(state->lock);
-    auto held = std::chrono::steady_clock::now();
+    const auto held = std::chrono::steady_clock::now();
     if (!detail::sized_for(model, *state)) throw std::invalid_argument("relax_vertices: a state was sized for another topology");
     slots.clear();
     targets.clear();
@@ -1204,43 +1268,7 @@ LockHolds relax_vertices(Model& model, std::span<State* const> states, std::span
       slots.push_back(found->second);
       targets.push_back(accelerations[s * vertex_ids.size() + k]);
     }
-    const auto since_held = [&] {
-      return std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - held).count();
-    };
-    const auto end_hold = [&] {
-      const double us = since_held();
-      holds.total_microseconds += us;
-      holds.longest_microseconds = std::max(holds.longest_microseconds, us);
-      ++holds.count;
-    };
-    // every slice a hold ends: a thread waiting for the state gets it (yield), or a change waiting for
-    // the model gets both (the states' topology checked again after it). A slice lasts
-    // kRelaxSliceMicroseconds, or as long as the last hand-over took (until the waiting thread had
-    // the lock) if that was longer: on a machine with more busy threads than cores a waiting thread
-    // may take milliseconds to be scheduled, and fixed slices of 100 us made MultiresConcurrency.*
-    // about eight times as long (19 s against 2.2 s); so it keeps at least half of its own time.
-    bool unchanged = true;
-    double slice = kRelaxSliceMicroseconds;
-    const std::function<bool()> pause = [&] {
-      if (since_held() < slice) return true;
-      end_hold();
-      double hand_over = 0.0;
-      if (model.lock.writer_waiting()) {
-        state_guard.unlock();
-        model_guard.unlock();
-        model_guard.lock();  // (model first, then state)
-        state_guard = lock_ahead(state->lock);
-        unchanged = model.topology_id == topology && state->topology_id == topology;
-      } else {
-        state->lock.yield(&hand_over);  // (nobody waits: nothing to do)
-      }
-      held = std::chrono::steady_clock::now();
-      slice = std::max(kRelaxSliceMicroseconds, hand_over);
-      return unchanged;
-    };
-    relax(model, *state, slots, targets.data(), sweeps, pause);
-    end_hold();
-    if (!unchanged) break;
+    if (!relax_in_slices(model, model_guard, *state, state_guard, held, slots, targets.data(), sweeps, topology, holds)) break;
   }
   return holds;
 }

@@ -223,9 +223,9 @@ ChangeMaps Multiresolution::apply(const MeshChange& change, const TransferOption
   ChangeMaps maps = apply_change(model_, states_, change, options);
   if (stats) {
     stats->model_microseconds += std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - start).count();
-    stats->locked_microseconds += maps.locked_microseconds + maps.targets_microseconds;
-    stats->longest_lock_microseconds =
-        std::max({stats->longest_lock_microseconds, maps.locked_microseconds, maps.targets_microseconds});
+    stats->locked_microseconds += maps.locked_microseconds + maps.targets_microseconds + maps.relaxation.total_microseconds;
+    stats->longest_lock_microseconds = std::max({stats->longest_lock_microseconds, maps.locked_microseconds,
+                                                 maps.targets_microseconds, maps.relaxation.longest_microseconds});
   }
   for (const std::uint64_t id : change.removed_tets) stuck_.erase(id);
   topology_ = model_.topology_id;

@@ -725,6 +725,49 @@ TEST(RelaxVertices, ReportsEachStatesHold) {
   validate(model);
 }
 
+// A change relaxes its new vertices after its exclusive part, in holds of the states' locks (with
+// the model's lock shared): each state's at least once, none with plain interpolation; and nobody
+// stepping in between, that is the relaxation relax_vertices makes of the interpolated state (the
+// same sweeps towards the accelerations the change reports), to the bit.
+TEST(ApplyChange, RelaxesItsNewVerticesAfterTheChangeInTheStatesHolds) {
+  const TetMesh mesh = box(3);
+  TransferOptions interpolate;
+  interpolate.transfer = Transfer::interpolate;
+  const TransferOptions relax;
+  struct Run {
+    Model model;
+    State state, other;
+    Multiresolution multires;
+    ChangeMaps maps;
+    Run(const TetMesh& mesh, const TransferOptions& transfer)
+        : model(make_model(mesh, base_fixed(mesh))), state(model), other(model), multires(model, {&state, &other}, {}, transfer) {
+      for (State* s : {&state, &other})  // a deformed state (the relaxation moves the new vertices)
+        for (std::size_t i = 0; i < s->positions.size(); i += 3)
+          if (!model.fixed[i / 3]) s->positions.edit()[i + 2] -= 0.004 * std::sin(40.0 * model.rest_positions[i]) + (s == &other ? 0.001 : 0.0);
+      multires.on_change = [this](const MeshChange&, const ChangeMaps& m) { maps = m; };
+    }
+  };
+  Run relaxed(mesh, relax), plain(mesh, interpolate);
+  const std::vector<Eigen::Vector3d> p = {{0.031, 0.047, 0.052}};
+  const OperationStats r = relaxed.multires.insert(p), i = plain.multires.insert(p);
+  ASSERT_EQ(r.inserted, 1);
+  ASSERT_EQ(i.inserted, 1);
+  EXPECT_GE(relaxed.maps.relaxation.count, 2);
+  EXPECT_GT(relaxed.maps.relaxation.total_microseconds, 0.0);
+  EXPECT_GE(r.longest_lock_microseconds, relaxed.maps.relaxation.longest_microseconds);
+  EXPECT_EQ(plain.maps.relaxation.count, 0);
+  ASSERT_EQ(relaxed.maps.accelerations.size(), 2u);
+  std::vector<State*> states = {&plain.state, &plain.other};
+  const std::vector<double> interpolated(plain.state.positions.begin(), plain.state.positions.end());
+  relax_vertices(plain.model, states, r.added_vertices, relaxed.maps.accelerations, relax.relax_sweeps);
+  EXPECT_NE(std::vector<double>(plain.state.positions.begin(), plain.state.positions.end()), interpolated);
+  EXPECT_EQ(std::vector<double>(plain.state.positions.begin(), plain.state.positions.end()),
+            std::vector<double>(relaxed.state.positions.begin(), relaxed.state.positions.end()));
+  EXPECT_EQ(std::vector<double>(plain.other.positions.begin(), plain.other.positions.end()),
+            std::vector<double>(relaxed.other.positions.begin(), relaxed.other.positions.end()));
+  validate(relaxed.model);
+}
+
 // relax_vertices lets the state's lock go after each hold of about kRelaxSliceMicroseconds, and a
 // thread that steps the state without pause gets in between: it steps during the relaxation (which it
 // could not while the whole relaxation held the lock), and the relaxation still ends (that it moves
