@@ -70,7 +70,7 @@ ToolRefinementStats ToolRefinement::update(const Interaction& interaction, const
     const auto interaction_guard = interaction.lock();  // let go before the mesh changes (update() takes it)
     std::shared_lock model_guard(model.lock);
     const State& state = interaction.state();
-    std::lock_guard state_guard(state.lock);
+    const std::unique_lock state_guard = lock_ahead(state.lock);  // (a refinement-side call: ahead of the steps)
     interaction.check_topology();  // (its contacts index the state)
     const SurfaceTree& tree = interaction.tree();
     // the points inserted before: kept while the tool is near, released once it has left
