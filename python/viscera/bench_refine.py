@@ -12,11 +12,12 @@ the live mesh's part (CGAL's operation with the domain's checks, boundary faces 
 = it / bare median), and ``model_median_us`` / ``model_p99_us``, the model's update (apply_change:
 masses, springs, stiffness and damping of the 2-ring, stable step, every state). Of the model's
 update, a stepping thread waits only for the locks it holds (the call's ``locked_microseconds``): the
-model's lock held exclusively, and the states' locks held before, with the model's shared, for the
-relaxation's targets; the new tets' rest data, the rule's fits among them, are computed before under
-the model's lock shared, and a call of one change has no batch relaxation. ``locked_median_us`` /
-``locked_p99_us`` give their sum, ``longest_lock_median_us`` / ``longest_lock_p99_us`` the longer of
-the two (what a stepping thread waits at once). Nothing here asserts on time.
+model's lock held exclusively, and the states' locks held, with the model's shared, before it for the
+relaxation's targets and after it for the relaxation (in holds of about 100 us); the new tets' rest
+data, the rule's fits among them, are computed before under the model's lock shared, and a call of
+one change has no batch relaxation. ``locked_median_us`` / ``locked_p99_us`` give their sum,
+``longest_lock_median_us`` / ``longest_lock_p99_us`` the longest of these holds (what a stepping
+thread waits at once). Nothing here asserts on time.
 """
 
 from __future__ import annotations

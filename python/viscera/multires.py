@@ -20,8 +20,8 @@ Each call returns its statistics as a dict: ``inserted``, ``split``, ``removed``
 and ``model_microseconds`` in the model's updates; ``locked_microseconds``, how long a thread stepping
 the model beside the call could not step (the model's lock held exclusively by each change, the new
 tets' rest data being computed before under the lock shared; the states' locks held before it for the
-relaxation's targets; and those held by the call's final relaxation of its new vertices and rings, in
-holds of about 100 us), and ``longest_lock_microseconds``, the longest single
+relaxation's targets, and after it for its relaxation, in holds of about 100 us; and those held by the
+call's final relaxation of its new vertices and rings, in holds of about 100 us), and ``longest_lock_microseconds``, the longest single
 such hold (the longest a stepping thread waits at once: it gets in between two); ``complete`` (False
 when the budget ran out with work left).
 """
