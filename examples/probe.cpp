@@ -40,6 +40,9 @@ int main() {
 
   // the live mesh, and the tissue-tool interaction on its boundary, following its changes
   Multiresolution multires(model, {&state});
+  // room for the finest mesh the loop reaches (about 750 vertices and 3500 tets), so that no change
+  // copies a grown array while it holds the model's lock
+  multires.reserve(4 * model.n_vertices(), 4 * model.n_tets());
   const std::vector<BoundaryFace> faces = multires.mesh().boundary();
   Interaction interaction(model, state, make_probe(0.15, 0.006, 0.01, 0.02), faces);
   multires.on_change = [&](const MeshChange& change, const ChangeMaps& maps) { interaction.update(change, maps); };

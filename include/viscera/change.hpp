@@ -89,6 +89,20 @@ struct TransferOptions {
   void validate() const;
 };
 
+// Makes room in every array of the model, its incidence and the given states for a mesh of up to
+// `vertices` vertices and `tets` tets (springs: as many per tet as now, and a tenth more), so that
+// changes up to that size never grow an array. An array that grows past its room is copied whole
+// to new memory (twice the room) inside the change's exclusive part: about 0.26 ms at 1100 tets and
+// 0.54 ms at 2200 on this project's machine, all the tet arrays at once, and in proportion beyond (a
+// 1e5-tet mesh tens of milliseconds), which a stepping thread waits for. Call it before the loop, for
+// the largest mesh the simulation will reach; it never shrinks an array (sizes below the current
+// ones change nothing). Builds the incidence if no change has yet. Takes the model's lock and each
+// state's exclusively. The arrays may move, so the model and the given states get a new topology_id,
+// as after a change: views taken before go stale, and other states of the model must be reset.
+// std::invalid_argument for a negative size or one above 1e8 vertices or 1e9 tets, or a state sized
+// for another topology.
+void reserve(Model& model, std::span<State* const> states, long vertices, long tets);
+
 struct LockHolds {  // how long a call held a state's lock [us]: in all, the longest single hold, how many
   double total_microseconds = 0.0;
   double longest_microseconds = 0.0;

@@ -126,6 +126,10 @@ class MaxTree {
     set(size_ - 1, 0.0);
     --size_;
   }
+  // room for n entries without growing
+  void reserve(std::size_t n) {
+    while (capacity_ < n) grow();
+  }
 
  private:
   void grow() {

@@ -138,6 +138,12 @@ class Multiresolution {
   // attached state along; on_change is called with an empty change and the maps.
   ChangeMaps renumber();
 
+  // Room in the model's and every attached state's arrays for a mesh of up to `vertices` vertices and
+  // `tets` tets (viscera::reserve), so that no change up to that size copies an array under the
+  // model's lock; for the largest mesh the simulation will reach, before its loop. A new topology, as
+  // renumber(): on_change is called with an empty change and empty maps.
+  void reserve(long vertices, long tets);
+
   // The live mesh, for a thread that no other thread's call on this Multiresolution can overlap;
   // inspect() calls f(mesh) under the Multiresolution's mutex, for any thread.
   const LiveMesh& mesh() const { return mesh_; }

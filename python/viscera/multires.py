@@ -248,6 +248,18 @@ class Multiresolution:
         a change recorded for :meth:`take_changes` has no ids, only the maps."""
         return self._impl.renumber()
 
+    def reserve(self, vertices, tets):
+        """Makes room in the model's and every attached state's arrays for a mesh of up to ``vertices``
+        vertices and ``tets`` tets (springs: as many per tet as now, and a tenth more), so that no change
+        up to that size grows an array. An array that grows past its room is copied whole to new memory
+        while the change holds the model's lock exclusively, and a stepping thread waits for it: about
+        0.26 ms at 1100 tets and 0.54 ms at 2200 on this project's machine, tens of milliseconds for a
+        1e5-tet mesh. Call it before the simulation's loop, for the largest mesh it will reach; it never
+        shrinks an array. The arrays may move, so views taken before go stale (a new topology, as after
+        :meth:`renumber`; a recorded change has no ids and no maps). ValueError for a negative size, or
+        above 1e8 vertices or 1e9 tets."""
+        self._impl.reserve(vertices, tets)
+
     def validate(self):
         """Raises RuntimeError unless the live mesh is valid (CGAL's check, the domain, the boundary,
         the ids) and the model's mesh is the live mesh's."""

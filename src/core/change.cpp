@@ -1243,6 +1243,50 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   return maps;
 }
 
+void reserve(Model& model, std::span<State* const> states, long vertices, long tets) {
+  if (!(vertices >= 0 && vertices <= 100'000'000 && tets >= 0 && tets <= 1'000'000'000))
+    throw std::invalid_argument("reserve: vertices must be in [0, 1e8] and tets in [0, 1e9] (got " + std::to_string(vertices) +
+                                " and " + std::to_string(tets) + ")");
+  for (const State* s : states)
+    if (s == nullptr) throw std::invalid_argument("reserve: a state is null");
+  std::lock_guard model_guard(model.lock);
+  const auto state_guards = detail::lock_states_ahead(states);
+  for (const State* s : states)
+    if (!detail::sized_for(model, *s)) throw std::invalid_argument("reserve: a state was sized for another model or topology (reset it first)");
+  const auto nv = static_cast<std::size_t>(std::max<long>(vertices, model.n_vertices()));
+  const auto nt = static_cast<std::size_t>(std::max<long>(tets, model.n_tets()));
+  const double per_tet = model.n_tets() > 0 ? static_cast<double>(model.n_springs()) / model.n_tets() : 1.2;
+  const auto ns = std::max(static_cast<std::size_t>(model.n_springs()), static_cast<std::size_t>(std::ceil(1.1 * per_tet * static_cast<double>(nt))));
+  // an array keeps its width per element (those the model's rules leave empty stay empty)
+  const auto room = [](auto& buffer, std::size_t n, std::size_t width) {
+    if (buffer.size() != 0) buffer.edit().reserve(n * width);
+  };
+  room(model.rest_positions, nv, 3), room(model.masses, nv, 1), room(model.inverse_masses, nv, 1);
+  room(model.fixed, nv, 1), room(model.vertex_ids, nv, 1);
+  room(model.tets, nt, 4), room(model.tet_volumes, nt, 1), room(model.tet_ids, nt, 1);
+  room(model.tet_edge_stiffness, nt, 6), room(model.feature_stiffness, nt, detail::kFeatureSprings);
+  room(model.feature_lengths, nt, detail::kFeatureSprings), room(model.fibre_stiffness, nt, detail::kFibres);
+  room(model.fibre_frames, nt, 9), room(model.fit_residuals, nt, 1);
+  room(model.springs, ns, 2), room(model.spring_ids, ns, 1), room(model.rest_lengths, ns, 1);
+  room(model.stiffness, ns, 1), room(model.damping, ns, 1);
+  if (!model.incidence.built) detail::build_incidence(model);
+  Incidence& in = model.incidence;
+  in.vertex_tets.reserve(nv), in.vertex_springs.reserve(nv), in.row_scale.reserve(nv);
+  in.vertex_slot.reserve(nv), in.tet_slot.reserve(nt);
+  in.row_stiffness.reserve(nv), in.row_damping.reserve(nv);
+  if (!in.tet_row_weights.empty()) in.tet_row_weights.reserve(detail::kRowWeights * nt);
+  for (State* s : states) {
+    room(s->positions, nv, 3), room(s->velocities, nv, 3), room(s->external_forces, nv, 3);
+    for (Buffer<double>* b : s->work.vertex_buffers()) b->edit().reserve(3 * nv);
+    s->work.spring_directions.edit().reserve(3 * ns);
+    s->work.spring_lengths.edit().reserve(ns);
+    if (s->work.tet_blocks.size() != 0) s->work.tet_blocks.edit().reserve(kTetBlock * nt);
+  }
+  // the arrays may have moved: views taken before go stale, as after a change
+  model.topology_id = TopologyId::next();
+  for (State* s : states) s->topology_id = model.topology_id;
+}
+
 LockHolds relax_vertices(Model& model, std::span<State* const> states, std::span<const std::uint64_t> vertex_ids,
                          std::span<const Eigen::Vector3d> accelerations, int sweeps) {
   if (sweeps < 0 || sweeps > 10000) throw std::invalid_argument("relax_vertices: sweeps must be in [0, 10000]");

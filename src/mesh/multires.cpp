@@ -246,6 +246,18 @@ ChangeMaps Multiresolution::renumber() {
   return maps;
 }
 
+void Multiresolution::reserve(long vertices, long tets) {
+  std::lock_guard guard(mutex_);
+  {
+    std::shared_lock model_guard(model_.lock);
+    if (model_.topology_id != topology_)
+      throw std::logic_error("Multiresolution: the model's mesh was changed elsewhere (change_mesh, or renumber outside this Multiresolution); make a new Multiresolution");
+  }
+  viscera::reserve(model_, states_, vertices, tets);
+  topology_ = model_.topology_id;
+  if (on_change) on_change(MeshChange{}, ChangeMaps{});
+}
+
 void Multiresolution::attach(State& state) {
   std::lock_guard guard(mutex_);
   if (std::find(states_.begin(), states_.end(), &state) == states_.end()) {

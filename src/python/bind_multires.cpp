@@ -369,6 +369,12 @@ void bind_multires(nb::module_& m) {
              }
              return maps_dict(maps);
            })
+      .def("reserve",
+           [](PyMultires& p, long vertices, long tets) {
+             nb::gil_scoped_release release;
+             p.multires.reserve(vertices, tets);
+           },
+           "vertices"_a, "tets"_a)
       .def("_follow", [](PyMultires& p, Interaction& i) { p.followers.push_back(&i); },
            "Passes every later change to the interaction (its surface tree follows the mesh).")
       .def("_unfollow", [](PyMultires& p, Interaction& i) { std::erase(p.followers, &i); })

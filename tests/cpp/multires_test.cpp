@@ -725,6 +725,54 @@ TEST(RelaxVertices, ReportsEachStatesHold) {
   validate(model);
 }
 
+// reserve makes room in every array for the mesh it is given: insertions up to that size move no
+// array (a grown array is copied under the model's lock), where without it they do; bad sizes are
+// refused, and a smaller size shrinks nothing.
+TEST(Reserve, ChangesUpToTheReservedSizeMoveNoArray) {
+  const TetMesh mesh = box(3);
+  ModelOptions o = base_fixed(mesh);
+  o.stiffness = StiffnessRule::isotropic_fit;  // (its per-tet arrays and rows too)
+  struct Run {
+    Model model;
+    State state, other;
+    Multiresolution multires;
+    explicit Run(const TetMesh& mesh, const ModelOptions& o) : model(make_model(mesh, o)), state(model), other(model), multires(model, {&state, &other}) {}
+    std::vector<const void*> arrays() const {
+      return {model.rest_positions.data(), model.masses.data(), model.vertex_ids.data(), model.tets.data(),
+              model.tet_volumes.data(), model.tet_ids.data(), model.feature_stiffness.data(), model.tet_edge_stiffness.data(),
+              model.springs.data(), model.stiffness.data(), model.damping.data(), model.incidence.tet_row_weights.data(),
+              model.incidence.vertex_tets.data(), model.incidence.row_scale.data(), state.positions.data(),
+              state.velocities.data(), other.external_forces.data(), state.work.force.data(), state.work.spring_lengths.data()};
+    }
+  };
+  Run reserved(mesh, o), plain(mesh, o);
+  const int nv = reserved.model.n_vertices(), nt = reserved.model.n_tets();
+  reserved.multires.reserve(3L * nv, 6L * nt);
+  plain.multires.insert(std::vector<Eigen::Vector3d>{{0.05, 0.05, 0.05}});  // (builds the incidence, as reserve did)
+  const std::vector<const void*> before = reserved.arrays(), plain_before = plain.arrays();
+  for (Run* r : {&reserved, &plain}) {
+    const OperationStats s = insert_random(r->multires, 3 * nv / 2, 0.005, 0.095, 21);
+    ASSERT_GE(s.inserted + s.split, nv);
+  }
+  ASSERT_LE(reserved.model.n_vertices(), 3 * nv);
+  ASSERT_LE(reserved.model.n_tets(), 6 * nt);
+  const std::vector<const void*> after = reserved.arrays(), plain_after = plain.arrays();
+  for (std::size_t k = 0; k < before.size(); ++k) {
+    EXPECT_EQ(after[k], before[k]) << "array " << k << " moved";
+    EXPECT_NE(plain_after[k], plain_before[k]) << "array " << k << " stayed without reserve";
+  }
+  validate(reserved.model);
+  reserved.multires.validate();
+  reserved.multires.reserve(0, 0);  // shrinks nothing
+  EXPECT_EQ(reserved.arrays(), after);
+  EXPECT_THROW(reserved.multires.reserve(-1, 10), std::invalid_argument);
+  EXPECT_THROW(reserved.multires.reserve(10, 2'000'000'000L), std::invalid_argument);
+  State stale(reserved.model);
+  reserved.multires.insert(std::vector<Eigen::Vector3d>{{0.051, 0.052, 0.053}});
+  std::vector<State*> states = {&stale};
+  EXPECT_THROW(reserve(reserved.model, states, 10, 10), std::invalid_argument);
+}
+
 // A change relaxes its new vertices after its exclusive part, in holds of the states' locks (with
 // the model's lock shared): each state's at least once, none with plain interpolation; and nobody
 // stepping in between, that is the relaxation relax_vertices makes of the interpolated state (the

@@ -369,6 +369,26 @@ def test_renumber_keeps_each_vertex_and_makes_views_stale():
         vs.step(model, other, vs.StepOptions())
 
 
+def test_reserve_makes_room_and_makes_views_stale():
+    model, state = block(3)
+    mr = vs.Multiresolution(model, [state])
+    positions = state.positions
+    mr.recording = True
+    mr.reserve(4 * model.n_vertices, 8 * model.n_tets)
+    with pytest.raises(vs.StaleViewError):  # (its memory may have moved)
+        np.asarray(positions)
+    assert len(mr.take_changes()) == 1
+    stats = mr.insert(np.random.default_rng(3).uniform(0.01, 0.09, size=(60, 3)))
+    assert stats["inserted"] + stats["split"] > 40
+    mr.validate()
+    model.validate()
+    for bad in [(-1, 10), (10, -1), (10**9, 10), (10, 2 * 10**9)]:
+        with pytest.raises(ValueError, match="reserve"):
+            mr.reserve(*bad)
+    with pytest.raises(TypeError):
+        mr.reserve(1.5e3, 10)
+
+
 def test_the_same_changes_give_the_same_arrays_bit_for_bit():
     """CGAL's removal orders the cells it makes by memory address; the live mesh numbers and lists
     them by vertex ids, so two live meshes given the same changes repeat each other exactly (a run is
