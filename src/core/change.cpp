@@ -1198,14 +1198,15 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   detail::stable_steps(in.row_stiffness.max(), in.row_damping.max() + detail::mass_damping_row(model), model.dt_undamped,
                        model.dt_damped);
 
-  // workspaces sized anew (scratch: contents need not survive), a new topology for all
+  // workspaces sized anew (scratch: contents need not survive), a new topology for all (the implicit
+  // steps' tet blocks, 1.2 kB a tet, are sized by the next such step, not here: their growth copied
+  // up to 10 ms of them under this lock in the organ scenario)
   const std::size_t nv3 = 3 * u(model.n_vertices()), ns = u(model.n_springs());
   model.topology_id = TopologyId::next();
   for (State* s : states) {
     for (Buffer<double>* b : s->work.vertex_buffers()) b->edit().resize(nv3);
     s->work.spring_directions.edit().resize(3 * ns);
     s->work.spring_lengths.edit().resize(ns);
-    if (s->work.tet_blocks.size() != 0) s->work.tet_blocks.edit().resize(kTetBlock * u(model.n_tets()));  // (kept for the next implicit step)
     s->topology_id = model.topology_id;
   }
   std::vector<int> ring;

@@ -773,6 +773,34 @@ TEST(Reserve, ChangesUpToTheReservedSizeMoveNoArray) {
   EXPECT_THROW(reserve(reserved.model, states, 10, 10), std::invalid_argument);
 }
 
+// A change leaves the implicit steps' tet blocks (1.2 kB a tet, scratch) to the next such step, which
+// sizes them itself: an implicit step after a change gives what a fresh state's does, to the bit.
+TEST(ApplyChange, LeavesTheImplicitStepsTetBlocksToTheNextStep) {
+  const TetMesh mesh = box(3);
+  ModelOptions o = base_fixed(mesh);
+  o.stiffness = StiffnessRule::isotropic_fit;  // (tet terms: the implicit steps use tet blocks)
+  Model model = make_model(mesh, o);
+  State state(model);
+  Multiresolution multires(model, {&state});
+  StepOptions implicit;
+  implicit.integrator = Integrator::implicit_euler;
+  implicit.dt = 1e-3;
+  step(model, state, implicit);
+  const std::size_t blocks = state.work.tet_blocks.size();
+  ASSERT_GT(blocks, 0u);
+  const OperationStats s = insert_random(multires, 30, 0.01, 0.09, 5);
+  ASSERT_GT(s.inserted + s.split, 10);
+  EXPECT_EQ(state.work.tet_blocks.size(), blocks);  // not resized under the change's lock
+  State fresh(model);
+  copy_state(model, state, fresh);
+  step(model, state, implicit);
+  step(model, fresh, implicit);
+  EXPECT_EQ(std::vector<double>(state.positions.begin(), state.positions.end()),
+            std::vector<double>(fresh.positions.begin(), fresh.positions.end()));
+  EXPECT_EQ(std::vector<double>(state.velocities.begin(), state.velocities.end()),
+            std::vector<double>(fresh.velocities.begin(), fresh.velocities.end()));
+}
+
 // A change relaxes its new vertices after its exclusive part, in holds of the states' locks (with
 // the model's lock shared): each state's at least once, none with plain interpolation; and nobody
 // stepping in between, that is the relaxation relax_vertices makes of the interpolated state (the

@@ -200,6 +200,10 @@ class Organ:
         self.multires = vs.Multiresolution(self.model, [self.state], min_edge_length=0.3 * options.h_min)
         if kind == "high":
             self.multires.adapt(options.h_min, h_max=options.h_min, refine=True, coarsen=False)
+        elif kind == "multires":
+            # room for the finest mesh the tool makes (770-2915 vertices at h_min 4 mm), so that no change
+            # copies a grown array while it holds the model's lock
+            self.multires.reserve(4 * self.model.n_vertices, 8 * self.model.n_tets)
         vs.solve_static(self.model, self.state)
         tool = vs.make_probe(shaft_length=0.1, shaft_width=max(0.008, options.tip_width), tip_length=TIP_LENGTH,
                              tip_width=options.tip_width)
