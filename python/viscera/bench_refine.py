@@ -17,7 +17,12 @@ relaxation's targets and after it for the relaxation (in holds of about 100 us);
 data, the rule's fits among them, are computed before under the model's lock shared, and a call of
 one change has no batch relaxation. ``locked_median_us`` / ``locked_p99_us`` give their sum,
 ``longest_lock_median_us`` / ``longest_lock_p99_us`` the longest of these holds (what a stepping
-thread waits at once). Nothing here asserts on time.
+thread waits at once).
+
+``growth`` (``--growth N``): N single insertions that are kept, so that the mesh grows, on a fresh model
+without and then with ``Multiresolution.reserve(2 #V, 2 #T)`` first (``reserve_ms``): the first
+insertion's longest hold, and the median and maximum over all (a change that grows an array past its
+room copies it under the model's exclusive lock). Nothing here asserts on time.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ import json
 import platform
 import statistics
 import sys
+import time
 
 import numpy as np
 
@@ -44,13 +50,45 @@ def step_rule(text: str) -> tuple[str, float]:
     return rules[0]
 
 
+def growth(make, insertions: int, states: int, seed: int = 1) -> dict:
+    """The longest lock holds of `insertions` single insertions that are kept (the mesh grows), on a
+    fresh model from make() without and with Multiresolution.reserve(2 #V, 2 #T) first: a change that
+    grows an array past its room copies it under the model's exclusive lock."""
+    out = {"insertions": insertions}
+    for reserved in (False, True):
+        model = make()
+        mr = vs.Multiresolution(model, [vs.State(model) for _ in range(states)])
+        figures = {}
+        if reserved:
+            start = time.perf_counter()
+            mr.reserve(2 * model.n_vertices, 2 * model.n_tets)
+            figures["reserve_ms"] = 1e3 * (time.perf_counter() - start)
+        rng = np.random.default_rng(seed)
+        holds = []
+        while len(holds) < insertions:
+            s = mr.insert(rng.uniform(0.003, 0.097, size=(1, 3)))
+            if s["inserted"] + s["split"] > 0:
+                holds.append(s["longest_lock_microseconds"])
+        figures.update({"first_longest_lock_us": holds[0], "longest_lock_median_us": float(np.median(holds)),
+                        "longest_lock_max_us": float(np.max(holds))})
+        out["reserved" if reserved else "no_reserve"] = figures
+        print(f"growth, {'reserved' if reserved else 'no reserve'}: first {holds[0]:.0f} us, median "
+              f"{np.median(holds):.0f} us, max {np.max(holds):.0f} us", file=sys.stderr)
+    return out
+
+
 def bench_refine(n: int, samples: int, states: int, repeats: int, step: float,
-                 stiffness: str = "van_gelder", poisson: float = 0.25) -> dict:
+                 stiffness: str = "van_gelder", poisson: float = 0.25, insertions: int = 500) -> dict:
     """Runs the measurement `repeats` times on the n^3 bcc box (0.1 m, base fixed, the damping of
-    consistency.default_damping; the stiffness rule and Poisson ratio given)."""
+    consistency.default_damping; the stiffness rule and Poisson ratio given), and `insertions`
+    growing insertions without and with reserve (growth(); none for 0)."""
     mesh = vs.box(n)
-    model = vs.make_model(mesh, material=vs.Material(poisson=poisson), stiffness=stiffness,
-                          damping=consistency.default_damping(stiffness), fixed=lambda x: x[:, 2] < 1e-9)
+
+    def make():
+        return vs.make_model(mesh, material=vs.Material(poisson=poisson), stiffness=stiffness,
+                             damping=consistency.default_damping(stiffness), fixed=lambda x: x[:, 2] < 1e-9)
+
+    model = make()
     runs = []
     for r in range(repeats):
         t = vs._viscera._time_refinement(model, samples, states, step, r + 1)
@@ -80,6 +118,7 @@ def bench_refine(n: int, samples: int, states: int, repeats: int, step: float,
         "benchmark": "refine", "mesh": f"box{n} (bcc, 0.1 m)", "stiffness": stiffness, "poisson_ratio": poisson, "tets": runs[0]["tets"], "vertices": runs[0]["vertices"],
         "states": states, "samples_per_run": samples, "runs": repeats, "walk_step_m": step,
         "insert": figures("insert"), "remove": figures("remove"),
+        **({"growth": growth(make, insertions, states)} if insertions > 0 else {}),
     }
 
 
@@ -94,10 +133,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the model's stiffness rule and Poisson ratio (default van_gelder; e.g. isotropic_fit:0.45)")
     parser.add_argument("--step", type=number(0.0, 0.1, " m"), default=0.002,
                         help="random-walk step of the inserted points [m] (default 0.002)")
+    parser.add_argument("--growth", type=integer(0, 10**5), default=500, metavar="N",
+                        help="then N single insertions that are kept, on a fresh model without and with "
+                             "reserve(2 #V, 2 #T): their longest lock holds (default 500; 0: none)")
 
 
 def run(args: argparse.Namespace) -> int:
-    result = bench_refine(args.n, args.samples, args.states, args.repeats, args.step, *args.stiffness)
+    result = bench_refine(args.n, args.samples, args.states, args.repeats, args.step, *args.stiffness, args.growth)
     result["machine"] = {"python": platform.python_version(), "processor": platform.processor() or platform.machine()}
     text = json.dumps(result, indent=2)
     print(text)

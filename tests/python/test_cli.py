@@ -93,6 +93,16 @@ def test_bench_refine_prints_json_for_a_rule():
         assert 0 < row["longest_lock_median_us"] <= row["locked_median_us"]
         assert row["longest_lock_median_us"] <= row["longest_lock_p99_us"]
         assert row["mesh_ratio"] == row["mesh_median_us"] / row["bare_median_us"]
+    # growing insertions without and with reserve
+    growth = figures["growth"]
+    assert growth["insertions"] == 500
+    for case in ("no_reserve", "reserved"):
+        g = growth[case]
+        assert 0 < g["longest_lock_median_us"] <= g["longest_lock_max_us"] and g["first_longest_lock_us"] <= g["longest_lock_max_us"]
+    assert growth["reserved"]["reserve_ms"] > 0 and "reserve_ms" not in growth["no_reserve"]
+    result = viscera("bench", "refine", "--n", "3", "--samples", "20", "--repeats", "1", "--growth", "0")
+    assert result.returncode == 0, result.stderr
+    assert "growth" not in json.loads(result.stdout)
 
 
 def test_bench_step_times_vertex_orders_side_by_side():
