@@ -99,8 +99,9 @@ struct TransferOptions {
 // ones change nothing). Builds the incidence if no change has yet. Takes the model's lock and each
 // state's exclusively. The arrays may move, so the model and the given states get a new topology_id,
 // as after a change: views taken before go stale, and other states of the model must be reset.
-// std::invalid_argument for a negative size or one above 1e8 vertices or 1e9 tets, or a state sized
-// for another topology.
+// std::invalid_argument for a negative size or one above 1e8 vertices or 1e9 tets, room that would
+// not fit in the machine's physical memory (nothing changes then), or a state sized for another
+// topology; std::bad_alloc, with a message, if memory runs out part of the way (nothing is lost).
 void reserve(Model& model, std::span<State* const> states, long vertices, long tets);
 
 struct LockHolds {  // how long a call held a state's lock [us]: in all, the longest single hold, how many

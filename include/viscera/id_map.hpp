@@ -150,8 +150,8 @@ class IdMap {
     --size_;
   }
   void rehash(std::size_t capacity) {  // capacity: a power of two
-    std::vector<value_type> old = std::move(slots_);
-    slots_.assign(capacity, value_type{kEmpty, V{}});
+    std::vector<value_type> old(capacity, value_type{kEmpty, V{}});  // (if this throws, nothing changed)
+    old.swap(slots_);
     shift_ = 64 - std::countr_zero(capacity);
     size_ = 0;
     for (value_type& e : old)

@@ -256,8 +256,9 @@ class Multiresolution:
         0.26 ms at 1100 tets and 0.54 ms at 2200 on this project's machine, tens of milliseconds for a
         1e5-tet mesh. Call it before the simulation's loop, for the largest mesh it will reach; it never
         shrinks an array. The arrays may move, so views taken before go stale (a new topology, as after
-        :meth:`renumber`; a recorded change has no ids and no maps). ValueError for a negative size, or
-        above 1e8 vertices or 1e9 tets."""
+        :meth:`renumber`; a recorded change has no ids and no maps). ValueError for a negative size,
+        above 1e8 vertices or 1e9 tets, or room that would not fit in the machine's memory; MemoryError
+        if memory runs out part of the way (nothing is lost)."""
         self._impl.reserve(vertices, tets)
 
     def validate(self):

@@ -13,6 +13,8 @@
 #include <sstream>
 #include <stdexcept>
 
+#include <unistd.h>
+
 #include <Eigen/Dense>
 
 #include "adjacency.hpp"
@@ -1254,38 +1256,70 @@ void reserve(Model& model, std::span<State* const> states, long vertices, long t
   const auto state_guards = detail::lock_states_ahead(states);
   for (const State* s : states)
     if (!detail::sized_for(model, *s)) throw std::invalid_argument("reserve: a state was sized for another model or topology (reset it first)");
+  if (!model.incidence.built) detail::build_incidence(model);
+  Incidence& in = model.incidence;
   const auto nv = static_cast<std::size_t>(std::max<long>(vertices, model.n_vertices()));
   const auto nt = static_cast<std::size_t>(std::max<long>(tets, model.n_tets()));
   const double per_tet = model.n_tets() > 0 ? static_cast<double>(model.n_springs()) / model.n_tets() : 1.2;
   const auto ns = std::max(static_cast<std::size_t>(model.n_springs()), static_cast<std::size_t>(std::ceil(1.1 * per_tet * static_cast<double>(nt))));
-  // an array keeps its width per element (those the model's rules leave empty stay empty)
-  const auto room = [](auto& buffer, std::size_t n, std::size_t width) {
-    if (buffer.size() != 0) buffer.edit().reserve(n * width);
+  // every array with its room in elements (those the model's rules leave empty stay empty): each is
+  // called with f(vector, elements), first to add up the bytes, then to reserve
+  const auto arrays = [&](const auto& f) {
+    const auto room = [&](auto& buffer, std::size_t n, std::size_t width) {
+      if (buffer.size() != 0) f(buffer.edit(), n * width);
+    };
+    room(model.rest_positions, nv, 3), room(model.masses, nv, 1), room(model.inverse_masses, nv, 1);
+    room(model.fixed, nv, 1), room(model.vertex_ids, nv, 1);
+    room(model.tets, nt, 4), room(model.tet_volumes, nt, 1), room(model.tet_ids, nt, 1);
+    room(model.tet_edge_stiffness, nt, 6), room(model.feature_stiffness, nt, detail::kFeatureSprings);
+    room(model.feature_lengths, nt, detail::kFeatureSprings), room(model.fibre_stiffness, nt, detail::kFibres);
+    room(model.fibre_frames, nt, 9), room(model.fit_residuals, nt, 1);
+    room(model.springs, ns, 2), room(model.spring_ids, ns, 1), room(model.rest_lengths, ns, 1);
+    room(model.stiffness, ns, 1), room(model.damping, ns, 1);
+    f(in.vertex_tets, nv), f(in.vertex_springs, nv), f(in.row_scale, nv);
+    if (!in.tet_row_weights.empty()) f(in.tet_row_weights, detail::kRowWeights * nt);
+    for (State* s : states) {
+      room(s->positions, nv, 3), room(s->velocities, nv, 3), room(s->external_forces, nv, 3);
+      for (Buffer<double>* b : s->work.vertex_buffers()) f(b->edit(), 3 * nv);
+      f(s->work.spring_directions.edit(), 3 * ns), f(s->work.spring_lengths.edit(), ns);
+      room(s->work.tet_blocks, nt, kTetBlock);
+    }
   };
-  room(model.rest_positions, nv, 3), room(model.masses, nv, 1), room(model.inverse_masses, nv, 1);
-  room(model.fixed, nv, 1), room(model.vertex_ids, nv, 1);
-  room(model.tets, nt, 4), room(model.tet_volumes, nt, 1), room(model.tet_ids, nt, 1);
-  room(model.tet_edge_stiffness, nt, 6), room(model.feature_stiffness, nt, detail::kFeatureSprings);
-  room(model.feature_lengths, nt, detail::kFeatureSprings), room(model.fibre_stiffness, nt, detail::kFibres);
-  room(model.fibre_frames, nt, 9), room(model.fit_residuals, nt, 1);
-  room(model.springs, ns, 2), room(model.spring_ids, ns, 1), room(model.rest_lengths, ns, 1);
-  room(model.stiffness, ns, 1), room(model.damping, ns, 1);
-  if (!model.incidence.built) detail::build_incidence(model);
-  Incidence& in = model.incidence;
-  in.vertex_tets.reserve(nv), in.vertex_springs.reserve(nv), in.row_scale.reserve(nv);
-  in.vertex_slot.reserve(nv), in.tet_slot.reserve(nt);
-  in.row_stiffness.reserve(nv), in.row_damping.reserve(nv);
-  if (!in.tet_row_weights.empty()) in.tet_row_weights.reserve(detail::kRowWeights * nt);
-  for (State* s : states) {
-    room(s->positions, nv, 3), room(s->velocities, nv, 3), room(s->external_forces, nv, 3);
-    for (Buffer<double>* b : s->work.vertex_buffers()) b->edit().reserve(3 * nv);
-    s->work.spring_directions.edit().reserve(3 * ns);
-    s->work.spring_lengths.edit().reserve(ns);
-    if (s->work.tet_blocks.size() != 0) s->work.tet_blocks.edit().reserve(kTetBlock * nt);
+  // refused where it cannot fit in this machine's memory (an allocation would fail part of the way,
+  // or, the pages being touched later, the system run out): the arrays, the id maps (2 slots of 16
+  // bytes an id) and the stable step's trees (2 of 16 bytes a vertex)
+  double bytes = 64.0 * static_cast<double>(nv) + 32.0 * static_cast<double>(nt) + 32.0 * static_cast<double>(nv);
+  arrays([&](auto& v, std::size_t n) { bytes += static_cast<double>(n) * sizeof(v[0]); });
+  const double memory = static_cast<double>(sysconf(_SC_PHYS_PAGES)) * static_cast<double>(sysconf(_SC_PAGE_SIZE));
+  if (memory > 0 && bytes > memory) {
+    std::ostringstream e;
+    e << "reserve: room for " << vertices << " vertices and " << tets << " tets would take " << bytes / 1e9
+      << " GB, more than this machine's " << memory / 1e9 << " GB of memory";
+    throw std::invalid_argument(e.str());
   }
-  // the arrays may have moved: views taken before go stale, as after a change
-  model.topology_id = TopologyId::next();
-  for (State* s : states) s->topology_id = model.topology_id;
+  // the arrays may move (even if an allocation fails part of the way): views taken before go stale,
+  // as after a change
+  struct NewTopology {
+    Model& model;
+    std::span<State* const> states;
+    ~NewTopology() {
+      model.topology_id = TopologyId::next();
+      for (State* s : states) s->topology_id = model.topology_id;
+    }
+  } new_topology{model, states};
+  try {
+    arrays([](auto& v, std::size_t n) { v.reserve(n); });
+    in.row_stiffness.reserve(nv), in.row_damping.reserve(nv);
+    in.vertex_slot.reserve(nv), in.tet_slot.reserve(nt);  // (last: these touch their memory)
+  } catch (const std::bad_alloc&) {
+    struct OutOfMemory : std::bad_alloc {
+      std::string message;
+      const char* what() const noexcept override { return message.c_str(); }
+    } e;
+    e.message = "reserve: not enough memory for " + std::to_string(vertices) + " vertices and " + std::to_string(tets) +
+                " tets (the arrays that had room reserved keep it)";
+    throw e;
+  }
 }
 
 LockHolds relax_vertices(Model& model, std::span<State* const> states, std::span<const std::uint64_t> vertex_ids,

@@ -253,7 +253,15 @@ void Multiresolution::reserve(long vertices, long tets) {
     if (model_.topology_id != topology_)
       throw std::logic_error("Multiresolution: the model's mesh was changed elsewhere (change_mesh, or renumber outside this Multiresolution); make a new Multiresolution");
   }
-  viscera::reserve(model_, states_, vertices, tets);
+  try {
+    viscera::reserve(model_, states_, vertices, tets);
+  } catch (...) {
+    if (model_.topology_id != topology_) {  // failed part of the way: a new topology all the same
+      topology_ = model_.topology_id;
+      if (on_change) on_change(MeshChange{}, ChangeMaps{});
+    }
+    throw;
+  }
   topology_ = model_.topology_id;
   if (on_change) on_change(MeshChange{}, ChangeMaps{});
 }

@@ -773,6 +773,30 @@ TEST(Reserve, ChangesUpToTheReservedSizeMoveNoArray) {
   EXPECT_THROW(reserve(reserved.model, states, 10, 10), std::invalid_argument);
 }
 
+// A reserve that cannot fit in the machine's memory is refused before any array moves (it would
+// fail part of the way, or leave pages to run the system out of memory later): the model and the
+// state keep their topology, and the live mesh goes on.
+TEST(Reserve, RefusesWhatCannotFitInMemory) {
+  const TetMesh mesh = box(3);
+  Model model = make_model(mesh, base_fixed(mesh));
+  State state(model);
+  Multiresolution multires(model, {&state});
+  const std::uint64_t before = model.topology_id;
+  try {
+    multires.reserve(100'000'000L, 1'000'000'000L);  // about 150 GB
+    FAIL() << "reserved room for 1e9 tets";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("GB of memory"), std::string::npos) << e.what();
+  }
+  EXPECT_EQ(model.topology_id, before);
+  EXPECT_EQ(state.topology_id, before);
+  const OperationStats s = insert_random(multires, 20, 0.01, 0.09, 9);
+  EXPECT_GT(s.inserted + s.split, 5);
+  multires.validate();
+  validate(model);
+  step(model, state, StepOptions{});
+}
+
 // A change leaves the implicit steps' tet blocks (1.2 kB a tet, scratch) to the next such step, which
 // sizes them itself: an implicit step after a change gives what a fresh state's does, to the bit.
 TEST(ApplyChange, LeavesTheImplicitStepsTetBlocksToTheNextStep) {

@@ -382,7 +382,7 @@ def test_reserve_makes_room_and_makes_views_stale():
     assert stats["inserted"] + stats["split"] > 40
     mr.validate()
     model.validate()
-    for bad in [(-1, 10), (10, -1), (10**9, 10), (10, 2 * 10**9)]:
+    for bad in [(-1, 10), (10, -1), (10**9, 10), (10, 2 * 10**9), (10**8, 10**9)]:  # (the last: > memory)
         with pytest.raises(ValueError, match="reserve"):
             mr.reserve(*bad)
     with pytest.raises(TypeError):
