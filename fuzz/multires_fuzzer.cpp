@@ -150,7 +150,7 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
 
   const StepOptions step_options;  // at the automatic (stable) step
   for (int op = 0; op < 24 && in.remaining_bytes() > 0; ++op) {
-    switch (in.ConsumeIntegralInRange(0, 7)) {
+    switch (in.ConsumeIntegralInRange(0, 8)) {
       case 0:
       case 1: {  // insert points
         std::vector<Eigen::Vector3d> points;
@@ -206,6 +206,12 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
         const auto v = static_cast<std::size_t>(in.ConsumeIntegralInRange(0, model.n_vertices() - 1));
         std::vector<double>& f = states[in.ConsumeIntegralInRange(0, 1)]->external_forces.edit();
         f[3 * v + 2] = in.ConsumeBool() ? 0.0 : -1e-3;
+        break;
+      }
+      case 8: {  // room for a larger mesh (or a bad size: refused)
+        const long vertices = in.ConsumeIntegralInRange<long>(-2, 4L * model.n_vertices());
+        const long tets = in.ConsumeIntegralInRange<long>(-2, 8L * model.n_tets());
+        attempt([&] { live->reserve(vertices, tets); });
         break;
       }
     }
