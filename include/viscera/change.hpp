@@ -92,9 +92,9 @@ struct TransferOptions {
 // Makes room in every array of the model, its incidence and the given states for a mesh of up to
 // `vertices` vertices and `tets` tets (springs: as many per tet as now, and a tenth more), so that
 // changes up to that size never grow an array. An array that grows past its room is copied whole
-// to new memory (twice the room) inside the change's exclusive part: about 0.26 ms at 1100 tets and
-// 0.54 ms at 2200 on this project's machine, all the tet arrays at once, and in proportion beyond (a
-// 1e5-tet mesh tens of milliseconds), which a stepping thread waits for. Call it before the loop, for
+// to new memory (twice the room) inside the change's exclusive part, all the tet arrays at once, and
+// a stepping thread waits for it: 7-9 ms at the first insertion into box20's 103655 tets on this
+// project's machine (viscera bench refine, its growth). Call it before the loop, for
 // the largest mesh the simulation will reach; it never shrinks an array (sizes below the current
 // ones change nothing). Builds the incidence if no change has yet. Takes the model's lock and each
 // state's exclusively. The arrays may move, so the model and the given states get a new topology_id,

@@ -49,9 +49,10 @@ struct OperationStats : OperationCounts {
   // How long a thread stepping the model beside the call could not step [us]: the model's lock held
   // exclusively by each change (apply_change; of model_microseconds), the states' locks held before
   // it for the relaxation's targets (ChangeMaps::targets_microseconds) and after it for its relaxation
-  // (ChangeMaps::relaxation, in slices), and a state's lock held by the call's final relaxation of its new vertices and rings together (relax_vertices, the model's lock
-  // shared, in holds of about kRelaxSliceMicroseconds). In all, and the longest single hold (a stepping
-  // thread gets in between two: the longest it waits at once).
+  // (ChangeMaps::relaxation, in slices), and a state's lock held by the call's final relaxation of its
+  // new vertices and rings together (relax_vertices, the model's lock shared, in holds of about
+  // kRelaxSliceMicroseconds). In all, and the longest single hold (a stepping thread gets in between
+  // two: the longest it waits at once).
   double locked_microseconds = 0.0;
   double longest_lock_microseconds = 0.0;
   bool complete = true;       // false when the budget ran out with work left

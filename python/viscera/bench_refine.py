@@ -21,8 +21,9 @@ thread waits at once).
 
 ``growth`` (``--growth N``): N single insertions that are kept, so that the mesh grows, on a fresh model
 without and then with ``Multiresolution.reserve(2 #V, 2 #T)`` first (``reserve_ms``): the first
-insertion's longest hold, and the median and maximum over all (a change that grows an array past its
-room copies it under the model's exclusive lock). Nothing here asserts on time.
+insertion's longest hold, the median and maximum over all, and how many were made (``insertions``;
+fewer than N where the mesh refused the rest): a change that grows an array past its room copies it
+under the model's exclusive lock. Nothing here asserts on time.
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ def growth(make, insertions: int, states: int, seed: int = 1) -> dict:
     """The longest lock holds of `insertions` single insertions that are kept (the mesh grows), on a
     fresh model from make() without and with Multiresolution.reserve(2 #V, 2 #T) first: a change that
     grows an array past its room copies it under the model's exclusive lock."""
-    out = {"insertions": insertions}
+    out = {"insertions": insertions}  # asked
     for reserved in (False, True):
         model = make()
         mr = vs.Multiresolution(model, [vs.State(model) for _ in range(states)])
@@ -65,10 +66,15 @@ def growth(make, insertions: int, states: int, seed: int = 1) -> dict:
             figures["reserve_ms"] = 1e3 * (time.perf_counter() - start)
         rng = np.random.default_rng(seed)
         holds = []
-        while len(holds) < insertions:
+        for _ in range(20 * insertions):  # (points the mesh refuses, too close to a vertex, are tried again)
             s = mr.insert(rng.uniform(0.003, 0.097, size=(1, 3)))
             if s["inserted"] + s["split"] > 0:
                 holds.append(s["longest_lock_microseconds"])
+                if len(holds) == insertions:
+                    break
+        if not holds:
+            raise RuntimeError(f"growth: none of {20 * insertions} points was inserted (the mesh is as fine as it may be)")
+        figures["insertions"] = len(holds)  # (fewer than asked where the mesh refused the rest)
         figures.update({"first_longest_lock_us": holds[0], "longest_lock_median_us": float(np.median(holds)),
                         "longest_lock_max_us": float(np.max(holds))})
         out["reserved" if reserved else "no_reserve"] = figures

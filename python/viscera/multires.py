@@ -20,9 +20,9 @@ Each call returns its statistics as a dict: ``inserted``, ``split``, ``removed``
 and ``model_microseconds`` in the model's updates; ``locked_microseconds``, how long a thread stepping
 the model beside the call could not step (the model's lock held exclusively by each change, the new
 tets' rest data being computed before under the lock shared; the states' locks held before it for the
-relaxation's targets, and after it for its relaxation, in holds of about 100 us; and those held by the
-call's final relaxation of its new vertices and rings, in holds of about 100 us), and ``longest_lock_microseconds``, the longest single
-such hold (the longest a stepping thread waits at once: it gets in between two); ``complete`` (False
+relaxation's targets, and after it for its relaxation; and those held by the call's final relaxation
+of its new vertices and rings; both in holds of about 100 us), and ``longest_lock_microseconds``, the
+longest single such hold (the longest a stepping thread waits at once: it gets in between two); ``complete`` (False
 when the budget ran out with work left).
 """
 
@@ -252,9 +252,9 @@ class Multiresolution:
         """Makes room in the model's and every attached state's arrays for a mesh of up to ``vertices``
         vertices and ``tets`` tets (springs: as many per tet as now, and a tenth more), so that no change
         up to that size grows an array. An array that grows past its room is copied whole to new memory
-        while the change holds the model's lock exclusively, and a stepping thread waits for it: about
-        0.26 ms at 1100 tets and 0.54 ms at 2200 on this project's machine, tens of milliseconds for a
-        1e5-tet mesh. Call it before the simulation's loop, for the largest mesh it will reach; it never
+        while the change holds the model's lock exclusively, and a stepping thread waits for it: 7-9 ms
+        at the first insertion into a 1e5-tet mesh on this project's machine (``viscera bench refine``,
+        its ``growth``). Call it before the simulation's loop, for the largest mesh it will reach; it never
         shrinks an array. The arrays may move, so views taken before go stale (a new topology, as after
         :meth:`renumber`; a recorded change has no ids and no maps). ValueError for a negative size,
         above 1e8 vertices or 1e9 tets, or room that would not fit in the machine's memory; MemoryError

@@ -1201,8 +1201,8 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
                        model.dt_damped);
 
   // workspaces sized anew (scratch: contents need not survive), a new topology for all (the implicit
-  // steps' tet blocks, 1.2 kB a tet, are sized by the next such step, not here: their growth copied
-  // up to 10 ms of them under this lock in the organ scenario)
+  // steps' tet blocks, 1.2 kB a tet, are sized by the next such step, not here, where their growth
+  // was copied under this lock)
   const std::size_t nv3 = 3 * u(model.n_vertices()), ns = u(model.n_springs());
   model.topology_id = TopologyId::next();
   for (State* s : states) {
@@ -1225,24 +1225,23 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   // (relax_in_slices), so that a stepping thread waits for the change itself and one slice at most,
   // and may step in between (from the interpolated positions: the relaxation goes on from where it
   // went). Nobody stepping, the transfer is the same as under the exclusive lock.
-  if (options.transfer != Transfer::relax || ((new_vertices.empty() || options.relax_sweeps == 0) && (ring.empty() || options.ring_sweeps == 0)))
-    return maps;
+  const bool relax_new = options.transfer == Transfer::relax && !new_vertices.empty() && options.relax_sweeps > 0;
+  const bool relax_ring = !ring.empty() && options.ring_sweeps > 0;  // (a ring only with Transfer::relax)
+  if (!relax_new && !relax_ring) return maps;
   state_guards.clear();
   model_guard.release();
   model.lock.downgrade();
   std::shared_lock shared(model.lock, std::adopt_lock);
   bool unchanged = true;
-  for (std::size_t pass = 0; pass < 2 && unchanged; ++pass) {
-    const std::vector<int>& vertices = pass == 0 ? new_vertices : ring;
-    const std::vector<Eigen::Vector3d>& to = pass == 0 ? maps.accelerations : maps.ring_accelerations;
-    const int sweeps = pass == 0 ? options.relax_sweeps : options.ring_sweeps;
-    if (vertices.empty() || sweeps == 0) continue;
+  const auto relax_states = [&](const std::vector<int>& vertices, const std::vector<Eigen::Vector3d>& to, int sweeps) {
     for (std::size_t s = 0; s < states.size() && unchanged; ++s) {
       std::unique_lock state_guard = lock_ahead(states[s]->lock);
       unchanged = relax_in_slices(model, shared, *states[s], state_guard, std::chrono::steady_clock::now(), vertices,
                                   to.data() + s * vertices.size(), sweeps, topology, maps.relaxation);
     }
-  }
+  };
+  if (relax_new) relax_states(new_vertices, maps.accelerations, options.relax_sweeps);
+  if (relax_ring) relax_states(ring, maps.ring_accelerations, options.ring_sweeps);
   return maps;
 }
 
@@ -1262,11 +1261,12 @@ void reserve(Model& model, std::span<State* const> states, long vertices, long t
   const auto nt = static_cast<std::size_t>(std::max<long>(tets, model.n_tets()));
   const double per_tet = model.n_tets() > 0 ? static_cast<double>(model.n_springs()) / model.n_tets() : 1.2;
   const auto ns = std::max(static_cast<std::size_t>(model.n_springs()), static_cast<std::size_t>(std::ceil(1.1 * per_tet * static_cast<double>(nt))));
-  // every array with its room in elements (those the model's rules leave empty stay empty): each is
-  // called with f(vector, elements), first to add up the bytes, then to reserve
+  // every array with its room in elements, Buffers and the incidence's vectors alike (those the
+  // model's rules leave empty stay empty): f(array, elements), first to add up the bytes (reading
+  // nothing: Buffer::edit() would move an array that a view holds), then to reserve
   const auto arrays = [&](const auto& f) {
-    const auto room = [&](auto& buffer, std::size_t n, std::size_t width) {
-      if (buffer.size() != 0) f(buffer.edit(), n * width);
+    const auto room = [&](auto& array, std::size_t n, std::size_t width) {
+      if (array.size() != 0) f(array, n * width);
     };
     room(model.rest_positions, nv, 3), room(model.masses, nv, 1), room(model.inverse_masses, nv, 1);
     room(model.fixed, nv, 1), room(model.vertex_ids, nv, 1);
@@ -1276,20 +1276,20 @@ void reserve(Model& model, std::span<State* const> states, long vertices, long t
     room(model.fibre_frames, nt, 9), room(model.fit_residuals, nt, 1);
     room(model.springs, ns, 2), room(model.spring_ids, ns, 1), room(model.rest_lengths, ns, 1);
     room(model.stiffness, ns, 1), room(model.damping, ns, 1);
-    f(in.vertex_tets, nv), f(in.vertex_springs, nv), f(in.row_scale, nv);
-    if (!in.tet_row_weights.empty()) f(in.tet_row_weights, detail::kRowWeights * nt);
+    room(in.vertex_tets, nv, 1), room(in.vertex_springs, nv, 1), room(in.row_scale, nv, 1);
+    room(in.tet_row_weights, nt, detail::kRowWeights);
     for (State* s : states) {
       room(s->positions, nv, 3), room(s->velocities, nv, 3), room(s->external_forces, nv, 3);
-      for (Buffer<double>* b : s->work.vertex_buffers()) f(b->edit(), 3 * nv);
-      f(s->work.spring_directions.edit(), 3 * ns), f(s->work.spring_lengths.edit(), ns);
+      for (Buffer<double>* b : s->work.vertex_buffers()) room(*b, nv, 3);
+      room(s->work.spring_directions, ns, 3), room(s->work.spring_lengths, ns, 1);
       room(s->work.tet_blocks, nt, kTetBlock);
     }
   };
   // refused where it cannot fit in this machine's memory (an allocation would fail part of the way,
-  // or, the pages being touched later, the system run out): the arrays, the id maps (2 slots of 16
-  // bytes an id) and the stable step's trees (2 of 16 bytes a vertex)
-  double bytes = 64.0 * static_cast<double>(nv) + 32.0 * static_cast<double>(nt) + 32.0 * static_cast<double>(nv);
-  arrays([&](auto& v, std::size_t n) { bytes += static_cast<double>(n) * sizeof(v[0]); });
+  // or, the pages being touched later, the system run out): the arrays, and at most 64 bytes an id in
+  // each id map (2 to 4 slots of 16 bytes) and a vertex in the stable step's two trees (2 to 4 values)
+  double bytes = (64.0 + 64.0) * static_cast<double>(nv) + 64.0 * static_cast<double>(nt);
+  arrays([&](const auto& array, std::size_t n) { bytes += static_cast<double>(n) * sizeof(*array.data()); });
   const double memory = static_cast<double>(sysconf(_SC_PHYS_PAGES)) * static_cast<double>(sysconf(_SC_PAGE_SIZE));
   if (memory > 0 && bytes > memory) {
     std::ostringstream e;
@@ -1308,7 +1308,12 @@ void reserve(Model& model, std::span<State* const> states, long vertices, long t
     }
   } new_topology{model, states};
   try {
-    arrays([](auto& v, std::size_t n) { v.reserve(n); });
+    arrays([](auto& array, std::size_t n) {
+      if constexpr (requires { array.edit(); })
+        array.edit().reserve(n);  // (a Buffer: a view keeps the old memory)
+      else
+        array.reserve(n);
+    });
     in.row_stiffness.reserve(nv), in.row_damping.reserve(nv);
     in.vertex_slot.reserve(nv), in.tet_slot.reserve(nt);  // (last: these touch their memory)
   } catch (const std::bad_alloc&) {

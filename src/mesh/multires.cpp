@@ -43,6 +43,13 @@ void check_budget(const Budget& b) {
   if (!(b.max_microseconds >= 0.0)) throw std::invalid_argument("budget: max_microseconds must be >= 0");
 }
 
+// A Multiresolution's calls go on only from the topology its last change left (the caller holds the
+// model's lock).
+void refuse_if_changed_elsewhere(const Model& model, std::uint64_t topology) {
+  if (model.topology_id != topology)
+    throw std::logic_error("Multiresolution: the model's mesh was changed elsewhere (change_mesh, or renumber outside this Multiresolution); make a new Multiresolution");
+}
+
 }  // namespace
 
 double SizingField::distance(const Eigen::Vector3d& x) const {
@@ -70,8 +77,7 @@ class Multiresolution::Call {
     if (ring_sweeps) transfer_.ring_sweeps = *ring_sweeps;
     transfer_.validate();
     std::shared_lock model_guard(m.model_.lock);
-    if (m.model_.topology_id != m.topology_)
-      throw std::logic_error("Multiresolution: the model's mesh was changed elsewhere (change_mesh, or renumber outside this Multiresolution); make a new Multiresolution");
+    refuse_if_changed_elsewhere(m.model_, m.topology_);
     // (before the live mesh changes: apply_change would refuse the change after it)
     for (const State* s : m.states_) {
       const auto state_guard = lock_ahead(s->lock);
@@ -237,8 +243,7 @@ ChangeMaps Multiresolution::renumber() {
   std::lock_guard guard(mutex_);
   {
     std::shared_lock model_guard(model_.lock);
-    if (model_.topology_id != topology_)
-      throw std::logic_error("Multiresolution: the model's mesh was changed elsewhere (change_mesh, or renumber outside this Multiresolution); make a new Multiresolution");
+    refuse_if_changed_elsewhere(model_, topology_);
   }
   ChangeMaps maps = viscera::renumber(model_, states_);
   topology_ = model_.topology_id;
@@ -250,20 +255,20 @@ void Multiresolution::reserve(long vertices, long tets) {
   std::lock_guard guard(mutex_);
   {
     std::shared_lock model_guard(model_.lock);
-    if (model_.topology_id != topology_)
-      throw std::logic_error("Multiresolution: the model's mesh was changed elsewhere (change_mesh, or renumber outside this Multiresolution); make a new Multiresolution");
+    refuse_if_changed_elsewhere(model_, topology_);
   }
+  const auto follow = [&] {  // the new topology (also of a reserve that failed part of the way)
+    if (model_.topology_id == topology_) return;
+    topology_ = model_.topology_id;
+    if (on_change) on_change(MeshChange{}, ChangeMaps{});
+  };
   try {
     viscera::reserve(model_, states_, vertices, tets);
   } catch (...) {
-    if (model_.topology_id != topology_) {  // failed part of the way: a new topology all the same
-      topology_ = model_.topology_id;
-      if (on_change) on_change(MeshChange{}, ChangeMaps{});
-    }
+    follow();
     throw;
   }
-  topology_ = model_.topology_id;
-  if (on_change) on_change(MeshChange{}, ChangeMaps{});
+  follow();
 }
 
 void Multiresolution::attach(State& state) {

@@ -98,6 +98,7 @@ def test_bench_refine_prints_json_for_a_rule():
     assert growth["insertions"] == 500
     for case in ("no_reserve", "reserved"):
         g = growth[case]
+        assert g["insertions"] == 500
         assert 0 < g["longest_lock_median_us"] <= g["longest_lock_max_us"] and g["first_longest_lock_us"] <= g["longest_lock_max_us"]
     assert growth["reserved"]["reserve_ms"] > 0 and "reserve_ms" not in growth["no_reserve"]
     result = viscera("bench", "refine", "--n", "3", "--samples", "20", "--repeats", "1", "--growth", "0")

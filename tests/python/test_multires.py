@@ -389,6 +389,18 @@ def test_reserve_makes_room_and_makes_views_stale():
         mr.reserve(1.5e3, 10)
 
 
+def test_a_refused_reserve_leaves_views_live():
+    """Refused for memory, reserve moves no array: a view taken before still reads the live state."""
+    model, state = block(3)
+    mr = vs.Multiresolution(model, [state])
+    positions = state.positions
+    with pytest.raises(ValueError, match="GB of memory"):
+        mr.reserve(10**8, 10**9)
+    vs.step(model, state, vs.StepOptions(), n=20)
+    assert np.abs(np.asarray(state.positions) - np.asarray(model.rest_positions)).max() > 0
+    assert np.array_equal(np.asarray(positions), np.asarray(state.positions))
+
+
 def test_the_same_changes_give_the_same_arrays_bit_for_bit():
     """CGAL's removal orders the cells it makes by memory address; the live mesh numbers and lists
     them by vertex ids, so two live meshes given the same changes repeat each other exactly (a run is
