@@ -139,8 +139,11 @@ struct ChangeMaps {
 
 // Applies a change to the model and carries every state in `states` through it: new vertices get
 // interpolated (and, by default, relaxed) positions and velocities and zero external force, and are
-// fixed when every source is; the other vertices keep their state. Removed elements are swap-removed
-// (the last element takes the slot), added ones appended, so arrays stay compact. The model and the
+// fixed when every source is; the other vertices keep their state. New tets and springs take the
+// slots of the removed ones (in place: the arrays keep their order, so a tool that refines where it goes
+// and coarsens behind it does not scatter them), the rest of the removed ones are swap-removed (the last
+// element takes the slot) and the rest of the new ones appended; removed vertices are swap-removed and
+// new ones appended. Arrays so stay compact, and a slot may be both removed and added. The model and the
 // given states get a new topology_id; other states of the model are refused by every call until
 // reset() sizes them anew. Checks the whole change first (ids exist or are new, weights, orientation
 // and volume of the new tets, every remaining vertex still in a tet, no external force on a removed

@@ -23,7 +23,13 @@ thread waits at once).
 without and then with ``Multiresolution.reserve(2 #V, 2 #T)`` first (``reserve_ms``): the first
 insertion's longest hold, the median and maximum over all, and how many were made (``insertions``;
 fewer than N where the mesh refused the rest): a change that grows an array past its room copies it
-under the model's exclusive lock. Nothing here asserts on time.
+under the model's exclusive lock.
+
+``churn`` (``--churn PAIRS``): the step's cost after PAIRS insertions at random points of the block,
+each removed right after (as a tool that refines where it goes and coarsens behind it): one symplectic
+Euler step of one state [us] on that model and on a fresh one, medians of 7 batches of each, alternated
+(the arrays' order: a change that scattered the elements it touched over the arrays would slow every
+later step). Nothing here asserts on time.
 """
 
 from __future__ import annotations
@@ -83,11 +89,44 @@ def growth(make, insertions: int, states: int, seed: int = 1) -> dict:
     return out
 
 
+def churn(make, pairs: int, seed: int = 2) -> dict:
+    """One symplectic Euler step's time [us] after `pairs` insertions at uniform random points of the
+    block, each removed right after, on a model from make(), beside the same step on a fresh model from
+    make(): medians of 7 batches of each, alternated (this machine's speed drifts over seconds)."""
+    models = [make(), make()]  # fresh, churned
+    states = [vs.State(m) for m in models]
+    options = vs.StepOptions(integrator="symplectic_euler", dt="auto")
+    lo, hi = models[1].rest_positions.min(axis=0), models[1].rest_positions.max(axis=0)
+    margin = 0.05 * (hi - lo)
+    mr = vs.Multiresolution(models[1], [states[1]])
+    rng = np.random.default_rng(seed)
+    made = 0
+    for _ in range(pairs):
+        s = mr.insert(rng.uniform(lo + margin, hi - margin, size=(1, 3)))
+        if len(s["added_vertices"]):
+            mr.remove(s["added_vertices"])
+            made += 1
+    start = time.perf_counter()
+    vs.step(models[0], states[0], options, n=3)
+    batch = max(1, int(0.05 / max((time.perf_counter() - start) / 3, 1e-9)))  # about 0.05 s a batch
+    times = [[], []]
+    for _ in range(7):
+        for model, state, t in zip(models, states, times):
+            start = time.perf_counter()
+            vs.step(model, state, options, n=batch)
+            t.append(1e6 * (time.perf_counter() - start) / batch)
+    fresh, churned = (float(np.median(t)) for t in times)
+    print(f"churn: {made} insertions and removals, then a step {churned:.0f} us against {fresh:.0f} us on a fresh model",
+          file=sys.stderr)
+    return {"pairs": made, "step_us_fresh": fresh, "step_us_after": churned, "ratio": churned / fresh}
+
+
 def bench_refine(n: int, samples: int, states: int, repeats: int, step: float,
-                 stiffness: str = "van_gelder", poisson: float = 0.25, insertions: int = 500) -> dict:
+                 stiffness: str = "van_gelder", poisson: float = 0.25, insertions: int = 500, pairs: int = 0) -> dict:
     """Runs the measurement `repeats` times on the n^3 bcc box (0.1 m, base fixed, the damping of
     consistency.default_damping; the stiffness rule and Poisson ratio given), and `insertions`
-    growing insertions without and with reserve (growth(); none for 0)."""
+    growing insertions without and with reserve (growth(); none for 0), and the step's cost after `pairs`
+    insertions and removals (churn(); none for 0)."""
     mesh = vs.box(n)
 
     def make():
@@ -125,6 +164,7 @@ def bench_refine(n: int, samples: int, states: int, repeats: int, step: float,
         "states": states, "samples_per_run": samples, "runs": repeats, "walk_step_m": step,
         "insert": figures("insert"), "remove": figures("remove"),
         **({"growth": growth(make, insertions, states)} if insertions > 0 else {}),
+        **({"churn": churn(make, pairs)} if pairs > 0 else {}),
     }
 
 
@@ -142,10 +182,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--growth", type=integer(0, 10**5), default=500, metavar="N",
                         help="then N single insertions that are kept, on a fresh model without and with "
                              "reserve(2 #V, 2 #T): their longest lock holds (default 500; 0: none)")
+    parser.add_argument("--churn", type=integer(0, 10**7), default=0, metavar="PAIRS",
+                        help="then a step's time before and after PAIRS insertions at random points, each "
+                             "removed right after (default 0: none)")
 
 
 def run(args: argparse.Namespace) -> int:
-    result = bench_refine(args.n, args.samples, args.states, args.repeats, args.step, *args.stiffness, args.growth)
+    result = bench_refine(args.n, args.samples, args.states, args.repeats, args.step, *args.stiffness, args.growth, args.churn)
     result["machine"] = {"python": platform.python_version(), "processor": platform.processor() or platform.machine()}
     text = json.dumps(result, indent=2)
     print(text)

@@ -122,6 +122,12 @@ class SlotTracker {
     --size_;
   }
   void add() { set(size_++, -1); }
+  // the element at `slot` is removed and a new one takes its place
+  void replace(int slot) {
+    const int origin = origin_of(slot);
+    if (origin >= 0) removed_.push_back(origin);
+    set(slot, -1);
+  }
   SlotChanges result() const {
     SlotChanges out;
     out.removed = removed_;
@@ -178,6 +184,13 @@ struct Scratch {
   std::vector<long> tet_counts;  // per vertex slot, where count_marks marks it
   KeySet tet_set;                // dedupe of the tets whose own terms add to the rows or accelerations
   std::vector<double> row_sums, damping_row_sums;  // per vertex slot: a row's bounds being summed
+  // resolved by check_change: the removed tets' slots, and the added tets' corners (4 each: the slot
+  // of a kept vertex, or -1 - k for added vertex k)
+  std::vector<int> removed_tet_slots, added_tet_corners;
+  std::vector<int> holes;                    // slots of removed elements, ascending, for the added ones
+  std::vector<int> gone;                     // spring slots whose edge has no tet left
+  std::vector<std::uint64_t> fresh_edges;    // edges that get a spring (slot pairs, as edge_key)
+  std::vector<double> fresh_volume, fresh_fitted;
 };
 Scratch& scratch() {
   thread_local Scratch s;
@@ -338,9 +351,12 @@ void check_change(const Model& model, std::span<State* const> states, const Mesh
   // tets: removed ones exist, added ones new, on kept or added vertices, positively oriented
   if (repeats(change.removed_tets)) refuse("a removed tet is given twice");
   tmp.counts.clear();  // (kept vertex slot, +-1) for each tet it loses or gains
+  tmp.removed_tet_slots.clear();
+  tmp.added_tet_corners.clear();
   for (const std::uint64_t id : change.removed_tets) {
     const auto found = in.tet_slot.find(id);
     if (found == in.tet_slot.end()) refuse("removed tet id " + std::to_string(id) + " is not in the model");
+    tmp.removed_tet_slots.push_back(found->second);
     for (int a = 0; a < 4; ++a) tmp.counts.emplace_back(model.tets[4 * static_cast<std::size_t>(found->second) + a], -1);
   }
   {
@@ -362,6 +378,7 @@ void check_change(const Model& model, std::span<State* const> states, const Mesh
       if (kept != in.vertex_slot.end() && !removed_vertex(v)) {
         p[static_cast<std::size_t>(a)] = row3(model.rest_positions, kept->second);
         tmp.counts.emplace_back(kept->second, +1);
+        tmp.added_tet_corners.push_back(kept->second);
         continue;
       }
       std::size_t k = 0;
@@ -370,6 +387,7 @@ void check_change(const Model& model, std::span<State* const> states, const Mesh
         refuse("added tet " + std::to_string(t.id) + " uses vertex " + std::to_string(v) + ", which is neither kept nor added");
       p[static_cast<std::size_t>(a)] = change.added_vertices[k].rest_position;
       used_new[k] = 1;
+      tmp.added_tet_corners.push_back(-1 - static_cast<int>(k));
     }
     const double volume = signed_volume(p[0], p[1], p[2], p[3]);
     if (!(std::isfinite(volume) && volume > 0.0)) {
@@ -928,11 +946,22 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     for (const auto& e : detail::kTetEdges) edge_set.insert(edge_key(k[e[0]], k[e[1]]));
   };
 
-  // removed tets: swap-removed (the last tet takes the slot)
-  for (const std::uint64_t id : change.removed_tets) {
-    const int t = in.tet_slot.at(id), last = model.n_tets() - 1;
+  // removed tets: unhooked from their corners and ids; the added tets take their slots (in place:
+  // nothing else moves, and the new tets stay where the old ones lay in memory), and those left over
+  // are swap-removed from the highest down (the last tet, a kept one, takes each), or the rest of the
+  // added tets appended
+  std::vector<int>& holes = tmp.holes;
+  holes.assign(tmp.removed_tet_slots.begin(), tmp.removed_tet_slots.end());
+  for (std::size_t j = 0; j < holes.size(); ++j) {
+    const int t = holes[j];
     touch_tet(t);
     for (int a = 0; a < 4; ++a) erase_value(in.vertex_tets[u(model.tets[4 * u(t) + u(a)])], t);
+    in.tet_slot.erase(change.removed_tets[j]);
+  }
+  std::sort(holes.begin(), holes.end());
+  const std::size_t filled = std::min(holes.size(), change.added_tets.size());
+  for (std::size_t j = holes.size(); j-- > filled;) {
+    const int t = holes[j], last = model.n_tets() - 1;
     if (t != last) {
       for (int a = 0; a < 4; ++a) replace_value(in.vertex_tets[u(model.tets[4 * u(last) + u(a)])], last, t);
       in.tet_slot[model.tet_ids[u(last)]] = t;
@@ -951,41 +980,53 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     }
     if (tet_springs || tet_fibres) swap_remove(model.fit_residuals, t, 1);
     if (!in.tet_row_weights.empty()) swap_remove(in.tet_row_weights, t, detail::kRowWeights);
-    in.tet_slot.erase(id);
     tet_slots.remove(t);
   }
 
-  // added tets: appended, with their rest data (fresh)
+  // added tets: in the freed slots, then appended, with their rest data (fresh)
+  const int first_new_vertex = model.n_vertices() - static_cast<int>(change.added_vertices.size());
   for (std::size_t j = 0; j < change.added_tets.size(); ++j) {
     const AddedTet& at = change.added_tets[j];
-    const int t = model.n_tets();
+    const bool reuse = j < filled;
+    const int t = reuse ? holes[j] : model.n_tets();
+    const int* corners = tmp.added_tet_corners.data() + 4 * j;
     std::array<int, 4> k;
-    for (int a = 0; a < 4; ++a) k[u(a)] = in.vertex_slot.at(at.vertices[u(a)]);
-    for (int a = 0; a < 4; ++a) {
-      model.tets.edit().push_back(k[u(a)]);
-      in.vertex_tets[u(k[u(a)])].push_back(t);
-    }
-    model.tet_volumes.edit().push_back(fresh.volumes[j]);
-    model.tet_ids.edit().push_back(at.id);
-    const auto append = [j](Buffer<double>& to, const std::vector<double>& from, std::size_t width) {
-      to.edit().insert(to.edit().end(), from.begin() + static_cast<std::ptrdiff_t>(width * j),
-                       from.begin() + static_cast<std::ptrdiff_t>(width * (j + 1)));
+    for (int a = 0; a < 4; ++a) k[u(a)] = corners[a] >= 0 ? corners[a] : first_new_vertex - 1 - corners[a];
+    // entries [width t, width (t + 1)) of `to` set to `from`'s (appended where t is the end)
+    const auto put = [t](auto& to, const auto* from, std::size_t width) {
+      auto& v = to.edit();
+      const std::size_t at = width * static_cast<std::size_t>(t);
+      if (v.size() == at)
+        v.insert(v.end(), from, from + width);
+      else
+        std::copy(from, from + width, v.begin() + static_cast<std::ptrdiff_t>(at));
     };
+    put(model.tets, k.data(), 4);
+    for (int a = 0; a < 4; ++a) in.vertex_tets[u(k[u(a)])].push_back(t);
+    put(model.tet_volumes, &fresh.volumes[j], 1);
+    put(model.tet_ids, &at.id, 1);
     if (tet_springs) {
-      append(model.tet_edge_stiffness, fresh.edge_stiffness, 6);
-      append(model.feature_stiffness, fresh.feature_stiffness, detail::kFeatureSprings);
-      append(model.feature_lengths, fresh.feature_lengths, detail::kFeatureSprings);
+      put(model.tet_edge_stiffness, fresh.edge_stiffness.data() + 6 * j, 6);
+      put(model.feature_stiffness, fresh.feature_stiffness.data() + detail::kFeatureSprings * j, detail::kFeatureSprings);
+      put(model.feature_lengths, fresh.feature_lengths.data() + detail::kFeatureSprings * j, detail::kFeatureSprings);
     }
     if (tet_fibres) {
-      append(model.fibre_stiffness, fresh.fibre_stiffness, detail::kFibres);
-      append(model.fibre_frames, fresh.fibre_frames, 9);
+      put(model.fibre_stiffness, fresh.fibre_stiffness.data() + detail::kFibres * j, detail::kFibres);
+      put(model.fibre_frames, fresh.fibre_frames.data() + 9 * j, 9);
     }
-    if (tet_springs || tet_fibres) model.fit_residuals.edit().push_back(fresh.residuals[j]);
-    if (tet_terms)
-      in.tet_row_weights.insert(in.tet_row_weights.end(), fresh.row_weights.begin() + static_cast<std::ptrdiff_t>(detail::kRowWeights * j),
-                                fresh.row_weights.begin() + static_cast<std::ptrdiff_t>(detail::kRowWeights * (j + 1)));
+    if (tet_springs || tet_fibres) put(model.fit_residuals, &fresh.residuals[j], 1);
+    if (tet_terms) {
+      struct Edit {  // (the incidence's weights are a plain vector)
+        std::vector<double>& v;
+        std::vector<double>& edit() { return v; }
+      } weights{in.tet_row_weights};
+      put(weights, fresh.row_weights.data() + detail::kRowWeights * j, detail::kRowWeights);
+    }
     in.tet_slot[at.id] = t;
-    tet_slots.add();
+    if (reuse)
+      tet_slots.replace(t);
+    else
+      tet_slots.add();
     touch_tet(t);
     model.next_tet_id = std::max(model.next_tet_id, at.id + 1);
   }
@@ -1031,49 +1072,82 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     tmp.kept_marks.mark(u(s));
     tmp.kept_index[u(s)] = static_cast<int>(e);
   };
+  // the springs of the touched edges: kept (their stiffness recomputed), gone (no tet left on the
+  // edge) or new; the new ones take the slots of the gone ones, as the tets do, and the gone ones left
+  // over are swap-removed from the highest down (the last spring takes each: if it is a kept one, its
+  // place in kept follows), or the rest of the new ones appended
+  std::vector<int>& gone = tmp.gone;
+  std::vector<std::uint64_t>& fresh_edges = tmp.fresh_edges;
+  gone.clear(), fresh_edges.clear(), tmp.fresh_volume.clear(), tmp.fresh_fitted.clear();
   for (const std::uint64_t key : edge_set.keys()) {  // in a deterministic order (that of the change)
     const int a = static_cast<int>(key >> 32), b = static_cast<int>(key & 0xffffffffu);
     double fitted = 0.0;
     const double volume = edge_volume(a, b, fitted);
-    int s = find_spring(a, b);
+    const int s = find_spring(a, b);
     if (volume < 0.0) {
-      if (s < 0) continue;
-      // no tet left on the edge: its spring goes, the last spring takes its slot
-      const int last = model.n_springs() - 1;
-      erase_value(in.vertex_springs[u(a)], s);
-      erase_value(in.vertex_springs[u(b)], s);
-      if (s != last)
-        for (int e = 0; e < 2; ++e) replace_value(in.vertex_springs[u(model.springs[2 * u(last) + u(e)])], last, s);
+      if (s >= 0) gone.push_back(s);
+    } else if (s < 0) {
+      fresh_edges.push_back(key);
+      tmp.fresh_volume.push_back(volume);
+      tmp.fresh_fitted.push_back(fitted);
+    } else {
+      keep(s, kept.size());
+      kept.push_back(s);
+      kept_volume.push_back(volume);
+      kept_fitted.push_back(fitted);
+    }
+  }
+  for (const int s : gone) {
+    erase_value(in.vertex_springs[u(model.springs[2 * u(s)])], s);
+    erase_value(in.vertex_springs[u(model.springs[2 * u(s) + 1])], s);
+  }
+  std::sort(gone.begin(), gone.end());
+  const std::size_t reused = std::min(gone.size(), fresh_edges.size());
+  for (std::size_t j = gone.size(); j-- > reused;) {
+    const int s = gone[j], last = model.n_springs() - 1;
+    if (s != last) {
+      for (int e = 0; e < 2; ++e) replace_value(in.vertex_springs[u(model.springs[2 * u(last) + u(e)])], last, s);
       if (tmp.kept_marks.marked(u(last)) && tmp.kept_index[u(last)] >= 0) {  // a kept spring moves to s
         const auto e = u(tmp.kept_index[u(last)]);
         kept[e] = s;
         tmp.kept_index[u(last)] = -1;
         keep(s, e);
       }
-      swap_remove(model.springs, s, 2);
-      swap_remove(model.spring_ids, s, 1);
-      swap_remove(model.rest_lengths, s, 1);
-      swap_remove(model.stiffness, s, 1);
-      swap_remove(model.damping, s, 1);
-      spring_slots.remove(s);
-      continue;
     }
-    if (s < 0) {
+    swap_remove(model.springs, s, 2);
+    swap_remove(model.spring_ids, s, 1);
+    swap_remove(model.rest_lengths, s, 1);
+    swap_remove(model.stiffness, s, 1);
+    swap_remove(model.damping, s, 1);
+    spring_slots.remove(s);
+  }
+  for (std::size_t j = 0; j < fresh_edges.size(); ++j) {
+    const int a = static_cast<int>(fresh_edges[j] >> 32), b = static_cast<int>(fresh_edges[j] & 0xffffffffu);
+    const double length = (row3(model.rest_positions, a) - row3(model.rest_positions, b)).norm();
+    int s;
+    if (j < reused) {
+      s = gone[j];
+      model.springs.edit()[2 * u(s)] = std::min(a, b);
+      model.springs.edit()[2 * u(s) + 1] = std::max(a, b);
+      model.spring_ids.edit()[u(s)] = model.next_spring_id++;
+      model.rest_lengths.edit()[u(s)] = length;
+      spring_slots.replace(s);
+    } else {
       s = model.n_springs();
       model.springs.edit().push_back(std::min(a, b));
       model.springs.edit().push_back(std::max(a, b));
       model.spring_ids.edit().push_back(model.next_spring_id++);
-      model.rest_lengths.edit().push_back((row3(model.rest_positions, a) - row3(model.rest_positions, b)).norm());
+      model.rest_lengths.edit().push_back(length);
       model.stiffness.edit().push_back(0.0);
       model.damping.edit().push_back(0.0);
-      in.vertex_springs[u(a)].push_back(s);
-      in.vertex_springs[u(b)].push_back(s);
       spring_slots.add();
     }
+    in.vertex_springs[u(a)].push_back(s);
+    in.vertex_springs[u(b)].push_back(s);
     keep(s, kept.size());
     kept.push_back(s);
-    kept_volume.push_back(volume);
-    kept_fitted.push_back(fitted);
+    kept_volume.push_back(tmp.fresh_volume[j]);
+    kept_fitted.push_back(tmp.fresh_fitted[j]);
   }
   std::vector<int>& damping = tmp.damping;  // springs whose damping follows, each once
   damping.clear();

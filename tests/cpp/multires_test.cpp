@@ -283,6 +283,31 @@ constexpr int kSanitizedCheckScale = 5;
 constexpr int kSanitizedCheckScale = 1;
 #endif
 
+// The slots a change reports (ChangeMaps) against the element ids before and after it: a kept
+// element is where its move says, or where it was; a removed slot held a removed id and an added one
+// holds a new id (a slot may be both: a new element in a removed one's place).
+void expect_slot_changes(const std::vector<std::uint64_t>& before, const Buffer<std::uint64_t>& now, const SlotChanges& c,
+                         const std::set<std::uint64_t>& removed_ids, const std::set<std::uint64_t>& added_ids, const char* what) {
+  std::vector<int> origin(now.size(), -2);  // slot now -> slot before (-1: new)
+  for (std::size_t i = 0; i < origin.size(); ++i) origin[i] = static_cast<int>(i);
+  for (const int a : c.added) origin.at(static_cast<std::size_t>(a)) = -1;
+  for (const auto& [b, n] : c.moved) origin.at(static_cast<std::size_t>(n)) = b;
+  std::set<std::uint64_t> removed, added;
+  for (const int r : c.removed) removed.insert(before.at(static_cast<std::size_t>(r)));
+  for (std::size_t i = 0; i < origin.size(); ++i) {
+    if (origin[i] < 0)
+      added.insert(now[i]);
+    else
+      ASSERT_EQ(now[i], before.at(static_cast<std::size_t>(origin[i]))) << what << " slot " << i << " holds another element";
+  }
+  EXPECT_EQ(now.size() + c.removed.size(), before.size() + c.added.size()) << what;
+  if (!removed_ids.empty() || !added_ids.empty()) {
+    EXPECT_EQ(removed, removed_ids) << what << " removed";
+    EXPECT_EQ(added, added_ids) << what << " added";
+  }
+  for (const std::uint64_t id : added) EXPECT_FALSE(std::count(before.begin(), before.end(), id)) << what << " id not new";
+}
+
 // Checks every check_every operations (VISCERA_CHECK_EVERY=1 in the environment: after each one;
 // 5 times less often under a sanitizer).
 Property run_random(const TetMesh& mesh, std::uint64_t seed, long successes, int check_every,
@@ -309,10 +334,24 @@ Property run_random(const TetMesh& mesh, std::uint64_t seed, long successes, int
   std::set<std::uint64_t> seen_vertices(model.vertex_ids.begin(), model.vertex_ids.end());
   std::set<std::uint64_t> seen_tets(model.tet_ids.begin(), model.tet_ids.end());
   std::set<std::uint64_t> reference(model.vertex_ids.begin(), model.vertex_ids.end());
-  multires.on_change = [&](const MeshChange& change, const ChangeMaps&) {
+  // the ids before each change, for its maps
+  std::vector<std::uint64_t> vertex_ids(model.vertex_ids.begin(), model.vertex_ids.end());
+  std::vector<std::uint64_t> tet_ids(model.tet_ids.begin(), model.tet_ids.end());
+  std::vector<std::uint64_t> spring_ids(model.spring_ids.begin(), model.spring_ids.end());
+  multires.on_change = [&](const MeshChange& change, const ChangeMaps& maps) {
     for (const AddedVertex& v : change.added_vertices) EXPECT_TRUE(seen_vertices.insert(v.id).second) << "vertex id reused";
     for (const AddedTet& t : change.added_tets) EXPECT_TRUE(seen_tets.insert(t.id).second) << "tet id reused";
     for (const std::uint64_t v : change.removed_vertices) EXPECT_FALSE(reference.count(v)) << "reference vertex removed";
+    std::set<std::uint64_t> added_vertices, added_tets;
+    for (const AddedVertex& v : change.added_vertices) added_vertices.insert(v.id);
+    for (const AddedTet& t : change.added_tets) added_tets.insert(t.id);
+    expect_slot_changes(vertex_ids, model.vertex_ids, maps.vertices, {change.removed_vertices.begin(), change.removed_vertices.end()},
+                        added_vertices, "vertex");
+    expect_slot_changes(tet_ids, model.tet_ids, maps.tets, {change.removed_tets.begin(), change.removed_tets.end()}, added_tets, "tet");
+    expect_slot_changes(spring_ids, model.spring_ids, maps.springs, {}, {}, "spring");
+    vertex_ids.assign(model.vertex_ids.begin(), model.vertex_ids.end());
+    tet_ids.assign(model.tet_ids.begin(), model.tet_ids.end());
+    spring_ids.assign(model.spring_ids.begin(), model.spring_ids.end());
   };
   std::mt19937_64 rng(seed);
   std::uniform_real_distribution<double> u(0.0, 0.1);

@@ -101,9 +101,13 @@ def test_bench_refine_prints_json_for_a_rule():
         assert g["insertions"] == 500
         assert 0 < g["longest_lock_median_us"] <= g["longest_lock_max_us"] and g["first_longest_lock_us"] <= g["longest_lock_max_us"]
     assert growth["reserved"]["reserve_ms"] > 0 and "reserve_ms" not in growth["no_reserve"]
-    result = viscera("bench", "refine", "--n", "3", "--samples", "20", "--repeats", "1", "--growth", "0")
+    assert "churn" not in figures  # (by default)
+    result = viscera("bench", "refine", "--n", "3", "--samples", "20", "--repeats", "1", "--growth", "0", "--churn", "30")
     assert result.returncode == 0, result.stderr
-    assert "growth" not in json.loads(result.stdout)
+    figures = json.loads(result.stdout)
+    assert "growth" not in figures
+    churn = figures["churn"]
+    assert 0 < churn["pairs"] <= 30 and churn["step_us_fresh"] > 0 and churn["ratio"] == churn["step_us_after"] / churn["step_us_fresh"]
 
 
 def test_bench_step_times_vertex_orders_side_by_side():
