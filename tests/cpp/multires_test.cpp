@@ -934,10 +934,12 @@ TEST(RelaxVertices, LetsAWaitingStepInBetween) {
   });
   while (steps == 0) std::this_thread::yield();
   // (a whole relaxation takes milliseconds, so the stepper comes to wait in it; tried a few times in
-  // case the scheduler kept it off the processor throughout)
+  // case the scheduler kept it off the processor throughout, or took so long to hand the lock over that
+  // the slices, which last at least as long as the last hand-over, were few: 2 holds of 3.8 ms in all
+  // in 3 of 8 runs here while a build kept both cores busy)
   LockHolds holds;
   long beside = 0;
-  for (int attempt = 0; attempt < 5 && beside < 3; ++attempt) {
+  for (int attempt = 0; attempt < 10 && (beside < 3 || holds.count <= 2); ++attempt) {
     const long start = steps;
     holds = relax_vertices(model, states, s.added_vertices, at_rest, 8);
     beside = steps - start;
