@@ -4,6 +4,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdlib>
 #include <map>
@@ -305,7 +306,9 @@ void expect_slot_changes(const std::vector<std::uint64_t>& before, const Buffer<
     EXPECT_EQ(removed, removed_ids) << what << " removed";
     EXPECT_EQ(added, added_ids) << what << " added";
   }
-  for (const std::uint64_t id : added) EXPECT_FALSE(std::count(before.begin(), before.end(), id)) << what << " id not new";
+  // (ids are handed out in order: a new one is above every id before)
+  const std::uint64_t highest = before.empty() ? 0 : *std::max_element(before.begin(), before.end());
+  for (const std::uint64_t id : added) EXPECT_GT(id, highest) << what << " id not new";
 }
 
 // Checks every check_every operations (VISCERA_CHECK_EVERY=1 in the environment: after each one;
