@@ -56,9 +56,15 @@ class Buffer {
 
   // The storage, for a change in place (a local mesh change grows, shrinks and edits arrays so).
   // Views taken before keep the old memory, unchanged: if any exists the values move to new storage
-  // first (a copy), so that a view never sees memory that is being resized or rewritten.
+  // first (a copy, with the room the old storage had: what reserve() made stays made), so that a view
+  // never sees memory that is being resized or rewritten.
   std::vector<T>& edit() {
-    if (data_.use_count() > 1) data_ = std::make_shared<std::vector<T>>(*data_);
+    if (data_.use_count() > 1) {
+      auto copy = std::make_shared<std::vector<T>>();
+      copy->reserve(data_->capacity());
+      copy->assign(data_->begin(), data_->end());
+      data_ = std::move(copy);
+    }
     return *data_;
   }
 

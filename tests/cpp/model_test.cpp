@@ -34,6 +34,23 @@ int spring_of(const Model& m, int i, int j) {
   return -1;
 }
 
+// A view keeps the memory it reads: an edit moves the values to new storage, and that storage keeps
+// the room the old one had (a reserve() stays made, and the change that follows does not copy again).
+TEST(Buffer, AnEditUnderAViewCopiesAndKeepsTheRoom) {
+  Buffer<double> b(std::vector<double>{1.0, 2.0, 3.0});
+  b.edit().reserve(1000);
+  const double* reserved = b.data();
+  const std::shared_ptr<const void> view = b.keep_alive();
+  b.edit().push_back(4.0);
+  EXPECT_NE(b.data(), reserved);  // (moved away from the view's memory)
+  EXPECT_EQ(static_cast<const std::vector<double>*>(view.get())->size(), 3u);
+  EXPECT_GE(b.edit().capacity(), 1000u);
+  const double* moved = b.data();
+  for (int i = 0; i < 900; ++i) b.edit().push_back(i);
+  EXPECT_EQ(b.data(), moved);  // no copy for the growth the room holds
+  EXPECT_EQ(b[3], 4.0);
+}
+
 TEST(Model, RulesOnOneTetByHand) {
   const double a = 0.01, D = 1200.0, E = 5.0e4, V = a * a * a / 6.0;
   const TetMesh mesh = corner_tet(a);
