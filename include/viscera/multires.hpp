@@ -106,7 +106,9 @@ class Multiresolution {
   Multiresolution(Model& model, std::vector<State*> states = {}, const LiveMeshOptions& mesh_options = {},
                   const TransferOptions& transfer = {});
 
-  // States carried through every change (each must be sized for the model's current topology).
+  // States carried through every change (each must be sized for the model's current topology). An
+  // attached state gets the room the model's arrays have (after reserve(): no change up to that size
+  // copies its arrays either), except in an array a view holds (that one's first growth copies it).
   void attach(State& state);
   void detach(const State& state);
   std::vector<State*> states() const;

@@ -125,7 +125,9 @@ class Multiresolution:
 
     # states
     def attach(self, state):
-        """Carries state through every later change (it must be sized for the model's topology)."""
+        """Carries state through every later change (it must be sized for the model's topology). It gets
+        the room :meth:`reserve` made in the model's arrays, except in an array a view holds (that one is
+        copied at its first growth)."""
         self._impl.attach(state)
         if all(s is not state for s in self._states):
             self._states.append(state)

@@ -279,6 +279,14 @@ void Multiresolution::attach(State& state) {
       const auto state_guard = lock_ahead(state.lock);
       if (!detail::sized_for(model_, state))
         throw std::invalid_argument("attach: the state was sized for another model or topology (reset it first)");
+      // the room the model's arrays have (a reserve() before), so that the first change does not copy
+      // this state's arrays under the model's lock; not for an array a view holds (it would move under
+      // the view, in the same topology: that one's first growth copies it, as before)
+      const std::size_t nv = model_.rest_positions.capacity() / 3, ns = model_.stiffness.capacity();
+      for (Buffer<double>* b : {&state.positions, &state.velocities, &state.external_forces}) b->reserve_unviewed(3 * nv);
+      for (Buffer<double>* b : state.work.vertex_buffers()) b->reserve_unviewed(3 * nv);
+      state.work.spring_directions.reserve_unviewed(3 * ns);
+      state.work.spring_lengths.reserve_unviewed(ns);
     }
     states_.push_back(&state);
   }

@@ -815,6 +815,35 @@ TEST(Reserve, ChangesUpToTheReservedSizeMoveNoArray) {
   EXPECT_THROW(reserve(reserved.model, states, 10, 10), std::invalid_argument);
 }
 
+// A state attached after reserve() gets the room too: changes up to the reserved size move none of
+// its arrays; one that a view holds is left as it is (reserving it would move it under the view).
+TEST(Reserve, AStateAttachedLaterGetsTheRoom) {
+  const TetMesh mesh = box(3);
+  Model model = make_model(mesh, base_fixed(mesh));
+  State first(model);
+  Multiresolution multires(model, {&first});
+  const int nv = model.n_vertices();
+  multires.reserve(3L * nv, 20L * model.n_tets());
+  State later(model), viewed(model);
+  const std::shared_ptr<const void> view = viewed.velocities.keep_alive();
+  const std::size_t viewed_room = viewed.velocities.capacity();
+  multires.attach(later);
+  multires.attach(viewed);
+  EXPECT_EQ(viewed.velocities.capacity(), viewed_room);
+  const auto arrays = [&] {
+    return std::vector<const void*>{later.positions.data(), later.velocities.data(), later.external_forces.data(),
+                                    later.work.force.data(), later.work.spring_directions.data(), later.work.spring_lengths.data(),
+                                    viewed.positions.data()};
+  };
+  const std::vector<const void*> before = arrays();
+  const OperationStats s = insert_random(multires, 3 * nv / 2, 0.005, 0.095, 23);
+  ASSERT_GE(s.inserted + s.split, nv);
+  ASSERT_LE(model.n_vertices(), 3 * nv);
+  EXPECT_EQ(arrays(), before);
+  EXPECT_EQ(later.topology_id, model.topology_id);
+  validate(model);
+}
+
 // A reserve that cannot fit in the machine's memory is refused before any array moves (it would
 // fail part of the way, or leave pages to run the system out of memory later): the model and the
 // state keep their topology, and the live mesh goes on.
