@@ -838,6 +838,53 @@ bool compute_new_tets(const Model& model, const MeshChange& change, NewTets& out
   return true;
 }
 
+// New storage for the states' arrays that a change grows past their room, allocated and touched
+// before the change takes the model's lock exclusively, to be swapped in under it (a state's values
+// copied in first; its work arrays' contents need not survive a change): a growth that allocated
+// and touched the pages of each under the lock was most of a growing change's hold (about 4 ms a
+// state at box20's first insertion, where the model's arrays, built by appending, had room). The old
+// storage goes with this, after the locks.
+constexpr std::size_t kStateArrays = 16;  // positions, velocities, external forces; 11 per-vertex work arrays and 2 per-spring
+constexpr std::size_t kValueArrays = 3;   // (the first 3: their values kept)
+std::array<Buffer<double>*, kStateArrays> state_arrays(State& s) {
+  std::array<Buffer<double>*, kStateArrays> out;
+  out[0] = &s.positions, out[1] = &s.velocities, out[2] = &s.external_forces;
+  const auto vertex = s.work.vertex_buffers();
+  std::copy(vertex.begin(), vertex.end(), out.begin() + kValueArrays);
+  out[14] = &s.work.spring_directions;
+  out[15] = &s.work.spring_lengths;
+  return out;
+}
+std::size_t state_array_size(std::size_t array, std::size_t vertices, std::size_t springs) {
+  return array < 14 ? 3 * vertices : array == 14 ? 3 * springs : springs;
+}
+struct ScratchRoom {
+  std::vector<std::vector<double>> storage;  // state s, array a at s * kStateArrays + a (empty: none)
+};
+// Reads the capacities with each state's lock held (briefly), and allocates without it.
+void prepare_state_room(const Model& model, std::span<State* const> states, const MeshChange& change, ScratchRoom& room) {
+  // at most this many vertices and springs after the change (a new tet adds at most 6 edges)
+  const std::size_t nv = static_cast<std::size_t>(model.n_vertices()) + change.added_vertices.size();
+  const std::size_t ns = static_cast<std::size_t>(model.n_springs()) + 6 * change.added_tets.size();
+  std::vector<std::size_t> capacities(states.size() * kStateArrays, 0);
+  {
+    const auto guards = detail::lock_states_ahead(states);
+    for (std::size_t s = 0; s < states.size(); ++s)
+      if (states[s] != nullptr) {
+        const auto arrays = state_arrays(*states[s]);
+        for (std::size_t a = 0; a < kStateArrays; ++a) capacities[s * kStateArrays + a] = arrays[a]->capacity();
+      }
+  }
+  room.storage.resize(capacities.size());
+  for (std::size_t k = 0; k < capacities.size(); ++k) {
+    const std::size_t need = state_array_size(k % kStateArrays, nv, ns);
+    if (states[k / kStateArrays] == nullptr || capacities[k] >= need) continue;
+    std::vector<double>& v = room.storage[k];
+    v.reserve(std::max(need, 2 * capacities[k]));
+    v.resize(need);  // (the pages touched here)
+  }
+}
+
 }  // namespace
 
 void TransferOptions::validate() const {
@@ -853,10 +900,12 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   // under the exclusive lock if another change came between
   NewTets fresh;
   Targets relaxed;
+  ScratchRoom room;  // (before the guards: freed after them)
   double targets_microseconds = 0.0;
   {
     std::shared_lock shared_guard(model.lock);
     compute_new_tets(model, change, fresh);
+    prepare_state_room(model, states, change, room);
     if (options.transfer == Transfer::relax) {
       const auto guards = detail::lock_states_ahead(states);
       const auto held = std::chrono::steady_clock::now();
@@ -875,6 +924,19 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     throw std::logic_error("apply_change: the new tets' rest data failed after the change's checks passed");
   if ((relaxed.topology == 0 || relaxed.topology != model.topology_id) && !compute_targets(model, states, change, options, relaxed))
     throw std::logic_error("apply_change: the relaxation's targets failed after the change's checks passed");
+  // the change goes ahead: the states' arrays that it grows past their room take the storage made
+  // for them (prepare_state_room), with their values, before they grow
+  for (std::size_t s = 0; s < states.size() && !room.storage.empty(); ++s) {
+    const auto arrays = state_arrays(*states[s]);
+    for (std::size_t a = 0; a < kStateArrays; ++a) {
+      std::vector<double>& grown = room.storage[s * kStateArrays + a];
+      if (grown.capacity() == 0) continue;
+      std::vector<double>& v = arrays[a]->edit();
+      if (grown.capacity() <= v.capacity()) continue;
+      if (a < kValueArrays) grown.assign(v.begin(), v.end());  // (within its room: no allocation)
+      v.swap(grown);  // (the old storage freed with `room`, after the locks)
+    }
+  }
   std::vector<Eigen::Vector3d>& targets = relaxed.vertices;
   std::vector<std::uint64_t>& ring_ids = relaxed.ring;
   std::vector<Eigen::Vector3d>& ring_targets = relaxed.ring_targets;
