@@ -70,6 +70,8 @@ class IdMap {
     size_ = 0;
     shift_ = 64;
   }
+  // whether n entries fit without rehashing
+  bool has_room(std::size_t n) const { return 2 * n <= slots_.size(); }
   // room for n entries without rehashing
   void reserve(std::size_t n) {
     if (2 * n > slots_.size()) rehash(std::bit_ceil(std::max<std::size_t>(2 * n, 16)));

@@ -104,6 +104,7 @@ Scales reference_scales(const TetMesh& reference, const ModelOptions& options);
 class MaxTree {
  public:
   std::size_t size() const { return size_; }
+  std::size_t capacity() const { return capacity_; }
   double operator[](std::size_t i) const { return tree_[capacity_ + i]; }
   double max() const { return size_ ? tree_[1] : 0.0; }
   void clear() { tree_.clear(), capacity_ = 0, size_ = 0; }

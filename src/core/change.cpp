@@ -858,11 +858,11 @@ std::array<Buffer<double>*, kStateArrays> state_arrays(State& s) {
 std::size_t state_array_size(std::size_t array, std::size_t vertices, std::size_t springs) {
   return array < 14 ? 3 * vertices : array == 14 ? 3 * springs : springs;
 }
-struct ScratchRoom {
+struct StateRoom {
   std::vector<std::vector<double>> storage;  // state s, array a at s * kStateArrays + a (empty: none)
 };
 // Reads the capacities with each state's lock held (briefly), and allocates without it.
-void prepare_state_room(const Model& model, std::span<State* const> states, const MeshChange& change, ScratchRoom& room) {
+void prepare_state_room(const Model& model, std::span<State* const> states, const MeshChange& change, StateRoom& room) {
   // at most this many vertices and springs after the change (a new tet adds at most 6 edges)
   const std::size_t nv = static_cast<std::size_t>(model.n_vertices()) + change.added_vertices.size();
   const std::size_t ns = static_cast<std::size_t>(model.n_springs()) + 6 * change.added_tets.size();
@@ -885,6 +885,75 @@ void prepare_state_room(const Model& model, std::span<State* const> states, cons
   }
 }
 
+// f(array, elements) for each per-element array of the model and its incidence that holds values
+// (those the model's rules leave empty are skipped), `elements` its size for nv vertices, nt tets and
+// ns springs; not the incidence's lists, id maps and trees.
+template <class F>
+void for_each_model_array(Model& model, std::size_t nv, std::size_t nt, std::size_t ns, const F& f) {
+  Incidence& in = model.incidence;
+  const auto room = [&](auto& array, std::size_t n, std::size_t width) {
+    if (array.size() != 0) f(array, n * width);
+  };
+  room(model.rest_positions, nv, 3), room(model.masses, nv, 1), room(model.inverse_masses, nv, 1);
+  room(model.fixed, nv, 1), room(model.vertex_ids, nv, 1);
+  room(model.tets, nt, 4), room(model.tet_volumes, nt, 1), room(model.tet_ids, nt, 1);
+  room(model.tet_edge_stiffness, nt, 6), room(model.feature_stiffness, nt, detail::kFeatureSprings);
+  room(model.feature_lengths, nt, detail::kFeatureSprings), room(model.fibre_stiffness, nt, detail::kFibres);
+  room(model.fibre_frames, nt, 9), room(model.fit_residuals, nt, 1);
+  room(model.springs, ns, 2), room(model.spring_ids, ns, 1), room(model.rest_lengths, ns, 1);
+  room(model.stiffness, ns, 1), room(model.damping, ns, 1);
+  room(in.row_scale, nv, 1), room(in.tet_row_weights, nt, detail::kRowWeights);
+}
+
+// Grown copies of the model's arrays, id maps and trees that a change would grow past their room,
+// made before it takes the model's lock exclusively (under it shared: no other thread writes them)
+// and swapped in under it if no other change came between (the same topology, so the same values):
+// a growth copied the whole array under the lock (an array doubled at once, all the tet arrays near
+// the same change: 4.5 ms at once on box20). The old storage goes with this, after the locks.
+struct ModelRoom {
+  std::uint64_t topology = 0;
+  std::vector<std::function<void()>> swaps;  // each swaps one grown copy in
+};
+template <class T>
+std::vector<T>& storage_of(Buffer<T>& b) {
+  return b.edit();
+}
+template <class T>
+std::vector<T>& storage_of(std::vector<T>& v) {
+  return v;
+}
+void prepare_model_room(Model& model, const MeshChange& change, ModelRoom& room) {
+  room = ModelRoom{};
+  if (!model.incidence.built) return;  // (the first change builds the incidence under the lock)
+  Incidence& in = model.incidence;
+  // at most this many elements after the change (a new tet adds at most 6 edges)
+  const std::size_t nv = static_cast<std::size_t>(model.n_vertices()) + change.added_vertices.size();
+  const std::size_t nt = static_cast<std::size_t>(model.n_tets()) + change.added_tets.size();
+  const std::size_t ns = static_cast<std::size_t>(model.n_springs()) + 6 * change.added_tets.size();
+  for_each_model_array(model, nv, nt, ns, [&](auto& array, std::size_t need) {
+    if (array.capacity() >= need) return;
+    using T = std::remove_cvref_t<decltype(*array.data())>;
+    auto copy = std::make_shared<std::vector<T>>();
+    copy->reserve(std::max(need, 2 * array.capacity()));
+    copy->assign(array.begin(), array.end());
+    room.swaps.push_back([&array, copy] {
+      std::vector<T>& v = storage_of(array);
+      if (copy->size() == v.size() && copy->capacity() > v.capacity()) v.swap(*copy);
+    });
+  });
+  const auto grow = [&](auto& object, std::size_t need, bool has_room) {
+    if (has_room) return;
+    auto copy = std::make_shared<std::remove_reference_t<decltype(object)>>(object);
+    copy->reserve(std::max<std::size_t>(need, 2 * object.size()));
+    room.swaps.push_back([&object, copy] { std::swap(object, *copy); });
+  };
+  grow(in.row_stiffness, nv, in.row_stiffness.capacity() >= nv);
+  grow(in.row_damping, nv, in.row_damping.capacity() >= nv);
+  grow(in.vertex_slot, nv, in.vertex_slot.has_room(nv));
+  grow(in.tet_slot, nt, in.tet_slot.has_room(nt));
+  room.topology = model.topology_id;
+}
+
 }  // namespace
 
 void TransferOptions::validate() const {
@@ -900,11 +969,13 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   // under the exclusive lock if another change came between
   NewTets fresh;
   Targets relaxed;
-  ScratchRoom room;  // (before the guards: freed after them)
+  StateRoom room;  // (these two before the guards: freed after them)
+  ModelRoom model_room;
   double targets_microseconds = 0.0;
   {
     std::shared_lock shared_guard(model.lock);
     compute_new_tets(model, change, fresh);
+    prepare_model_room(model, change, model_room);
     prepare_state_room(model, states, change, room);
     if (options.transfer == Transfer::relax) {
       const auto guards = detail::lock_states_ahead(states);
@@ -924,8 +995,11 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     throw std::logic_error("apply_change: the new tets' rest data failed after the change's checks passed");
   if ((relaxed.topology == 0 || relaxed.topology != model.topology_id) && !compute_targets(model, states, change, options, relaxed))
     throw std::logic_error("apply_change: the relaxation's targets failed after the change's checks passed");
-  // the change goes ahead: the states' arrays that it grows past their room take the storage made
+  // the change goes ahead: the model's arrays that it grows past their room take their grown copies
+  // (prepare_model_room), where nothing changed them since, and the states' arrays take the storage made
   // for them (prepare_state_room), with their values, before they grow
+  if (model_room.topology == model.topology_id)
+    for (const auto& swap : model_room.swaps) swap();
   for (std::size_t s = 0; s < states.size() && !room.storage.empty(); ++s) {
     const auto arrays = state_arrays(*states[s]);
     for (std::size_t a = 0; a < kStateArrays; ++a) {
@@ -1404,16 +1478,8 @@ void reserve(Model& model, std::span<State* const> states, long vertices, long t
     const auto room = [&](auto& array, std::size_t n, std::size_t width) {
       if (array.size() != 0) f(array, n * width);
     };
-    room(model.rest_positions, nv, 3), room(model.masses, nv, 1), room(model.inverse_masses, nv, 1);
-    room(model.fixed, nv, 1), room(model.vertex_ids, nv, 1);
-    room(model.tets, nt, 4), room(model.tet_volumes, nt, 1), room(model.tet_ids, nt, 1);
-    room(model.tet_edge_stiffness, nt, 6), room(model.feature_stiffness, nt, detail::kFeatureSprings);
-    room(model.feature_lengths, nt, detail::kFeatureSprings), room(model.fibre_stiffness, nt, detail::kFibres);
-    room(model.fibre_frames, nt, 9), room(model.fit_residuals, nt, 1);
-    room(model.springs, ns, 2), room(model.spring_ids, ns, 1), room(model.rest_lengths, ns, 1);
-    room(model.stiffness, ns, 1), room(model.damping, ns, 1);
-    room(in.vertex_tets, nv, 1), room(in.vertex_springs, nv, 1), room(in.row_scale, nv, 1);
-    room(in.tet_row_weights, nt, detail::kRowWeights);
+    for_each_model_array(model, nv, nt, ns, f);
+    room(in.vertex_tets, nv, 1), room(in.vertex_springs, nv, 1);
     for (State* s : states) {
       room(s->positions, nv, 3), room(s->velocities, nv, 3), room(s->external_forces, nv, 3);
       for (Buffer<double>* b : s->work.vertex_buffers()) room(*b, nv, 3);
