@@ -91,10 +91,12 @@ struct TransferOptions {
 
 // Makes room in every array of the model, its incidence and the given states for a mesh of up to
 // `vertices` vertices and `tets` tets (springs: as many per tet as now, and a tenth more), so that
-// changes up to that size never grow an array. An array that grows past its room is copied whole
-// to new memory (twice the room) inside the change's exclusive part, all the tet arrays at once, and
-// a stepping thread waits for it: 7-9 ms at the first insertion into box20's 103655 tets on this
-// project's machine (viscera bench refine, its growth). Call it before the loop, for
+// changes up to that size never grow an array. Without it, a change that grows arrays past their room
+// makes their new memory before its exclusive part (grown copies of the model's arrays, touched
+// storage for the states'), but copies the states' positions, velocities and forces into it inside
+// that part, and a stepping thread waits for that: 1.3-1.4 ms at the first insertion into box20's
+// 103655 tets with 2 states on this project's machine, against 0.1-0.3 ms with reserve (viscera bench
+// refine, its growth; 9-12 ms when the whole growth was inside). Call it before the loop, for
 // the largest mesh the simulation will reach; it never shrinks an array (sizes below the current
 // ones change nothing). Builds the incidence if no change has yet. Takes the model's lock and each
 // state's exclusively. The arrays may move, so the model and the given states get a new topology_id,

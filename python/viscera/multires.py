@@ -253,10 +253,11 @@ class Multiresolution:
     def reserve(self, vertices, tets):
         """Makes room in the model's and every attached state's arrays for a mesh of up to ``vertices``
         vertices and ``tets`` tets (springs: as many per tet as now, and a tenth more), so that no change
-        up to that size grows an array. An array that grows past its room is copied whole to new memory
-        while the change holds the model's lock exclusively, and a stepping thread waits for it: 7-9 ms
-        at the first insertion into a 1e5-tet mesh on this project's machine (``viscera bench refine``,
-        its ``growth``). Call it before the simulation's loop, for the largest mesh it will reach; it never
+        up to that size grows an array. Without it, a change that grows arrays makes their new memory
+        before it holds the model's lock exclusively, but copies the states' positions, velocities and
+        forces under it, and a stepping thread waits for that: 1.3-1.4 ms at the first insertion into a
+        1e5-tet mesh with 2 states on this project's machine, against 0.1-0.3 ms with it
+        (``viscera bench refine``, its ``growth``). Call it before the simulation's loop, for the largest mesh it will reach; it never
         shrinks an array. The arrays may move, so views taken before go stale (a new topology, as after
         :meth:`renumber`; a recorded change has no ids and no maps). ValueError for a negative size,
         above 1e8 vertices or 1e9 tets, or room that would not fit in the machine's memory; MemoryError
