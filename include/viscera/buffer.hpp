@@ -71,10 +71,9 @@ class Buffer {
   // How many values the storage holds room for.
   std::size_t capacity() const { return data_->capacity(); }
   // Room for n values, where no view holds the storage (then nothing anyone holds moves); one that a
-  // view holds is left as it is. Returns whether there is room for n now.
-  bool reserve_unviewed(std::size_t n) {
+  // view holds is left as it is.
+  void reserve_unviewed(std::size_t n) {
     if (data_.use_count() == 1) data_->reserve(n);
-    return data_->capacity() >= n;
   }
 
   // Sets every entry to value, in place (views see the change).

@@ -844,37 +844,27 @@ bool compute_new_tets(const Model& model, const MeshChange& change, NewTets& out
 // and touched the pages of each under the lock was most of a growing change's hold (about 4 ms a
 // state at box20's first insertion, where the model's arrays, built by appending, had room). The old
 // storage goes with this, after the locks.
-constexpr std::size_t kStateArrays = 16;  // positions, velocities, external forces; 11 per-vertex work arrays and 2 per-spring
-constexpr std::size_t kValueArrays = 3;   // (the first 3: their values kept)
-std::array<Buffer<double>*, kStateArrays> state_arrays(State& s) {
-  std::array<Buffer<double>*, kStateArrays> out;
-  out[0] = &s.positions, out[1] = &s.velocities, out[2] = &s.external_forces;
-  const auto vertex = s.work.vertex_buffers();
-  std::copy(vertex.begin(), vertex.end(), out.begin() + kValueArrays);
-  out[14] = &s.work.spring_directions;
-  out[15] = &s.work.spring_lengths;
-  return out;
-}
-std::size_t state_array_size(std::size_t array, std::size_t vertices, std::size_t springs) {
-  return array < 14 ? 3 * vertices : array == 14 ? 3 * springs : springs;
-}
+using detail::kStateArrays, detail::kValueArrays, detail::state_arrays, detail::state_array_size;
 struct StateRoom {
   std::vector<std::vector<double>> storage;  // state s, array a at s * kStateArrays + a (empty: none)
 };
-// Reads the capacities with each state's lock held (briefly), and allocates without it.
-void prepare_state_room(const Model& model, std::span<State* const> states, const MeshChange& change, StateRoom& room) {
+// The capacities of the states' arrays (state s, array a at s * kStateArrays + a; 0 for a null
+// state), read with their locks held.
+std::vector<std::size_t> state_capacities(std::span<State* const> states) {
+  std::vector<std::size_t> capacities(states.size() * kStateArrays, 0);
+  for (std::size_t s = 0; s < states.size(); ++s)
+    if (states[s] != nullptr) {
+      const auto arrays = state_arrays(*states[s]);
+      for (std::size_t a = 0; a < kStateArrays; ++a) capacities[s * kStateArrays + a] = arrays[a]->capacity();
+    }
+  return capacities;
+}
+// Allocates (without the states' locks) the storage of each array whose capacity is short of the change.
+void prepare_state_room(const Model& model, std::span<State* const> states, const MeshChange& change,
+                        const std::vector<std::size_t>& capacities, StateRoom& room) {
   // at most this many vertices and springs after the change (a new tet adds at most 6 edges)
   const std::size_t nv = static_cast<std::size_t>(model.n_vertices()) + change.added_vertices.size();
   const std::size_t ns = static_cast<std::size_t>(model.n_springs()) + 6 * change.added_tets.size();
-  std::vector<std::size_t> capacities(states.size() * kStateArrays, 0);
-  {
-    const auto guards = detail::lock_states_ahead(states);
-    for (std::size_t s = 0; s < states.size(); ++s)
-      if (states[s] != nullptr) {
-        const auto arrays = state_arrays(*states[s]);
-        for (std::size_t a = 0; a < kStateArrays; ++a) capacities[s * kStateArrays + a] = arrays[a]->capacity();
-      }
-  }
   room.storage.resize(capacities.size());
   for (std::size_t k = 0; k < capacities.size(); ++k) {
     const std::size_t need = state_array_size(k % kStateArrays, nv, ns);
@@ -976,14 +966,18 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     std::shared_lock shared_guard(model.lock);
     compute_new_tets(model, change, fresh);
     prepare_model_room(model, change, model_room);
-    prepare_state_room(model, states, change, room);
-    if (options.transfer == Transfer::relax) {
+    std::vector<std::size_t> capacities;
+    {  // (one hold of the states' locks)
       const auto guards = detail::lock_states_ahead(states);
       const auto held = std::chrono::steady_clock::now();
-      compute_targets(model, states, change, options, relaxed);
-      if (!guards.empty())
-        targets_microseconds = std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - held).count();
+      capacities = state_capacities(states);
+      if (options.transfer == Transfer::relax) {
+        compute_targets(model, states, change, options, relaxed);
+        if (!guards.empty())
+          targets_microseconds = std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - held).count();
+      }
     }
+    prepare_state_room(model, states, change, capacities, room);
   }
   std::unique_lock model_guard(model.lock);
   const auto locked = std::chrono::steady_clock::now();
@@ -1130,7 +1124,7 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
     for (int a = 0; a < 4; ++a) k[u(a)] = corners[a] >= 0 ? corners[a] : first_new_vertex - 1 - corners[a];
     // entries [width t, width (t + 1)) of `to` set to `from`'s (appended where t is the end)
     const auto put = [t](auto& to, const auto* from, std::size_t width) {
-      auto& v = to.edit();
+      auto& v = storage_of(to);
       const std::size_t at = width * static_cast<std::size_t>(t);
       if (v.size() == at)
         v.insert(v.end(), from, from + width);
@@ -1151,13 +1145,7 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
       put(model.fibre_frames, fresh.fibre_frames.data() + 9 * j, 9);
     }
     if (tet_springs || tet_fibres) put(model.fit_residuals, &fresh.residuals[j], 1);
-    if (tet_terms) {
-      struct Edit {  // (the incidence's weights are a plain vector)
-        std::vector<double>& v;
-        std::vector<double>& edit() { return v; }
-      } weights{in.tet_row_weights};
-      put(weights, fresh.row_weights.data() + detail::kRowWeights * j, detail::kRowWeights);
-    }
+    if (tet_terms) put(in.tet_row_weights, fresh.row_weights.data() + detail::kRowWeights * j, detail::kRowWeights);
     in.tet_slot[at.id] = t;
     if (reuse)
       tet_slots.replace(t);
@@ -1481,9 +1469,8 @@ void reserve(Model& model, std::span<State* const> states, long vertices, long t
     for_each_model_array(model, nv, nt, ns, f);
     room(in.vertex_tets, nv, 1), room(in.vertex_springs, nv, 1);
     for (State* s : states) {
-      room(s->positions, nv, 3), room(s->velocities, nv, 3), room(s->external_forces, nv, 3);
-      for (Buffer<double>* b : s->work.vertex_buffers()) room(*b, nv, 3);
-      room(s->work.spring_directions, ns, 3), room(s->work.spring_lengths, ns, 1);
+      const auto arrays = state_arrays(*s);
+      for (std::size_t a = 0; a < kStateArrays; ++a) room(*arrays[a], state_array_size(a, nv, ns), 1);
       room(s->work.tet_blocks, nt, kTetBlock);
     }
   };

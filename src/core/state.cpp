@@ -71,6 +71,20 @@ std::vector<std::unique_lock<StateLock>> detail::lock_states_ahead(std::span<Sta
   return guards;
 }
 
+std::array<Buffer<double>*, detail::kStateArrays> detail::state_arrays(State& s) {
+  std::array<Buffer<double>*, kStateArrays> out;
+  out[0] = &s.positions, out[1] = &s.velocities, out[2] = &s.external_forces;
+  const auto vertex = s.work.vertex_buffers();
+  std::copy(vertex.begin(), vertex.end(), out.begin() + kValueArrays);
+  out[kStateArrays - 2] = &s.work.spring_directions;
+  out[kStateArrays - 1] = &s.work.spring_lengths;
+  return out;
+}
+
+std::size_t detail::state_array_size(std::size_t array, std::size_t nv, std::size_t ns) {
+  return array < kStateArrays - 2 ? 3 * nv : array == kStateArrays - 2 ? 3 * ns : ns;
+}
+
 void copy_state(const Model& model, const State& source, State& target) {
   if (&source == &target) return;
   std::shared_lock model_guard(model.lock);

@@ -2,6 +2,8 @@
 #pragma once
 // Internal: the step without its locks, for callers that hold them over many steps (simulate).
 
+#include <array>
+#include <cstddef>
 #include <mutex>
 #include <span>
 #include <vector>
@@ -23,5 +25,11 @@ void check_state(const Model& model, const State& state);
 // The locks of the given states for a refinement-side call (StateLock::lock_ahead), each state once,
 // in the order given; null entries are skipped (the caller refuses them).
 std::vector<std::unique_lock<StateLock>> lock_states_ahead(std::span<State* const> states);
+// A state's per-element arrays: positions, velocities and external forces (kValueArrays: their values
+// matter), then its 11 per-vertex work arrays and its 2 per-spring ones (scratch: their contents need
+// not survive a change); state_array_size gives array a's size for nv vertices and ns springs.
+inline constexpr std::size_t kStateArrays = 16, kValueArrays = 3;
+std::array<Buffer<double>*, kStateArrays> state_arrays(State& state);
+std::size_t state_array_size(std::size_t array, std::size_t nv, std::size_t ns);
 
 }  // namespace viscera::detail

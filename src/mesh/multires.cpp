@@ -283,10 +283,8 @@ void Multiresolution::attach(State& state) {
       // this state's arrays under the model's lock; not for an array a view holds (it would move under
       // the view, in the same topology: that one's first growth copies it, as before)
       const std::size_t nv = model_.rest_positions.capacity() / 3, ns = model_.stiffness.capacity();
-      for (Buffer<double>* b : {&state.positions, &state.velocities, &state.external_forces}) b->reserve_unviewed(3 * nv);
-      for (Buffer<double>* b : state.work.vertex_buffers()) b->reserve_unviewed(3 * nv);
-      state.work.spring_directions.reserve_unviewed(3 * ns);
-      state.work.spring_lengths.reserve_unviewed(ns);
+      const auto arrays = detail::state_arrays(state);
+      for (std::size_t a = 0; a < detail::kStateArrays; ++a) arrays[a]->reserve_unviewed(detail::state_array_size(a, nv, ns));
     }
     states_.push_back(&state);
   }
