@@ -124,9 +124,12 @@ class Multiresolution {
 
   // explicit operations (insert: see LiveMesh::Mode; refinement splits the boundary faces the points
   // encroach upon, as the policies do)
-  // (`how`: this call's transfer instead of `transfer().transfer`)
+  // (`how`: this call's transfer instead of `transfer().transfer`; `min_edge` [m]: a point closer
+  // than this to a vertex of its conflict zone, its nearest vertex included, is refused as too close,
+  // above the live mesh's min_edge_length; a boundary split it causes keeps the same floor)
   OperationStats insert(std::span<const Eigen::Vector3d> points, const Budget& budget = {},
-                        LiveMesh::Mode mode = LiveMesh::Mode::point, std::optional<Transfer> how = std::nullopt);
+                        LiveMesh::Mode mode = LiveMesh::Mode::point, std::optional<Transfer> how = std::nullopt,
+                        double min_edge = 0.0);
   // (`ring_sweeps`: this call's instead of `transfer().ring_sweeps`)
   OperationStats remove(std::span<const std::uint64_t> vertex_ids, const Budget& budget = {},
                         std::optional<int> ring_sweeps = std::nullopt);

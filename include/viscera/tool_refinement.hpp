@@ -37,7 +37,8 @@ struct ToolRefinementOptions {
   // beyond; 0 means 3 h_min (a tool's tip and the tissue it drags along)
   double contact_radius = 0.0;
   // intersection points within merge_fraction * h_min of a point already taken this call, or of a
-  // corner of their face, are not inserted (and no insertion makes an edge shorter than that)
+  // corner of their face, are not inserted, and one closer than that to any other vertex is refused
+  // (too_close): no insertion makes an edge shorter than that, which would shorten the stable step
   double merge_fraction = 0.5;
   int max_points = 8;  // intersection points inserted per call
   // [m] a point inserted at the contact is removed once farther than this from the tool; 0 means 2 h_min

@@ -121,7 +121,8 @@ class ToolRefinement:
 
     Each :meth:`update` (after :meth:`Interaction.collide`) inserts the intersection points of the
     tool's surface and the tissue's (mapped to the rest configuration through their face, merged
-    within ``merge_fraction * h_min``, at most ``max_points``), removes those the tool has left by
+    within ``merge_fraction * h_min`` [m], at most ``max_points``; none is inserted closer than that
+    to any vertex, so their edges do not shorten the stable step), removes those the tool has left by
     more than ``release_distance`` [m] (default ``2 h_min``: the band is the hysteresis), and every
     ``adapt_interval`` calls grades the mesh with the sizing field ``h = min(h_max, h_min + slope d)``
     around the contact (``d`` the rest distance [m] to balls of ``contact_radius`` [m], default

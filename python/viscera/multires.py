@@ -158,16 +158,17 @@ class Multiresolution:
         self._impl.transfer = value
 
     # operations
-    def insert(self, points, *, mode="point", max_operations=None, max_microseconds=None):
+    def insert(self, points, *, mode="point", min_edge=0.0, max_operations=None, max_microseconds=None):
         """Inserts points of the rest configuration (n, 3) [m]; refused outside the domain, on a
-        vertex, or closer than min_edge_length to one; a point that would destroy a boundary face
+        vertex, or closer than min_edge_length, or this call's ``min_edge`` [m] if larger, to one (its
+        nearest vertex included; a boundary split it causes keeps that floor); a point that would destroy a boundary face
         splits that face instead (counted as ``split``). A point on a flat side of the body is
         inserted there. mode='refinement' treats the points as Delaunay refinement does its
         circumcentres: one that encroaches upon a boundary face (lies in its diametral ball), or lies
         outside with a conflict zone that reaches the boundary, splits that face instead."""
         if mode not in ("point", "refinement"):
             raise ValueError(f"mode must be 'point' or 'refinement', got {mode!r}")
-        return self._impl.insert(_points(points), mode, *_budget(max_operations, max_microseconds))
+        return self._impl.insert(_points(points), mode, float(min_edge), *_budget(max_operations, max_microseconds))
 
     def remove(self, vertex_ids, *, max_operations=None, max_microseconds=None, ring_sweeps=None):
         """Removes non-reference vertices by persistent id; the hole is re-triangulated (Delaunay).

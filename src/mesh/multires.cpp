@@ -301,13 +301,14 @@ std::vector<State*> Multiresolution::states() const {
 }
 
 OperationStats Multiresolution::insert(std::span<const Eigen::Vector3d> points, const Budget& budget, LiveMesh::Mode mode,
-                                       std::optional<Transfer> how) {
+                                       std::optional<Transfer> how, double min_edge) {
   for (const Eigen::Vector3d& p : points)
     if (!p.allFinite()) throw std::invalid_argument("insert: a point is not finite");
+  if (!(std::isfinite(min_edge) && min_edge >= 0.0)) throw std::invalid_argument("insert: min_edge must be finite and >= 0 [m]");
   Call call(*this, budget, how);
   for (const Eigen::Vector3d& p : points) {
     if (!call.more()) break;
-    call.insert(p, mode);
+    call.insert(p, mode, min_edge);
   }
   return call.finish();
 }

@@ -222,18 +222,18 @@ void bind_multires(nb::module_& m) {
           })
       .def(
           "insert",
-          [](PyMultires& p, const Points& points, const std::string& mode, long max_operations, double max_us) {
+          [](PyMultires& p, const Points& points, const std::string& mode, double min_edge, long max_operations, double max_us) {
             const std::vector<Eigen::Vector3d> x = points_of(points);
             if (mode != "point" && mode != "refinement") throw std::invalid_argument("mode must be 'point' or 'refinement'");
             const LiveMesh::Mode m = mode == "point" ? LiveMesh::Mode::point : LiveMesh::Mode::refinement;
             OperationStats s;
             {
               nb::gil_scoped_release release;
-              s = p.multires.insert(x, budget_of(max_operations, max_us), m);
+              s = p.multires.insert(x, budget_of(max_operations, max_us), m, std::nullopt, min_edge);
             }
             return stats_dict(s);
           },
-          "points"_a, "mode"_a, "max_operations"_a, "max_microseconds"_a)
+          "points"_a, "mode"_a, "min_edge"_a, "max_operations"_a, "max_microseconds"_a)
       .def(
           "remove",
           [](PyMultires& p, const Ids& ids, long max_operations, double max_us, std::optional<int> ring_sweeps) {

@@ -125,8 +125,11 @@ ToolRefinementStats ToolRefinement::update(const Interaction& interaction, const
   if (!points.empty()) {
     // interpolated, not relaxed: a point at the tool's surface relaxed with the contact ignored would
     // move into the tool (the springs pull it back towards the rest shape the tool holds away)
+    // (and no closer than `merge` to any vertex: the merge above sees only the face's corners, and
+    // a point near another vertex made an edge down to the live mesh's floor, whose short stable
+    // step the whole body then took)
     stats.points = multires_.insert(points, remaining(budget, spent, start), LiveMesh::Mode::refinement,
-                                    Transfer::interpolate);
+                                    Transfer::interpolate, merge);
     if (stats.points.refused > 0) refused_.insert(refused_.end(), points.begin(), points.end());
     spent += operations(stats.points);
     inserted_.insert(inserted_.end(), stats.points.added_vertices.begin(), stats.points.added_vertices.end());

@@ -111,6 +111,42 @@ TEST(ToolRefinement, RefinesWhereTheToolTouchesAndCoarsensWhenItLeaves) {
       EXPECT_LE(nearest_exit(interaction.tool().world_box(static_cast<int>(b)), at(state, v)).depth, 1e-12);
 }
 
+// The intersection points make no edge shorter than merge_fraction * h_min, to any vertex (not only
+// their face's corners): such an edge set the whole body's stable step (the organ scenario's
+// multires model ran at 0.57 times the step of the uniformly fine one at 6 mm)
+TEST(ToolRefinement, TheIntersectionPointsMakeNoEdgeShorterThanTheMergeDistance) {
+  Model model = make_model(box(3), test::base_fixed(box(3)));
+  State state(model);
+  Multiresolution mr(model, {&state});
+  Interaction interaction(model, state, make_probe(), mr.mesh().boundary());
+  mr.on_change = [&](const MeshChange& change, const ChangeMaps& maps) { interaction.update(change, maps); };
+  ToolRefinementOptions options;
+  options.h_min = 0.008;
+  options.adapt_interval = 0;  // the points alone (the sizing field keeps its own floor)
+  ToolRefinement refinement(mr, options);
+  const double merge = options.merge_fraction * options.h_min;
+  // down into the top near a vertex of the box (0.0667, 0.0667, 0.1), and sliding across it
+  const Vector3d top(0.0612, 0.0587, 0.1);
+  const Trajectory path({{0.00, {top + Vector3d(0, 0, 0.001), Eigen::Quaterniond::Identity()}},
+                         {0.02, {top - Vector3d(0, 0, 0.006), Eigen::Quaterniond::Identity()}},
+                         {0.06, {top + Vector3d(0.012, 0.012, -0.006), Eigen::Quaterniond::Identity()}}});
+  StepOptions step_options;
+  int inserted = 0;
+  double shortest = std::numeric_limits<double>::infinity();
+  while (state.time < 0.06) {
+    interaction.set_pose(path.at(state.time), path.velocity(state.time));
+    interaction.collide();
+    const ToolRefinementStats stats = refinement.update(interaction, Budget{40});
+    inserted += stats.points.inserted + stats.points.split;
+    for (const std::uint64_t id : refinement.inserted())  // (released ones leave the list at the next call)
+      if (mr.mesh().has_vertex(id)) shortest = std::min(shortest, mr.mesh().shortest_edge(id));
+    step_options.dt = stable_dt(model, Integrator::symplectic_euler);
+    interaction.relax(step_options);
+  }
+  EXPECT_GT(inserted, 4);
+  EXPECT_GE(shortest, merge * (1.0 - 1e-9));
+}
+
 TEST(ToolRefinement, RefusesAbsurdOptions) {
   Model model = make_model(box(2), test::base_fixed(box(2)));
   State state(model);

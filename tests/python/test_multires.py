@@ -242,6 +242,26 @@ def test_refusals_are_counted_and_bad_input_raises():
     mr.validate()
 
 
+def test_an_insertion_keeps_its_calls_min_edge_to_every_vertex():
+    model, state = block()
+    mr = vs.Multiresolution(model, [state])
+    rest = np.array(model.rest_positions)
+    point = rest[np.argmin(np.linalg.norm(rest - 0.05, axis=1))] + [0.004, 0.003, 0.0]  # 5 mm from a vertex
+    nearest = np.linalg.norm(rest - point, axis=1).min()
+    assert abs(nearest - 0.005) < 1e-12
+    assert mr.insert([point], min_edge=0.006)["refused_by_reason"]["too_close"] == 1
+    assert model.n_vertices == len(rest)
+    assert mr.insert([point], min_edge=0.0049)["inserted"] == 1
+    (slot,) = mr.vertex_slots(mr.non_reference_vertices())
+    springs = np.array(model.springs)
+    at = (springs == slot).any(axis=1)
+    assert abs(np.array(model.rest_lengths)[at].min() - nearest) < 1e-12  # its nearest vertex is a neighbour
+    for bad in (-1e-3, np.nan, np.inf):
+        with pytest.raises(ValueError, match="min_edge"):
+            mr.insert([[0.03, 0.03, 0.03]], min_edge=bad)
+    mr.validate()
+
+
 def test_a_cracked_mesh_cannot_be_live():
     # two tets with a face each at the same place but no shared vertex: a crack (a warning for
     # make_model), which one Delaunay triangulation cannot hold
