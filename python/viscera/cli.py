@@ -68,16 +68,23 @@ def number(low: float, high: float, unit: str = "", *, low_included: bool = Fals
     return parse
 
 
+def shown(path) -> str:
+    """A path as a message shows it: as given, escaped if it holds unprintable characters (a newline
+    in a name would split the message's one line)."""
+    text = str(path)
+    return text if text.isprintable() else repr(text)[1:-1]
+
+
 def output_file(text: str) -> Path:
     """An argparse type: a file to write, in an existing, writable folder, and not a folder itself."""
     path = Path(text)
     if path.is_dir():
-        raise argparse.ArgumentTypeError(f"{text} is a folder, expected a file name")
+        raise argparse.ArgumentTypeError(f"{shown(text)} is a folder, expected a file name")
     folder = path.parent
     if not folder.is_dir():
-        raise argparse.ArgumentTypeError(f"cannot write {text}: no such folder {folder}")
+        raise argparse.ArgumentTypeError(f"cannot write {shown(text)}: no such folder {shown(folder)}")
     if not os.access(folder, os.W_OK):
-        raise argparse.ArgumentTypeError(f"cannot write {text}: the folder {folder} is not writable")
+        raise argparse.ArgumentTypeError(f"cannot write {shown(text)}: the folder {shown(folder)} is not writable")
     return path
 
 
@@ -85,11 +92,30 @@ def output_folder(text: str) -> Path:
     """An argparse type: a folder to write into (made if missing), not a file."""
     path = Path(text)
     if path.exists() and not path.is_dir():
-        raise argparse.ArgumentTypeError(f"{text} is a file, expected a folder")
+        raise argparse.ArgumentTypeError(f"{shown(text)} is a file, expected a folder")
     existing = next((p for p in (path, *path.parents) if p.exists()), Path("."))
     if not os.access(existing, os.W_OK):
-        raise argparse.ArgumentTypeError(f"cannot write into {text}: {existing} is not writable")
+        raise argparse.ArgumentTypeError(f"cannot write into {shown(text)}: {shown(existing)} is not writable")
     return path
+
+
+def _check_json_target(args: argparse.Namespace) -> None:
+    """--json names neither a file the command reads nor one it writes (nor its --out folder): the
+    JSON would overwrite it, or be lost after the run. Raises UserError."""
+    target = getattr(args, "json", None)
+    if target is None:
+        return
+    target = Path(target).resolve()
+    for name, value in vars(args).items():
+        if name == "json" or name.startswith("_"):
+            continue
+        for item in value if isinstance(value, (list, tuple)) else (value,):
+            # outputs are Paths (output_file, output_folder); inputs may be plain strings: those that
+            # name an existing file or folder count
+            if isinstance(item, Path) or (isinstance(item, str) and item and os.path.exists(item)):
+                if Path(item).resolve() == target:
+                    raise UserError(f"--json {shown(args.json)} is also the path given as {name}: "
+                                    f"give the JSON a file of its own")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -97,6 +123,7 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str):
         command = self.prog.removeprefix("viscera").strip()
+        message = " ".join(message.splitlines())  # (argparse quotes a bad value; a newline in it stays on the line)
         self.exit(2, f"viscera: error: {message} (see viscera {command + ' ' if command else ''}--help)\n")
 
 
@@ -125,9 +152,9 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit as end:  # a usage error (2, its line printed) or --help (0)
         return int(end.code or 0)
     try:
+        _check_json_target(args)
         return int(importlib.import_module(args._module).run(args) or 0)
-    except (UserError, ValueError, FileNotFoundError, FileExistsError, IsADirectoryError, NotADirectoryError,
-            PermissionError) as error:
+    except (UserError, ValueError, OSError) as error:  # OSError: a file not found, not writable, a full disk...
         print(f"viscera: error: {_first_line(error)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
@@ -148,6 +175,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def _first_line(error: BaseException) -> str:
     text = str(error).strip()
+    if isinstance(error, OSError) and error.filename is not None:  # (its text quotes the name, newlines and all)
+        text = f"{error.strerror or type(error).__name__}: {shown(error.filename)}"
     return text.splitlines()[0] if text else type(error).__name__
 
 

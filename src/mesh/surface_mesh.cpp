@@ -82,6 +82,9 @@ constexpr double kTiny = 1e-100;
 constexpr double kTetsPerEdgeCube = 10.0, kVerticesPerTet = 0.2;
 // Mesh_3 stops at this many vertices (the estimate's margin, and a hard bound on the work)
 constexpr double kMaxVerticesFactor = 10.0, kMinMaxVertices = 2e5, kHardMaxVertices = 1.5e6;
+// the largest relative difference between the tet mesh's volume and the surface's enclosed volume
+// (the livers at 1-2 cm: within 1 %)
+constexpr double kMaxVolumeError = 0.1;
 // the seed of every random choice of the mesher
 constexpr unsigned kSeed = 0;
 
@@ -614,6 +617,20 @@ TetMesh mesh_surface(const SurfaceMesh& input, const SurfaceMeshOptions& options
   } catch (const std::invalid_argument& e) {
     throw std::runtime_error(std::string("mesh_surface: the mesher's output does not validate: ") + e.what() +
                              " (a tet too flat for double precision): try another edge_length or facet_distance");
+  }
+  // a mesh far smaller than the body is a wrong answer, not a coarse one: the edge length misses parts
+  // thinner than it (Mesh_3 keeps the cells whose circumcentre is inside)
+  double held = 0.0;
+  for (Eigen::Index t = 0; t < out.tets.rows(); ++t)
+    held += signed_volume(out.vertices.row(out.tets(t, 0)), out.vertices.row(out.tets(t, 1)),
+                          out.vertices.row(out.tets(t, 2)), out.vertices.row(out.tets(t, 3)));
+  if (!(std::abs(held - checked_surface.volume) <= kMaxVolumeError * checked_surface.volume)) {
+    std::ostringstream m;
+    m.precision(3);
+    m << "the tet mesh holds " << 100.0 * held / checked_surface.volume << " % of the " << checked_surface.volume
+      << " m^3 the surface encloses (more than " << 100.0 * kMaxVolumeError << " % off): edge_length " << h
+      << " m is too coarse for this surface's thinner parts; use a smaller edge_length";
+    throw std::invalid_argument(m.str());
   }
   const DelaunayReproduction d = delaunay_reproduction(out);
   if (!d.all_tets()) {

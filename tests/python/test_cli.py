@@ -37,6 +37,45 @@ def test_user_mistakes_exit_2_with_one_line(args):
     assert "Traceback" not in result.stderr
 
 
+def test_json_never_overwrites_an_input_or_an_output(tmp_path):
+    mesh = tmp_path / "b.vtu"
+    assert viscera("mesh", "box", "--n", "2", "--out", str(mesh)).returncode == 0
+    kept = mesh.read_bytes()
+    for args in (["mesh", "info", str(mesh), "--json", str(mesh)],
+                 ["mesh", "convert", str(mesh), str(tmp_path / "c.vtu"), "--json", str(tmp_path / "c.vtu")]):
+        result = viscera(*args)
+        assert result.returncode == 2, result.stderr
+        assert len(result.stderr.strip().splitlines()) == 1 and "--json" in result.stderr, result.stderr
+    assert mesh.read_bytes() == kept and not (tmp_path / "c.vtu").exists()
+
+
+def test_a_full_disk_and_a_newline_in_a_path_give_one_line(tmp_path):
+    mesh = tmp_path / "b.vtu"
+    assert viscera("mesh", "box", "--n", "2", "--out", str(mesh)).returncode == 0
+    for args in (["mesh", "info", str(mesh), "--json", "/dev/full"],  # ENOSPC (it was a traceback)
+                 ["mesh", "box", "--out", str(tmp_path / "no\nsuch" / "b.vtu")]):
+        result = viscera(*args)
+        assert result.returncode == 2, result.stderr
+        assert len(result.stderr.strip().splitlines()) == 1 and "Traceback" not in result.stderr, result.stderr
+
+
+@pytest.mark.parametrize("content, message", [
+    ("", "empty"),
+    ("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3 4\n", "triangles only"),
+    ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", "not closed"),
+])
+def test_a_bad_liver_surface_is_refused_before_the_study_runs(tmp_path, content, message):
+    surface = tmp_path / "s.obj"
+    surface.write_text(content)
+    out = tmp_path / "out"
+    result = viscera("study", "consistency", "--meshes", "box2", "--duration", "0.05", "--rules", "van_gelder:paloc",
+                     "--out", str(out), "--liver", str(surface))
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and "s.obj" in lines[0], result.stderr
+    assert not out.exists()  # refused before any run (it failed after all of them, with a traceback)
+
+
 def test_study_out_is_a_file(tmp_path):
     target = tmp_path / "file"
     target.write_text("mine")

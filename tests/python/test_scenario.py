@@ -127,6 +127,9 @@ def test_compare_writes_every_output_and_the_models_share_their_reference_vertic
     (["--model", "low", "--slope", "0", "--out", "X"], "--slope"),
     (["--model", "low", "--mass-damping", "nan", "--out", "X"], "--mass-damping"),
     (["--model", "low", "--ring-sweeps", "-1", "--out", "X"], "--ring-sweeps"),
+    # high would refine the organ to 1e13 tets (it ran on, its memory growing)
+    (["--model", "high", "--h-min", "1e-5", "--seconds", "0.01", "--out", "X"], "h_min 1e-05 m would refine the body"),
+    (["--model", "low", "--seconds", "0.01", "--out", "X", "--json", "X"], "--json"),  # the JSON would be lost after the run
 ])
 def test_mistakes_exit_2_with_one_line(tmp_path, args, message):
     args = [str(tmp_path / "o") if a == "X" else a for a in args]

@@ -121,6 +121,14 @@ def test_generated_surfaces(name, surface, edge, tolerance):
     checked(mesh, vs.enclosed_volume(vertices, faces), tolerance)
 
 
+def test_an_edge_length_too_coarse_for_the_body_is_refused():
+    # a 10 mm thick slab at 0.3 m edges: Mesh_3 kept 74 % of its volume, and it passed without a word
+    vertices, faces = shapes.box_surface(0.1, 1)
+    vertices = vertices * [10.0, 10.0, 0.1]  # 1 x 1 x 0.01 m (finer edges pass: test_generated_surfaces)
+    with pytest.raises(ValueError, match=r"the tet mesh holds [\d.]+ % of the 0.01 m\^3 the surface encloses"):
+        vs.mesh_surface(vertices, faces, 0.3)
+
+
 def test_sharp_creases_are_bevelled():
     # without protection of features a crease is cut: the boundary vertices lie on the faces of the
     # cube (within rounding), but its edges and corners are bevelled (examples/surface_meshes.py

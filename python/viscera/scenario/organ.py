@@ -103,9 +103,9 @@ def surface_height(vertices: np.ndarray, faces: np.ndarray, x: float, y: float) 
         wb = ((x - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (y - a[:, 1])) / d
         wc = ((b[:, 0] - a[:, 0]) * (y - a[:, 1]) - (x - a[:, 0]) * (b[:, 1] - a[:, 1])) / d
         hit = (d != 0) & (wb >= 0) & (wc >= 0) & (wb + wc <= 1)
+        z = a[:, 2] + wb * (b[:, 2] - a[:, 2]) + wc * (c[:, 2] - a[:, 2])  # (not finite where d = 0: not hit)
     if not hit.any():
         raise ValueError(f"the surface has no point over ({x:.4g}, {y:.4g}) m")
-    z = a[:, 2] + wb * (b[:, 2] - a[:, 2]) + wc * (c[:, 2] - a[:, 2])
     return float(z[hit].max())
 
 
@@ -168,6 +168,13 @@ def plan(options: ScenarioOptions, surface=None) -> Plan:
     _check(options)
     vertices, faces = surface if surface is not None else _surface(options)
     mesh = vs.mesh_surface(vertices, faces, options.h_coarse, allow_self_intersections=options.allow_self_intersections)
+    # the high model refines all of it to h_min (and multires the contact): refused up front where
+    # that would be more tets than mesh_surface makes (about 10 per h^3 of volume, at most 5e6)
+    volume = float(np.asarray(mesh.tet_volumes()).sum())
+    estimate = 10.0 * volume / options.h_min**3
+    if estimate > 5e6:
+        raise ValueError(f"h_min {options.h_min:g} m would refine the body ({volume:.3g} m^3) to about {estimate:.3g} "
+                         f"tets, more than 5e6: use at least {options.h_min * (estimate / 5e6) ** (1 / 3):.3g} m")
     z = mesh.vertices[:, 2]
     fixed = z < z.min() + options.band * (z.max() - z.min())
     model = vs.make_model(mesh, fixed=fixed, material=vs.Material(poisson=options.poisson),

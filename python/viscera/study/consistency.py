@@ -341,14 +341,31 @@ class FemSags:
         return self._cache[(name, poisson)]
 
 
-def liver_comparison(path: Path | None, block: Block, rules: list[str]) -> dict:
+def read_liver(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """The ``--liver`` surface (vertices in its file's units, faces), read and checked before the study
+    runs (scaled by LIVER_SCALE, its crossing faces allowed, as liver_comparison meshes it); raises
+    UserError naming the file."""
+    import viscera as vs
+    from viscera.cli import UserError
+    from viscera.io import _shown, read_surface
+
+    try:
+        vertices, faces = read_surface(path)
+        vs.check_surface(vertices * LIVER_SCALE, faces, allow_self_intersections=True)
+    except (ValueError, OSError) as error:
+        text = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        shown = _shown(path)
+        raise UserError(text if shown in text else f"--liver {shown}: {text}") from None
+    return vertices, faces
+
+
+def liver_comparison(path: Path | None, block: Block, rules: list[str],
+                     surface: tuple[np.ndarray, np.ndarray] | None = None) -> dict:
     """The tet-based rules against the linear FEM on a Mesh_3 mesh of a closed surface (``--liver``,
     e.g. ../shared/data/meshes/liver-smooth.obj, in its units scaled by LIVER_SCALE): held along a
     band at its smallest x, under gravity; the sag is the vertical displacement of the vertex that the
     FEM moves most, and ``compliance_ratio`` the ratio of the work of gravity (a whole-body
-    stiffness). Null with a reason without a surface."""
-    import meshio
-
+    stiffness). Null with a reason without a surface. ``surface``: read_liver(path), when read already."""
     import viscera as vs
     from viscera.study.fem import linear_fem_static
 
@@ -357,10 +374,9 @@ def liver_comparison(path: Path | None, block: Block, rules: list[str]) -> dict:
     if path is None:
         section["reason"] = "no surface given (--liver FILE)"
         return section
-    surface = meshio.read(path)
+    points, faces = surface if surface is not None else read_liver(path)
     # (the shared liver-smooth.obj crosses itself in 7 pairs of faces: meshed anyway, a small defect)
-    mesh = vs.mesh_surface(surface.points, surface.cells_dict["triangle"], LIVER_EDGE, scale=LIVER_SCALE,
-                           allow_self_intersections=True)
+    mesh = vs.mesh_surface(points, faces, LIVER_EDGE, scale=LIVER_SCALE, allow_self_intersections=True)
     vertices, tets = np.asarray(mesh.vertices), np.asarray(mesh.tets)
     fixed = vertices[:, 0] < vertices[:, 0].min() + LIVER_BAND
     section.update({"n_vertices": int(len(vertices)), "n_tets": int(len(tets))})
@@ -389,7 +405,7 @@ def _resolution_at_least_4(name: str) -> bool:
 
 
 def fem_comparison(meshes: dict, statics: dict, block: Block, fem_sags: FemSags, rules: list[str],
-                   liver: Path | None) -> dict:
+                   liver: Path | None, liver_surface: tuple[np.ndarray, np.ndarray] | None = None) -> dict:
     """Static sag of the tet-based rules against a linear tetrahedral FEM on the same meshes.
 
     ``meshes``: name -> vs.TetMesh; ``statics``: (name, stiffness, poisson) -> (#V,3) static positions.
@@ -442,7 +458,7 @@ def fem_comparison(meshes: dict, statics: dict, block: Block, fem_sags: FemSags,
                                           "linear_spread_n4": linear_value.value, "fem_spread_n4": fem_value.value,
                                           "linear_ratio_range": [min(c["linear_ratio"] for c in group),
                                                                  max(c["linear_ratio"] for c in group)] if group else None})
-    section["liver"] = liver_comparison(liver, block, rules)
+    section["liver"] = liver_comparison(liver, block, rules, liver_surface)
     return section
 
 
@@ -690,6 +706,7 @@ def run(args: argparse.Namespace) -> int:
     for name in mesh_names:
         parse_mesh_name(name)
     rules = _parse_rules(args.rules)
+    liver_surface = read_liver(args.liver) if args.liver is not None else None  # (its mistakes before any run)
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
@@ -771,7 +788,7 @@ def run(args: argparse.Namespace) -> int:
         "online_changes": online_changes,
         "fem": fem_comparison({**{k: m for k, m in meshes.items() if parse_mesh_name(k)[0] != "online"}, **static_meshes},
                               statics, block, FemSags({**meshes, **static_meshes}, block),
-                              [k for k in POISSON_RULES if k in {r[0] for r in rules}], args.liver),
+                              [k for k in POISSON_RULES if k in {r[0] for r in rules}], args.liver, liver_surface),
     }
     figures = write_figures(out, traces, meshes, statics, mesh_names, block)
     result["wall_s"] = time.perf_counter() - started
