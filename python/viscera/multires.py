@@ -118,6 +118,10 @@ class Multiresolution:
         self._impl = _Multiresolution(model, states, float(min_edge_length), int(max_split_depth), transfer,
                                       int(relax_sweeps), int(ring_sweeps), int(batch_sweeps))
 
+    def __copy__(self):
+        # (a copy would share the live mesh but not the Interactions it passes changes to)
+        raise TypeError("a Multiresolution cannot be copied: it is the one live mesh of its model")
+
     def _follow(self, interaction):
         """Passes every later change to an Interaction (kept alive as long as this object)."""
         self._impl._follow(interaction._impl)
@@ -133,7 +137,10 @@ class Multiresolution:
             self._states.append(state)
 
     def detach(self, state):
-        """Stops carrying state."""
+        """Stops carrying state. Refused (ValueError) while an Interaction on that state follows this
+        mesh: it could not follow the next change."""
+        if any(i._state is state for i in getattr(self, "_followers", [])):
+            raise ValueError("detach: an Interaction on this state follows this mesh (it would miss the changes)")
         self._impl.detach(state)
         self._states = [s for s in self._states if s is not state]
 

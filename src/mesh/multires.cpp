@@ -189,8 +189,11 @@ class Multiresolution::Call {
 Multiresolution::Multiresolution(Model& model, std::vector<State*> states, const LiveMeshOptions& mesh_options,
                                  const TransferOptions& transfer_options)
     : transfer_(transfer_options), model_(model), states_(std::move(states)), mesh_(model, mesh_options) {
-  for (const State* s : states_)
-    if (s == nullptr) throw std::invalid_argument("Multiresolution: a state is null");
+  for (std::size_t i = 0; i < states_.size(); ++i) {
+    if (states_[i] == nullptr) throw std::invalid_argument("Multiresolution: a state is null");
+    for (std::size_t j = 0; j < i; ++j)  // (a change would carry it twice)
+      if (states_[j] == states_[i]) throw std::invalid_argument("Multiresolution: a state is given twice");
+  }
   transfer_.validate();
   const MeshChange initial = mesh_.initial_change();
   if (initial.empty()) {

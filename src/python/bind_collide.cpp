@@ -215,7 +215,13 @@ void bind_collide(nb::module_& m) {
           "model"_a, "state"_a, "tool"_a, "options"_a, "face_ids"_a, "face_vertices"_a, nb::keep_alive<1, 2>(),
           nb::keep_alive<1, 3>())
       .def("set_pose", &Interaction::set_pose, "pose"_a, "velocity"_a = Twist{})
-      .def_prop_ro("tool", &Interaction::tool)
+      .def_prop_ro(
+          "tool",
+          [](const Interaction& i) {  // a copy, taken under the interaction's mutex (set_pose writes it)
+            const auto guard = i.lock();
+            return Tool(i.tool());
+          },
+          "the tool at its current pose (a copy: move it with set_pose)")
       .def(
           "collide",
           [](Interaction& self) {

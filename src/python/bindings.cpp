@@ -434,7 +434,12 @@ NB_MODULE(_viscera, m) {
       .def(nb::init<const Model&>(), "model"_a, nb::call_guard<nb::gil_scoped_release>(), "The body at rest.")
       .def_prop_rw(
           "time", [](const State& s) { return with_state(s, [&] { return s.time; }); },
-          [](State& s, double t) { with_state(s, [&] { s.time = t; }); }, "[s]")
+          [](State& s, double t) {
+            // (a time past about 1e14 s no longer advances by a step: loops over steps would not end)
+            if (!(std::isfinite(t) && std::abs(t) <= 1e12)) throw std::invalid_argument("time must be finite, within 1e12 s");
+            with_state(s, [&] { s.time = t; });
+          },
+          "[s] (finite, within 1e12 s)")
       .def_prop_ro("topology_id", [](const State& s) { return s.topology_id.get(); },
                    "the topology of the model this state was sized for")
       .def_prop_ro("n_vertices", [](const State& s) { return with_state(s, [&] { return s.n_vertices(); }); })

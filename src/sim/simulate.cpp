@@ -48,6 +48,9 @@ Recording simulate(const Model& model, State& state, const StepOptions& options,
   StepOptions fixed = options;
   fixed.dt = dt;
   const double start = state.time;
+  if (!(std::isfinite(start) && start + dt > start && start + sample_interval > start))
+    throw std::invalid_argument("simulate: the state's time (" + std::to_string(start) +
+                                " s) does not advance by a step or a sample interval (set it nearer 0)");
   double next_sample = start + sample_interval;
   auto next_poll = std::chrono::steady_clock::now() + std::chrono::milliseconds(50);
   record();

@@ -133,3 +133,13 @@ def test_tool_refinement_and_the_contact_loop_from_python():
         vs.ToolRefinement(mr, 0.008, ring_sweeps=-1)
     with pytest.raises(ValueError, match="max_operations"):
         vs.run_contact_loop(interaction, path, 0.2, max_operations=-3)
+
+
+def test_the_tool_property_is_a_copy():
+    # it was a reference into the interaction: written there, it skipped every check and raced the
+    # contact (a segfault with a thread changing its boxes beside one colliding)
+    model = vs.make_model(vs.box(2), fixed=lambda x: x[:, 2] < 1e-9)
+    contact = vs.Interaction(model, vs.State(model), vs.make_probe())
+    tool = contact.tool
+    tool.boxes = []
+    assert len(contact.tool.boxes) == 2

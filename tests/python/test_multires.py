@@ -441,3 +441,28 @@ def test_the_same_changes_give_the_same_arrays_bit_for_bit():
     assert first["tets"].shape[0] > 300  # refined, then partly coarsened
     for name in first:
         assert np.array_equal(first[name], second[name]), name
+
+
+def test_a_state_twice_a_copy_and_a_detach_under_a_follower_are_refused():
+    model, state = block()
+    with pytest.raises(ValueError, match="given twice"):  # a change carried it twice, then every call failed
+        vs.Multiresolution(model, [state, state])
+    other = vs.State(model)
+    mr = vs.Multiresolution(model, [state, other])
+    with pytest.raises(TypeError, match="cannot be copied"):  # a copy shared the mesh, not its followers
+        __import__("copy").copy(mr)
+    vs.Interaction(model, other, vs.make_probe(), multires=mr)
+    with pytest.raises(ValueError, match="follows this mesh"):  # the interaction would miss every change
+        mr.detach(other)
+    assert mr.refine_region([0.05, 0.05, 0.05], 0.02, 0.02)["inserted"] > 0
+    mr.validate()
+
+
+def test_a_time_that_a_step_cannot_advance_is_refused():
+    model, state = block()
+    for bad in (np.inf, np.nan, 1e17):  # simulate looped for ever at 1e17 s (Ctrl-C ignored)
+        with pytest.raises(ValueError, match="time must be finite"):
+            state.time = bad
+    state.time = 1e12
+    with pytest.raises(ValueError, match="does not advance"):
+        vs.simulate(model, state, vs.StepOptions(), 0.01, [0], 1e-6)
