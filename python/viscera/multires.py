@@ -39,15 +39,26 @@ TRANSFERS = ("relax", "interpolate")
 
 def _points(points, what="points"):
     try:
-        array = np.ascontiguousarray(np.asarray(points, dtype=np.float64)).reshape(-1, 3)
+        array = np.asarray(points, dtype=np.float64)
     except (TypeError, ValueError) as e:
         raise ValueError(f"{what} must be an array of shape (n, 3) [m]: {e}") from None
+    if not (array.shape == (3,) or (array.ndim == 2 and array.shape[1] == 3) or array.size == 0):
+        # (a (1, 6) array was taken as two points)
+        raise ValueError(f"{what} must be an array of shape (n, 3) or (3,) [m], got shape {array.shape}")
+    array = np.ascontiguousarray(array).reshape(-1, 3)
     if not np.all(np.isfinite(array)):
         raise ValueError(f"{what} must be finite")
     return array
 
 
 def _ids(ids):
+    if isinstance(ids, (list, tuple)) and all(isinstance(i, (int, np.integer)) and not isinstance(i, bool) for i in ids):
+        # (numpy makes a list of Python ints and uint64 ids a float64 array)
+        if any(i < 0 for i in ids):
+            raise ValueError("vertex ids are >= 0")
+        if any(i >= 2**64 for i in ids):
+            raise ValueError("vertex ids are below 2^64")
+        return np.array([int(i) for i in ids], dtype=np.uint64)
     array = np.asarray(ids)
     if array.size and not np.issubdtype(array.dtype, np.integer):
         raise ValueError("vertex ids must be integers")
@@ -240,6 +251,8 @@ class Multiresolution:
         return self._impl.non_reference_vertices()
 
     def is_reference(self, vertex_id):
+        if isinstance(vertex_id, bool) or not isinstance(vertex_id, (int, np.integer)) or not 0 <= vertex_id < 2**64:
+            raise ValueError(f"a vertex id is an integer >= 0, got {vertex_id!r}")
         return self._impl.is_reference(int(vertex_id))
 
     def boundary(self):

@@ -228,7 +228,9 @@ void bind_collide(nb::module_& m) {
             Contacts c;
             {
               nb::gil_scoped_release release;
-              c = self.collide();
+              self.collide();
+              const auto guard = self.lock();  // (copied under the mutex: another thread's collide rewrites them)
+              c = self.contacts();
             }
             nb::dict d;
             d["faces"] = python::adopt(std::move(c.faces), {c.face_box.size()});
@@ -239,7 +241,15 @@ void bind_collide(nb::module_& m) {
             return d;
           })
       .def("relax", &Interaction::relax, "options"_a, nb::call_guard<nb::gil_scoped_release>())
-      .def_prop_ro("contact", [](const Interaction& self) { return contact_dict(self.contact()); })
+      .def_prop_ro("contact",
+                   [](const Interaction& self) {
+                     ContactResult r;
+                     {
+                       const auto guard = self.lock();  // (relax writes it under the mutex)
+                       r = self.contact();
+                     }
+                     return contact_dict(r);
+                   })
       .def_prop_ro("force", &Interaction::force)
       .def_prop_ro("torque", &Interaction::torque)
       .def_prop_ro("n_faces", [](const Interaction& self) { return self.tree().n_faces(); });

@@ -466,3 +466,16 @@ def test_a_time_that_a_step_cannot_advance_is_refused():
     state.time = 1e12
     with pytest.raises(ValueError, match="does not advance"):
         vs.simulate(model, state, vs.StepOptions(), 0.01, [0], 1e-6)
+
+
+def test_points_and_ids_are_taken_as_given():
+    model, state = block()
+    mr = vs.Multiresolution(model, [state])
+    with pytest.raises(ValueError, match=r"shape \(n, 3\) or \(3,\)"):  # a (1, 6) array was two points
+        mr.adapt(0.02, points=[[0.05, 0.05, 0.05, 0.06, 0.06, 0.06]])
+    mr.insert([0.031, 0.047, 0.052])
+    (vid,) = mr.non_reference_vertices()
+    slots = mr.vertex_slots([0, vid])  # a Python int beside a returned uint64 id (numpy made them floats)
+    assert len(slots) == 2 and slots[0] >= 0 and slots[1] >= 0
+    with pytest.raises(ValueError, match="vertex id"):
+        mr.is_reference(-1)
