@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 import viscera as vs
-from viscera.cli import integer, number, output_file
+from viscera.cli import UserError, integer, number, output_file
 from viscera.study import consistency
 
 
@@ -99,6 +99,62 @@ def bench_step(sizes: list[int], repeats: int, seconds: float,
 
 # the damping rules each stiffness rule is compared with by --integrators
 INTEGRATOR_DAMPINGS = {"isotropic_fit": consistency.FIT_DAMPING_RULES, "isotropic_fibres": consistency.FIBRE_DAMPING_RULES}
+INTEGRATORS = ("symplectic_euler", "implicit_damping", "implicit_euler")
+INTEGRATOR_DURATION = 0.2  # [s] simulated by each run of --integrators
+# the steps a run of --integrators may take: fewer measure nothing (a step longer than the duration
+# takes none, and reads as an exact, stable run), more take hours or never end
+MIN_STEPS, MAX_STEPS = 10, 10**7
+MAX_STEPS_TEXT = "1e7"
+
+
+def _integrator_cases(sizes: list[int], rules: tuple[tuple[str, float], ...]) -> list[tuple[int, str, float, str]]:
+    """(n, stiffness, poisson, damping) of each case of bench_integrators, in its order."""
+    return [(n, stiffness, poisson, damping) for n in sizes for stiffness, poisson in rules
+            for damping in INTEGRATOR_DAMPINGS.get(stiffness, ("paloc", "critical", "paloc_literal"))]
+
+
+def _round(x: float, up: bool) -> float:
+    """x to 2 significant digits, rounded up or down (a bound a message suggests stays on its side)."""
+    if not (math.isfinite(x) and x > 0):
+        return x
+    unit = 10.0 ** (math.floor(math.log10(x)) - 1)
+    return (math.ceil if up else math.floor)(x / unit) * unit
+
+
+def check_integrator_steps(sizes: list[int], rules: tuple[tuple[str, float], ...], duration: float,
+                           dt_scale: float) -> None:
+    """Raises UserError, before any run, where a run of bench_integrators would take fewer than
+    MIN_STEPS or more than MAX_STEPS steps of `duration` seconds: an integrator's at `dt_scale` times
+    its automatic step (--dt-scale), or the reference's, a quarter of symplectic Euler's (--sizes)."""
+    lowest, highest = 0.0, math.inf  # the --dt-scale range every case allows
+    few = many = None  # the first case out of range: (steps, where, dt)
+    for n, stiffness, poisson, damping in _integrator_cases(sizes, rules):
+        model = _block(n, damping, stiffness, poisson)
+        where = f"box{n} {stiffness}:{poisson:g} {damping}"
+        reference = duration / (vs.stable_dt(model, "symplectic_euler") / 4)
+        if reference > MAX_STEPS:
+            raise UserError(f"--sizes {n}: the reference run on {where} (symplectic Euler at a quarter of its step) would "
+                            f"take {reference:.2g} steps in the {duration:g} s simulated, more than {MAX_STEPS_TEXT}; "
+                            f"give smaller sizes")
+        for integrator in INTEGRATORS:
+            auto = vs.stable_dt(model, integrator)
+            dt = dt_scale * auto
+            steps = duration / dt if dt > 0 else math.inf
+            lowest, highest = max(lowest, duration / (MAX_STEPS * auto)), min(highest, duration / (MIN_STEPS * auto))
+            if steps < MIN_STEPS and few is None:
+                few = (steps, f"{where} {integrator}", dt)
+            if steps > MAX_STEPS and many is None:
+                many = (steps, f"{where} {integrator}", dt)
+    hint = (f"give --dt-scale between {_round(lowest, True):g} and {_round(highest, False):g} for these sizes and rules"
+            if lowest <= highest else "give fewer sizes or rules at a time")
+    if few is not None:
+        steps, where, dt = few
+        raise UserError(f"--dt-scale {dt_scale:g}: {where} would take {round(steps)} step{'' if round(steps) == 1 else 's'} of {dt:.3g} s in the "
+                        f"{duration:g} s simulated, fewer than {MIN_STEPS} (nothing would be measured); {hint}")
+    if many is not None:
+        steps, where, dt = many
+        raise UserError(f"--dt-scale {dt_scale:g}: {where} would take {steps:.2g} steps of {dt:.3g} s in the "
+                        f"{duration:g} s simulated, more than {MAX_STEPS_TEXT}; {hint}")
 
 
 def bench_integrators(sizes: list[int], repeats: int, duration: float, dt_scale: float = 1.0,
@@ -109,16 +165,16 @@ def bench_integrators(sizes: list[int], repeats: int, duration: float, dt_scale:
     of its damping rules (paloc, critical and paloc_literal; isotropic_fit: paloc and kelvin_voigt;
     isotropic_fibres: kelvin_voigt). A run diverged when the engine's own check raised DivergenceError
     (a value not finite, or a spring stretched beyond StepOptions.max_stretch): then its error and wall time are
-    null."""
+    null. Raises UserError before any run where one would take fewer than MIN_STEPS or more than MAX_STEPS
+    steps (check_integrator_steps)."""
+    check_integrator_steps(sizes, rules, duration, dt_scale)
     rows = []
-    cases = [(n, stiffness, poisson, damping) for n in sizes for stiffness, poisson in rules
-             for damping in INTEGRATOR_DAMPINGS.get(stiffness, ("paloc", "critical", "paloc_literal"))]
-    for n, stiffness, poisson, damping in cases:
+    for n, stiffness, poisson, damping in _integrator_cases(sizes, rules):
         model = _block(n, damping, stiffness, poisson)
         top = consistency.top_centre_index(model.rest_positions, consistency.Block(), f"box{n}")
         reference_dt = vs.stable_dt(model, "symplectic_euler") / 4
         ref_t, ref = vs.simulate(model, vs.State(model), vs.StepOptions(dt=reference_dt), duration, [top], 1e-3)
-        for integrator in ("symplectic_euler", "implicit_damping", "implicit_euler"):
+        for integrator in INTEGRATORS:
             options = vs.StepOptions(integrator=integrator, dt=dt_scale * vs.stable_dt(model, integrator))
             walls, times, traj, diverged = [], None, None, None
             for _ in range(repeats):
@@ -138,7 +194,7 @@ def bench_integrators(sizes: list[int], repeats: int, duration: float, dt_scale:
             rows.append({
                 "mesh": f"box{n}", "stiffness": stiffness, "poisson_ratio": poisson, "damping": damping,
                 "integrator": integrator,
-                "dt_s": options.dt, "wall_s": None if diverged else _summary(walls),
+                "dt_s": options.dt, "steps": round(duration / options.dt), "wall_s": None if diverged else _summary(walls),
                 "max_error_m": error, "diverged": diverged is not None,
                 "diverged_at_s": None if diverged is None else diverged.time,
                 "sag_scale_m": float(0.1 - ref[-1, 0, 2]),
@@ -191,24 +247,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="comma-separated box resolutions n (default: 10,16,25,40 for step: 1.5e4 to 1e6 springs)")
     parser.add_argument("--integrators", action="store_true",
                         help="instead: compare symplectic Euler, implicit damping and implicit Euler on the block")
-    parser.add_argument("--seconds", type=number(0.0, 600.0, " s"), default=0.3,
-                        help="length of one timed run [s], at most 600 (default 0.3)")
+    parser.add_argument("--seconds", type=number(0.0, 600.0, " s"), default=None,
+                        help="step: length of one timed run [s], at most 600 (default 0.3; not with --integrators, "
+                             f"whose runs simulate {INTEGRATOR_DURATION:g} s)")
     parser.add_argument("--rules", type=step_rules, default=(("van_gelder", 0.25),),
                         help="step (and --integrators): comma-separated stiffness rules, each optionally :POISSON (default van_gelder; "
                              "e.g. van_gelder,isotropic_fit,isotropic_fit:0.45), timed side by side")
-    parser.add_argument("--orders", type=orders, default=("generated",),
+    parser.add_argument("--orders", type=orders, default=None,
                         help=f"step: comma-separated vertex orders, of {', '.join(ORDERS)} (default generated; shuffled "
-                             "is the state of a mesh after many online changes), timed side by side")
-    parser.add_argument("--dt-scale", type=number(0.0, 1000.0), default=1.0,
-                        help="with --integrators: steps of this many times the automatic step (default 1)")
+                             "is the state of a mesh after many online changes), timed side by side (not with --integrators)")
+    parser.add_argument("--dt-scale", type=number(0.0, 1000.0), default=None,
+                        help="with --integrators only: steps of this many times the automatic step (default 1); each "
+                             f"run, of {INTEGRATOR_DURATION:g} s simulated, must take between {MIN_STEPS} and {MAX_STEPS_TEXT} "
+                             "steps (else refused before any run)")
 
 
 def run(args: argparse.Namespace) -> int:
     sizes = args.sizes
+    # an option the chosen benchmark would ignore is refused (options left out are None)
     if args.integrators:
-        result = bench_integrators(sizes or [4, 8], args.repeats, duration=0.2, dt_scale=args.dt_scale, rules=args.rules)
+        for flag, value in (("--seconds", args.seconds), ("--orders", args.orders)):
+            if value is not None:
+                raise UserError(f"{flag} does not apply with --integrators (its runs simulate {INTEGRATOR_DURATION:g} s "
+                                f"of the block in the generated vertex order)")
+        dt_scale = 1.0 if args.dt_scale is None else args.dt_scale
+        result = bench_integrators(sizes or [4, 8], args.repeats, duration=INTEGRATOR_DURATION, dt_scale=dt_scale,
+                                   rules=args.rules)
     else:
-        result = bench_step(sizes or [10, 16, 25, 40], args.repeats, args.seconds, args.rules, args.orders)
+        if args.dt_scale is not None:
+            raise UserError("--dt-scale applies only with --integrators (bench step times one step at the automatic dt)")
+        result = bench_step(sizes or [10, 16, 25, 40], args.repeats, 0.3 if args.seconds is None else args.seconds,
+                            args.rules, args.orders or ("generated",))
     result["machine"] = {"python": platform.python_version(), "processor": platform.processor() or platform.machine()}
     text = json.dumps(result, indent=2)
     print(text)

@@ -5,7 +5,11 @@ bare CGAL operations on the same points in the same run (``insert(p, hint)`` wit
 as hint, and ``remove(v)``).
 
 The points follow a random walk inside the block (as a tool's would), each removed right after it
-was inserted, so that every sample sees the same mesh. Figures are medians and 99th percentiles over
+was inserted, so that every sample sees the same mesh. The walk starts at the block's centre (a vertex
+of the bcc box), and a point the live mesh refuses (closer to a vertex than its minimum edge length,
+1e-3 of the block's diagonal, or a new tet too flat) is no sample, but the walk goes on from it: a run
+collects at most ``--samples`` samples (``samples_requested``), ``samples_by_run`` the number each run
+collected and ``samples_per_run`` the fewest of them. Figures are medians and 99th percentiles over
 the samples of each run, then medians over runs; ``ratio`` = median / bare median. Each operation is
 also split in two (the call's ``mesh_microseconds`` and ``model_microseconds``): ``mesh_median_us``,
 the live mesh's part (CGAL's operation with the domain's checks, boundary faces and ids; ``mesh_ratio``
@@ -45,7 +49,7 @@ import numpy as np
 
 import viscera as vs
 from viscera.bench import step_rules
-from viscera.cli import integer, number, output_file
+from viscera.cli import UserError, integer, number, output_file
 from viscera.study import consistency
 
 
@@ -121,13 +125,41 @@ def churn(make, pairs: int, seed: int = 2) -> dict:
     return {"pairs": made, "step_us_fresh": fresh, "step_us_after": churned, "ratio": churned / fresh}
 
 
+def _min_edge_length(vertices: np.ndarray) -> float:
+    """The live mesh's minimum edge length [m] on these vertices by default (LiveMeshOptions: 1e-3 of
+    the diagonal of their bounding box): no insertion closer than it to a vertex is made."""
+    return 1e-3 * float(np.linalg.norm(vertices.max(axis=0) - vertices.min(axis=0)))
+
+
+def check_walk(vertices: np.ndarray, samples: int, step: float) -> None:
+    """Raises UserError where the random walk of time_refinement cannot leave its start's surroundings
+    in `samples` steps of `step` [m] (normal, per axis): it starts at the centre of the vertices' bounding
+    box, and where a vertex lies within the live mesh's minimum edge length of it, every insertion there is
+    refused. The walk's root-mean-square reach after all its steps, step sqrt(3 samples), must be at least
+    half that length (below it, none of the walks tried when this check was written collected a sample)."""
+    shortest = _min_edge_length(vertices)
+    centre = 0.5 * (vertices.min(axis=0) + vertices.max(axis=0))
+    if float(np.min(np.linalg.norm(vertices - centre, axis=1))) >= shortest:
+        return
+    reach = step * np.sqrt(3.0 * samples)
+    if reach < 0.5 * shortest:
+        least = 0.5 * shortest / np.sqrt(3.0 * samples)
+        unit = 10.0 ** (np.floor(np.log10(least)) - 1)
+        least = float(np.ceil(least / unit) * unit)  # 2 digits, rounded up
+        raise UserError(f"--step {step:g}: too small for --samples {samples}: the walk starts on a vertex, at the block's "
+                        f"centre, and would stay within the live mesh's minimum edge length ({shortest:.3g} m) of it, "
+                        f"where every insertion is refused; give --step at least {least:.2g} m, or more --samples")
+
+
 def bench_refine(n: int, samples: int, states: int, repeats: int, step: float,
                  stiffness: str = "van_gelder", poisson: float = 0.25, insertions: int = 500, pairs: int = 0) -> dict:
     """Runs the measurement `repeats` times on the n^3 bcc box (0.1 m, base fixed, the damping of
     consistency.default_damping; the stiffness rule and Poisson ratio given), and `insertions`
     growing insertions without and with reserve (growth(); none for 0), and the step's cost after `pairs`
-    insertions and removals (churn(); none for 0)."""
+    insertions and removals (churn(); none for 0). Raises UserError where the walk cannot leave its
+    start (check_walk, before any run) or where a run collected no sample (every point refused)."""
     mesh = vs.box(n)
+    check_walk(mesh.vertices, samples, step)
 
     def make():
         return vs.make_model(mesh, material=vs.Material(poisson=poisson), stiffness=stiffness,
@@ -137,8 +169,15 @@ def bench_refine(n: int, samples: int, states: int, repeats: int, step: float,
     runs = []
     for r in range(repeats):
         t = vs._viscera._time_refinement(model, samples, states, step, r + 1)
+        if len(t["insert_us"]) == 0:  # (nothing printed yet: the error is the one line)
+            raise UserError(f"--step {step:g}: run {r + 1} collected no sample: the live mesh refused all {samples} points "
+                            f"(closer than its minimum edge length, {_min_edge_length(mesh.vertices):.3g} m, to a vertex, "
+                            f"or making a flat tet; the walk starts on a vertex); give a larger --step or more --samples")
         runs.append(t)
-        print(f"run {r + 1}/{repeats}: {len(t['insert_us'])} samples, insert {np.median(t['insert_us']):.1f} us "
+    counts = [len(t["insert_us"]) for t in runs]
+    for r, t in enumerate(runs):
+        refused = f" ({samples - counts[r]} points refused by the live mesh)" if counts[r] < samples else ""
+        print(f"run {r + 1}/{repeats}: {counts[r]} of {samples} samples{refused}, insert {np.median(t['insert_us']):.1f} us "
               f"(bare {np.median(t['bare_insert_us']):.1f}), remove {np.median(t['remove_us']):.1f} us "
               f"(bare {np.median(t['bare_remove_us']):.1f})", file=sys.stderr)
 
@@ -161,7 +200,8 @@ def bench_refine(n: int, samples: int, states: int, repeats: int, step: float,
 
     return {
         "benchmark": "refine", "mesh": f"box{n} (bcc, 0.1 m)", "stiffness": stiffness, "poisson_ratio": poisson, "tets": runs[0]["tets"], "vertices": runs[0]["vertices"],
-        "states": states, "samples_per_run": samples, "runs": repeats, "walk_step_m": step,
+        "states": states, "samples_per_run": min(counts), "samples_by_run": counts, "samples_requested": samples,
+        "runs": repeats, "walk_step_m": step,
         "insert": figures("insert"), "remove": figures("remove"),
         **({"growth": growth(make, insertions, states)} if insertions > 0 else {}),
         **({"churn": churn(make, pairs)} if pairs > 0 else {}),
@@ -172,13 +212,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", type=output_file, help="write the figures to this file too")
     parser.add_argument("--n", type=integer(2, 64), default=20,
                         help="box resolution: the mesh has about 13 n^3 tets (default 20: 1.04e5 tets)")
-    parser.add_argument("--samples", type=integer(10, 10**6), default=2000, help="insertions per run (default 2000)")
+    parser.add_argument("--samples", type=integer(10, 10**6), default=2000,
+                        help="insertions tried per run (default 2000; those the live mesh refuses are no sample)")
     parser.add_argument("--states", type=integer(0, 16), default=2, help="states carried along (default 2)")
     parser.add_argument("--repeats", type=integer(1, 100), default=3, help="runs (default 3)")
     parser.add_argument("--stiffness", type=step_rule, default=("van_gelder", 0.25), metavar="RULE[:POISSON]",
                         help="the model's stiffness rule and Poisson ratio (default van_gelder; e.g. isotropic_fit:0.45)")
     parser.add_argument("--step", type=number(0.0, 0.1, " m"), default=0.002,
-                        help="random-walk step of the inserted points [m] (default 0.002)")
+                        help="random-walk step of the inserted points [m] (default 0.002); the walk starts on a vertex, "
+                             "and one that cannot leave the live mesh's minimum edge length around it, 1.7e-4 m "
+                             "(step sqrt(3 samples) below half that), is refused")
     parser.add_argument("--growth", type=integer(0, 10**5), default=500, metavar="N",
                         help="then N single insertions that are kept, on a fresh model without and with "
                              "reserve(2 #V, 2 #T): their longest lock holds (default 500; 0: none)")
