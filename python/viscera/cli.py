@@ -15,6 +15,8 @@ import os
 import sys
 from pathlib import Path
 
+from viscera.io import _shown as shown  # a path as a message shows it (a newline in it escaped: one line)
+
 # verb -> (module, help); a verb with sub-verbs names a module per sub-verb
 VERBS = {
     "study": {
@@ -66,13 +68,6 @@ def number(low: float, high: float, unit: str = "", *, low_included: bool = Fals
         return value
     parse.__name__ = "number"
     return parse
-
-
-def shown(path) -> str:
-    """A path as a message shows it: as given, escaped if it holds unprintable characters (a newline
-    in a name would split the message's one line)."""
-    text = str(path)
-    return text if text.isprintable() else repr(text)[1:-1]
 
 
 def output_file(text: str) -> Path:
