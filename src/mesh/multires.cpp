@@ -374,6 +374,12 @@ OperationStats Multiresolution::adapt(const SizingField& field, const AdaptOptio
                                       std::optional<int> ring_sweeps) {
   if (!(std::isfinite(field.h_min) && field.h_min > 0.0)) throw std::invalid_argument("sizing field: h_min must be finite and positive [m]");
   if (!(field.h_max >= field.h_min)) throw std::invalid_argument("sizing field: h_max must be >= h_min [m]");
+  if (field.h_min < mesh_.options().min_edge_length) {  // (it refined towards edges it cannot make: 1e8 vertices)
+    std::ostringstream m;
+    m << "sizing field: h_min " << field.h_min << " m is below the live mesh's min_edge_length "
+      << mesh_.options().min_edge_length << " m, which no edge gets shorter than";
+    throw std::invalid_argument(m.str());
+  }
   if (!(std::isfinite(field.slope) && field.slope >= 0.0)) throw std::invalid_argument("sizing field: slope must be finite and >= 0");
   for (const auto& p : field.points)
     if (!p.allFinite()) throw std::invalid_argument("sizing field: a point is not finite");

@@ -479,3 +479,13 @@ def test_points_and_ids_are_taken_as_given():
     assert len(slots) == 2 and slots[0] >= 0 and slots[1] >= 0
     with pytest.raises(ValueError, match="vertex id"):
         mr.is_reference(-1)
+
+
+def test_a_sizing_field_finer_than_the_edge_floor_is_refused():
+    model, state = block()
+    mr = vs.Multiresolution(model, [state], min_edge_length=0.002)
+    for call in (lambda: mr.refine_region([0.05, 0.05, 0.05], 1.0, 1e-9),  # ran on towards 1e8 vertices
+                 lambda: mr.adapt(0.001)):
+        with pytest.raises(ValueError, match="below the live mesh's min_edge_length"):
+            call()
+    assert mr.refine_region([0.05, 0.05, 0.05], 0.01, 0.002, max_operations=5)["inserted"] > 0

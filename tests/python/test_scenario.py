@@ -138,6 +138,17 @@ def test_mistakes_exit_2_with_one_line(tmp_path, args, message):
     assert message in run.stderr and len(run.stderr.strip().splitlines()) == 1
 
 
+def test_a_surface_in_other_units_says_which_file_and_scale(tmp_path):
+    from viscera import shapes
+
+    vertices, faces = shapes.box_surface(10.0, 1)  # 10 m: a surface in millimetres, say, without --scale
+    surface = tmp_path / "big.obj"
+    surface.write_text("".join(f"v {x} {y} {z}\n" for x, y, z in vertices) + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces))
+    run = viscera("scenario", "organ", "--model", "low", "--seconds", "0.01", "--mesh", str(surface), "--out", str(tmp_path / "o"))
+    assert run.returncode == 2 and len(run.stderr.strip().splitlines()) == 1, run.stderr
+    assert "big.obj (scaled by 1) at h_coarse 0.025 m" in run.stderr
+
+
 @end_to_end
 def test_a_surface_file_works_too(tmp_path):
     liver = __import__("pathlib").Path(__file__).resolve().parents[2].parent / "shared/data/meshes/liver.obj"

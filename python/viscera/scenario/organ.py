@@ -167,7 +167,11 @@ def plan(options: ScenarioOptions, surface=None) -> Plan:
     """Meshes the surface (Mesh_3 at h_coarse), holds the lowest `band` of it, and plans the path."""
     _check(options)
     vertices, faces = surface if surface is not None else _surface(options)
-    mesh = vs.mesh_surface(vertices, faces, options.h_coarse, allow_self_intersections=options.allow_self_intersections)
+    try:
+        mesh = vs.mesh_surface(vertices, faces, options.h_coarse, allow_self_intersections=options.allow_self_intersections)
+    except ValueError as error:  # (its edge_length is h_coarse here, and the surface is scaled by `scale`)
+        what = f"{options.mesh} (scaled by {options.scale:g})" if options.mesh is not None else "the organ"
+        raise ValueError(f"meshing {what} at h_coarse {options.h_coarse:g} m: {error}") from None
     # the high model refines all of it to h_min (and multires the contact): refused up front where
     # that would be more tets than mesh_surface makes (about 10 per h^3 of volume, at most 5e6)
     volume = float(np.asarray(mesh.tet_volumes()).sum())
