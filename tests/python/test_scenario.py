@@ -108,18 +108,18 @@ def test_compare_writes_every_output_and_the_models_share_their_reference_vertic
     (["--model", "low", "--compare", "--out", "X"], "either --model"),
     (["--model", "medium", "--out", "X"], "invalid choice"),
     (["--model", "low", "--mesh", "/no/such.obj", "--out", "X"], "no such file"),
-    (["--model", "low", "--h-min", "0.05", "--h-coarse", "0.02", "--out", "X"], "h_min"),
+    (["--model", "low", "--h-min", "0.05", "--h-coarse", "0.02", "--out", "X"], "--h-min (0.05 m) must be below --h-coarse"),
     (["--model", "low", "--seconds", "nan", "--out", "X"], "seconds"),
     (["--model", "low", "--h-min", "0.02,0.01", "--out", "X"], "need --compare"),
     (["--compare", "--h-min", "0.02,0.02", "--out", "X"], "repeated"),
-    (["--compare", "--h-min", "0.02,0.06", "--out", "X"], "h_min"),
+    (["--compare", "--h-min", "0.02,0.06", "--out", "X"], "--h-min (0.06 m)"),
     (["--model", "low", "--stiffness", "hooke", "--out", "X"], "unknown stiffness rule"),
     (["--model", "low", "--stiffness", "isotropic_fit:0.6", "--out", "X"], "Poisson ratio"),
     (["--model", "low", "--damping", "viscous", "--out", "X"], "invalid choice"),
     (["--model", "low", "--integrator", "leapfrog", "--out", "X"], "invalid choice"),
     (["--model", "low", "--rounding", "-0.001", "--out", "X"], "--rounding"),
     (["--model", "low", "--rounding", "0.06", "--out", "X"], "--rounding"),
-    (["--model", "low", "--tip-width", "0.01", "--rounding", "0.006", "--out", "X"], "rounding must be in [0, min(tip_width"),
+    (["--model", "low", "--tip-width", "0.01", "--rounding", "0.006", "--out", "X"], "--rounding must be in [0, min(--tip-width"),
     (["--model", "low", "--rounding", "0.012", "--out", "X"], "= [0, 0.01] m"),  # the 20 mm tip's half length
     (["--model", "low", "--tip-width", "0", "--out", "X"], "--tip-width"),
     (["--model", "low", "--tip-width", "0.2", "--out", "X"], "--tip-width"),
@@ -128,7 +128,7 @@ def test_compare_writes_every_output_and_the_models_share_their_reference_vertic
     (["--model", "low", "--mass-damping", "nan", "--out", "X"], "--mass-damping"),
     (["--model", "low", "--ring-sweeps", "-1", "--out", "X"], "--ring-sweeps"),
     # high would refine the organ to 1e13 tets (it ran on, its memory growing)
-    (["--model", "high", "--h-min", "1e-5", "--seconds", "0.01", "--out", "X"], "h_min 1e-05 m would refine the body"),
+    (["--model", "high", "--h-min", "1e-5", "--seconds", "0.01", "--out", "X"], "--h-min 1e-05 m would refine the body"),
     (["--model", "low", "--seconds", "0.01", "--out", "X", "--json", "X"], "--json"),  # the JSON would be lost after the run
 ])
 def test_mistakes_exit_2_with_one_line(tmp_path, args, message):
@@ -146,7 +146,7 @@ def test_a_surface_in_other_units_says_which_file_and_scale(tmp_path):
     surface.write_text("".join(f"v {x} {y} {z}\n" for x, y, z in vertices) + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces))
     run = viscera("scenario", "organ", "--model", "low", "--seconds", "0.01", "--mesh", str(surface), "--out", str(tmp_path / "o"))
     assert run.returncode == 2 and len(run.stderr.strip().splitlines()) == 1, run.stderr
-    assert "big.obj (scaled by 1) at h_coarse 0.025 m" in run.stderr
+    assert "big.obj (scaled by 1) at --h-coarse 0.025 m" in run.stderr
 
 
 @end_to_end

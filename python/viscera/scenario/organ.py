@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -617,6 +618,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+# ScenarioOptions' names -> the flags of `viscera scenario organ` (in its messages)
+_FLAGS = {"h_min": "--h-min", "h_coarse": "--h-coarse", "rounding": "--rounding", "tip_width": "--tip-width",
+          "mass_damping": "--mass-damping", "seconds": "--seconds", "slope": "--slope"}
+
+
 def main_run(args: argparse.Namespace) -> int:
     from viscera.cli import UserError
 
@@ -631,9 +637,13 @@ def main_run(args: argparse.Namespace) -> int:
                               stiffness=args.stiffness[0], poisson=args.stiffness[1], damping=args.damping,
                               mass_damping=args.mass_damping, integrator=args.integrator, slope=args.slope,
                               rounding=args.rounding, tip_width=args.tip_width, ring_sweeps=args.ring_sweeps)
-    for h in args.h_min:
-        _check(replace(options, h_min=h))
-    shared = plan(options)
+    try:
+        for h in args.h_min:
+            _check(replace(options, h_min=h))
+        shared = plan(options)
+    except ValueError as error:  # the options' names as the command's flags
+        text = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise UserError(re.sub(r"\b(" + "|".join(_FLAGS) + r")\b", lambda m: _FLAGS[m.group(1)], text)) from None
     out = Path(args.out)
     if len(args.h_min) > 1:
         curve = tradeoff(options, args.h_min, out, progress=not args.quiet, shared=shared)
