@@ -183,3 +183,38 @@ def remove_last_vertex(model, state):
     weights = np.zeros((n, 4))
     sources[:, 0], weights[:, 0] = np.arange(n), 1.0
     vs.change_mesh(model, state, vs.TetMesh(mesh.vertices[:n], tets), sources, weights)
+
+
+def test_reading_an_interaction_beside_its_loop():
+    # the contacts and the contact result were copied after the interaction's mutex was let go, and
+    # .tool handed out the interaction's own tool (written beside collide: a use-after-free)
+    model = block(3)
+    state = vs.State(model)
+    contact = vs.Interaction(model, state, vs.make_probe())
+    top = np.array([0.0612, 0.0587, 0.1])
+    done = threading.Event()
+    errors = []
+
+    def loop():
+        try:
+            for k in range(300):
+                contact.set_pose(vs.Pose(top - [0.0, 0.0, 0.004 * (k % 3)]))
+                contact.collide()
+                contact.relax(vs.StepOptions())
+        except Exception as e:  # noqa: BLE001 (reported below)
+            errors.append(e)
+        finally:
+            done.set()
+
+    worker = threading.Thread(target=loop)
+    worker.start()
+    reads = 0
+    while not done.is_set():
+        assert len(contact.tool.boxes) == 2
+        contact.contact, contact.force
+        found = contact.collide()
+        assert found["points"].shape[1] == 3
+        reads += 1
+    worker.join()
+    assert not errors, errors
+    assert reads > 0
