@@ -7,6 +7,7 @@ import json
 import subprocess
 
 import pytest
+from helpers import unsanitized_only
 from test_cli import viscera  # (python -m viscera in a subprocess, with a timeout)
 
 import viscera as vs
@@ -89,6 +90,7 @@ def test_integrators_with_a_step_longer_than_the_run_are_refused():
     refused([*TINY_INTEGRATORS, "--dt-scale", "1000"], "--dt-scale", "fewer than 10", "between")
 
 
+@unsanitized_only("the arguments' logic, in Python; 6-11 s under ASan")
 def test_integrators_whose_reference_would_take_too_many_steps_are_refused():
     # box20 under paloc_literal: its reference run (a quarter of symplectic Euler's 5.7e-8 s) 1.4e7 steps
     refused(["bench", "step", "--integrators", "--sizes", "20", "--repeats", "1"], "--sizes 20", "1e7")
@@ -101,6 +103,7 @@ def test_integrators_help_states_the_step_bounds():
     assert "between 10 and 1e7 steps" in text
 
 
+@unsanitized_only("the arguments' logic, in Python; 6-11 s under ASan")
 def test_integrators_report_their_steps():
     result = viscera(*TINY_INTEGRATORS, "--dt-scale", "2")
     assert result.returncode == 0, result.stderr[-2000:]

@@ -122,11 +122,12 @@ def test_generated_surfaces(name, surface, edge, tolerance):
 
 
 def test_an_edge_length_too_coarse_for_the_body_is_refused():
-    # a 10 mm thick slab at 0.3 m edges: Mesh_3 kept 74 % of its volume, and it passed without a word
+    # a 10 mm thick slab at 0.5 m edges: Mesh_3 kept 0.6 % of its volume (1 x 1 m at 0.3 m: 74 %),
+    # and it passed without a word
     vertices, faces = shapes.box_surface(0.1, 1)
-    vertices = vertices * [10.0, 10.0, 0.1]  # 1 x 1 x 0.01 m (finer edges pass: test_generated_surfaces)
-    with pytest.raises(ValueError, match=r"the tet mesh holds [\d.]+ % of the 0.01 m\^3 the surface encloses"):
-        vs.mesh_surface(vertices, faces, 0.3)
+    vertices = vertices * [5.0, 5.0, 0.1]  # 0.5 x 0.5 x 0.01 m (finer edges pass: test_generated_surfaces)
+    with pytest.raises(ValueError, match=r"the tet mesh holds [\d.]+ % of the 0.0025 m\^3 the surface encloses"):
+        vs.mesh_surface(vertices, faces, 0.5)
 
 
 def test_sharp_creases_are_bevelled():
