@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import viscera as vs
+from helpers import unsanitized_only
 from viscera import shapes
 from viscera.study.fem import linear_fem_static
 
@@ -175,6 +176,7 @@ def test_poisson_ratio_is_checked():
         vs.make_model(mesh, material=vs.Material(poisson=0.3), stiffness="constant", constant_stiffness=10.0)
 
 
+@unsanitized_only("numerical: whole runs of every integrator, 23-30 s each under ASan, whose kernels the ASan ctest runs")
 def test_the_volume_term_is_in_the_stable_step_and_every_integrator():
     mesh = vs.box(2)
     base = lambda x: x[:, 2] < 1e-9  # noqa: E731
@@ -201,6 +203,7 @@ def test_the_volume_term_is_in_the_stable_step_and_every_integrator():
         assert np.abs(state.positions - reference.positions).max() < 0.02 * np.abs(reference.positions - damped.rest_positions).max()
 
 
+@unsanitized_only("numerical: whole runs of every integrator, 23-30 s each under ASan, whose kernels the ASan ctest runs")
 @pytest.mark.parametrize("poisson", [0.25, 0.45])
 def test_isotropic_fibres_in_every_integrator(poisson):
     # each integrator, at its automatic step (implicit Euler at 2 ms), comes to the static equilibrium
