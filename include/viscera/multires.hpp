@@ -32,10 +32,9 @@
 
 namespace viscera {
 
-// How much work one call may do: it stops before the first operation past either limit.
-// Checked before each operation of a call: the call ends within one operation of it, plus (under
-// Transfer::relax) the closing relaxation of its batch, which comes after (about 5-25 % over the
-// microseconds on box4 and box8, refine_region and adapt).
+// How much work one call may do: it stops before the first operation past either limit, and then
+// (under Transfer::relax) relaxes its batch (TransferOptions::batch_sweeps), which the limit does not
+// bound: a hard deadline needs a smaller max_microseconds.
 struct Budget {
   long max_operations = std::numeric_limits<long>::max();  // successful and refused alike
   double max_microseconds = std::numeric_limits<double>::infinity();

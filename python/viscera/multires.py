@@ -119,10 +119,9 @@ class Multiresolution:
         vertices and rings of one call, together, at its end.
 
     Budgets: ``max_operations`` and ``max_microseconds`` [us] of a call are checked before each
-    operation, so a call ends within one operation of them, plus, under 'relax', the closing
-    relaxation of its batch (``batch_sweeps``), which runs after them: about 5-25 % over the
-    microseconds on box4 and box8 (refine_region, adapt). Pass a smaller budget where a loop's
-    deadline is hard.
+    operation, so a call ends within one operation of them; under 'relax' the closing relaxation of
+    its batch (``batch_sweeps``) comes after them, unbounded by them. Pass a smaller budget where a
+    loop's deadline is hard.
     """
 
     def __init__(self, model, states=(), *, min_edge_length=0.0, max_split_depth=4, transfer="relax",

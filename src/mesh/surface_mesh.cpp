@@ -620,10 +620,7 @@ TetMesh mesh_surface(const SurfaceMesh& input, const SurfaceMeshOptions& options
   }
   // a mesh far smaller than the body is a wrong answer, not a coarse one: the edge length misses parts
   // thinner than it (Mesh_3 keeps the cells whose circumcentre is inside)
-  double held = 0.0;
-  for (Eigen::Index t = 0; t < out.tets.rows(); ++t)
-    held += signed_volume(out.vertices.row(out.tets(t, 0)), out.vertices.row(out.tets(t, 1)),
-                          out.vertices.row(out.tets(t, 2)), out.vertices.row(out.tets(t, 3)));
+  const double held = tet_volumes(out).sum();
   if (!(std::abs(held - checked_surface.volume) <= kMaxVolumeError * checked_surface.volume)) {
     std::ostringstream m;
     m.precision(3);

@@ -6,6 +6,7 @@
 #include <chrono>
 #include <cmath>
 #include <stdexcept>
+#include <string>
 
 namespace viscera {
 
@@ -48,6 +49,8 @@ LoopRecord run_contact_loop(Interaction& interaction, const Trajectory& path, To
     step_options.dt = stable_dt(model, options.integrator);
     const StepInfo info = interaction.relax(step_options);
     const auto t3 = Clock::now();
+    if (!(state.time > t))  // (a time too large for the step to advance: the loop would not end)
+      throw std::invalid_argument("the contact loop's time (" + std::to_string(t) + " s) does not advance by a step");
     record.time.push_back(t);
     record.dt.push_back(info.dt);
     record.collision_us.push_back(us(t0, t1));

@@ -11,6 +11,7 @@
 #include "allocations.hpp"
 #include "fixtures.hpp"
 #include "viscera/collide.hpp"
+#include "viscera/contact_loop.hpp"
 #include "viscera/contact.hpp"
 #include "viscera/interaction.hpp"
 #include "viscera/meshes.hpp"
@@ -535,6 +536,19 @@ TEST(InteractionConcurrency, CallsFromTwoThreadsAreSerialised) {
   device.join();
   EXPECT_GT(poses.load(), 0);
   for (int v = 0; v < p.model.n_vertices(); ++v) EXPECT_TRUE(at(p.state, v).allFinite());
+}
+
+// At a time a step cannot advance (1e17 s against a step of about 1e-4 s) the loop ran for ever.
+TEST(ContactLoop, ATimeAStepCannotAdvanceIsRefused) {
+  Model model = make_model(box(2), test::base_fixed(box(2)));
+  State state(model);
+  Interaction interaction(model, state, make_probe());
+  const Trajectory path({{0.0, {Vector3d(0.05, 0.05, 0.2), Eigen::Quaterniond::Identity()}},
+                         {1.0, {Vector3d(0.05, 0.05, 0.2), Eigen::Quaterniond::Identity()}}});
+  state.time = 1e17;
+  LoopOptions options;
+  options.until = 1e17 + 1e3;
+  EXPECT_THROW(run_contact_loop(interaction, path, nullptr, options), std::invalid_argument);
 }
 
 }  // namespace

@@ -143,3 +143,4 @@ def test_the_tool_property_is_a_copy():
     tool = contact.tool
     tool.boxes = []
     assert len(contact.tool.boxes) == 2
+

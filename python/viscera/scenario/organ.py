@@ -624,7 +624,7 @@ _FLAGS = {"h_min": "--h-min", "h_coarse": "--h-coarse", "rounding": "--rounding"
 
 
 def main_run(args: argparse.Namespace) -> int:
-    from viscera.cli import UserError
+    from viscera.cli import UserError, _first_line
 
     if args.compare == (args.model is not None):
         raise UserError("give either --model {low,high,multires} or --compare")
@@ -642,8 +642,7 @@ def main_run(args: argparse.Namespace) -> int:
             _check(replace(options, h_min=h))
         shared = plan(options)
     except ValueError as error:  # the options' names as the command's flags
-        text = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-        raise UserError(re.sub(r"\b(" + "|".join(_FLAGS) + r")\b", lambda m: _FLAGS[m.group(1)], text)) from None
+        raise UserError(re.sub(r"\b(" + "|".join(_FLAGS) + r")\b", lambda m: _FLAGS[m.group(1)], _first_line(error))) from None
     out = Path(args.out)
     if len(args.h_min) > 1:
         curve = tradeoff(options, args.h_min, out, progress=not args.quiet, shared=shared)

@@ -346,14 +346,14 @@ def read_liver(path: Path) -> tuple[np.ndarray, np.ndarray]:
     runs (scaled by LIVER_SCALE, its crossing faces allowed, as liver_comparison meshes it); raises
     UserError naming the file."""
     import viscera as vs
-    from viscera.cli import UserError
+    from viscera.cli import UserError, _first_line
     from viscera.io import _shown, read_surface
 
     try:
         vertices, faces = read_surface(path)
         vs.check_surface(vertices * LIVER_SCALE, faces, allow_self_intersections=True)
     except (ValueError, OSError) as error:
-        text = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        text = _first_line(error)
         shown = _shown(path)
         raise UserError(text if shown in text else f"--liver {shown}: {text}") from None
     return vertices, faces
