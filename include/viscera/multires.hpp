@@ -26,6 +26,7 @@
 #include <Eigen/Core>
 
 #include "viscera/change.hpp"
+#include "viscera/interrupt.hpp"
 #include "viscera/live_mesh.hpp"
 #include "viscera/model.hpp"
 #include "viscera/state.hpp"
@@ -38,6 +39,10 @@ namespace viscera {
 struct Budget {
   long max_operations = std::numeric_limits<long>::max();  // successful and refused alike
   double max_microseconds = std::numeric_limits<double>::infinity();
+  // polled about every 50 ms between two operations (under the Multiresolution's mutex: see
+  // interrupt.hpp); true stops the call as a spent budget does, with OperationStats::interrupted set,
+  // but without the closing relaxation of its batch (each change relaxed its own vertices)
+  InterruptCallback interrupted;
 };
 
 // What one call did.
@@ -58,6 +63,7 @@ struct OperationStats : OperationCounts {
   double locked_microseconds = 0.0;
   double longest_lock_microseconds = 0.0;
   bool complete = true;       // false when the budget ran out with work left
+  bool interrupted = false;   // Budget::interrupted stopped the call (complete is then false)
   std::vector<std::uint64_t> added_vertices;  // ids of the vertices the call added (inserted or split)
 };
 

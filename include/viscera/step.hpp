@@ -4,12 +4,12 @@
 //   f_i = -(k (|d| - l0) + c ((v_i - v_j) . u)) u,  f_j = -f_i,
 // plus gravity m_i g and the state's external forces. Fixed vertices do not move.
 
-#include <functional>
 #include <optional>
 #include <stdexcept>
 #include <string>
 #include <string_view>
 
+#include "viscera/interrupt.hpp"
 #include "viscera/model.hpp"
 #include "viscera/state.hpp"
 
@@ -35,17 +35,6 @@ class DivergenceError : public std::runtime_error {
   double time;  // [s], the state's time when it was found
 };
 
-// A long call stopped because its `interrupted` callback returned true. The state is as after the
-// last whole step (or, for solve_static, the last accepted Newton iterate).
-class Interrupted : public std::runtime_error {
- public:
-  using std::runtime_error::runtime_error;
-};
-
-// Polled about every 50 ms of a long call (simulate, solve_static, a step's linear solves), under the
-// call's locks: it must not call the engine. Returns true to stop the call (it throws Interrupted).
-// Empty: never interrupted.
-using InterruptCallback = std::function<bool()>;
 
 struct StepOptions {
   Integrator integrator = Integrator::symplectic_euler;

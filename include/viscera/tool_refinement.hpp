@@ -17,9 +17,14 @@
 //      the rest (Multiresolution::adapt, with its hysteresis band); with no contact left, every
 //      point refinement added is removed, budget permitting.
 // The live mesh's min_edge_length stays the floor: no edge gets shorter, whatever the points.
+//
+// Threads: update() holds the refinement's own mutex throughout (then the Interaction's and the
+// Multiresolution's, each in turn, as their calls do), so updates from several threads are
+// serialised and inserted() may be read from any thread.
 
 #include <cstdint>
 #include <limits>
+#include <mutex>
 #include <vector>
 
 #include <Eigen/Core>
@@ -60,6 +65,7 @@ struct ToolRefinementStats {
   OperationStats adapted;   // the sizing field's pass (zeros when none ran)
   bool adapt_ran = false;
   int merged = 0;           // intersection points not inserted: merged with a point or a face corner
+  bool interrupted = false;  // Budget::interrupted stopped one of the three (the later ones did not run)
   double microseconds = 0.0;  // wall time of the update [us]
 };
 
@@ -74,11 +80,16 @@ class ToolRefinement {
   // budget is shared by the three steps, in order (points, release, sizing field).
   ToolRefinementStats update(const Interaction& interaction, const Budget& budget = {});
 
-  // Ids of the points inserted at the contact and not yet released.
-  const std::vector<std::uint64_t>& inserted() const { return inserted_; }
-  const ToolRefinementOptions& options() const { return options_; }
+  // Ids of the points inserted at the contact and not yet released (a copy: update() changes them).
+  std::vector<std::uint64_t> inserted() const {
+    std::lock_guard guard(mutex_);
+    return inserted_;
+  }
+  const ToolRefinementOptions& options() const { return options_; }  // (constant)
 
  private:
+  // held by update() throughout and by inserted(): calls from several threads are serialised
+  mutable std::mutex mutex_;
   Multiresolution& multires_;
   ToolRefinementOptions options_;
   std::vector<std::uint64_t> inserted_;

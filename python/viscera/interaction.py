@@ -65,9 +65,8 @@ class Interaction:
         else:
             if multires.model is not model:
                 raise ValueError("multires is the live mesh of another model")
-            ids, vertices = multires.boundary()
-            self._impl = _Interaction(model, state, tool, options, ids, vertices)
-            multires._follow(self)
+            self._impl = multires._impl._interaction(model, state, tool, options)  # (followed from its start)
+            multires._keep(self)
         self._model, self._state, self._multires = model, state, multires
 
     def set_pose(self, pose, velocity=None):

@@ -121,7 +121,12 @@ class Multiresolution:
     Budgets: ``max_operations`` and ``max_microseconds`` [us] of a call are checked before each
     operation, so a call ends within one operation of them; under 'relax' the closing relaxation of
     its batch (``batch_sweeps``) comes after them, unbounded by them. Pass a smaller budget where a
-    loop's deadline is hard.
+    loop's deadline is hard. Ctrl-C stops a call of the main thread between two operations (within
+    about 50 ms; without the closing relaxation of its batch) and raises KeyboardInterrupt; the mesh,
+    the model and the states stay consistent.
+
+    Threads: every call may come from any thread; the calls on one Multiresolution are serialised
+    (its mutex), and an Interaction made with ``multires=`` follows every change from its start.
     """
 
     def __init__(self, model, states=(), *, min_edge_length=0.0, max_split_depth=4, transfer="relax",
@@ -138,9 +143,9 @@ class Multiresolution:
         # (a copy would share the live mesh but not the Interactions it passes changes to)
         raise TypeError("a Multiresolution cannot be copied: it is the one live mesh of its model")
 
-    def _follow(self, interaction):
-        """Passes every later change to an Interaction (kept alive as long as this object)."""
-        self._impl._follow(interaction._impl)
+    def _keep(self, interaction):
+        """Keeps an Interaction that follows every change (made by ``_impl._interaction``) alive as long
+        as this object."""
         self._followers = getattr(self, "_followers", []) + [interaction]
 
     # states

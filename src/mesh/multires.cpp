@@ -87,9 +87,17 @@ class Multiresolution::Call {
   }
   // whether another operation fits the budget (marks the call incomplete when not)
   bool more() {
-    if (operations_ >= budget_.max_operations || elapsed() >= budget_.max_microseconds) {
+    if (stats.interrupted || operations_ >= budget_.max_operations || elapsed() >= budget_.max_microseconds) {
       stats.complete = false;
       return false;
+    }
+    if (budget_.interrupted && Clock::now() >= next_poll_) {
+      next_poll_ = Clock::now() + std::chrono::milliseconds(50);
+      if (budget_.interrupted()) {
+        stats.interrupted = true;
+        stats.complete = false;
+        return false;
+      }
     }
     return true;
   }
@@ -139,9 +147,10 @@ class Multiresolution::Call {
   }
   OperationStats finish() {
     // the vertices this call added and the rings of its removals, relaxed together (each change relaxed
-    // its own alone)
+    // its own alone); not after an interrupt, which asks to stop now (it took 0.05-0.09 s after 0.5 s
+    // of insertions on box6, 8 times that under ASan)
     const long changes = stats.inserted + stats.split + stats.removed;
-    if (transfer_.transfer == Transfer::relax && changes > 1 && transfer_.batch_sweeps > 0) {
+    if (transfer_.transfer == Transfer::relax && changes > 1 && transfer_.batch_sweeps > 0 && !stats.interrupted) {
       const std::size_t ns = m_.states_.size(), nv = relax_ids_.size();
       std::vector<Eigen::Vector3d> accelerations(ns * nv, Eigen::Vector3d::Zero());
       for (std::size_t k = 0; k < nv; ++k)
@@ -176,6 +185,7 @@ class Multiresolution::Call {
   std::lock_guard<std::mutex> guard_;
   Budget budget_;
   Clock::time_point start_;
+  Clock::time_point next_poll_ = start_ + std::chrono::milliseconds(50);
   TransferOptions transfer_;
   long operations_ = 0;
   std::vector<std::uint64_t> added_;                  // vertices inserted by this call

@@ -200,24 +200,13 @@ void bind_collide(nb::module_& m) {
             new (self) Interaction(model, state, tool, options);
           },
           "model"_a, "state"_a, "tool"_a, "options"_a, nb::keep_alive<1, 2>(), nb::keep_alive<1, 3>())
-      .def(
-          "__init__",
-          [](Interaction* self, const Model& model, State& state, const Tool& tool, const ContactOptions& options,
-             const nb::ndarray<const std::uint64_t, nb::ndim<1>, nb::c_contig>& ids,
-             const nb::ndarray<const std::uint64_t, nb::ndim<2>, nb::c_contig>& vertices) {
-            if (vertices.shape(0) != ids.shape(0) || vertices.shape(1) != 3)
-              throw std::invalid_argument("faces: one row of 3 vertex ids per face id");
-            std::vector<BoundaryFace> faces(ids.shape(0));
-            for (std::size_t f = 0; f < faces.size(); ++f)
-              faces[f] = {ids(f), {vertices(f, 0), vertices(f, 1), vertices(f, 2)}};
-            new (self) Interaction(model, state, tool, faces, options);
-          },
-          "model"_a, "state"_a, "tool"_a, "options"_a, "face_ids"_a, "face_vertices"_a, nb::keep_alive<1, 2>(),
-          nb::keep_alive<1, 3>())
-      .def("set_pose", &Interaction::set_pose, "pose"_a, "velocity"_a = Twist{})
+      // (on a Multiresolution's mesh: _Multiresolution._interaction, which follows the mesh from its boundary on)
+      // (every call that takes the interaction's mutex releases the GIL first: a thread's relax holds it)
+      .def("set_pose", &Interaction::set_pose, "pose"_a, "velocity"_a = Twist{}, nb::call_guard<nb::gil_scoped_release>())
       .def_prop_ro(
           "tool",
           [](const Interaction& i) {  // a copy, taken under the interaction's mutex (set_pose writes it)
+            nb::gil_scoped_release release;
             const auto guard = i.lock();
             return Tool(i.tool());
           },
@@ -245,14 +234,25 @@ void bind_collide(nb::module_& m) {
                    [](const Interaction& self) {
                      ContactResult r;
                      {
+                       nb::gil_scoped_release release;
                        const auto guard = self.lock();  // (relax writes it under the mutex)
                        r = self.contact();
                      }
                      return contact_dict(r);
                    })
-      .def_prop_ro("force", &Interaction::force)
-      .def_prop_ro("torque", &Interaction::torque)
-      .def_prop_ro("n_faces", [](const Interaction& self) { return self.tree().n_faces(); });
+      .def_prop_ro("force", [](const Interaction& self) {
+        nb::gil_scoped_release release;
+        return self.force();
+      })
+      .def_prop_ro("torque", [](const Interaction& self) {
+        nb::gil_scoped_release release;
+        return self.torque();
+      })
+      .def_prop_ro("n_faces", [](const Interaction& self) {
+        nb::gil_scoped_release release;
+        const auto guard = self.lock();  // (update() changes the tree, in the thread that refines)
+        return self.tree().n_faces();
+      });
 
   nb::class_<ToolRefinement>(m, "_ToolRefinement")
       .def(
@@ -276,11 +276,13 @@ void bind_collide(nb::module_& m) {
             Budget b;
             if (max_operations >= 0) b.max_operations = max_operations;
             b.max_microseconds = max_us;
+            b.interrupted = python::python_interrupt();
             ToolRefinementStats s;
             {
               nb::gil_scoped_release release;
               s = self.update(interaction, b);
             }
+            if (s.interrupted) python::raise_interrupt();
             nb::dict d;
             d["points"] = stats_dict(s.points);
             d["released"] = stats_dict(s.released);
@@ -291,7 +293,14 @@ void bind_collide(nb::module_& m) {
             return d;
           },
           "interaction"_a, "max_operations"_a, "max_microseconds"_a)
-      .def_prop_ro("inserted", [](const ToolRefinement& self) { return array_of(self.inserted()); })
+      .def_prop_ro("inserted", [](const ToolRefinement& self) {
+        std::vector<std::uint64_t> ids;
+        {
+          nb::gil_scoped_release release;  // (update() holds the refinement's mutex)
+          ids = self.inserted();
+        }
+        return array_of(ids);
+      })
       .def_prop_ro("release_distance", [](const ToolRefinement& self) { return self.options().release_distance; });
 
   m.def(

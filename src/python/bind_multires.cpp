@@ -5,8 +5,10 @@
 #include "bind_multires.hpp"
 
 #include "convert.hpp"
+#include "interrupt.hpp"
 
 #include <cstring>
+#include <memory>
 #include <mutex>
 #include <shared_mutex>
 #include <string>
@@ -41,11 +43,26 @@ std::vector<Eigen::Vector3d> points_of(const Points& p) {
   return out;
 }
 
+// (the GIL held) a call's budget, which Ctrl-C ends (see interrupt.hpp): the call then raises
+// KeyboardInterrupt (done_with) once it has let go of its locks
 Budget budget_of(long max_operations, double max_microseconds) {
   Budget b;
   if (max_operations >= 0) b.max_operations = max_operations;
   b.max_microseconds = max_microseconds;
+  b.interrupted = python::python_interrupt();
   return b;
+}
+
+// f(live mesh) under the Multiresolution's mutex, the GIL released while waiting for it
+template <class F>
+auto read(const PyMultires& p, F&& f) {
+  nb::gil_scoped_release release;
+  return p.multires.inspect(std::forward<F>(f));
+}
+
+nb::dict done_with(const OperationStats& s) {
+  if (s.interrupted) python::raise_interrupt();
+  return stats_dict(s);
 }
 
 nb::dict slots_dict(const SlotChanges& s) {
@@ -226,35 +243,38 @@ void bind_multires(nb::module_& m) {
             const std::vector<Eigen::Vector3d> x = points_of(points);
             if (mode != "point" && mode != "refinement") throw std::invalid_argument("mode must be 'point' or 'refinement'");
             const LiveMesh::Mode m = mode == "point" ? LiveMesh::Mode::point : LiveMesh::Mode::refinement;
+            const Budget budget = budget_of(max_operations, max_us);
             OperationStats s;
             {
               nb::gil_scoped_release release;
-              s = p.multires.insert(x, budget_of(max_operations, max_us), m, std::nullopt, min_edge);
+              s = p.multires.insert(x, budget, m, std::nullopt, min_edge);
             }
-            return stats_dict(s);
+            return done_with(s);
           },
           "points"_a, "mode"_a, "min_edge"_a, "max_operations"_a, "max_microseconds"_a)
       .def(
           "remove",
           [](PyMultires& p, const Ids& ids, long max_operations, double max_us, std::optional<int> ring_sweeps) {
             const std::vector<std::uint64_t> v(ids.data(), ids.data() + ids.size());
+            const Budget budget = budget_of(max_operations, max_us);
             OperationStats s;
             {
               nb::gil_scoped_release release;
-              s = p.multires.remove(v, budget_of(max_operations, max_us), ring_sweeps);
+              s = p.multires.remove(v, budget, ring_sweeps);
             }
-            return stats_dict(s);
+            return done_with(s);
           },
           "vertex_ids"_a, "max_operations"_a, "max_microseconds"_a, "ring_sweeps"_a.none())
       .def(
           "refine_region",
           [](PyMultires& p, const Eigen::Vector3d& centre, double radius, double h, long max_operations, double max_us) {
+            const Budget budget = budget_of(max_operations, max_us);
             OperationStats s;
             {
               nb::gil_scoped_release release;
-              s = p.multires.refine_region(centre, radius, h, budget_of(max_operations, max_us));
+              s = p.multires.refine_region(centre, radius, h, budget);
             }
-            return stats_dict(s);
+            return done_with(s);
           },
           "centre"_a, "radius"_a, "h"_a, "max_operations"_a, "max_microseconds"_a)
       .def(
@@ -262,12 +282,13 @@ void bind_multires(nb::module_& m) {
           [](PyMultires& p, double bound, long max_operations, double max_us) {
             QualityOptions q;
             q.radius_edge_bound = bound;
+            const Budget budget = budget_of(max_operations, max_us);
             OperationStats s;
             {
               nb::gil_scoped_release release;
-              s = p.multires.refine_quality(q, budget_of(max_operations, max_us));
+              s = p.multires.refine_quality(q, budget);
             }
-            return stats_dict(s);
+            return done_with(s);
           },
           "radius_edge_bound"_a, "max_operations"_a, "max_microseconds"_a)
       .def(
@@ -289,30 +310,32 @@ void bind_multires(nb::module_& m) {
             o.hysteresis = hysteresis;
             o.refine = refine;
             o.coarsen = coarsen;
+            const Budget budget = budget_of(max_operations, max_us);
             OperationStats s;
             {
               nb::gil_scoped_release release;
-              s = p.multires.adapt(f, o, budget_of(max_operations, max_us), ring_sweeps);
+              s = p.multires.adapt(f, o, budget, ring_sweeps);
             }
-            return stats_dict(s);
+            return done_with(s);
           },
           "h_min"_a, "h_max"_a, "slope"_a, "points"_a, "boxes"_a, "balls"_a, "hysteresis"_a, "refine"_a, "coarsen"_a,
           "max_operations"_a, "max_microseconds"_a, "ring_sweeps"_a.none())
       .def("validate", [](const PyMultires& p) { p.multires.validate(); }, nb::call_guard<nb::gil_scoped_release>())
-      .def_prop_ro("n_vertices", [](const PyMultires& p) { return p.multires.inspect([](const LiveMesh& l) { return l.n_vertices(); }); })
-      .def_prop_ro("n_tets", [](const PyMultires& p) { return p.multires.inspect([](const LiveMesh& l) { return l.n_tets(); }); })
-      .def_prop_ro("volume", [](const PyMultires& p) { return p.multires.inspect([](const LiveMesh& l) { return l.volume(); }); })
-      .def_prop_ro("min_edge_length", [](const PyMultires& p) { return p.multires.inspect([](const LiveMesh& l) { return l.options().min_edge_length; }); })
+      // (reads: the GIL released while waiting for the mutex, which a refinement thread may hold long)
+      .def_prop_ro("n_vertices", [](const PyMultires& p) { return read(p, [](const LiveMesh& l) { return l.n_vertices(); }); })
+      .def_prop_ro("n_tets", [](const PyMultires& p) { return read(p, [](const LiveMesh& l) { return l.n_tets(); }); })
+      .def_prop_ro("volume", [](const PyMultires& p) { return read(p, [](const LiveMesh& l) { return l.volume(); }); })
+      .def_prop_ro("min_edge_length", [](const PyMultires& p) { return read(p, [](const LiveMesh& l) { return l.options().min_edge_length; }); })
       .def("non_reference_vertices", [](const PyMultires& p) {
-        std::vector<std::uint64_t> v = p.multires.inspect([](const LiveMesh& l) { return l.non_reference_vertices(); });
+        std::vector<std::uint64_t> v = read(p, [](const LiveMesh& l) { return l.non_reference_vertices(); });
         const std::size_t n = v.size();
         return adopt(std::move(v), {n});
       })
       .def("is_reference", [](const PyMultires& p, std::uint64_t id) {
-        return p.multires.inspect([&](const LiveMesh& l) { return l.is_reference(id); });
+        return read(p, [&](const LiveMesh& l) { return l.is_reference(id); });
       })
       .def("boundary", [](const PyMultires& p) {
-        const std::vector<BoundaryFace> faces = p.multires.inspect([](const LiveMesh& l) { return l.boundary(); });
+        const std::vector<BoundaryFace> faces = read(p, [](const LiveMesh& l) { return l.boundary(); });
         std::vector<std::uint64_t> ids, v;
         for (const BoundaryFace& f : faces) {
           ids.push_back(f.id);
@@ -324,6 +347,7 @@ void bind_multires(nb::module_& m) {
         const Model& model = p.multires.model();
         std::vector<long> slots(ids.size(), -1);
         {
+          nb::gil_scoped_release release;
           std::shared_lock guard(model.lock);
           const auto& map = model.incidence.vertex_slot;
           if (model.incidence.built) {
@@ -341,7 +365,7 @@ void bind_multires(nb::module_& m) {
         return adopt(std::move(slots), {n});
       })
       .def_prop_ro("counters", [](const PyMultires& p) {
-        const LiveMesh::Counters c = p.multires.inspect([](const LiveMesh& l) { return l.counters(); });
+        const LiveMesh::Counters c = read(p, [](const LiveMesh& l) { return l.counters(); });
         nb::dict d;
         d["inserted"] = c.inserted;
         d["split"] = c.split;
@@ -358,8 +382,17 @@ void bind_multires(nb::module_& m) {
         return d;
       })
       .def_prop_rw(
-          "recording", [](PyMultires& p) { std::lock_guard g(p.record_mutex); return p.recording; },
-          [](PyMultires& p, bool on) { std::lock_guard g(p.record_mutex); p.recording = on; })
+          "recording",
+          [](PyMultires& p) {
+            nb::gil_scoped_release release;
+            std::lock_guard g(p.record_mutex);
+            return p.recording;
+          },
+          [](PyMultires& p, bool on) {
+            nb::gil_scoped_release release;
+            std::lock_guard g(p.record_mutex);
+            p.recording = on;
+          })
       .def("renumber",
            [](PyMultires& p) {
              ChangeMaps maps;
@@ -375,12 +408,24 @@ void bind_multires(nb::module_& m) {
              p.multires.reserve(vertices, tets);
            },
            "vertices"_a, "tets"_a)
-      .def("_follow", [](PyMultires& p, Interaction& i) { p.followers.push_back(&i); },
-           "Passes every later change to the interaction (its surface tree follows the mesh).")
-      .def("_unfollow", [](PyMultires& p, Interaction& i) { std::erase(p.followers, &i); })
+      // an Interaction on the live mesh's boundary that follows every later change: made and followed
+      // under the Multiresolution's mutex, so that no change of a refining thread comes in between
+      .def(
+          "_interaction",
+          [](PyMultires& p, const Model& model, State& state, const Tool& tool, const ContactOptions& options) {
+            if (&model != &p.multires.model()) throw std::invalid_argument("the interaction's model is not the multiresolution's");
+            return read(p, [&](const LiveMesh& l) {
+              auto made = std::make_unique<Interaction>(model, state, tool, l.boundary(), options);
+              p.followers.push_back(made.get());
+              return made.release();
+            });
+          },
+          "model"_a, "state"_a, "tool"_a, "options"_a, nb::rv_policy::take_ownership, nb::keep_alive<0, 2>(),
+          nb::keep_alive<0, 3>())
       .def("take_changes", [](PyMultires& p) {
         std::vector<PyMultires::Recorded> taken;
         {
+          nb::gil_scoped_release release;
           std::lock_guard g(p.record_mutex);
           taken.swap(p.recorded);
         }

@@ -28,7 +28,8 @@ struct PyMultires {
   std::mutex record_mutex;
   std::vector<Recorded> recorded;
   bool recording = false;
-  // interactions whose surface trees follow every change (the Python wrapper keeps them alive)
+  // interactions whose surface trees follow every change (the Python wrapper keeps them alive; read
+  // and changed under the Multiresolution's mutex, by on_change and _interaction)
   std::vector<Interaction*> followers;
   Multiresolution multires;
 

@@ -256,6 +256,7 @@ NB_MODULE(_viscera, m) {
   // down the module before some of its functions, which nanobind would report as leaks at exit
   nb::set_leak_warnings(false);
   m.doc() = "viscera core: volumetric mass-spring tissue with parameters from rest geometry (SI units)";
+  viscera::python::init_interrupts();  // (Ctrl-C reaches only the main thread's calls, as Python's handlers)
 
   // errors
   nb::exception<StaleView> stale(m, "StaleViewError", PyExc_RuntimeError);  // the module keeps it alive

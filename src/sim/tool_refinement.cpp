@@ -54,6 +54,7 @@ ToolRefinement::ToolRefinement(Multiresolution& multires, const ToolRefinementOp
 
 ToolRefinementStats ToolRefinement::update(const Interaction& interaction, const Budget& budget) {
   const auto start = Clock::now();
+  std::lock_guard guard(mutex_);
   ToolRefinementStats stats;
   const Model& model = interaction.model();
   if (&model != &multires_.model())
@@ -135,12 +136,13 @@ ToolRefinementStats ToolRefinement::update(const Interaction& interaction, const
     inserted_.insert(inserted_.end(), stats.points.added_vertices.begin(), stats.points.added_vertices.end());
   }
   // 2. the points the tool has left
-  if (!leaving.empty()) {
+  if (!leaving.empty() && !stats.points.interrupted) {
     stats.released = multires_.remove(leaving, remaining(budget, spent, start), options_.ring_sweeps);
     spent += operations(stats.released);
   }
   // 3. the sizing field around the contact
-  if (options_.adapt_interval > 0 && calls_ % options_.adapt_interval == 0) {
+  if (options_.adapt_interval > 0 && calls_ % options_.adapt_interval == 0 && !stats.points.interrupted &&
+      !stats.released.interrupted) {
     SizingField field;
     field.h_min = options_.h_min;
     field.h_max = options_.h_max;
@@ -156,6 +158,7 @@ ToolRefinementStats ToolRefinement::update(const Interaction& interaction, const
     refused_.clear();
   }
   ++calls_;
+  stats.interrupted = stats.points.interrupted || stats.released.interrupted || stats.adapted.interrupted;
   stats.microseconds = std::chrono::duration<double, std::micro>(Clock::now() - start).count();
   return stats;
 }

@@ -136,6 +136,30 @@ TEST(LiveMesh, AChangeHoldsTheStatesLockForItsTargetsApart) {
   validate(model);
 }
 
+TEST(Multires, ABudgetsInterruptStopsTheCallBetweenTwoOperations) {
+  const TetMesh mesh = box(4);
+  Model model = make_model(mesh, base_fixed(mesh));
+  State state(model);
+  Multiresolution multires(model, {&state});
+  Budget budget;
+  int polls = 0;
+  budget.interrupted = [&] { return ++polls == 3; };  // polled about every 50 ms
+  // (to 3 mm everywhere: some 4e4 insertions, seconds; stopped after about 150 ms)
+  const OperationStats s = multires.refine_region(Eigen::Vector3d(0.05, 0.05, 0.05), 1.0, 0.003, budget);
+  EXPECT_TRUE(s.interrupted);
+  EXPECT_FALSE(s.complete);
+  EXPECT_EQ(polls, 3);
+  EXPECT_GT(s.inserted + s.split, 0);
+  multires.validate();
+  EXPECT_EQ(state.n_vertices(), model.n_vertices());
+  // a callback that says no does not stop it
+  budget.interrupted = [] { return false; };
+  budget.max_operations = 50;
+  const OperationStats t = multires.refine_region(Eigen::Vector3d(0.05, 0.05, 0.05), 1.0, 0.003, budget);
+  EXPECT_FALSE(t.interrupted);
+  EXPECT_EQ(t.inserted + t.split + t.refused, 50);
+}
+
 TEST(LiveMesh, RemovalRestoresAndReferenceVerticesStay) {
   const TetMesh mesh = box(2);
   Model model = make_model(mesh, {});

@@ -116,7 +116,10 @@ def test_ctrl_c_stops_a_long_call_and_leaves_a_consistent_state(call):
         model = vs.make_model(vs.box(6), fixed=lambda x: x[:, 2] < 1e-9)
         state = vs.State(model)
         options = vs.StaticOptions()
-        options.max_cg_iterations, options.cg_tolerance = 10**8, 1e-300  # one endless linear solve
+        # an endless solve: Newton to a zero residual (the preconditioned CG solves box6 exactly in a few
+        # iterations: with the CG's limits alone the solve converged in 0.45 s, and raced the signal)
+        options.max_cg_iterations, options.cg_tolerance = 10**8, 1e-300
+        options.max_iterations, options.tolerance = 10**8, 0.0
         print("started", flush=True)
         try:
             {call}
@@ -128,22 +131,88 @@ def test_ctrl_c_stops_a_long_call_and_leaves_a_consistent_state(call):
             sys.exit(0)
         print("not interrupted", flush=True)
     """
+    words, latency = interrupt(code)
+    assert words[0] == "interrupted", words
+    assert latency < 1.0  # measured about 0.05 s: the engine looks for signals every 50 ms
+
+
+def interrupt(code, delay=0.5):
+    """Runs code in a fresh interpreter, sends it SIGINT `delay` s after it prints "started", and
+    returns the words it printed after that and the seconds from the signal to the time it printed
+    second (a time.monotonic() of its own)."""
     child = subprocess.Popen([sys.executable, "-c", __import__("textwrap").dedent(code)], stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, text=True)
     assert child.stdout.readline().strip() == "started"
-    time.sleep(0.5)  # inside the call
+    time.sleep(delay)  # inside the call
     sent = time.monotonic()
     child.send_signal(signal.SIGINT)
     try:
-        out, err = child.communicate(timeout=30)
+        out, err = child.communicate(timeout=60)
     except subprocess.TimeoutExpired:
         child.kill()
         pytest.fail("the call did not stop on SIGINT")
     assert child.returncode == 0, err[-2000:]
     words = out.split()
-    assert words[0] == "interrupted", out
-    latency = float(words[1]) - sent
-    assert latency < 1.0  # measured about 0.05 s: the engine looks for signals every 50 ms
+    return words, (float(words[1]) - sent if len(words) > 1 else None)
+
+
+@pytest.mark.parametrize("call", [
+    "mr.refine_region(centre, 1.0, 0.002)",
+    "mr.adapt(0.002, slope=0.0, points=[centre])",
+    "mr.insert(np.random.default_rng(1).uniform(0.0, 0.1, (200000, 3)))",
+])
+def test_ctrl_c_stops_a_long_refinement_between_two_operations(call):
+    # a refinement call ignored Ctrl-C (refine_region to 2 mm on this 0.1 m box takes about 10 s)
+    words, latency = interrupt(f"""
+        import sys, time
+        import numpy as np
+        import viscera as vs
+        model = vs.make_model(vs.box(6), fixed=lambda x: x[:, 2] < 1e-9)
+        state = vs.State(model)
+        mr = vs.Multiresolution(model, states=[state])
+        before, centre = mr.n_vertices, model.rest_positions.mean(axis=0)
+        print("started", flush=True)
+        try:
+            {call}
+        except KeyboardInterrupt:
+            stopped = time.monotonic()
+            mr.validate()  # the mesh, the model and the state agree
+            vs.step(model, state, vs.StepOptions(), n=5)
+            assert np.isfinite(state.positions).all() and mr.n_vertices > before
+            print("interrupted", stopped, mr.n_vertices - before, flush=True)
+            sys.exit(0)
+        print("not interrupted", flush=True)
+    """)
+    assert words[0] == "interrupted", words
+    assert latency < 1.0  # the budget looks for signals every 50 ms
+
+
+def test_ctrl_c_reaches_a_handler_set_after_import_and_not_an_ignored_signal():
+    # the engine's SIGINT handler sits in front of Python's, which signal.signal() replaces: each call
+    # puts it back in front of the new one; under SIG_IGN nothing is interrupted
+    code = """
+        import signal, sys, time
+        import viscera as vs
+        model = vs.make_model(vs.box(4), fixed=lambda x: x[:, 2] < 1e-9)
+        state = vs.State(model)
+        class Stop(Exception):
+            pass
+        def stop(*_):
+            raise Stop()
+        signal.signal(signal.SIGINT, {handler})
+        print("started", flush=True)
+        try:
+            vs.simulate(model, state, vs.StepOptions(), {seconds}, [0], 1.0)
+        except Stop:
+            print("stopped", time.monotonic(), flush=True)
+            sys.exit(0)
+        print("ran", time.monotonic(), state.time, flush=True)
+    """
+    words, latency = interrupt(code.format(handler="stop", seconds=1e6))
+    assert words[0] == "stopped" and latency < 1.0, words
+    words, after = interrupt(code.format(handler="signal.SIG_IGN", seconds=60.0))  # about 2 s
+    assert words[0] == "ran" and float(words[2]) > 59.99, words
+    assert after > 0  # (the signal came while the call ran)
 
 
 def test_a_signal_handler_that_calls_the_engine_cannot_deadlock_a_long_call():

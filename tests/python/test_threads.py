@@ -218,3 +218,40 @@ def test_reading_an_interaction_beside_its_loop():
     worker.join()
     assert not errors, errors
     assert reads > 0
+
+
+def test_interactions_made_and_read_beside_a_refining_thread_follow_every_change():
+    # an Interaction on a Multiresolution read the boundary, then asked to follow: a change that a
+    # refining thread made in between was missed (its tree then out of date for good), and the
+    # follower list grew while that thread's change walked it
+    model = block(3)
+    state = vs.State(model)
+    mr = vs.Multiresolution(model, states=[state])
+    tool = vs.make_probe()
+    done = threading.Event()
+    errors = []
+
+    def refine():
+        try:
+            for k in range(150):
+                centre = [0.02 + 0.06 * (k % 5) / 4, 0.05, 0.05]
+                mr.refine_region(centre, 0.02, 0.008, max_operations=8)
+                mr.adapt(0.008, points=[centre], hysteresis=0.2, max_operations=8)
+        except Exception as e:  # noqa: BLE001 (reported below)
+            errors.append(e)
+        finally:
+            done.set()
+
+    worker = threading.Thread(target=refine)
+    worker.start()
+    made = []
+    while not done.is_set():
+        made.append(vs.Interaction(model, state, tool, multires=mr))
+        assert made[-1].n_faces > 0 and mr.n_vertices > 0 and len(mr.boundary()[0]) > 0
+    worker.join()
+    assert not errors, errors
+    assert len(made) > 1
+    faces = len(mr.boundary()[0])
+    for interaction in made:
+        interaction.collide()  # (refused if it missed a change)
+        assert interaction.n_faces == faces
