@@ -482,8 +482,6 @@ TetMesh mesh_surface(const SurfaceMesh& input, const SurfaceMeshOptions& options
   // the surface, scaled and checked
   check_finite(input);
   SurfaceMesh surface{input.vertices * options.scale, input.faces};
-  // coordinates below 1e-100 m are 0 (subnormal ones made Mesh_3's AABB queries meet NaN and abort)
-  surface.vertices = surface.vertices.unaryExpr([](double x) { return std::abs(x) < kTiny ? 0.0 : x; });
   for (Eigen::Index v = 0; v < surface.vertices.rows(); ++v)
     if (!surface.vertices.row(v).allFinite()) {
       std::ostringstream m;
@@ -514,15 +512,22 @@ TetMesh mesh_surface(const SurfaceMesh& input, const SurfaceMeshOptions& options
       throw std::invalid_argument(m.str());
     }
   }
+  // (after the extent's check, which a scale that flushes every coordinate to 0 passed)
+  // coordinates below 1e-100 m are 0 (subnormal ones made Mesh_3's AABB queries meet NaN and abort)
+  surface.vertices = surface.vertices.unaryExpr([](double x) { return std::abs(x) < kTiny ? 0.0 : x; });
   CheckedSurface checked_surface = checked(surface, options.allow_self_intersections);
 
   // the size of the mesh, estimated up front
   const double estimate = kTetsPerEdgeCube * checked_surface.volume / (h * h * h);
   if (estimate > kMaxSurfaceMeshTets) {
     std::ostringstream m;
-    m << "edge_length " << h << " m is too small for this surface: its volume " << checked_surface.volume
-      << " m^3 would make about " << estimate << " tets, more than " << kMaxSurfaceMeshTets
-      << "; use at least " << h * std::cbrt(estimate / kMaxSurfaceMeshTets) << " m";
+    m << "edge_length " << h << " m is too small for this surface: its volume " << checked_surface.volume << " m^3 would make ";
+    if (std::isfinite(estimate))
+      m << "about " << estimate << " tets, more than " << kMaxSurfaceMeshTets;
+    else  // (h^3 underflows below about 1e-103 m)
+      m << "more than " << kMaxSurfaceMeshTets << " tets";
+    m << "; use at least "
+      << std::cbrt(kTetsPerEdgeCube * checked_surface.volume / kMaxSurfaceMeshTets) << " m";
     throw std::invalid_argument(m.str());
   }
   const auto max_vertices = static_cast<std::size_t>(

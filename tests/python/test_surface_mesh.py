@@ -269,6 +269,8 @@ def test_bad_surfaces_exit_2_with_one_line(tmp_path, case):
     (["--edge-length", "0"], "--edge-length"),
     (["--edge-length", "nan"], "--edge-length"),
     (["--edge-length", "1e-6"], "too small"),
+    (["--edge-length", "1e-300"], "more than 5e+06 tets; use at least 0.00"),  # (it said "use at least inf m")
+    (["--edge-length", "0.02", "--scale", "1e-300"], "across: outside"),  # (it said "degenerate faces")
     (["--edge-length", "0.02", "--radius-edge", "1.5"], "at least 2"),
     (["--edge-length", "0.02", "--scale", "-1"], "--scale"),
     (["--edge-length", "0.02", "--facet-distance", "1e-9"], "--facet-distance must be 0"),
