@@ -65,8 +65,8 @@ class Interaction:
         else:
             if multires.model is not model:
                 raise ValueError("multires is the live mesh of another model")
-            self._impl = multires._impl._interaction(model, state, tool, options)  # (followed from its start)
-            multires._keep(self)
+            # (followed from its start, and kept alive by multires as long as it follows)
+            self._impl = multires._impl._interaction(model, state, tool, options)
         self._model, self._state, self._multires = model, state, multires
 
     def set_pose(self, pose, velocity=None):

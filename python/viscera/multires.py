@@ -143,11 +143,6 @@ class Multiresolution:
         # (a copy would share the live mesh but not the Interactions it passes changes to)
         raise TypeError("a Multiresolution cannot be copied: it is the one live mesh of its model")
 
-    def _keep(self, interaction):
-        """Keeps an Interaction that follows every change (made by ``_impl._interaction``) alive as long
-        as this object."""
-        self._followers = getattr(self, "_followers", []) + [interaction]
-
     # states
     def attach(self, state):
         """Carries state through every later change (it must be sized for the model's topology). It gets
@@ -160,8 +155,6 @@ class Multiresolution:
     def detach(self, state):
         """Stops carrying state. Refused (ValueError) while an Interaction on that state follows this
         mesh: it could not follow the next change."""
-        if any(i._state is state for i in getattr(self, "_followers", [])):
-            raise ValueError("detach: an Interaction on this state follows this mesh (it would miss the changes)")
         self._impl.detach(state)
         self._states = [s for s in self._states if s is not state]
 

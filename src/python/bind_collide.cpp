@@ -199,7 +199,8 @@ void bind_collide(nb::module_& m) {
           [](Interaction* self, const Model& model, State& state, const Tool& tool, const ContactOptions& options) {
             new (self) Interaction(model, state, tool, options);
           },
-          "model"_a, "state"_a, "tool"_a, "options"_a, nb::keep_alive<1, 2>(), nb::keep_alive<1, 3>())
+          "model"_a, "state"_a, "tool"_a, "options"_a, nb::keep_alive<1, 2>(), nb::keep_alive<1, 3>(),
+          nb::call_guard<nb::gil_scoped_release>())  // (it takes the model's and the state's locks)
       // (on a Multiresolution's mesh: _Multiresolution._interaction, which follows the mesh from its boundary on)
       // (every call that takes the interaction's mutex releases the GIL first: a thread's relax holds it)
       .def("set_pose", &Interaction::set_pose, "pose"_a, "velocity"_a = Twist{}, nb::call_guard<nb::gil_scoped_release>())

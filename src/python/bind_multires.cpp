@@ -222,7 +222,16 @@ void bind_multires(nb::module_& m) {
           "model"_a, "states"_a, "min_edge_length"_a, "max_split_depth"_a, "transfer"_a, "relax_sweeps"_a, "ring_sweeps"_a,
           "batch_sweeps"_a)
       .def("attach", [](PyMultires& p, State& s) { p.multires.attach(s); }, nb::call_guard<nb::gil_scoped_release>())
-      .def("detach", [](PyMultires& p, const State& s) { p.multires.detach(s); }, nb::call_guard<nb::gil_scoped_release>())
+      .def("detach",
+           [](PyMultires& p, const State& s) {
+             read(p, [&](const LiveMesh&) {
+               for (const Interaction* i : p.followers)
+                 if (&i->state() == &s)
+                   throw std::invalid_argument("detach: an Interaction on this state follows this mesh (it would miss the changes)");
+             });
+             nb::gil_scoped_release release;
+             p.multires.detach(s);
+           })
       .def_prop_rw(
           // (the GIL released while waiting for a running call, whose on_change may need it)
           "transfer",
@@ -409,19 +418,32 @@ void bind_multires(nb::module_& m) {
            },
            "vertices"_a, "tets"_a)
       // an Interaction on the live mesh's boundary that follows every later change: made and followed
-      // under the Multiresolution's mutex, so that no change of a refining thread comes in between
+      // under the Multiresolution's mutex, so that no change of a refining thread comes in between, and
+      // kept alive by this object, with its model and state, from the moment it follows (a Ctrl-C
+      // raised before the caller stored it freed a follower that the next change then wrote to)
       .def(
           "_interaction",
-          [](PyMultires& p, const Model& model, State& state, const Tool& tool, const ContactOptions& options) {
+          [](PyMultires& p, nb::handle model_object, nb::handle state_object, const Tool& tool, const ContactOptions& options) {
+            const Model& model = nb::cast<const Model&>(model_object);
+            State& state = nb::cast<State&>(state_object);
             if (&model != &p.multires.model()) throw std::invalid_argument("the interaction's model is not the multiresolution's");
-            return read(p, [&](const LiveMesh& l) {
-              auto made = std::make_unique<Interaction>(model, state, tool, l.boundary(), options);
-              p.followers.push_back(made.get());
-              return made.release();
+            Interaction* made = read(p, [&](const LiveMesh& l) {
+              auto i = std::make_unique<Interaction>(model, state, tool, l.boundary(), options);
+              p.followers.push_back(i.get());
+              return i.release();
             });
+            nb::object out;
+            try {
+              out = nb::cast(made, nb::rv_policy::take_ownership);
+            } catch (...) {
+              read(p, [&](const LiveMesh&) { std::erase(p.followers, made); });
+              delete made;
+              throw;
+            }
+            p.kept.push_back(nb::make_tuple(out, model_object, state_object));  // (the GIL held, as for every change of kept)
+            return out;
           },
-          "model"_a, "state"_a, "tool"_a, "options"_a, nb::rv_policy::take_ownership, nb::keep_alive<0, 2>(),
-          nb::keep_alive<0, 3>())
+          "model"_a, "state"_a, "tool"_a, "options"_a)
       .def("take_changes", [](PyMultires& p) {
         std::vector<PyMultires::Recorded> taken;
         {

@@ -28,9 +28,11 @@ struct PyMultires {
   std::mutex record_mutex;
   std::vector<Recorded> recorded;
   bool recording = false;
-  // interactions whose surface trees follow every change (the Python wrapper keeps them alive; read
-  // and changed under the Multiresolution's mutex, by on_change and _interaction)
+  // interactions whose surface trees follow every change (read and changed under the
+  // Multiresolution's mutex, by on_change and _interaction), and their Python objects with their
+  // models and states, which this object keeps alive (changed with the GIL held)
   std::vector<Interaction*> followers;
+  std::vector<nanobind::object> kept;
   Multiresolution multires;
 
   PyMultires(Model& model, std::vector<State*> states, const LiveMeshOptions& mesh, const TransferOptions& transfer)

@@ -256,7 +256,7 @@ NB_MODULE(_viscera, m) {
   // down the module before some of its functions, which nanobind would report as leaks at exit
   nb::set_leak_warnings(false);
   m.doc() = "viscera core: volumetric mass-spring tissue with parameters from rest geometry (SI units)";
-  viscera::python::init_interrupts();  // (Ctrl-C reaches only the main thread's calls, as Python's handlers)
+  viscera::python::init_interrupts(m);  // (Ctrl-C reaches only the main thread's calls, as Python's handlers)
 
   // errors
   nb::exception<StaleView> stale(m, "StaleViewError", PyExc_RuntimeError);  // the module keeps it alive
@@ -596,7 +596,8 @@ NB_MODULE(_viscera, m) {
           for (long long i = 0; i < n; ++i) {
             info = step(model, state, o);
             if (std::chrono::steady_clock::now() >= next_poll) {  // Ctrl-C, between two whole steps (no lock held)
-              nb::gil_scoped_acquire gil;
+              if (o.interrupted && o.interrupted()) throw Interrupted("interrupted");  // (as the other calls)
+              nb::gil_scoped_acquire gil;  // the other signals' handlers
               if (PyErr_CheckSignals() != 0) throw nb::python_error();
               next_poll = std::chrono::steady_clock::now() + std::chrono::milliseconds(50);
             }

@@ -210,9 +210,107 @@ def test_ctrl_c_reaches_a_handler_set_after_import_and_not_an_ignored_signal():
     """
     words, latency = interrupt(code.format(handler="stop", seconds=1e6))
     assert words[0] == "stopped" and latency < 1.0, words
+    # a handler that raises nothing: the call ends all the same, with KeyboardInterrupt (step(n) went on)
+    swallow = code.replace("vs.simulate(model, state, vs.StepOptions(), {seconds}, [0], 1.0)",
+                           "vs.step(model, state, vs.StepOptions(integrator='implicit_euler'), n=10**7)")
+    swallow = swallow.replace("except Stop:", "except KeyboardInterrupt:")
+    words, latency = interrupt(swallow.format(handler="lambda *_: None"))
+    assert words[0] == "stopped" and latency < 1.0, words
     words, after = interrupt(code.format(handler="signal.SIG_IGN", seconds=60.0))  # about 2 s
     assert words[0] == "ran" and float(words[2]) > 59.99, words
     assert after > 0  # (the signal came while the call ran)
+
+
+def test_ctrl_c_reaches_a_call_beside_a_handler_that_chains_to_the_engines():
+    # faulthandler.register(SIGINT, chain=True) after an engine call chains to the engine's handler,
+    # which then chained back to it: the two recursed until the signal stack overflowed (SIGSEGV)
+    words, latency = interrupt("""
+        import faulthandler, os, signal, sys, time
+        import viscera as vs
+        model = vs.make_model(vs.box(4), fixed=lambda x: x[:, 2] < 1e-9)
+        state = vs.State(model)
+        vs.simulate(model, state, vs.StepOptions(), 0.001, [0], 1.0)  # (the engine's handler in front)
+        faulthandler.register(signal.SIGINT, file=open(os.devnull, "w"), chain=True)
+        print("started", flush=True)
+        try:
+            vs.simulate(model, state, vs.StepOptions(), 1e6, [0], 1.0)
+        except KeyboardInterrupt:
+            print("interrupted", time.monotonic(), flush=True)
+            sys.exit(0)
+    """)
+    assert words[0] == "interrupted" and latency < 1.0, words
+
+
+def test_ctrl_c_while_an_interaction_waits_for_a_refining_thread_leaves_no_freed_follower():
+    # the Interaction was made and followed under the Multiresolution's mutex, but the
+    # KeyboardInterrupt of a Ctrl-C during the wait for it came before Python kept it: freed, it was
+    # still followed, and the next change wrote to it (double free or corruption, 3 runs in 3)
+    words, _ = interrupt("""
+        import gc, sys, threading, time
+        import numpy as np
+        import viscera as vs
+        model = vs.make_model(vs.box(6), fixed=lambda x: x[:, 2] < 1e-9)
+        state = vs.State(model)
+        mr = vs.Multiresolution(model, states=[state])
+        centre = model.rest_positions.mean(axis=0)
+        worker = threading.Thread(target=lambda: mr.refine_region(centre, 1.0, 0.004, max_microseconds=2e6))
+        worker.start()
+        time.sleep(0.2)  # the worker holds the mutex for about 2 s
+        print("started", flush=True)
+        try:
+            vs.Interaction(model, state, vs.make_probe(), multires=mr)  # waits for the mutex: SIGINT meanwhile
+            print("made", flush=True)
+        except KeyboardInterrupt:
+            pass
+        worker.join()
+        gc.collect()
+        junk = [np.ones(1000) for _ in range(2000)]  # (the freed memory reused)
+        for k in range(20):
+            mr.refine_region(centre + [0.01 * (k % 3), 0, 0], 0.03, 0.003, max_operations=50)
+        mr.validate()
+        print("survived", time.monotonic(), flush=True)
+    """, delay=0.3)
+    assert words[-2] == "survived", words
+
+
+def test_ctrl_c_reaches_the_child_of_a_fork_from_a_thread():
+    # the main thread's id was taken once, at import: in the child of a fork from a thread (which
+    # runs the signal handlers there) no call saw Ctrl-C
+    result = run_python("""
+        import os, signal, threading, time
+        import viscera as vs
+        model = vs.make_model(vs.box(4), fixed=lambda x: x[:, 2] < 1e-9)
+        state = vs.State(model)
+        read, write = os.pipe()
+        def fork():
+            child = os.fork()
+            if child == 0:
+                try:
+                    os.write(write, b"s")
+                    vs.simulate(model, state, vs.StepOptions(), 1e6, [0], 1.0)
+                    os._exit(3)
+                except KeyboardInterrupt:
+                    os._exit(0)
+            forked.append(child)
+        forked = []
+        thread = threading.Thread(target=fork)
+        thread.start()
+        thread.join()
+        os.read(read, 1)
+        time.sleep(0.5)
+        os.kill(forked[0], signal.SIGINT)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            done, status = os.waitpid(forked[0], os.WNOHANG)
+            if done:
+                print("child", os.waitstatus_to_exitcode(status))
+                break
+            time.sleep(0.05)
+        else:
+            os.kill(forked[0], signal.SIGKILL)
+            print("child did not stop")
+    """, timeout=60)
+    assert result.returncode == 0 and "child 0" in result.stdout, (result.stdout, result.stderr[-2000:])
 
 
 def test_a_signal_handler_that_calls_the_engine_cannot_deadlock_a_long_call():
