@@ -30,12 +30,14 @@ class Buffer {
     if (this != &other) data_ = std::make_shared<std::vector<T>>(*other.data_);
     return *this;
   }
+  // a moved-from Buffer is empty (no storage: size 0), and usable (a moved-from State is refused
+  // as sized for another topology, and reset() sizes it anew; it dereferenced null)
   Buffer(Buffer&&) noexcept = default;
   Buffer& operator=(Buffer&&) noexcept = default;
 
-  std::size_t size() const { return data_->size(); }
-  T* data() { return data_->data(); }
-  const T* data() const { return data_->data(); }
+  std::size_t size() const { return data_ ? data_->size() : 0; }
+  T* data() { return data_ ? data_->data() : nullptr; }
+  const T* data() const { return data_ ? data_->data() : nullptr; }
   T& operator[](std::size_t i) { return (*data_)[i]; }
   const T& operator[](std::size_t i) const { return (*data_)[i]; }
   T* begin() { return data(); }
@@ -46,7 +48,9 @@ class Buffer {
   // Replaces the contents: in place when the size is unchanged (views see the new values);
   // otherwise views taken before keep the old memory, unchanged and valid.
   void assign(std::vector<T> values) {
-    if (values.size() == data_->size())
+    if (!data_)
+      data_ = std::make_shared<std::vector<T>>(std::move(values));
+    else if (values.size() == data_->size())
       std::copy(values.begin(), values.end(), data_->begin());
     else if (data_.use_count() > 1)
       data_ = std::make_shared<std::vector<T>>(std::move(values));
@@ -59,6 +63,7 @@ class Buffer {
   // first (a copy, with the room the old storage had: what reserve() made stays made), so that a view
   // never sees memory that is being resized or rewritten.
   std::vector<T>& edit() {
+    if (!data_) data_ = std::make_shared<std::vector<T>>();
     if (data_.use_count() > 1) {
       auto copy = std::make_shared<std::vector<T>>();
       copy->reserve(data_->capacity());
@@ -69,15 +74,18 @@ class Buffer {
   }
 
   // How many values the storage holds room for.
-  std::size_t capacity() const { return data_->capacity(); }
+  std::size_t capacity() const { return data_ ? data_->capacity() : 0; }
   // Room for n values, where no view holds the storage (then nothing anyone holds moves); one that a
   // view holds is left as it is.
   void reserve_unviewed(std::size_t n) {
+    if (!data_) data_ = std::make_shared<std::vector<T>>();
     if (data_.use_count() == 1) data_->reserve(n);
   }
 
   // Sets every entry to value, in place (views see the change).
-  void fill(T value) { std::fill(data_->begin(), data_->end(), value); }
+  void fill(T value) {
+    if (data_) std::fill(data_->begin(), data_->end(), value);
+  }
 
   // Handle that keeps the current storage alive (for views held by bindings).
   std::shared_ptr<const void> keep_alive() const { return data_; }

@@ -34,6 +34,13 @@ class TopologyId {
     value_.store(other.get(), std::memory_order_release);
     return *this;
   }
+  // a moved-from model or state has no topology (0, which no model has): its empty arrays are
+  // refused, never taken for those of the topology it had
+  TopologyId(TopologyId&& other) noexcept : value_(other.value_.exchange(0, std::memory_order_acq_rel)) {}
+  TopologyId& operator=(TopologyId&& other) noexcept {
+    if (this != &other) value_.store(other.value_.exchange(0, std::memory_order_acq_rel), std::memory_order_release);
+    return *this;
+  }
   std::uint64_t get() const { return value_.load(std::memory_order_acquire); }
   operator std::uint64_t() const { return get(); }
 

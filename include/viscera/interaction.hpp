@@ -63,7 +63,10 @@ class Interaction {
 
   // Moves the tool (pose and velocity, see Tool). Throws std::invalid_argument if not finite or the
   // orientation is not a unit quaternion; allocates nothing.
+  // (throws std::invalid_argument for a pose or velocity that is not finite, a velocity above
+  // kMaxToolSpeed, an orientation that is not a unit quaternion)
   void set_pose(const Pose& pose, const Twist& velocity = {});
+  static constexpr double kMaxToolSpeed = 1e6;  // [m/s], [rad/s]
   const Tool& tool() const { return tool_; }
 
   // The first half: collision detection at the state's positions. The tree is refitted when the
@@ -95,7 +98,8 @@ class Interaction {
   // moved since the last response: see ContactSolver::resolve).
   void refit();
 
-  // Follows a change applied to the model and the state (apply_change's maps): patches the tree.
+  // Follows a change applied to the model and the state (apply_change's maps): patches the tree, and
+  // drops the contacts (they index the tree and the state as they were: collide() again).
   void update(const MeshChange& change, const ChangeMaps& maps);
 
   const SurfaceTree& tree() const { return tree_; }
@@ -106,10 +110,14 @@ class Interaction {
   // state is not sized for the model: before the tree's or the contacts' slots index the state. For a
   // caller holding lock(), the model's lock shared and the state's lock.
   void check_topology() const;
-  ContactOptions options;
+  // The contact options: set_options() checks them against the tool (std::invalid_argument) under
+  // the mutex, between two calls of another thread. options() is for the thread that sets them.
+  const ContactOptions& options() const { return options_; }
+  void set_options(const ContactOptions& options);
 
  private:
   void reserve();
+  ContactOptions options_;
   const Model& model_;
   State& state_;
   Tool tool_;

@@ -13,11 +13,14 @@
 // and the attached states' locks only while a change is applied (apply_change), one operation at a
 // time, so that threads stepping the states get in between operations.
 
+#include <atomic>
 #include <chrono>
 #include <cstdint>
 #include <functional>
 #include <limits>
 #include <mutex>
+#include <stdexcept>
+#include <thread>
 #include <optional>
 #include <span>
 #include <unordered_map>
@@ -42,7 +45,7 @@ struct Budget {
   // polled about every 50 ms between two operations (under the Multiresolution's mutex: see
   // interrupt.hpp); true stops the call as a spent budget does, with OperationStats::interrupted set,
   // but without the closing relaxation of its batch (each change relaxed its own vertices)
-  InterruptCallback interrupted;
+  InterruptCallback interrupted = {};
 };
 
 // What one call did.
@@ -117,6 +120,9 @@ class Multiresolution {
   // States carried through every change (each must be sized for the model's current topology). An
   // attached state gets the room the model's arrays have (after reserve(): no change up to that size
   // copies its arrays either), except in an array a view holds (that one's first growth copies it).
+  // The model and the attached states must outlive this object, or be detached first, and stay where
+  // they are (it holds pointers: an attached State destroyed, or moved by a std::vector that grows,
+  // is a use-after-free at the next call).
   void attach(State& state);
   void detach(const State& state);
   std::vector<State*> states() const;
@@ -127,7 +133,10 @@ class Multiresolution {
   TransferOptions transfer() const;
   void set_transfer(const TransferOptions& options);
   // Called after every applied change (under the Multiresolution's mutex, outside the model's lock):
-  // collision trees, viewers and per-element user data follow the mesh from here.
+  // collision trees, viewers and per-element user data follow the mesh from here. It must not call
+  // this Multiresolution (std::logic_error), and what it throws leaves the change applied and the
+  // call ended (the exception passes through), so followers that missed it must be rebuilt. Set it
+  // before calls start from other threads (each change reads it under the mutex).
   std::function<void(const MeshChange&, const ChangeMaps&)> on_change;
 
   // explicit operations (insert: see LiveMesh::Mode; refinement splits the boundary faces the points
@@ -163,7 +172,7 @@ class Multiresolution {
   const LiveMesh& mesh() const { return mesh_; }
   template <class F>
   auto inspect(F&& f) const {
-    std::lock_guard guard(mutex_);
+    const Held guard(*this);
     return f(mesh_);
   }
   const Model& model() const { return model_; }
@@ -178,6 +187,28 @@ class Multiresolution {
   std::vector<State*> states_;
   LiveMesh mesh_;
   mutable std::mutex mutex_;
+  // the thread holding mutex_: a call from it (this object's on_change, a policy's callback) throws
+  // std::logic_error, where it waited for itself for ever
+  mutable std::atomic<std::thread::id> holder_{};
+  class Held {
+   public:
+    explicit Held(const Multiresolution& m) : m_(m) {
+      if (m.holder_.load(std::memory_order_relaxed) == std::this_thread::get_id())
+        throw std::logic_error(
+            "Multiresolution: called from its own on_change (or a policy's callback), under its mutex: call it after the call returns");
+      m.mutex_.lock();
+      m.holder_.store(std::this_thread::get_id(), std::memory_order_relaxed);
+    }
+    ~Held() {
+      m_.holder_.store(std::thread::id{}, std::memory_order_relaxed);
+      m_.mutex_.unlock();
+    }
+    Held(const Held&) = delete;
+    Held& operator=(const Held&) = delete;
+
+   private:
+    const Multiresolution& m_;
+  };
   std::uint64_t topology_ = 0;  // the model's topology after the last change made here
   // tets whose refinement point was refused, with the smallest minimum edge that may lift it (0: no
   // size does): the policies do not retry them until a change destroys them (else every call of a

@@ -31,7 +31,9 @@ class DivergenceError : public std::runtime_error {
   DivergenceError(const std::string& what, int vertex, double time)
       : std::runtime_error(what), vertex(vertex), time(time) {}
   int vertex;   // the first free vertex with a value that is not finite, else an end of the most stretched spring
-                // (-1 when there is neither: positions beyond the range of double in a body without springs)
+                // (-1 when there is neither: positions beyond the range of double in a body without springs);
+                // for an implicit solve whose values were not finite (it commits none), the free vertex
+                // with the largest external force (-1 if none has one)
   double time;  // [s], the state's time when it was found
 };
 

@@ -86,8 +86,10 @@ class Trajectory {
   Pose at(double time) const;
   Twist velocity(double time) const;  // the derivative of at() (zero outside the keyframes)
   const std::vector<Keyframe>& keyframes() const { return keyframes_; }
-  double start() const { return keyframes_.front().time; }
-  double end() const { return keyframes_.back().time; }
+  // (a default-constructed trajectory has no keyframe: at() is the identity pose, start() and end() 0)
+  bool empty() const { return keyframes_.empty(); }
+  double start() const { return keyframes_.empty() ? 0.0 : keyframes_.front().time; }
+  double end() const { return keyframes_.empty() ? 0.0 : keyframes_.back().time; }
 
  private:
   std::vector<Keyframe> keyframes_;

@@ -947,6 +947,8 @@ void prepare_model_room(Model& model, const MeshChange& change, ModelRoom& room)
 }  // namespace
 
 void TransferOptions::validate() const {
+  if (std::string_view(name(transfer)) == "?")
+    throw std::invalid_argument("transfer out of range: " + std::to_string(static_cast<int>(transfer)));
   if (relax_sweeps < 0 || relax_sweeps > 1000) throw std::invalid_argument("relax_sweeps must be in [0, 1000]");
   if (ring_sweeps < 0 || ring_sweeps > 1000) throw std::invalid_argument("ring_sweeps must be in [0, 1000]");
   if (batch_sweeps < 0 || batch_sweeps > 10000) throw std::invalid_argument("batch_sweeps must be in [0, 10000]");
@@ -954,6 +956,9 @@ void TransferOptions::validate() const {
 
 ChangeMaps apply_change(Model& model, std::span<State* const> states, const MeshChange& change,
                         const TransferOptions& options) {
+  for (std::size_t i = 0; i < states.size(); ++i)
+    for (std::size_t j = 0; j < i; ++j)  // (it was carried twice, then refused by every step: its data lost)
+      if (states[i] == states[j]) throw std::invalid_argument("apply_change: a state is given twice");
   // first, the model's lock shared (steps go on): the new tets' rest data, and with the states' locks
   // held, the accelerations the new vertices and a removal's ring are relaxed towards; both again
   // under the exclusive lock if another change came between

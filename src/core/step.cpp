@@ -14,6 +14,7 @@
 #include <array>
 #include <chrono>
 #include <cmath>
+#include <limits>
 #include <mutex>
 #include <shared_mutex>
 #include <sstream>
@@ -508,6 +509,31 @@ Faults implicit_euler(const ModelView& m, State& state, double dt, const StepOpt
                                  (x[3 * i + 2] - x[3 * j + 2]) * (x[3 * i + 2] - x[3 * j + 2]));
       if (l / model.rest_lengths[s] > stretch) stretch = l / model.rest_lengths[s], v = i, other = j;
     }
+  if (faults.not_finite && o.integrator != Integrator::symplectic_euler && !(stretch > o.max_stretch) &&
+      (other >= 0 || v < 0)) {
+    // an implicit solve whose values were not finite commits none: the cause is in its inputs (an
+    // external force that is not finite or overflows it); no spring is to blame (the message named
+    // the most stretched one, 1 times its rest length, at a fixed vertex)
+    const double* f = state.external_forces.data();
+    int largest = -1;
+    double most = 0.0;
+    for (int i = 0; i < nv && std::isfinite(most); ++i)  // (the first that is not finite, else the largest)
+      for (int a = 0; a < 3 && !model.fixed[i]; ++a) {
+        const double size = std::abs(f[3 * i + a]);
+        if (!std::isfinite(size)) {
+          most = std::numeric_limits<double>::infinity(), largest = i;
+          break;
+        }
+        if (size > most) most = size, largest = i;
+      }
+    std::ostringstream s;
+    s << "the step to t = " << state.time << " s diverged: the " << name(o.integrator) << " solve's values were not finite";
+    if (largest >= 0)
+      s << "; the largest external force is at vertex " << largest << ": (" << f[3 * largest] << ", " << f[3 * largest + 1]
+        << ", " << f[3 * largest + 2] << ") N";
+    s << "; dt = " << dt << " s; the state holds the failed step's values";
+    throw DivergenceError(s.str(), largest, state.time);
+  }
   if (v < 0) {  // a sum that overflowed without a spring to show for it: say so plainly
     throw DivergenceError("the step to t = " + std::to_string(state.time) + " s diverged: positions beyond the range of double",
                           -1, state.time);
@@ -563,7 +589,7 @@ double detail::stable_dt_unlocked(const Model& model, Integrator integrator) {
     case Integrator::implicit_damping: return model.dt_undamped;
     case Integrator::implicit_euler: return 1e-3;
   }
-  return model.dt_damped;
+  throw std::invalid_argument("integrator out of range: " + std::to_string(static_cast<int>(integrator)));
 }
 
 double detail::step_size_unlocked(const Model& model, const StepOptions& options) {
@@ -591,6 +617,9 @@ StepInfo step(const Model& model, State& state, const StepOptions& options) {
 
 StepInfo detail::step_unlocked(const Model& model, State& state, const StepOptions& options) {
   detail::check_state(model, state);
+  if (std::string_view(name(options.integrator)) == "?")  // (an enum value cast from a bad int ran no step, silently)
+    throw std::invalid_argument("integrator out of range: " + std::to_string(static_cast<int>(options.integrator)));
+  if (!std::isfinite(state.time)) throw std::invalid_argument("the state's time is not finite");
   // the messages are built only on the error paths
   if (!(options.max_stretch > 1.0))
     throw std::invalid_argument("max_stretch must be above 1, got " + std::to_string(options.max_stretch));

@@ -711,6 +711,7 @@ MeshChange LiveMesh::initial_change() { return std::exchange(impl_->initial, Mes
 InsertResult LiveMesh::insert(const Eigen::Vector3d& point, Mode mode, double min_edge) {
   if (!point.allFinite()) throw std::invalid_argument("insert: the point is not finite");
   if (!(min_edge >= 0.0)) throw std::invalid_argument("insert: min_edge must be >= 0 [m]");
+  if (mode != Mode::point && mode != Mode::refinement) throw std::invalid_argument("insert: mode out of range");
   InsertResult r = impl_->insert(point, 0, Cell_handle(), mode == Mode::refinement, min_edge);
   impl_->counters.add(r.status);
   return r;

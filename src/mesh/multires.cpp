@@ -71,7 +71,7 @@ class Multiresolution::Call {
  public:
   Call(Multiresolution& m, const Budget& budget, std::optional<Transfer> how = std::nullopt,
        std::optional<int> ring_sweeps = std::nullopt)
-      : m_(m), guard_(m.mutex_), budget_(budget), start_(Clock::now()), transfer_(m.transfer_) {
+      : m_(m), guard_(m), budget_(budget), start_(Clock::now()), transfer_(m.transfer_) {
     check_budget(budget);
     if (how) transfer_.transfer = *how;
     if (ring_sweeps) transfer_.ring_sweeps = *ring_sweeps;
@@ -182,7 +182,7 @@ class Multiresolution::Call {
     return false;
   }
   Multiresolution& m_;
-  std::lock_guard<std::mutex> guard_;
+  Held guard_;
   Budget budget_;
   Clock::time_point start_;
   Clock::time_point next_poll_ = start_ + std::chrono::milliseconds(50);
@@ -205,6 +205,14 @@ Multiresolution::Multiresolution(Model& model, std::vector<State*> states, const
       if (states_[j] == states_[i]) throw std::invalid_argument("Multiresolution: a state is given twice");
   }
   transfer_.validate();
+  {  // (as attach: one of another model was taken, and refused only by the first call)
+    std::shared_lock model_guard(model_.lock);
+    for (const State* s : states_) {
+      const auto state_guard = lock_ahead(s->lock);
+      if (!detail::sized_for(model_, *s))
+        throw std::invalid_argument("Multiresolution: a state was sized for another model or topology (reset it first)");
+    }
+  }
   const MeshChange initial = mesh_.initial_change();
   if (initial.empty()) {
     std::shared_lock model_guard(model_.lock);
@@ -215,13 +223,13 @@ Multiresolution::Multiresolution(Model& model, std::vector<State*> states, const
 }
 
 TransferOptions Multiresolution::transfer() const {
-  std::lock_guard guard(mutex_);
+  const Held guard(*this);
   return transfer_;
 }
 
 void Multiresolution::set_transfer(const TransferOptions& options) {
   options.validate();
-  std::lock_guard guard(mutex_);
+  const Held guard(*this);
   transfer_ = options;
 }
 
@@ -253,7 +261,7 @@ ChangeMaps Multiresolution::apply(const MeshChange& change, const TransferOption
 }
 
 ChangeMaps Multiresolution::renumber() {
-  std::lock_guard guard(mutex_);
+  const Held guard(*this);
   {
     std::shared_lock model_guard(model_.lock);
     refuse_if_changed_elsewhere(model_, topology_);
@@ -265,7 +273,7 @@ ChangeMaps Multiresolution::renumber() {
 }
 
 void Multiresolution::reserve(long vertices, long tets) {
-  std::lock_guard guard(mutex_);
+  const Held guard(*this);
   {
     std::shared_lock model_guard(model_.lock);
     refuse_if_changed_elsewhere(model_, topology_);
@@ -285,7 +293,7 @@ void Multiresolution::reserve(long vertices, long tets) {
 }
 
 void Multiresolution::attach(State& state) {
-  std::lock_guard guard(mutex_);
+  const Held guard(*this);
   if (std::find(states_.begin(), states_.end(), &state) == states_.end()) {
     {
       std::shared_lock model_guard(model_.lock);
@@ -304,12 +312,12 @@ void Multiresolution::attach(State& state) {
 }
 
 void Multiresolution::detach(const State& state) {
-  std::lock_guard guard(mutex_);
+  const Held guard(*this);
   states_.erase(std::remove(states_.begin(), states_.end(), &state), states_.end());
 }
 
 std::vector<State*> Multiresolution::states() const {
-  std::lock_guard guard(mutex_);
+  const Held guard(*this);
   return states_;
 }
 
@@ -351,7 +359,13 @@ OperationStats Multiresolution::refine_region(const Eigen::Vector3d& centre, dou
 OperationStats Multiresolution::refine_quality(const QualityOptions& options, const Budget& budget) {
   if (!options.bound_at && !(std::isfinite(options.radius_edge_bound) && options.radius_edge_bound >= 1.0))
     throw std::invalid_argument("radius_edge_bound must be finite and >= 1 (>= 2 to be sure refinement ends)");
-  auto bound = [&](const Eigen::Vector3d& x) { return options.bound_at ? options.bound_at(x) : options.radius_edge_bound; };
+  auto bound = [&](const Eigen::Vector3d& x) {
+    if (!options.bound_at) return options.radius_edge_bound;
+    const double b = options.bound_at(x);  // (NaN refined nothing in silence; 0 refined until the budget ran out)
+    if (!(std::isfinite(b) && b >= 1.0))
+      throw std::invalid_argument("refine_quality: bound_at returned " + std::to_string(b) + ", not a finite bound >= 1");
+    return b;
+  };
   Call call(*this, budget);
   // the worst tets first
   std::priority_queue<std::pair<double, std::uint64_t>> queue;
@@ -453,7 +467,7 @@ OperationStats Multiresolution::adapt(const SizingField& field, const AdaptOptio
 }
 
 void Multiresolution::validate() const {
-  std::lock_guard guard(mutex_);
+  const Held guard(*this);
   mesh_.validate();
   std::shared_lock model_guard(model_.lock);
   auto fail = [](const std::string& what) { throw std::logic_error("multiresolution invalid: " + what); };

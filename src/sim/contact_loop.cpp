@@ -13,6 +13,7 @@ namespace viscera {
 LoopRecord run_contact_loop(Interaction& interaction, const Trajectory& path, ToolRefinement* refinement,
                             const LoopOptions& options) {
   if (!std::isfinite(options.until)) throw std::invalid_argument("the loop's end time must be finite [s]");
+  if (path.empty()) throw std::invalid_argument("the loop's trajectory has no keyframe (it held the tool at the origin)");
   using Clock = std::chrono::steady_clock;
   const auto us = [](Clock::time_point a, Clock::time_point b) {
     return std::chrono::duration<double, std::micro>(b - a).count();

@@ -15,9 +15,9 @@
 namespace viscera {
 
 Interaction::Interaction(const Model& model, State& state, Tool tool, const ContactOptions& contact_options)
-    : options(contact_options), model_(model), state_(state), tool_(std::move(tool)) {
+    : options_(contact_options), model_(model), state_(state), tool_(std::move(tool)) {
   validate(tool_);
-  validate(options, tool_);
+  validate(options_, tool_);
   std::shared_lock model_guard(model.lock);
   std::lock_guard state_guard(state.lock);
   detail::check_state(model, state);
@@ -28,9 +28,9 @@ Interaction::Interaction(const Model& model, State& state, Tool tool, const Cont
 
 Interaction::Interaction(const Model& model, State& state, Tool tool, std::span<const BoundaryFace> faces,
                          const ContactOptions& contact_options)
-    : options(contact_options), model_(model), state_(state), tool_(std::move(tool)) {
+    : options_(contact_options), model_(model), state_(state), tool_(std::move(tool)) {
   validate(tool_);
-  validate(options, tool_);
+  validate(options_, tool_);
   std::shared_lock model_guard(model.lock);
   std::lock_guard state_guard(state.lock);
   detail::check_state(model, state);
@@ -55,9 +55,17 @@ void Interaction::set_pose(const Pose& pose, const Twist& velocity) {
     throw std::invalid_argument("the tool's pose or velocity is not finite");
   if (!(std::abs(pose.orientation.norm() - 1.0) <= 1e-9))
     throw std::invalid_argument("the tool's orientation is not a unit quaternion");
+  if (!(velocity.linear.norm() <= kMaxToolSpeed && velocity.angular.norm() <= kMaxToolSpeed))
+    throw std::invalid_argument("the tool's velocity is absurd: above 1e6 m/s or rad/s (a 1e300 m/s one made the force infinite)");
   std::lock_guard guard(mutex_);
   tool_.pose = pose;
   tool_.velocity = velocity;
+}
+
+void Interaction::set_options(const ContactOptions& contact_options) {
+  std::lock_guard guard(mutex_);
+  validate(contact_options, tool_);
+  options_ = contact_options;
 }
 
 void Interaction::check_topology() const {
@@ -84,7 +92,7 @@ void Interaction::refit_unlocked() {
 double Interaction::refit_slack() const {
   double smallest = std::numeric_limits<double>::infinity();
   for (const Obb& box : tool_.boxes) smallest = std::min(smallest, box.half_extents.minCoeff());
-  return options.refit_fraction * smallest;
+  return options_.refit_fraction * smallest;
 }
 
 const Contacts& Interaction::collide() {
@@ -145,7 +153,7 @@ StepInfo Interaction::relax(const StepOptions& step_options) {
         corners = std::max(corners, (tool_.pose.apply(box.corner(k)) - resolved_pose_->apply(box.corner(k))).norm());
     reach = 2.0 * (corners + moved + contact_.max_depth) + 1e-9 * tree_.bounds().diagonal().norm();
   }
-  contact_ = solver_.resolve(model_, state_, tool_, tree_, info.dt, slack_, reach, options);
+  contact_ = solver_.resolve(model_, state_, tool_, tree_, info.dt, slack_, reach, options_);
   resolved_pose_ = tool_.pose;
   // the corrections moved vertices too (by at most the deepest penetration, plus rounding)
   slack_ += contact_.max_depth * (1 + 1e-9);
@@ -160,6 +168,9 @@ void Interaction::update(const MeshChange& change, const ChangeMaps& maps) {
   tree_.update(model_, change, maps, std::span<const double>(state_.positions.data(), state_.positions.size()));
   topology_ = model_.topology_id;
   changed_ = true;
+  // the contacts index the tree's faces and the state's slots as they were: gone until the next
+  // collide() (ToolRefinement::update read faces past the tree's end after a coarsening)
+  contacts_.faces.clear(), contacts_.face_box.clear(), contacts_.points.clear(), contacts_.point_entry.clear();
 }
 
 }  // namespace viscera

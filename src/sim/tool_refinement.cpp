@@ -45,6 +45,11 @@ ToolRefinement::ToolRefinement(Multiresolution& multires, const ToolRefinementOp
   if (!(std::isfinite(o.release_distance) && o.release_distance >= 0))
     throw std::invalid_argument("tool refinement: release_distance must be finite and >= 0 [m]");
   if (o.adapt_interval < 0) throw std::invalid_argument("tool refinement: adapt_interval must be >= 0");
+  // (checked by the first update's sizing-field pass, after points were inserted)
+  if (!(std::isfinite(o.adapt.hysteresis) && o.adapt.hysteresis >= 0.0 && o.adapt.hysteresis <= 10.0))
+    throw std::invalid_argument("tool refinement: adapt.hysteresis must be in [0, 10]");
+  if (o.h_min < multires.inspect([](const LiveMesh& l) { return l.options().min_edge_length; }))
+    throw std::invalid_argument("tool refinement: h_min is below the live mesh's min_edge_length, which no edge gets shorter than");
   if (o.ring_sweeps < 0 || o.ring_sweeps > 1000) throw std::invalid_argument("tool refinement: ring_sweeps must be in [0, 1000]");
   if (!(std::isfinite(o.contact_radius) && o.contact_radius >= 0))
     throw std::invalid_argument("tool refinement: contact_radius must be finite and >= 0 [m]");

@@ -184,7 +184,7 @@ double run_press(Pressed& p, int steps, double depth, std::vector<double>* penet
     p.interaction.relax(options);
     // inside the boxes, rounded as the contact rounds them
     for (std::size_t b = 0; b < p.interaction.tool().boxes.size(); ++b) {
-      const RoundedBox box = rounded(p.interaction.tool().world_box(static_cast<int>(b)), p.interaction.options.rounding);
+      const RoundedBox box = rounded(p.interaction.tool().world_box(static_cast<int>(b)), p.interaction.options().rounding);
       for (int v = 0; v < p.model.n_vertices(); ++v) deepest = std::max(deepest, nearest_exit(box, at(p.state, v)).depth);
     }
     if (penetration) penetration->push_back(tip_penetration(p));

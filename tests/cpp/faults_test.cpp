@@ -54,6 +54,33 @@ TEST(Faults, ANonFiniteValueIsCaughtAtTheFirstStepWithItsVertex) {
   }
 }
 
+// An implicit solve that a non-finite or overflowing external force makes non-finite names that
+// force's vertex (it named the most stretched spring, 1 times its rest length, at a fixed vertex)
+TEST(Faults, AnImplicitSolveSpoiltByAnExternalForceNamesItsVertex) {
+  const Model model = block(4);
+  const int v = first_free(model) + 5;
+  for (const double force : {std::numeric_limits<double>::quiet_NaN(), std::numeric_limits<double>::infinity(), 1e300})
+    for (const Integrator integrator : {Integrator::implicit_damping, Integrator::implicit_euler}) {
+      State state(model);
+      state.external_forces[3 * v + 2] = force;
+      StepOptions o;
+      o.integrator = integrator;
+      try {
+        for (int k = 0; k < 3; ++k) step(model, state, o);
+        ADD_FAILURE() << name(integrator) << " " << force << ": no DivergenceError";
+      } catch (const DivergenceError& e) {
+        const std::string what = e.what();
+        if (what.find("solve's values were not finite") != std::string::npos) {
+          EXPECT_EQ(e.vertex, v) << what;
+          EXPECT_NE(what.find("external force is at vertex " + std::to_string(v)), std::string::npos) << what;
+        } else {  // (a finite force may diverge as a stretch or a value that is not finite, at that vertex or a neighbour)
+          EXPECT_TRUE(e.vertex == v || neighbours(model, e.vertex, v)) << what;
+        }
+        EXPECT_EQ(what.find("1 times its rest length"), std::string::npos) << what;
+      }
+    }
+}
+
 TEST(Faults, AnUnstableStepIsCaughtLongBeforeItsValuesOverflow) {
   const Model model = block(4);
   State state(model);

@@ -160,6 +160,27 @@ TEST(Multires, ABudgetsInterruptStopsTheCallBetweenTwoOperations) {
   EXPECT_EQ(t.inserted + t.split + t.refused, 50);
 }
 
+// A call from the Multiresolution's own on_change (under its mutex) throws, where it waited for
+// itself for ever (inspect, states, validate, insert alike)
+TEST(Multires, ACallFromItsOwnOnChangeThrowsInsteadOfHanging) {
+  const TetMesh mesh = box(2);
+  Model model = make_model(mesh, base_fixed(mesh));
+  State state(model);
+  Multiresolution multires(model, {&state});
+  const std::vector<Eigen::Vector3d> p = {{0.031, 0.047, 0.052}};
+  for (int k = 0; k < 3; ++k) {
+    multires.on_change = [&](const MeshChange&, const ChangeMaps&) {
+      if (k == 0) multires.inspect([](const LiveMesh& l) { return l.n_vertices(); });
+      if (k == 1) multires.validate();
+      if (k == 2) multires.insert(p);
+    };
+    EXPECT_THROW(multires.insert(std::vector<Eigen::Vector3d>{{0.021 + 0.013 * k, 0.047, 0.033}}), std::logic_error) << k;
+  }
+  multires.on_change = nullptr;
+  multires.validate();  // (the changes were applied; the mutex is free again)
+  EXPECT_EQ(multires.insert(p).inserted, 1);
+}
+
 TEST(LiveMesh, RemovalRestoresAndReferenceVerticesStay) {
   const TetMesh mesh = box(2);
   Model model = make_model(mesh, {});

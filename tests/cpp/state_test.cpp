@@ -15,6 +15,27 @@ namespace {
 using test::copy_all;
 using test::split_at_centroid;
 
+// A moved-from state or model is empty and refused, never a crash (its arrays dereferenced null, and
+// the topology id it kept let them past the checks)
+TEST(State, AMovedFromStateOrModelIsRefusedAndAResetStateSteps) {
+  Model model = make_model(box(2), {});
+  State state(model);
+  State moved = std::move(state);
+  EXPECT_THROW(step(model, state, StepOptions{}), std::invalid_argument);
+  reset(model, state);
+  step(model, state, StepOptions{});
+  step(model, moved, StepOptions{});
+  Model other = std::move(model);
+  EXPECT_THROW(step(model, moved, StepOptions{}), std::invalid_argument);
+  step(other, moved, StepOptions{});
+  State empty(model);  // (of a model with no vertices: a step on it does nothing, or refuses)
+  EXPECT_EQ(empty.n_vertices(), 0);
+  try {
+    step(model, empty, StepOptions{});
+  } catch (const std::invalid_argument&) {
+  }
+}
+
 TEST(ChangeMesh, InsertInterpolatesAndRemoveCompacts) {
   const TetMesh mesh = box(2);
   ModelOptions o;

@@ -6,6 +6,7 @@
 
 #include "fixtures.hpp"
 #include "viscera/collide.hpp"
+#include "viscera/contact_loop.hpp"
 #include "viscera/interaction.hpp"
 #include "viscera/meshes.hpp"
 #include "viscera/multires.hpp"
@@ -52,6 +53,60 @@ TEST(ToolRefinement, RefusesAnInteractionThatHasNotFollowedTheMesh) {
   } catch (const std::invalid_argument& e) {
     EXPECT_NE(std::string(e.what()).find("pass every change to update()"), std::string::npos) << e.what();
   }
+}
+
+// A change between collide() and the refinement's update (a coarsening of the simulator's own)
+// drops the interaction's contacts: they indexed faces of the tree as it was (past its end after a
+// coarsening: ToolRefinement::update read them, inserting points made of garbage)
+TEST(ToolRefinement, AChangeBetweenCollideAndUpdateLeavesNoStaleContact) {
+  Model model = make_model(box(3), test::base_fixed(box(3)));
+  State state(model);
+  Multiresolution mr(model, {&state});
+  Interaction interaction(model, state, make_probe(0.15, 0.006, 0.01, 0.02), mr.mesh().boundary());
+  mr.on_change = [&](const MeshChange& c, const ChangeMaps& m) { interaction.update(c, m); };
+  ToolRefinementOptions options;
+  options.h_min = 0.006;
+  options.max_points = 32;
+  ToolRefinement refinement(mr, options);
+  interaction.set_pose({Vector3d(0.05, 0.05, 0.097), Eigen::Quaterniond::Identity()});
+  for (int k = 0; k < 30; ++k) {  // refined at the contact
+    interaction.collide();
+    refinement.update(interaction);
+    interaction.relax({});
+  }
+  interaction.set_pose({Vector3d(0.05, 0.05, 0.093), Eigen::Quaterniond::Identity()});
+  ASSERT_GT(interaction.collide().faces.size(), 0u);
+  const int faces_before = interaction.tree().n_faces();
+  EXPECT_GT(mr.remove(mr.mesh().non_reference_vertices()).removed, 0);
+  ASSERT_LT(interaction.tree().n_faces(), faces_before);
+  for (const int f : interaction.contacts().faces) EXPECT_LT(f, interaction.tree().n_faces());
+  EXPECT_TRUE(interaction.contacts().faces.empty());
+  const ToolRefinementStats s = refinement.update(interaction);
+  EXPECT_EQ(s.points.inserted + s.points.split + s.points.refused, 0);  // no contact until the next collide()
+  mr.validate();
+  interaction.collide();  // found again
+  EXPECT_GT(interaction.contacts().faces.size(), 0u);
+}
+
+// set_options checks what the constructor checks (options written after it went unchecked: a NaN
+// rounding let the tool pass through the tissue with no force)
+TEST(Interaction, SetOptionsChecksThem) {
+  Model model = make_model(box(3), test::base_fixed(box(3)));
+  State state(model);
+  Interaction interaction(model, state, make_probe());
+  ContactOptions o;
+  o.rounding = std::nan("");
+  EXPECT_THROW(interaction.set_options(o), std::invalid_argument);
+  o = ContactOptions{};
+  o.iterations = 0;
+  EXPECT_THROW(interaction.set_options(o), std::invalid_argument);
+  EXPECT_EQ(interaction.options().iterations, ContactOptions{}.iterations);
+  o.iterations = 3;
+  interaction.set_options(o);
+  EXPECT_EQ(interaction.options().iterations, 3);
+  Twist fast;
+  fast.linear = Vector3d(1e300, 0, 0);
+  EXPECT_THROW(interaction.set_pose({Vector3d(0.05, 0.05, 0.2), Eigen::Quaterniond::Identity()}, fast), std::invalid_argument);
 }
 
 TEST(ToolRefinement, RefinesWhereTheToolTouchesAndCoarsensWhenItLeaves) {
@@ -175,6 +230,49 @@ TEST(ToolRefinement, RefusesAbsurdOptions) {
   State other_state(other);
   Interaction elsewhere(other, other_state, make_probe());
   EXPECT_THROW(refinement.update(elsewhere), std::invalid_argument);
+}
+
+// What a C++ caller could pass and was taken in silence (an enum cast from a bad int, a NaN time or
+// hysteresis, an empty trajectory, a state of another model, a bound_at that returns NaN): refused
+TEST(BadInput, ValuesTakenInSilenceAreRefused) {
+  const TetMesh mesh = box(3);
+  Model model = make_model(mesh, test::base_fixed(mesh));
+  State state(model);
+  StepOptions step_options;
+  step_options.integrator = static_cast<Integrator>(7);
+  EXPECT_THROW(step(model, state, step_options), std::invalid_argument);
+  EXPECT_THROW(stable_dt(model, static_cast<Integrator>(7)), std::invalid_argument);
+  ModelOptions model_options;
+  model_options.damping = static_cast<DampingRule>(9);
+  EXPECT_THROW(make_model(mesh, model_options), std::invalid_argument);
+  EXPECT_THROW(box(2, 0.1, static_cast<BoxLayout>(5)), std::invalid_argument);
+  TransferOptions transfer;
+  transfer.transfer = static_cast<Transfer>(4);
+  EXPECT_THROW(transfer.validate(), std::invalid_argument);
+  State timeless(model);
+  timeless.time = std::nan("");
+  EXPECT_THROW(step(model, timeless, StepOptions{}), std::invalid_argument);
+
+  const Model other = make_model(box(2), {});
+  State stranger(other);
+  EXPECT_THROW(Multiresolution(model, {&stranger}), std::invalid_argument);
+  Multiresolution mr(model, {&state});
+  QualityOptions quality;
+  quality.bound_at = [](const Eigen::Vector3d&) { return std::nan(""); };
+  EXPECT_THROW(mr.refine_quality(quality), std::invalid_argument);
+  ToolRefinementOptions refinement_options;
+  refinement_options.h_min = 0.008;
+  refinement_options.adapt.hysteresis = std::nan("");
+  EXPECT_THROW(ToolRefinement(mr, refinement_options), std::invalid_argument);
+  refinement_options.adapt.hysteresis = 0.5;
+  refinement_options.h_min = 1e-9;  // below the live mesh's floor
+  EXPECT_THROW(ToolRefinement(mr, refinement_options), std::invalid_argument);
+
+  Interaction interaction(model, state, make_probe(), mr.mesh().boundary());
+  LoopOptions loop;
+  loop.until = 0.01;
+  EXPECT_THROW(run_contact_loop(interaction, Trajectory{}, nullptr, loop), std::invalid_argument);
+  mr.validate();
 }
 
 }  // namespace
