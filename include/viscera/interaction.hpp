@@ -50,6 +50,7 @@ struct Contacts {
   std::vector<Eigen::Vector3d> points;   // [m], intersection points of all boxes and faces
   std::vector<int> point_entry;          // the entry of faces (and face_box) each point lies on
   bool empty() const { return faces.empty(); }
+  void clear() { faces.clear(), face_box.clear(), points.clear(), point_entry.clear(); }  // (keeps the room)
 };
 
 class Interaction {
@@ -61,10 +62,8 @@ class Interaction {
   Interaction(const Model& model, State& state, Tool tool, std::span<const BoundaryFace> faces,
               const ContactOptions& options = {});
 
-  // Moves the tool (pose and velocity, see Tool). Throws std::invalid_argument if not finite or the
-  // orientation is not a unit quaternion; allocates nothing.
-  // (throws std::invalid_argument for a pose or velocity that is not finite, a velocity above
-  // kMaxToolSpeed, an orientation that is not a unit quaternion)
+  // Moves the tool (pose and velocity, see Tool). Throws std::invalid_argument if not finite, the
+  // velocity is above kMaxToolSpeed or the orientation is not a unit quaternion; allocates nothing.
   void set_pose(const Pose& pose, const Twist& velocity = {});
   static constexpr double kMaxToolSpeed = 1e6;  // [m/s], [rad/s]
   const Tool& tool() const { return tool_; }

@@ -947,8 +947,7 @@ void prepare_model_room(Model& model, const MeshChange& change, ModelRoom& room)
 }  // namespace
 
 void TransferOptions::validate() const {
-  if (std::string_view(name(transfer)) == "?")
-    throw std::invalid_argument("transfer out of range: " + std::to_string(static_cast<int>(transfer)));
+  detail::check_named(transfer, kTransfers, "transfer");
   if (relax_sweeps < 0 || relax_sweeps > 1000) throw std::invalid_argument("relax_sweeps must be in [0, 1000]");
   if (ring_sweeps < 0 || ring_sweeps > 1000) throw std::invalid_argument("ring_sweeps must be in [0, 1000]");
   if (batch_sweeps < 0 || batch_sweeps > 10000) throw std::invalid_argument("batch_sweeps must be in [0, 10000]");

@@ -55,11 +55,8 @@ const char* name(DampingRule rule) { return detail::name_of(rule, kDamping); }
 namespace detail {
 
 void check_options(const ModelOptions& o) {
-  // (values cast from a bad int were taken silently)
-  if (std::string_view(name(o.stiffness)) == "?")
-    throw std::invalid_argument("stiffness rule out of range: " + std::to_string(static_cast<int>(o.stiffness)));
-  if (std::string_view(name(o.damping)) == "?")
-    throw std::invalid_argument("damping rule out of range: " + std::to_string(static_cast<int>(o.damping)));
+  detail::check_named(o.stiffness, kStiffness, "stiffness rule");  // (values cast from a bad int were taken silently)
+  detail::check_named(o.damping, kDamping, "damping rule");
   require_positive(o.material.density, "density D [kg/m^3]");
   require_positive(o.material.young, "Young's modulus E [Pa]");
   for (int a = 0; a < 3; ++a)

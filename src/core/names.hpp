@@ -31,4 +31,12 @@ const char* name_of(E value, const NameTable<E, N>& table) {
   return "?";
 }
 
+// std::invalid_argument unless value is in the table (an enum cast from a bad int). `what` names the kind.
+template <class E, std::size_t N>
+void check_named(E value, const NameTable<E, N>& table, const char* what) {
+  for (const auto& [n, v] : table)
+    if (v == value) return;
+  throw std::invalid_argument(std::string(what) + " out of range: " + std::to_string(static_cast<long long>(value)));
+}
+
 }  // namespace viscera::detail

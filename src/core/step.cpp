@@ -367,6 +367,8 @@ bool detail::sized_for(const Model& model, const State& state) {
 }
 
 void detail::check_state(const Model& model, const State& state) {
+  if (model.topology_id == 0)  // (no model has it: a step on a moved-from one ran on no vertices)
+    throw std::invalid_argument("the model has no mesh (default-constructed or moved from): make it with make_model");
   if (!sized_for(model, state))
     throw std::invalid_argument("the state was sized for another model or topology: make a new State, or "
                                 "carry it over with change_mesh, or reset it");
@@ -500,6 +502,7 @@ Faults implicit_euler(const ModelView& m, State& state, double dt, const StepOpt
     if (!model.fixed[i])
       for (int a = 0; a < 3; ++a)
         if (!std::isfinite(x[3 * i + a]) || !std::isfinite(u[3 * i + a])) v = i;
+  const bool value_not_finite = v >= 0;
   int other = -1;
   double stretch = 0.0;
   if (v < 0)
@@ -509,8 +512,7 @@ Faults implicit_euler(const ModelView& m, State& state, double dt, const StepOpt
                                  (x[3 * i + 2] - x[3 * j + 2]) * (x[3 * i + 2] - x[3 * j + 2]));
       if (l / model.rest_lengths[s] > stretch) stretch = l / model.rest_lengths[s], v = i, other = j;
     }
-  if (faults.not_finite && o.integrator != Integrator::symplectic_euler && !(stretch > o.max_stretch) &&
-      (other >= 0 || v < 0)) {
+  if (faults.not_finite && !value_not_finite && !(stretch > o.max_stretch) && o.integrator != Integrator::symplectic_euler) {
     // an implicit solve whose values were not finite commits none: the cause is in its inputs (an
     // external force that is not finite or overflows it); no spring is to blame (the message named
     // the most stretched one, 1 times its rest length, at a fixed vertex)
@@ -589,7 +591,8 @@ double detail::stable_dt_unlocked(const Model& model, Integrator integrator) {
     case Integrator::implicit_damping: return model.dt_undamped;
     case Integrator::implicit_euler: return 1e-3;
   }
-  throw std::invalid_argument("integrator out of range: " + std::to_string(static_cast<int>(integrator)));
+  detail::check_named(integrator, kIntegrators, "integrator");  // (throws: a value cast from a bad int)
+  return model.dt_damped;
 }
 
 double detail::step_size_unlocked(const Model& model, const StepOptions& options) {
@@ -617,8 +620,6 @@ StepInfo step(const Model& model, State& state, const StepOptions& options) {
 
 StepInfo detail::step_unlocked(const Model& model, State& state, const StepOptions& options) {
   detail::check_state(model, state);
-  if (std::string_view(name(options.integrator)) == "?")  // (an enum value cast from a bad int ran no step, silently)
-    throw std::invalid_argument("integrator out of range: " + std::to_string(static_cast<int>(options.integrator)));
   if (!std::isfinite(state.time)) throw std::invalid_argument("the state's time is not finite");
   // the messages are built only on the error paths
   if (!(options.max_stretch > 1.0))
@@ -639,6 +640,7 @@ StepInfo detail::step_unlocked(const Model& model, State& state, const StepOptio
     case Integrator::symplectic_euler: faults = symplectic_euler(m, state, info.dt, options); break;
     case Integrator::implicit_damping: faults = implicit_damping(m, state, info.dt, options, poll, info); break;
     case Integrator::implicit_euler: faults = implicit_euler(m, state, info.dt, options, poll, info); break;
+    default: detail::check_named(options.integrator, kIntegrators, "integrator");  // (it ran no step, silently)
   }
   state.time += info.dt;
   if (faults.any()) [[unlikely]]

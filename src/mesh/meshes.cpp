@@ -188,8 +188,7 @@ const char* name(BoxLayout layout) { return detail::name_of(layout, kLayouts); }
 TetMesh box(int n, double side, BoxLayout layout) {
   if (n < 1 || n > 128) throw std::invalid_argument("box resolution n must be in [1, 128], got " + std::to_string(n));
   check_side(side, n);
-  if (std::string_view(name(layout)) == "?")
-    throw std::invalid_argument("box layout out of range: " + std::to_string(static_cast<int>(layout)));
+  detail::check_named(layout, kLayouts, "box layout");
   if (layout == BoxLayout::five) return five_tet_box(n, side);
   // lattice unit: half a cube, so that cube centres are integer points
   std::set<LatticePoint> points;

@@ -50,6 +50,16 @@ void refuse_if_changed_elsewhere(const Model& model, std::uint64_t topology) {
     throw std::logic_error("Multiresolution: the model's mesh was changed elsewhere (change_mesh, or renumber outside this Multiresolution); make a new Multiresolution");
 }
 
+// Every state must be sized for the model's topology (the caller holds the model's lock), before
+// the live mesh changes: apply_change would refuse the change after it.
+void refuse_unsized(const Model& model, const std::vector<State*>& states) {
+  for (const State* s : states) {
+    const auto state_guard = lock_ahead(s->lock);
+    if (!detail::sized_for(model, *s))
+      throw std::invalid_argument("Multiresolution: an attached state was sized for another model or topology (reset it first)");
+  }
+}
+
 }  // namespace
 
 double SizingField::distance(const Eigen::Vector3d& x) const {
@@ -78,12 +88,7 @@ class Multiresolution::Call {
     transfer_.validate();
     std::shared_lock model_guard(m.model_.lock);
     refuse_if_changed_elsewhere(m.model_, m.topology_);
-    // (before the live mesh changes: apply_change would refuse the change after it)
-    for (const State* s : m.states_) {
-      const auto state_guard = lock_ahead(s->lock);
-      if (!detail::sized_for(m.model_, *s))
-        throw std::invalid_argument("Multiresolution: an attached state was sized for another model or topology (reset it first)");
-    }
+    refuse_unsized(m.model_, m.states_);
   }
   // whether another operation fits the budget (marks the call incomplete when not)
   bool more() {
@@ -147,8 +152,8 @@ class Multiresolution::Call {
   }
   OperationStats finish() {
     // the vertices this call added and the rings of its removals, relaxed together (each change relaxed
-    // its own alone); not after an interrupt, which asks to stop now (it took 0.05-0.09 s after 0.5 s
-    // of insertions on box6, 8 times that under ASan)
+    // its own alone); not after an interrupt, which asks to stop now (that relaxation grows with the
+    // call's work: after seconds of insertions it would keep Ctrl-C waiting)
     const long changes = stats.inserted + stats.split + stats.removed;
     if (transfer_.transfer == Transfer::relax && changes > 1 && transfer_.batch_sweeps > 0 && !stats.interrupted) {
       const std::size_t ns = m_.states_.size(), nv = relax_ids_.size();
@@ -207,11 +212,7 @@ Multiresolution::Multiresolution(Model& model, std::vector<State*> states, const
   transfer_.validate();
   {  // (as attach: one of another model was taken, and refused only by the first call)
     std::shared_lock model_guard(model_.lock);
-    for (const State* s : states_) {
-      const auto state_guard = lock_ahead(s->lock);
-      if (!detail::sized_for(model_, *s))
-        throw std::invalid_argument("Multiresolution: a state was sized for another model or topology (reset it first)");
-    }
+    refuse_unsized(model_, states_);
   }
   const MeshChange initial = mesh_.initial_change();
   if (initial.empty()) {

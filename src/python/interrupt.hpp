@@ -53,10 +53,10 @@ inline void chain_sigint() {
 // installs no signal handlers, or some other code's is in front: Ctrl-C then reaches no call), and
 // follows os.fork() from a thread, whose child runs the handlers in the forking thread
 inline void init_interrupts(nb::module_& m) {
+  const nb::module_ signal = nb::module_::import_("signal");
+  const nb::object python = signal.attr("getsignal")(static_cast<int>(SIGINT));
+  const bool python_catches = !python.is_none() && !python.equal(signal.attr("SIG_DFL")) && !python.equal(signal.attr("SIG_IGN"));
   struct sigaction now {};
-  const nb::object python = nb::module_::import_("signal").attr("getsignal")(static_cast<int>(SIGINT));
-  const bool python_catches = !python.is_none() && !python.equal(nb::module_::import_("signal").attr("SIG_DFL")) &&
-                              !python.equal(nb::module_::import_("signal").attr("SIG_IGN"));
   if (python_catches && sigaction(SIGINT, nullptr, &now) == 0 && !(now.sa_flags & SA_SIGINFO) &&
       now.sa_handler != SIG_DFL && now.sa_handler != SIG_IGN)
     detail::python_handler = now.sa_handler;

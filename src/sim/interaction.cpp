@@ -103,7 +103,7 @@ const Contacts& Interaction::collide() {
   // the tree's boxes are kept while the vertices have moved less than a fraction of the tool's
   // smallest half extent since they were fitted (the queries widen them by that much)
   if (changed_ || !(slack_ <= refit_slack())) refit_unlocked();
-  contacts_.faces.clear(), contacts_.face_box.clear(), contacts_.points.clear(), contacts_.point_entry.clear();
+  contacts_.clear();
   const double* x = state_.positions.data();
   const auto at = [x](int i) { return Eigen::Vector3d(x[3 * i], x[3 * i + 1], x[3 * i + 2]); };
   for (int b = 0; b < static_cast<int>(tool_.boxes.size()); ++b) {
@@ -170,7 +170,7 @@ void Interaction::update(const MeshChange& change, const ChangeMaps& maps) {
   changed_ = true;
   // the contacts index the tree's faces and the state's slots as they were: gone until the next
   // collide() (ToolRefinement::update read faces past the tree's end after a coarsening)
-  contacts_.faces.clear(), contacts_.face_box.clear(), contacts_.points.clear(), contacts_.point_entry.clear();
+  contacts_.clear();
 }
 
 }  // namespace viscera

@@ -28,12 +28,9 @@ TEST(State, AMovedFromStateOrModelIsRefusedAndAResetStateSteps) {
   Model other = std::move(model);
   EXPECT_THROW(step(model, moved, StepOptions{}), std::invalid_argument);
   step(other, moved, StepOptions{});
-  State empty(model);  // (of a model with no vertices: a step on it does nothing, or refuses)
+  State empty(model);  // (of a model with no mesh: it stepped no vertices, in silence)
   EXPECT_EQ(empty.n_vertices(), 0);
-  try {
-    step(model, empty, StepOptions{});
-  } catch (const std::invalid_argument&) {
-  }
+  EXPECT_THROW(step(model, empty, StepOptions{}), std::invalid_argument);
 }
 
 TEST(ChangeMesh, InsertInterpolatesAndRemoveCompacts) {
