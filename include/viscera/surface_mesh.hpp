@@ -6,6 +6,7 @@
 #include <string>
 #include <vector>
 
+#include "viscera/interrupt.hpp"
 #include "viscera/tet_mesh.hpp"
 
 namespace viscera {
@@ -76,7 +77,13 @@ inline constexpr double kMaxSurfaceMeshTets = 5e6;
 // oriented, and the vertices they use. Deterministic: the same input gives the same mesh.
 // The scaled surface must lie within 1e6 m of the origin and measure 1e-6 to 1e6 m across;
 // coordinates below 1e-100 m are taken as 0.
-TetMesh mesh_surface(const SurfaceMesh& surface, const SurfaceMeshOptions& options);
+// `interrupted` (if given) stops the call with Interrupted, nothing returned: Mesh_3 takes no
+// callback, only a flag it reads between two of its refinement steps, so while it runs a thread of the
+// call's own polls the callback every 20 ms and sets that flag (the callback must be safe to call
+// from another thread; the Python bindings' reads an atomic); it is polled in the call's thread
+// between the other phases (the surface's checks, the output's).
+TetMesh mesh_surface(const SurfaceMesh& surface, const SurfaceMeshOptions& options,
+                     const InterruptCallback& interrupted = {});
 
 // How much of a tet mesh the Delaunay triangulation of its vertices (CGAL, exact predicates)
 // reproduces: the tets that are cells of it and the boundary triangles that are facets of it.

@@ -8,14 +8,20 @@
 
 #include <algorithm>
 #include <array>
+#include <atomic>
+#include <chrono>
 #include <cmath>
+#include <condition_variable>
 #include <cstdint>
 #include <limits>
 #include <map>
+#include <mutex>
 #include <numeric>
 #include <sstream>
 #include <stdexcept>
+#include <stop_token>
 #include <string>
+#include <thread>
 #include <tuple>
 #include <utility>
 #include <vector>
@@ -87,6 +93,43 @@ constexpr double kMaxVerticesFactor = 10.0, kMinMaxVertices = 2e5, kHardMaxVerti
 constexpr double kMaxVolumeError = 0.1;
 // the seed of every random choice of the mesher
 constexpr unsigned kSeed = 0;
+
+// How often the watcher below polls the interrupt callback
+constexpr auto kInterruptPoll = std::chrono::milliseconds(20);
+
+// Mesh_3 reads only an atomic flag between two refinement steps: while it runs, a thread of the
+// call's own polls the callback and sets the flag (nothing without a callback).
+class InterruptWatcher {
+ public:
+  explicit InterruptWatcher(const InterruptCallback& interrupted) {
+    if (!interrupted) return;
+    thread_ = std::jthread([this, &interrupted](std::stop_token done) {
+      std::mutex mutex;
+      std::condition_variable_any wake;  // (woken only by `done`)
+      std::unique_lock lock(mutex);
+      while (!done.stop_requested()) {
+        if (interrupted()) {
+          stop_.store(true, std::memory_order_release);
+          return;
+        }
+        wake.wait_for(lock, done, kInterruptPoll, [] { return false; });
+      }
+    });
+  }
+  InterruptWatcher(const InterruptWatcher&) = delete;
+  InterruptWatcher& operator=(const InterruptWatcher&) = delete;
+  ~InterruptWatcher() = default;  // (the thread is asked to stop, and joined)
+  std::atomic<bool>* flag() { return &stop_; }
+
+ private:
+  std::atomic<bool> stop_{false};
+  std::jthread thread_;  // (last: it ends before the flag goes)
+};
+
+// between two phases of mesh_surface
+void poll(const InterruptCallback& interrupted) {
+  if (interrupted && interrupted()) throw Interrupted("mesh_surface: interrupted");
+}
 
 std::string xyz(const Eigen::Vector3d& p) {
   std::ostringstream s;
@@ -474,7 +517,7 @@ std::vector<std::string> check_surface(const SurfaceMesh& surface, bool allow_se
 
 double enclosed_volume(const SurfaceMesh& surface) { return enclosed_volume(surface.vertices, surface.faces); }
 
-TetMesh mesh_surface(const SurfaceMesh& input, const SurfaceMeshOptions& options) {
+TetMesh mesh_surface(const SurfaceMesh& input, const SurfaceMeshOptions& options, const InterruptCallback& interrupted) {
   check_options(options);
   const double h = options.edge_length;
   const double distance = options.facet_distance == 0.0 ? h / 50.0 : options.facet_distance;
@@ -516,6 +559,7 @@ TetMesh mesh_surface(const SurfaceMesh& input, const SurfaceMeshOptions& options
   // coordinates below 1e-100 m are 0 (subnormal ones made Mesh_3's AABB queries meet NaN and abort)
   surface.vertices = surface.vertices.unaryExpr([](double x) { return std::abs(x) < kTiny ? 0.0 : x; });
   CheckedSurface checked_surface = checked(surface, options.allow_self_intersections);
+  poll(interrupted);
 
   // the size of the mesh, estimated up front
   const double estimate = kTetsPerEdgeCube * checked_surface.volume / (h * h * h);
@@ -567,13 +611,16 @@ TetMesh mesh_surface(const SurfaceMesh& input, const SurfaceMeshOptions& options
   // refinement: no perturbation, exudation or smoothing (vertex weights stay zero)
   CGAL::Mesh_error_code error = CGAL::CGAL_MESH_3_NO_ERROR;
   try {
+    InterruptWatcher watcher(interrupted);
     CGAL::refine_mesh_3(c3t3, domain, criteria, params::no_perturb(), params::no_exude(), params::no_odt(),
                         params::no_lloyd(), params::no_reset_c3t3(),
                         params::mesh_3_options(params::maximal_number_of_vertices = max_vertices,
-                                               params::pointer_to_error_code = &error));
+                                               params::pointer_to_error_code = &error,
+                                               params::pointer_to_stop_atomic_boolean = watcher.flag()));
   } catch (const CGAL::Failure_exception& e) {
     failed("mesh_surface: CGAL Mesh_3 failed on this surface", e, ": try another edge_length or facet_distance");
   }
+  if (error == CGAL::CGAL_MESH_3_STOPPED) throw Interrupted("mesh_surface: interrupted");
   if (error == CGAL::CGAL_MESH_3_MAXIMAL_NUMBER_OF_VERTICES_REACHED) {
     std::ostringstream m;
     m << "meshing stopped at " << max_vertices << " vertices (about " << estimate
@@ -617,6 +664,7 @@ TetMesh mesh_surface(const SurfaceMesh& input, const SurfaceMeshOptions& options
   // (the cells are positively oriented, decided exactly: as ours, (b - a) . ((c - a) x (d - a)) > 0)
 
   // the output must be a valid mesh and a Delaunay tetrahedralisation of its vertices
+  poll(interrupted);
   try {
     validate(out);
   } catch (const std::invalid_argument& e) {
@@ -634,6 +682,7 @@ TetMesh mesh_surface(const SurfaceMesh& input, const SurfaceMeshOptions& options
       << " m is too coarse for this surface's thinner parts; use a smaller edge_length";
     throw std::invalid_argument(m.str());
   }
+  poll(interrupted);
   const DelaunayReproduction d = delaunay_reproduction(out);
   if (!d.all_tets()) {
     std::ostringstream m;

@@ -10,6 +10,7 @@
 #include <nanobind/stl/vector.h>
 
 #include "convert.hpp"
+#include "interrupt.hpp"
 #include "viscera/quality.hpp"
 #include "viscera/surface_mesh.hpp"
 
@@ -58,8 +59,8 @@ void bind_surface(nb::module_& m) {
         const SurfaceMesh surface = to_surface(vertices, faces);
         const SurfaceMeshOptions options{edge_length,     radius_edge_bound, facet_distance,
                                          facet_angle_deg, scale,             allow_self_intersections};
-        nb::gil_scoped_release release;
-        return mesh_surface(surface, options);
+        const InterruptCallback interrupted = python_interrupt();
+        return interruptible([&] { return mesh_surface(surface, options, interrupted); });
       },
       "vertices"_a, "faces"_a, "edge_length"_a, "radius_edge_bound"_a = 2.0, "facet_distance"_a = 0.0,
       "facet_angle_deg"_a = 25.0, "scale"_a = 1.0, "allow_self_intersections"_a = false,
@@ -72,7 +73,7 @@ void bind_surface(nb::module_& m) {
       "result is checked to be the Delaunay tetrahedralisation of its vertices (RuntimeError otherwise). "
       "With allow_self_intersections, a surface whose faces cross is meshed anyway (a small fold becomes a small "
       "defect of the boundary). Deterministic. ValueError on bad options (naming the option), a bad surface (see check_surface), or an "
-      "edge_length that would make more than 5e6 tets.");
+      "edge_length that would make more than 5e6 tets. Ctrl-C stops it within about 50 ms (KeyboardInterrupt).");
 
   nb::class_<DelaunayReproduction>(m, "DelaunayReproduction",
                                    "What the Delaunay triangulation of a tet mesh's vertices reproduces of it.")

@@ -3,11 +3,13 @@
 
 #include <gtest/gtest.h>
 
+#include <atomic>
 #include <cmath>
 #include <limits>
 #include <numbers>
 #include <stdexcept>
 #include <string>
+#include <thread>
 
 #include "viscera/quality.hpp"
 
@@ -97,6 +99,30 @@ TEST(SurfaceMesh, OctahedronIsMeshedAsADelaunayTetrahedralisation) {
   SurfaceMeshOptions scaled = o;
   scaled.scale = 100.0;
   EXPECT_NEAR(tet_volumes(mesh_surface(small, scaled)).sum() / volume, 1.0, 0.02);
+}
+
+TEST(SurfaceMesh, AnInterruptStopsTheMesherInsideItsRefinement) {
+  const SurfaceMesh s = octahedron();
+  SurfaceMeshOptions o;
+  o.edge_length = 0.03;
+  // a callback that never fires changes nothing
+  const TetMesh plain = mesh_surface(s, o);
+  const TetMesh polled = mesh_surface(s, o, [] { return false; });
+  EXPECT_EQ(polled.vertices, plain.vertices);
+  EXPECT_EQ(polled.tets, plain.tets);
+
+  // fired by the call's watcher thread after 5 of its polls (about 0.1 s), inside Mesh_3 (about 3 s
+  // for this mesh of 2e5 tets): the call stops there, with Interrupted
+  o.edge_length = 0.0015;
+  const std::thread::id caller = std::this_thread::get_id();
+  std::atomic<int> watcher_polls{0};
+  const auto interrupted = [&] { return std::this_thread::get_id() != caller && ++watcher_polls >= 5; };
+  EXPECT_THROW(mesh_surface(s, o, interrupted), Interrupted);
+  EXPECT_EQ(watcher_polls.load(), 5);  // (the watcher ended at the first true)
+  // fired from the start: the call stops after the surface's checks
+  int calls = 0;
+  EXPECT_THROW(mesh_surface(s, o, [&] { return ++calls > 0; }), Interrupted);
+  EXPECT_EQ(calls, 1);
 }
 
 TEST(SurfaceMesh, TwoPiecesAndACavity) {

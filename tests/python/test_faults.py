@@ -187,6 +187,48 @@ def test_ctrl_c_stops_a_long_refinement_between_two_operations(call):
     assert latency < 1.0  # the budget looks for signals every 50 ms
 
 
+def test_ctrl_c_stops_mesh_surface_inside_the_mesher():
+    # mesh_surface ignored Ctrl-C until Mesh_3 was done: 46 s after the signal on the liver at 1.5 mm
+    words, latency = interrupt("""
+        import sys, time
+        import viscera as vs
+        from viscera import shapes
+        vertices, faces = shapes.icosphere(0.05, 4)
+        print("started", flush=True)
+        try:
+            vs.mesh_surface(vertices, faces, 0.0012)  # about 20 s here
+        except KeyboardInterrupt:
+            print("interrupted", time.monotonic(), flush=True)
+            sys.exit(0)
+        print("not interrupted", flush=True)
+    """)
+    assert words[0] == "interrupted", words
+    assert latency < 1.0  # measured 0.06-0.15 s: a thread of the call polls every 20 ms
+
+
+def test_ctrl_c_stops_the_mesh_surface_command_and_writes_nothing(tmp_path):
+    import meshio
+    from viscera import shapes
+    vertices, faces = shapes.icosphere(0.05, 4)
+    surface, out = tmp_path / "sphere.obj", tmp_path / "sphere.vtu"
+    meshio.write(surface, meshio.Mesh(vertices, [("triangle", faces)]))
+    child = subprocess.Popen([sys.executable, "-m", "viscera", "mesh", "surface", str(surface), "--edge-length", "0.0012",
+                              "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(2.0)  # (the interpreter's start and the surface's reading included)
+    sent = time.monotonic()
+    child.send_signal(signal.SIGINT)
+    try:
+        _, err = child.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        child.kill()
+        pytest.fail("viscera mesh surface did not stop on SIGINT")
+    # it exits well before the mesher would have ended (about 20 s after the signal)
+    assert time.monotonic() - sent < 8.0
+    assert child.returncode == 130, err[-2000:]
+    assert err.strip().splitlines()[-1] == "viscera: interrupted"
+    assert not out.exists()
+
+
 def test_ctrl_c_reaches_a_handler_set_after_import_and_not_an_ignored_signal():
     # the engine's SIGINT handler sits in front of Python's, which signal.signal() replaces: each call
     # puts it back in front of the new one; under SIG_IGN nothing is interrupted
