@@ -71,9 +71,18 @@ void check_overlaps(const TetMesh& mesh, const Eigen::VectorXd& volumes) {
       points[static_cast<std::size_t>(next[static_cast<std::size_t>(cell_of[static_cast<std::size_t>(p)])]++)] = static_cast<int>(p);
   }
   std::vector<int>().swap(cell_of);
+  // their coordinates in that order: a tet reads the points near it from consecutive memory (read
+  // through the mesh, a centre's four corners, about 70 candidates a tet made the check 10 s long
+  // on 1.5e6 tets)
+  std::vector<Eigen::Vector3d> at(static_cast<std::size_t>(np));
+  for (Eigen::Index k = 0; k < np; ++k) at[static_cast<std::size_t>(k)] = point(points[static_cast<std::size_t>(k)]);
 
-  // each tet against the points near it: strictly inside (every barycentric coordinate above round-off)
-  for (Eigen::Index u = 0; u < nt; ++u) {
+  // each tet against the points near it: strictly inside (every barycentric coordinate above round-off);
+  // the tets in the order of their centres' cells, so that consecutive tets read the same cells (in
+  // the mesh's order each tet's cells missed the cache: 5.5 s on 1.5e6 tets)
+  for (const int centre : points) {
+    if (centre < nv) continue;
+    const Eigen::Index u = centre - nv;
     const Eigen::Vector3d a = corner(mesh, u, 0), b = corner(mesh, u, 1), c = corner(mesh, u, 2), d = corner(mesh, u, 3);
     const Eigen::Vector3d box_lo = a.cwiseMin(b).cwiseMin(c).cwiseMin(d), box_hi = a.cwiseMax(b).cwiseMax(c).cwiseMax(d);
     const double tolerance = 1e-9 * volumes[u];
@@ -87,10 +96,10 @@ void check_overlaps(const TetMesh& mesh, const Eigen::VectorXd& volumes) {
         for (long z = first[2]; z <= last[2]; ++z) {
           const std::size_t here = cell(x, y, z);
           for (int k = offsets[here]; k < offsets[here + 1]; ++k) {
+            const Eigen::Vector3d& q = at[static_cast<std::size_t>(k)];
+            if ((q.array() <= box_lo.array()).any() || (q.array() >= box_hi.array()).any()) continue;
             const int p = points[static_cast<std::size_t>(k)];
             if (p == nv + u || (p < nv && (mesh.tets.row(u).array() == p).any())) continue;
-            const Eigen::Vector3d q = point(p);
-            if ((q.array() <= box_lo.array()).any() || (q.array() >= box_hi.array()).any()) continue;
             if (signed_volume(q, b, c, d) > tolerance && signed_volume(a, q, c, d) > tolerance &&
                 signed_volume(a, b, q, d) > tolerance && signed_volume(a, b, c, q) > tolerance) {
               std::ostringstream s;
