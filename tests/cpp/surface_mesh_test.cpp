@@ -101,7 +101,7 @@ TEST(SurfaceMesh, OctahedronIsMeshedAsADelaunayTetrahedralisation) {
   EXPECT_NEAR(tet_volumes(mesh_surface(small, scaled)).sum() / volume, 1.0, 0.02);
 }
 
-TEST(SurfaceMesh, AnInterruptStopsTheMesherInsideItsRefinement) {
+TEST(SurfaceMesh, AnInterruptSeenByTheWatcherThreadStopsTheMesherInsideItsRefinement) {
   const SurfaceMesh s = octahedron();
   SurfaceMeshOptions o;
   o.edge_length = 0.03;
