@@ -25,8 +25,10 @@ user error: one line on stderr, exit code 2.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -178,6 +180,32 @@ def run(args: argparse.Namespace) -> int:
     raise UserError(f"unknown mesh action {args.action!r}")
 
 
+@contextlib.contextmanager
+def _elapsed(what: str):
+    """The seconds spent in the block, on stderr while it runs (a terminal only): Mesh_3 says nothing
+    of its progress, and a fine mesh takes minutes. The engine's call releases the GIL, so a thread
+    can update the line meanwhile."""
+    from tqdm import tqdm
+
+    bar = tqdm(desc=what, bar_format="{desc}: {elapsed}", file=sys.stderr, disable=None, leave=False)
+    done = threading.Event()
+
+    def tick():
+        while not done.wait(0.5):
+            bar.refresh()
+
+    ticker = threading.Thread(target=tick, daemon=True)
+    if not bar.disable:
+        ticker.start()
+    try:
+        yield
+    finally:
+        done.set()
+        if ticker.is_alive():
+            ticker.join()
+        bar.close()
+
+
 def _surface(args: argparse.Namespace) -> int:
     """viscera mesh surface: read, check, mesh, report, write."""
     import time
@@ -189,9 +217,10 @@ def _surface(args: argparse.Namespace) -> int:
     shown = _shown(Path(args.input))
     try:
         start = time.perf_counter()
-        mesh = viscera.mesh_surface(vertices, faces, args.edge_length, radius_edge_bound=args.radius_edge,
-                                    facet_distance=args.facet_distance or 0.0, scale=args.scale,
-                                    allow_self_intersections=args.allow_self_intersections)
+        with _elapsed(f"meshing {shown} (Ctrl-C stops it)"):
+            mesh = viscera.mesh_surface(vertices, faces, args.edge_length, radius_edge_bound=args.radius_edge,
+                                        facet_distance=args.facet_distance or 0.0, scale=args.scale,
+                                        allow_self_intersections=args.allow_self_intersections)
         seconds = time.perf_counter() - start
         scaled = vertices * args.scale
         if args.allow_self_intersections:  # what was allowed
