@@ -52,6 +52,7 @@ import meshio
 import numpy as np
 
 import viscera
+from viscera import surface_readers
 
 # extension -> meshio format name used for writing
 WRITE_FORMATS = {".vtu": "vtu", ".msh": "gmsh22", ".mesh": "medit"}
@@ -643,69 +644,19 @@ def read_mesh(path: str | os.PathLike) -> viscera.TetMesh:
 
 # surfaces
 
-# extension -> meshio format of the surface formats read through meshio (.obj has a reader of its own)
-SURFACE_FORMATS = {".off": "off", ".ply": "ply", ".stl": "stl"}
-
-
-def _read_obj(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """Points (#V by 3) and triangles (#F by 3 int32, into points) of a Wavefront OBJ file.
-
-    Reads ``v x y z [w]`` (or ``v x y z r g b``: the first three numbers) and ``f`` lines whose
-    corners are ``i``, ``i/t``, ``i//n`` or ``i/t/n``, with 1-based or negative (relative) indices;
-    other statements (``vn``, ``vt``, ``o``, ``g``, ``s``, ``usemtl``, ``l``, comments) are ignored.
-    meshio's reader mistakes negative indices and sorts faces by their number of corners. A face
-    that is not a triangle, an index out of range, a malformed line is a ValueError naming the line.
-    """
-    shown = _shown(path)
-    coordinates, corners = array("d"), array("i")
-    n = 0
-    with open(path, "rb") as f:
-        for number, raw in enumerate(f, start=1):
-            try:
-                line = raw.decode("utf-8")
-            except UnicodeDecodeError:
-                raise ValueError(f"{shown}: line {number}: binary data where text was expected") from None
-            tokens = line.split("#", 1)[0].split()
-            if not tokens:
-                continue
-            if tokens[0] == "v":
-                try:
-                    xyz = [float(t) for t in tokens[1:4]]
-                except ValueError:
-                    raise ValueError(f"{shown}: line {number}: a vertex is 'v x y z', got "
-                                     f"{_one_line(line, 60)!r}") from None
-                if len(xyz) != 3:
-                    raise ValueError(f"{shown}: line {number}: a vertex needs 3 coordinates, got {len(xyz)}")
-                coordinates.extend(xyz)
-                n += 1
-            elif tokens[0] == "f":
-                if len(tokens) != 4:
-                    raise ValueError(f"{shown}: line {number}: a face of {len(tokens) - 1} vertices; read_surface "
-                                     f"wants triangles only (triangulate the surface first)")
-                face = []
-                for token in tokens[1:]:
-                    try:
-                        index = int(token.split("/", 1)[0])
-                    except ValueError:
-                        raise ValueError(f"{shown}: line {number}: a face corner must be a vertex number "
-                                         f"(i, i/t, i//n or i/t/n), got {_one_line(token, 40)!r}") from None
-                    index = index - 1 if index > 0 else n + index  # 1-based, or relative to the last vertex
-                    if not 0 <= index < n:
-                        raise ValueError(f"{shown}: line {number}: face corner {token} refers to a vertex that is not "
-                                         f"defined before it ({n} are)")
-                    face.append(index)
-                corners.extend(face)
-    return (np.frombuffer(coordinates, dtype=np.float64).reshape(-1, 3).copy(),
-            np.frombuffer(corners, dtype=np.int32).reshape(-1, 3).copy())
+# extension -> the reader of that surface format (viscera.surface_readers)
+SURFACE_READERS = {".obj": surface_readers.read_obj, ".off": surface_readers.read_off,
+                   ".ply": surface_readers.read_ply, ".stl": surface_readers.read_stl}
 
 
 def read_surface(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
-    """Read a triangle surface: .obj (a reader of its own), .off, .ply or .stl (through meshio).
+    """Read a triangle surface: .obj, .off, .ply (ASCII or binary) or .stl (ASCII or binary), by strict
+    readers of our own (``viscera.surface_readers``).
 
     Returns (vertices, faces): #V by 3 float64 coordinates [as stored in the file, which are often
     not metres: see ``scale`` of :func:`viscera.mesh_surface`] and #F by 3 int32 vertex indices.
     Vertices that no face uses are kept (the mesher ignores them); an STL's repeated corners are
-    merged by meshio. Whether the triangles bound a solid is :func:`viscera.check_surface`'s question.
+    merged (exactly equal coordinates), in the order they first appear. Whether the triangles bound a solid is :func:`viscera.check_surface`'s question.
 
     Every failure is one exception with a one-line message naming the file: FileNotFoundError,
     IsADirectoryError, PermissionError, and ValueError for an empty or malformed file, an unknown
@@ -716,28 +667,15 @@ def read_surface(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     _check_file(path)
     shown = _shown(path)
     extension = path.suffix.lower()
-    if extension == ".obj":
-        points, faces = _read_obj(path)
-    elif extension in SURFACE_FORMATS:
-        data = _meshio_read(path, SURFACE_FORMATS[extension])
-        points = np.asarray(data.points, dtype=np.float64)
-        others = sorted({block.type for block in data.cells if block.type != "triangle"})
-        if others:
-            raise ValueError(f"{shown}: it has {', '.join(others)} cells; read_surface wants triangles only "
-                             f"(triangulate the surface first)")
-        blocks = [np.asarray(block.data) for block in data.cells]
-        if any(block.ndim != 2 or block.shape[1] != 3 for block in blocks):
-            raise ValueError(f"{shown}: its triangles are not (n, 3) arrays: the file is truncated or its counts "
-                             f"disagree with its data")
-        faces = np.vstack(blocks) if blocks else np.zeros((0, 3), dtype=np.int64)
-        if len(faces) and (faces.min() < 0 or faces.max() >= len(points)):
-            t = int(np.flatnonzero(((faces < 0) | (faces >= len(points))).any(axis=1))[0])
-            raise ValueError(f"{shown}: triangle {t} refers to point {faces[t].tolist()}, but the file has "
-                             f"{len(points)} points (indices 0..{len(points) - 1})")
-        faces = faces.astype(np.int32)
-    else:
+    if extension not in SURFACE_READERS:
         raise ValueError(f"{shown}: unknown extension {path.suffix or '(none)'!r}; read_surface reads "
                          f"{', '.join(SURFACE_EXTENSIONS)}")
+    points, faces = SURFACE_READERS[extension](path, shown)
+    if len(faces) and (faces.min() < 0 or faces.max() >= len(points)):
+        t = int(np.flatnonzero(((faces < 0) | (faces >= len(points))).any(axis=1))[0])
+        raise ValueError(f"{shown}: triangle {t} refers to point {faces[t].tolist()}, but the file has "
+                         f"{len(points)} points (indices 0..{len(points) - 1})")
+    faces = faces.astype(np.int32)
     if points.ndim != 2 or points.shape[1] != 3:
         raise ValueError(f"{shown}: its points are not 3-D (shape {points.shape})")
     if not len(faces):

@@ -6,6 +6,7 @@ import os
 import stat
 import subprocess
 import sys
+import time
 import warnings
 import xml.etree.ElementTree as ElementTree
 from pathlib import Path
@@ -716,8 +717,9 @@ def test_read_surface_obj_forms(tmp_path):
     assert viscera.enclosed_volume(vertices, faces) == pytest.approx(1 / 6)
 
 
-@pytest.mark.parametrize("extension, options", [(".stl", {}), (".stl", {"binary": True}), (".off", {}), (".ply", {})])
-def test_read_surface_through_meshio(tmp_path, extension, options):
+@pytest.mark.parametrize("extension, options", [(".stl", {}), (".stl", {"binary": True}), (".off", {}), (".ply", {}),
+                                                (".ply", {"binary": False})])
+def test_read_surface_reads_what_meshio_writes(tmp_path, extension, options):
     vertices, faces = viscera.shapes.icosphere(0.05, 1)
     path = tmp_path / f"sphere{extension}"
     with warnings.catch_warnings():
@@ -741,7 +743,7 @@ def test_read_surface_errors(tmp_path):
     assert "line 4: face corner 4 refers to a vertex that is not defined" in surface_error(
         obj("range.obj", "v 0 0 0\nv 1 0 0\nv 1 1 0\nf 1 2 4\n"))
     assert "face corner -4" in surface_error(obj("negative.obj", "v 0 0 0\nv 1 0 0\nv 1 1 0\nf -1 -2 -4\n"))
-    assert "a vertex is 'v x y z'" in surface_error(obj("word.obj", "v 0 zero 0\n"))
+    assert "line 1: a vertex coordinate must be a number, got 'zero'" in surface_error(obj("word.obj", "v 0 zero 0\n"))
     assert "a vertex needs 3 coordinates" in surface_error(obj("short.obj", "v 0 0\n"))
     assert "a face corner must be a vertex number" in surface_error(obj("corner.obj", "v 0 0 0\nf a b c\n"))
     assert "no triangles" in surface_error(obj("points.obj", "v 0 0 0\n"))
@@ -752,10 +754,51 @@ def test_read_surface_errors(tmp_path):
     assert "binary data where text was expected" in surface_error(binary)
     assert "unknown extension" in surface_error(obj("surface.xyz", "1 2 3\n"))
     off = obj("quad.off", "OFF\n4 1 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n4 0 1 2 3\n")
-    assert "triangular faces" in surface_error(off)
+    assert "line 7: a face of 4 vertices; read_surface wants triangles only" in surface_error(off)
     assert "truncated" in surface_error(obj("broken.off", "OFF\n4 1\n0 0 0\n"))
     with pytest.raises(FileNotFoundError, match="no such file"):
         read_surface(tmp_path / "missing.stl")
+
+
+def test_read_surface_refuses_what_meshio_looped_on_misread_or_dropped(tmp_path):
+    # found by an adversarial review: meshio's readers looped for ever at the end of a truncated OFF or
+    # PLY header, allocated for a binary PLY's declared count (1e8 faces in 262 bytes: 650 MB, 20 s),
+    # read an STL facet of 4 vertices as garbage triangles, and dropped data past an OFF's or PLY's counts
+    def write(name, data):
+        path = tmp_path / name
+        path.write_bytes(data.encode() if isinstance(data, str) else data)
+        return path
+
+    tet = "0 0 0\n1 0 0\n0 1 0\n0 0 1\n"
+    faces = "3 0 2 1\n3 0 1 3\n3 0 3 2\n3 1 2 3\n"
+    cases = {
+        "header.off": ("OFF\n", "ends after its header"),
+        "comment.off": ("OFF\n# only a comment\n", "ends after its header"),
+        "more.off": ("OFF\n4 1 0\n" + tet + faces, "line 8: more data after the 1 faces"),
+        "header.ply": ("ply\n", "ends inside its header"),
+        "counts.ply": ("ply\nformat ascii 1.0\nelement vertex 3\n", "ends inside its header"),
+        "more.ply": ("ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\n"
+                     "element face 3\nproperty list uchar int vertex_indices\nend_header\n" + tet + faces,
+                     "more data after the last element"),
+        "quads.stl": ("solid q\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 1 1 0\nvertex 0 1 0\n"
+                      "endloop\nendfacet\nendsolid q\n", "line 7, facet 0: a face of 4 vertices"),
+        "junk.stl": ("solid q\nfoo 5 6 7\nendsolid q\n", "line 2: expected 'facet' or 'endsolid'"),
+        "open.stl": ("solid q\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\n", "truncated: it ends inside a facet"),
+    }
+    header = ("ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+              "property float z\nelement face 100000000\nproperty list uchar int vertex_indices\nend_header\n")
+    huge = header.encode() + np.zeros(9, "<f4").tobytes() + bytes([3]) + np.array([0, 1, 2], "<i4").tobytes()
+    for name, (data, expected) in {**cases, "huge.ply": (huge, "declares 100000000 records of at least 13 bytes, "
+                                                                "but only 13 bytes follow")}.items():
+        start = time.monotonic()
+        assert expected in surface_error(write(name, data)), name
+        assert time.monotonic() - start < 5.0, name  # (it looped, or took 20 s, before)
+    # a byte-order mark before the first vertex: meshio's OBJ reader dropped that vertex, shifting every index
+    vertices, triangles = read_surface(write("bom.obj", "\ufeffv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"))
+    assert len(vertices) == 3 and triangles.tolist() == [[0, 1, 2]]
+    # an OFF face's colour (an index, RGB or RGBA) is read past, not taken for the next face
+    vertices, triangles = read_surface(write("colour.off", "OFF\n4 2\n" + tet + "3 0 1 2 3\n3 0 1 3 0.5 0.5 0.5 1\n"))
+    assert triangles.tolist() == [[0, 1, 2], [0, 1, 3]]
 
 
 def test_read_surface_reads_the_shared_livers():

@@ -1,0 +1,417 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Strict readers of triangle surfaces (.obj, .off, .ply, .stl), behind :func:`viscera.io.read_surface`.
+
+Each returns (points #V by 3 float64, triangles #F by 3 int32 into points) or raises ValueError with
+one line that names the file (``shown``) and what is wrong, and where. They are our own, not meshio's:
+on malformed files meshio's loop for ever at the end of a truncated OFF or PLY header, allocate for a
+count the file does not hold, read an STL facet of four vertices as garbage triangles (normals taken
+for vertices), and take or drop data past the counts an OFF or PLY file declares. Here every count is
+checked against the data (and, in binary files, against the bytes left before anything is allocated),
+every record against its declared shape, and anything left after the last declared record is an
+error. What the formats allow that a surface does not need (colours, normals, texture coordinates,
+other properties, comments) is read past.
+"""
+
+from __future__ import annotations
+
+import os
+from array import array
+from pathlib import Path
+
+import numpy as np
+
+
+def _one_line(text: str, limit: int) -> str:
+    text = " ".join(text.split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _text_lines(path: Path, shown: str):
+    """(line number, tokens before any '#') of each non-blank line of a text file; ValueError on bytes
+    that are not UTF-8 (a leading byte-order mark is skipped)."""
+    with open(path, "rb") as f:
+        for number, raw in enumerate(f, start=1):
+            try:
+                line = raw.decode("utf-8-sig" if number == 1 else "utf-8")
+            except UnicodeDecodeError:
+                raise ValueError(f"{shown}: line {number}: binary data where text was expected") from None
+            tokens = line.split("#", 1)[0].split()
+            if tokens:
+                yield number, tokens
+
+
+def _number(token: str, shown: str, number: int, what: str) -> float:
+    try:
+        return float(token)
+    except ValueError:
+        raise ValueError(f"{shown}: line {number}: {what} must be a number, got {_one_line(token, 40)!r}") from None
+
+
+def _index(token: str, shown: str, number: int, what: str) -> int:
+    try:
+        return int(token)
+    except ValueError:
+        raise ValueError(f"{shown}: line {number}: {what} must be an integer, got {_one_line(token, 40)!r}") from None
+
+
+def _not_triangle(shown: str, where: str, corners: int) -> ValueError:
+    return ValueError(f"{shown}: {where}: a face of {corners} vertices; read_surface wants triangles only "
+                      f"(triangulate the surface first)")
+
+
+def _arrays(coordinates: array, corners: array) -> tuple[np.ndarray, np.ndarray]:
+    return (np.frombuffer(coordinates, dtype=np.float64).reshape(-1, 3).copy(),
+            np.frombuffer(corners, dtype=np.int64).reshape(-1, 3).copy())
+
+
+# --- Wavefront OBJ
+
+
+def read_obj(path: Path, shown: str) -> tuple[np.ndarray, np.ndarray]:
+    """``v x y z [w]`` (or ``v x y z r g b``: the first three numbers) and ``f`` lines whose corners
+    are ``i``, ``i/t``, ``i//n`` or ``i/t/n``, 1-based or negative (relative to the last vertex);
+    other statements (``vn``, ``vt``, ``o``, ``g``, ``s``, ``usemtl``, ``l``) are ignored. meshio's
+    reader mistakes negative indices and sorts faces by their number of corners."""
+    coordinates, corners = array("d"), array("q")
+    n = 0
+    for number, tokens in _text_lines(path, shown):
+        if tokens[0] == "v":
+            xyz = [_number(t, shown, number, "a vertex coordinate") for t in tokens[1:4]]
+            if len(xyz) != 3:
+                raise ValueError(f"{shown}: line {number}: a vertex needs 3 coordinates, got {len(xyz)}")
+            coordinates.extend(xyz)
+            n += 1
+        elif tokens[0] == "f":
+            if len(tokens) != 4:
+                raise _not_triangle(shown, f"line {number}", len(tokens) - 1)
+            for token in tokens[1:]:
+                try:
+                    index = int(token.split("/", 1)[0])
+                except ValueError:
+                    raise ValueError(f"{shown}: line {number}: a face corner must be a vertex number "
+                                     f"(i, i/t, i//n or i/t/n), got {_one_line(token, 40)!r}") from None
+                index = index - 1 if index > 0 else n + index  # 1-based, or relative to the last vertex
+                if not 0 <= index < n:
+                    raise ValueError(f"{shown}: line {number}: face corner {token} refers to a vertex that is not "
+                                     f"defined before it ({n} are)")
+                corners.append(index)
+    return _arrays(coordinates, corners)
+
+
+# --- Object File Format (OFF)
+
+# an OFF face may end with a colour: a colour-map index, RGB or RGBA
+_OFF_COLOUR_VALUES = (0, 1, 3, 4)
+
+
+def read_off(path: Path, shown: str) -> tuple[np.ndarray, np.ndarray]:
+    """``OFF`` (or ``COFF``: vertices with a colour), a counts line ``#V #F [#E]`` (it may follow the
+    keyword on its line), #V vertex lines ``x y z`` (``x y z r g b [a]`` in COFF), #F face lines
+    ``3 i j k`` with 0-based indices and an optional colour (1, 3 or 4 values); comments after ``#``.
+    The other variants (normals, texture coordinates, 4-D, homogeneous, another dimension) are refused
+    by name, as are a count that disagrees with the lines and lines after the last face."""
+    lines = _text_lines(path, shown)
+    header = next(lines, None)
+    if header is None:
+        raise ValueError(f"{shown}: empty: an OFF file begins with OFF")
+    number, tokens = header
+    keyword = tokens[0]
+    if keyword not in ("OFF", "COFF"):
+        if keyword.endswith("OFF"):
+            raise ValueError(f"{shown}: line {number}: {keyword} files (with normals, texture coordinates or other "
+                             f"dimensions) are not read; read_surface reads OFF and COFF")
+        raise ValueError(f"{shown}: line {number}: not an OFF file: it begins with {_one_line(keyword, 40)!r}, not OFF")
+    counts = tokens[1:]
+    if not counts:
+        found = next(lines, None)
+        if found is None:
+            raise ValueError(f"{shown}: it ends after its header, with no counts line (#vertices #faces #edges)")
+        number, counts = found
+    if len(counts) not in (2, 3):  # (#edges is often left out)
+        raise ValueError(f"{shown}: line {number}: the counts line must be '#vertices #faces #edges', got "
+                         f"{_one_line(' '.join(counts), 60)!r}")
+    nv, nf = (_index(t, shown, number, "a count") for t in counts[:2])
+    if nv < 0 or nf < 0:
+        raise ValueError(f"{shown}: line {number}: negative counts {nv} vertices, {nf} faces")
+    width = (3,) if keyword == "OFF" else (6, 7)  # COFF: x y z r g b [a]
+    coordinates, corners = array("d"), array("q")
+    for v in range(nv):
+        found = next(lines, None)
+        if found is None:
+            raise ValueError(f"{shown}: truncated: it ends after {v} of the {nv} vertices its counts line declares")
+        number, tokens = found
+        if len(tokens) not in width:
+            raise ValueError(f"{shown}: line {number}: vertex {v} has {len(tokens)} numbers; "
+                             f"{'an OFF' if keyword == 'OFF' else 'a COFF'} vertex has {' or '.join(map(str, width))}")
+        coordinates.extend(_number(t, shown, number, "a coordinate") for t in tokens[:3])
+    for f in range(nf):
+        found = next(lines, None)
+        if found is None:
+            raise ValueError(f"{shown}: truncated: it ends after {f} of the {nf} faces its counts line declares")
+        number, tokens = found
+        k = _index(tokens[0], shown, number, "a face's vertex count")
+        if k != 3:
+            raise _not_triangle(shown, f"line {number}", k)
+        if len(tokens) - 4 not in _OFF_COLOUR_VALUES:
+            raise ValueError(f"{shown}: line {number}: face {f} has {len(tokens) - 4} numbers after its 3 vertices; "
+                             f"a face's colour has 1, 3 or 4")
+        for token in tokens[1:4]:
+            i = _index(token, shown, number, "a vertex index")
+            if not 0 <= i < nv:
+                raise ValueError(f"{shown}: line {number}: face {f} refers to vertex {i}, but the file has {nv} "
+                                 f"(indices 0..{nv - 1})")
+            corners.append(i)
+        for token in tokens[4:]:
+            _number(token, shown, number, "a colour value")
+    extra = next(lines, None)
+    if extra is not None:
+        raise ValueError(f"{shown}: line {extra[0]}: more data after the {nf} faces its counts line declares")
+    return _arrays(coordinates, corners)
+
+
+# --- STL
+
+
+def _merged(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """STL repeats each corner in every facet at it: the distinct points (in the order they first
+    appear) and the triangles into them."""
+    flat = corners.reshape(-1, 3)
+    unique, first, inverse = np.unique(flat, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")  # unique row order[k] is the k-th to appear
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return unique[order], rank[inverse.reshape(-1)].reshape(-1, 3)
+
+
+def read_stl(path: Path, shown: str) -> tuple[np.ndarray, np.ndarray]:
+    """Binary STL (an 80-byte header, a facet count, 50 bytes a facet: the file's size must be
+    exactly that) or ASCII STL (``solid``, then ``facet [normal nx ny nz]``, ``outer loop``, three
+    ``vertex x y z``, ``endloop``, ``endfacet`` for each facet, ``endsolid``; several solids may
+    follow each other). Repeated corners are merged exactly."""
+    size = os.path.getsize(path)
+    with open(path, "rb") as f:
+        head = f.read(84)
+    declared = int.from_bytes(head[80:84], "little") if len(head) == 84 else -1
+    if declared >= 0 and size == 84 + 50 * declared:
+        record = np.dtype([("normal", "<f4", 3), ("corners", "<f4", (3, 3)), ("attribute", "<u2")])
+        data = np.fromfile(path, dtype=record, count=declared, offset=84)
+        return _merged(data["corners"].astype(np.float64))
+    if not head.lstrip().startswith(b"solid"):
+        if declared < 0:
+            raise ValueError(f"{shown}: neither an ASCII STL (it does not begin with 'solid') nor a binary one "
+                             f"(at least 84 bytes; it has {size})")
+        raise ValueError(f"{shown}: neither an ASCII STL (it does not begin with 'solid') nor a binary one (for the "
+                         f"{declared} facets it declares it would have 84 + 50 x {declared} = {84 + 50 * declared} "
+                         f"bytes; it has {size}: truncated, or data after its facets)")
+    return _merged(_ascii_stl(path, shown))
+
+
+def _ascii_stl(path: Path, shown: str) -> np.ndarray:
+    """The facets' corners (#F by 3 by 3) of an ASCII STL, checked statement by statement."""
+    corners = array("d")
+    state, facets, loop = "solid", 0, 0
+    number = 0
+    for number, tokens in _text_lines(path, shown):
+        word = tokens[0].lower()
+        where = f"line {number}"
+        if state == "solid":  # between solids
+            if word != "solid":
+                raise ValueError(f"{shown}: {where}: expected 'solid', got {_one_line(' '.join(tokens), 40)!r}")
+            state = "facets"
+        elif state == "facets":  # in a solid, between facets
+            if word == "endsolid":
+                state = "solid"
+            elif word == "facet":
+                if len(tokens) != 1 and not (len(tokens) == 5 and tokens[1].lower() == "normal"):
+                    raise ValueError(f"{shown}: {where}: a facet begins with 'facet normal nx ny nz', got "
+                                     f"{_one_line(' '.join(tokens), 60)!r}")
+                for t in tokens[2:]:
+                    _number(t, shown, number, "a normal's component")
+                state = "facet"
+            else:
+                raise ValueError(f"{shown}: {where}: expected 'facet' or 'endsolid', got {_one_line(' '.join(tokens), 40)!r}")
+        elif state == "facet":
+            if word != "outer" or len(tokens) != 2 or tokens[1].lower() != "loop":
+                raise ValueError(f"{shown}: {where}: expected 'outer loop', got {_one_line(' '.join(tokens), 40)!r}")
+            state, loop = "loop", 0
+        elif state == "loop":
+            if word == "vertex":
+                if len(tokens) != 4:
+                    raise ValueError(f"{shown}: {where}: a vertex is 'vertex x y z', got {_one_line(' '.join(tokens), 60)!r}")
+                if loop == 3:
+                    raise _not_triangle(shown, f"{where}, facet {facets}", 4)
+                corners.extend(_number(t, shown, number, "a vertex coordinate") for t in tokens[1:])
+                loop += 1
+            elif word == "endloop":
+                if loop != 3:
+                    raise _not_triangle(shown, f"{where}, facet {facets}", loop)
+                state = "endfacet"
+            else:
+                raise ValueError(f"{shown}: {where}: expected 'vertex' or 'endloop', got {_one_line(' '.join(tokens), 40)!r}")
+        elif state == "endfacet":
+            if word != "endfacet":
+                raise ValueError(f"{shown}: {where}: expected 'endfacet', got {_one_line(' '.join(tokens), 40)!r}")
+            state, facets = "facets", facets + 1
+    if state != "solid":
+        raise ValueError(f"{shown}: truncated: it ends inside {'a facet' if state != 'facets' else 'a solid'} "
+                         f"(after line {number}, {facets} whole facets), before 'endsolid'")
+    return np.frombuffer(corners, dtype=np.float64).reshape(-1, 3, 3)
+
+
+# --- PLY
+
+_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
+              "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+              "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
+_PLY_FORMATS = {"ascii": None, "binary_little_endian": "<", "binary_big_endian": ">"}
+_FACE_LISTS = ("vertex_indices", "vertex_index")
+
+
+def read_ply(path: Path, shown: str) -> tuple[np.ndarray, np.ndarray]:
+    """ASCII or binary (either byte order) PLY 1.0: the ``vertex`` element's ``x``, ``y``, ``z``
+    (any order, among other properties) and the ``face`` element's list ``vertex_indices`` (or
+    ``vertex_index``) of 3 vertices; other elements and properties are read past. Every declared
+    count is checked against what follows, and nothing may follow the last element."""
+    size = os.path.getsize(path)
+    elements = []  # (name, count, [(name, type) or (name, (count type, item type))])
+    fmt = None
+    with open(path, "rb") as f:
+        def header_line() -> list[str]:
+            raw = f.readline(4096)
+            if not raw:
+                raise ValueError(f"{shown}: it ends inside its header, before 'end_header'")
+            try:
+                return raw.decode("ascii").split()
+            except UnicodeDecodeError:
+                raise ValueError(f"{shown}: binary data in its header, before 'end_header'") from None
+
+        if header_line() != ["ply"]:
+            raise ValueError(f"{shown}: not a PLY file: it does not begin with a line 'ply'")
+        while True:
+            tokens = header_line()
+            if not tokens or tokens[0] in ("comment", "obj_info"):
+                continue
+            if tokens[0] == "end_header":
+                break
+            if tokens[0] == "format":
+                if len(tokens) != 3 or tokens[1] not in _PLY_FORMATS or tokens[2] != "1.0":
+                    raise ValueError(f"{shown}: unknown PLY format {' '.join(tokens[1:])!r} (ascii, binary_little_endian "
+                                     f"or binary_big_endian 1.0)")
+                fmt = tokens[1]
+            elif tokens[0] == "element":
+                if len(tokens) != 3 or not tokens[2].isdigit():
+                    raise ValueError(f"{shown}: a header line 'element NAME COUNT' was expected, got {' '.join(tokens)!r}")
+                elements.append((tokens[1], int(tokens[2]), []))
+            elif tokens[0] == "property":
+                if not elements:
+                    raise ValueError(f"{shown}: a property before any element in the header")
+                if len(tokens) == 3 and tokens[1] in _PLY_TYPES:
+                    elements[-1][2].append((tokens[2], _PLY_TYPES[tokens[1]]))
+                elif len(tokens) == 5 and tokens[1] == "list" and tokens[2] in _PLY_TYPES and tokens[3] in _PLY_TYPES \
+                        and _PLY_TYPES[tokens[2]][0] in "iu" and _PLY_TYPES[tokens[3]][0] in "iu":
+                    elements[-1][2].append((tokens[4], (_PLY_TYPES[tokens[2]], _PLY_TYPES[tokens[3]])))
+                else:
+                    raise ValueError(f"{shown}: a property 'property TYPE NAME' or 'property list COUNT_TYPE ITEM_TYPE "
+                                     f"NAME' of integer list types was expected, got {' '.join(tokens)!r}")
+            else:
+                raise ValueError(f"{shown}: unknown header line {_one_line(' '.join(tokens), 60)!r}")
+        if fmt is None:
+            raise ValueError(f"{shown}: its header has no 'format' line")
+        names = [e[0] for e in elements]
+        if "vertex" not in names or "face" not in names:
+            raise ValueError(f"{shown}: it needs a 'vertex' and a 'face' element; its header has {names or 'none'}")
+        vertex = elements[names.index("vertex")]
+        missing = [a for a in "xyz" if a not in [p[0] for p in vertex[2]]]
+        if missing:
+            raise ValueError(f"{shown}: its vertices have no property {', '.join(missing)}")
+        face = elements[names.index("face")]
+        lists = [p for p in face[2] if p[0] in _FACE_LISTS and isinstance(p[1], tuple)]
+        if len(lists) != 1:
+            raise ValueError(f"{shown}: its faces need one list property vertex_indices (or vertex_index)")
+        reader = _ply_ascii if fmt == "ascii" else _ply_binary
+        return reader(f, shown, elements, _PLY_FORMATS[fmt], size)
+
+
+def _ply_binary(f, shown, elements, order, size):
+    points = faces = None
+    for name, count, properties in elements:
+        left = size - f.tell()
+        lists = [p for p in properties if isinstance(p[1], tuple)]
+        if lists and not (name == "face" and len(lists) == 1):
+            raise ValueError(f"{shown}: element {name!r} has list properties: binary PLY elements with lists are read "
+                             f"only for the faces' vertex_indices")
+        # a face's list is taken to hold 3 indices; the records before the first that does not are then
+        # read right, and that one is named
+        fields = []
+        for pname, ptype in properties:
+            if isinstance(ptype, tuple):
+                fields += [("__count", order + ptype[0]), ("__corners", order + ptype[1], (3,))]
+            else:
+                fields.append((pname, order + ptype))
+        try:
+            dtype = np.dtype(fields)
+        except ValueError as error:  # (a property named twice)
+            raise ValueError(f"{shown}: element {name!r}: {error}") from None
+        if count * dtype.itemsize > left:
+            raise ValueError(f"{shown}: truncated: element {name!r} declares {count} records of "
+                             f"{'at least ' if lists else ''}{dtype.itemsize} bytes, but only {left} bytes follow")
+        data = np.frombuffer(f.read(count * dtype.itemsize), dtype=dtype)
+        if name == "vertex":
+            points = np.stack([data[a].astype(np.float64) for a in "xyz"], axis=1)
+        elif name == "face":
+            wrong = np.flatnonzero(data["__count"] != 3)
+            if len(wrong):
+                raise _not_triangle(shown, f"face {int(wrong[0])}", int(data["__count"][wrong[0]]))
+            faces = data["__corners"].astype(np.int64)
+    if f.read(1):
+        raise ValueError(f"{shown}: {size - f.tell() + 1} bytes after the last element its header declares")
+    return points, faces
+
+
+def _ply_ascii(f, shown, elements, order, size):
+    text = f.read()
+    try:
+        lines = iter(text.decode("ascii").splitlines())
+    except UnicodeDecodeError:
+        raise ValueError(f"{shown}: binary data after the header of an ASCII PLY") from None
+    points = faces = None
+    for name, count, properties in elements:
+        columns = {p[0]: k for k, p in enumerate(properties)}
+        rows = []
+        for r in range(count):
+            line = next(lines, None)
+            while line is not None and not line.strip():
+                line = next(lines, None)
+            if line is None:
+                raise ValueError(f"{shown}: truncated: it ends after {r} of the {count} records of element {name!r}")
+            tokens, values, at = line.split(), [], 0
+            try:
+                for pname, ptype in properties:
+                    if isinstance(ptype, tuple):
+                        n = int(tokens[at])
+                        values.append([int(t) for t in tokens[at + 1:at + 1 + n]])
+                        if len(values[-1]) != n:
+                            raise IndexError
+                        at += 1 + n
+                    else:
+                        values.append((int if ptype[0] in "iu" else float)(tokens[at]))
+                        at += 1
+            except (IndexError, ValueError):
+                raise ValueError(f"{shown}: element {name!r} record {r}: {_one_line(line, 60)!r} does not match its "
+                                 f"properties {[p[0] for p in properties]}") from None
+            if at != len(tokens):
+                raise ValueError(f"{shown}: element {name!r} record {r}: {len(tokens) - at} numbers more than its "
+                                 f"properties {[p[0] for p in properties]}")
+            rows.append(values)
+        if name == "vertex":
+            points = np.array([[row[columns[a]] for a in "xyz"] for row in rows], dtype=np.float64).reshape(-1, 3)
+        elif name == "face":
+            k = next(columns[n] for n in _FACE_LISTS if n in columns and isinstance(properties[columns[n]][1], tuple))
+            for r, row in enumerate(rows):
+                if len(row[k]) != 3:
+                    raise _not_triangle(shown, f"face {r}", len(row[k]))
+            faces = np.array([row[k] for row in rows], dtype=np.int64).reshape(-1, 3)
+    extra = next((line for line in lines if line.strip()), None)
+    if extra is not None:
+        raise ValueError(f"{shown}: more data after the last element its header declares: {_one_line(extra, 40)!r}")
+    return points, faces
