@@ -8,7 +8,10 @@ The format is taken from the file's extension:
   (``$NOD`` ... ``$ENDELM``) by a small strict reader of its own; written as MSH 2.2 ASCII.
   A ``.msh`` beginning with ``(`` is read as ANSYS Fluent, through meshio;
 - ``.mesh`` Medit (INRIA), ASCII; it stores no named point or cell data beyond ``medit:ref``;
-- any other volume format meshio reads (``.vtk``, ``.inp``, ...), for reading.
+- ``.vtk`` (legacy VTK), ``.meshb`` (Medit binary) and ``.inp`` (Abaqus; every file its
+  ``*INCLUDE`` lines name must be a regular file), through meshio, for reading. meshio reads other
+  formats too, but its readers of some of them loop for ever on a truncated file: read_mesh refuses
+  them by name (convert such a file to .vtu first).
 
 Triangle surfaces (``.obj``, ``.off``, ``.ply``, ``.stl``), the input of ``viscera.mesh_surface``, are
 read by ``read_surface``.
@@ -56,6 +59,11 @@ from viscera import surface_readers
 
 # extension -> meshio format name used for writing
 WRITE_FORMATS = {".vtu": "vtu", ".msh": "gmsh22", ".mesh": "medit"}
+
+# extension -> meshio's reader, for the volume formats read_mesh reads besides .msh. meshio reads
+# more, but its readers of the others loop for ever on a truncated file (.mdpa, .nas, .dat, found by
+# an adversarial review), so they are refused by name
+VOLUME_FORMATS = {".vtu": "vtu", ".vtk": "vtk", ".mesh": "medit", ".meshb": "medit", ".inp": "abaqus"}
 
 # extensions of surface formats, which cannot hold a tetrahedron
 SURFACE_EXTENSIONS = (".obj", ".off", ".ply", ".stl")
@@ -174,15 +182,14 @@ def _format_of(path: Path) -> str:
         begins = f"begins with {_one_line(first[:40].decode('utf-8', 'backslashreplace'))!r}" if first else "is blank"
         raise ValueError(f"{shown}: not a Gmsh file: it {begins}, not $MeshFormat (or $NOD, the legacy format 1)")
 
-    # the others from the extension: the last suffix, else the last two (".vtu", ".vol.gz", ...)
-    extension = ""
-    for suffix in reversed(path.suffixes):
-        extension = (suffix + extension).lower()
-        if extension in meshio.extension_to_filetypes:
-            return meshio.extension_to_filetypes[extension][0]
+    # the others from the extension
+    if extension in VOLUME_FORMATS:
+        return VOLUME_FORMATS[extension]
+    known = extension in meshio.extension_to_filetypes or "".join(path.suffixes[-2:]).lower() in meshio.extension_to_filetypes
     raise ValueError(
-        f"{shown}: unknown extension {path.suffix or '(none)'!r}; read_mesh reads .vtu, .msh (Gmsh 1, 2.2, 4.1), "
-        f".mesh and the other volume formats of meshio"
+        f"{shown}: {'a format read_mesh does not read' if known else 'unknown extension'} {path.suffix or '(none)'!r}; "
+        f"read_mesh reads {', '.join(['.msh (Gmsh 1, 2.2, 4.1)', *VOLUME_FORMATS])}"
+        + (" (convert it to .vtu, e.g. with meshio)" if known else "")
     )
 
 
@@ -334,6 +341,30 @@ def _check_node_tags(path: Path) -> None:
             f"{_shown(path)}: node tags reach {largest} for {n} nodes: reading it would take "
             f"{largest * 8 / 2**30:.3g} GiB for meshio's map of tags; the file is probably corrupt"
         )
+
+
+def _check_includes(path: Path, seen: tuple[Path, ...] = ()) -> None:
+    """The files an Abaqus file's *INCLUDE lines name, and theirs, must be readable regular files that
+    include none of the files before them: meshio reads whatever an *INCLUDE names (/dev/zero until
+    memory ran out, /dev/stdin for ever) and recurses into an include of itself. A file that does not
+    exist is left to meshio, which names it. Each name is found as meshio finds it: as given, else
+    beside the file that includes it."""
+    with open(path, "rb") as f:
+        for number, line in enumerate(f, start=1):
+            if not line.lstrip().upper().startswith(b"*INCLUDE"):
+                continue
+            name = Path(line.decode("utf-8", "replace").split("=")[-1].strip())
+            included = name if name.exists() else path.parent / name
+            if not included.exists():
+                continue
+            if not included.is_file():
+                raise ValueError(f"{_shown(path)}: line {number}: *INCLUDE names {_shown(included)}, which is not a "
+                                 f"regular file")
+            if included.resolve() in (path.resolve(), *seen):
+                raise ValueError(f"{_shown(path)}: line {number}: *INCLUDE names {_shown(included)}, one of the files "
+                                 f"that include it (a loop)")
+            _check_file(included)
+            _check_includes(included, (*seen, path.resolve()))
 
 
 def _check_element_count(f, version: bytes, size: int) -> None:
@@ -604,7 +635,7 @@ def _checked_mesh(path: Path, points: np.ndarray, tets: np.ndarray) -> viscera.T
 
 
 def read_mesh(path: str | os.PathLike) -> viscera.TetMesh:
-    """Read a tetrahedral mesh: .vtu, .msh (Gmsh 1, 2.2, 4.1), .mesh or another format meshio reads.
+    """Read a tetrahedral mesh: .vtu, .msh (Gmsh 1, 2.2, 4.1), .mesh, .meshb, .vtk or .inp (see the module's list).
 
     Returns a validated ``viscera.TetMesh``: vertices #V by 3 float64 [m, as stored in the file],
     tets #T by 4 int32, positively oriented.
@@ -632,6 +663,8 @@ def read_mesh(path: str | os.PathLike) -> viscera.TetMesh:
     file_format = _format_of(path)
     if file_format == "gmsh":
         _check_node_tags(path)
+    if file_format == "abaqus":
+        _check_includes(path)
     if file_format == "msh1":
         points, tets, types = _read_msh1(path)
     else:

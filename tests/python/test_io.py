@@ -389,6 +389,27 @@ def test_a_file_it_refers_to_is_missing(tmp_path):
     assert f"cannot read {tmp_path / 'elsewhere.inp'}, which it refers to (No such file or directory)" in message
 
 
+def test_formats_whose_readers_loop_on_a_truncated_file_are_refused_by_name(tmp_path):
+    # meshio's readers of these looped for ever on a one-line file (an adversarial review)
+    for name, text in {"a.mdpa": "Begin Nodes\n", "a.nas": "BEGIN BULK\n",
+                       "a.dat": "VARIABLES = X Y Z\nZONE N=4, E=1, F=FEPOINT, ET=TETRAHEDRON\n0 0 0\n"}.items():
+        path = tmp_path / name
+        path.write_text(text)
+        message = read_error(path)
+        assert f"a format read_mesh does not read '{path.suffix}'" in message and "convert it to .vtu" in message
+
+
+def test_an_abaqus_include_must_name_a_regular_file_and_no_loop(tmp_path):
+    # meshio read an *INCLUDE of /dev/zero until memory ran out, and recursed into a file including itself
+    zero = tmp_path / "zero.inp"
+    zero.write_text("*NODE\n1, 0, 0, 0\n*INCLUDE, INPUT=/dev/zero\n")
+    assert "line 3: *INCLUDE names /dev/zero, which is not a regular file" in read_error(zero)
+    first, second = tmp_path / "first.inp", tmp_path / "second.inp"
+    first.write_text("*NODE\n1, 0, 0, 0\n*INCLUDE, INPUT=second.inp\n")
+    second.write_text("*INCLUDE, INPUT=first.inp\n")
+    assert f"line 1: *INCLUDE names {first}, one of the files that include it (a loop)" in read_error(first)
+
+
 def test_unclosed_ansys_bracket_does_not_hang(tmp_path):
     # meshio's ANSYS reader looks for the closing bracket forever
     path = tmp_path / "fluent.msh"
