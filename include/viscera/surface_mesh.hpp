@@ -63,7 +63,7 @@ struct SurfaceMeshOptions {
   bool allow_self_intersections = false;
 };
 
-// The largest number of tets mesh_surface makes: an edge_length that the surface's volume says
+// The largest number of tets mesh_surface makes: an edge_length that the surface's volume or area says
 // would give more is refused up front (std::invalid_argument).
 inline constexpr double kMaxSurfaceMeshTets = 5e6;
 

@@ -86,6 +86,10 @@ constexpr double kTiny = 1e-100;
 // at radius-edge bound 2: 4 to 9 tets); the refinement the surface needs comes on top (on the livers
 // at 1-2 cm, 15 to 90 tets a unit in all), and the bound on the vertices below catches it
 constexpr double kTetsPerEdgeCube = 10.0, kVerticesPerTet = 0.2;
+// and at least this many tets a unit of the surface's area over edge_length^2 (the boundary's facets
+// alone: measured 17 to 69 on a liver, a sphere, a cube, a torus and a plate; the volume misses a
+// body thinner than the edge length, a plate of 1 m x 1 m x 0.1 mm ran for minutes)
+constexpr double kTetsPerAreaEdgeSquare = 10.0;
 // Mesh_3 stops at this many vertices (the estimate's margin, and a hard bound on the work)
 constexpr double kMaxVerticesFactor = 10.0, kMinMaxVertices = 2e5, kHardMaxVertices = 1.5e6;
 // the largest relative difference between the tet mesh's volume and the surface's enclosed volume
@@ -562,16 +566,30 @@ TetMesh mesh_surface(const SurfaceMesh& input, const SurfaceMeshOptions& options
   poll(interrupted);
 
   // the size of the mesh, estimated up front
-  const double estimate = kTetsPerEdgeCube * checked_surface.volume / (h * h * h);
+  double area = 0.0;
+  for (Eigen::Index f = 0; f < surface.faces.rows(); ++f) {
+    const Eigen::Vector3d a = surface.vertices.row(surface.faces(f, 0)), b = surface.vertices.row(surface.faces(f, 1)),
+                          c = surface.vertices.row(surface.faces(f, 2));
+    area += 0.5 * (b - a).cross(c - a).norm();
+  }
+  const double by_volume = kTetsPerEdgeCube * checked_surface.volume / (h * h * h),
+               by_area = kTetsPerAreaEdgeSquare * area / (h * h), estimate = std::max(by_volume, by_area);
   if (estimate > kMaxSurfaceMeshTets) {
     std::ostringstream m;
-    m << "edge_length " << h << " m is too small for this surface: its volume " << checked_surface.volume << " m^3 would make ";
+    m << "edge_length " << h << " m is too small for this surface: its ";
+    if (by_area > by_volume)
+      m << "area " << area << " m^2";
+    else
+      m << "volume " << checked_surface.volume << " m^3";
+    m << " would make ";
     if (std::isfinite(estimate))
       m << "about " << estimate << " tets, more than " << kMaxSurfaceMeshTets;
     else  // (h^3 underflows below about 1e-103 m)
       m << "more than " << kMaxSurfaceMeshTets << " tets";
     m << "; use at least "
-      << std::cbrt(kTetsPerEdgeCube * checked_surface.volume / kMaxSurfaceMeshTets) << " m";
+      << std::max(std::cbrt(kTetsPerEdgeCube * checked_surface.volume / kMaxSurfaceMeshTets),
+                  std::sqrt(kTetsPerAreaEdgeSquare * area / kMaxSurfaceMeshTets))
+      << " m";
     throw std::invalid_argument(m.str());
   }
   const auto max_vertices = static_cast<std::size_t>(

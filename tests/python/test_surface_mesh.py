@@ -281,3 +281,12 @@ def test_bad_options_exit_2_with_one_line(tmp_path, args, phrase):
     assert result.returncode == 2, result.stderr
     lines = result.stderr.splitlines()
     assert len(lines) == 1 and phrase in lines[0], result.stderr
+
+
+def test_a_body_thinner_than_the_edge_length_is_sized_by_its_area():
+    # a plate of 1 m x 1 m x 0.1 mm: its volume asked for 3e3 tets at 0.6 mm, and Mesh_3 ran for minutes
+    vertices, faces = shapes.box_surface(1.0, 1)
+    vertices = vertices * [1.0, 1.0, 1e-4]
+    with pytest.raises(ValueError, match=r"its area 2.0004 m\^2 would make about 5.55667e\+07 tets, more than 5e\+06; "
+                                         r"use at least 0.0020002 m"):
+        vs.mesh_surface(vertices, faces, 0.0006)
