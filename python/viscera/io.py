@@ -217,6 +217,19 @@ class _Lines:
                 return tokens
         self.fail(f"the file ends inside {inside}: it is truncated")
 
+    def next_or_none(self) -> list[str] | None:
+        """The tokens of the next non-blank line, or None at the end of the file."""
+        for line in self.f:
+            self.number += 1
+            try:
+                tokens = line.decode("ascii").split()
+            except UnicodeDecodeError as error:
+                self.fail(f"binary data where text was expected at byte {self.offset + error.start}")
+            self.offset += len(line)
+            if tokens:
+                return tokens
+        return None
+
     def integers(self, tokens: list[str], what: str) -> list[int]:
         """tokens as integers, failing with what they should be."""
         try:
@@ -330,9 +343,13 @@ def _check_node_tags(path: Path) -> None:
                 elif line.strip() == b"$Nodes" and version:
                     n, largest = _node_tags(f, version, binary, size)
                 elif line.strip() == b"$Elements" and version and binary:
+                    start = f.tell()
                     _check_element_count(f, version, size)
+                    if version.startswith(b"2"):
+                        f.seek(start)
+                        _check_binary_references(f, n)
                     break
-    except _Oversized as error:
+    except _Corrupt as error:
         raise ValueError(f"{_shown(path)}: {error}; the file is probably corrupt or truncated") from None
     except Exception:  # a malformed file
         pass
@@ -341,6 +358,133 @@ def _check_node_tags(path: Path) -> None:
             f"{_shown(path)}: node tags reach {largest} for {n} nodes: reading it would take "
             f"{largest * 8 / 2**30:.3g} GiB for meshio's map of tags; the file is probably corrupt"
         )
+
+
+def _check_gmsh_ascii(path: Path) -> None:
+    """Refuses an ASCII MSH 2.2 or 4.1 file that meshio would misread in silence (an adversarial
+    review): an element referring to a node that is not defined (tag 0 or a negative one took the
+    last node, a huge one wrapped around), a node tag defined twice (the last won) or not positive,
+    an element line longer or shorter than its type and tags say (meshio took its last numbers), a
+    fractional number where an integer belongs (truncated), a section with fewer or more lines than
+    its count, or one that is not closed. Binary files and MSH 4.0 are left to meshio; so are the
+    sections that hold no nodes or elements."""
+    with open(path, "rb") as f:
+        lines = _Lines(path, f)
+        version, tags = None, set()
+        while (tokens := lines.next_or_none()) is not None:
+            if not tokens[0].startswith("$") or tokens[0].startswith("$End"):
+                lines.fail(f"expected a section ($Name), got {_one_line(' '.join(tokens), 60)!r}")
+            name = tokens[0][1:]
+            if name == "MeshFormat":
+                fields = lines.next("$MeshFormat")
+                if len(fields) < 2 or fields[1] != "0" or not fields[0].startswith(("2.2", "4.1")):
+                    return  # (binary, another version, or malformed: meshio says what is wrong)
+                version = fields[0]
+            elif name == "Nodes" and version is not None:
+                (_nodes_22 if version.startswith("2") else _nodes_41)(lines, tags)
+            elif name == "Elements" and version is not None:
+                (_elements_22 if version.startswith("2") else _elements_41)(lines, tags)
+            else:  # a section of no concern here, up to its end
+                while lines.next(f"${name}") != [f"$End{name}"]:
+                    pass
+                continue
+            lines.keyword(f"$End{name}", f"${name}", f" after the lines its count declares")
+
+
+def _gmsh_line(lines: "_Lines", section: str, done: int, count: int, what: str) -> list[str]:
+    """The next line of a section that declares count entries, done of them read."""
+    tokens = lines.next(f"${section}")
+    if tokens[0].startswith("$"):
+        lines.fail(f"${section} ends after {done} of the {count} {what} its count declares")
+    return tokens
+
+
+def _gmsh_tag(lines: "_Lines", token: str, what: str) -> int:
+    if not token.isdigit() or int(token) == 0:
+        lines.fail(f"{what} must be a positive integer, got {_one_line(token, 30)!r}")
+    return int(token)
+
+
+def _nodes_22(lines: "_Lines", tags: set) -> None:
+    count = lines.count("$Nodes", "nodes")
+    for done in range(count):
+        tokens = _gmsh_line(lines, "Nodes", done, count, "nodes")
+        if len(tokens) != 4:
+            lines.fail(f"a node is 'tag x y z', got {_one_line(' '.join(tokens), 60)!r}")
+        tag = _gmsh_tag(lines, tokens[0], "a node tag")
+        if tag in tags:
+            lines.fail(f"node {tag} is defined twice")
+        tags.add(tag)
+
+
+def _elements_22(lines: "_Lines", tags: set) -> None:
+    count = lines.count("$Elements", "elements")
+    for done in range(count):
+        tokens = _gmsh_line(lines, "Elements", done, count, "elements")
+        numbers = lines.integers(tokens, "an element's numbers")  # (refuses 1.5)
+        if len(numbers) < 3 or numbers[1] not in GMSH_TYPES or numbers[2] < 0:
+            lines.fail(f"an element is 'tag type ntags tags... nodes...' of a known type, got {_one_line(' '.join(tokens), 60)!r}")
+        nodes = GMSH_TYPES[numbers[1]][1]
+        if len(numbers) != 3 + numbers[2] + nodes:
+            lines.fail(f"element {numbers[0]} ({GMSH_TYPES[numbers[1]][0]}, {numbers[2]} tags) has {len(numbers)} numbers, "
+                       f"not {3 + numbers[2] + nodes}")
+        _check_refs(lines, numbers[0], numbers[len(numbers) - nodes:], tags)
+
+
+def _check_refs(lines: "_Lines", element: int, nodes: list[int], tags: set) -> None:
+    for node in nodes:
+        if node not in tags:
+            lines.fail(f"element {element} refers to node {node}, which the $Nodes before it do not define")
+
+
+def _nodes_41(lines: "_Lines", tags: set) -> None:
+    header = lines.integers(lines.next("$Nodes"), "the $Nodes header (blocks, nodes, smallest and largest tag)")
+    if len(header) != 4:
+        lines.fail("the $Nodes header is 'blocks nodes smallest_tag largest_tag'")
+    total = 0
+    for _ in range(header[0]):
+        block = lines.integers(lines.next("$Nodes"), "a node block's header (dim, entity, parametric, nodes)")
+        if len(block) != 4 or block[2] not in (0, 1):
+            lines.fail("a node block's header is 'dim entity parametric nodes'")
+        count = block[3]
+        for done in range(count):
+            tokens = _gmsh_line(lines, "Nodes", done, count, "nodes of its block")
+            if len(tokens) != 1:
+                lines.fail(f"expected one node tag, got {_one_line(' '.join(tokens), 60)!r}")
+            tag = _gmsh_tag(lines, tokens[0], "a node tag")
+            if tag in tags:
+                lines.fail(f"node {tag} is defined twice")
+            if not header[2] <= tag <= header[3]:
+                lines.fail(f"node tag {tag} outside the range [{header[2]}, {header[3]}] the $Nodes header declares")
+            tags.add(tag)
+        width = 3 + (block[0] if block[2] else 0)
+        for done in range(count):
+            if len(_gmsh_line(lines, "Nodes", done, count, "coordinates of its block")) != width:
+                lines.fail(f"a node's coordinates are {width} numbers in this block")
+        total += count
+    if total != header[1]:
+        lines.fail(f"the $Nodes header declares {header[1]} nodes, its blocks hold {total}")
+
+
+def _elements_41(lines: "_Lines", tags: set) -> None:
+    header = lines.integers(lines.next("$Elements"), "the $Elements header (blocks, elements, smallest and largest tag)")
+    if len(header) != 4:
+        lines.fail("the $Elements header is 'blocks elements smallest_tag largest_tag'")
+    total = 0
+    for _ in range(header[0]):
+        block = lines.integers(lines.next("$Elements"), "an element block's header (dim, entity, type, elements)")
+        if len(block) != 4 or block[2] not in GMSH_TYPES:
+            lines.fail("an element block's header is 'dim entity type elements', of a known type")
+        nodes = GMSH_TYPES[block[2]][1]
+        for done in range(block[3]):
+            numbers = lines.integers(_gmsh_line(lines, "Elements", done, block[3], "elements of its block"),
+                                     "an element's numbers")
+            if len(numbers) != 1 + nodes:
+                lines.fail(f"a {GMSH_TYPES[block[2]][0]} is its tag and {nodes} node tags, got {len(numbers)} numbers")
+            _check_refs(lines, numbers[0], numbers[1:], tags)
+        total += block[3]
+    if total != header[1]:
+        lines.fail(f"the $Elements header declares {header[1]} elements, its blocks hold {total}")
 
 
 def _check_includes(path: Path, seen: tuple[Path, ...] = ()) -> None:
@@ -368,7 +512,7 @@ def _check_includes(path: Path, seen: tuple[Path, ...] = ()) -> None:
 
 
 def _check_element_count(f, version: bytes, size: int) -> None:
-    """Raises _Oversized when a binary $Elements section whose first line f is at declares more
+    """Raises _Corrupt when a binary $Elements section whose first line f is at declares more
     elements than the rest of the file can hold (each takes at least a tag and a node: 2 numbers)."""
     left = os.fstat(f.fileno()).st_size - f.tell()
     if version.startswith(b"2"):
@@ -380,16 +524,40 @@ def _check_element_count(f, version: bytes, size: int) -> None:
             return
         declared, least = int(header[1]), 2 * unsigned.itemsize
     if declared * least > left:
-        raise _Oversized(f"$Elements declares {declared} elements of at least {least} bytes, but only {left} bytes follow")
+        raise _Corrupt(f"$Elements declares {declared} elements of at least {least} bytes, but only {left} bytes follow")
 
 
-class _Oversized(Exception):
-    """A binary count that the rest of the file cannot hold."""
+def _check_binary_references(f, n: int) -> None:
+    """Raises _Corrupt (with its own message) when an element of a binary MSH 2.2 $Elements section,
+    whose count line f is at, refers to a node outside 1..n (meshio requires the binary node tags to
+    be 1..n): meshio took node 0 for the last one. Groups of elements: a header (type, count, number
+    of tags), then each element's tag, tags and nodes, all int32."""
+    declared, done = int(f.readline()), 0
+    while done < declared:
+        header = np.frombuffer(f.read(12), "<i4")
+        if len(header) < 3 or header[0] not in GMSH_TYPES or header[1] <= 0 or header[2] < 0:
+            return  # (malformed: meshio says what is wrong)
+        nodes = GMSH_TYPES[int(header[0])][1]
+        width = 1 + int(header[2]) + nodes
+        data = np.frombuffer(f.read(4 * width * int(header[1])), "<i4")
+        if len(data) < width * int(header[1]):
+            return
+        refs = data.reshape(-1, width)[:, width - nodes:]
+        bad = np.flatnonzero(((refs < 1) | (refs > n)).any(axis=1))
+        if len(bad):
+            element = data.reshape(-1, width)[bad[0]]
+            raise _Corrupt(f"element {int(element[0])} refers to node "
+                             f"{int(refs[bad[0]][(refs[bad[0]] < 1) | (refs[bad[0]] > n)][0])}, but the nodes are 1..{n}")
+        done += int(header[1])
+
+
+class _Corrupt(Exception):
+    """A binary count that the rest of the file cannot hold, or a reference to no node."""
 
 
 def _node_tags(f, version: bytes, binary: bool, size: int) -> tuple[int, int]:
     """(number, largest) of the node tags of the $Nodes section whose first line f is at.
-    Raises _Oversized for a binary block that declares more than the rest of the file holds (meshio
+    Raises _Corrupt for a binary block that declares more than the rest of the file holds (meshio
     would allocate for the count it declares)."""
     end = os.fstat(f.fileno()).st_size
 
@@ -398,7 +566,7 @@ def _node_tags(f, version: bytes, binary: bool, size: int) -> tuple[int, int]:
         dtype = np.dtype(dtype)
         left = end - f.tell()
         if n * dtype.itemsize > left:
-            raise _Oversized(f"a $Nodes block declares {n} numbers of {dtype.itemsize} bytes, but only {left} bytes follow")
+            raise _Corrupt(f"a $Nodes block declares {n} numbers of {dtype.itemsize} bytes, but only {left} bytes follow")
         data = f.read(n * dtype.itemsize)
         return np.frombuffer(data, dtype, len(data) // dtype.itemsize)
 
@@ -410,7 +578,7 @@ def _node_tags(f, version: bytes, binary: bool, size: int) -> tuple[int, int]:
     if version.startswith(b"2"):
         n = int(f.readline())
         if binary and n * 28 > end - f.tell():
-            raise _Oversized(f"$Nodes declares {n} nodes of 28 bytes, but only {end - f.tell()} bytes follow")
+            raise _Corrupt(f"$Nodes declares {n} nodes of 28 bytes, but only {end - f.tell()} bytes follow")
         return n, (n if binary else int(np.max(first_numbers(n), initial=0)))
 
     # MSH 4: blocks of nodes; 4.0 has a "tag x y z" per node, 4.1 all the block's tags, then its coordinates
@@ -422,7 +590,7 @@ def _node_tags(f, version: bytes, binary: bool, size: int) -> tuple[int, int]:
         # every node takes its coordinates (3 doubles) and, in 4.1, its tag
         per_node = 24 + (4 if legacy else size)
         if declared * per_node > end - f.tell():
-            raise _Oversized(f"$Nodes declares {declared} nodes of {per_node} bytes, but only {end - f.tell()} bytes follow")
+            raise _Corrupt(f"$Nodes declares {declared} nodes of {per_node} bytes, but only {end - f.tell()} bytes follow")
     else:
         blocks = int(f.readline().split()[0])
     n, largest = 0, 0
@@ -663,6 +831,7 @@ def read_mesh(path: str | os.PathLike) -> viscera.TetMesh:
     file_format = _format_of(path)
     if file_format == "gmsh":
         _check_node_tags(path)
+        _check_gmsh_ascii(path)
     if file_format == "abaqus":
         _check_includes(path)
     if file_format == "msh1":

@@ -4,6 +4,7 @@
 import json
 import os
 import stat
+import struct
 import subprocess
 import sys
 import time
@@ -340,7 +341,7 @@ def test_not_a_gmsh_file(tmp_path):
     path.write_text("$MeshFormat\n3.0 0 8\n$EndMeshFormat\n")
     assert "a Gmsh format version that cannot be read" in read_error(path)
     path.write_text("$MeshFormat\n2.2 0 8\n$EndMeshFormat\nNodes\n")
-    assert "not a valid Gmsh file: Unexpected line 'Nodes\\n'" in read_error(path)
+    assert "line 4: expected a section ($Name), got 'Nodes'" in read_error(path)
 
 
 def test_gmsh_node_tags_that_would_need_gigabytes(tmp_path):
@@ -387,6 +388,54 @@ def test_a_file_it_refers_to_is_missing(tmp_path):
     path.write_text("*HEADING\n*INCLUDE, INPUT=elsewhere.inp\n")
     message = read_error(path, FileNotFoundError)
     assert f"cannot read {tmp_path / 'elsewhere.inp'}, which it refers to (No such file or directory)" in message
+
+
+GMSH22 = ("$MeshFormat\n2.2 0 8\n$EndMeshFormat\n$Nodes\n5\n1 0 0 0\n2 1 0 0\n3 0 1 0\n4 0 0 1\n5 1 1 1\n$EndNodes\n"
+          "$Elements\n1\n1 4 2 0 1 1 2 3 4\n$EndElements\n")
+GMSH41 = ("$MeshFormat\n4.1 0 8\n$EndMeshFormat\n$Nodes\n1 5 1 5\n3 1 0 5\n1\n2\n3\n4\n5\n0 0 0\n1 0 0\n0 1 0\n"
+          "0 0 1\n1 1 1\n$EndNodes\n$Elements\n1 2 1 2\n3 1 4 2\n1 1 2 3 4\n2 2 3 4 5\n$EndElements\n")
+
+
+@pytest.mark.parametrize("version, old, new, problem", [
+    # meshio took node 0 or -1 for the last node, wrapped a huge tag, let a repeated tag replace the first,
+    # took an element line's last numbers, truncated 1.5, and dropped or ignored lines past a count
+    ("2.2", "1 4 2 0 1 1 2 3 4", "1 4 2 0 1 0 2 3 4", "line 14: element 1 refers to node 0, which the $Nodes"),
+    ("2.2", "1 4 2 0 1 1 2 3 4", "1 4 2 0 1 -1 2 3 4", "element 1 refers to node -1"),
+    ("2.2", "1 4 2 0 1 1 2 3 4", "1 4 2 0 1 99999999999 2 3 4", "element 1 refers to node 99999999999"),
+    ("2.2", "5 1 1 1", "0 1 1 1", "line 10: a node tag must be a positive integer, got '0'"),
+    ("2.2", "5 1 1 1", "2 1 1 1", "line 10: node 2 is defined twice"),
+    ("2.2", "1 4 2 0 1 1 2 3 4", "1 4 2 0 1 1 2 3 4 5", "element 1 (tetra, 2 tags) has 10 numbers, not 9"),
+    ("2.2", "1 4 2 0 1 1 2 3 4", "1 4 2 1 1 2 3 4", "element 1 (tetra, 2 tags) has 8 numbers, not 9"),
+    ("2.2", "1 4 2 0 1 1 2 3 4", "1 4 2 0 1 1 2 3 4.5", "an element's numbers must be integers"),
+    ("2.2", "$Elements\n1\n", "$Elements\n2\n", "$Elements ends after 1 of the 2 elements its count declares"),
+    ("2.2", "1 4 2 0 1 1 2 3 4\n", "1 4 2 0 1 1 2 3 4\n2 4 2 0 1 2 3 4 5\n", "expected $EndElements after the lines"),
+    ("2.2", "$EndElements\n", "", "the file ends inside $Elements"),
+    ("4.1", "1 5 1 5\n", "1 50000000 1 5\n", "the $Nodes header declares 50000000 nodes, its blocks hold 5"),
+    ("4.1", "2 2 3 4 5", "2 2 3 4 99999999999999999999", "element 2 refers to node 99999999999999999999"),
+    ("4.1", "2 2 3 4 5", "2 2 3 4 5 1", "a tetra is its tag and 4 node tags, got 6 numbers"),
+    ("4.1", "1\n2\n3\n4\n5\n", "1\n2\n3\n4\n0\n", "a node tag must be a positive integer, got '0'"),
+])
+def test_gmsh_ascii_files_meshio_misread_are_refused_naming_the_line(tmp_path, version, old, new, problem):
+    text = GMSH22 if version == "2.2" else GMSH41
+    path = tmp_path / "mesh.msh"
+    path.write_text(text)
+    assert read_mesh(path).tets.shape == ((1, 4) if version == "2.2" else (2, 4))  # the sample reads
+    assert old in text
+    path.write_text(text.replace(old, new, 1))
+    assert problem in read_error(path)
+
+
+def test_a_binary_gmsh_22_element_on_node_0_is_refused(tmp_path):
+    # meshio took node 0 for the last node
+    path = tmp_path / "binary.msh"
+    nodes = b"".join(struct.pack("<i3d", tag, *xyz) for tag, xyz in
+                     enumerate([(0, 0, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 1)], start=1))
+    path.write_bytes(b"$MeshFormat\n2.2 1 8\n" + struct.pack("<i", 1) + b"\n$EndMeshFormat\n$Nodes\n5\n" + nodes +
+                     b"\n$EndNodes\n$Elements\n1\n" + struct.pack("<3i", 4, 1, 2) + struct.pack("<7i", 1, 0, 1, 0, 2, 3, 4) +
+                     b"\n$EndElements\n")
+    assert "element 1 refers to node 0, but the nodes are 1..5" in read_error(path)
+    path.write_bytes(path.read_bytes().replace(struct.pack("<7i", 1, 0, 1, 0, 2, 3, 4), struct.pack("<7i", 1, 0, 1, 1, 2, 3, 4)))
+    assert read_mesh(path).tets.shape == (1, 4)
 
 
 def test_formats_whose_readers_loop_on_a_truncated_file_are_refused_by_name(tmp_path):
