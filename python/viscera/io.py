@@ -922,15 +922,43 @@ def write_mesh(
     file_format = _format_for(path)
     vertices, tets = _vertices_and_tets(mesh)
 
-    # check the data against the mesh
+    def refuse(what: str):
+        raise ValueError(f"cannot write {path}: {what}")
+
+    # what read_mesh could not read back (an adversarial review found each written in silence)
+    if not len(tets):
+        refuse("the mesh has no tets")
+    finite = np.isfinite(vertices).all(axis=1)
+    if not finite.all():
+        v = int(np.flatnonzero(~finite)[0])
+        refuse(f"vertex {v} has a non-finite coordinate {tuple(vertices[v].tolist())}")
+    if tets.min() < 0 or tets.max() >= len(vertices):
+        t = int(np.flatnonzero(((tets < 0) | (tets >= len(vertices))).any(axis=1))[0])
+        refuse(f"tet {t} refers to vertex {tets[t].tolist()}, but the mesh has {len(vertices)}")
+
+    # check the data against the mesh and the format
     point_data = {name: np.asarray(value) for name, value in (point_data or {}).items()}
     cell_data = {name: np.asarray(value) for name, value in (cell_data or {}).items()}
     for kind, data, rows, n in (("point", point_data, len(vertices), "#V"), ("cell", cell_data, len(tets), "#T")):
-        for name, value in data.items():
+        for name, value in list(data.items()):
+            if not isinstance(name, str) or not name or not name.isprintable() or any(c.isspace() or c in '"\'<>&' for c in name):
+                refuse(f"{kind} data name {name!r}: a name is printable, without spaces, quotes or <>&")
             if value.ndim == 0 or len(value) != rows:
-                raise ValueError(f"{kind} data {name!r} has {value.shape[:1]} rows, expected {rows} ({n})")
+                refuse(f"{kind} data {name!r} has {value.shape[:1]} rows, expected {rows} ({n})")
+            if value.ndim > 2:
+                refuse(f"{kind} data {name!r} has shape {value.shape}: one value or one row of values a "
+                       f"{kind} (reshape it to ({rows}, {int(np.prod(value.shape[1:]))}))")
             if not (np.issubdtype(value.dtype, np.number) or value.dtype == bool) or np.iscomplexobj(value):
-                raise ValueError(f"{kind} data {name!r} must be real numbers, got {value.dtype}")
+                refuse(f"{kind} data {name!r} must be real numbers, got {value.dtype}")
+            if value.dtype == np.longdouble and np.longdouble != np.float64:
+                refuse(f"{kind} data {name!r} is {value.dtype}: the formats hold float64 at most")
+            if value.dtype == bool or value.dtype == np.float16:  # (meshio has no such types)
+                data[name] = value = value.astype(np.uint8 if value.dtype == bool else np.float32)
+            if file_format == "gmsh22" and value.dtype == np.uint64 and len(value) and value.max() > np.iinfo(np.int64).max:
+                refuse(f"{kind} data {name!r} holds {int(value.max())}, past the int64 a Gmsh file holds")
+    for tag in ("gmsh:physical", "gmsh:geometrical"):
+        if tag in cell_data and (cell_data[tag].ndim != 1 or not np.issubdtype(cell_data[tag].dtype, np.integer)):
+            refuse(f"cell data {tag!r} must be one integer a tet, got {cell_data[tag].dtype} of shape {cell_data[tag].shape}")
     cells = {name: [value] for name, value in cell_data.items()}
     if file_format == "gmsh22":
         # gmsh wants physical and geometrical tags on every element
@@ -947,19 +975,20 @@ def write_mesh(
         raise ValueError(f"cannot write {path}: not a regular file")
 
     # write beside it (created with the permissions of a new file, or those of the old one), then rename
-    temporary = target.with_name(f".{target.stem}.{secrets.token_hex(8)}.tmp{target.suffix}")
+    # (a short name of its own: one built from the target's name could pass the 255-byte limit)
+    temporary = target.with_name(f".viscera-{secrets.token_hex(6)}.tmp{target.suffix}")
     try:
         os.close(os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
     except OSError as error:
         raise type(error)(f"cannot write {path}: {error.strerror}") from error
     try:
-        if target.exists():
-            shutil.copymode(target, temporary)
         out = meshio.Mesh(vertices, [("tetra", tets)], point_data=point_data, cell_data=cells)
         kwargs = {"binary": False} if file_format == "gmsh22" else {}
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             meshio.write(temporary, out, file_format=file_format, **kwargs)
+        if target.exists():  # (after writing: a read-only file's mode made the write fail)
+            shutil.copymode(target, temporary)
         os.replace(temporary, target)
     except meshio.WriteError as error:
         temporary.unlink(missing_ok=True)

@@ -607,11 +607,58 @@ def test_failed_write_keeps_the_old_file(tmp_path, box):
 
     # gmsh fails half-way through data it cannot hold: the old file stays, no temporary is left
     with pytest.raises(ValueError, match=r"cannot write .*box\.msh: Gmsh only permits 1, 3, or 9 components"):
-        write_mesh(path, box, point_data={"stress": np.zeros((len(box.vertices), 2, 2))})
+        write_mesh(path, box, point_data={"stress": np.zeros((len(box.vertices), 4))})
     with pytest.raises(ValueError, match="must be real numbers, got complex128"):
         write_mesh(path, box, point_data={"phase": np.zeros(len(box.vertices), dtype=complex)})
     assert path.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["box.msh"]
+
+
+def test_what_read_mesh_could_not_read_back_is_not_written(tmp_path, box):
+    # an adversarial review: each of these was written in silence (over a good file) as a file read_mesh refuses
+    path = tmp_path / "box.vtu"
+    write_mesh(path, box)
+    before = path.read_bytes()
+    n = len(box.vertices)
+    nan = box.vertices.copy()
+    nan[3, 1] = np.nan
+    cases = [
+        ((nan, box.tets), {}, "vertex 3 has a non-finite coordinate"),
+        ((box.vertices, box.tets[:0]), {}, "the mesh has no tets"),
+        (box, {"point_data": {"a b": np.zeros(n)}}, "point data name 'a b': a name is printable, without spaces"),
+        (box, {"point_data": {'<a&"b>': np.zeros(n)}}, "without spaces, quotes or <>&"),
+        (box, {"point_data": {"t": np.zeros((n, 3, 3))}}, f"has shape ({n}, 3, 3): one value or one row of values a point "
+                                                          f"(reshape it to ({n}, 9))"),
+        (box, {"cell_data": {"gmsh:physical": np.ones((len(box.tets), 2), dtype=int)}}, "'gmsh:physical' must be one integer a tet"),
+    ]
+    for mesh, data, problem in cases:
+        with pytest.raises(ValueError, match="cannot write .*box.vtu: ") as error:
+            write_mesh(path, mesh, **data)
+        assert problem in str(error.value)
+    assert path.read_bytes() == before
+    huge = tmp_path / "huge.msh"
+    with pytest.raises(ValueError, match="past the int64 a Gmsh file holds"):
+        write_mesh(huge, box, point_data={"id": np.full(n, 2**63, dtype=np.uint64)})
+    # bool and float16 data (meshio had no such types: KeyError) are written as uint8 and float32
+    write_mesh(path, box, point_data={"inside": np.ones(n, dtype=bool), "half": np.ones(n, dtype=np.float16)})
+    back = meshio.read(path)
+    assert back.point_data["inside"].dtype == np.uint8 and back.point_data["half"].dtype == np.float32
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["box.vtu"]
+
+
+def test_a_read_only_file_and_a_long_name_are_written(tmp_path, box):
+    # the mode of a read-only file was copied to the temporary file before writing it (Permission
+    # denied, naming the temporary file, for a user other than root); the temporary file's name was
+    # the target's plus 22 characters (File name too long at 250)
+    long = tmp_path / ("x" * 250 + ".vtu")
+    write_mesh(long, box)
+    assert read_mesh(long).tets.shape == box.tets.shape
+    path = tmp_path / "read-only.vtu"  # (as root, which ignores the mode, only its keeping is tested)
+    write_mesh(path, box)
+    path.chmod(0o444)
+    write_mesh(path, (box.vertices * 2.0, box.tets))
+    assert stat.S_IMODE(path.stat().st_mode) == 0o444
+    np.testing.assert_allclose(read_mesh(path).vertices, box.vertices * 2.0)
 
 
 @pytest.mark.parametrize("extension", [".vtu", ".msh", ".mesh"])
