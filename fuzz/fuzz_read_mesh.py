@@ -1,11 +1,14 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Fuzzing viscera.io.read_mesh with atheris (libFuzzer): malformed files must be refused in one line.
+"""Fuzzing viscera.io.read_mesh and read_surface with atheris (libFuzzer): malformed files must be
+refused in one line.
 
     python fuzz/fuzz_read_mesh.py fuzz/corpus/read_mesh -max_total_time=60 -timeout=10
 
 An input is one byte that picks the file's extension (the digit "0" is .msh, "1" .vtu, "2" .mesh,
-"3" .vtk, "4" .meshb, "5" .inp; any other byte counts modulo 6), then the file's content.
-read_mesh must return a mesh that validates, or raise one of its documented exceptions (exactly
+"3" .vtk, "4" .meshb, "5" .inp, read by read_mesh; "6" .obj, "7" .off, "8" .ply, "9" .stl, read by
+read_surface; any other byte counts modulo 10), then the file's content.
+read_mesh must return a mesh that validates (read_surface: finite points and triangles into
+them), or raise one of its documented exceptions (exactly
 ValueError, FileNotFoundError, IsADirectoryError or PermissionError, not a subclass such as
 UnicodeDecodeError) with a one-line message that names the file, and print no numeric warning
 (a RuntimeWarning is raised as an error). Anything else is a finding:
@@ -30,10 +33,12 @@ import numpy  # noqa: F401  (imported first, so that only meshio and viscera are
 
 with atheris.instrument_imports():
     import meshio  # noqa: F401
-    from viscera.io import read_mesh
+    from viscera import surface_readers  # noqa: F401
+    from viscera.io import read_mesh, read_surface
 
 SEEDS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "corpus", "read_mesh")
-EXTENSIONS = (".msh", ".vtu", ".mesh", ".vtk", ".meshb", ".inp")
+EXTENSIONS = (".msh", ".vtu", ".mesh", ".vtk", ".meshb", ".inp", ".obj", ".off", ".ply", ".stl")
+SURFACES = (".obj", ".off", ".ply", ".stl")
 DOCUMENTED = (ValueError, FileNotFoundError, IsADirectoryError, PermissionError)
 
 # the input goes to a file in a folder of its own
@@ -48,7 +53,13 @@ def test_one_input(data: bytes) -> None:
     with open(path, "wb") as f:
         f.write(data[1:])
     try:
-        read_mesh(path).validate()
+        if path.endswith(SURFACES):
+            points, faces = read_surface(path)
+            assert points.dtype == "float64" and points.shape[1:] == (3,) and faces.dtype == "int32"
+            assert faces.shape[1:] == (3,) and len(faces) and faces.min() >= 0 and faces.max() < len(points)
+            assert numpy.isfinite(points).all()
+        else:
+            read_mesh(path).validate()
     except DOCUMENTED as error:
         message = str(error)
         if type(error) not in DOCUMENTED:
