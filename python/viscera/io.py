@@ -137,6 +137,8 @@ def _vertices_and_tets(mesh) -> tuple[np.ndarray, np.ndarray]:
 def _check_file(path: Path) -> None:
     """Raise the error a user should see if path is not a readable, non-empty regular file."""
     if not path.exists():
+        if path.is_symlink():  # (exists() follows the link)
+            raise FileNotFoundError(f"{_shown(path)}: a symbolic link that leads to no file (to a missing one, or in a loop)")
         raise FileNotFoundError(f"{_shown(path)}: no such file")
     if path.is_dir():
         raise IsADirectoryError(f"{_shown(path)}: a directory, not a mesh file")

@@ -499,6 +499,12 @@ def test_empty_file_directory_and_missing_file(tmp_path):
     folder.mkdir()
     assert "a directory, not a mesh file" in read_error(folder, IsADirectoryError)
     assert "no such file" in read_error(tmp_path / "missing.msh", FileNotFoundError)
+    # a link to a missing file, and two links to each other (both said "no such file")
+    (tmp_path / "dangling.vtu").symlink_to(tmp_path / "gone.vtu")
+    (tmp_path / "loop-a.vtu").symlink_to(tmp_path / "loop-b.vtu")
+    (tmp_path / "loop-b.vtu").symlink_to(tmp_path / "loop-a.vtu")
+    for name in ("dangling.vtu", "loop-a.vtu"):
+        assert "a symbolic link that leads to no file" in read_error(tmp_path / name, FileNotFoundError)
 
 
 def test_file_without_read_permission(tmp_path):
