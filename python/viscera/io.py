@@ -43,6 +43,7 @@ import os
 import secrets
 import shutil
 import struct
+import threading
 import warnings
 import xml.parsers.expat
 import zlib
@@ -655,6 +656,69 @@ def _reason(path: Path, file_format: str, error: Exception) -> str:
     return f"the {FORMAT_NAMES.get(file_format, file_format)} reader cannot make sense of it ({detail})"
 
 
+class _Misread(ValueError):
+    """What meshio would have misread in silence, found by the checks below: its message is the
+    reason, as a sentence."""
+
+
+# meshio's VTU reader misreads in silence (an adversarial review): an ASCII integer past its type's
+# range wraps (260 as UInt8 is 4), offsets that disagree with the cell types shift the cells (a tet
+# made of another's nodes), and a cell of a type it does not know is dropped. read_mesh checks the
+# raw arrays it reads, through two of its functions wrapped at import; they check only inside
+# read_mesh (a flag of the thread), so that other code's meshio.read is as meshio makes it. A meshio
+# without these functions is read as it is (tests/python/test_io.py would then fail).
+_STRICT = threading.local()
+
+
+def _strict_vtu() -> None:
+    try:
+        from meshio._common import num_nodes_per_cell
+        from meshio._vtk_common import vtk_to_meshio_type
+        from meshio.vtu import _vtu
+        read_data, organize = _vtu.VtuReader.read_data, _vtu._organize_cells
+    except (ImportError, AttributeError):  # pragma: no cover (another meshio)
+        return
+
+    def checked_read_data(self, c):
+        data = read_data(self, c)
+        if getattr(_STRICT, "on", False) and c.attrib.get("format", "ascii") == "ascii" and data.dtype.kind in "iu" \
+                and c.text and c.text.strip():
+            exact = np.array(c.text.split(), dtype=np.float64)
+            wrong = np.flatnonzero(data.astype(np.float64) != exact) if len(exact) == len(data) else [0]
+            if len(wrong):
+                value = c.text.split()[int(wrong[0])]
+                raise _Misread(f"DataArray {c.attrib.get('Name', '?')!r} holds {value!r}, which its type "
+                               f"{c.attrib.get('type')} cannot hold")
+        return data
+
+    def checked_organize(point_offsets, cells, cell_data_raw):
+        if getattr(_STRICT, "on", False):
+            for piece, arrays in enumerate(cells):
+                if not {"connectivity", "offsets", "types"} <= set(arrays):
+                    continue  # (meshio says what is missing)
+                connectivity, offsets, types = (np.asarray(arrays[k]).ravel() for k in ("connectivity", "offsets", "types"))
+                unknown = [int(t) for t in np.unique(types) if int(t) not in vtk_to_meshio_type]
+                if unknown:
+                    raise _Misread(f"piece {piece}: cell type {unknown[0]} is not a VTK cell type")
+                sizes = np.diff(np.concatenate([[0], offsets.astype(np.int64)]))
+                if len(offsets) and (sizes.min() <= 0 or offsets[-1] != len(connectivity)):
+                    raise _Misread(f"piece {piece}: its offsets do not rise from 0 to the {len(connectivity)} entries of "
+                                   f"its connectivity")
+                expected = np.array([num_nodes_per_cell.get(vtk_to_meshio_type[int(t)]) or -1 for t in types])
+                wrong = np.flatnonzero((expected > 0) & (sizes != expected))
+                if len(wrong):
+                    k = int(wrong[0])
+                    raise _Misread(f"piece {piece}: cell {k} ({vtk_to_meshio_type[int(types[k])]}) has {int(sizes[k])} "
+                                   f"nodes by its offsets, not {int(expected[k])}")
+        return organize(point_offsets, cells, cell_data_raw)
+
+    _vtu.VtuReader.read_data = checked_read_data
+    _vtu._organize_cells = checked_organize
+
+
+_strict_vtu()
+
+
 class _EndGuard(io.BufferedReader):
     """A binary file that raises EOFError when read again at its end, where meshio's ANSYS reader
     would loop forever (looking for a closing bracket, a line of data)."""
@@ -688,7 +752,13 @@ def _meshio_read(path: Path, file_format: str) -> meshio.Mesh:
             if file_format == "ansys":
                 with _EndGuard(io.FileIO(path)) as f:
                     return meshio.read(f, file_format=file_format)
-            return meshio.read(path, file_format=file_format)
+            _STRICT.on = True
+            try:
+                return meshio.read(path, file_format=file_format)
+            finally:
+                _STRICT.on = False
+    except _Misread as error:
+        raise ValueError(f"{_shown(path)}: {error}") from None
     except SystemExit:
         # meshio printed its ReadError (stdout) and warnings (stderr, "Warning: ...", wrapped at 80 columns)
         notes = [said.getvalue()] + re.split(r"^(?:Warning|Error):", warned.getvalue(), flags=re.MULTILINE)

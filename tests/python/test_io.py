@@ -438,6 +438,56 @@ def test_a_binary_gmsh_22_element_on_node_0_is_refused(tmp_path):
     assert read_mesh(path).tets.shape == (1, 4)
 
 
+ASCII_VTU = """<?xml version="1.0"?>
+<VTKFile type="UnstructuredGrid" version="0.1" byte_order="LittleEndian">
+  <UnstructuredGrid>
+    <Piece NumberOfPoints="5" NumberOfCells="2">
+      <Points>
+        <DataArray type="Float64" NumberOfComponents="3" format="ascii">0 0 0  1 0 0  0 1 0  0 0 1  0 0 -1</DataArray>
+      </Points>
+      <Cells>
+        <DataArray type="Int64" Name="connectivity" format="ascii">0 1 2 3 0 2 1 4</DataArray>
+        <DataArray type="Int64" Name="offsets" format="ascii">4 8</DataArray>
+        <DataArray type="UInt8" Name="types" format="ascii">10 10</DataArray>
+      </Cells>
+    </Piece>
+  </UnstructuredGrid>
+</VTKFile>
+"""
+
+
+@pytest.mark.parametrize("old, new, problem", [
+    # meshio read each in silence: 260 as UInt8 is 4, offsets 3 made tet [4, 0, 1, 2], a cell of type 200 was dropped
+    ('type="Int64" Name="connectivity"', 'type="UInt8" Name="connectivity"', None),  # (fits: read)
+    ('UInt8" Name="connectivity" format="ascii">0 1 2 3 0 2 1 4', 'UInt8" Name="connectivity" format="ascii">0 1 2 3 0 2 1 260',
+     "DataArray 'connectivity' holds '260', which its type UInt8 cannot hold"),
+    ('format="ascii">4 8<', 'format="ascii">3 8<', "piece 0: cell 0 (tetra) has 3 nodes by its offsets, not 4"),
+    ('format="ascii">4 8<', 'format="ascii">4 9<', "its offsets do not rise from 0 to the 8 entries"),
+    ('format="ascii">10 10<', 'format="ascii">10 200<', "piece 0: cell type 200 is not a VTK cell type"),
+    ('format="ascii">10 10<', 'format="ascii">10 266<', "DataArray 'types' holds '266', which its type UInt8 cannot hold"),
+])
+def test_vtu_arrays_meshio_misread_are_refused(tmp_path, old, new, problem):
+    text = ASCII_VTU.replace('type="Int64" Name="connectivity"', 'type="UInt8" Name="connectivity"') if problem else ASCII_VTU
+    assert old in text
+    path = tmp_path / "mesh.vtu"
+    path.write_text(text.replace(old, new, 1))
+    if problem is None:
+        assert read_mesh(path).tets.shape == (2, 4)
+    else:
+        assert problem in read_error(path)
+
+
+def test_meshio_read_outside_read_mesh_is_as_meshio_makes_it(tmp_path):
+    # the checks of read_mesh's VTU arrays act only inside read_mesh
+    path = tmp_path / "mesh.vtu"
+    path.write_text(ASCII_VTU.replace('type="Int64" Name="connectivity" format="ascii">0 1 2 3 0 2 1 4',
+                                      'type="UInt8" Name="connectivity" format="ascii">0 1 2 3 0 2 1 260'))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert meshio.read(path).cells[0].data[1].tolist() == [0, 2, 1, 4]  # (260 wrapped)
+    assert "which its type UInt8 cannot hold" in read_error(path)
+
+
 def test_formats_whose_readers_loop_on_a_truncated_file_are_refused_by_name(tmp_path):
     # meshio's readers of these looped for ever on a one-line file (an adversarial review)
     for name, text in {"a.mdpa": "Begin Nodes\n", "a.nas": "BEGIN BULK\n",
