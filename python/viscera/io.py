@@ -490,6 +490,27 @@ def _elements_41(lines: "_Lines", tags: set) -> None:
         lines.fail(f"the $Elements header declares {header[1]} elements, its blocks hold {total}")
 
 
+def _check_vtk_cell_count(path: Path, read: int) -> None:
+    """A legacy VTK file's CELLS and CELL_TYPES lines must declare as many cells (in format 5, CELLS
+    counts the offsets: one more), and meshio must have read them all: with a CELL_TYPES count
+    below the CELLS count it read that many cells in silence (an adversarial review)."""
+    cells = types = None
+    with open(path, "rb") as f:
+        version = f.readline()
+        for line in f:
+            if line.startswith(b"CELLS "):
+                cells = line.split()[1:2]
+            elif line.startswith(b"CELL_TYPES "):
+                types = line.split()[1:2]
+                break
+    if not (cells and types and cells[0].isdigit() and types[0].isdigit()):
+        return  # (meshio read it without: nothing to compare)
+    n_cells, n_types = int(cells[0]) - (b"Version 5" in version), int(types[0])
+    if n_cells != n_types or read != n_types:
+        raise ValueError(f"{_shown(path)}: its CELLS line declares {n_cells} cells, its CELL_TYPES line {n_types}, and "
+                         f"{read} were read: the counts disagree with the data")
+
+
 def _check_includes(path: Path, seen: tuple[Path, ...] = ()) -> None:
     """The files an Abaqus file's *INCLUDE lines name, and theirs, must be readable regular files that
     include none of the files before them: meshio reads whatever an *INCLUDE names (/dev/zero until
@@ -909,7 +930,10 @@ def read_mesh(path: str | os.PathLike) -> viscera.TetMesh:
     if file_format == "msh1":
         points, tets, types = _read_msh1(path)
     else:
-        points, tets, types = _tets_of(path, _meshio_read(path, file_format))
+        data = _meshio_read(path, file_format)
+        if file_format == "vtk":
+            _check_vtk_cell_count(path, sum(len(block) for block in data.cells))
+        points, tets, types = _tets_of(path, data)
     if not len(tets):
         has = ", ".join(types) if types else "no cells"
         raise ValueError(f"{_shown(path)}: no tetrahedra (it has {has}); read_mesh wants a tetrahedral mesh")

@@ -477,6 +477,22 @@ def test_vtu_arrays_meshio_misread_are_refused(tmp_path, old, new, problem):
         assert problem in read_error(path)
 
 
+def test_legacy_vtk_counts_must_agree(tmp_path, box):
+    # a CELL_TYPES count short of the CELLS count: meshio read that many cells, in silence
+    for file_format in ("vtk42", "vtk51"):
+        path = tmp_path / f"{file_format}.vtk"
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            meshio.write(path, meshio.Mesh(box.vertices, [("tetra", box.tets)]), file_format=file_format, binary=False)
+        assert read_mesh(path).tets.shape == box.tets.shape
+        head, tail = path.read_text().split(f"CELL_TYPES {len(box.tets)}\n")
+        types = tail.split()
+        assert types == ["10"] * len(box.tets)
+        path.write_text(head + f"CELL_TYPES {len(box.tets) - 1}\n" + "\n".join(types[1:]) + "\n")  # one type short
+        assert (f"its CELLS line declares {len(box.tets)} cells, its CELL_TYPES line {len(box.tets) - 1}"
+                in read_error(path))
+
+
 def test_meshio_read_outside_read_mesh_is_as_meshio_makes_it(tmp_path):
     # the checks of read_mesh's VTU arrays act only inside read_mesh
     path = tmp_path / "mesh.vtu"
