@@ -199,9 +199,11 @@ def _format_of(path: Path) -> str:
 class _Lines:
     """The non-blank lines of a text file as lists of tokens, counting lines for error messages."""
 
-    def __init__(self, path: Path, f):
+    def __init__(self, path: Path, f, text_only: bool = True):
         self.shown, self.f = _shown(path), f
         self.number, self.offset = 0, 0  # line number, byte offset of the next line
+        # (False: bytes that are not ASCII pass, as in the names and comments of a Gmsh file)
+        self.errors = "strict" if text_only else "replace"
 
     def fail(self, what: str):
         """Raise ValueError naming the file, the current line and what is wrong."""
@@ -212,7 +214,7 @@ class _Lines:
         for line in self.f:
             self.number += 1
             try:
-                tokens = line.decode("ascii").split()
+                tokens = line.decode("ascii", self.errors).split()
             except UnicodeDecodeError as error:
                 self.fail(f"binary data where text was expected at byte {self.offset + error.start}")
             self.offset += len(line)
@@ -225,7 +227,7 @@ class _Lines:
         for line in self.f:
             self.number += 1
             try:
-                tokens = line.decode("ascii").split()
+                tokens = line.decode("ascii", self.errors).split()
             except UnicodeDecodeError as error:
                 self.fail(f"binary data where text was expected at byte {self.offset + error.start}")
             self.offset += len(line)
@@ -372,7 +374,7 @@ def _check_gmsh_ascii(path: Path) -> None:
     its count, or one that is not closed. Binary files and MSH 4.0 are left to meshio; so are the
     sections that hold no nodes or elements."""
     with open(path, "rb") as f:
-        lines = _Lines(path, f)
+        lines = _Lines(path, f, text_only=False)  # (UTF-8 names of physical groups, comments)
         version, tags = None, set()
         while (tokens := lines.next_or_none()) is not None:
             if not tokens[0].startswith("$") or tokens[0].startswith("$End"):
@@ -392,6 +394,19 @@ def _check_gmsh_ascii(path: Path) -> None:
                     pass
                 continue
             lines.keyword(f"$End{name}", f"${name}", f" after the lines its count declares")
+
+
+def _gmsh_nodes() -> dict[int, tuple[str, int]]:
+    """Gmsh element type -> (name, nodes), for every type meshio reads (GMSH_TYPES where it has no table)."""
+    try:
+        from meshio._common import num_nodes_per_cell
+        from meshio.gmsh.common import _gmsh_to_meshio_type
+        return {t: (name, num_nodes_per_cell[name]) for t, name in _gmsh_to_meshio_type.items() if name in num_nodes_per_cell}
+    except (ImportError, AttributeError, KeyError):  # pragma: no cover (another meshio)
+        return dict(GMSH_TYPES)
+
+
+_GMSH_NODES = _gmsh_nodes()
 
 
 def _gmsh_line(lines: "_Lines", section: str, done: int, count: int, what: str) -> list[str]:
@@ -425,11 +440,13 @@ def _elements_22(lines: "_Lines", tags: set) -> None:
     for done in range(count):
         tokens = _gmsh_line(lines, "Elements", done, count, "elements")
         numbers = lines.integers(tokens, "an element's numbers")  # (refuses 1.5)
-        if len(numbers) < 3 or numbers[1] not in GMSH_TYPES or numbers[2] < 0:
-            lines.fail(f"an element is 'tag type ntags tags... nodes...' of a known type, got {_one_line(' '.join(tokens), 60)!r}")
-        nodes = GMSH_TYPES[numbers[1]][1]
+        if len(numbers) < 3 or numbers[2] < 0:
+            lines.fail(f"an element is 'tag type ntags tags... nodes...', got {_one_line(' '.join(tokens), 60)!r}")
+        if numbers[1] not in _GMSH_NODES:
+            continue  # (a type meshio does not know: it says so, and no tet is made of it)
+        kind, nodes = _GMSH_NODES[numbers[1]]
         if len(numbers) != 3 + numbers[2] + nodes:
-            lines.fail(f"element {numbers[0]} ({GMSH_TYPES[numbers[1]][0]}, {numbers[2]} tags) has {len(numbers)} numbers, "
+            lines.fail(f"element {numbers[0]} ({kind}, {numbers[2]} tags) has {len(numbers)} numbers, "
                        f"not {3 + numbers[2] + nodes}")
         _check_refs(lines, numbers[0], numbers[len(numbers) - nodes:], tags)
 
@@ -476,14 +493,16 @@ def _elements_41(lines: "_Lines", tags: set) -> None:
     total = 0
     for _ in range(header[0]):
         block = lines.integers(lines.next("$Elements"), "an element block's header (dim, entity, type, elements)")
-        if len(block) != 4 or block[2] not in GMSH_TYPES:
-            lines.fail("an element block's header is 'dim entity type elements', of a known type")
-        nodes = GMSH_TYPES[block[2]][1]
+        if len(block) != 4 or block[3] < 0:
+            lines.fail("an element block's header is 'dim entity type elements'")
+        kind, nodes = _GMSH_NODES.get(block[2], (None, None))  # (a type meshio does not know: read past)
         for done in range(block[3]):
             numbers = lines.integers(_gmsh_line(lines, "Elements", done, block[3], "elements of its block"),
                                      "an element's numbers")
+            if nodes is None:
+                continue
             if len(numbers) != 1 + nodes:
-                lines.fail(f"a {GMSH_TYPES[block[2]][0]} is its tag and {nodes} node tags, got {len(numbers)} numbers")
+                lines.fail(f"a {kind} is its tag and {nodes} node tags, got {len(numbers)} numbers")
             _check_refs(lines, numbers[0], numbers[1:], tags)
         total += block[3]
     if total != header[1]:
@@ -1016,10 +1035,14 @@ def write_mesh(
     """
     path = Path(path)
     file_format = _format_for(path)
-    vertices, tets = _vertices_and_tets(mesh)
 
     def refuse(what: str):
         raise ValueError(f"cannot write {path}: {what}")
+
+    try:
+        vertices, tets = _vertices_and_tets(mesh)
+    except ValueError as error:
+        refuse(str(error))
 
     # what read_mesh could not read back (an adversarial review found each written in silence)
     if not len(tets):
@@ -1037,8 +1060,11 @@ def write_mesh(
     cell_data = {name: np.asarray(value) for name, value in (cell_data or {}).items()}
     for kind, data, rows, n in (("point", point_data, len(vertices), "#V"), ("cell", cell_data, len(tets), "#T")):
         for name, value in list(data.items()):
-            if not isinstance(name, str) or not name or not name.isprintable() or any(c.isspace() or c in '"\'<>&' for c in name):
-                refuse(f"{kind} data name {name!r}: a name is printable, without spaces, quotes or <>&")
+            # (a Gmsh name is a quoted word; meshio writes a VTU name into an XML attribute unescaped)
+            forbidden = (lambda c: c.isspace() or c in '"\'') if file_format == "gmsh22" else (lambda c: c in '"\'<>&')
+            if not isinstance(name, str) or not name or not name.isprintable() or any(map(forbidden, name)):
+                refuse(f"{kind} data name {name!r}: a name is printable, without quotes"
+                       + (" or spaces" if file_format == "gmsh22" else " or <>&"))
             if value.ndim == 0 or len(value) != rows:
                 refuse(f"{kind} data {name!r} has {value.shape[:1]} rows, expected {rows} ({n})")
             if value.ndim > 2:
@@ -1055,6 +1081,12 @@ def write_mesh(
     for tag in ("gmsh:physical", "gmsh:geometrical"):
         if tag in cell_data and (cell_data[tag].ndim != 1 or not np.issubdtype(cell_data[tag].dtype, np.integer)):
             refuse(f"cell data {tag!r} must be one integer a tet, got {cell_data[tag].dtype} of shape {cell_data[tag].shape}")
+    if file_format == "gmsh22":
+        # meshio writes each value of a Gmsh data section with repr(): under numpy 2 "np.float64(0.0)",
+        # which no reader reads; Python numbers write as numbers
+        for data in (point_data, cell_data):
+            for name in [n for n in data if not n.startswith("gmsh:")]:
+                data[name] = np.array(data[name].tolist(), dtype=object)
     cells = {name: [value] for name, value in cell_data.items()}
     if file_format == "gmsh22":
         # gmsh wants physical and geometrical tags on every element

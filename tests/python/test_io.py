@@ -425,6 +425,17 @@ def test_gmsh_ascii_files_meshio_misread_are_refused_naming_the_line(tmp_path, v
     assert problem in read_error(path)
 
 
+def test_gmsh_ascii_names_in_utf8_and_types_of_higher_order_read(tmp_path):
+    # the line check refused a physical group named in UTF-8 as binary data, and an element of a type
+    # it had no size for (triangle10, a cubic mesh's boundary) as malformed
+    path = tmp_path / "mesh.msh"
+    text = GMSH22.replace("$EndMeshFormat\n", '$EndMeshFormat\n$PhysicalNames\n1\n3 1 "Leber-\u00e4"\n$EndPhysicalNames\n')
+    path.write_text(text, encoding="utf-8")
+    assert read_mesh(path).tets.shape == (1, 4)
+    path.write_text(GMSH22.replace("$Elements\n1\n", "$Elements\n2\n2 21 2 0 1 1 2 3 1 2 3 1 2 3 4\n"))
+    assert read_mesh(path).tets.shape == (1, 4)
+
+
 def test_a_binary_gmsh_22_element_on_node_0_is_refused(tmp_path):
     # meshio took node 0 for the last node
     path = tmp_path / "binary.msh"
@@ -697,8 +708,7 @@ def test_what_read_mesh_could_not_read_back_is_not_written(tmp_path, box):
     cases = [
         ((nan, box.tets), {}, "vertex 3 has a non-finite coordinate"),
         ((box.vertices, box.tets[:0]), {}, "the mesh has no tets"),
-        (box, {"point_data": {"a b": np.zeros(n)}}, "point data name 'a b': a name is printable, without spaces"),
-        (box, {"point_data": {'<a&"b>': np.zeros(n)}}, "without spaces, quotes or <>&"),
+        (box, {"point_data": {'<a&"b>': np.zeros(n)}}, "point data name '<a&\"b>': a name is printable, without quotes or <>&"),
         (box, {"point_data": {"t": np.zeros((n, 3, 3))}}, f"has shape ({n}, 3, 3): one value or one row of values a point "
                                                           f"(reshape it to ({n}, 9))"),
         (box, {"cell_data": {"gmsh:physical": np.ones((len(box.tets), 2), dtype=int)}}, "'gmsh:physical' must be one integer a tet"),
@@ -711,11 +721,30 @@ def test_what_read_mesh_could_not_read_back_is_not_written(tmp_path, box):
     huge = tmp_path / "huge.msh"
     with pytest.raises(ValueError, match="past the int64 a Gmsh file holds"):
         write_mesh(huge, box, point_data={"id": np.full(n, 2**63, dtype=np.uint64)})
+    with pytest.raises(ValueError, match="point data name 'a b': a name is printable, without quotes or spaces"):
+        write_mesh(huge, box, point_data={"a b": np.zeros(n)})
+    with pytest.raises(ValueError, match="cannot write .*huge.msh: a tet refers to a vertex index outside"):
+        write_mesh(huge, (box.vertices, box.tets + n))
+    assert not huge.exists()
     # bool and float16 data (meshio had no such types: KeyError) are written as uint8 and float32
     write_mesh(path, box, point_data={"inside": np.ones(n, dtype=bool), "half": np.ones(n, dtype=np.float16)})
     back = meshio.read(path)
     assert back.point_data["inside"].dtype == np.uint8 and back.point_data["half"].dtype == np.float32
     assert sorted(p.name for p in tmp_path.iterdir()) == ["box.vtu"]
+
+
+def test_data_written_to_gmsh_and_vtu_reads_back(tmp_path, box):
+    # meshio wrote a Gmsh data value with repr(), under numpy 2 "np.float64(0.0)": read_mesh refused the file
+    n = len(box.vertices)
+    for name in ("box.msh", "box.vtu"):
+        path = tmp_path / name
+        temperature = np.linspace(0.0, 1.0, n)
+        write_mesh(path, box, point_data={"T": temperature, "v": np.ones((n, 3))},
+                   cell_data={"c": np.arange(len(box.tets), dtype=np.int64)})
+        assert read_mesh(path).tets.shape == box.tets.shape
+        np.testing.assert_array_equal(meshio.read(path).point_data["T"], temperature)
+    write_mesh(tmp_path / "names.vtu", box, point_data={"von Mises": np.zeros(n)})  # (a space is fine in a VTU name)
+    assert "von Mises" in meshio.read(tmp_path / "names.vtu").point_data
 
 
 def test_a_read_only_file_and_a_long_name_are_written(tmp_path, box):
