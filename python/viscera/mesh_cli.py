@@ -187,7 +187,8 @@ def _elapsed(what: str):
     can update the line meanwhile."""
     from tqdm import tqdm
 
-    bar = tqdm(desc=what, bar_format="{desc}: {elapsed}", file=sys.stderr, disable=None, leave=False)
+    # (the seconds first: tqdm cuts the line at the terminal's width, a long path last)
+    bar = tqdm(desc=what, bar_format="{elapsed} {desc}", file=sys.stderr, disable=None, leave=False)
     done = threading.Event()
 
     def tick():
@@ -217,7 +218,7 @@ def _surface(args: argparse.Namespace) -> int:
     shown = _shown(Path(args.input))
     try:
         start = time.perf_counter()
-        with _elapsed(f"meshing {shown} (Ctrl-C stops it)"):
+        with _elapsed(f"meshing (Ctrl-C stops it): {shown}"):
             mesh = viscera.mesh_surface(vertices, faces, args.edge_length, radius_edge_bound=args.radius_edge,
                                         facet_distance=args.facet_distance or 0.0, scale=args.scale,
                                         allow_self_intersections=args.allow_self_intersections)

@@ -26,18 +26,36 @@ def _one_line(text: str, limit: int) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
-def _text_lines(path: Path, shown: str):
-    """(line number, tokens before any '#') of each non-blank line of a text file; ValueError on bytes
-    that are not UTF-8 (a leading byte-order mark is skipped)."""
-    with open(path, "rb") as f:
-        for number, raw in enumerate(f, start=1):
-            try:
-                line = raw.decode("utf-8-sig" if number == 1 else "utf-8")
-            except UnicodeDecodeError:
-                raise ValueError(f"{shown}: line {number}: binary data where text was expected") from None
-            tokens = line.split("#", 1)[0].split()
-            if tokens:
-                yield number, tokens
+# bytes that text does not hold (tab, line feed and carriage return aside)
+_BINARY = bytes(range(9)) + bytes(range(14, 32)) + b"\x0b\x0c\x7f"
+
+
+def _text_lines(path: Path, shown: str, comments: bool = True, continuation: bool = False):
+    """(line number, tokens before any '#' when comments) of each non-blank line of a text file, lines
+    ending in LF, CRLF or CR. A line is UTF-8 (a leading byte-order mark skipped), else 8-bit text
+    (Latin-1: a name or comment written in a legacy code page); ValueError for control characters,
+    which no text holds. continuation: a line ending in a backslash goes on on the next (OBJ)."""
+    data = path.read_bytes()
+    if data.startswith(b"\xef\xbb\xbf"):
+        data = data[3:]
+    binary = len(data.translate(None, _BINARY)) != len(data)
+    pending, start = "", 0
+    for number, raw in enumerate(data.splitlines(), start=1):
+        if binary and len(raw.translate(None, _BINARY)) != len(raw):
+            raise ValueError(f"{shown}: line {number}: binary data where text was expected")
+        try:
+            line = raw.decode("utf-8")
+        except UnicodeDecodeError:
+            line = raw.decode("latin-1")
+        if continuation and line.rstrip().endswith("\\"):
+            pending, start = pending + line.rstrip()[:-1] + " ", start or number
+            continue
+        line, first, pending, start = pending + line, start or number, "", 0
+        tokens = (line.split("#", 1)[0] if comments else line).split()
+        if tokens:
+            yield first, tokens
+    if pending.split():
+        yield start, (pending.split("#", 1)[0] if comments else pending).split()
 
 
 def _number(token: str, shown: str, number: int, what: str) -> float:
@@ -74,7 +92,7 @@ def read_obj(path: Path, shown: str) -> tuple[np.ndarray, np.ndarray]:
     reader mistakes negative indices and sorts faces by their number of corners."""
     coordinates, corners = array("d"), array("q")
     n = 0
-    for number, tokens in _text_lines(path, shown):
+    for number, tokens in _text_lines(path, shown, continuation=True):
         if tokens[0] == "v":
             xyz = [_number(t, shown, number, "a vertex coordinate") for t in tokens[1:4]]
             if len(xyz) != 3:
@@ -190,19 +208,25 @@ def read_stl(path: Path, shown: str) -> tuple[np.ndarray, np.ndarray]:
     follow each other). Repeated corners are merged exactly."""
     size = os.path.getsize(path)
     with open(path, "rb") as f:
-        head = f.read(84)
-    declared = int.from_bytes(head[80:84], "little") if len(head) == 84 else -1
-    if declared >= 0 and size == 84 + 50 * declared:
+        head = f.read(1024)
+    declared = int.from_bytes(head[80:84], "little") if len(head) >= 84 else -1
+    # binary: 84 + 50 bytes a facet (fewer than a facet's more at the end, padding some writers add, are read past)
+    if declared >= 0 and 0 <= size - (84 + 50 * declared) < 50 and (b"\x00" in head[80:] or size == 84 + 50 * declared
+                                                                   or not head.lstrip()[:5].lower() == b"solid"):
         record = np.dtype([("normal", "<f4", 3), ("corners", "<f4", (3, 3)), ("attribute", "<u2")])
         data = np.fromfile(path, dtype=record, count=declared, offset=84)
         return _merged(data["corners"].astype(np.float64))
-    if not head.lstrip().startswith(b"solid"):
+    text = head[3:] if head.startswith(b"\xef\xbb\xbf") else head
+    # ASCII: 'solid' (any case), and no NUL byte past a binary file's header (whose first word may be 'solid')
+    solid = text.lstrip()[:5].lower() == b"solid"
+    if not solid or b"\x00" in head[80:]:
         if declared < 0:
             raise ValueError(f"{shown}: neither an ASCII STL (it does not begin with 'solid') nor a binary one "
                              f"(at least 84 bytes; it has {size})")
-        raise ValueError(f"{shown}: neither an ASCII STL (it does not begin with 'solid') nor a binary one (for the "
-                         f"{declared} facets it declares it would have 84 + 50 x {declared} = {84 + 50 * declared} "
-                         f"bytes; it has {size}: truncated, or data after its facets)")
+        what = ("a binary STL (its header begins with 'solid', and binary data follows), but" if solid else
+                "neither an ASCII STL (it does not begin with 'solid') nor a binary one:")
+        raise ValueError(f"{shown}: {what} for the {declared} facets it declares it would have 84 + 50 x {declared} = "
+                         f"{84 + 50 * declared} bytes; it has {size} (truncated, or data after its facets)")
     return _merged(_ascii_stl(path, shown))
 
 
@@ -211,7 +235,7 @@ def _ascii_stl(path: Path, shown: str) -> np.ndarray:
     corners = array("d")
     state, facets, loop = "solid", 0, 0
     number = 0
-    for number, tokens in _text_lines(path, shown):
+    for number, tokens in _text_lines(path, shown, comments=False):
         word = tokens[0].lower()
         where = f"line {number}"
         if state == "solid":  # between solids
@@ -221,12 +245,10 @@ def _ascii_stl(path: Path, shown: str) -> np.ndarray:
         elif state == "facets":  # in a solid, between facets
             if word == "endsolid":
                 state = "solid"
-            elif word == "facet":
+            elif word == "facet":  # (the normal is not read: the corners' order gives the orientation)
                 if len(tokens) != 1 and not (len(tokens) == 5 and tokens[1].lower() == "normal"):
                     raise ValueError(f"{shown}: {where}: a facet begins with 'facet normal nx ny nz', got "
                                      f"{_one_line(' '.join(tokens), 60)!r}")
-                for t in tokens[2:]:
-                    _number(t, shown, number, "a normal's component")
                 state = "facet"
             else:
                 raise ValueError(f"{shown}: {where}: expected 'facet' or 'endsolid', got {_one_line(' '.join(tokens), 40)!r}")
@@ -252,9 +274,8 @@ def _ascii_stl(path: Path, shown: str) -> np.ndarray:
             if word != "endfacet":
                 raise ValueError(f"{shown}: {where}: expected 'endfacet', got {_one_line(' '.join(tokens), 40)!r}")
             state, facets = "facets", facets + 1
-    if state != "solid":
-        raise ValueError(f"{shown}: truncated: it ends inside {'a facet' if state != 'facets' else 'a solid'} "
-                         f"(after line {number}, {facets} whole facets), before 'endsolid'")
+    if state not in ("solid", "facets"):  # (a last 'endsolid' left out, as some writers do, is no loss)
+        raise ValueError(f"{shown}: truncated: it ends inside a facet (after line {number}, {facets} whole facets)")
     return np.frombuffer(corners, dtype=np.float64).reshape(-1, 3, 3)
 
 
@@ -265,25 +286,26 @@ _PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short":
               "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
 _PLY_FORMATS = {"ascii": None, "binary_little_endian": "<", "binary_big_endian": ">"}
 _FACE_LISTS = ("vertex_indices", "vertex_index")
+_LONGEST_HEADER_LINE = 1 << 20
 
 
 def read_ply(path: Path, shown: str) -> tuple[np.ndarray, np.ndarray]:
     """ASCII or binary (either byte order) PLY 1.0: the ``vertex`` element's ``x``, ``y``, ``z``
     (any order, among other properties) and the ``face`` element's list ``vertex_indices`` (or
-    ``vertex_index``) of 3 vertices; other elements and properties are read past. Every declared
-    count is checked against what follows, and nothing may follow the last element."""
+    ``vertex_index``) of 3 vertices; other elements and properties (lists of any type among them,
+    texture coordinates say) are read past. Every declared count is checked against what follows,
+    and nothing but white space may follow the last element."""
     size = os.path.getsize(path)
     elements = []  # (name, count, [(name, type) or (name, (count type, item type))])
     fmt = None
     with open(path, "rb") as f:
         def header_line() -> list[str]:
-            raw = f.readline(4096)
+            raw = f.readline(_LONGEST_HEADER_LINE)
             if not raw:
                 raise ValueError(f"{shown}: it ends inside its header, before 'end_header'")
-            try:
-                return raw.decode("ascii").split()
-            except UnicodeDecodeError:
-                raise ValueError(f"{shown}: binary data in its header, before 'end_header'") from None
+            if not raw.endswith(b"\n") and len(raw) == _LONGEST_HEADER_LINE:
+                raise ValueError(f"{shown}: a header line longer than {_LONGEST_HEADER_LINE} bytes: not a PLY header")
+            return raw.decode("latin-1").split()  # (the keywords are ASCII; a comment may be in any code page)
 
         if header_line() != ["ply"]:
             raise ValueError(f"{shown}: not a PLY file: it does not begin with a line 'ply'")
@@ -301,18 +323,22 @@ def read_ply(path: Path, shown: str) -> tuple[np.ndarray, np.ndarray]:
             elif tokens[0] == "element":
                 if len(tokens) != 3 or not tokens[2].isdigit():
                     raise ValueError(f"{shown}: a header line 'element NAME COUNT' was expected, got {' '.join(tokens)!r}")
+                if tokens[1] in [e[0] for e in elements]:
+                    raise ValueError(f"{shown}: its header declares element {tokens[1]!r} twice")
                 elements.append((tokens[1], int(tokens[2]), []))
             elif tokens[0] == "property":
                 if not elements:
                     raise ValueError(f"{shown}: a property before any element in the header")
                 if len(tokens) == 3 and tokens[1] in _PLY_TYPES:
                     elements[-1][2].append((tokens[2], _PLY_TYPES[tokens[1]]))
-                elif len(tokens) == 5 and tokens[1] == "list" and tokens[2] in _PLY_TYPES and tokens[3] in _PLY_TYPES \
-                        and _PLY_TYPES[tokens[2]][0] in "iu" and _PLY_TYPES[tokens[3]][0] in "iu":
+                elif len(tokens) == 5 and tokens[1] == "list" and _PLY_TYPES.get(tokens[2], "f")[0] in "iu" \
+                        and tokens[3] in _PLY_TYPES:
                     elements[-1][2].append((tokens[4], (_PLY_TYPES[tokens[2]], _PLY_TYPES[tokens[3]])))
                 else:
                     raise ValueError(f"{shown}: a property 'property TYPE NAME' or 'property list COUNT_TYPE ITEM_TYPE "
-                                     f"NAME' of integer list types was expected, got {' '.join(tokens)!r}")
+                                     f"NAME' (an integer count type) was expected, got {' '.join(tokens)!r}")
+                if tokens[-1] in [p[0] for p in elements[-1][2][:-1]]:
+                    raise ValueError(f"{shown}: element {elements[-1][0]!r} has two properties {tokens[-1]!r}")
             else:
                 raise ValueError(f"{shown}: unknown header line {_one_line(' '.join(tokens), 60)!r}")
         if fmt is None:
@@ -320,52 +346,125 @@ def read_ply(path: Path, shown: str) -> tuple[np.ndarray, np.ndarray]:
         names = [e[0] for e in elements]
         if "vertex" not in names or "face" not in names:
             raise ValueError(f"{shown}: it needs a 'vertex' and a 'face' element; its header has {names or 'none'}")
-        vertex = elements[names.index("vertex")]
-        missing = [a for a in "xyz" if a not in [p[0] for p in vertex[2]]]
-        if missing:
-            raise ValueError(f"{shown}: its vertices have no property {', '.join(missing)}")
-        face = elements[names.index("face")]
-        lists = [p for p in face[2] if p[0] in _FACE_LISTS and isinstance(p[1], tuple)]
+        for name, count, properties in elements:
+            if not properties and count:
+                raise ValueError(f"{shown}: element {name!r} has no properties")
+        vertex = dict(elements[names.index("vertex")][2])
+        for axis in "xyz":
+            if axis not in vertex:
+                raise ValueError(f"{shown}: its vertices have no property {axis}")
+            if not isinstance(vertex[axis], str):
+                raise ValueError(f"{shown}: its vertices' property {axis} is a list, not a number")
+        face = elements[names.index("face")][2]
+        lists = [p for p in face if p[0] in _FACE_LISTS and isinstance(p[1], tuple) and p[1][1][0] in "iu"]
         if len(lists) != 1:
-            raise ValueError(f"{shown}: its faces need one list property vertex_indices (or vertex_index)")
+            raise ValueError(f"{shown}: its faces need one list property vertex_indices (or vertex_index) of integers")
         reader = _ply_ascii if fmt == "ascii" else _ply_binary
         return reader(f, shown, elements, _PLY_FORMATS[fmt], size)
 
 
 def _ply_binary(f, shown, elements, order, size):
-    points = faces = None
+    """The elements of a binary PLY from f (after its header). An element whose lists all hold as many
+    items as the first record's is read at once; else record by record."""
+    data = f.read()
+    at, points, faces = 0, None, None
     for name, count, properties in elements:
-        left = size - f.tell()
-        lists = [p for p in properties if isinstance(p[1], tuple)]
-        if lists and not (name == "face" and len(lists) == 1):
-            raise ValueError(f"{shown}: element {name!r} has list properties: binary PLY elements with lists are read "
-                             f"only for the faces' vertex_indices")
-        # a face's list is taken to hold 3 indices; the records before the first that does not are then
-        # read right, and that one is named
-        fields = []
-        for pname, ptype in properties:
-            if isinstance(ptype, tuple):
-                fields += [("__count", order + ptype[0]), ("__corners", order + ptype[1], (3,))]
-            else:
-                fields.append((pname, order + ptype))
-        try:
-            dtype = np.dtype(fields)
-        except ValueError as error:  # (a property named twice)
-            raise ValueError(f"{shown}: element {name!r}: {error}") from None
-        if count * dtype.itemsize > left:
-            raise ValueError(f"{shown}: truncated: element {name!r} declares {count} records of "
-                             f"{'at least ' if lists else ''}{dtype.itemsize} bytes, but only {left} bytes follow")
-        data = np.frombuffer(f.read(count * dtype.itemsize), dtype=dtype)
+        wanted = ("x", "y", "z") if name == "vertex" else _FACE_LISTS if name == "face" else ()
+        if all(not isinstance(t, tuple) for _, t in properties):
+            records, at = _ply_fixed(data, at, shown, name, count, [(p, order + t) for p, t in properties])
+        else:
+            records, at = _ply_lists(data, at, shown, name, count, properties, order)
         if name == "vertex":
-            points = np.stack([data[a].astype(np.float64) for a in "xyz"], axis=1)
+            points = np.stack([np.asarray(records[a], dtype=np.float64) for a in wanted], axis=1).reshape(-1, 3)
         elif name == "face":
-            wrong = np.flatnonzero(data["__count"] != 3)
+            key = next(k for k in _FACE_LISTS if isinstance(records.get(k), tuple) and records[k][0].dtype.kind in "iu")
+            corners, counts = records[key]
+            wrong = np.flatnonzero(counts != 3)
             if len(wrong):
-                raise _not_triangle(shown, f"face {int(wrong[0])}", int(data["__count"][wrong[0]]))
-            faces = data["__corners"].astype(np.int64)
-    if f.read(1):
-        raise ValueError(f"{shown}: {size - f.tell() + 1} bytes after the last element its header declares")
+                raise _not_triangle(shown, f"face {int(wrong[0])}", int(counts[wrong[0]]))
+            faces = np.asarray(corners, dtype=np.int64).reshape(-1, 3)
+    if data[at:].strip():
+        raise ValueError(f"{shown}: {len(data) - at} bytes after the last element its header declares")
     return points, faces
+
+
+def _ply_fixed(data: bytes, at: int, shown: str, name: str, count: int, fields) -> tuple[dict, int]:
+    """count records of the structured dtype fields at data[at:]: {field: column}, the new offset."""
+    dtype = np.dtype(fields)
+    if count * dtype.itemsize > len(data) - at:
+        raise ValueError(f"{shown}: truncated: element {name!r} declares {count} records of {dtype.itemsize} bytes, but "
+                         f"only {len(data) - at} bytes follow")
+    records = np.frombuffer(data, dtype=dtype, count=count, offset=at)
+    return {n: records[n] for n in dtype.names}, at + count * dtype.itemsize
+
+
+def _ply_lists(data: bytes, at: int, shown: str, name: str, count: int, properties, order) -> tuple[dict, int]:
+    """count records with list properties at data[at:]: {scalar: column, list: (items as a
+    (count, n) array, the counts)} when every record's lists are as long as the first's; else read
+    record by record, lists as (flat items, counts). Returns the new offset too."""
+    if count == 0:
+        return {p: ((np.zeros((0, 3)), np.zeros(0, dtype=np.int64)) if isinstance(t, tuple) else np.zeros(0))
+                for p, t in properties}, at
+
+    def truncated():
+        raise ValueError(f"{shown}: truncated: it ends inside element {name!r}, whose header declares {count} records")
+
+    def smallest(p, t) -> int:  # (a face's 3 corners included: a face of other sizes is refused anyway)
+        if not isinstance(t, tuple):
+            return np.dtype(order + t).itemsize
+        corners = 3 if name == "face" and p in _FACE_LISTS and t[1][0] in "iu" else 0
+        return np.dtype(order + t[0]).itemsize + corners * np.dtype(order + t[1]).itemsize
+
+    least = sum(smallest(p, t) for p, t in properties)
+    if count * least > len(data) - at:  # (before any work: a count the file cannot hold)
+        raise ValueError(f"{shown}: truncated: element {name!r} declares {count} records of at least {least} bytes, "
+                         f"but only {len(data) - at} bytes follow")
+
+    # the first record's list lengths make a fixed layout
+    fields, offset = [], at
+    for p, t in properties:
+        if isinstance(t, tuple):
+            c, item = np.dtype(order + t[0]), np.dtype(order + t[1])
+            if offset + c.itemsize > len(data):
+                truncated()
+            n = int(np.frombuffer(data, c, 1, offset)[0])
+            fields += [(p + "\x1fcount", c), (p, item, (n,))]
+            offset += c.itemsize + n * item.itemsize
+        else:
+            fields.append((p, order + t))
+            offset += np.dtype(order + t).itemsize
+    dtype = np.dtype(fields)
+    if count * dtype.itemsize <= len(data) - at:
+        records = np.frombuffer(data, dtype=dtype, count=count, offset=at)
+        lists = [p for p, t in properties if isinstance(t, tuple)]
+        if all((records[p + "\x1fcount"] == dtype[p].shape[0]).all() for p in lists):
+            return ({p: (records[p], records[p + "\x1fcount"].astype(np.int64)) if p in lists else records[p]
+                     for p, _ in properties}, at + count * dtype.itemsize)
+    # record by record (lists of varying length)
+    columns = {p: ([], []) if isinstance(t, tuple) else [] for p, t in properties}
+    for r in range(count):
+        for p, t in properties:
+            if isinstance(t, tuple):
+                c, item = np.dtype(order + t[0]), np.dtype(order + t[1])
+                if at + c.itemsize > len(data):
+                    truncated()
+                n = int(np.frombuffer(data, c, 1, at)[0])
+                if name == "face" and p in _FACE_LISTS and item.kind in "iu" and n != 3:
+                    raise _not_triangle(shown, f"face {r}", n)  # (at once: a file of polygons is not read through)
+                at += c.itemsize
+                if at + n * item.itemsize > len(data):
+                    truncated()
+                columns[p][0].extend(np.frombuffer(data, item, n, at).tolist())
+                columns[p][1].append(n)
+                at += n * item.itemsize
+            else:
+                item = np.dtype(order + t)
+                if at + item.itemsize > len(data):
+                    truncated()
+                columns[p].append(np.frombuffer(data, item, 1, at)[0])
+                at += item.itemsize
+    return ({p: (np.asarray(v[0]), np.asarray(v[1], dtype=np.int64)) if isinstance(v, tuple) else np.asarray(v)
+             for p, v in columns.items()}, at)
 
 
 def _ply_ascii(f, shown, elements, order, size):
@@ -389,7 +488,7 @@ def _ply_ascii(f, shown, elements, order, size):
                 for pname, ptype in properties:
                     if isinstance(ptype, tuple):
                         n = int(tokens[at])
-                        values.append([int(t) for t in tokens[at + 1:at + 1 + n]])
+                        values.append([(int if ptype[1][0] in "iu" else float)(t) for t in tokens[at + 1:at + 1 + n]])
                         if len(values[-1]) != n:
                             raise IndexError
                         at += 1 + n
@@ -406,7 +505,8 @@ def _ply_ascii(f, shown, elements, order, size):
         if name == "vertex":
             points = np.array([[row[columns[a]] for a in "xyz"] for row in rows], dtype=np.float64).reshape(-1, 3)
         elif name == "face":
-            k = next(columns[n] for n in _FACE_LISTS if n in columns and isinstance(properties[columns[n]][1], tuple))
+            k = next(columns[n] for n in _FACE_LISTS if n in columns and isinstance(properties[columns[n]][1], tuple)
+                     and properties[columns[n]][1][1][0] in "iu")
             for r, row in enumerate(rows):
                 if len(row[k]) != 3:
                     raise _not_triangle(shown, f"face {r}", len(row[k]))

@@ -1019,6 +1019,74 @@ def test_read_surface_refuses_what_meshio_looped_on_misread_or_dropped(tmp_path)
     assert triangles.tolist() == [[0, 1, 2], [0, 1, 3]]
 
 
+def _tet_surface_files():
+    """name -> bytes of valid files of the tet (0,0,0) (1,0,0) (0,1,0) (0,0,1) that the first strict
+    readers refused (a review with meshio, trimesh, plyfile, numpy-stl and hand-made files)."""
+    points = [(0, 0, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1)]
+    faces = [(0, 2, 1), (0, 1, 3), (0, 3, 2), (1, 2, 3)]
+    header = ("ply\nformat {fmt} 1.0\n{comment}element vertex 4\nproperty float x\nproperty float y\nproperty float z\n"
+              "element face 4\nproperty list uchar int vertex_indices\n{extra}end_header\n")
+    body = "".join("%g %g %g\n" % p for p in points)
+    binary_points = np.array(points, "<f4").tobytes()
+    binary_faces = b"".join(bytes([3]) + np.array(f, "<i4").tobytes() for f in faces)
+    stl = "solid x\n" + "".join("facet normal 0 0 0\nouter loop\n" + "".join("vertex %g %g %g\n" % points[i] for i in f) +
+                                "endloop\nendfacet\n" for f in faces) + "endsolid x\n"
+    record = np.dtype([("n", "<f4", 3), ("c", "<f4", (3, 3)), ("a", "<u2")])
+    facets = np.zeros(4, record)
+    facets["c"] = np.array(points, "<f4")[np.array(faces)]
+    binary_stl = (b"\0" * 80) + (4).to_bytes(4, "little") + facets.tobytes()
+    obj = "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n"
+    ascii_faces = "".join("3 %d %d %d\n" % f for f in faces)
+    return {
+        "utf8-comment.ply": (header.format(fmt="ascii", comment="comment Erstellt von J\u00fcrgen\n", extra="") + body
+                             + ascii_faces).encode(),
+        "long-comment.ply": (header.format(fmt="ascii", comment="comment " + "x" * 5000 + "\n", extra="") + body
+                             + ascii_faces).encode(),
+        "texcoord.ply": (header.format(fmt="ascii", comment="", extra="property list uchar float texcoord\n") + body
+                         + "".join("3 %d %d %d 6 0 0 1 0 0 1\n" % f for f in faces)).encode(),
+        "texcoord-binary.ply": header.format(fmt="binary_little_endian", comment="", extra="property list uchar float texcoord\n").encode()
+        + binary_points + b"".join(bytes([3]) + np.array(f, "<i4").tobytes() + bytes([6]) + np.zeros(6, "<f4").tobytes() for f in faces),
+        "trailing-newline.ply": header.format(fmt="binary_little_endian", comment="", extra="").encode() + binary_points
+        + binary_faces + b"\n",
+        "other-lists.ply": header.format(fmt="binary_big_endian", comment="", extra="element range_grid 2\nproperty list uchar int index\n").encode()
+        + np.array(points, ">f4").tobytes() + b"".join(bytes([3]) + np.array(f, ">i4").tobytes() for f in faces)
+        + bytes([1]) + np.array([7], ">i4").tobytes() + bytes([0]),
+        "upper.stl": stl.upper().encode(),
+        "bom.stl": b"\xef\xbb\xbf" + stl.encode(),
+        "latin1-name.stl": stl.replace("solid x", "solid W\u00fcrfel").encode("latin-1"),
+        "nan-normals.stl": stl.replace("facet normal 0 0 0", "facet normal -nan(ind) 1.#QNAN0 0").encode(),
+        "no-endsolid.stl": stl.replace("endsolid x\n", "").encode(),
+        "padded.stl": binary_stl + b"\n\0",
+        "solid-header.stl": b"solid binary" + binary_stl[12:],
+        "cr.obj": obj.replace("\n", "\r").encode(),
+        "continued.obj": obj.replace("f 1 3 2", "f 1 \\\n3 2").encode(),
+        "latin1-comment.obj": ("# von J\u00fcrgen\n" + obj).encode("latin-1"),
+    }
+
+
+@pytest.mark.parametrize("name", sorted(_tet_surface_files()))
+def test_read_surface_reads_valid_files_the_first_strict_readers_refused(tmp_path, name):
+    path = tmp_path / name
+    path.write_bytes(_tet_surface_files()[name])
+    vertices, faces = read_surface(path)
+    assert len(vertices) == 4 and len(faces) == 4
+    assert viscera.enclosed_volume(vertices, faces) == pytest.approx(1 / 6)
+
+
+def test_read_surface_refuses_malformed_plys_in_one_line(tmp_path):
+    # each gave a traceback from the CLI or a message without the file's name
+    base = ("ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\n"
+            "element face 4\nproperty list uchar int vertex_indices\n")
+    for extra, problem in [("element face 1\nproperty int a\n", "declares element 'face' twice"),
+                           ("element vertex 1\nproperty int a\n", "declares element 'vertex' twice"),
+                           ("element material 2\n", "element 'material' has no properties")]:
+        path = tmp_path / "bad.ply"
+        path.write_text(base + extra + "end_header\n")
+        assert problem in surface_error(path)
+    path.write_text(base.replace("property float x", "property list uchar int x") + "end_header\n")
+    assert "its vertices' property x is a list, not a number" in surface_error(path)
+
+
 def test_read_surface_reads_the_shared_livers():
     meshes = DATA / "meshes"
     if not meshes.is_dir():
