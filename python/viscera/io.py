@@ -211,16 +211,10 @@ class _Lines:
 
     def next(self, inside: str) -> list[str]:
         """The tokens of the next non-blank line; failing at the end of the file, inside the section named."""
-        for line in self.f:
-            self.number += 1
-            try:
-                tokens = line.decode("ascii", self.errors).split()
-            except UnicodeDecodeError as error:
-                self.fail(f"binary data where text was expected at byte {self.offset + error.start}")
-            self.offset += len(line)
-            if tokens:
-                return tokens
-        self.fail(f"the file ends inside {inside}: it is truncated")
+        tokens = self.next_or_none()
+        if tokens is None:
+            self.fail(f"the file ends inside {inside}: it is truncated")
+        return tokens
 
     def next_or_none(self) -> list[str] | None:
         """The tokens of the next non-blank line, or None at the end of the file."""
@@ -423,16 +417,31 @@ def _gmsh_tag(lines: "_Lines", token: str, what: str) -> int:
     return int(token)
 
 
+def _add_node(lines: "_Lines", token: str, tags: set, first: int = 1, last: float = math.inf) -> None:
+    """A node tag, new and within [first, last], to tags."""
+    tag = _gmsh_tag(lines, token, "a node tag")
+    if tag in tags:
+        lines.fail(f"node {tag} is defined twice")
+    if not first <= tag <= last:
+        lines.fail(f"node tag {tag} outside the range [{first}, {last}] the $Nodes header declares")
+    tags.add(tag)
+
+
+def _header_41(lines: "_Lines", section: str, what: str) -> list[int]:
+    """The 4 numbers of an MSH 4.1 section's first line: blocks, entries, smallest and largest tag."""
+    header = lines.integers(lines.next(f"${section}"), f"the ${section} header (blocks, {what}, smallest and largest tag)")
+    if len(header) != 4:
+        lines.fail(f"the ${section} header is 'blocks {what} smallest_tag largest_tag'")
+    return header
+
+
 def _nodes_22(lines: "_Lines", tags: set) -> None:
     count = lines.count("$Nodes", "nodes")
     for done in range(count):
         tokens = _gmsh_line(lines, "Nodes", done, count, "nodes")
         if len(tokens) != 4:
             lines.fail(f"a node is 'tag x y z', got {_one_line(' '.join(tokens), 60)!r}")
-        tag = _gmsh_tag(lines, tokens[0], "a node tag")
-        if tag in tags:
-            lines.fail(f"node {tag} is defined twice")
-        tags.add(tag)
+        _add_node(lines, tokens[0], tags)
 
 
 def _elements_22(lines: "_Lines", tags: set) -> None:
@@ -458,9 +467,7 @@ def _check_refs(lines: "_Lines", element: int, nodes: list[int], tags: set) -> N
 
 
 def _nodes_41(lines: "_Lines", tags: set) -> None:
-    header = lines.integers(lines.next("$Nodes"), "the $Nodes header (blocks, nodes, smallest and largest tag)")
-    if len(header) != 4:
-        lines.fail("the $Nodes header is 'blocks nodes smallest_tag largest_tag'")
+    header = _header_41(lines, "Nodes", "nodes")
     total = 0
     for _ in range(header[0]):
         block = lines.integers(lines.next("$Nodes"), "a node block's header (dim, entity, parametric, nodes)")
@@ -471,12 +478,7 @@ def _nodes_41(lines: "_Lines", tags: set) -> None:
             tokens = _gmsh_line(lines, "Nodes", done, count, "nodes of its block")
             if len(tokens) != 1:
                 lines.fail(f"expected one node tag, got {_one_line(' '.join(tokens), 60)!r}")
-            tag = _gmsh_tag(lines, tokens[0], "a node tag")
-            if tag in tags:
-                lines.fail(f"node {tag} is defined twice")
-            if not header[2] <= tag <= header[3]:
-                lines.fail(f"node tag {tag} outside the range [{header[2]}, {header[3]}] the $Nodes header declares")
-            tags.add(tag)
+            _add_node(lines, tokens[0], tags, header[2], header[3])
         width = 3 + (block[0] if block[2] else 0)
         for done in range(count):
             if len(_gmsh_line(lines, "Nodes", done, count, "coordinates of its block")) != width:
@@ -487,9 +489,7 @@ def _nodes_41(lines: "_Lines", tags: set) -> None:
 
 
 def _elements_41(lines: "_Lines", tags: set) -> None:
-    header = lines.integers(lines.next("$Elements"), "the $Elements header (blocks, elements, smallest and largest tag)")
-    if len(header) != 4:
-        lines.fail("the $Elements header is 'blocks elements smallest_tag largest_tag'")
+    header = _header_41(lines, "Elements", "elements")
     total = 0
     for _ in range(header[0]):
         block = lines.integers(lines.next("$Elements"), "an element block's header (dim, entity, type, elements)")

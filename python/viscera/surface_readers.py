@@ -420,14 +420,18 @@ def _ply_lists(data: bytes, at: int, shown: str, name: str, count: int, properti
         raise ValueError(f"{shown}: truncated: element {name!r} declares {count} records of at least {least} bytes, "
                          f"but only {len(data) - at} bytes follow")
 
+    def list_length(p, t, offset: int) -> tuple[np.dtype, np.dtype, int]:
+        """A list's count and item types, and the count at data[offset]."""
+        c, item = np.dtype(order + t[0]), np.dtype(order + t[1])
+        if offset + c.itemsize > len(data):
+            truncated()
+        return c, item, int(np.frombuffer(data, c, 1, offset)[0])
+
     # the first record's list lengths make a fixed layout
     fields, offset = [], at
     for p, t in properties:
         if isinstance(t, tuple):
-            c, item = np.dtype(order + t[0]), np.dtype(order + t[1])
-            if offset + c.itemsize > len(data):
-                truncated()
-            n = int(np.frombuffer(data, c, 1, offset)[0])
+            c, item, n = list_length(p, t, offset)
             fields += [(p + "\x1fcount", c), (p, item, (n,))]
             offset += c.itemsize + n * item.itemsize
         else:
@@ -445,10 +449,7 @@ def _ply_lists(data: bytes, at: int, shown: str, name: str, count: int, properti
     for r in range(count):
         for p, t in properties:
             if isinstance(t, tuple):
-                c, item = np.dtype(order + t[0]), np.dtype(order + t[1])
-                if at + c.itemsize > len(data):
-                    truncated()
-                n = int(np.frombuffer(data, c, 1, at)[0])
+                c, item, n = list_length(p, t, at)
                 if name == "face" and p in _FACE_LISTS and item.kind in "iu" and n != 3:
                     raise _not_triangle(shown, f"face {r}", n)  # (at once: a file of polygons is not read through)
                 at += c.itemsize

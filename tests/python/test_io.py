@@ -449,22 +449,6 @@ def test_a_binary_gmsh_22_element_on_node_0_is_refused(tmp_path):
     assert read_mesh(path).tets.shape == (1, 4)
 
 
-ASCII_VTU = """<?xml version="1.0"?>
-<VTKFile type="UnstructuredGrid" version="0.1" byte_order="LittleEndian">
-  <UnstructuredGrid>
-    <Piece NumberOfPoints="5" NumberOfCells="2">
-      <Points>
-        <DataArray type="Float64" NumberOfComponents="3" format="ascii">0 0 0  1 0 0  0 1 0  0 0 1  0 0 -1</DataArray>
-      </Points>
-      <Cells>
-        <DataArray type="Int64" Name="connectivity" format="ascii">0 1 2 3 0 2 1 4</DataArray>
-        <DataArray type="Int64" Name="offsets" format="ascii">4 8</DataArray>
-        <DataArray type="UInt8" Name="types" format="ascii">10 10</DataArray>
-      </Cells>
-    </Piece>
-  </UnstructuredGrid>
-</VTKFile>
-"""
 
 
 @pytest.mark.parametrize("old, new, problem", [
@@ -478,7 +462,7 @@ ASCII_VTU = """<?xml version="1.0"?>
     ('format="ascii">10 10<', 'format="ascii">10 266<', "DataArray 'types' holds '266', which its type UInt8 cannot hold"),
 ])
 def test_vtu_arrays_meshio_misread_are_refused(tmp_path, old, new, problem):
-    text = ASCII_VTU.replace('type="Int64" Name="connectivity"', 'type="UInt8" Name="connectivity"') if problem else ASCII_VTU
+    text = VTU_ASCII.replace('type="Int64" Name="connectivity"', 'type="UInt8" Name="connectivity"') if problem else VTU_ASCII
     assert old in text
     path = tmp_path / "mesh.vtu"
     path.write_text(text.replace(old, new, 1))
@@ -507,7 +491,7 @@ def test_legacy_vtk_counts_must_agree(tmp_path, box):
 def test_meshio_read_outside_read_mesh_is_as_meshio_makes_it(tmp_path):
     # the checks of read_mesh's VTU arrays act only inside read_mesh
     path = tmp_path / "mesh.vtu"
-    path.write_text(ASCII_VTU.replace('type="Int64" Name="connectivity" format="ascii">0 1 2 3 0 2 1 4',
+    path.write_text(VTU_ASCII.replace('type="Int64" Name="connectivity" format="ascii">0 1 2 3 0 2 1 4',
                                       'type="UInt8" Name="connectivity" format="ascii">0 1 2 3 0 2 1 260'))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
