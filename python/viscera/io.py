@@ -340,13 +340,17 @@ def _check_node_tags(path: Path) -> None:
                     version, mode, size = f.readline().split()[:3]
                     binary, size = mode == b"1", int(size)
                 elif line.strip() == b"$Nodes" and version:
-                    n, largest = _node_tags(f, version, binary, size)
+                    n, largest, tags = _node_tags(f, version, binary, size)
+                    if largest > max(64 * n, 1 << 24):
+                        break  # (refused below, for its tags)
                 elif line.strip() == b"$Elements" and version and binary:
                     start = f.tell()
                     _check_element_count(f, version, size)
+                    f.seek(start)
                     if version.startswith(b"2"):
-                        f.seek(start)
                         _check_binary_references(f, n)
+                    elif version.startswith(b"4.1"):
+                        _check_binary_references_41(f, size, tags)
                     break
     except _Corrupt as error:
         raise ValueError(f"{_shown(path)}: {error}; the file is probably corrupt or truncated") from None
@@ -594,12 +598,45 @@ def _check_binary_references(f, n: int) -> None:
         done += int(header[1])
 
 
+def _check_binary_references_41(f, size: int, tags: np.ndarray) -> None:
+    """Raises _Corrupt when an element of a binary MSH 4.1 $Elements section, whose first line f is at,
+    refers to a node that no node block defines: meshio took node 0 for the last one. Blocks of
+    elements: a header (dimension, entity, type: int32; count: size_t), then each element's tag and
+    nodes (size_t)."""
+    unsigned = np.dtype(f"<u{size}")
+    header = np.frombuffer(f.read(4 * size), unsigned)
+    if len(header) < 4:
+        return
+    defined = np.sort(tags)
+    for _ in range(int(header[0])):
+        block = f.read(12 + size)
+        if len(block) < 12 + size:
+            return
+        kind, count = int(np.frombuffer(block, "<i4", 3)[2]), int(np.frombuffer(block, unsigned, 1, 12)[0])
+        if kind not in _GMSH_NODES:
+            return  # (meshio says what it does not know)
+        width = 1 + _GMSH_NODES[kind][1]
+        data = np.frombuffer(f.read(size * width * count), unsigned)
+        if len(data) < width * count:
+            return
+        refs = data.reshape(-1, width)[:, 1:]
+        found = np.searchsorted(defined, refs)
+        bad = np.flatnonzero(((found >= len(defined)) | (defined[np.minimum(found, len(defined) - 1)] != refs)).any(axis=1)) \
+            if len(defined) else np.arange(len(refs))
+        if len(bad):
+            row = refs[bad[0]]
+            missing = row[~np.isin(row, defined)][0]
+            raise _Corrupt(f"element {int(data.reshape(-1, width)[bad[0], 0])} refers to node {int(missing)}, which no "
+                           f"node block defines")
+
+
 class _Corrupt(Exception):
     """A binary count that the rest of the file cannot hold, or a reference to no node."""
 
 
-def _node_tags(f, version: bytes, binary: bool, size: int) -> tuple[int, int]:
-    """(number, largest) of the node tags of the $Nodes section whose first line f is at.
+def _node_tags(f, version: bytes, binary: bool, size: int) -> tuple[int, int, np.ndarray | None]:
+    """(number, largest, the tags themselves in a binary 4.1 file, else None) of the node tags of the
+    $Nodes section whose first line f is at.
     Raises _Corrupt for a binary block that declares more than the rest of the file holds (meshio
     would allocate for the count it declares)."""
     end = os.fstat(f.fileno()).st_size
@@ -622,7 +659,7 @@ def _node_tags(f, version: bytes, binary: bool, size: int) -> tuple[int, int]:
         n = int(f.readline())
         if binary and n * 28 > end - f.tell():
             raise _Corrupt(f"$Nodes declares {n} nodes of 28 bytes, but only {end - f.tell()} bytes follow")
-        return n, (n if binary else int(np.max(first_numbers(n), initial=0)))
+        return n, (n if binary else int(np.max(first_numbers(n), initial=0))), None
 
     # MSH 4: blocks of nodes; 4.0 has a "tag x y z" per node, 4.1 all the block's tags, then its coordinates
     legacy = version.startswith(b"4.0")
@@ -636,7 +673,7 @@ def _node_tags(f, version: bytes, binary: bool, size: int) -> tuple[int, int]:
             raise _Corrupt(f"$Nodes declares {declared} nodes of {per_node} bytes, but only {end - f.tell()} bytes follow")
     else:
         blocks = int(f.readline().split()[0])
-    n, largest = 0, 0
+    n, largest, every = 0, 0, []
     for _ in range(blocks):
         if binary:
             read(np.int32, 3)
@@ -644,13 +681,14 @@ def _node_tags(f, version: bytes, binary: bool, size: int) -> tuple[int, int]:
             tags = read([("tag", np.int32), ("x", np.float64, 3)], count)["tag"] if legacy else read(unsigned, count)
             if not legacy:
                 f.seek(24 * count, os.SEEK_CUR)
+                every.append(tags)
         else:
             count = int(f.readline().split()[3])
             tags = first_numbers(count)
             if not legacy:
                 first_numbers(count)
         n, largest = n + count, max(largest, int(np.max(tags, initial=0)))
-    return n, largest
+    return n, largest, (np.concatenate(every) if every else np.zeros(0, unsigned)) if binary and not legacy else None
 
 
 def _byte_offset(path: Path, error: UnicodeDecodeError) -> str:

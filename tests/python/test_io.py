@@ -425,6 +425,20 @@ def test_gmsh_ascii_files_meshio_misread_are_refused_naming_the_line(tmp_path, v
     assert problem in read_error(path)
 
 
+def test_a_binary_gmsh_41_element_on_an_undefined_node_is_refused(tmp_path):
+    # meshio took node 0 for the last node (here the mixed orientation it made was the only sign)
+    path = tmp_path / "binary.msh"
+    points = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1]], float)
+    meshio.write(path, meshio.Mesh(points, [("tetra", np.array([[0, 1, 2, 3], [1, 2, 3, 4]]))]), file_format="gmsh", binary=True)
+    assert read_mesh(path).tets.shape == (2, 4)
+    data = bytearray(path.read_bytes())
+    first = data.index(b"$Elements\n") + len(b"$Elements\n") + 4 * 8 + 3 * 4 + 8 + 8  # (headers, the element's tag)
+    assert struct.unpack_from("<Q", data, first)[0] == 1
+    data[first:first + 8] = struct.pack("<Q", 0)
+    path.write_bytes(bytes(data))
+    assert "element 1 refers to node 0, which no node block defines" in read_error(path)
+
+
 def test_gmsh_ascii_names_in_utf8_and_types_of_higher_order_read(tmp_path):
     # the line check refused a physical group named in UTF-8 as binary data, and an element of a type
     # it had no size for (triangle10, a cubic mesh's boundary) as malformed
