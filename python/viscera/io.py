@@ -57,6 +57,7 @@ import numpy as np
 
 import viscera
 from viscera import surface_readers
+from viscera._text import one_line as _one_line
 
 # extension -> meshio format name used for writing
 WRITE_FORMATS = {".vtu": "vtu", ".msh": "gmsh22", ".mesh": "medit"}
@@ -91,13 +92,6 @@ VALUE_ERRORS = (
     ("could not convert", "a number was expected but something else was found"),
     ("could not be read to its end", "the file is truncated, or a list of numbers holds something that is not a number"),
 )
-
-
-def _one_line(text: str, limit: int = 200) -> str:
-    """text on one printable line of at most limit characters (whitespace runs become one space)."""
-    text = " ".join(str(text).split())
-    text = "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _shown(path: Path) -> str:
@@ -470,13 +464,26 @@ def _check_refs(lines: "_Lines", element: int, nodes: list[int], tags: set) -> N
             lines.fail(f"element {element} refers to node {node}, which the $Nodes before it do not define")
 
 
-def _nodes_41(lines: "_Lines", tags: set) -> None:
-    header = _header_41(lines, "Nodes", "nodes")
+def _blocks_41(lines: "_Lines", section: str, what: str, fields: str):
+    """(the section's header, a block's header) for each block of an MSH 4.1 section, whose block
+    headers are 4 integers (fields) ending in the block's count; then the counts must add up to the
+    header's."""
+    header = _header_41(lines, section, what)
     total = 0
     for _ in range(header[0]):
-        block = lines.integers(lines.next("$Nodes"), "a node block's header (dim, entity, parametric, nodes)")
-        if len(block) != 4 or block[2] not in (0, 1):
-            lines.fail("a node block's header is 'dim entity parametric nodes'")
+        block = lines.integers(lines.next(f"${section}"), f"a block's header ({fields})")
+        if len(block) != 4 or block[3] < 0:
+            lines.fail(f"a block's header in ${section} is '{fields}'")
+        yield header, block
+        total += block[3]
+    if total != header[1]:
+        lines.fail(f"the ${section} header declares {header[1]} {what}, its blocks hold {total}")
+
+
+def _nodes_41(lines: "_Lines", tags: set) -> None:
+    for header, block in _blocks_41(lines, "Nodes", "nodes", "dim entity parametric nodes"):
+        if block[2] not in (0, 1):
+            lines.fail("a node block's header is 'dim entity parametric nodes', parametric 0 or 1")
         count = block[3]
         for done in range(count):
             tokens = _gmsh_line(lines, "Nodes", done, count, "nodes of its block")
@@ -487,18 +494,10 @@ def _nodes_41(lines: "_Lines", tags: set) -> None:
         for done in range(count):
             if len(_gmsh_line(lines, "Nodes", done, count, "coordinates of its block")) != width:
                 lines.fail(f"a node's coordinates are {width} numbers in this block")
-        total += count
-    if total != header[1]:
-        lines.fail(f"the $Nodes header declares {header[1]} nodes, its blocks hold {total}")
 
 
 def _elements_41(lines: "_Lines", tags: set) -> None:
-    header = _header_41(lines, "Elements", "elements")
-    total = 0
-    for _ in range(header[0]):
-        block = lines.integers(lines.next("$Elements"), "an element block's header (dim, entity, type, elements)")
-        if len(block) != 4 or block[3] < 0:
-            lines.fail("an element block's header is 'dim entity type elements'")
+    for _, block in _blocks_41(lines, "Elements", "elements", "dim entity type elements"):
         kind, nodes = _GMSH_NODES.get(block[2], (None, None))  # (a type meshio does not know: read past)
         for done in range(block[3]):
             numbers = lines.integers(_gmsh_line(lines, "Elements", done, block[3], "elements of its block"),
@@ -508,9 +507,6 @@ def _elements_41(lines: "_Lines", tags: set) -> None:
             if len(numbers) != 1 + nodes:
                 lines.fail(f"a {kind} is its tag and {nodes} node tags, got {len(numbers)} numbers")
             _check_refs(lines, numbers[0], numbers[1:], tags)
-        total += block[3]
-    if total != header[1]:
-        lines.fail(f"the $Elements header declares {header[1]} elements, its blocks hold {total}")
 
 
 def _check_vtk_cell_count(path: Path, read: int) -> None:
@@ -582,19 +578,16 @@ def _check_binary_references(f, n: int) -> None:
     declared, done = int(f.readline()), 0
     while done < declared:
         header = np.frombuffer(f.read(12), "<i4")
-        if len(header) < 3 or header[0] not in GMSH_TYPES or header[1] <= 0 or header[2] < 0:
-            return  # (malformed: meshio says what is wrong)
-        nodes = GMSH_TYPES[int(header[0])][1]
+        if len(header) < 3 or header[0] not in _GMSH_NODES or header[1] <= 0 or header[2] < 0:
+            return  # (malformed, or a type meshio does not know: it says what is wrong)
+        nodes = _GMSH_NODES[int(header[0])][1]
         width = 1 + int(header[2]) + nodes
         data = np.frombuffer(f.read(4 * width * int(header[1])), "<i4")
         if len(data) < width * int(header[1]):
             return
-        refs = data.reshape(-1, width)[:, width - nodes:]
-        bad = np.flatnonzero(((refs < 1) | (refs > n)).any(axis=1))
-        if len(bad):
-            element = data.reshape(-1, width)[bad[0]]
-            raise _Corrupt(f"element {int(element[0])} refers to node "
-                             f"{int(refs[bad[0]][(refs[bad[0]] < 1) | (refs[bad[0]] > n)][0])}, but the nodes are 1..{n}")
+        rows = data.reshape(-1, width)
+        refs = rows[:, width - nodes:]
+        _refuse_undefined(rows[:, 0], refs, (refs >= 1) & (refs <= n), f"but the nodes are 1..{n}")
         done += int(header[1])
 
 
@@ -607,7 +600,6 @@ def _check_binary_references_41(f, size: int, tags: np.ndarray) -> None:
     header = np.frombuffer(f.read(4 * size), unsigned)
     if len(header) < 4:
         return
-    defined = np.sort(tags)
     for _ in range(int(header[0])):
         block = f.read(12 + size)
         if len(block) < 12 + size:
@@ -619,15 +611,17 @@ def _check_binary_references_41(f, size: int, tags: np.ndarray) -> None:
         data = np.frombuffer(f.read(size * width * count), unsigned)
         if len(data) < width * count:
             return
-        refs = data.reshape(-1, width)[:, 1:]
-        found = np.searchsorted(defined, refs)
-        bad = np.flatnonzero(((found >= len(defined)) | (defined[np.minimum(found, len(defined) - 1)] != refs)).any(axis=1)) \
-            if len(defined) else np.arange(len(refs))
-        if len(bad):
-            row = refs[bad[0]]
-            missing = row[~np.isin(row, defined)][0]
-            raise _Corrupt(f"element {int(data.reshape(-1, width)[bad[0], 0])} refers to node {int(missing)}, which no "
-                           f"node block defines")
+        rows = data.reshape(-1, width)
+        _refuse_undefined(rows[:, 0], rows[:, 1:], np.isin(rows[:, 1:], tags), "which no node block defines")
+
+
+def _refuse_undefined(elements: np.ndarray, nodes: np.ndarray, defined: np.ndarray, which: str) -> None:
+    """Raises _Corrupt naming the first element (tags `elements`, node tags `nodes` a row each)
+    whose nodes are not all `defined` (a mask like nodes), and that node, which `which`."""
+    bad = np.flatnonzero(~defined.all(axis=1))
+    if len(bad):
+        row = bad[0]
+        raise _Corrupt(f"element {int(elements[row])} refers to node {int(nodes[row][~defined[row]][0])}, {which}")
 
 
 class _Corrupt(Exception):
@@ -1089,9 +1083,6 @@ def write_mesh(
     if not finite.all():
         v = int(np.flatnonzero(~finite)[0])
         refuse(f"vertex {v} has a non-finite coordinate {tuple(vertices[v].tolist())}")
-    if tets.min() < 0 or tets.max() >= len(vertices):
-        t = int(np.flatnonzero(((tets < 0) | (tets >= len(vertices))).any(axis=1))[0])
-        refuse(f"tet {t} refers to vertex {tets[t].tolist()}, but the mesh has {len(vertices)}")
 
     # check the data against the mesh and the format
     point_data = {name: np.asarray(value) for name, value in (point_data or {}).items()}

@@ -20,10 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-
-def _one_line(text: str, limit: int) -> str:
-    text = " ".join(text.split())
-    return text if len(text) <= limit else text[: limit - 3] + "..."
+from viscera._text import one_line as _one_line
 
 
 # bytes that text does not hold (tab, line feed and carriage return aside)
