@@ -121,7 +121,8 @@ _OFF_COLOUR_VALUES = (0, 1, 3, 4)
 
 def read_off(path: Path, shown: str) -> tuple[np.ndarray, np.ndarray]:
     """``OFF`` (or ``COFF``: vertices with a colour), a counts line ``#V #F [#E]`` (it may follow the
-    keyword on its line), #V vertex lines ``x y z`` (``x y z r g b [a]`` in COFF), #F face lines
+    keyword on its line), 3 #V vertex coordinates, any number on a line (a COFF vertex ``x y z r g b [a]``
+    on a line of its own), #F face lines
     ``3 i j k`` with 0-based indices and an optional colour (1, 3 or 4 values); comments after ``#``.
     The other variants (normals, texture coordinates, 4-D, homogeneous, another dimension) are refused
     by name, as are a count that disagrees with the lines and lines after the last face."""
@@ -148,17 +149,28 @@ def read_off(path: Path, shown: str) -> tuple[np.ndarray, np.ndarray]:
     nv, nf = (_index(t, shown, number, "a count") for t in counts[:2])
     if nv < 0 or nf < 0:
         raise ValueError(f"{shown}: line {number}: negative counts {nv} vertices, {nf} faces")
-    width = (3,) if keyword == "OFF" else (6, 7)  # COFF: x y z r g b [a]
     coordinates, corners = array("d"), array("q")
-    for v in range(nv):
-        found = next(lines, None)
-        if found is None:
-            raise ValueError(f"{shown}: truncated: it ends after {v} of the {nv} vertices its counts line declares")
-        number, tokens = found
-        if len(tokens) not in width:
-            raise ValueError(f"{shown}: line {number}: vertex {v} has {len(tokens)} numbers; "
-                             f"{'an OFF' if keyword == 'OFF' else 'a COFF'} vertex has {' or '.join(map(str, width))}")
-        coordinates.extend(_number(t, shown, number, "a coordinate") for t in tokens[:3])
+    if keyword == "OFF":  # the spec's "3 x #V numbers": a line may hold several vertices, or part of one
+        wanted = 3 * nv
+        while len(coordinates) < wanted:
+            found = next(lines, None)
+            if found is None:
+                raise ValueError(f"{shown}: truncated: it ends after {len(coordinates) // 3} of the {nv} vertices "
+                                 f"its counts line declares")
+            number, tokens = found
+            if len(coordinates) + len(tokens) > wanted:
+                raise ValueError(f"{shown}: line {number}: {len(coordinates) + len(tokens) - wanted} numbers past the "
+                                 f"{nv} vertices' {wanted} coordinates (a face begins on a line of its own)")
+            coordinates.extend(_number(t, shown, number, "a coordinate") for t in tokens)
+    else:  # COFF: a vertex line x y z r g b [a] (its alpha is optional, so lines count)
+        for v in range(nv):
+            found = next(lines, None)
+            if found is None:
+                raise ValueError(f"{shown}: truncated: it ends after {v} of the {nv} vertices its counts line declares")
+            number, tokens = found
+            if len(tokens) not in (6, 7):
+                raise ValueError(f"{shown}: line {number}: vertex {v} has {len(tokens)} numbers; a COFF vertex has 6 or 7")
+            coordinates.extend(_number(t, shown, number, "a coordinate") for t in tokens[:3])
     for f in range(nf):
         found = next(lines, None)
         if found is None:

@@ -972,6 +972,11 @@ def test_read_surface_errors(tmp_path):
     off = obj("quad.off", "OFF\n4 1 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n4 0 1 2 3\n")
     assert "line 7: a face of 4 vertices; read_surface wants triangles only" in surface_error(off)
     assert "truncated" in surface_error(obj("broken.off", "OFF\n4 1\n0 0 0\n"))
+    assert "ends after 1 of the 4 vertices" in surface_error(obj("broken.off", "OFF\n4 1\n0 0 0 1 0\n"))
+    assert "line 3: 4 numbers past the 4 vertices' 12 coordinates" in surface_error(
+        obj("joined.off", "OFF\n4 1\n0 0 0 1 0 0 0 1 0 0 0 1 3 0 1 2\n"))
+    assert "line 3: vertex 0 has 3 numbers; a COFF vertex has 6 or 7" in surface_error(
+        obj("colourless.off", "COFF\n4 1\n0 0 0\n"))
     with pytest.raises(FileNotFoundError, match="no such file"):
         read_surface(tmp_path / "missing.stl")
 
@@ -1056,6 +1061,8 @@ def _tet_surface_files():
         "no-endsolid.stl": stl.replace("endsolid x\n", "").encode(),
         "padded.stl": binary_stl + b"\n\0",
         "solid-header.stl": b"solid binary" + binary_stl[12:],
+        # OFF's vertices are 3 #V numbers, however the lines are broken (the Geomview spec)
+        "stream.off": ("OFF\n4 4 6\n0 0 0 1 0 0\n0 1\n0 0 0 1\n" + ascii_faces).encode(),
         "cr.obj": obj.replace("\n", "\r").encode(),
         "continued.obj": obj.replace("f 1 3 2", "f 1 \\\n3 2").encode(),
         "latin1-comment.obj": ("# von J\u00fcrgen\n" + obj).encode("latin-1"),
