@@ -328,3 +328,19 @@ def make_model(mesh: TetMesh, options: ModelOptions | None = None, *, fixed=None
 
 from .multires import Multiresolution  # noqa: E402  (uses the names above)
 from .interaction import Interaction, ToolRefinement, run_contact_loop  # noqa: E402
+
+# submodules imported on first use (``vs.io.read_mesh`` after ``import viscera as vs``), as scipy's are:
+# viscera.io imports meshio, the study and the scenario matplotlib, which the core does not need
+_SUBMODULES = ("io", "study", "scenario", "shapes", "plots")
+
+
+def __getattr__(name):
+    if name in _SUBMODULES:
+        import importlib
+
+        return importlib.import_module(f"{__name__}.{name}")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_SUBMODULES))

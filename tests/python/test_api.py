@@ -358,3 +358,23 @@ def test_views_are_buffers_and_array_likes():
     assert view.shape == (model.n_vertices, 3) and view.dtype == np.float64 and len(view) == model.n_vertices
     assert (view - model.rest_positions).max() == 0.0
     assert isinstance(np.asarray(view), np.ndarray)
+
+
+def test_submodules_are_reached_from_the_package_without_importing_them_first():
+    # `import viscera as vs; vs.io.read_surface(...)` (as the README writes it) raised AttributeError
+    result = run_python("""
+        import sys
+        import viscera as vs
+        assert "viscera.io" not in sys.modules  # (meshio: imported on first use only)
+        assert callable(vs.io.read_surface) and callable(vs.io.write_mesh)
+        assert vs.study.__name__ == "viscera.study" and vs.scenario.__name__ == "viscera.scenario"
+        assert {"io", "study", "scenario"} <= set(dir(vs))
+        try:
+            vs.no_such_name
+        except AttributeError as e:
+            assert "no_such_name" in str(e)
+        else:
+            raise AssertionError("no AttributeError")
+        print("ok")
+    """)
+    assert result.returncode == 0 and result.stdout.strip() == "ok", result.stderr
