@@ -791,6 +791,46 @@ def _strict_vtu() -> None:
 _strict_vtu()
 
 
+class _CheckedNumpy:
+    """numpy, as meshio's legacy VTK readers see it inside read_mesh: an ASCII integer array that
+    np.fromfile read is read again as float64 and compared, since np.fromfile wraps a value past its
+    type's range in silence (4294967300 as a tet's node in int32 is node 4: an adversarial review)."""
+
+    def __getattr__(self, name):
+        return getattr(np, name)
+
+    @staticmethod
+    def fromfile(file, dtype=float, count=-1, sep="", **kwargs):
+        checked = getattr(_STRICT, "on", False) and sep and np.dtype(dtype).kind in "iu" and hasattr(file, "seek")
+        start = file.tell() if checked else 0
+        data = np.fromfile(file, dtype=dtype, count=count, sep=sep, **kwargs)
+        if checked and len(data):
+            end = file.tell()
+            file.seek(start)
+            exact = np.fromfile(file, dtype=np.float64, count=len(data), sep=sep)
+            file.seek(end)
+            wrong = np.flatnonzero(data.astype(np.float64) != exact[:len(data)]) if len(exact) >= len(data) else [0]
+            if len(wrong):
+                value = float(exact[int(wrong[0])]) if len(exact) > int(wrong[0]) else math.nan
+                shown = str(int(value)) if value.is_integer() else repr(value)
+                raise _Misread(f"it holds {shown} where an integer of type {np.dtype(dtype).name} is expected "
+                               f"(meshio would read {data[int(wrong[0])]})")
+        return data
+
+
+def _strict_vtk() -> None:
+    try:
+        from meshio.vtk import _vtk_42, _vtk_51
+    except ImportError:  # pragma: no cover (another meshio)
+        return
+    for module in (_vtk_42, _vtk_51):
+        if getattr(module, "np", None) is np:
+            module.np = _CheckedNumpy()
+
+
+_strict_vtk()
+
+
 class _EndGuard(io.BufferedReader):
     """A binary file that raises EOFError when read again at its end, where meshio's ANSYS reader
     would loop forever (looking for a closing bracket, a line of data)."""

@@ -502,6 +502,37 @@ def test_legacy_vtk_counts_must_agree(tmp_path, box):
                 in read_error(path))
 
 
+LEGACY_VTK = {  # two tets, as meshio writes the formats 4.2 and 5.1 (ASCII), with an integer point array
+    "4.2": "CELLS 2 10\n4 0 1 2 3\n4 1 2 3 4\n",
+    "5.1": "CELLS 3 8\nOFFSETS vtktypeint64\n0 4 8\nCONNECTIVITY vtktypeint64\n0 1 2 3\n1 2 3 4\n",
+}
+
+
+def legacy_vtk(version: str) -> str:
+    return (f"# vtk DataFile Version {version}\ntwo tets\nASCII\nDATASET UNSTRUCTURED_GRID\nPOINTS 5 double\n"
+            "0 0 0\n1 0 0\n0 1 0\n0 0 1\n1 1 1\n" + LEGACY_VTK[version] + "CELL_TYPES 2\n10\n10\n"
+            "POINT_DATA 5\nSCALARS region int 1\nLOOKUP_TABLE default\n0 1 2 3 4\n")
+
+
+def test_a_legacy_vtk_integer_meshio_would_wrap_or_truncate_is_refused(tmp_path):
+    # np.fromfile, which meshio's legacy readers use, wraps an ASCII integer past its type in silence:
+    # 4294967300 as a node of an int32 connectivity was node 4 (a valid mesh of the wrong tets)
+    path = tmp_path / "mesh.vtk"
+    for version, integer in (("4.2", "int32"), ("5.1", "int64")):
+        text = legacy_vtk(version)
+        path.write_text(text)
+        assert read_mesh(path).tets.shape == (2, 4)
+        path.write_text(text.replace("1 2 3 4\n", "1 2 3 4.5\n"))
+        assert f"it holds 4.5 where an integer of type {integer} is expected (meshio would read 4)" in read_error(path)
+    path.write_text(legacy_vtk("4.2").replace("0 1 2 3 4\n", "0 1 2 3 4294967300\n"))  # the point array's (int32)
+    assert "it holds 4294967300 where an integer of type int32 is expected" in read_error(path)
+    path.write_text(legacy_vtk("4.2").replace("1 2 3 4\n", "1 2 3 4294967300\n"))
+    assert "it holds 4294967300 where an integer of type int32 is expected (meshio would read 4)" in read_error(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert meshio.read(path).cells[0].data[1].tolist() == [1, 2, 3, 4]  # (outside read_mesh: as meshio reads it)
+
+
 def test_meshio_read_outside_read_mesh_is_as_meshio_makes_it(tmp_path):
     # the checks of read_mesh's VTU arrays act only inside read_mesh
     path = tmp_path / "mesh.vtu"
