@@ -7,12 +7,24 @@
 #include <limits>
 #include <mutex>
 #include <shared_mutex>
+#include <sstream>
 #include <stdexcept>
 
 #include "../core/stepping.hpp"
 #include "viscera/collide.hpp"
 
 namespace viscera {
+
+namespace {
+
+double rest_extent(const Model& model) {
+  Eigen::AlignedBox3d box;
+  for (std::size_t k = 0; k + 2 < model.rest_positions.size(); k += 3)
+    box.extend(Eigen::Vector3d(model.rest_positions[k], model.rest_positions[k + 1], model.rest_positions[k + 2]));
+  return box.isEmpty() ? 0.0 : box.diagonal().norm();
+}
+
+}  // namespace
 
 Interaction::Interaction(const Model& model, State& state, Tool tool, const ContactOptions& contact_options)
     : options_(contact_options), model_(model), state_(state), tool_(std::move(tool)) {
@@ -23,6 +35,7 @@ Interaction::Interaction(const Model& model, State& state, Tool tool, const Cont
   detail::check_state(model, state);
   tree_ = SurfaceTree(model, state);
   topology_ = model.topology_id;
+  rest_extent_ = rest_extent(model);
   reserve();
 }
 
@@ -36,6 +49,7 @@ Interaction::Interaction(const Model& model, State& state, Tool tool, std::span<
   detail::check_state(model, state);
   tree_ = SurfaceTree(model, state, faces);
   topology_ = model.topology_id;
+  rest_extent_ = rest_extent(model);
   reserve();
 }
 
@@ -138,9 +152,16 @@ StepInfo Interaction::relax(const StepOptions& step_options) {
   // when the mesh changed (its new vertices may have been relaxed after the tree took them)
   if (changed_) refit_unlocked();
   double fastest = 0.0;
+  std::size_t fastest_at = 0;
   const double* v = state_.velocities.data();
-  for (std::size_t k = 0; k < state_.velocities.size(); k += 3)
-    fastest = std::max(fastest, v[k] * v[k] + v[k + 1] * v[k + 1] + v[k + 2] * v[k + 2]);
+  for (std::size_t k = 0; k < state_.velocities.size(); k += 3) {
+    const double speed = v[k] * v[k] + v[k + 1] * v[k + 1] + v[k + 2] * v[k + 2];
+    if (speed > fastest) fastest = speed, fastest_at = k / 3;
+  }
+  // a vertex that crossed more than the whole body in one step: the run has gone unstable (its
+  // values may still be finite, but the collision's products of them overflow)
+  if (!(info.dt * std::sqrt(fastest) <= rest_extent_)) [[unlikely]]
+    diverged_unlocked(static_cast<int>(fastest_at), info.dt * std::sqrt(fastest), step_options);
   const double moved = info.dt * std::sqrt(fastest) * (1 + 1e-9) + 1e-12 * tree_.bounds().diagonal().norm();
   slack_ += moved;
   // how deep a face can have been pierced since the last response: the tool's corners' and the
@@ -158,6 +179,17 @@ StepInfo Interaction::relax(const StepOptions& step_options) {
   // the corrections moved vertices too (by at most the deepest penetration, plus rounding)
   slack_ += contact_.max_depth * (1 + 1e-9);
   return info;
+}
+
+void Interaction::diverged_unlocked(int vertex, double moved, const StepOptions& step_options) const {
+  const double* x = state_.positions.data() + 3 * static_cast<std::size_t>(vertex);
+  const double* v = state_.velocities.data() + 3 * static_cast<std::size_t>(vertex);
+  std::ostringstream s;
+  s << "the step to t = " << state_.time << " s diverged at vertex " << vertex << ": it moved " << moved
+    << " m in the step, more than the tissue's rest extent " << rest_extent_ << " m (position (" << x[0] << ", " << x[1]
+    << ", " << x[2] << ") m, velocity (" << v[0] << ", " << v[1] << ", " << v[2] << ") m/s); the stable step is "
+    << detail::stable_dt_unlocked(model_, step_options.integrator) << " s; the state holds the step's values";
+  throw DivergenceError(s.str(), vertex, state_.time);
 }
 
 void Interaction::update(const MeshChange& change, const ChangeMaps& maps) {

@@ -551,5 +551,30 @@ TEST(ContactLoop, ATimeAStepCannotAdvanceIsRefused) {
   EXPECT_THROW(run_contact_loop(interaction, path, nullptr, options), std::invalid_argument);
 }
 
+TEST(Interaction, AStepThatMovesAVertexFartherThanTheBodyIsADivergence) {
+  // a run gone unstable whose values are still finite (velocities of 1e148 m/s passed the step's
+  // checks between its stretch checks): the collision's products of such positions overflowed, and
+  // the tool refinement then refused a non-finite point as if it were the user's mistake
+  Model model = make_model(box(2), test::base_fixed(box(2)));
+  State state(model);
+  Interaction interaction(model, state, make_probe());
+  const double dt = 0.5 * stable_dt(model, Integrator::symplectic_euler);
+  StepOptions options;
+  options.dt = dt;
+  interaction.collide();
+  interaction.relax(options);  // (an ordinary step passes)
+  int top = -1;
+  for (int v = 0; v < model.n_vertices(); ++v)
+    if (!model.fixed[v]) top = v;
+  state.velocities[3 * top + 1] = 0.2 / dt;  // 0.2 m in a step: more than the 0.17 m the box spans
+  try {
+    interaction.relax(options);
+    ADD_FAILURE() << "no DivergenceError";
+  } catch (const DivergenceError& e) {
+    EXPECT_EQ(e.vertex, top);
+    EXPECT_NE(std::string(e.what()).find("more than the tissue's rest extent 0.173205 m"), std::string::npos) << e.what();
+  }
+}
+
 }  // namespace
 }  // namespace viscera
