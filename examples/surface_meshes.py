@@ -77,7 +77,11 @@ def cylinder_creases(radius: float, length: float, n: int = 96) -> np.ndarray:
 def row(name: str, vertices, faces, h: float, facet_distance: float = 0.0, creases=None, **options) -> dict:
     surface_volume = abs(vs.enclosed_volume(vertices * options.get("scale", 1.0), faces))
     start = time.perf_counter()
-    mesh = vs.mesh_surface(vertices, faces, h, facet_distance=facet_distance, **options)
+    try:
+        mesh = vs.mesh_surface(vertices, faces, h, facet_distance=facet_distance, **options)
+    except ValueError as error:  # refused (e.g. h too coarse for a thin part): that is how it went
+        return {"surface": name, "h [m]": h, "facet distance [m]": facet_distance or h / 50,
+                "refused": str(error)}
     seconds = time.perf_counter() - start
     q = vs.tet_quality(mesh)
     d = vs.delaunay_reproduction(mesh)
@@ -120,13 +124,13 @@ def main() -> None:
             for distance in (0.0, h / 10):
                 rows.append(row(name, vertices, faces, h, distance, creases))
 
-    keys = list(rows[0])
+    keys = list(next(r for r in rows if "refused" not in r)) + ["refused"]
     print("| " + " | ".join(keys) + " |")
     print("|" + "---|" * len(keys))
     for r in rows:
         cells = []
         for k in keys:
-            value = r[k]
+            value = r.get(k)
             if value is None:
                 cells.append("")
             elif isinstance(value, float):
