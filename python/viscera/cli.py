@@ -71,15 +71,22 @@ def number(low: float, high: float, unit: str = "", *, low_included: bool = Fals
 
 
 def output_file(text: str) -> Path:
-    """An argparse type: a file to write, in an existing, writable folder, and not a folder itself."""
+    """An argparse type: a file to write, not a folder itself; its folder is made if missing (as
+    output_folder's), where the nearest folder that exists above it is writable."""
     path = Path(text)
     if path.is_dir():
         raise argparse.ArgumentTypeError(f"{shown(text)} is a folder, expected a file name")
     folder = path.parent
-    if not folder.is_dir():
-        raise argparse.ArgumentTypeError(f"cannot write {shown(text)}: no such folder {shown(folder)}")
-    if not os.access(folder, os.W_OK):
-        raise argparse.ArgumentTypeError(f"cannot write {shown(text)}: the folder {shown(folder)} is not writable")
+    existing = next((p for p in (folder, *folder.parents) if p.exists()), Path("."))
+    if not existing.is_dir():
+        raise argparse.ArgumentTypeError(f"cannot write {shown(text)}: {shown(existing)} is a file, not a folder")
+    if not os.access(existing, os.W_OK):
+        raise argparse.ArgumentTypeError(f"cannot write {shown(text)}: the folder {shown(existing)} is not writable")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise argparse.ArgumentTypeError(f"cannot write {shown(text)}: cannot make the folder {shown(folder)} "
+                                         f"({error.strerror or error})") from None
     return path
 
 

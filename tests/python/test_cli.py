@@ -49,11 +49,24 @@ def test_json_never_overwrites_an_input_or_an_output(tmp_path):
     assert mesh.read_bytes() == kept and not (tmp_path / "c.vtu").exists()
 
 
+def test_an_output_files_missing_folders_are_made(tmp_path):
+    # `viscera bench step --json out/bench_step.json` (as the README writes it) was refused on a fresh
+    # checkout: "no such folder out"; --out DIR made its folder, --json FILE did not
+    mesh = tmp_path / "new" / "b.vtu"
+    assert viscera("mesh", "box", "--n", "2", "--out", str(mesh)).returncode == 0 and mesh.exists()
+    figures = tmp_path / "out" / "deeper" / "info.json"
+    result = viscera("mesh", "info", str(mesh), "--json", str(figures))
+    assert result.returncode == 0, result.stderr
+    assert json.loads(figures.read_text())["tets"] == 172
+    result = viscera("mesh", "info", str(mesh), "--json", str(mesh / "info.json"))  # under a file
+    assert result.returncode == 2 and "is a file, not a folder" in result.stderr, result.stderr
+
+
 def test_a_full_disk_and_a_newline_in_a_path_give_one_line(tmp_path):
     mesh = tmp_path / "b.vtu"
     assert viscera("mesh", "box", "--n", "2", "--out", str(mesh)).returncode == 0
     for args in (["mesh", "info", str(mesh), "--json", "/dev/full"],  # ENOSPC (it was a traceback)
-                 ["mesh", "box", "--out", str(tmp_path / "no\nsuch" / "b.vtu")]):
+                 ["mesh", "box", "--out", str(mesh / "no\nsuch" / "b.vtu")]):  # (under a file)
         result = viscera(*args)
         assert result.returncode == 2, result.stderr
         assert len(result.stderr.strip().splitlines()) == 1 and "Traceback" not in result.stderr, result.stderr
@@ -180,7 +193,7 @@ def test_bench_step_times_rules_side_by_side():
     ["mesh", "box", "--side", "nan", "--out", "{tmp}/b.vtu"],
     ["mesh", "combined", "--n", "3", "--out", "{tmp}/b.vtu"],
     ["mesh", "box", "--out", "{tmp}"],
-    ["mesh", "box", "--out", "{tmp}/no/such/dir/b.vtu"],
+    ["mesh", "box", "--out", "/dev/null/no/such/b.vtu"],  # (a missing folder is made; one under a file cannot be)
     ["mesh", "info", "{tmp}/missing.vtu"],
     ["mesh", "info", "{tmp}"],
     ["bench", "step", "--sizes", "2", "--seconds", "inf"],
@@ -192,7 +205,7 @@ def test_bench_step_times_rules_side_by_side():
     ["bench", "step", "--integrators", "--dt-scale", "inf"],
     ["bench", "step", "--sizes", "2", "--json", "{tmp}"],
     ["study", "consistency", "--quick", "--out", "{tmp}/s", "--json", "{tmp}"],
-    ["study", "consistency", "--quick", "--out", "{tmp}/s", "--json", "{tmp}/no/such/dir/c.json"],
+    ["study", "consistency", "--quick", "--out", "{tmp}/s", "--json", "/dev/null/no/such/c.json"],
 ])
 def test_mistakes_are_caught_up_front(args, tmp_path):
     # before, these ended in a traceback, ran for hours, or failed only after the whole study

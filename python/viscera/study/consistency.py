@@ -619,17 +619,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from viscera.cli import number, output_file, output_folder
 
     parser.add_argument("--quick", action="store_true",
-                        help="meshes up to n = 8 (no box16, no combined8|16); what `make demo` runs")
+                        help="meshes up to n = 8 (no box16, no combined8|16); what `make study` runs")
     parser.add_argument("--out", type=output_folder, required=True, metavar="DIR",
                         help="folder for the JSON, markdown and figures (made if missing)")
     parser.add_argument("--json", type=output_file, metavar="FILE", help="also write the JSON here")
     parser.add_argument("--liver", type=_existing_file, metavar="FILE",
                         help="a closed surface (e.g. ../shared/data/meshes/liver-smooth.obj, scaled by "
                              f"{LIVER_SCALE:g}) for the FEM comparison on a Mesh_3 mesh of an organ")
-    # for tests: a smaller study
-    parser.add_argument("--meshes", help=argparse.SUPPRESS)     # comma list, e.g. box2,combined2|4
-    parser.add_argument("--duration", type=number(0.0, 1000.0, " s"), help=argparse.SUPPRESS)  # [s]
-    parser.add_argument("--rules", help=argparse.SUPPRESS)      # comma list of stiffness:damping
+    # a smaller study (the tests', and the README's single figures)
+    parser.add_argument("--meshes", metavar="LIST",
+                        help="only these meshes, a comma list (e.g. box2,combined2|4,online2|4; default: all of "
+                             "the study, or of --quick)")
+    parser.add_argument("--duration", type=number(0.0, 1000.0, " s"), metavar="SECONDS",
+                        help="simulated time of each run [s] (default 1)")
+    parser.add_argument("--rules", metavar="LIST",
+                        help="only these rules, a comma list of STIFFNESS:DAMPING[:POISSON] (e.g. "
+                             "van_gelder:paloc,isotropic_fit:kelvin_voigt:0.45; default: every pair)")
 
 
 def _existing_file(text: str) -> Path:
