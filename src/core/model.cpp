@@ -216,12 +216,24 @@ void tet_row_weights(const TetTermsView& view, int t, const double* rest, double
   for (int i = 0; i < kRowWeights; ++i) w[i] = 0.0;
   if (!view.any()) return;
   // a term s e^2 / 2 has the Hessian blocks s g_c g_d^T at rest, of norm s |g_c| |g_d|
-  for_each_tet_term(view, t, rest, [&](double s, double, const auto& g) {
+  const auto add = [&](double s, double, const auto& g) {
     double norm[4];
     for (int c = 0; c < 4; ++c) norm[c] = std::sqrt(g[c][0] * g[c][0] + g[c][1] * g[c][1] + g[c][2] * g[c][2]);
     for (int c = 0; c < 4; ++c)
       for (int d = c; d < 4; ++d) w[kPacked[c][d]] += s * norm[c] * norm[d];
-  });
+  };
+  for_each_tet_term(view, t, rest, add);
+  if (view.barrier_modulus > 0.0) {
+    // the inversion barrier is 0 at rest, but its stiffness rises to K / V0 along grad V as a tet
+    // inverts (tet_terms_view.hpp): counted at that bound, so that the step stays stable where tets
+    // are turned inside out (a flat tet's, K |grad V|^2 / V0, is large)
+    const int* k = view.tets + 4 * t;
+    double p[4][3], gv[4][3];
+    for (int c = 0; c < 4; ++c)
+      for (int a = 0; a < 3; ++a) p[c][a] = rest[3 * k[c] + a];
+    volume_gradient(p, gv);
+    add(view.barrier_modulus / view.rest_volumes[t], 0.0, gv);
+  }
 }
 
 void tet_rows(const double w[kRowWeights], const double r[4], double rows[4]) {

@@ -13,9 +13,12 @@ namespace viscera::detail {
 // first three derivatives, down to kBarrierRatio V0, so the linear response and everything near rest
 // are the fibres' alone. Its stiffness d^2 W / dV^2 = (K / V0) x^2 ((x + 2)^2 + 2) / (x + 1)^4,
 // x = d / (kBarrierRatio V0), rises with d towards K / V0, the volume stiffness a tet of the isotropic
-// material has at rest, and never exceeds it. The stable step is bounded at rest, where the barrier
-// is 0: a tet far inside out adds up to that much stiffness the bound does not count (a mirrored tet
-// is turned back at the automatic step, tests/cpp/tet_fit_test.cpp).
+// material has at rest, and never exceeds it. The stable step's bound (tet_row_weights) counts it at
+// K / V0 along the rest grad V, though it is 0 at rest: without it the fibres' organ run diverged
+// where tets turned inside out (tests/python/test_scenario.py). What a tet inverted far beyond its
+// mirror image adds through the curvature of V (d^2 W / dV^2 dV/dx dV/dx is bounded, dW/dV d^2V/dx^2
+// grows with d) no bound at rest covers (a mirrored tet is turned back at the automatic step,
+// tests/cpp/tet_fit_test.cpp).
 inline constexpr double kBarrierRatio = 0.5;
 
 struct TetTermsView {

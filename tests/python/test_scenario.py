@@ -209,3 +209,15 @@ def test_the_stiffness_and_damping_rules_given_reach_the_model(tmp_path):
     tool = default.interaction.tool
     tip = tool.world_box(list(tool.box_names).index("tip"))
     assert list(tip.half_extents)[:2] == pytest.approx([organ.ScenarioOptions.tip_width / 2] * 2)  # across the tip
+
+
+@end_to_end
+def test_the_fibres_multires_run_at_its_undamped_step_does_not_diverge():
+    # make demo's comparison under isotropic_fibres with --damping none --mass-damping 17: its multires
+    # model diverged at 0.32 s (vertices at 1e8 m/s), since the stable step did not count the
+    # inversion barrier, which stiffens a tet as it turns inside out (about 100 were, from 0.22 s)
+    options = organ.ScenarioOptions(seconds=0.5, h_min=0.009, stiffness="isotropic_fibres", damping="none",
+                                    mass_damping=17.0)
+    summary = organ.run("multires", options, progress=False)
+    assert summary["iterations"] > 0 and np.all(np.isfinite(summary["force_N"]))
+    assert summary["dt"]["max"] < 0.000117  # (the step before the barrier was counted: low's 117 us)
