@@ -81,7 +81,7 @@ def row(name: str, vertices, faces, h: float, facet_distance: float = 0.0, creas
         mesh = vs.mesh_surface(vertices, faces, h, facet_distance=facet_distance, **options)
     except ValueError as error:  # refused (e.g. h too coarse for a thin part): that is how it went
         return {"surface": name, "h [m]": h, "facet distance [m]": facet_distance or h / 50,
-                "refused": str(error)}
+                "refused": str(error).replace("|", "/")}  # (a Markdown cell)
     seconds = time.perf_counter() - start
     q = vs.tet_quality(mesh)
     d = vs.delaunay_reproduction(mesh)
@@ -124,7 +124,7 @@ def main() -> None:
             for distance in (0.0, h / 10):
                 rows.append(row(name, vertices, faces, h, distance, creases))
 
-    keys = list(next(r for r in rows if "refused" not in r)) + ["refused"]
+    keys = list(next((r for r in rows if "refused" not in r), rows[0])) + ["refused"]
     print("| " + " | ".join(keys) + " |")
     print("|" + "---|" * len(keys))
     for r in rows:

@@ -31,6 +31,7 @@
 #include <vector>
 
 #include <Eigen/Core>
+#include <Eigen/Geometry>
 
 #include "viscera/change.hpp"
 #include "viscera/contact.hpp"
@@ -77,9 +78,10 @@ class Interaction {
 
   // The second half: step() with these options, then the contact response. Returns step()'s info;
   // contact() holds the response's. Throws as step() does (the contact is then not applied), and
-  // DivergenceError where a vertex moved farther in the step than the tissue's rest extent: a run
-  // gone unstable, whose positions the next collide() and refinement would otherwise take (finite
-  // values up to 1e150 pass the step's own checks between its stretch checks, and overflowed there).
+  // DivergenceError where a vertex moved farther in the step, against the body's mean (mass-weighted)
+  // velocity, than the tissue's rest extent (its rest bounding box's diagonal): a run gone unstable,
+  // whose positions the next collide() and refinement would otherwise take (finite values up to
+  // 1e150 pass the step's own checks between its stretch checks, and overflowed there).
   // Allocates nothing (as step() and collide()).
   StepInfo relax(const StepOptions& options);
   const ContactResult& contact() const { return contact_; }
@@ -131,12 +133,12 @@ class Interaction {
   std::uint64_t topology_ = 0;  // the model's topology the tree follows
   bool changed_ = true;         // the mesh changed since the tree's last refit
   double slack_ = 0.0;          // [m] how far any vertex may have moved since the tree's last refit
-  double rest_extent_ = 0.0;    // [m] the diagonal of the rest positions' bounding box (the domain's: changes keep it)
+  Eigen::AlignedBox3d rest_box_;  // [m] of the rest positions (the added ones too)
   std::optional<Pose> resolved_pose_;  // the tool's pose at the last contact response
   std::vector<int> candidates_;
   void refit_unlocked();
   double refit_slack() const;
-  [[noreturn, gnu::cold]] void diverged_unlocked(int vertex, double moved, const StepOptions& step_options) const;
+  [[noreturn, gnu::cold]] void diverged_unlocked(int vertex, double moved, double extent, const StepOptions& step_options) const;
 };
 
 }  // namespace viscera

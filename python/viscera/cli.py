@@ -71,8 +71,9 @@ def number(low: float, high: float, unit: str = "", *, low_included: bool = Fals
 
 
 def output_file(text: str) -> Path:
-    """An argparse type: a file to write, not a folder itself; its folder is made if missing (as
-    output_folder's), where the nearest folder that exists above it is writable."""
+    """An argparse type: a file to write, not a folder itself; its folder may be missing where the
+    nearest folder that exists above it is writable (main makes it once every argument is good, as an
+    output_folder's run makes its folder)."""
     path = Path(text)
     if path.is_dir():
         raise argparse.ArgumentTypeError(f"{shown(text)} is a folder, expected a file name")
@@ -82,12 +83,16 @@ def output_file(text: str) -> Path:
         raise argparse.ArgumentTypeError(f"cannot write {shown(text)}: {shown(existing)} is a file, not a folder")
     if not os.access(existing, os.W_OK):
         raise argparse.ArgumentTypeError(f"cannot write {shown(text)}: the folder {shown(existing)} is not writable")
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError as error:
-        raise argparse.ArgumentTypeError(f"cannot write {shown(text)}: cannot make the folder {shown(folder)} "
-                                         f"({error.strerror or error})") from None
     return path
+
+
+def _make_output_folders(args: argparse.Namespace) -> None:
+    """Makes the missing folders of the outputs (the Paths of output_file and output_folder: the inputs
+    that are Paths exist), after every argument was checked, so that a refused command leaves none."""
+    for name, value in vars(args).items():
+        for item in value if isinstance(value, (list, tuple)) else (value,):
+            if isinstance(item, Path) and not name.startswith("_") and not item.exists():
+                item.parent.mkdir(parents=True, exist_ok=True)  # (OSError: one line, exit 2)
 
 
 def output_folder(text: str) -> Path:
@@ -155,6 +160,7 @@ def main(argv: list[str] | None = None) -> int:
         return int(end.code or 0)
     try:
         _check_json_target(args)
+        _make_output_folders(args)
         return int(importlib.import_module(args._module).run(args) or 0)
     except (UserError, ValueError, OSError) as error:  # OSError: a file not found, not writable, a full disk...
         print(f"viscera: error: {_first_line(error)}", file=sys.stderr)

@@ -792,30 +792,27 @@ _strict_vtu()
 
 
 class _CheckedNumpy:
-    """numpy, as meshio's legacy VTK readers see it inside read_mesh: an ASCII integer array that
-    np.fromfile read is read again as float64 and compared, since np.fromfile wraps a value past its
-    type's range in silence (4294967300 as a tet's node in int32 is node 4: an adversarial review)."""
+    """numpy, as meshio's legacy VTK readers see it inside read_mesh: an ASCII integer array of fewer
+    than 64 bits that np.fromfile reads is read as int64 and checked against its type's range, since
+    np.fromfile wraps a value past it in silence (4294967300 as a tet's node in int32 is node 4: an
+    adversarial review); 64-bit text past the range is clamped, not wrapped (check_mesh names it)."""
 
     def __getattr__(self, name):
         return getattr(np, name)
 
     @staticmethod
     def fromfile(file, dtype=float, count=-1, sep="", **kwargs):
-        checked = getattr(_STRICT, "on", False) and sep and np.dtype(dtype).kind in "iu" and hasattr(file, "seek")
-        start = file.tell() if checked else 0
-        data = np.fromfile(file, dtype=dtype, count=count, sep=sep, **kwargs)
-        if checked and len(data):
-            end = file.tell()
-            file.seek(start)
-            exact = np.fromfile(file, dtype=np.float64, count=len(data), sep=sep)
-            file.seek(end)
-            wrong = np.flatnonzero(data.astype(np.float64) != exact[:len(data)]) if len(exact) >= len(data) else [0]
-            if len(wrong):
-                value = float(exact[int(wrong[0])]) if len(exact) > int(wrong[0]) else math.nan
-                shown = str(int(value)) if value.is_integer() else repr(value)
-                raise _Misread(f"it holds {shown} where an integer of type {np.dtype(dtype).name} is expected "
-                               f"(meshio would read {data[int(wrong[0])]})")
-        return data
+        wanted = np.dtype(dtype)
+        if not (getattr(_STRICT, "on", False) and sep and wanted.kind in "iu" and wanted.itemsize < 8):
+            return np.fromfile(file, dtype=dtype, count=count, sep=sep, **kwargs)
+        wide = np.fromfile(file, dtype=np.int64, count=count, sep=sep, **kwargs)
+        limits = np.iinfo(wanted)
+        wrong = np.flatnonzero((wide < limits.min) | (wide > limits.max))
+        if len(wrong):
+            value = int(wide[wrong[0]])
+            raise _Misread(f"it holds {value} where an integer of type {wanted.name} is expected (meshio would read "
+                           f"{np.array(value).astype(wanted)})")
+        return wide.astype(wanted)
 
 
 def _strict_vtk() -> None:
@@ -851,6 +848,9 @@ class _EndGuard(io.BufferedReader):
         return data
 
 
+_MESHIO_LOCK = threading.Lock()  # one meshio read at a time (see _meshio_read)
+
+
 def _meshio_read(path: Path, file_format: str) -> meshio.Mesh:
     """meshio.read in one format, quietly; ValueError with one line saying what is wrong.
 
@@ -859,7 +859,9 @@ def _meshio_read(path: Path, file_format: str) -> meshio.Mesh:
     """
     said, warned = io.StringIO(), io.StringIO()
     try:
-        with warnings.catch_warnings(), contextlib.redirect_stdout(said), contextlib.redirect_stderr(warned):
+        # (sys.stdout, sys.stderr and the warnings filters are the process's: two threads swapping them
+        # at once left sys.stdout pointing at a dead buffer, and every later print was lost)
+        with _MESHIO_LOCK, warnings.catch_warnings(), contextlib.redirect_stdout(said), contextlib.redirect_stderr(warned):
             warnings.simplefilter("ignore")
             if file_format == "ansys":
                 with _EndGuard(io.FileIO(path)) as f:

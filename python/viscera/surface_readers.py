@@ -150,6 +150,7 @@ def read_off(path: Path, shown: str) -> tuple[np.ndarray, np.ndarray]:
     if nv < 0 or nf < 0:
         raise ValueError(f"{shown}: line {number}: negative counts {nv} vertices, {nf} faces")
     coordinates, corners = array("d"), array("q")
+    widths = set()  # the numbers on each vertex line
     if keyword == "OFF":  # the spec's "3 x #V numbers": a line may hold several vertices, or part of one
         wanted = 3 * nv
         while len(coordinates) < wanted:
@@ -162,6 +163,7 @@ def read_off(path: Path, shown: str) -> tuple[np.ndarray, np.ndarray]:
                 raise ValueError(f"{shown}: line {number}: {len(coordinates) + len(tokens) - wanted} numbers past the "
                                  f"{nv} vertices' {wanted} coordinates (a face begins on a line of its own)")
             coordinates.extend(_number(t, shown, number, "a coordinate") for t in tokens)
+            widths.add(len(tokens))
     else:  # COFF: a vertex line x y z r g b [a] (its alpha is optional, so lines count)
         for v in range(nv):
             found = next(lines, None)
@@ -176,9 +178,16 @@ def read_off(path: Path, shown: str) -> tuple[np.ndarray, np.ndarray]:
         if found is None:
             raise ValueError(f"{shown}: truncated: it ends after {f} of the {nf} faces its counts line declares")
         number, tokens = found
-        k = _index(tokens[0], shown, number, "a face's vertex count")
-        if k != 3:
-            raise _not_triangle(shown, f"line {number}", k)
+        try:
+            k = _index(tokens[0], shown, number, "a face's vertex count")
+            if k != 3:
+                raise _not_triangle(shown, f"line {number}", k)
+        except ValueError as error:
+            if f == 0 and widths - {3}:  # (vertex lines of another width read as several vertices a line)
+                raise ValueError(f"{error}; its vertex lines hold {'/'.join(map(str, sorted(widths)))} numbers, "
+                                 f"read as 3 #V coordinates: vertices with colours need COFF (NOFF, with "
+                                 f"normals, is not read)") from None
+            raise
         if len(tokens) - 4 not in _OFF_COLOUR_VALUES:
             raise ValueError(f"{shown}: line {number}: face {f} has {len(tokens) - 4} numbers after its 3 vertices; "
                              f"a face's colour has 1, 3 or 4")

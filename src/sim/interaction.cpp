@@ -17,11 +17,11 @@ namespace viscera {
 
 namespace {
 
-double rest_extent(const Model& model) {
+Eigen::AlignedBox3d rest_box(const Model& model) {
   Eigen::AlignedBox3d box;
   for (std::size_t k = 0; k + 2 < model.rest_positions.size(); k += 3)
     box.extend(Eigen::Vector3d(model.rest_positions[k], model.rest_positions[k + 1], model.rest_positions[k + 2]));
-  return box.isEmpty() ? 0.0 : box.diagonal().norm();
+  return box;
 }
 
 }  // namespace
@@ -35,7 +35,7 @@ Interaction::Interaction(const Model& model, State& state, Tool tool, const Cont
   detail::check_state(model, state);
   tree_ = SurfaceTree(model, state);
   topology_ = model.topology_id;
-  rest_extent_ = rest_extent(model);
+  rest_box_ = rest_box(model);
   reserve();
 }
 
@@ -49,7 +49,7 @@ Interaction::Interaction(const Model& model, State& state, Tool tool, std::span<
   detail::check_state(model, state);
   tree_ = SurfaceTree(model, state, faces);
   topology_ = model.topology_id;
-  rest_extent_ = rest_extent(model);
+  rest_box_ = rest_box(model);
   reserve();
 }
 
@@ -152,16 +152,30 @@ StepInfo Interaction::relax(const StepOptions& step_options) {
   // when the mesh changed (its new vertices may have been relaxed after the tree took them)
   if (changed_) refit_unlocked();
   double fastest = 0.0;
-  std::size_t fastest_at = 0;
+  Eigen::Vector3d momentum = Eigen::Vector3d::Zero();
+  double mass = 0.0;
   const double* v = state_.velocities.data();
-  for (std::size_t k = 0; k < state_.velocities.size(); k += 3) {
-    const double speed = v[k] * v[k] + v[k + 1] * v[k + 1] + v[k + 2] * v[k + 2];
-    if (speed > fastest) fastest = speed, fastest_at = k / 3;
+  const double* m = model_.masses.data();
+  for (std::size_t k = 0, i = 0; k < state_.velocities.size(); k += 3, ++i) {
+    fastest = std::max(fastest, v[k] * v[k] + v[k + 1] * v[k + 1] + v[k + 2] * v[k + 2]);
+    momentum += m[i] * Eigen::Vector3d(v[k], v[k + 1], v[k + 2]);
+    mass += m[i];
   }
-  // a vertex that crossed more than the whole body in one step: the run has gone unstable (its
-  // values may still be finite, but the collision's products of them overflow)
-  if (!(info.dt * std::sqrt(fastest) <= rest_extent_)) [[unlikely]]
-    diverged_unlocked(static_cast<int>(fastest_at), info.dt * std::sqrt(fastest), step_options);
+  // a vertex that crossed more than the whole body in one step, against the body's mean motion (a
+  // free body may fall or fly fast): the run has gone unstable (its values may still be finite, but
+  // the collision's products of them overflow)
+  const Eigen::Vector3d mean = mass > 0.0 ? Eigen::Vector3d(momentum / mass) : Eigen::Vector3d::Zero();
+  double apart = 0.0;
+  std::size_t apart_at = 0;
+  for (std::size_t k = 0; k < state_.velocities.size(); k += 3) {
+    const double speed = (Eigen::Vector3d(v[k], v[k + 1], v[k + 2]) - mean).squaredNorm();
+    if (speed > apart) apart = speed, apart_at = k / 3;
+  }
+  const double extent = rest_box_.isEmpty() ? 0.0 : rest_box_.diagonal().norm();
+  if (!(info.dt * std::sqrt(apart) <= extent && std::isfinite(fastest))) [[unlikely]] {
+    changed_ = true;  // (refitted at the next collide(), should a caller go on)
+    diverged_unlocked(static_cast<int>(apart_at), info.dt * std::sqrt(apart), extent, step_options);
+  }
   const double moved = info.dt * std::sqrt(fastest) * (1 + 1e-9) + 1e-12 * tree_.bounds().diagonal().norm();
   slack_ += moved;
   // how deep a face can have been pierced since the last response: the tool's corners' and the
@@ -181,14 +195,16 @@ StepInfo Interaction::relax(const StepOptions& step_options) {
   return info;
 }
 
-void Interaction::diverged_unlocked(int vertex, double moved, const StepOptions& step_options) const {
+void Interaction::diverged_unlocked(int vertex, double moved, double extent, const StepOptions& step_options) const {
   const double* x = state_.positions.data() + 3 * static_cast<std::size_t>(vertex);
   const double* v = state_.velocities.data() + 3 * static_cast<std::size_t>(vertex);
   std::ostringstream s;
   s << "the step to t = " << state_.time << " s diverged at vertex " << vertex << ": it moved " << moved
-    << " m in the step, more than the tissue's rest extent " << rest_extent_ << " m (position (" << x[0] << ", " << x[1]
-    << ", " << x[2] << ") m, velocity (" << v[0] << ", " << v[1] << ", " << v[2] << ") m/s); the stable step is "
-    << detail::stable_dt_unlocked(model_, step_options.integrator) << " s; the state holds the step's values";
+    << " m in the step against the body's mean motion, more than the tissue's rest extent " << extent << " m (position ("
+    << x[0] << ", " << x[1] << ", " << x[2] << ") m, velocity (" << v[0] << ", " << v[1] << ", " << v[2] << ") m/s); ";
+  if (step_options.integrator == Integrator::symplectic_euler)
+    s << "the stable step is " << detail::stable_dt_unlocked(model_, step_options.integrator) << " s; ";
+  s << "the state holds the step's values";
   throw DivergenceError(s.str(), vertex, state_.time);
 }
 
@@ -200,6 +216,7 @@ void Interaction::update(const MeshChange& change, const ChangeMaps& maps) {
   tree_.update(model_, change, maps, std::span<const double>(state_.positions.data(), state_.positions.size()));
   topology_ = model_.topology_id;
   changed_ = true;
+  for (const AddedVertex& a : change.added_vertices) rest_box_.extend(a.rest_position);  // (inside it, as the live mesh makes them)
   // the contacts index the tree's faces and the state's slots as they were: gone until the next
   // collide() (ToolRefinement::update read faces past the tree's end after a coarsening)
   contacts_.clear();

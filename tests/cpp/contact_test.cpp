@@ -574,6 +574,13 @@ TEST(Interaction, AStepThatMovesAVertexFartherThanTheBodyIsADivergence) {
     EXPECT_EQ(e.vertex, top);
     EXPECT_NE(std::string(e.what()).find("more than the tissue's rest extent 0.173205 m"), std::string::npos) << e.what();
   }
+  // a free body flying as a whole, however fast, has not diverged (the motion is against its mean)
+  Model free_model = make_model(box(2), ModelOptions{});
+  State flying(free_model);
+  Interaction free_interaction(free_model, flying, make_probe());
+  for (std::size_t k = 0; k < flying.velocities.size(); k += 3) flying.velocities[k + 2] = 1.0 / dt;  // 1 m a step
+  free_interaction.collide();
+  EXPECT_NO_THROW(free_interaction.relax(options));
 }
 
 }  // namespace

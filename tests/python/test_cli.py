@@ -60,6 +60,11 @@ def test_an_output_files_missing_folders_are_made(tmp_path):
     assert json.loads(figures.read_text())["tets"] == 172
     result = viscera("mesh", "info", str(mesh), "--json", str(mesh / "info.json"))  # under a file
     assert result.returncode == 2 and "is a file, not a folder" in result.stderr, result.stderr
+    # a refused command makes none (they are made once every argument is good)
+    for args in (["mesh", "box", "--out", str(tmp_path / "x" / "b.badext")],
+                 ["mesh", "info", str(mesh), "--json", str(tmp_path / "y" / "i.json"), "--bogus"]):
+        assert viscera(*args).returncode == 2
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
 
 
 def test_a_full_disk_and_a_newline_in_a_path_give_one_line(tmp_path):

@@ -518,12 +518,12 @@ def test_a_legacy_vtk_integer_meshio_would_wrap_or_truncate_is_refused(tmp_path)
     # np.fromfile, which meshio's legacy readers use, wraps an ASCII integer past its type in silence:
     # 4294967300 as a node of an int32 connectivity was node 4 (a valid mesh of the wrong tets)
     path = tmp_path / "mesh.vtk"
-    for version, integer in (("4.2", "int32"), ("5.1", "int64")):
+    for version in ("4.2", "5.1"):
         text = legacy_vtk(version)
         path.write_text(text)
         assert read_mesh(path).tets.shape == (2, 4)
-        path.write_text(text.replace("1 2 3 4\n", "1 2 3 4.5\n"))
-        assert f"it holds 4.5 where an integer of type {integer} is expected (meshio would read 4)" in read_error(path)
+        path.write_text(text.replace("1 2 3 4\n", "1 2 3 4.5\n"))  # (a fraction stops meshio's reading: an error)
+        assert "not a valid VTK file" in read_error(path)
     path.write_text(legacy_vtk("4.2").replace("0 1 2 3 4\n", "0 1 2 3 4294967300\n"))  # the point array's (int32)
     assert "it holds 4294967300 where an integer of type int32 is expected" in read_error(path)
     path.write_text(legacy_vtk("4.2").replace("1 2 3 4\n", "1 2 3 4294967300\n"))
@@ -1006,6 +1006,9 @@ def test_read_surface_errors(tmp_path):
     assert "ends after 1 of the 4 vertices" in surface_error(obj("broken.off", "OFF\n4 1\n0 0 0 1 0\n"))
     assert "line 3: 4 numbers past the 4 vertices' 12 coordinates" in surface_error(
         obj("joined.off", "OFF\n4 1\n0 0 0 1 0 0 0 1 0 0 0 1 3 0 1 2\n"))
+    coloured = "OFF\n4 1\n" + "".join(f"{v} 255 0 0\n" for v in ("0 0 0", "1 0 0", "0 1 0", "0 0 1")) + "3 0 1 2\n"
+    assert ("its vertex lines hold 6 numbers, read as 3 #V coordinates: vertices with colours need COFF"
+            in surface_error(obj("coloured.off", coloured)))  # (the first 2 vertex lines made the 4 vertices)
     assert "line 3: vertex 0 has 3 numbers; a COFF vertex has 6 or 7" in surface_error(
         obj("colourless.off", "COFF\n4 1\n0 0 0\n"))
     with pytest.raises(FileNotFoundError, match="no such file"):
@@ -1133,3 +1136,33 @@ def test_read_surface_reads_the_shared_livers():
         vertices, faces = read_surface(meshes / name)
         assert (len(vertices), len(faces)) == counts
         assert np.all(np.isfinite(vertices))
+
+
+def test_reads_in_several_threads_leave_the_process_streams_as_they_were(tmp_path):
+    # read_mesh hides meshio's prints by swapping sys.stdout and sys.stderr, which are the process's:
+    # four threads swapping them at once left sys.stdout pointing at a dead buffer (every later print
+    # lost); the reads now take turns there
+    import threading
+
+    path = tmp_path / "mesh.vtk"
+    path.write_text(legacy_vtk("4.2"))
+    bad = tmp_path / "bad.vtk"
+    bad.write_text(legacy_vtk("4.2").replace("1 2 3 4\n", "1 2 3 4294967300\n"))
+    streams = (sys.stdout, sys.stderr)
+    failures = []
+
+    def reader():
+        for _ in range(50):
+            try:
+                assert read_mesh(path).tets.shape == (2, 4)
+                assert "int32" in read_error(bad)
+            except BaseException as error:  # (reported below)
+                failures.append(error)
+
+    threads = [threading.Thread(target=reader) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not failures, failures[0]
+    assert (sys.stdout, sys.stderr) == streams
