@@ -138,7 +138,7 @@ class Interaction {
   std::vector<int> candidates_;
   void refit_unlocked();
   double refit_slack() const;
-  [[noreturn, gnu::cold]] void diverged_unlocked(int vertex, double moved, double extent, const StepOptions& step_options) const;
+  [[gnu::cold]] void check_not_diverged_unlocked(double dt, double extent, const StepOptions& step_options);
 };
 
 }  // namespace viscera

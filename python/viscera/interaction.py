@@ -88,8 +88,9 @@ class Interaction:
     def relax(self, options):
         """Second half: one step of the tissue with `options` (a :class:`viscera.StepOptions`), then
         the contact response at the tool's pose. Returns the step's :class:`viscera.StepInfo`. Raises
-        :class:`viscera.DivergenceError` as the step does, and where a vertex moved farther in the step
-        than the tissue's rest extent [m] (a run gone unstable whose values are still finite)."""
+        :class:`viscera.DivergenceError` as the step does, and where a vertex moved farther in the step,
+        against the body's mean velocity, than the tissue's rest extent [m] (a run gone unstable whose
+        values are still finite)."""
         return self._impl.relax(options)
 
     @property

@@ -152,30 +152,14 @@ StepInfo Interaction::relax(const StepOptions& step_options) {
   // when the mesh changed (its new vertices may have been relaxed after the tree took them)
   if (changed_) refit_unlocked();
   double fastest = 0.0;
-  Eigen::Vector3d momentum = Eigen::Vector3d::Zero();
-  double mass = 0.0;
   const double* v = state_.velocities.data();
-  const double* m = model_.masses.data();
-  for (std::size_t k = 0, i = 0; k < state_.velocities.size(); k += 3, ++i) {
+  for (std::size_t k = 0; k < state_.velocities.size(); k += 3)
     fastest = std::max(fastest, v[k] * v[k] + v[k + 1] * v[k + 1] + v[k + 2] * v[k + 2]);
-    momentum += m[i] * Eigen::Vector3d(v[k], v[k + 1], v[k + 2]);
-    mass += m[i];
-  }
-  // a vertex that crossed more than the whole body in one step, against the body's mean motion (a
-  // free body may fall or fly fast): the run has gone unstable (its values may still be finite, but
-  // the collision's products of them overflow)
-  const Eigen::Vector3d mean = mass > 0.0 ? Eigen::Vector3d(momentum / mass) : Eigen::Vector3d::Zero();
-  double apart = 0.0;
-  std::size_t apart_at = 0;
-  for (std::size_t k = 0; k < state_.velocities.size(); k += 3) {
-    const double speed = (Eigen::Vector3d(v[k], v[k + 1], v[k + 2]) - mean).squaredNorm();
-    if (speed > apart) apart = speed, apart_at = k / 3;
-  }
+  // a vertex's speed against the body's mean velocity is at most twice the fastest speed (the mean is
+  // a convex combination): only a step that may have gone that far looks at the mean
   const double extent = rest_box_.isEmpty() ? 0.0 : rest_box_.diagonal().norm();
-  if (!(info.dt * std::sqrt(apart) <= extent && std::isfinite(fastest))) [[unlikely]] {
-    changed_ = true;  // (refitted at the next collide(), should a caller go on)
-    diverged_unlocked(static_cast<int>(apart_at), info.dt * std::sqrt(apart), extent, step_options);
-  }
+  if (!(2.0 * info.dt * std::sqrt(fastest) <= extent)) [[unlikely]]
+    check_not_diverged_unlocked(info.dt, extent, step_options);
   const double moved = info.dt * std::sqrt(fastest) * (1 + 1e-9) + 1e-12 * tree_.bounds().diagonal().norm();
   slack_ += moved;
   // how deep a face can have been pierced since the last response: the tool's corners' and the
@@ -195,17 +179,38 @@ StepInfo Interaction::relax(const StepOptions& step_options) {
   return info;
 }
 
-void Interaction::diverged_unlocked(int vertex, double moved, double extent, const StepOptions& step_options) const {
-  const double* x = state_.positions.data() + 3 * static_cast<std::size_t>(vertex);
-  const double* v = state_.velocities.data() + 3 * static_cast<std::size_t>(vertex);
+void Interaction::check_not_diverged_unlocked(double dt, double extent, const StepOptions& step_options) {
+  // a vertex that crossed more than the whole body in one step, against the body's mean motion (a
+  // free body may fall or fly fast): the run has gone unstable (its values may still be finite, but
+  // the collision's products of them overflow)
+  const double* v = state_.velocities.data();
+  const double* m = model_.masses.data();
+  Eigen::Vector3d momentum = Eigen::Vector3d::Zero();
+  double mass = 0.0;
+  for (std::size_t k = 0, i = 0; k < state_.velocities.size(); k += 3, ++i) {
+    momentum += m[i] * Eigen::Vector3d(v[k], v[k + 1], v[k + 2]);
+    mass += m[i];
+  }
+  const Eigen::Vector3d mean = mass > 0.0 ? Eigen::Vector3d(momentum / mass) : Eigen::Vector3d::Zero();
+  double apart = 0.0;
+  std::size_t vertex = 0;
+  for (std::size_t k = 0; k < state_.velocities.size(); k += 3) {
+    const double speed = (Eigen::Vector3d(v[k], v[k + 1], v[k + 2]) - mean).squaredNorm();
+    if (!(speed <= apart)) apart = speed, vertex = k / 3;  // (an overflowed speed is taken too)
+  }
+  const double moved = dt * std::sqrt(apart);
+  if (moved <= extent) return;
+  changed_ = true;  // (refitted at the next collide(), should a caller go on)
+  const double* x = state_.positions.data() + 3 * vertex;
+  const double* u = v + 3 * vertex;
   std::ostringstream s;
   s << "the step to t = " << state_.time << " s diverged at vertex " << vertex << ": it moved " << moved
     << " m in the step against the body's mean motion, more than the tissue's rest extent " << extent << " m (position ("
-    << x[0] << ", " << x[1] << ", " << x[2] << ") m, velocity (" << v[0] << ", " << v[1] << ", " << v[2] << ") m/s); ";
+    << x[0] << ", " << x[1] << ", " << x[2] << ") m, velocity (" << u[0] << ", " << u[1] << ", " << u[2] << ") m/s); ";
   if (step_options.integrator == Integrator::symplectic_euler)
     s << "the stable step is " << detail::stable_dt_unlocked(model_, step_options.integrator) << " s; ";
   s << "the state holds the step's values";
-  throw DivergenceError(s.str(), vertex, state_.time);
+  throw DivergenceError(s.str(), static_cast<int>(vertex), state_.time);
 }
 
 void Interaction::update(const MeshChange& change, const ChangeMaps& maps) {
