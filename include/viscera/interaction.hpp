@@ -11,8 +11,10 @@
 //                   tool is removed, and the impulse of those corrections over the step is the force
 //                   on the tool (force(), the haptic force).
 // Both widen the tree's boxes by a bound on how far the vertices have moved since its last refit
-// (each step's dt times its largest speed, and the contact's corrections): positions written by hand
-// are not in that bound, so call refit() after writing them.
+// (each step's dt times its largest speed, and the contact's corrections). Positions set otherwise
+// are not in that bound: the engine's calls that set them (reset, copy_state, solve_static, the Python
+// setters) bump State::position_writes, and the next collide() or relax() refits the tree; code that
+// writes positions directly bumps it too, or calls refit().
 //
 // The tissue's mesh may change between calls (Multiresolution): pass each change to update()
 // (e.g. from Multiresolution::on_change), which patches the surface tree locally.
@@ -71,7 +73,8 @@ class Interaction {
 
   // The first half: collision detection at the state's positions. The tree is refitted when the
   // vertices may have moved more than ContactOptions::refit_fraction of the tool's smallest half
-  // extent since its last refit (its queries are widened by that bound). Allocates nothing while
+  // extent since its last refit (its queries are widened by that bound), or the state's
+  // position_writes changed since then. Allocates nothing while
   // the contact stays within the room reserved at construction (1024 faces); a larger one grows it once.
   const Contacts& collide();
   const Contacts& contacts() const { return contacts_; }
@@ -133,6 +136,7 @@ class Interaction {
   std::uint64_t topology_ = 0;  // the model's topology the tree follows
   bool changed_ = true;         // the mesh changed since the tree's last refit
   double slack_ = 0.0;          // [m] how far any vertex may have moved since the tree's last refit
+  std::uint64_t fitted_writes_ = 0;  // the state's position_writes at the tree's last refit
   Eigen::AlignedBox3d rest_box_;  // [m] of the rest positions (the added ones too)
   std::optional<Pose> resolved_pose_;  // the tool's pose at the last contact response
   std::vector<int> candidates_;

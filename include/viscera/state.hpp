@@ -54,6 +54,11 @@ struct State {
   Buffer<double> velocities;       // #V x 3 [m/s]
   Buffer<double> external_forces;  // #V x 3 [N], applied every step until changed
   double time = 0.0;               // [s]
+  // Counts the writes of positions other than by a step: reset, copy_state (into this state),
+  // solve_static, change_mesh and the Python bindings' setters bump it, and an Interaction refits its
+  // surface tree at its next call when it changed. Code that writes `positions` directly bumps it
+  // too (or calls Interaction::refit()): the tree otherwise follows only the engine's own moves.
+  std::uint64_t position_writes = 0;
   TopologyId topology_id;          // the topology of the model this state was sized for
   Workspace work;
   mutable StateLock lock;

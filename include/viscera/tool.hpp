@@ -83,8 +83,10 @@ class Trajectory {
   // Throws std::invalid_argument for no keyframe, times not finite or not strictly increasing,
   // positions not finite, or an orientation that is not finite or zero (others are normalised).
   explicit Trajectory(std::vector<Keyframe> keyframes);
+  // The pose at a time [s] (held outside the keyframes) and its derivative [m/s, rad/s] (zero outside
+  // them); std::invalid_argument for a time that is not finite. Allocate nothing.
   Pose at(double time) const;
-  Twist velocity(double time) const;  // the derivative of at() (zero outside the keyframes)
+  Twist velocity(double time) const;
   const std::vector<Keyframe>& keyframes() const { return keyframes_; }
   // (a default-constructed trajectory has no keyframe: at() is the identity pose, start() and end() 0)
   bool empty() const { return keyframes_.empty(); }

@@ -303,8 +303,6 @@ def make_model(mesh: TetMesh, options: ModelOptions | None = None, *, fixed=None
     for key, value in fields.items():
         if key.startswith("_") or not hasattr(opts, key):
             raise ValueError(f"unknown model option '{key}'")
-        if key == "gravity":
-            value = np.asarray(value, dtype=float).reshape(3)
         setattr(opts, key, value)
     if fixed is not None:
         opts.fixed = _fixed_indices(fixed, mesh.vertices)

@@ -53,13 +53,25 @@ class Interaction:
         Radius [m] by which the tool's box edges and corners are rounded in the contact (default 0:
         sharp boxes). A sharp edge holds a tissue vertex that sits on it and drags it along a slide;
         tissue slides round a rounded one.
+    max_face_depth : float
+        A box that reaches under a face deeper than this fraction of the face's longest edge did not
+        come through it: the face is not pushed, its vertices are (dimensionless; default 0.5).
+    refit_fraction : float
+        The surface tree is refitted once the vertices may have moved more than this fraction of the
+        tool's smallest half extent since its last refit (dimensionless; default 0.25).
+
+    The options are those of :class:`viscera.ContactOptions` (:attr:`options`, :meth:`set_options`).
+
+    The surface tree follows the engine's own moves (steps, contact responses) and every call that
+    sets the positions (``state.positions = x``, :func:`viscera.reset`, :func:`viscera.copy_state`,
+    :func:`viscera.solve_static`). Positions written in place through the array view
+    (``state.positions[...] = ...``) are not seen: call :meth:`refit` after such writes.
     """
 
-    def __init__(self, model, state, tool, *, multires=None, faces=True, iterations=2, rounding=0.0):
-        options = ContactOptions()
-        options.faces = bool(faces)
-        options.iterations = int(iterations)
-        options.rounding = float(rounding)
+    def __init__(self, model, state, tool, *, multires=None, faces=True, iterations=2, rounding=0.0,
+                 max_face_depth=0.5, refit_fraction=0.25):
+        options = ContactOptions(faces=bool(faces), iterations=int(iterations), rounding=float(rounding),
+                                 max_face_depth=float(max_face_depth), refit_fraction=float(refit_fraction))
         if multires is None:
             self._impl = _Interaction(model, state, tool, options)
         else:
@@ -78,8 +90,29 @@ class Interaction:
         """The tool at its current pose (a copy)."""
         return self._impl.tool
 
+    @property
+    def options(self):
+        """The contact options (a :class:`viscera.ContactOptions`, a copy: change them with
+        :meth:`set_options`)."""
+        return self._impl.options
+
+    def set_options(self, options):
+        """Sets the contact options (a :class:`viscera.ContactOptions`): ValueError naming one out of
+        range (the rounding: at most each box's smallest half extent [m]); between two calls of another
+        thread."""
+        self._impl.set_options(options)
+
+    def refit(self):
+        """Refits the surface tree to the state's positions now: after writing them in place through
+        the array view (``state.positions[...] = ...``), which the interaction cannot see. The next
+        contact response then pushes faces however deep they are pierced."""
+        self._impl.refit()
+
     def collide(self):
-        """First half: refits the surface tree to the state and finds what the tool touches.
+        """First half: finds what the tool touches, from the surface tree, refitted first where the
+        vertices may have moved more than ``refit_fraction`` of the tool's smallest half extent since
+        its last refit, or the positions were set (see the class; after in-place writes call
+        :meth:`refit`).
 
         Returns a dict: ``faces`` (indices into the surface tree), ``face_box`` (the tool box of
         each) and ``points`` (#P x 3 [m], where the tool's surface crosses the tissue's)."""

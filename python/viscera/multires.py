@@ -37,18 +37,24 @@ from ._viscera import _Multiresolution
 TRANSFERS = ("relax", "interpolate")
 
 
-def _points(points, what="points"):
+def _rows(values, width, what, layout):
+    """(n, width) float64 rows from an (n, width) or (width,) array, or an empty one; ValueError
+    naming `what` for another shape (a (1, 6) array was taken as two points, a (3, 4) one as two
+    boxes) or a value that is not finite."""
     try:
-        array = np.asarray(points, dtype=np.float64)
+        array = np.asarray(values, dtype=np.float64)
     except (TypeError, ValueError) as e:
-        raise ValueError(f"{what} must be an array of shape (n, 3) [m]: {e}") from None
-    if not (array.shape == (3,) or (array.ndim == 2 and array.shape[1] == 3) or array.size == 0):
-        # (a (1, 6) array was taken as two points)
-        raise ValueError(f"{what} must be an array of shape (n, 3) or (3,) [m], got shape {array.shape}")
-    array = np.ascontiguousarray(array).reshape(-1, 3)
+        raise ValueError(f"{what} must be an array of shape (n, {width}) [m]{layout}: {e}") from None
+    if not (array.shape == (width,) or (array.ndim == 2 and array.shape[1] == width) or array.size == 0):
+        raise ValueError(f"{what} must be an array of shape (n, {width}) or ({width},) [m]{layout}, got shape {array.shape}")
+    array = np.ascontiguousarray(array).reshape(-1, width)
     if not np.all(np.isfinite(array)):
         raise ValueError(f"{what} must be finite")
     return array
+
+
+def _points(points, what="points"):
+    return _rows(points, 3, what, "")
 
 
 def _ids(ids):
@@ -219,8 +225,8 @@ class Multiresolution:
         exceeds (1 + hysteresis) h at its centroid; a non-reference vertex is removed when its longest
         edge is below h / (1 + hysteresis). Coarsening runs only when refinement finished.
         ``ring_sweeps``: as in :meth:`remove`."""
-        boxes = np.ascontiguousarray(np.asarray(boxes, dtype=np.float64).reshape(-1, 6))
-        balls = np.ascontiguousarray(np.asarray(balls, dtype=np.float64).reshape(-1, 4))
+        boxes = _rows(boxes, 6, "boxes", " (lo, hi)")
+        balls = _rows(balls, 4, "balls", " (centre, radius)")
         return self._impl.adapt(float(h_min), float(h_max), float(slope), _points(points), boxes, balls,
                                 float(hysteresis), bool(refine), bool(coarsen), *_budget(max_operations, max_microseconds),
                                 _sweeps(ring_sweeps))

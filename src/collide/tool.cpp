@@ -121,6 +121,7 @@ Trajectory::Trajectory(std::vector<Keyframe> keyframes) : keyframes_(std::move(k
 }
 
 Pose Trajectory::at(double time) const {
+  if (!std::isfinite(time)) throw std::invalid_argument("Trajectory: the time is not finite");
   if (keyframes_.empty()) return {};
   if (!(time > keyframes_.front().time)) return keyframes_.front().pose;
   if (!(time < keyframes_.back().time)) return keyframes_.back().pose;
@@ -133,6 +134,7 @@ Pose Trajectory::at(double time) const {
 }
 
 Twist Trajectory::velocity(double time) const {
+  if (!std::isfinite(time)) throw std::invalid_argument("Trajectory: the time is not finite");
   if (keyframes_.size() < 2 || !(time >= keyframes_.front().time) || !(time < keyframes_.back().time)) return {};
   const auto next = std::upper_bound(keyframes_.begin(), keyframes_.end(), time,
                                      [](double t, const Keyframe& key) { return t < key.time; });

@@ -33,6 +33,7 @@ void move_in(State& state, Buffer<double> x, Buffer<double> v, Buffer<double> f,
   state.external_forces = std::move(f);
   state.work = std::move(w);
   state.topology_id = id;
+  ++state.position_writes;
 }
 
 // the state at rest; its arrays keep their memory (and views) when it is sized for this topology
@@ -48,6 +49,7 @@ void reset_unlocked(const Model& model, State& state) {
             sized_workspace(nv, static_cast<std::size_t>(model.n_springs())), model.topology_id);
   }
   state.time = 0.0;
+  ++state.position_writes;
 }
 
 }  // namespace
@@ -100,6 +102,7 @@ void copy_state(const Model& model, const State& source, State& target) {
   std::copy(source.velocities.begin(), source.velocities.end(), target.velocities.begin());
   std::copy(source.external_forces.begin(), source.external_forces.end(), target.external_forces.begin());
   target.time = source.time;
+  ++target.position_writes;
 }
 
 void change_mesh(Model& model, State& state, const TetMesh& new_mesh, const VertexTransfer& transfer) {

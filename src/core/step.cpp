@@ -675,6 +675,7 @@ StaticInfo solve_static(const Model& model, State& state, const StaticOptions& o
     throw std::invalid_argument("solve_static: max_iterations must be >= 0, max_cg_iterations >= 1, tolerance >= 0 "
                                 "and cg_tolerance > 0");
   Workspace& w = state.work;
+  ++state.position_writes;  // (an interaction's surface tree is refitted at its next call)
   const int n = 3 * m.nv;
   double *x = state.positions.data(), *f = w.force.data(), *delta = w.solution.data(), *trial = w.trial_positions.data();
   const double* fext = state.external_forces.data();

@@ -32,24 +32,7 @@ namespace {
 using Eigen::Vector3d;
 using Eigen::Vector4d;
 
-// a fixed-size vector from any sequence of real numbers (a list, a tuple, a numpy array)
-template <int N>
-Eigen::Matrix<double, N, 1> vector_of(nb::handle obj, const char* what) {
-  nb::object array;
-  try {
-    array = python::numpy().attr("asarray")(obj, "dtype"_a = "float64");
-  } catch (const nb::python_error& e) {
-    if (!e.matches(PyExc_ValueError) && !e.matches(PyExc_TypeError)) throw;
-    throw std::invalid_argument(std::string(what) + " must be " + std::to_string(N) + " real numbers");
-  }
-  if (nb::cast<int>(array.attr("ndim")) != 1 || nb::cast<long long>(array.attr("size")) != N)
-    throw std::invalid_argument(std::string(what) + " must be " + std::to_string(N) + " real numbers, got shape " +
-                                python::text_of(array.attr("shape")));
-  Eigen::Matrix<double, N, 1> out;
-  for (int k = 0; k < N; ++k) out(k) = nb::cast<double>(array[nb::int_(k)]);
-  return out;
-}
-Vector3d v3(nb::handle obj, const char* what) { return vector_of<3>(obj, what); }
+Vector3d v3(nb::handle obj, const char* what) { return python::vector_of<3>(obj, what); }
 Eigen::Matrix3d m3(nb::handle obj, const char* what) {
   const nb::object array = python::numpy().attr("asarray")(obj, "dtype"_a = "float64");
   if (nb::cast<int>(array.attr("ndim")) != 2 || nb::cast<long long>(array.attr("size")) != 9)
@@ -98,7 +81,13 @@ void bind_collide(nb::module_& m) {
                    [](Obb& b, nb::handle v) { b.half_extents = v3(v, "half_extents"); })
       .def("contains", [](const Obb& b, nb::handle p) { return b.contains(v3(p, "point")); }, "point"_a,
            "Whether the closed box holds the point [m].")
-      .def("corner", &Obb::corner, "k"_a, "Corner k (0..7; bit a set: + half extent along axis a) [m].")
+      .def(
+          "corner",
+          [](const Obb& box, int k) {
+            if (k < 0 || k > 7) throw nb::index_error(("corner " + std::to_string(k) + ": a box has corners 0 to 7").c_str());
+            return box.corner(k);
+          },
+          "k"_a, "Corner k (0..7; bit a set: + half extent along axis a) [m]; IndexError for another k.")
       .def("__repr__", [](const Obb& b) {
         return "Obb(centre=" + python::text_of(nb::cast(b.centre)) + ", half_extents=" + python::text_of(nb::cast(b.half_extents)) + ")";
       });
@@ -110,14 +99,14 @@ void bind_collide(nb::module_& m) {
           [](Pose* self, nb::handle position, nb::handle orientation) {
             new (self) Pose{position.is_none() ? Vector3d::Zero() : v3(position, "position"),
                             orientation.is_none() ? Eigen::Quaterniond::Identity()
-                                                  : quaternion_of(vector_of<4>(orientation, "orientation (w, x, y, z)"))};
+                                                  : quaternion_of(python::vector_of<4>(orientation, "orientation (w, x, y, z)"))};
           },
           "position"_a = nb::none(), "orientation"_a = nb::none())
       .def_prop_rw("position", [](const Pose& p) { return p.position; },
                    [](Pose& p, nb::handle v) { p.position = v3(v, "position"); })
       .def_prop_rw(
           "orientation", [](const Pose& p) { return wxyz_of(p.orientation); },
-          [](Pose& p, nb::handle q) { p.orientation = quaternion_of(vector_of<4>(q, "orientation (w, x, y, z)")); })
+          [](Pose& p, nb::handle q) { p.orientation = quaternion_of(python::vector_of<4>(q, "orientation (w, x, y, z)")); })
       .def("apply", [](const Pose& p, nb::handle x) { return p.apply(v3(x, "point")); }, "point"_a,
            "The world position [m] of a point given in the tool frame [m].");
 
@@ -139,7 +128,16 @@ void bind_collide(nb::module_& m) {
       .def_rw("box_names", &Tool::box_names)
       .def_rw("pose", &Tool::pose)
       .def_rw("velocity", &Tool::velocity)
-      .def("world_box", &Tool::world_box, "i"_a, "Box i placed by the pose.")
+      .def(
+          "world_box",
+          [](const Tool& tool, long i) {
+            if (i < 0 || i >= static_cast<long>(tool.boxes.size()))
+              throw nb::index_error(("box " + std::to_string(i) + ": the tool has boxes 0 to " +
+                                     std::to_string(static_cast<long>(tool.boxes.size()) - 1))
+                                        .c_str());
+            return tool.world_box(static_cast<int>(i));
+          },
+          "i"_a, "Box i (0 to #boxes - 1) placed by the pose, in the world [m]; IndexError for another i.")
       .def("validate", [](const Tool& t) { validate(t); }, "Raises ValueError naming what is wrong with the tool.");
   m.def("make_probe", &make_probe, "shaft_length"_a = 0.15, "shaft_width"_a = 0.006, "tip_length"_a = 0.01,
         "tip_width"_a = 0.004,
@@ -161,10 +159,14 @@ void bind_collide(nb::module_& m) {
             new (self) Trajectory(std::move(keys));
           },
           "times"_a, "poses"_a, "Times [s], strictly increasing, and a Pose at each.")
-      .def("at", &Trajectory::at, "time"_a, "The pose at a time [s].")
-      .def("velocity", &Trajectory::velocity, "time"_a, "The Twist at a time [s] (the derivative of at()).")
-      .def_prop_ro("start", &Trajectory::start)
-      .def_prop_ro("end", &Trajectory::end);
+      .def("at", &Trajectory::at, "time"_a,
+           "The pose at a time [s] (held before the first keyframe and after the last; ValueError for a time that "
+           "is not finite).")
+      .def("velocity", &Trajectory::velocity, "time"_a,
+           "The Twist [m/s, rad/s] at a time [s] (the derivative of at(); zero outside the keyframes; ValueError for "
+           "a time that is not finite).")
+      .def_prop_ro("start", &Trajectory::start, "the first keyframe's time [s]")
+      .def_prop_ro("end", &Trajectory::end, "the last keyframe's time [s]");
 
   m.def(
       "overlaps",
@@ -186,12 +188,28 @@ void bind_collide(nb::module_& m) {
   m.def("tool_distance", [](const Tool& tool, nb::handle p) { return distance(tool, v3(p, "point")); }, "tool"_a, "point"_a,
         "Distance [m] from a point to the nearest of the tool's boxes (0 inside one).");
 
-  nb::class_<ContactOptions>(m, "ContactOptions")
-      .def(nb::init<>())
+  nb::class_<ContactOptions>(m, "ContactOptions", "How an Interaction resolves the contact of a tool and the tissue.")
+      .def(
+          "__init__",
+          [](ContactOptions* self, bool faces, int iterations, double max_face_depth, double refit_fraction, double rounding) {
+            new (self) ContactOptions{faces, iterations, max_face_depth, refit_fraction, rounding};
+          },
+          "faces"_a = true, "iterations"_a = 2, "max_face_depth"_a = 0.5, "refit_fraction"_a = 0.25, "rounding"_a = 0.0)
       .def_rw("faces", &ContactOptions::faces, "Resolve box corners and edges against faces too (default True).")
       .def_rw("iterations", &ContactOptions::iterations, "Passes over the tool's boxes (default 2).")
+      .def_rw("max_face_depth", &ContactOptions::max_face_depth,
+              "A box reaching under a face deeper than this fraction of the face's longest edge did not come through "
+              "it: the face is not pushed, its vertices are (dimensionless; default 0.5).")
+      .def_rw("refit_fraction", &ContactOptions::refit_fraction,
+              "The surface tree is refitted once the vertices may have moved more than this fraction of the tool's "
+              "smallest half extent since its last refit (dimensionless; default 0.25).")
       .def_rw("rounding", &ContactOptions::rounding,
-              "Radius [m] of the rounding of the tool's box edges and corners (default 0: sharp boxes).");
+              "Radius [m] of the rounding of the tool's box edges and corners (default 0: sharp boxes).")
+      .def("__repr__", [](const ContactOptions& o) {
+        return "ContactOptions(faces=" + std::string(o.faces ? "True" : "False") + ", iterations=" + std::to_string(o.iterations) +
+               ", max_face_depth=" + std::to_string(o.max_face_depth) + ", refit_fraction=" +
+               std::to_string(o.refit_fraction) + ", rounding=" + std::to_string(o.rounding) + ")";
+      });
 
   nb::class_<Interaction>(m, "_Interaction")
       .def(
@@ -231,6 +249,14 @@ void bind_collide(nb::module_& m) {
             return d;
           })
       .def("relax", &Interaction::relax, "options"_a, nb::call_guard<nb::gil_scoped_release>())
+      .def("refit", &Interaction::refit, nb::call_guard<nb::gil_scoped_release>())
+      .def_prop_ro("options",
+                   [](const Interaction& self) {
+                     nb::gil_scoped_release release;
+                     const auto guard = self.lock();  // (set_options writes them under the mutex)
+                     return ContactOptions(self.options());
+                   })
+      .def("set_options", &Interaction::set_options, "options"_a, nb::call_guard<nb::gil_scoped_release>())
       .def_prop_ro("contact",
                    [](const Interaction& self) {
                      ContactResult r;

@@ -66,7 +66,9 @@ void bind_surface(nb::module_& m) {
       "facet_angle_deg"_a = 25.0, "scale"_a = 1.0, "allow_self_intersections"_a = false,
       "The TetMesh of the solid that a closed triangle surface bounds (CGAL Mesh_3 Delaunay refinement; the GIL "
       "released). vertices (#V, 3) are scaled by scale first; edge_length [m] bounds the tets' circumradii and the "
-      "boundary facets' surface Delaunay balls (edges come out around 0.6 to 1.5 times it); radius_edge_bound "
+      "boundary facets' surface Delaunay balls (where facet_distance asks for no more, edges come out near it: a "
+      "median of 0.9 to 1.4 times it at facet_distance = edge_length / 10; curved parts and creases get shorter ones, "
+      "a median of 0.2 to 0.6 times it at the default facet_distance); radius_edge_bound "
       "(>= 2) bounds circumradius / shortest edge; facet_distance [m] bounds the distance from a boundary facet to "
       "the surface (0: edge_length / 50); facet_angle_deg (<= 30) is the smallest boundary facet angle. Sharp "
       "creases are not protected: they are cut within about facet_distance. Every vertex has weight zero, and the "
@@ -91,7 +93,9 @@ void bind_surface(nb::module_& m) {
       });
   m.def("delaunay_reproduction", &delaunay_reproduction, "mesh"_a, nb::call_guard<nb::gil_scoped_release>(),
         "How many tets and boundary triangles of a (valid) TetMesh are cells and facets of the Delaunay "
-        "triangulation of its vertices (CGAL, exact predicates).");
+        "triangulation of its vertices (CGAL, exact predicates). Where points are cospherical several "
+        "tetrahedralisations are Delaunay and CGAL's symbolic perturbation picks one: a mesh that split such ties "
+        "otherwise (box's mirrored lattice) reproduces only in part.");
 
   nb::class_<TetQuality>(m, "TetQuality", "Shape quality of a mesh's tets.")
       .def_ro("min_dihedral_deg", &TetQuality::min_dihedral_deg, "smallest dihedral angle [degrees]")

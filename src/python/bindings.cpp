@@ -334,10 +334,13 @@ NB_MODULE(_viscera, m) {
   m.def(
       "box", [](int n, double side, const std::string& layout) { return box(n, side, box_layout_from_name(layout)); },
       "n"_a, "side"_a = 0.1, "layout"_a = "bcc",
-      "The cube [0, side]^3 [m] of n^3 cubes; layout 'bcc' (cube corners and centres, Delaunay) or 'five' "
-      "(5 tets a cube, alternating).");
+      "The cube [0, side]^3 [m] of n^3 cubes; layout 'bcc' (cube corners and centres; Delaunay: every "
+      "circumsphere empty, the cospherical ties at the boundary split mirrored, so that no diagonal is preferred, "
+      "where CGAL's Delaunay triangulation of the same points splits them one way) or 'five' (5 tets a cube, "
+      "alternating).");
   m.def("combined", &combined, "n"_a, "side"_a = 0.1,
-        "The cube [0, side]^3 [m], half x < side/2 at resolution n, half x > side/2 at 2n, conforming.");
+        "The cube [0, side]^3 [m] (side in metres), half x < side/2 at resolution n, half x > side/2 at 2n, "
+        "conforming.");
   bind_surface(m);  // surface meshes (Mesh_3) and tet quality: bind_surface.cpp
 
   // model
@@ -356,7 +359,9 @@ NB_MODULE(_viscera, m) {
                ", poisson=" + std::to_string(x.poisson) + ")";
       });
 
-  nb::class_<ModelOptions>(m, "ModelOptions", "Material, parameter rules (by name), their scales, gravity, fixed vertices.")
+  nb::class_<ModelOptions>(m, "ModelOptions",
+                           "Material, parameter rules (by name), their scales, gravity, fixed vertices (make_model takes "
+                           "them as keywords: make_model(mesh, stiffness='isotropic_fit', gravity=[0, 0, -9.81]))")
       .def(nb::init<>())
       .def(nb::init<const ModelOptions&>(), "other"_a, "A copy.")
       .def_rw("material", &ModelOptions::material)
@@ -381,7 +386,10 @@ NB_MODULE(_viscera, m) {
               "each free vertex; it damps a mode of frequency w [rad/s] by the ratio alpha / (2 w) on every "
               "mesh and does not shorten the stable explicit step as the mesh is refined (it also damps a "
               "free body's rigid motion); 0, the default: none")
-      .def_rw("gravity", &ModelOptions::gravity, "gravity [m/s^2], a 3-vector")
+      .def_prop_rw(
+          "gravity", [](const ModelOptions& o) { return o.gravity; },
+          [](ModelOptions& o, nb::handle g) { o.gravity = python::vector_of<3>(g, "gravity [m/s^2]"); },
+          "gravity [m/s^2], 3 real numbers (a list, a tuple or an array)")
       .def_prop_rw(
           "fixed", [](const ModelOptions& o) { return o.fixed; },
           [](ModelOptions& o, nb::handle v) { o.fixed = to_index_list(v, "fixed"); },
@@ -459,6 +467,7 @@ NB_MODULE(_viscera, m) {
                 throw std::invalid_argument(what + " has shape (" + std::to_string(target->size() / 3) +
                                             ", 3): cannot assign " + std::to_string(n) + " values");
               std::memmove(target->data(), source, n * sizeof(double));
+              if (target == &s.positions) ++s.position_writes;  // (interactions refit their trees)
             });
           },
           "what"_a, "values"_a, "Copies values into a state array (under the state's lock).");
@@ -579,7 +588,7 @@ NB_MODULE(_viscera, m) {
       .def_rw("cg_tolerance", &StepOptions::cg_tolerance)
       .def_rw("max_stretch", &StepOptions::max_stretch,
               "a spring longer than this many times its rest length raises DivergenceError");
-  nb::class_<StepInfo>(m, "StepInfo")
+  nb::class_<StepInfo>(m, "StepInfo", "What a step did.")
       .def_ro("dt", &StepInfo::dt, "[s]")
       .def_ro("newton_iterations", &StepInfo::newton_iterations)
       .def_ro("cg_iterations", &StepInfo::cg_iterations)
@@ -625,16 +634,23 @@ NB_MODULE(_viscera, m) {
   m.def("energy", &energy, "model"_a, "state"_a, nb::call_guard<nb::gil_scoped_release>(),
         "Kinetic, elastic and gravitational energy [J].");
 
-  nb::class_<StaticOptions>(m, "StaticOptions")
-      .def(nb::init<>())
-      .def_rw("max_iterations", &StaticOptions::max_iterations)
-      .def_rw("tolerance", &StaticOptions::tolerance, "largest free force relative to the largest vertex weight")
-      .def_rw("max_cg_iterations", &StaticOptions::max_cg_iterations)
-      .def_rw("cg_tolerance", &StaticOptions::cg_tolerance);
-  nb::class_<StaticInfo>(m, "StaticInfo")
-      .def_ro("iterations", &StaticInfo::iterations)
+  nb::class_<StaticOptions>(m, "StaticOptions",
+                            "Limits of solve_static's Newton iterations and of their conjugate gradient solves.")
+      .def(
+          "__init__",
+          [](StaticOptions* self, int max_iterations, double tolerance, int max_cg_iterations, double cg_tolerance) {
+            new (self) StaticOptions{max_iterations, tolerance, max_cg_iterations, cg_tolerance, {}};
+          },
+          "max_iterations"_a = 100, "tolerance"_a = 1e-9, "max_cg_iterations"_a = 2000, "cg_tolerance"_a = 1e-10)
+      .def_rw("max_iterations", &StaticOptions::max_iterations, "Newton iterations at most")
+      .def_rw("tolerance", &StaticOptions::tolerance,
+              "largest free-vertex force relative to the largest vertex weight m |g| (dimensionless)")
+      .def_rw("max_cg_iterations", &StaticOptions::max_cg_iterations, "conjugate gradient iterations at most, per solve")
+      .def_rw("cg_tolerance", &StaticOptions::cg_tolerance, "the conjugate gradient's relative residual (dimensionless)");
+  nb::class_<StaticInfo>(m, "StaticInfo", "What solve_static did.")
+      .def_ro("iterations", &StaticInfo::iterations, "Newton iterations made")
       .def_ro("residual", &StaticInfo::residual, "largest free-vertex force [N]")
-      .def_ro("converged", &StaticInfo::converged);
+      .def_ro("converged", &StaticInfo::converged, "the residual reached the tolerance");
   m.def(
       "solve_static",
       [](const Model& model, State& state, const StaticOptions& options) {

@@ -91,6 +91,24 @@ Eigen::Matrix<double, Eigen::Dynamic, Columns, Eigen::RowMajor> to_reals(nb::han
   return out;
 }
 
+// a fixed-size vector from any sequence of real numbers (a list, a tuple, a numpy array)
+template <int N>
+Eigen::Matrix<double, N, 1> vector_of(nb::handle obj, const char* what) {
+  nb::object array;
+  try {
+    array = numpy().attr("asarray")(obj, "dtype"_a = "float64");
+  } catch (const nb::python_error& e) {
+    if (!e.matches(PyExc_ValueError) && !e.matches(PyExc_TypeError)) throw;
+    throw std::invalid_argument(std::string(what) + " must be " + std::to_string(N) + " real numbers");
+  }
+  if (nb::cast<int>(array.attr("ndim")) != 1 || nb::cast<long long>(array.attr("size")) != N)
+    throw std::invalid_argument(std::string(what) + " must be " + std::to_string(N) + " real numbers, got shape " +
+                                text_of(array.attr("shape")));
+  Eigen::Matrix<double, N, 1> out;
+  for (int k = 0; k < N; ++k) out(k) = nb::cast<double>(array[nb::int_(k)]);
+  return out;
+}
+
 // a numpy array taking over a vector
 template <class T>
 inline nb::object adopt(std::vector<T>&& values, std::initializer_list<std::size_t> shape) {

@@ -101,6 +101,7 @@ void Interaction::refit_unlocked() {
   tree_.refit(state_);
   slack_ = 0.0;
   changed_ = false;
+  fitted_writes_ = state_.position_writes;
 }
 
 double Interaction::refit_slack() const {
@@ -116,7 +117,7 @@ const Contacts& Interaction::collide() {
   check_topology();
   // the tree's boxes are kept while the vertices have moved less than a fraction of the tool's
   // smallest half extent since they were fitted (the queries widen them by that much)
-  if (changed_ || !(slack_ <= refit_slack())) refit_unlocked();
+  if (changed_ || state_.position_writes != fitted_writes_ || !(slack_ <= refit_slack())) refit_unlocked();
   contacts_.clear();
   const double* x = state_.positions.data();
   const auto at = [x](int i) { return Eigen::Vector3d(x[3 * i], x[3 * i + 1], x[3 * i + 2]); };
@@ -150,7 +151,7 @@ StepInfo Interaction::relax(const StepOptions& step_options) {
   // the contact from the tree's boxes, widened by how far the vertices may have moved since they
   // were fitted: the slack before, and this step (x gains dt v in every integrator); refitted first
   // when the mesh changed (its new vertices may have been relaxed after the tree took them)
-  if (changed_) refit_unlocked();
+  if (changed_ || state_.position_writes != fitted_writes_) refit_unlocked();
   double fastest = 0.0;
   const double* v = state_.velocities.data();
   for (std::size_t k = 0; k < state_.velocities.size(); k += 3)

@@ -463,6 +463,28 @@ TEST(Interaction, CollisionBetweenRefitsFindsWhatARefittedTreeFinds) {
   EXPECT_GT(touching, 100);
 }
 
+TEST(Interaction, RefitsAfterTheEngineSetsThePositions) {
+  // reset, copy_state and solve_static set positions the tree's bound on the steps' moves does not
+  // cover: they bump State::position_writes, and the next collide() refits
+  Pressed p;
+  p.interaction.set_pose({Vector3d(0.05, 0.05, 0.13), Eigen::Quaterniond::Identity()});  // 3 cm above the top
+  StepOptions options;
+  for (int k = 0; k < 3; ++k) p.interaction.relax(options);
+  EXPECT_TRUE(p.interaction.collide().empty());
+  State lifted(p.model);
+  for (std::size_t i = 2; i < lifted.positions.size(); i += 3) lifted.positions[i] += 0.035;  // the top 5 mm into the tip
+  ++lifted.position_writes;
+  copy_state(p.model, lifted, p.state);
+  EXPECT_FALSE(p.interaction.collide().empty());
+  expect_contacts_as_brute_force(p.interaction, p.state);
+  reset(p.model, p.state);
+  EXPECT_TRUE(p.interaction.collide().empty());
+  copy_state(p.model, lifted, p.state);
+  EXPECT_FALSE(p.interaction.collide().empty());
+  solve_static(p.model, p.state, StaticOptions{});  // (sags from the lifted body back under the tool)
+  expect_contacts_as_brute_force(p.interaction, p.state);
+}
+
 TEST(Interaction, FollowsTheLiveMeshThroughItsChanges) {
   Model model = make_model(box(3), test::base_fixed(box(3)));
   State state(model);

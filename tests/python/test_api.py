@@ -378,3 +378,17 @@ def test_submodules_are_reached_from_the_package_without_importing_them_first():
         print("ok")
     """)
     assert result.returncode == 0 and result.stdout.strip() == "ok", result.stderr
+
+
+def test_options_take_keywords_and_gravity_any_sequence():
+    static = vs.StaticOptions(max_iterations=5, tolerance=1e-6)
+    assert (static.max_iterations, static.tolerance, static.max_cg_iterations) == (5, 1e-6, 2000)
+    options = vs.ModelOptions()
+    options.gravity = [0.0, 0.0, -1.0]  # (a list was refused by the Eigen caster)
+    assert list(options.gravity) == [0.0, 0.0, -1.0]
+    options.gravity = (0.0, -2.0, 0.0)
+    assert list(options.gravity) == [0.0, -2.0, 0.0]
+    with pytest.raises(ValueError, match=r"gravity \[m/s\^2\] must be 3 real numbers, got shape \(2,\)"):
+        vs.make_model(vs.box(2), gravity=[0.0, 0.0])
+    with pytest.raises(ValueError, match="gravity"):
+        options.gravity = "down"

@@ -144,3 +144,61 @@ def test_the_tool_property_is_a_copy():
     tool.boxes = []
     assert len(contact.tool.boxes) == 2
 
+
+
+def test_the_surface_tree_follows_positions_set_by_hand():
+    # the tree follows the engine's moves; positions set by the setter, reset, copy_state or
+    # solve_static bump the state's position writes and are refitted; in-place writes need refit()
+    model, state = block(4)
+    interaction = vs.Interaction(model, state, vs.make_probe())
+    interaction.set_pose(vs.Pose([0.05, 0.05, 0.13]))  # 3 cm above the top: nothing touches
+    for _ in range(3):
+        interaction.relax(vs.StepOptions())
+    assert len(interaction.collide()["faces"]) == 0
+    lifted = np.array(state.positions)
+    lifted[:, 2] += 0.035  # the top 5 mm into the 10 mm tip
+    state.positions = lifted
+    assert len(interaction.collide()["faces"]) > 0  # (0 before: the tree still held the old positions)
+    vs.reset(model, state)
+    assert len(interaction.collide()["faces"]) == 0
+    other = vs.State(model)
+    other.positions = lifted
+    vs.copy_state(model, other, state)
+    assert len(interaction.collide()["faces"]) > 0
+    vs.reset(model, state)
+    assert len(interaction.collide()["faces"]) == 0
+    state.positions[:, 2] += 0.035  # in place, through the view: not seen
+    assert len(interaction.collide()["faces"]) == 0
+    interaction.refit()
+    assert len(interaction.collide()["faces"]) > 0
+
+
+def test_contact_options_are_keywords_and_an_interaction_reads_and_sets_them():
+    options = vs.ContactOptions(iterations=3, max_face_depth=0.25, refit_fraction=0.1)
+    assert (options.faces, options.iterations, options.max_face_depth, options.refit_fraction, options.rounding) == (
+        True, 3, 0.25, 0.1, 0.0)
+    model, state = block(2)
+    interaction = vs.Interaction(model, state, vs.make_probe(), max_face_depth=0.3, refit_fraction=0.5)
+    assert (interaction.options.max_face_depth, interaction.options.refit_fraction) == (0.3, 0.5)
+    interaction.set_options(options)
+    assert interaction.options.iterations == 3
+    with pytest.raises(ValueError, match="max_face_depth must be finite and > 0"):
+        interaction.set_options(vs.ContactOptions(max_face_depth=0.0))
+    with pytest.raises(ValueError, match="refit_fraction must be finite and >= 0"):
+        vs.Interaction(model, state, vs.make_probe(), refit_fraction=np.nan)
+    assert interaction.options.iterations == 3  # (a refused set changes nothing)
+
+
+def test_indices_and_times_out_of_range_raise_errors_that_name_them():
+    box = vs.make_probe().world_box(0)
+    for k in (-1, 8):
+        with pytest.raises(IndexError, match=f"corner {k}: a box has corners 0 to 7"):
+            box.corner(k)
+    with pytest.raises(IndexError, match="box 5: the tool has boxes 0 to 1"):
+        vs.make_probe().world_box(5)
+    path = press()
+    for bad in (np.nan, np.inf):
+        with pytest.raises(ValueError, match="the time is not finite"):
+            path.at(bad)
+        with pytest.raises(ValueError, match="the time is not finite"):
+            path.velocity(bad)

@@ -489,3 +489,16 @@ def test_a_sizing_field_finer_than_the_edge_floor_is_refused():
         with pytest.raises(ValueError, match="below the live mesh's min_edge_length"):
             call()
     assert mr.refine_region([0.05, 0.05, 0.05], 0.01, 0.002, max_operations=5)["inserted"] > 0
+
+
+def test_adapt_refuses_regions_of_the_wrong_shape():
+    # (a (3, 4) array of boxes was read as 2 boxes, a (2, 6) array of balls as 3 balls)
+    multires = vs.Multiresolution(vs.make_model(vs.box(2)))
+    with pytest.raises(ValueError, match=r"boxes must be an array of shape \(n, 6\) or \(6,\) \[m\] \(lo, hi\), got shape \(3, 4\)"):
+        multires.adapt(0.02, boxes=np.zeros((3, 4)))
+    with pytest.raises(ValueError, match=r"balls must be an array of shape \(n, 4\) or \(4,\) \[m\] \(centre, radius\), got shape \(2, 6\)"):
+        multires.adapt(0.02, balls=np.zeros((2, 6)))
+    with pytest.raises(ValueError, match="balls must be finite"):
+        multires.adapt(0.02, balls=[0.05, 0.05, 0.05, np.nan])
+    stats = multires.adapt(0.02, balls=[0.05, 0.05, 0.05, 0.01], boxes=[0.0, 0.0, 0.0, 0.02, 0.02, 0.02])
+    assert stats["inserted"] + stats["split"] > 0
