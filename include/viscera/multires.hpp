@@ -41,7 +41,7 @@ namespace viscera {
 // bound: a hard deadline needs a smaller max_microseconds.
 struct Budget {
   long max_operations = std::numeric_limits<long>::max();  // successful and refused alike
-  double max_microseconds = std::numeric_limits<double>::infinity();
+  double max_microseconds = std::numeric_limits<double>::infinity();  // [us]
   // polled about every 50 ms between two operations (under the Multiresolution's mutex: see
   // interrupt.hpp); true stops the call as a spent budget does, with OperationStats::interrupted set,
   // but without the closing relaxation of its batch (each change relaxed its own vertices)
@@ -150,7 +150,8 @@ class Multiresolution {
   // (`ring_sweeps`: this call's instead of `transfer().ring_sweeps`)
   OperationStats remove(std::span<const std::uint64_t> vertex_ids, const Budget& budget = {},
                         std::optional<int> ring_sweeps = std::nullopt);
-  // refines the ball to edge length h (the sizing field of the ball, growing outside it), no coarsening
+  // refines the ball (centre [m], radius [m], rest configuration) to edge length h [m] (the sizing
+  // field of the ball, growing outside it with slope 0.5), no coarsening
   OperationStats refine_region(const Eigen::Vector3d& centre, double radius, double h, const Budget& budget = {});
   // policies
   OperationStats refine_quality(const QualityOptions& options = {}, const Budget& budget = {});

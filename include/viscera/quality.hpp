@@ -12,7 +12,7 @@ namespace viscera {
 Eigen::Vector3d circumcentre(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c,
                              const Eigen::Vector3d& d);
 
-// Circumradius / shortest edge of the tetrahedron (a, b, c, d) [m]: sqrt(6)/4 = 0.612 for a regular
+// Circumradius / shortest edge (dimensionless) of the tetrahedron (a, b, c, d) [m]: sqrt(6)/4 = 0.612 for a regular
 // tet, large for needles and caps; +inf for a flat tet (any orientation; slivers can stay small).
 double radius_edge_ratio(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c,
                          const Eigen::Vector3d& d);

@@ -39,7 +39,7 @@ class SurfaceTree {
   // Recomputes every box from the positions (#V x 3, the same slots as the model's) bottom-up,
   // keeping the hierarchy. O(F); allocates nothing. Throws std::invalid_argument for positions not
   // sized for the tree's vertices.
-  void refit(std::span<const double> positions);
+  void refit(std::span<const double> positions);  // #V x 3 [m]
   void refit(const State& state) { refit(std::span<const double>(state.positions.data(), state.positions.size())); }
 
   // Follows a change applied to the model (apply_change's maps, the model after the change): removes

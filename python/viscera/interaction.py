@@ -164,9 +164,9 @@ class ToolRefinement:
     ``3 h_min``, around it), coarsening where the tool has gone. ``ring_sweeps``: the relaxation of
     each removal's ring in those passes (see :class:`Multiresolution`); 0 by default, since a ring
     relaxed with the contact ignored moves towards the smoothed accelerations of the region the tool
-    deforms (on the make-demo organ 2 sweeps raised the force error from 6.0 % to 7.1 % and the
-    inverted tets from 7 to 30: ``viscera scenario organ --compare --seconds 0.5 --h-min 0.009
-    --ring-sweeps 2``, and without it).
+    deforms, and on the organ scenario 2 sweeps changed the force error by at most 0.5 % in six runs
+    (``viscera scenario organ --compare --seconds S --h-min H --ring-sweeps 2``, S = 0.5, 1 s,
+    H = 9, 12, 15 mm, and without it; see the README).
     """
 
     def __init__(self, multires, h_min, *, h_max=math.inf, slope=0.5, merge_fraction=0.5, max_points=8,

@@ -12,7 +12,9 @@ state (positions and velocities of new vertices interpolated from their rest tet
 relaxed to local equilibrium) along. The domain is kept exactly: a point that would destroy a boundary
 face splits that face instead, and a removal that would change the domain is rolled back. The
 vertices of the initial mesh are reference vertices and are never removed. Distances and sizes are
-in metres, in the rest configuration; times in microseconds.
+in metres, in the rest configuration; the budgets and the statistics' times are in microseconds
+[us] (``max_microseconds``, ``*_microseconds``: the haptic loop's scale), the one exception to SI
+seconds, named in every such key.
 
 Every operation changes the model's topology: array views taken before are stale afterwards.
 Each call returns its statistics as a dict: ``inserted``, ``split``, ``removed``, ``refused`` (and

@@ -75,10 +75,12 @@ void bind_collide(nb::module_& m) {
             new (self) Obb{v3(centre, "centre"), m3(axes, "axes"), v3(half_extents, "half_extents")};
           },
           "centre"_a, "axes"_a, "half_extents"_a)
-      .def_prop_rw("centre", [](const Obb& b) { return b.centre; }, [](Obb& b, nb::handle v) { b.centre = v3(v, "centre"); })
-      .def_prop_rw("axes", [](const Obb& b) { return b.axes; }, [](Obb& b, nb::handle v) { b.axes = m3(v, "axes"); })
+      .def_prop_rw("centre", [](const Obb& b) { return b.centre; }, [](Obb& b, nb::handle v) { b.centre = v3(v, "centre"); },
+                   "centre [m]")
+      .def_prop_rw("axes", [](const Obb& b) { return b.axes; }, [](Obb& b, nb::handle v) { b.axes = m3(v, "axes"); },
+                   "3 x 3, its columns the box's unit axes (orthonormal, right-handed; dimensionless)")
       .def_prop_rw("half_extents", [](const Obb& b) { return b.half_extents; },
-                   [](Obb& b, nb::handle v) { b.half_extents = v3(v, "half_extents"); })
+                   [](Obb& b, nb::handle v) { b.half_extents = v3(v, "half_extents"); }, "half extents along the axes [m]")
       .def("contains", [](const Obb& b, nb::handle p) { return b.contains(v3(p, "point")); }, "point"_a,
            "Whether the closed box holds the point [m].")
       .def(
@@ -103,10 +105,11 @@ void bind_collide(nb::module_& m) {
           },
           "position"_a = nb::none(), "orientation"_a = nb::none())
       .def_prop_rw("position", [](const Pose& p) { return p.position; },
-                   [](Pose& p, nb::handle v) { p.position = v3(v, "position"); })
+                   [](Pose& p, nb::handle v) { p.position = v3(v, "position"); }, "the tool frame's origin in the world [m]")
       .def_prop_rw(
           "orientation", [](const Pose& p) { return wxyz_of(p.orientation); },
-          [](Pose& p, nb::handle q) { p.orientation = quaternion_of(python::vector_of<4>(q, "orientation (w, x, y, z)")); })
+          [](Pose& p, nb::handle q) { p.orientation = quaternion_of(python::vector_of<4>(q, "orientation (w, x, y, z)")); },
+          "unit quaternion (w, x, y, z), tool frame to world (dimensionless)")
       .def("apply", [](const Pose& p, nb::handle x) { return p.apply(v3(x, "point")); }, "point"_a,
            "The world position [m] of a point given in the tool frame [m].");
 
@@ -118,16 +121,17 @@ void bind_collide(nb::module_& m) {
                              angular.is_none() ? Vector3d::Zero() : v3(angular, "angular")};
           },
           "linear"_a = nb::none(), "angular"_a = nb::none())
-      .def_prop_rw("linear", [](const Twist& t) { return t.linear; }, [](Twist& t, nb::handle v) { t.linear = v3(v, "linear"); })
+      .def_prop_rw("linear", [](const Twist& t) { return t.linear; }, [](Twist& t, nb::handle v) { t.linear = v3(v, "linear"); },
+                   "velocity of the frame's origin [m/s], world axes")
       .def_prop_rw("angular", [](const Twist& t) { return t.angular; },
-                   [](Twist& t, nb::handle v) { t.angular = v3(v, "angular"); });
+                   [](Twist& t, nb::handle v) { t.angular = v3(v, "angular"); }, "angular velocity [rad/s], world axes");
 
   nb::class_<Tool>(m, "Tool", "A rigid instrument: boxes in the tool frame, placed by pose, moving with velocity.")
       .def(nb::init<>())
-      .def_rw("boxes", &Tool::boxes)
-      .def_rw("box_names", &Tool::box_names)
-      .def_rw("pose", &Tool::pose)
-      .def_rw("velocity", &Tool::velocity)
+      .def_rw("boxes", &Tool::boxes, "the boxes (Obb) in the tool frame [m]")
+      .def_rw("box_names", &Tool::box_names, "a name for each box")
+      .def_rw("pose", &Tool::pose, "where the tool frame is (a Pose: position [m], orientation)")
+      .def_rw("velocity", &Tool::velocity, "how the tool frame moves (a Twist: [m/s], [rad/s])")
       .def(
           "world_box",
           [](const Tool& tool, long i) {

@@ -312,7 +312,9 @@ NB_MODULE(_viscera, m) {
       [](nb::handle vertices, nb::handle faces) {
         return enclosed_volume(to_reals<3>(vertices, "vertices"), to_indices<3>(faces, "faces"));
       },
-      "vertices"_a, "faces"_a, "Volume [m^3] enclosed by closed outward triangles (divergence theorem).");
+      "vertices"_a, "faces"_a,
+      "Signed volume [m^3] enclosed by closed triangles (divergence theorem): positive for outward faces, negative "
+      "for inward ones.");
   m.def(
       "check_mesh",
       [](const TetMesh& mesh, nb::handle fixed) {
@@ -627,10 +629,10 @@ NB_MODULE(_viscera, m) {
       "model"_a, "integrator"_a = "symplectic_euler", "The automatic time step [s] of an integrator.");
 
   nb::class_<Energy>(m, "Energy", "Energies [J].")
-      .def_ro("kinetic", &Energy::kinetic)
-      .def_ro("elastic", &Energy::elastic)
-      .def_ro("gravitational", &Energy::gravitational)
-      .def_prop_ro("total", &Energy::total);
+      .def_ro("kinetic", &Energy::kinetic, "[J]")
+      .def_ro("elastic", &Energy::elastic, "[J] of the springs and the tets' own terms")
+      .def_ro("gravitational", &Energy::gravitational, "[J] -m g . x summed over the vertices (0 at the origin)")
+      .def_prop_ro("total", &Energy::total, "kinetic + elastic + gravitational [J]");
   m.def("energy", &energy, "model"_a, "state"_a, nb::call_guard<nb::gil_scoped_release>(),
         "Kinetic, elastic and gravitational energy [J].");
 
@@ -674,7 +676,9 @@ NB_MODULE(_viscera, m) {
         return nb::make_tuple(adopt(std::move(t.times), {k}), adopt(std::move(t.positions), {k, probes.size(), 3}));
       },
       "model"_a, "state"_a, "options"_a, "duration"_a, "probes"_a, "sample_interval"_a,
-      "Steps for duration [s]; returns times (#K,) [s] and probe positions (#K, #P, 3) [m]. Raises what step raises.");
+      "Steps for duration [s], in round(duration / dt) whole steps of the options' dt (the end time may differ from "
+      "time + duration by up to half a step), sampling the probes every sample_interval [s]; returns times (#K,) [s] and "
+      "probe positions (#K, #P, 3) [m]. Raises what step raises.");
 
   // online multiresolution (bind_multires.cpp)
   bind_multires(m);
