@@ -72,6 +72,7 @@ from ._viscera import (
     energy,
     radius_edge_ratio,
     reference_scales,
+    relax_vertices,
     renumber,
     reset,
     simulate,
@@ -86,7 +87,7 @@ __all__ = [
     "DivergenceError", "Energy", "Material", "MeshWarning", "Model", "ModelOptions", "Scales", "StaleViewError",
     "State", "StaticInfo", "StaticOptions", "StepInfo", "StepOptions", "TetMesh", "View", "box", "change_mesh",
     "check_mesh", "combined", "copy_state", "enclosed_volume", "energy", "make_model", "mesh_warnings",
-    "reference_scales", "renumber", "reset", "simulate", "solve_static", "stable_dt", "step", "Multiresolution",
+    "reference_scales", "relax_vertices", "renumber", "reset", "simulate", "solve_static", "stable_dt", "step", "Multiresolution",
     # surface meshing and tet quality
     "DelaunayReproduction", "TetQuality", "check_surface", "delaunay_reproduction", "mesh_surface",
     "radius_edge_ratio", "tet_quality",

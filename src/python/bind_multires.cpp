@@ -173,6 +173,26 @@ void bind_multires(nb::module_& m) {
       "stay with their elements. Returns the slot maps (vertex_slots, tet_slots, spring_slots: moved (before, "
       "after)). The model and the given states get a new topology (other states must be reset; views go stale).");
   m.def(
+      "relax_vertices",
+      [](Model& model, std::vector<State*> states, const std::vector<std::uint64_t>& vertex_ids, nb::handle accelerations,
+         int sweeps) {
+        const auto a = python::to_reals<3>(accelerations, "accelerations");
+        if (static_cast<std::size_t>(a.rows()) != states.size() * vertex_ids.size())
+          throw std::invalid_argument("relax_vertices: accelerations must have one row per state and vertex (" +
+                                      std::to_string(states.size() * vertex_ids.size()) + "), got " +
+                                      std::to_string(a.rows()));
+        std::vector<Eigen::Vector3d> targets;
+        for (Eigen::Index k = 0; k < a.rows(); ++k) targets.emplace_back(a(k, 0), a(k, 1), a(k, 2));
+        nb::gil_scoped_release release;
+        relax_vertices(model, states, vertex_ids, targets, sweeps);
+      },
+      "model"_a, "states"_a, "vertex_ids"_a, "accelerations"_a, "sweeps"_a,
+      "Relaxes the given vertices (persistent ids; removed ones skipped) of every state to their local dynamic "
+      "equilibrium, every other vertex held: the elastic, damping and gravity forces on each give it the acceleration "
+      "[m/s^2] given for it (rows (#states x #ids, 3), state s's vertex k at s * #ids + k; zero: the static "
+      "equilibrium). Gauss-Seidel sweeps of 3 x 3 Newton steps, each at most a quarter of the vertex's shortest spring. "
+      "For a model that has had a local change (a Multiresolution's).");
+  m.def(
       "_time_refinement",
       [](const Model& model, int samples, int states, double step, std::uint64_t seed) {
         RefineTimings t;

@@ -283,6 +283,11 @@ def test_online_mesh_records_its_changes(tmp_path):
         # no state of the new mesh has less energy than its static equilibrium: the floor bounds the jump
         assert 0.0 <= c["energy_jump_floor_rel"] <= c["energy_jump_rel"] + 1e-6
         assert math.isfinite(c["static_energy_change_rel"])
+        # both transfers keep the old vertices' state: the held floor bounds an insertion's jump
+        if c["kind"] == "refine":
+            assert 0.0 <= c["held_energy_jump_floor_rel"] <= c["energy_jump_rel"] + 1e-6
+        else:
+            assert c["held_energy_jump_floor_rel"] is None
     refine = [c for c in changes if c["kind"] == "refine"]
     assert all(c["inserted"] == 121 and c["removed"] == 0 for c in refine)  # the fine half's grid points
     coarsen = [c for c in changes if c["kind"] == "coarsen"]

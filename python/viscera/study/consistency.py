@@ -506,16 +506,19 @@ def write_markdown(path: Path, result: dict) -> None:
     if result.get("online_changes"):
         lines += ["", "## Online changes: the block refined to 2n in one half and coarsened back while it runs", "",
                   "| mesh | stiffness | damping | transfer | time [s] | change | inserted | removed "
-                  "| energy jump | its floor | static energy change | momentum jump |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "| energy jump | its floor | held floor | static energy change | momentum jump |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for c in result["online_changes"]:
             lines.append(f"| {c['mesh']} | {c['stiffness']} | {c['damping']} | {c['transfer']} | {c['time']:.3g} | "
                          f"{c['kind']} | {c['inserted']} | {c['removed']} | {_fmt(c['energy_jump_rel'], 3)} | "
-                         f"{_fmt(c.get('energy_jump_floor_rel'), 3)} | {_fmt(c.get('static_energy_change_rel'), 3)} | "
+                         f"{_fmt(c.get('energy_jump_floor_rel'), 3)} | {_fmt(c.get('held_energy_jump_floor_rel'), 3)} | "
+                         f"{_fmt(c.get('static_energy_change_rel'), 3)} | "
                          f"{_fmt(c['momentum_jump_rel'], 3)} |")
         lines += ["", "Energy jump: |change of kinetic + elastic + gravitational energy| / (kinetic + elastic energy "
                   "before); its floor: max(0, static energy of the new mesh - energy before) / the same, the least jump "
-                  "of any transfer; static energy change: (static energy after - before) / the same, the jump of a "
+                  "of any transfer; held floor (insertions): max(0, the least energy with the old vertices' state kept "
+                  "and the new ones at rest in their static equilibrium - energy before) / the same, the least jump of a "
+                  "transfer that keeps the old vertices' state (relax and interpolate do); static energy change: (static energy after - before) / the same, the jump of a "
                   "transfer that keeps the oscillation about the equilibrium; momentum jump: |change of momentum| / "
                   "(mass x RMS vertex speed).", "",
                   "| mesh | stiffness | damping | transfer | f [Hz] | box range [Hz] | sag [mm] | box range [mm] |",

@@ -92,13 +92,36 @@ def _static_energy(model) -> float:
     return vs.energy(model, static_state(model)).total
 
 
-def _jumps(model, state, change):
+def _held_energy(model, state, multires, new_ids) -> float:
+    """[J] The least energy a transfer that keeps the old vertices' positions and velocities can give
+    the state after an insertion: the new vertices at rest, at their static equilibrium with every
+    other vertex held (the minimum of the potential energy over their positions that the relaxation
+    reaches). The state is left as it was."""
+    import viscera as vs
+
+    x, v = np.array(state.positions), np.array(state.velocities)
+    slots = np.asarray(multires.vertex_slots(new_ids), dtype=np.int64)
+    state.velocities = np.zeros_like(v)  # (no damping force in the equilibrium)
+    vs.relax_vertices(model, [state], [int(i) for i in new_ids], np.zeros((len(new_ids), 3)), 1000)
+    u = v.copy()
+    u[slots] = 0.0
+    state.velocities = u
+    energy = vs.energy(model, state).total
+    state.positions, state.velocities = x, v
+    return energy
+
+
+def _jumps(model, state, multires):
     """The energy and momentum of the state before a change, and a function of the state after it
     that returns the relative jumps, and what the two meshes' static equilibria imply for them:
     ``static_energy_change_rel`` = (E_static after - E_static before) / scale, the energy a transfer
     that leaves the oscillation about the equilibrium as it was must add, and ``energy_jump_floor_rel``
     = max(0, E_static after - E before) / scale, below which no transfer can take the jump (no state of
-    the new mesh has less energy than its static equilibrium); scale = kinetic + elastic energy before."""
+    the new mesh has less energy than its static equilibrium); scale = kinetic + elastic energy before.
+    After an insertion also ``held_energy_jump_floor_rel`` = max(0, E_held - E before) / scale, below
+    which no transfer that keeps the old vertices' positions and velocities (as this one and plain
+    interpolation do) can take it: E_held the least energy such a transfer can reach
+    (:func:`_held_energy`); null after a removal."""
     import viscera as vs
 
     static_before = _static_energy(model)
@@ -107,16 +130,21 @@ def _jumps(model, state, change):
     speed = float(np.sqrt(np.mean(np.sum(np.asarray(state.velocities) ** 2, axis=1))))
     mass = float(np.sum(model.masses))
 
+    reference = set(int(i) for i in multires.non_reference_vertices())
+
     def after():
         e = vs.energy(model, state)
         scale = before.kinetic + before.elastic
+        new_ids = [int(i) for i in multires.non_reference_vertices() if int(i) not in reference]
+        held = _held_energy(model, state, multires, new_ids) if new_ids and scale > 0 else None
         energy = abs(e.total - before.total) / scale if scale > 0 else None
         p = float(np.linalg.norm(_momentum(model, state) - momentum))
         static_after = _static_energy(model)
         return {"energy_jump_rel": energy, "momentum_jump_rel": p / (mass * speed) if speed > 0 else None,
                 "energy_before_j": before.total, "energy_after_j": e.total,
                 "static_energy_change_rel": (static_after - static_before) / scale if scale > 0 else None,
-                "energy_jump_floor_rel": max(0.0, static_after - before.total) / scale if scale > 0 else None}
+                "energy_jump_floor_rel": max(0.0, static_after - before.total) / scale if scale > 0 else None,
+                "held_energy_jump_floor_rel": max(0.0, held - before.total) / scale if held is not None else None}
 
     return after
 
@@ -155,7 +183,7 @@ def run_online(n: int, stiffness: str, damping: str, block, transfer: str, sampl
         steps += int(round(duration / dt))
 
     def change(do, what):
-        measure = _jumps(model, state, change)
+        measure = _jumps(model, state, multires)
         stats = do()
         entry = {"time": float(state.time), "kind": what, "inserted": stats["inserted"] + stats["split"],
                  "removed": stats["removed"], "refused": stats["refused"]}
