@@ -71,7 +71,10 @@ enum class Transfer {
                 // finer mesh's short modes left out). The coarser mesh cannot hold the finer one's
                 // field, so its kept vertices must be placed anew; an insertion needs no such step,
                 // the finer mesh holding the coarser one's field. A vertex under an external force
-                // is not moved.
+                // is not moved. A ring relaxation that would leave more potential energy around the
+                // ring than the removal did is undone (it added energy to an oscillating body at
+                // every removal: an undamped block refined and coarsened 200 times, E/E0 1.163;
+                // 0.991 with the check).
 };
 Transfer transfer_from_name(std::string_view name);  // throws std::invalid_argument
 const char* name(Transfer transfer);
@@ -184,9 +187,13 @@ ChangeMaps renumber(Model& model, std::span<State* const> states);
 // at most, where a whole relaxation of hundreds of vertices takes tens of milliseconds; a state
 // stepped in between is relaxed on from where it went (a smoother then, not the exact transfer of an
 // undisturbed relaxation, which it stays when nobody steps). A mesh change made in between ends it,
-// and what was relaxed stays. Returns its holds of the states' locks (one per slice, waited for or not).
+// and what was relaxed stays. With `no_energy_gain`, a state's relaxation that leaves more potential
+// energy around the vertices (their springs, tets' own terms, weight and external forces) than it
+// found is undone, unless a step came in between (as apply_change does for a removal's ring: a
+// ring relaxed to its dynamic equilibrium can add energy to an oscillating body at every removal).
+// Returns its holds of the states' locks (one per slice, waited for or not).
 inline constexpr double kRelaxSliceMicroseconds = 100.0;
 LockHolds relax_vertices(Model& model, std::span<State* const> states, std::span<const std::uint64_t> vertex_ids,
-                         std::span<const Eigen::Vector3d> accelerations, int sweeps);
+                         std::span<const Eigen::Vector3d> accelerations, int sweeps, bool no_energy_gain = false);
 
 }  // namespace viscera

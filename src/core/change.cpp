@@ -191,6 +191,7 @@ struct Scratch {
   std::vector<int> gone;                     // spring slots whose edge has no tet left
   std::vector<std::uint64_t> fresh_edges;    // edges that get a spring (slot pairs, as edge_key)
   std::vector<double> fresh_volume, fresh_fitted;
+  std::vector<double> saved_positions;       // a relaxation's vertices, where it found them
 };
 Scratch& scratch() {
   thread_local Scratch s;
@@ -560,22 +561,75 @@ AffineField smooth_accelerations(const Model& model, std::span<const int> patch,
   return field;
 }
 
+// The potential energy [J] of the terms that the given vertices (slots) move: their springs and their
+// tets' own terms (each once), their weight and external forces, at the state's positions.
+double local_potential(const Model& model, const State& state, const std::vector<int>& vertices) {
+  const Incidence& in = model.incidence;
+  const detail::TetTermsView terms = detail::tet_terms_view(model);
+  const double* x = state.positions.data();
+  const double* f = state.external_forces.data();
+  Scratch& tmp = scratch();
+  KeySet& springs = tmp.edge_set;  // (free here: the change's own use of these sets is over)
+  KeySet& tets = tmp.tet_set;
+  springs.clear();
+  tets.clear();
+  double e = 0.0;
+  for (const int v : vertices) {
+    const auto i = static_cast<std::size_t>(v);
+    for (int c = 0; c < 3; ++c) e -= (model.masses[i] * model.options.gravity[c] + f[3 * i + static_cast<std::size_t>(c)]) * x[3 * i + static_cast<std::size_t>(c)];
+    for (const int s : in.vertex_springs[i]) springs.insert(static_cast<std::uint64_t>(s));
+    if (terms.any())
+      for (const int t : in.vertex_tets[i]) tets.insert(static_cast<std::uint64_t>(t));
+  }
+  for (const std::uint64_t key : springs.keys()) {
+    const auto s = static_cast<std::size_t>(key);
+    const auto a = 3 * static_cast<std::size_t>(model.springs[2 * s]), b = 3 * static_cast<std::size_t>(model.springs[2 * s + 1]);
+    const double dx = x[a] - x[b], dy = x[a + 1] - x[b + 1], dz = x[a + 2] - x[b + 2];
+    const double stretch = std::sqrt(dx * dx + dy * dy + dz * dz) - model.rest_lengths[s];
+    e += 0.5 * model.stiffness[s] * stretch * stretch;
+  }
+  for (const std::uint64_t key : tets.keys())
+    detail::for_each_tet_term(terms, static_cast<int>(key), x, [&](double s, double d, const auto&) { e += 0.5 * s * d * d; });
+  return e;
+}
+
 // Moves the free new vertices of one state to their local dynamic equilibrium, every other vertex
 // held: the spring, damping and gravity forces on each give it the acceleration `target` (the one
 // interpolated from its sources, so that it moves with its surroundings; at rest, its static
 // equilibrium). Gauss-Seidel sweeps of 3x3 Newton steps (elastic stiffness as the Jacobian), each at
 // most a quarter of the vertex's shortest rest length. targets[k] goes with vertices[k]. Between two
 // vertices it calls `pause` (if given), which may let the locks go and take them again (the arrays are
-// read anew after it) and returns false to end the relaxation. Returns the last sweep's largest step
-// relative to its vertex's shortest rest length (0 without a sweep).
+// read anew after it) and returns false to end the relaxation. With `no_energy_gain` (a removal's
+// ring), a relaxation that leaves more potential energy around the vertices than it found is undone
+// (they go back where they were): the target is a dynamic equilibrium, not an energy minimum, and
+// rings relaxed so added energy to an oscillating body at every coarsening (an undamped block cycled
+// 200 times: E/E0 1.163); so a removal never leaves more energy than the plain removal did. (Not
+// where a step came in between: the state then moved as a whole.) Returns the last sweep's largest
+// step relative to its vertex's shortest rest length (0 without a sweep, or undone).
 double relax(const Model& model, State& state, const std::vector<int>& vertices, const Eigen::Vector3d* targets, int sweeps,
-             const std::function<bool()>& pause = {}) {
+             bool no_energy_gain, const std::function<bool()>& pause = {}) {
   const Incidence& in = model.incidence;
+  if (sweeps <= 0 || vertices.empty()) return 0.0;
+  // where they were, and the energy there (before the first pause: the locks are held)
+  std::vector<double>& saved = scratch().saved_positions;
+  saved.resize(no_energy_gain ? 3 * vertices.size() : 0);
+  for (std::size_t k = 0; k < saved.size() / 3; ++k)
+    for (std::size_t c = 0; c < 3; ++c) saved[3 * k + c] = state.positions[3 * static_cast<std::size_t>(vertices[k]) + c];
+  const double found = no_energy_gain ? local_potential(model, state, vertices) : 0.0;
+  const double time = state.time;
   double moved = 0.0;  // the largest step of the sweep, relative to the vertex's shortest spring
+  const auto undo_if_more = [&] {
+    if (!no_energy_gain || state.time != time) return;  // (a step came in between)
+    const double left = local_potential(model, state, vertices);
+    if (!(left > found + 1e-12 * std::abs(found))) return;
+    for (std::size_t k = 0; k < vertices.size(); ++k)
+      for (std::size_t c = 0; c < 3; ++c) state.positions[3 * static_cast<std::size_t>(vertices[k]) + c] = saved[3 * k + c];
+    moved = 0.0;
+  };
   for (int sweep = 0; sweep < sweeps; ++sweep) {
     moved = 0.0;
     for (std::size_t k = 0; k < vertices.size(); ++k) {
-      if ((sweep > 0 || k > 0) && pause && !pause()) return moved;
+      if ((sweep > 0 || k > 0) && pause && !pause()) return moved;  // (a change came in: the slots are gone)
       const detail::TetTermsView terms = detail::tet_terms_view(model);
       double* x = state.positions.data();
       const double* u = state.velocities.data();
@@ -614,6 +668,7 @@ double relax(const Model& model, State& state, const std::vector<int>& vertices,
     }
     if (moved < 1e-12) break;  // converged (Newton: a sweep or two past the last real step)
   }
+  undo_if_more();
   return moved;
 }
 
@@ -625,8 +680,8 @@ double relax(const Model& model, State& state, const std::vector<int>& vertices,
 // between (the relaxation ended there, and `vertices` are no longer its slots).
 bool relax_in_slices(Model& model, std::shared_lock<ModelLock>& model_guard, State& state,
                      std::unique_lock<StateLock>& state_guard, std::chrono::steady_clock::time_point held,
-                     const std::vector<int>& vertices, const Eigen::Vector3d* targets, int sweeps, std::uint64_t topology,
-                     LockHolds& holds) {
+                     const std::vector<int>& vertices, const Eigen::Vector3d* targets, int sweeps, bool no_energy_gain,
+                     std::uint64_t topology, LockHolds& holds) {
   const auto since_held = [&] {
     return std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - held).count();
   };
@@ -660,7 +715,7 @@ bool relax_in_slices(Model& model, std::shared_lock<ModelLock>& model_guard, Sta
     slice = std::max(kRelaxSliceMicroseconds, hand_over);
     return unchanged;
   };
-  relax(model, state, vertices, targets, sweeps, pause);
+  relax(model, state, vertices, targets, sweeps, no_energy_gain, pause);
   end_hold();
   return unchanged;
 }
@@ -1435,15 +1490,16 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
   model.lock.downgrade();
   std::shared_lock shared(model.lock, std::adopt_lock);
   bool unchanged = true;
-  const auto relax_states = [&](const std::vector<int>& vertices, const std::vector<Eigen::Vector3d>& to, int sweeps) {
+  const auto relax_states = [&](const std::vector<int>& vertices, const std::vector<Eigen::Vector3d>& to, int sweeps,
+                                bool no_energy_gain) {
     for (std::size_t s = 0; s < states.size() && unchanged; ++s) {
       std::unique_lock state_guard = lock_ahead(states[s]->lock);
       unchanged = relax_in_slices(model, shared, *states[s], state_guard, std::chrono::steady_clock::now(), vertices,
-                                  to.data() + s * vertices.size(), sweeps, topology, maps.relaxation);
+                                  to.data() + s * vertices.size(), sweeps, no_energy_gain, topology, maps.relaxation);
     }
   };
-  if (relax_new) relax_states(new_vertices, maps.accelerations, options.relax_sweeps);
-  if (relax_ring) relax_states(ring, maps.ring_accelerations, options.ring_sweeps);
+  if (relax_new) relax_states(new_vertices, maps.accelerations, options.relax_sweeps, false);
+  if (relax_ring) relax_states(ring, maps.ring_accelerations, options.ring_sweeps, true);  // (never more energy)
   return maps;
 }
 
@@ -1521,7 +1577,7 @@ void reserve(Model& model, std::span<State* const> states, long vertices, long t
 }
 
 LockHolds relax_vertices(Model& model, std::span<State* const> states, std::span<const std::uint64_t> vertex_ids,
-                         std::span<const Eigen::Vector3d> accelerations, int sweeps) {
+                         std::span<const Eigen::Vector3d> accelerations, int sweeps, bool no_energy_gain) {
   if (sweeps < 0 || sweeps > 10000) throw std::invalid_argument("relax_vertices: sweeps must be in [0, 10000]");
   if (accelerations.size() != states.size() * vertex_ids.size())
     throw std::invalid_argument("relax_vertices: one acceleration per state and vertex");
@@ -1545,7 +1601,9 @@ LockHolds relax_vertices(Model& model, std::span<State* const> states, std::span
       slots.push_back(found->second);
       targets.push_back(accelerations[s * vertex_ids.size() + k]);
     }
-    if (!relax_in_slices(model, model_guard, *state, state_guard, held, slots, targets.data(), sweeps, topology, holds)) break;
+    if (!relax_in_slices(model, model_guard, *state, state_guard, held, slots, targets.data(), sweeps, no_energy_gain, topology,
+                         holds))
+      break;
   }
   return holds;
 }

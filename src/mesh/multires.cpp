@@ -160,7 +160,9 @@ class Multiresolution::Call {
       std::vector<Eigen::Vector3d> accelerations(ns * nv, Eigen::Vector3d::Zero());
       for (std::size_t k = 0; k < nv; ++k)
         for (std::size_t s = 0; s < ns && s < targets_[k].size(); ++s) accelerations[s * nv + k] = targets_[k][s];
-      const LockHolds held = relax_vertices(m_.model_, m_.states_, relax_ids_, accelerations, transfer_.batch_sweeps);
+      // (a call that only removed relaxes rings alone: never to more energy than its removals left)
+      const bool rings_only = stats.inserted + stats.split == 0;
+      const LockHolds held = relax_vertices(m_.model_, m_.states_, relax_ids_, accelerations, transfer_.batch_sweeps, rings_only);
       stats.locked_microseconds += held.total_microseconds;
       stats.longest_lock_microseconds = std::max(stats.longest_lock_microseconds, held.longest_microseconds);
     }

@@ -502,3 +502,33 @@ def test_adapt_refuses_regions_of_the_wrong_shape():
         multires.adapt(0.02, balls=[0.05, 0.05, 0.05, np.nan])
     stats = multires.adapt(0.02, balls=[0.05, 0.05, 0.05, 0.01], boxes=[0.0, 0.0, 0.0, 0.02, 0.02, 0.02])
     assert stats["inserted"] + stats["split"] > 0
+
+
+def test_a_removals_ring_relaxation_never_leaves_more_energy_than_the_plain_removal():
+    # an undamped block oscillating, refined and coarsened again and again: twin runs, one whose
+    # removals relax their rings (ring_sweeps 2), one that does not; after each coarsening the
+    # relaxed one holds no more energy (its rings relaxed so added energy at most removals: an
+    # undamped block cycled 200 times reached E/E0 1.17, tests/soak/ring_energy.py)
+    def twin():
+        model = vs.make_model(vs.box(4), material=vs.Material(density=1000.0, young=3e4), damping="none",
+                              fixed=lambda x: x[:, 2] < 1e-9)
+        state = vs.State(model)
+        return model, state, vs.Multiresolution(model, [state])
+
+    runs = [twin(), twin()]
+    worse = []
+    for c in range(12):
+        s = (c % 6) / 6.0
+        energies = []
+        for k, (model, state, multires) in enumerate(runs):
+            multires.refine_region([0.02 + 0.06 * s, 0.05, 0.1 - 0.02 * s], 0.02, 0.006)
+            vs.step(model, state, vs.StepOptions(dt=0.1 * vs.stable_dt(model)), n=400)
+            multires.remove(multires.non_reference_vertices(), ring_sweeps=2 if k == 0 else 0)
+            energies.append(vs.energy(model, state).total)
+        worse.append(energies[0] - energies[1])
+        # the two runs apart by their removals only: the next cycle from the same state (the same
+        # operations on the same meshes: the same slots)
+        runs[1][1].positions = np.array(runs[0][1].positions)
+        runs[1][1].velocities = np.array(runs[0][1].velocities)
+    assert max(worse) <= 1e-12 * abs(energies[1]), worse
+    assert min(worse) < 0.0  # (the relaxation does lower it where it can)

@@ -5,14 +5,15 @@ box4 (base fixed, gravity, damping none), released from rest. Each cycle refines
 travelling centre to 6 mm (Multiresolution.refine_region), takes steps at a tenth of the stable step
 (so that the steps' own energy error is small), removes every added vertex, and steps again.
 
-Known fault (found 2026-12-25, open): with the default transfer (relax, ring_sweeps 2) the energy
-climbs, E/E0 1.163 by cycle 200 (+4.4e-4 J a removal batch on average), faster and faster; with
-``interpolate``, or relax with ring sweeps 0, it stays within 0.994-1.004 (no mesh change:
-0.9995-1.0006). The removals' ring relaxation (each ring moved to its local dynamic equilibrium
-towards the smoothed accelerations) adds energy to an oscillating body.
+Found 2026-12-25: with the default transfer (relax, ring_sweeps 2) the energy climbed, E/E0 1.169
+by cycle 200 (+4.5e-4 J a removal call on average), faster and faster; with ``interpolate``, or
+relax with ring sweeps 0, it stayed within 0.994-1.004 (no mesh change: 0.9995-1.0006): the
+removals' ring relaxation (each ring moved to its local dynamic equilibrium towards the smoothed
+accelerations) added energy to an oscillating body. Since a ring relaxation that leaves more
+energy than the plain removal is undone: E/E0 0.991 at cycle 200 (-1.8e-4 J a removal call).
 
 Usage: python tests/soak/ring_energy.py [CYCLES] [RULE] [TRANSFER] [RING_SWEEPS]
-       (defaults 200 van_gelder relax 2; about 90 s at 200 cycles)
+       (defaults 200 van_gelder relax 2; about 40 s at 200 cycles)
 """
 import sys
 
