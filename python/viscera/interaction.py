@@ -115,7 +115,8 @@ class Interaction:
         :meth:`refit`).
 
         Returns a dict: ``faces`` (indices into the surface tree), ``face_box`` (the tool box of
-        each) and ``points`` (#P x 3 [m], where the tool's surface crosses the tissue's)."""
+        each), ``points`` (#P x 3 [m], where the tool's surface crosses the tissue's) and
+        ``point_entry`` (#P: the entry of ``faces`` each point lies on)."""
         return self._impl.collide()
 
     def relax(self, options):

@@ -250,6 +250,7 @@ void bind_collide(nb::module_& m) {
             std::vector<double> points;
             for (const Vector3d& p : c.points) points.insert(points.end(), p.data(), p.data() + 3);
             d["points"] = python::adopt(std::move(points), {c.points.size(), 3});
+            d["point_entry"] = python::adopt(std::move(c.point_entry), {c.points.size()});
             return d;
           })
       .def("relax", &Interaction::relax, "options"_a, nb::call_guard<nb::gil_scoped_release>())

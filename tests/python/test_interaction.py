@@ -158,7 +158,11 @@ def test_the_surface_tree_follows_positions_set_by_hand():
     lifted = np.array(state.positions)
     lifted[:, 2] += 0.035  # the top 5 mm into the 10 mm tip
     state.positions = lifted
-    assert len(interaction.collide()["faces"]) > 0  # (0 before: the tree still held the old positions)
+    found = interaction.collide()
+    assert len(found["faces"]) > 0  # (0 before: the tree still held the old positions)
+    # each point names the entry of faces (and face_box) it lies on
+    assert len(found["point_entry"]) == len(found["points"]) > 0
+    assert all(0 <= entry < len(found["faces"]) for entry in found["point_entry"])
     vs.reset(model, state)
     assert len(interaction.collide()["faces"]) == 0
     other = vs.State(model)

@@ -226,6 +226,8 @@ class Organ:
                            if kind == "multires" else None)
 
     def run_until(self, t: float) -> dict:
+        """Runs the contact loop (steps, collisions, refinement) until simulated time t [s]; returns its
+        record (see :func:`viscera.run_contact_loop`)."""
         return vs.run_contact_loop(self.interaction, self.path, t, refinement=self.refinement,
                                    integrator=self.options.integrator, max_operations=self.options.budget)
 

@@ -100,7 +100,10 @@ STATIC_TOLERANCE = 1e-6  # largest residual force of an accepted static solve, r
 
 @dataclass(frozen=True)
 class Block:
-    """The default block: a cube [0, side]^3 [m], its base z = 0 held, released from rest."""
+    """The default block: a cube [0, side]^3 [m], its base z = 0 held, released from rest.
+
+    Fields: ``side`` [m], ``density`` D [kg/m^3], ``young`` E [Pa], ``gravity`` [m/s^2] (along -z),
+    ``duration`` of a run [s]."""
 
     side: float = 0.1              # [m]
     density: float = 1000.0        # D [kg/m^3]
