@@ -72,9 +72,9 @@ enum class Transfer {
                 // field, so its kept vertices must be placed anew; an insertion needs no such step,
                 // the finer mesh holding the coarser one's field. A vertex under an external force
                 // is not moved. A ring relaxation that would leave more potential energy around the
-                // ring than the removal did is undone (it added energy to an oscillating body at
-                // every removal: an undamped block refined and coarsened 200 times, E/E0 1.163;
-                // 0.991 with the check).
+                // ring than the removal did is undone, and so is a Multiresolution call's closing
+                // batch that holds rings (it added energy to an oscillating body at every removal: an
+                // undamped block refined and coarsened 200 times, E/E0 1.169; 0.991 with the check).
 };
 Transfer transfer_from_name(std::string_view name);  // throws std::invalid_argument
 const char* name(Transfer transfer);

@@ -583,13 +583,9 @@ double local_potential(const Model& model, const State& state, const std::vector
   }
   for (const std::uint64_t key : springs.keys()) {
     const auto s = static_cast<std::size_t>(key);
-    const auto a = 3 * static_cast<std::size_t>(model.springs[2 * s]), b = 3 * static_cast<std::size_t>(model.springs[2 * s + 1]);
-    const double dx = x[a] - x[b], dy = x[a + 1] - x[b + 1], dz = x[a + 2] - x[b + 2];
-    const double stretch = std::sqrt(dx * dx + dy * dy + dz * dz) - model.rest_lengths[s];
-    e += 0.5 * model.stiffness[s] * stretch * stretch;
+    e += detail::spring_energy(x, model.springs[2 * s], model.springs[2 * s + 1], model.rest_lengths[s], model.stiffness[s]);
   }
-  for (const std::uint64_t key : tets.keys())
-    detail::for_each_tet_term(terms, static_cast<int>(key), x, [&](double s, double d, const auto&) { e += 0.5 * s * d * d; });
+  for (const std::uint64_t key : tets.keys()) e += detail::tet_energy(terms, static_cast<int>(key), x);
   return e;
 }
 

@@ -561,14 +561,9 @@ Faults implicit_euler(const ModelView& m, State& state, double dt, const StepOpt
 // sum of k (l - l0)^2 / 2 over the springs and s e^2 / 2 over the tets' own terms [J]
 double elastic_energy(const ModelView& m, const double* x) {
   double e = 0.0;
-  for (int s = 0; s < m.ns; ++s) {
-    const int i = m.spring[2 * s], j = m.spring[2 * s + 1];
-    const double dx = x[3 * i] - x[3 * j], dy = x[3 * i + 1] - x[3 * j + 1], dz = x[3 * i + 2] - x[3 * j + 2];
-    const double stretch = std::sqrt(dx * dx + dy * dy + dz * dz) - m.l0[s];
-    e += 0.5 * m.k[s] * stretch * stretch;
-  }
+  for (int s = 0; s < m.ns; ++s) e += detail::spring_energy(x, m.spring[2 * s], m.spring[2 * s + 1], m.l0[s], m.k[s]);
   if (m.tet.any())
-    for (int t = 0; t < m.tet.nt; ++t) detail::for_each_tet_term(m.tet, t, x, [&](double s, double d, const auto&) { e += 0.5 * s * d * d; });
+    for (int t = 0; t < m.tet.nt; ++t) e += detail::tet_energy(m.tet, t, x);
   return e;
 }
 

@@ -206,6 +206,21 @@ inline void for_each_tet_term(const TetTermsView& m, int t, const double* x, Ter
   });
 }
 
+// The elastic energy [J] of tet t's own terms at positions x (#V x 3): s e^2 / 2 summed.
+inline double tet_energy(const TetTermsView& m, int t, const double* x) {
+  double e = 0.0;
+  for_each_tet_term(m, t, x, [&](double s, double d, const auto&) { e += 0.5 * s * d * d; });
+  return e;
+}
+
+// The elastic energy [J] k (l - l0)^2 / 2 of a spring of stiffness k [N/m] and rest length l0 [m]
+// between vertices i and j at positions x (#V x 3).
+inline double spring_energy(const double* x, int i, int j, double l0, double k) {
+  const double dx = x[3 * i] - x[3 * j], dy = x[3 * i + 1] - x[3 * j + 1], dz = x[3 * i + 2] - x[3 * j + 2];
+  const double stretch = std::sqrt(dx * dx + dy * dy + dz * dz) - l0;
+  return 0.5 * k * stretch * stretch;
+}
+
 // The forces of tet t's own terms, -s (e + beta de/dt) grad e (the elastic part when `elastic`, the
 // damping part when v is given: velocities, #V x 3), added to f (#V x 3): for_each_tet_term with that
 // force, factored for the step kernel. A feature's gradient is 6 / |c| grad V plus terms at the ends of

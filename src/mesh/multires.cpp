@@ -141,6 +141,7 @@ class Multiresolution::Call {
   // a removal's ring, each vertex with the acceleration of its first change in this call
   void collect_ring(const ChangeMaps& maps) {
     const std::size_t nr = maps.ring.size();
+    rings_ = rings_ || nr > 0;
     for (std::size_t k = 0; k < nr; ++k) {
       if (!relaxed_.insert(maps.ring[k]).second) continue;
       relax_ids_.push_back(maps.ring[k]);
@@ -160,9 +161,9 @@ class Multiresolution::Call {
       std::vector<Eigen::Vector3d> accelerations(ns * nv, Eigen::Vector3d::Zero());
       for (std::size_t k = 0; k < nv; ++k)
         for (std::size_t s = 0; s < ns && s < targets_[k].size(); ++s) accelerations[s * nv + k] = targets_[k][s];
-      // (a call that only removed relaxes rings alone: never to more energy than its removals left)
-      const bool rings_only = stats.inserted + stats.split == 0;
-      const LockHolds held = relax_vertices(m_.model_, m_.states_, relax_ids_, accelerations, transfer_.batch_sweeps, rings_only);
+      // (a batch that holds rings never leaves more energy than the changes did, as a ring's own
+      // relaxation: each change's relaxation stays where the batch is undone)
+      const LockHolds held = relax_vertices(m_.model_, m_.states_, relax_ids_, accelerations, transfer_.batch_sweeps, rings_);
       stats.locked_microseconds += held.total_microseconds;
       stats.longest_lock_microseconds = std::max(stats.longest_lock_microseconds, held.longest_microseconds);
     }
@@ -201,6 +202,7 @@ class Multiresolution::Call {
   std::vector<std::uint64_t> relax_ids_;
   std::vector<std::vector<Eigen::Vector3d>> targets_;
   std::unordered_set<std::uint64_t> relaxed_;
+  bool rings_ = false;  // relax_ids_ holds a removal's ring
 };
 
 Multiresolution::Multiresolution(Model& model, std::vector<State*> states, const LiveMeshOptions& mesh_options,

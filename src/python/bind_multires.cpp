@@ -175,7 +175,7 @@ void bind_multires(nb::module_& m) {
   m.def(
       "relax_vertices",
       [](Model& model, std::vector<State*> states, const std::vector<std::uint64_t>& vertex_ids, nb::handle accelerations,
-         int sweeps) {
+         int sweeps, bool no_energy_gain) {
         const auto a = python::to_reals<3>(accelerations, "accelerations");
         if (static_cast<std::size_t>(a.rows()) != states.size() * vertex_ids.size())
           throw std::invalid_argument("relax_vertices: accelerations must have one row per state and vertex (" +
@@ -184,14 +184,15 @@ void bind_multires(nb::module_& m) {
         std::vector<Eigen::Vector3d> targets;
         for (Eigen::Index k = 0; k < a.rows(); ++k) targets.emplace_back(a(k, 0), a(k, 1), a(k, 2));
         nb::gil_scoped_release release;
-        relax_vertices(model, states, vertex_ids, targets, sweeps);
+        relax_vertices(model, states, vertex_ids, targets, sweeps, no_energy_gain);
       },
-      "model"_a, "states"_a, "vertex_ids"_a, "accelerations"_a, "sweeps"_a,
+      "model"_a, "states"_a, "vertex_ids"_a, "accelerations"_a, "sweeps"_a, "no_energy_gain"_a = false,
       "Relaxes the given vertices (persistent ids; removed ones skipped) of every state to their local dynamic "
       "equilibrium, every other vertex held: the elastic, damping and gravity forces on each give it the acceleration "
       "[m/s^2] given for it (rows (#states x #ids, 3), state s's vertex k at s * #ids + k; zero: the static "
       "equilibrium). Gauss-Seidel sweeps of 3 x 3 Newton steps, each at most a quarter of the vertex's shortest spring. "
-      "For a model that has had a local change (a Multiresolution's).");
+      "With no_energy_gain, a state's relaxation that leaves more potential energy [J] around the vertices than it found "
+      "is undone (unless a step came in between). For a model that has had a local change (a Multiresolution's).");
   m.def(
       "_time_refinement",
       [](const Model& model, int samples, int states, double step, std::uint64_t seed) {

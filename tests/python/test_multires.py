@@ -532,3 +532,21 @@ def test_a_removals_ring_relaxation_never_leaves_more_energy_than_the_plain_remo
         runs[1][1].velocities = np.array(runs[0][1].velocities)
     assert max(worse) <= 1e-12 * abs(energies[1]), worse
     assert min(worse) < 0.0  # (the relaxation does lower it where it can)
+
+
+def test_relax_vertices_with_no_energy_gain_undoes_a_relaxation_that_adds_energy():
+    # towards a large acceleration the relaxed vertices stretch their springs: more potential energy
+    model = vs.make_model(vs.box(2), fixed=lambda x: x[:, 2] < 1e-9)
+    state = vs.State(model)
+    multires = vs.Multiresolution(model, [state])
+    multires.refine_region([0.05, 0.05, 0.05], 0.02, 0.02)
+    ids = [int(i) for i in multires.non_reference_vertices()]
+    assert ids
+    up = np.tile([0.0, 0.0, 1e4], (len(ids), 1))  # [m/s^2]
+    before = np.array(state.positions)
+    vs.relax_vertices(model, [state], ids, up, 20, no_energy_gain=True)
+    assert np.array_equal(np.array(state.positions), before)
+    vs.relax_vertices(model, [state], ids, up, 20)
+    moved = np.array(state.positions)
+    assert not np.array_equal(moved, before)
+    assert vs.energy(model, state).elastic > 0.0

@@ -5,8 +5,9 @@ them), each followed by a rest away from the tissue; which added vertices are le
 Known fault (found 2026-12-25, open): two non-reference vertices stay (772 vertices instead of the
 770 reference ones, the tool 4 cm away), and an explicit Multiresolution.remove refuses both
 (removal_conflict: their removal would make cells straddling the boundary; both lie on the
-boundary, 6 mm apart, and each is refused alone too). The default 20 s
-scenario also ends at 772 vertices / 2343 tets instead of 770 / 2335. The README said the mesh
+boundary, 6 mm apart, and each is refused alone too). The default 20 s scenario (``viscera scenario
+organ --model multires --seconds 20``, a helper's run) also ended at 772 vertices / 2343 tets instead
+of 770 / 2335. The README said the mesh
 returns to its reference vertices once the tool has left.
 
 Usage: python tests/soak/leftover_vertices.py   (about 45 s)

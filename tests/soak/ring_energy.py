@@ -6,8 +6,8 @@ travelling centre to 6 mm (Multiresolution.refine_region), takes steps at a tent
 (so that the steps' own energy error is small), removes every added vertex, and steps again.
 
 Found 2026-12-25: with the default transfer (relax, ring_sweeps 2) the energy climbed, E/E0 1.169
-by cycle 200 (+4.5e-4 J a removal call on average), faster and faster; with ``interpolate``, or
-relax with ring sweeps 0, it stayed within 0.994-1.004 (no mesh change: 0.9995-1.0006): the
+by cycle 200 on 3d16adb's build (+4.5e-4 J a removal call on average), faster and faster; with
+``interpolate``, or relax with ring sweeps 0, it stays within 0.995-1.004 at the printed cycles: the
 removals' ring relaxation (each ring moved to its local dynamic equilibrium towards the smoothed
 accelerations) added energy to an oscillating body. Since a ring relaxation that leaves more
 energy than the plain removal is undone: E/E0 0.991 at cycle 200 (-1.8e-4 J a removal call).
