@@ -193,14 +193,17 @@ struct Model {
   // per tet, each rule's own (empty under the other rules): isotropic_fit's springs, isotropic_fibres'
   // fibres, and the residual of either
   Buffer<double> tet_edge_stiffness;   // #T x 6 [N/m]: the tet's share of the springs on its edges (k sums them)
-  Buffer<double> feature_stiffness;    // #T x 7 [N/m]: its feature springs, q = 6 V / |a x b| for two edge
-                                       // vectors: the heights of corners 0-3 over their faces, then the
-                                       // distances between the opposite edges 01|23, 02|13, 03|12
-  Buffer<double> feature_lengths;      // #T x 7 [m]: their rest lengths
+  Buffer<double> feature_stiffness;    // #T x 7 [N/m]: its feature springs, the heights of corners 0-3 over
+                                       // their faces, q = 6 V / |a x b| for two edge vectors of the face,
+                                       // then the distances between the opposite edges 01|23, 02|13, 03|12,
+                                       // each along its material line: q = |F n|, n the rest common
+                                       // perpendicular of length q0 (feature_edges.hpp)
+  Buffer<double> feature_lengths;      // #T x 7 [m]: their rest lengths q0
   Buffer<double> fibre_stiffness;      // #T x 6 [J]: its fibres (isotropic_fibres), energy s (|F n| - 1)^2 / 2
                                        // along 6 fixed axes n (an icosahedron's), F the tet's deformation
                                        // gradient
-  Buffer<double> fibre_frames;         // #T x 9 [1/m]: the inverse of its rest edge matrix (row-major), F = Ds G
+  Buffer<double> rest_frames;          // #T x 9 [1/m]: the inverse G of its rest edge matrix (row-major), F = Ds G
+                                       // (isotropic_fit and isotropic_fibres)
   Buffer<double> fit_residuals;        // #T: |C_T - C| / |C| of the tet's tensor against the isotropic one
                                        // (isotropic_fit and isotropic_fibres)
   // per spring (#S): the unique edges of the tets, in no particular order

@@ -230,14 +230,15 @@ for _name, _doc in {
     "tet_edge_stiffness": "(#T, 6) each tet's share [N/m] of the springs on its edges (corners 01 02 03 12 13 23), "
                           "under isotropic_fit; (0, 6) otherwise",
     "feature_stiffness": "(#T, 7) stiffness [N/m] of each tet's feature springs: the heights of corners 0-3 over "
-                         "their faces, then the distances between the opposite edges 01|23, 02|13, 03|12 "
-                         "(isotropic_fit; (0, 7) otherwise)",
+                         "their faces (q = 6 V / |a x b|), then the distances between the opposite edges 01|23, "
+                         "02|13, 03|12, each along its material line (q = |F n| for the deformation gradient F and "
+                         "the rest common perpendicular n of length q0) (isotropic_fit; (0, 7) otherwise)",
     "feature_lengths": "(#T, 7) rest lengths [m] of the feature springs (isotropic_fit; (0, 7) otherwise)",
     "fibre_stiffness": "(#T, 6) stiffness [J] of each tet's fibres, energy s (|F n| - 1)^2 / 2 for its deformation "
                        "gradient F along the 6 axes n of an icosahedron, 2.5 mu V each (isotropic_fibres; (0, 6) "
                        "otherwise)",
-    "fibre_frames": "(#T, 9) the inverse [1/m] of each tet's rest edge matrix [x1 - x0, x2 - x0, x3 - x0], "
-                    "row-major, so that F = Ds G (isotropic_fibres; (0, 9) otherwise)",
+    "rest_frames": "(#T, 9) the inverse [1/m] of each tet's rest edge matrix [x1 - x0, x2 - x0, x3 - x0], "
+                   "row-major, so that F = Ds G (isotropic_fit and isotropic_fibres; (0, 9) otherwise)",
     "fit_residuals": "(#T,) |C_T - C| / |C| of each tet's tensor against the isotropic one (isotropic_fit and "
                      "isotropic_fibres, ~1e-16 there; empty otherwise): 0 where the fit is exact",
 }.items():

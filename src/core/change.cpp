@@ -456,10 +456,8 @@ void tet_term_forces(const detail::TetTermsView& terms, int t, const double* x, 
     one.feature_stiffness = terms.feature_stiffness + detail::kFeatureSprings * i;
     one.feature_lengths = terms.feature_lengths + detail::kFeatureSprings * i;
   }
-  if (terms.fibre_stiffness != nullptr) {
-    one.fibre_stiffness = terms.fibre_stiffness + detail::kFibres * i;
-    one.fibre_frames = terms.fibre_frames + 9 * i;
-  }
+  if (terms.fibre_stiffness != nullptr) one.fibre_stiffness = terms.fibre_stiffness + detail::kFibres * i;
+  if (terms.rest_frames != nullptr) one.rest_frames = terms.rest_frames + 9 * i;
   double xl[12], ul[12];
   const int* k = terms.tets + 4 * i;
   for (int c = 0; c < 4; ++c)
@@ -806,7 +804,7 @@ bool compute_targets(const Model& model, std::span<State* const> states, const M
 // keep no such array).
 struct NewTets {
   std::uint64_t topology = 0;  // the model's topology id when computed; 0: not computed
-  std::vector<double> volumes, edge_stiffness, feature_stiffness, feature_lengths, fibre_stiffness, fibre_frames,
+  std::vector<double> volumes, edge_stiffness, feature_stiffness, feature_lengths, fibre_stiffness, rest_frames,
       residuals, row_weights;
 };
 
@@ -840,7 +838,8 @@ bool compute_new_tets(const Model& model, const MeshChange& change, NewTets& out
   out.volumes.reserve(n);
   if (tet_springs) out.edge_stiffness.reserve(6 * n), out.feature_stiffness.reserve(detail::kFeatureSprings * n),
       out.feature_lengths.reserve(detail::kFeatureSprings * n);
-  if (tet_fibres) out.fibre_stiffness.reserve(detail::kFibres * n), out.fibre_frames.reserve(9 * n);
+  if (tet_fibres) out.fibre_stiffness.reserve(detail::kFibres * n);
+  if (tet_springs || tet_fibres) out.rest_frames.reserve(9 * n);
   if (tet_terms) out.row_weights.resize(detail::kRowWeights * n);
   for (std::size_t j = 0; j < n; ++j) {
     double p[4][3];
@@ -861,8 +860,8 @@ bool compute_new_tets(const Model& model, const MeshChange& change, NewTets& out
         }
       } else {
         for (const double s : fit.fibres) out.fibre_stiffness.push_back(s);
-        for (const double g : detail::fibre_frame(x)) out.fibre_frames.push_back(g);
       }
+      for (const double g : detail::rest_frame(x)) out.rest_frames.push_back(g);
       out.residuals.push_back(fit.residual);
     }
   }
@@ -878,10 +877,8 @@ bool compute_new_tets(const Model& model, const MeshChange& change, NewTets& out
         terms.feature_stiffness = out.feature_stiffness.data() + detail::kFeatureSprings * j;
         terms.feature_lengths = out.feature_lengths.data() + detail::kFeatureSprings * j;
       }
-      if (tet_fibres) {
-        terms.fibre_stiffness = out.fibre_stiffness.data() + detail::kFibres * j;
-        terms.fibre_frames = out.fibre_frames.data() + 9 * j;
-      }
+      if (tet_fibres) terms.fibre_stiffness = out.fibre_stiffness.data() + detail::kFibres * j;
+      if (tet_springs || tet_fibres) terms.rest_frames = out.rest_frames.data() + 9 * j;
       detail::tet_row_weights(terms, 0, x, out.row_weights.data() + detail::kRowWeights * j);
     }
   }
@@ -940,7 +937,7 @@ void for_each_model_array(Model& model, std::size_t nv, std::size_t nt, std::siz
   room(model.tets, nt, 4), room(model.tet_volumes, nt, 1), room(model.tet_ids, nt, 1);
   room(model.tet_edge_stiffness, nt, 6), room(model.feature_stiffness, nt, detail::kFeatureSprings);
   room(model.feature_lengths, nt, detail::kFeatureSprings), room(model.fibre_stiffness, nt, detail::kFibres);
-  room(model.fibre_frames, nt, 9), room(model.fit_residuals, nt, 1);
+  room(model.rest_frames, nt, 9), room(model.fit_residuals, nt, 1);
   room(model.springs, ns, 2), room(model.spring_ids, ns, 1), room(model.rest_lengths, ns, 1);
   room(model.stiffness, ns, 1), room(model.damping, ns, 1);
   room(in.row_scale, nv, 1), room(in.tet_row_weights, nt, detail::kRowWeights);
@@ -1159,11 +1156,8 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
       swap_remove(model.feature_stiffness, t, detail::kFeatureSprings);
       swap_remove(model.feature_lengths, t, detail::kFeatureSprings);
     }
-    if (tet_fibres) {
-      swap_remove(model.fibre_stiffness, t, detail::kFibres);
-      swap_remove(model.fibre_frames, t, 9);
-    }
-    if (tet_springs || tet_fibres) swap_remove(model.fit_residuals, t, 1);
+    if (tet_fibres) swap_remove(model.fibre_stiffness, t, detail::kFibres);
+    if (tet_springs || tet_fibres) swap_remove(model.rest_frames, t, 9), swap_remove(model.fit_residuals, t, 1);
     if (!in.tet_row_weights.empty()) swap_remove(in.tet_row_weights, t, detail::kRowWeights);
     tet_slots.remove(t);
   }
@@ -1195,11 +1189,11 @@ ChangeMaps apply_change(Model& model, std::span<State* const> states, const Mesh
       put(model.feature_stiffness, fresh.feature_stiffness.data() + detail::kFeatureSprings * j, detail::kFeatureSprings);
       put(model.feature_lengths, fresh.feature_lengths.data() + detail::kFeatureSprings * j, detail::kFeatureSprings);
     }
-    if (tet_fibres) {
-      put(model.fibre_stiffness, fresh.fibre_stiffness.data() + detail::kFibres * j, detail::kFibres);
-      put(model.fibre_frames, fresh.fibre_frames.data() + 9 * j, 9);
+    if (tet_fibres) put(model.fibre_stiffness, fresh.fibre_stiffness.data() + detail::kFibres * j, detail::kFibres);
+    if (tet_springs || tet_fibres) {
+      put(model.rest_frames, fresh.rest_frames.data() + 9 * j, 9);
+      put(model.fit_residuals, &fresh.residuals[j], 1);
     }
-    if (tet_springs || tet_fibres) put(model.fit_residuals, &fresh.residuals[j], 1);
     if (tet_terms) put(in.tet_row_weights, fresh.row_weights.data() + detail::kRowWeights * j, detail::kRowWeights);
     in.tet_slot[at.id] = t;
     if (reuse)

@@ -161,17 +161,17 @@ Parameters compute_parameters(const TetMesh& mesh, const ModelOptions& o) {
     p.feature_stiffness.resize(springs ? kFeatureSprings * nt : 0);
     p.feature_lengths.resize(springs ? kFeatureSprings * nt : 0);
     p.fibre_stiffness.resize(fibres ? kFibres * nt : 0);
-    p.fibre_frames.resize(fibres ? 9 * nt : 0);
+    p.rest_frames.resize(9 * nt);
     p.fit_residuals.resize(nt);
     for (Eigen::Index t = 0; t < nt; ++t) {
       Eigen::Matrix<double, 4, 3> x;
       for (int a = 0; a < 4; ++a) x.row(a) = mesh.vertices.row(mesh.tets(t, a));
       const TetFit fit = tet_springs(o, x);
       p.fit_residuals[t] = fit.residual;
+      const std::array<double, 9> frame = rest_frame(x);
+      for (int c = 0; c < 9; ++c) p.rest_frames[9 * t + c] = frame[static_cast<std::size_t>(c)];
       if (fibres) {
-        const std::array<double, 9> frame = fibre_frame(x);
         for (int b = 0; b < kFibres; ++b) p.fibre_stiffness[kFibres * t + b] = fit.fibres[static_cast<std::size_t>(b)];
-        for (int c = 0; c < 9; ++c) p.fibre_frames[9 * t + c] = frame[static_cast<std::size_t>(c)];
         continue;
       }
       for (int e = 0; e < 6; ++e) {
@@ -338,7 +338,7 @@ Model build(const ModelOptions& options, const TetMesh& mesh, const std::vector<
   model.feature_stiffness = buffer(p.feature_stiffness);
   model.feature_lengths = buffer(p.feature_lengths);
   model.fibre_stiffness = buffer(p.fibre_stiffness);
-  model.fibre_frames = buffer(p.fibre_frames);
+  model.rest_frames = buffer(p.rest_frames);
   model.fit_residuals = buffer(p.fit_residuals);
   model.volume_modulus = p.volume_modulus;
   model.topology_id = TopologyId::next();
@@ -517,7 +517,7 @@ void validate(const Model& model) {
   same_array(model.feature_stiffness, p.feature_stiffness, "feature_stiffness");
   same_array(model.feature_lengths, p.feature_lengths, "feature_lengths");
   same_array(model.fibre_stiffness, p.fibre_stiffness, "fibre_stiffness");
-  same_array(model.fibre_frames, p.fibre_frames, "fibre_frames");
+  same_array(model.rest_frames, p.rest_frames, "rest_frames");
   same_array(model.fit_residuals, p.fit_residuals, "fit_residuals");
   if (model.volume_modulus != p.volume_modulus) fail("volume_modulus differs from the material's");
   // springs in any order: each the fresh edge with the same end slots

@@ -17,9 +17,9 @@ struct Parameters {
   Eigen::VectorXd rest_lengths;  // #S [m]
   Eigen::VectorXd stiffness;     // #S [N/m]
   Eigen::VectorXd damping;       // #S [N s/m]
-  // under isotropic_fit, #T x 6, #T x 7, #T x 7; under isotropic_fibres #T x 6, #T x 9; under either #T
-  // (empty otherwise): see Model
-  Eigen::VectorXd tet_edge_stiffness, feature_stiffness, feature_lengths, fibre_stiffness, fibre_frames, fit_residuals;
+  // under isotropic_fit, #T x 6, #T x 7, #T x 7; under isotropic_fibres #T x 6; under either #T x 9
+  // and #T (empty otherwise): see Model
+  Eigen::VectorXd tet_edge_stiffness, feature_stiffness, feature_lengths, fibre_stiffness, rest_frames, fit_residuals;
   double volume_modulus = 0.0;   // [Pa]
 };
 

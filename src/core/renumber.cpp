@@ -119,7 +119,7 @@ ChangeMaps renumber(Model& model, std::span<State* const> states) {
   permute(model.feature_stiffness, tet_order, detail::kFeatureSprings);
   permute(model.feature_lengths, tet_order, detail::kFeatureSprings);
   permute(model.fibre_stiffness, tet_order, detail::kFibres);
-  permute(model.fibre_frames, tet_order, 9);
+  permute(model.rest_frames, tet_order, 9);
   permute(model.fit_residuals, tet_order, 1);
   permute(model.springs, spring_order, 2);
   permute(model.spring_ids, spring_order, 1);

@@ -218,7 +218,7 @@ TetFit fibre_tet(const Eigen::Matrix<double, 4, 3>& x, double mu) {
   return fit;
 }
 
-std::array<double, 9> fibre_frame(const Eigen::Matrix<double, 4, 3>& x) {
+std::array<double, 9> rest_frame(const Eigen::Matrix<double, 4, 3>& x) {
   Eigen::Matrix3d dm;
   for (int a = 1; a < 4; ++a) dm.col(a - 1) = row(x, a) - row(x, 0);
   const Eigen::Matrix3d g = dm.inverse();

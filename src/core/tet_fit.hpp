@@ -14,7 +14,9 @@
 // uniform strain e, dq / q = n . e n with n the unit normal of a and b, so each adds
 // kappa q^2 / V n^(x4). With the 13, the lattice tets fit the isotropic tensor exactly, but tets with
 // right angles (the boundary layers of the box meshes) and most tets of Delaunay and Mesh_3 meshes do
-// not (their 13 directions span 10-12 of the 15 dimensions; relative residuals 0.2-0.5).
+// not (their 13 directions span 10-12 of the 15 dimensions; relative residuals 0.2-0.5). The step
+// measures the distances between opposite edges along their material lines instead (the same first
+// variation, a bounded gradient: feature_edges.hpp), the heights as written here.
 //
 // The isotropic_fibres rule gives up the edges: a fibre of stiffness s [J] along a rest axis n, energy
 // s (|F n| - 1)^2 / 2 (F the tet's deformation gradient), adds s / V n^(x4), and 6 equal fibres along
@@ -52,7 +54,7 @@ TetFit fibre_tet(const Eigen::Matrix<double, 4, 3>& x, double mu);
 // The inverse [1/m] of the rest edge matrix Dm = [x1 - x0, x2 - x0, x3 - x0] (columns), row-major: the
 // deformation gradient of corners p is F = Ds G, Ds the same matrix of p, and a fibre's stretch along
 // n is |sum_a (p_a - p_0) (G n)_a| (a = 1..3).
-std::array<double, 9> fibre_frame(const Eigen::Matrix<double, 4, 3>& x);
+std::array<double, 9> rest_frame(const Eigen::Matrix<double, 4, 3>& x);
 
 // The fit's solver: min |A w - b| over w >= 0, given the normal equations G = A^T A (positive
 // definite) and c = A^T b. With `guess`, a passive set guessed from the unconstrained solution is

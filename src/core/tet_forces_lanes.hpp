@@ -10,11 +10,11 @@
 // every caller, perhaps the AVX2 one, which then runs on processors without AVX2).
 //
 // Each batch is W consecutive tets, one a lane. It computes, lane by lane, what add_tet_forces
-// (tet_terms.hpp) computes for one tet (the fibres' in another order of the sums), and adds each tet's corner
-// forces to f one tet after the other, as the scalar loop does. A feature of zero stiffness or with
-// parallel edges (|a x b| = 0, or not a number) has its inverse 1 / |a x b| set to 0 (no division by
-// 0 is made), so its normal, length and forces are zero in its lane: it contributes nothing, as
-// add_tet_forces skips it, and no infinity or NaN reaches another lane (each lane is computed apart).
+// (tet_terms.hpp) computes for one tet, and adds each tet's corner forces to f one tet after the other,
+// as the scalar loop does. A material line (a feature spring, a fibre) of zero length |F n| (or not a
+// number) has its inverse set to 0 (no division by 0 is made), so its direction and forces are zero in
+// its lane: it contributes nothing, as add_tet_forces skips it, and no infinity or NaN reaches another
+// lane (each lane is computed apart).
 
 #if !defined(__GNUC__)
 #error "tet_forces_lanes.hpp needs the GCC / Clang vector extensions"
@@ -142,11 +142,11 @@ void add_batches(const TetTermsView& m, int begin, int batches, const double* x,
     if constexpr (kTerms == kVolumeOnly) {
       for (int c = 0; c < 4; ++c)
         for (int a = 0; a < 3; ++a) out[c][a] = -(along * gv[c][a]);
-    } else if constexpr (kTerms == kWithFibres) {
-      // add_tet_fibre_forces, lane by lane: F = sum_a e_a G_a^T (and dF/dt), P = sum fs u n^T, corner a
-      // (1..3) -P G_a, corner 0 their negated sum; a fibre of zero length has u = 0 (its inverse masked)
-      const double* frame = m.fibre_frames + 9 * t0;
-      const double* stiffness = m.fibre_stiffness + kFibres * t0;
+    } else {
+      // the material lines (add_tet_line_forces), lane by lane: F = sum_a e_a G_a^T (and dF/dt), P =
+      // sum fs u n^T, corner a (1..3) -P G_a, corner 0 their negated sum; a line of zero length has
+      // u = 0 (its inverse masked), one of zero stiffness fs = 0
+      const double* frame = m.rest_frames + 9 * t0;
       V g[3][3];
       for (int a = 0; a < 3; ++a)
         for (int j = 0; j < 3; ++j) g[a][j] = L::make([&](int l) { return frame[9 * l + 3 * a + j]; });
@@ -159,76 +159,100 @@ void add_batches(const TetTermsView& m, int begin, int batches, const double* x,
             rate_f[i][j] = (u[1][i] - u[0][i]) * g[0][j] + (u[2][i] - u[0][i]) * g[1][j] + (u[3][i] - u[0][i]) * g[2][j];
         }
       V stress[3][3] = {};
-      auto fibre = [&]<int b>() __attribute__((always_inline)) {
-        constexpr double n0 = kFibreAxes[b][0], n1 = kFibreAxes[b][1], n2 = kFibreAxes[b][2];
-        const V s = L::make([&](int l) { return stiffness[kFibres * l + b]; });
+      V fc[4][3] = {};  // the heights' terms at their edges' ends
+      // a line along n (3 lane vectors, or 3 constants) of rest length `rest` and stiffness s
+      auto line = [&](const V s, const auto& n, const V rest) __attribute__((always_inline)) {
         V d[3];
-        for (int i = 0; i < 3; ++i) d[i] = big_f[i][0] * n0 + big_f[i][1] * n1 + big_f[i][2] * n2;
-        const V stretch = Lanes<W>::sqrt(dot(d, d));
-        const V inverse = masked_inverse(stretch, (M)(stretch > zero));
+        for (int i = 0; i < 3; ++i) d[i] = big_f[i][0] * n[0] + big_f[i][1] * n[1] + big_f[i][2] * n[2];
+        const V length = Lanes<W>::sqrt(dot(d, d));
+        const V inverse = masked_inverse(length, (M)(length > zero));
         V dir[3];
         for (int i = 0; i < 3; ++i) dir[i] = d[i] * inverse;
         V fs = zero;
-        if constexpr (kElastic) fs = s * (stretch - one);
+        if constexpr (kElastic) fs = s * (length - rest);
         if constexpr (kDamped) {
           V rate = zero;
-          for (int i = 0; i < 3; ++i) rate += dir[i] * (rate_f[i][0] * n0 + rate_f[i][1] * n1 + rate_f[i][2] * n2);
+          for (int i = 0; i < 3; ++i) rate += dir[i] * (rate_f[i][0] * n[0] + rate_f[i][1] * n[1] + rate_f[i][2] * n[2]);
           fs += beta * s * rate;
         }
         for (int i = 0; i < 3; ++i) {
           const V side = fs * dir[i];
-          stress[i][0] += side * n0, stress[i][1] += side * n1, stress[i][2] += side * n2;
+          stress[i][0] += side * n[0], stress[i][1] += side * n[1], stress[i][2] += side * n[2];
         }
       };
-      unrolled<kFibres>(fibre);
+      if constexpr (kTerms == kWithFibres) {
+        const double* stiffness = m.fibre_stiffness + kFibres * t0;
+        auto fibre = [&]<int b>() __attribute__((always_inline)) {
+          constexpr double n[3] = {kFibreAxes[b][0], kFibreAxes[b][1], kFibreAxes[b][2]};
+          line(L::make([&](int l) { return stiffness[kFibres * l + b]; }), n, one);
+        };
+        unrolled<kFibres>(fibre);
+      } else {
+        // the heights, as distances 6 V / |a x b| (add_tet_forces)
+        const double* stiffness = m.feature_stiffness + kFeatureSprings * t0;
+        const double* lengths = m.feature_lengths + kFeatureSprings * t0;
+        auto height = [&]<int q>() __attribute__((always_inline)) {
+          constexpr int e0 = kFeatureEdges[q][0], e1_ = kFeatureEdges[q][1], e2_ = kFeatureEdges[q][2],
+                        e3_ = kFeatureEdges[q][3];
+          const V s = L::make([&](int l) { return stiffness[kFeatureSprings * l + q]; });
+          V a[3], b[3], n[3];
+          for (int i = 0; i < 3; ++i) a[i] = p[e1_][i] - p[e0][i], b[i] = p[e3_][i] - p[e2_][i];
+          n[0] = a[1] * b[2] - a[2] * b[1], n[1] = a[2] * b[0] - a[0] * b[2], n[2] = a[0] * b[1] - a[1] * b[0];
+          const V norm = Lanes<W>::sqrt(dot(n, n));
+          const V inverse = masked_inverse(norm, (M)(norm > zero) & (M)(s != zero));
+          for (V& ni : n) ni *= inverse;
+          const V length = six * volume * inverse, w = length * inverse;
+          V bn[3], na[3];
+          bn[0] = b[1] * n[2] - b[2] * n[1], bn[1] = b[2] * n[0] - b[0] * n[2], bn[2] = b[0] * n[1] - b[1] * n[0];
+          na[0] = n[1] * a[2] - n[2] * a[1], na[1] = n[2] * a[0] - n[0] * a[2], na[2] = n[0] * a[1] - n[1] * a[0];
+          V fs = zero;
+          if constexpr (kElastic) {
+            const V rest = L::make([&](int l) { return lengths[kFeatureSprings * l + q]; });
+            fs = s * (length - rest);
+          }
+          if constexpr (kDamped) {
+            V du1[3], du3[3];
+            for (int i = 0; i < 3; ++i) du1[i] = u[e1_][i] - u[e0][i], du3[i] = u[e3_][i] - u[e2_][i];
+            fs += beta * s * (six * inverse * volume_rate - w * (dot(bn, du1) + dot(na, du3)));
+          }
+          along += six * inverse * fs;
+          const V side = fs * w;
+          for (int i = 0; i < 3; ++i) {
+            fc[e1_][i] += side * bn[i];
+            fc[e0][i] -= side * bn[i];
+            fc[e3_][i] += side * na[i];
+            fc[e2_][i] -= side * na[i];
+          }
+        };
+        unrolled<kFeatureHeights>(height);
+        // the distances between opposite edges, as material lines: n = q0^2 sum_k m[k] G_k
+        // (feature_edges.hpp), m[k] in {-1, 0, 1}: added or subtracted, the zeros left out
+        auto feature = [&]<int r>() __attribute__((always_inline)) {
+          constexpr int q = kFeatureHeights + r;
+          constexpr int w0 = kFeatureNormals.m[q][0], w1 = kFeatureNormals.m[q][1], w2 = kFeatureNormals.m[q][2];
+          const V q0 = L::make([&](int l) { return lengths[kFeatureSprings * l + q]; });
+          const V scale = q0 * q0;
+          V n[3];
+          for (int j = 0; j < 3; ++j) {
+            V sum = zero;
+            if constexpr (w0 != 0) sum = w0 > 0 ? g[0][j] : -g[0][j];
+            if constexpr (w1 != 0) sum = w0 == 0 ? (w1 > 0 ? g[1][j] : -g[1][j]) : (w1 > 0 ? sum + g[1][j] : sum - g[1][j]);
+            if constexpr (w2 != 0)
+              sum = w0 == 0 && w1 == 0 ? (w2 > 0 ? g[2][j] : -g[2][j]) : (w2 > 0 ? sum + g[2][j] : sum - g[2][j]);
+            n[j] = scale * sum;
+          }
+          line(L::make([&](int l) { return stiffness[kFeatureSprings * l + q]; }), n, q0);
+        };
+        unrolled<kFeatureSprings - kFeatureHeights>(feature);
+      }
       for (int c = 0; c < 4; ++c)
-        for (int a = 0; a < 3; ++a) out[c][a] = -(along * gv[c][a]);
+        for (int a = 0; a < 3; ++a) out[c][a] = fc[c][a] - along * gv[c][a];
       for (int a = 0; a < 3; ++a)
         for (int i = 0; i < 3; ++i) {
           const V force = stress[i][0] * g[a][0] + stress[i][1] * g[a][1] + stress[i][2] * g[a][2];
           out[a + 1][i] -= force;
           out[0][i] += force;
         }
-    } else {
-      V fc[4][3] = {};  // the features' terms at their edges' ends
-      const double* stiffness = m.feature_stiffness + kFeatureSprings * t0;
-      const double* lengths = m.feature_lengths + kFeatureSprings * t0;
-      auto feature = [&]<int q>() __attribute__((always_inline)) {
-        constexpr int e0 = kFeatureEdges[q][0], e1_ = kFeatureEdges[q][1], e2_ = kFeatureEdges[q][2],
-                      e3_ = kFeatureEdges[q][3];
-        const V s = L::make([&](int l) { return stiffness[kFeatureSprings * l + q]; });
-        V a[3], b[3], n[3];
-        for (int i = 0; i < 3; ++i) a[i] = p[e1_][i] - p[e0][i], b[i] = p[e3_][i] - p[e2_][i];
-        n[0] = a[1] * b[2] - a[2] * b[1], n[1] = a[2] * b[0] - a[0] * b[2], n[2] = a[0] * b[1] - a[1] * b[0];
-        const V norm = Lanes<W>::sqrt(dot(n, n));
-        const V inverse = masked_inverse(norm, (M)(norm > zero) & (M)(s != zero));
-        for (V& ni : n) ni *= inverse;
-        const V length = six * volume * inverse, w = length * inverse;
-        V bn[3], na[3];
-        bn[0] = b[1] * n[2] - b[2] * n[1], bn[1] = b[2] * n[0] - b[0] * n[2], bn[2] = b[0] * n[1] - b[1] * n[0];
-        na[0] = n[1] * a[2] - n[2] * a[1], na[1] = n[2] * a[0] - n[0] * a[2], na[2] = n[0] * a[1] - n[1] * a[0];
-        V fs = zero;
-        if constexpr (kElastic) {
-          const V rest = L::make([&](int l) { return lengths[kFeatureSprings * l + q]; });
-          fs = s * (length - rest);
-        }
-        if constexpr (kDamped) {
-          V du1[3], du3[3];
-          for (int i = 0; i < 3; ++i) du1[i] = u[e1_][i] - u[e0][i], du3[i] = u[e3_][i] - u[e2_][i];
-          fs += beta * s * (six * inverse * volume_rate - w * (dot(bn, du1) + dot(na, du3)));
-        }
-        along += six * inverse * fs;
-        const V side = fs * w;
-        for (int i = 0; i < 3; ++i) {
-          fc[e1_][i] += side * bn[i];
-          fc[e0][i] -= side * bn[i];
-          fc[e3_][i] += side * na[i];
-          fc[e2_][i] -= side * na[i];
-        }
-      };
-      unrolled<kFeatureSprings>(feature);
-      for (int c = 0; c < 4; ++c)
-        for (int a = 0; a < 3; ++a) out[c][a] = fc[c][a] - along * gv[c][a];
     }
     // the scatter, one tet after the other
     for (int l = 0; l < W; ++l)

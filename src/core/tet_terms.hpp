@@ -5,7 +5,9 @@
 // (tet_fit.hpp), and the volume term of a Poisson ratio above 1/4.
 //
 // Each term is a scalar e(x) of the tet's corners with energy s e^2 / 2: a feature spring has
-// e = q - q0 and s = its stiffness [N/m], a fibre e = |F n| - 1 and s [J]; the volume term e = V - V0 and s = (lambda - mu) / V0
+// e = q - q0 and s = its stiffness [N/m] (a height q = 6 V / |a x b|, a distance between opposite edges
+// q = |F n| along its material line, n the rest vector of length q0: feature_edges.hpp), a fibre
+// e = |F n| - 1 (n a unit axis) and s [J]; the volume term e = V - V0 and s = (lambda - mu) / V0
 // [Pa / m^3], so that its energy density is (lambda - mu) / 2 (tr eps)^2 to first order; the inversion
 // barrier of isotropic_fibres (tet_terms_view.hpp) e = d^2 / (d + kBarrierRatio V0), d = kBarrierRatio V0 - V > 0, and s = K / V0. Under the
 // kelvin_voigt damping rule each is damped as the springs are, by c = beta s on the rate de/dt;
@@ -28,10 +30,8 @@ inline TetTermsView tet_terms_view(const Model& model) {
     v.feature_stiffness = model.feature_stiffness.data();
     v.feature_lengths = model.feature_lengths.data();
   }
-  if (model.fibre_stiffness.size() != 0) {
-    v.fibre_stiffness = model.fibre_stiffness.data();
-    v.fibre_frames = model.fibre_frames.data();
-  }
+  if (model.fibre_stiffness.size() != 0) v.fibre_stiffness = model.fibre_stiffness.data();
+  if (model.rest_frames.size() != 0) v.rest_frames = model.rest_frames.data();
   v.volume_modulus = model.volume_modulus;
   if (model.options.stiffness == StiffnessRule::isotropic_fibres) {
     const double bulk = model.options.material.young / (3.0 * (1.0 - 2.0 * model.options.material.poisson));
@@ -58,44 +58,62 @@ inline double volume_gradient(const double p[4][3], double g[4][3]) {
   return e1[0] * g[1][0] + e1[1] * g[1][1] + e1[2] * g[1][2];
 }
 
-// Calls fibre(s, stretch, gamma, u) for each fibre of tet t (corners p) whose stiffness is not zero:
-// its stretch |F n| (1 at rest), the weights gamma[c] of the corners in F n = sum_c gamma[c] p[c]
-// (gamma[0] = -(gamma[1] + gamma[2] + gamma[3])) and u = F n / |F n|, so that the gradient of the
-// stretch with respect to corner c is gamma[c] u.
-template <class Fibre>
-inline void for_each_fibre(const TetTermsView& m, int t, const double p[4][3], Fibre&& fibre) {
-  const double* frame = m.fibre_frames + 9 * t;
-  const double* stiffness = m.fibre_stiffness + kFibres * t;
+// The rest vector n [m] of feature spring f of tet t (a distance between opposite edges,
+// feature_edges.hpp): q0^2 G^T m, of length q0.
+inline void feature_axis(const TetTermsView& m, int t, int f, double n[3]) {
+  const double* g = m.rest_frames + 9 * t;
+  const int* w = kFeatureNormals.m[f];
+  const double q0 = m.feature_lengths[kFeatureSprings * t + f], scale = q0 * q0;
+  for (int j = 0; j < 3; ++j) n[j] = scale * (w[0] * g[j] + w[1] * g[3 + j] + w[2] * g[6 + j]);
+}
+
+// Calls line(s, e, gamma, u) for each material line of tet t (corners p) whose stiffness is not zero,
+// its feature springs between opposite edges and its fibres, each a rest vector n with e = |F n| - |n| (feature_edges.hpp,
+// tet_fit.hpp): gamma[c] the weights of the corners in F n = sum_c gamma[c] p[c] (gamma[0] =
+// -(gamma[1] + gamma[2] + gamma[3]), gamma[a] = G_a . n) and u = F n / |F n|, so that the gradient of
+// e with respect to corner c is gamma[c] u. A line of zero length |F n| (the tet flattened onto a plane
+// normal to it) has no direction and is skipped.
+template <class Line>
+inline void for_each_material_line(const TetTermsView& m, int t, const double p[4][3], Line&& line) {
+  if (m.rest_frames == nullptr) return;
+  const double* frame = m.rest_frames + 9 * t;
   double e[3][3];  // the edges from corner 0
   for (int a = 0; a < 3; ++a)
     for (int i = 0; i < 3; ++i) e[a][i] = p[a + 1][i] - p[0][i];
-  for (int b = 0; b < kFibres; ++b) {
-    const double s = stiffness[b];
-    if (s == 0.0) continue;
-    const double* n = kFibreAxes[b];
+  const auto along = [&](double s, const double* n, double rest) {
     double gamma[4], d[3] = {0.0, 0.0, 0.0};
     for (int a = 0; a < 3; ++a) {
       gamma[a + 1] = frame[3 * a] * n[0] + frame[3 * a + 1] * n[1] + frame[3 * a + 2] * n[2];
       for (int i = 0; i < 3; ++i) d[i] += gamma[a + 1] * e[a][i];
     }
     gamma[0] = -(gamma[1] + gamma[2] + gamma[3]);
-    const double stretch = std::sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
-    if (!(stretch > 0.0)) continue;  // the tet flattened onto a plane normal to the fibre: no direction
-    const double u[3] = {d[0] / stretch, d[1] / stretch, d[2] / stretch};
-    fibre(s, stretch, gamma, u);
+    const double length = std::sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+    if (!(length > 0.0)) return;
+    const double u[3] = {d[0] / length, d[1] / length, d[2] / length};
+    line(s, length - rest, gamma, u);
+  };
+  for (int f = kFeatureHeights; m.feature_stiffness != nullptr && f < kFeatureSprings; ++f) {
+    const double s = m.feature_stiffness[kFeatureSprings * t + f];
+    if (s == 0.0) continue;
+    double n[3];
+    feature_axis(m, t, f, n);
+    along(s, n, m.feature_lengths[kFeatureSprings * t + f]);
+  }
+  for (int b = 0; m.fibre_stiffness != nullptr && b < kFibres; ++b) {
+    const double s = m.fibre_stiffness[kFibres * t + b];
+    if (s != 0.0) along(s, kFibreAxes[b], 1.0);
   }
 }
 
-// The forces of tet t's fibres, -s (e + beta de/dt) grad e with e = |F n| - 1 (see add_tet_forces),
-// added to f. The batched kernels leave the fibres to this one. Written as a P1 element: with d = F n,
-// u = d / |d| and the fibre's force fs, the corner forces are -fs (G n)_a u, so that
-// P = sum fs u n^T is gathered first and corner a (1..3) gets -P G_a (G_a the row a of G), corner 0
-// minus their sum; the rate of a stretch is u . (dF/dt) n.
-inline void add_tet_fibre_forces(const TetTermsView& m, int t, const double* x, const double* v, bool elastic, double* f) {
-  if (m.fibre_stiffness == nullptr) return;
+// The forces of tet t's material lines (its feature springs between opposite edges, its fibres), -s (e + beta de/dt) grad e
+// with e = |F n| - |n| (see add_tet_forces), added to f. The batched kernels compute the same in lanes.
+// Written as a P1 element: with d = F n, u = d / |d| and the line's force fs, the corner forces are
+// -fs (G n)_a u, so that P = sum fs u n^T is gathered first and corner a (1..3) gets -P G_a (G_a the
+// row a of G), corner 0 minus their sum; the rate of a line's length is u . (dF/dt) n.
+inline void add_tet_line_forces(const TetTermsView& m, int t, const double* x, const double* v, bool elastic, double* f) {
+  if (m.rest_frames == nullptr || (m.fibre_stiffness == nullptr && m.feature_stiffness == nullptr)) return;
   const int* k = m.tets + 4 * t;
-  const double* g = m.fibre_frames + 9 * t;
-  const double* stiffness = m.fibre_stiffness + kFibres * t;
+  const double* g = m.rest_frames + 9 * t;
   // F = sum_a (x_a - x_0) G_a^T, and dF/dt the same of the velocities
   double big_f[3][3] = {}, rate_f[3][3] = {};
   for (int a = 0; a < 3; ++a) {
@@ -114,19 +132,16 @@ inline void add_tet_fibre_forces(const TetTermsView& m, int t, const double* x, 
       }
     }
   }
-  double p[3][3] = {};  // sum over the fibres of fs u n^T
-  // (unrolled, without branches: the axes' zero components fold away; a fibre of zero stiffness adds
-  // 0, one of zero length no direction, u = 0, as for_each_fibre skips both)
-#pragma GCC unroll 6
-  for (int b = 0; b < kFibres; ++b) {
-    const double s = stiffness[b];
-    const double* n = kFibreAxes[b];
+  double p[3][3] = {};  // sum over the lines of fs u n^T
+  // a line of zero stiffness adds 0, one of zero length no direction (u = 0), as for_each_material_line
+  // skips both
+  const auto line = [&](double s, const double* n, double rest) {
     double d[3];
     for (int i = 0; i < 3; ++i) d[i] = big_f[i][0] * n[0] + big_f[i][1] * n[1] + big_f[i][2] * n[2];
-    const double stretch = std::sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
-    const double inverse = stretch > 0.0 ? 1.0 / stretch : 0.0;
+    const double length = std::sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+    const double inverse = length > 0.0 ? 1.0 / length : 0.0;
     const double u[3] = {d[0] * inverse, d[1] * inverse, d[2] * inverse};
-    double fs = elastic ? s * (stretch - 1.0) : 0.0;
+    double fs = elastic ? s * (length - rest) : 0.0;
     if (v != nullptr) {
       double rate = 0.0;
       for (int i = 0; i < 3; ++i) rate += u[i] * (rate_f[i][0] * n[0] + rate_f[i][1] * n[1] + rate_f[i][2] * n[2]);
@@ -134,6 +149,17 @@ inline void add_tet_fibre_forces(const TetTermsView& m, int t, const double* x, 
     }
     for (int i = 0; i < 3; ++i)
       for (int j = 0; j < 3; ++j) p[i][j] += fs * u[i] * n[j];
+  };
+  if (m.feature_stiffness != nullptr)
+    for (int q = kFeatureHeights; q < kFeatureSprings; ++q) {
+      double n[3];
+      feature_axis(m, t, q, n);
+      line(m.feature_stiffness[kFeatureSprings * t + q], n, m.feature_lengths[kFeatureSprings * t + q]);
+    }
+  if (m.fibre_stiffness != nullptr) {
+    // (unrolled, without branches: the axes' zero components fold away)
+#pragma GCC unroll 6
+    for (int b = 0; b < kFibres; ++b) line(m.fibre_stiffness[kFibres * t + b], kFibreAxes[b], 1.0);
   }
   double f0[3] = {0.0, 0.0, 0.0};
   for (int a = 0; a < 3; ++a) {
@@ -172,14 +198,15 @@ inline void for_each_tet_term(const TetTermsView& m, int t, const double* x, Ter
       term(m.barrier_modulus / v0, d * d * inverse, g);
     }
   }
-  for (int f = 0; m.feature_stiffness != nullptr && f < kFeatureSprings; ++f) {
+  // the heights, as distances 6 V / |a x b| (feature_edges.hpp)
+  for (int f = 0; m.feature_stiffness != nullptr && f < kFeatureHeights; ++f) {
     const double s = m.feature_stiffness[kFeatureSprings * t + f];
     if (s == 0.0) continue;
     const int* q = kFeatureEdges[f];
     double a[3], b[3], c[3];
     sub(p[q[1]], p[q[0]], a), sub(p[q[3]], p[q[2]], b), cross(a, b, c);
     const double norm = std::sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2]);
-    if (!(norm > 0.0)) continue;  // two parallel edges: no length to measure (a degenerate tet)
+    if (!(norm > 0.0)) continue;  // a face collapsed onto a line: no plane to measure from (a degenerate tet)
     const double inverse = 1.0 / norm;
     for (double& ci : c) ci *= inverse;
     // q = 6 V / |c|: dq = 6 dV / |c| - q d|c| / |c|, d|c| = (b x n) . da + (n x a) . db
@@ -197,12 +224,11 @@ inline void for_each_tet_term(const TetTermsView& m, int t, const double* x, Ter
     }
     term(s, length - m.feature_lengths[kFeatureSprings * t + f], g);
   }
-  if (m.fibre_stiffness == nullptr) return;
-  for_each_fibre(m, t, p, [&](double s, double stretch, const double gamma[4], const double* u) {
+  for_each_material_line(m, t, p, [&](double s, double e, const double gamma[4], const double* u) {
     double g[4][3];
     for (int corner = 0; corner < 4; ++corner)
       for (int i = 0; i < 3; ++i) g[corner][i] = gamma[corner] * u[i];
-    term(s, stretch - 1.0, g);
+    term(s, e, g);
   });
 }
 
@@ -223,8 +249,10 @@ inline double spring_energy(const double* x, int i, int j, double l0, double k) 
 
 // The forces of tet t's own terms, -s (e + beta de/dt) grad e (the elastic part when `elastic`, the
 // damping part when v is given: velocities, #V x 3), added to f (#V x 3): for_each_tet_term with that
-// force, factored for the step kernel. A feature's gradient is 6 / |c| grad V plus terms at the ends of
-// its two edges, so that grad V is scaled once per tet and each feature adds to its 4 corners alone.
+// force, factored for the step kernel: a height's gradient is 6 / |c| grad V plus terms at the ends of
+// its face's two edges, so that grad V is scaled once per tet (with the volume terms) and each height
+// adds to its 4 corners alone; the material lines (the distances between opposite edges, the fibres)
+// go through the tet's deformation gradient (add_tet_line_forces).
 // The step runs it through add_all_tet_forces (tet_forces.hpp): batched SIMD kernels that compute the
 // same, several tets at once, and this one for the tail; a change here is a change there
 // (tet_forces_lanes.hpp), which tests/cpp/tet_forces_test.cpp compares.
@@ -262,19 +290,20 @@ inline void add_tet_forces(const TetTermsView& m, int t, const double* x, const 
   if (m.feature_stiffness == nullptr) {
     for (int c = 0; c < 4; ++c)
       for (int a = 0; a < 3; ++a) f[3 * k[c] + a] -= along * gv[c][a];
-    add_tet_fibre_forces(m, t, x, v, elastic, f);
+    add_tet_line_forces(m, t, x, v, elastic, f);
     return;
   }
-  double fc[4][3];  // and the features' terms at their edges' ends
+  // the heights (distances) at their edges' ends and along grad V
+  double fc[4][3];
   for (int c = 0; c < 4; ++c) fc[c][0] = fc[c][1] = fc[c][2] = 0.0;
-  for (int q = 0; q < kFeatureSprings; ++q) {
+  for (int q = 0; q < kFeatureHeights; ++q) {
     const double s = m.feature_stiffness[kFeatureSprings * t + q];
     if (s == 0.0) continue;
     const int* e = kFeatureEdges[q];
     double a[3], b[3], n[3];
     sub(p[e[1]], p[e[0]], a), sub(p[e[3]], p[e[2]], b), cross(a, b, n);
     const double norm = std::sqrt(dot(n, n));
-    if (!(norm > 0.0)) continue;  // two parallel edges: no length to measure (a degenerate tet)
+    if (!(norm > 0.0)) continue;  // a face collapsed onto a line: no plane to measure from (a degenerate tet)
     const double inverse = 1.0 / norm;
     for (double& ni : n) ni *= inverse;
     // q = 6 V / |c|: grad q = 6 grad V / |c| - (q / |c|) grad |c|, grad |c| = b x n at e1 (minus at e0), n x a at e3
@@ -298,7 +327,7 @@ inline void add_tet_forces(const TetTermsView& m, int t, const double* x, const 
   }
   for (int c = 0; c < 4; ++c)
     for (int a = 0; a < 3; ++a) f[3 * k[c] + a] += fc[c][a] - along * gv[c][a];
-  add_tet_fibre_forces(m, t, x, v, elastic, f);
+  add_tet_line_forces(m, t, x, v, elastic, f);
 }
 
 }  // namespace viscera::detail

@@ -171,7 +171,7 @@ void take_model_array(ArrayView& v, const Model& m, const std::string& what) {
   if (what == "feature_stiffness") return take(v, m.feature_stiffness, 7);
   if (what == "feature_lengths") return take(v, m.feature_lengths, 7);
   if (what == "fibre_stiffness") return take(v, m.fibre_stiffness, 6);
-  if (what == "fibre_frames") return take(v, m.fibre_frames, 9);
+  if (what == "rest_frames") return take(v, m.rest_frames, 9);
   if (what == "fit_residuals") return take(v, m.fit_residuals, 0);
   throw std::invalid_argument("no model array '" + what + "'");
 }

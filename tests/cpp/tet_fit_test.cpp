@@ -93,6 +93,98 @@ TEST(TetFit, FeatureLengthsAreHeightsAndDistancesBetweenOppositeEdges) {
   EXPECT_NEAR(feature_length(x, 4), 15.0 / std::sqrt(34.0), 1e-14);
 }
 
+// The terms of a tet with a unit stiffness on each feature spring, in kFeatureEdges order: e and g
+// of each (for_each_tet_term), at positions x of its corners
+struct FeatureTerms {
+  double e[kFeatureSprings];
+  double g[kFeatureSprings][4][3];
+};
+FeatureTerms feature_terms(const Corners& rest, const Corners& x) {
+  static constexpr int kCorners[4] = {0, 1, 2, 3};
+  double stiffness[kFeatureSprings], lengths[kFeatureSprings], positions[12];
+  for (int f = 0; f < kFeatureSprings; ++f) stiffness[f] = 1.0, lengths[f] = feature_length(rest, f);
+  const std::array<double, 9> frame = rest_frame(rest);
+  const double v0 = volume(rest);
+  for (int c = 0; c < 4; ++c)
+    for (int i = 0; i < 3; ++i) positions[3 * c + i] = x(c, i);
+  TetTermsView view;
+  view.nt = 1, view.tets = kCorners, view.rest_volumes = &v0;
+  view.feature_stiffness = stiffness, view.feature_lengths = lengths, view.rest_frames = frame.data();
+  FeatureTerms out{};
+  int f = 0;
+  for_each_tet_term(view, 0, positions, [&](double, double e, const auto& g) {
+    out.e[f] = e;
+    for (int c = 0; c < 4; ++c)
+      for (int i = 0; i < 3; ++i) out.g[f][c][i] = g[c][i];
+    ++f;
+  });
+  EXPECT_EQ(f, kFeatureSprings);
+  return out;
+}
+
+// The heights are measured as distances 6 V / |a x b|, the distances between opposite edges along
+// their material lines |F n| (feature_edges.hpp): at rest both have the distance's first variation
+// (so the fit and the linear response are those of the distances), and where two opposite edges turn
+// parallel the material line's gradient stays at its rest size, where the distance's grows as 1 / |a x b|
+TEST(TetFit, FeatureSpringsHaveTheDistancesFirstVariationAndABoundedGradient) {
+  std::mt19937 rng(5);
+  std::normal_distribution<double> normal(0.0, 1.0);
+  double worst = 0.0;
+  for (int trial = 0; trial < 200; ++trial) {
+    Corners x;
+    for (int c = 0; c < 4; ++c)
+      for (int i = 0; i < 3; ++i) x(c, i) = 0.01 * normal(rng);
+    if (volume(x) < 0.0) x.row(0).swap(x.row(1));
+    const FeatureTerms terms = feature_terms(x, x);
+    const double h = 1e-8;
+    for (int f = 0; f < kFeatureSprings; ++f) {
+      EXPECT_NEAR(terms.e[f], 0.0, 1e-14);
+      double largest = 0.0, difference = 0.0;
+      for (int c = 0; c < 4; ++c)
+        for (int i = 0; i < 3; ++i) {
+          Corners up = x, down = x;
+          up(c, i) += h, down(c, i) -= h;
+          const double fd = (feature_length(up, f) - feature_length(down, f)) / (2.0 * h);
+          largest = std::max(largest, std::abs(fd));
+          difference = std::max(difference, std::abs(fd - terms.g[f][c][i]));
+        }
+      worst = std::max(worst, difference / largest);
+    }
+  }
+  EXPECT_LT(worst, 1e-5);
+  // edges 0-2 and 1-3 of a regular tet turning parallel (V / V0 from 0.0085 down)
+  const double side = 0.01, lift = 0.6 * side;
+  Corners rest;
+  rest << 0, 0, 0, side, 0, 0, side / 2, side * std::sqrt(3.0) / 2, 0, side / 2, side * std::sqrt(3.0) / 6,
+      side * std::sqrt(2.0 / 3.0);
+  const FeatureTerms at_rest = feature_terms(rest, rest);
+  auto norm = [](const double (&g)[4][3]) {
+    double n = 0.0;
+    for (int c = 0; c < 4; ++c)
+      for (int i = 0; i < 3; ++i) n += g[c][i] * g[c][i];
+    return std::sqrt(n);
+  };
+  constexpr int kPair = 5;  // 02|13
+  ASSERT_EQ(kFeatureEdges[kPair][1], 2);
+  ASSERT_EQ(kFeatureEdges[kPair][3], 3);
+  for (const double eps : {1e-1, 1e-2, 1e-3}) {
+    Corners x;
+    x << 0, 0, 0, 0, lift, 0.2 * side, side, 0, 0, side, lift, (0.2 - eps) * side;
+    const FeatureTerms terms = feature_terms(rest, x);
+    EXPECT_LT(norm(terms.g[kPair]), 1.5 * norm(at_rest.g[kPair])) << eps;
+    // the distance's, for comparison: 3.16, 39 and 399 times its rest size
+    double g_distance = 0.0;
+    for (int c = 0; c < 4; ++c)
+      for (int i = 0; i < 3; ++i) {
+        Corners up = x, down = x;
+        up(c, i) += 1e-10, down(c, i) -= 1e-10;
+        const double fd = (feature_length(up, kPair) - feature_length(down, kPair)) / 2e-10;
+        g_distance += fd * fd;
+      }
+    EXPECT_GT(std::sqrt(g_distance), 0.2 / eps * norm(at_rest.g[kPair])) << eps;
+  }
+}
+
 TEST(TetFit, TheFittedTensorIsTheReportedDistanceFromTheTarget) {
   std::mt19937 rng(7);
   std::uniform_real_distribution<double> jitter(-0.25, 0.25);
@@ -340,8 +432,9 @@ TEST(TetFit, TheFibresAreExactlyIsotropicOnEveryTet) {
     for (int c = 0; c < 4; ++c)
       for (int i = 0; i < 3; ++i) p[c][i] = deformed[3 * k[c] + i], rest[c][i] = model.rest_positions[3 * k[c] + i];
     int b = 0;
-    for_each_fibre(view, t, rest, [&](double, double stretch, const double*, const double*) { EXPECT_NEAR(stretch, 1.0, 1e-14); });
-    for_each_fibre(view, t, p, [&](double, double stretch, const double gamma[4], const double* u) {
+    for_each_material_line(view, t, rest, [&](double, double e, const double*, const double*) { EXPECT_NEAR(e, 0.0, 1e-14); });
+    for_each_material_line(view, t, p, [&](double, double e, const double gamma[4], const double* u) {
+      const double stretch = e + 1.0;
       const Eigen::Vector3d n(kFibreAxes[b][0], kFibreAxes[b][1], kFibreAxes[b][2]);
       EXPECT_NEAR(stretch, (a * n).norm(), 1e-13);
       Eigen::Vector3d fn = Eigen::Vector3d::Zero();

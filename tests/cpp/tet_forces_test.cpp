@@ -185,9 +185,10 @@ TEST(TetForces, FeaturesOfZeroStiffnessContributeNothing) {
   expect_kernels_match(view, x, v, 5, "zero stiffnesses");
 }
 
-// degenerate tets: one flat with two parallel edges (|a x b| = 0 for its feature 01|23), one with its
-// corners on a line (|a x b| = 0 for all 7 features, V = 0), both inside a batch of each width
-TEST(TetForces, FeaturesWithParallelEdgesContributeNothing) {
+// degenerate tets: one flat with two parallel edges (|a x b| = 0 for its feature 01|23, measured along
+// its material line, which has a length there), one with its corners on a line (|a x b| = 0 for all 7
+// features, V = 0: its heights skipped), both inside a batch of each width: the kernels agree, no NaN
+TEST(TetForces, DegenerateTetsFeaturesMatchInEveryKernel) {
   for (const double poisson : {0.25, 0.45}) {
     const Model model = jittered_model(StiffnessRule::isotropic_fit, poisson, 10);
     const TetTermsView view = tet_terms_view(model);
@@ -242,7 +243,7 @@ TEST(TetForces, FibresOfZeroLengthContributeNothing) {
   // the point's fibres add no force at all, elastic or damped, and no NaN (nor does its volume term:
   // grad V is 0 there)
   std::vector<double> f(x.size(), 0.0);
-  add_tet_fibre_forces(view, 5, x.data(), v.data(), true, f.data());
+  add_tet_line_forces(view, 5, x.data(), v.data(), true, f.data());
   for (const double value : f) EXPECT_EQ(value, 0.0);
   add_tet_forces(view, 5, x.data(), v.data(), true, f.data());
   for (const double value : f) EXPECT_EQ(value, 0.0);

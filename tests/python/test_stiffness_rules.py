@@ -123,12 +123,12 @@ def test_isotropic_fibres_is_the_linear_fem_on_every_mesh(poisson):
         moved = np.abs(fem).max()
         assert np.abs((state.positions - vertices_m) - fem).max() < 2e-3 * moved, len(mesh.tets)
     fibres = vs.make_model(mesh3, stiffness="isotropic_fibres", damping="kelvin_voigt")
-    assert fibres.fibre_stiffness.shape == (len(mesh3.tets), 6) and fibres.fibre_frames.shape == (len(mesh3.tets), 9)
+    assert fibres.fibre_stiffness.shape == (len(mesh3.tets), 6) and fibres.rest_frames.shape == (len(mesh3.tets), 9)
     assert (fibres.stiffness == 0).all() and fibres.fit_residuals.max() < 1e-12
     # each rule keeps its own per-tet arrays only
     assert fibres.feature_stiffness.shape == (0, 7) and fibres.tet_edge_stiffness.shape == (0, 6)
     fit = vs.make_model(mesh3, stiffness="isotropic_fit")
-    assert fit.fibre_stiffness.shape == (0, 6) and fit.fibre_frames.shape == (0, 9)
+    assert fit.fibre_stiffness.shape == (0, 6) and fit.rest_frames.shape == (len(mesh3.tets), 9)
     volumes = np.asarray(fibres.tet_volumes)
     mu = E / 2.5
     assert fibres.fibre_stiffness == pytest.approx(np.repeat(2.5 * mu * volumes[:, None], 6, axis=1), rel=1e-12)
@@ -219,3 +219,31 @@ def test_isotropic_fibres_in_every_integrator(poisson):
         options = vs.StepOptions(integrator=integrator, dt=dt) if dt else vs.StepOptions(integrator=integrator)
         vs.simulate(model, state, options, 2.0, [0], 0.5)
         assert np.abs(state.positions - reference.positions).max() < 1e-4 * moved, integrator
+
+
+def test_a_flattened_tets_step_does_not_stiffen_as_two_opposite_edges_turn_parallel():
+    # one tet at rest, no damping or gravity, deformed so that two opposite edges (0-2 and 1-3) are nearly
+    # parallel (V / V0 = 0.0085 down, not inverted), then one step at stable_dt. van_gelder: the energy
+    # x1.17 (symplectic Euler's error at the limit, from a large deformation), isotropic_fibres x0.89;
+    # isotropic_fit x4.8 (its heights, measured as distances, stiffen the flat tet) at every eps. While it
+    # measured the distance between the two edges as 6 V / |a x b| too, whose gradient grows as
+    # 1 / |a x b|, it gave x13.8 at eps 0.1 (vertices at 22 m/s), more as eps shrinks; now that distance
+    # is measured along its material line (feature_edges.hpp)
+    side = 0.01
+    rest = np.array([[0, 0, 0], [side, 0, 0], [side / 2, side * np.sqrt(3) / 2, 0],
+                     [side / 2, side * np.sqrt(3) / 6, side * np.sqrt(2 / 3)]])
+    mesh = vs.TetMesh(rest, np.array([[0, 1, 2, 3]]))
+    h = 0.6 * side
+    factors = {}
+    for rule in ("van_gelder", "isotropic_fit", "isotropic_fibres"):
+        model = vs.make_model(mesh, material=vs.Material(density=1000.0, young=3e4), stiffness=rule,
+                              damping="none", gravity=(0, 0, 0))
+        for eps in (1e-1, 1e-2, 1e-3):
+            state = vs.State(model)
+            state.positions = np.array([[0, 0, 0], [0, h, 0.2 * side], [side, 0, 0], [side, h, (0.2 - eps) * side]])
+            before = vs.energy(model, state).total
+            vs.step(model, state, vs.StepOptions(dt=vs.stable_dt(model)))
+            factors.setdefault(rule, []).append(vs.energy(model, state).total / before)
+    assert max(factors["van_gelder"]) < 2.0 and max(factors["isotropic_fibres"]) < 2.0, factors
+    fit = factors["isotropic_fit"]
+    assert max(fit) < 1.1 * min(fit) and max(fit) < 10.0, factors

@@ -4,7 +4,9 @@ iteration's fastest vertex and the force on the tool.
 
 Found 2026-12-25 (open; see the README's faults): under isotropic_fit (the scenario's default) the
 multires run (0.5 s, h_min 6 mm) kicks single vertices to tens of m/s near the tool, where low's stay
-under 1 m/s: flattened tets' feature springs stiffen past the stable step.
+under 1 m/s: flattened tets' feature springs stiffen past the stable step. Narrowed since the
+distances between opposite edges are measured along material lines (README): above 10 m/s in 28
+iterations where it was 243, but still up to 44.4 m/s (72.1 before) and 240.3 N.
 
 Usage: python tests/soak/organ_speeds.py [SECONDS] [MODEL] [H_MIN]   (defaults 0.5 multires 0.006;
        about 40 s; MODEL low for the comparison)
