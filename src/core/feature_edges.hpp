@@ -5,9 +5,10 @@
 
 namespace viscera::detail {
 
-// The 7 feature springs of a tet: q = 6 V / |a x b|, a = x[p1] - x[p0], b = x[p3] - x[p2], listed as
-// {p0, p1, p2, p3}: the heights of corners 0..3 (a, b two edges of the opposite face), then the
-// distances between the opposite edges 01|23, 02|13, 03|12.
+// The 7 feature springs of a tet, each the length q = 6 V / |a x b| at rest, a = x[p1] - x[p0],
+// b = x[p3] - x[p2], listed as {p0, p1, p2, p3}: the heights of corners 0..3 (a, b two edges of the
+// opposite face), then the distances between the opposite edges 01|23, 02|13, 03|12 (how the step
+// measures them deformed: below).
 inline constexpr int kFeatureSprings = 7;
 inline constexpr int kFeatureHeights = 4;  // the first 4
 inline constexpr int kFeatureEdges[kFeatureSprings][4] = {{1, 2, 1, 3}, {0, 2, 0, 3}, {0, 1, 0, 3}, {0, 1, 0, 2},
@@ -23,8 +24,8 @@ inline constexpr int kFeatureEdges[kFeatureSprings][4] = {{1, 2, 1, 3}, {0, 2, 0
 // the distance between two lines is stationary under sliding its feet along them, so both have the
 // first variation q0 n0 . dF n0 at rest: the linear response, and so the fit, are the same. (A height
 // has a singular gradient only where its face collapses onto a line; measured along its material line
-// too, the body lost its hold against inversion: 121 and 252 inverted tets in the organ's high and
-// multires models, against 2 and 4, README.) In the dual basis of the rest edges (the rows G_k of the
+// too, it never turns negative, and the organ scenario's body, held against inversion by the heights
+// alone, let far more tets invert under the probe: a trial build's, see the notes.) In the dual basis of the rest edges (the rows G_k of the
 // inverse rest edge matrix, Model::rest_frames; e_i x e_j = 6 V eps_ijk G_k for e_i = x_i - x_0),
 // a0 x b0 = 6 V0 sum_k m[k] G_k with the integer vector m = alpha x beta of the edges' coefficients,
 // a0 = sum alpha_i e_i: so q0 = 1 / |G^T m| and n = q0^2 G^T m, from the frame and the rest length.

@@ -14,6 +14,7 @@
 #include "adjacency.hpp"
 #include "names.hpp"
 #include "parameters.hpp"
+#include "stepping.hpp"
 #include "tet_terms.hpp"
 #include "viscera/step.hpp"
 
@@ -465,19 +466,34 @@ TetMesh rest_mesh(const Model& model) {
   return detail::rest_mesh_unlocked(model);
 }
 
+const char* detail::model_size_error(const Model& model) {
+  const auto nv = static_cast<std::size_t>(model.n_vertices());
+  const auto nt = static_cast<std::size_t>(model.n_tets());
+  const auto ns = static_cast<std::size_t>(model.n_springs());
+  if (model.rest_positions.size() != 3 * nv || model.inverse_masses.size() != nv || model.fixed.size() != nv ||
+      model.vertex_ids.size() != nv)
+    return "per-vertex array sizes differ";
+  if (model.tets.size() != 4 * nt || model.tet_ids.size() != nt) return "tet array sizes differ";
+  if (model.springs.size() != 2 * ns || model.stiffness.size() != ns || model.damping.size() != ns ||
+      model.spring_ids.size() != ns)
+    return "per-spring array sizes differ";
+  const auto whole = [nt](std::size_t size, std::size_t width) { return size == 0 || size == width * nt; };
+  const bool features = model.feature_stiffness.size() != 0, fibres = model.fibre_stiffness.size() != 0;
+  if (!whole(model.tet_edge_stiffness.size(), 6) || !whole(model.feature_stiffness.size(), kFeatureSprings) ||
+      model.feature_lengths.size() != model.feature_stiffness.size() || !whole(model.fibre_stiffness.size(), kFibres) ||
+      !whole(model.fit_residuals.size(), 1) || !whole(model.rest_frames.size(), 9) ||
+      ((features || fibres) && model.rest_frames.size() != 9 * nt))
+    return "per-tet rule array sizes differ (the rest frames go with feature springs and fibres)";
+  return nullptr;
+}
+
 void validate(const Model& model) {
   std::shared_lock guard(model.lock);
   auto fail = [](const std::string& what) { throw std::logic_error("model invalid: " + what); };
   const auto nv = static_cast<std::size_t>(model.n_vertices());
   const auto nt = static_cast<std::size_t>(model.n_tets());
   const auto ns = static_cast<std::size_t>(model.n_springs());
-  if (model.rest_positions.size() != 3 * nv || model.inverse_masses.size() != nv || model.fixed.size() != nv ||
-      model.vertex_ids.size() != nv)
-    fail("per-vertex array sizes differ");
-  if (model.tets.size() != 4 * nt || model.tet_ids.size() != nt) fail("tet array sizes differ");
-  if (model.springs.size() != 2 * ns || model.stiffness.size() != ns || model.damping.size() != ns ||
-      model.spring_ids.size() != ns)
-    fail("per-spring array sizes differ");
+  if (const char* sizes = detail::model_size_error(model)) fail(sizes);
   // ids unique and below the next ones
   auto check_ids = [&](const Buffer<std::uint64_t>& buffer, std::uint64_t next, const char* what) {
     std::vector<std::uint64_t> ids(buffer.begin(), buffer.end());

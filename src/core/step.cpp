@@ -372,6 +372,8 @@ void detail::check_state(const Model& model, const State& state) {
   if (!sized_for(model, state))
     throw std::invalid_argument("the state was sized for another model or topology: make a new State, or "
                                 "carry it over with change_mesh, or reset it");
+  if (const char* sizes = model_size_error(model))
+    throw std::invalid_argument(std::string("the model's arrays were resized by hand: ") + sizes);
 }
 
 namespace {

@@ -22,6 +22,12 @@ double step_size_unlocked(const Model& model, const StepOptions& options);
 // check_state throws std::invalid_argument unless it holds.
 bool sized_for(const Model& model, const State& state);
 void check_state(const Model& model, const State& state);
+// What is wrong with the sizes of the model's arrays (null if nothing): every per-vertex, per-tet
+// and per-spring array sized for the counts (n_vertices, n_tets, n_springs), each rule's per-tet
+// arrays for every tet or empty as a whole, and the rest frames wherever feature springs or fibres
+// read them (a C++ caller can resize the arrays by hand; the step's batched kernels index them
+// unchecked). check_state and validate check it.
+const char* model_size_error(const Model& model);
 // The locks of the given states for a refinement-side call (StateLock::lock_ahead), each state once,
 // in the order given; null entries are skipped (the caller refuses them).
 std::vector<std::unique_lock<StateLock>> lock_states_ahead(std::span<State* const> states);

@@ -226,7 +226,7 @@ void add_batches(const TetTermsView& m, int begin, int batches, const double* x,
         };
         unrolled<kFeatureHeights>(height);
         // the distances between opposite edges, as material lines: n = q0^2 sum_k m[k] G_k
-        // (feature_edges.hpp), m[k] in {-1, 0, 1}: added or subtracted, the zeros left out
+        // (feature_edges.hpp), m[k] in {-1, 0, 1}: the rows added or subtracted, the zeros left out
         auto feature = [&]<int r>() __attribute__((always_inline)) {
           constexpr int q = kFeatureHeights + r;
           constexpr int w0 = kFeatureNormals.m[q][0], w1 = kFeatureNormals.m[q][1], w2 = kFeatureNormals.m[q][2];
@@ -235,10 +235,9 @@ void add_batches(const TetTermsView& m, int begin, int batches, const double* x,
           V n[3];
           for (int j = 0; j < 3; ++j) {
             V sum = zero;
-            if constexpr (w0 != 0) sum = w0 > 0 ? g[0][j] : -g[0][j];
-            if constexpr (w1 != 0) sum = w0 == 0 ? (w1 > 0 ? g[1][j] : -g[1][j]) : (w1 > 0 ? sum + g[1][j] : sum - g[1][j]);
-            if constexpr (w2 != 0)
-              sum = w0 == 0 && w1 == 0 ? (w2 > 0 ? g[2][j] : -g[2][j]) : (w2 > 0 ? sum + g[2][j] : sum - g[2][j]);
+            if constexpr (w0 != 0) sum = w0 > 0 ? sum + g[0][j] : sum - g[0][j];
+            if constexpr (w1 != 0) sum = w1 > 0 ? sum + g[1][j] : sum - g[1][j];
+            if constexpr (w2 != 0) sum = w2 > 0 ? sum + g[2][j] : sum - g[2][j];
             n[j] = scale * sum;
           }
           line(L::make([&](int l) { return stiffness[kFeatureSprings * l + q]; }), n, q0);

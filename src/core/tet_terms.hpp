@@ -67,12 +67,12 @@ inline void feature_axis(const TetTermsView& m, int t, int f, double n[3]) {
   for (int j = 0; j < 3; ++j) n[j] = scale * (w[0] * g[j] + w[1] * g[3 + j] + w[2] * g[6 + j]);
 }
 
-// Calls line(s, e, gamma, u) for each material line of tet t (corners p) whose stiffness is not zero,
-// its feature springs between opposite edges and its fibres, each a rest vector n with e = |F n| - |n| (feature_edges.hpp,
-// tet_fit.hpp): gamma[c] the weights of the corners in F n = sum_c gamma[c] p[c] (gamma[0] =
-// -(gamma[1] + gamma[2] + gamma[3]), gamma[a] = G_a . n) and u = F n / |F n|, so that the gradient of
-// e with respect to corner c is gamma[c] u. A line of zero length |F n| (the tet flattened onto a plane
-// normal to it) has no direction and is skipped.
+// Calls line(s, e, gamma, u) for each material line of tet t (corners p) whose stiffness is not zero:
+// its feature springs between opposite edges and its fibres, each a rest vector n with e = |F n| - |n|
+// (feature_edges.hpp, tet_fit.hpp); gamma[c] the weights of the corners in F n = sum_c gamma[c] p[c]
+// (gamma[a] = G_a . n, gamma[0] = -(gamma[1] + gamma[2] + gamma[3])) and u = F n / |F n|, so that the
+// gradient of e with respect to corner c is gamma[c] u. A line of zero length |F n| (the tet flattened
+// onto a plane normal to it) has no direction and is skipped.
 template <class Line>
 inline void for_each_material_line(const TetTermsView& m, int t, const double p[4][3], Line&& line) {
   if (m.rest_frames == nullptr) return;
@@ -105,8 +105,9 @@ inline void for_each_material_line(const TetTermsView& m, int t, const double p[
   }
 }
 
-// The forces of tet t's material lines (its feature springs between opposite edges, its fibres), -s (e + beta de/dt) grad e
-// with e = |F n| - |n| (see add_tet_forces), added to f. The batched kernels compute the same in lanes.
+// The forces of tet t's material lines (its feature springs between opposite edges, its fibres),
+// -s (e + beta de/dt) grad e with e = |F n| - |n| (see add_tet_forces), added to f. The batched kernels
+// compute the same in lanes.
 // Written as a P1 element: with d = F n, u = d / |d| and the line's force fs, the corner forces are
 // -fs (G n)_a u, so that P = sum fs u n^T is gathered first and corner a (1..3) gets -P G_a (G_a the
 // row a of G), corner 0 minus their sum; the rate of a line's length is u . (dF/dt) n.

@@ -28,7 +28,8 @@ struct TetTermsView {
   const double* feature_stiffness = nullptr;  // #T x 7 [N/m], null but under isotropic_fit
   const double* feature_lengths = nullptr;    // #T x 7 rest lengths [m]
   const double* fibre_stiffness = nullptr;    // #T x 6 [J], null but under isotropic_fibres
-  const double* rest_frames = nullptr;       // #T x 9 [1/m]: inverse rest edge matrices, row-major
+  const double* rest_frames = nullptr;        // #T x 9 [1/m]: inverse rest edge matrices, row-major; set
+                                              // wherever feature_stiffness or fibre_stiffness is
   double volume_modulus = 0.0;              // lambda - mu [Pa], 0 without the volume term
   double barrier_modulus = 0.0;             // K [Pa] of the inversion barrier; > 0 only with the fibres
   double retardation = 0.0;  // beta [s] of the kelvin_voigt rule (damping c = beta s), 0 under the others

@@ -8,6 +8,7 @@
 #include <algorithm>
 #include <atomic>
 #include <cmath>
+#include <cstdlib>
 #include <mutex>
 #include <stdexcept>
 #include <string>
@@ -38,6 +39,37 @@ TEST(Concurrency, TopologyIdsAreUniqueAcrossModels) {
   State resized(a);
   resized.work.spring_lengths = Buffer<double>(3);
   EXPECT_THROW(step(a, resized, StepOptions{}), std::invalid_argument);
+}
+
+// A model whose arrays a C++ caller resized by hand is refused (std::invalid_argument) before the step's kernels index them:
+// the rest frames the feature springs read (isotropic_fit), a rule's array cut short, a spring array
+TEST(Concurrency, AModelResizedByHandIsRefused) {
+  const TetMesh mesh = box(2);
+  ModelOptions options;
+  options.stiffness = StiffnessRule::isotropic_fit;
+  for (int broken = 0; broken < 3; ++broken) {
+    Model model = make_model(mesh, options);
+    if (broken == 0) model.rest_frames = Buffer<double>();
+    if (broken == 1) model.feature_lengths = Buffer<double>(7);
+    if (broken == 2) model.damping = Buffer<double>(2);
+    State state(model);
+    // (in a child process: before the check, the empty frames crashed the batched kernel)
+    EXPECT_EXIT(
+        {
+          try {
+            step(model, state, StepOptions{});
+          } catch (const std::invalid_argument&) {
+            std::exit(0);
+          }
+          std::exit(1);
+        },
+        ::testing::ExitedWithCode(0), "")
+        << broken;
+    EXPECT_THROW(validate(model), std::logic_error) << broken;
+  }
+  Model intact = make_model(mesh, options);
+  State state(intact);
+  EXPECT_NO_THROW(step(intact, state, StepOptions{}));
 }
 
 // A state's lock lets a long holder yield to a waiting thread and get it back next: beside a thread

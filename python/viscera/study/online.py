@@ -130,12 +130,12 @@ def _jumps(model, state, multires):
     speed = float(np.sqrt(np.mean(np.sum(np.asarray(state.velocities) ** 2, axis=1))))
     mass = float(np.sum(model.masses))
 
-    reference = set(int(i) for i in multires.non_reference_vertices())
+    kept = set(int(i) for i in multires.non_reference_vertices())  # (the ids before the change)
 
     def after():
         e = vs.energy(model, state)
         scale = before.kinetic + before.elastic
-        new_ids = [int(i) for i in multires.non_reference_vertices() if int(i) not in reference]
+        new_ids = [int(i) for i in multires.non_reference_vertices() if int(i) not in kept]
         held = _held_energy(model, state, multires, new_ids) if new_ids and scale > 0 else None
         energy = abs(e.total - before.total) / scale if scale > 0 else None
         p = float(np.linalg.norm(_momentum(model, state) - momentum))
