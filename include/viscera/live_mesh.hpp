@@ -16,6 +16,7 @@
 #include <cstdint>
 #include <functional>
 #include <memory>
+#include <span>
 #include <string_view>
 #include <vector>
 
@@ -128,6 +129,12 @@ class LiveMesh {
   InsertResult insert(const Eigen::Vector3d& point, Mode mode = Mode::point, double min_edge = 0.0);
   // Removes a non-reference vertex; the hole is re-triangulated (Delaunay).
   RemoveResult remove(std::uint64_t vertex_id);
+  // Removes non-reference vertices together, as one operation whose domain is checked once, after the
+  // last: all go, or none (rolled back). Two boundary vertices near each other may each block the
+  // other's removal (the hole of one alone re-triangulated across the boundary) and go together.
+  // A refusal names the first unknown or reference id's reason, else the group's. Throws
+  // std::invalid_argument for an empty group or an id given twice.
+  RemoveResult remove(std::span<const std::uint64_t> vertex_ids);
 
   // queries
   int n_vertices() const;  // vertices of the domain
@@ -138,6 +145,7 @@ class LiveMesh {
   Eigen::Vector3d position(std::uint64_t id) const;  // rest position [m]; throws std::out_of_range
   double shortest_edge(std::uint64_t id) const;      // of the domain's edges at the vertex [m]
   double longest_edge(std::uint64_t id) const;       // of the domain's edges at the vertex [m]
+  std::vector<std::uint64_t> neighbours(std::uint64_t id) const;  // the other ends of its domain edges, ascending
   bool find_tet(std::uint64_t id, LiveTet& tet) const;  // false if no simulated tet has that id
   std::vector<std::uint64_t> vertices() const;       // ids of the domain's vertices
   std::vector<std::uint64_t> non_reference_vertices() const;

@@ -202,7 +202,11 @@ class Multiresolution:
     def remove(self, vertex_ids, *, max_operations=None, max_microseconds=None, ring_sweeps=None):
         """Removes non-reference vertices by persistent id; the hole is re-triangulated (Delaunay).
         Reference vertices, unknown ids, removals that would change the domain and vertices under an
-        external force are refused. ``ring_sweeps``: this call's relaxation of each removal's ring
+        external force are refused. A removal refused because its hole would be re-triangulated
+        across the boundary is tried again at the end of the call while that removes any, then
+        together with the other such vertices among its neighbours (two boundary vertices near each
+        other can each block the other's removal); only what is still refused is counted
+        (``removal_conflict``). ``ring_sweeps``: this call's relaxation of each removal's ring
         instead of the Multiresolution's (0: none)."""
         return self._impl.remove(_ids(vertex_ids), *_budget(max_operations, max_microseconds), _sweeps(ring_sweeps))
 

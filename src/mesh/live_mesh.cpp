@@ -429,23 +429,35 @@ InsertResult LiveMesh::Impl::insert(const Eigen::Vector3d& x, int depth, Cell_ha
   return result;
 }
 
-RemoveResult LiveMesh::Impl::remove(std::uint64_t id) {
+RemoveResult LiveMesh::Impl::remove(std::span<const std::uint64_t> ids) {
   RemoveResult result;
-  const auto found = vertices.find(id);
-  if (found == vertices.end()) {
-    result.status = RemoveStatus::unknown;
-    return result;
-  }
-  const Vertex_handle v = found->second;
-  if (v->info().reference) {
-    result.status = RemoveStatus::reference;
-    return result;
-  }
-  // the star of v, saved (for the flags of the new cells, and a rollback)
   Scratch& tmp = scratch.front();
+  std::vector<Vertex_handle>& group = tmp.group;
+  group.clear();
+  for (const std::uint64_t id : ids) {
+    const auto found = vertices.find(id);
+    if (found == vertices.end()) {
+      result.status = RemoveStatus::unknown;
+      return result;
+    }
+    if (found->second->info().reference) {
+      result.status = RemoveStatus::reference;
+      return result;
+    }
+    if (std::find(group.begin(), group.end(), found->second) != group.end())
+      throw std::invalid_argument("remove: vertex " + std::to_string(id) + " is given twice");
+    group.push_back(found->second);
+  }
+  if (group.empty()) throw std::invalid_argument("remove: no vertex given");
+  // the union of the group's stars, saved (for the flags of the new cells, and a rollback): every
+  // cell a removal destroys is in it, an earlier removal's new cells lying in that one's star
   std::vector<Cell_handle>& star = tmp.cells;
   star.clear();
-  dt.incident_cells(v, std::back_inserter(star));
+  for (const Vertex_handle v : group) dt.incident_cells(v, std::back_inserter(star));
+  if (group.size() > 1) {
+    std::sort(star.begin(), star.end());
+    star.erase(std::unique(star.begin(), star.end()), star.end());
+  }
   sort_cells(dt, star, tmp);
   std::vector<Saved>& saved = tmp.saved;
   saved.clear();
@@ -468,18 +480,32 @@ RemoveResult LiveMesh::Impl::remove(std::uint64_t id) {
   }
   FaceList& faces_before = tmp.before;
   boundary_of(*this, star, faces_before);
-  const Point point = v->point();
-  const VertexInfo info = v->info();
+  std::vector<std::pair<Point, VertexInfo>>& removed = tmp.removed;
+  removed.clear();
 
+  // the new cells that are left once the whole group is out (a later removal destroys some of an
+  // earlier one's)
   std::vector<Cell_handle>& created = tmp.created;
   created.clear();
-  dt.remove_and_give_new_cells(v, std::back_inserter(created));
+  for (const Vertex_handle v : group) {
+    if (!created.empty()) {
+      std::vector<Cell_handle>& gone = tmp.gone;
+      gone.clear();
+      dt.incident_cells(v, std::back_inserter(gone));
+      std::sort(gone.begin(), gone.end());
+      created.erase(std::remove_if(created.begin(), created.end(),
+                                   [&](Cell_handle c) { return std::binary_search(gone.begin(), gone.end(), c); }),
+                    created.end());
+    }
+    removed.emplace_back(v->point(), v->info());
+    vertices.erase(v->info().id);
+    dt.remove_and_give_new_cells(v, std::back_inserter(created));
+  }
   sort_cells(dt, created, tmp);
-  vertices.erase(found);
 
-  // flags of the new cells: inside when in the inside part of the old star (by their centroid)
+  // flags of the new cells: inside when in the inside part of the old stars (by their centroid)
   double after = 0.0;
-  bool ok = true, flat = false;
+  bool flat = false;
   for (const Cell_handle c : created) {
     bool in = false;
     if (!dt.is_infinite(c)) {
@@ -513,15 +539,23 @@ RemoveResult LiveMesh::Impl::remove(std::uint64_t id) {
       after += vol;
     }
   }
-  ok = ok && !flat && any_in && std::abs(after - before) <= 1e-9 * before;
-  if (!ok) {
+  if (flat || !any_in || !(std::abs(after - before) <= 1e-9 * before)) {
     // roll back: the Delaunay tetrahedralisation of a point set is unique (CGAL breaks ties by a
-    // symbolic perturbation), so inserting the point again gives back the old star
-    const Vertex_handle w = dt.insert(point, created.front());
-    w->info() = info;
-    vertices[id] = w;
-    std::vector<Cell_handle> again;
-    dt.incident_cells(w, std::back_inserter(again));
+    // symbolic perturbation), so inserting the points again gives back the old stars, and leaves every
+    // other cell as it was (its circumsphere holds none of them)
+    Cell_handle near = created.front();
+    std::vector<Cell_handle>& again = tmp.gone;
+    again.clear();
+    for (auto k = removed.size(); k-- > 0;) {
+      const Vertex_handle w = dt.insert(removed[k].first, near);
+      w->info() = removed[k].second;
+      vertices[w->info().id] = w;
+      near = w->cell();
+      group[k] = w;
+    }
+    for (const Vertex_handle w : group) dt.incident_cells(w, std::back_inserter(again));
+    std::sort(again.begin(), again.end());
+    again.erase(std::unique(again.begin(), again.end()), again.end());
     for (const Cell_handle c : again) {
       std::array<std::uint64_t, 4> key;
       for (int a = 0; a < 4; ++a) key[static_cast<std::size_t>(a)] = dt.is_infinite(c->vertex(a)) ? kNoId : c->vertex(a)->info().id;
@@ -531,7 +565,7 @@ RemoveResult LiveMesh::Impl::remove(std::uint64_t id) {
       c->info() = match->info;
       if (c->info().inside) tets[c->info().id] = c;  // the same tet in a new cell
     }
-    hint = w->cell();
+    hint = near;
     result.status = flat ? RemoveStatus::flat : RemoveStatus::boundary_conflict;
     return result;
   }
@@ -551,7 +585,7 @@ RemoveResult LiveMesh::Impl::remove(std::uint64_t id) {
       tets[c->info().id] = c;
     }
   std::sort(change.removed_tets.begin(), change.removed_tets.end());
-  change.removed_vertices.push_back(id);
+  for (const auto& [point, info] : removed) change.removed_vertices.push_back(info.id);
   boundary_of(*this, created, tmp.after);
   change_faces(*this, faces_before, tmp.after, change);
   hint = created.front();
@@ -717,9 +751,14 @@ InsertResult LiveMesh::insert(const Eigen::Vector3d& point, Mode mode, double mi
   return r;
 }
 
-RemoveResult LiveMesh::remove(std::uint64_t id) {
-  RemoveResult r = impl_->remove(id);
-  impl_->counters.add(r.status);
+RemoveResult LiveMesh::remove(std::uint64_t id) { return remove(std::span<const std::uint64_t>(&id, 1)); }
+
+RemoveResult LiveMesh::remove(std::span<const std::uint64_t> ids) {
+  RemoveResult r = impl_->remove(ids);
+  if (r.ok())
+    impl_->counters.removed += static_cast<long>(ids.size());
+  else
+    impl_->counters.add(r.status);
   return r;
 }
 
@@ -761,6 +800,20 @@ std::pair<double, double> edge_range(const LiveMesh::Impl& m, std::uint64_t id) 
 
 double LiveMesh::shortest_edge(std::uint64_t id) const { return edge_range(*impl_, id).first; }
 double LiveMesh::longest_edge(std::uint64_t id) const { return edge_range(*impl_, id).second; }
+std::vector<std::uint64_t> LiveMesh::neighbours(std::uint64_t id) const {
+  const auto found = impl_->vertices.find(id);
+  if (found == impl_->vertices.end()) throw std::out_of_range("live mesh: no vertex " + std::to_string(id));
+  std::vector<Cell_handle> star;
+  impl_->dt.incident_cells(found->second, std::back_inserter(star));
+  std::vector<std::uint64_t> out;
+  for (const Cell_handle c : star)
+    if (impl_->inside(c))
+      for (int a = 0; a < 4; ++a)
+        if (c->vertex(a) != found->second) out.push_back(c->vertex(a)->info().id);
+  std::sort(out.begin(), out.end());
+  out.erase(std::unique(out.begin(), out.end()), out.end());
+  return out;
+}
 
 bool LiveMesh::find_tet(std::uint64_t id, LiveTet& t) const {
   const auto found = impl_->tets.find(id);

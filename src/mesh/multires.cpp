@@ -121,22 +121,69 @@ class Multiresolution::Call {
     }
     return r;
   }
-  RemoveResult remove(std::uint64_t id) {
+  // Removes vertices together (one, or a group: LiveMesh::remove). A removal refused because its hole
+  // would straddle the boundary waits for the end of the call (retry_blocked), where it is counted if
+  // still refused: a later removal of the call may take its blocker away.
+  // (uncounted: a refusal is the caller's to count)
+  enum class Refusal { counted, conflict_deferred, uncounted };
+  RemoveResult remove(std::span<const std::uint64_t> ids, Refusal refusal = Refusal::conflict_deferred) {
     ++operations_;
     // a vertex under an external force keeps it: refused (the force would be lost)
-    if (m_.mesh_.has_vertex(id) && !m_.mesh_.is_reference(id) && carries_force(id)) {
-      ++stats.has_force;
-      ++stats.refused;
-      return {};
-    }
+    for (const std::uint64_t id : ids)
+      if (m_.mesh_.has_vertex(id) && !m_.mesh_.is_reference(id) && carries_force(id)) {
+        if (refusal != Refusal::uncounted) {
+          ++stats.has_force;
+          ++stats.refused;
+        }
+        return {};
+      }
     const Clock::time_point start = Clock::now();
-    RemoveResult r = m_.mesh_.remove(id);
+    RemoveResult r = m_.mesh_.remove(ids);
     stats.mesh_microseconds += since(start);
-    stats.add(r.status);
     if (r.ok()) {
+      stats.removed += static_cast<long>(ids.size());
       collect_ring(m_.apply(r.change, transfer_, &stats));
+    } else if (r.status == RemoveStatus::boundary_conflict && refusal == Refusal::conflict_deferred) {
+      for (const std::uint64_t id : ids) blocked_.emplace_back(id, stats.removed);
+    } else if (refusal != Refusal::uncounted) {
+      stats.add(r.status);
     }
     return r;
+  }
+  RemoveResult remove(std::uint64_t id) { return remove(std::span<const std::uint64_t>(&id, 1)); }
+  // The call's removals refused for a hole across the boundary, tried again while that removes any
+  // (each may have been blocked by a vertex removed after it); then each left with the others left
+  // among its neighbours, as one group (two boundary vertices near each other can each block the
+  // other's removal, and go together). What is still refused is counted.
+  void retry_blocked() {
+    // (a removal refused again when no removal came after its last try: the mesh around it is the same)
+    for (bool progress = true; progress && !blocked_.empty();) {
+      progress = false;
+      std::vector<std::pair<std::uint64_t, long>> again;
+      again.swap(blocked_);
+      for (std::size_t k = 0; k < again.size(); ++k) {
+        if (again[k].second == stats.removed) {
+          blocked_.push_back(again[k]);
+        } else if (!more()) {
+          blocked_.insert(blocked_.end(), again.begin() + static_cast<std::ptrdiff_t>(k), again.end());
+          break;
+        } else {
+          progress = remove(again[k].first).ok() || progress;
+        }
+      }
+    }
+    std::vector<std::uint64_t> left;
+    for (const auto& [id, removed] : blocked_) left.push_back(id);
+    blocked_.clear();
+    std::sort(left.begin(), left.end());
+    for (const std::uint64_t id : left) {
+      if (!m_.mesh_.has_vertex(id)) continue;  // gone with an earlier group
+      std::vector<std::uint64_t> group{id};
+      for (const std::uint64_t n : m_.mesh_.neighbours(id))
+        if (std::binary_search(left.begin(), left.end(), n) && m_.mesh_.has_vertex(n)) group.push_back(n);
+      if (group.size() > 1 && more() && remove(group, Refusal::uncounted).ok()) continue;
+      stats.add(RemoveStatus::boundary_conflict);
+    }
   }
   // a removal's ring, each vertex with the acceleration of its first change in this call
   void collect_ring(const ChangeMaps& maps) {
@@ -152,6 +199,7 @@ class Multiresolution::Call {
     }
   }
   OperationStats finish() {
+    retry_blocked();
     // the vertices this call added and the rings of its removals, relaxed together (each change relaxed
     // its own alone); not after an interrupt, which asks to stop now (that relaxation grows with the
     // call's work: after seconds of insertions it would keep Ctrl-C waiting)
@@ -197,6 +245,8 @@ class Multiresolution::Call {
   TransferOptions transfer_;
   long operations_ = 0;
   std::vector<std::uint64_t> added_;                  // vertices inserted by this call
+  // its removals refused for a hole across the boundary, not counted yet, with stats.removed then
+  std::vector<std::pair<std::uint64_t, long>> blocked_;
   // the vertices its changes relaxed (inserted ones, removals' rings), each once, and the accelerations
   // they were first relaxed to, per state
   std::vector<std::uint64_t> relax_ids_;

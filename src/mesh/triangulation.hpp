@@ -5,6 +5,7 @@
 
 #include <array>
 #include <cstdint>
+#include <span>
 #include <unordered_map>
 #include <vector>
 
@@ -67,7 +68,9 @@ struct Saved {  // a cell of a removed vertex's star
   bool finite;
 };
 struct Scratch {
-  std::vector<Cell_handle> cells, created;
+  std::vector<Cell_handle> cells, created, gone;
+  std::vector<Vertex_handle> group;                   // a removal's vertices
+  std::vector<std::pair<Point, VertexInfo>> removed;  // and what it takes out, for a rollback
   std::vector<Facet> hole, internal;
   std::vector<Outer> outer;
   std::vector<Saved> saved;
@@ -103,7 +106,7 @@ struct LiveMesh::Impl {
   // splits that face instead; otherwise a point outside is refused
   // (min_edge: the shortest new edge allowed [m], above options.min_edge_length)
   InsertResult insert(const Eigen::Vector3d& x, int depth, mesh::Cell_handle split_cell, bool refinement, double min_edge);
-  RemoveResult remove(std::uint64_t id);
+  RemoveResult remove(std::span<const std::uint64_t> ids);  // together: one check of the domain, after the last
 };
 
 }  // namespace viscera

@@ -321,6 +321,103 @@ TetMesh notched_box(int n) {
   return out;
 }
 
+// Vertices removed together: the domain is checked once, after the last. On a body with a re-entrant
+// corner, two boundary vertices near each other can each block the other's removal (the hole of one
+// alone re-triangulated across the boundary); together they go. A refused group leaves every tet as
+// it was (the rollback puts the points back, and the Delaunay tetrahedralisation is unique).
+TEST(LiveMesh, AGroupOfVerticesGoesTogetherOrNotAtAll) {
+  Model model = make_model(notched_box(2), {});
+  LiveMesh live(model);
+  (void)live.initial_change();
+  const double volume = live.volume();
+  auto tets = [&] {
+    std::map<std::uint64_t, std::array<std::uint64_t, 4>> out;
+    live.for_each_tet([&](const LiveTet& t) {
+      std::array<std::uint64_t, 4> v = t.vertices;
+      std::sort(v.begin(), v.end());
+      out[t.id] = v;
+    });
+    return out;
+  };
+  std::mt19937_64 rng(11);
+  std::uniform_real_distribution<double> u(0.0, 0.1), near(0.05 - 2e-3, 0.05 + 2e-3);
+  std::uniform_int_distribution<int> axis(0, 2);
+  long together = 0, rolled_back = 0, unblocked = 0, alone = 0;
+  constexpr int kPoints = 150;  // per round (at 40, no removal was refused alone)
+  for (int round = 0; round < 30; ++round) {
+    // points near the concave faces (the planes x, y or z = 0.05 around the notch), refinement mode
+    for (int k = 0; k < kPoints; ++k) {
+      Eigen::Vector3d x(u(rng), u(rng), u(rng));
+      const int a = axis(rng);
+      x[a] = near(rng);
+      for (int b = 0; b < 3; ++b)
+        if (b != a) x[b] = 0.05 + 0.5 * (x[b] - 0.05);  // (the notch's faces are the cube's inner half)
+      (void)live.insert(x, LiveMesh::Mode::refinement);
+    }
+    // groups of three at once
+    std::vector<std::uint64_t> extra = live.non_reference_vertices();
+    std::shuffle(extra.begin(), extra.end(), rng);
+    for (std::size_t k = 0; k + 2 < extra.size() && k < 12; k += 3) {
+      const std::vector<std::uint64_t> group{extra[k], extra[k + 1], extra[k + 2]};
+      const auto before = tets();
+      const RemoveResult r = live.remove(group);
+      live.validate();
+      ASSERT_NEAR(live.volume(), volume, 1e-9 * volume);
+      if (r.ok()) {
+        ++together;
+        EXPECT_EQ(r.change.removed_vertices, group);
+      } else {
+        ++rolled_back;
+        EXPECT_EQ(tets(), before) << "a refused group changed the mesh";
+      }
+    }
+    // then the others one by one, and those refused alone with their neighbours refused alone too
+    extra = live.non_reference_vertices();
+    std::shuffle(extra.begin(), extra.end(), rng);
+    std::vector<std::uint64_t> refused;
+    for (const std::uint64_t id : extra) {
+      const auto before = tets();
+      if (live.remove(id).ok()) continue;
+      refused.push_back(id);
+      ++alone;
+      EXPECT_EQ(tets(), before) << "a refused removal changed the mesh";
+    }
+    std::sort(refused.begin(), refused.end());
+    for (const std::uint64_t id : refused) {
+      if (!live.has_vertex(id)) continue;
+      for (const std::uint64_t n : live.neighbours(id)) {
+        if (!std::binary_search(refused.begin(), refused.end(), n) || !live.has_vertex(n)) continue;
+        const auto before = tets();
+        const std::vector<std::uint64_t> group{id, n};
+        const RemoveResult r = live.remove(group);
+        live.validate();
+        ASSERT_NEAR(live.volume(), volume, 1e-9 * volume);
+        if (r.ok()) {
+          ++unblocked;
+          EXPECT_EQ(r.change.removed_vertices, group);
+          break;
+        }
+        ++rolled_back;
+        EXPECT_EQ(tets(), before) << "a refused group changed the mesh";
+      }
+    }
+  }
+  std::printf("[ groups ] notched box2: %ld refused alone, %ld pairs refused alone removed together, %ld groups of 3 removed, %ld groups rolled back\n",
+              alone, unblocked, together, rolled_back);
+  EXPECT_GE(unblocked, 1);
+  EXPECT_GE(together, 10);
+  EXPECT_GE(rolled_back, 1);
+  // the bad groups
+  ASSERT_TRUE(live.insert(Eigen::Vector3d(0.03, 0.03, 0.03)).ok());
+  const std::uint64_t some = live.non_reference_vertices().front(), reference = live.vertices().front();
+  EXPECT_EQ(live.remove(std::vector<std::uint64_t>{some, reference}).status, RemoveStatus::reference);
+  EXPECT_EQ(live.remove(std::vector<std::uint64_t>{some, 1u << 30}).status, RemoveStatus::unknown);
+  EXPECT_THROW(live.remove(std::vector<std::uint64_t>{some, some}), std::invalid_argument);
+  EXPECT_THROW(live.remove(std::span<const std::uint64_t>()), std::invalid_argument);
+  EXPECT_TRUE(live.has_vertex(some));
+  live.validate();
+}
+
 #ifdef VISCERA_SANITIZED
 // under a sanitizer the operations are what is checked; the invariants' full recomputation, 5 times
 // less often (the 10,000 operations took 4 minutes of the CI's sanitizer run, checked every 25)

@@ -2,13 +2,13 @@
 """Soak: the organ scenario's multires run over two passes of its tool path (shifted 1 cm in y between
 them), each followed by a rest away from the tissue; which added vertices are left afterwards.
 
-Known fault (found 2026-12-25, open): two non-reference vertices stay (772 vertices instead of the
-770 reference ones, the tool 4 cm away), and an explicit Multiresolution.remove refuses both
-(removal_conflict: their removal would make cells straddling the boundary; both lie on the
-boundary, 6 mm apart, and each is refused alone too). The default 20 s scenario (``viscera scenario
-organ --model multires --seconds 20``, a helper's run) also ended at 772 vertices / 2343 tets instead
-of 770 / 2335. The README said the mesh
-returns to its reference vertices once the tool has left.
+Fault found 2026-12-25, fixed the same day: two non-reference vertices stayed (772 vertices instead
+of the 770 reference ones, the tool 4 cm away), and an explicit Multiresolution.remove refused both
+(removal_conflict; both on the boundary, 6 mm apart, each refused alone too), on the builds before
+c72bc93. A call now tries its refused removals again, and mutually blocking neighbours together. Since
+the feature springs' change of 2026-12-25 (c72bc93) this path leaves none even on the build before
+the fix; tests/python/test_multires.py's
+test_coarsening_leaves_no_added_vertex_on_a_curved_body_with_concavities holds sweeps that did.
 
 Usage: python tests/soak/leftover_vertices.py   (about 45 s)
 """
