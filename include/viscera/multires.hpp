@@ -147,11 +147,11 @@ class Multiresolution {
   OperationStats insert(std::span<const Eigen::Vector3d> points, const Budget& budget = {},
                         LiveMesh::Mode mode = LiveMesh::Mode::point, std::optional<Transfer> how = std::nullopt,
                         double min_edge = 0.0);
-  // (`ring_sweeps`: this call's instead of `transfer().ring_sweeps`.) A removal refused because its
-  // hole would be re-triangulated across the boundary is tried again at the end of the call while
-  // that removes any (a vertex removed after it may have blocked it), then together with the other
-  // such refused vertices among its neighbours (LiveMesh::remove of a group); only what is still
-  // refused is counted (removal_conflict). adapt's coarsening and ToolRefinement's release do the same.
+  // (`ring_sweeps`: this call's instead of `transfer().ring_sweeps`.) A removal refused for its
+  // re-triangulated hole (across the boundary, or a flat tet) is tried again at the end of the call
+  // while that removes any (a vertex removed after it may have blocked it), then together with the
+  // other such refused vertices among its neighbours (LiveMesh::remove of a group); only what is still
+  // refused is counted (removal_conflict, removal_flat), each vertex once. adapt's coarsening and ToolRefinement's release do the same.
   OperationStats remove(std::span<const std::uint64_t> vertex_ids, const Budget& budget = {},
                         std::optional<int> ring_sweeps = std::nullopt);
   // refines the ball (centre [m], radius [m], rest configuration) to edge length h [m] (the sizing

@@ -94,6 +94,7 @@ __all__ = [
     # instruments and the split step of a tissue and a tool
     "ContactOptions", "Interaction", "Obb", "distance", "Pose", "Tool", "Trajectory", "Twist", "intersection_points",
     "make_grasper", "make_probe", "overlaps", "tool_distance", "ToolRefinement", "run_contact_loop",
+    "default_scales",
 ]
 
 __version__ = "0.1.0"
@@ -252,8 +253,6 @@ for _name, _doc in {
 }.items():
     setattr(State, _name, _view_property(_name, _doc, writable=True))
 
-_SCALED_RULES = {"constant", "inverse_length"}
-
 
 def _fixed_indices(fixed, rest_positions: np.ndarray) -> np.ndarray:
     """Indices from None, an index list, a (#V,) bool mask, or a callable on (#V, 3) rest positions.
@@ -281,7 +280,8 @@ def _fixed_indices(fixed, rest_positions: np.ndarray) -> np.ndarray:
 
 def default_scales(mesh: TetMesh, options: ModelOptions) -> Scales:
     """Scales of the constant and inverse_length rules on the documented reference mesh: the n = 4
-    box filling the mesh's bounding cube (side = its largest extent [m])."""
+    box filling the mesh's bounding cube (side = its largest extent [m]): constant_stiffness [N/m],
+    inverse_length_coefficient [N], constant_damping [N s/m]."""
     vertices = np.asarray(mesh.vertices)
     side = float(np.max(vertices.max(axis=0) - vertices.min(axis=0)))
     if not np.isfinite(side) or side <= 0.0:
@@ -343,4 +343,5 @@ def __getattr__(name):
 
 
 def __dir__():
-    return sorted(set(globals()) | set(_SUBMODULES))
+    # the API and the submodules, not the imports behind them (np, warnings, ...)
+    return sorted(set(__all__) | set(_SUBMODULES) | {"__version__"})

@@ -114,9 +114,12 @@ class Interaction:
         its last refit, or the positions were set (see the class; after in-place writes call
         :meth:`refit`).
 
-        Returns a dict: ``faces`` (indices into the surface tree), ``face_box`` (the tool box of
-        each), ``points`` (#P x 3 [m], where the tool's surface crosses the tissue's) and
-        ``point_entry`` (#P: the entry of ``faces`` each point lies on)."""
+        Returns a dict: ``faces`` (indices into the surface tree), ``face_ids`` (the persistent
+        boundary face id of each, as :meth:`Multiresolution.boundary` names them; the tree's
+        face_id() in C++), ``face_vertices`` (#F x 3: the vertex slots of each, rows of the model's
+        and state's arrays now; the tree's face_vertices()), ``face_box`` (the tool box of each),
+        ``points`` (#P x 3 [m], where the tool's surface crosses the tissue's) and ``point_entry``
+        (#P: the entry of ``faces`` each point lies on)."""
         return self._impl.collide()
 
     def relax(self, options):
@@ -168,6 +171,11 @@ class ToolRefinement:
     deforms, and on the organ scenario 2 sweeps changed the force error by at most 0.5 % in six runs
     (``viscera scenario organ --compare --seconds S --h-min H --ring-sweeps 2``, S = 0.5, 1 s,
     H = 9, 12, 15 mm, and without it; see the README).
+
+    ``h_min``, ``h_max``: the sizing field's edge lengths [m] at the contact and its cap; ``slope``
+    and ``merge_fraction`` are dimensionless; ``hysteresis`` (dimensionless): a tet is refined when
+    its longest edge exceeds ``(1 + hysteresis) h``, a vertex removed when its longest edge is below
+    ``h / (1 + hysteresis)`` (:meth:`Multiresolution.adapt`).
     """
 
     def __init__(self, multires, h_min, *, h_max=math.inf, slope=0.5, merge_fraction=0.5, max_points=8,
@@ -178,8 +186,9 @@ class ToolRefinement:
                                      float(contact_radius), int(ring_sweeps))
 
     def update(self, interaction, *, max_operations=None, max_microseconds=None):
-        """One pass at the interaction's contact; returns what it did (points, released, adapted: counts
-        and microseconds each; merged)."""
+        """One pass at the interaction's contact, within the budget (``max_operations``,
+        ``max_microseconds`` [us]); returns what it did (points, released, adapted: counts and
+        microseconds each; merged)."""
         return self._impl.update(interaction._impl, *_budget(max_operations, max_microseconds))
 
     @property
@@ -197,7 +206,7 @@ def run_contact_loop(interaction, path, until, *, refinement=None, integrator="s
                      max_operations=None, max_microseconds=None):
     """Runs the paper's iteration until the state's time reaches `until` [s]: the tool at
     ``path.at(t)``, collision detection, refinement (a :class:`ToolRefinement`, optional, within the
-    budget per iteration), and one step of the stable size the current mesh allows. Returns a dict of
+    budget per iteration: ``max_operations``, ``max_microseconds`` [us]), and one step of the stable size the current mesh allows. Returns a dict of
     per-iteration arrays: time, dt [s]; collision_us, refinement_us, relaxation_us [us]; locked_us
     [us], of refinement_us the longest single hold of the model's lock (exclusive) or the state's: the
     longest a thread stepping the model beside the refinement (a haptic loop) would have waited at

@@ -36,6 +36,8 @@ import numpy as np
 
 from ._viscera import _Multiresolution
 
+__all__ = ["Multiresolution", "TRANSFERS"]
+
 TRANSFERS = ("relax", "interpolate")
 
 
@@ -57,6 +59,12 @@ def _rows(values, width, what, layout):
 
 def _points(points, what="points"):
     return _rows(points, 3, what, "")
+
+
+def _id(vertex_id):
+    if isinstance(vertex_id, bool) or not isinstance(vertex_id, (int, np.integer)) or not 0 <= vertex_id < 2**64:
+        raise ValueError(f"a vertex id is an integer >= 0, got {vertex_id!r}")
+    return int(vertex_id)
 
 
 def _ids(ids):
@@ -110,6 +118,9 @@ class Multiresolution:
     min_edge_length : float
         No insertion makes an edge shorter than this [m] (it bounds how small the stable step gets);
         0 means 1e-3 of the mesh's bounding-box diagonal.
+    max_split_depth : int
+        A boundary split that would itself destroy another boundary face splits that one instead,
+        up to this depth (0-64); deeper, the insertion is refused (``boundary_conflict``).
     transfer : 'relax' or 'interpolate'
         'interpolate' places a new vertex by barycentric interpolation in its rest tet (the paper);
         'relax' (default) then relaxes it to its local dynamic equilibrium with the other vertices
@@ -202,11 +213,11 @@ class Multiresolution:
     def remove(self, vertex_ids, *, max_operations=None, max_microseconds=None, ring_sweeps=None):
         """Removes non-reference vertices by persistent id; the hole is re-triangulated (Delaunay).
         Reference vertices, unknown ids, removals that would change the domain and vertices under an
-        external force are refused. A removal refused because its hole would be re-triangulated
-        across the boundary is tried again at the end of the call while that removes any, then
+        external force are refused. A removal refused for its re-triangulated hole (across the
+        boundary, or a flat tet) is tried again at the end of the call while that removes any, then
         together with the other such vertices among its neighbours (two boundary vertices near each
         other can each block the other's removal); only what is still refused is counted
-        (``removal_conflict``). ``ring_sweeps``: this call's relaxation of each removal's ring
+        (``removal_conflict``, ``removal_flat``), each vertex once. ``ring_sweeps``: this call's relaxation of each removal's ring
         instead of the Multiresolution's (0: none)."""
         return self._impl.remove(_ids(vertex_ids), *_budget(max_operations, max_microseconds), _sweeps(ring_sweeps))
 
@@ -220,7 +231,7 @@ class Multiresolution:
 
     def refine_quality(self, radius_edge_bound=2.0, *, max_operations=None, max_microseconds=None):
         """Inserts the circumcentre of every tet whose circumradius-to-shortest-edge ratio exceeds the
-        bound (>= 2 to be sure it ends), the worst first. A radius-edge bound does not remove slivers."""
+        bound (dimensionless; >= 2 to be sure it ends), the worst first. A radius-edge bound does not remove slivers."""
         return self._impl.refine_quality(float(radius_edge_bound), *_budget(max_operations, max_microseconds))
 
     def adapt(self, h_min, *, h_max=math.inf, slope=0.5, points=(), boxes=(), balls=(), hysteresis=0.5,
@@ -229,8 +240,8 @@ class Multiresolution:
         d the rest distance to the nearest region of interest: points (n, 3), boxes (n, 6: lo, hi)
         and balls (n, 4: centre, radius) [m]. A tet is refined (circumcentre) when its longest edge
         exceeds (1 + hysteresis) h at its centroid; a non-reference vertex is removed when its longest
-        edge is below h / (1 + hysteresis). Coarsening runs only when refinement finished.
-        ``ring_sweeps``: as in :meth:`remove`."""
+        edge is below h / (1 + hysteresis). ``slope`` and ``hysteresis`` are dimensionless.
+        Coarsening runs only when refinement finished. ``ring_sweeps``: as in :meth:`remove`."""
         boxes = _rows(boxes, 6, "boxes", " (lo, hi)")
         balls = _rows(balls, 4, "balls", " (centre, radius)")
         return self._impl.adapt(float(h_min), float(h_max), float(slope), _points(points), boxes, balls,
@@ -266,9 +277,35 @@ class Multiresolution:
         return self._impl.non_reference_vertices()
 
     def is_reference(self, vertex_id):
-        if isinstance(vertex_id, bool) or not isinstance(vertex_id, (int, np.integer)) or not 0 <= vertex_id < 2**64:
-            raise ValueError(f"a vertex id is an integer >= 0, got {vertex_id!r}")
-        return self._impl.is_reference(int(vertex_id))
+        """Whether the vertex is a reference vertex (of the initial mesh, never removed); False for an
+        unknown id."""
+        return self._impl.is_reference(_id(vertex_id))
+
+    def has_vertex(self, vertex_id):
+        """Whether the domain has a vertex with this persistent id."""
+        return self._impl.has_vertex(_id(vertex_id))
+
+    def vertices(self):
+        """Ids (uint64) of the domain's vertices."""
+        return self._impl.vertices()
+
+    def neighbours(self, vertex_id):
+        """Ids (uint64, ascending) of the other ends of the domain's edges at the vertex; IndexError for
+        an unknown id."""
+        return self._impl.neighbours(_id(vertex_id))
+
+    def position(self, vertex_id):
+        """The vertex's rest position [m] (3,); IndexError for an unknown id."""
+        return self._impl.position(_id(vertex_id))
+
+    def shortest_edge(self, vertex_id):
+        """The shortest of the domain's edges at the vertex, at rest [m]; IndexError for an unknown id."""
+        return self._impl.shortest_edge(_id(vertex_id))
+
+    def longest_edge(self, vertex_id):
+        """The longest of the domain's edges at the vertex, at rest [m] (what adapt compares with the
+        sizing field); IndexError for an unknown id."""
+        return self._impl.longest_edge(_id(vertex_id))
 
     def boundary(self):
         """The domain's boundary: face ids (#F,) and their vertex ids (#F, 3), outward."""
@@ -317,8 +354,12 @@ class Multiresolution:
 
     def take_changes(self):
         """The changes recorded since the last call, oldest first: dicts of ids (added and removed
-        vertices, tets, boundary faces, the new vertices' sources and weights) and slot maps
-        (``vertex_slots``, ``tet_slots``, ``spring_slots``: removed, moved (before, after), added)."""
+        vertices, tets, boundary faces, the new vertices' sources and weights), slot maps
+        (``vertex_slots``, ``tet_slots``, ``spring_slots``: removed, moved (before, after), added)
+        and, with ``transfer="relax"``, the relaxation's targets: ``accelerations`` (#states,
+        #added vertices, 3) [m/s^2] the new vertices were relaxed towards, a removal's ``ring`` (ids)
+        and ``ring_accelerations`` (#states, #ring, 3) [m/s^2] (what :func:`viscera.relax_vertices`
+        takes)."""
         return self._impl.take_changes()
 
     def __repr__(self):

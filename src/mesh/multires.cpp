@@ -11,6 +11,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <map>
 #include <queue>
 #include <shared_mutex>
 #include <sstream>
@@ -121,12 +122,13 @@ class Multiresolution::Call {
     }
     return r;
   }
-  // Removes vertices together (one, or a group: LiveMesh::remove). A removal refused because its hole
-  // would straddle the boundary waits for the end of the call (retry_blocked), where it is counted if
-  // still refused: a later removal of the call may take its blocker away.
+  // Removes vertices together (one, or a group: LiveMesh::remove). A removal refused for the shape of
+  // its re-triangulated hole (across the boundary, or a flat tet) waits for the end of the call
+  // (retry_blocked), where it is counted if still refused: a later removal of the call may take the
+  // vertex that blocks it away.
   // (uncounted: a refusal is the caller's to count)
-  enum class Refusal { counted, conflict_deferred, uncounted };
-  RemoveResult remove(std::span<const std::uint64_t> ids, Refusal refusal = Refusal::conflict_deferred) {
+  enum class Refusal { counted, hole_deferred, uncounted };
+  RemoveResult remove(std::span<const std::uint64_t> ids, Refusal refusal = Refusal::hole_deferred) {
     ++operations_;
     // a vertex under an external force keeps it: refused (the force would be lost)
     for (const std::uint64_t id : ids)
@@ -140,50 +142,62 @@ class Multiresolution::Call {
     const Clock::time_point start = Clock::now();
     RemoveResult r = m_.mesh_.remove(ids);
     stats.mesh_microseconds += since(start);
+    const bool hole = r.status == RemoveStatus::boundary_conflict || r.status == RemoveStatus::flat;
     if (r.ok()) {
       stats.removed += static_cast<long>(ids.size());
       collect_ring(m_.apply(r.change, transfer_, &stats));
-    } else if (r.status == RemoveStatus::boundary_conflict && refusal == Refusal::conflict_deferred) {
-      for (const std::uint64_t id : ids) blocked_.emplace_back(id, stats.removed);
+    } else if (hole && refusal == Refusal::hole_deferred) {
+      for (const std::uint64_t id : ids) blocked_.push_back({id, stats.removed, r.status});
     } else if (refusal != Refusal::uncounted) {
       stats.add(r.status);
     }
     return r;
   }
   RemoveResult remove(std::uint64_t id) { return remove(std::span<const std::uint64_t>(&id, 1)); }
-  // The call's removals refused for a hole across the boundary, tried again while that removes any
-  // (each may have been blocked by a vertex removed after it); then each left with the others left
-  // among its neighbours, as one group (two boundary vertices near each other can each block the
-  // other's removal, and go together). What is still refused is counted.
+  // The call's removals refused for their hole, tried again while that removes any: alone once a
+  // removal has come after its last try (before, the mesh around it is the same), then each with the
+  // others left among its neighbours, as one group (two boundary vertices near each other can each
+  // block the other's removal, and go together). What is still refused is counted, each vertex once,
+  // by its last refusal alone.
   void retry_blocked() {
-    // (a removal refused again when no removal came after its last try: the mesh around it is the same)
     for (bool progress = true; progress && !blocked_.empty();) {
       progress = false;
-      std::vector<std::pair<std::uint64_t, long>> again;
+      std::vector<Blocked> again;
       again.swap(blocked_);
       for (std::size_t k = 0; k < again.size(); ++k) {
-        if (again[k].second == stats.removed) {
+        if (!m_.mesh_.has_vertex(again[k].id)) continue;  // gone with a group
+        if (again[k].removed == stats.removed) {
           blocked_.push_back(again[k]);
         } else if (!more()) {
           blocked_.insert(blocked_.end(), again.begin() + static_cast<std::ptrdiff_t>(k), again.end());
           break;
         } else {
-          progress = remove(again[k].first).ok() || progress;
+          progress = remove(again[k].id).ok() || progress;
         }
       }
+      if (progress || !more()) continue;
+      again.swap(blocked_);
+      blocked_.clear();
+      std::vector<std::uint64_t> left;
+      for (const Blocked& b : again) left.push_back(b.id);
+      std::sort(left.begin(), left.end());
+      for (const Blocked& b : again) {
+        if (!m_.mesh_.has_vertex(b.id)) continue;  // gone with an earlier group
+        std::vector<std::uint64_t> group{b.id};
+        for (const std::uint64_t n : m_.mesh_.neighbours(b.id))
+          if (std::binary_search(left.begin(), left.end(), n) && m_.mesh_.has_vertex(n)) group.push_back(n);
+        if (group.size() > 1 && more() && remove(group, Refusal::uncounted).ok()) {
+          progress = true;
+          continue;
+        }
+        blocked_.push_back({b.id, stats.removed, b.status});
+      }
     }
-    std::vector<std::uint64_t> left;
-    for (const auto& [id, removed] : blocked_) left.push_back(id);
+    std::map<std::uint64_t, RemoveStatus> left;
+    for (const Blocked& b : blocked_)
+      if (m_.mesh_.has_vertex(b.id)) left[b.id] = b.status;
     blocked_.clear();
-    std::sort(left.begin(), left.end());
-    for (const std::uint64_t id : left) {
-      if (!m_.mesh_.has_vertex(id)) continue;  // gone with an earlier group
-      std::vector<std::uint64_t> group{id};
-      for (const std::uint64_t n : m_.mesh_.neighbours(id))
-        if (std::binary_search(left.begin(), left.end(), n) && m_.mesh_.has_vertex(n)) group.push_back(n);
-      if (group.size() > 1 && more() && remove(group, Refusal::uncounted).ok()) continue;
-      stats.add(RemoveStatus::boundary_conflict);
-    }
+    for (const auto& [id, status] : left) stats.add(status);
   }
   // a removal's ring, each vertex with the acceleration of its first change in this call
   void collect_ring(const ChangeMaps& maps) {
@@ -245,8 +259,13 @@ class Multiresolution::Call {
   TransferOptions transfer_;
   long operations_ = 0;
   std::vector<std::uint64_t> added_;                  // vertices inserted by this call
-  // its removals refused for a hole across the boundary, not counted yet, with stats.removed then
-  std::vector<std::pair<std::uint64_t, long>> blocked_;
+  // its removals refused for their hole, not counted yet: with stats.removed then, and the reason
+  struct Blocked {
+    std::uint64_t id;
+    long removed;
+    RemoveStatus status;
+  };
+  std::vector<Blocked> blocked_;
   // the vertices its changes relaxed (inserted ones, removals' rings), each once, and the accelerations
   // they were first relaxed to, per state
   std::vector<std::uint64_t> relax_ids_;

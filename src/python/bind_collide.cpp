@@ -128,8 +128,25 @@ void bind_collide(nb::module_& m) {
 
   nb::class_<Tool>(m, "Tool", "A rigid instrument: boxes in the tool frame, placed by pose, moving with velocity.")
       .def(nb::init<>())
-      .def_rw("boxes", &Tool::boxes, "the boxes (Obb) in the tool frame [m]")
-      .def_rw("box_names", &Tool::box_names, "a name for each box")
+      // (tuples: a list would be a fresh copy at every read, and tool.boxes.append(b) lost in silence)
+      .def_prop_rw(
+          "boxes",
+          [](const Tool& t) {
+            nb::list out;
+            for (const Obb& b : t.boxes) out.append(nb::cast(b));
+            return nb::tuple(out);
+          },
+          [](Tool& t, std::vector<Obb> boxes) { t.boxes = std::move(boxes); },
+          "the boxes (Obb) in the tool frame [m], a tuple: assign a new sequence to change them")
+      .def_prop_rw(
+          "box_names",
+          [](const Tool& t) {
+            nb::list out;
+            for (const std::string& n : t.box_names) out.append(nb::cast(n));
+            return nb::tuple(out);
+          },
+          [](Tool& t, std::vector<std::string> names) { t.box_names = std::move(names); },
+          "a name for each box, a tuple: assign a new sequence to change them")
       .def_rw("pose", &Tool::pose, "where the tool frame is (a Pose: position [m], orientation)")
       .def_rw("velocity", &Tool::velocity, "how the tool frame moves (a Twist: [m/s], [rad/s])")
       .def(
@@ -238,11 +255,18 @@ void bind_collide(nb::module_& m) {
           "collide",
           [](Interaction& self) {
             Contacts c;
+            std::vector<std::uint64_t> face_ids;
+            std::vector<int> face_vertices;
             {
               nb::gil_scoped_release release;
               self.collide();
               const auto guard = self.lock();  // (copied under the mutex: another thread's collide rewrites them)
               c = self.contacts();
+              for (const int f : c.faces) {
+                face_ids.push_back(self.tree().face_id(f));
+                const std::array<int, 3>& v = self.tree().face_vertices(f);
+                face_vertices.insert(face_vertices.end(), v.begin(), v.end());
+              }
             }
             nb::dict d;
             d["faces"] = python::adopt(std::move(c.faces), {c.face_box.size()});
@@ -251,6 +275,8 @@ void bind_collide(nb::module_& m) {
             for (const Vector3d& p : c.points) points.insert(points.end(), p.data(), p.data() + 3);
             d["points"] = python::adopt(std::move(points), {c.points.size(), 3});
             d["point_entry"] = python::adopt(std::move(c.point_entry), {c.points.size()});
+            d["face_ids"] = python::adopt(std::move(face_ids), {c.face_box.size()});
+            d["face_vertices"] = python::adopt(std::move(face_vertices), {c.face_box.size(), 3});
             return d;
           })
       .def("relax", &Interaction::relax, "options"_a, nb::call_guard<nb::gil_scoped_release>())

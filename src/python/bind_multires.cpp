@@ -84,6 +84,16 @@ nb::dict maps_dict(const ChangeMaps& maps) {
   d["vertex_slots"] = slots_dict(maps.vertices);
   d["tet_slots"] = slots_dict(maps.tets);
   d["spring_slots"] = slots_dict(maps.springs);
+  // the relaxation's targets, per state (Transfer::relax; empty otherwise)
+  auto per_state = [](const std::vector<Eigen::Vector3d>& a, std::size_t n) {
+    const std::size_t states = n ? a.size() / n : 0;
+    std::vector<double> flat;
+    for (const Eigen::Vector3d& x : a) flat.insert(flat.end(), x.data(), x.data() + 3);
+    return adopt(std::move(flat), {states, n, 3});
+  };
+  d["accelerations"] = per_state(maps.accelerations, maps.vertices.added.size());
+  d["ring"] = adopt(std::vector<std::uint64_t>(maps.ring), {maps.ring.size()});
+  d["ring_accelerations"] = per_state(maps.ring_accelerations, maps.ring.size());
   return d;
 }
 
@@ -363,6 +373,29 @@ void bind_multires(nb::module_& m) {
       })
       .def("is_reference", [](const PyMultires& p, std::uint64_t id) {
         return read(p, [&](const LiveMesh& l) { return l.is_reference(id); });
+      })
+      .def("has_vertex", [](const PyMultires& p, std::uint64_t id) {
+        return read(p, [&](const LiveMesh& l) { return l.has_vertex(id); });
+      })
+      .def("vertices", [](const PyMultires& p) {
+        std::vector<std::uint64_t> v = read(p, [](const LiveMesh& l) { return l.vertices(); });
+        const std::size_t n = v.size();
+        return adopt(std::move(v), {n});
+      })
+      // (an unknown id: std::out_of_range, which nanobind raises as IndexError)
+      .def("neighbours", [](const PyMultires& p, std::uint64_t id) {
+        std::vector<std::uint64_t> v = read(p, [&](const LiveMesh& l) { return l.neighbours(id); });
+        const std::size_t n = v.size();
+        return adopt(std::move(v), {n});
+      })
+      .def("position", [](const PyMultires& p, std::uint64_t id) {
+        return read(p, [&](const LiveMesh& l) { return l.position(id); });
+      })
+      .def("shortest_edge", [](const PyMultires& p, std::uint64_t id) {
+        return read(p, [&](const LiveMesh& l) { return l.shortest_edge(id); });
+      })
+      .def("longest_edge", [](const PyMultires& p, std::uint64_t id) {
+        return read(p, [&](const LiveMesh& l) { return l.longest_edge(id); });
       })
       .def("boundary", [](const PyMultires& p) {
         const std::vector<BoundaryFace> faces = read(p, [](const LiveMesh& l) { return l.boundary(); });

@@ -100,7 +100,7 @@ void bind_surface(nb::module_& m) {
   nb::class_<TetQuality>(m, "TetQuality", "Shape quality of a mesh's tets.")
       .def_ro("min_dihedral_deg", &TetQuality::min_dihedral_deg, "smallest dihedral angle [degrees]")
       .def_ro("max_dihedral_deg", &TetQuality::max_dihedral_deg, "largest dihedral angle [degrees]")
-      .def_ro("max_radius_edge", &TetQuality::max_radius_edge, "largest circumradius / shortest edge")
+      .def_ro("max_radius_edge", &TetQuality::max_radius_edge, "largest circumradius / shortest edge (dimensionless)")
       .def("as_dict", [](const TetQuality& q) {
         nb::dict d;
         d["min_dihedral_deg"] = q.min_dihedral_deg;

@@ -261,6 +261,9 @@ NB_MODULE(_viscera, m) {
   // errors
   nb::exception<StaleView> stale(m, "StaleViewError", PyExc_RuntimeError);  // the module keeps it alive
   stale_view_type = stale.ptr();
+  stale.attr("__doc__") =
+      "A View (an array of a model or a state) read or written after the topology it belongs to changed "
+      "(a mesh change, renumber, reserve): take the array again from the model or the state.";
   divergence_type = PyErr_NewExceptionWithDoc(
       "viscera._viscera.DivergenceError",
       "A step or a static solve met values that are not finite, or stretched a spring beyond StepOptions.max_stretch. "
@@ -402,7 +405,8 @@ NB_MODULE(_viscera, m) {
       .def_ro("inverse_length_coefficient", &Scales::inverse_length_coefficient, "[N]")
       .def_ro("constant_damping", &Scales::constant_damping, "[N s/m]");
   m.def("reference_scales", &reference_scales, "reference"_a, "options"_a,
-        "Mean eq. 2 stiffness, the a whose mean a/l equals it, and the mean paloc damping on a reference mesh.");
+        "Mean eq. 2 stiffness [N/m], the a [N] whose mean a/l equals it, and the mean paloc damping [N s/m] on a "
+        "reference mesh.");
 
   nb::class_<Model>(m, "Model", "Topology and parameters of a mass-spring body (constant during a step).")
       .def(
@@ -584,10 +588,11 @@ NB_MODULE(_viscera, m) {
       .def_prop_rw(
           "dt", [](const StepOptions& o) -> nb::object { return o.dt ? nb::cast(*o.dt) : nb::cast("auto"); },
           [](StepOptions& o, nb::handle dt) { o.dt = dt_from_object(dt); }, "time step [s] or 'auto'")
-      .def_rw("max_newton_iterations", &StepOptions::max_newton_iterations)
-      .def_rw("newton_tolerance", &StepOptions::newton_tolerance)
-      .def_rw("max_cg_iterations", &StepOptions::max_cg_iterations)
-      .def_rw("cg_tolerance", &StepOptions::cg_tolerance)
+      .def_rw("max_newton_iterations", &StepOptions::max_newton_iterations, "implicit_euler's Newton iterations per step, at most")
+      .def_rw("newton_tolerance", &StepOptions::newton_tolerance,
+              "implicit_euler: on the residual, relative to the step's impulse scale (dimensionless)")
+      .def_rw("max_cg_iterations", &StepOptions::max_cg_iterations, "conjugate-gradient iterations per linear solve, at most")
+      .def_rw("cg_tolerance", &StepOptions::cg_tolerance, "relative residual of each linear solve (dimensionless)")
       .def_rw("max_stretch", &StepOptions::max_stretch,
               "a spring longer than this many times its rest length raises DivergenceError");
   nb::class_<StepInfo>(m, "StepInfo", "What a step did.")

@@ -22,7 +22,7 @@ def press(depth=0.008, seconds=0.1):
 def test_a_probe_is_two_boxes_whose_tip_ends_at_the_origin():
     probe = vs.make_probe()
     probe.validate()
-    assert probe.box_names == ["shaft", "tip"]
+    assert probe.box_names == ("shaft", "tip")
     tip = probe.world_box(1)
     assert tip.centre[2] - tip.half_extents[2] == pytest.approx(0.0, abs=1e-15)
     probe.pose = vs.Pose([0, 0, 1.0])
@@ -106,6 +106,28 @@ def test_an_interaction_follows_a_live_mesh():
     assert interaction.n_faces > faces
     interaction.relax(vs.StepOptions(dt="auto"))
     assert interaction.force[2] >= 0
+    # the faces found by their persistent ids and vertex slots, after the change (deeper: the response
+    # left the surface touching the tool)
+    interaction.set_pose(vs.Pose([0.0612, 0.0587, 0.099]))
+    found = interaction.collide()
+    assert len(found["faces"]) > 0
+    ids, vertex_ids = mr.boundary()
+    by_id = {int(i): sorted(v) for i, v in zip(ids, vertex_ids.tolist())}
+    slot_ids = np.asarray(model.vertex_ids)
+    assert found["face_ids"].shape == found["faces"].shape and found["face_vertices"].shape == (len(found["faces"]), 3)
+    for face_id, slots in zip(found["face_ids"], found["face_vertices"]):
+        assert by_id[int(face_id)] == sorted(slot_ids[slots].tolist())
+
+
+def test_a_tools_boxes_are_a_tuple_set_as_a_whole():
+    # (a list was a fresh copy at every read: tool.boxes.append(b) was lost in silence)
+    tool = vs.make_probe()
+    with pytest.raises(AttributeError):
+        tool.boxes.append(tool.boxes[0])
+    tool.boxes = list(tool.boxes) + [vs.Obb([0, 0, 0.2], np.eye(3), [0.001, 0.001, 0.001])]
+    tool.box_names = list(tool.box_names) + ["cap"]
+    assert len(tool.boxes) == 3 and tool.box_names[-1] == "cap"
+    tool.validate()
 
 
 def test_tool_refinement_and_the_contact_loop_from_python():

@@ -197,9 +197,14 @@ def test_change_record_names_what_changed_with_slot_maps():
     assert len(change["removed_tets"]) > 0 and len(change["added_tets"]) > len(change["removed_tets"])
     assert set(change["added_tet_ids"]) <= set(np.asarray(model.tet_ids).tolist())
     assert np.allclose(change["added_weights"].sum(axis=1), 1.0)
-    mr.remove([vid])
+    # the relaxation's targets (transfer "relax"): one acceleration per state and new vertex [m/s^2]
+    assert change["accelerations"].shape == (1, 1, 3) and np.isfinite(change["accelerations"]).all()
+    mr.remove([vid], ring_sweeps=2)
     (removal,) = mr.take_changes()
     assert list(removal["removed_vertices"]) == [vid]
+    ring = removal["ring"]
+    assert len(ring) > 0 and vid not in ring and removal["ring_accelerations"].shape == (1, len(ring), 3)
+    assert removal["accelerations"].shape == (0, 0, 3)
     assert mr.vertex_slots([vid])[0] == -1
     assert mr.take_changes() == []
 
@@ -332,6 +337,16 @@ def test_a_liver_mesh_is_live_and_refines_at_its_curved_surface():
     mr.remove(mr.non_reference_vertices())
     mr.validate()
     assert np.sum(model.tet_volumes) == pytest.approx(volume, rel=1e-9)
+    # six more balls, then one removal call takes every added vertex and counts none refused (without
+    # the retries, 127 of 1211 were left: 126 boundary conflicts, 1 flat tet)
+    rng = np.random.default_rng(0)
+    for _ in range(6):
+        mr.refine_region(x[rng.integers(len(x))], 0.03, h)
+    added = mr.non_reference_vertices()
+    assert len(added) > 1000
+    stats = mr.remove(added)
+    assert (stats["removed"], stats["refused"], len(mr.non_reference_vertices())) == (len(added), 0, 0)
+    mr.validate()
 
 
 def test_refining_under_a_curved_boundary_makes_few_flat_tets():
@@ -586,3 +601,29 @@ def test_coarsening_leaves_no_added_vertex_on_a_curved_body_with_concavities():
         assert stats["removed"] == added and stats["refused"] == 0
         mr.validate()
         assert mr.volume == pytest.approx(volume, rel=1e-9)
+
+
+def test_the_live_meshs_queries_match_the_model():
+    model, state = block(2)
+    mr = vs.Multiresolution(model, [state])
+    mr.refine_region([0.05, 0.05, 0.05], 0.02, 0.02)
+    ids = np.asarray(model.vertex_ids)
+    assert sorted(mr.vertices().tolist()) == sorted(ids.tolist())
+    x = np.asarray(model.rest_positions)
+    tets = np.asarray(model.tets)
+    for slot in (0, len(ids) - 1):
+        v = int(ids[slot])
+        assert mr.has_vertex(v)
+        np.testing.assert_array_equal(mr.position(v), x[slot])
+        around = set(tets[(tets == slot).any(axis=1)].ravel().tolist()) - {slot}
+        assert mr.neighbours(v).tolist() == sorted(int(ids[k]) for k in around)
+        lengths = [np.linalg.norm(x[k] - x[slot]) for k in around]
+        assert mr.shortest_edge(v) == pytest.approx(min(lengths), rel=1e-15)
+        assert mr.longest_edge(v) == pytest.approx(max(lengths), rel=1e-15)
+    gone = int(ids.max()) + 1000
+    assert not mr.has_vertex(gone) and not mr.is_reference(gone)
+    for query in (mr.neighbours, mr.position, mr.shortest_edge, mr.longest_edge):
+        with pytest.raises(IndexError, match=str(gone)):
+            query(gone)
+        with pytest.raises(ValueError, match="vertex id"):
+            query(-1)
