@@ -71,6 +71,8 @@ from ._viscera import (
     mesh_warnings,
     energy,
     radius_edge_ratio,
+    dihedral_angles_deg,
+    circumcentre,
     reference_scales,
     relax_vertices,
     renumber,
@@ -90,7 +92,7 @@ __all__ = [
     "reference_scales", "relax_vertices", "renumber", "reset", "simulate", "solve_static", "stable_dt", "step", "Multiresolution",
     # surface meshing and tet quality
     "DelaunayReproduction", "TetQuality", "check_surface", "delaunay_reproduction", "mesh_surface",
-    "radius_edge_ratio", "tet_quality",
+    "radius_edge_ratio", "tet_quality", "dihedral_angles_deg", "circumcentre",
     # instruments and the split step of a tissue and a tool
     "ContactOptions", "Interaction", "Obb", "distance", "Pose", "Tool", "Trajectory", "Twist", "intersection_points",
     "make_grasper", "make_probe", "overlaps", "tool_distance", "ToolRefinement", "run_contact_loop",

@@ -31,6 +31,7 @@ Eigen::Vector3d to_point(nb::handle obj, const std::string& what) {
   if (nb::cast<long long>(array.attr("size")) != 3)
     throw std::invalid_argument(what + " must be 3 real numbers (a point), got shape " + text_of(array.attr("shape")));
   const auto rows = to_reals<3>(array.attr("reshape")(1, 3), what);
+  if (!rows.allFinite()) throw std::invalid_argument(what + " is not finite (a point [m])");
   return rows.row(0).transpose();
 }
 
@@ -124,4 +125,20 @@ void bind_surface(nb::module_& m) {
       "a"_a, "b"_a, "c"_a, "d"_a,
       "Circumradius / shortest edge of the tet (a, b, c, d), four 3-vectors [m]: sqrt(6)/4 for a regular tet, inf "
       "for a flat one.");
+  m.def(
+      "dihedral_angles_deg",
+      [](nb::handle a, nb::handle b, nb::handle c, nb::handle d) {
+        return Eigen::Matrix<double, 6, 1>(
+            dihedral_angles_deg(to_point(a, "a"), to_point(b, "b"), to_point(c, "c"), to_point(d, "d")));
+      },
+      "a"_a, "b"_a, "c"_a, "d"_a,
+      "The six interior dihedral angles [degrees] of the tet (a, b, c, d), four 3-vectors [m], at its edges (a,b), "
+      "(a,c), (a,d), (b,c), (b,d), (c,d): acos(1/3) = 70.53 each for a regular tet, near 0 or 180 for slivers.");
+  m.def(
+      "circumcentre",
+      [](nb::handle a, nb::handle b, nb::handle c, nb::handle d) {
+        return Eigen::Vector3d(circumcentre(to_point(a, "a"), to_point(b, "b"), to_point(c, "c"), to_point(d, "d")));
+      },
+      "a"_a, "b"_a, "c"_a, "d"_a,
+      "The centre [m] of the sphere through a, b, c, d (four 3-vectors [m]); not finite for a flat tet.");
 }

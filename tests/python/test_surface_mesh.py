@@ -202,6 +202,16 @@ def test_quality_functions():
     assert q.as_dict() == pytest.approx(regular)
     with pytest.raises(ValueError, match="3 real numbers"):
         vs.radius_edge_ratio(a, b, c, [0, 0])
+    # per tet: its six dihedral angles and its circumcentre
+    np.testing.assert_allclose(vs.dihedral_angles_deg(a, b, c, d), np.full(6, np.degrees(np.arccos(1 / 3))), rtol=1e-14)
+    np.testing.assert_allclose(vs.circumcentre(a, b, c, d), [0, 0, 0], atol=1e-15)
+    corner = vs.dihedral_angles_deg([0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1])
+    np.testing.assert_allclose(corner[:3], 90.0, rtol=1e-14)  # at the right-angled corner's edges
+    np.testing.assert_allclose(vs.circumcentre([0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]), [0.5, 0.5, 0.5], rtol=1e-14)
+    assert not np.isfinite(vs.circumcentre([0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0])).all()  # flat
+    for quality in (vs.dihedral_angles_deg, vs.circumcentre, vs.radius_edge_ratio):
+        with pytest.raises(ValueError, match="d is not finite"):
+            quality(a, b, c, [0, np.nan, 0])
 
 
 # --- `viscera mesh surface` refuses bad surfaces in one line
