@@ -777,22 +777,28 @@ Eigen::Vector3d LiveMesh::position(std::uint64_t id) const {
 }
 namespace {
 
-// the shortest and longest domain edge at a vertex [m]
-std::pair<double, double> edge_range(const LiveMesh::Impl& m, std::uint64_t id) {
+// calls f(v, w) for vertex id's handle v and the other end w of each domain edge at it, once per inside
+// cell holding the edge
+template <class F>
+void for_each_neighbour(const LiveMesh::Impl& m, std::uint64_t id, F&& f) {
   const auto found = m.vertices.find(id);
   if (found == m.vertices.end()) throw std::out_of_range("live mesh: no vertex " + std::to_string(id));
   std::vector<Cell_handle> star;
   m.dt.incident_cells(found->second, std::back_inserter(star));
-  const Eigen::Vector3d x = xyz(found->second);
-  double shortest = INFINITY, longest = 0.0;
   for (const Cell_handle c : star)
     if (m.inside(c))
       for (int a = 0; a < 4; ++a)
-        if (c->vertex(a) != found->second) {
-          const double l = (xyz(c->vertex(a)) - x).norm();
-          shortest = std::min(shortest, l);
-          longest = std::max(longest, l);
-        }
+        if (c->vertex(a) != found->second) f(found->second, c->vertex(a));
+}
+
+// the shortest and longest domain edge at a vertex [m]
+std::pair<double, double> edge_range(const LiveMesh::Impl& m, std::uint64_t id) {
+  double shortest = INFINITY, longest = 0.0;
+  for_each_neighbour(m, id, [&](Vertex_handle v, Vertex_handle w) {
+    const double l = (xyz(w) - xyz(v)).norm();
+    shortest = std::min(shortest, l);
+    longest = std::max(longest, l);
+  });
   return {shortest, longest};
 }
 
@@ -801,15 +807,8 @@ std::pair<double, double> edge_range(const LiveMesh::Impl& m, std::uint64_t id) 
 double LiveMesh::shortest_edge(std::uint64_t id) const { return edge_range(*impl_, id).first; }
 double LiveMesh::longest_edge(std::uint64_t id) const { return edge_range(*impl_, id).second; }
 std::vector<std::uint64_t> LiveMesh::neighbours(std::uint64_t id) const {
-  const auto found = impl_->vertices.find(id);
-  if (found == impl_->vertices.end()) throw std::out_of_range("live mesh: no vertex " + std::to_string(id));
-  std::vector<Cell_handle> star;
-  impl_->dt.incident_cells(found->second, std::back_inserter(star));
   std::vector<std::uint64_t> out;
-  for (const Cell_handle c : star)
-    if (impl_->inside(c))
-      for (int a = 0; a < 4; ++a)
-        if (c->vertex(a) != found->second) out.push_back(c->vertex(a)->info().id);
+  for_each_neighbour(*impl_, id, [&](Vertex_handle, Vertex_handle w) { out.push_back(w->info().id); });
   std::sort(out.begin(), out.end());
   out.erase(std::unique(out.begin(), out.end()), out.end());
   return out;

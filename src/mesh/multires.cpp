@@ -18,6 +18,7 @@
 #include <stdexcept>
 #include <unordered_map>
 #include <unordered_set>
+#include <utility>
 
 #include <Eigen/Dense>
 
@@ -127,7 +128,7 @@ class Multiresolution::Call {
   // (retry_blocked), where it is counted if still refused: a later removal of the call may take the
   // vertex that blocks it away.
   // (uncounted: a refusal is the caller's to count)
-  enum class Refusal { counted, hole_deferred, uncounted };
+  enum class Refusal { hole_deferred, uncounted };
   RemoveResult remove(std::span<const std::uint64_t> ids, Refusal refusal = Refusal::hole_deferred) {
     ++operations_;
     // a vertex under an external force keeps it: refused (the force would be lost)
@@ -162,8 +163,7 @@ class Multiresolution::Call {
   void retry_blocked() {
     for (bool progress = true; progress && !blocked_.empty();) {
       progress = false;
-      std::vector<Blocked> again;
-      again.swap(blocked_);
+      std::vector<Blocked> again = std::exchange(blocked_, {});
       for (std::size_t k = 0; k < again.size(); ++k) {
         if (!m_.mesh_.has_vertex(again[k].id)) continue;  // gone with a group
         if (again[k].removed == stats.removed) {
@@ -175,9 +175,9 @@ class Multiresolution::Call {
           progress = remove(again[k].id).ok() || progress;
         }
       }
-      if (progress || !more()) continue;
-      again.swap(blocked_);
-      blocked_.clear();
+      if (progress) continue;
+      if (!more()) break;
+      again = std::exchange(blocked_, {});
       std::vector<std::uint64_t> left;
       for (const Blocked& b : again) left.push_back(b.id);
       std::sort(left.begin(), left.end());
@@ -185,7 +185,7 @@ class Multiresolution::Call {
         if (!m_.mesh_.has_vertex(b.id)) continue;  // gone with an earlier group
         std::vector<std::uint64_t> group{b.id};
         for (const std::uint64_t n : m_.mesh_.neighbours(b.id))
-          if (std::binary_search(left.begin(), left.end(), n) && m_.mesh_.has_vertex(n)) group.push_back(n);
+          if (std::binary_search(left.begin(), left.end(), n)) group.push_back(n);
         if (group.size() > 1 && more() && remove(group, Refusal::uncounted).ok()) {
           progress = true;
           continue;
@@ -193,11 +193,11 @@ class Multiresolution::Call {
         blocked_.push_back({b.id, stats.removed, b.status});
       }
     }
-    std::map<std::uint64_t, RemoveStatus> left;
+    std::map<std::uint64_t, RemoveStatus> refused;
     for (const Blocked& b : blocked_)
-      if (m_.mesh_.has_vertex(b.id)) left[b.id] = b.status;
+      if (m_.mesh_.has_vertex(b.id)) refused[b.id] = b.status;
     blocked_.clear();
-    for (const auto& [id, status] : left) stats.add(status);
+    for (const auto& [id, status] : refused) stats.add(status);
   }
   // a removal's ring, each vertex with the acceleration of its first change in this call
   void collect_ring(const ChangeMaps& maps) {

@@ -131,20 +131,12 @@ void bind_collide(nb::module_& m) {
       // (tuples: a list would be a fresh copy at every read, and tool.boxes.append(b) lost in silence)
       .def_prop_rw(
           "boxes",
-          [](const Tool& t) {
-            nb::list out;
-            for (const Obb& b : t.boxes) out.append(nb::cast(b));
-            return nb::tuple(out);
-          },
+          [](const Tool& t) { return nb::tuple(nb::cast(t.boxes)); },
           [](Tool& t, std::vector<Obb> boxes) { t.boxes = std::move(boxes); },
           "the boxes (Obb) in the tool frame [m], a tuple: assign a new sequence to change them")
       .def_prop_rw(
           "box_names",
-          [](const Tool& t) {
-            nb::list out;
-            for (const std::string& n : t.box_names) out.append(nb::cast(n));
-            return nb::tuple(out);
-          },
+          [](const Tool& t) { return nb::tuple(nb::cast(t.box_names)); },
           [](Tool& t, std::vector<std::string> names) { t.box_names = std::move(names); },
           "a name for each box, a tuple: assign a new sequence to change them")
       .def_rw("pose", &Tool::pose, "where the tool frame is (a Pose: position [m], orientation)")

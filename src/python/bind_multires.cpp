@@ -92,7 +92,7 @@ nb::dict maps_dict(const ChangeMaps& maps) {
     return adopt(std::move(flat), {states, n, 3});
   };
   d["accelerations"] = per_state(maps.accelerations, maps.vertices.added.size());
-  d["ring"] = adopt(std::vector<std::uint64_t>(maps.ring), {maps.ring.size()});
+  d["ring"] = adopt(std::vector<std::uint64_t>(maps.ring));
   d["ring_accelerations"] = per_state(maps.ring_accelerations, maps.ring.size());
   return d;
 }
@@ -367,9 +367,7 @@ void bind_multires(nb::module_& m) {
       .def_prop_ro("volume", [](const PyMultires& p) { return read(p, [](const LiveMesh& l) { return l.volume(); }); })
       .def_prop_ro("min_edge_length", [](const PyMultires& p) { return read(p, [](const LiveMesh& l) { return l.options().min_edge_length; }); })
       .def("non_reference_vertices", [](const PyMultires& p) {
-        std::vector<std::uint64_t> v = read(p, [](const LiveMesh& l) { return l.non_reference_vertices(); });
-        const std::size_t n = v.size();
-        return adopt(std::move(v), {n});
+        return adopt(read(p, [](const LiveMesh& l) { return l.non_reference_vertices(); }));
       })
       .def("is_reference", [](const PyMultires& p, std::uint64_t id) {
         return read(p, [&](const LiveMesh& l) { return l.is_reference(id); });
@@ -377,16 +375,10 @@ void bind_multires(nb::module_& m) {
       .def("has_vertex", [](const PyMultires& p, std::uint64_t id) {
         return read(p, [&](const LiveMesh& l) { return l.has_vertex(id); });
       })
-      .def("vertices", [](const PyMultires& p) {
-        std::vector<std::uint64_t> v = read(p, [](const LiveMesh& l) { return l.vertices(); });
-        const std::size_t n = v.size();
-        return adopt(std::move(v), {n});
-      })
+      .def("vertices", [](const PyMultires& p) { return adopt(read(p, [](const LiveMesh& l) { return l.vertices(); })); })
       // (an unknown id: std::out_of_range, which nanobind raises as IndexError)
       .def("neighbours", [](const PyMultires& p, std::uint64_t id) {
-        std::vector<std::uint64_t> v = read(p, [&](const LiveMesh& l) { return l.neighbours(id); });
-        const std::size_t n = v.size();
-        return adopt(std::move(v), {n});
+        return adopt(read(p, [&](const LiveMesh& l) { return l.neighbours(id); }));
       })
       .def("position", [](const PyMultires& p, std::uint64_t id) {
         return read(p, [&](const LiveMesh& l) { return l.position(id); });

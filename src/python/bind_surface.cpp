@@ -117,28 +117,24 @@ void bind_surface(nb::module_& m) {
   m.def("tet_quality", &tet_quality, "mesh"_a, nb::call_guard<nb::gil_scoped_release>(),
         "Smallest and largest dihedral angle [degrees] and largest circumradius / shortest edge over a TetMesh's "
         "tets (ValueError without tets or with an index out of range).");
+  // a function of one tet's corners, taking them as Python points (each refused, by name, unless 3 finite reals)
+  const auto of_corners = [](auto f) {
+    return [f](nb::handle a, nb::handle b, nb::handle c, nb::handle d) {
+      return f(to_point(a, "a"), to_point(b, "b"), to_point(c, "c"), to_point(d, "d"));
+    };
+  };
   m.def(
-      "radius_edge_ratio",
-      [](nb::handle a, nb::handle b, nb::handle c, nb::handle d) {
-        return radius_edge_ratio(to_point(a, "a"), to_point(b, "b"), to_point(c, "c"), to_point(d, "d"));
-      },
+      "radius_edge_ratio", of_corners(radius_edge_ratio),
       "a"_a, "b"_a, "c"_a, "d"_a,
       "Circumradius / shortest edge of the tet (a, b, c, d), four 3-vectors [m]: sqrt(6)/4 for a regular tet, inf "
       "for a flat one.");
   m.def(
-      "dihedral_angles_deg",
-      [](nb::handle a, nb::handle b, nb::handle c, nb::handle d) {
-        return Eigen::Matrix<double, 6, 1>(
-            dihedral_angles_deg(to_point(a, "a"), to_point(b, "b"), to_point(c, "c"), to_point(d, "d")));
-      },
+      "dihedral_angles_deg", of_corners(dihedral_angles_deg),
       "a"_a, "b"_a, "c"_a, "d"_a,
       "The six interior dihedral angles [degrees] of the tet (a, b, c, d), four 3-vectors [m], at its edges (a,b), "
       "(a,c), (a,d), (b,c), (b,d), (c,d): acos(1/3) = 70.53 each for a regular tet, near 0 or 180 for slivers.");
   m.def(
-      "circumcentre",
-      [](nb::handle a, nb::handle b, nb::handle c, nb::handle d) {
-        return Eigen::Vector3d(circumcentre(to_point(a, "a"), to_point(b, "b"), to_point(c, "c"), to_point(d, "d")));
-      },
+      "circumcentre", of_corners(circumcentre),
       "a"_a, "b"_a, "c"_a, "d"_a,
       "The centre [m] of the sphere through a, b, c, d (four 3-vectors [m]); not finite for a flat tet.");
 }

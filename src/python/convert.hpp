@@ -116,5 +116,11 @@ inline nb::object adopt(std::vector<T>&& values, std::initializer_list<std::size
   nb::capsule owner(heap, [](void* p) noexcept { delete static_cast<std::vector<T>*>(p); });
   return nb::cast(nb::ndarray<nb::numpy, T>(heap->data(), shape, owner));
 }
+// (1-D)
+template <class T>
+inline nb::object adopt(std::vector<T>&& values) {
+  const std::size_t n = values.size();
+  return adopt(std::move(values), {n});
+}
 
 }  // namespace viscera::python

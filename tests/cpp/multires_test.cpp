@@ -343,6 +343,22 @@ TEST(LiveMesh, AGroupOfVerticesGoesTogetherOrNotAtAll) {
   std::uniform_real_distribution<double> u(0.0, 0.1), near(0.05 - 2e-3, 0.05 + 2e-3);
   std::uniform_int_distribution<int> axis(0, 2);
   long together = 0, rolled_back = 0, unblocked = 0, alone = 0;
+  // removes a group and checks it: the domain kept, and all of it gone, or none (every tet as before)
+  auto remove_group = [&](const std::vector<std::uint64_t>& group) {
+    const auto before = tets();
+    const RemoveResult r = live.remove(group);
+    live.validate();
+    EXPECT_NEAR(live.volume(), volume, 1e-9 * volume);
+    if (r.ok()) {
+      EXPECT_EQ(r.change.removed_vertices, group);
+      for (const std::uint64_t g : group) EXPECT_FALSE(live.has_vertex(g));
+    } else {
+      ++rolled_back;
+      EXPECT_EQ(tets(), before) << "a refused group changed the mesh";
+      for (const std::uint64_t g : group) EXPECT_TRUE(live.has_vertex(g));
+    }
+    return r.ok();
+  };
   constexpr int kPoints = 150;  // per round (at 40, no removal was refused alone)
   for (int round = 0; round < 30; ++round) {
     // points near the concave faces (the planes x, y or z = 0.05 around the notch), refinement mode
@@ -351,26 +367,14 @@ TEST(LiveMesh, AGroupOfVerticesGoesTogetherOrNotAtAll) {
       const int a = axis(rng);
       x[a] = near(rng);
       for (int b = 0; b < 3; ++b)
-        if (b != a) x[b] = 0.05 + 0.5 * (x[b] - 0.05);  // (the notch's faces are the cube's inner half)
+        if (b != a) x[b] = 0.05 + 0.5 * (x[b] - 0.05);  // (0.025-0.075: across the notch's faces, and into the body)
       (void)live.insert(x, LiveMesh::Mode::refinement);
     }
     // groups of three at once
     std::vector<std::uint64_t> extra = live.non_reference_vertices();
     std::shuffle(extra.begin(), extra.end(), rng);
-    for (std::size_t k = 0; k + 2 < extra.size() && k < 12; k += 3) {
-      const std::vector<std::uint64_t> group{extra[k], extra[k + 1], extra[k + 2]};
-      const auto before = tets();
-      const RemoveResult r = live.remove(group);
-      live.validate();
-      ASSERT_NEAR(live.volume(), volume, 1e-9 * volume);
-      if (r.ok()) {
-        ++together;
-        EXPECT_EQ(r.change.removed_vertices, group);
-      } else {
-        ++rolled_back;
-        EXPECT_EQ(tets(), before) << "a refused group changed the mesh";
-      }
-    }
+    for (std::size_t k = 0; k + 2 < extra.size() && k < 12; k += 3)
+      if (remove_group({extra[k], extra[k + 1], extra[k + 2]})) ++together;
     // then the others one by one, and those refused alone with their neighbours refused alone too
     extra = live.non_reference_vertices();
     std::shuffle(extra.begin(), extra.end(), rng);
@@ -385,21 +389,11 @@ TEST(LiveMesh, AGroupOfVerticesGoesTogetherOrNotAtAll) {
     std::sort(refused.begin(), refused.end());
     for (const std::uint64_t id : refused) {
       if (!live.has_vertex(id)) continue;
-      for (const std::uint64_t n : live.neighbours(id)) {
-        if (!std::binary_search(refused.begin(), refused.end(), n) || !live.has_vertex(n)) continue;
-        const auto before = tets();
-        const std::vector<std::uint64_t> group{id, n};
-        const RemoveResult r = live.remove(group);
-        live.validate();
-        ASSERT_NEAR(live.volume(), volume, 1e-9 * volume);
-        if (r.ok()) {
+      for (const std::uint64_t n : live.neighbours(id))
+        if (std::binary_search(refused.begin(), refused.end(), n) && remove_group({id, n})) {
           ++unblocked;
-          EXPECT_EQ(r.change.removed_vertices, group);
           break;
         }
-        ++rolled_back;
-        EXPECT_EQ(tets(), before) << "a refused group changed the mesh";
-      }
     }
   }
   std::printf("[ groups ] notched box2: %ld refused alone, %ld pairs refused alone removed together, %ld groups of 3 removed, %ld groups rolled back\n",

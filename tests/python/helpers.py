@@ -69,3 +69,31 @@ def split_edge_at_midpoint(mesh, i, j):
         else:
             tets.append(row)
     return vs.TetMesh(vertices, np.array(tets, dtype=np.int32))
+
+
+def organ_sweep(trial, surface):
+    """The organ scenario's body (``surface``: its vertices and faces, viscera.scenario.organ's
+    organ_surface()) meshed at 25 mm and made live, then a sizing field (h_min 6 mm) swept along its
+    surface between two boundary vertices in 40 adapt calls, with up to 4 points inserted on the
+    boundary faces within 15 mm before each (as the tool's intersection points are), seeded by
+    (2, trial). Returns the Multiresolution and its domain volume [m^3] before the sweep; the field is
+    still there (a coarsening call moves it away)."""
+    vertices, faces = surface
+    rng = np.random.default_rng([2, trial])
+    model = vs.make_model(vs.mesh_surface(vertices, faces, edge_length=0.025))
+    mr = vs.Multiresolution(model, [vs.State(model)], transfer="interpolate", min_edge_length=0.0018)
+    volume = mr.volume
+    x = np.asarray(model.rest_positions)
+    boundary_vertices = np.unique(np.asarray(mr.boundary()[1]).ravel())
+    a, b = x[rng.choice(boundary_vertices)], x[rng.choice(boundary_vertices)]
+    for s in np.linspace(0, 1, 40):
+        p = (1 - s) * a + s * b
+        faces_now = np.asarray(mr.boundary()[1])
+        corners = np.asarray(model.rest_positions)[np.asarray(mr.vertex_slots(faces_now.ravel()))].reshape(-1, 3, 3)
+        near = np.nonzero(np.linalg.norm(corners.mean(axis=1) - p, axis=1) < 0.015)[0]
+        if len(near):
+            f = rng.choice(near, size=min(4, len(near)), replace=False)
+            w = rng.dirichlet([1, 1, 1], size=len(f))
+            mr.insert(np.einsum("fk,fkc->fc", w, corners[f]), min_edge=0.002)
+        mr.adapt(0.006, points=[p], slope=0.5)
+    return mr, volume

@@ -571,30 +571,15 @@ def test_coarsening_leaves_no_added_vertex_on_a_curved_body_with_concavities():
     # A sizing field swept along the organ's surface, with points inserted on its boundary faces near
     # it (as the tool's intersection points are), then moved away: every added vertex goes. Before a
     # call retried its refused removals and removed mutually blocking boundary vertices together,
-    # these five seeded sweeps (the only ones of 150 to do so) left 8 vertices that every later
-    # removal refused (removal_conflict), each blocked by a vertex removed after it or by another
-    # left one.
+    # the coarsening adapt call left vertices in 56 of 150 seeded sweeps, and in these five a remove
+    # call after it still refused 8 (removal_conflict), each blocked by a vertex removed after it or
+    # by another left one (tests/soak/removal_retries.py).
+    from helpers import organ_sweep
     from viscera.scenario.organ import organ_surface
 
-    vertices, faces = organ_surface()
+    surface = organ_surface()
     for trial in (3, 6, 123, 124, 132):
-        rng = np.random.default_rng([2, trial])
-        model = vs.make_model(vs.mesh_surface(vertices, faces, edge_length=0.025))
-        mr = vs.Multiresolution(model, [vs.State(model)], transfer="interpolate", min_edge_length=0.0018)
-        volume = mr.volume
-        x = np.asarray(model.rest_positions)
-        boundary_vertices = np.unique(np.asarray(mr.boundary()[1]).ravel())
-        a, b = x[rng.choice(boundary_vertices)], x[rng.choice(boundary_vertices)]
-        for s in np.linspace(0, 1, 40):
-            p = (1 - s) * a + s * b
-            faces_now = np.asarray(mr.boundary()[1])
-            corners = np.asarray(model.rest_positions)[np.asarray(mr.vertex_slots(faces_now.ravel()))].reshape(-1, 3, 3)
-            near = np.nonzero(np.linalg.norm(corners.mean(axis=1) - p, axis=1) < 0.015)[0]
-            if len(near):
-                f = rng.choice(near, size=min(4, len(near)), replace=False)
-                w = rng.dirichlet([1, 1, 1], size=len(f))
-                mr.insert(np.einsum("fk,fkc->fc", w, corners[f]), min_edge=0.002)
-            mr.adapt(0.006, points=[p], slope=0.5)
+        mr, volume = organ_sweep(trial, surface)
         added = len(mr.non_reference_vertices())
         stats = mr.adapt(0.006, points=[[10.0, 10.0, 10.0]], slope=0.5)
         assert list(mr.non_reference_vertices()) == [], f"trial {trial}: {stats['refused_by_reason']}"
