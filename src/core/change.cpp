@@ -193,7 +193,9 @@ struct Scratch {
   std::vector<double> fresh_volume, fresh_fitted;
   std::vector<double> saved_positions;       // a relaxation's vertices, where it found them
 };
-Scratch& scratch() {
+// (not inlined: inlined, the compiler recomputed the thread-local's address at each of its uses,
+// a call to __tls_get_addr each: about 3 % of an insertion)
+[[gnu::noinline]] Scratch& scratch() {
   thread_local Scratch s;
   return s;
 }
