@@ -50,15 +50,16 @@ class Marks {
     }
   }
   // marks slot i; true if it was not marked yet
-  bool mark(std::size_t i) {
-    if (i >= mark_.size()) mark_.resize(std::max<std::size_t>(2 * i + 1, 64), 0u);
+  [[gnu::always_inline]] bool mark(std::size_t i) {
+    if (i >= mark_.size()) [[unlikely]] grow(i);
     if (mark_[i] == stamp_) return false;
     mark_[i] = stamp_;
     return true;
   }
-  bool marked(std::size_t i) const { return i < mark_.size() && mark_[i] == stamp_; }
+  [[gnu::always_inline]] bool marked(std::size_t i) const { return i < mark_.size() && mark_[i] == stamp_; }
 
  private:
+  [[gnu::noinline]] void grow(std::size_t i) { mark_.resize(std::max<std::size_t>(2 * i + 1, 64), 0u); }
   std::vector<std::uint32_t> mark_;
   std::uint32_t stamp_ = 0;
 };
@@ -75,8 +76,8 @@ class KeySet {
       stamp_ = 1;
     }
   }
-  void insert(std::uint64_t key) {
-    if (2 * (keys_.size() + 1) > slots_.size()) grow();
+  [[gnu::always_inline]] void insert(std::uint64_t key) {
+    if (2 * (keys_.size() + 1) > slots_.size()) [[unlikely]] grow();
     const std::size_t mask = slots_.size() - 1;
     for (std::size_t i = hash(key) & mask;; i = (i + 1) & mask) {
       if (stamps_[i] != stamp_) {
@@ -92,7 +93,7 @@ class KeySet {
 
  private:
   static std::size_t hash(std::uint64_t k) { return static_cast<std::size_t>((k * 0x9E3779B97F4A7C15ull) >> 17); }
-  void grow() {
+  [[gnu::noinline]] void grow() {
     const std::size_t n = slots_.empty() ? 1024 : 2 * slots_.size();
     slots_.assign(n, 0);
     stamps_.assign(n, 0u);
