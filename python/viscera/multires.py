@@ -229,23 +229,38 @@ class Multiresolution:
             raise ValueError("centre must be one point [m]")
         return self._impl.refine_region(centre[0], float(radius), float(h), *_budget(max_operations, max_microseconds))
 
-    def refine_quality(self, radius_edge_bound=2.0, *, max_operations=None, max_microseconds=None):
+    def refine_quality(self, radius_edge_bound=2.0, *, bound_at=None, min_edge_fraction=0.4, max_operations=None,
+                       max_microseconds=None):
         """Inserts the circumcentre of every tet whose circumradius-to-shortest-edge ratio exceeds the
-        bound (dimensionless; >= 2 to be sure it ends), the worst first. A radius-edge bound does not remove slivers."""
-        return self._impl.refine_quality(float(radius_edge_bound), *_budget(max_operations, max_microseconds))
+        bound (dimensionless; >= 2 to be sure it ends), the worst first. A radius-edge bound does not remove slivers.
+
+        ``bound_at``: a bound varying in space instead (e.g. with local strain), a callable given a
+        tet's centroid in the rest configuration ((3,) array [m]) that returns its bound (a number
+        >= 1; anything else raises ValueError or TypeError, and an exception it raises ends the call
+        with that exception, the changes made so far kept). It is called for each tet the call looks
+        at, with the GIL taken for it alone. ``min_edge_fraction`` (dimensionless, in [0, 1]): no
+        insertion makes an edge shorter than this fraction of the longest edge of the tet it refines."""
+        if bound_at is not None and not callable(bound_at):
+            raise TypeError(f"bound_at must be a callable of a point [m], got {type(bound_at).__name__}")
+        return self._impl.refine_quality(float(radius_edge_bound), bound_at, float(min_edge_fraction),
+                                         *_budget(max_operations, max_microseconds))
 
     def adapt(self, h_min, *, h_max=math.inf, slope=0.5, points=(), boxes=(), balls=(), hysteresis=0.5,
-              refine=True, coarsen=True, max_operations=None, max_microseconds=None, ring_sweeps=None):
+              min_edge_fraction=0.4, refine=True, coarsen=True, max_operations=None, max_microseconds=None,
+              ring_sweeps=None):
         """Refines and coarsens towards the sizing field h(x) = min(h_max, h_min + slope * d(x)) [m],
         d the rest distance to the nearest region of interest: points (n, 3), boxes (n, 6: lo, hi)
         and balls (n, 4: centre, radius) [m]. A tet is refined (circumcentre) when its longest edge
         exceeds (1 + hysteresis) h at its centroid; a non-reference vertex is removed when its longest
-        edge is below h / (1 + hysteresis). ``slope`` and ``hysteresis`` are dimensionless.
-        Coarsening runs only when refinement finished. ``ring_sweeps``: as in :meth:`remove`."""
+        edge is below h / (1 + hysteresis). ``slope`` and ``hysteresis`` are dimensionless, and so is
+        ``min_edge_fraction`` (in [0, 1]): no insertion makes an edge shorter than that fraction of h
+        at the tet it refines. Coarsening runs only when refinement finished. ``ring_sweeps``: as in
+        :meth:`remove`."""
         boxes = _rows(boxes, 6, "boxes", " (lo, hi)")
         balls = _rows(balls, 4, "balls", " (centre, radius)")
         return self._impl.adapt(float(h_min), float(h_max), float(slope), _points(points), boxes, balls,
-                                float(hysteresis), bool(refine), bool(coarsen), *_budget(max_operations, max_microseconds),
+                                float(hysteresis), float(min_edge_fraction), bool(refine), bool(coarsen),
+                                *_budget(max_operations, max_microseconds),
                                 _sweeps(ring_sweeps))
 
     # queries

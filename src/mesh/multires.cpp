@@ -62,6 +62,13 @@ void refuse_unsized(const Model& model, const std::vector<State*>& states) {
   }
 }
 
+// the floor of an insertion's new edges as a fraction of the local size (NaN or a negative value
+// failed at the first insertion, as a bad min_edge the caller never gave; above 1 nothing is inserted)
+void check_min_edge_fraction(double f) {
+  if (!(std::isfinite(f) && f >= 0.0 && f <= 1.0))
+    throw std::invalid_argument("min_edge_fraction must be in [0, 1] (got " + std::to_string(f) + ")");
+}
+
 }  // namespace
 
 double SizingField::distance(const Eigen::Vector3d& x) const {
@@ -433,6 +440,7 @@ OperationStats Multiresolution::refine_region(const Eigen::Vector3d& centre, dou
 OperationStats Multiresolution::refine_quality(const QualityOptions& options, const Budget& budget) {
   if (!options.bound_at && !(std::isfinite(options.radius_edge_bound) && options.radius_edge_bound >= 1.0))
     throw std::invalid_argument("radius_edge_bound must be finite and >= 1 (>= 2 to be sure refinement ends)");
+  check_min_edge_fraction(options.min_edge_fraction);
   auto bound = [&](const Eigen::Vector3d& x) {
     if (!options.bound_at) return options.radius_edge_bound;
     const double b = options.bound_at(x);  // (NaN refined nothing in silence; 0 refined until the budget ran out)
@@ -489,6 +497,7 @@ OperationStats Multiresolution::adapt(const SizingField& field, const AdaptOptio
       throw std::invalid_argument("sizing field: a ball needs a finite centre and radius >= 0");
   if (!(std::isfinite(options.hysteresis) && options.hysteresis >= 0.0 && options.hysteresis <= 10.0))
     throw std::invalid_argument("hysteresis must be in [0, 10]");
+  check_min_edge_fraction(options.min_edge_fraction);
   const double up = 1.0 + options.hysteresis;
   Call call(*this, budget, std::nullopt, ring_sweeps);
   if (options.refine) {

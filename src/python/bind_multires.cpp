@@ -319,9 +319,20 @@ void bind_multires(nb::module_& m) {
           "centre"_a, "radius"_a, "h"_a, "max_operations"_a, "max_microseconds"_a)
       .def(
           "refine_quality",
-          [](PyMultires& p, double bound, long max_operations, double max_us) {
+          [](PyMultires& p, double bound, std::optional<nb::callable> bound_at, double min_edge_fraction, long max_operations,
+             double max_us) {
             QualityOptions q;
             q.radius_edge_bound = bound;
+            q.min_edge_fraction = min_edge_fraction;
+            if (bound_at)  // (called under the mutex alone, which no thread waits for with the GIL held)
+              q.bound_at = [f = *bound_at](const Eigen::Vector3d& x) {
+                nb::gil_scoped_acquire gil;
+                const nb::object r = f(x);
+                double b = 0.0;
+                if (!nb::try_cast(r, b))
+                  throw nb::type_error(("bound_at must return a number, got " + std::string(nb::inst_name(r).c_str())).c_str());
+                return b;
+              };
             const Budget budget = budget_of(max_operations, max_us);
             OperationStats s;
             {
@@ -330,12 +341,12 @@ void bind_multires(nb::module_& m) {
             }
             return done_with(s);
           },
-          "radius_edge_bound"_a, "max_operations"_a, "max_microseconds"_a)
+          "radius_edge_bound"_a, "bound_at"_a.none(), "min_edge_fraction"_a, "max_operations"_a, "max_microseconds"_a)
       .def(
           "adapt",
           [](PyMultires& p, double h_min, double h_max, double slope, const Points& points, const Points& boxes,
-             const Points& balls, double hysteresis, bool refine, bool coarsen, long max_operations, double max_us,
-             std::optional<int> ring_sweeps) {
+             const Points& balls, double hysteresis, double min_edge_fraction, bool refine, bool coarsen, long max_operations,
+             double max_us, std::optional<int> ring_sweeps) {
             SizingField f;
             f.h_min = h_min;
             f.h_max = h_max;
@@ -348,6 +359,7 @@ void bind_multires(nb::module_& m) {
             for (std::size_t i = 0; i < balls.shape(0); ++i) f.balls.push_back({{balls(i, 0), balls(i, 1), balls(i, 2)}, balls(i, 3)});
             AdaptOptions o;
             o.hysteresis = hysteresis;
+            o.min_edge_fraction = min_edge_fraction;
             o.refine = refine;
             o.coarsen = coarsen;
             const Budget budget = budget_of(max_operations, max_us);
@@ -358,7 +370,7 @@ void bind_multires(nb::module_& m) {
             }
             return done_with(s);
           },
-          "h_min"_a, "h_max"_a, "slope"_a, "points"_a, "boxes"_a, "balls"_a, "hysteresis"_a, "refine"_a, "coarsen"_a,
+          "h_min"_a, "h_max"_a, "slope"_a, "points"_a, "boxes"_a, "balls"_a, "hysteresis"_a, "min_edge_fraction"_a, "refine"_a, "coarsen"_a,
           "max_operations"_a, "max_microseconds"_a, "ring_sweeps"_a.none())
       .def("validate", [](const PyMultires& p) { p.multires.validate(); }, nb::call_guard<nb::gil_scoped_release>())
       // (reads: the GIL released while waiting for the mutex, which a refinement thread may hold long)

@@ -233,7 +233,8 @@ TEST(ToolRefinement, RefusesAbsurdOptions) {
 }
 
 // What a C++ caller could pass and was taken in silence (an enum cast from a bad int, a NaN time or
-// hysteresis, an empty trajectory, a state of another model, a bound_at that returns NaN): refused
+// hysteresis, an empty trajectory, a state of another model, a bound_at that returns NaN, a
+// min_edge_fraction outside [0, 1]): refused
 TEST(BadInput, ValuesTakenInSilenceAreRefused) {
   const TetMesh mesh = box(3);
   Model model = make_model(mesh, test::base_fixed(mesh));
@@ -260,6 +261,16 @@ TEST(BadInput, ValuesTakenInSilenceAreRefused) {
   QualityOptions quality;
   quality.bound_at = [](const Eigen::Vector3d&) { return std::nan(""); };
   EXPECT_THROW(mr.refine_quality(quality), std::invalid_argument);
+  for (const double fraction : {std::nan(""), -0.1, 1.5}) {  // the new edges' floor, as a fraction of the size
+    QualityOptions q;
+    q.min_edge_fraction = fraction;
+    EXPECT_THROW(mr.refine_quality(q), std::invalid_argument);
+    AdaptOptions a;
+    a.min_edge_fraction = fraction;
+    SizingField field;
+    field.h_min = 0.01;
+    EXPECT_THROW(mr.adapt(field, a), std::invalid_argument);
+  }
   ToolRefinementOptions refinement_options;
   refinement_options.h_min = 0.008;
   refinement_options.adapt.hysteresis = std::nan("");

@@ -184,6 +184,67 @@ def test_quality_refinement_and_budget():
     mr.validate()
 
 
+def _added_points(mr):
+    return np.array([mr.position(v) for v in mr.non_reference_vertices()]).reshape(-1, 3)
+
+
+def test_a_quality_bound_varying_in_space_refines_where_it_is_low():
+    # a bound given as a callable of the centroid [m]: the same as the scalar where it is constant,
+    # and where it is low on one half only, the other half gets no point
+    def run(**bound):
+        model, state = block(4)
+        mr = vs.Multiresolution(model, [state])
+        stats = mr.refine_quality(**bound, max_operations=60)
+        mr.validate()
+        model.validate()
+        return stats, _added_points(mr)
+    scalar, at_scalar = run(radius_edge_bound=1.05)
+    constant, at_constant = run(bound_at=lambda x: 1.05)
+    assert scalar["inserted"] + scalar["split"] > 20
+    assert {k: constant[k] for k in ("inserted", "split", "refused")} == {k: scalar[k] for k in ("inserted", "split", "refused")}
+    assert np.array_equal(at_constant, at_scalar)
+    seen = []
+
+    def left_half(x):
+        seen.append(np.array(x))
+        return 1.05 if x[0] < 0.05 else 1e3
+    half, at_half = run(bound_at=left_half)
+    assert all(x.shape == (3,) and x.dtype == np.float64 for x in seen)
+    assert half["inserted"] + half["split"] > 10
+    # (a circumcentre lies near its tet: within an edge of the box's 4 x 4 x 4 bcc cells, 0.025 m)
+    assert np.max(at_half[:, 0]) < 0.05 + 0.025 and np.max(at_scalar[:, 0]) > 0.075
+
+
+def test_a_bad_quality_bound_or_edge_floor_is_refused_naming_it():
+    model, state = block(3)
+    mr = vs.Multiresolution(model, [state])
+    with pytest.raises(ValueError, match="bound_at returned nan"):
+        mr.refine_quality(bound_at=lambda x: float("nan"))
+    with pytest.raises(ValueError, match="bound_at returned 0.5"):
+        mr.refine_quality(bound_at=lambda x: 0.5)
+    with pytest.raises(TypeError, match="bound_at must return a number, got str"):
+        mr.refine_quality(bound_at=lambda x: "2")
+    with pytest.raises(TypeError, match="bound_at must be a callable"):
+        mr.refine_quality(bound_at=2.0)
+    calls, first_pass = [], mr.n_tets  # (the call looks at every tet first, then at the new ones)
+
+    def fails_later(x):  # the user's own exception, after some insertions: raised as it was, the mesh kept
+        calls.append(1)
+        if len(calls) > first_pass + 100:
+            raise KeyError("the user's own")
+        return 1.05
+    with pytest.raises(KeyError, match="the user's own"):
+        mr.refine_quality(bound_at=fails_later)
+    assert len(mr.non_reference_vertices()) > 0 and mr.n_vertices == model.n_vertices
+    for fraction in (float("nan"), -0.1, 1.5):
+        with pytest.raises(ValueError, match="min_edge_fraction must be in"):
+            mr.refine_quality(min_edge_fraction=fraction)
+        with pytest.raises(ValueError, match="min_edge_fraction must be in"):
+            mr.adapt(0.01, min_edge_fraction=fraction)
+    mr.validate()
+    model.validate()
+
+
 def test_change_record_names_what_changed_with_slot_maps():
     model, state = block()
     mr = vs.Multiresolution(model, [state])
