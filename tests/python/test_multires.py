@@ -368,6 +368,43 @@ def test_refinement_thread_beside_a_stepping_thread():
     assert state.topology_id == model.topology_id
 
 
+def test_a_python_quality_bound_in_a_refinement_thread_beside_a_python_reader():
+    # the bound is called with the GIL taken for it alone, under the Multiresolution's mutex; a read of
+    # the live mesh meanwhile waits for that mutex with the GIL released: the read returns once the
+    # call has ended, and a step goes on beside it
+    import time
+
+    model, state = block(4)
+    mr = vs.Multiresolution(model, [state])
+    calls, errors, started = [], [], threading.Event()
+
+    def bound(x):
+        if not calls:
+            started.set()
+            time.sleep(0.05)  # (the reader is waiting for the mutex by now)
+        calls.append(1)
+        return 1.05 if x[2] < 0.05 else 1e3
+
+    def refiner():
+        try:
+            mr.refine_quality(bound_at=bound)
+        except Exception as e:  # noqa: BLE001
+            errors.append(e)
+
+    thread = threading.Thread(target=refiner)
+    thread.start()
+    assert started.wait(timeout=60)
+    vs.step(model, state, vs.StepOptions(dt=2e-6), n=2)
+    before = len(calls)
+    n = mr.n_vertices  # waits for the call to end
+    thread.join(timeout=60)
+    assert not thread.is_alive() and not errors
+    assert len(calls) > before  # (the call was still running when the read began)
+    assert n == mr.n_vertices == model.n_vertices and len(mr.non_reference_vertices()) > 0
+    mr.validate()
+    model.validate()
+
+
 def test_a_liver_mesh_is_live_and_refines_at_its_curved_surface():
     from pathlib import Path
 
