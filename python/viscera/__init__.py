@@ -90,6 +90,7 @@ __all__ = [
     "State", "StaticInfo", "StaticOptions", "StepInfo", "StepOptions", "TetMesh", "View", "box", "change_mesh",
     "check_mesh", "combined", "copy_state", "enclosed_volume", "energy", "make_model", "mesh_warnings",
     "reference_scales", "relax_vertices", "renumber", "reset", "simulate", "solve_static", "stable_dt", "step", "Multiresolution",
+    "apply_change", "NO_ID",
     # surface meshing and tet quality
     "DelaunayReproduction", "TetQuality", "check_surface", "delaunay_reproduction", "mesh_surface",
     "radius_edge_ratio", "tet_quality", "dihedral_angles_deg", "circumcentre",
@@ -328,7 +329,7 @@ def make_model(mesh: TetMesh, options: ModelOptions | None = None, *, fixed=None
         warnings.warn(message, MeshWarning, stacklevel=2)
     return model
 
-from .multires import Multiresolution  # noqa: E402  (uses the names above)
+from .multires import NO_ID, Multiresolution, apply_change  # noqa: E402  (uses the names above)
 from .interaction import Interaction, ToolRefinement, run_contact_loop  # noqa: E402
 
 # submodules imported on first use (``vs.io.read_mesh`` after ``import viscera as vs``), as scipy's are:

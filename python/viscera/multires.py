@@ -34,11 +34,12 @@ import math
 
 import numpy as np
 
-from ._viscera import _Multiresolution
+from ._viscera import _Multiresolution, _apply_change
 
-__all__ = ["Multiresolution", "TRANSFERS"]
+__all__ = ["Multiresolution", "TRANSFERS", "NO_ID", "apply_change"]
 
 TRANSFERS = ("relax", "interpolate")
+NO_ID = 2**64 - 1  # an unused source of an added vertex (C++ kNoId)
 
 
 def _rows(values, width, what, layout):
@@ -67,20 +68,80 @@ def _id(vertex_id):
     return int(vertex_id)
 
 
-def _ids(ids):
+def _ids(ids, what="vertex ids"):
     if isinstance(ids, (list, tuple)) and all(isinstance(i, (int, np.integer)) and not isinstance(i, bool) for i in ids):
         # (numpy makes a list of Python ints and uint64 ids a float64 array)
         if any(i < 0 for i in ids):
-            raise ValueError("vertex ids are >= 0")
+            raise ValueError(f"{what} are >= 0")
         if any(i >= 2**64 for i in ids):
-            raise ValueError("vertex ids are below 2^64")
+            raise ValueError(f"{what} are below 2^64")
         return np.array([int(i) for i in ids], dtype=np.uint64)
     array = np.asarray(ids)
     if array.size and not np.issubdtype(array.dtype, np.integer):
-        raise ValueError("vertex ids must be integers")
+        raise ValueError(f"{what} must be integers")
     if array.size and array.min() < 0:
-        raise ValueError("vertex ids are >= 0")
+        raise ValueError(f"{what} are >= 0")
     return np.ascontiguousarray(array.astype(np.uint64).reshape(-1))
+
+
+def _id_rows(rows, width, what):
+    """(n, width) uint64 ids from an (n, width) array or nested lists, or an empty one."""
+    flat = _ids([i for row in rows for i in row] if isinstance(rows, (list, tuple)) else np.asarray(rows).reshape(-1), what)
+    if flat.size % width or (not isinstance(rows, (list, tuple)) and np.asarray(rows).size and np.asarray(rows).shape[-1] != width):
+        raise ValueError(f"{what} must have shape (n, {width})")
+    return flat.reshape(-1, width)
+
+
+# the keys of a change record that apply_change reads, and those of a recorded change it does not need
+_CHANGE_KEYS = ("added_vertices", "added_rest_positions", "added_sources", "added_weights", "removed_vertices",
+                "removed_tets", "added_tet_ids", "added_tets")
+_RECORD_KEYS = ("removed_faces", "added_face_ids", "added_faces", "vertex_slots", "tet_slots", "spring_slots",
+                "accelerations", "ring", "ring_accelerations")
+
+
+def apply_change(model, states, change, *, transfer="relax", relax_sweeps=8, ring_sweeps=2):
+    """Applies a change record to the model and carries the given states through it (C++
+    ``apply_change``; what ``Multiresolution`` does for each of its operations): the tets it removes and
+    adds, the vertices it adds (with the barycentric sources their state is interpolated from) and
+    removes, all by persistent id. ``change`` is a dict with the keys of a recorded change
+    (``Multiresolution.take_changes()``; the boundary faces and slot maps a record also holds are not
+    needed): ``added_vertices`` (n,) new ids, ``added_rest_positions`` (n, 3) [m], ``added_sources``
+    (n, 4) vertex ids (``NO_ID`` where unused) with ``added_weights`` (n, 4) summing to 1,
+    ``removed_vertices``, ``removed_tets``, ``added_tet_ids`` (m,) new ids and ``added_tets`` (m, 4)
+    vertex ids, positively oriented at rest; a key left out is empty. Only the elements around the
+    change are updated (mass, stiffness, damping by the model's rules, the stable steps). The whole
+    change is checked first (ids exist or are new, weights, orientation, every vertex left in a tet):
+    on an error ValueError names it and nothing changes. ``transfer``: 'relax' (the new vertices, and
+    a removal's ring, relaxed to local equilibrium, ``relax_sweeps`` and ``ring_sweeps`` Newton sweeps)
+    or 'interpolate'. Returns the slot maps (``vertex_slots``, ``tet_slots``, ``spring_slots``: removed,
+    moved (before, after), added) and the relaxation's targets [m/s^2]. The model and the given states
+    get a new topology (other states must be reset; views go stale); a Multiresolution of the model
+    refuses its next call (its live mesh no longer matches)."""
+    if transfer not in TRANSFERS:
+        raise ValueError(f"transfer must be one of {', '.join(TRANSFERS)}, got {transfer!r}")
+    if not hasattr(change, "keys"):
+        raise TypeError(f"change must be a dict (a change record), got {type(change).__name__}")
+    unknown = sorted(str(k) for k in change.keys() if k not in _CHANGE_KEYS and k not in _RECORD_KEYS)
+    if unknown:
+        raise ValueError(f"change has keys no change record has: {', '.join(unknown)} (expected {', '.join(_CHANGE_KEYS)})")
+    for name, value in (("relax_sweeps", relax_sweeps), ("ring_sweeps", ring_sweeps)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+            raise ValueError(f"{name} must be an integer in [0, 1000]")
+    added = _ids(change.get("added_vertices", ()), "added vertex ids")
+    positions = _rows(change.get("added_rest_positions", ()), 3, "added_rest_positions", "")
+    sources = _id_rows(change.get("added_sources", ()), 4, "added_sources")
+    weights = _rows(change.get("added_weights", ()), 4, "added_weights", "")
+    for name, rows in (("added_rest_positions", positions), ("added_sources", sources), ("added_weights", weights)):
+        if len(rows) != len(added):
+            raise ValueError(f"{name} must have a row per added vertex ({len(added)}), got {len(rows)}")
+    tet_ids = _ids(change.get("added_tet_ids", ()), "added tet ids")
+    tets = _id_rows(change.get("added_tets", ()), 4, "added_tets")
+    if len(tets) != len(tet_ids):
+        raise ValueError(f"added_tets must have a row per added tet id ({len(tet_ids)}), got {len(tets)}")
+    return _apply_change(model, list(states), added, positions, sources, weights,
+                         _ids(change.get("removed_vertices", ()), "removed vertex ids"),
+                         _ids(change.get("removed_tets", ()), "removed tet ids"), tet_ids, tets, transfer,
+                         int(relax_sweeps), int(ring_sweeps))
 
 
 def _budget(max_operations, max_microseconds):

@@ -49,7 +49,7 @@ void check_budget(const Budget& b) {
 // model's lock).
 void refuse_if_changed_elsewhere(const Model& model, std::uint64_t topology) {
   if (model.topology_id != topology)
-    throw std::logic_error("Multiresolution: the model's mesh was changed elsewhere (change_mesh, or renumber outside this Multiresolution); make a new Multiresolution");
+    throw std::logic_error("Multiresolution: the model's mesh was changed elsewhere (change_mesh, or apply_change or renumber outside this Multiresolution); make a new Multiresolution");
 }
 
 // Every state must be sized for the model's topology (the caller holds the model's lock), before

@@ -35,6 +35,7 @@ namespace {
 using python::adopt;
 using Points = nb::ndarray<const double, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
 using Ids = nb::ndarray<const std::uint64_t, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
+using IdRows = nb::ndarray<const std::uint64_t, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
 
 std::vector<Eigen::Vector3d> points_of(const Points& p) {
   if (p.shape(1) != 3) throw std::invalid_argument("points must have shape (n, 3)");
@@ -182,6 +183,45 @@ void bind_multires(nb::module_& m) {
       "positions [m], tets and springs by their vertices) and carries the given states along; ids and values "
       "stay with their elements. Returns the slot maps (vertex_slots, tet_slots, spring_slots: moved (before, "
       "after)). The model and the given states get a new topology (other states must be reset; views go stale).");
+  m.def(
+      "_apply_change",  // (viscera.apply_change checks and converts the record)
+      [](Model& model, std::vector<State*> states, const Ids& added_ids, const Points& positions, const IdRows& sources,
+         const Points& weights, const Ids& removed_vertices, const Ids& removed_tets, const Ids& added_tet_ids,
+         const IdRows& added_tets, const std::string& transfer, int relax_sweeps, int ring_sweeps) {
+        const std::size_t nv = added_ids.shape(0), nt = added_tet_ids.shape(0);
+        if (positions.shape(0) != nv || positions.shape(1) != 3 || sources.shape(0) != nv || sources.shape(1) != 4 ||
+            weights.shape(0) != nv || weights.shape(1) != 4 || added_tets.shape(0) != nt || added_tets.shape(1) != 4)
+          throw std::invalid_argument("apply_change: the added vertices' and tets' arrays disagree in shape");
+        MeshChange c;
+        for (std::size_t i = 0; i < nv; ++i) {
+          AddedVertex v;
+          v.id = added_ids(i);
+          v.rest_position = Eigen::Vector3d(positions(i, 0), positions(i, 1), positions(i, 2));
+          for (std::size_t a = 0; a < 4; ++a) v.sources[a] = sources(i, a), v.weights[a] = weights(i, a);
+          c.added_vertices.push_back(v);
+        }
+        c.removed_vertices.assign(removed_vertices.data(), removed_vertices.data() + removed_vertices.shape(0));
+        c.removed_tets.assign(removed_tets.data(), removed_tets.data() + removed_tets.shape(0));
+        for (std::size_t j = 0; j < nt; ++j) {
+          AddedTet t;
+          t.id = added_tet_ids(j);
+          for (std::size_t a = 0; a < 4; ++a) t.vertices[a] = added_tets(j, a);
+          c.added_tets.push_back(t);
+        }
+        TransferOptions o;
+        o.transfer = transfer_from_name(transfer);
+        o.relax_sweeps = relax_sweeps;
+        o.ring_sweeps = ring_sweeps;
+        o.validate();
+        ChangeMaps maps;
+        {
+          nb::gil_scoped_release release;
+          maps = apply_change(model, states, c, o);
+        }
+        return maps_dict(maps);
+      },
+      "model"_a, "states"_a, "added_ids"_a, "positions"_a, "sources"_a, "weights"_a, "removed_vertices"_a,
+      "removed_tets"_a, "added_tet_ids"_a, "added_tets"_a, "transfer"_a, "relax_sweeps"_a, "ring_sweeps"_a);
   m.def(
       "relax_vertices",
       [](Model& model, std::vector<State*> states, const std::vector<std::uint64_t>& vertex_ids, nb::handle accelerations,

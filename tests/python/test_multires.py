@@ -245,6 +245,66 @@ def test_a_bad_quality_bound_or_edge_floor_is_refused_naming_it():
     model.validate()
 
 
+def test_recorded_changes_applied_to_a_twin_model_reproduce_it_exactly():
+    # vs.apply_change takes a change record as take_changes() gives it: replayed on a twin of the
+    # model (stepped alike), the arrays and (interpolated) states come out identical
+    (a, sa), (b, sb) = block(3), block(3)
+    mr = vs.Multiresolution(a, [sa], transfer="interpolate")
+    twin = vs.Multiresolution(b, [sb])  # (the same initial Delaunay change)
+    for model, state in ((a, sa), (b, sb)):
+        vs.step(model, state, vs.StepOptions(dt=1e-5), n=20)
+    mr.recording = True
+    rng = np.random.default_rng(3)
+    mr.insert(rng.uniform(0.01, 0.09, (20, 3)))
+    mr.remove(mr.non_reference_vertices()[:7])
+    changes = mr.take_changes()
+    assert len(changes) > 20
+    for change in changes:
+        maps = vs.apply_change(b, [sb], change, transfer="interpolate")
+        for what in ("vertex_slots", "tet_slots", "spring_slots"):
+            for key in ("removed", "moved", "added"):
+                assert np.array_equal(maps[what][key], change[what][key])
+    for name in ("vertex_ids", "tet_ids", "spring_ids", "rest_positions", "fixed", "masses", "stiffness", "damping",
+                 "tets", "springs"):
+        assert np.array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(b, name))), name
+    for name in ("positions", "velocities"):
+        assert np.array_equal(np.asarray(getattr(sa, name)), np.asarray(getattr(sb, name))), name
+    b.validate()
+    with pytest.raises(RuntimeError, match="changed elsewhere"):  # the twin's live mesh is behind its model
+        twin.insert([[0.05, 0.05, 0.05]])
+
+
+def test_a_bad_change_record_is_refused_naming_it_and_changes_nothing():
+    model, state = block(3)
+    vs.Multiresolution(model, [state])  # (a Delaunay mesh: its tet ids)
+    before = np.asarray(model.masses).copy(), model.topology_id
+    tets, tet_ids = np.asarray(model.tets), np.asarray(model.tet_ids)
+    tet, corners = int(tet_ids[0]), np.asarray(model.vertex_ids)[tets[0]]
+    corner = int(np.argmin(np.bincount(tets.ravel())))  # the vertex in the fewest tets, all removed
+    around = tet_ids[np.any(tets == corner, axis=1)]
+    cases = [
+        ({"removed_tets": [10**9]}, ValueError, "removed tet id 1000000000 is not in the model"),
+        ({"removed_tets": around}, ValueError, "would be in no tet"),
+        ({"removed_tets": [tet], "added_tet_ids": [tet], "added_tets": [corners]}, ValueError, "is not new"),
+        ({"added_tet_ids": [10**6], "added_tets": [corners[[1, 0, 2, 3]]], "removed_tets": [tet]}, ValueError,
+         "rest volume"),
+        ({"added_vertices": [10**6], "added_rest_positions": [[0.05, 0.05, 0.05]], "added_sources": [[0, 1, 2, 3]],
+          "added_weights": [[0.5, 0.5, 0.5, 0.5]]}, ValueError, "sum to 2"),
+        ({"added_vertices": [10**6]}, ValueError, "added_rest_positions must have a row per added vertex"),
+        ({"added_tets": [[1, 2, 3]]}, ValueError, "added_tets must have shape"),
+        ({"removed_tets": [-1]}, ValueError, "removed tet ids are >= 0"),
+        ({"removed_tet": [tet]}, ValueError, "keys no change record has: removed_tet"),
+        ([tet], TypeError, "must be a dict"),
+    ]
+    for change, error, message in cases:
+        with pytest.raises(error, match=message):
+            vs.apply_change(model, [state], change)
+    with pytest.raises(ValueError, match="transfer must be one of"):
+        vs.apply_change(model, [state], {}, transfer="nearest")
+    assert np.array_equal(np.asarray(model.masses), before[0]) and model.topology_id == before[1]
+    model.validate()
+
+
 def test_change_record_names_what_changed_with_slot_maps():
     model, state = block()
     mr = vs.Multiresolution(model, [state])
