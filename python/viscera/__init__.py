@@ -96,7 +96,7 @@ __all__ = [
     "radius_edge_ratio", "tet_quality", "dihedral_angles_deg", "circumcentre",
     # instruments and the split step of a tissue and a tool
     "ContactOptions", "Interaction", "Obb", "distance", "Pose", "Tool", "Trajectory", "Twist", "intersection_points",
-    "make_grasper", "make_probe", "overlaps", "tool_distance", "ToolRefinement", "run_contact_loop",
+    "make_grasper", "make_probe", "overlaps", "tool_distance", "ToolRefinement", "run_contact_loop", "SurfaceTree",
     "default_scales",
 ]
 
@@ -331,6 +331,7 @@ def make_model(mesh: TetMesh, options: ModelOptions | None = None, *, fixed=None
 
 from .multires import NO_ID, Multiresolution, apply_change  # noqa: E402  (uses the names above)
 from .interaction import Interaction, ToolRefinement, run_contact_loop  # noqa: E402
+from .surface_tree import SurfaceTree  # noqa: E402
 
 # submodules imported on first use (``vs.io.read_mesh`` after ``import viscera as vs``), as scipy's are:
 # viscera.io imports meshio, the study and the scenario matplotlib, which the core does not need

@@ -5,10 +5,14 @@
 
 #include "bind_collide.hpp"
 
+#include <mutex>
+#include <shared_mutex>
 #include <string>
 #include <vector>
 
 #include <nanobind/eigen/dense.h>
+#include <nanobind/ndarray.h>
+#include <nanobind/stl/optional.h>
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/vector.h>
 
@@ -20,6 +24,7 @@
 #include "viscera/collide.hpp"
 #include "viscera/contact.hpp"
 #include "viscera/interaction.hpp"
+#include "viscera/surface_tree.hpp"
 #include "viscera/tool.hpp"
 
 namespace nb = nanobind;
@@ -63,6 +68,38 @@ nb::dict contact_dict(const ContactResult& c) {
   d["max_depth"] = c.max_depth;
   return d;
 }
+
+// A SurfaceTree for Python: the tree is not synchronised, so one call at a time (the GIL is released
+// in each, for the model's and the state's locks)
+struct PySurfaceTree {
+  SurfaceTree tree;
+  mutable std::mutex mutex;
+};
+
+using IdArray = nb::ndarray<const std::uint64_t, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
+using IdRowArray = nb::ndarray<const std::uint64_t, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
+using SlotArray = nb::ndarray<const int, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
+
+std::vector<BoundaryFace> faces_of(const IdArray& ids, const IdRowArray& faces) {
+  if (faces.shape(1) != 3 || ids.shape(0) != faces.shape(0))
+    throw std::invalid_argument("SurfaceTree: faces must have shape (F, 3) and face_ids (F,)");
+  std::vector<BoundaryFace> out(ids.shape(0));
+  for (std::size_t f = 0; f < out.size(); ++f) out[f] = {ids(f), {faces(f, 0), faces(f, 1), faces(f, 2)}};
+  return out;
+}
+
+// the vertex slot maps of a change record ((before, after) rows for moved)
+SlotChanges vertex_slots_of(const SlotArray& removed, const SlotArray& moved, const SlotArray& added) {
+  if (removed.shape(1) != 1 || moved.shape(1) != 2 || added.shape(1) != 1)
+    throw std::invalid_argument("SurfaceTree.update: bad vertex slot maps");
+  SlotChanges s;
+  for (std::size_t i = 0; i < removed.shape(0); ++i) s.removed.push_back(removed(i, 0));
+  for (std::size_t i = 0; i < moved.shape(0); ++i) s.moved.emplace_back(moved(i, 0), moved(i, 1));
+  for (std::size_t i = 0; i < added.shape(0); ++i) s.added.push_back(added(i, 0));
+  return s;
+}
+
+nb::object face_list(std::vector<int>&& faces) { return python::adopt(std::move(faces)); }
 
 }  // namespace
 
@@ -200,6 +237,119 @@ void bind_collide(nb::module_& m) {
         "Distance [m] from a point to the closed box (0 inside).");
   m.def("tool_distance", [](const Tool& tool, nb::handle p) { return distance(tool, v3(p, "point")); }, "tool"_a, "point"_a,
         "Distance [m] from a point to the nearest of the tool's boxes (0 inside one).");
+
+  nb::class_<PySurfaceTree>(m, "_SurfaceTree")
+      .def(
+          "__init__",
+          [](PySurfaceTree* self, const Model& model, const State& state, std::optional<IdArray> ids,
+             std::optional<IdRowArray> faces) {
+            const std::optional<std::vector<BoundaryFace>> given =
+                faces ? std::optional(faces_of(*ids, *faces)) : std::nullopt;
+            nb::gil_scoped_release release;
+            std::shared_lock model_guard(model.lock);
+            std::lock_guard state_guard(state.lock);
+            SurfaceTree tree = given ? SurfaceTree(model, state, *given) : SurfaceTree(model, state);
+            new (self) PySurfaceTree();
+            self->tree = std::move(tree);
+          },
+          "model"_a, "state"_a, "face_ids"_a.none(), "faces"_a.none())
+      .def(
+          "refit",
+          [](PySurfaceTree& t, const State& state) {
+            nb::gil_scoped_release release;
+            std::lock_guard guard(t.mutex);
+            std::lock_guard state_guard(state.lock);
+            t.tree.refit(state);
+          },
+          "state"_a)
+      .def(
+          "update",
+          [](PySurfaceTree& t, const Model& model, const State& state, const IdArray& removed_faces, const IdArray& added_ids,
+             const IdRowArray& added_faces, const SlotArray& removed, const SlotArray& moved, const SlotArray& added) {
+            MeshChange change;
+            change.removed_faces.assign(removed_faces.data(), removed_faces.data() + removed_faces.shape(0));
+            change.added_faces = faces_of(added_ids, added_faces);
+            ChangeMaps maps;
+            maps.vertices = vertex_slots_of(removed, moved, added);
+            nb::gil_scoped_release release;
+            std::lock_guard guard(t.mutex);
+            std::shared_lock model_guard(model.lock);
+            std::lock_guard state_guard(state.lock);
+            if (state.topology_id != model.topology_id)
+              throw std::invalid_argument("SurfaceTree.update: the state is not sized for the model's topology (reset it first)");
+            t.tree.update(model, change, maps, std::span<const double>(state.positions.data(), state.positions.size()));
+          },
+          "model"_a, "state"_a, "removed_faces"_a, "added_face_ids"_a, "added_faces"_a, "removed"_a, "moved"_a, "added"_a)
+      .def(
+          "query",
+          [](const PySurfaceTree& t, const Obb& box) {
+            std::vector<int> faces;
+            {
+              nb::gil_scoped_release release;
+              std::lock_guard guard(t.mutex);
+              t.tree.query(box, faces);
+            }
+            return face_list(std::move(faces));
+          },
+          "box"_a)
+      .def(
+          "query_box",
+          [](const PySurfaceTree& t, const Eigen::Vector3d& lo, const Eigen::Vector3d& hi) {
+            std::vector<int> faces;
+            {
+              nb::gil_scoped_release release;
+              std::lock_guard guard(t.mutex);
+              t.tree.query(Eigen::AlignedBox3d(lo, hi), faces);
+            }
+            return face_list(std::move(faces));
+          },
+          "lo"_a, "hi"_a)
+      .def_prop_ro("n_faces",
+                   [](const PySurfaceTree& t) {
+                     nb::gil_scoped_release release;
+                     std::lock_guard guard(t.mutex);
+                     return t.tree.n_faces();
+                   })
+      .def("faces",
+           [](const PySurfaceTree& t) {
+             std::vector<std::uint64_t> ids;
+             std::vector<int> slots;
+             {
+               nb::gil_scoped_release release;
+               std::lock_guard guard(t.mutex);
+               for (int f = 0; f < t.tree.n_faces(); ++f) {
+                 ids.push_back(t.tree.face_id(f));
+                 slots.insert(slots.end(), t.tree.face_vertices(f).begin(), t.tree.face_vertices(f).end());
+               }
+             }
+             const std::size_t n = ids.size();
+             return nb::make_tuple(python::adopt(std::move(ids), {n}), python::adopt(std::move(slots), {n, 3}));
+           })
+      .def("bounds",
+           [](const PySurfaceTree& t) {
+             Eigen::AlignedBox3d b;
+             {
+               nb::gil_scoped_release release;
+               std::lock_guard guard(t.mutex);
+               b = t.tree.bounds();
+             }
+             return nb::make_tuple(Eigen::Vector3d(b.min()), Eigen::Vector3d(b.max()));
+           })
+      .def_prop_ro("depth",
+                   [](const PySurfaceTree& t) {
+                     nb::gil_scoped_release release;
+                     std::lock_guard guard(t.mutex);
+                     return t.tree.depth();
+                   })
+      .def(
+          "validate",
+          [](const PySurfaceTree& t, const State& state) {
+            nb::gil_scoped_release release;
+            std::lock_guard guard(t.mutex);
+            std::lock_guard state_guard(state.lock);
+            t.tree.validate(std::span<const double>(state.positions.data(), state.positions.size()));
+          },
+          "state"_a);
 
   nb::class_<ContactOptions>(m, "ContactOptions", "How an Interaction resolves the contact of a tool and the tissue.")
       .def(

@@ -1,0 +1,116 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The surface tree from Python: built over a live mesh's boundary, following its change records,
+queries equal to a fresh tree's, and bad input refused."""
+
+import numpy as np
+import pytest
+
+import viscera as vs
+
+
+def live_block(n=4):
+    model = vs.make_model(vs.box(n), fixed=lambda x: x[:, 2] < 1e-9)
+    state = vs.State(model)
+    return model, state, vs.Multiresolution(model, [state])
+
+
+def rotated_to_least(rows):
+    """Each triangle (vertex ids) rotated to start at its least id: the same oriented face."""
+    rows = np.asarray(rows)
+    k = np.argmin(rows, axis=1)
+    return [tuple(int(r[(k0 + j) % 3]) for j in range(3)) for r, k0 in zip(rows, k)]
+
+
+def boxes():
+    rng = np.random.default_rng(5)
+    for _ in range(30):
+        q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        if np.linalg.det(q) < 0:
+            q[:, 0] *= -1
+        yield vs.Obb(rng.uniform(-0.01, 0.11, 3), q, rng.uniform(0.002, 0.03, 3))
+
+
+def same_as_fresh(tree, model, state, mr):
+    """The tree holds the live mesh's boundary faces (ids, oriented vertices) and answers every query as
+    a tree built anew over them does."""
+    tree.refit(state)
+    tree.validate(state)
+    face_ids, faces = mr.boundary()
+    ids, slots = tree.faces()
+    assert sorted(ids.tolist()) == sorted(face_ids.tolist())
+    vertex_ids = np.asarray(model.vertex_ids)
+    expected = dict(zip(face_ids.tolist(), rotated_to_least(faces)))
+    assert all(expected[i] == f for i, f in zip(ids.tolist(), rotated_to_least(vertex_ids[slots])))
+    fresh = vs.SurfaceTree(model, state, face_ids, faces)
+    fresh_ids = fresh.faces()[0]
+    hits = 0
+    for box in boxes():
+        found = sorted(ids[tree.query(box)].tolist())
+        assert found == sorted(fresh_ids[fresh.query(box)].tolist())
+        hits += len(found)
+    assert hits > 0
+
+
+def test_a_surface_tree_follows_a_live_mesh_from_its_change_records():
+    model, state, mr = live_block()
+    tree = vs.SurfaceTree(model, state, *mr.boundary())
+    assert tree.n_faces == len(mr.boundary()[0]) and tree.depth > 0
+    lo, hi = tree.bounds()
+    assert np.allclose(lo, 0.0) and np.allclose(hi, 0.1)
+    mr.recording = True
+    refined = mr.refine_region([0.05, 0.05, 0.1], 0.02, 0.01)
+    assert refined["split"] > 0  # (the boundary changed)
+    tree.update(model, state, mr.take_changes())  # the refinement's records at once
+    same_as_fresh(tree, model, state, mr)
+    vs.step(model, state, vs.StepOptions(dt=2e-6), n=50)
+    # the first half of the added vertices removed: later ones take their slots (moved vertex slots)
+    added = np.sort(mr.non_reference_vertices())
+    assert mr.remove(added[: len(added) // 2])["removed"] == len(added) // 2
+    changes = mr.take_changes()
+    assert sum(len(c["vertex_slots"]["moved"]) for c in changes) > 0
+    tree.update(model, state, changes)
+    same_as_fresh(tree, model, state, mr)
+    coarsened = mr.adapt(0.05, points=[[0.0, 0.0, 0.0]])  # (coarsens what is left of the refinement)
+    assert coarsened["removed"] > 0
+    tree.update(model, state, mr.take_changes())
+    same_as_fresh(tree, model, state, mr)
+
+
+def test_a_record_left_out_is_refused_and_the_tree_kept():
+    model, state, mr = live_block(3)
+    tree = vs.SurfaceTree(model, state, *mr.boundary())
+    mr.recording = True
+    mr.refine_region([0.05, 0.05, 0.1], 0.02, 0.01)
+    changes = mr.take_changes()
+    assert len(changes) > 2
+    n = tree.n_faces
+    with pytest.raises(ValueError, match="SurfaceTree::update"):
+        tree.update(model, state, changes[1:])
+    assert tree.n_faces == n
+    tree.update(model, state, changes)
+    same_as_fresh(tree, model, state, mr)
+
+
+def test_bad_surface_tree_input_is_refused_naming_it():
+    model, state, mr = live_block(2)
+    face_ids, faces = mr.boundary()
+    with pytest.raises(ValueError, match="give both face_ids and faces"):
+        vs.SurfaceTree(model, state, face_ids)
+    with pytest.raises(ValueError, match="repeat|twice"):
+        vs.SurfaceTree(model, state, np.zeros(len(face_ids), dtype=np.uint64), faces)
+    unknown = faces.copy()
+    unknown[0, 0] = 10**9
+    with pytest.raises(ValueError, match="1000000000"):
+        vs.SurfaceTree(model, state, face_ids, unknown)
+    with pytest.raises(ValueError, match="face ids are >= 0"):
+        vs.SurfaceTree(model, state, -np.ones(len(face_ids), dtype=np.int64), faces)
+    with pytest.raises(ValueError, match="shape"):
+        vs.SurfaceTree(model, state, face_ids, faces[:, :2])
+    other = vs.make_model(vs.box(3))
+    with pytest.raises(ValueError, match="not sized for the model"):
+        vs.SurfaceTree(other, state)
+    tree = vs.SurfaceTree(model, state)  # the rest mesh's boundary, ids 0..F-1
+    assert sorted(tree.faces()[0].tolist()) == list(range(tree.n_faces))
+    with pytest.raises(ValueError, match="lo and hi"):
+        tree.query_box([[0, 0, 0], [1, 1, 1]], [1, 1, 1])
+    assert len(tree.query_box([-1, -1, -1], [1, 1, 1])) == tree.n_faces
