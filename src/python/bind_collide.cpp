@@ -235,8 +235,10 @@ void bind_collide(nb::module_& m) {
       "their intersection.");
   m.def("distance", [](const Obb& box, nb::handle p) { return distance(box, v3(p, "point")); }, "box"_a, "point"_a,
         "Distance [m] from a point to the closed box (0 inside).");
+  m.def("distance", [](const Tool& tool, nb::handle p) { return distance(tool, v3(p, "point")); }, "tool"_a, "point"_a,
+        "Distance [m] from a point to the nearest of the tool's boxes (0 inside one), as C++ distance(tool, p).");
   m.def("tool_distance", [](const Tool& tool, nb::handle p) { return distance(tool, v3(p, "point")); }, "tool"_a, "point"_a,
-        "Distance [m] from a point to the nearest of the tool's boxes (0 inside one).");
+        "distance(tool, point) under its earlier name: distance [m] from a point to the nearest of the tool's boxes.");
 
   nb::class_<PySurfaceTree>(m, "_SurfaceTree")
       .def(

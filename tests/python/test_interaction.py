@@ -69,6 +69,11 @@ def test_overlap_and_intersection_points():
     assert points.shape == (4, 3)  # the four vertical edges cross the triangle
     assert np.abs(points[:, 2]).max() < 1e-12
     assert vs.distance(box, [3.0, 0, 0]) == pytest.approx(2.0)
+    tool = vs.make_probe()  # distance(tool, p), as in C++: to the nearest of its boxes
+    tool.pose = vs.Pose([0.0, 0.0, 0.0])
+    far = [0.5, 0.0, 0.0]
+    assert vs.distance(tool, far) == pytest.approx(min(vs.distance(tool.world_box(i), far) for i in range(len(tool.boxes))))
+    assert vs.tool_distance(tool, far) == vs.distance(tool, far)
 
 
 def test_pressing_a_block_pushes_the_tool_back_and_no_vertex_gets_inside():
