@@ -114,3 +114,33 @@ def test_bad_surface_tree_input_is_refused_naming_it():
     with pytest.raises(ValueError, match="lo and hi"):
         tree.query_box([[0, 0, 0], [1, 1, 1]], [1, 1, 1])
     assert len(tree.query_box([-1, -1, -1], [1, 1, 1])) == tree.n_faces
+
+
+def test_a_surface_tree_refitted_in_one_thread_while_another_steps_and_queries():
+    import threading
+
+    model, state, mr = live_block(3)
+    tree = vs.SurfaceTree(model, state, *mr.boundary())
+    stop, errors, found = threading.Event(), [], []
+    box = vs.Obb([0.05, 0.05, 0.1], np.eye(3), [0.02, 0.02, 0.01])
+
+    def refitter():
+        try:
+            while not stop.is_set():
+                tree.refit(state)  # (the state's lock: a step is not half-written)
+                found.append(len(tree.query(box)))
+        except Exception as e:  # noqa: BLE001
+            errors.append(e)
+
+    thread = threading.Thread(target=refitter)
+    thread.start()
+    try:
+        for _ in range(50):
+            vs.step(model, state, vs.StepOptions(dt=2e-6), n=5)
+            found.append(len(tree.query_box([0.03, 0.03, 0.09], [0.07, 0.07, 0.11])))
+    finally:
+        stop.set()
+        thread.join()
+    assert not errors and min(found) > 0
+    tree.refit(state)
+    tree.validate(state)
