@@ -31,6 +31,7 @@ when the budget ran out with work left).
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 
@@ -99,7 +100,43 @@ _RECORD_KEYS = ("removed_faces", "added_face_ids", "added_faces", "vertex_slots"
                 "accelerations", "ring", "ring_accelerations")
 
 
-def apply_change(model, states, change, *, transfer="relax", relax_sweeps=8, ring_sweeps=2):
+def _check_mesh_after(model, added, positions, removed_vertices, removed_tets, tet_ids, tets):
+    """Raises ValueError where the mesh after the change would not pass check_mesh (a tet given twice, a
+    face of three tets, a fold, overlapping tets): apply_change checks ids, weights and each new tet's
+    orientation, not how the new tets lie among the others. Ids the model lacks are left to apply_change,
+    which names them."""
+    from . import TetMesh, check_mesh
+
+    vertex_ids, model_tet_ids = np.asarray(model.vertex_ids), np.asarray(model.tet_ids)
+    if not (np.all(np.isin(removed_vertices, vertex_ids)) and np.all(np.isin(removed_tets, model_tet_ids))):
+        return
+    kept = ~np.isin(vertex_ids, removed_vertices)
+    ids = np.concatenate([vertex_ids[kept], added])
+    order = np.argsort(ids, kind="stable")
+    if len(ids) and np.any(ids[order][1:] == ids[order][:-1]):
+        return  # (an added id that is not new)
+
+    def index(of):
+        at = np.searchsorted(ids, of, sorter=order)
+        at = np.minimum(at, max(len(ids) - 1, 0))
+        found = len(ids) > 0 and np.all(ids[order][at] == of)
+        return order[at] if found else None
+
+    new_tets = index(tets.reshape(-1)) if tets.size else np.zeros(0, dtype=np.int64)
+    kept_tets = index(vertex_ids[np.asarray(model.tets)[~np.isin(model_tet_ids, removed_tets)]].reshape(-1))
+    if new_tets is None or kept_tets is None:
+        return
+    vertices = np.concatenate([np.asarray(model.rest_positions)[kept], positions])
+    try:
+        check_mesh(TetMesh(vertices, np.concatenate([kept_tets, new_tets]).reshape(-1, 4)))
+    except ValueError as e:
+        # (the checks apply_change makes itself, naming ids: a vertex in no tet, a tet that is not positive)
+        if re.search(r"overlap|given twice|not manifold|folded", str(e)):
+            raise ValueError(f"apply_change: the mesh after the change would not be valid: {e} (its tets: the "
+                             f"model's kept ones in slot order, then the change's; its vertices likewise)") from None
+
+
+def apply_change(model, states, change, *, transfer="relax", relax_sweeps=8, ring_sweeps=2, check=True):
     """Applies a change record to the model and carries the given states through it (C++
     ``apply_change``; what ``Multiresolution`` does for each of its operations): the tets it removes and
     adds, the vertices it adds (with the barycentric sources their state is interpolated from) and
@@ -116,7 +153,11 @@ def apply_change(model, states, change, *, transfer="relax", relax_sweeps=8, rin
     or 'interpolate'. Returns the slot maps (``vertex_slots``, ``tet_slots``, ``spring_slots``: removed,
     moved (before, after), added) and the relaxation's targets [m/s^2]. The model and the given states
     get a new topology (other states must be reset; views go stale); a Multiresolution of the model
-    refuses its next call (its live mesh no longer matches)."""
+    refuses its next call (its live mesh no longer matches). With ``check`` (the default) the rest
+    mesh after the change is checked first as ``check_mesh`` checks a mesh (no tet given twice, no
+    face of three tets, no fold, no overlapping tets: O(n log n) in the model's size); without it,
+    the change must keep the mesh conforming, as a live mesh's changes do (a change that adds a tet
+    over others is applied as given, and only ``model.validate()`` finds it)."""
     if transfer not in TRANSFERS:
         raise ValueError(f"transfer must be one of {', '.join(TRANSFERS)}, got {transfer!r}")
     if not hasattr(change, "keys"):
@@ -138,10 +179,12 @@ def apply_change(model, states, change, *, transfer="relax", relax_sweeps=8, rin
     tets = _id_rows(change.get("added_tets", ()), 4, "added_tets")
     if len(tets) != len(tet_ids):
         raise ValueError(f"added_tets must have a row per added tet id ({len(tet_ids)}), got {len(tets)}")
-    return _apply_change(model, list(states), added, positions, sources, weights,
-                         _ids(change.get("removed_vertices", ()), "removed vertex ids"),
-                         _ids(change.get("removed_tets", ()), "removed tet ids"), tet_ids, tets, transfer,
-                         int(relax_sweeps), int(ring_sweeps))
+    removed_vertices = _ids(change.get("removed_vertices", ()), "removed vertex ids")
+    removed_tets = _ids(change.get("removed_tets", ()), "removed tet ids")
+    if check:
+        _check_mesh_after(model, added, positions, removed_vertices, removed_tets, tet_ids, tets)
+    return _apply_change(model, list(states), added, positions, sources, weights, removed_vertices, removed_tets,
+                         tet_ids, tets, transfer, int(relax_sweeps), int(ring_sweeps))
 
 
 def _budget(max_operations, max_microseconds):

@@ -282,6 +282,10 @@ def test_a_bad_change_record_is_refused_naming_it_and_changes_nothing():
     tet, corners = int(tet_ids[0]), np.asarray(model.vertex_ids)[tets[0]]
     corner = int(np.argmin(np.bincount(tets.ravel())))  # the vertex in the fewest tets, all removed
     around = tet_ids[np.any(tets == corner, axis=1)]
+    # a tet on four vertices of the block that no tet joins: it lies over others (each new tet is positive)
+    x, ids = np.asarray(model.rest_positions), np.asarray(model.vertex_ids)
+    far = [int(np.argmin(np.linalg.norm(x - p, axis=1))) for p in ([0, 0, 0], [0.1, 0, 0], [0, 0.1, 0], [0, 0, 0.1])]
+    over_others = {"added_tet_ids": [10**6], "added_tets": [ids[far]]}
     cases = [
         ({"removed_tets": [10**9]}, ValueError, "removed tet id 1000000000 is not in the model"),
         ({"removed_tets": around}, ValueError, "would be in no tet"),
@@ -294,6 +298,7 @@ def test_a_bad_change_record_is_refused_naming_it_and_changes_nothing():
         ({"added_tets": [[1, 2, 3]]}, ValueError, "added_tets must have shape"),
         ({"removed_tets": [-1]}, ValueError, "removed tet ids are >= 0"),
         ({"removed_tet": [tet]}, ValueError, "keys no change record has: removed_tet"),
+        (over_others, ValueError, "the mesh after the change would not be valid: .*overlap"),
         ([tet], TypeError, "must be a dict"),
     ]
     for change, error, message in cases:
@@ -302,6 +307,48 @@ def test_a_bad_change_record_is_refused_naming_it_and_changes_nothing():
     with pytest.raises(ValueError, match="transfer must be one of"):
         vs.apply_change(model, [state], {}, transfer="nearest")
     assert np.array_equal(np.asarray(model.masses), before[0]) and model.topology_id == before[1]
+    model.validate()
+    vs.apply_change(model, [state], over_others, check=False)  # applied as given: only validate finds it
+    with pytest.raises(RuntimeError, match="overlap"):
+        model.validate()
+
+
+def test_random_change_records_are_applied_or_refused_and_never_leave_an_invalid_model():
+    # change records of random ids, positions, weights and tets (many naming no element, or tets over
+    # others): each is applied or refused with ValueError, and the model stays valid throughout
+    rng = np.random.default_rng(0)
+    model, state = block(2)
+    vs.Multiresolution(model, [state])
+    applied, refused = 0, 0
+
+    def pick(ids, k):  # mostly the model's ids, some not
+        pool = np.concatenate([ids, rng.integers(0, 2 * int(ids.max()) + 5, 3)])
+        return rng.choice(pool, size=k).astype(np.int64)
+
+    for _ in range(1500):
+        vertex_ids, tet_ids = np.asarray(model.vertex_ids), np.asarray(model.tet_ids)
+        change = {}
+        if rng.random() < 0.5:
+            change["removed_tets"] = pick(tet_ids, int(rng.integers(0, 4)))
+        if rng.random() < 0.3:
+            change["removed_vertices"] = pick(vertex_ids, int(rng.integers(0, 2)))
+        if rng.random() < 0.5:
+            k = int(rng.integers(0, 3))
+            w = rng.uniform(0, 1, (k, 4))
+            change.update(added_vertices=rng.integers(0, 10**4, k), added_rest_positions=rng.uniform(-0.05, 0.15, (k, 3)),
+                          added_sources=pick(vertex_ids, 4 * k).reshape(k, 4),
+                          added_weights=w / w.sum(axis=1, keepdims=True) if rng.random() < 0.8 else w)
+        if rng.random() < 0.6:
+            k = int(rng.integers(0, 4))
+            corners = np.concatenate([vertex_ids, change.get("added_vertices", np.zeros(0, np.int64))])
+            change.update(added_tet_ids=rng.integers(0, 10**4, k), added_tets=pick(corners, 4 * k).reshape(k, 4))
+        try:
+            vs.apply_change(model, [state], change, transfer="relax" if rng.random() < 0.5 else "interpolate")
+            applied += 1
+        except ValueError as e:
+            assert str(e).startswith("apply_change: ")
+            refused += 1
+    assert applied > 100 and refused > 100
     model.validate()
 
 
