@@ -314,8 +314,9 @@ def test_a_bad_change_record_is_refused_naming_it_and_changes_nothing():
 
 
 def test_random_change_records_are_applied_or_refused_and_never_leave_an_invalid_model():
-    # change records of random ids, positions, weights and tets (many naming no element, or tets over
-    # others): each is applied or refused with ValueError, and the model stays valid throughout
+    # change records of random ids, positions, weights and tets (some naming no element, most of the
+    # new tets lying over others): each is applied or refused with ValueError, and the model is valid
+    # after each (without the check of the mesh after the change, an overlap is applied within 15)
     rng = np.random.default_rng(0)
     model, state = block(2)
     vs.Multiresolution(model, [state])
@@ -325,31 +326,32 @@ def test_random_change_records_are_applied_or_refused_and_never_leave_an_invalid
         pool = np.concatenate([ids, rng.integers(0, 2 * int(ids.max()) + 5, 3)])
         return rng.choice(pool, size=k).astype(np.int64)
 
-    for _ in range(1500):
+    for _ in range(600):
         vertex_ids, tet_ids = np.asarray(model.vertex_ids), np.asarray(model.tet_ids)
         change = {}
         if rng.random() < 0.5:
             change["removed_tets"] = pick(tet_ids, int(rng.integers(0, 4)))
-        if rng.random() < 0.3:
-            change["removed_vertices"] = pick(vertex_ids, int(rng.integers(0, 2)))
-        if rng.random() < 0.5:
-            k = int(rng.integers(0, 3))
+        if rng.random() < 0.1:
+            change["removed_vertices"] = pick(vertex_ids, 1)
+        if rng.random() < 0.2:
+            k = int(rng.integers(1, 3))
             w = rng.uniform(0, 1, (k, 4))
             change.update(added_vertices=rng.integers(0, 10**4, k), added_rest_positions=rng.uniform(-0.05, 0.15, (k, 3)),
                           added_sources=pick(vertex_ids, 4 * k).reshape(k, 4),
                           added_weights=w / w.sum(axis=1, keepdims=True) if rng.random() < 0.8 else w)
-        if rng.random() < 0.6:
-            k = int(rng.integers(0, 4))
+        if rng.random() < 0.7:
+            k = int(rng.integers(1, 4))
             corners = np.concatenate([vertex_ids, change.get("added_vertices", np.zeros(0, np.int64))])
             change.update(added_tet_ids=rng.integers(0, 10**4, k), added_tets=pick(corners, 4 * k).reshape(k, 4))
         try:
             vs.apply_change(model, [state], change, transfer="relax" if rng.random() < 0.5 else "interpolate")
-            applied += 1
         except ValueError as e:
             assert str(e).startswith("apply_change: ")
             refused += 1
-    assert applied > 100 and refused > 100
-    model.validate()
+            continue
+        applied += 1
+        model.validate()
+    assert applied > 50 and refused > 100
 
 
 def test_change_record_names_what_changed_with_slot_maps():
