@@ -152,7 +152,10 @@ struct ChangeMaps {
 // given states get a new topology_id; other states of the model are refused by every call until
 // reset() sizes them anew. Checks the whole change first (ids exist or are new, weights, orientation
 // and volume of the new tets, every remaining vertex still in a tet, no external force on a removed
-// vertex, states sized for the model): on an error, std::invalid_argument and nothing changes. Takes
+// vertex, states sized for the model): on an error, std::invalid_argument and nothing changes. It does
+// not check how the new tets lie among the others (O(n)): a change must keep the mesh conforming, as a
+// LiveMesh's changes do, and a change of one's own that adds a tet over others is applied as given
+// (check_mesh(rest_mesh(model)) or validate(model) finds it; Python's apply_change checks it first). Takes
 // the model's lock and each state's lock exclusively for the change itself, after computing the new
 // tets' rest data (volumes, the rule's springs or fibres, stable-step weights) under the model's lock
 // shared, so that steps go on meanwhile, and the relaxation's targets with the states' locks held too.
