@@ -175,15 +175,19 @@ class ToolRefinement:
     ``h_min``, ``h_max``: the sizing field's edge lengths [m] at the contact and its cap; ``slope``
     and ``merge_fraction`` are dimensionless; ``hysteresis`` (dimensionless): a tet is refined when
     its longest edge exceeds ``(1 + hysteresis) h``, a vertex removed when its longest edge is below
-    ``h / (1 + hysteresis)`` (:meth:`Multiresolution.adapt`).
+    ``h / (1 + hysteresis)`` (:meth:`Multiresolution.adapt`); ``min_edge_fraction`` (dimensionless,
+    in [0, 1]), ``refine`` and ``coarsen``: those of the sizing field's passes, as in
+    :meth:`Multiresolution.adapt` (C++ ``ToolRefinementOptions::adapt``).
     """
 
     def __init__(self, multires, h_min, *, h_max=math.inf, slope=0.5, merge_fraction=0.5, max_points=8,
-                 release_distance=0.0, adapt_interval=16, hysteresis=0.5, contact_radius=0.0, ring_sweeps=0):
+                 release_distance=0.0, adapt_interval=16, hysteresis=0.5, contact_radius=0.0, ring_sweeps=0,
+                 min_edge_fraction=0.4, refine=True, coarsen=True):
         self._multires = multires
         self._impl = _ToolRefinement(multires._impl, float(h_min), float(h_max), float(slope), float(merge_fraction),
                                      int(max_points), float(release_distance), int(adapt_interval), float(hysteresis),
-                                     float(contact_radius), int(ring_sweeps))
+                                     float(contact_radius), int(ring_sweeps), float(min_edge_fraction), bool(refine),
+                                     bool(coarsen))
 
     def update(self, interaction, *, max_operations=None, max_microseconds=None):
         """One pass at the interaction's contact, within the budget (``max_operations``,

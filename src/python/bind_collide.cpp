@@ -461,17 +461,20 @@ void bind_collide(nb::module_& m) {
           "__init__",
           [](ToolRefinement* self, PyMultires& multires, double h_min, double h_max, double slope, double merge_fraction,
              int max_points, double release_distance, int adapt_interval, double hysteresis, double contact_radius,
-             int ring_sweeps) {
+             int ring_sweeps, double min_edge_fraction, bool refine, bool coarsen) {
             ToolRefinementOptions o;
             o.ring_sweeps = ring_sweeps;
             o.contact_radius = contact_radius;
             o.h_min = h_min, o.h_max = h_max, o.slope = slope, o.merge_fraction = merge_fraction;
             o.max_points = max_points, o.release_distance = release_distance, o.adapt_interval = adapt_interval;
             o.adapt.hysteresis = hysteresis;
+            o.adapt.min_edge_fraction = min_edge_fraction;
+            o.adapt.refine = refine, o.adapt.coarsen = coarsen;
             new (self) ToolRefinement(multires.multires, o);
           },
           "multires"_a, "h_min"_a, "h_max"_a, "slope"_a, "merge_fraction"_a, "max_points"_a, "release_distance"_a,
-          "adapt_interval"_a, "hysteresis"_a, "contact_radius"_a, "ring_sweeps"_a, nb::keep_alive<1, 2>())
+          "adapt_interval"_a, "hysteresis"_a, "contact_radius"_a, "ring_sweeps"_a, "min_edge_fraction"_a, "refine"_a,
+          "coarsen"_a, nb::keep_alive<1, 2>())
       .def(
           "update",
           [](ToolRefinement& self, const Interaction& interaction, long max_operations, double max_us) {

@@ -162,6 +162,31 @@ def test_tool_refinement_and_the_contact_loop_from_python():
         vs.run_contact_loop(interaction, path, 0.2, max_operations=-3)
 
 
+def test_a_tool_refinement_without_coarsening_keeps_what_it_refined():
+    # the sizing field's passes (C++ ToolRefinementOptions::adapt) from Python: coarsen=False leaves the
+    # contact's refinement behind the tool; the release of its points goes on
+    def run(**adapt):
+        model, state = block(3)
+        mr = vs.Multiresolution(model, [state])
+        interaction = vs.Interaction(model, state, vs.make_probe(), multires=mr)
+        refinement = vs.ToolRefinement(mr, 0.008, adapt_interval=4, **adapt)
+        top = [0.0612, 0.0587]
+        path = vs.Trajectory([0.0, 0.03, 0.05, 0.06], [vs.Pose(top + [0.101]), vs.Pose(top + [0.094]),
+                                                       vs.Pose(top + [0.094]), vs.Pose(top + [0.14])])
+        record = vs.run_contact_loop(interaction, path, 0.1, refinement=refinement, max_operations=40)
+        mr.validate()
+        return model.n_vertices, record["vertices"].max()
+    start = block(3)[0].n_vertices
+    end, most = run()
+    kept_end, kept_most = run(coarsen=False)
+    assert end == start and most > start and kept_end > start
+    model, state = block(2)
+    mr = vs.Multiresolution(model, [state])
+    for fraction in (float("nan"), -1.0, 2.0):
+        with pytest.raises(ValueError, match="min_edge_fraction must be in"):
+            vs.ToolRefinement(mr, 0.05, min_edge_fraction=fraction)
+
+
 def test_the_tool_property_is_a_copy():
     # it was a reference into the interaction: written there, it skipped every check and raced the
     # contact (a segfault with a thread changing its boxes beside one colliding)
