@@ -245,6 +245,8 @@ void bind_collide(nb::module_& m) {
           "__init__",
           [](PySurfaceTree* self, const Model& model, const State& state, std::optional<IdArray> ids,
              std::optional<IdRowArray> faces) {
+            if (ids.has_value() != faces.has_value())
+              throw std::invalid_argument("SurfaceTree: give both face_ids and faces, or neither (the rest mesh's boundary)");
             const std::optional<std::vector<BoundaryFace>> given =
                 faces ? std::optional(faces_of(*ids, *faces)) : std::nullopt;
             nb::gil_scoped_release release;

@@ -96,6 +96,8 @@ def test_bad_surface_tree_input_is_refused_naming_it():
     face_ids, faces = mr.boundary()
     with pytest.raises(ValueError, match="give both face_ids and faces"):
         vs.SurfaceTree(model, state, face_ids)
+    with pytest.raises(ValueError, match="give both face_ids and faces"):  # (the binding: faces without ids read none)
+        vs._viscera._SurfaceTree(model, state, None, faces)
     with pytest.raises(ValueError, match="repeat|twice"):
         vs.SurfaceTree(model, state, np.zeros(len(face_ids), dtype=np.uint64), faces)
     unknown = faces.copy()
