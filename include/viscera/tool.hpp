@@ -57,6 +57,8 @@ struct Tool {
 // extent <= 0, axes that are not orthonormal and right-handed (to 1e-9), a non-unit orientation, or
 // box_names neither empty nor one per box.
 void validate(const Tool& tool);
+// The same of one box ("the box has ...").
+void validate(const Obb& box);
 
 // A probe along the tool frame's -z axis: a square shaft of the given length and width [m] ending in
 // a shorter, square tip, both centred on the axis; the tip's far end is at the tool frame's origin

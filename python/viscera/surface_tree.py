@@ -103,6 +103,10 @@ class SurfaceTree:
         for records that do not fit the tree and the model (one left out, say)."""
         if hasattr(changes, "keys"):
             changes = [changes]
+        for change in changes:
+            lacking = [k for k in ("removed_faces", "added_face_ids", "added_faces", "vertex_slots") if k not in change]
+            if lacking:
+                raise ValueError(f"a change record lacks {', '.join(lacking)} (give the records of Multiresolution.take_changes())")
         removed_faces, added_ids, added_faces, removed, moved, added = _net_change(changes)
         self._impl.update(model, state, _ids(removed_faces, "removed face ids"), _ids(added_ids, "added face ids"),
                           _id_rows(added_faces, 3, "added_faces"), _slot_rows(removed, 1, "removed vertex slots"),
@@ -110,7 +114,8 @@ class SurfaceTree:
 
     def query(self, box):
         """Indices of the faces whose triangle overlaps the oriented box (``Obb``) exactly, at the
-        positions of the last refit, build or update; each once."""
+        positions of the last refit, build or update; each once. ValueError for a box that
+        ``Obb.validate`` refuses."""
         return self._impl.query(box)
 
     def query_box(self, lo, hi):

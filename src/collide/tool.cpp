@@ -37,21 +37,30 @@ Obb transformed(const Obb& box, const Pose& pose) {
   return Obb{pose.apply(box.centre), rotation * box.axes, box.half_extents};
 }
 
+namespace {
+
+// what is wrong with the box, as a predicate ("has ..."), or nothing
+const char* box_fault(const Obb& box) {
+  if (!finite(box.centre) || !box.axes.allFinite() || !finite(box.half_extents)) return "has a value that is not finite";
+  if (!(box.half_extents.array() > 0).all()) return "has a half extent <= 0";
+  const double orthonormal = (box.axes.transpose() * box.axes - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff();
+  if (!(orthonormal <= 1e-9) || !(box.axes.determinant() > 0)) return "has axes that are not orthonormal and right-handed";
+  return nullptr;
+}
+
+}  // namespace
+
+void validate(const Obb& box) {
+  if (const char* fault = box_fault(box)) throw std::invalid_argument(std::string("the box ") + fault);
+}
+
 void validate(const Tool& tool) {
   if (tool.boxes.empty()) throw std::invalid_argument("the tool has no box");
   if (!tool.box_names.empty() && tool.box_names.size() != tool.boxes.size())
     throw std::invalid_argument("the tool has " + std::to_string(tool.boxes.size()) + " boxes but " +
                                 std::to_string(tool.box_names.size()) + " box names");
-  for (int i = 0; i < static_cast<int>(tool.boxes.size()); ++i) {
-    const Obb& box = tool.boxes[i];
-    if (!finite(box.centre) || !box.axes.allFinite() || !finite(box.half_extents))
-      throw std::invalid_argument(box_label(tool, i) + " of the tool has a value that is not finite");
-    if (!(box.half_extents.array() > 0).all())
-      throw std::invalid_argument(box_label(tool, i) + " of the tool has a half extent <= 0");
-    const double orthonormal = (box.axes.transpose() * box.axes - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff();
-    if (!(orthonormal <= 1e-9) || !(box.axes.determinant() > 0))
-      throw std::invalid_argument(box_label(tool, i) + " of the tool has axes that are not orthonormal and right-handed");
-  }
+  for (int i = 0; i < static_cast<int>(tool.boxes.size()); ++i)
+    if (const char* fault = box_fault(tool.boxes[i])) throw std::invalid_argument(box_label(tool, i) + " of the tool " + fault);
   if (!finite(tool.pose.position) || !tool.pose.orientation.coeffs().allFinite())
     throw std::invalid_argument("the tool's pose is not finite");
   if (!(std::abs(tool.pose.orientation.norm() - 1.0) <= 1e-9))

@@ -127,6 +127,9 @@ void bind_collide(nb::module_& m) {
             return box.corner(k);
           },
           "k"_a, "Corner k (0..7; bit a set: + half extent along axis a) [m]; IndexError for another k.")
+      .def("validate", [](const Obb& b) { validate(b); },
+           "Raises ValueError naming what is wrong with the box (a value not finite, a half extent <= 0, axes not "
+           "orthonormal and right-handed).")
       .def("__repr__", [](const Obb& b) {
         return "Obb(centre=" + python::text_of(nb::cast(b.centre)) + ", half_extents=" + python::text_of(nb::cast(b.half_extents)) + ")";
       });
@@ -287,6 +290,7 @@ void bind_collide(nb::module_& m) {
       .def(
           "query",
           [](const PySurfaceTree& t, const Obb& box) {
+            validate(box);  // (a NaN box found nothing, in silence)
             std::vector<int> faces;
             {
               nb::gil_scoped_release release;

@@ -84,6 +84,19 @@ TEST(Tool, AnInvalidToolIsRefusedWithItsProblem) {
   EXPECT_NE(message(turned).find("unit quaternion"), std::string::npos);
   EXPECT_THROW(make_probe(-1), std::invalid_argument);
   EXPECT_THROW(make_grasper(0.1, 0.01, 0.02, 0.003, std::nan("")), std::invalid_argument);
+  // one box alone: the same checks, named as the box's
+  const auto box_message = [](const Obb& box) {
+    try {
+      validate(box);
+    } catch (const std::invalid_argument& e) {
+      return std::string(e.what());
+    }
+    return std::string("accepted");
+  };
+  EXPECT_EQ(box_message(make_probe().boxes[0]), "accepted");
+  EXPECT_EQ(box_message(flat.boxes[1]), "the box has a half extent <= 0");
+  EXPECT_EQ(box_message(nan.boxes[0]), "the box has a value that is not finite");
+  EXPECT_EQ(box_message(mirrored.boxes[0]), "the box has axes that are not orthonormal and right-handed");
 }
 
 TEST(Trajectory, InterpolatesPositionsLinearlyAndOrientationsBySlerp) {

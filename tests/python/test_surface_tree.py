@@ -113,6 +113,13 @@ def test_bad_surface_tree_input_is_refused_naming_it():
         vs.SurfaceTree(other, state)
     tree = vs.SurfaceTree(model, state)  # the rest mesh's boundary, ids 0..F-1
     assert sorted(tree.faces()[0].tolist()) == list(range(tree.n_faces))
+    for bad, fault in ((vs.Obb([np.nan, 0, 0], np.eye(3), [1, 1, 1]), "not finite"),
+                       (vs.Obb([0, 0, 0], np.eye(3), [1, -1, 1]), "half extent <= 0"),
+                       (vs.Obb([0, 0, 0], 2 * np.eye(3), [1, 1, 1]), "orthonormal")):
+        with pytest.raises(ValueError, match=f"the box has .*{fault}"):  # (a NaN box found nothing, in silence)
+            tree.query(bad)
+    with pytest.raises(ValueError, match="lacks removed_faces"):
+        tree.update(model, state, [{}])
     with pytest.raises(ValueError, match="lo and hi"):
         tree.query_box([[0, 0, 0], [1, 1, 1]], [1, 1, 1])
     assert len(tree.query_box([-1, -1, -1], [1, 1, 1])) == tree.n_faces
