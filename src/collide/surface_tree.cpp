@@ -350,6 +350,28 @@ void SurfaceTree::update(const Model& model, const MeshChange& change, const Cha
   for (const auto& [before, after] : maps.vertices.moved)
     if (before < 0 || before >= static_cast<int>(vertex_faces_.size()) || after < 0 || after >= nv)
       throw std::invalid_argument("SurfaceTree::update: a moved vertex slot is out of range");
+  // a slot whose kept faces stay must be kept by the maps: within the model's vertices unless it moves
+  // (its faces otherwise named a slot past the positions, which a refit then read), and not taken by a
+  // vertex moved onto it unless it was removed or moved itself (its faces' list was overwritten)
+  std::vector<int> vacated(maps.vertices.removed.begin(), maps.vertices.removed.end());
+  for (const auto& [before, after] : maps.vertices.moved) vacated.push_back(before);
+  std::sort(vacated.begin(), vacated.end());
+  const auto keeps_faces = [&](int slot) {
+    return slot < static_cast<int>(vertex_faces_.size()) &&
+           std::any_of(vertex_faces_[slot].begin(), vertex_faces_[slot].end(), [&](int f) { return !is_removed(f); });
+  };
+  for (int slot = nv; slot < static_cast<int>(vertex_faces_.size()); ++slot)
+    if (!std::binary_search(vacated.begin(), vacated.end(), slot) && keeps_faces(slot))
+      throw std::invalid_argument("SurfaceTree::update: vertex slot " + std::to_string(slot) + " keeps its faces, but the model has " +
+                                  std::to_string(nv) + " vertices and the maps move it nowhere");
+  for (const auto& [before, after] : maps.vertices.moved)
+    if (!std::binary_search(vacated.begin(), vacated.end(), after) && keeps_faces(after))
+      throw std::invalid_argument("SurfaceTree::update: vertex slot " + std::to_string(before) + " moves onto slot " +
+                                  std::to_string(after) + ", whose vertex keeps its faces");
+  for (const int slot : maps.vertices.added)
+    if (slot < 0 || slot >= nv || (!std::binary_search(vacated.begin(), vacated.end(), slot) && keeps_faces(slot)))
+      throw std::invalid_argument("SurfaceTree::update: added vertex slot " + std::to_string(slot) +
+                                  " is out of range or held by a vertex that keeps its faces");
   std::vector<std::array<int, 3>> added(change.added_faces.size());
   IdMap<int> added_ids;
   for (std::size_t a = 0; a < added.size(); ++a) {
@@ -391,8 +413,7 @@ void SurfaceTree::update(const Model& model, const MeshChange& change, const Cha
     for (std::size_t m = 0; m < lists.size(); ++m) vertex_faces_[maps.vertices.moved[m].second] = std::move(lists[m]);
     for (const Rename& r : renames) face_slots_[r.face][r.corner] = r.slot;
   }
-  for (const int s : maps.vertices.added)
-    if (s >= 0 && s < nv) vertex_faces_[s].clear();
+  for (const int s : maps.vertices.added) vertex_faces_[s].clear();
 
   // the added faces, each a new leaf
   for (std::size_t a = 0; a < added.size(); ++a) {

@@ -89,6 +89,22 @@ def test_a_record_left_out_is_refused_and_the_tree_kept():
     assert tree.n_faces == n
     tree.update(model, state, changes)
     same_as_fresh(tree, model, state, mr)
+    # a record whose slot maps leave a kept face on a slot past the model's vertices (its move left
+    # out), or put a vertex onto one that keeps its faces: refused (a refit read past the positions)
+    mr.insert([[0.051, 0.047, 0.052]])  # an interior vertex, then one on the top face (with faces)
+    mr.insert([[0.052, 0.049, 0.1]])
+    tree.update(model, state, mr.take_changes())
+    first = int(np.sort(mr.non_reference_vertices())[0])
+    mr.remove([first])  # the last vertex, on the top face, takes its slot
+    (change,) = mr.take_changes()
+    ((before, after),) = change["vertex_slots"]["moved"]
+    none = np.zeros((0, 2), dtype=np.int32)
+    for slots, message in (({"removed": [after], "moved": none, "added": []}, f"vertex slot {before} keeps its faces"),
+                           ({"removed": [after], "moved": [[before, 0]], "added": []}, f"slot {before} moves onto slot 0")):
+        with pytest.raises(ValueError, match=message):
+            tree.update(model, state, dict(change, vertex_slots=slots))
+    tree.update(model, state, change)
+    same_as_fresh(tree, model, state, mr)
 
 
 def test_bad_surface_tree_input_is_refused_naming_it():
