@@ -95,6 +95,9 @@ struct AdaptOptions {
   bool coarsen = true;
   // No insertion makes an edge shorter than this fraction of h at the tet it refines.
   double min_edge_fraction = 0.4;
+  // Throws std::invalid_argument naming a value out of range (hysteresis in [0, 10], min_edge_fraction
+  // in [0, 1]); adapt() and ToolRefinement check with it.
+  void validate() const;
 };
 
 struct QualityOptions {
@@ -107,6 +110,9 @@ struct QualityOptions {
   // No insertion makes an edge shorter than this fraction of the longest edge of the tet it refines
   // (its circumcentre is at least half that from every vertex).
   double min_edge_fraction = 0.4;
+  // Throws std::invalid_argument naming a value out of range (radius_edge_bound finite and >= 1 unless
+  // bound_at is given, min_edge_fraction in [0, 1]); refine_quality() checks with it.
+  void validate() const;
 };
 
 class Multiresolution {

@@ -86,11 +86,15 @@ def _ids(ids, what="vertex ids"):
 
 
 def _id_rows(rows, width, what):
-    """(n, width) uint64 ids from an (n, width) array or nested lists, or an empty one."""
-    flat = _ids([i for row in rows for i in row] if isinstance(rows, (list, tuple)) else np.asarray(rows).reshape(-1), what)
-    if flat.size % width or (not isinstance(rows, (list, tuple)) and np.asarray(rows).size and np.asarray(rows).shape[-1] != width):
+    """(n, width) uint64 ids from an (n, width) or (width,) array, rows of a list, or an empty one."""
+    if isinstance(rows, (list, tuple)):  # (rows of Python ints: numpy would make uint64 ids floats)
+        if any(np.ndim(row) != 1 or len(row) != width for row in rows):
+            raise ValueError(f"{what} must have shape (n, {width})")
+        return _ids([i for row in rows for i in row], what).reshape(-1, width)
+    array = np.asarray(rows)
+    if array.size and array.shape != (width,) and (array.ndim != 2 or array.shape[1] != width):
         raise ValueError(f"{what} must have shape (n, {width})")
-    return flat.reshape(-1, width)
+    return _ids(array.reshape(-1), what).reshape(-1, width)
 
 
 # the keys of a change record that apply_change reads, and those of a recorded change it does not need
@@ -111,24 +115,19 @@ def _check_mesh_after(model, added, positions, removed_vertices, removed_tets, t
     if not (np.all(np.isin(removed_vertices, vertex_ids)) and np.all(np.isin(removed_tets, model_tet_ids))):
         return
     kept = ~np.isin(vertex_ids, removed_vertices)
-    ids = np.concatenate([vertex_ids[kept], added])
-    order = np.argsort(ids, kind="stable")
-    if len(ids) and np.any(ids[order][1:] == ids[order][:-1]):
+    ids = np.concatenate([vertex_ids[kept], added])  # the vertices after the change, in their order
+    order = np.argsort(ids)
+    ordered = ids[order]
+    if len(ids) == 0 or np.any(ordered[1:] == ordered[:-1]):
         return  # (an added id that is not new)
-
-    def index(of):
-        at = np.searchsorted(ids, of, sorter=order)
-        at = np.minimum(at, max(len(ids) - 1, 0))
-        found = len(ids) > 0 and np.all(ids[order][at] == of)
-        return order[at] if found else None
-
-    new_tets = index(tets.reshape(-1)) if tets.size else np.zeros(0, dtype=np.int64)
-    kept_tets = index(vertex_ids[np.asarray(model.tets)[~np.isin(model_tet_ids, removed_tets)]].reshape(-1))
-    if new_tets is None or kept_tets is None:
-        return
+    corners = np.concatenate([vertex_ids[np.asarray(model.tets)[~np.isin(model_tet_ids, removed_tets)]].reshape(-1),
+                              tets.reshape(-1)])
+    at = np.minimum(np.searchsorted(ordered, corners), len(ids) - 1)
+    if not np.all(ordered[at] == corners):
+        return  # (a corner neither kept nor added)
     vertices = np.concatenate([np.asarray(model.rest_positions)[kept], positions])
     try:
-        check_mesh(TetMesh(vertices, np.concatenate([kept_tets, new_tets]).reshape(-1, 4)))
+        check_mesh(TetMesh(vertices, order[at].reshape(-1, 4)))
     except ValueError as e:
         # (the checks apply_change makes itself, naming ids: a vertex in no tet, a tet that is not positive)
         if re.search(r"overlap|given twice|not manifold|folded", str(e)):

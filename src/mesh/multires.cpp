@@ -71,6 +71,18 @@ void check_min_edge_fraction(double f) {
 
 }  // namespace
 
+void AdaptOptions::validate() const {
+  if (!(std::isfinite(hysteresis) && hysteresis >= 0.0 && hysteresis <= 10.0))
+    throw std::invalid_argument("hysteresis must be in [0, 10]");
+  check_min_edge_fraction(min_edge_fraction);
+}
+
+void QualityOptions::validate() const {
+  if (!bound_at && !(std::isfinite(radius_edge_bound) && radius_edge_bound >= 1.0))
+    throw std::invalid_argument("radius_edge_bound must be finite and >= 1 (>= 2 to be sure refinement ends)");
+  check_min_edge_fraction(min_edge_fraction);
+}
+
 double SizingField::distance(const Eigen::Vector3d& x) const {
   double d = INFINITY;
   for (const Eigen::Vector3d& p : points) d = std::min(d, (x - p).norm());
@@ -438,9 +450,7 @@ OperationStats Multiresolution::refine_region(const Eigen::Vector3d& centre, dou
 }
 
 OperationStats Multiresolution::refine_quality(const QualityOptions& options, const Budget& budget) {
-  if (!options.bound_at && !(std::isfinite(options.radius_edge_bound) && options.radius_edge_bound >= 1.0))
-    throw std::invalid_argument("radius_edge_bound must be finite and >= 1 (>= 2 to be sure refinement ends)");
-  check_min_edge_fraction(options.min_edge_fraction);
+  options.validate();
   auto bound = [&](const Eigen::Vector3d& x) {
     if (!options.bound_at) return options.radius_edge_bound;
     const double b = options.bound_at(x);  // (NaN refined nothing in silence; 0 refined until the budget ran out)
@@ -495,9 +505,7 @@ OperationStats Multiresolution::adapt(const SizingField& field, const AdaptOptio
   for (const auto& b : field.balls)
     if (!b.centre.allFinite() || !(std::isfinite(b.radius) && b.radius >= 0.0))
       throw std::invalid_argument("sizing field: a ball needs a finite centre and radius >= 0");
-  if (!(std::isfinite(options.hysteresis) && options.hysteresis >= 0.0 && options.hysteresis <= 10.0))
-    throw std::invalid_argument("hysteresis must be in [0, 10]");
-  check_min_edge_fraction(options.min_edge_fraction);
+  options.validate();
   const double up = 1.0 + options.hysteresis;
   Call call(*this, budget, std::nullopt, ring_sweeps);
   if (options.refine) {

@@ -76,11 +76,10 @@ struct PySurfaceTree {
   mutable std::mutex mutex;
 };
 
-using IdArray = nb::ndarray<const std::uint64_t, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
-using IdRowArray = nb::ndarray<const std::uint64_t, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
+using python::IdRows, python::Ids;
 using SlotArray = nb::ndarray<const int, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
 
-std::vector<BoundaryFace> faces_of(const IdArray& ids, const IdRowArray& faces) {
+std::vector<BoundaryFace> faces_of(const Ids& ids, const IdRows& faces) {
   if (faces.shape(1) != 3 || ids.shape(0) != faces.shape(0))
     throw std::invalid_argument("SurfaceTree: faces must have shape (F, 3) and face_ids (F,)");
   std::vector<BoundaryFace> out(ids.shape(0));
@@ -98,8 +97,6 @@ SlotChanges vertex_slots_of(const SlotArray& removed, const SlotArray& moved, co
   for (std::size_t i = 0; i < added.shape(0); ++i) s.added.push_back(added(i, 0));
   return s;
 }
-
-nb::object face_list(std::vector<int>&& faces) { return python::adopt(std::move(faces)); }
 
 }  // namespace
 
@@ -246,8 +243,8 @@ void bind_collide(nb::module_& m) {
   nb::class_<PySurfaceTree>(m, "_SurfaceTree")
       .def(
           "__init__",
-          [](PySurfaceTree* self, const Model& model, const State& state, std::optional<IdArray> ids,
-             std::optional<IdRowArray> faces) {
+          [](PySurfaceTree* self, const Model& model, const State& state, std::optional<Ids> ids,
+             std::optional<IdRows> faces) {
             if (ids.has_value() != faces.has_value())
               throw std::invalid_argument("SurfaceTree: give both face_ids and faces, or neither (the rest mesh's boundary)");
             const std::optional<std::vector<BoundaryFace>> given =
@@ -271,8 +268,8 @@ void bind_collide(nb::module_& m) {
           "state"_a)
       .def(
           "update",
-          [](PySurfaceTree& t, const Model& model, const State& state, const IdArray& removed_faces, const IdArray& added_ids,
-             const IdRowArray& added_faces, const SlotArray& removed, const SlotArray& moved, const SlotArray& added) {
+          [](PySurfaceTree& t, const Model& model, const State& state, const Ids& removed_faces, const Ids& added_ids,
+             const IdRows& added_faces, const SlotArray& removed, const SlotArray& moved, const SlotArray& added) {
             MeshChange change;
             change.removed_faces.assign(removed_faces.data(), removed_faces.data() + removed_faces.shape(0));
             change.added_faces = faces_of(added_ids, added_faces);
@@ -297,7 +294,7 @@ void bind_collide(nb::module_& m) {
               std::lock_guard guard(t.mutex);
               t.tree.query(box, faces);
             }
-            return face_list(std::move(faces));
+            return python::adopt(std::move(faces));
           },
           "box"_a)
       .def(
@@ -309,7 +306,7 @@ void bind_collide(nb::module_& m) {
               std::lock_guard guard(t.mutex);
               t.tree.query(Eigen::AlignedBox3d(lo, hi), faces);
             }
-            return face_list(std::move(faces));
+            return python::adopt(std::move(faces));
           },
           "lo"_a, "hi"_a)
       .def_prop_ro("n_faces",

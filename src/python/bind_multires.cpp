@@ -33,9 +33,7 @@ namespace viscera {
 namespace {
 
 using python::adopt;
-using Points = nb::ndarray<const double, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
-using Ids = nb::ndarray<const std::uint64_t, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
-using IdRows = nb::ndarray<const std::uint64_t, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
+using python::IdRows, python::Ids, python::Points;
 
 std::vector<Eigen::Vector3d> points_of(const Points& p) {
   if (p.shape(1) != 3) throw std::invalid_argument("points must have shape (n, 3)");

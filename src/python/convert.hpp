@@ -4,6 +4,7 @@
 // be integers within int32 and of the right shape (never truncated or wrapped), coordinates real
 // numbers. Errors are std::invalid_argument (ValueError in Python).
 
+#include <cstdint>
 #include <cstring>
 #include <limits>
 #include <stdexcept>
@@ -19,6 +20,11 @@ namespace viscera::python {
 
 namespace nb = nanobind;
 using namespace nb::literals;
+
+// typed arrays that the Python layer made contiguous and checked (ids: never negative, never wrapped)
+using Points = nb::ndarray<const double, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
+using Ids = nb::ndarray<const std::uint64_t, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
+using IdRows = nb::ndarray<const std::uint64_t, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
 
 // (not cached in a static: its destructor would run after the interpreter is gone)
 inline nb::module_ numpy() { return nb::module_::import_("numpy"); }

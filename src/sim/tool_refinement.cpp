@@ -8,6 +8,7 @@
 #include <mutex>
 #include <shared_mutex>
 #include <stdexcept>
+#include <string>
 
 #include "viscera/collide.hpp"
 
@@ -45,11 +46,12 @@ ToolRefinement::ToolRefinement(Multiresolution& multires, const ToolRefinementOp
   if (!(std::isfinite(o.release_distance) && o.release_distance >= 0))
     throw std::invalid_argument("tool refinement: release_distance must be finite and >= 0 [m]");
   if (o.adapt_interval < 0) throw std::invalid_argument("tool refinement: adapt_interval must be >= 0");
-  // (checked by the first update's sizing-field pass, after points were inserted)
-  if (!(std::isfinite(o.adapt.hysteresis) && o.adapt.hysteresis >= 0.0 && o.adapt.hysteresis <= 10.0))
-    throw std::invalid_argument("tool refinement: adapt.hysteresis must be in [0, 10]");
-  if (!(std::isfinite(o.adapt.min_edge_fraction) && o.adapt.min_edge_fraction >= 0.0 && o.adapt.min_edge_fraction <= 1.0))
-    throw std::invalid_argument("tool refinement: adapt.min_edge_fraction must be in [0, 1]");
+  // (adapt() checks them too, but only at the first update's sizing-field pass, after points were inserted)
+  try {
+    o.adapt.validate();
+  } catch (const std::invalid_argument& e) {
+    throw std::invalid_argument(std::string("tool refinement: adapt.") + e.what());
+  }
   if (o.h_min < multires.inspect([](const LiveMesh& l) { return l.options().min_edge_length; }))
     throw std::invalid_argument("tool refinement: h_min is below the live mesh's min_edge_length, which no edge gets shorter than");
   if (o.ring_sweeps < 0 || o.ring_sweeps > 1000) throw std::invalid_argument("tool refinement: ring_sweeps must be in [0, 1000]");

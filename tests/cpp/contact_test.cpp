@@ -58,9 +58,9 @@ TEST(Tool, APoseMovesAndTurnsItsBoxes) {
 }
 
 TEST(Tool, AnInvalidToolIsRefusedWithItsProblem) {
-  const auto message = [](const Tool& tool) {
+  const auto message = [](const auto& thing) {  // a tool or one box
     try {
-      validate(tool);
+      validate(thing);
     } catch (const std::invalid_argument& e) {
       return std::string(e.what());
     }
@@ -85,18 +85,10 @@ TEST(Tool, AnInvalidToolIsRefusedWithItsProblem) {
   EXPECT_THROW(make_probe(-1), std::invalid_argument);
   EXPECT_THROW(make_grasper(0.1, 0.01, 0.02, 0.003, std::nan("")), std::invalid_argument);
   // one box alone: the same checks, named as the box's
-  const auto box_message = [](const Obb& box) {
-    try {
-      validate(box);
-    } catch (const std::invalid_argument& e) {
-      return std::string(e.what());
-    }
-    return std::string("accepted");
-  };
-  EXPECT_EQ(box_message(make_probe().boxes[0]), "accepted");
-  EXPECT_EQ(box_message(flat.boxes[1]), "the box has a half extent <= 0");
-  EXPECT_EQ(box_message(nan.boxes[0]), "the box has a value that is not finite");
-  EXPECT_EQ(box_message(mirrored.boxes[0]), "the box has axes that are not orthonormal and right-handed");
+  EXPECT_EQ(message(make_probe().boxes[0]), "accepted");
+  EXPECT_EQ(message(flat.boxes[1]), "the box has a half extent <= 0");
+  EXPECT_EQ(message(nan.boxes[0]), "the box has a value that is not finite");
+  EXPECT_EQ(message(mirrored.boxes[0]), "the box has axes that are not orthonormal and right-handed");
 }
 
 TEST(Trajectory, InterpolatesPositionsLinearlyAndOrientationsBySlerp) {

@@ -97,3 +97,30 @@ def organ_sweep(trial, surface):
             mr.insert(np.einsum("fk,fkc->fc", w, corners[f]), min_edge=0.002)
         mr.adapt(0.006, points=[p], slope=0.5)
     return mr, volume
+
+
+def live_liver():
+    """The shared liver.obj meshed at 20 mm (x 0.03), base fixed, made live with one state: (rest
+    positions of its reference vertices (#V, 3), model, state, Multiresolution), or None without the
+    shared data (the reason printed)."""
+    from pathlib import Path
+
+    from viscera.io import read_surface
+
+    path = Path(__file__).parents[2] / "../shared/data/meshes/liver.obj"
+    if not path.is_file():
+        print(f"the shared data is missing: {path.resolve()} not found")
+        return None
+    vertices, faces = read_surface(path)
+    mesh = vs.mesh_surface(vertices, faces, edge_length=0.02, scale=0.03, facet_distance=0.002)
+    x = np.asarray(mesh.vertices)
+    model = vs.make_model(mesh, fixed=lambda p: p[:, 2] < x[:, 2].min() + 0.01)
+    state = vs.State(model)
+    return x, model, state, vs.Multiresolution(model, [state])
+
+
+def refine_liver_balls(mr, x, h, balls=6, seed=0):
+    """Refines balls of radius 0.03 m around `balls` random reference vertices x to edge length h [m]."""
+    rng = np.random.default_rng(seed)
+    for _ in range(balls):
+        mr.refine_region(x[rng.integers(len(x))], 0.03, h)

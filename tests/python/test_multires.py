@@ -515,21 +515,12 @@ def test_a_python_quality_bound_in_a_refinement_thread_beside_a_python_reader():
 
 
 def test_a_liver_mesh_is_live_and_refines_at_its_curved_surface():
-    from pathlib import Path
+    from helpers import live_liver, refine_liver_balls
 
-    from viscera.io import read_surface
-
-    path = Path(__file__).parents[2] / "../shared/data/meshes/liver.obj"
-    if not path.is_file():
-        reason = f"the shared data is missing: {path.resolve()} not found"
-        print(reason)
-        pytest.skip(reason)
-    vertices, faces = read_surface(path)
-    mesh = vs.mesh_surface(vertices, faces, edge_length=0.02, scale=0.03, facet_distance=0.002)
-    x = np.asarray(mesh.vertices)
-    model = vs.make_model(mesh, fixed=lambda p: p[:, 2] < x[:, 2].min() + 0.01)
-    state = vs.State(model)
-    mr = vs.Multiresolution(model, [state])
+    liver = live_liver()
+    if liver is None:
+        pytest.skip("the shared data is missing (../shared/data/meshes/liver.obj)")
+    x, model, state, mr = liver
     volume, shortest, h = mr.volume, float(np.min(model.rest_lengths)), 0.006
     top = x[np.argmax(x[:, 2])]  # a ball on the surface: splits of curved boundary faces
     stats = mr.refine_region(top, 0.03, h)
@@ -546,9 +537,7 @@ def test_a_liver_mesh_is_live_and_refines_at_its_curved_surface():
     assert np.sum(model.tet_volumes) == pytest.approx(volume, rel=1e-9)
     # six more balls, then one removal call takes every added vertex and counts none refused (without
     # the retries, 127 of 1211 were left: 126 boundary conflicts, 1 flat tet)
-    rng = np.random.default_rng(0)
-    for _ in range(6):
-        mr.refine_region(x[rng.integers(len(x))], 0.03, h)
+    refine_liver_balls(mr, x, h)
     added = mr.non_reference_vertices()
     assert len(added) > 1000
     stats = mr.remove(added)

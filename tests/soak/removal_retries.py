@@ -22,35 +22,27 @@ from pathlib import Path
 import numpy as np
 
 import viscera as vs
-from viscera.io import read_surface
 from viscera.scenario.organ import organ_surface
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "python"))
-from helpers import organ_sweep  # noqa: E402  (the sweep the tests run)
+from helpers import live_liver, organ_sweep, refine_liver_balls  # noqa: E402  (the tests' meshes and sweep)
 
 sweeps = int(sys.argv[1]) if len(sys.argv) > 1 else 150
 
-path = Path(__file__).parents[2] / "../shared/data/meshes/liver.obj"
-if path.is_file():
-    vertices, faces = read_surface(path)
-    mesh = vs.mesh_surface(vertices, faces, edge_length=0.02, scale=0.03, facet_distance=0.002)
-    x = np.asarray(mesh.vertices)
-    model = vs.make_model(mesh, fixed=lambda p: p[:, 2] < x[:, 2].min() + 0.01)
-    state = vs.State(model)
-    mr = vs.Multiresolution(model, [state])
+liver = live_liver()
+if liver is not None:  # the liver test's path: one ball, a removal, then six balls
+    x, model, state, mr = liver
     mr.refine_region(x[np.argmax(x[:, 2])], 0.03, 0.006)
     vs.step(model, state, vs.StepOptions(dt="auto"), n=20)
     mr.remove(mr.non_reference_vertices())
-    rng = np.random.default_rng(0)
-    for _ in range(6):
-        mr.refine_region(x[rng.integers(len(x))], 0.03, 0.006)
+    refine_liver_balls(mr, x, 0.006)
     added = mr.non_reference_vertices()
     stats = mr.remove(added)
     reasons = {k: v for k, v in stats["refused_by_reason"].items() if v}
     print(f"liver: {len(added)} added, one remove call: {stats['removed']} removed, {stats['refused']} refused "
           f"{reasons}, {len(mr.non_reference_vertices())} left")
 else:
-    print(f"liver skipped: {path.resolve()} not found")
+    print("liver skipped")
 
 surface = organ_surface()
 leaving, left, still, still_left = [], 0, [], 0
