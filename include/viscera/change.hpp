@@ -29,7 +29,7 @@ struct AddedVertex {
   std::uint64_t id = kNoId;                  // new, never used before in the model
   Eigen::Vector3d rest_position{0, 0, 0};    // [m]
   std::array<std::uint64_t, 4> sources{kNoId, kNoId, kNoId, kNoId};  // existing vertex ids, kNoId if unused
-  std::array<double, 4> weights{0, 0, 0, 0};  // barycentric weights of the sources, summing to 1
+  std::array<double, 4> weights{0, 0, 0, 0};  // barycentric weights of the sources, in [0, 1] summing to 1
 };
 
 struct AddedTet {
@@ -150,7 +150,8 @@ struct ChangeMaps {
 // element takes the slot) and the rest of the new ones appended; removed vertices are swap-removed and
 // new ones appended. Arrays so stay compact, and a slot may be both removed and added. The model and the
 // given states get a new topology_id; other states of the model are refused by every call until
-// reset() sizes them anew. Checks the whole change first (ids exist or are new, weights, orientation
+// reset() sizes them anew. Checks the whole change first (ids exist or are new, weights in [0, 1] summing to 1 that
+// place each new vertex at its rest position among its sources, orientation
 // and volume of the new tets, every remaining vertex still in a tet, no external force on a removed
 // vertex, states sized for the model): on an error, std::invalid_argument and nothing changes. It does
 // not check how the new tets lie among the others (O(n)): a change must keep the mesh conforming, as a
@@ -194,7 +195,8 @@ ChangeMaps renumber(Model& model, std::span<State* const> states);
 // energy around the vertices (their springs, tets' own terms, weight and external forces) than it
 // found is undone, unless a step came in between (as apply_change does for a removal's ring: a
 // ring relaxed to its dynamic equilibrium can add energy to an oscillating body at every removal).
-// Returns its holds of the states' locks (one per slice, waited for or not).
+// Returns its holds of the states' locks (one per slice, waited for or not). std::invalid_argument
+// for sweeps outside [0, 10000], an acceleration not finite or not one per state and vertex.
 inline constexpr double kRelaxSliceMicroseconds = 100.0;
 LockHolds relax_vertices(Model& model, std::span<State* const> states, std::span<const std::uint64_t> vertex_ids,
                          std::span<const Eigen::Vector3d> accelerations, int sweeps, bool no_energy_gain = false);

@@ -1,7 +1,9 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #pragma once
 // Exact geometric queries between a tool's oriented boxes and the tissue's surface triangles, in
-// double precision. Lengths in metres. Every function is pure and allocates nothing.
+// double precision. Lengths in metres. Every function is pure and allocates nothing. They are the
+// collision's inner loop and check nothing: the box must pass validate(box) (the tool validate(tool))
+// and the points be finite, or the answer means nothing (Python's wrappers check both).
 
 #include <array>
 

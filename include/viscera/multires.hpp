@@ -85,6 +85,10 @@ struct SizingField {
   double at(const Eigen::Vector3d& x) const;        // h(x) [m]
 };
 
+// adapt() refuses a sizing field that asks for more tets than this (a lower bound on the refined
+// mesh's count, from each tet's volume and h there; refine_region too): std::invalid_argument.
+inline constexpr double kMaxAdaptTets = 5e6;
+
 struct AdaptOptions {
   // Hysteresis band eta: a tet is refined when its longest edge exceeds (1 + eta) h at its centroid;
   // a non-reference vertex is removed when its longest edge is below h / (1 + eta). With eta = 0.5 a

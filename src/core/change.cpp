@@ -28,6 +28,9 @@ namespace viscera {
 namespace {
 
 // the index in kTetEdges of the edge between corners a and b of a tet
+// how far an added vertex's weights may stray from [0, 1], and its rest position from theirs (of
+// the sources' extent): rounding, not extrapolation
+constexpr double kWeightTolerance = 1e-6;
 constexpr int kLocalEdge[4][4] = {{-1, 0, 1, 2}, {0, -1, 3, 4}, {1, 3, -1, 5}, {2, 4, 5, -1}};
 
 constexpr detail::NameTable<Transfer, 2> kTransfers{{{"interpolate", Transfer::interpolate}, {"relax", Transfer::relax}}};
@@ -349,6 +352,30 @@ void check_change(const Model& model, std::span<State* const> states, const Mesh
     if (used == 0 || std::abs(sum - 1.0) > 1e-9) {
       std::ostringstream s;
       s << "the weights of added vertex " << v.id << " sum to " << sum << " over " << used << " sources (expected 1)";
+      refuse(s.str());
+    }
+    // barycentric: no weight outside [0, 1], and the sources' rest positions so weighted give the
+    // vertex's (weights of 100 and -99 placed a vertex 2.5 m outside a 0.1 m body, in silence)
+    Eigen::Vector3d at = Eigen::Vector3d::Zero();
+    double extent = 0.0;
+    for (int a = 0; a < 4; ++a) {
+      const std::uint64_t src = v.sources[static_cast<std::size_t>(a)];
+      if (src == kNoId) continue;
+      const double w = v.weights[static_cast<std::size_t>(a)];
+      if (w < -kWeightTolerance || w > 1.0 + kWeightTolerance) {
+        std::ostringstream s;
+        s << "added vertex " << v.id << " has weight " << w << " for source " << src
+          << ", outside [0, 1] (its sources must be the corners of a tet around it)";
+        refuse(s.str());
+      }
+      const Eigen::Vector3d x = row3(model.rest_positions, in.vertex_slot.find(src)->second);
+      at += w * x;
+      extent = std::max(extent, (x - v.rest_position).norm());
+    }
+    if (!((at - v.rest_position).norm() <= kWeightTolerance * extent)) {
+      std::ostringstream s;
+      s << "added vertex " << v.id << " is " << (at - v.rest_position).norm()
+        << " m from where its weights place it among its sources (rest positions)";
       refuse(s.str());
     }
   }
@@ -1574,6 +1601,8 @@ LockHolds relax_vertices(Model& model, std::span<State* const> states, std::span
   if (sweeps < 0 || sweeps > 10000) throw std::invalid_argument("relax_vertices: sweeps must be in [0, 10000]");
   if (accelerations.size() != states.size() * vertex_ids.size())
     throw std::invalid_argument("relax_vertices: one acceleration per state and vertex");
+  for (const Eigen::Vector3d& a : accelerations)  // (a NaN target left its vertex where it was, in silence)
+    if (!a.allFinite()) throw std::invalid_argument("relax_vertices: an acceleration is not finite [m/s^2]");
   std::shared_lock model_guard(model.lock);
   if (!model.incidence.built) throw std::invalid_argument("relax_vertices: the model has had no local change");
   const std::uint64_t topology = model.topology_id;

@@ -11,6 +11,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <iomanip>
 #include <map>
 #include <queue>
 #include <shared_mutex>
@@ -306,13 +307,12 @@ Multiresolution::Multiresolution(Model& model, std::vector<State*> states, const
     std::shared_lock model_guard(model_.lock);
     refuse_unsized(model_, states_);
   }
-  const MeshChange initial = mesh_.initial_change();
-  if (initial.empty()) {
+  {
     std::shared_lock model_guard(model_.lock);
     topology_ = model_.topology_id;
-  } else {
-    apply(initial, transfer_);
   }
+  const MeshChange initial = mesh_.initial_change();
+  if (!initial.empty()) apply(initial, transfer_);
 }
 
 TransferOptions Multiresolution::transfer() const {
@@ -340,6 +340,10 @@ bool Multiresolution::stuck(std::uint64_t tet, double min_edge) const {
 
 ChangeMaps Multiresolution::apply(const MeshChange& change, const TransferOptions& options, OperationStats* stats) {
   const auto start = std::chrono::steady_clock::now();
+  {  // (changed during this call, by a callback of the caller's: apply_change refused its ids as not new)
+    std::shared_lock model_guard(model_.lock);
+    refuse_if_changed_elsewhere(model_, topology_);
+  }
   ChangeMaps maps = apply_change(model_, states_, change, options);
   if (stats) {
     stats->model_microseconds += std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - start).count();
@@ -516,7 +520,28 @@ OperationStats Multiresolution::adapt(const SizingField& field, const AdaptOptio
       const double ratio = longest_edge(t.points) / h;
       if (ratio > up && !stuck(t.id, options.min_edge_fraction * h)) queue.push({ratio, t.id});
     };
-    mesh_.for_each_tet(consider);
+    // The tets the field asks for, about, refused above kMaxAdaptTets before anything changes (a ball
+    // of 1 m at h just above the floor ran on for 1e8 tets, its memory growing): a refined tet has its
+    // longest edge within (1 + eta) h, so at most the volume of the regular tet of that edge,
+    // (1 + eta)^3 h^3 / (6 sqrt 2); over each tet to refine now, with h the largest at its corners and
+    // centroid (so an estimate from below where h is smaller in between).
+    double asked = 0.0;
+    mesh_.for_each_tet([&](const LiveTet& t) {
+      const Eigen::Vector3d c = centroid(t.points);
+      const double h = field.at(c), ratio = longest_edge(t.points) / h;
+      if (!(ratio > up) || stuck(t.id, options.min_edge_fraction * h)) return;
+      queue.push({ratio, t.id});
+      double most = h;
+      for (const Eigen::Vector3d& p : t.points) most = std::max(most, field.at(p));
+      most *= up;
+      asked += std::abs(signed_volume(t.points[0], t.points[1], t.points[2], t.points[3])) * 6.0 * std::sqrt(2.0) / (most * most * most);
+    });
+    if (asked > kMaxAdaptTets) {
+      std::ostringstream m;
+      m << "sizing field: it asks for about " << std::setprecision(3) << asked << " tets, more than " << kMaxAdaptTets
+        << ": raise h_min (" << field.h_min << " m) or the slope, or shrink its regions";
+      throw std::invalid_argument(m.str());
+    }
     while (!queue.empty()) {
       if (!call.more()) break;
       const std::uint64_t id = queue.top().second;

@@ -84,7 +84,9 @@ void Interaction::set_options(const ContactOptions& contact_options) {
 
 void Interaction::check_topology() const {
   if (model_.topology_id != topology_)
-    throw std::invalid_argument("the model's mesh changed since the interaction last followed it: pass every change to update()");
+    throw std::invalid_argument("the model's mesh changed since the interaction last followed it: pass every change to update() (from "
+        "Multiresolution::on_change; from Python, make it with multires=), and change the mesh in the thread that "
+        "calls collide() and relax() (a change from another thread comes in before it is followed)");
   detail::check_state(model_, state_);
 }
 

@@ -166,6 +166,12 @@ ToolRefinementStats ToolRefinement::update(const Interaction& interaction, const
     stats.adapt_ran = true;
     refused_.clear();
   }
+  // the inserted points this call's release or coarsening removed (inserted() listed them until the
+  // next update)
+  if (stats.released.removed > 0 || stats.adapted.removed > 0) {
+    std::shared_lock model_guard(model.lock);
+    std::erase_if(inserted_, [&](std::uint64_t id) { return !model.incidence.vertex_slot.count(id); });
+  }
   ++calls_;
   stats.interrupted = stats.points.interrupted || stats.released.interrupted || stats.adapted.interrupted;
   stats.microseconds = std::chrono::duration<double, std::micro>(Clock::now() - start).count();

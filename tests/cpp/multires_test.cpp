@@ -821,6 +821,14 @@ TEST(ApplyChange, RefusesAWrongChangeAndLeavesTheModelAsItWas) {
   MeshChange missing = r.change;
   missing.removed_tets.front() = 1u << 30;
   refused(missing, "is not in the model");
+  // extrapolated: weights outside [0, 1] summing to 1 (100 and -99 put a vertex 2.5 m outside a 0.1 m
+  // body), and a rest position the weights do not give
+  MeshChange extrapolated = r.change;
+  extrapolated.added_vertices.front().weights = {100.0, -99.0, 0.0, 0.0};
+  refused(extrapolated, "outside [0, 1]");
+  MeshChange moved = r.change;
+  moved.added_vertices.front().rest_position.x() += 0.01;
+  refused(moved, "from where its weights place it");
   validate(model);
   apply_change(model, states, r.change);
   EXPECT_EQ(model.n_vertices(), nv + 1);

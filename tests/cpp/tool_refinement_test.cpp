@@ -271,6 +271,15 @@ TEST(BadInput, ValuesTakenInSilenceAreRefused) {
     field.h_min = 0.01;
     EXPECT_THROW(mr.adapt(field, a), std::invalid_argument);
   }
+  {  // a field asking for an absurd mesh (a ball of 1 m at h just above the floor ran on for 1e8 tets)
+    const int tets = model.n_tets();
+    SizingField field;
+    field.h_min = 2e-4;
+    field.balls.push_back({Eigen::Vector3d(0.05, 0.05, 0.05), 1.0});
+    EXPECT_THROW(mr.adapt(field), std::invalid_argument);
+    EXPECT_THROW(mr.refine_region(Eigen::Vector3d(0.05, 0.05, 0.05), 1.0, 2e-4), std::invalid_argument);
+    EXPECT_EQ(model.n_tets(), tets);
+  }
   ToolRefinementOptions refinement_options;
   refinement_options.h_min = 0.008;
   refinement_options.adapt.hysteresis = std::nan("");
