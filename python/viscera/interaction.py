@@ -20,13 +20,17 @@ the tissue against the tool in two halves, as a device loop needs::
         force = contact.force          # [N] on the tool: the haptic force
 
 With a :class:`viscera.Multiresolution`, pass ``multires=`` so that the surface tree follows every
-change of the mesh (refinement at the contact inserts points at ``found["points"]``).
+change of the mesh (refinement at the contact inserts points at ``found["points"]``). Change the
+mesh (the Multiresolution's calls, ``ToolRefinement.update``) in the thread that calls ``collide``
+and ``relax``: a change made from another thread may come between the two halves before the
+interaction has followed it, and the half that sees it raises ValueError.
 """
 
 from __future__ import annotations
 
 import math
 
+from ._args import flag, integer, real
 from ._viscera import ContactOptions, Twist, _Interaction, _run_contact_loop, _ToolRefinement
 from .multires import _budget
 
@@ -70,8 +74,9 @@ class Interaction:
 
     def __init__(self, model, state, tool, *, multires=None, faces=True, iterations=2, rounding=0.0,
                  max_face_depth=0.5, refit_fraction=0.25):
-        options = ContactOptions(faces=bool(faces), iterations=int(iterations), rounding=float(rounding),
-                                 max_face_depth=float(max_face_depth), refit_fraction=float(refit_fraction))
+        options = ContactOptions(faces=flag(faces, "faces"), iterations=integer(iterations, "iterations"),
+                                 rounding=real(rounding, "rounding"), max_face_depth=real(max_face_depth, "max_face_depth"),
+                                 refit_fraction=real(refit_fraction, "refit_fraction"))
         if multires is None:
             self._impl = _Interaction(model, state, tool, options)
         else:
@@ -172,7 +177,8 @@ class ToolRefinement:
     (``viscera scenario organ --compare --seconds S --h-min H --ring-sweeps 2``, S = 0.5, 1 s,
     H = 9, 12, 15 mm, and without it; see the README).
 
-    ``h_min``, ``h_max``: the sizing field's edge lengths [m] at the contact and its cap; ``slope``
+    ``adapt_interval``: calls between two of those passes (0: never). ``h_min``, ``h_max``: the
+    sizing field's edge lengths [m] at the contact and its cap; ``slope``
     and ``merge_fraction`` are dimensionless; ``hysteresis`` (dimensionless): a tet is refined when
     its longest edge exceeds ``(1 + hysteresis) h``, a vertex removed when its longest edge is below
     ``h / (1 + hysteresis)`` (:meth:`Multiresolution.adapt`); ``min_edge_fraction`` (dimensionless,
@@ -184,10 +190,13 @@ class ToolRefinement:
                  release_distance=0.0, adapt_interval=16, hysteresis=0.5, contact_radius=0.0, ring_sweeps=0,
                  min_edge_fraction=0.4, refine=True, coarsen=True):
         self._multires = multires
-        self._impl = _ToolRefinement(multires._impl, float(h_min), float(h_max), float(slope), float(merge_fraction),
-                                     int(max_points), float(release_distance), int(adapt_interval), float(hysteresis),
-                                     float(contact_radius), int(ring_sweeps), float(min_edge_fraction), bool(refine),
-                                     bool(coarsen))
+        self._impl = _ToolRefinement(multires._impl, real(h_min, "h_min"), real(h_max, "h_max"), real(slope, "slope"),
+                                     real(merge_fraction, "merge_fraction"), integer(max_points, "max_points"),
+                                     real(release_distance, "release_distance"),
+                                     integer(adapt_interval, "adapt_interval"), real(hysteresis, "hysteresis"),
+                                     real(contact_radius, "contact_radius"), integer(ring_sweeps, "ring_sweeps"),
+                                     real(min_edge_fraction, "min_edge_fraction"), flag(refine, "refine"),
+                                     flag(coarsen, "coarsen"))
 
     def update(self, interaction, *, max_operations=None, max_microseconds=None):
         """One pass at the interaction's contact, within the budget (``max_operations``,
@@ -215,5 +224,5 @@ def run_contact_loop(interaction, path, until, *, refinement=None, integrator="s
     [us], of refinement_us the longest single hold of the model's lock (exclusive) or the state's: the
     longest a thread stepping the model beside the refinement (a haptic loop) would have waited at
     once; vertices, tets; force (#I, 3) [N] on the tool; contact_faces."""
-    return _run_contact_loop(interaction._impl, path, None if refinement is None else refinement._impl, float(until),
+    return _run_contact_loop(interaction._impl, path, None if refinement is None else refinement._impl, real(until, "until"),
                              integrator, *_budget(max_operations, max_microseconds))

@@ -35,6 +35,7 @@ import re
 
 import numpy as np
 
+from ._args import LONG_MAX, flag, integer, real
 from ._viscera import _Multiresolution, _apply_change
 
 __all__ = ["Multiresolution", "TRANSFERS", "NO_ID", "apply_change"]
@@ -48,7 +49,10 @@ def _rows(values, width, what, layout):
     naming `what` for another shape (a (1, 6) array was taken as two points, a (3, 4) one as two
     boxes) or a value that is not finite."""
     try:
-        array = np.asarray(values, dtype=np.float64)
+        array = np.asarray(values)
+        if array.dtype.kind == "c":  # (cast to float64 with only a ComplexWarning, the imaginary part lost)
+            raise ValueError("complex values")
+        array = array.astype(np.float64)
     except (TypeError, ValueError) as e:
         raise ValueError(f"{what} must be an array of shape (n, {width}) [m]{layout}: {e}") from None
     if not (array.shape == (width,) or (array.ndim == 2 and array.shape[1] == width) or array.size == 0):
@@ -78,6 +82,8 @@ def _ids(ids, what="vertex ids"):
             raise ValueError(f"{what} are below 2^64")
         return np.array([int(i) for i in ids], dtype=np.uint64)
     array = np.asarray(ids)
+    if array.ndim > 1:  # ([[1, 2]] was taken as two ids)
+        raise ValueError(f"{what} must be a 1-d array of ids, got shape {array.shape}")
     if array.size and not np.issubdtype(array.dtype, np.integer):
         raise ValueError(f"{what} must be integers")
     if array.size and array.min() < 0:
@@ -183,27 +189,22 @@ def apply_change(model, states, change, *, transfer="relax", relax_sweeps=8, rin
     if check:
         _check_mesh_after(model, added, positions, removed_vertices, removed_tets, tet_ids, tets)
     return _apply_change(model, list(states), added, positions, sources, weights, removed_vertices, removed_tets,
-                         tet_ids, tets, transfer, int(relax_sweeps), int(ring_sweeps))
+                         tet_ids, tets, transfer, integer(relax_sweeps, "relax_sweeps"),
+                         integer(ring_sweeps, "ring_sweeps"))
 
 
 def _budget(max_operations, max_microseconds):
-    if max_operations is None:
-        max_operations = -1
-    elif isinstance(max_operations, bool) or not isinstance(max_operations, (int, np.integer)) or max_operations < 0:
-        raise ValueError("max_operations must be an integer >= 0 or None")
-    if max_microseconds is None:
-        max_microseconds = math.inf
-    elif not (isinstance(max_microseconds, (int, float, np.floating, np.integer)) and max_microseconds >= 0):
-        raise ValueError("max_microseconds must be a number >= 0 or None")
-    return int(max_operations), float(max_microseconds)
+    operations = -1 if max_operations is None else integer(max_operations, "max_operations", 0, LONG_MAX)
+    microseconds = math.inf if max_microseconds is None else real(max_microseconds, "max_microseconds")
+    if not microseconds >= 0:
+        raise ValueError(f"max_microseconds must be a number >= 0 or None, got {max_microseconds!r}")
+    return operations, microseconds
 
 
 def _sweeps(ring_sweeps):
     if ring_sweeps is None:
         return None
-    if isinstance(ring_sweeps, bool) or not isinstance(ring_sweeps, (int, np.integer)):
-        raise ValueError("ring_sweeps must be an integer in [0, 1000] or None")
-    return int(ring_sweeps)
+    return integer(ring_sweeps, "ring_sweeps", 0, 1000)
 
 
 class Multiresolution:
@@ -258,8 +259,10 @@ class Multiresolution:
         states = list(states)
         self._model = model
         self._states = list(states)
-        self._impl = _Multiresolution(model, states, float(min_edge_length), int(max_split_depth), transfer,
-                                      int(relax_sweeps), int(ring_sweeps), int(batch_sweeps))
+        self._impl = _Multiresolution(model, states, real(min_edge_length, "min_edge_length"),
+                                      integer(max_split_depth, "max_split_depth"), transfer,
+                                      integer(relax_sweeps, "relax_sweeps"), integer(ring_sweeps, "ring_sweeps"),
+                                      integer(batch_sweeps, "batch_sweeps"))
 
     def __copy__(self):
         # (a copy would share the live mesh but not the Interactions it passes changes to)
@@ -311,7 +314,7 @@ class Multiresolution:
         outside with a conflict zone that reaches the boundary, splits that face instead."""
         if mode not in ("point", "refinement"):
             raise ValueError(f"mode must be 'point' or 'refinement', got {mode!r}")
-        return self._impl.insert(_points(points), mode, float(min_edge), *_budget(max_operations, max_microseconds))
+        return self._impl.insert(_points(points), mode, real(min_edge, "min_edge"), *_budget(max_operations, max_microseconds))
 
     def remove(self, vertex_ids, *, max_operations=None, max_microseconds=None, ring_sweeps=None):
         """Removes non-reference vertices by persistent id; the hole is re-triangulated (Delaunay).
@@ -330,7 +333,7 @@ class Multiresolution:
         centre = _points(centre, "centre")
         if len(centre) != 1:
             raise ValueError("centre must be one point [m]")
-        return self._impl.refine_region(centre[0], float(radius), float(h), *_budget(max_operations, max_microseconds))
+        return self._impl.refine_region(centre[0], real(radius, "radius"), real(h, "h"), *_budget(max_operations, max_microseconds))
 
     def refine_quality(self, radius_edge_bound=2.0, *, bound_at=None, min_edge_fraction=0.4, max_operations=None,
                        max_microseconds=None):
@@ -345,7 +348,8 @@ class Multiresolution:
         insertion makes an edge shorter than this fraction of the longest edge of the tet it refines."""
         if bound_at is not None and not callable(bound_at):
             raise TypeError(f"bound_at must be a callable of a point [m], got {type(bound_at).__name__}")
-        return self._impl.refine_quality(float(radius_edge_bound), bound_at, float(min_edge_fraction),
+        return self._impl.refine_quality(real(radius_edge_bound, "radius_edge_bound"), bound_at,
+                                         real(min_edge_fraction, "min_edge_fraction"),
                                          *_budget(max_operations, max_microseconds))
 
     def adapt(self, h_min, *, h_max=math.inf, slope=0.5, points=(), boxes=(), balls=(), hysteresis=0.5,
@@ -361,8 +365,10 @@ class Multiresolution:
         :meth:`remove`."""
         boxes = _rows(boxes, 6, "boxes", " (lo, hi)")
         balls = _rows(balls, 4, "balls", " (centre, radius)")
-        return self._impl.adapt(float(h_min), float(h_max), float(slope), _points(points), boxes, balls,
-                                float(hysteresis), float(min_edge_fraction), bool(refine), bool(coarsen),
+        return self._impl.adapt(real(h_min, "h_min"), real(h_max, "h_max"), real(slope, "slope"), _points(points),
+                                boxes, balls, real(hysteresis, "hysteresis"),
+                                real(min_edge_fraction, "min_edge_fraction"), flag(refine, "refine"),
+                                flag(coarsen, "coarsen"),
                                 *_budget(max_operations, max_microseconds),
                                 _sweeps(ring_sweeps))
 
@@ -468,7 +474,7 @@ class Multiresolution:
 
     @recording.setter
     def recording(self, on):
-        self._impl.recording = bool(on)
+        self._impl.recording = flag(on, "recording")
 
     def take_changes(self):
         """The changes recorded since the last call, oldest first: dicts of ids (added and removed

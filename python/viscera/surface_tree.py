@@ -80,8 +80,10 @@ class SurfaceTree:
     ``SurfaceTree(model, state, face_ids, faces)``: over the given faces ((F,) persistent ids and
     (F, 3) vertex ids, outward: ``Multiresolution.boundary()``), which ``update`` then follows.
     ValueError for a face naming a vertex the model lacks, a repeated face id, or a state not sized
-    for the model's topology. The tree takes the model's and the state's locks while it reads them;
-    one call at a time (it serialises its own)."""
+    for the model's topology. After a change of the model's mesh (a renumber's too) ``refit``, ``query``,
+    ``query_box``, ``faces``, ``bounds`` and ``validate`` raise ValueError until ``update`` has
+    followed it, as they do for a state of another model or topology. The tree keeps the model alive and takes the model's and the state's locks while it
+    reads them; one call at a time (it serialises its own)."""
 
     def __init__(self, model, state, face_ids=None, faces=None):
         if (face_ids is None) != (faces is None):

@@ -38,6 +38,12 @@ using Eigen::Vector3d;
 using Eigen::Vector4d;
 
 Vector3d v3(nb::handle obj, const char* what) { return python::vector_of<3>(obj, what); }
+// a point of a query (a NaN corner made a triangle overlap a box, with two intersection points)
+Vector3d finite3(nb::handle obj, const char* what) {
+  const Vector3d x = v3(obj, what);
+  if (!x.allFinite()) throw std::invalid_argument(std::string(what) + " is not finite [m]");
+  return x;
+}
 Eigen::Matrix3d m3(nb::handle obj, const char* what) {
   const nb::object array = python::numpy().attr("asarray")(obj, "dtype"_a = "float64");
   if (nb::cast<int>(array.attr("ndim")) != 2 || nb::cast<long long>(array.attr("size")) != 9)
@@ -74,6 +80,22 @@ nb::dict contact_dict(const ContactResult& c) {
 struct PySurfaceTree {
   SurfaceTree tree;
   mutable std::mutex mutex;
+  // the model it is over (kept alive by the tree) and the topology it last followed: a tree not
+  // updated after a change (a renumber's, too) refitted and answered with its old slots, in silence
+  const Model* model = nullptr;
+  std::uint64_t topology = 0;
+
+  // (the mutex held, and the model's lock shared: model first, then state) ValueError unless the
+  // model is at the tree's topology, and the state too
+  void check(const State* state = nullptr) const {
+    if (model->topology_id != topology)
+      throw std::invalid_argument(
+          "SurfaceTree: the model's mesh changed since the tree was built or last updated: update() it with the "
+          "changes (Multiresolution.take_changes())");
+    if (state && state->topology_id != topology)
+      throw std::invalid_argument(
+          "SurfaceTree: the state is not at the tree's model and topology (another model's, or not reset since a change)");
+  }
 };
 
 using python::IdRows, python::Ids;
@@ -218,26 +240,44 @@ void bind_collide(nb::module_& m) {
       .def_prop_ro("start", &Trajectory::start, "the first keyframe's time [s]")
       .def_prop_ro("end", &Trajectory::end, "the last keyframe's time [s]");
 
+  // (the free queries check their box, tool and points, as the C++ functions, called per face in
+  // the hot path, do not: a box validate() refuses gave distances, a NaN point nan or inf)
   m.def(
       "overlaps",
-      [](const Obb& box, nb::handle a, nb::handle b, nb::handle c) { return overlaps(box, v3(a, "a"), v3(b, "b"), v3(c, "c")); },
-      "box"_a, "a"_a, "b"_a, "c"_a, "Whether the closed box and the closed triangle (a, b, c) [m] share a point.");
+      [](const Obb& box, nb::handle a, nb::handle b, nb::handle c) {
+        validate(box);
+        return overlaps(box, finite3(a, "a"), finite3(b, "b"), finite3(c, "c"));
+      },
+      "box"_a, "a"_a, "b"_a, "c"_a,
+      "Whether the closed box and the closed triangle (a, b, c) [m] share a point. ValueError for a box that "
+      "Obb.validate refuses or a corner not finite.");
   m.def(
       "intersection_points",
       [](const Obb& box, nb::handle a, nb::handle b, nb::handle c) {
-        const IntersectionPoints p = intersection_points(box, v3(a, "a"), v3(b, "b"), v3(c, "c"));
+        validate(box);
+        const IntersectionPoints p = intersection_points(box, finite3(a, "a"), finite3(b, "b"), finite3(c, "c"));
         Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor> out(p.count, 3);
         for (int k = 0; k < p.count; ++k) out.row(k) = p.points[static_cast<std::size_t>(k)];
         return out;
       },
       "box"_a, "a"_a, "b"_a, "c"_a,
       "The points [m] (#P x 3, at most 18) where the box's surface and the triangle meet along the boundary of "
-      "their intersection.");
-  m.def("distance", [](const Obb& box, nb::handle p) { return distance(box, v3(p, "point")); }, "box"_a, "point"_a,
-        "Distance [m] from a point to the closed box (0 inside).");
-  m.def("distance", [](const Tool& tool, nb::handle p) { return distance(tool, v3(p, "point")); }, "tool"_a, "point"_a,
-        "Distance [m] from a point to the nearest of the tool's boxes (0 inside one), as C++ distance(tool, p).");
-  m.def("tool_distance", [](const Tool& tool, nb::handle p) { return distance(tool, v3(p, "point")); }, "tool"_a, "point"_a,
+      "their intersection. ValueError as overlaps.");
+  m.def(
+      "distance",
+      [](const Obb& box, nb::handle p) {
+        validate(box);
+        return distance(box, finite3(p, "point"));
+      },
+      "box"_a, "point"_a, "Distance [m] from a point to the closed box (0 inside). ValueError as overlaps.");
+  const auto tool_distance = [](const Tool& tool, nb::handle p) {
+    validate(tool);
+    return distance(tool, finite3(p, "point"));
+  };
+  m.def("distance", tool_distance, "tool"_a, "point"_a,
+        "Distance [m] from a point to the nearest of the tool's boxes (0 inside one), as C++ distance(tool, p). "
+        "ValueError for a tool that validate refuses or a point not finite.");
+  m.def("tool_distance", tool_distance, "tool"_a, "point"_a,
         "distance(tool, point) under its earlier name: distance [m] from a point to the nearest of the tool's boxes.");
 
   nb::class_<PySurfaceTree>(m, "_SurfaceTree")
@@ -255,14 +295,18 @@ void bind_collide(nb::module_& m) {
             SurfaceTree tree = given ? SurfaceTree(model, state, *given) : SurfaceTree(model, state);
             new (self) PySurfaceTree();
             self->tree = std::move(tree);
+            self->model = &model;
+            self->topology = model.topology_id;
           },
-          "model"_a, "state"_a, "face_ids"_a.none(), "faces"_a.none())
+          "model"_a, "state"_a, "face_ids"_a.none(), "faces"_a.none(), nb::keep_alive<1, 2>())
       .def(
           "refit",
           [](PySurfaceTree& t, const State& state) {
             nb::gil_scoped_release release;
             std::lock_guard guard(t.mutex);
+            std::shared_lock model_guard(t.model->lock);
             std::lock_guard state_guard(state.lock);
+            t.check(&state);
             t.tree.refit(state);
           },
           "state"_a)
@@ -277,11 +321,13 @@ void bind_collide(nb::module_& m) {
             maps.vertices = vertex_slots_of(removed, moved, added);
             nb::gil_scoped_release release;
             std::lock_guard guard(t.mutex);
+            if (&model != t.model) throw std::invalid_argument("SurfaceTree.update: the tree is over another model");
             std::shared_lock model_guard(model.lock);
             std::lock_guard state_guard(state.lock);
             if (state.topology_id != model.topology_id)
               throw std::invalid_argument("SurfaceTree.update: the state is not sized for the model's topology (reset it first)");
             t.tree.update(model, change, maps, std::span<const double>(state.positions.data(), state.positions.size()));
+            t.topology = model.topology_id;
           },
           "model"_a, "state"_a, "removed_faces"_a, "added_face_ids"_a, "added_faces"_a, "removed"_a, "moved"_a, "added"_a)
       .def(
@@ -292,6 +338,8 @@ void bind_collide(nb::module_& m) {
             {
               nb::gil_scoped_release release;
               std::lock_guard guard(t.mutex);
+              std::shared_lock model_guard(t.model->lock);
+              t.check();
               t.tree.query(box, faces);
             }
             return python::adopt(std::move(faces));
@@ -304,6 +352,8 @@ void bind_collide(nb::module_& m) {
             {
               nb::gil_scoped_release release;
               std::lock_guard guard(t.mutex);
+              std::shared_lock model_guard(t.model->lock);
+              t.check();
               t.tree.query(Eigen::AlignedBox3d(lo, hi), faces);
             }
             return python::adopt(std::move(faces));
@@ -322,6 +372,8 @@ void bind_collide(nb::module_& m) {
              {
                nb::gil_scoped_release release;
                std::lock_guard guard(t.mutex);
+               std::shared_lock model_guard(t.model->lock);
+               t.check();
                for (int f = 0; f < t.tree.n_faces(); ++f) {
                  ids.push_back(t.tree.face_id(f));
                  slots.insert(slots.end(), t.tree.face_vertices(f).begin(), t.tree.face_vertices(f).end());
@@ -336,6 +388,8 @@ void bind_collide(nb::module_& m) {
              {
                nb::gil_scoped_release release;
                std::lock_guard guard(t.mutex);
+               std::shared_lock model_guard(t.model->lock);
+               t.check();
                b = t.tree.bounds();
              }
              return nb::make_tuple(Eigen::Vector3d(b.min()), Eigen::Vector3d(b.max()));
@@ -351,7 +405,9 @@ void bind_collide(nb::module_& m) {
           [](const PySurfaceTree& t, const State& state) {
             nb::gil_scoped_release release;
             std::lock_guard guard(t.mutex);
+            std::shared_lock model_guard(t.model->lock);
             std::lock_guard state_guard(state.lock);
+            t.check(&state);
             t.tree.validate(std::span<const double>(state.positions.data(), state.positions.size()));
           },
           "state"_a);

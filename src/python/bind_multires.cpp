@@ -7,6 +7,7 @@
 #include "convert.hpp"
 #include "interrupt.hpp"
 
+#include <algorithm>
 #include <cstring>
 #include <memory>
 #include <mutex>
@@ -368,7 +369,9 @@ void bind_multires(nb::module_& m) {
                 const nb::object r = f(x);
                 double b = 0.0;
                 if (!nb::try_cast(r, b))
-                  throw nb::type_error(("bound_at must return a number, got " + std::string(nb::inst_name(r).c_str())).c_str());
+                  throw nb::type_error(("bound_at must return a real number a double holds, got " +
+                                        std::string(nb::inst_name(r).c_str()))
+                                           .c_str());
                 return b;
               };
             const Budget budget = budget_of(max_operations, max_us);
@@ -523,6 +526,16 @@ void bind_multires(nb::module_& m) {
             const Model& model = nb::cast<const Model&>(model_object);
             State& state = nb::cast<State&>(state_object);
             if (&model != &p.multires.model()) throw std::invalid_argument("the interaction's model is not the multiresolution's");
+            // (one it does not carry would miss every change: each call after it raised, its change applied)
+            std::vector<State*> carried;
+            {
+              nb::gil_scoped_release release;
+              carried = p.multires.states();
+            }
+            if (std::find(carried.begin(), carried.end(), &state) == carried.end())
+              throw std::invalid_argument(
+                  "the interaction's state is not carried by the multiresolution: give it to Multiresolution(model, states) "
+                  "or attach() it first");
             Interaction* made = read(p, [&](const LiveMesh& l) {
               auto i = std::make_unique<Interaction>(model, state, tool, l.boundary(), options);
               p.followers.push_back(i.get());

@@ -38,9 +38,11 @@ struct PyMultires {
   PyMultires(Model& model, std::vector<State*> states, const LiveMeshOptions& mesh, const TransferOptions& transfer)
       : multires(model, std::move(states), mesh, transfer) {
     multires.on_change = [this](const MeshChange& c, const ChangeMaps& m) {
+      {  // (first: a follower that throws leaves the change recorded)
+        std::lock_guard guard(record_mutex);
+        if (recording) recorded.push_back({c, m});
+      }
       for (Interaction* follower : followers) follower->update(c, m);
-      std::lock_guard guard(record_mutex);
-      if (recording) recorded.push_back({c, m});
     };
   }
 };

@@ -76,6 +76,29 @@ def test_overlap_and_intersection_points():
     assert vs.tool_distance(tool, far) == vs.distance(tool, far)
 
 
+def test_the_free_queries_refuse_a_point_not_finite_and_a_box_validate_refuses():
+    # (a triangle with a NaN corner overlapped the box with two intersection points; the distance to a
+    # NaN point was nan from a box and inf from a tool; boxes Obb.validate refuses gave distances)
+    nan = float("nan")
+    box = vs.Obb([0, 0, 0], np.eye(3), [1, 1, 1])
+    corners = ([0.0, 0, 0], [0.0, 1, 0], [0.0, 0, 1])
+    for k in range(3):
+        bad = [list(c) for c in corners]
+        bad[k][0] = nan
+        for query in (vs.overlaps, vs.intersection_points):
+            with pytest.raises(ValueError, match=f"{'abc'[k]} is not finite"):
+                query(box, *bad)
+    for target in (box, vs.make_probe()):
+        with pytest.raises(ValueError, match="point is not finite"):
+            vs.distance(target, [nan, 0, 0])
+    for bad, fault in ((vs.Obb([0, 0, 0], 2 * np.eye(3), [1, 1, 1]), "orthonormal"),
+                       (vs.Obb([0, 0, 0], np.eye(3), [-1, 1, 1]), "half extent <= 0")):
+        for call in (lambda: vs.distance(bad, [2, 0, 0]), lambda: vs.overlaps(bad, *corners),
+                     lambda: vs.intersection_points(bad, *corners)):
+            with pytest.raises(ValueError, match=fault):
+                call()
+
+
 def test_pressing_a_block_pushes_the_tool_back_and_no_vertex_gets_inside():
     model, state = block(4)
     interaction = vs.Interaction(model, state, vs.make_probe())
@@ -160,6 +183,43 @@ def test_tool_refinement_and_the_contact_loop_from_python():
         vs.ToolRefinement(mr, 0.008, ring_sweeps=-1)
     with pytest.raises(ValueError, match="max_operations"):
         vs.run_contact_loop(interaction, path, 0.2, max_operations=-3)
+
+
+def test_a_tool_refinements_inserted_points_are_those_still_in_the_mesh():
+    # (a point its own release had removed was listed until the next update)
+    model, state = block(3)
+    mr = vs.Multiresolution(model, [state])
+    interaction = vs.Interaction(model, state, vs.make_probe(), multires=mr)
+    refinement = vs.ToolRefinement(mr, 0.008)
+    top = [0.0612, 0.0587]
+    path = vs.Trajectory([0.0, 0.03, 0.05, 0.06], [vs.Pose(top + [0.101]), vs.Pose(top + [0.094]),
+                                                   vs.Pose(top + [0.094]), vs.Pose(top + [0.14])])
+    released = listed = 0
+    while state.time < 0.1:
+        interaction.set_pose(path.at(state.time), path.velocity(state.time))
+        interaction.collide()
+        done = refinement.update(interaction, max_operations=40)
+        released += done["released"]["removed"]
+        inserted = refinement.inserted
+        listed = max(listed, len(inserted))
+        assert all(mr.has_vertex(int(v)) for v in inserted)
+        interaction.relax(vs.StepOptions(dt="auto"))
+    assert released > 0 and listed > 0 and len(refinement.inserted) == 0
+
+
+def test_an_interaction_on_a_state_the_multiresolution_does_not_carry_is_refused():
+    # (it was made, then every change raised once applied, and nothing undid it)
+    model, state = block(3)
+    mr = vs.Multiresolution(model, [state])
+    other = vs.State(model)
+    with pytest.raises(ValueError, match="state is not carried by the multiresolution"):
+        vs.Interaction(model, other, vs.make_probe(), multires=mr)
+    assert mr.insert([[0.031, 0.047, 0.052]])["inserted"] == 1
+    vs.reset(model, other)
+    mr.attach(other)
+    vs.Interaction(model, other, vs.make_probe(), multires=mr)
+    assert mr.insert([[0.061, 0.047, 0.052]])["inserted"] == 1
+    mr.validate()
 
 
 def test_a_tool_refinement_without_coarsening_keeps_what_it_refined():

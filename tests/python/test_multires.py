@@ -222,7 +222,7 @@ def test_a_bad_quality_bound_or_edge_floor_is_refused_naming_it():
         mr.refine_quality(bound_at=lambda x: float("nan"))
     with pytest.raises(ValueError, match="bound_at returned 0.5"):
         mr.refine_quality(bound_at=lambda x: 0.5)
-    with pytest.raises(TypeError, match="bound_at must return a number, got str"):
+    with pytest.raises(TypeError, match="bound_at must return a real number a double holds, got str"):
         mr.refine_quality(bound_at=lambda x: "2")
     with pytest.raises(TypeError, match="bound_at must be a callable"):
         mr.refine_quality(bound_at=2.0)
@@ -295,6 +295,12 @@ def test_a_bad_change_record_is_refused_naming_it_and_changes_nothing():
         ({"added_vertices": [10**6], "added_rest_positions": [[0.05, 0.05, 0.05]], "added_sources": [[0, 1, 2, 3]],
           "added_weights": [[0.5, 0.5, 0.5, 0.5]]}, ValueError, "sum to 2"),
         ({"added_vertices": [10**6]}, ValueError, "added_rest_positions must have a row per added vertex"),
+        # weights outside [0, 1] (100 and -99 put a vertex 2.5 m outside the 0.1 m block), and a rest
+        # position its weights do not give
+        ({"added_vertices": [10**6], "added_rest_positions": [x[tets[0]].mean(axis=0)], "added_sources": [corners],
+          "added_weights": [[1.5, -0.5, 0.0, 0.0]]}, ValueError, r"weight 1\.5 for source .*outside \[0, 1\]"),
+        ({"added_vertices": [10**6], "added_rest_positions": [x[tets[0]].mean(axis=0) + [0.01, 0, 0]],
+          "added_sources": [corners], "added_weights": [[0.25] * 4]}, ValueError, "from where its weights place it"),
         ({"added_tets": [[1, 2, 3]]}, ValueError, "added_tets must have shape"),
         ({"removed_tets": [-1]}, ValueError, "removed tet ids are >= 0"),
         ({"removed_tet": [tet]}, ValueError, "keys no change record has: removed_tet"),
@@ -702,6 +708,63 @@ def test_a_sizing_field_finer_than_the_edge_floor_is_refused():
     assert mr.refine_region([0.05, 0.05, 0.05], 0.01, 0.002, max_operations=5)["inserted"] > 0
 
 
+def test_a_sizing_field_asking_for_an_absurd_mesh_is_refused_before_anything_changes():
+    # (a ball of 1 m at h just above the edge floor ran on, its memory growing, towards 1e8 tets)
+    model, state = block()
+    mr = vs.Multiresolution(model, [state])
+    tets = model.n_tets
+    for call in (lambda: mr.refine_region([0.05, 0.05, 0.05], 1.0, 2e-4),
+                 lambda: mr.adapt(2e-4, balls=[0.05, 0.05, 0.05, 1.0])):
+        with pytest.raises(ValueError, match=r"asks for about 3\.\d+e\+08 tets, more than 5e\+06"):
+            call()
+    assert model.n_tets == tets
+    assert mr.refine_region([0.05, 0.05, 0.05], 0.01, 0.005)["inserted"] > 0  # (a sane one goes on)
+
+
+def test_a_mesh_change_made_during_a_call_is_named_as_such():
+    # a bound_at that changes the model's mesh: the call's next change was refused as "apply_change:
+    # added vertex id ... is not new", an id and a function the caller never gave
+    model, state = block(3)
+    mr = vs.Multiresolution(model, [state])
+    calls = [0]
+
+    def bound(x):
+        calls[0] += 1
+        if calls[0] == 5:
+            vs.renumber(model, [state])
+        return 1.05
+
+    with pytest.raises(RuntimeError, match="changed elsewhere"):
+        mr.refine_quality(bound_at=bound, max_operations=40)
+
+
+def test_scalar_arguments_of_the_wrong_kind_are_refused_naming_them():
+    # (int() truncated 2.7 to 2, bool("no") was True, True counted as 1 us, 2**63 raised nanobind's
+    # TypeError)
+    model, state = block()
+    for kwargs, name in (({"max_split_depth": 2.7}, "max_split_depth"), ({"relax_sweeps": 2.5}, "relax_sweeps"),
+                         ({"batch_sweeps": True}, "batch_sweeps"), ({"min_edge_length": "0.1"}, "min_edge_length")):
+        with pytest.raises(ValueError, match=f"{name} must be"):
+            vs.Multiresolution(model, [state], **kwargs)
+    mr = vs.Multiresolution(model, [state])
+    with pytest.raises(ValueError, match="recording must be True or False"):
+        mr.recording = "no"
+    for budget, name in (({"max_microseconds": True}, "max_microseconds"), ({"max_operations": 2**63}, "max_operations"),
+                         ({"max_operations": 3.0}, "max_operations")):
+        with pytest.raises(ValueError, match=f"{name} must be"):
+            mr.refine_region([0.05, 0.05, 0.05], 0.02, 0.02, **budget)
+    with pytest.raises(ValueError, match="refine must be True or False"):
+        mr.adapt(0.02, refine=1)
+    with pytest.raises(ValueError, match="complex"):
+        mr.insert([[0.03 + 1j, 0.05, 0.05]])
+    with pytest.raises(ValueError, match=r"1-d array of ids, got shape \(1, 2\)"):
+        mr.remove([[1, 2]])
+    for kwargs, name in (({"max_points": 3.9}, "max_points"), ({"adapt_interval": 2.7}, "adapt_interval"),
+                         ({"max_points": 10**12}, "max_points"), ({"coarsen": "yes"}, "coarsen")):
+        with pytest.raises(ValueError, match=f"{name} must be"):
+            vs.ToolRefinement(mr, 0.01, **kwargs)
+
+
 def test_adapt_refuses_regions_of_the_wrong_shape():
     # (a (3, 4) array of boxes was read as 2 boxes, a (2, 6) array of balls as 3 balls)
     multires = vs.Multiresolution(vs.make_model(vs.box(2)))
@@ -761,6 +824,9 @@ def test_relax_vertices_with_no_energy_gain_undoes_a_relaxation_that_adds_energy
     moved = np.array(state.positions)
     assert not np.array_equal(moved, before)
     assert vs.energy(model, state).elastic > 0.0
+    for bad in (np.nan, np.inf):  # (a vertex with a NaN target stayed where it was, in silence)
+        with pytest.raises(ValueError, match="acceleration is not finite"):
+            vs.relax_vertices(model, [state], ids, np.full((len(ids), 3), bad), 8)
 
 
 def test_coarsening_leaves_no_added_vertex_on_a_curved_body_with_concavities():

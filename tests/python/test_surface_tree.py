@@ -169,3 +169,31 @@ def test_a_surface_tree_refitted_in_one_thread_while_another_steps_and_queries()
     assert not errors and min(found) > 0
     tree.refit(state)
     tree.validate(state)
+
+
+def test_a_tree_not_updated_after_a_change_is_refused_until_it_is():
+    model, state, mr = live_block(3)
+    tree = vs.SurfaceTree(model, state, *mr.boundary())
+    mr.recording = True
+    maps = mr.renumber()  # every slot may move, the count stays (the tree compared counts only)
+    assert len(maps["vertex_slots"]["moved"]) > 0
+    box = vs.Obb([0.05, 0.05, 0.1], np.eye(3), [0.01, 0.01, 0.002])
+    stale = "changed since the tree was built or last updated"
+    for call in (lambda: tree.refit(state), lambda: tree.validate(state), lambda: tree.query(box),
+                 lambda: tree.query_box([0, 0, 0], [1, 1, 1]), tree.faces, tree.bounds):
+        with pytest.raises(ValueError, match=stale):
+            call()
+    tree.update(model, state, mr.take_changes())
+    same_as_fresh(tree, model, state, mr)
+    # a state of another model with as many vertices, and one not reset since a change
+    twin = vs.make_model(vs.box(3))
+    vs.Multiresolution(twin)
+    with pytest.raises(ValueError, match="not at the tree's model and topology"):
+        tree.refit(vs.State(twin))
+    behind = vs.State(model)
+    mr.insert([[0.051, 0.047, 0.052]])
+    tree.update(model, state, mr.take_changes())
+    with pytest.raises(ValueError, match="not at the tree's model and topology"):
+        tree.validate(behind)
+    with pytest.raises(ValueError, match="over another model"):
+        tree.update(twin, vs.State(twin), [])
