@@ -20,6 +20,7 @@ import numpy as np
 
 import viscera as vs
 from viscera.cli import UserError, integer, number, output_file
+from viscera.io import write_text
 from viscera.study import consistency
 
 
@@ -72,7 +73,8 @@ def bench_step(sizes: list[int], repeats: int, seconds: float,
             t0 = time.perf_counter()
             vs.step(model, state, options, n=3)
             per_step = (time.perf_counter() - t0) / 3
-            runs.append((model, state, max(1, int(seconds / max(per_step, 1e-9))), []))
+            # (at least MIN_STEPS: a run of one step timed the clock's resolution)
+            runs.append((model, state, max(MIN_STEPS, int(seconds / max(per_step, 1e-9))), []))
         for _ in range(repeats):
             for model, state, batch, rates in runs:
                 t0 = time.perf_counter()
@@ -209,9 +211,18 @@ def sizes(text: str) -> list[int]:
     """An argparse type: comma-separated box resolutions n, each in [1, 128]."""
     parse = integer(1, 128)
     try:
-        return [parse(item) for item in text.split(",")]
+        values = [parse(item) for item in text.split(",")]
     except argparse.ArgumentTypeError as error:
         raise argparse.ArgumentTypeError(f"{text!r}: each size {error}") from None
+    _once(values, text, "size")
+    return values
+
+
+def _once(values, text: str, what: str) -> None:
+    """(an argparse type's) each value once: a repeat timed the same case twice."""
+    repeated = next((v for k, v in enumerate(values) if v in values[:k]), None)
+    if repeated is not None:
+        raise argparse.ArgumentTypeError(f"{text!r}: the {what} {repeated} is given twice")
 
 
 def orders(text: str) -> tuple[str, ...]:
@@ -220,6 +231,7 @@ def orders(text: str) -> tuple[str, ...]:
     for item in items:
         if item not in ORDERS:
             raise argparse.ArgumentTypeError(f"{item!r}: unknown order (one of {', '.join(ORDERS)})")
+    _once(items, text, "order")
     return items
 
 
@@ -248,7 +260,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--integrators", action="store_true",
                         help="instead: compare symplectic Euler, implicit damping and implicit Euler on the block")
     parser.add_argument("--seconds", type=number(0.0, 600.0, " s"), default=None,
-                        help="step: length of one timed run [s], at most 600 (default 0.3; not with --integrators, "
+                        help=f"step: length of one timed run [s], at most 600, of at least {MIN_STEPS} steps (default 0.3; not with --integrators, "
                              f"whose runs simulate {INTEGRATOR_DURATION:g} s)")
     parser.add_argument("--rules", type=step_rules, default=(("van_gelder", 0.25),),
                         help="step (and --integrators): comma-separated stiffness rules, each optionally :POISSON (default van_gelder; "
@@ -282,5 +294,5 @@ def run(args: argparse.Namespace) -> int:
     text = json.dumps(result, indent=2)
     print(text)
     if args.json:
-        args.json.write_text(text + "\n")
+        write_text(args.json, text + "\n")
     return 0

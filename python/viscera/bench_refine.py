@@ -50,6 +50,7 @@ import numpy as np
 import viscera as vs
 from viscera.bench import step_rules
 from viscera.cli import UserError, integer, number, output_file
+from viscera.io import write_text
 from viscera.study import consistency
 
 
@@ -236,5 +237,5 @@ def run(args: argparse.Namespace) -> int:
     text = json.dumps(result, indent=2)
     print(text)
     if args.json:
-        args.json.write_text(text + "\n")
+        write_text(args.json, text + "\n")
     return 0

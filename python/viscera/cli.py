@@ -13,6 +13,7 @@ import importlib
 import math
 import os
 import sys
+import warnings
 from pathlib import Path
 
 from viscera.io import _shown as shown  # a path as a message shows it (a newline in it escaped: one line)
@@ -107,12 +108,13 @@ def output_folder(text: str) -> Path:
 
 
 def _check_json_target(args: argparse.Namespace) -> None:
-    """--json names neither a file the command reads nor one it writes (nor its --out folder): the
-    JSON would overwrite it, or be lost after the run. Raises UserError."""
+    """--json names neither a file the command reads nor one it writes (nor its --out folder, nor a
+    file in it that the command's module lists in its ``outputs(args)``), by path or as the same file
+    (a hard link): the JSON would overwrite it, or be lost after the run. Raises UserError."""
     target = getattr(args, "json", None)
     if target is None:
         return
-    target = Path(target).resolve()
+    resolved = Path(target).resolve()
     for name, value in vars(args).items():
         if name == "json" or name.startswith("_"):
             continue
@@ -120,9 +122,16 @@ def _check_json_target(args: argparse.Namespace) -> None:
             # outputs are Paths (output_file, output_folder); inputs may be plain strings: those that
             # name an existing file or folder count
             if isinstance(item, Path) or (isinstance(item, str) and item and os.path.exists(item)):
-                if Path(item).resolve() == target:
+                if Path(item).resolve() == resolved or (resolved.exists() and os.path.exists(item)
+                                                        and os.path.samefile(item, resolved)):
                     raise UserError(f"--json {shown(args.json)} is also the path given as {name}: "
                                     f"give the JSON a file of its own")
+    outputs = getattr(importlib.import_module(args._module), "outputs", None)
+    for path in outputs(args) if outputs else ():
+        written = Path(path).resolve()
+        if written == resolved or written in resolved.parents:
+            raise UserError(f"--json {shown(args.json)} is {'in ' if written != resolved else ''}{shown(path)}, which "
+                            f"the command writes itself: give the JSON a file of its own")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -161,7 +170,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         _check_json_target(args)
         _make_output_folders(args)
-        return int(importlib.import_module(args._module).run(args) or 0)
+        with warnings.catch_warnings():
+            shown_before: set[str] = set()
+            warnings.showwarning = lambda message, category, *rest: _show_warning(message, category, shown_before)
+            return int(importlib.import_module(args._module).run(args) or 0)
     except (UserError, ValueError, OSError) as error:  # OSError: a file not found, not writable, a full disk...
         print(f"viscera: error: {_first_line(error)}", file=sys.stderr)
         return 2
@@ -179,6 +191,15 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"viscera: diverged: {_first_line(error)}", file=sys.stderr)
         return 1
+
+
+def _show_warning(message, category, shown_before: set[str]) -> None:
+    """A warning (MeshWarning: a suspicious mesh) as the command's other warnings: one line on stderr,
+    once a run (the organ's models each warn of the same mesh)."""
+    text = " ".join(str(message).split()) or category.__name__
+    if text not in shown_before:
+        shown_before.add(text)
+        print(f"viscera: warning: {text}", file=sys.stderr)
 
 
 def _first_line(error: BaseException) -> str:

@@ -17,7 +17,7 @@ Triangle surfaces (``.obj``, ``.off``, ``.ply``, ``.stl``), the input of ``visce
 read by ``read_surface``.
 
 Reading keeps only the linear tetrahedra (``tetra``; the corner nodes of ``tetra10``) and the
-points they use. Tets are returned positively oriented, ``(b - a) . ((c - a) x (d - a)) > 0``,
+points they use; other volume cells beside them are refused. Tets are returned positively oriented, ``(b - a) . ((c - a) x (d - a)) > 0``,
 which is the convention of VTK and Gmsh; a file whose tets are all oppositely oriented is
 reoriented, a file with mixed orientations is refused. A file that cannot be read raises one
 exception with a one-line message that names the file and says what is wrong with it.
@@ -67,6 +67,9 @@ WRITE_FORMATS = {".vtu": "vtu", ".msh": "gmsh22", ".mesh": "medit"}
 # an adversarial review), so they are refused by name
 VOLUME_FORMATS = {".vtu": "vtu", ".vtk": "vtk", ".mesh": "medit", ".meshb": "medit", ".inp": "abaqus"}
 
+# volume cells other than tetrahedra (meshio's names, and their higher-order kinds), refused beside tets
+OTHER_VOLUME_CELLS = ("hexahedron", "wedge", "pyramid", "voxel", "polyhedron")
+
 # extensions of surface formats, which cannot hold a tetrahedron
 SURFACE_EXTENSIONS = (".obj", ".off", ".ply", ".stl")
 
@@ -91,6 +94,7 @@ VALUE_ERRORS = (
     ("invalid literal", "a number was expected but something else was found"),
     ("could not convert", "a number was expected but something else was found"),
     ("could not be read to its end", "the file is truncated, or a list of numbers holds something that is not a number"),
+    ("need at least one array to concatenate", "it holds no points or no cells (an empty mesh)"),
 )
 
 
@@ -723,6 +727,9 @@ def _reason(path: Path, file_format: str, error: Exception) -> str:
                 return f"{meaning} ({detail})"
     if isinstance(error, (ValueError, IndexError, EOFError, struct.error)):
         return f"the file is truncated or its counts disagree with its data ({detail})"
+    if isinstance(error, KeyError) and file_format == "abaqus" and isinstance(error.args[0], (int, np.integer)):
+        # (its reader maps node ids to points: an id it lacks, or one given twice, which it drops)
+        return f"an element refers to node {int(error.args[0])}, which no *NODE defines once ({detail})"
     if isinstance(error, KeyError):
         return f"it names a type, keyword or section the reader does not know ({detail})"
     return f"the {FORMAT_NAMES.get(file_format, file_format)} reader cannot make sense of it ({detail})"
@@ -752,6 +759,10 @@ def _strict_vtu() -> None:
         return
 
     def checked_read_data(self, c):
+        if getattr(_STRICT, "on", False) and c.attrib.get("format", "ascii") == "ascii" and not (c.text or "").strip():
+            # (meshio's reader failed on it with "'NoneType' object has no attribute 'strip'")
+            raise _Misread(f"a DataArray{' ' + repr(c.attrib['Name']) if 'Name' in c.attrib else ''} is empty: it holds no points or no cells "
+                           f"(an empty mesh)")
         data = read_data(self, c)
         if getattr(_STRICT, "on", False) and c.attrib.get("format", "ascii") == "ascii" and data.dtype.kind in "iu" \
                 and c.text and c.text.strip():
@@ -765,6 +776,9 @@ def _strict_vtu() -> None:
 
     def checked_organize(point_offsets, cells, cell_data_raw):
         if getattr(_STRICT, "on", False):
+            if len(cells) > 1:  # (meshio kept the last piece's tets, or joined corners of two pieces)
+                raise _Misread(f"it has {len(cells)} pieces, and read_mesh reads a .vtu of one (merge them first, "
+                               f"e.g. with ParaView's Merge Blocks)")
             for piece, arrays in enumerate(cells):
                 if not {"connectivity", "offsets", "types"} <= set(arrays):
                     continue  # (meshio says what is missing)
@@ -994,8 +1008,9 @@ def read_mesh(path: str | os.PathLike) -> viscera.TetMesh:
     Returns a validated ``viscera.TetMesh``: vertices #V by 3 float64 [m, as stored in the file],
     tets #T by 4 int32, positively oriented.
 
-    - Only tetra cells are kept (of tetra10 cells, their four corners); other cells (triangles,
-      lines, vertices) are ignored.
+    - Only tetra cells are kept (of tetra10 cells, their four corners); lower-dimensional cells
+      (triangles, lines, vertices) are ignored, and other volume cells (hexahedra, wedges, pyramids)
+      beside the tets raise ValueError (the body would lose them). A .vtu holds one piece.
     - Points used by no tet (e.g. the geometry points of a Gmsh file, the midside nodes of
       tetra10) are dropped silently and the tets renumbered; the kept points keep their order.
     - If every tet is negatively oriented (a file written with the opposite convention), all are
@@ -1030,6 +1045,10 @@ def read_mesh(path: str | os.PathLike) -> viscera.TetMesh:
     if not len(tets):
         has = ", ".join(types) if types else "no cells"
         raise ValueError(f"{_shown(path)}: no tetrahedra (it has {has}); read_mesh wants a tetrahedral mesh")
+    others = [t for t in types if t.startswith(OTHER_VOLUME_CELLS)]
+    if others:  # (the tets alone were read: the body without its hexahedra, in silence)
+        raise ValueError(f"{_shown(path)}: it has {', '.join(others)} cells beside its tetrahedra; read_mesh reads "
+                         f"tetrahedra only (split the other cells into tets first)")
     return _checked_mesh(path, points, tets)
 
 
@@ -1167,7 +1186,7 @@ def write_mesh(
     # the destination: through a symbolic link, into an existing folder
     target = Path(os.path.realpath(path))
     if not target.parent.is_dir():
-        raise FileNotFoundError(f"cannot write {path}: no such directory {path.parent}")
+        raise FileNotFoundError(f"cannot write {path}: no such directory {target.parent}")  # (a link's, where it points)
     if target.is_dir():
         raise IsADirectoryError(f"cannot write {path}: it is a directory")
     if target.exists() and not target.is_file():
@@ -1192,6 +1211,34 @@ def write_mesh(
     except meshio.WriteError as error:
         temporary.unlink(missing_ok=True)
         raise ValueError(f"cannot write {path}: {_one_line(error)}") from error
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
+
+
+def write_text(path: str | os.PathLike, text: str) -> None:
+    """Writes text to a file as write_mesh writes a mesh: to a temporary file beside it, renamed over
+    it once complete, so that a failed write (a full disk) keeps the file that was there (a device or
+    a pipe, such as /dev/stdout, is written to directly). OSError names the file given, not the
+    temporary one."""
+    given = Path(path)
+    try:
+        if given.exists() and not given.is_file():  # a device or a pipe (/dev/stdout): written to, never replaced
+            with open(given, "w") as f:
+                f.write(text)
+            return
+    except OSError as error:
+        raise OSError(error.errno, error.strerror, str(path)) from error
+    target = Path(os.path.realpath(path))  # (through a symbolic link: the link stays)
+    temporary = target.with_name(f".viscera-{secrets.token_hex(6)}.tmp{target.suffix}")
+    try:
+        temporary.write_text(text)
+        if target.exists():
+            shutil.copymode(target, temporary)
+        os.replace(temporary, target)
+    except OSError as error:
+        temporary.unlink(missing_ok=True)
+        raise OSError(error.errno, error.strerror, str(path)) from error
     except BaseException:
         temporary.unlink(missing_ok=True)
         raise

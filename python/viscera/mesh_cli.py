@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from viscera.cli import UserError, integer, number, output_file
+from viscera.io import write_text
 
 LAYOUTS = ("bcc", "five")
 MAX_BOX = 128       # the largest box the engine makes (about 2.6e7 tets)
@@ -159,7 +160,7 @@ def run(args: argparse.Namespace) -> int:
         info = mesh_info(mesh)
         info["warnings"] = _warn(mesh)
         if args.json:
-            args.json.write_text(json.dumps({"file": str(args.file), **info}, indent=2) + "\n")
+            write_text(args.json, json.dumps({"file": str(args.file), **info}, indent=2) + "\n")
         width = max(len(key) for key in info)
         for key, value in info.items():
             if key == "warnings":
@@ -251,7 +252,7 @@ def _surface(args: argparse.Namespace) -> int:
     _warn(mesh)
     write_mesh(args.out, mesh)
     if args.json:
-        args.json.write_text(json.dumps(figures, indent=2) + "\n")
+        write_text(args.json, json.dumps(figures, indent=2) + "\n")
     error = 100.0 * (figures["volume"] / surface_volume - 1.0)
     print(f"wrote {args.out}: {figures['vertices']} vertices, {figures['tets']} tets")
     print(f"volume {figures['volume']:.6g} m^3, {error:+.2f}% of the {surface_volume:.6g} m^3 the surface encloses")

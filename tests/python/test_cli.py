@@ -2,6 +2,7 @@
 """The `viscera` command: user mistakes end with exit code 2 and one line on stderr."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -47,6 +48,28 @@ def test_json_never_overwrites_an_input_or_an_output(tmp_path):
         assert result.returncode == 2, result.stderr
         assert len(result.stderr.strip().splitlines()) == 1 and "--json" in result.stderr, result.stderr
     assert mesh.read_bytes() == kept and not (tmp_path / "c.vtu").exists()
+
+
+def test_json_onto_a_hard_link_of_the_input_is_refused_and_a_failed_write_keeps_the_file(tmp_path):
+    mesh = tmp_path / "b.vtu"
+    assert viscera("mesh", "box", "--n", "2", "--out", str(mesh)).returncode == 0
+    kept = mesh.read_bytes()
+    link = tmp_path / "same.json"
+    link.hardlink_to(mesh)  # (the JSON replaced the input mesh)
+    result = viscera("mesh", "info", str(mesh), "--json", str(link))
+    assert result.returncode == 2 and "is also the path given as file" in result.stderr, result.stderr
+    assert mesh.read_bytes() == kept
+    # the JSON is written beside and renamed over the old one, so one that cannot be written keeps it
+    # (in place, a full disk left it cut off); a device is written to, never replaced
+    from viscera.io import write_text
+    old = tmp_path / "old.json"
+    old.write_text('{"old": true}\n')
+    with pytest.raises(TypeError):
+        write_text(old, None)
+    assert old.read_text() == '{"old": true}\n' and [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+    result = viscera("mesh", "info", str(mesh), "--json", "/dev/full")
+    assert result.returncode == 2 and "/dev/full" in result.stderr and os.path.exists("/dev/full")
+    assert not os.path.isfile("/dev/full")
 
 
 def test_an_output_files_missing_folders_are_made(tmp_path):
@@ -211,6 +234,11 @@ def test_bench_step_times_rules_side_by_side():
     ["bench", "step", "--sizes", "2", "--json", "{tmp}"],
     ["study", "consistency", "--quick", "--out", "{tmp}/s", "--json", "{tmp}"],
     ["study", "consistency", "--quick", "--out", "{tmp}/s", "--json", "/dev/null/no/such/c.json"],
+    # --json onto a file the command writes into --out (the figure became JSON; or the JSON was lost)
+    ["study", "consistency", "--quick", "--out", "{tmp}/s", "--json", "{tmp}/s/fig2_stiffness.png"],
+    ["study", "consistency", "--quick", "--out", "{tmp}/s", "--json", "{tmp}/s/consistency.md"],
+    ["bench", "step", "--sizes", "2,2"],  # (timed twice)
+    ["bench", "step", "--orders", "generated,generated"],
 ])
 def test_mistakes_are_caught_up_front(args, tmp_path):
     # before, these ended in a traceback, ran for hours, or failed only after the whole study

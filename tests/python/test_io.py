@@ -98,6 +98,56 @@ def test_unused_points_are_dropped(tmp_path, box):
     np.testing.assert_array_equal(back.tets, box.tets)
 
 
+def test_other_volume_cells_beside_tets_are_refused(tmp_path, box):
+    # (the tets alone were read: a hexahedron beside a tet, 1 m^3 of body, was gone without a word)
+    points = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1],
+                       [0, 0, -1]], dtype=float)
+    for name, cells in (("hexahedron", [("hexahedron", np.array([[0, 1, 2, 3, 4, 5, 6, 7]]))]),
+                        ("wedge", [("wedge", np.array([[0, 1, 2, 4, 5, 6]]))])):
+        path = tmp_path / f"{name}.vtu"
+        write_raw(path, points, cells + [("tetra", np.array([[0, 2, 1, 8]]))])
+        with pytest.raises(ValueError, match=f"it has {name} cells beside its tetrahedra"):
+            read_mesh(path)
+    path = tmp_path / "with_faces.vtu"  # lower-dimensional cells (boundary markers) are still ignored
+    write_raw(path, box.vertices, [("triangle", np.asarray(box.boundary_faces())), ("tetra", box.tets)])
+    assert read_mesh(path).tets.shape == box.tets.shape
+
+
+def test_a_vtu_of_several_pieces_is_refused(tmp_path):
+    # (meshio kept one piece's tet, or made a tet of two pieces' corners)
+    piece = """<Piece NumberOfPoints="4" NumberOfCells="1"><Points><DataArray type="Float64" NumberOfComponents="3"
+format="ascii">{x} 0 0 {x1} 0 0 {x} 1 0 {x} 0 1</DataArray></Points><Cells>
+<DataArray type="Int64" Name="connectivity" format="ascii">0 1 2 3</DataArray>
+<DataArray type="Int64" Name="offsets" format="ascii">4</DataArray>
+<DataArray type="UInt8" Name="types" format="ascii">10</DataArray></Cells></Piece>"""
+    path = tmp_path / "two.vtu"
+    path.write_text('<?xml version="1.0"?><VTKFile type="UnstructuredGrid" version="0.1" byte_order="LittleEndian">'
+                    f"<UnstructuredGrid>{piece.format(x=0, x1=1)}{piece.format(x=5, x1=6)}</UnstructuredGrid></VTKFile>")
+    with pytest.raises(ValueError, match="it has 2 pieces"):
+        read_mesh(path)
+
+
+def test_an_empty_vtu_and_an_abaqus_element_on_an_undefined_node_say_so(tmp_path):
+    path = tmp_path / "empty.vtu"
+    path.write_text('<?xml version="1.0"?><VTKFile type="UnstructuredGrid" version="0.1"><UnstructuredGrid>'
+                    '<Piece NumberOfPoints="0" NumberOfCells="0"><Points><DataArray type="Float64" '
+                    'NumberOfComponents="3" format="ascii"></DataArray></Points><Cells>'
+                    '<DataArray type="Int64" Name="connectivity" format="ascii"></DataArray>'
+                    '<DataArray type="Int64" Name="offsets" format="ascii"></DataArray>'
+                    '<DataArray type="UInt8" Name="types" format="ascii"></DataArray></Cells></Piece>'
+                    "</UnstructuredGrid></VTKFile>")
+    with pytest.raises(ValueError, match="is empty: it holds no points or no cells"):
+        read_mesh(path)
+    path = tmp_path / "binary.vtu"  # (meshio's own, base64: "need at least one array to concatenate")
+    write_raw(path, np.zeros((0, 3)), [("tetra", np.zeros((0, 4), dtype=int))])
+    with pytest.raises(ValueError, match="it holds no points or no cells"):
+        read_mesh(path)
+    path = tmp_path / "undefined.inp"
+    path.write_text("*NODE\n1, 0, 0, 0\n2, 1, 0, 0\n3, 0, 1, 0\n4, 0, 0, 1\n*ELEMENT, TYPE=C3D4\n1, 1, 2, 3, 9\n")
+    with pytest.raises(ValueError, match="refers to node 9, which no \\*NODE defines"):
+        read_mesh(path)
+
+
 def test_file_without_tets_raises(tmp_path, box):
     path = tmp_path / "surface.vtu"
     write_raw(path, box.vertices, [("triangle", np.asarray(box.boundary_faces()))])

@@ -130,9 +130,17 @@ def test_compare_writes_every_output_and_the_models_share_their_reference_vertic
     # high would refine the organ to 1e13 tets (it ran on, its memory growing)
     (["--model", "high", "--h-min", "1e-5", "--seconds", "0.01", "--out", "X"], "--h-min 1e-05 m would refine the body"),
     (["--model", "low", "--seconds", "0.01", "--out", "X", "--json", "X"], "--json"),  # the JSON would be lost after the run
+    # any value of a trade-off list (only the first was checked: the run reached 1e-5 m and grew on)
+    (["--compare", "--h-min", "0.02,1e-5", "--seconds", "0.01", "--out", "X"], "--h-min 1e-05 m would refine the body"),
+    # --json onto a file the run writes (the frame became JSON, which ParaView then could not read)
+    (["--model", "low", "--seconds", "0.01", "--out", "X", "--json", "X/low/frame_deepest.vtu"], "which the command writes itself"),
+    (["--compare", "--seconds", "0.01", "--out", "X", "--json", "X/compare.json"], "which the command writes itself"),
+    # options of a --mesh without one (ignored, then recorded in the summary as if applied)
+    (["--model", "low", "--seconds", "0.01", "--scale", "2", "--out", "X"], "--scale applies to a --mesh"),
+    (["--model", "low", "--seconds", "0.01", "--allow-self-intersections", "--out", "X"], "--allow-self-intersections applies"),
 ])
 def test_mistakes_exit_2_with_one_line(tmp_path, args, message):
-    args = [str(tmp_path / "o") if a == "X" else a for a in args]
+    args = [a.replace("X", str(tmp_path / "o")) if a == "X" or a.startswith("X/") else a for a in args]
     run = viscera("scenario", "organ", *args)
     assert run.returncode == 2
     assert message in run.stderr and len(run.stderr.strip().splitlines()) == 1

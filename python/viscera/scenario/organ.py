@@ -27,6 +27,7 @@ import math
 import re
 import sys
 import time
+import warnings
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -34,6 +35,7 @@ import numpy as np
 
 import viscera as vs
 from viscera import shapes
+from viscera.io import write_text
 
 MODELS = ("low", "high", "multires")
 # the trajectory's keyframes at the default 20 s, as fractions of the duration: above, touching,
@@ -173,6 +175,9 @@ def plan(options: ScenarioOptions, surface=None) -> Plan:
     except ValueError as error:  # (its edge_length is h_coarse here, and the surface is scaled by `scale`)
         what = f"{options.mesh} (scaled by {options.scale:g})" if options.mesh is not None else "the organ"
         raise ValueError(f"meshing {what} at h_coarse {options.h_coarse:g} m: {error}") from None
+    if options.allow_self_intersections:  # (what it allowed, said, as viscera mesh surface says it)
+        for message in vs.check_surface(vertices, faces, allow_self_intersections=True):
+            warnings.warn(f"{options.mesh or 'the organ'}: {message} (meshed anyway)", vs.MeshWarning, stacklevel=2)
     # the high model refines all of it to h_min (and multires the contact): refused up front where
     # that would be more tets than mesh_surface makes (about 10 per h^3 of volume, at most 5e6)
     volume = float(np.asarray(mesh.tet_volumes()).sum())
@@ -338,7 +343,7 @@ def run(kind: str, options: ScenarioOptions, out: str | Path | None = None, *, p
     samples = force_samples(record)
     summary["force_N"] = samples.round(9).tolist()
     if folder is not None:
-        (folder / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+        write_text(folder / "summary.json", json.dumps(summary, indent=1) + "\n")
         np.savez_compressed(folder / "record.npz", **record)
         _plot_phases(record, folder / "phases.png", kind)
         summary["_files"] = {"summary": str(folder / "summary.json"), "phases": str(folder / "phases.png"), **images}
@@ -399,7 +404,7 @@ def _write_comparison(results: dict[str, dict], seconds: float, out: Path) -> di
     """compare.json and forces.png in `out`; returns the comparison."""
     comparison = compare(results, seconds)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "compare.json").write_text(json.dumps(comparison, indent=1) + "\n")
+    write_text(out / "compare.json", json.dumps(comparison, indent=1) + "\n")
     _plot_forces(results, out / "forces.png")
     return comparison
 
@@ -412,7 +417,8 @@ def tradeoff(options: ScenarioOptions, h_mins, out: str | Path, *, progress: boo
     (returned: a row per h_min, its compare.json's content with the models' vertex ranges) and out/tradeoff.png (force error and collision + refinement share against the
     iteration-rate ratio)."""
     out = Path(out)
-    shared = shared if shared is not None else plan(options)
+    # (planned at the finest: its size is checked there; the plan does not depend on h_min otherwise)
+    shared = shared if shared is not None else plan(replace(options, h_min=float(min(h_mins))))
     low = run("low", options, out, progress=progress, shared=shared)
     rows = []
     for h in sorted(h_mins, reverse=True):
@@ -426,7 +432,7 @@ def tradeoff(options: ScenarioOptions, h_mins, out: str | Path, *, progress: boo
     curve = {"seconds": options.seconds, "h_coarse": options.h_coarse, "slope": options.slope,
              "stiffness": options.stiffness, "poisson": options.poisson, "damping": options.damping,
              "mass_damping": options.mass_damping, "integrator": options.integrator, "mesh": options.mesh, "runs": rows}
-    (out / "tradeoff.json").write_text(json.dumps(curve, indent=1) + "\n")
+    write_text(out / "tradeoff.json", json.dumps(curve, indent=1) + "\n")
     _plot_tradeoff(curve, out / "tradeoff.png")
     return curve
 
@@ -582,7 +588,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", choices=MODELS, help="the model to run (or --compare for all three)")
     parser.add_argument("--compare", action="store_true", help="run low, high and multires; write compare.json")
     parser.add_argument("--mesh", type=str, help="a closed surface (.obj .stl .off .ply) instead of the generated organ")
-    parser.add_argument("--scale", type=number(1e-9, 1e9), default=1.0, help="scale of --mesh's coordinates")
+    parser.add_argument("--scale", type=number(1e-9, 1e9), help="scale of --mesh's coordinates (default 1)")
     parser.add_argument("--allow-self-intersections", action="store_true",
                         help="mesh a --mesh whose faces cross (as viscera mesh surface does)")
     parser.add_argument("--seconds", type=number(1e-6, 1e5, "s"), default=20.0, help="simulated time [s] (default 20)")
@@ -625,6 +631,16 @@ _FLAGS = {"h_min": "--h-min", "h_coarse": "--h-coarse", "rounding": "--rounding"
           "mass_damping": "--mass-damping", "seconds": "--seconds", "slope": "--slope"}
 
 
+def outputs(args: argparse.Namespace) -> list[Path]:
+    """What the command writes into --out: a folder per model run (and per h_min of a trade-off) and
+    the comparison's files (a --json among them would be overwritten)."""
+    out = Path(args.out)
+    folders = [out / kind for kind in (MODELS if args.compare else (args.model,)) if kind is not None]
+    if len(args.h_min) > 1:
+        folders += [out / f"h_min_{1000 * h:g}mm" for h in args.h_min]
+    return folders + [out / name for name in ("compare.json", "forces.png", "tradeoff.json", "tradeoff.png")]
+
+
 def main_run(args: argparse.Namespace) -> int:
     from viscera.cli import UserError, _first_line
 
@@ -634,15 +650,20 @@ def main_run(args: argparse.Namespace) -> int:
         raise UserError("several --h-min values (a trade-off curve) need --compare")
     if args.mesh is not None and not Path(args.mesh).is_file():
         raise UserError(f"--mesh {args.mesh}: no such file")
+    for flag, given in (("--scale", args.scale is not None), ("--allow-self-intersections", args.allow_self_intersections)):
+        if given and args.mesh is None:  # (the generated organ is in metres and does not cross itself: ignored, then recorded)
+            raise UserError(f"{flag} applies to a --mesh, and none is given")
     options = ScenarioOptions(seconds=args.seconds, h_coarse=args.h_coarse, h_min=args.h_min[0], mesh=args.mesh,
-                              scale=args.scale, allow_self_intersections=args.allow_self_intersections,
+                              scale=1.0 if args.scale is None else args.scale,
+                              allow_self_intersections=args.allow_self_intersections,
                               stiffness=args.stiffness[0], poisson=args.stiffness[1], damping=args.damping,
                               mass_damping=args.mass_damping, integrator=args.integrator, slope=args.slope,
                               rounding=args.rounding, tip_width=args.tip_width, ring_sweeps=args.ring_sweeps)
     try:
         for h in args.h_min:
             _check(replace(options, h_min=h))
-        shared = plan(options)
+        # (its size checked at the finest value: a later absurd one ran on, its memory growing)
+        shared = plan(replace(options, h_min=min(args.h_min)))
     except ValueError as error:  # the options' names as the command's flags
         raise UserError(re.sub(r"\b(" + "|".join(_FLAGS) + r")\b", lambda m: _FLAGS[m.group(1)], _first_line(error))) from None
     out = Path(args.out)
@@ -655,7 +676,7 @@ def main_run(args: argparse.Namespace) -> int:
                   f"share {100 * row['multires']['collision_refinement_share']:.1f} %")
         print(f"trade-off: {out / 'tradeoff.json'}, {out / 'tradeoff.png'}")
         if args.json is not None:
-            Path(args.json).write_text(json.dumps(curve, indent=1) + "\n")
+            write_text(args.json, json.dumps(curve, indent=1) + "\n")
         return 0
     kinds = MODELS if args.compare else (args.model,)
     results = {kind: run(kind, options, out, progress=not args.quiet, shared=shared) for kind in kinds}
@@ -673,5 +694,5 @@ def main_run(args: argparse.Namespace) -> int:
         print(f"comparison: {out / 'compare.json'}, {out / 'forces.png'}")
         written = comparison
     if args.json is not None:
-        Path(args.json).write_text(json.dumps(written if args.compare else written[args.model], indent=1) + "\n")
+        write_text(args.json, json.dumps(written if args.compare else written[args.model], indent=1) + "\n")
     return 0

@@ -39,11 +39,13 @@ import math
 import re
 import sys
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from viscera.io import write_text
 from viscera.study import analysis, online
 
 STIFFNESS_RULES = ("constant", "inverse_length", "van_gelder", "isotropic_fit", "isotropic_fibres")
@@ -354,11 +356,13 @@ def read_liver(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
     try:
         vertices, faces = read_surface(path)
-        vs.check_surface(vertices * LIVER_SCALE, faces, allow_self_intersections=True)
+        defects = vs.check_surface(vertices * LIVER_SCALE, faces, allow_self_intersections=True)
     except (ValueError, OSError) as error:
         text = _first_line(error)
         shown = _shown(path)
         raise UserError(text if shown in text else f"--liver {shown}: {text}") from None
+    for message in defects:  # (what it allows, said: liver-smooth.obj's crossing faces were meshed in silence)
+        warnings.warn(f"--liver {_shown(path)}: {message} (meshed anyway)", vs.MeshWarning, stacklevel=2)
     return vertices, faces
 
 
@@ -380,6 +384,7 @@ def liver_comparison(path: Path | None, block: Block, rules: list[str],
     points, faces = surface if surface is not None else read_liver(path)
     # (the shared liver-smooth.obj crosses itself in 7 pairs of faces: meshed anyway, a small defect)
     mesh = vs.mesh_surface(points, faces, LIVER_EDGE, scale=LIVER_SCALE, allow_self_intersections=True)
+    section["surface_defects"] = vs.check_surface(np.asarray(points) * LIVER_SCALE, faces, allow_self_intersections=True)
     vertices, tets = np.asarray(mesh.vertices), np.asarray(mesh.tets)
     fixed = vertices[:, 0] < vertices[:, 0].min() + LIVER_BAND
     section.update({"n_vertices": int(len(vertices)), "n_tets": int(len(tets))})
@@ -698,6 +703,12 @@ def _command_line(args: argparse.Namespace) -> str:
     return " ".join(words)
 
 
+def outputs(args: argparse.Namespace) -> list[Path]:
+    """The files the study writes into --out (a --json among them would be overwritten)."""
+    return [Path(args.out) / name for name in ("consistency.json", "consistency.md", "fig1_block.png",
+                                               "fig2_stiffness.png", "fig3_damping.png")]
+
+
 def run(args: argparse.Namespace) -> int:
     """Runs the study and writes its outputs; returns 0."""
     from tqdm import tqdm
@@ -804,9 +815,9 @@ def run(args: argparse.Namespace) -> int:
     figures = write_figures(out, traces, meshes, statics, mesh_names, block)
     result["wall_s"] = time.perf_counter() - started
     text = json.dumps(result, indent=1, allow_nan=False)
-    (out / "consistency.json").write_text(text)
+    write_text(out / "consistency.json", text)
     if args.json:
-        Path(args.json).write_text(text)
+        write_text(args.json, text)
     write_markdown(out / "consistency.md", result)
     print(f"consistency study: {len(runs)} runs in {result['wall_s']:.1f} s; wrote {out / 'consistency.json'}, "
           f"{out / 'consistency.md'}" + "".join(f", {f}" for f in figures))
