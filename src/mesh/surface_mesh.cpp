@@ -698,6 +698,8 @@ TetMesh mesh_surface(const SurfaceMesh& input, const SurfaceMeshOptions& options
     m << "the tet mesh holds " << 100.0 * held / checked_surface.volume << " % of the " << checked_surface.volume
       << " m^3 the surface encloses (more than " << 100.0 * kMaxVolumeError << " % off): edge_length " << h
       << " m is too coarse for this surface's thinner parts; use a smaller edge_length";
+    if (options.facet_distance > h)  // (a facet distance past the edge length lets the boundary stray that far)
+      m << ", or a facet_distance (" << options.facet_distance << " m) below it";
     throw std::invalid_argument(m.str());
   }
   poll(interrupted);

@@ -157,6 +157,17 @@ def test_a_surface_in_other_units_says_which_file_and_scale(tmp_path):
     assert "big.obj (scaled by 1) at --h-coarse 0.025 m" in run.stderr
 
 
+def test_a_body_too_small_for_the_probes_slide_says_so(tmp_path):
+    from viscera import shapes
+
+    vertices, faces = shapes.box_surface(0.01, 1)  # a 1 cm cube: "no point over (-0.015, 0.005) m", off the body
+    surface = tmp_path / "small.obj"
+    surface.write_text("".join(f"v {x} {y} {z}\n" for x, y, z in vertices) + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces))
+    run = viscera("scenario", "organ", "--model", "low", "--seconds", "0.01", "--mesh", str(surface), "--out", str(tmp_path / "o"))
+    assert run.returncode == 2 and len(run.stderr.strip().splitlines()) == 1, run.stderr
+    assert "the body is 0.01 m long in x, and the probe slides 0.04 m" in run.stderr
+
+
 @end_to_end
 def test_a_surface_file_works_too(tmp_path):
     liver = __import__("pathlib").Path(__file__).resolve().parents[2].parent / "shared/data/meshes/liver.obj"

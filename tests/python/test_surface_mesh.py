@@ -128,6 +128,10 @@ def test_an_edge_length_too_coarse_for_the_body_is_refused():
     vertices = vertices * [5.0, 5.0, 0.1]  # 0.5 x 0.5 x 0.01 m (finer edges pass: test_generated_surfaces)
     with pytest.raises(ValueError, match=r"the tet mesh holds [\d.]+ % of the 0.0025 m\^3 the surface encloses"):
         vs.mesh_surface(vertices, faces, 0.5)
+    # a facet distance past the edge length is named too (the message blamed the edge length alone)
+    cube, cube_faces = shapes.box_surface(0.1, 1)
+    with pytest.raises(ValueError, match=r"use a smaller edge_length, or a facet_distance \(1e\+06 m\) below it"):
+        vs.mesh_surface(cube, cube_faces, 0.03, facet_distance=1e6)
 
 
 def test_sharp_creases_are_bevelled():

@@ -117,6 +117,9 @@ def trajectory(vertices: np.ndarray, faces: np.ndarray, options: ScenarioOptions
     from 3 cm above, touching, to `indentation` under the surface, slid by `slide` along x, back up
     and away. Returns the Trajectory and the touching point [m]."""
     lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    if not hi[0] - lo[0] > options.slide:  # (said as "no point over (x, y)", a point off the body)
+        raise ValueError(f"the body is {hi[0] - lo[0]:.3g} m long in x, and the probe slides {options.slide:g} m "
+                         f"along the middle of its top: give a larger body (--scale) or surface")
     x0, y0 = (lo[0] + hi[0]) / 2 - options.slide / 2, (lo[1] + hi[1]) / 2
     x1 = x0 + options.slide
     z0, z1 = surface_height(vertices, faces, x0, y0), surface_height(vertices, faces, x1, y0)
