@@ -80,14 +80,22 @@ struct ContactResult {
 // tissue moved, plus what that response left): a face pierced deeper did not meet the box there, the
 // box came round it (as past a vertex it had held on an edge), and pushing it that far in one step
 // would fling its vertices; it is not pushed (counted in beyond_reach), its vertices resolved as usual. Fixed vertices do
-// not move: a face whose vertices are all fixed is not pushed. A reusable scratch (sized to the model and the
-// contact) keeps the call free of allocation once warm.
+// not move: a face whose vertices are all fixed is not pushed, and no corner of a pushed face moves
+// more than kMaxPushRatio times the depth (a point pierced near a fixed corner: the push is scaled
+// down and the rest of the depth left, as the fixed corner holds the face). A reusable scratch (sized
+// to the model and the contact: reserve) keeps the call free of allocation once warm.
+inline constexpr double kMaxPushRatio = 4.0;
 class ContactSolver {
  public:
   ContactResult resolve(const Model& model, State& state, const Tool& tool, const SurfaceTree& tree, double dt,
                         double margin, double reach = std::numeric_limits<double>::infinity(),
                         const ContactOptions& options = {});
   void reserve(std::size_t faces) { faces_.reserve(faces), candidates_.reserve(4 * faces); }
+  // the per-vertex scratch for a model of this many vertices (resolve sizes it itself otherwise, an
+  // allocation where the mesh grew: Interaction::update calls this after each change)
+  void size_for(int vertices) {
+    if (static_cast<int>(stamp_.size()) != vertices) stamp_.assign(static_cast<std::size_t>(vertices), -1), visit_ = 0;
+  }
 
  private:
   std::vector<int> faces_;       // faces a box overlaps

@@ -59,8 +59,9 @@ struct Contacts {
 class Interaction {
  public:
   // The tissue's surface is the boundary of the model's rest mesh (or, with a live mesh, the given
-  // faces: LiveMesh::boundary()). Throws std::invalid_argument for an invalid tool (validate) or a
-  // state not sized for the model's topology.
+  // faces: LiveMesh::boundary(); update() refuses a change of faces for the first). Throws
+  // std::invalid_argument for an invalid tool (validate), a pose or velocity that set_pose refuses,
+  // or a state not sized for the model's topology.
   Interaction(const Model& model, State& state, Tool tool, const ContactOptions& options = {});
   Interaction(const Model& model, State& state, Tool tool, std::span<const BoundaryFace> faces,
               const ContactOptions& options = {});

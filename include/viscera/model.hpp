@@ -176,7 +176,9 @@ struct Incidence {
 // user follows an element through its id.
 struct Model {
   ModelOptions options;
-  TopologyId topology_id;  // unique in the process; new on every topology change
+  // unique in the process to a topology; new on every topology change. A copy of a model has its
+  // topology, and the states of one fit the other (equal arrays) until either changes.
+  TopologyId topology_id;
   std::uint64_t next_vertex_id = 0, next_tet_id = 0, next_spring_id = 0;  // the next ids to hand out
   mutable ModelLock lock;
 

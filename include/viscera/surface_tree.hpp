@@ -33,7 +33,9 @@ class SurfaceTree {
   // the state's positions. Throws std::invalid_argument if a face names a vertex the model lacks, a
   // face id repeats, or the state is not sized for the model's topology.
   SurfaceTree(const Model& model, const State& state, std::span<const BoundaryFace> faces);
-  // The boundary of the model's rest mesh (boundary_faces, tet_mesh.hpp), face ids 0..F-1 in its order.
+  // The boundary of the model's rest mesh (boundary_faces, tet_mesh.hpp), face ids 0..F-1 in its order:
+  // ids of its own, which no live mesh's change record names, so update() refuses a change of faces
+  // (with a live mesh, build over LiveMesh::boundary()).
   SurfaceTree(const Model& model, const State& state);
 
   // Recomputes every box from the positions (#V x 3, the same slots as the model's) bottom-up,
@@ -48,7 +50,8 @@ class SurfaceTree {
   // rebuild only when the hierarchy has grown too deep (past 2 log2 F + 16). The kept faces keep the
   // boxes of the last refit. Throws std::invalid_argument, and changes nothing, for a removed face it
   // does not hold, an added face whose id it holds or whose vertex the model lacks, a removed vertex
-  // with a face the change keeps, or maps and positions that do not fit the tree and the model.
+  // with a face the change keeps, maps and positions that do not fit the tree and the model, or a
+  // change of faces for a tree of the rest boundary's own ids.
   // (Under Multiresolution::on_change: a call that relaxes the vertices it added together, at its end,
   // moves them after its last change; refit before querying.)
   void update(const Model& model, const MeshChange& change, const ChangeMaps& maps,
@@ -95,6 +98,7 @@ class SurfaceTree {
   std::vector<int> free_nodes_;
   int root_ = -1;
   std::vector<std::uint64_t> face_ids_;
+  bool own_face_ids_ = false;  // the rest boundary's 0..F-1 (the two-argument constructor)
   std::vector<std::array<int, 3>> face_slots_;
   std::vector<std::array<Eigen::Vector3d, 3>> face_points_;  // the corners at the last refit / build / update [m]
   std::vector<int> face_leaf_;

@@ -107,7 +107,7 @@ ContactResult ContactSolver::resolve(const Model& model, State& state, const Too
                                      double dt, double margin, double reach, const ContactOptions& options) {
   ContactResult result;
   const int nv = model.n_vertices();
-  if (static_cast<int>(stamp_.size()) != nv) stamp_.assign(nv, -1), visit_ = 0;
+  size_for(nv);  // (a no-op once sized: Interaction sizes it at construction and after each change)
   double* x = state.positions.data();
   double* v = state.velocities.data();
   const double* inverse_mass = model.inverse_masses.data();
@@ -157,17 +157,25 @@ ContactResult ContactSolver::resolve(const Model& model, State& state, const Too
             ++result.beyond_reach;
             continue;
           }
-          double denominator = 0.0;
-          for (int k = 0; k < 3; ++k) denominator += pierce.weights(k) * pierce.weights(k) * inverse_mass[s[k]];
+          double denominator = 0.0, most = 0.0;  // (most: the largest share, w_k / m_k)
+          for (int k = 0; k < 3; ++k) {
+            denominator += pierce.weights(k) * pierce.weights(k) * inverse_mass[s[k]];
+            most = std::max(most, pierce.weights(k) * inverse_mass[s[k]]);
+          }
           if (!(denominator > 0)) continue;  // every vertex fixed
+          // a corner moves `most / denominator` times the depth: 1 for equal masses, without bound for a
+          // point near a fixed corner (its free corners weigh little: a vertex went 1.6 m, 34 times the
+          // depth, and the body diverged); capped at kMaxPushRatio, the rest of the depth left there (the
+          // fixed corner holds the face)
+          const double scale = std::min(1.0, kMaxPushRatio * denominator / most);
           const Vector3d n = (at(x, s[1]) - at(x, s[0])).cross(at(x, s[2]) - at(x, s[0])).normalized();
           // the face's point over the deepest one goes down to it
-          const double lambda = pierce.depth / denominator;
+          const double lambda = scale * pierce.depth / denominator;
           // its velocity towards the tool, relative to the tool's there, removed
           Vector3d vw = Vector3d::Zero();
           for (int k = 0; k < 3; ++k) vw += pierce.weights(k) * at(v, s[k]);
           const double approach = (vw - tool.velocity.at(pierce.point, origin)).dot(n);
-          const double mu = approach > 0 ? approach / denominator : 0.0;
+          const double mu = approach > 0 ? scale * approach / denominator : 0.0;
           Vector3d j = Vector3d::Zero();
           for (int k = 0; k < 3; ++k) {
             const double share = pierce.weights(k) * inverse_mass[s[k]];

@@ -84,6 +84,7 @@ SurfaceTree::SurfaceTree(const Model& model, const State& state) {
       state.positions.size() != 3 * static_cast<std::size_t>(model.n_vertices()))
     throw std::invalid_argument("SurfaceTree: the state is not sized for the model's topology (reset it first)");
   const Faces faces = boundary_faces(rest_mesh(model));
+  own_face_ids_ = true;
   std::vector<std::uint64_t> ids(static_cast<std::size_t>(faces.rows()));
   std::vector<std::array<int, 3>> slots(ids.size());
   for (Eigen::Index f = 0; f < faces.rows(); ++f) {
@@ -322,6 +323,10 @@ void SurfaceTree::update(const Model& model, const MeshChange& change, const Cha
   SlotLookup lookup(model);
 
   // everything checked before anything changes
+  if (own_face_ids_ && (!change.removed_faces.empty() || !change.added_faces.empty()))
+    throw std::invalid_argument(
+        "SurfaceTree::update: the tree numbers the rest mesh's boundary faces itself (0..F-1), not as the live mesh "
+        "does: a change of faces would remove others by their ids; build it over LiveMesh::boundary() to follow one");
   if (positions.size() != 3 * static_cast<std::size_t>(nv))
     throw std::invalid_argument("SurfaceTree::update: " + std::to_string(positions.size()) + " coordinates for " +
                                 std::to_string(nv) + " vertices");

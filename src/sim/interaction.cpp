@@ -24,11 +24,25 @@ Eigen::AlignedBox3d rest_box(const Model& model) {
   return box;
 }
 
+// The checks of set_pose, which the constructors make of the tool's own pose and velocity too
+// (validate(tool) does not bound the speed: a 1e300 m/s tool given at construction made a force of
+// 1e301 N)
+void check_motion(const Pose& pose, const Twist& velocity) {
+  if (!pose.position.allFinite() || !pose.orientation.coeffs().allFinite() || !velocity.linear.allFinite() ||
+      !velocity.angular.allFinite())
+    throw std::invalid_argument("the tool's pose or velocity is not finite");
+  if (!(std::abs(pose.orientation.norm() - 1.0) <= 1e-9))
+    throw std::invalid_argument("the tool's orientation is not a unit quaternion");
+  if (!(velocity.linear.norm() <= Interaction::kMaxToolSpeed && velocity.angular.norm() <= Interaction::kMaxToolSpeed))
+    throw std::invalid_argument("the tool's velocity is absurd: above 1e6 m/s or rad/s (a 1e300 m/s one made the force infinite)");
+}
+
 }  // namespace
 
 Interaction::Interaction(const Model& model, State& state, Tool tool, const ContactOptions& contact_options)
     : options_(contact_options), model_(model), state_(state), tool_(std::move(tool)) {
   validate(tool_);
+  check_motion(tool_.pose, tool_.velocity);
   validate(options_, tool_);
   std::shared_lock model_guard(model.lock);
   std::lock_guard state_guard(state.lock);
@@ -43,6 +57,7 @@ Interaction::Interaction(const Model& model, State& state, Tool tool, std::span<
                          const ContactOptions& contact_options)
     : options_(contact_options), model_(model), state_(state), tool_(std::move(tool)) {
   validate(tool_);
+  check_motion(tool_.pose, tool_.velocity);
   validate(options_, tool_);
   std::shared_lock model_guard(model.lock);
   std::lock_guard state_guard(state.lock);
@@ -61,16 +76,11 @@ void Interaction::reserve() {
   contacts_.points.reserve(4 * kFaces), contacts_.point_entry.reserve(4 * kFaces);
   candidates_.reserve(4 * kFaces);
   solver_.reserve(kFaces);
+  solver_.size_for(model_.n_vertices());
 }
 
 void Interaction::set_pose(const Pose& pose, const Twist& velocity) {
-  if (!pose.position.allFinite() || !pose.orientation.coeffs().allFinite() || !velocity.linear.allFinite() ||
-      !velocity.angular.allFinite())
-    throw std::invalid_argument("the tool's pose or velocity is not finite");
-  if (!(std::abs(pose.orientation.norm() - 1.0) <= 1e-9))
-    throw std::invalid_argument("the tool's orientation is not a unit quaternion");
-  if (!(velocity.linear.norm() <= kMaxToolSpeed && velocity.angular.norm() <= kMaxToolSpeed))
-    throw std::invalid_argument("the tool's velocity is absurd: above 1e6 m/s or rad/s (a 1e300 m/s one made the force infinite)");
+  check_motion(pose, velocity);
   std::lock_guard guard(mutex_);
   tool_.pose = pose;
   tool_.velocity = velocity;
@@ -224,6 +234,7 @@ void Interaction::update(const MeshChange& change, const ChangeMaps& maps) {
   tree_.update(model_, change, maps, std::span<const double>(state_.positions.data(), state_.positions.size()));
   topology_ = model_.topology_id;
   changed_ = true;
+  solver_.size_for(model_.n_vertices());  // (here, not in relax(): the first relax after a growth allocated)
   for (const AddedVertex& a : change.added_vertices) rest_box_.extend(a.rest_position);  // (inside it, as the live mesh makes them)
   // the contacts index the tree's faces and the state's slots as they were: gone until the next
   // collide() (ToolRefinement::update read faces past the tree's end after a coarsening)

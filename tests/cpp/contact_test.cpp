@@ -383,6 +383,28 @@ TEST(Contact, AFacePiercedDeeperThanTheReachIsSkippedNotFlung) {
   EXPECT_NE(std::vector<double>(state.positions.begin(), state.positions.end()), rest);
 }
 
+TEST(Contact, AFacePiercedNearAFixedCornerIsNotFlung) {
+  // the default probe at its default pose: its tip's corner at the block's fixed base corner (0, 0, 0),
+  // its shaft up the block's edge; the faces there have fixed corners, their free ones weighing little
+  // at the pierce points (a push moved one 1.6 m, 34 times the depth, and the body diverged next step)
+  const TetMesh mesh = box(4);
+  const Model model = make_model(mesh, test::base_fixed(mesh));
+  State state(model);
+  Interaction interaction(model, state, make_probe());
+  const std::vector<double> rest(state.positions.begin(), state.positions.end());
+  for (int k = 0; k < 50; ++k) {
+    interaction.collide();
+    EXPECT_NO_THROW(interaction.relax(StepOptions{})) << "step " << k;
+    const ContactResult& c = interaction.contact();
+    double moved = 0.0;
+    for (std::size_t i = 0; i < rest.size(); i += 3)
+      moved = std::max(moved, Vector3d(state.positions[i] - rest[i], state.positions[i + 1] - rest[i + 1],
+                                       state.positions[i + 2] - rest[i + 2]).norm());
+    ASSERT_LT(moved, kMaxPushRatio * 0.05) << "step " << k << ": max depth " << c.max_depth;  // (the tip's depth at most)
+    if (k == 0) EXPECT_GT(c.faces, 0);
+  }
+}
+
 TEST(Contact, OptionsOutOfRangeAreRefusedByName) {
   for (const double bad : {-0.001, std::numeric_limits<double>::quiet_NaN(), std::numeric_limits<double>::infinity()}) {
     ContactOptions options;
@@ -430,6 +452,23 @@ TEST(Contact, TheSplitStepAllocatesNothingOnceWarm) {
   iterate(200, 300);
   EXPECT_EQ(test::g_allocations.load() - before, 0);
   EXPECT_GT(p.interaction.contact().faces + p.interaction.contact().vertices, 0);
+}
+
+TEST(Contact, TheSplitStepAllocatesNothingAfterTheMeshGrew) {
+  // the contact's per-vertex scratch was sized by the first relax after a change, not by the change
+  if (!VISCERA_COUNTS_ALLOCATIONS) GTEST_SKIP() << "the sanitizer owns malloc: allocations are not counted";
+  Model model = make_model(box(4), test::base_fixed(box(4)));
+  State state(model);
+  Multiresolution mr(model, {&state});
+  mr.reserve(4 * model.n_vertices(), 4 * model.n_tets());
+  Interaction interaction(model, state, make_probe(), mr.mesh().boundary());
+  mr.on_change = [&](const MeshChange& c, const ChangeMaps& m) { interaction.update(c, m); };
+  interaction.set_pose({Vector3d(0.05, 0.05, 0.095), Eigen::Quaterniond::Identity()});
+  for (int k = 0; k < 5; ++k) interaction.collide(), interaction.relax(StepOptions{});
+  ASSERT_GT(mr.refine_region(Vector3d(0.05, 0.05, 0.1), 0.02, 0.01).inserted, 0);
+  const long before = test::g_allocations.load();
+  for (int k = 0; k < 20; ++k) interaction.collide(), interaction.relax(StepOptions{});
+  EXPECT_EQ(test::g_allocations.load() - before, 0);
 }
 
 // --- the split step on a live mesh
@@ -520,6 +559,38 @@ TEST(Interaction, FollowsTheLiveMeshThroughItsChanges) {
   mr.refine_region(tip, 0.03, 0.008, Budget{5});
   EXPECT_THROW(interaction.relax(options), std::invalid_argument);
   EXPECT_THROW(interaction.collide(), std::invalid_argument);
+}
+
+TEST(Interaction, OverTheRestBoundaryItRefusesALiveMeshsChangeOfFaces) {
+  // its tree numbers the rest boundary's faces 0..F-1, the live mesh its own: an update removed other
+  // faces by those ids, in silence (29 surface triangles gone after one refinement and coarsening)
+  Model model = make_model(box(4), test::base_fixed(box(4)));
+  State state(model);
+  Multiresolution mr(model, {&state});
+  Interaction interaction(model, state, make_probe());
+  bool refused = false;
+  mr.on_change = [&](const MeshChange& c, const ChangeMaps& m) {
+    try {
+      interaction.update(c, m);
+    } catch (const std::invalid_argument& e) {
+      refused = refused || std::string(e.what()).find("numbers the rest mesh's boundary faces itself") != std::string::npos;
+    }
+  };
+  mr.refine_region(Vector3d(0.05, 0.05, 0.1), 0.02, 0.01);
+  EXPECT_TRUE(refused);
+  EXPECT_THROW(interaction.collide(), std::invalid_argument);  // (it has not followed the mesh)
+}
+
+TEST(Interaction, ATooFastToolIsRefusedAtConstructionToo) {
+  // set_pose refused it; the constructor took it (the force came out at 1e301 N)
+  const Model model = make_model(box(2), test::base_fixed(box(2)));
+  State state(model);
+  Tool tool = make_probe();
+  tool.velocity.linear = Vector3d(0, 0, -1e300);
+  EXPECT_THROW(Interaction(model, state, tool), std::invalid_argument);
+  tool.velocity.linear = Vector3d(0, 0, -1.0);
+  tool.pose.orientation.coeffs() *= 2.0;  // not a unit quaternion
+  EXPECT_THROW(Interaction(model, state, tool), std::invalid_argument);
 }
 
 }  // namespace
