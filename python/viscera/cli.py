@@ -82,9 +82,21 @@ def output_file(text: str) -> Path:
     existing = next((p for p in (folder, *folder.parents) if p.exists()), Path("."))
     if not existing.is_dir():
         raise argparse.ArgumentTypeError(f"cannot write {shown(text)}: {shown(existing)} is a file, not a folder")
-    if not os.access(existing, os.W_OK):
+    if not os.access(existing, os.W_OK) or not _can_create_in(existing):
         raise argparse.ArgumentTypeError(f"cannot write {shown(text)}: the folder {shown(existing)} is not writable")
     return path
+
+
+def _can_create_in(folder: Path) -> bool:
+    """Whether a file can be made in the folder: os.access says yes to root on a read-only file system
+    (/sys), where the write then failed after the work; a temporary file is made and removed."""
+    import tempfile
+
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            return True
+    except OSError:
+        return False
 
 
 def _make_output_folders(args: argparse.Namespace) -> None:
@@ -102,7 +114,7 @@ def output_folder(text: str) -> Path:
     if path.exists() and not path.is_dir():
         raise argparse.ArgumentTypeError(f"{shown(text)} is a file, expected a folder")
     existing = next((p for p in (path, *path.parents) if p.exists()), Path("."))
-    if not os.access(existing, os.W_OK):
+    if not os.access(existing, os.W_OK) or not _can_create_in(existing):
         raise argparse.ArgumentTypeError(f"cannot write into {shown(text)}: {shown(existing)} is not writable")
     return path
 

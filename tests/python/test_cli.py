@@ -237,6 +237,7 @@ def test_bench_step_times_rules_side_by_side():
     # --json onto a file the command writes into --out (the figure became JSON; or the JSON was lost)
     ["study", "consistency", "--quick", "--out", "{tmp}/s", "--json", "{tmp}/s/fig2_stiffness.png"],
     ["study", "consistency", "--quick", "--out", "{tmp}/s", "--json", "{tmp}/s/consistency.md"],
+    ["mesh", "box", "--n", "2", "--out", "{tmp}/b.vtu", "--json", "/proc/viscera.json"],  # (root: os.access says yes)
     ["bench", "step", "--sizes", "2,2"],  # (timed twice)
     ["bench", "step", "--orders", "generated,generated"],
 ])
