@@ -13,6 +13,13 @@ def block(n=4):
     return model, vs.State(model)
 
 
+def poke_and_lift():
+    """The probe 6 mm into the block's top over 30 ms, held 20 ms, lifted away by 60 ms."""
+    top = [0.0612, 0.0587]
+    return vs.Trajectory([0.0, 0.03, 0.05, 0.06], [vs.Pose(top + [0.101]), vs.Pose(top + [0.094]),
+                                                   vs.Pose(top + [0.094]), vs.Pose(top + [0.14])])
+
+
 def press(depth=0.008, seconds=0.1):
     above = vs.Pose([0.0612, 0.0587, 0.101])
     under = vs.Pose([0.0612, 0.0587, 0.1 - depth])
@@ -163,9 +170,7 @@ def test_tool_refinement_and_the_contact_loop_from_python():
     mr = vs.Multiresolution(model, [state])
     interaction = vs.Interaction(model, state, vs.make_probe(), multires=mr)
     refinement = vs.ToolRefinement(mr, 0.008)
-    top = [0.0612, 0.0587]
-    path = vs.Trajectory([0.0, 0.03, 0.05, 0.06], [vs.Pose(top + [0.101]), vs.Pose(top + [0.094]),
-                                                   vs.Pose(top + [0.094]), vs.Pose(top + [0.14])])
+    path = poke_and_lift()
     start = model.n_vertices
     record = vs.run_contact_loop(interaction, path, 0.1, refinement=refinement, max_operations=40)
     n = len(record["time"])
@@ -191,9 +196,7 @@ def test_a_tool_refinements_inserted_points_are_those_still_in_the_mesh():
     mr = vs.Multiresolution(model, [state])
     interaction = vs.Interaction(model, state, vs.make_probe(), multires=mr)
     refinement = vs.ToolRefinement(mr, 0.008)
-    top = [0.0612, 0.0587]
-    path = vs.Trajectory([0.0, 0.03, 0.05, 0.06], [vs.Pose(top + [0.101]), vs.Pose(top + [0.094]),
-                                                   vs.Pose(top + [0.094]), vs.Pose(top + [0.14])])
+    path = poke_and_lift()
     released = listed = 0
     while state.time < 0.1:
         interaction.set_pose(path.at(state.time), path.velocity(state.time))
@@ -230,9 +233,7 @@ def test_a_tool_refinement_without_coarsening_keeps_what_it_refined():
         mr = vs.Multiresolution(model, [state])
         interaction = vs.Interaction(model, state, vs.make_probe(), multires=mr)
         refinement = vs.ToolRefinement(mr, 0.008, adapt_interval=4, **adapt)
-        top = [0.0612, 0.0587]
-        path = vs.Trajectory([0.0, 0.03, 0.05, 0.06], [vs.Pose(top + [0.101]), vs.Pose(top + [0.094]),
-                                                       vs.Pose(top + [0.094]), vs.Pose(top + [0.14])])
+        path = poke_and_lift()
         record = vs.run_contact_loop(interaction, path, 0.1, refinement=refinement, max_operations=40)
         mr.validate()
         return model.n_vertices, record["vertices"].max()
