@@ -31,6 +31,7 @@ VERBS = {
     "scenario": {
         "organ": ("viscera.scenario.organ_cli", "a probe indents an organ: low, high and multires models (Fig. 4)"),
     },
+    "view": ("viscera.view", "a picture of a tet mesh or a time series (.pvd): a window, or --out FILE.png"),
 }
 
 
