@@ -1002,6 +1002,24 @@ def _checked_mesh(path: Path, points: np.ndarray, tets: np.ndarray) -> viscera.T
     return mesh
 
 
+def _read_cells(path: Path) -> tuple[np.ndarray, np.ndarray, list[str], dict[str, np.ndarray]]:
+    """The points, tets (indices and shapes checked), cell types and point arrays of a mesh file, as
+    read_mesh reads them before it checks the mesh (``viscera view`` draws them so)."""
+    _check_file(path)
+    file_format = _format_of(path)
+    if file_format == "gmsh":
+        _check_node_tags(path)
+        _check_gmsh_ascii(path)
+    if file_format == "abaqus":
+        _check_includes(path)
+    if file_format == "msh1":
+        return (*_read_msh1(path), {})
+    data = _meshio_read(path, file_format)
+    if file_format == "vtk":
+        _check_vtk_cell_count(path, sum(len(block) for block in data.cells))
+    return (*_tets_of(path, data), dict(data.point_data))
+
+
 def read_mesh(path: str | os.PathLike) -> viscera.TetMesh:
     """Read a tetrahedral mesh: .vtu, .msh (Gmsh 1, 2.2, 4.1), .mesh, .meshb, .vtk or .inp (see the module's list).
 
@@ -1028,20 +1046,7 @@ def read_mesh(path: str | os.PathLike) -> viscera.TetMesh:
     needs beyond meshio's own is about that of the arrays it returns.
     """
     path = Path(path)
-    _check_file(path)
-    file_format = _format_of(path)
-    if file_format == "gmsh":
-        _check_node_tags(path)
-        _check_gmsh_ascii(path)
-    if file_format == "abaqus":
-        _check_includes(path)
-    if file_format == "msh1":
-        points, tets, types = _read_msh1(path)
-    else:
-        data = _meshio_read(path, file_format)
-        if file_format == "vtk":
-            _check_vtk_cell_count(path, sum(len(block) for block in data.cells))
-        points, tets, types = _tets_of(path, data)
+    points, tets, types, _ = _read_cells(path)
     if not len(tets):
         has = ", ".join(types) if types else "no cells"
         raise ValueError(f"{_shown(path)}: no tetrahedra (it has {has}); read_mesh wants a tetrahedral mesh")

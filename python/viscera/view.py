@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from viscera.cli import UserError, output_file
-from viscera.io import _check_file, _format_of, _meshio_read, _shown, _tets_of
+from viscera.io import _check_file, _read_cells, _shown
 
 # the units of the arrays the engine writes (viscera.io.write_state, the organ's frames)
 _UNITS = {"displacement": "m", "velocity": "m/s"}
@@ -53,13 +53,10 @@ def boundary(tets: np.ndarray) -> np.ndarray:
 
 def read_frame(path: Path, field: str | None, warp: bool, time: float = math.nan) -> Frame:
     """One mesh file as a Frame; ValueError naming the file for a mesh that cannot be drawn."""
-    _check_file(path)
-    file_format = _format_of(path)
-    data = _meshio_read(path, file_format)
-    points, tets, types = _tets_of(path, data)
+    points, tets, types, point_data = _read_cells(path)
     if not len(tets):
         raise ValueError(f"{_shown(path)}: no tetrahedra to draw (it has {', '.join(types) or 'no cells'})")
-    arrays = {name: np.asarray(value, dtype=np.float64) for name, value in data.point_data.items()
+    arrays = {name: np.asarray(value, dtype=np.float64) for name, value in point_data.items()
               if np.asarray(value).dtype.kind in "iuf" and len(value) == len(points)}
     if warp:
         if "displacement" not in arrays or arrays["displacement"].shape != points.shape:
