@@ -1221,23 +1221,22 @@ def write_mesh(
         raise
 
 
-def write_text(path: str | os.PathLike, text: str) -> None:
-    """Writes text to a file as write_mesh writes a mesh: to a temporary file beside it, renamed over
-    it once complete, so that a failed write (a full disk) keeps the file that was there (a device or
-    a pipe, such as /dev/stdout, is written to directly). OSError names the file given, not the
-    temporary one."""
+def write_file(path: str | os.PathLike, write) -> None:
+    """Writes a file as write_mesh writes a mesh: ``write(temporary)`` makes a temporary file beside
+    it, renamed over it once complete, so that a failed write (a full disk) keeps the file that was
+    there; a device or a pipe (such as /dev/stdout) is given to ``write`` itself, never replaced.
+    OSError names the file given, not the temporary one."""
     given = Path(path)
     try:
-        if given.exists() and not given.is_file():  # a device or a pipe (/dev/stdout): written to, never replaced
-            with open(given, "w") as f:
-                f.write(text)
+        if given.exists() and not given.is_file():
+            write(given)
             return
     except OSError as error:
         raise OSError(error.errno, error.strerror, str(path)) from error
     target = Path(os.path.realpath(path))  # (through a symbolic link: the link stays)
     temporary = target.with_name(f".viscera-{secrets.token_hex(6)}.tmp{target.suffix}")
     try:
-        temporary.write_text(text)
+        write(temporary)
         if target.exists():
             shutil.copymode(target, temporary)
         os.replace(temporary, target)
@@ -1247,6 +1246,11 @@ def write_text(path: str | os.PathLike, text: str) -> None:
     except BaseException:
         temporary.unlink(missing_ok=True)
         raise
+
+
+def write_text(path: str | os.PathLike, text: str) -> None:
+    """Writes text to a file through write_file (a failed write keeps the file that was there)."""
+    write_file(path, lambda p: Path(p).write_text(text))
 
 
 class TimeSeriesWriter:

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from viscera.cli import UserError, output_file
-from viscera.io import _check_file, _read_cells, _shown
+from viscera.io import _check_file, _read_cells, _shown, write_file
 
 # the units of the arrays the engine writes (viscera.io.write_state, the organ's frames)
 _UNITS = {"displacement": "m", "velocity": "m/s"}
@@ -189,7 +189,8 @@ def run(args: argparse.Namespace) -> int:
     fig, ax, cax = figure()
     draw(ax, cax, shown, title(shown, at))
     if args.out is not None:
-        fig.savefig(args.out, dpi=110)
+        # (the format from the name given: the temporary one keeps its suffix)
+        write_file(args.out, lambda p: fig.savefig(p, dpi=110, format=args.out.suffix.lower()[1:]))
         plt.close(fig)
         print(f"wrote {_shown(args.out)}")
         return 0
