@@ -27,10 +27,10 @@ namespace viscera {
 
 namespace {
 
-// the index in kTetEdges of the edge between corners a and b of a tet
 // how far an added vertex's weights may stray from [0, 1], and its rest position from theirs (of
 // the sources' extent): rounding, not extrapolation
 constexpr double kWeightTolerance = 1e-6;
+// the index in kTetEdges of the edge between corners a and b of a tet
 constexpr int kLocalEdge[4][4] = {{-1, 0, 1, 2}, {0, -1, 3, 4}, {1, 3, -1, 5}, {2, 4, 5, -1}};
 
 constexpr detail::NameTable<Transfer, 2> kTransfers{{{"interpolate", Transfer::interpolate}, {"relax", Transfer::relax}}};
