@@ -54,7 +54,7 @@ from ._viscera import (
     Twist,
     _ArrayView,
     box,
-    change_mesh,
+    _change_mesh,
     check_mesh,
     check_surface,
     combined,
@@ -328,6 +328,17 @@ def make_model(mesh: TetMesh, options: ModelOptions | None = None, *, fixed=None
     for message in mesh_warnings(mesh, opts.fixed):
         warnings.warn(message, MeshWarning, stacklevel=2)
     return model
+
+def change_mesh(model: Model, state: State, mesh: TetMesh, sources, weights) -> None:
+    """Replaces the model's mesh; new vertex v takes sum_a weights[v, a] * old[sources[v, a]] (sources
+    < 0 unused). Every earlier array view of the model and state becomes stale. Raises ValueError on
+    bad input (see :func:`check_mesh`); issues a :class:`MeshWarning`, as :func:`make_model` does, for a
+    new mesh that is valid but suspicious (coincident vertices, pieces that no fixed vertex holds)."""
+    _change_mesh(model, state, mesh, sources, weights)
+    fixed = np.flatnonzero(np.asarray(model.fixed)).astype(np.int32)
+    for message in mesh_warnings(mesh, fixed):  # (make_model warned of such a mesh, change_mesh did not)
+        warnings.warn(message, MeshWarning, stacklevel=2)
+
 
 from .multires import NO_ID, Multiresolution, apply_change  # noqa: E402  (uses the names above)
 from .interaction import Interaction, ToolRefinement, run_contact_loop  # noqa: E402

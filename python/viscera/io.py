@@ -1335,6 +1335,9 @@ def write_state(writer: TimeSeriesWriter, model, state, point_data: dict[str, np
     (model.vertex_ids), ``velocity`` [m/s] and ``displacement`` [m] from the rest positions, plus
     any extra point_data (name -> #V rows).
     """
+    ours = {"vertex_id", "velocity", "displacement"}.intersection(point_data or {})
+    if ours:  # (a vertex_id given replaced the model's persistent ids, in silence)
+        raise ValueError(f"write_state writes point_data {', '.join(sorted(ours))} itself: give your arrays other names")
     positions = np.array(state.positions, dtype=np.float64)
     data = {
         "vertex_id": np.array(model.vertex_ids),

@@ -10,6 +10,18 @@ from __future__ import annotations
 import numpy as np
 
 
+def _check(lengths: dict, counts: dict) -> None:
+    """ValueError naming a length [m] that is not finite and > 0, or a count that is not an integer
+    at least its least (a negative radius made the sphere of radius 1, along=0 a double cone)."""
+    for name, value in lengths.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) or \
+                not (np.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be a finite length > 0 [m], got {value!r}")
+    for name, (value, least) in counts.items():
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+            raise ValueError(f"{name} must be an integer >= {least}, got {value!r}")
+
+
 def _grid_faces(rows: int, columns: int, wrap_rows: bool, wrap_columns: bool) -> np.ndarray:
     """Two triangles per cell of a rows x columns vertex grid (vertex i * columns + j), wrapped as asked."""
     faces = []
@@ -31,6 +43,7 @@ def _outward(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 def icosphere(radius: float = 0.05, subdivisions: int = 3) -> tuple[np.ndarray, np.ndarray]:
     """A sphere of radius [m]: the icosahedron with each triangle split in four, subdivisions times."""
+    _check({"radius": radius}, {"subdivisions": (subdivisions, 0)})
     t = (1 + 5 ** 0.5) / 2
     vertices = [(-1, t, 0), (1, t, 0), (-1, -t, 0), (1, -t, 0), (0, -1, t), (0, 1, t), (0, -1, -t), (0, 1, -t),
                 (t, 0, -1), (t, 0, 1), (-t, 0, -1), (-t, 0, 1)]
@@ -60,7 +73,10 @@ def icosphere(radius: float = 0.05, subdivisions: int = 3) -> tuple[np.ndarray, 
 
 def blob(radius: float = 0.05, bumps: float = 0.2, subdivisions: int = 4, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """A bumpy, bunny-like blob about radius [m] across: an icosphere moved radially by a smooth random
-    field (a sum of 8 random low-order waves, largest relative height ``bumps``)."""
+    field (a sum of 8 random low-order waves, largest relative height ``bumps``, in [0, 1))."""
+    _check({"radius": radius}, {"subdivisions": (subdivisions, 0)})
+    if isinstance(bumps, bool) or not (isinstance(bumps, (int, float, np.integer, np.floating)) and 0 <= bumps < 1):
+        raise ValueError(f"bumps must be a number in [0, 1), got {bumps!r}")
     vertices, faces = icosphere(1.0, subdivisions)
     rng = np.random.default_rng(seed)
     field = np.zeros(len(vertices))
@@ -75,7 +91,10 @@ def blob(radius: float = 0.05, bumps: float = 0.2, subdivisions: int = 4, seed: 
 
 def torus(major: float = 0.03, minor: float = 0.003, around: int = 96, across: int = 12) -> tuple[np.ndarray, np.ndarray]:
     """A thin ring, like a vessel bent into a circle: centre-line radius ``major`` [m], tube radius
-    ``minor`` [m]; ``around`` x ``across`` vertices."""
+    ``minor`` [m], below ``major``; ``around`` x ``across`` vertices."""
+    _check({"major": major, "minor": minor}, {"around": (around, 3), "across": (across, 3)})
+    if not minor < major:
+        raise ValueError(f"minor ({minor} m) must be below major ({major} m): the tube would cross itself")
     u = np.linspace(0, 2 * np.pi, around, endpoint=False)
     v = np.linspace(0, 2 * np.pi, across, endpoint=False)
     uu, vv = np.meshgrid(u, v, indexing="ij")
@@ -87,6 +106,7 @@ def torus(major: float = 0.03, minor: float = 0.003, around: int = 96, across: i
 def cylinder(radius: float = 0.02, length: float = 0.08, around: int = 48, along: int = 16) -> tuple[np.ndarray, np.ndarray]:
     """A cylinder with flat caps (sharp circular rims) along z from 0 to ``length`` [m]; the caps are
     fans around their centres."""
+    _check({"radius": radius, "length": length}, {"around": (around, 3), "along": (along, 1)})
     u = np.linspace(0, 2 * np.pi, around, endpoint=False)
     z = np.linspace(0, length, along + 1)
     zz, uu = np.meshgrid(z, u, indexing="ij")
@@ -104,6 +124,7 @@ def cylinder(radius: float = 0.02, length: float = 0.08, around: int = 48, along
 
 def box_surface(side: float = 0.1, n: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """The boundary of the cube [0, side]^3 [m], each face an n x n grid of squares split in two."""
+    _check({"side": side}, {"n": (n, 1)})
     vertices, faces, index = [], [], {}
 
     def vertex(p) -> int:

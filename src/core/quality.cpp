@@ -65,6 +65,11 @@ TetQuality tet_quality(const TetMesh& mesh) {
       }
     const Eigen::Vector3d a = mesh.vertices.row(mesh.tets(t, 0)), b = mesh.vertices.row(mesh.tets(t, 1)),
                           c = mesh.vertices.row(mesh.tets(t, 2)), d = mesh.vertices.row(mesh.tets(t, 3));
+    if (!(a.allFinite() && b.allFinite() && c.allFinite() && d.allFinite())) {  // (it gave min 180 > max 0 degrees)
+      std::ostringstream s;
+      s << "tet " << t << " has a vertex whose coordinates are not finite";
+      throw std::invalid_argument(s.str());
+    }
     const auto angles = dihedral_angles_deg(a, b, c, d);
     q.min_dihedral_deg = std::min(q.min_dihedral_deg, angles.minCoeff());
     q.max_dihedral_deg = std::max(q.max_dihedral_deg, angles.maxCoeff());

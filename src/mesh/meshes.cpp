@@ -36,12 +36,12 @@ using LatticePoint = std::array<int, 3>;
 void check_side(double side, int n) {
   std::ostringstream s;
   if (!(std::isfinite(side) && side > 0.0)) {
-    s << "box side must be finite and positive, got " << side << " m";
+    s << "side must be finite and positive, got " << side << " m";
     throw std::invalid_argument(s.str());
   }
   const double unit = side / (2.0 * n);
   if (!std::isfinite(side * side * side) || !std::isnormal(unit * unit * unit / 48.0)) {
-    s << "box side " << side << " m is beyond what double can mesh (its tet volumes would "
+    s << "side " << side << " m is beyond what double can mesh (its tet volumes would "
       << (std::isfinite(side * side * side) ? "underflow" : "overflow") << ")";
     throw std::invalid_argument(s.str());
   }

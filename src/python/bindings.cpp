@@ -394,11 +394,13 @@ NB_MODULE(_viscera, m) {
       .def_prop_rw(
           "gravity", [](const ModelOptions& o) { return o.gravity; },
           [](ModelOptions& o, nb::handle g) { o.gravity = python::vector_of<3>(g, "gravity [m/s^2]"); },
-          "gravity [m/s^2], 3 real numbers (a list, a tuple or an array)")
+          "gravity [m/s^2], 3 real numbers (a list, a tuple or an array); a copy: assign the whole vector "
+          "(o.gravity[2] = ... changes the copy)")
       .def_prop_rw(
           "fixed", [](const ModelOptions& o) { return o.fixed; },
           [](ModelOptions& o, nb::handle v) { o.fixed = to_index_list(v, "fixed"); },
-          "indices of the vertices held at rest, each once (integers)");
+          "indices of the vertices held at rest, each once (integers); a copy: assign the whole list "
+          "(o.fixed.append(...) changes the copy)");
 
   nb::class_<Scales>(m, "Scales", "Scales of the constant and inverse_length rules from a reference mesh.")
       .def_ro("constant_stiffness", &Scales::constant_stiffness, "[N/m]")
@@ -418,8 +420,20 @@ NB_MODULE(_viscera, m) {
             new (self) Model(make_model(copy, options));
           },
           "mesh"_a, "options"_a)
-      .def_prop_ro("options", [](const Model& x) { return with_model(x, [&] { return x.options; }); },
-                   "the model's options (a copy: a model changes only through change_mesh)")
+      .def_prop_ro("options",
+                   [](const Model& x) {
+                     return with_model(x, [&] {
+                       // (the C++ model keeps its fixed vertices in its mask, not in options.fixed, which
+                       // came back empty: a model made again from these options fell for ever)
+                       ModelOptions o = x.options;
+                       o.fixed.clear();
+                       for (int v = 0; v < x.n_vertices(); ++v)
+                         if (x.fixed[static_cast<std::size_t>(v)]) o.fixed.push_back(v);
+                       return o;
+                     });
+                   },
+                   "the model's options (a copy: a model changes only through change_mesh), fixed the vertices "
+                   "held now (their slots): make_model(model.rest_mesh(), model.options) makes the model again")
       .def_prop_ro("topology_id", [](const Model& x) { return x.topology_id.get(); },
                    "unique in the process, new on every topology change")
       .def_prop_ro("dt_undamped", [](const Model& x) { return with_model(x, [&] { return x.dt_undamped; }); },
@@ -482,7 +496,7 @@ NB_MODULE(_viscera, m) {
         "Copies positions, velocities, external forces, time and topology of source into target, consistently "
         "(while no call runs on either).");
   m.def(
-      "change_mesh",
+      "_change_mesh",
       [](Model& model, State& state, const TetMesh& mesh, nb::handle sources, nb::handle weights) {
         const TetMesh copy = mesh;
         const VertexTransfer transfer{to_indices<4>(sources, "sources"), to_reals<4>(weights, "weights")};
@@ -623,8 +637,10 @@ NB_MODULE(_viscera, m) {
       },
       "model"_a, "state"_a, "options"_a, "n"_a = 1,
       "Advances the state by n steps (the GIL released, each step under the locks); returns the last step's "
-      "StepInfo. Raises DivergenceError on a step whose result is not finite or stretches a spring beyond max_stretch, "
-      "KeyboardInterrupt on Ctrl-C (within about 50 ms, after a whole step).");
+      "StepInfo. Raises DivergenceError on a step whose result is not finite, or that stretches a spring beyond "
+      "max_stretch (checked on every implicit step and on one explicit step in 16: an explicit run far past the "
+      "stable step may grow for up to 15 steps before it is caught), KeyboardInterrupt on Ctrl-C (within about 50 "
+      "ms, after a whole step).");
   m.def(
       "stable_dt", [](const Model& model, const std::string& integrator) {
         const Integrator i = integrator_from_name(integrator);
@@ -682,8 +698,9 @@ NB_MODULE(_viscera, m) {
       },
       "model"_a, "state"_a, "options"_a, "duration"_a, "probes"_a, "sample_interval"_a,
       "Steps for duration [s], in round(duration / dt) whole steps of the options' dt (the end time may differ from "
-      "time + duration by up to half a step), sampling the probes every sample_interval [s]; returns times (#K,) [s] and "
-      "probe positions (#K, #P, 3) [m]. Raises what step raises.");
+      "time + duration by up to half a step), sampling the probes at the start, at the first step at or past each "
+      "multiple of sample_interval [s], and at the end (so the last interval may be shorter, and the times are those "
+      "of steps); returns times (#K,) [s] and probe positions (#K, #P, 3) [m]. Raises what step raises.");
 
   // online multiresolution (bind_multires.cpp)
   bind_multires(m);

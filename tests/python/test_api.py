@@ -312,6 +312,53 @@ def test_a_models_options_cannot_be_changed_behind_its_back():
         vs.make_model(vs.box(2), options)
 
 
+def test_a_models_options_make_the_model_again_its_fixed_vertices_too():
+    # (options.fixed came back empty: a model made again from its options fell for ever, in silence)
+    model = block()
+    fixed = np.flatnonzero(np.asarray(model.fixed))
+    assert len(fixed) > 0 and list(model.options.fixed) == fixed.tolist()
+    again = vs.make_model(model.rest_mesh(), model.options)
+    assert np.array_equal(np.asarray(again.fixed), np.asarray(model.fixed))
+    assert np.array_equal(np.asarray(again.stiffness), np.asarray(model.stiffness))
+
+
+def test_change_mesh_warns_of_a_suspicious_mesh_as_make_model_does():
+    # (make_model warned of a piece no fixed vertex holds; change_mesh, given the same mesh, did not)
+    corners = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]]) * 0.01
+    two = vs.TetMesh(np.vstack([corners, corners + [0.05, 0, 0]]), [[0, 1, 2, 3], [4, 5, 6, 7]])
+    model = vs.make_model(vs.TetMesh(corners, [[0, 1, 2, 3]]), fixed=[0, 1, 2])
+    state = vs.State(model)
+    sources = np.array([[0, -1, -1, -1], [1, -1, -1, -1], [2, -1, -1, -1]] + [[3, -1, -1, -1]] * 5)
+    weights = np.zeros((8, 4))
+    weights[:, 0] = 1.0
+    with pytest.warns(vs.MeshWarning, match="has no fixed vertex"):
+        vs.change_mesh(model, state, two, sources, weights)
+
+
+def test_values_that_gave_nonsense_are_refused_naming_them(tmp_path):
+    from viscera import shapes
+    from viscera.io import TimeSeriesWriter, write_state
+
+    nan_tet = vs.TetMesh(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [np.nan, 1, 0.0]]), [[0, 1, 2, 3]])
+    with pytest.raises(ValueError, match="not finite"):  # (min dihedral 180 > max 0 degrees)
+        vs.tet_quality(nan_tet)
+    for call, message in ((lambda: shapes.icosphere(radius=-1), "radius must be a finite length"),  # (a sphere of radius 1)
+                          (lambda: shapes.cylinder(along=0), "along must be an integer >= 1"),  # (a double cone)
+                          (lambda: shapes.cylinder(along=-1), "along must be"),  # (an IndexError)
+                          (lambda: shapes.box_surface(n=0), "n must be an integer >= 1"),  # (ZeroDivisionError)
+                          (lambda: shapes.torus(major=0.01, minor=0.02), "minor .* must be below major"),
+                          (lambda: shapes.blob(bumps=1.5), "bumps must be")):
+        with pytest.raises(ValueError, match=message):
+            call()
+    with pytest.raises(ValueError, match="side must be finite"):  # (it said "box side" of combined's)
+        vs.combined(2, side=np.nan)
+    model = block()
+    state = vs.State(model)
+    with TimeSeriesWriter(tmp_path) as writer:  # (a vertex_id given replaced the model's ids)
+        with pytest.raises(ValueError, match="writes point_data vertex_id itself"):
+            write_state(writer, model, state, point_data={"vertex_id": np.zeros(model.n_vertices)})
+
+
 def test_stale_views_raise_on_every_path():
     # item 10: np.array(old), old.fill(0), memoryview(old) and old.tobytes() did not raise, and
     # .fill wrote into the live state when the vertex count was unchanged
