@@ -186,7 +186,7 @@ struct Model {
   Buffer<double> rest_positions;       // #V x 3 [m]
   Buffer<double> masses;               // #V [kg], eq. 1
   Buffer<double> inverse_masses;       // #V [1/kg], 0 for fixed vertices
-  Buffer<std::uint8_t> fixed;          // #V, 1 = held at rest
+  Buffer<std::uint8_t> fixed;          // #V, 1 = held at rest (each step sets its velocity to 0)
   Buffer<std::uint64_t> vertex_ids;    // #V, persistent: survive mesh changes
   // per tet (#T)
   Buffer<int> tets;                    // #T x 4 vertex slots, positively oriented

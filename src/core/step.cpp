@@ -630,6 +630,15 @@ StepInfo detail::step_unlocked(const Model& model, State& state, const StepOptio
     throw std::invalid_argument("max_newton_iterations must be >= 1 and newton_tolerance finite and positive");
   StepInfo info;
   info.dt = detail::step_size_unlocked(model, options);
+  // a fixed vertex is held at rest: a velocity a caller gave it is dropped (it drove the free vertices
+  // through the damping under two integrators of three, and counted as kinetic energy)
+  {
+    const std::uint8_t* fixed = model.fixed.data();
+    double* v = state.velocities.data();
+    for (std::size_t i = 0, n = model.fixed.size(); i < n; ++i)
+      if (fixed[i] && (v[3 * i] != 0.0 || v[3 * i + 1] != 0.0 || v[3 * i + 2] != 0.0)) [[unlikely]]
+        v[3 * i] = v[3 * i + 1] = v[3 * i + 2] = 0.0;
+  }
   const ModelView m(model);
   Poll poll(options.interrupted);
   Faults faults;

@@ -322,6 +322,21 @@ def test_a_models_options_make_the_model_again_its_fixed_vertices_too():
     assert np.array_equal(np.asarray(again.stiffness), np.asarray(model.stiffness))
 
 
+@pytest.mark.parametrize("integrator", ["symplectic_euler", "implicit_euler", "implicit_damping"])
+def test_a_velocity_given_to_a_fixed_vertex_is_dropped_by_every_integrator(integrator):
+    # (kept: under two integrators of three it drove the free vertices through the damping, without a
+    # force, and it counted as kinetic energy)
+    model = block(gravity=(0, 0, 0))
+    fixed = np.asarray(model.fixed) == 1
+    state = vs.State(model)
+    velocities = np.zeros((model.n_vertices, 3))
+    velocities[fixed] = [1.0, 0.0, 0.0]
+    state.velocities = velocities
+    vs.step(model, state, vs.StepOptions(integrator=integrator), n=20)
+    assert np.array_equal(np.asarray(state.positions), np.asarray(model.rest_positions))
+    assert not np.asarray(state.velocities).any() and vs.energy(model, state).kinetic == 0.0
+
+
 def test_change_mesh_warns_of_a_suspicious_mesh_as_make_model_does():
     # (make_model warned of a piece no fixed vertex holds; change_mesh, given the same mesh, did not)
     corners = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]]) * 0.01
