@@ -60,16 +60,16 @@ class Interaction {
  public:
   // The tissue's surface is the boundary of the model's rest mesh (or, with a live mesh, the given
   // faces: LiveMesh::boundary(); update() refuses a change of faces for the first). Throws
-  // std::invalid_argument for an invalid tool (validate), a pose or velocity that set_pose refuses,
-  // or a state not sized for the model's topology.
+  // std::invalid_argument for an invalid tool (validate, its pose and velocity included) or a state
+  // not sized for the model's topology.
   Interaction(const Model& model, State& state, Tool tool, const ContactOptions& options = {});
   Interaction(const Model& model, State& state, Tool tool, std::span<const BoundaryFace> faces,
               const ContactOptions& options = {});
 
-  // Moves the tool (pose and velocity, see Tool). Throws std::invalid_argument if not finite, the
-  // velocity is above kMaxToolSpeed or the orientation is not a unit quaternion; allocates nothing.
+  // Moves the tool (pose and velocity, see Tool). Throws std::invalid_argument for what
+  // validate(pose, velocity) refuses (tool.hpp); allocates nothing.
   void set_pose(const Pose& pose, const Twist& velocity = {});
-  static constexpr double kMaxToolSpeed = 1e6;  // [m/s], [rad/s]
+  static constexpr double kMaxToolSpeed = viscera::kMaxToolSpeed;  // [m/s], [rad/s] (tool.hpp's)
   const Tool& tool() const { return tool_; }
 
   // The first half: collision detection at the state's positions. The tree is refitted when the
@@ -134,7 +134,6 @@ class Interaction {
   Contacts contacts_;
   ContactResult contact_;
   mutable std::mutex mutex_;
-  std::uint64_t topology_ = 0;  // the model's topology the tree follows
   bool changed_ = true;         // the mesh changed since the tree's last refit
   double slack_ = 0.0;          // [m] how far any vertex may have moved since the tree's last refit
   std::uint64_t fitted_writes_ = 0;  // the state's position_writes at the tree's last refit

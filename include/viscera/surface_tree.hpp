@@ -63,6 +63,8 @@ class SurfaceTree {
   // Appends every face whose bounding box overlaps the given box (a superset of the exact answer).
   void query(const Eigen::AlignedBox3d& box, std::vector<int>& faces) const;
 
+  // the model's topology_id at the build or the last update: the tree indexes that topology's slots
+  std::uint64_t topology() const { return topology_; }
   int n_faces() const { return static_cast<int>(face_ids_.size()); }
   std::uint64_t face_id(int face) const { return face_ids_[face]; }
   const std::array<int, 3>& face_vertices(int face) const { return face_slots_[face]; }  // vertex slots
@@ -99,6 +101,7 @@ class SurfaceTree {
   int root_ = -1;
   std::vector<std::uint64_t> face_ids_;
   bool own_face_ids_ = false;  // the rest boundary's 0..F-1 (the two-argument constructor)
+  std::uint64_t topology_ = 0;
   std::vector<std::array<int, 3>> face_slots_;
   std::vector<std::array<Eigen::Vector3d, 3>> face_points_;  // the corners at the last refit / build / update [m]
   std::vector<int> face_leaf_;

@@ -53,10 +53,16 @@ struct Tool {
   Obb world_box(int i) const { return transformed(boxes.at(i), pose); }
 };
 
+// A tool faster than this is absurd (a 1e300 m/s one made the contact's force infinite) [m/s], [rad/s].
+inline constexpr double kMaxToolSpeed = 1e6;
+
 // Throws std::invalid_argument naming the problem: no box, a box with a non-finite value, a half
-// extent <= 0, axes that are not orthonormal and right-handed (to 1e-9), a non-unit orientation, or
-// box_names neither empty nor one per box.
+// extent <= 0, axes that are not orthonormal and right-handed (to 1e-9), box_names neither empty nor
+// one per box, or a pose and velocity that validate(pose, velocity) refuses.
 void validate(const Tool& tool);
+// A pose that is not finite or whose orientation is not a unit quaternion (to 1e-9), a velocity that
+// is not finite or above kMaxToolSpeed.
+void validate(const Pose& pose, const Twist& velocity);
 // The same of one box ("the box has ...").
 void validate(const Obb& box);
 

@@ -97,6 +97,7 @@ SurfaceTree::SurfaceTree(const Model& model, const State& state) {
 void SurfaceTree::init(const Model& model, std::span<const double> positions, std::span<const std::uint64_t> ids,
                        std::span<const std::array<int, 3>> slots) {
   const int nv = model.n_vertices();
+  topology_ = model.topology_id;
   face_index_.reserve(ids.size());
   for (std::size_t f = 0; f < ids.size(); ++f) {
     if (face_index_.count(ids[f])) throw std::invalid_argument("SurfaceTree: " + face_label(ids[f]) + " is given twice");
@@ -438,6 +439,7 @@ void SurfaceTree::update(const Model& model, const MeshChange& change, const Cha
 
   if (depth() > depth_limit(n_faces())) rebuild();
   else size_scratch();
+  topology_ = model.topology_id;
 }
 
 // queries

@@ -61,12 +61,16 @@ void validate(const Tool& tool) {
                                 std::to_string(tool.box_names.size()) + " box names");
   for (int i = 0; i < static_cast<int>(tool.boxes.size()); ++i)
     if (const char* fault = box_fault(tool.boxes[i])) throw std::invalid_argument(box_label(tool, i) + " of the tool " + fault);
-  if (!finite(tool.pose.position) || !tool.pose.orientation.coeffs().allFinite())
-    throw std::invalid_argument("the tool's pose is not finite");
-  if (!(std::abs(tool.pose.orientation.norm() - 1.0) <= 1e-9))
+  validate(tool.pose, tool.velocity);
+}
+
+void validate(const Pose& pose, const Twist& velocity) {
+  if (!finite(pose.position) || !pose.orientation.coeffs().allFinite()) throw std::invalid_argument("the tool's pose is not finite");
+  if (!(std::abs(pose.orientation.norm() - 1.0) <= 1e-9))
     throw std::invalid_argument("the tool's orientation is not a unit quaternion");
-  if (!finite(tool.velocity.linear) || !finite(tool.velocity.angular))
-    throw std::invalid_argument("the tool's velocity is not finite");
+  if (!finite(velocity.linear) || !finite(velocity.angular)) throw std::invalid_argument("the tool's velocity is not finite");
+  if (!(velocity.linear.norm() <= kMaxToolSpeed && velocity.angular.norm() <= kMaxToolSpeed))
+    throw std::invalid_argument("the tool's velocity is absurd: above 1e6 m/s or rad/s (a 1e300 m/s one made the force infinite)");
 }
 
 namespace {

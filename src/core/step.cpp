@@ -11,6 +11,7 @@
 #include <Eigen/IterativeLinearSolvers>
 
 #include <algorithm>
+#include <cstring>
 #include <array>
 #include <chrono>
 #include <cmath>
@@ -632,12 +633,19 @@ StepInfo detail::step_unlocked(const Model& model, State& state, const StepOptio
   info.dt = detail::step_size_unlocked(model, options);
   // a fixed vertex is held at rest: a velocity a caller gave it is dropped (it drove the free vertices
   // through the damping under two integrators of three, and counted as kinetic energy)
+  // (the mask read 8 bytes at a time, not a byte and a branch per vertex: most words hold no fixed
+  // vertex)
   {
     const std::uint8_t* fixed = model.fixed.data();
     double* v = state.velocities.data();
-    for (std::size_t i = 0, n = model.fixed.size(); i < n; ++i)
-      if (fixed[i] && (v[3 * i] != 0.0 || v[3 * i + 1] != 0.0 || v[3 * i + 2] != 0.0)) [[unlikely]]
-        v[3 * i] = v[3 * i + 1] = v[3 * i + 2] = 0.0;
+    const std::size_t n = model.fixed.size();
+    for (std::size_t i = 0; i < n; i += 8) {
+      std::uint64_t word = 0;
+      std::memcpy(&word, fixed + i, std::min<std::size_t>(8, n - i));
+      if (word == 0) [[likely]] continue;
+      for (std::size_t k = i, end = std::min(i + 8, n); k < end; ++k)
+        if (fixed[k]) v[3 * k] = v[3 * k + 1] = v[3 * k + 2] = 0.0;
+    }
   }
   const ModelView m(model);
   Poll poll(options.interrupted);

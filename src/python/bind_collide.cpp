@@ -80,19 +80,18 @@ nb::dict contact_dict(const ContactResult& c) {
 struct PySurfaceTree {
   SurfaceTree tree;
   mutable std::mutex mutex;
-  // the model it is over (kept alive by the tree) and the topology it last followed: a tree not
-  // updated after a change (a renumber's, too) refitted and answered with its old slots, in silence
+  // the model it is over (kept alive by the tree): a tree not updated after a change (a renumber's,
+  // too) refitted and answered with its old slots, in silence
   const Model* model = nullptr;
-  std::uint64_t topology = 0;
 
   // (the mutex held, and the model's lock shared: model first, then state) ValueError unless the
   // model is at the tree's topology, and the state too
   void check(const State* state = nullptr) const {
-    if (model->topology_id != topology)
+    if (model->topology_id != tree.topology())
       throw std::invalid_argument(
           "SurfaceTree: the model's mesh changed since the tree was built or last updated: update() it with the "
           "changes (Multiresolution.take_changes())");
-    if (state && state->topology_id != topology)
+    if (state && state->topology_id != tree.topology())
       throw std::invalid_argument(
           "SurfaceTree: the state is not at the tree's model and topology (another model's, or not reset since a change)");
   }
@@ -296,7 +295,6 @@ void bind_collide(nb::module_& m) {
             new (self) PySurfaceTree();
             self->tree = std::move(tree);
             self->model = &model;
-            self->topology = model.topology_id;
           },
           "model"_a, "state"_a, "face_ids"_a.none(), "faces"_a.none(), nb::keep_alive<1, 2>())
       .def(
@@ -327,7 +325,6 @@ void bind_collide(nb::module_& m) {
             if (state.topology_id != model.topology_id)
               throw std::invalid_argument("SurfaceTree.update: the state is not sized for the model's topology (reset it first)");
             t.tree.update(model, change, maps, std::span<const double>(state.positions.data(), state.positions.size()));
-            t.topology = model.topology_id;
           },
           "model"_a, "state"_a, "removed_faces"_a, "added_face_ids"_a, "added_faces"_a, "removed"_a, "moved"_a, "added"_a)
       .def(

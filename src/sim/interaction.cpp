@@ -24,31 +24,16 @@ Eigen::AlignedBox3d rest_box(const Model& model) {
   return box;
 }
 
-// The checks of set_pose, which the constructors make of the tool's own pose and velocity too
-// (validate(tool) does not bound the speed: a 1e300 m/s tool given at construction made a force of
-// 1e301 N)
-void check_motion(const Pose& pose, const Twist& velocity) {
-  if (!pose.position.allFinite() || !pose.orientation.coeffs().allFinite() || !velocity.linear.allFinite() ||
-      !velocity.angular.allFinite())
-    throw std::invalid_argument("the tool's pose or velocity is not finite");
-  if (!(std::abs(pose.orientation.norm() - 1.0) <= 1e-9))
-    throw std::invalid_argument("the tool's orientation is not a unit quaternion");
-  if (!(velocity.linear.norm() <= Interaction::kMaxToolSpeed && velocity.angular.norm() <= Interaction::kMaxToolSpeed))
-    throw std::invalid_argument("the tool's velocity is absurd: above 1e6 m/s or rad/s (a 1e300 m/s one made the force infinite)");
-}
-
 }  // namespace
 
 Interaction::Interaction(const Model& model, State& state, Tool tool, const ContactOptions& contact_options)
     : options_(contact_options), model_(model), state_(state), tool_(std::move(tool)) {
   validate(tool_);
-  check_motion(tool_.pose, tool_.velocity);
   validate(options_, tool_);
   std::shared_lock model_guard(model.lock);
   std::lock_guard state_guard(state.lock);
   detail::check_state(model, state);
   tree_ = SurfaceTree(model, state);
-  topology_ = model.topology_id;
   rest_box_ = rest_box(model);
   reserve();
 }
@@ -57,13 +42,11 @@ Interaction::Interaction(const Model& model, State& state, Tool tool, std::span<
                          const ContactOptions& contact_options)
     : options_(contact_options), model_(model), state_(state), tool_(std::move(tool)) {
   validate(tool_);
-  check_motion(tool_.pose, tool_.velocity);
   validate(options_, tool_);
   std::shared_lock model_guard(model.lock);
   std::lock_guard state_guard(state.lock);
   detail::check_state(model, state);
   tree_ = SurfaceTree(model, state, faces);
-  topology_ = model.topology_id;
   rest_box_ = rest_box(model);
   reserve();
 }
@@ -80,7 +63,7 @@ void Interaction::reserve() {
 }
 
 void Interaction::set_pose(const Pose& pose, const Twist& velocity) {
-  check_motion(pose, velocity);
+  validate(pose, velocity);
   std::lock_guard guard(mutex_);
   tool_.pose = pose;
   tool_.velocity = velocity;
@@ -93,7 +76,7 @@ void Interaction::set_options(const ContactOptions& contact_options) {
 }
 
 void Interaction::check_topology() const {
-  if (model_.topology_id != topology_)
+  if (model_.topology_id != tree_.topology())
     throw std::invalid_argument("the model's mesh changed since the interaction last followed it: pass every change to update() (from "
         "Multiresolution::on_change; from Python, make it with multires=), and change the mesh in the thread that "
         "calls collide() and relax() (a change from another thread comes in before it is followed)");
@@ -232,7 +215,6 @@ void Interaction::update(const MeshChange& change, const ChangeMaps& maps) {
   std::lock_guard state_guard(state_.lock);
   detail::check_state(model_, state_);
   tree_.update(model_, change, maps, std::span<const double>(state_.positions.data(), state_.positions.size()));
-  topology_ = model_.topology_id;
   changed_ = true;
   solver_.size_for(model_.n_vertices());  // (here, not in relax(): the first relax after a growth allocated)
   for (const AddedVertex& a : change.added_vertices) rest_box_.extend(a.rest_position);  // (inside it, as the live mesh makes them)

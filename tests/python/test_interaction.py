@@ -20,6 +20,15 @@ def poke_and_lift():
                                                    vs.Pose(top + [0.094]), vs.Pose(top + [0.14])])
 
 
+def probed_live_block(**refinement):
+    """box3's model and state, made live, a probe's interaction following it and its ToolRefinement
+    (h_min 8 mm; `refinement`: its other options)."""
+    model, state = block(3)
+    mr = vs.Multiresolution(model, [state])
+    interaction = vs.Interaction(model, state, vs.make_probe(), multires=mr)
+    return model, state, mr, interaction, vs.ToolRefinement(mr, 0.008, **refinement)
+
+
 def press(depth=0.008, seconds=0.1):
     above = vs.Pose([0.0612, 0.0587, 0.101])
     under = vs.Pose([0.0612, 0.0587, 0.1 - depth])
@@ -166,10 +175,7 @@ def test_a_tools_boxes_are_a_tuple_set_as_a_whole():
 
 
 def test_tool_refinement_and_the_contact_loop_from_python():
-    model, state = block(3)
-    mr = vs.Multiresolution(model, [state])
-    interaction = vs.Interaction(model, state, vs.make_probe(), multires=mr)
-    refinement = vs.ToolRefinement(mr, 0.008)
+    model, state, mr, interaction, refinement = probed_live_block()
     path = poke_and_lift()
     start = model.n_vertices
     record = vs.run_contact_loop(interaction, path, 0.1, refinement=refinement, max_operations=40)
@@ -192,10 +198,7 @@ def test_tool_refinement_and_the_contact_loop_from_python():
 
 def test_a_tool_refinements_inserted_points_are_those_still_in_the_mesh():
     # (a point its own release had removed was listed until the next update)
-    model, state = block(3)
-    mr = vs.Multiresolution(model, [state])
-    interaction = vs.Interaction(model, state, vs.make_probe(), multires=mr)
-    refinement = vs.ToolRefinement(mr, 0.008)
+    model, state, mr, interaction, refinement = probed_live_block()
     path = poke_and_lift()
     released = listed = 0
     while state.time < 0.1:
@@ -229,10 +232,7 @@ def test_a_tool_refinement_without_coarsening_keeps_what_it_refined():
     # the sizing field's passes (C++ ToolRefinementOptions::adapt) from Python: coarsen=False leaves the
     # contact's refinement behind the tool; the release of its points goes on
     def run(**adapt):
-        model, state = block(3)
-        mr = vs.Multiresolution(model, [state])
-        interaction = vs.Interaction(model, state, vs.make_probe(), multires=mr)
-        refinement = vs.ToolRefinement(mr, 0.008, adapt_interval=4, **adapt)
+        model, state, mr, interaction, refinement = probed_live_block(adapt_interval=4, **adapt)
         path = poke_and_lift()
         record = vs.run_contact_loop(interaction, path, 0.1, refinement=refinement, max_operations=40)
         mr.validate()
