@@ -1197,33 +1197,23 @@ def write_mesh(
     if target.exists() and not target.is_file():
         raise ValueError(f"cannot write {path}: not a regular file")
 
-    # write beside it (created with the permissions of a new file, or those of the old one), then rename
-    # (a short name of its own: one built from the target's name could pass the 255-byte limit)
-    temporary = target.with_name(f".viscera-{secrets.token_hex(6)}.tmp{target.suffix}")
-    try:
-        os.close(os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
-    except OSError as error:
-        raise type(error)(f"cannot write {path}: {error.strerror}") from error
-    try:
+    # write beside it, then rename (write_file)
+    def write(temporary: Path) -> None:
         out = meshio.Mesh(vertices, [("tetra", tets)], point_data=point_data, cell_data=cells)
         kwargs = {"binary": False} if file_format == "gmsh22" else {}
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            meshio.write(temporary, out, file_format=file_format, **kwargs)
-        if target.exists():  # (after writing: a read-only file's mode made the write fail)
-            shutil.copymode(target, temporary)
-        os.replace(temporary, target)
-    except meshio.WriteError as error:
-        temporary.unlink(missing_ok=True)
-        raise ValueError(f"cannot write {path}: {_one_line(error)}") from error
-    except BaseException:
-        temporary.unlink(missing_ok=True)
-        raise
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                meshio.write(temporary, out, file_format=file_format, **kwargs)
+        except meshio.WriteError as error:
+            raise ValueError(f"cannot write {path}: {_one_line(error)}") from error
+
+    write_file(path, write)
 
 
 def write_file(path: str | os.PathLike, write) -> None:
-    """Writes a file as write_mesh writes a mesh: ``write(temporary)`` makes a temporary file beside
-    it, renamed over it once complete, so that a failed write (a full disk) keeps the file that was
+    """Writes a file (write_mesh's, write_text's, viscera view's pictures): ``write(temporary)`` makes
+    a temporary file beside it, renamed over it once complete, so that a failed write (a full disk) keeps the file that was
     there; a device or a pipe (such as /dev/stdout) is given to ``write`` itself, never replaced.
     OSError names the file given, not the temporary one."""
     given = Path(path)
@@ -1234,10 +1224,11 @@ def write_file(path: str | os.PathLike, write) -> None:
     except OSError as error:
         raise OSError(error.errno, error.strerror, str(path)) from error
     target = Path(os.path.realpath(path))  # (through a symbolic link: the link stays)
+    # (a short name of its own: one built from the target's name could pass the 255-byte limit)
     temporary = target.with_name(f".viscera-{secrets.token_hex(6)}.tmp{target.suffix}")
     try:
         write(temporary)
-        if target.exists():
+        if target.exists():  # (after writing: a read-only file's mode made the write fail)
             shutil.copymode(target, temporary)
         os.replace(temporary, target)
     except OSError as error:
