@@ -42,7 +42,7 @@ struct StepOptions {
   Integrator integrator = Integrator::symplectic_euler;
   std::optional<double> dt;  // [s]; empty = stable_dt(model, integrator)
   int max_newton_iterations = 8;
-  double newton_tolerance = 1e-8;  // on the residual, relative to the step's impulse scale
+  double newton_tolerance = 1e-8;  // on the residual, relative to the step's impulse scale (or round-off in M v)
   int max_cg_iterations = 500;
   double cg_tolerance = 1e-10;  // relative residual of each linear solve
   // the divergence check (DivergenceError): a free vertex whose position or velocity is not finite

@@ -459,10 +459,17 @@ Faults implicit_euler(const ModelView& m, State& state, double dt, const StepOpt
   double weights = 0.0;
   for (int i = 0; i < m.nv; ++i) weights += m.mass[i] * m.mass[i] * (m.g[0] * m.g[0] + m.g[1] * m.g[1] + m.g[2] * m.g[2]);
   const double scale = std::max(residual, dt * std::sqrt(weights)) + 1e-300;
+  // the residual round-off leaves in M (v - v0) (a rigid motion without gravity: the first residual is
+  // that round-off, and no Newton step lowers it): below it the iterate is converged
+  double momentum = 0.0;
+  for (int i = 0; i < m.nv; ++i)
+    for (int a = 0; a < 3; ++a) momentum += (m.mass[i] * v[3 * i + a]) * (m.mass[i] * v[3 * i + a]);
+  const double roundoff = 1e3 * std::numeric_limits<double>::epsilon() * std::sqrt(momentum);
+  const double stop = std::max(o.newton_tolerance * scale, roundoff);
   const SystemMatrix A =
       SystemMatrix{m, w.spring_directions.data(), w.spring_lengths.data(), 1.0, dt, dt * dt, w.trial_positions.data()}
           .with_tet_blocks(w);
-  for (int it = 0; it < o.max_newton_iterations && residual > o.newton_tolerance * scale; ++it) {
+  for (int it = 0; it < o.max_newton_iterations && residual > stop; ++it) {
     // solve A delta = -g at the current iterate (directions were stored by the residual)
     for (int i = 0; i < n; ++i) {
       g[i] = -g[i];
@@ -480,7 +487,7 @@ Faults implicit_euler(const ModelView& m, State& state, double dt, const StepOpt
     std::copy(trial, trial + n, v);
     residual = trial_residual;
   }
-  info.converged = residual <= o.newton_tolerance * scale;
+  info.converged = residual <= stop;
   // the lengths of the last residual: those of the new positions
   Faults faults;
   const double* lengths = w.spring_lengths.data();

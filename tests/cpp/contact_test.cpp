@@ -401,7 +401,9 @@ TEST(Contact, AFacePiercedNearAFixedCornerIsNotFlung) {
       moved = std::max(moved, Vector3d(state.positions[i] - rest[i], state.positions[i + 1] - rest[i + 1],
                                        state.positions[i + 2] - rest[i + 2]).norm());
     ASSERT_LT(moved, kMaxPushRatio * 0.05) << "step " << k << ": max depth " << c.max_depth;  // (the tip's depth at most)
-    if (k == 0) EXPECT_GT(c.faces, 0);
+    if (k == 0) {
+      EXPECT_GT(c.faces, 0);
+    }
   }
 }
 

@@ -224,6 +224,25 @@ TEST(Step, ImplicitEulerWithTetTermsConvergesAndFindsTheStatics) {
   }
 }
 
+// A free body in rigid translation without gravity: the first residual of backward Euler is round-off
+// in M (v - v0), which no Newton step lowers; the step is converged at once (it reported 8 iterations
+// and converged = false) and moves the body by dt v
+TEST(Step, ImplicitEulerOnARigidMotionConvergesAtOnce) {
+  ModelOptions o = block_options(DampingRule::paloc);
+  o.gravity = Eigen::Vector3d::Zero();
+  const Model model = make_model(box(4), o);
+  State s(model);
+  for (std::size_t i = 0; i < s.velocities.size(); ++i) s.velocities[i] = i % 3 == 0 ? 0.01 : -0.02 * (i % 3);
+  const std::vector<double> x0(s.positions.begin(), s.positions.end());
+  StepOptions io;
+  io.integrator = Integrator::implicit_euler;
+  io.dt = 1e-3;
+  const StepInfo info = step(model, s, io);
+  EXPECT_TRUE(info.converged);
+  EXPECT_EQ(info.newton_iterations, 0);
+  for (std::size_t i = 0; i < x0.size(); ++i) EXPECT_NEAR(s.positions[i] - x0[i], 1e-3 * s.velocities[i], 1e-15);
+}
+
 TEST(Step, StaticSolveBalancesTheForces) {
   const Model model = block(combined(2), DampingRule::paloc);
   State s(model);
