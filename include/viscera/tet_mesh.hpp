@@ -63,7 +63,10 @@ Edges unique_edges(const TetMesh& mesh);
 // sides (see validate).
 Faces boundary_faces(const TetMesh& mesh);
 
-// Volume [m^3] enclosed by closed, outward-oriented triangles (divergence theorem).
+// Volume [m^3] enclosed by closed, outward-oriented triangles (divergence theorem): negative for inward
+// ones. Throws std::invalid_argument for an index out of range, a coordinate that is not finite, or faces
+// that do not close (each directed edge needs its reverse once: an open or inconsistently oriented
+// surface, whose divergence-theorem sum would depend on the origin).
 double enclosed_volume(const Vertices& vertices, const Faces& faces);
 
 }  // namespace viscera

@@ -278,6 +278,42 @@ double enclosed_volume(const Vertices& vertices, const Faces& faces) {
         s << "face " << f << " has vertex index " << faces(f, a) << " out of range [0, " << vertices.rows() << ")";
         throw std::invalid_argument(s.str());
       }
+  for (Eigen::Index f = 0; f < faces.rows(); ++f)
+    for (int a = 0; a < 3; ++a)
+      if (!vertices.row(faces(f, a)).allFinite()) {
+        std::ostringstream s;
+        s << "vertex " << faces(f, a) << " (of face " << f << ") has a coordinate that is not finite";
+        throw std::invalid_argument(s.str());
+      }
+  // the volume of faces that do not close (an open edge, or one used twice in the same direction) depends
+  // on the origin: refuse them. Each directed edge needs its reverse, once.
+  std::vector<std::pair<int, int>> directed;
+  directed.reserve(3 * static_cast<std::size_t>(faces.rows()));
+  for (Eigen::Index f = 0; f < faces.rows(); ++f)
+    for (int a = 0; a < 3; ++a) directed.emplace_back(faces(f, a), faces(f, (a + 1) % 3));
+  std::sort(directed.begin(), directed.end());
+  std::size_t unmatched = 0, repeated = 0;
+  std::pair<int, int> example{-1, -1};
+  for (std::size_t e = 0; e < directed.size(); ++e) {
+    const auto [u, v] = directed[e];
+    if (e + 1 < directed.size() && directed[e + 1] == directed[e]) {
+      if (repeated++ == 0 && example.first < 0) example = directed[e];
+      continue;
+    }
+    if (!std::binary_search(directed.begin(), directed.end(), std::make_pair(v, u)) && unmatched++ == 0 &&
+        example.first < 0)
+      example = directed[e];
+  }
+  if (faces.rows() == 0 || unmatched > 0 || repeated > 0) {
+    std::ostringstream s;
+    if (faces.rows() == 0)
+      s << "enclosed_volume: no faces";
+    else
+      s << "enclosed_volume: the faces do not close a volume (" << unmatched << " edges without an opposite one, "
+        << repeated << " used twice in the same direction; e.g. edge " << example.first << "-" << example.second
+        << "): an open or inconsistently oriented surface";
+    throw std::invalid_argument(s.str());
+  }
   // divergence theorem: V = sum over faces of a . (b x c) / 6
   double vol = 0.0;
   for (Eigen::Index f = 0; f < faces.rows(); ++f) {

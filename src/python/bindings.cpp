@@ -317,7 +317,8 @@ NB_MODULE(_viscera, m) {
       },
       "vertices"_a, "faces"_a,
       "Signed volume [m^3] enclosed by closed triangles (divergence theorem): positive for outward faces, negative "
-      "for inward ones.");
+      "for inward ones. ValueError for an index out of range, a coordinate that is not finite, or faces that do not "
+      "close a volume (an open or inconsistently oriented surface).");
   m.def(
       "check_mesh",
       [](const TetMesh& mesh, nb::handle fixed) {

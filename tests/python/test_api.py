@@ -253,6 +253,24 @@ def test_mesh_functions_check_indices_instead_of_crashing():
     assert result.returncode == 0 and "ok" in result.stdout, result.stderr[-3000:] + result.stdout
 
 
+TETRAHEDRON = (np.vstack([np.zeros(3), np.eye(3)]), np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]))
+
+
+@pytest.mark.parametrize("faces, vertices, message", [
+    (TETRAHEDRON[1][:3], None, "do not close"),  # an open surface: its sum depends on the origin
+    (np.vstack([TETRAHEDRON[1][:3], TETRAHEDRON[1][3, ::-1]]), None, "same direction"),  # one face flipped
+    (np.zeros((0, 3), dtype=int), None, "no faces"),
+    (TETRAHEDRON[1], np.vstack([np.eye(3), [np.nan, 0, 0]]), "not finite"),
+])
+def test_enclosed_volume_refuses_faces_that_enclose_nothing(faces, vertices, message):
+    # it returned a number for each (an open surface's divergence-theorem sum moves with the origin)
+    vertices = TETRAHEDRON[0] if vertices is None else vertices
+    assert vs.enclosed_volume(*TETRAHEDRON) == pytest.approx(1 / 6)
+    assert vs.enclosed_volume(TETRAHEDRON[0] + 5.0, TETRAHEDRON[1]) == pytest.approx(1 / 6)
+    with pytest.raises(ValueError, match=message):
+        vs.enclosed_volume(vertices, faces)
+
+
 @pytest.mark.parametrize("tets, message", [
     ([[0, 1, 2, 3.7]], "integers"),
     (np.array([[0, 1, 2, 3]], dtype=np.float64), "integers"),
