@@ -51,6 +51,25 @@ class TopologyId {
   std::atomic<std::uint64_t> value_{0};
 };
 
+namespace detail {
+// Called before a thread takes one of the engine's locks (a model's, a state's, a Multiresolution's, an
+// Interaction's, a ToolRefinement's), where set. The Python module sets it to a check that the thread
+// does not hold the GIL: one that waits for a lock with it stops every Python thread, and deadlocks with
+// a call that takes the GIL under that lock (a Python callback). Set once, before any lock is taken.
+inline std::atomic<void (*)()> before_lock{nullptr};
+inline void on_lock() {
+  if (auto* hook = before_lock.load(std::memory_order_relaxed)) hook();
+}
+
+// The model locks this thread holds shared. A second shared hold by the thread that has one deadlocks as
+// soon as a writer comes between the two (the writer waits for the first, the second for the writer), and
+// only then: ModelLock refuses it at once, with std::logic_error, so that a test finds the fault without
+// the race. (An internal error: no call of the engine takes a model's lock twice.)
+void enter_shared(const void* lock);  // throws std::logic_error if this thread holds `lock` already
+void leave_shared(const void* lock) noexcept;
+bool holds_shared(const void* lock) noexcept;
+}  // namespace detail
+
 // A readers-writer lock that prefers writers (a mutex and a condition variable).
 class ModelLock {
  public:
@@ -59,15 +78,20 @@ class ModelLock {
   ModelLock& operator=(const ModelLock&) { return *this; }
 
   void lock_shared() {
+    detail::on_lock();
+    detail::enter_shared(this);
     std::unique_lock<std::mutex> guard(mutex_);
     changed_.wait(guard, [this] { return !writing_ && waiting_writers_ == 0; });
     ++readers_;
   }
   void unlock_shared() {
+    detail::leave_shared(this);
     std::lock_guard<std::mutex> guard(mutex_);
     if (--readers_ == 0 && waiting_writers_ > 0) changed_.notify_all();
   }
   void lock() {
+    detail::on_lock();
+    if (detail::holds_shared(this)) detail::enter_shared(this);  // (throws: it would wait for itself)
     std::unique_lock<std::mutex> guard(mutex_);
     ++waiting_writers_;
     changed_.wait(guard, [this] { return !writing_ && readers_ == 0; });
@@ -82,6 +106,7 @@ class ModelLock {
   // Exclusive to shared, with no writer in between (a change's last part reads the model it made, and
   // lets stepping threads in). A writer that waits stays ahead of new readers.
   void downgrade() {
+    detail::enter_shared(this);
     std::lock_guard<std::mutex> guard(mutex_);
     writing_ = false;
     ++readers_;
@@ -112,6 +137,7 @@ class StateLock {
   StateLock(const StateLock&) {}
   StateLock& operator=(const StateLock&) { return *this; }
   void lock() {
+    detail::on_lock();
     waiting_.fetch_add(1);
     for (int ahead = ahead_.load(); ahead > 0; ahead = ahead_.load()) ahead_.wait(ahead);
     mutex_.lock();
@@ -126,6 +152,7 @@ class StateLock {
   }
   // lock() ahead of every thread that has not begun to wait yet (they wait for this one)
   void lock_ahead() {
+    detail::on_lock();
     ahead_.fetch_add(1);
     mutex_.lock();
     if (ahead_.fetch_sub(1) == 1) ahead_.notify_all();
@@ -156,6 +183,21 @@ class StateLock {
   std::atomic<int> waiting_{0};        // threads in lock() that do not hold it yet
   std::atomic<int> ahead_{0};          // threads in lock_ahead(): lock() waits for them
   std::atomic<std::uint32_t> taken_{0};  // how many times lock() or try_lock() took it
+};
+
+// A std::mutex whose lock() calls detail::on_lock first: the mutex of a Multiresolution, an Interaction
+// or a ToolRefinement.
+class Mutex {
+ public:
+  void lock() {
+    detail::on_lock();
+    mutex_.lock();
+  }
+  void unlock() { mutex_.unlock(); }
+  bool try_lock() { return mutex_.try_lock(); }
+
+ private:
+  std::mutex mutex_;
 };
 
 // StateLock::lock_ahead, owned by a std::unique_lock

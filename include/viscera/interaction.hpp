@@ -36,6 +36,7 @@
 #include <Eigen/Geometry>
 
 #include "viscera/change.hpp"
+#include "viscera/concurrency.hpp"
 #include "viscera/contact.hpp"
 #include "viscera/model.hpp"
 #include "viscera/state.hpp"
@@ -111,7 +112,7 @@ class Interaction {
   void update(const MeshChange& change, const ChangeMaps& maps);
 
   const SurfaceTree& tree() const { return tree_; }
-  std::unique_lock<std::mutex> lock() const { return std::unique_lock(mutex_); }
+  std::unique_lock<Mutex> lock() const { return std::unique_lock(mutex_); }
   const Model& model() const { return model_; }
   const State& state() const { return state_; }
   // Throws std::invalid_argument if the model's mesh changed since update() last followed it, or the
@@ -133,7 +134,7 @@ class Interaction {
   ContactSolver solver_;
   Contacts contacts_;
   ContactResult contact_;
-  mutable std::mutex mutex_;
+  mutable Mutex mutex_;
   bool changed_ = true;         // the mesh changed since the tree's last refit
   double slack_ = 0.0;          // [m] how far any vertex may have moved since the tree's last refit
   std::uint64_t fitted_writes_ = 0;  // the state's position_writes at the tree's last refit

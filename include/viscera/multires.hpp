@@ -29,6 +29,7 @@
 #include <Eigen/Core>
 
 #include "viscera/change.hpp"
+#include "viscera/concurrency.hpp"
 #include "viscera/interrupt.hpp"
 #include "viscera/live_mesh.hpp"
 #include "viscera/model.hpp"
@@ -201,7 +202,7 @@ class Multiresolution {
   Model& model_;
   std::vector<State*> states_;
   LiveMesh mesh_;
-  mutable std::mutex mutex_;
+  mutable Mutex mutex_;
   // the thread holding mutex_: a call from it (this object's on_change, a policy's callback) throws
   // std::logic_error, where it waited for itself for ever
   mutable std::atomic<std::thread::id> holder_{};

@@ -89,7 +89,7 @@ class ToolRefinement {
 
  private:
   // held by update() throughout and by inserted(): calls from several threads are serialised
-  mutable std::mutex mutex_;
+  mutable Mutex mutex_;
   Multiresolution& multires_;
   ToolRefinementOptions options_;
   std::vector<std::uint64_t> inserted_;

@@ -10,6 +10,7 @@
 #include <stdexcept>
 #include <string>
 
+#include "../core/parameters.hpp"
 #include "viscera/collide.hpp"
 
 namespace viscera {
@@ -83,7 +84,9 @@ SurfaceTree::SurfaceTree(const Model& model, const State& state) {
   if (state.topology_id != model.topology_id || state.n_vertices() != model.n_vertices() ||
       state.positions.size() != 3 * static_cast<std::size_t>(model.n_vertices()))
     throw std::invalid_argument("SurfaceTree: the state is not sized for the model's topology (reset it first)");
-  const Faces faces = boundary_faces(rest_mesh(model));
+  // (the caller holds the model's lock: rest_mesh would take it again, and a change queued between the two
+  // shared holds would wait for the first while the second waits for it)
+  const Faces faces = boundary_faces(detail::rest_mesh_unlocked(model));
   own_face_ids_ = true;
   std::vector<std::uint64_t> ids(static_cast<std::size_t>(faces.rows()));
   std::vector<std::array<int, 3>> slots(ids.size());

@@ -373,6 +373,39 @@ Scales reference_scales(const TetMesh& reference, const ModelOptions& options) {
   return s;
 }
 
+namespace {
+// (a thread holds few model locks at once: past this many it records no more, and those go unchecked)
+constexpr int kMaxRecordedLocks = 16;
+thread_local const void* held_shared[kMaxRecordedLocks];
+thread_local int n_held_shared = 0, n_unrecorded = 0;
+}  // namespace
+
+void detail::enter_shared(const void* lock) {
+  if (holds_shared(lock))
+    throw std::logic_error(
+        "internal error: a thread took a model's lock shared while it held it (this deadlocks once a change "
+        "waits between the two holds)");
+  if (n_held_shared < kMaxRecordedLocks)
+    held_shared[n_held_shared++] = lock;
+  else
+    ++n_unrecorded;
+}
+
+void detail::leave_shared(const void* lock) noexcept {
+  for (int k = 0; k < n_held_shared; ++k)
+    if (held_shared[k] == lock) {
+      held_shared[k] = held_shared[--n_held_shared];
+      return;
+    }
+  if (n_unrecorded > 0) --n_unrecorded;
+}
+
+bool detail::holds_shared(const void* lock) noexcept {
+  for (int k = 0; k < n_held_shared; ++k)
+    if (held_shared[k] == lock) return true;
+  return false;
+}
+
 TopologyId TopologyId::next() {
   static std::atomic<std::uint64_t> counter{0};
   return TopologyId(counter.fetch_add(1, std::memory_order_relaxed) + 1);

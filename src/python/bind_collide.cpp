@@ -526,6 +526,7 @@ void bind_collide(nb::module_& m) {
             o.adapt.hysteresis = hysteresis;
             o.adapt.min_edge_fraction = min_edge_fraction;
             o.adapt.refine = refine, o.adapt.coarsen = coarsen;
+            nb::gil_scoped_release release;  // (it reads the Multiresolution under its mutex)
             new (self) ToolRefinement(multires.multires, o);
           },
           "multires"_a, "h_min"_a, "h_max"_a, "slope"_a, "merge_fraction"_a, "max_points"_a, "release_distance"_a,

@@ -19,6 +19,8 @@
 #include <mutex>
 #include <shared_mutex>
 #include <string>
+#include <string_view>
+#include <cstdlib>
 
 #include <nanobind/eigen/dense.h>
 #include <nanobind/nanobind.h>
@@ -257,6 +259,14 @@ NB_MODULE(_viscera, m) {
   nb::set_leak_warnings(false);
   m.doc() = "viscera core: volumetric mass-spring tissue with parameters from rest geometry (SI units)";
   viscera::python::init_interrupts(m);  // (Ctrl-C reaches only the main thread's calls, as Python's handlers)
+  // VISCERA_CHECK_GIL=1 (the tests set it): an engine lock taken with the GIL held raises, where it could
+  // stall every Python thread behind a long call, or deadlock with a callback that takes the GIL under
+  // that lock. (A check for the tests, not on by default: a lock taken in a destructor would terminate.)
+  if (const char* check = std::getenv("VISCERA_CHECK_GIL"); check && std::string_view(check) == "1")
+    viscera::detail::before_lock.store(+[] {
+      if (PyGILState_Check())
+        throw std::logic_error("internal error: an engine lock taken with the GIL held (VISCERA_CHECK_GIL)");
+    });
 
   // errors
   nb::exception<StaleView> stale(m, "StaleViewError", PyExc_RuntimeError);  // the module keeps it alive

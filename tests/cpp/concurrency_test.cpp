@@ -10,6 +10,7 @@
 #include <cmath>
 #include <cstdlib>
 #include <mutex>
+#include <shared_mutex>
 #include <stdexcept>
 #include <string>
 #include <thread>
@@ -75,6 +76,29 @@ TEST(Concurrency, AModelResizedByHandIsRefused) {
 // A state's lock lets a long holder yield to a waiting thread and get it back next: beside a thread
 // that takes it without pause, each yield lets that thread in (a std::mutex let go and taken again
 // would mostly be taken back at once, and a refinement thread relaxing a state in slices starved on it)
+// A model's lock taken shared twice by one thread deadlocks only when a change comes between the two
+// holds (the Interaction and SurfaceTree constructors did it): the lock refuses it at once, so that any
+// test of the path finds it. Other locks, and the same lock after its release, are taken as before.
+TEST(Concurrency, AModelsLockTakenTwiceByOneThreadIsRefused) {
+  ModelLock lock, other;
+  {
+    std::shared_lock first(lock);
+    EXPECT_THROW(std::shared_lock again(lock), std::logic_error);
+    EXPECT_THROW(std::unique_lock exclusive(lock), std::logic_error);  // it would wait for itself
+    std::shared_lock another(other);                                    // another model's: fine
+    std::thread([&] { std::shared_lock elsewhere(lock); }).join();      // another thread's: fine
+  }
+  { std::shared_lock again(lock); }
+  {
+    std::unique_lock exclusive(lock);
+    lock.downgrade();
+    exclusive.release();
+    EXPECT_THROW(std::shared_lock again(lock), std::logic_error);
+    lock.unlock_shared();
+  }
+  std::unique_lock exclusive(lock);  // every hold released
+}
+
 TEST(Concurrency, AStatesLockYieldsToAWaitingThreadAndGetsItBack) {
   StateLock lock;
   lock.lock();
