@@ -20,6 +20,7 @@
 #include <limits>
 #include <mutex>
 #include <stdexcept>
+#include <string>
 #include <thread>
 #include <optional>
 #include <span>
@@ -198,6 +199,8 @@ class Multiresolution {
  private:
   class Call;
   ChangeMaps apply(const MeshChange& change, const TransferOptions& options, OperationStats* stats = nullptr);
+  void refuse_out_of_step() const;
+  std::string failed_;  // why the model refused a change of the live mesh (then every call is refused)
   TransferOptions transfer_;
   Model& model_;
   std::vector<State*> states_;

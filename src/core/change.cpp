@@ -357,7 +357,7 @@ void check_change(const Model& model, std::span<State* const> states, const Mesh
     // barycentric: no weight outside [0, 1], and the sources' rest positions so weighted give the
     // vertex's (weights of 100 and -99 placed a vertex 2.5 m outside a 0.1 m body, in silence)
     Eigen::Vector3d at = Eigen::Vector3d::Zero();
-    double extent = 0.0;
+    double extent = 0.0, magnitude = 0.0;
     for (int a = 0; a < 4; ++a) {
       const std::uint64_t src = v.sources[static_cast<std::size_t>(a)];
       if (src == kNoId) continue;
@@ -371,8 +371,13 @@ void check_change(const Model& model, std::span<State* const> states, const Mesh
       const Eigen::Vector3d x = row3(model.rest_positions, in.vertex_slot.find(src)->second);
       at += w * x;
       extent = std::max(extent, (x - v.rest_position).norm());
+      magnitude = std::max(magnitude, x.norm());
     }
-    if (!((at - v.rest_position).norm() <= kWeightTolerance * extent)) {
+    // (and the round-off of the coordinates themselves: a body 1e8 m from the origin has 1.5e-8 m of it,
+    // above 1e-6 of a 2 cm edge)
+    magnitude = std::max(magnitude, v.rest_position.norm());
+    const double tolerance = kWeightTolerance * extent + 64.0 * std::numeric_limits<double>::epsilon() * magnitude;
+    if (!((at - v.rest_position).norm() <= tolerance)) {
       std::ostringstream s;
       s << "added vertex " << v.id << " is " << (at - v.rest_position).norm()
         << " m from where its weights place it among its sources (rest positions)";

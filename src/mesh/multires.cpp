@@ -46,12 +46,6 @@ void check_budget(const Budget& b) {
   if (!(b.max_microseconds >= 0.0)) throw std::invalid_argument("budget: max_microseconds must be >= 0");
 }
 
-// A Multiresolution's calls go on only from the topology its last change left (the caller holds the
-// model's lock).
-void refuse_if_changed_elsewhere(const Model& model, std::uint64_t topology) {
-  if (model.topology_id != topology)
-    throw std::logic_error("Multiresolution: the model's mesh was changed elsewhere (change_mesh, or apply_change or renumber outside this Multiresolution); make a new Multiresolution");
-}
 
 // Every state must be sized for the model's topology (the caller holds the model's lock), before
 // the live mesh changes: apply_change would refuse the change after it.
@@ -109,7 +103,7 @@ class Multiresolution::Call {
     if (ring_sweeps) transfer_.ring_sweeps = *ring_sweeps;
     transfer_.validate();
     std::shared_lock model_guard(m.model_.lock);
-    refuse_if_changed_elsewhere(m.model_, m.topology_);
+    m.refuse_out_of_step();
     refuse_unsized(m.model_, m.states_);
   }
   // whether another operation fits the budget (marks the call incomplete when not)
@@ -338,13 +332,31 @@ bool Multiresolution::stuck(std::uint64_t tet, double min_edge) const {
   return found != stuck_.end() && min_edge >= found->second;
 }
 
+// A Multiresolution's calls go on only from the topology its last change left, and with its live mesh
+// in step with the model (the caller holds the model's lock).
+void Multiresolution::refuse_out_of_step() const {
+  if (!failed_.empty())
+    throw std::logic_error("Multiresolution: its live mesh made a change that the model refused (" + failed_ +
+                           "), so the two differ; the model is as before that change: make a new Multiresolution");
+  if (model_.topology_id != topology_)
+    throw std::logic_error("Multiresolution: the model's mesh was changed elsewhere (change_mesh, or apply_change or renumber outside this Multiresolution); make a new Multiresolution");
+}
+
 ChangeMaps Multiresolution::apply(const MeshChange& change, const TransferOptions& options, OperationStats* stats) {
   const auto start = std::chrono::steady_clock::now();
   {  // (changed during this call, by a callback of the caller's: apply_change refused its ids as not new)
     std::shared_lock model_guard(model_.lock);
-    refuse_if_changed_elsewhere(model_, topology_);
+    refuse_out_of_step();
   }
-  ChangeMaps maps = apply_change(model_, states_, change, options);
+  ChangeMaps maps;
+  try {
+    maps = apply_change(model_, states_, change, options);
+  } catch (const std::exception& error) {
+    // the live mesh has made the change (a refusal of apply_change's checks, which come before it changes
+    // anything, or memory): every later call is refused, where it went on with the two out of step
+    failed_ = error.what();
+    throw;
+  }
   if (stats) {
     stats->model_microseconds += std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - start).count();
     stats->locked_microseconds += maps.locked_microseconds + maps.targets_microseconds + maps.relaxation.total_microseconds;
@@ -361,7 +373,7 @@ ChangeMaps Multiresolution::renumber() {
   const Held guard(*this);
   {
     std::shared_lock model_guard(model_.lock);
-    refuse_if_changed_elsewhere(model_, topology_);
+    refuse_out_of_step();
   }
   ChangeMaps maps = viscera::renumber(model_, states_);
   topology_ = model_.topology_id;
@@ -373,7 +385,7 @@ void Multiresolution::reserve(long vertices, long tets) {
   const Held guard(*this);
   {
     std::shared_lock model_guard(model_.lock);
-    refuse_if_changed_elsewhere(model_, topology_);
+    refuse_out_of_step();
   }
   const auto follow = [&] {  // the new topology (also of a reserve that failed part of the way)
     if (model_.topology_id == topology_) return;

@@ -45,6 +45,23 @@ def test_refine_region_keeps_mass_volume_and_parameters():
     assert lengths[near].max() < lengths[~near].max()
 
 
+def test_a_body_far_from_the_origin_refines_with_the_model_in_step(offset=1e8, scale=1.0):
+    # the round-off of its coordinates (1.5e-8 m at 1e8 m) exceeded the check of an added vertex's
+    # weights (1e-6 of its sources' distance): the model refused the live mesh's change, and every
+    # later call went on with the two out of step (4911 live vertices against 4910)
+    mesh = vs.box(3, side=0.1 * scale)
+    mesh = vs.TetMesh(np.asarray(mesh.vertices) + offset, mesh.tets)
+    model = vs.make_model(mesh, fixed=lambda x: x[:, 2] <= x[:, 2].min())
+    state = vs.State(model)
+    mr = vs.Multiresolution(model, [state], min_edge_length=1e-3 * scale)
+    centre = np.asarray(mesh.vertices).mean(axis=0)
+    assert mr.insert([centre + np.array([1.0, 2.0, 3.0]) * 1e-3 * scale])["inserted"] == 1
+    stats = mr.refine_region(centre, 0.02 * scale, 0.01 * scale)
+    assert stats["inserted"] + stats["split"] > 20
+    mr.validate()
+    assert model.n_vertices == mr.n_vertices
+
+
 def test_views_go_stale_and_every_attached_state_follows():
     model, state = block()
     mr = vs.Multiresolution(model, [state])  # may change the topology (Delaunay tets): states first
