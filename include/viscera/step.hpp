@@ -48,7 +48,7 @@ struct StepOptions {
   // the divergence check (DivergenceError): a free vertex whose position or velocity is not finite
   // after the step (every step), or a spring longer than max_stretch times its rest length (no tissue
   // stretches tenfold: an unstable step does, long before its values overflow; every step of the
-  // implicit integrators, one in 16 of symplectic Euler)
+  // implicit integrators, one in 16 of symplectic Euler, each one beyond 1.5 times its stable step)
   double max_stretch = 10.0;
   InterruptCallback interrupted;
 };

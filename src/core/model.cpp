@@ -247,9 +247,12 @@ void tet_rows(const double w[kRowWeights], const double r[4], double rows[4]) {
 }
 
 void stable_steps(double w2, double g, double& dt_undamped, double& dt_damped) {
-  dt_undamped = w2 > 0.0 ? 0.9 * 2.0 / std::sqrt(w2) : 1e-3;
+  // (no stiffness: 1 ms; a bound that is not a number stays one, and make_model refuses it)
+  const double none = std::isnan(w2) || std::isnan(g) ? w2 + g : 1e-3;
+  dt_undamped = w2 > 0.0 ? 0.9 * 2.0 / std::sqrt(w2) : none;
   // (sqrt(g^2 + 4 w2) - g) / w2, written without the cancellation that loses digits when g^2 >> w2
-  dt_damped = w2 > 0.0 ? 0.9 * 4.0 / (std::sqrt(g * g + 4.0 * w2) + g) : 1e-3;
+  // (hypot: g^2 overflowed for a tiny mass)
+  dt_damped = w2 > 0.0 ? 0.9 * 4.0 / (std::hypot(g, 2.0 * std::sqrt(w2)) + g) : none;
 }
 
 void spectral_rows(const Model& model, std::vector<double>& kb, std::vector<double>& cb) {
@@ -262,7 +265,7 @@ void spectral_rows(const Model& model, std::vector<double>& kb, std::vector<doub
   for (int s = 0; s < model.n_springs(); ++s) {
     const int i = model.springs[2 * s], j = model.springs[2 * s + 1];
     const double k = model.stiffness[s], c = model.damping[s];
-    const double off = fixed[i] || fixed[j] ? 0.0 : 1.0 / std::sqrt(m[i] * m[j]);
+    const double off = fixed[i] || fixed[j] ? 0.0 : 1.0 / (std::sqrt(m[i]) * std::sqrt(m[j]));  // (m_i m_j underflows)
     kb[i] += k * (1.0 / m[i] + off);
     kb[j] += k * (1.0 / m[j] + off);
     cb[i] += c * (1.0 / m[i] + off);
@@ -329,7 +332,15 @@ Model build(const ModelOptions& options, const TetMesh& mesh, const std::vector<
   model.masses = buffer(p.masses);
   model.fixed = Buffer<std::uint8_t>(fixed);
   std::vector<double> inverse(nv);
-  for (std::size_t v = 0; v < nv; ++v) inverse[v] = fixed[v] ? 0.0 : 1.0 / p.masses[static_cast<Eigen::Index>(v)];
+  for (std::size_t v = 0; v < nv; ++v) {
+    inverse[v] = fixed[v] ? 0.0 : 1.0 / p.masses[static_cast<Eigen::Index>(v)];
+    if (!std::isfinite(inverse[v])) {  // (a subnormal density: the other rules refused it by their steps)
+      std::ostringstream s;
+      s << "vertex " << v << " has mass " << p.masses[static_cast<Eigen::Index>(v)]
+        << " kg, whose inverse is beyond the range of double (the density or the mesh is too small)";
+      throw std::invalid_argument(s.str());
+    }
+  }
   model.inverse_masses = Buffer<double>(std::move(inverse));
   model.springs = buffer(p.springs);
   model.rest_lengths = buffer(p.rest_lengths);

@@ -380,11 +380,13 @@ void detail::check_state(const Model& model, const State& state) {
 namespace {
 
 // explicit: v += dt f / m; x += dt v
-Faults symplectic_euler(const ModelView& m, State& state, double dt, const StepOptions& o) {
+// (`beyond`: the step is beyond the stable one, where a run grows by orders of magnitude a step and
+// every step is checked: 3 steps of 1e30 s had left a state at 1e191 m, unchecked)
+Faults symplectic_euler(const ModelView& m, State& state, double dt, const StepOptions& o, bool beyond) {
   double *x = state.positions.data(), *v = state.velocities.data(), *f = state.work.force.data();
   Faults faults;
   int& since = state.work.steps_since_stretch_check;  // 0 on a state's first step: checked
-  if (since == 0) {
+  if (since == 0 || beyond) {
     faults.stretched = forces<true>(m, x, v, state.external_forces.data(), f, kAll, nullptr, nullptr, o.max_stretch);
   } else {
     forces(m, x, v, state.external_forces.data(), f, kAll);
@@ -638,6 +640,15 @@ StepInfo detail::step_unlocked(const Model& model, State& state, const StepOptio
     throw std::invalid_argument("max_newton_iterations must be >= 1 and newton_tolerance finite and positive");
   StepInfo info;
   info.dt = detail::step_size_unlocked(model, options);
+  // the time must advance by the step, to 1e-3 of it (at 1e12 s a step of 1e-5 s left it where it was
+  // while the body moved)
+  if (const double advance = (state.time + info.dt) - state.time; !(std::abs(advance - info.dt) <= 1e-3 * info.dt))
+    [[unlikely]] {
+    std::ostringstream s;
+    s << "the state's time (" << state.time << " s) is too large to advance by the step (" << info.dt
+      << " s): it would advance by " << advance << " s; set it nearer 0";
+    throw std::invalid_argument(s.str());
+  }
   // a fixed vertex is held at rest: a velocity a caller gave it is dropped (it drove the free vertices
   // through the damping under two integrators of three, and counted as kinetic energy)
   // (the mask read 8 bytes at a time, not a byte and a branch per vertex: most words hold no fixed
@@ -658,7 +669,9 @@ StepInfo detail::step_unlocked(const Model& model, State& state, const StepOptio
   Poll poll(options.interrupted);
   Faults faults;
   switch (options.integrator) {
-    case Integrator::symplectic_euler: faults = symplectic_euler(m, state, info.dt, options); break;
+    case Integrator::symplectic_euler:
+      faults = symplectic_euler(m, state, info.dt, options, info.dt > 1.5 * model.dt_damped);
+      break;
     case Integrator::implicit_damping: faults = implicit_damping(m, state, info.dt, options, poll, info); break;
     case Integrator::implicit_euler: faults = implicit_euler(m, state, info.dt, options, poll, info); break;
     default: detail::check_named(options.integrator, kIntegrators, "integrator");  // (it ran no step, silently)
@@ -692,9 +705,10 @@ StaticInfo solve_static(const Model& model, State& state, const StaticOptions& o
   const ModelView m(model);
   if (std::none_of(model.fixed.begin(), model.fixed.end(), [](std::uint8_t f) { return f != 0; }))
     throw std::invalid_argument("solve_static needs fixed vertices: without them the equilibrium is not unique");
-  if (o.max_iterations < 0 || o.max_cg_iterations < 1 || !(o.tolerance >= 0.0) || !(o.cg_tolerance > 0.0))
+  if (o.max_iterations < 0 || o.max_cg_iterations < 1 || !(o.tolerance >= 0.0 && std::isfinite(o.tolerance)) ||
+      !(o.cg_tolerance > 0.0 && std::isfinite(o.cg_tolerance)))
     throw std::invalid_argument("solve_static: max_iterations must be >= 0, max_cg_iterations >= 1, tolerance >= 0 "
-                                "and cg_tolerance > 0");
+                                "and cg_tolerance > 0, both finite");
   Workspace& w = state.work;
   ++state.position_writes;  // (an interaction's surface tree is refitted at its next call)
   const int n = 3 * m.nv;

@@ -649,8 +649,9 @@ NB_MODULE(_viscera, m) {
       "model"_a, "state"_a, "options"_a, "n"_a = 1,
       "Advances the state by n steps (the GIL released, each step under the locks); returns the last step's "
       "StepInfo. Raises DivergenceError on a step whose result is not finite, or that stretches a spring beyond "
-      "max_stretch (checked on every implicit step and on one explicit step in 16: an explicit run far past the "
-      "stable step may grow for up to 15 steps before it is caught), KeyboardInterrupt on Ctrl-C (within about 50 "
+      "max_stretch (checked on every implicit step, and on one explicit step in 16 up to 1.5 times the stable "
+      "step, every one beyond: the positions before each checked step, so the state a call hands back is checked "
+      "by the next step), KeyboardInterrupt on Ctrl-C (within about 50 "
       "ms, after a whole step).");
   m.def(
       "stable_dt", [](const Model& model, const std::string& integrator) {

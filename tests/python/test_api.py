@@ -472,3 +472,15 @@ def test_options_take_keywords_and_gravity_any_sequence():
         vs.make_model(vs.box(2), gravity=[0.0, 0.0])
     with pytest.raises(ValueError, match="gravity"):
         options.gravity = "down"
+
+
+def test_a_mass_whose_inverse_overflows_is_refused_under_every_rule():
+    # isotropic_fibres (whose edges have no springs) took a subnormal density with infinite inverse
+    # masses and a fallback stable step of 1 ms; a density of 1e-160 was refused as beyond the range of
+    # double (the product of two masses underflowed), though its step is 3e-85 s
+    for stiffness, damping in (("isotropic_fibres", "kelvin_voigt"), ("van_gelder", "paloc")):
+        with pytest.raises(ValueError, match="beyond the range of double"):
+            vs.make_model(vs.box(2), material=vs.Material(density=1e-310), stiffness=stiffness, damping=damping)
+        model = vs.make_model(vs.box(2), material=vs.Material(density=1e-160), stiffness=stiffness, damping=damping)
+        assert np.all(np.isfinite(np.asarray(model.inverse_masses)))
+        assert 0 < vs.stable_dt(model) < 1e-70

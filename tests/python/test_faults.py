@@ -54,6 +54,63 @@ def test_a_time_step_far_above_the_stable_one_is_caught_before_the_values_overfl
     assert caught.value.time <= 100_000 * dt
 
 
+@pytest.mark.parametrize("dt, n", [(1.0, 3), (1.0, 16), (1e30, 3)])
+def test_a_few_explicit_steps_far_beyond_the_stable_one_raise(dt, n):
+    # every step beyond 1.5 times the stable one is checked: 3 steps of 1e30 s handed back a state at
+    # 1e191 m, 16 of 1 s one at 1e83 m, without an error (one step in 16 was checked)
+    model = block(4)
+    state = vs.State(model)
+    with pytest.raises(vs.DivergenceError, match="stable step"):
+        vs.step(model, state, vs.StepOptions(dt=dt), n=n)
+    assert state.time == pytest.approx(2 * dt)  # at the second step (the check reads the positions before it)
+
+
+@pytest.mark.parametrize("integrator", ["symplectic_euler", "implicit_euler"])
+def test_a_step_that_would_not_advance_the_time_is_refused(integrator):
+    # at 1e12 s a step of 1e-5 s left the time where it was while the body moved (and the automatic one
+    # advanced it by 0.1099 s in 100 steps of 1.086 ms)
+    model = block()
+    state = vs.State(model)
+    state.time = 1e12
+    before = np.asarray(state.positions).copy()
+    for dt in (1e-5, None):
+        with pytest.raises(ValueError, match="too large to advance"):
+            vs.step(model, state, vs.StepOptions(dt=dt or "auto", integrator=integrator), n=5)
+    assert np.array_equal(np.asarray(state.positions), before) and state.time == 1e12
+    state.time = 1e3  # far enough from the round-off: steps
+    vs.step(model, state, vs.StepOptions(integrator=integrator), n=2)
+
+
+def test_simulate_refuses_sample_times_the_run_cannot_resolve_and_does_not_hang():
+    # the sum of sample intervals stopped growing once the time passed 2**20 s, and the loop that passed
+    # the sample times ran for ever, deaf to Ctrl-C
+    result = run_python("""
+        import viscera as vs
+        model = vs.make_model(vs.box(2), fixed=lambda x: x[:, 2] < 1e-9)
+        state = vs.State(model)
+        state.time = 2**20 - 0.0005
+        try:
+            vs.simulate(model, state, vs.StepOptions(dt=1e-3), duration=0.002, probes=[0], sample_interval=1e-10)
+        except ValueError as error:
+            assert "does not advance" in str(error), error
+            print("refused")
+        state.time = 0.0
+        times, _ = vs.simulate(model, state, vs.StepOptions(dt=1e-4), duration=0.01, probes=[0], sample_interval=1e-3)
+        assert len(times) == 11, times
+    """, timeout=60)
+    assert result.returncode == 0 and "refused" in result.stdout, result.stderr[-2000:]
+
+
+@pytest.mark.parametrize("field", ["tolerance", "cg_tolerance"])
+def test_solve_static_refuses_an_infinite_tolerance(field):
+    # tolerance=inf claimed convergence after 0 iterations with a residual of 0.82 N
+    model = block()
+    options = vs.StaticOptions()
+    setattr(options, field, float("inf"))
+    with pytest.raises(ValueError, match="finite"):
+        vs.solve_static(model, vs.State(model), options)
+
+
 def test_simulate_raises_divergence_error_too():
     model = block()
     state = vs.State(model)
