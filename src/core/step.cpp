@@ -45,11 +45,12 @@ struct ModelView {
   double g[3];
   double alpha;              // the mass-proportional damping [1/s]: -alpha m v on each vertex
   detail::TetTermsView tet;  // the tets' own terms (feature springs, volume), when the model has them
+  std::size_t tet_room;      // the tets the model's arrays have room for (reserve)
   explicit ModelView(const Model& m)
       : nv(m.n_vertices()), ns(m.n_springs()), mass(m.masses.data()), inv_mass(m.inverse_masses.data()),
         l0(m.rest_lengths.data()), k(m.stiffness.data()), c(m.damping.data()), spring(m.springs.data()),
         fixed(m.fixed.data()), g{m.options.gravity[0], m.options.gravity[1], m.options.gravity[2]},
-        alpha(m.options.mass_damping), tet(detail::tet_terms_view(m)) {}
+        alpha(m.options.mass_damping), tet(detail::tet_terms_view(m)), tet_room(m.tets.capacity() / 4) {}
 };
 
 enum ForceTerms { kElastic = 1, kDamping = 2, kAll = 3 };
@@ -163,11 +164,16 @@ struct SystemMatrix {
 
   // the matrix with its blocks in the workspace where it has the tets' terms: sized by a state's first
   // implicit step (the only allocation of the hot path, 144 doubles a tet: never made for a state that
-  // steps explicitly), kept sized by every mesh change after it
+  // steps explicitly), with the room the model's arrays have (a reserve() before), so that the steps
+  // after a mesh change resize it in place (they allocated after each growing change)
   SystemMatrix& with_tet_blocks(Workspace& w) {
     if (!has_tet_terms()) return *this;
     const std::size_t size = kTetBlock * static_cast<std::size_t>(m.tet.nt);
-    if (w.tet_blocks.size() != size) w.tet_blocks.edit().assign(size, 0.0);
+    if (w.tet_blocks.size() != size) {
+      std::vector<double>& blocks_array = w.tet_blocks.edit();
+      if (blocks_array.capacity() < size) blocks_array.reserve(std::max(size, kTetBlock * m.tet_room));
+      blocks_array.assign(size, 0.0);
+    }
     blocks = w.tet_blocks.data();
     return *this;
   }

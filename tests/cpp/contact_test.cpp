@@ -473,6 +473,36 @@ TEST(Contact, TheSplitStepAllocatesNothingAfterTheMeshGrew) {
   EXPECT_EQ(test::g_allocations.load() - before, 0);
 }
 
+// The implicit steps' tet blocks (isotropic_fit) get the room the model's arrays have at the state's first
+// implicit step: the first step after each growing change allocated them again, reserve() or not
+TEST(Contact, TheImplicitSplitStepAllocatesNothingAfterEachGrowingChange) {
+  if (!VISCERA_COUNTS_ALLOCATIONS) GTEST_SKIP() << "the sanitizer owns malloc: allocations are not counted";
+  ModelOptions o = test::base_fixed(box(4));
+  o.stiffness = StiffnessRule::isotropic_fit;
+  Model model = make_model(box(4), o);
+  State state(model);
+  Multiresolution mr(model, {&state});
+  mr.reserve(4 * model.n_vertices(), 4 * model.n_tets());
+  Interaction interaction(model, state, make_probe(), mr.mesh().boundary());
+  mr.on_change = [&](const MeshChange& c, const ChangeMaps& m) { interaction.update(c, m); };
+  interaction.set_pose({Vector3d(0.05, 0.05, 0.2), Eigen::Quaterniond::Identity()});
+  StepOptions implicit;
+  implicit.integrator = Integrator::implicit_euler;
+  for (int k = 0; k < 3; ++k) interaction.collide(), interaction.relax(implicit);  // (the first sizes the blocks)
+  std::mt19937 random(1);
+  std::uniform_real_distribution<double> inside(0.01, 0.09);
+  long inserted = 0, allocations = 0;
+  for (int k = 0; k < 30; ++k) {
+    const Vector3d x(inside(random), inside(random), inside(random));
+    inserted += mr.insert(std::span<const Vector3d>(&x, 1)).inserted;
+    const long before = test::g_allocations.load();
+    interaction.collide(), interaction.relax(implicit);
+    allocations += test::g_allocations.load() - before;
+  }
+  ASSERT_GT(inserted, 20);
+  EXPECT_EQ(allocations, 0);
+}
+
 // --- the split step on a live mesh
 
 // collide()'s faces, box by box, are those whose triangle at the state's positions overlaps the box
