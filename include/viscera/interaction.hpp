@@ -27,7 +27,10 @@
 // interaction has not followed the mesh yet). lock() holds the mutex for a reader of those references
 // (ToolRefinement reads the contacts so, and lets go before it changes the mesh).
 
+#include <chrono>
+#include <condition_variable>
 #include <mutex>
+#include <shared_mutex>
 #include <optional>
 #include <span>
 #include <vector>
@@ -109,7 +112,11 @@ class Interaction {
 
   // Follows a change applied to the model and the state (apply_change's maps): patches the tree, and
   // drops the contacts (they index the tree and the state as they were: collide() again).
+  // collide(), relax() and refit() that find the model changed and not yet followed (a change made in
+  // another thread, between its end and its on_change) wait for update() up to kFollowWait, with
+  // this object's mutex and the locks let go, then go on; past it they throw (check_topology).
   void update(const MeshChange& change, const ChangeMaps& maps);
+  static constexpr std::chrono::milliseconds kFollowWait{100};
 
   const SurfaceTree& tree() const { return tree_; }
   std::unique_lock<Mutex> lock() const { return std::unique_lock(mutex_); }
@@ -134,7 +141,11 @@ class Interaction {
   ContactSolver solver_;
   Contacts contacts_;
   ContactResult contact_;
+  // (the caller holds the three locks: waits while the model has changed and update() has not followed)
+  void await_update(std::unique_lock<Mutex>& guard, std::shared_lock<ModelLock>& model_guard,
+                    std::unique_lock<StateLock>& state_guard);
   mutable Mutex mutex_;
+  std::condition_variable_any followed_;  // update() has followed a change
   bool changed_ = true;         // the mesh changed since the tree's last refit
   double slack_ = 0.0;          // [m] how far any vertex may have moved since the tree's last refit
   std::uint64_t fitted_writes_ = 0;  // the state's position_writes at the tree's last refit

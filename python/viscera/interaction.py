@@ -20,10 +20,10 @@ the tissue against the tool in two halves, as a device loop needs::
         force = contact.force          # [N] on the tool: the haptic force
 
 With a :class:`viscera.Multiresolution`, pass ``multires=`` so that the surface tree follows every
-change of the mesh (refinement at the contact inserts points at ``found["points"]``). Change the
-mesh (the Multiresolution's calls, ``ToolRefinement.update``) in the thread that calls ``collide``
-and ``relax``: a change made from another thread may come between the two halves before the
-interaction has followed it, and the half that sees it raises ValueError.
+change of the mesh (refinement at the contact inserts points at ``found["points"]``). The mesh may
+change in another thread (the Multiresolution's calls, ``ToolRefinement.update``): a ``collide`` or
+``relax`` that finds a change the interaction has not followed yet waits for it (up to 0.1 s, then
+raises ValueError: a change that nothing passes on).
 """
 
 from __future__ import annotations

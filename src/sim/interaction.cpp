@@ -77,19 +77,37 @@ void Interaction::set_options(const ContactOptions& contact_options) {
 
 void Interaction::check_topology() const {
   if (model_.topology_id != tree_.topology())
-    throw std::invalid_argument("the model's mesh changed since the interaction last followed it: pass every change to update() (from "
-        "Multiresolution::on_change; from Python, make it with multires=), and change the mesh in the thread that "
-        "calls collide() and relax() (a change from another thread comes in before it is followed)");
+    throw std::invalid_argument("the model's mesh changed since the interaction last followed it (waited 0.1 s for update()): pass "
+        "every change to update() (from Multiresolution::on_change; from Python, make it with multires=)");
   detail::check_state(model_, state_);
 }
 
 void Interaction::refit() {
-  std::lock_guard guard(mutex_);
+  std::unique_lock guard(mutex_);
   std::shared_lock model_guard(model_.lock);
-  std::lock_guard state_guard(state_.lock);
+  std::unique_lock state_guard(state_.lock);
+  await_update(guard, model_guard, state_guard);
   check_topology();
   refit_unlocked();
   resolved_pose_.reset();
+}
+
+void Interaction::await_update(std::unique_lock<Mutex>& guard, std::shared_lock<ModelLock>& model_guard,
+                               std::unique_lock<StateLock>& state_guard) {
+  if (model_.topology_id == tree_.topology()) [[likely]]
+    return;
+  // a change made in another thread comes in before that thread passes it to update(): a stepping thread
+  // beside a refining one had 17 % of its frames refused. Wait for it, letting the locks go (update()
+  // takes them), model and state again in their order after each wake.
+  const auto deadline = std::chrono::steady_clock::now() + kFollowWait;
+  while (model_.topology_id != tree_.topology()) {
+    state_guard.unlock();
+    model_guard.unlock();
+    const bool woken = followed_.wait_until(guard, deadline) == std::cv_status::no_timeout;
+    model_guard.lock();
+    state_guard.lock();
+    if (!woken) break;  // (check_topology refuses it)
+  }
 }
 
 void Interaction::refit_unlocked() {
@@ -106,9 +124,10 @@ double Interaction::refit_slack() const {
 }
 
 const Contacts& Interaction::collide() {
-  std::lock_guard guard(mutex_);
+  std::unique_lock guard(mutex_);
   std::shared_lock model_guard(model_.lock);
-  std::lock_guard state_guard(state_.lock);
+  std::unique_lock state_guard(state_.lock);
+  await_update(guard, model_guard, state_guard);
   check_topology();
   // the tree's boxes are kept while the vertices have moved less than a fraction of the tool's
   // smallest half extent since they were fitted (the queries widen them by that much)
@@ -138,9 +157,10 @@ const Contacts& Interaction::collide() {
 }
 
 StepInfo Interaction::relax(const StepOptions& step_options) {
-  std::lock_guard guard(mutex_);
+  std::unique_lock guard(mutex_);
   std::shared_lock model_guard(model_.lock);
-  std::lock_guard state_guard(state_.lock);
+  std::unique_lock state_guard(state_.lock);
+  await_update(guard, model_guard, state_guard);
   check_topology();
   const StepInfo info = detail::step_unlocked(model_, state_, step_options);
   // the contact from the tree's boxes, widened by how far the vertices may have moved since they
@@ -221,6 +241,7 @@ void Interaction::update(const MeshChange& change, const ChangeMaps& maps) {
   // the contacts index the tree's faces and the state's slots as they were: gone until the next
   // collide() (ToolRefinement::update read faces past the tree's end after a coarsening)
   contacts_.clear();
+  followed_.notify_all();
 }
 
 }  // namespace viscera

@@ -668,6 +668,46 @@ TEST(InteractionConcurrency, CallsFromTwoThreadsAreSerialised) {
   for (int v = 0; v < p.model.n_vertices(); ++v) EXPECT_TRUE(at(p.state, v).allFinite());
 }
 
+// A haptic thread stepping the interaction beside a thread that refines and coarsens the mesh: a step
+// that came between a change and the change's update() was refused (17 % of the frames at 1 kHz);
+// now it waits for the update, and none fails
+TEST(InteractionConcurrency, AStepBesideARefiningThreadWaitsForTheUpdate) {
+  Model model = make_model(box(4), test::base_fixed(box(4)));
+  State state(model);
+  Multiresolution mr(model, {&state});
+  Interaction interaction(model, state, make_probe(), mr.mesh().boundary());
+  mr.on_change = [&](const MeshChange& c, const ChangeMaps& m) { interaction.update(c, m); };
+  interaction.set_pose({Vector3d(0.05, 0.05, 0.2), Eigen::Quaterniond::Identity()});
+  std::atomic<bool> done{false};
+  std::atomic<long> frames{0}, failures{0};
+  std::thread haptic([&] {
+    while (!done) {
+      try {
+        interaction.collide();
+        interaction.relax(StepOptions{});
+        ++frames;
+      } catch (const std::exception&) {
+        ++failures;
+      }
+    }
+  });
+  long changes = 0;
+  std::mt19937 random(3);
+  std::uniform_real_distribution<double> inside(0.01, 0.09);
+  for (int k = 0; k < 150; ++k) {
+    const Vector3d x(inside(random), inside(random), inside(random));
+    const OperationStats in = mr.insert(std::span<const Vector3d>(&x, 1));
+    changes += in.inserted + in.split;
+    changes += mr.remove(in.added_vertices).removed;
+  }
+  done = true;
+  haptic.join();
+  EXPECT_GT(changes, 100);
+  EXPECT_GT(frames.load(), 0);
+  EXPECT_EQ(failures.load(), 0);
+  mr.validate();
+}
+
 // At a time a step cannot advance (1e17 s against a step of about 1e-4 s) the loop ran for ever.
 TEST(ContactLoop, ATimeAStepCannotAdvanceIsRefused) {
   Model model = make_model(box(2), test::base_fixed(box(2)));
