@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <cstdint>
 #include <numeric>
 #include <sstream>
 #include <stdexcept>
@@ -173,25 +174,63 @@ std::vector<std::string> mesh_warnings(const TetMesh& mesh, const std::vector<in
   const auto nv = static_cast<int>(mesh.vertices.rows());
   std::vector<std::string> warnings;
 
-  // coincident vertices: neighbours in lexicographic order closer than round-off of the body's size
-  std::vector<int> order(static_cast<std::size_t>(nv));
-  std::iota(order.begin(), order.end(), 0);
-  auto row = [&](int v) { return std::array<double, 3>{mesh.vertices(v, 0), mesh.vertices(v, 1), mesh.vertices(v, 2)}; };
-  std::sort(order.begin(), order.end(), [&](int p, int q) { return row(p) < row(q); });
+  // coincident vertices: pairs closer than round-off of the body's size, found through a grid of that
+  // cell (neighbours in lexicographic order missed pairs with other vertices of their plane sorted
+  // between them). A pair that shares no tet is a crack; one that shares a tet, a tet with a corner
+  // on another
   const double size = nv > 0 ? (mesh.vertices.colwise().maxCoeff() - mesh.vertices.colwise().minCoeff()).norm() : 0.0;
-  int pairs = 0, first_p = -1, first_q = -1;
-  for (std::size_t k = 1; k < order.size(); ++k) {
-    const int p = order[k - 1], q = order[k];
-    if ((mesh.vertices.row(p) - mesh.vertices.row(q)).norm() <= 1e-12 * size) {
-      if (pairs++ == 0) first_p = std::min(p, q), first_q = std::max(p, q);
+  const double tolerance = 1e-12 * size;
+  if (nv > 1 && tolerance > 0.0 && std::isfinite(size)) {
+    const Eigen::RowVector3d low = mesh.vertices.colwise().minCoeff();
+    using Cell = std::array<std::int64_t, 3>;
+    const auto cell = [&](int v) {
+      Cell c;
+      for (int a = 0; a < 3; ++a) c[static_cast<std::size_t>(a)] = static_cast<std::int64_t>(std::floor((mesh.vertices(v, a) - low[a]) / tolerance));
+      return c;
+    };
+    std::vector<std::pair<Cell, int>> cells(static_cast<std::size_t>(nv));
+    for (int v = 0; v < nv; ++v) cells[static_cast<std::size_t>(v)] = {cell(v), v};
+    std::sort(cells.begin(), cells.end());
+    const detail::VertexTets around = detail::vertex_tets(mesh);
+    const auto share_a_tet = [&](int p, int q) {
+      for (int k = around.offsets[static_cast<std::size_t>(p)]; k < around.offsets[static_cast<std::size_t>(p) + 1]; ++k)
+        for (int c = 0; c < 4; ++c)
+          if (mesh.tets(around.tets[static_cast<std::size_t>(k)], c) == q) return true;
+      return false;
+    };
+    int cracks = 0, crack_p = -1, crack_q = -1, collapsed = 0, collapsed_p = -1, collapsed_q = -1;
+    for (int p = 0; p < nv; ++p) {
+      const Cell c = cell(p);
+      for (std::int64_t dx = -1; dx <= 1; ++dx)
+        for (std::int64_t dy = -1; dy <= 1; ++dy) {
+          // (the three cells along z are neighbours in the sorted order: one search for them)
+          const Cell first{c[0] + dx, c[1] + dy, c[2] - 1}, last{c[0] + dx, c[1] + dy, c[2] + 1};
+          for (auto it = std::lower_bound(cells.begin(), cells.end(), std::make_pair(first, -1));
+               it != cells.end() && it->first <= last; ++it) {
+              const int q = it->second;
+              if (q <= p || !((mesh.vertices.row(p) - mesh.vertices.row(q)).norm() <= tolerance)) continue;
+              if (share_a_tet(p, q)) {
+                if (collapsed++ == 0) collapsed_p = p, collapsed_q = q;
+              } else if (cracks++ == 0) {
+                crack_p = p, crack_q = q;
+              }
+          }
+        }
     }
-  }
-  if (pairs > 0) {
-    std::ostringstream s;
-    s << "vertices " << first_p << " and " << first_q << " coincide at (" << mesh.vertices(first_p, 0) << ", "
-      << mesh.vertices(first_p, 1) << ", " << mesh.vertices(first_p, 2) << ") m but share no tet: the body is "
-      << "cracked there (" << pairs << " such pair" << (pairs > 1 ? "s" : "") << "; a cut, or a mesh exported with split vertices)";
-    warnings.push_back(s.str());
+    if (cracks > 0) {
+      std::ostringstream s;
+      s << "vertices " << crack_p << " and " << crack_q << " coincide at (" << mesh.vertices(crack_p, 0) << ", "
+        << mesh.vertices(crack_p, 1) << ", " << mesh.vertices(crack_p, 2) << ") m but share no tet: the body is "
+        << "cracked there (" << cracks << " such pair" << (cracks > 1 ? "s" : "") << "; a cut, or a mesh exported with split vertices)";
+      warnings.push_back(s.str());
+    }
+    if (collapsed > 0) {
+      std::ostringstream s;
+      s << "vertices " << collapsed_p << " and " << collapsed_q << " of one tet coincide at (" << mesh.vertices(collapsed_p, 0)
+        << ", " << mesh.vertices(collapsed_p, 1) << ", " << mesh.vertices(collapsed_p, 2) << ") m (" << collapsed << " such pair"
+        << (collapsed > 1 ? "s" : "") << "): a tet collapsed to round-off, whose springs have no length to speak of";
+      warnings.push_back(s.str());
+    }
   }
 
   // pieces (connected through shared vertices) that no fixed vertex holds, when some vertex is fixed

@@ -113,3 +113,23 @@ def test_a_clean_mesh_gets_no_warning():
         vs.make_model(vs.box(2), fixed=lambda x: x[:, 2] < 1e-9)
         vs.make_model(vs.combined(2))
     assert vs.check_mesh(vs.box(3)) == []
+
+
+@pytest.mark.parametrize("shift", [0.0, float(np.spacing(0.1))])
+def test_a_crack_is_found_even_where_its_copies_differ_by_round_off(shift):
+    # the copies were compared as neighbours in lexicographic order: the other vertices of the plane
+    # x = 0.1 sort between them once they differ by one unit in the last place, and no warning came
+    a = vs.box(2, side=0.1)
+    va, ta = np.asarray(a.vertices), np.asarray(a.tets)
+    vertices = np.vstack([va, va + [0.1 + shift, 0, 0]])
+    tets = np.vstack([ta, ta + len(va)])
+    (warning,) = vs.check_mesh(vs.TetMesh(vertices, tets), np.flatnonzero(vertices[:, 2] < 1e-9))
+    on_the_plane = int(np.sum(np.abs(va[:, 0] - 0.1) < 1e-12))  # each with its copy
+    assert "share no tet" in warning and f"({on_the_plane} such pairs" in warning
+
+
+def test_two_corners_of_one_tet_at_the_same_point_are_not_called_a_crack():
+    # "vertices 0 and 3 coincide ... but share no tet": they share tet 0
+    vertices = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1e-15]])
+    (warning,) = vs.check_mesh(vs.TetMesh(vertices, [[0, 1, 2, 3]]), [0])
+    assert "of one tet coincide" in warning and "share no tet" not in warning
