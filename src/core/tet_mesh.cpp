@@ -7,6 +7,7 @@
 #include <array>
 #include <cmath>
 #include <cstdint>
+#include <limits>
 #include <numeric>
 #include <sstream>
 #include <stdexcept>
@@ -229,6 +230,24 @@ std::vector<std::string> mesh_warnings(const TetMesh& mesh, const std::vector<in
       s << "vertices " << collapsed_p << " and " << collapsed_q << " of one tet coincide at (" << mesh.vertices(collapsed_p, 0)
         << ", " << mesh.vertices(collapsed_p, 1) << ", " << mesh.vertices(collapsed_p, 2) << ") m (" << collapsed << " such pair"
         << (collapsed > 1 ? "s" : "") << "): a tet collapsed to round-off, whose springs have no length to speak of";
+      warnings.push_back(s.str());
+    }
+  }
+
+  // far from the origin: the round-off of the coordinates against the shortest edge (a body 1e12 m out
+  // sagged 1.4 times as far as at the origin, without a word)
+  if (nv > 0 && mesh.tets.rows() > 0) {
+    double shortest = std::numeric_limits<double>::infinity();
+    for (Eigen::Index t = 0; t < mesh.tets.rows(); ++t)
+      for (const auto& e : detail::kTetEdges)
+        shortest = std::min(shortest, (mesh.vertices.row(mesh.tets(t, e[0])) - mesh.vertices.row(mesh.tets(t, e[1]))).norm());
+    const double farthest = mesh.vertices.cwiseAbs().maxCoeff();
+    const double roundoff = std::numeric_limits<double>::epsilon() * farthest;
+    if (shortest > 0.0 && roundoff > 1e-6 * shortest) {
+      std::ostringstream s;
+      s << "coordinates up to " << farthest << " m carry a round-off of " << roundoff << " m, " << roundoff / shortest
+        << " of the shortest edge (" << shortest << " m): the springs' small stretches are lost in it; move the "
+        << "mesh near the origin";
       warnings.push_back(s.str());
     }
   }

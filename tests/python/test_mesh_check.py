@@ -131,5 +131,13 @@ def test_a_crack_is_found_even_where_its_copies_differ_by_round_off(shift):
 def test_two_corners_of_one_tet_at_the_same_point_are_not_called_a_crack():
     # "vertices 0 and 3 coincide ... but share no tet": they share tet 0
     vertices = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1e-15]])
-    (warning,) = vs.check_mesh(vs.TetMesh(vertices, [[0, 1, 2, 3]]), [0])
-    assert "of one tet coincide" in warning and "share no tet" not in warning
+    warnings = vs.check_mesh(vs.TetMesh(vertices, [[0, 1, 2, 3]]), [0])  # (and the round-off of its edge)
+    assert any("of one tet coincide" in w for w in warnings) and not any("share no tet" in w for w in warnings)
+
+
+def test_a_body_far_from_the_origin_is_warned_of_its_round_off():
+    # 1e12 m out, a box sagged 1.4 times as far as at the origin, without a word
+    box = vs.box(4)
+    assert vs.check_mesh(vs.TetMesh(np.asarray(box.vertices) + 1e6, box.tets)) == []
+    (warning,) = vs.check_mesh(vs.TetMesh(np.asarray(box.vertices) + 1e12, box.tets))
+    assert "round-off" in warning and "near the origin" in warning
