@@ -15,8 +15,21 @@
 
 namespace viscera {
 
+namespace {
+// A tet whose edges' squares or cubes overflow or underflow (edge vectors beyond about 1e100 m or below
+// 1e-100 m) is measured scaled to unit size (at 1e200 m its dihedral angles came out 45 degrees where
+// they are 54.7, its radius-edge ratio inf, its circumcentre NaN); others as they are, bit for bit.
+// Returns the scale, 1 for none.
+double scale_of(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c, const Eigen::Vector3d& d) {
+  const double size = std::max({(b - a).cwiseAbs().maxCoeff(), (c - a).cwiseAbs().maxCoeff(), (d - a).cwiseAbs().maxCoeff()});
+  return size > 1e100 || (size < 1e-100 && size > 0.0) ? size : 1.0;
+}
+}  // namespace
+
 Eigen::Vector3d circumcentre(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c,
                              const Eigen::Vector3d& d) {
+  if (const double scale = scale_of(a, b, c, d); scale != 1.0 && std::isfinite(scale))
+    return a + scale * circumcentre(Eigen::Vector3d::Zero(), (b - a) / scale, (c - a) / scale, (d - a) / scale);
   // relative to a: (|u|^2 v x w + |v|^2 w x u + |w|^2 u x v) / (2 u . (v x w))
   const Eigen::Vector3d u = b - a, v = c - a, w = d - a;
   const double det = 2.0 * u.dot(v.cross(w));
@@ -26,6 +39,8 @@ Eigen::Vector3d circumcentre(const Eigen::Vector3d& a, const Eigen::Vector3d& b,
 
 double radius_edge_ratio(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c,
                          const Eigen::Vector3d& d) {
+  if (const double scale = scale_of(a, b, c, d); scale != 1.0 && std::isfinite(scale))
+    return radius_edge_ratio(Eigen::Vector3d::Zero(), (b - a) / scale, (c - a) / scale, (d - a) / scale);
   const double shortest = std::sqrt(std::min({(b - a).squaredNorm(), (c - a).squaredNorm(), (d - a).squaredNorm(),
                                               (c - b).squaredNorm(), (d - b).squaredNorm(), (d - c).squaredNorm()}));
   if (shortest == 0.0) return std::numeric_limits<double>::infinity();
@@ -35,6 +50,8 @@ double radius_edge_ratio(const Eigen::Vector3d& a, const Eigen::Vector3d& b, con
 
 Eigen::Matrix<double, 6, 1> dihedral_angles_deg(const Eigen::Vector3d& a, const Eigen::Vector3d& b,
                                                 const Eigen::Vector3d& c, const Eigen::Vector3d& d) {
+  if (const double scale = scale_of(a, b, c, d); scale != 1.0 && std::isfinite(scale))
+    return dihedral_angles_deg(Eigen::Vector3d::Zero(), (b - a) / scale, (c - a) / scale, (d - a) / scale);
   const std::array<const Eigen::Vector3d*, 4> p{&a, &b, &c, &d};
   // edge (i, j) and the two other corners (k, l)
   static constexpr int kEdges[6][4] = {{0, 1, 2, 3}, {0, 2, 1, 3}, {0, 3, 1, 2},
