@@ -185,7 +185,7 @@ class StateLock {
   std::atomic<std::uint32_t> taken_{0};  // how many times lock() or try_lock() took it
 };
 
-// A std::mutex whose lock() calls detail::on_lock first: the mutex of a Multiresolution, an Interaction
+// A std::mutex whose lock() calls detail::on_lock first: the mutex of a Multiresolution
 // or a ToolRefinement.
 class Mutex {
  public:

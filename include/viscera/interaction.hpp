@@ -119,7 +119,9 @@ class Interaction {
   static constexpr std::chrono::milliseconds kFollowWait{100};
 
   const SurfaceTree& tree() const { return tree_; }
-  std::unique_lock<Mutex> lock() const { return std::unique_lock(mutex_); }
+  // (taken ahead of the calls that step, as a state's lock by a refinement thread: a thread that calls
+  // collide() and relax() without pause starved a refinement thread that read the contacts)
+  std::unique_lock<StateLock> lock() const { return viscera::lock_ahead(mutex_); }
   const Model& model() const { return model_; }
   const State& state() const { return state_; }
   // Throws std::invalid_argument if the model's mesh changed since update() last followed it, or the
@@ -142,9 +144,9 @@ class Interaction {
   Contacts contacts_;
   ContactResult contact_;
   // (the caller holds the three locks: waits while the model has changed and update() has not followed)
-  void await_update(std::unique_lock<Mutex>& guard, std::shared_lock<ModelLock>& model_guard,
+  void await_update(std::unique_lock<StateLock>& guard, std::shared_lock<ModelLock>& model_guard,
                     std::unique_lock<StateLock>& state_guard);
-  mutable Mutex mutex_;
+  mutable StateLock mutex_;  // (update() and lock() take it ahead of the others)
   std::condition_variable_any followed_;  // update() has followed a change
   bool changed_ = true;         // the mesh changed since the tree's last refit
   double slack_ = 0.0;          // [m] how far any vertex may have moved since the tree's last refit

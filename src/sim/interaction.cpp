@@ -92,7 +92,7 @@ void Interaction::refit() {
   resolved_pose_.reset();
 }
 
-void Interaction::await_update(std::unique_lock<Mutex>& guard, std::shared_lock<ModelLock>& model_guard,
+void Interaction::await_update(std::unique_lock<StateLock>& guard, std::shared_lock<ModelLock>& model_guard,
                                std::unique_lock<StateLock>& state_guard) {
   if (model_.topology_id == tree_.topology()) [[likely]]
     return;
@@ -230,7 +230,7 @@ void Interaction::check_not_diverged_unlocked(double dt, double extent, const St
 }
 
 void Interaction::update(const MeshChange& change, const ChangeMaps& maps) {
-  std::lock_guard guard(mutex_);
+  const auto guard = viscera::lock_ahead(mutex_);  // (ahead of a thread that steps without pause)
   std::shared_lock model_guard(model_.lock);
   std::lock_guard state_guard(state_.lock);
   detail::check_state(model_, state_);
