@@ -589,7 +589,7 @@ double elastic_energy(const ModelView& m, const double* x) {
 double potential_energy(const ModelView& m, const double* x, const double* fext) {
   double e = elastic_energy(m, x);
   for (int i = 0; i < m.nv; ++i)
-    for (int a = 0; a < 3; ++a) e -= (m.mass[i] * m.g[a] + fext[3 * i + a]) * x[3 * i + a];
+    for (int a = 0; a < 3; ++a) e -= (m.mass[i] * m.g[a] + (m.fixed[i] ? 0.0 : fext[3 * i + a])) * x[3 * i + a];  // (a fixed vertex's force acts on nothing)
   return e;
 }
 
@@ -724,7 +724,7 @@ StaticInfo solve_static(const Model& model, State& state, const StaticOptions& o
   // a state that is not finite has no equilibrium to go to: say where, change nothing
   for (int i = 0; i < m.nv; ++i)
     for (int a = 0; a < 3; ++a)
-      if (!std::isfinite(x[3 * i + a]) || !std::isfinite(fext[3 * i + a])) {
+      if (!std::isfinite(x[3 * i + a]) || (!m.fixed[i] && !std::isfinite(fext[3 * i + a]))) {  // (a fixed vertex's force acts on nothing, as in step)
         std::ostringstream s;
         s << "solve_static: vertex " << i << " has a non-finite " << (std::isfinite(x[3 * i + a]) ? "external force" : "position")
           << " (position (" << x[3 * i] << ", " << x[3 * i + 1] << ", " << x[3 * i + 2] << ") m) before the solve";
@@ -737,7 +737,8 @@ StaticInfo solve_static(const Model& model, State& state, const StaticOptions& o
   double scale = 0.0;
   const double gn = std::sqrt(m.g[0] * m.g[0] + m.g[1] * m.g[1] + m.g[2] * m.g[2]);
   for (int i = 0; i < m.nv; ++i) scale = std::max(scale, m.mass[i] * gn);
-  for (int i = 0; i < n; ++i) scale = std::max(scale, std::abs(fext[i]));
+  for (int i = 0; i < n; ++i)
+    if (!m.fixed[i / 3]) scale = std::max(scale, std::abs(fext[i]));  // (a fixed vertex's loosened the tolerance)
   if (scale == 0.0) scale = 1.0;
 
   const double* zero_v = w.velocity_iterate.data();

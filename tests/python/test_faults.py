@@ -430,3 +430,16 @@ def test_a_signal_handler_that_calls_the_engine_cannot_deadlock_a_long_call():
         print("ok", len(seen))
     """, timeout=120)
     assert result.returncode == 0 and "ok" in result.stdout, result.stderr[-2000:]
+
+
+def test_a_force_on_a_fixed_vertex_acts_on_nothing_in_the_statics_too():
+    # step ignored it, solve_static refused a NaN one; and a large one loosened the solve's tolerance
+    model = block()
+    reference = vs.State(model)
+    assert vs.solve_static(model, reference).converged
+    fixed = int(np.flatnonzero(np.asarray(model.fixed))[0])
+    for value in (np.nan, 1e12):
+        state = vs.State(model)
+        state.external_forces[fixed, 2] = value
+        assert vs.solve_static(model, state).converged
+        assert np.allclose(np.asarray(state.positions), np.asarray(reference.positions), rtol=0, atol=1e-12)
