@@ -20,6 +20,8 @@
 #include <condition_variable>
 #include <cstdint>
 #include <mutex>
+#include <stdexcept>
+#include <thread>
 
 namespace viscera {
 
@@ -79,6 +81,7 @@ class ModelLock {
 
   void lock_shared() {
     detail::on_lock();
+    refuse_if_writing();
     detail::enter_shared(this);
     std::unique_lock<std::mutex> guard(mutex_);
     changed_.wait(guard, [this] { return !writing_ && waiting_writers_ == 0; });
@@ -91,14 +94,17 @@ class ModelLock {
   }
   void lock() {
     detail::on_lock();
+    refuse_if_writing();
     if (detail::holds_shared(this)) detail::enter_shared(this);  // (throws: it would wait for itself)
     std::unique_lock<std::mutex> guard(mutex_);
     ++waiting_writers_;
     changed_.wait(guard, [this] { return !writing_ && readers_ == 0; });
     --waiting_writers_;
     writing_ = true;
+    writer_.store(std::this_thread::get_id(), std::memory_order_relaxed);
   }
   void unlock() {
+    writer_.store(std::thread::id{}, std::memory_order_relaxed);
     std::lock_guard<std::mutex> guard(mutex_);
     writing_ = false;
     changed_.notify_all();
@@ -106,6 +112,7 @@ class ModelLock {
   // Exclusive to shared, with no writer in between (a change's last part reads the model it made, and
   // lets stepping threads in). A writer that waits stays ahead of new readers.
   void downgrade() {
+    writer_.store(std::thread::id{}, std::memory_order_relaxed);
     detail::enter_shared(this);
     std::lock_guard<std::mutex> guard(mutex_);
     writing_ = false;
@@ -117,6 +124,13 @@ class ModelLock {
   bool writer_waiting() const { return waiting_writers_.load(std::memory_order_relaxed) > 0; }
 
  private:
+  // a thread that holds it exclusively and takes it again waits for itself: refused (std::logic_error)
+  void refuse_if_writing() const {
+    if (writer_.load(std::memory_order_relaxed) == std::this_thread::get_id())
+      throw std::logic_error(
+          "internal error: a thread took a model's lock while it held it exclusively (it would wait for itself)");
+  }
+  std::atomic<std::thread::id> writer_{};  // the thread that holds it exclusively (none: id{})
   std::mutex mutex_;
   std::condition_variable changed_;
   int readers_ = 0;

@@ -33,6 +33,8 @@ class SurfaceTree {
   // the state's positions. Throws std::invalid_argument if a face names a vertex the model lacks, a
   // face id repeats, or the state is not sized for the model's topology.
   SurfaceTree(const Model& model, const State& state, std::span<const BoundaryFace> faces);
+  // (Both read the model and the state unlocked, as every call of this class: the caller holds the
+  // model's lock shared and the state's, as Interaction does.)
   // The boundary of the model's rest mesh (boundary_faces, tet_mesh.hpp), face ids 0..F-1 in its order:
   // ids of its own, which no live mesh's change record names, so update() refuses a change of faces
   // (with a live mesh, build over LiveMesh::boundary()).

@@ -8,6 +8,7 @@
 #include <cmath>
 #include <shared_mutex>
 #include <sstream>
+#include <limits>
 #include <stdexcept>
 #include <string>
 
@@ -251,8 +252,9 @@ void stable_steps(double w2, double g, double& dt_undamped, double& dt_damped) {
   const double none = std::isnan(w2) || std::isnan(g) ? w2 + g : 1e-3;
   dt_undamped = w2 > 0.0 ? 0.9 * 2.0 / std::sqrt(w2) : none;
   // (sqrt(g^2 + 4 w2) - g) / w2, written without the cancellation that loses digits when g^2 >> w2
-  // (hypot: g^2 overflowed for a tiny mass)
-  dt_damped = w2 > 0.0 ? 0.9 * 4.0 / (std::hypot(g, 2.0 * std::sqrt(w2)) + g) : none;
+  // (hypot where g^2 overflows, for a tiny mass; the plain sum elsewhere, bit for bit as before)
+  const double root = std::isfinite(g * g + 4.0 * w2) ? std::sqrt(g * g + 4.0 * w2) : std::hypot(g, 2.0 * std::sqrt(w2));
+  dt_damped = w2 > 0.0 ? 0.9 * 4.0 / (root + g) : none;
 }
 
 void spectral_rows(const Model& model, std::vector<double>& kb, std::vector<double>& cb) {
@@ -265,7 +267,10 @@ void spectral_rows(const Model& model, std::vector<double>& kb, std::vector<doub
   for (int s = 0; s < model.n_springs(); ++s) {
     const int i = model.springs[2 * s], j = model.springs[2 * s + 1];
     const double k = model.stiffness[s], c = model.damping[s];
-    const double off = fixed[i] || fixed[j] ? 0.0 : 1.0 / (std::sqrt(m[i]) * std::sqrt(m[j]));  // (m_i m_j underflows)
+    const double product = m[i] * m[j];  // (it underflows for tiny masses: then the roots' product)
+    const double off = fixed[i] || fixed[j]                                 ? 0.0
+                       : product >= std::numeric_limits<double>::min() ? 1.0 / std::sqrt(product)
+                                                                        : 1.0 / (std::sqrt(m[i]) * std::sqrt(m[j]));
     kb[i] += k * (1.0 / m[i] + off);
     kb[j] += k * (1.0 / m[j] + off);
     cb[i] += c * (1.0 / m[i] + off);

@@ -164,14 +164,16 @@ struct SystemMatrix {
 
   // the matrix with its blocks in the workspace where it has the tets' terms: sized by a state's first
   // implicit step (the only allocation of the hot path, 144 doubles a tet: never made for a state that
-  // steps explicitly), with the room the model's arrays have (a reserve() before), so that the steps
-  // after a mesh change resize it in place (they allocated after each growing change)
+  // steps explicitly), with room for half as many tets again within the room the model's arrays have (a
+  // reserve() before), so that the steps after a mesh change resize it in place (they allocated after
+  // each growing change); it grows again once the mesh has grown by half (all the model's room would
+  // take 1.2 kB per reserved tet and state)
   SystemMatrix& with_tet_blocks(Workspace& w) {
     if (!has_tet_terms()) return *this;
     const std::size_t size = kTetBlock * static_cast<std::size_t>(m.tet.nt);
     if (w.tet_blocks.size() != size) {
       std::vector<double>& blocks_array = w.tet_blocks.edit();
-      if (blocks_array.capacity() < size) blocks_array.reserve(std::max(size, kTetBlock * m.tet_room));
+      if (blocks_array.capacity() < size) blocks_array.reserve(std::max(size, std::min(size + size / 2, kTetBlock * m.tet_room)));
       blocks_array.assign(size, 0.0);
     }
     blocks = w.tet_blocks.data();

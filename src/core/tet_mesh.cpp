@@ -179,7 +179,10 @@ std::vector<std::string> mesh_warnings(const TetMesh& mesh, const std::vector<in
   // cell (neighbours in lexicographic order missed pairs with other vertices of their plane sorted
   // between them). A pair that shares no tet is a crack; one that shares a tet, a tet with a corner
   // on another
-  const double size = nv > 0 ? (mesh.vertices.colwise().maxCoeff() - mesh.vertices.colwise().minCoeff()).norm() : 0.0;
+  // (none for a mesh with a coordinate that is not finite: validate refuses it, and the grid's cells would
+  // not be integers)
+  const bool finite = mesh.vertices.allFinite();
+  const double size = nv > 0 && finite ? (mesh.vertices.colwise().maxCoeff() - mesh.vertices.colwise().minCoeff()).norm() : 0.0;
   const double tolerance = 1e-12 * size;
   if (nv > 1 && tolerance > 0.0 && std::isfinite(size)) {
     const Eigen::RowVector3d low = mesh.vertices.colwise().minCoeff();
@@ -236,7 +239,7 @@ std::vector<std::string> mesh_warnings(const TetMesh& mesh, const std::vector<in
 
   // far from the origin: the round-off of the coordinates against the shortest edge (a body 1e12 m out
   // sagged 1.4 times as far as at the origin, without a word)
-  if (nv > 0 && mesh.tets.rows() > 0) {
+  if (nv > 0 && mesh.tets.rows() > 0 && finite) {
     double shortest = std::numeric_limits<double>::infinity();
     for (Eigen::Index t = 0; t < mesh.tets.rows(); ++t)
       for (const auto& e : detail::kTetEdges)
@@ -343,33 +346,30 @@ double enclosed_volume(const Vertices& vertices, const Faces& faces) {
         s << "vertex " << faces(f, a) << " (of face " << f << ") has a coordinate that is not finite";
         throw std::invalid_argument(s.str());
       }
-  // the volume of faces that do not close (an open edge, or one used twice in the same direction) depends
-  // on the origin: refuse them. Each directed edge needs its reverse, once.
+  // the volume of faces that do not close depends on the origin: refuse them. Each directed edge must be
+  // matched by as many reverse ones (once on a manifold surface; twice on the boundary of two tets that
+  // share only an edge, which validate accepts)
   std::vector<std::pair<int, int>> directed;
   directed.reserve(3 * static_cast<std::size_t>(faces.rows()));
   for (Eigen::Index f = 0; f < faces.rows(); ++f)
     for (int a = 0; a < 3; ++a) directed.emplace_back(faces(f, a), faces(f, (a + 1) % 3));
   std::sort(directed.begin(), directed.end());
-  std::size_t unmatched = 0, repeated = 0;
+  std::size_t unmatched = 0;
   std::pair<int, int> example{-1, -1};
-  for (std::size_t e = 0; e < directed.size(); ++e) {
-    const auto [u, v] = directed[e];
-    if (e + 1 < directed.size() && directed[e + 1] == directed[e]) {
-      if (repeated++ == 0 && example.first < 0) example = directed[e];
-      continue;
-    }
-    if (!std::binary_search(directed.begin(), directed.end(), std::make_pair(v, u)) && unmatched++ == 0 &&
-        example.first < 0)
-      example = directed[e];
+  for (std::size_t e = 0; e < directed.size();) {
+    std::size_t end = e;
+    while (end < directed.size() && directed[end] == directed[e]) ++end;
+    const auto reverse = std::equal_range(directed.begin(), directed.end(), std::make_pair(directed[e].second, directed[e].first));
+    if (static_cast<std::size_t>(reverse.second - reverse.first) != end - e && unmatched++ == 0) example = directed[e];
+    e = end;
   }
-  if (faces.rows() == 0 || unmatched > 0 || repeated > 0) {
+  if (faces.rows() == 0 || unmatched > 0) {
     std::ostringstream s;
     if (faces.rows() == 0)
       s << "enclosed_volume: no faces";
     else
-      s << "enclosed_volume: the faces do not close a volume (" << unmatched << " edges without an opposite one, "
-        << repeated << " used twice in the same direction; e.g. edge " << example.first << "-" << example.second
-        << "): an open or inconsistently oriented surface";
+      s << "enclosed_volume: the faces do not close a volume (" << unmatched << " directed edges without as many opposite "
+        << "ones, e.g. edge " << example.first << "-" << example.second << "): an open or inconsistently oriented surface";
     throw std::invalid_argument(s.str());
   }
   // divergence theorem: V = sum over faces of a . (b x c) / 6

@@ -77,8 +77,9 @@ void Interaction::set_options(const ContactOptions& contact_options) {
 
 void Interaction::check_topology() const {
   if (model_.topology_id != tree_.topology())
-    throw std::invalid_argument("the model's mesh changed since the interaction last followed it (waited 0.1 s for update()): pass "
-        "every change to update() (from Multiresolution::on_change; from Python, make it with multires=)");
+    throw std::invalid_argument("the model's mesh changed since the interaction last followed it: pass every change to update() (from "
+        "Multiresolution::on_change; from Python, make it with multires=); collide(), relax() and refit() wait up to 0.1 s "
+        "for it");
   detail::check_state(model_, state_);
 }
 

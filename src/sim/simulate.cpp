@@ -3,7 +3,6 @@
 
 #include "viscera/simulate.hpp"
 
-#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <mutex>
@@ -54,18 +53,16 @@ Recording simulate(const Model& model, State& state, const StepOptions& options,
     throw std::invalid_argument("simulate: the state's time (" + std::to_string(start) + " s, " +
                                 std::to_string(end) +
                                 " s at the end) does not advance by a step or a sample interval (set it nearer 0)");
-  // the sample times start + j * interval (a sum of intervals stopped growing once the interval fell
-  // below the time's round-off, and the loop that passed them ran for ever)
-  double j = 1.0, next_sample = start + sample_interval;
+  // (the end too: past it a sum of intervals stopped growing once the interval fell below the time's
+  // round-off, and the loop that passed the sample times ran for ever)
+  double next_sample = start + sample_interval;
   auto next_poll = std::chrono::steady_clock::now() + std::chrono::milliseconds(50);
   record();
   for (long k = 0, n = static_cast<long>(steps); k < n; ++k) {
     detail::step_unlocked(model, state, fixed);
     if (state.time >= next_sample - 1e-12 * sample_interval) {
       record();
-      j = std::max(j + 1.0, std::floor((state.time + 1e-12 * sample_interval - start) / sample_interval) + 1.0);
-      while (start + j * sample_interval <= state.time + 1e-12 * sample_interval) j += 1.0;  // (round-off: once)
-      next_sample = start + j * sample_interval;
+      while (next_sample <= state.time + 1e-12 * sample_interval) next_sample += sample_interval;
     }
     if (options.interrupted && std::chrono::steady_clock::now() >= next_poll) {
       next_poll = std::chrono::steady_clock::now() + std::chrono::milliseconds(50);

@@ -96,7 +96,12 @@ TEST(Concurrency, AModelsLockTakenTwiceByOneThreadIsRefused) {
     EXPECT_THROW(std::shared_lock again(lock), std::logic_error);
     lock.unlock_shared();
   }
-  std::unique_lock exclusive(lock);  // every hold released
+  {
+    std::unique_lock exclusive(lock);  // every hold released
+    EXPECT_THROW(std::shared_lock again(lock), std::logic_error);  // (it waited for itself)
+    EXPECT_THROW(std::unique_lock again(lock), std::logic_error);
+  }
+  std::shared_lock after(lock);
 }
 
 TEST(Concurrency, AStatesLockYieldsToAWaitingThreadAndGetsItBack) {

@@ -47,12 +47,12 @@ TEST(Quality, CornerTetAndFlatTet) {
   EXPECT_THROW(tet_quality(bad), std::invalid_argument);
 }
 
-// At 1e200 m or 1e-200 m the corner tet's squares and cubes overflow or underflow: measured scaled (its
+// From about 1e77 m or 1e-77 m on the corner tet's fourth powers overflow or underflow: measured scaled (its
 // dihedral angles came out 45 degrees, its ratio inf, its circumcentre NaN)
 TEST(Quality, ExtremeScalesMeasureAsUnitOnes) {
   const Eigen::Vector3d o(0, 0, 0), x(1, 0, 0), y(0, 1, 0), z(0, 0, 1);
   const auto angles = dihedral_angles_deg(o, x, y, z);
-  for (const double scale : {1e-200, 1e-120, 1e120, 1e200}) {
+  for (const double scale : {1e-200, 1e-120, 1e-85, 1e-65, 1e65, 1e78, 1e95, 1e120, 1e200}) {
     const Eigen::Vector3d shift(0.5 * scale, -2.0 * scale, 0.0);
     const Eigen::Vector3d a = shift, b = scale * x + shift, c = scale * y + shift, d = scale * z + shift;
     EXPECT_NEAR(radius_edge_ratio(a, b, c, d), std::sqrt(3.0) / 2.0, 1e-14) << scale;

@@ -256,9 +256,19 @@ def test_mesh_functions_check_indices_instead_of_crashing():
 TETRAHEDRON = (np.vstack([np.zeros(3), np.eye(3)]), np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]))
 
 
+def test_enclosed_volume_of_two_tets_that_share_only_an_edge():
+    # a boundary that validate accepts, with an edge used by four faces: each directed edge matched by
+    # two reverse ones (it was refused as "used twice in the same direction")
+    vertices = np.array([[0, 0, 0], [0, 0, 1], [1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0]], dtype=float)
+    mesh = vs.TetMesh(vertices, [[0, 1, 2, 3], [0, 1, 4, 5]])
+    volumes = mesh.tet_volumes()
+    assert np.all(volumes > 0)
+    assert vs.enclosed_volume(vertices, mesh.boundary_faces()) == pytest.approx(volumes.sum())
+
+
 @pytest.mark.parametrize("faces, vertices, message", [
     (TETRAHEDRON[1][:3], None, "do not close"),  # an open surface: its sum depends on the origin
-    (np.vstack([TETRAHEDRON[1][:3], TETRAHEDRON[1][3, ::-1]]), None, "same direction"),  # one face flipped
+    (np.vstack([TETRAHEDRON[1][:3], TETRAHEDRON[1][3, ::-1]]), None, "as many opposite"),  # one face flipped
     (np.zeros((0, 3), dtype=int), None, "no faces"),
     (TETRAHEDRON[1], np.vstack([np.eye(3), [np.nan, 0, 0]]), "not finite"),
 ])
