@@ -288,7 +288,7 @@ void bind_collide(nb::module_& m) {
               throw std::invalid_argument("SurfaceTree: give both face_ids and faces, or neither (the rest mesh's boundary)");
             const std::optional<std::vector<BoundaryFace>> given =
                 faces ? std::optional(faces_of(*ids, *faces)) : std::nullopt;
-            nb::gil_scoped_release release;
+            python::ReleaseGil release;
             std::shared_lock model_guard(model.lock);
             std::lock_guard state_guard(state.lock);
             SurfaceTree tree = given ? SurfaceTree(model, state, *given) : SurfaceTree(model, state);
@@ -300,7 +300,7 @@ void bind_collide(nb::module_& m) {
       .def(
           "refit",
           [](PySurfaceTree& t, const State& state) {
-            nb::gil_scoped_release release;
+            python::ReleaseGil release;
             std::lock_guard guard(t.mutex);
             std::shared_lock model_guard(t.model->lock);
             std::lock_guard state_guard(state.lock);
@@ -317,7 +317,7 @@ void bind_collide(nb::module_& m) {
             change.added_faces = faces_of(added_ids, added_faces);
             ChangeMaps maps;
             maps.vertices = vertex_slots_of(removed, moved, added);
-            nb::gil_scoped_release release;
+            python::ReleaseGil release;
             std::lock_guard guard(t.mutex);
             if (&model != t.model) throw std::invalid_argument("SurfaceTree.update: the tree is over another model");
             std::shared_lock model_guard(model.lock);
@@ -333,7 +333,7 @@ void bind_collide(nb::module_& m) {
             validate(box);  // (a NaN box found nothing, in silence)
             std::vector<int> faces;
             {
-              nb::gil_scoped_release release;
+              python::ReleaseGil release;
               std::lock_guard guard(t.mutex);
               std::shared_lock model_guard(t.model->lock);
               t.check();
@@ -347,7 +347,7 @@ void bind_collide(nb::module_& m) {
           [](const PySurfaceTree& t, const Eigen::Vector3d& lo, const Eigen::Vector3d& hi) {
             std::vector<int> faces;
             {
-              nb::gil_scoped_release release;
+              python::ReleaseGil release;
               std::lock_guard guard(t.mutex);
               std::shared_lock model_guard(t.model->lock);
               t.check();
@@ -358,7 +358,7 @@ void bind_collide(nb::module_& m) {
           "lo"_a, "hi"_a)
       .def_prop_ro("n_faces",
                    [](const PySurfaceTree& t) {
-                     nb::gil_scoped_release release;
+                     python::ReleaseGil release;
                      std::lock_guard guard(t.mutex);
                      return t.tree.n_faces();
                    })
@@ -367,7 +367,7 @@ void bind_collide(nb::module_& m) {
              std::vector<std::uint64_t> ids;
              std::vector<int> slots;
              {
-               nb::gil_scoped_release release;
+               python::ReleaseGil release;
                std::lock_guard guard(t.mutex);
                std::shared_lock model_guard(t.model->lock);
                t.check();
@@ -383,7 +383,7 @@ void bind_collide(nb::module_& m) {
            [](const PySurfaceTree& t) {
              Eigen::AlignedBox3d b;
              {
-               nb::gil_scoped_release release;
+               python::ReleaseGil release;
                std::lock_guard guard(t.mutex);
                std::shared_lock model_guard(t.model->lock);
                t.check();
@@ -393,14 +393,14 @@ void bind_collide(nb::module_& m) {
            })
       .def_prop_ro("depth",
                    [](const PySurfaceTree& t) {
-                     nb::gil_scoped_release release;
+                     python::ReleaseGil release;
                      std::lock_guard guard(t.mutex);
                      return t.tree.depth();
                    })
       .def(
           "validate",
           [](const PySurfaceTree& t, const State& state) {
-            nb::gil_scoped_release release;
+            python::ReleaseGil release;
             std::lock_guard guard(t.mutex);
             std::shared_lock model_guard(t.model->lock);
             std::lock_guard state_guard(state.lock);
@@ -439,14 +439,14 @@ void bind_collide(nb::module_& m) {
             new (self) Interaction(model, state, tool, options);
           },
           "model"_a, "state"_a, "tool"_a, "options"_a, nb::keep_alive<1, 2>(), nb::keep_alive<1, 3>(),
-          nb::call_guard<nb::gil_scoped_release>())  // (it takes the model's and the state's locks)
+          nb::call_guard<python::ReleaseGil>())  // (it takes the model's and the state's locks)
       // (on a Multiresolution's mesh: _Multiresolution._interaction, which follows the mesh from its boundary on)
       // (every call that takes the interaction's mutex releases the GIL first: a thread's relax holds it)
-      .def("set_pose", &Interaction::set_pose, "pose"_a, "velocity"_a = Twist{}, nb::call_guard<nb::gil_scoped_release>())
+      .def("set_pose", &Interaction::set_pose, "pose"_a, "velocity"_a = Twist{}, nb::call_guard<python::ReleaseGil>())
       .def_prop_ro(
           "tool",
           [](const Interaction& i) {  // a copy, taken under the interaction's mutex (set_pose writes it)
-            nb::gil_scoped_release release;
+            python::ReleaseGil release;
             const auto guard = i.lock();
             return Tool(i.tool());
           },
@@ -458,7 +458,7 @@ void bind_collide(nb::module_& m) {
             std::vector<std::uint64_t> face_ids;
             std::vector<int> face_vertices;
             {
-              nb::gil_scoped_release release;
+              python::ReleaseGil release;
               self.collide();
               const auto guard = self.lock();  // (copied under the mutex: another thread's collide rewrites them)
               c = self.contacts();
@@ -479,35 +479,35 @@ void bind_collide(nb::module_& m) {
             d["face_vertices"] = python::adopt(std::move(face_vertices), {c.face_box.size(), 3});
             return d;
           })
-      .def("relax", &Interaction::relax, "options"_a, nb::call_guard<nb::gil_scoped_release>())
-      .def("refit", &Interaction::refit, nb::call_guard<nb::gil_scoped_release>())
+      .def("relax", &Interaction::relax, "options"_a, nb::call_guard<python::ReleaseGil>())
+      .def("refit", &Interaction::refit, nb::call_guard<python::ReleaseGil>())
       .def_prop_ro("options",
                    [](const Interaction& self) {
-                     nb::gil_scoped_release release;
+                     python::ReleaseGil release;
                      const auto guard = self.lock();  // (set_options writes them under the mutex)
                      return ContactOptions(self.options());
                    })
-      .def("set_options", &Interaction::set_options, "options"_a, nb::call_guard<nb::gil_scoped_release>())
+      .def("set_options", &Interaction::set_options, "options"_a, nb::call_guard<python::ReleaseGil>())
       .def_prop_ro("contact",
                    [](const Interaction& self) {
                      ContactResult r;
                      {
-                       nb::gil_scoped_release release;
+                       python::ReleaseGil release;
                        const auto guard = self.lock();  // (relax writes it under the mutex)
                        r = self.contact();
                      }
                      return contact_dict(r);
                    })
       .def_prop_ro("force", [](const Interaction& self) {
-        nb::gil_scoped_release release;
+        python::ReleaseGil release;
         return self.force();
       })
       .def_prop_ro("torque", [](const Interaction& self) {
-        nb::gil_scoped_release release;
+        python::ReleaseGil release;
         return self.torque();
       })
       .def_prop_ro("n_faces", [](const Interaction& self) {
-        nb::gil_scoped_release release;
+        python::ReleaseGil release;
         const auto guard = self.lock();  // (update() changes the tree, in the thread that refines)
         return self.tree().n_faces();
       });
@@ -526,7 +526,7 @@ void bind_collide(nb::module_& m) {
             o.adapt.hysteresis = hysteresis;
             o.adapt.min_edge_fraction = min_edge_fraction;
             o.adapt.refine = refine, o.adapt.coarsen = coarsen;
-            nb::gil_scoped_release release;  // (it reads the Multiresolution under its mutex)
+            python::ReleaseGil release;  // (it reads the Multiresolution under its mutex)
             new (self) ToolRefinement(multires.multires, o);
           },
           "multires"_a, "h_min"_a, "h_max"_a, "slope"_a, "merge_fraction"_a, "max_points"_a, "release_distance"_a,
@@ -541,7 +541,7 @@ void bind_collide(nb::module_& m) {
             b.interrupted = python::python_interrupt();
             ToolRefinementStats s;
             {
-              nb::gil_scoped_release release;
+              python::ReleaseGil release;
               s = self.update(interaction, b);
             }
             if (s.interrupted) python::raise_interrupt();
@@ -558,7 +558,7 @@ void bind_collide(nb::module_& m) {
       .def_prop_ro("inserted", [](const ToolRefinement& self) {
         std::vector<std::uint64_t> ids;
         {
-          nb::gil_scoped_release release;  // (update() holds the refinement's mutex)
+          python::ReleaseGil release;  // (update() holds the refinement's mutex)
           ids = self.inserted();
         }
         return array_of(ids);
@@ -578,7 +578,7 @@ void bind_collide(nb::module_& m) {
         LoopRecord r;
         bool interrupted = false;
         {
-          nb::gil_scoped_release release;
+          python::ReleaseGil release;
           try {
             r = run_contact_loop(interaction, path, refinement, o);
           } catch (const Interrupted&) {

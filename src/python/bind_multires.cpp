@@ -56,7 +56,7 @@ Budget budget_of(long max_operations, double max_microseconds) {
 // f(live mesh) under the Multiresolution's mutex, the GIL released while waiting for it
 template <class F>
 auto read(const PyMultires& p, F&& f) {
-  nb::gil_scoped_release release;
+  python::ReleaseGil release;
   return p.multires.inspect(std::forward<F>(f));
 }
 
@@ -172,7 +172,7 @@ void bind_multires(nb::module_& m) {
       [](Model& model, std::vector<State*> states) {
         ChangeMaps maps;
         {
-          nb::gil_scoped_release release;
+          python::ReleaseGil release;
           maps = renumber(model, states);
         }
         return maps_dict(maps);
@@ -214,7 +214,7 @@ void bind_multires(nb::module_& m) {
         o.validate();
         ChangeMaps maps;
         {
-          nb::gil_scoped_release release;
+          python::ReleaseGil release;
           maps = apply_change(model, states, c, o);
         }
         return maps_dict(maps);
@@ -232,7 +232,7 @@ void bind_multires(nb::module_& m) {
                                       std::to_string(a.rows()));
         std::vector<Eigen::Vector3d> targets;
         for (Eigen::Index k = 0; k < a.rows(); ++k) targets.emplace_back(a(k, 0), a(k, 1), a(k, 2));
-        nb::gil_scoped_release release;
+        python::ReleaseGil release;
         relax_vertices(model, states, vertex_ids, targets, sweeps, no_energy_gain);
       },
       "model"_a, "states"_a, "vertex_ids"_a, "accelerations"_a, "sweeps"_a, "no_energy_gain"_a = false,
@@ -247,7 +247,7 @@ void bind_multires(nb::module_& m) {
       [](const Model& model, int samples, int states, double step, std::uint64_t seed) {
         RefineTimings t;
         {
-          nb::gil_scoped_release release;
+          python::ReleaseGil release;
           t = time_refinement(model, samples, states, step, seed);
         }
         nb::dict d;
@@ -286,12 +286,12 @@ void bind_multires(nb::module_& m) {
             t.relax_sweeps = relax_sweeps;
             t.ring_sweeps = ring_sweeps;
             t.batch_sweeps = batch_sweeps;
-            nb::gil_scoped_release release;
+            python::ReleaseGil release;
             new (self) PyMultires(model, std::move(states), mesh, t);
           },
           "model"_a, "states"_a, "min_edge_length"_a, "max_split_depth"_a, "transfer"_a, "relax_sweeps"_a, "ring_sweeps"_a,
           "batch_sweeps"_a)
-      .def("attach", [](PyMultires& p, State& s) { p.multires.attach(s); }, nb::call_guard<nb::gil_scoped_release>())
+      .def("attach", [](PyMultires& p, State& s) { p.multires.attach(s); }, nb::call_guard<python::ReleaseGil>())
       .def("detach",
            [](PyMultires& p, const State& s) {
              read(p, [&](const LiveMesh&) {
@@ -299,19 +299,19 @@ void bind_multires(nb::module_& m) {
                  if (&i->state() == &s)
                    throw std::invalid_argument("detach: an Interaction on this state follows this mesh (it would miss the changes)");
              });
-             nb::gil_scoped_release release;
+             python::ReleaseGil release;
              p.multires.detach(s);
            })
       .def_prop_rw(
           // (the GIL released while waiting for a running call, whose on_change may need it)
           "transfer",
           [](const PyMultires& p) {
-            nb::gil_scoped_release release;
+            python::ReleaseGil release;
             return std::string(name(p.multires.transfer().transfer));
           },
           [](PyMultires& p, const std::string& s) {
             const Transfer how = transfer_from_name(s);
-            nb::gil_scoped_release release;
+            python::ReleaseGil release;
             TransferOptions t = p.multires.transfer();
             t.transfer = how;
             p.multires.set_transfer(t);
@@ -325,7 +325,7 @@ void bind_multires(nb::module_& m) {
             const Budget budget = budget_of(max_operations, max_us);
             OperationStats s;
             {
-              nb::gil_scoped_release release;
+              python::ReleaseGil release;
               s = p.multires.insert(x, budget, m, std::nullopt, min_edge);
             }
             return done_with(s);
@@ -338,7 +338,7 @@ void bind_multires(nb::module_& m) {
             const Budget budget = budget_of(max_operations, max_us);
             OperationStats s;
             {
-              nb::gil_scoped_release release;
+              python::ReleaseGil release;
               s = p.multires.remove(v, budget, ring_sweeps);
             }
             return done_with(s);
@@ -350,7 +350,7 @@ void bind_multires(nb::module_& m) {
             const Budget budget = budget_of(max_operations, max_us);
             OperationStats s;
             {
-              nb::gil_scoped_release release;
+              python::ReleaseGil release;
               s = p.multires.refine_region(centre, radius, h, budget);
             }
             return done_with(s);
@@ -365,7 +365,7 @@ void bind_multires(nb::module_& m) {
             q.min_edge_fraction = min_edge_fraction;
             if (bound_at)  // (called under the mutex alone, which no thread waits for with the GIL held)
               q.bound_at = [f = *bound_at](const Eigen::Vector3d& x) {
-                nb::gil_scoped_acquire gil;
+                python::AcquireGil gil;
                 const nb::object r = f(x);
                 double b = 0.0;
                 if (!nb::try_cast(r, b))
@@ -377,7 +377,7 @@ void bind_multires(nb::module_& m) {
             const Budget budget = budget_of(max_operations, max_us);
             OperationStats s;
             {
-              nb::gil_scoped_release release;
+              python::ReleaseGil release;
               s = p.multires.refine_quality(q, budget);
             }
             return done_with(s);
@@ -406,14 +406,14 @@ void bind_multires(nb::module_& m) {
             const Budget budget = budget_of(max_operations, max_us);
             OperationStats s;
             {
-              nb::gil_scoped_release release;
+              python::ReleaseGil release;
               s = p.multires.adapt(f, o, budget, ring_sweeps);
             }
             return done_with(s);
           },
           "h_min"_a, "h_max"_a, "slope"_a, "points"_a, "boxes"_a, "balls"_a, "hysteresis"_a, "min_edge_fraction"_a, "refine"_a, "coarsen"_a,
           "max_operations"_a, "max_microseconds"_a, "ring_sweeps"_a.none())
-      .def("validate", [](const PyMultires& p) { p.multires.validate(); }, nb::call_guard<nb::gil_scoped_release>())
+      .def("validate", [](const PyMultires& p) { p.multires.validate(); }, nb::call_guard<python::ReleaseGil>())
       // (reads: the GIL released while waiting for the mutex, which a refinement thread may hold long)
       .def_prop_ro("n_vertices", [](const PyMultires& p) { return read(p, [](const LiveMesh& l) { return l.n_vertices(); }); })
       .def_prop_ro("n_tets", [](const PyMultires& p) { return read(p, [](const LiveMesh& l) { return l.n_tets(); }); })
@@ -455,7 +455,7 @@ void bind_multires(nb::module_& m) {
         const Model& model = p.multires.model();
         std::vector<long> slots(ids.size(), -1);
         {
-          nb::gil_scoped_release release;
+          python::ReleaseGil release;
           std::shared_lock guard(model.lock);
           const auto& map = model.incidence.vertex_slot;
           if (model.incidence.built) {
@@ -492,12 +492,12 @@ void bind_multires(nb::module_& m) {
       .def_prop_rw(
           "recording",
           [](PyMultires& p) {
-            nb::gil_scoped_release release;
+            python::ReleaseGil release;
             std::lock_guard g(p.record_mutex);
             return p.recording;
           },
           [](PyMultires& p, bool on) {
-            nb::gil_scoped_release release;
+            python::ReleaseGil release;
             std::lock_guard g(p.record_mutex);
             p.recording = on;
           })
@@ -505,14 +505,14 @@ void bind_multires(nb::module_& m) {
            [](PyMultires& p) {
              ChangeMaps maps;
              {
-               nb::gil_scoped_release release;
+               python::ReleaseGil release;
                maps = p.multires.renumber();
              }
              return maps_dict(maps);
            })
       .def("reserve",
            [](PyMultires& p, long vertices, long tets) {
-             nb::gil_scoped_release release;
+             python::ReleaseGil release;
              p.multires.reserve(vertices, tets);
            },
            "vertices"_a, "tets"_a)
@@ -529,7 +529,7 @@ void bind_multires(nb::module_& m) {
             // (one it does not carry would miss every change: each call after it raised, its change applied)
             std::vector<State*> carried;
             {
-              nb::gil_scoped_release release;
+              python::ReleaseGil release;
               carried = p.multires.states();
             }
             if (std::find(carried.begin(), carried.end(), &state) == carried.end())
@@ -556,7 +556,7 @@ void bind_multires(nb::module_& m) {
       .def("take_changes", [](PyMultires& p) {
         std::vector<PyMultires::Recorded> taken;
         {
-          nb::gil_scoped_release release;
+          python::ReleaseGil release;
           std::lock_guard g(p.record_mutex);
           taken.swap(p.recorded);
         }

@@ -42,7 +42,7 @@ void bind_surface(nb::module_& m) {
       "check_surface",
       [](nb::handle vertices, nb::handle faces, bool allow_self_intersections) {
         const SurfaceMesh surface = to_surface(vertices, faces);
-        nb::gil_scoped_release release;
+        python::ReleaseGil release;
         return check_surface(surface, allow_self_intersections);
       },
       "vertices"_a, "faces"_a, "allow_self_intersections"_a = false,
@@ -92,7 +92,7 @@ void bind_surface(nb::module_& m) {
                ", boundary faces " + std::to_string(d.boundary_faces_found) + "/" + std::to_string(d.boundary_faces) +
                ")";
       });
-  m.def("delaunay_reproduction", &delaunay_reproduction, "mesh"_a, nb::call_guard<nb::gil_scoped_release>(),
+  m.def("delaunay_reproduction", &delaunay_reproduction, "mesh"_a, nb::call_guard<python::ReleaseGil>(),
         "How many tets and boundary triangles of a (valid) TetMesh are cells and facets of the Delaunay "
         "triangulation of its vertices (CGAL, exact predicates). Where points are cospherical several "
         "tetrahedralisations are Delaunay and CGAL's symbolic perturbation picks one: a mesh that split such ties "
@@ -114,7 +114,7 @@ void bind_surface(nb::module_& m) {
                ", max_dihedral_deg=" + std::to_string(q.max_dihedral_deg) +
                ", max_radius_edge=" + std::to_string(q.max_radius_edge) + ")";
       });
-  m.def("tet_quality", &tet_quality, "mesh"_a, nb::call_guard<nb::gil_scoped_release>(),
+  m.def("tet_quality", &tet_quality, "mesh"_a, nb::call_guard<python::ReleaseGil>(),
         "Smallest and largest dihedral angle [degrees] and largest circumradius / shortest edge over a TetMesh's "
         "tets (ValueError without tets or with an index out of range).");
   // a function of one tet's corners, taking them as Python points (each refused, by name, unless 3 finite reals)

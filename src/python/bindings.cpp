@@ -59,14 +59,14 @@ TetMesh to_mesh(nb::handle vertices, nb::handle tets) {
 
 template <class F>
 auto with_model(const Model& model, F f) {
-  nb::gil_scoped_release release;
+  python::ReleaseGil release;
   std::shared_lock guard(model.lock);
   return f();
 }
 
 template <class F>
 auto with_state(const State& state, F f) {
-  nb::gil_scoped_release release;
+  python::ReleaseGil release;
   std::lock_guard guard(state.lock);
   return f();
 }
@@ -259,6 +259,8 @@ NB_MODULE(_viscera, m) {
   nb::set_leak_warnings(false);
   m.doc() = "viscera core: volumetric mass-spring tissue with parameters from rest geometry (SI units)";
   viscera::python::init_interrupts(m);  // (Ctrl-C reaches only the main thread's calls, as Python's handlers)
+  // daemon threads in engine calls at exit wait for the process to end (gil.hpp)
+  nb::module_::import_("atexit").attr("register")(nb::cpp_function([] { viscera::python::on_exit(); }));
   // VISCERA_CHECK_GIL=1 (the tests set it): an engine lock taken with the GIL held raises, where it could
   // stall every Python thread behind a long call, or deadlock with a callback that takes the GIL under
   // that lock. (A check for the tests, not on by default: a lock taken in a destructor would terminate.)
@@ -427,7 +429,7 @@ NB_MODULE(_viscera, m) {
           [](Model* self, const TetMesh& mesh, const ModelOptions& o) {
             const TetMesh copy = mesh;  // the Python object may change while the GIL is released
             const ModelOptions options = o;
-            nb::gil_scoped_release release;
+            python::ReleaseGil release;
             new (self) Model(make_model(copy, options));
           },
           "mesh"_a, "options"_a)
@@ -456,22 +458,22 @@ NB_MODULE(_viscera, m) {
       .def_prop_ro("n_vertices", [](const Model& x) { return with_model(x, [&] { return x.n_vertices(); }); })
       .def_prop_ro("n_tets", [](const Model& x) { return with_model(x, [&] { return x.n_tets(); }); })
       .def_prop_ro("n_springs", [](const Model& x) { return with_model(x, [&] { return x.n_springs(); }); })
-      .def("rest_mesh", &rest_mesh, nb::call_guard<nb::gil_scoped_release>(), "The current rest mesh (a copy).")
-      .def("validate", [](const Model& x) { validate(x); }, nb::call_guard<nb::gil_scoped_release>(),
+      .def("rest_mesh", &rest_mesh, nb::call_guard<python::ReleaseGil>(), "The current rest mesh (a copy).")
+      .def("validate", [](const Model& x) { validate(x); }, nb::call_guard<python::ReleaseGil>(),
            "Raises if sizes, ids or parameters are inconsistent with a fresh recomputation.");
   m.def(
       "make_model",
       [](const TetMesh& mesh, const ModelOptions& o) {
         const TetMesh copy = mesh;
         const ModelOptions options = o;
-        nb::gil_scoped_release release;
+        python::ReleaseGil release;
         return make_model(copy, options);
       },
       "mesh"_a, "options"_a, "Builds the model of a mesh (ValueError on bad input).");
 
   // state
   nb::class_<State>(m, "State", "Positions, velocities, external forces [N] and time [s] of a model's body.")
-      .def(nb::init<const Model&>(), "model"_a, nb::call_guard<nb::gil_scoped_release>(), "The body at rest.")
+      .def(nb::init<const Model&>(), "model"_a, nb::call_guard<python::ReleaseGil>(), "The body at rest.")
       .def_prop_rw(
           "time", [](const State& s) { return with_state(s, [&] { return s.time; }); },
           [](State& s, double t) {
@@ -502,8 +504,8 @@ NB_MODULE(_viscera, m) {
             });
           },
           "what"_a, "values"_a, "Copies values into a state array (under the state's lock).");
-  m.def("reset", &reset, "model"_a, "state"_a, nb::call_guard<nb::gil_scoped_release>(), "Puts the state back at rest.");
-  m.def("copy_state", &copy_state, "model"_a, "source"_a, "target"_a, nb::call_guard<nb::gil_scoped_release>(),
+  m.def("reset", &reset, "model"_a, "state"_a, nb::call_guard<python::ReleaseGil>(), "Puts the state back at rest.");
+  m.def("copy_state", &copy_state, "model"_a, "source"_a, "target"_a, nb::call_guard<python::ReleaseGil>(),
         "Copies positions, velocities, external forces, time and topology of source into target, consistently "
         "(while no call runs on either).");
   m.def(
@@ -511,7 +513,7 @@ NB_MODULE(_viscera, m) {
       [](Model& model, State& state, const TetMesh& mesh, nb::handle sources, nb::handle weights) {
         const TetMesh copy = mesh;
         const VertexTransfer transfer{to_indices<4>(sources, "sources"), to_reals<4>(weights, "weights")};
-        nb::gil_scoped_release release;
+        python::ReleaseGil release;
         change_mesh(model, state, copy, transfer);
       },
       "model"_a, "state"_a, "mesh"_a, "sources"_a, "weights"_a,
@@ -638,7 +640,7 @@ NB_MODULE(_viscera, m) {
             info = step(model, state, o);
             if (std::chrono::steady_clock::now() >= next_poll) {  // Ctrl-C, between two whole steps (no lock held)
               if (o.interrupted && o.interrupted()) throw Interrupted("interrupted");  // (as the other calls)
-              nb::gil_scoped_acquire gil;  // the other signals' handlers
+              python::AcquireGil gil;  // the other signals' handlers
               if (PyErr_CheckSignals() != 0) throw nb::python_error();
               next_poll = std::chrono::steady_clock::now() + std::chrono::milliseconds(50);
             }
@@ -656,7 +658,7 @@ NB_MODULE(_viscera, m) {
   m.def(
       "stable_dt", [](const Model& model, const std::string& integrator) {
         const Integrator i = integrator_from_name(integrator);
-        nb::gil_scoped_release release;
+        python::ReleaseGil release;
         return stable_dt(model, i);
       },
       "model"_a, "integrator"_a = "symplectic_euler", "The automatic time step [s] of an integrator.");
@@ -666,7 +668,7 @@ NB_MODULE(_viscera, m) {
       .def_ro("elastic", &Energy::elastic, "[J] of the springs and the tets' own terms")
       .def_ro("gravitational", &Energy::gravitational, "[J] -m g . x summed over the vertices (0 at the origin)")
       .def_prop_ro("total", &Energy::total, "kinetic + elastic + gravitational [J]");
-  m.def("energy", &energy, "model"_a, "state"_a, nb::call_guard<nb::gil_scoped_release>(),
+  m.def("energy", &energy, "model"_a, "state"_a, nb::call_guard<python::ReleaseGil>(),
         "Kinetic, elastic and gravitational energy [J].");
 
   nb::class_<StaticOptions>(m, "StaticOptions",

@@ -7,6 +7,7 @@
 
 #include <nanobind/nanobind.h>
 
+#include "gil.hpp"
 #include "viscera/interrupt.hpp"
 
 namespace viscera::python {
@@ -90,7 +91,7 @@ auto interruptible(F f) {
   bool interrupted = false;
   decltype(f()) result{};
   {
-    nb::gil_scoped_release release;
+    python::ReleaseGil release;
     try {
       result = f();
     } catch (const Interrupted&) {

@@ -255,3 +255,32 @@ def test_interactions_made_and_read_beside_a_refining_thread_follow_every_change
     for interaction in made:
         interaction.collide()  # (refused if it missed a change)
         assert interaction.n_faces == faces
+
+
+def test_daemon_threads_in_engine_calls_at_exit_do_not_abort_the_process():
+    # Python ends a thread that takes the GIL back during finalization with pthread_exit, whose
+    # unwinding through the bindings aborted the process ("terminate called without an active
+    # exception", status 134) every time a daemon thread was stepping at exit
+    result = run_python("""
+        import threading, time
+        import viscera as vs
+        model = vs.make_model(vs.box(4), fixed=lambda x: x[:, 2] < 1e-9)
+        state, other = vs.State(model), vs.State(model)
+        mr = vs.Multiresolution(model, [state, other])
+        def stepping():
+            while True:
+                vs.step(model, state, vs.StepOptions(), n=50)
+        def refining():
+            while True:
+                added = mr.insert([[0.051, 0.052, 0.049]])["added_vertices"]
+                if len(added):
+                    mr.remove(added)
+        def simulating():
+            while True:
+                vs.simulate(model, other, vs.StepOptions(), 0.02, [0], 1e-3)
+        for loop in (stepping, refining, simulating):
+            threading.Thread(target=loop, daemon=True).start()
+        time.sleep(0.5)
+        print("exit", flush=True)
+    """, timeout=60)
+    assert result.returncode == 0 and "exit" in result.stdout, (result.returncode, result.stderr[-2000:])
