@@ -67,9 +67,9 @@ inline void on_lock() {
 // soon as a writer comes between the two (the writer waits for the first, the second for the writer), and
 // only then: ModelLock refuses it at once, with std::logic_error, so that a test finds the fault without
 // the race. (An internal error: no call of the engine takes a model's lock twice.)
-void enter_shared(const void* lock);  // throws std::logic_error if this thread holds `lock` already
+void refuse_if_held_shared(const void* lock);  // std::logic_error if this thread holds `lock` shared
+void enter_shared(const void* lock);           // (refuse_if_held_shared, then records it)
 void leave_shared(const void* lock) noexcept;
-bool holds_shared(const void* lock) noexcept;
 }  // namespace detail
 
 // A readers-writer lock that prefers writers (a mutex and a condition variable).
@@ -95,7 +95,7 @@ class ModelLock {
   void lock() {
     detail::on_lock();
     refuse_if_writing();
-    if (detail::holds_shared(this)) detail::enter_shared(this);  // (throws: it would wait for itself)
+    detail::refuse_if_held_shared(this);  // (it would wait for itself)
     std::unique_lock<std::mutex> guard(mutex_);
     ++waiting_writers_;
     changed_.wait(guard, [this] { return !writing_ && readers_ == 0; });

@@ -396,11 +396,16 @@ thread_local const void* held_shared[kMaxRecordedLocks];
 thread_local int n_held_shared = 0, n_unrecorded = 0;
 }  // namespace
 
+void detail::refuse_if_held_shared(const void* lock) {
+  for (int k = 0; k < n_held_shared; ++k)
+    if (held_shared[k] == lock)
+      throw std::logic_error(
+          "internal error: a thread took a model's lock while it held it shared (this deadlocks once a change "
+          "waits between the two holds)");
+}
+
 void detail::enter_shared(const void* lock) {
-  if (holds_shared(lock))
-    throw std::logic_error(
-        "internal error: a thread took a model's lock shared while it held it (this deadlocks once a change "
-        "waits between the two holds)");
+  refuse_if_held_shared(lock);
   if (n_held_shared < kMaxRecordedLocks)
     held_shared[n_held_shared++] = lock;
   else
@@ -414,12 +419,6 @@ void detail::leave_shared(const void* lock) noexcept {
       return;
     }
   if (n_unrecorded > 0) --n_unrecorded;
-}
-
-bool detail::holds_shared(const void* lock) noexcept {
-  for (int k = 0; k < n_held_shared; ++k)
-    if (held_shared[k] == lock) return true;
-  return false;
 }
 
 TopologyId TopologyId::next() {

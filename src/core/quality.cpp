@@ -16,11 +16,11 @@
 namespace viscera {
 
 namespace {
-// A tet whose edges' products overflow or underflow (the circumcentre's numerator and the dihedral
-// angles' cross products go as the fourth power of the size: beyond about 1e77 m or below 1e-77 m; edge
-// vectors beyond 1e60 m or below 1e-60 m here) is measured scaled to unit size (at 1e200 m its dihedral angles came out 45 degrees where
-// they are 54.7, its radius-edge ratio inf, its circumcentre NaN); others as they are, bit for bit.
-// Returns the scale, 1 for none.
+// A tet whose edges' products overflow or underflow is measured scaled to unit size: the circumcentre's
+// numerator and the dihedral angles' cross products go as the fourth power of the size, beyond about
+// 1e77 m or below 1e-77 m (at 1e200 m its dihedral angles came out 45 degrees where they are 54.7, its
+// radius-edge ratio inf, its circumcentre NaN). Edge vectors beyond 1e60 m or below 1e-60 m are scaled;
+// others are measured as they are, bit for bit. Returns the scale, 1 for none.
 double scale_of(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eigen::Vector3d& c, const Eigen::Vector3d& d) {
   const double size = std::max({(b - a).cwiseAbs().maxCoeff(), (c - a).cwiseAbs().maxCoeff(), (d - a).cwiseAbs().maxCoeff()});
   return size > 1e60 || (size < 1e-60 && size > 0.0) ? size : 1.0;

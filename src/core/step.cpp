@@ -466,14 +466,15 @@ Faults implicit_euler(const ModelView& m, State& state, double dt, const StepOpt
   const bool finite = std::isfinite(residual);  // a NaN or infinite force: Newton would not iterate
   // converged relative to the first residual, or to the impulse of the weights over the step when the
   // body is (nearly) at rest and the first residual is round-off
-  double weights = 0.0;
-  for (int i = 0; i < m.nv; ++i) weights += m.mass[i] * m.mass[i] * (m.g[0] * m.g[0] + m.g[1] * m.g[1] + m.g[2] * m.g[2]);
+  // and below the round-off that M (v - v0) leaves (a rigid motion without gravity: the first residual is
+  // that round-off, and no Newton step lowers it), |M v| summed in the same pass
+  double weights = 0.0, momentum = 0.0;
+  for (int i = 0; i < m.nv; ++i) {
+    const double m2 = m.mass[i] * m.mass[i];
+    weights += m2 * (m.g[0] * m.g[0] + m.g[1] * m.g[1] + m.g[2] * m.g[2]);
+    momentum += m2 * (v[3 * i] * v[3 * i] + v[3 * i + 1] * v[3 * i + 1] + v[3 * i + 2] * v[3 * i + 2]);
+  }
   const double scale = std::max(residual, dt * std::sqrt(weights)) + 1e-300;
-  // the residual round-off leaves in M (v - v0) (a rigid motion without gravity: the first residual is
-  // that round-off, and no Newton step lowers it): below it the iterate is converged
-  double momentum = 0.0;
-  for (int i = 0; i < m.nv; ++i)
-    for (int a = 0; a < 3; ++a) momentum += (m.mass[i] * v[3 * i + a]) * (m.mass[i] * v[3 * i + a]);
   const double roundoff = 1e3 * std::numeric_limits<double>::epsilon() * std::sqrt(momentum);
   const double stop = std::max(o.newton_tolerance * scale, roundoff);
   const SystemMatrix A =

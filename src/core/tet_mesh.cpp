@@ -178,9 +178,8 @@ std::vector<std::string> mesh_warnings(const TetMesh& mesh, const std::vector<in
   // coincident vertices: pairs closer than round-off of the body's size, found through a grid of that
   // cell (neighbours in lexicographic order missed pairs with other vertices of their plane sorted
   // between them). A pair that shares no tet is a crack; one that shares a tet, a tet with a corner
-  // on another
-  // (none for a mesh with a coordinate that is not finite: validate refuses it, and the grid's cells would
-  // not be integers)
+  // on another. (None for a mesh with a coordinate that is not finite: validate refuses it, and the
+  // grid's cells would not be integers.)
   const bool finite = mesh.vertices.allFinite();
   const double size = nv > 0 && finite ? (mesh.vertices.colwise().maxCoeff() - mesh.vertices.colwise().minCoeff()).norm() : 0.0;
   const double tolerance = 1e-12 * size;
@@ -203,24 +202,22 @@ std::vector<std::string> mesh_warnings(const TetMesh& mesh, const std::vector<in
       return false;
     };
     int cracks = 0, crack_p = -1, crack_q = -1, collapsed = 0, collapsed_p = -1, collapsed_q = -1;
-    for (int p = 0; p < nv; ++p) {
-      const Cell c = cell(p);
+    for (const auto& [c, p] : cells)
       for (std::int64_t dx = -1; dx <= 1; ++dx)
         for (std::int64_t dy = -1; dy <= 1; ++dy) {
           // (the three cells along z are neighbours in the sorted order: one search for them)
           const Cell first{c[0] + dx, c[1] + dy, c[2] - 1}, last{c[0] + dx, c[1] + dy, c[2] + 1};
           for (auto it = std::lower_bound(cells.begin(), cells.end(), std::make_pair(first, -1));
                it != cells.end() && it->first <= last; ++it) {
-              const int q = it->second;
-              if (q <= p || !((mesh.vertices.row(p) - mesh.vertices.row(q)).norm() <= tolerance)) continue;
-              if (share_a_tet(p, q)) {
-                if (collapsed++ == 0) collapsed_p = p, collapsed_q = q;
-              } else if (cracks++ == 0) {
-                crack_p = p, crack_q = q;
-              }
+            const int q = it->second;
+            if (q <= p || !((mesh.vertices.row(p) - mesh.vertices.row(q)).norm() <= tolerance)) continue;
+            if (share_a_tet(p, q)) {
+              if (collapsed++ == 0) collapsed_p = p, collapsed_q = q;
+            } else if (cracks++ == 0) {
+              crack_p = p, crack_q = q;
+            }
           }
         }
-    }
     if (cracks > 0) {
       std::ostringstream s;
       s << "vertices " << crack_p << " and " << crack_q << " coincide at (" << mesh.vertices(crack_p, 0) << ", "

@@ -46,7 +46,6 @@ void check_budget(const Budget& b) {
   if (!(b.max_microseconds >= 0.0)) throw std::invalid_argument("budget: max_microseconds must be >= 0");
 }
 
-
 // Every state must be sized for the model's topology (the caller holds the model's lock), before
 // the live mesh changes: apply_change would refuse the change after it.
 void refuse_unsized(const Model& model, const std::vector<State*>& states) {

@@ -47,14 +47,14 @@ Recording simulate(const Model& model, State& state, const StepOptions& options,
   // the interrupt callback about every 50 ms, between steps
   StepOptions fixed = options;
   fixed.dt = dt;
+  // the time must advance by a step and a sample interval at the start and at the end (past where it no
+  // longer did, the sum of sample intervals stopped growing and the loop that passes them ran for ever)
   const double start = state.time, end = start + steps * dt;
   const auto advances = [&](double t) { return std::isfinite(t) && t + dt > t && t + sample_interval > t; };
-  if (!advances(start) || !advances(end))  // (the end: the time's round-off grows on the way)
+  if (!advances(start) || !advances(end))
     throw std::invalid_argument("simulate: the state's time (" + std::to_string(start) + " s, " +
                                 std::to_string(end) +
                                 " s at the end) does not advance by a step or a sample interval (set it nearer 0)");
-  // (the end too: past it a sum of intervals stopped growing once the interval fell below the time's
-  // round-off, and the loop that passed the sample times ran for ever)
   double next_sample = start + sample_interval;
   auto next_poll = std::chrono::steady_clock::now() + std::chrono::milliseconds(50);
   record();
